@@ -1,0 +1,312 @@
+"""Symbolic CasADi models of the master (eqs 2-4) and of the LuGre slave (eqs 5-6).
+
+These expressions are the single source of truth for the dynamics: the identification fits
+them, the controller and the closed-loop simulator of ``telemicro_design`` reuse them, and
+``telemicro_runtime`` exports them to C.  Nothing else in the project writes the dynamics
+again.
+
+Each model is a :class:`Model` with named ``casadi.Function`` objects:
+
+``rhs(x, u, p) -> xdot``
+    continuous-time right-hand side;
+``output(x, p) -> y``
+    the measured output (master angle, slave position);
+``step(Ts, n_sub)(x, u, p) -> x_next``
+    one sample period of ``Ts`` with the input held (zero-order hold), integrated with the
+    L-stable Rosenbrock method RODAS3 (order 3) on ``n_sub`` sub-steps.
+
+The slave is stiff: the LuGre terms sigma1, sigma2 add ~2e4 N s/m of damping to a 2 kg mass,
+which puts a pole near -1e4 rad/s, exactly 1/Ts.  An explicit method (RK4) is at its stability
+limit there and diverges for a ten times more damped stage; RODAS3 is L-stable (the fast pole
+is damped for any step) and linearly implicit (one 3x3 linear system per step, no Newton
+iteration), so a step is a fixed, branch-free expression graph (354 SX instructions for the
+slave) that differentiates exactly for IPOPT and generates plain C.  Measured against a
+VODE-BDF reference at rtol 1e-11 (tests/test_models.py): relative position error 7e-6
+(paper values), 8e-6 (ten times more damped), 4e-5 (ten times stiffer) on a 5 Hz, 10 V sine
+with a 5 V step; error falls 8x per halving of the step (third order).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Mapping, Sequence
+
+import casadi as ca
+import numpy as np
+
+from .parameters import MASTER_SPEC, SLAVE_SPEC, ParameterSet
+
+__all__ = [
+    "Model",
+    "master_model",
+    "slave_model",
+    "master_rhs",
+    "slave_rhs",
+    "lugre_g",
+    "lugre_z_dot",
+    "lugre_force",
+    "smooth_abs",
+    "rosenbrock_step",
+]
+
+
+
+def smooth_abs(x, eps: float = 0.0):
+    """|x|, or the smooth sqrt(x^2 + eps^2) when ``eps > 0``.
+
+    The smooth form over-estimates |x| by at most ``eps`` and keeps the LuGre invariance
+    |sigma0*z| <= Fs (it is never smaller than |x|).
+    """
+    if eps > 0.0:
+        return ca.sqrt(x * x + eps * eps)
+    return ca.fabs(x)
+
+
+def lugre_g(qd, p: Mapping):
+    """Stribeck curve g(q2dot) = Fc + (Fs - Fc) exp(-(q2dot/v_st)^2), eq. (6)."""
+    return p["Fc"] + (p["Fs"] - p["Fc"]) * ca.exp(-((qd / p["v_st"]) ** 2))
+
+
+def lugre_z_dot(qd, z, p: Mapping, abs_eps: float = 0.0):
+    """Bristle dynamics zdot = q2dot - sigma0*|q2dot|/g(q2dot)*z, eq. (6)."""
+    return qd - p["sigma0"] * smooth_abs(qd, abs_eps) / lugre_g(qd, p) * z
+
+
+def lugre_force(qd, z, p: Mapping, abs_eps: float = 0.0):
+    """Hysteresis force F_H = sigma0*z + sigma1*zdot + sigma2*q2dot, eq. (6)."""
+    return p["sigma0"] * z + p["sigma1"] * lugre_z_dot(qd, z, p, abs_eps) + p["sigma2"] * qd
+
+
+def master_rhs(x, u, p: Mapping):
+    """Master DC motor, eqs (3)-(4): theta' = omega, J*omega' + B*omega = K*v + F1*L_eff.
+
+    With B = a*J and K = k*J this is omega' = -a*omega + k*v + F1*L_eff/J.  (The paper's
+    eq. (3) prints ``-k*v``; with its positive k = 648.1 and K = k*J = 0.0227 > 0 the sign of
+    the voltage term is +, as in the transfer function (2).)
+
+    Parameters
+    ----------
+    x : [theta (rad), omega (rad/s)]
+    u : [v (V), F1 (N), operator force at L_eff]
+    p : mapping with ``a, k, J, L_eff``
+    """
+    theta, omega = x[0], x[1]
+    v, F1 = u[0], u[1]
+    return ca.vertcat(omega, -p["a"] * omega + p["k"] * v + F1 * p["L_eff"] / p["J"])
+
+
+def slave_rhs(x, u, p: Mapping, abs_eps: float = 0.0):
+    """Slave piezo stage, eqs (5)-(6): M2*q'' + B2*q' + K2*q + F_H = K'*v + F2.
+
+    Parameters
+    ----------
+    x : [q2 (m), q2dot (m/s), z (m)]
+    u : [v (V), F2 (N), environment force]
+    p : mapping with ``M2, B2, K2, K_prime, sigma0, sigma1, sigma2, Fc, Fs, v_st``
+    abs_eps : float
+        0 for the exact |q2dot|; > 0 for the smooth form used by gradient-based fits.
+    """
+    q, qd, z = x[0], x[1], x[2]
+    v, F2 = u[0], u[1]
+    FH = lugre_force(qd, z, p, abs_eps)
+    qdd = (p["K_prime"] * v + F2 - p["B2"] * qd - p["K2"] * q - FH) / p["M2"]
+    return ca.vertcat(qd, qdd, lugre_z_dot(qd, z, p, abs_eps))
+
+
+@dataclass(frozen=True)
+class RosenbrockMethod:
+    """Coefficients of a Rosenbrock method in the transformed (KPP) form.
+
+    Stage i solves (I/(h*gamma) - J) K_i = f(x + sum_j a_ij K_j) + sum_j (c_ij/h) K_j,
+    and x+ = x + sum_i m_i K_i, with J = df/dx at x (autonomous: u held over the step).
+    """
+
+    name: str
+    order: int
+    gamma: float
+    a: tuple  # strictly lower triangle, row by row
+    c: tuple
+    m: tuple
+
+
+#: RODAS3 (Sandu et al., Atmos. Environ. 31, 1997): 4 stages, order 3, L-stable, stiffly accurate.
+RODAS3 = RosenbrockMethod("rodas3", 3, 0.5, (0.0, 2.0, 0.0, 2.0, 0.0, 1.0),
+                          (4.0, 1.0, -1.0, 1.0, -1.0, -8.0 / 3.0), (2.0, 0.0, 1.0, 1.0))
+_G2 = 1.0 + 1.0 / np.sqrt(2.0)
+#: ROS2 (Verwer et al., SIAM J. Sci. Comput. 20, 1999): 2 stages, order 2, L-stable.
+ROS2 = RosenbrockMethod("ros2", 2, _G2, (1.0 / _G2,), (-2.0 / _G2,), (1.5 / _G2, 0.5 / _G2))
+METHODS = {m.name: m for m in (RODAS3, ROS2)}
+
+
+def rosenbrock_step(rhs: ca.Function, h: float, n_sub: int = 1,
+                    method: RosenbrockMethod = RODAS3) -> ca.Function:
+    """``n_sub`` Rosenbrock sub-steps of total length ``h`` for x' = rhs(x, u, p), u held (ZOH).
+
+    Parameters
+    ----------
+    rhs : casadi.Function
+        ``(x, u, p) -> xdot`` built on SX.
+    h : float
+        Step length [s].
+    n_sub : int
+        Number of equal sub-steps.
+    method : RosenbrockMethod
+        :data:`RODAS3` (default) or :data:`ROS2`.
+
+    Returns
+    -------
+    casadi.Function
+        ``(x, u, p) -> x_next`` as one SX expression graph (no iteration, no branches).
+    """
+    x = ca.SX.sym("x", rhs.size1_in(0))
+    u = ca.SX.sym("u", rhs.size1_in(1))
+    p = ca.SX.sym("p", rhs.size1_in(2))
+    hs = h / n_sub
+    n = x.shape[0]
+    fx = rhs(x, u, p)
+    Winv = ca.inv(ca.SX.eye(n) / (hs * method.gamma) - ca.jacobian(fx, x))
+    K = []
+    idx = 0
+    for i in range(len(method.m)):
+        xi, corr = x, ca.SX.zeros(n)
+        for j in range(i):
+            xi = xi + method.a[idx + j] * K[j]
+            corr = corr + (method.c[idx + j] / hs) * K[j]
+        idx += i
+        fi = fx if i == 0 else rhs(xi, u, p)
+        K.append(ca.mtimes(Winv, fi + corr))
+    xn1 = x
+    for mi, Ki in zip(method.m, K):
+        xn1 = xn1 + mi * Ki
+    one = ca.Function(method.name, [x, u, p], [xn1])
+    xn = x
+    for _ in range(n_sub):
+        xn = one(xn, u, p)
+    return ca.Function("step", [x, u, p], [xn], ["x", "u", "p"], ["x_next"])
+
+
+@dataclass(frozen=True)
+class Model:
+    """A continuous-time model with its named CasADi functions.
+
+    Attributes
+    ----------
+    name : str
+        ``"master"`` or ``"slave"``.
+    states, inputs, outputs, parameters : tuple of str
+        Names of the entries of x, u, y and p (p in the order of the parameter
+        specification, i.e. of :meth:`ParameterSet.vector`).
+    rhs : casadi.Function
+        ``(x, u, p) -> xdot``.
+    output : casadi.Function
+        ``(x, p) -> y``.
+    """
+
+    name: str
+    states: tuple[str, ...]
+    inputs: tuple[str, ...]
+    outputs: tuple[str, ...]
+    parameters: tuple[str, ...]
+    rhs: ca.Function
+    output: ca.Function
+    abs_eps: float = 0.0
+    _cache: dict = field(default_factory=dict, compare=False, repr=False)
+
+    @property
+    def nx(self) -> int:
+        return len(self.states)
+
+    @property
+    def nu(self) -> int:
+        return len(self.inputs)
+
+    def step(self, Ts: float = 1e-4, n_sub: int = 1, method: str = "rodas3") -> ca.Function:
+        """Discrete-time step ``(x, u, p) -> x_next`` over ``Ts`` with u held (ZOH)."""
+        key = ("step", float(Ts), int(n_sub), method)
+        if key not in self._cache:
+            f = rosenbrock_step(self.rhs, Ts, n_sub, METHODS[method])
+            x, u, p = (ca.SX.sym(n, f.size1_in(i)) for i, n in enumerate("xup"))
+            self._cache[key] = ca.Function(
+                f"{self.name}_step", [x, u, p], [f(x, u, p)], ["x", "u", "p"], ["x_next"]
+            )
+        return self._cache[key]
+
+    def simulator(self, N: int, Ts: float = 1e-4, n_sub: int = 1) -> ca.Function:
+        """``(x0, U, p) -> X``: N-1 steps from x0; X holds x0 ... x_{N-1} (nx x N)."""
+        key = ("sim", int(N), float(Ts), int(n_sub))
+        if key not in self._cache:
+            F = self.step(Ts, n_sub).mapaccum("acc", N - 1)
+            x0 = ca.MX.sym("x0", self.nx)
+            U = ca.MX.sym("U", self.nu, N - 1)
+            p = ca.MX.sym("p", len(self.parameters))
+            X = ca.horzcat(x0, F(x0, U, p))
+            self._cache[key] = ca.Function(f"{self.name}_sim", [x0, U, p], [X])
+        return self._cache[key]
+
+    def simulate(
+        self,
+        params: ParameterSet | Sequence[float],
+        u: np.ndarray,
+        x0: Sequence[float] | None = None,
+        Ts: float = 1e-4,
+        n_sub: int = 1,
+    ) -> np.ndarray:
+        """Simulate with the input samples ``u`` (N x nu, or N for the voltage alone).
+
+        Returns
+        -------
+        numpy.ndarray
+            States, N x nx; row k is the state at sample k (row 0 is ``x0``).
+        """
+        u = np.asarray(u, dtype=float)
+        if u.ndim == 1:
+            u = np.column_stack([u] + [np.zeros_like(u)] * (self.nu - 1))
+        N = u.shape[0]
+        p = params.vector() if isinstance(params, ParameterSet) else list(params)
+        x0 = np.zeros(self.nx) if x0 is None else np.asarray(x0, dtype=float)
+        if N < 2:
+            return x0.reshape(1, -1)
+        X = self.simulator(N, Ts, n_sub)(x0, u[:-1].T, p)
+        return np.asarray(X).T
+
+    def outputs_of(self, X: np.ndarray, params: ParameterSet | Sequence[float]) -> np.ndarray:
+        """Measured output for each row of the state trajectory ``X`` (N x ny)."""
+        p = params.vector() if isinstance(params, ParameterSet) else list(params)
+        return np.asarray(self.output.map(X.shape[0])(X.T, p)).T
+
+
+def _named(spec: Mapping, p) -> dict:
+    return {name: p[i] for i, name in enumerate(spec)}
+
+
+@lru_cache(maxsize=None)
+def master_model() -> Model:
+    """The master DC motor model, eqs (2)-(4); output: the angle theta [rad]."""
+    x = ca.SX.sym("x", 2)
+    u = ca.SX.sym("u", 2)
+    p = ca.SX.sym("p", len(MASTER_SPEC))
+    P = _named(MASTER_SPEC, p)
+    rhs = ca.Function("master_rhs", [x, u, p], [master_rhs(x, u, P)], ["x", "u", "p"], ["xdot"])
+    out = ca.Function("master_output", [x, p], [x[0]], ["x", "p"], ["angle"])
+    return Model("master", ("theta", "omega"), ("voltage", "F1"), ("angle",),
+                 tuple(MASTER_SPEC), rhs, out)
+
+
+@lru_cache(maxsize=None)
+def slave_model(abs_eps: float = 0.0) -> Model:
+    """The LuGre slave model, eqs (5)-(6); output: the position q2 [m].
+
+    Parameters
+    ----------
+    abs_eps : float
+        0 (default) evaluates |q2dot| exactly; a positive value [m/s] uses the smooth
+        sqrt(q2dot^2 + abs_eps^2), for gradient-based estimation.
+    """
+    x = ca.SX.sym("x", 3)
+    u = ca.SX.sym("u", 2)
+    p = ca.SX.sym("p", len(SLAVE_SPEC))
+    P = _named(SLAVE_SPEC, p)
+    rhs = ca.Function("slave_rhs", [x, u, p], [slave_rhs(x, u, P, abs_eps)], ["x", "u", "p"], ["xdot"])
+    out = ca.Function("slave_output", [x, p], [x[0]], ["x", "p"], ["position"])
+    return Model("slave", ("q2", "q2dot", "z"), ("voltage", "F2"), ("position",),
+                 tuple(SLAVE_SPEC), rhs, out, abs_eps)

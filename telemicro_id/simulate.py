@@ -1,0 +1,49 @@
+"""Open-loop simulation of a model on a logged experiment, and the NRMSE fit measure.
+
+NRMSE = ||y - y_hat|| / ||y - mean(y)|| (fit % = 100*(1 - NRMSE), as MATLAB's ``compare``).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .experiments import Experiment
+from .models import Model, master_model, slave_model
+from .parameters import ParameterSet
+
+__all__ = ["nrmse", "model_for", "simulate_experiment"]
+
+
+def nrmse(y: np.ndarray, y_hat: np.ndarray) -> float:
+    """Normalised root-mean-square error ||y - y_hat|| / ||y - mean(y)||."""
+    y = np.asarray(y, float)
+    y_hat = np.asarray(y_hat, float)
+    den = np.linalg.norm(y - y.mean())
+    if den == 0.0:
+        raise ValueError("nrmse: the measured output is constant, NRMSE is undefined")
+    return float(np.linalg.norm(y - y_hat) / den)
+
+
+def model_for(exp: Experiment) -> Model:
+    """The model that explains ``exp`` (master or slave)."""
+    return master_model() if exp.model == "master" else slave_model()
+
+
+def simulate_experiment(params: ParameterSet, exp: Experiment, x0=None, offset: float = 0.0,
+                        n_sub: int = 1) -> np.ndarray:
+    """Simulated output on the experiment's logged voltage (and force, if logged).
+
+    Parameters
+    ----------
+    params : ParameterSet
+        Parameters of ``exp.model``.
+    x0 : array_like, optional
+        Initial state (default: at rest, zero).
+    offset : float
+        Output offset added to the simulated measurement.
+    """
+    if params.model != exp.model:
+        raise ValueError(f"{exp.path}: a {exp.kind} experiment needs {exp.model} parameters, got {params.model}")
+    model = model_for(exp)
+    force = np.zeros(len(exp)) if exp.force is None else exp.force
+    X = model.simulate(params, np.column_stack([exp.voltage, force]), x0=x0, Ts=exp.sample_time, n_sub=n_sub)
+    return model.outputs_of(X, params)[:, 0] + offset

@@ -1,0 +1,158 @@
+"""A rig simulator that writes logged experiments from a parameter set (``telemicro-id synth``).
+
+It runs the models of :mod:`telemicro_id.models` at the sample time (10 kHz by default) and
+measures them with realistic sensors:
+
+* master: incremental encoder quantised to 0.5 deg (paper §2);
+* slave: capacitive position sensor with white noise of a few nanometres (default 2 nm rms),
+  optionally low-pass filtered (causal Butterworth, as a sensor amplifier would).
+
+The experiments are the paper's (§3): the master 24 V step; the slave step inside the P loop
+of §3.4.1 (v = P*(v_ref - c*q_measured), P = 1.031, 52 V, c = 1.04e6 V/m, see DESIGN.md); the
+slave 10 V sine at 1 Hz and at other frequencies.  The voltage logged is the one applied.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+from scipy.signal import butter, lfilter
+
+from .experiments import Experiment, save_experiment
+from .models import master_model, slave_model
+from .parameters import ParameterSet, paper_parameters
+
+__all__ = [
+    "ENCODER_RESOLUTION",
+    "synth_master_step",
+    "synth_slave_step",
+    "synth_slave_sine",
+    "synth_paper_set",
+]
+
+#: Master encoder resolution, 0.5 degree (paper §2).
+ENCODER_RESOLUTION = math.radians(0.5)
+#: Slave position-sensor noise [m rms].
+SLAVE_NOISE = 2e-9
+#: Position feedback gain of the §3.4.1 P loop [V/m] (DESIGN.md: K2 + K'*P*c = M2*wn^2).
+STEP_FEEDBACK_GAIN = 1.04e6
+
+
+def _lowpass(y: np.ndarray, cutoff: float | None, Ts: float) -> np.ndarray:
+    if not cutoff:
+        return y
+    b, a = butter(2, cutoff, fs=1.0 / Ts)
+    return lfilter(b, a, y - y[0]) + y[0]
+
+
+def _run(model, params: ParameterSet, law: Callable[[int, float], float], N: int, Ts: float,
+         sensor: Callable[[float], float]):
+    """Step the model N samples; ``law(k, y_k)`` gives the voltage applied over sample k."""
+    step = model.step(Ts)
+    p = params.vector()
+    x = np.zeros(model.nx)
+    v = np.empty(N)
+    y = np.empty(N)
+    for k in range(N):
+        y[k] = sensor(float(x[0]))
+        v[k] = law(k, y[k])
+        x = np.asarray(step(x, [v[k], 0.0], p)).ravel()
+    return v, y
+
+
+def _meta(params: ParameterSet, command: str, **kw) -> dict:
+    return {
+        "synthetic": True,
+        "generator": "telemicro-id synth",
+        "command": command,
+        "truth": {n: params[n] for n in params},
+        **kw,
+    }
+
+
+def synth_master_step(params: ParameterSet | None = None, voltage: float = 24.0,
+                      duration: float = 0.2, t_step: float = 0.01, Ts: float = 1e-4,
+                      resolution: float = ENCODER_RESOLUTION, seed: int = 0,
+                      name: str = "master_step_24V") -> Experiment:
+    """Master voltage step (paper §3.2) measured by a quantised encoder.
+
+    Parameters
+    ----------
+    params : ParameterSet, optional
+        Master parameters (default: Table I).
+    voltage : float
+        Step height [V], applied from ``t_step`` on.
+    resolution : float
+        Encoder resolution [rad]; the measured angle is ``round(theta/res)*res``.
+    """
+    params = params or paper_parameters("master")
+    N = int(round(duration / Ts))
+    k_step = int(round(t_step / Ts))
+    enc = lambda th: round(th / resolution) * resolution  # noqa: E731
+    v, y = _run(master_model(), params, lambda k, _y: voltage if k >= k_step else 0.0, N, Ts, enc)
+    meta = _meta(params, "telemicro-id synth master_step", step_voltage=voltage, step_time=t_step,
+                 encoder_resolution_rad=resolution, seed=seed)
+    return Experiment(name, "master_step", np.arange(N) * Ts, v, y, Ts, metadata=meta)
+
+
+def synth_slave_step(params: ParameterSet | None = None, reference: float = 52.0,
+                     P: float = 1.031, feedback_gain: float = STEP_FEEDBACK_GAIN,
+                     duration: float = 0.2, t_step: float = 0.005, Ts: float = 1e-4,
+                     noise: float = SLAVE_NOISE, cutoff: float | None = None, seed: int = 0,
+                     name: str = "slave_step_52V") -> Experiment:
+    """Slave step inside the P loop of §3.4.1: v = P*(reference - c*q_measured).
+
+    The logged ``voltage`` is the voltage applied to the stage, ``reference`` the 52 V step.
+    """
+    params = params or paper_parameters("slave")
+    rng = np.random.default_rng(seed)
+    N = int(round(duration / Ts))
+    k_step = int(round(t_step / Ts))
+    ref = np.where(np.arange(N) >= k_step, reference, 0.0)
+    sensor = lambda q: q + noise * rng.standard_normal()  # noqa: E731
+    v, y = _run(slave_model(), params, lambda k, yk: P * (ref[k] - feedback_gain * yk), N, Ts, sensor)
+    y = _lowpass(y, cutoff, Ts)
+    meta = _meta(params, "telemicro-id synth slave_step", loop_gain_P=P,
+                 feedback_gain_V_per_m=feedback_gain, step_reference=reference, step_time=t_step,
+                 noise_m_rms=noise, lowpass_hz=cutoff, seed=seed)
+    return Experiment(name, "slave_step", np.arange(N) * Ts, v, y, Ts, reference=ref, metadata=meta)
+
+
+def synth_slave_sine(params: ParameterSet | None = None, amplitude: float = 10.0,
+                     frequency: float = 1.0, duration: float | None = None, Ts: float = 1e-4,
+                     noise: float = SLAVE_NOISE, cutoff: float | None = None, seed: int = 0,
+                     name: str | None = None) -> Experiment:
+    """Slave open-loop sine v = amplitude*sin(2*pi*f*t), the hysteresis loop of §3.4.2.
+
+    ``duration`` defaults to 3 periods, at least 0.5 s.
+    """
+    params = params or paper_parameters("slave")
+    rng = np.random.default_rng(seed)
+    duration = duration or max(3.0 / frequency, 0.5)
+    N = int(round(duration / Ts))
+    t = np.arange(N) * Ts
+    u = amplitude * np.sin(2 * np.pi * frequency * t)
+    sensor = lambda q: q + noise * rng.standard_normal()  # noqa: E731
+    v, y = _run(slave_model(), params, lambda k, _y: u[k], N, Ts, sensor)
+    y = _lowpass(y, cutoff, Ts)
+    meta = _meta(params, "telemicro-id synth slave_sine", amplitude_V=amplitude,
+                 frequency_hz=frequency, noise_m_rms=noise, lowpass_hz=cutoff, seed=seed)
+    name = name or f"slave_sine_{frequency:g}Hz".replace(".", "p")
+    return Experiment(name, "slave_sine", t, v, y, Ts, metadata=meta)
+
+
+def synth_paper_set(out_dir: str | Path, master: ParameterSet | None = None,
+                    slave: ParameterSet | None = None, seed: int = 0,
+                    validation_frequencies=(0.5, 3.0, 10.0)) -> list[Path]:
+    """Write the paper's three experiments (+ slave sines at other frequencies) to ``out_dir``."""
+    out = Path(out_dir)
+    exps = [
+        synth_master_step(master, seed=seed),
+        synth_slave_step(slave, seed=seed + 1),
+        synth_slave_sine(slave, frequency=1.0, seed=seed + 2),
+    ]
+    exps += [synth_slave_sine(slave, frequency=f, seed=seed + 3 + i)
+             for i, f in enumerate(validation_frequencies)]
+    return [save_experiment(e, out / f"{e.name}.csv") for e in exps]

@@ -1,0 +1,37 @@
+"""telemicro-id command line: synth, show, and exit status 2 with a named error on bad input."""
+import json
+import subprocess
+import sys
+
+from telemicro_id.cli import main
+
+
+def test_synth_and_show_json(tmp_path, capsys):
+    assert main(["synth", "slave_sine", "--frequency", "20", "--duration", "0.05", "--out", str(tmp_path)]) == 0
+    f = tmp_path / "slave_sine_20Hz.csv"
+    assert f.is_file()
+    capsys.readouterr()
+    assert main(["show", str(f), "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert rows[0]["kind"] == "slave_sine" and rows[0]["samples"] == 500
+
+
+def test_bad_file_exits_2_and_names_it(tmp_path, capsys):
+    f = tmp_path / "broken.csv"
+    f.write_text("time,voltage\n0,1\n")
+    (tmp_path / "broken.json").write_text('{"kind": "slave_sine", "sample_time": 1e-4}')
+    assert main(["show", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert "broken.csv: missing column(s) ['position']" in err
+
+
+def test_bad_parameter_file_exits_2(tmp_path, capsys):
+    p = tmp_path / "p.toml"
+    p.write_text('model = "slave"\n[parameters]\nM2 = -1\n')
+    assert main(["synth", "slave_sine", "--slave", str(p), "--out", str(tmp_path)]) == 2
+    assert "missing slave parameter(s)" in capsys.readouterr().err
+
+
+def test_console_script_help():
+    out = subprocess.run([sys.executable, "-m", "telemicro_id.cli", "--help"], capture_output=True, text=True)
+    assert out.returncode == 0 and "synth" in out.stdout and "show" in out.stdout
