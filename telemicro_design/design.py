@@ -1,0 +1,511 @@
+"""Controller design files: everything a passive bilateral controller design needs, in one TOML file.
+
+A design file has these sections (names as in DESIGN.md; every key is checked, unknown keys are
+errors that name the file, the section and the key)::
+
+    sample_time = 1e-4          # optional, top level: controller period Ts [s] (default 1e-4)
+
+    [master]                    # Table I: a k J L_eff (eqs 2-4) -- or  file = "fit.json"
+    [slave]                     # Tables II-III: M2 B2 K2 K_prime sigma0 sigma1 sigma2 Fc Fs v_st
+                                #   (eqs 5-6) -- or  file = "fit.json"
+    [scaling]                   # k_p (optional, default 1e-4/(L_eff*pi), section 8), k_f (eq. 7)
+    [controller]                # Kp Kv M_L_des B_L_des K_L_des epsilon gamma delta_v
+                                #   (eqs 21, 23-25, 29, 43); sample_time may also be given here
+    [flywheels.L1] ... [flywheels.E2]   # M_f x0 f_o each (eqs 32-48)
+    [bounds]                    # G_L_bar F_E_hat_max A_max V0 (eqs 35, 42, 48), optional F_tilde_max (26)
+    [uncertainty]               # the values the controller believes (Table IV's hatted values):
+                                #   any of M1 B1 M2 B2 K2 K_prime sigma0 sigma1 sigma2 Fc Fs v_st L_eff;
+                                #   omitted keys default to the identified values
+    [scenario]                  # simulation scenario (keys of SCENARIO_DEFAULTS)
+    [options]                   # controller/simulation options (keys of OPTION_DEFAULTS)
+    [runtime]                   # real-time runtime settings (keys of RUNTIME_DEFAULTS)
+    [unexplained]               # Table IV entries the paper never explains: Gamma K_g Phi
+
+A ``file = "..."`` entry in ``[master]`` or ``[slave]`` loads a parameter file written by
+``telemicro-id fit`` (or :func:`telemicro_id.parameters.save_parameters`); a relative path is
+relative to the design file.
+
+The decay rate ``gamma`` of (25) is not printed in Table IV; the only rate there is Gamma = 0.1,
+which the paper presets take as gamma (it is also kept under ``[unexplained]``).
+"""
+from __future__ import annotations
+
+import copy
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+import tomli_w
+
+from telemicro_id.parameters import (MASTER_SPEC, SLAVE_SPEC, ParameterError, ParameterSet,
+                                     load_parameters, master_physical, position_scale)
+
+from .decomposition import Decomposition, decompose
+
+__all__ = [
+    "DesignError",
+    "Design",
+    "load_design",
+    "save_design",
+    "design_from_dict",
+    "design_to_dict",
+    "SCENARIO_DEFAULTS",
+    "OPTION_DEFAULTS",
+    "RUNTIME_DEFAULTS",
+    "CONTROLLER_KEYS",
+    "FLYWHEELS",
+    "FLYWHEEL_KEYS",
+    "BOUND_KEYS",
+    "BELIEVED_KEYS",
+    "UNEXPLAINED_KEYS",
+    "DEFAULT_SAMPLE_TIME",
+]
+
+
+class DesignError(ValueError):
+    """A design file or design value is not acceptable; the message names the file and the key."""
+
+
+DEFAULT_SAMPLE_TIME = 1e-4
+
+#: Simulation scenario of section 9 (other engineers may add keys here).
+SCENARIO_DEFAULTS: dict[str, Any] = {
+    "duration": 15.0,            # s
+    "human_K": 70.0,             # N/m, operator modelled as spring-damper (section 9)
+    "human_B": 50.0,             # N s/m
+    # master position targets [t_start, t_end, angle_deg]
+    "targets": [[0.0, 3.5, 20.0], [3.5, 12.0, 60.0], [12.0, 15.0, 0.0]],
+    "wall_stiffness": 3.0e4,     # N/m, slave force sensor as environment (section 8)
+}
+
+#: Controller options (other engineers may add keys here).
+OPTION_DEFAULTS: dict[str, Any] = {
+    "modification_49": True,     # the modification of (49)
+    "saturation": True,          # actuator saturation on
+    "lowpass_hz": 20.0,          # force-sensor low-pass cut-off [Hz]
+}
+
+#: Real-time runtime settings (other engineers may add keys here).
+RUNTIME_DEFAULTS: dict[str, Any] = {}
+
+#: Keys of ``[controller]``: name -> (bound, meaning).
+CONTROLLER_KEYS: dict[str, tuple[str, str]] = {
+    "Kp": ("positive", "shape-system position gain, eq. (21)"),
+    "Kv": ("positive", "shape-system velocity gain, eq. (21)"),
+    "M_L_des": ("positive", "desired locked inertia M'_L, eq. (29)"),
+    "B_L_des": ("nonnegative", "desired locked damping B'_L, eq. (29)"),
+    "K_L_des": ("nonnegative", "desired locked stiffness K'_L, eq. (29)"),
+    "epsilon": ("positive", "cross term of the Lyapunov function, eq. (23)"),
+    "gamma": ("positive", "decay rate of V, eq. (25)"),
+    "delta_v": ("positive", "lower-bound factor V >= delta_v^2 qE'^2, eq. (43)"),
+}
+FLYWHEELS = ("L1", "L2", "E1", "E2")
+FLYWHEEL_KEYS: dict[str, tuple[str, str]] = {
+    "M_f": ("positive", "flywheel inertia, eq. (32)"),
+    "x0": ("finite", "flywheel initial speed, eqs (35), (42), (48)"),
+    "f_o": ("positive", "flywheel speed threshold of g(.), eq. (33)"),
+}
+BOUND_KEYS: dict[str, tuple[str, str]] = {
+    "G_L_bar": ("nonnegative", "bound on the locked-system troublesome terms, eq. (35)"),
+    "F_E_hat_max": ("nonnegative", "bound on the estimated shape force, eq. (42)"),
+    "A_max": ("nonnegative", "bound on the shape-system term of (48)"),
+    "V0": ("nonnegative", "initial value V(0) of the Lyapunov function (23)"),
+}
+OPTIONAL_BOUND_KEYS: dict[str, tuple[str, str]] = {
+    "F_tilde_max": ("nonnegative", "bound on the disturbance F~ of (26)-(27)"),
+}
+BELIEVED_KEYS = ("M1", "B1", "M2", "B2", "K2", "K_prime", "sigma0", "sigma1", "sigma2", "Fc",
+                 "Fs", "v_st", "L_eff")
+_BELIEVED_BOUND = {"B1": "nonnegative", "B2": "nonnegative", "sigma1": "nonnegative",
+                   "sigma2": "nonnegative"}
+UNEXPLAINED_KEYS = ("Gamma", "K_g", "Phi")
+
+_TOP_KEYS = ("sample_time", "master", "slave", "scaling", "controller", "flywheels", "bounds",
+             "uncertainty", "scenario", "options", "runtime", "unexplained")
+_REQUIRED_SECTIONS = ("master", "slave", "scaling", "controller", "flywheels", "bounds")
+
+
+@dataclass(frozen=True)
+class Design:
+    """A validated controller design (see the module docstring for the file layout).
+
+    Attributes
+    ----------
+    path : Path or None
+        File it was loaded from.
+    master : ParameterSet
+        Master parameters ``J a k L_eff`` (Table I).
+    slave : ParameterSet
+        Slave parameters (Tables II-III).
+    k_p, k_f : float
+        Position and force scaling (eq. 7; section 8).
+    controller : dict
+        ``Kp Kv M_L_des B_L_des K_L_des epsilon gamma delta_v``.
+    flywheels : dict
+        ``{"L1": {"M_f", "x0", "f_o"}, "L2": ..., "E1": ..., "E2": ...}``.
+    bounds : dict
+        ``G_L_bar F_E_hat_max A_max V0`` (and ``F_tilde_max`` when given).
+    believed : dict
+        The controller's believed values of :data:`BELIEVED_KEYS` (``[uncertainty]``; keys the
+        file omits are the identified values).
+    sample_time : float
+        Controller period Ts [s] (default 1e-4).
+    scenario, options, runtime : dict
+        ``[scenario]``, ``[options]``, ``[runtime]`` over their DEFAULTS dicts.
+    unexplained : dict
+        Table IV entries without explanation in the paper (``Gamma K_g Phi``).
+    believed_given : tuple of str
+        Which believed keys the file gave explicitly.
+    """
+
+    path: Path | None
+    master: ParameterSet
+    slave: ParameterSet
+    k_p: float
+    k_f: float
+    controller: dict
+    flywheels: dict
+    bounds: dict
+    believed: dict
+    sample_time: float = DEFAULT_SAMPLE_TIME
+    scenario: dict = field(default_factory=lambda: copy.deepcopy(SCENARIO_DEFAULTS))
+    options: dict = field(default_factory=lambda: copy.deepcopy(OPTION_DEFAULTS))
+    runtime: dict = field(default_factory=lambda: copy.deepcopy(RUNTIME_DEFAULTS))
+    unexplained: dict = field(default_factory=dict)
+    believed_given: tuple = ()
+
+    @property
+    def name(self) -> str:
+        """File stem, or ``"<design>"`` when built in memory."""
+        return self.path.stem if self.path is not None else "<design>"
+
+    def scaled(self) -> dict:
+        """Identified scaled master (eq. 8) via :func:`telemicro_id.parameters.master_physical`.
+
+        Returns
+        -------
+        dict
+            ``{"B", "K", "k_p", "M1", "B1"}`` with B = a*J, K = k*J, M1 = J/(k_p*L_eff^2),
+            B1 = B/(k_p*L_eff^2).
+        """
+        return master_physical(self.master, self.k_p)
+
+    def identified(self) -> dict:
+        """Identified values of the same keys as :attr:`believed` (M1, B1 from :meth:`scaled`)."""
+        s = self.scaled()
+        out = {"M1": s["M1"], "B1": s["B1"]}
+        out.update({k: self.slave[k] for k in BELIEVED_KEYS if k in self.slave})
+        out["L_eff"] = self.master["L_eff"]
+        return out
+
+    def parameters(self, believed: bool = False) -> dict:
+        """The identified (default) or believed values of :data:`BELIEVED_KEYS`."""
+        return dict(self.believed) if believed else self.identified()
+
+    def decomposition(self, believed: bool = False) -> Decomposition:
+        """Locked/shape decomposition (15)-(19) with the identified or believed M1, B1, M2, B2."""
+        p = self.parameters(believed)
+        return decompose(p["M1"], p["B1"], p["M2"], p["B2"], self.k_f)
+
+    def mu(self, believed: bool = False) -> float:
+        """mu = M_L/M'_L - 1, the inertia ratio of the locked-system target (29)."""
+        return float(self.decomposition(believed).M_L / self.controller["M_L_des"] - 1.0)
+
+    def replace(self, **changes) -> "Design":
+        """Copy with some attributes replaced (``controller=``, ``flywheels=`` ...), re-validated."""
+        data = design_to_dict(self)
+        for key, value in changes.items():
+            if key in ("controller", "bounds", "scenario", "options", "runtime", "unexplained"):
+                data[key] = {**data.get(key, {}), **value}
+            elif key == "flywheels":
+                for fw, vals in value.items():
+                    data["flywheels"][fw] = {**data["flywheels"][fw], **vals}
+            elif key in ("k_p", "k_f"):
+                data["scaling"][key] = value
+            elif key == "sample_time":
+                data["sample_time"] = value
+            elif key == "believed":
+                data["uncertainty"] = {**data.get("uncertainty", {}), **value}
+            elif key == "master" or key == "slave":
+                data[key] = dict(value)
+            else:
+                raise DesignError(f"Design.replace: unknown attribute {key!r}")
+        return design_from_dict(data, source=str(self.path) if self.path else "<design>",
+                                path=self.path)
+
+
+# ----------------------------------------------------------------------------------------------
+# validation helpers
+
+def _where(source: str, section: str, key: str | None = None) -> str:
+    sec = f"[{section}]" if section else "top level"
+    return f"{source}: {sec}" + (f" key '{key}'" if key else "")
+
+
+def _number(value, bound: str, source: str, section: str, key: str, meaning: str = "") -> float:
+    where = _where(source, section, key)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise DesignError(f"{where} must be a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise DesignError(f"{where} must be finite, got {v}")
+    about = f" ({meaning})" if meaning else ""
+    if bound == "positive" and v <= 0.0:
+        raise DesignError(f"{where} must be > 0{about}, got {v}")
+    if bound == "nonnegative" and v < 0.0:
+        raise DesignError(f"{where} must be >= 0{about}, got {v}")
+    return v
+
+
+def _table(data: Mapping, key: str, source: str, required: bool = True) -> dict:
+    if key not in data:
+        if required:
+            raise DesignError(f"{source}: missing section [{key}]")
+        return {}
+    t = data[key]
+    if not isinstance(t, Mapping):
+        raise DesignError(f"{source}: '{key}' must be a section [{key}], got {t!r}")
+    return dict(t)
+
+
+def _unknown(table: Mapping, allowed, source: str, section: str) -> None:
+    bad = [k for k in table if k not in allowed]
+    if bad:
+        raise DesignError(
+            f"{_where(source, section, bad[0])} is unknown: allowed keys are {list(allowed)}")
+
+
+def _keyed(table: Mapping, spec: Mapping[str, tuple[str, str]], source: str, section: str,
+           optional: Mapping[str, tuple[str, str]] | None = None) -> dict:
+    optional = optional or {}
+    _unknown(table, list(spec) + list(optional), source, section)
+    missing = [k for k in spec if k not in table]
+    if missing:
+        raise DesignError(f"{_where(source, section, missing[0])} is missing: "
+                          f"[{section}] needs {list(spec)}")
+    out = {k: _number(table[k], *spec[k][:1], source, section, k, spec[k][1]) for k in spec}
+    for k, (bound, meaning) in optional.items():
+        if k in table:
+            out[k] = _number(table[k], bound, source, section, k, meaning)
+    return out
+
+
+def _defaults(table: Mapping, defaults: Mapping, source: str, section: str) -> dict:
+    _unknown(table, list(defaults), source, section)
+    out = copy.deepcopy(dict(defaults))
+    for k, v in table.items():
+        d = defaults[k]
+        if isinstance(d, bool):
+            if not isinstance(v, bool):
+                raise DesignError(f"{_where(source, section, k)} must be true or false, got {v!r}")
+        elif isinstance(d, (int, float)):
+            v = _number(v, "finite", source, section, k)
+        elif isinstance(d, list) and not isinstance(v, list):
+            raise DesignError(f"{_where(source, section, k)} must be an array, got {v!r}")
+        elif isinstance(d, str) and not isinstance(v, str):
+            raise DesignError(f"{_where(source, section, k)} must be a string, got {v!r}")
+        out[k] = v
+    return out
+
+
+def _parameter_section(table: dict, model: str, source: str, base: Path | None) -> ParameterSet:
+    spec = MASTER_SPEC if model == "master" else SLAVE_SPEC
+    if "file" in table:
+        extra = [k for k in table if k != "file"]
+        if extra:
+            raise DesignError(f"{_where(source, model, extra[0])}: with 'file' the section [{model}] "
+                              "must hold nothing else (edit the parameter file instead)")
+        ref = Path(table["file"])
+        if not ref.is_absolute() and base is not None:
+            ref = base / ref
+        try:
+            return load_parameters(ref, model)
+        except ParameterError as exc:
+            raise DesignError(f"{_where(source, model, 'file')}: {exc}") from None
+    _unknown(table, list(spec) + ["file"], source, model)
+    missing = [k for k in spec if k not in table]
+    if missing:
+        raise DesignError(f"{_where(source, model, missing[0])} is missing: [{model}] needs "
+                          f"{list(spec)} or file = \"PARAMS.json\"")
+    for k in spec:
+        s = spec[k]
+        _number(table[k], s.bound, source, model, k, s.description)
+    try:
+        return ParameterSet(model, table, source)
+    except ParameterError as exc:  # pragma: no cover - _number already checked
+        raise DesignError(f"{source}: {exc}") from None
+
+
+# ----------------------------------------------------------------------------------------------
+
+def design_from_dict(data: Mapping, source: str = "<design>", path: Path | None = None) -> Design:
+    """Validate a parsed design table (the TOML layout of the module docstring).
+
+    Parameters
+    ----------
+    data : mapping
+        Parsed TOML.
+    source : str
+        Name used in error messages (the file name).
+    path : Path, optional
+        The design file (relative ``file =`` references resolve against its directory).
+
+    Raises
+    ------
+    DesignError
+        Naming the file, section and key of any unknown, missing or non-physical value.
+    """
+    if not isinstance(data, Mapping):
+        raise DesignError(f"{source}: expected a TOML table at top level")
+    _unknown(data, _TOP_KEYS, source, "")
+    base = path.parent if path is not None else None
+    for sec in _REQUIRED_SECTIONS:
+        _table(data, sec, source)
+    master = _parameter_section(_table(data, "master", source), "master", source, base)
+    slave = _parameter_section(_table(data, "slave", source), "slave", source, base)
+
+    scaling = _table(data, "scaling", source)
+    _unknown(scaling, ["k_p", "k_f"], source, "scaling")
+    if "k_f" not in scaling:
+        raise DesignError(f"{_where(source, 'scaling', 'k_f')} is missing: [scaling] needs k_f "
+                          "(and optionally k_p, default 1e-4/(L_eff*pi))")
+    k_f = _number(scaling["k_f"], "positive", source, "scaling", "k_f", "force scaling, eq. (7)")
+    if "k_p" in scaling:
+        k_p = _number(scaling["k_p"], "positive", source, "scaling", "k_p", "position scaling, eq. (7)")
+    else:
+        k_p = position_scale(master["L_eff"])
+
+    ctrl_table = _table(data, "controller", source)
+    sample_time = DEFAULT_SAMPLE_TIME
+    if "sample_time" in ctrl_table and "sample_time" in data:
+        raise DesignError(f"{_where(source, 'controller', 'sample_time')}: sample_time is given "
+                          "both at top level and in [controller]; keep one")
+    for holder, sec in ((data, ""), (ctrl_table, "controller")):
+        if "sample_time" in holder:
+            sample_time = _number(holder["sample_time"], "positive", source, sec, "sample_time",
+                                  "controller period Ts [s]")
+    ctrl_table.pop("sample_time", None)
+    controller = _keyed(ctrl_table, CONTROLLER_KEYS, source, "controller")
+
+    fw_table = _table(data, "flywheels", source)
+    _unknown(fw_table, FLYWHEELS, source, "flywheels")
+    flywheels = {}
+    for name in FLYWHEELS:
+        sec = f"flywheels.{name}"
+        if name not in fw_table:
+            raise DesignError(f"{source}: missing section [{sec}] (keys {list(FLYWHEEL_KEYS)})")
+        if not isinstance(fw_table[name], Mapping):
+            raise DesignError(f"{source}: '{sec}' must be a section [{sec}]")
+        flywheels[name] = _keyed(fw_table[name], FLYWHEEL_KEYS, source, sec)
+
+    bounds = _keyed(_table(data, "bounds", source), BOUND_KEYS, source, "bounds", OPTIONAL_BOUND_KEYS)
+
+    unc = _table(data, "uncertainty", source, required=False)
+    _unknown(unc, BELIEVED_KEYS, source, "uncertainty")
+    identified = Design(None, master, slave, k_p, k_f, controller, flywheels, bounds, {}).identified()
+    believed = dict(identified)
+    for k, v in unc.items():
+        believed[k] = _number(v, _BELIEVED_BOUND.get(k, "positive"), source, "uncertainty", k,
+                              f"believed value of {k}")
+
+    unexplained = _table(data, "unexplained", source, required=False)
+    _unknown(unexplained, UNEXPLAINED_KEYS, source, "unexplained")
+    unexplained = {k: _number(v, "finite", source, "unexplained", k) for k, v in unexplained.items()}
+
+    return Design(
+        path=path,
+        master=master,
+        slave=slave,
+        k_p=k_p,
+        k_f=k_f,
+        controller=controller,
+        flywheels=flywheels,
+        bounds=bounds,
+        believed=believed,
+        sample_time=sample_time,
+        scenario=_defaults(_table(data, "scenario", source, False), SCENARIO_DEFAULTS, source, "scenario"),
+        options=_defaults(_table(data, "options", source, False), OPTION_DEFAULTS, source, "options"),
+        runtime=_defaults(_table(data, "runtime", source, False), RUNTIME_DEFAULTS, source, "runtime"),
+        unexplained=unexplained,
+        believed_given=tuple(k for k in BELIEVED_KEYS if k in unc),
+    )
+
+
+def load_design(path: str | Path) -> Design:
+    """Load and validate a design TOML file.
+
+    Parameters
+    ----------
+    path : str or Path
+        The design file (layout in the module docstring).
+
+    Returns
+    -------
+    Design
+
+    Raises
+    ------
+    DesignError
+        When the file is missing, not TOML, or has an unknown, missing or non-physical key; the
+        message names the file and the key.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DesignError(f"design file {path} does not exist")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise DesignError(f"{path}: not valid TOML: {exc}") from None
+    return design_from_dict(data, str(path), path)
+
+
+def design_to_dict(design: Design) -> dict:
+    """The TOML layout of ``design`` (self-contained: parameters inlined, k_p explicit)."""
+    data: dict = {"sample_time": design.sample_time}
+    data["master"] = dict(design.master)
+    data["slave"] = dict(design.slave)
+    data["scaling"] = {"k_p": design.k_p, "k_f": design.k_f}
+    data["controller"] = dict(design.controller)
+    data["flywheels"] = {k: dict(v) for k, v in design.flywheels.items()}
+    data["bounds"] = dict(design.bounds)
+    ident = design.identified()
+    unc = {k: v for k, v in design.believed.items()
+           if k in design.believed_given or v != ident[k]}
+    if unc:
+        data["uncertainty"] = unc
+    data["scenario"] = copy.deepcopy(design.scenario)
+    data["options"] = copy.deepcopy(design.options)
+    if design.runtime:
+        data["runtime"] = copy.deepcopy(design.runtime)
+    if design.unexplained:
+        data["unexplained"] = dict(design.unexplained)
+    return data
+
+
+def save_design(design: Design, path: str | Path, header: str = "") -> Path:
+    """Write ``design`` as TOML (temporary file + rename, so a good file is never half-written).
+
+    Parameters
+    ----------
+    design : Design
+    path : str or Path
+    header : str, optional
+        Comment lines written at the top (each prefixed with ``# ``).
+    """
+    path = Path(path)
+    text = tomli_w.dumps(design_to_dict(design))
+    if header:
+        text = "".join(f"# {line}\n" for line in header.splitlines()) + text
+    # refuse to write something that does not load back
+    design_from_dict(tomllib.loads(text), str(path), path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+    return path
