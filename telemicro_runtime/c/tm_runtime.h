@@ -1,0 +1,45 @@
+/* telemicro runtime: shared types of the real-time loop (C11 + POSIX).
+ *
+ * Data flow of one cycle (DESIGN.md, Runtime):
+ *   rig read (one batch) -> validate (NaN, range, staleness) -> controller step
+ *   -> saturate -> rig write -> log ring.
+ * The generated tm_design.h supplies the sizes and the design's numbers.
+ */
+#ifndef TM_RUNTIME_H
+#define TM_RUNTIME_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#include "tm_design.h"
+
+/* Measurement channels, in the order of the controller's `meas` input. */
+enum { TM_THETA = 0, TM_Q2 = 1, TM_F1 = 2, TM_F2 = 3, TM_N_MEAS = 4 };
+/* Controller command channels: T1, T2, master voltage, slave voltage. */
+enum { TM_T1 = 0, TM_T2 = 1, TM_V_MASTER = 2, TM_V_SLAVE = 3, TM_N_CMD = 4 };
+/* Rig outputs (voltages): master, slave. */
+enum { TM_N_OUT = 2 };
+
+#define TM_ALLOC(n) ((n) > 0 ? (n) : 1)
+
+extern const char *const tm_meas_names[TM_N_MEAS];
+extern const char *const tm_out_names[TM_N_OUT];
+
+/* Limits enforced by the safety chain every cycle (design [runtime] section). */
+typedef struct {
+    double meas_min[TM_N_MEAS];
+    double meas_max[TM_N_MEAS];
+    double volt_min[TM_N_OUT];
+    double volt_max[TM_N_OUT];
+    int stale_cycles; /* a sensor batch not updated for this many cycles is a fault */
+} tm_limits;
+
+extern const tm_limits tm_limits_default;
+
+/* One batch of sensor samples as the rig delivered it. */
+typedef struct {
+    double meas[TM_N_MEAS];
+    uint64_t seq; /* advances on every fresh batch; equal to the last one = not updated */
+} tm_sample;
+
+#endif

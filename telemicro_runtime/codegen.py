@@ -1,0 +1,523 @@
+"""C code generation for the real-time loop: the controller step (and the simulated rig's plant).
+
+``generate(DESIGN.toml, DIR)`` runs the deployment gate (``telemicro_design.passivity``: every
+check of the paper's conditions (10), Proposition 1, (23), (25), (35), (42), (43), (48)), refuses
+a failing design unless ``force=True`` (the run then records ``"forced": true``), and writes into
+DIR:
+
+``controller_step.c/.h``
+    ``casadi.CodeGenerator`` output of the controller's one-sample step
+    ``(meas[4], state, par) -> (cmd[4], state_next, diag)``, the same function that
+    ``telemicro_design.closed_loop.simulate`` runs.
+``plant_step.c/.h``
+    the simulated rig: ``plant_step(x, volt[2], t) -> (x_next, meas[4])`` and
+    ``plant_output(x, t) -> meas`` (the master, slave and LuGre equations of
+    ``telemicro_id.models`` with the human operator and the wall of the design's scenario).
+``tm_design.h``, ``tm_design.c``
+    the design's numbers: controller parameters and initial state, plant initial state,
+    sample time, the safety limits (``[runtime]``), names of the state and diagnostic signals.
+``runtime/``
+    the hand-written C11/POSIX runtime (loop, rig interface, sim backend, logger, safety).
+``Makefile``
+    ``make`` builds ``telemicro_rt`` (the loop), ``tm_bench`` and ``libtelemicro_gen.so``
+    standalone: nothing but gcc and make needed.
+``manifest.json``
+    what was generated from what (design path and sha256, gate verdict, forced, CasADi
+    version, sizes).
+
+The generated functions allocate nothing and keep no mutable static state
+(:func:`check_object_symbols` proves it on the compiled objects); the runtime sizes their
+work vectors once at start-up from the generated ``*_work`` functions.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import casadi as ca
+import numpy as np
+
+__all__ = [
+    "CodegenError",
+    "DesignRejected",
+    "GeneratedSources",
+    "RUNTIME_LIMIT_DEFAULTS",
+    "C_SOURCES",
+    "generate",
+    "generate_sources",
+    "runtime_limits",
+]
+
+#: Hand-written runtime sources shipped with the package (copied into DIR/runtime).
+C_SOURCES = Path(__file__).resolve().parent / "c"
+
+#: Safety limits of the loop (the design's ``[runtime]`` section overrides them).  Ranges are
+#: generous physical bounds: a sensor outside them is broken, not merely far away.
+RUNTIME_LIMIT_DEFAULTS: dict[str, float] = {
+    "theta_min": -math.pi, "theta_max": math.pi,          # master angle [rad]
+    "q2_min": -200e-6, "q2_max": 200e-6,                  # slave position [m] (100 µm stroke)
+    "F1_min": -50.0, "F1_max": 50.0,                      # operator force [N]
+    "F2_min": -50.0, "F2_max": 50.0,                      # environment force [N]
+    "master_voltage_min": -24.0, "master_voltage_max": 24.0,   # DC motor amplifier [V]
+    "slave_voltage_min": -150.0, "slave_voltage_max": 150.0,   # piezo amplifier [V]
+    "stale_cycles": 3,                                    # cycles without a fresh sensor batch
+}
+
+_MEAS = ("theta", "q2", "F1", "F2")
+_OUTS = ("master_voltage", "slave_voltage")
+
+
+class CodegenError(ValueError):
+    """The functions or numbers handed to the code generator do not fit the runtime's API."""
+
+
+class DesignRejected(RuntimeError):
+    """The design fails the deployment gate (``telemicro-design check``); ``--force`` overrides."""
+
+
+@dataclass(frozen=True)
+class GeneratedSources:
+    """What :func:`generate_sources` wrote.
+
+    Attributes
+    ----------
+    out : Path
+        The output directory.
+    files : list of Path
+        Every file written.
+    manifest : dict
+        The content of ``manifest.json``.
+    """
+
+    out: Path
+    files: list = field(default_factory=list)
+    manifest: dict = field(default_factory=dict)
+
+
+def runtime_limits(runtime: Mapping | None = None) -> dict:
+    """The loop's safety limits: :data:`RUNTIME_LIMIT_DEFAULTS` overridden by ``runtime``.
+
+    Only the limit keys are taken from ``runtime`` (a design's ``[runtime]`` section may hold
+    other settings too).
+
+    Raises
+    ------
+    CodegenError
+        If a limit is not a finite number, a minimum is not below its maximum, or
+        ``stale_cycles`` is not a positive integer.
+    """
+    lim = dict(RUNTIME_LIMIT_DEFAULTS)
+    for key, val in (runtime or {}).items():
+        if key in lim:
+            lim[key] = val
+    for key, val in lim.items():
+        if not isinstance(val, (int, float)) or isinstance(val, bool) or not math.isfinite(val):
+            raise CodegenError(f"[runtime] {key} = {val!r}: expected a finite number")
+    for name in _MEAS + _OUTS:
+        lo, hi = lim[f"{name}_min"], lim[f"{name}_max"]
+        if not lo < hi:
+            raise CodegenError(f"[runtime] {name}_min = {lo} must be below {name}_max = {hi}")
+    if int(lim["stale_cycles"]) != lim["stale_cycles"] or lim["stale_cycles"] < 1:
+        raise CodegenError(f"[runtime] stale_cycles = {lim['stale_cycles']!r}: expected an integer >= 1")
+    lim["stale_cycles"] = int(lim["stale_cycles"])
+    return lim
+
+
+def _check_io(f: ca.Function, what: str, names_in: Sequence[str], names_out: Sequence[str],
+              sizes: Mapping[str, int]) -> None:
+    if f.name_in() != list(names_in) or f.name_out() != list(names_out):
+        raise CodegenError(f"{what}: expected inputs {list(names_in)} and outputs {list(names_out)}, "
+                           f"got {f.name_in()} -> {f.name_out()}")
+    for name, n in sizes.items():
+        shape = f.size_in(name) if name in names_in else f.size_out(name)
+        if shape != (n, 1):
+            raise CodegenError(f"{what}: '{name}' must be a column of {n}, got shape {shape}")
+    for i in range(f.n_in()):
+        if f.size2_in(i) > 1:
+            raise CodegenError(f"{what}: input '{f.name_in(i)}' must be a column vector, got {f.size_in(i)}")
+    for i in range(f.n_out()):
+        if f.size2_out(i) > 1:
+            raise CodegenError(f"{what}: output '{f.name_out(i)}' must be a column vector, got {f.size_out(i)}")
+
+
+def _as_sx(f: ca.Function) -> ca.Function:
+    return f.expand() if f.is_a("MXFunction") else f
+
+
+def _vector(values, n: int, what: str) -> np.ndarray:
+    v = np.asarray(values, dtype=float).ravel()
+    if v.shape != (n,):
+        raise CodegenError(f"{what}: expected {n} values, got {v.size}")
+    bad = np.flatnonzero(~np.isfinite(v))
+    if bad.size:
+        raise CodegenError(f"{what}: entry {bad[0]} is {v[bad[0]]} (not finite)")
+    return v
+
+
+def _c_array(values: Sequence[float]) -> str:
+    if len(values) == 0:
+        return "{0.0}"
+    return "{" + ", ".join(repr(float(v)) if np.isfinite(v) else "0.0" for v in values) + "}"
+
+
+def _c_str(s: str) -> str:
+    return json.dumps(s, ensure_ascii=True)  # a JSON string literal is a valid C string literal
+
+
+def _c_names(names: Sequence[str]) -> str:
+    if len(names) == 0:
+        return "{\"\"}"
+    return "{" + ", ".join(_c_str(n) for n in names) + "}"
+
+
+def _codegen(funcs: Sequence[ca.Function], name: str, out: Path) -> None:
+    cg = ca.CodeGenerator(name, {
+        "with_header": True,
+        "casadi_real": "double",
+        "casadi_int": "long long int",
+        "with_mem": False,
+        "main": False,
+        "mex": False,
+        "verbose": False,
+    })
+    for f in funcs:
+        cg.add(f)
+    cg.generate(str(out) + os.sep)
+
+
+def _names(names, n: int, prefix: str, what: str) -> list[str]:
+    if names is None:
+        return [f"{prefix}{i}" for i in range(n)]
+    names = [str(s) for s in names]
+    if len(names) != n:
+        raise CodegenError(f"{what}: {len(names)} names for {n} entries")
+    for s in names:
+        if not s or not all(c.isalnum() or c == "_" for c in s):
+            raise CodegenError(f"{what}: name {s!r} must be letters, digits and '_' (it becomes a CSV column)")
+    return names
+
+
+def _makefile(have_plant: bool) -> str:
+    gen = "controller_step.c" + (" plant_step.c" if have_plant else "")
+    return f"""# Generated by telemicro-runtime generate.  Build with `make` (gcc and make are all it needs).
+#   telemicro_rt          the real-time loop (run ./telemicro_rt --help)
+#   tm_bench              the controller step alone, for benchmarks
+#   libtelemicro_gen.so   the generated functions, for tests (ctypes)
+# Our own C is built with -Wall -Wextra -Werror; CasADi's generated files get
+# -Wno-unused-parameter on top (the generated signatures carry iw, w, mem it may not use).
+CC       = gcc
+OPT      = -O2
+CFLAGS   = $(OPT) -std=c11 -D_GNU_SOURCE -Wall -Wextra -Werror -ffp-contract=off -fPIC -I. -Iruntime
+GENFLAGS = $(CFLAGS) -Wno-unused-parameter
+LDLIBS   = -lpthread -lm
+
+GEN_SRC  = {gen}
+OWN_SRC  = tm_design.c runtime/tm_controller.c
+RT_SRC   = runtime/tm_main.c runtime/tm_log.c runtime/tm_safety.c runtime/tm_hist.c runtime/tm_rt.c \\
+           runtime/tm_json.c runtime/tm_rig_registry.c runtime/tm_rig_sim.c
+HDRS     = $(wildcard *.h runtime/*.h)
+
+GEN_OBJ  = $(GEN_SRC:%.c=build/%.o)
+OWN_OBJ  = $(OWN_SRC:%.c=build/%.o)
+RT_OBJ   = $(RT_SRC:%.c=build/%.o)
+
+.PHONY: all clean
+all: telemicro_rt tm_bench libtelemicro_gen.so
+
+build/%.o: %.c $(HDRS)
+\t@mkdir -p $(dir $@)
+\t$(CC) $(if $(filter $<,$(GEN_SRC)),$(GENFLAGS),$(CFLAGS)) -c $< -o $@
+
+telemicro_rt: $(GEN_OBJ) $(OWN_OBJ) $(RT_OBJ)
+\t$(CC) $(OPT) -o $@ $^ $(LDLIBS)
+
+tm_bench: $(GEN_OBJ) $(OWN_OBJ) build/runtime/tm_bench.o
+\t$(CC) $(OPT) -o $@ $^ $(LDLIBS)
+
+libtelemicro_gen.so: $(GEN_OBJ) $(OWN_OBJ)
+\t$(CC) -shared -o $@ $^ -lm
+
+clean:
+\trm -rf build telemicro_rt tm_bench libtelemicro_gen.so
+"""
+
+
+def generate_sources(
+    out: str | Path,
+    controller: ca.Function,
+    *,
+    parameters: Sequence[float],
+    initial_state: Sequence[float],
+    sample_time: float,
+    plant: ca.Function | None = None,
+    plant_initial_state: Sequence[float] | None = None,
+    state_names: Sequence[str] | None = None,
+    diag_names: Sequence[str] | None = None,
+    runtime: Mapping | None = None,
+    duration: float = 15.0,
+    design_name: str = "",
+    design_sha256: str = "",
+    forced: bool = False,
+    gate: Mapping | None = None,
+) -> GeneratedSources:
+    """Write the C sources, the design's numbers and the Makefile into ``out``.
+
+    Parameters
+    ----------
+    out : str or Path
+        Output directory (created; files already there are replaced one by one, each only
+        after everything was generated).
+    controller : casadi.Function
+        ``(meas[4], state, par) -> (cmd[4], state_next, diag)``: meas = theta [rad],
+        q2 [m], F1 [N], F2 [N]; cmd = T1, T2, master voltage, slave voltage.
+    parameters, initial_state : sequence of float
+        The controller's ``par`` vector and its state at t = 0.
+    sample_time : float
+        The loop's period Ts [s].
+    plant : casadi.Function, optional
+        The simulated rig ``(x, volt[2], t) -> (x_next, meas[4])``; its ``meas`` must not
+        depend on ``volt`` (the rig is read before the command is computed).
+    plant_initial_state : sequence of float, optional
+        x at t = 0 (required with ``plant``).
+    state_names, diag_names : sequence of str, optional
+        Log column names (``state_<name>``, ``diag_<name>``).
+    runtime : mapping, optional
+        Safety limits overriding :data:`RUNTIME_LIMIT_DEFAULTS`.
+    duration : float
+        Default run length [s] (the scenario's).
+    design_name, design_sha256 : str
+        Recorded in the binary and in every run summary.
+    forced : bool
+        Whether the gate was overridden (recorded in every run summary).
+    gate : mapping, optional
+        The gate's verdict, copied into ``manifest.json``.
+
+    Returns
+    -------
+    GeneratedSources
+
+    Raises
+    ------
+    CodegenError
+        When a function's inputs/outputs or a number do not fit; nothing is written then.
+    """
+    out = Path(out)
+    _check_io(controller, "controller", ["meas", "state", "par"], ["cmd", "state_next", "diag"],
+              {"meas": 4, "cmd": 4})
+    n_state = controller.size1_in("state")
+    if controller.size1_out("state_next") != n_state:
+        raise CodegenError(f"controller: state_next has {controller.size1_out('state_next')} entries, "
+                           f"state has {n_state}")
+    n_par, n_diag = controller.size1_in("par"), controller.size1_out("diag")
+    par = _vector(parameters, n_par, "controller parameters")
+    s0 = _vector(initial_state, n_state, "controller initial state")
+    if not (isinstance(sample_time, (int, float)) and math.isfinite(sample_time) and 0 < sample_time < 1):
+        raise CodegenError(f"sample_time = {sample_time!r}: expected seconds in (0, 1), e.g. 1e-4")
+    if not (math.isfinite(duration) and duration > 0):
+        raise CodegenError(f"duration = {duration!r}: expected a positive number of seconds")
+    snames = _names(state_names, n_state, "s", "state_names")
+    dnames = _names(diag_names, n_diag, "d", "diag_names")
+    lim = runtime_limits(runtime)
+
+    ctl = _as_sx(controller)
+    m, s, p = (ca.SX.sym(n, ctl.size1_in(i)) for i, n in enumerate(["meas", "state", "par"]))
+    ctl = ca.Function("controller_step", [m, s, p], ctl(m, s, p), ["meas", "state", "par"],
+                      ["cmd", "state_next", "diag"])
+    funcs_plant = None
+    nx = 0
+    x0 = np.zeros(0)
+    if plant is not None:
+        _check_io(plant, "plant", ["x", "volt", "t"], ["x_next", "meas"], {"volt": 2, "t": 1, "meas": 4})
+        nx = plant.size1_in("x")
+        if plant.size1_out("x_next") != nx:
+            raise CodegenError(f"plant: x_next has {plant.size1_out('x_next')} entries, x has {nx}")
+        if plant_initial_state is None:
+            raise CodegenError("plant given without plant_initial_state: pass the plant's x at t = 0")
+        x0 = _vector(plant_initial_state, nx, "plant initial state")
+        pl = _as_sx(plant)
+        x, v, t = ca.SX.sym("x", nx), ca.SX.sym("volt", 2), ca.SX.sym("t")
+        xn, meas = pl(x, v, t)
+        if ca.depends_on(meas, v):
+            raise CodegenError("plant: 'meas' depends on 'volt'; the rig is read before the command is "
+                               "computed, so the measurement must be a function of (x, t) only")
+        funcs_plant = [
+            ca.Function("plant_step", [x, v, t], [xn, meas], ["x", "volt", "t"], ["x_next", "meas"]),
+            ca.Function("plant_output", [x, t], [meas], ["x", "t"], ["meas"]),
+        ]
+
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=".generate-", dir=out))
+    try:
+        _codegen([ctl], "controller_step", tmp)
+        if funcs_plant:
+            _codegen(funcs_plant, "plant_step", tmp)
+        have_plant = int(funcs_plant is not None)
+        (tmp / "tm_design.h").write_text(f"""/* Generated by telemicro-runtime generate: sizes of the design {design_name}. */
+#ifndef TM_DESIGN_H
+#define TM_DESIGN_H
+
+#define TM_N_STATE {n_state}
+#define TM_N_DIAG {n_diag}
+#define TM_N_PAR {n_par}
+#define TM_HAVE_PLANT {have_plant}
+#define TM_N_PLANT_X {nx}
+
+extern const double tm_sample_time;
+extern const double tm_duration_default;
+extern const double tm_controller_par[];
+extern const double tm_controller_state0[];
+extern const double tm_plant_x0[];
+extern const char *const tm_state_names[];
+extern const char *const tm_diag_names[];
+extern const char tm_design_name[];
+extern const char tm_design_sha256[];
+extern const int tm_forced;
+
+#endif
+""")
+        mins = [lim[f"{n}_min"] for n in _MEAS]
+        maxs = [lim[f"{n}_max"] for n in _MEAS]
+        vmin = [lim[f"{n}_min"] for n in _OUTS]
+        vmax = [lim[f"{n}_max"] for n in _OUTS]
+        (tmp / "tm_design.c").write_text(f"""/* Generated by telemicro-runtime generate: the numbers of the design {design_name}. */
+#include "tm_runtime.h"
+
+const double tm_sample_time = {float(sample_time)!r};
+const double tm_duration_default = {float(duration)!r};
+const double tm_controller_par[TM_ALLOC(TM_N_PAR)] = {_c_array(par)};
+const double tm_controller_state0[TM_ALLOC(TM_N_STATE)] = {_c_array(s0)};
+const double tm_plant_x0[TM_ALLOC(TM_N_PLANT_X)] = {_c_array(x0)};
+const char *const tm_state_names[TM_ALLOC(TM_N_STATE)] = {_c_names(snames)};
+const char *const tm_diag_names[TM_ALLOC(TM_N_DIAG)] = {_c_names(dnames)};
+const char tm_design_name[] = {_c_str(design_name)};
+const char tm_design_sha256[] = {_c_str(design_sha256)};
+const int tm_forced = {int(bool(forced))};
+const tm_limits tm_limits_default = {{
+    {_c_array(mins)}, {_c_array(maxs)}, {_c_array(vmin)}, {_c_array(vmax)}, {lim['stale_cycles']}
+}};
+""")
+        (tmp / "Makefile").write_text(_makefile(bool(have_plant)))
+        rt = tmp / "runtime"
+        rt.mkdir()
+        for src in sorted(C_SOURCES.glob("*.[ch]")):
+            shutil.copy2(src, rt / src.name)
+        manifest = {
+            "design": design_name,
+            "design_sha256": design_sha256,
+            "forced": bool(forced),
+            "gate": dict(gate) if gate is not None else None,
+            "casadi": ca.__version__,
+            "sample_time": float(sample_time),
+            "duration": float(duration),
+            "sizes": {"meas": 4, "cmd": 4, "state": n_state, "par": n_par, "diag": n_diag, "plant_x": nx},
+            "state_names": snames,
+            "diag_names": dnames,
+            "limits": lim,
+            "controller_instructions": int(ctl.n_instructions()),
+            "plant": bool(have_plant),
+        }
+        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
+        files = []
+        for src in sorted(tmp.rglob("*")):
+            if src.is_dir():
+                continue
+            rel = src.relative_to(tmp)
+            dst = out / rel
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(src, dst)
+            files.append(dst)
+        if not have_plant:
+            for stale in ("plant_step.c", "plant_step.h"):
+                (out / stale).unlink(missing_ok=True)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return GeneratedSources(out, files, manifest)
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def run_gate(design, path: Path) -> dict:
+    """Run every passivity check of ``telemicro_design.passivity`` on ``design``.
+
+    Returns
+    -------
+    dict
+        ``{"passed": bool, "failed": [check ids]}``.
+    """
+    from telemicro_design import passivity
+
+    report = passivity.check_design(design)
+    passed = bool(getattr(report, "passed", report.get("passed") if isinstance(report, dict) else False))
+    checks = getattr(report, "checks", None)
+    if checks is None and isinstance(report, dict):
+        checks = report.get("checks", [])
+    failed = []
+    for c in checks or []:
+        ok = c.get("passed") if isinstance(c, dict) else getattr(c, "passed", True)
+        cid = c.get("id") if isinstance(c, dict) else getattr(c, "id", "?")
+        if not ok:
+            failed.append(cid)
+    return {"passed": passed, "failed": failed}
+
+
+def generate(design_path: str | Path, out: str | Path, *, force: bool = False, plant: bool = True) -> GeneratedSources:
+    """``telemicro-runtime generate DESIGN.toml --out DIR``: gate, then write the C.
+
+    Parameters
+    ----------
+    design_path : str or Path
+        The design file (``telemicro_design.design.load_design``).
+    out : str or Path
+        Output directory.
+    force : bool
+        Generate even when the design fails the gate; every run of the binary then reports
+        ``"forced": true``.
+    plant : bool
+        Also export the plant with the design's scenario, for ``--rig sim``.
+
+    Raises
+    ------
+    DesignRejected
+        When the design fails a check and ``force`` is false; names the failing checks.
+    """
+    from telemicro_design.closed_loop import plant_function, plant_initial_state
+    from telemicro_design.controller import (DIAG_NAMES, STATE_NAMES, controller_function,
+                                             controller_initial_state, controller_parameters)
+    from telemicro_design.design import load_design
+
+    design_path = Path(design_path)
+    design = load_design(design_path)
+    gate = run_gate(design, design_path)
+    if not gate["passed"] and not force:
+        raise DesignRejected(
+            f"{design_path}: the design fails the deployment gate (checks {', '.join(gate['failed'])}); "
+            f"run `telemicro-design check {design_path}` for the margins and --suggest for a fix, "
+            "or pass --force to generate anyway (the run will record forced = true)")
+    scenario = getattr(design, "scenario", {}) or {}
+    duration = float(scenario.get("duration", scenario.get("t_end", 15.0)))
+    return generate_sources(
+        out,
+        controller_function(design),
+        parameters=np.asarray(controller_parameters(design), float).ravel(),
+        initial_state=np.asarray(controller_initial_state(design), float).ravel(),
+        sample_time=float(design.sample_time),
+        plant=plant_function(design) if plant else None,
+        plant_initial_state=np.asarray(plant_initial_state(design), float).ravel() if plant else None,
+        state_names=list(STATE_NAMES),
+        diag_names=list(DIAG_NAMES),
+        runtime=getattr(design, "runtime", None),
+        duration=duration,
+        design_name=str(design_path),
+        design_sha256=_sha256(design_path),
+        forced=bool(force and not gate["passed"]),
+        gate=gate,
+    )

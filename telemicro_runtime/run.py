@@ -1,0 +1,133 @@
+"""Run a built runtime: ``telemicro-runtime run DIR --rig sim --duration S --log FILE``.
+
+The C program ``DIR/telemicro_rt`` runs on its own (``./telemicro_rt --help``); this launcher
+passes the options through, waits for it, and returns its JSON summary (cyclictest-like:
+cycles, missed_deadlines, latency_us, compute_us, log_dropped, realtime, safe_state, forced).
+Signals sent to the launcher (Ctrl-C) are forwarded, so the loop stops at a cycle boundary with
+its outputs at 0 V and its log flushed.
+"""
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import tempfile
+from pathlib import Path
+from typing import Sequence
+
+from .build import binary
+
+__all__ = ["RunError", "run", "run_command", "EXIT_SAFE_STATE"]
+
+#: Exit status of telemicro_rt when a fault latched the safe state.
+EXIT_SAFE_STATE = 3
+
+
+class RunError(RuntimeError):
+    """The runtime could not start or did not write its summary."""
+
+
+def run_command(directory: str | Path, *, rig: str = "sim", duration: float | None = None,
+                log: str | Path | None = None, summary: str | Path | None = None, clock: str = "realtime",
+                realtime: bool = True, cpu: int | None = None, priority: int | None = None,
+                rig_options: Sequence[str] = (), limits: dict | None = None,
+                ring: int | None = None) -> list[str]:
+    """The ``telemicro_rt`` command line for these options (see :func:`run`)."""
+    exe = binary(directory)
+    if not exe.is_file():
+        raise RunError(f"{exe}: not built; run `telemicro-runtime build {directory}` first")
+    cmd = [str(exe), "--rig", rig, "--clock", clock]
+    if duration is not None:
+        if not duration > 0:
+            raise RunError(f"--duration {duration}: expected a positive number of seconds")
+        cmd += ["--duration", repr(float(duration))]
+    if log is not None:
+        cmd += ["--log", str(log)]
+    if summary is not None:
+        cmd += ["--summary", str(summary)]
+    if not realtime:
+        cmd.append("--no-rt")
+    if cpu is not None:
+        cmd += ["--cpu", str(cpu)]
+    if priority is not None:
+        cmd += ["--priority", str(priority)]
+    if ring is not None:
+        cmd += ["--ring", str(ring)]
+    for opt in rig_options:
+        cmd += ["--rig-opt", opt]
+    for key, val in (limits or {}).items():
+        cmd += ["--set", f"{key}={val!r}"]
+    return cmd
+
+
+def run(directory: str | Path, *, rig: str = "sim", duration: float | None = None,
+        log: str | Path | None = None, summary: str | Path | None = None, clock: str = "realtime",
+        realtime: bool = True, cpu: int | None = None, priority: int | None = None,
+        rig_options: Sequence[str] = (), limits: dict | None = None, ring: int | None = None,
+        timeout: float | None = None) -> dict:
+    """Run ``DIR/telemicro_rt`` and return its summary.
+
+    Parameters
+    ----------
+    directory : str or Path
+        A directory built by ``telemicro-runtime build``.
+    rig : str
+        Rig backend (``sim``; ``udp`` and ``comedi`` when compiled in).
+    duration : float, optional
+        Run time [s]; default the design's scenario duration.
+    log : str or Path, optional
+        Cycle log ``FILE.csv`` (+ ``FILE.json``), an experiment ``telemicro-id`` reads.
+    summary : str or Path, optional
+        Where the JSON summary goes (default: a temporary file, returned only).
+    clock : {"realtime", "free"}
+        ``free`` runs the same loop without waiting (an offline simulation in C).
+    realtime : bool
+        Ask for SCHED_FIFO, mlockall, CPU affinity and /dev/cpu_dma_latency.
+    cpu, priority : int, optional
+        Loop CPU and SCHED_FIFO priority.
+    rig_options : sequence of str
+        ``KEY=VALUE`` backend options (sim: ``inject=nan@CYCLE:CHANNEL``, ...).
+    limits : dict, optional
+        Safety limit overrides (``slave_voltage_max``, ``q2_max``, ``stale_cycles``, ...).
+    ring : int, optional
+        Log ring capacity [cycles].
+    timeout : float, optional
+        Kill the program after this many seconds (it is first sent SIGTERM).
+
+    Returns
+    -------
+    dict
+        The summary, plus ``exit_code`` and ``stderr``.
+
+    Raises
+    ------
+    RunError
+        If the program rejects its options or exits without a summary.
+    """
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(summary) if summary is not None else Path(tmp) / "summary.json"
+        cmd = run_command(directory, rig=rig, duration=duration, log=log, summary=path, clock=clock,
+                          realtime=realtime, cpu=cpu, priority=priority, rig_options=rig_options,
+                          limits=limits, ring=ring)
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            for s in old:
+                signal.signal(s, lambda sig, _frame: proc.send_signal(sig))
+        except ValueError:  # not the main thread: no forwarding
+            old = {}
+        try:
+            try:
+                out, err = proc.communicate(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                proc.terminate()
+                out, err = proc.communicate()
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+        if proc.returncode == 2 or not path.is_file():
+            raise RunError(f"{cmd[0]} exited with {proc.returncode} without a summary: {err.strip() or out.strip()}")
+        result = json.loads(path.read_text())
+    result["exit_code"] = proc.returncode
+    result["stderr"] = err
+    return result

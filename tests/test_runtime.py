@@ -1,0 +1,157 @@
+"""The C loop on the sim rig: summary, lossless log, safety chain, signals, launcher.
+
+Runs on the stand-in controller of tests/test_codegen.py (a test double) and the stand-in
+plant built from telemicro_id.models; tests/test_runtime_design.py runs the real design.
+"""
+from __future__ import annotations
+
+import json
+import re
+import signal
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from telemicro_id.experiments import load_experiment
+from telemicro_runtime.build import build
+from telemicro_runtime.run import EXIT_SAFE_STATE, RunError, run, run_command
+
+from test_codegen import (STANDIN_PAR, STANDIN_STATE0, TS, generate_standin, python_closed_loop,
+                          standin_controller, standin_plant)
+
+pytestmark = pytest.mark.usefixtures("built")
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    out = tmp_path_factory.mktemp("rt")
+    generate_standin(out)
+    build(out)
+    return out
+
+
+def free_run(built, tmp_path, **kw):
+    kw.setdefault("duration", 0.05)
+    return run(built, clock="free", realtime=False, log=tmp_path / "run.csv", **kw)
+
+
+def test_realtime_run_summary_and_lossless_log(built, tmp_path):
+    """A 1.5 s run at 10 kHz: every executed cycle is in the log, none dropped, and the log is
+    an experiment telemicro-id loads."""
+    s = run(built, duration=1.5, log=tmp_path / "rt.csv")
+    assert s["exit_code"] == 0 and s["stop_reason"] == "duration" and s["safe_state"] is None
+    assert s["periods"] == 15000
+    assert s["cycles"] + s["missed_deadlines"] == 15000
+    assert s["log_dropped"] == 0 and s["log_rows"] == s["cycles"]
+    lat, comp = s["latency_us"], s["compute_us"]
+    assert 0 <= lat["p50"] <= lat["p99"] <= lat["p999"] <= lat["max"] + 0.1
+    assert 0 < comp["p50"] <= comp["p99"] <= comp["max"] + 0.1
+    rt = s["realtime"]
+    assert rt["requested"] is True and rt["sched_policy"] in ("SCHED_FIFO", "SCHED_OTHER")
+    assert (rt["sched_policy"] == "SCHED_FIFO") == (rt["sched_error"] is None)
+    assert isinstance(rt["memory_locked"], bool) and isinstance(rt["kernel_realtime"], bool)
+    assert s["outputs_at_exit"] == [0, 0] and s["forced"] is False
+    exp = load_experiment(tmp_path / "rt.csv")
+    assert exp.kind == "slave_response" and exp.sample_time == TS and len(exp) == s["cycles"]
+    assert {"theta", "F1", "master_voltage", "T1", "state_x_fly", "diag_power", "latency_us"} <= set(exp.extra)
+    assert exp.metadata["run"]["cycles"] == s["cycles"]
+    # `period` counts deadlines: it advances by 1 per cycle, by more across skipped periods
+    gaps = np.diff(exp.extra["period"])
+    assert gaps.min() >= 1 and int(gaps.sum() - gaps.size) <= s["missed_deadlines"]
+
+
+def test_free_run_reproduces_the_python_loop(built, tmp_path):
+    """Same functions, same order of operations: the C loop and the Python loop agree."""
+    n = 3000
+    s = free_run(built, tmp_path, duration=n * TS)
+    assert s["cycles"] == n and s["log_dropped"] == 0 and s["latency_us"] is None
+    exp = load_experiment(tmp_path / "run.csv")
+    ref = python_closed_loop(standin_controller(), standin_plant(), n, np.zeros(5), STANDIN_STATE0, STANDIN_PAR)
+    sat = exp.extra["saturated"] != 0
+    assert not sat.any()  # the stand-in stays inside the limits here: no saturation to model
+    np.testing.assert_allclose(exp.extra["theta"], ref["meas"][:, 0], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(exp.measurement, ref["meas"][:, 1], rtol=1e-10, atol=1e-18)
+    np.testing.assert_allclose(exp.voltage, ref["cmd"][:, 3], rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(exp.extra["state_e_int"], ref["state"][:, 2], rtol=1e-10, atol=1e-20)
+
+
+@pytest.mark.parametrize("spec, cycle, reason", [
+    ("nan@120:F1", 120, r"sensor F1 is not finite \(nan\)"),
+    ("range@80:q2", 80, r"sensor q2 = \S+ out of range \[-0.0002, 0.0002\]"),
+    ("stale@50", 52, r"sensors not updated for 3 cycles \(sequence 50\)"),
+])
+def test_sensor_faults_latch_the_safe_state(built, tmp_path, spec, cycle, reason):
+    s = free_run(built, tmp_path, rig_options=[f"inject={spec}"])
+    assert s["exit_code"] == EXIT_SAFE_STATE and s["stop_reason"] == "safe_state"
+    st = s["safe_state"]
+    assert st["cycle"] == cycle and st["time"] == pytest.approx(cycle * TS, abs=1e-15)
+    assert re.fullmatch(reason, st["reason"]), st["reason"]
+    assert s["outputs_at_exit"] == [0, 0]
+    # the log holds every cycle before the fault (the faulting one is in the reason) and loads
+    exp = load_experiment(tmp_path / "run.csv")
+    assert len(exp) == cycle == s["log_rows"] == s["cycles"] and s["log_dropped"] == 0
+    assert exp.time[-1] == pytest.approx((cycle - 1) * TS) and exp.voltage.any()
+    assert exp.metadata["run"]["safe_state"]["reason"] == st["reason"]
+
+
+def test_stale_threshold_is_configurable(built, tmp_path):
+    s = free_run(built, tmp_path, rig_options=["inject=stale@50"], limits={"stale_cycles": 10})
+    assert s["safe_state"]["cycle"] == 59
+    assert s["safe_state"]["reason"] == "sensors not updated for 10 cycles (sequence 50)"
+
+
+def test_saturation_clamps_and_counts(built, tmp_path):
+    s = free_run(built, tmp_path, duration=0.2, limits={"slave_voltage_max": 2.0, "slave_voltage_min": -1.0})
+    assert s["exit_code"] == 0 and s["safe_state"] is None
+    exp = load_experiment(tmp_path / "run.csv")
+    cmd = exp.extra["cmd_slave_voltage"]
+    assert exp.voltage.max() == 2.0 and exp.voltage.min() >= -1.0
+    clamped = (cmd > 2.0) | (cmd < -1.0)
+    assert clamped.sum() > 100
+    np.testing.assert_array_equal(exp.voltage[~clamped], cmd[~clamped])
+    np.testing.assert_array_equal((exp.extra["saturated"].astype(int) & 2) != 0, clamped)
+    assert s["saturated"]["slave_voltage"] == clamped.sum() == s["saturated_cycles"]
+    assert s["limits"]["slave_voltage_max"] == 2.0
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_signal_stops_at_a_cycle_boundary_with_zero_outputs_and_a_flushed_log(built, tmp_path, sig):
+    log, summ = tmp_path / "sig.csv", tmp_path / "summary.json"
+    cmd = run_command(built, duration=60.0, log=log, summary=summ, realtime=False)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    tmp = log.with_name(log.name + ".tmp")
+    for _ in range(200):  # wait until the loop logs (the drain thread writes every 2 ms)
+        if tmp.is_file() and tmp.stat().st_size > 200_000:
+            break
+        time.sleep(0.02)
+    proc.send_signal(sig)
+    proc.communicate(timeout=20)
+    assert proc.returncode == 0
+    s = json.loads(summ.read_text())
+    assert s["stop_reason"] == sig.name and s["safe_state"] is None
+    assert s["outputs_at_exit"] == [0, 0]
+    assert 0 < s["cycles"] < 600000 and s["log_rows"] == s["cycles"] and s["log_dropped"] == 0
+    assert not tmp.exists()
+    exp = load_experiment(log)
+    assert len(exp) == s["cycles"]
+
+
+def test_bad_command_lines_are_refused(built, tmp_path):
+    exe = str(built / "telemicro_rt")
+    for args, msg in [
+        (["--rig", "comedi"], "unknown rig 'comedi'; compiled-in rigs: sim"),
+        (["--set", "q3_max=1"], "--set q3_max=1: expected KEY=NUMBER"),
+        (["--duration", "-1"], "--duration -1: expected a positive number of seconds"),
+        (["--rig-opt", "inject=boom@3"], "sim rig: unknown fault 'boom' in inject=boom@3"),
+        (["--log", str(tmp_path / "no" / "dir" / "x.csv")], "log: cannot write"),
+        (["--log", str(tmp_path / "a.csv"), "--summary", str(tmp_path / "a.json")], "is the log's sidecar"),
+    ]:
+        p = subprocess.run([exe, "--clock", "free", "--no-rt", "--duration", "0.01", *args],
+                           capture_output=True, text=True)
+        assert p.returncode in (1, 2) and msg in p.stderr, (args, p.stderr)
+    with pytest.raises(RunError, match="unknown rig 'udp'"):
+        run(built, rig="udp", duration=0.01, realtime=False)
+    with pytest.raises(RunError, match=r"not built; run `telemicro-runtime build"):
+        run(tmp_path, duration=0.01)
