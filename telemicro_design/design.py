@@ -92,8 +92,18 @@ OPTION_DEFAULTS: dict[str, Any] = {
     "lowpass_hz": 20.0,          # force-sensor low-pass cut-off [Hz]
 }
 
-#: Real-time runtime settings (other engineers may add keys here).
-RUNTIME_DEFAULTS: dict[str, Any] = {}
+#: Real-time runtime settings (other engineers may add keys here).  The safety limits of the C loop
+#: (telemicro_runtime): a sensor outside its range, or a batch not updated for ``stale_cycles``
+#: cycles, latches the safe state; commands are clamped to the voltage ranges.
+RUNTIME_DEFAULTS: dict[str, Any] = {
+    "theta_min": -math.pi, "theta_max": math.pi,                # master angle [rad]
+    "q2_min": -200e-6, "q2_max": 200e-6,                        # slave position [m] (100 um stroke)
+    "F1_min": -50.0, "F1_max": 50.0,                            # operator force [N]
+    "F2_min": -50.0, "F2_max": 50.0,                            # environment force [N]
+    "master_voltage_min": -24.0, "master_voltage_max": 24.0,    # DC-motor amplifier [V]
+    "slave_voltage_min": -150.0, "slave_voltage_max": 150.0,    # piezo amplifier [V]
+    "stale_cycles": 3,                                          # cycles without a fresh sensor batch
+}
 
 #: Keys of ``[controller]``: name -> (bound, meaning).
 CONTROLLER_KEYS: dict[str, tuple[str, str]] = {
