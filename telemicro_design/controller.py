@@ -1,0 +1,335 @@
+"""The passive bilateral controller of sections 6-7 as one discrete-time CasADi function.
+
+One call of :func:`controller_function` is one sample period Ts of the rig's controller, exactly as
+it runs in the C runtime (which generates C from this very function) and in the closed-loop
+simulation (:mod:`telemicro_design.closed_loop`).  Per sample it
+
+1. scales the master angle into the slave's space, Q1 = k_p*L_eff*theta (eq. 7);
+2. differentiates Q1 and q2 (backward difference) and low-passes the velocities and the two force
+   signals (first-order, 20 Hz by default, section 10; :mod:`telemicro_design.filters`);
+3. runs a LuGre observer (6) on the *believed* parameters, z+ from the linearly implicit Euler rule
+   (exact for (6), which is linear in z; keeps |sigma0*z| <= g), giving F_H^ and
+   K_L^ = F_H^ + K2^*q_L (16) and K_E^ = -M1/(M1 + k_f*M2)*K_L^ (19);
+4. decomposes velocities and forces with the believed S of (17)-(18)
+   (:mod:`telemicro_design.decomposition`);
+5. forms the locked controller (29) and the shape controller (21) in the NSD arrangement (32) with
+   the flywheel terms (34): g(x)*x = min(1, |x|/f_o), switching regions C1 (41), C2 (47);
+6. updates the four flywheels so that their energy changes by exactly the energy they deliver
+   (:mod:`telemicro_design.flywheels`);
+7. maps (T_L, T_E) back to (T1, T2) through S^T (the inverse of S^-T), applies the experiment's
+   modification (49) and the voltage saturation when the design switches them on, and converts to
+   voltages: v1 = T1*L_eff^/K (eq. 4, K = k*J), v2 = T2/K'^ (eq. 5).
+
+Sign of Gamma_d.  (34)(i) prints Gamma_d = -[1 - g(x)x]*B'_L*M_L/M'_L, which makes the (1,1)
+entry -Gamma_d of Omega in (32) non-negative, i.e. Omega not negative semi-definite, and makes the
+locked damping vanish when the flywheel is full.  The NSD form and the target (29) both need
+Gamma_d = +[1 - g(x)x]*B'_L*M_L/M'_L: the damping -B'_L*(M_L/M'_L)*V_L is then always applied, by
+the flywheel term ("energy recapture") when L1 is on and directly when it is off.  We use that.
+
+Interface (kept stable for the C runtime):
+``controller_step(meas[4], state[NX], par[NP]) -> (cmd[5], state_next[NX], diag[ND])`` with
+``meas = [theta (rad), q2 (m), F1 (N), F2 (N)]`` and
+``cmd = [T1 (N), T2 (N), master voltage (V), slave voltage (V), saturated (0/1)]`` (T1, T2 after
+(49) and saturation, i.e. consistent with the voltages).  Names of the state, parameter and
+diagnostic entries: :data:`STATE_NAMES`, :data:`PARAMETER_NAMES`, :data:`DIAG_NAMES`.
+"""
+from __future__ import annotations
+
+from typing import Mapping
+
+import casadi as ca
+import numpy as np
+
+from telemicro_id.models import lugre_force, lugre_z_dot
+
+from .decomposition import decompose, to_locked_shape, to_master_slave
+from .filters import lowpass_coefficient, lowpass_update
+from .flywheels import flywheel_energy, flywheel_update, in_region, switch_factor
+
+__all__ = [
+    "ControllerError",
+    "MEAS_NAMES",
+    "CMD_NAMES",
+    "STATE_NAMES",
+    "PARAMETER_NAMES",
+    "DIAG_NAMES",
+    "FLYWHEEL_NAMES",
+    "OPTION_FALLBACKS",
+    "controller_function",
+    "controller_parameters",
+    "controller_initial_state",
+    "controller_options",
+    "flywheel_energy_bound",
+]
+
+
+class ControllerError(ValueError):
+    """A design cannot be turned into a controller; the message names the key and the fix."""
+
+
+FLYWHEEL_NAMES = ("L1", "L2", "E1", "E2")
+MEAS_NAMES = ("theta", "q2", "F1", "F2")
+CMD_NAMES = ("T1", "T2", "v_master", "v_slave", "saturated")
+
+#: Controller state: previous positions (differentiation), filtered velocities and forces, the
+#: LuGre observer state, the four flywheel speeds and a flag set after the first sample.
+STATE_NAMES = ("Q1_prev", "q2_prev", "Q1dot_f", "q2dot_f", "F1_f", "F2_f", "z_hat",
+               "xf_L1", "xf_L2", "xf_E1", "xf_E2", "primed")
+
+#: Numeric parameters, in the order of :func:`controller_parameters`.  ``*_hat`` are the values the
+#: controller believes (``[uncertainty]``); ``position_scale`` = k_p*L_eff [m/rad] maps the master
+#: angle into the slave's space (eq. 7); ``K_torque`` = k*J [N m/V].
+PARAMETER_NAMES = (
+    "Ts", "k_f", "position_scale", "L_eff_hat", "K_torque", "K_prime_hat",
+    "M1_hat", "B1_hat", "M2_hat", "B2_hat", "K2_hat",
+    "sigma0_hat", "sigma1_hat", "sigma2_hat", "Fc_hat", "Fs_hat", "v_st_hat",
+    "Kp", "Kv", "M_L_des", "B_L_des", "K_L_des", "epsilon", "gamma", "delta_v",
+    "F_E_hat_max", "A_max",
+    "M_f_L1", "f_o_L1", "M_f_L2", "f_o_L2", "M_f_E1", "f_o_E1", "M_f_E2", "f_o_E2",
+    "velocity_alpha", "force_alpha",
+    "use_modification_49", "use_saturation", "use_lugre_compensation",
+    "v_master_max", "v_slave_min", "v_slave_max",
+)
+
+#: Diagnostic signals (all at the current sample).  ``h_*`` = g(x)*x of each flywheel (1 = ON),
+#: ``P1``, ``P2`` the switches of (41), (47), ``draw_*`` the power each flywheel gives the
+#: controller [W], ``lam_*`` the granted fraction, ``s_c_internal`` = T_L*V_L + T_E*qE' with the
+#: controller's velocity estimates, ``E_flywheels`` the flywheels' energy after the update.
+DIAG_NAMES = (
+    "Q1", "Q1dot", "q2dot", "F1_f", "F2_f", "q_E", "qdot_E", "q_L", "V_L", "V", "G_L",
+    "F_L", "F_E_hat", "F_H_hat", "K_L_hat", "K_E_hat", "A",
+    "h_L1", "h_L2", "h_E1", "h_E2", "P1", "P2",
+    "draw_L1", "draw_L2", "draw_E1", "draw_E2",
+    "lam_L1", "lam_L2", "lam_E1", "lam_E2",
+    "T_L", "T_E", "T1_nsd", "T2_nsd", "T1_unsat", "T2_unsat",
+    "s_c_internal", "E_flywheels",
+)
+
+#: Options the controller reads from ``design.options`` (values used when a key is absent).
+OPTION_FALLBACKS: dict = {
+    "modification_49": True,
+    "saturation": True,
+    "lowpass_hz": 20.0,            # force sensors, section 10
+    "velocity_lowpass_hz": 20.0,   # differentiated positions, section 10
+    "lugre_compensation": True,
+    "master_voltage_max": 24.0,    # V, the motor's 24 V step (section 3.2)
+    "slave_voltage_min": -150.0,   # V, piezo amplifier range (assumed)
+    "slave_voltage_max": 150.0,
+}
+
+
+def controller_options(design) -> dict:
+    """The controller options of ``design`` (``design.options`` over :data:`OPTION_FALLBACKS`)."""
+    opts = dict(OPTION_FALLBACKS)
+    opts.update({k: v for k, v in dict(getattr(design, "options", {}) or {}).items()
+                 if k in OPTION_FALLBACKS})
+    if opts["master_voltage_max"] <= 0:
+        raise ControllerError(f"option 'master_voltage_max' must be > 0 V, got {opts['master_voltage_max']}")
+    if not opts["slave_voltage_min"] < opts["slave_voltage_max"]:
+        raise ControllerError("options 'slave_voltage_min' < 'slave_voltage_max' required, got "
+                              f"{opts['slave_voltage_min']} and {opts['slave_voltage_max']}")
+    return opts
+
+
+def controller_parameters(design) -> np.ndarray:
+    """Numeric parameter vector ``par`` of :func:`controller_function` (order: :data:`PARAMETER_NAMES`).
+
+    Parameters
+    ----------
+    design : telemicro_design.design.Design
+        Uses ``design.believed`` for every model value the controller needs (Table IV's hats), the
+        identified master ``k*J`` and ``k_p*L_eff`` for the torque constant and the position map.
+    """
+    b = design.believed
+    c = design.controller
+    fw = design.flywheels
+    bo = design.bounds
+    opts = controller_options(design)
+    Ts = float(design.sample_time)
+    m = design.master
+    values = {
+        "Ts": Ts,
+        "k_f": design.k_f,
+        "position_scale": design.k_p * m["L_eff"],
+        "L_eff_hat": b["L_eff"],
+        "K_torque": m["k"] * m["J"],
+        "K_prime_hat": b["K_prime"],
+        **{f"{k}_hat": b[k] for k in ("M1", "B1", "M2", "B2", "K2", "sigma0", "sigma1", "sigma2",
+                                      "Fc", "Fs", "v_st")},
+        **{k: c[k] for k in ("Kp", "Kv", "M_L_des", "B_L_des", "K_L_des", "epsilon", "gamma",
+                             "delta_v")},
+        "F_E_hat_max": bo["F_E_hat_max"],
+        "A_max": bo["A_max"],
+        **{f"{key}_{n}": fw[n][key] for n in FLYWHEEL_NAMES for key in ("M_f", "f_o")},
+        "velocity_alpha": lowpass_coefficient(opts["velocity_lowpass_hz"], Ts, "velocity_lowpass_hz"),
+        "force_alpha": lowpass_coefficient(opts["lowpass_hz"], Ts, "lowpass_hz"),
+        "use_modification_49": float(bool(opts["modification_49"])),
+        "use_saturation": float(bool(opts["saturation"])),
+        "use_lugre_compensation": float(bool(opts["lugre_compensation"])),
+        "v_master_max": opts["master_voltage_max"],
+        "v_slave_min": opts["slave_voltage_min"],
+        "v_slave_max": opts["slave_voltage_max"],
+    }
+    return np.array([float(values[n]) for n in PARAMETER_NAMES])
+
+
+def controller_initial_state(design, theta0: float = 0.0, q20: float = 0.0) -> np.ndarray:
+    """Initial controller state: flywheels at their ``x0``, filters and observer at rest.
+
+    ``theta0``, ``q20`` seed the position memory; the first sample (``primed`` = 0) uses zero
+    velocity and the raw forces whatever they are.
+    """
+    x = dict.fromkeys(STATE_NAMES, 0.0)
+    x["Q1_prev"] = design.k_p * design.master["L_eff"] * theta0
+    x["q2_prev"] = q20
+    for n in FLYWHEEL_NAMES:
+        x[f"xf_{n}"] = design.flywheels[n]["x0"]
+    return np.array([x[n] for n in STATE_NAMES])
+
+
+def flywheel_energy_bound(design) -> float:
+    """c^2 of (33): the flywheels' initial energy sum(M_f*x0^2/2) [J]."""
+    return float(sum(0.5 * f["M_f"] * f["x0"] ** 2 for f in design.flywheels.values()))
+
+
+def _controller_expressions(meas, state, par):
+    """The controller's SX expressions (cmd, state_next, diag) for one sample."""
+    P = {n: par[i] for i, n in enumerate(PARAMETER_NAMES)}
+    S = {n: state[i] for i, n in enumerate(STATE_NAMES)}
+    Ts, k_f = P["Ts"], P["k_f"]
+    theta, q2, F1, F2 = meas[0], meas[1], meas[2], meas[3]
+    primed = S["primed"]
+
+    # 1-2. scaled position (7), differentiated and filtered velocities and forces (section 10)
+    Q1 = P["position_scale"] * theta
+    Q1dot_raw = primed * (Q1 - S["Q1_prev"]) / Ts
+    q2dot_raw = primed * (q2 - S["q2_prev"]) / Ts
+    Q1dot = lowpass_update(S["Q1dot_f"], Q1dot_raw, P["velocity_alpha"])
+    q2dot = lowpass_update(S["q2dot_f"], q2dot_raw, P["velocity_alpha"])
+    F1_prev = ca.if_else(primed > 0.5, S["F1_f"], F1)
+    F2_prev = ca.if_else(primed > 0.5, S["F2_f"], F2)
+    F1f = lowpass_update(F1_prev, F1, P["force_alpha"])
+    F2f = lowpass_update(F2_prev, F2, P["force_alpha"])
+
+    # 3. LuGre observer (6) on the believed parameters; implicit Euler in z (linear in z)
+    lugre = {k: P[f"{k}_hat"] for k in ("sigma0", "sigma1", "sigma2", "Fc", "Fs", "v_st")}
+    z = S["z_hat"]
+    zdot = lugre_z_dot(q2dot, z, lugre)
+    a_z = -ca.jacobian(zdot, z)  # sigma0*|q2dot|/g(q2dot) >= 0
+    z_next = z + Ts * zdot / (1.0 + Ts * a_z)
+    F_H = P["use_lugre_compensation"] * lugre_force(q2dot, z_next, lugre)
+
+    # 4. decomposition (15)-(19) with the believed M1, B1, M2, B2
+    d = decompose(P["M1_hat"], P["B1_hat"], P["M2_hat"], P["B2_hat"], k_f)
+    V_L, qdot_E = to_locked_shape(d, Q1dot, q2dot)
+    q_L = d.x * Q1 + d.y * q2
+    q_E = Q1 - q2
+    F_L = F1f / k_f + F2f                                          # (16)
+    F_E = (F1f * P["M2_hat"] - P["M1_hat"] * F2f) / (P["M1_hat"] + k_f * P["M2_hat"])  # (19)
+    K_L = F_H + P["K2_hat"] * q_L                                  # (16)
+    K_E = -d.K_E_factor * K_L                                      # (19)
+    ratio = d.M_L / P["M_L_des"]
+    mu = ratio - 1.0
+    D_L = P["B_L_des"] * ratio                                     # B'_L M_L/M'_L
+    Kp, Kv = P["Kp"], P["Kv"]
+    V = 0.5 * d.M_E * qdot_E ** 2 + 0.5 * Kp * q_E ** 2 + P["epsilon"] * q_E * d.M_E * qdot_E  # (23)
+    G_L = 0.5 * d.M_L * V_L ** 2 + 0.5 * P["K_L_des"] * ratio * q_L ** 2                   # (36)
+    A = ca.fabs(d.B_LE * V_L + d.B_E * qdot_E + K_E)                                         # (47)
+
+    # 5. flywheel terms (34); h = g(x)*x
+    xf = {n: S[f"xf_{n}"] for n in FLYWHEEL_NAMES}
+    Mf = {n: P[f"M_f_{n}"] for n in FLYWHEEL_NAMES}
+    h = {n: switch_factor(xf[n], P[f"f_o_{n}"]) for n in FLYWHEEL_NAMES}
+    P1 = in_region(xf["E1"], Mf["E1"], P["f_o_E1"], P["F_E_hat_max"], V, P["gamma"], P["delta_v"])
+    P2 = in_region(xf["E2"], Mf["E2"], P["f_o_E2"], P["A_max"], V, P["gamma"], P["delta_v"])
+    term = {
+        "L1": h["L1"] * (mu * F_L - D_L * V_L),                    # Pi^1 * xdot_L1, (34 ii)
+        "L2": h["L2"] * (K_L + d.B_L * V_L + d.B_LE * qdot_E),     # Pi^2 * xdot_L2, (34 iii)
+        "E1": -h["E1"] * Kv * qdot_E - P1 * F_E,                   # Sigma^1 * xdot_E1, (34 v)
+        "E2": P2 * (d.B_LE * V_L + d.B_E * qdot_E + K_E),          # Sigma^2 * xdot_E2, (34 vi)
+    }
+    port = {"L1": V_L, "L2": V_L, "E1": qdot_E, "E2": qdot_E}
+
+    # 6. energy-exact flywheel updates
+    xf_next, lam, draw = {}, {}, {}
+    for n in FLYWHEEL_NAMES:
+        xf_next[n], lam[n], drawn = flywheel_update(xf[n], Mf[n], term[n] * port[n], Ts)
+        draw[n] = drawn / Ts
+
+    # NSD structure (32): direct (dissipative) parts plus the granted flywheel terms
+    T_L = (-(1.0 - h["L1"]) * D_L * V_L + lam["L1"] * term["L1"] + lam["L2"] * term["L2"]
+           - P["K_L_des"] * ratio * q_L)
+    kv_direct = -(1.0 - h["E1"]) * Kv * qdot_E
+    T_E = kv_direct + lam["E1"] * term["E1"] + lam["E2"] * term["E2"] - Kp * q_E
+    s_c_internal = T_L * V_L + T_E * qdot_E
+
+    # 7. back to master/slave (S^T), modification (49), saturation, voltages
+    T1_nsd, T2_nsd = to_master_slave(d, T_L, T_E)
+    # q_E, q_E' terms of T_E as actually applied (Kv direct + recaptured, Kp, B_E^ through E2)
+    T_E_q = kv_direct - lam["E1"] * h["E1"] * Kv * qdot_E - Kp * q_E + lam["E2"] * P2 * d.B_E * qdot_E
+    T1_unsat = T1_nsd - P["use_modification_49"] * k_f * T_E_q
+    T2_unsat = T2_nsd
+    v1 = T1_unsat * P["L_eff_hat"] / P["K_torque"]
+    v2 = T2_unsat / P["K_prime_hat"]
+    v1_sat = ca.fmin(ca.fmax(v1, -P["v_master_max"]), P["v_master_max"])
+    v2_sat = ca.fmin(ca.fmax(v2, P["v_slave_min"]), P["v_slave_max"])
+    sat_on = P["use_saturation"] > 0.5
+    v1_out = ca.if_else(sat_on, v1_sat, v1)
+    v2_out = ca.if_else(sat_on, v2_sat, v2)
+    saturated = ca.if_else(ca.logic_or(v1_out != v1, v2_out != v2), 1.0, 0.0)
+    T1_out = v1_out * P["K_torque"] / P["L_eff_hat"]
+    T2_out = v2_out * P["K_prime_hat"]
+
+    E_fly = sum(flywheel_energy(xf_next[n], Mf[n]) for n in FLYWHEEL_NAMES)
+    cmd = ca.vertcat(T1_out, T2_out, v1_out, v2_out, saturated)
+    state_next = ca.vertcat(Q1, q2, Q1dot, q2dot, F1f, F2f, z_next,
+                            xf_next["L1"], xf_next["L2"], xf_next["E1"], xf_next["E2"], 1.0)
+    diag_values = {
+        "Q1": Q1, "Q1dot": Q1dot, "q2dot": q2dot, "F1_f": F1f, "F2_f": F2f, "q_E": q_E,
+        "qdot_E": qdot_E, "q_L": q_L, "V_L": V_L, "V": V, "G_L": G_L, "F_L": F_L,
+        "F_E_hat": F_E, "F_H_hat": F_H, "K_L_hat": K_L, "K_E_hat": K_E, "A": A,
+        **{f"h_{n}": h[n] for n in FLYWHEEL_NAMES}, "P1": P1, "P2": P2,
+        **{f"draw_{n}": draw[n] for n in FLYWHEEL_NAMES},
+        **{f"lam_{n}": lam[n] for n in FLYWHEEL_NAMES},
+        "T_L": T_L, "T_E": T_E, "T1_nsd": T1_nsd, "T2_nsd": T2_nsd,
+        "T1_unsat": T1_unsat, "T2_unsat": T2_unsat, "s_c_internal": s_c_internal,
+        "E_flywheels": E_fly,
+    }
+    diag = ca.vertcat(*[diag_values[n] for n in DIAG_NAMES])
+    return cmd, state_next, diag
+
+
+_FUNCTION_CACHE: dict = {}
+
+
+def controller_function(design=None) -> ca.Function:
+    """The controller for one sample, ``controller_step(meas, state, par) -> (cmd, state_next, diag)``.
+
+    Built on SX, so :meth:`casadi.Function.generate` writes plain C with no allocation.  The
+    design's numbers enter only through ``par`` (:func:`controller_parameters`), so one function
+    (and one generated C file) serves every design; ``design`` is accepted for symmetry with the
+    other builders and is not used.
+
+    Returns
+    -------
+    casadi.Function
+        Inputs ``meas`` (4), ``state`` (len(STATE_NAMES)), ``par`` (len(PARAMETER_NAMES));
+        outputs ``cmd`` (5), ``state_next``, ``diag`` (len(DIAG_NAMES)).
+    """
+    if "f" not in _FUNCTION_CACHE:
+        meas = ca.SX.sym("meas", len(MEAS_NAMES))
+        state = ca.SX.sym("state", len(STATE_NAMES))
+        par = ca.SX.sym("par", len(PARAMETER_NAMES))
+        cmd, state_next, diag = _controller_expressions(meas, state, par)
+        _FUNCTION_CACHE["f"] = ca.Function(
+            "controller_step", [meas, state, par], [cmd, state_next, diag],
+            ["meas", "state", "par"], ["cmd", "state_next", "diag"])
+    return _FUNCTION_CACHE["f"]
+
+
+def named(values, names) -> dict:
+    """``{name: row}`` of a vector or of a (len(names) x N) array, for reading diagnostics."""
+    arr = np.asarray(values, dtype=float)
+    if arr.ndim == 1:
+        return {n: float(arr[i]) for i, n in enumerate(names)}
+    return {n: arr[i] for i, n in enumerate(names)}

@@ -1,0 +1,119 @@
+"""Closed-loop simulation of section 9 and its energy audit, on the paper's design (Table IV)."""
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from telemicro_design.closed_loop import (ScenarioError, plant_function, plant_initial_state,
+                                          plant_measure, simulate)
+from telemicro_design.controller import flywheel_energy_bound
+from telemicro_design.design import load_design
+from telemicro_design.energy import energy_audit, summarize
+from telemicro_id.models import master_model, slave_model
+
+ROOT = Path(__file__).resolve().parents[1]
+DESIGNS = ROOT / "data/designs"
+
+
+@pytest.fixture(scope="module")
+def design():
+    return load_design(DESIGNS / "paper_table_iv.toml")
+
+
+def test_plant_is_the_identification_model(design):
+    """Without operator and wall the composite step is exactly the models' own RODAS3 steps."""
+    free = design.replace(scenario={"human_K": 0.0, "human_B": 0.0})  # q2 < wall: F2 = 0
+    plant = plant_function(free)
+    assert plant.name() == "plant_step" and plant.name_out() == ["x_next", "meas"]
+    x = np.array([0.2, 1.5, 3e-6, 1e-4, 2e-6])
+    xn, meas = (np.asarray(v).ravel() for v in plant(x, [3.0, 20.0], 0.0))
+    xm = np.asarray(master_model().step(1e-4, 2)(x[:2], [3.0, 0.0], design.master.vector())).ravel()
+    xs = np.asarray(slave_model().step(1e-4, 2)(x[2:], [20.0, 0.0], design.slave.vector())).ravel()
+    np.testing.assert_allclose(xn, np.concatenate([xm, xs]), rtol=1e-13, atol=1e-20)
+    np.testing.assert_allclose(meas, [xn[0], xn[2], 0.0, 0.0], atol=1e-20)
+
+
+def test_operator_and_wall_forces(design):
+    m = plant_measure(design)
+    L = design.master["L_eff"]
+    # at t = 5 s the operator pulls toward 60 deg; slave 4 um into the wall at 16 um
+    x = np.array([np.radians(50.0), 0.1, 20e-6, 0.0, 0.0])
+    meas = np.asarray(m(x, 5.0)).ravel()
+    assert meas[2] == pytest.approx(70.0 * L * np.radians(10.0) - 50.0 * L * 0.1, rel=1e-12)
+    assert meas[3] == pytest.approx(-3e4 * 4e-6, rel=1e-9)
+    assert np.asarray(m(x, 1.0)).ravel()[2] == pytest.approx(70 * L * np.radians(-30) - 50 * L * 0.1)
+    assert np.asarray(m(x, 12.5)).ravel()[2] == pytest.approx(70 * L * np.radians(-50) - 50 * L * 0.1)
+    np.testing.assert_array_equal(plant_initial_state(design), np.zeros(5))
+
+
+def test_bad_scenario_names_the_key(design):
+    bad = design.replace(scenario={"targets": [[0.0, 1.0]]})
+    with pytest.raises(ScenarioError, match=r"\[scenario\] key 'targets' must be a list of \[t_start, t_end, angle_deg\]"):
+        simulate(bad, duration=0.01)
+
+
+@pytest.fixture(scope="module")
+def nominal(design):
+    r = simulate(design)
+    return r, summarize(r)
+
+
+def test_paper_design_tracks_position_and_reflects_force(nominal):
+    """Fig. 7: position tracking in free motion and contact; the contact force reaches the operator."""
+    r, s = nominal
+    assert s["samples"] == 150000
+    assert s["position_error_rms"] < 0.5e-6          # measured 0.31 um
+    assert s["position_error_max"] < 2.5e-6           # measured 1.8 um (at the 60 deg step)
+    assert s["contact_seconds"] > 8.0                 # touches at ~3.7 s, leaves at ~12.1 s
+    assert 0.40 < s["contact_force_max"] < 0.55       # measured 0.488 N
+    assert s["force_error_rms"] < 0.1 * s["contact_force_max"]   # measured 0.043 N
+    # steady contact at 11.9 s: operator force equals the wall force
+    k = int(11.9 / 1e-4)
+    assert r.meas["F1"][k] == pytest.approx(-r.meas["F2"][k], rel=0.03)
+    # free motion at 3.4 s (20 deg) and 14.9 s: no contact, little operator force
+    for t in (3.4, 14.9):
+        k = int(t / 1e-4)
+        assert r.meas["F2"][k] == 0.0 and abs(r.meas["F1"][k]) < 0.01
+
+
+def test_energy_audit_holds_on_paper_design(nominal, design):
+    r, s = nominal
+    a = energy_audit(r)
+    c2 = flywheel_energy_bound(design)
+    assert s["energy_bound"] == c2 == pytest.approx(135.16)
+    assert np.all(a["controller_energy"] <= c2)
+    assert 0 < s["controller_energy_max"] < 1e-3      # measured 2.2e-4 J: the flywheels are huge
+    assert s["flywheel_ledger_max_abs"] < 1e-12 * 150000 * c2
+    assert all(v >= 0.99 * design.flywheels[n]["x0"] for n, v in s["flywheel_min_speed"].items())
+    assert s["P1_on_fraction"] == s["P2_on_fraction"] == 1.0
+    names = [v["assumption"] for v in s["assumption_violations"]]
+    assert names == ["V >= delta_v^2 qE'^2"]         # delta_v = 5 > 0.915 breaks (43)
+    assert s["G_L_max"] < design.bounds["G_L_bar"] and s["A_abs_max"] < design.bounds["A_max"]
+
+
+def test_shape_flywheels_off_degrade_position_tracking(nominal, design):
+    """Figs 8-9: E1, E2 thresholds 30 and 35 (> their initial speeds): q_E grows."""
+    off = design.replace(flywheels={"E1": {"f_o": 30.0}, "E2": {"f_o": 35.0}})
+    s = summarize(simulate(off))
+    nom = nominal[1]
+    assert s["P1_on_fraction"] == s["P2_on_fraction"] == 0.0
+    assert s["position_error_rms"] > 4 * nom["position_error_rms"]   # measured 1.65 vs 0.31 um
+    assert s["controller_energy_max"] <= s["energy_bound"]
+
+
+def test_locked_thresholds_of_the_paper_do_not_switch_L_off(nominal, design):
+    """Disagreement with Figs 10-11: f_o = 7 and 10 stay below x0 = 9 and 13.4, and the locked
+    flywheels exchange micro-joules, so they stay ON and nothing changes."""
+    s = summarize(simulate(design.replace(flywheels={"L1": {"f_o": 7.0}, "L2": {"f_o": 10.0}})))
+    assert s["flywheel_on_fraction"]["L1"] == s["flywheel_on_fraction"]["L2"] == 1.0
+    assert s["force_error_rms"] == pytest.approx(nominal[1]["force_error_rms"], rel=1e-6)
+
+
+def test_locked_flywheels_below_threshold_degrade_force_tracking(nominal, design):
+    """Thresholds above the initial speeds (L1: 30 > 9, L2: 40 > 13.4): force tracking degrades."""
+    s = summarize(simulate(design.replace(flywheels={"L1": {"f_o": 30.0}, "L2": {"f_o": 40.0}})))
+    nom = nominal[1]
+    assert s["flywheel_on_fraction"]["L1"] == 0.0
+    assert s["force_error_rms"] > 5 * nom["force_error_rms"]   # measured 0.46 vs 0.043 N
+    assert s["position_error_rms"] < 2 * nom["position_error_rms"]
+    assert s["controller_energy_max"] <= s["energy_bound"]
