@@ -83,6 +83,12 @@ SCENARIO_DEFAULTS: dict[str, Any] = {
     # master position targets [t_start, t_end, angle_deg]
     "targets": [[0.0, 3.5, 20.0], [3.5, 12.0, 60.0], [12.0, 15.0, 0.0]],
     "wall_stiffness": 3.0e4,     # N/m, slave force sensor as environment (section 8)
+    # closed-loop simulation (telemicro_design.closed_loop): wall at the master angle of the
+    # experiment's first contact (28.8 deg, Fig. 13), plant at rest at initial_angle_deg,
+    # RODAS3 sub-steps per sample
+    "wall_position": 16.0e-6,    # m
+    "initial_angle_deg": 0.0,    # deg
+    "plant_substeps": 2,
 }
 
 #: Controller options (other engineers may add keys here).
@@ -90,6 +96,12 @@ OPTION_DEFAULTS: dict[str, Any] = {
     "modification_49": True,     # the modification of (49)
     "saturation": True,          # actuator saturation on
     "lowpass_hz": 20.0,          # force-sensor low-pass cut-off [Hz]
+    # controller (telemicro_design.controller), section 10
+    "velocity_lowpass_hz": 20.0, # low-pass on the differentiated positions [Hz], 0 = off
+    "lugre_compensation": True,  # F_H^ of the LuGre observer in K_L^ (16), (19)
+    "master_voltage_max": 24.0,  # V, |v1| limit of the saturation (the 24 V motor)
+    "slave_voltage_min": -150.0, # V, piezo amplifier range of the saturation (assumed)
+    "slave_voltage_max": 150.0,  # V
 }
 
 #: Real-time runtime settings (other engineers may add keys here).  The safety limits of the C loop
