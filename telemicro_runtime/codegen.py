@@ -44,6 +44,8 @@ from typing import Mapping, Sequence
 import casadi as ca
 import numpy as np
 
+from telemicro_design.design import RUNTIME_DEFAULTS as _RUNTIME_DEFAULTS
+
 __all__ = [
     "CodegenError",
     "DesignRejected",
@@ -58,17 +60,14 @@ __all__ = [
 #: Hand-written runtime sources shipped with the package (copied into DIR/runtime).
 C_SOURCES = Path(__file__).resolve().parent / "c"
 
-#: Safety limits of the loop (the design's ``[runtime]`` section overrides them).  Ranges are
-#: generous physical bounds: a sensor outside them is broken, not merely far away.
-RUNTIME_LIMIT_DEFAULTS: dict[str, float] = {
-    "theta_min": -math.pi, "theta_max": math.pi,          # master angle [rad]
-    "q2_min": -200e-6, "q2_max": 200e-6,                  # slave position [m] (100 µm stroke)
-    "F1_min": -50.0, "F1_max": 50.0,                      # operator force [N]
-    "F2_min": -50.0, "F2_max": 50.0,                      # environment force [N]
-    "master_voltage_min": -24.0, "master_voltage_max": 24.0,   # DC motor amplifier [V]
-    "slave_voltage_min": -150.0, "slave_voltage_max": 150.0,   # piezo amplifier [V]
-    "stale_cycles": 3,                                    # cycles without a fresh sensor batch
-}
+_LIMIT_KEYS = ("theta_min", "theta_max", "q2_min", "q2_max", "F1_min", "F1_max", "F2_min", "F2_max",
+               "master_voltage_min", "master_voltage_max", "slave_voltage_min", "slave_voltage_max",
+               "stale_cycles")
+
+#: Safety limits of the loop, from ``telemicro_design.design.RUNTIME_DEFAULTS`` (the design's
+#: ``[runtime]`` section overrides them).  Ranges are generous physical bounds: a sensor outside
+#: them is broken, not merely far away.
+RUNTIME_LIMIT_DEFAULTS: dict[str, float] = {k: _RUNTIME_DEFAULTS[k] for k in _LIMIT_KEYS}
 
 _MEAS = ("theta", "q2", "F1", "F2")
 _OUTS = ("master_voltage", "slave_voltage")
@@ -258,6 +257,8 @@ def generate_sources(
     sample_time: float,
     plant: ca.Function | None = None,
     plant_initial_state: Sequence[float] | None = None,
+    plant_output: ca.Function | None = None,
+    cmd_names: Sequence[str] | None = None,
     state_names: Sequence[str] | None = None,
     diag_names: Sequence[str] | None = None,
     runtime: Mapping | None = None,
@@ -282,10 +283,14 @@ def generate_sources(
     sample_time : float
         The loop's period Ts [s].
     plant : casadi.Function, optional
-        The simulated rig ``(x, volt[2], t) -> (x_next, meas[4])``; its ``meas`` must not
-        depend on ``volt`` (the rig is read before the command is computed).
+        The simulated rig ``(x, volt[2], t) -> (x_next, meas[4])``.
+    plant_output : casadi.Function, optional
+        ``(x, t) -> meas``, what the rig reads at the start of a cycle (the state x at time
+        t).  Without it, ``plant``'s ``meas`` is used, which then must not depend on ``volt``.
     plant_initial_state : sequence of float, optional
         x at t = 0 (required with ``plant``).
+    cmd_names : sequence of str, optional
+        Names of the controller's ``cmd`` entries beyond the first four (log ``cmd_<name>``).
     state_names, diag_names : sequence of str, optional
         Log column names (``state_<name>``, ``diag_<name>``).
     runtime : mapping, optional
@@ -309,8 +314,10 @@ def generate_sources(
         When a function's inputs/outputs or a number do not fit; nothing is written then.
     """
     out = Path(out)
-    _check_io(controller, "controller", ["meas", "state", "par"], ["cmd", "state_next", "diag"],
-              {"meas": 4, "cmd": 4})
+    _check_io(controller, "controller", ["meas", "state", "par"], ["cmd", "state_next", "diag"], {"meas": 4})
+    n_cmd = controller.size1_out("cmd")
+    if n_cmd < 4:
+        raise CodegenError(f"controller: 'cmd' must hold at least T1, T2, master V, slave V (4 entries), got {n_cmd}")
     n_state = controller.size1_in("state")
     if controller.size1_out("state_next") != n_state:
         raise CodegenError(f"controller: state_next has {controller.size1_out('state_next')} entries, "
@@ -322,6 +329,7 @@ def generate_sources(
         raise CodegenError(f"sample_time = {sample_time!r}: expected seconds in (0, 1), e.g. 1e-4")
     if not (math.isfinite(duration) and duration > 0):
         raise CodegenError(f"duration = {duration!r}: expected a positive number of seconds")
+    xnames = _names(cmd_names, n_cmd - 4, "c", "cmd_names")
     snames = _names(state_names, n_state, "s", "state_names")
     dnames = _names(diag_names, n_diag, "d", "diag_names")
     lim = runtime_limits(runtime)
@@ -344,11 +352,17 @@ def generate_sources(
         pl = _as_sx(plant)
         x, v, t = ca.SX.sym("x", nx), ca.SX.sym("volt", 2), ca.SX.sym("t")
         xn, meas = pl(x, v, t)
-        if ca.depends_on(meas, v):
+        if plant_output is not None:
+            _check_io(plant_output, "plant_output", list(plant_output.name_in()), ["meas"], {"meas": 4})
+            if plant_output.n_in() != 2 or plant_output.size_in(0) != (nx, 1) or plant_output.size_in(1) != (1, 1):
+                raise CodegenError(f"plant_output: expected inputs (x[{nx}], t), got "
+                                   f"{plant_output.name_in()} of sizes {[plant_output.size_in(i) for i in range(plant_output.n_in())]}")
+            meas = _as_sx(plant_output)(x, t)
+        elif ca.depends_on(meas, v):
             raise CodegenError("plant: 'meas' depends on 'volt'; the rig is read before the command is "
-                               "computed, so the measurement must be a function of (x, t) only")
+                               "computed, so pass plant_output(x, t) -> meas (the reading at the start of a cycle)")
         funcs_plant = [
-            ca.Function("plant_step", [x, v, t], [xn, meas], ["x", "volt", "t"], ["x_next", "meas"]),
+            ca.Function("plant_step", [x, v, t], [xn], ["x", "volt", "t"], ["x_next"]),
             ca.Function("plant_output", [x, t], [meas], ["x", "t"], ["meas"]),
         ]
 
@@ -363,6 +377,7 @@ def generate_sources(
 #ifndef TM_DESIGN_H
 #define TM_DESIGN_H
 
+#define TM_N_CMD_OUT {n_cmd}
 #define TM_N_STATE {n_state}
 #define TM_N_DIAG {n_diag}
 #define TM_N_PAR {n_par}
@@ -374,6 +389,7 @@ extern const double tm_duration_default;
 extern const double tm_controller_par[];
 extern const double tm_controller_state0[];
 extern const double tm_plant_x0[];
+extern const char *const tm_cmd_extra_names[];
 extern const char *const tm_state_names[];
 extern const char *const tm_diag_names[];
 extern const char tm_design_name[];
@@ -394,6 +410,7 @@ const double tm_duration_default = {float(duration)!r};
 const double tm_controller_par[TM_ALLOC(TM_N_PAR)] = {_c_array(par)};
 const double tm_controller_state0[TM_ALLOC(TM_N_STATE)] = {_c_array(s0)};
 const double tm_plant_x0[TM_ALLOC(TM_N_PLANT_X)] = {_c_array(x0)};
+const char *const tm_cmd_extra_names[TM_ALLOC(TM_N_CMD_OUT - 4)] = {_c_names(xnames)};
 const char *const tm_state_names[TM_ALLOC(TM_N_STATE)] = {_c_names(snames)};
 const char *const tm_diag_names[TM_ALLOC(TM_N_DIAG)] = {_c_names(dnames)};
 const char tm_design_name[] = {_c_str(design_name)};
@@ -416,7 +433,8 @@ const tm_limits tm_limits_default = {{
             "casadi": ca.__version__,
             "sample_time": float(sample_time),
             "duration": float(duration),
-            "sizes": {"meas": 4, "cmd": 4, "state": n_state, "par": n_par, "diag": n_diag, "plant_x": nx},
+            "sizes": {"meas": 4, "cmd": n_cmd, "state": n_state, "par": n_par, "diag": n_diag, "plant_x": nx},
+            "cmd_names": ["T1", "T2", "master_voltage", "slave_voltage"] + xnames,
             "state_names": snames,
             "diag_names": dnames,
             "limits": lim,
@@ -445,28 +463,20 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def run_gate(design, path: Path) -> dict:
-    """Run every passivity check of ``telemicro_design.passivity`` on ``design``.
+def run_gate(design) -> dict:
+    """The deployment gate: every check of :func:`telemicro_design.passivity.check_design`
+    (identified and believed parameters), as ``telemicro-design check`` runs it.
 
     Returns
     -------
     dict
-        ``{"passed": bool, "failed": [check ids]}``.
+        ``{"passed": bool, "failed": ["check_id (parameters)", ...]}``.
     """
-    from telemicro_design import passivity
+    from telemicro_design.passivity import check_design
 
-    report = passivity.check_design(design)
-    passed = bool(getattr(report, "passed", report.get("passed") if isinstance(report, dict) else False))
-    checks = getattr(report, "checks", None)
-    if checks is None and isinstance(report, dict):
-        checks = report.get("checks", [])
-    failed = []
-    for c in checks or []:
-        ok = c.get("passed") if isinstance(c, dict) else getattr(c, "passed", True)
-        cid = c.get("id") if isinstance(c, dict) else getattr(c, "id", "?")
-        if not ok:
-            failed.append(cid)
-    return {"passed": passed, "failed": failed}
+    report = check_design(design, suggest=False)
+    return {"passed": bool(report.passed),
+            "failed": [f"{c.id} ({c.parameters})" for c in report.failed()]}
 
 
 def generate(design_path: str | Path, out: str | Path, *, force: bool = False, plant: bool = True) -> GeneratedSources:
@@ -489,33 +499,35 @@ def generate(design_path: str | Path, out: str | Path, *, force: bool = False, p
     DesignRejected
         When the design fails a check and ``force`` is false; names the failing checks.
     """
-    from telemicro_design.closed_loop import plant_function, plant_initial_state
-    from telemicro_design.controller import (DIAG_NAMES, STATE_NAMES, controller_function,
+    from telemicro_design.closed_loop import plant_function, plant_initial_state, plant_measure, scenario_of
+    from telemicro_design.controller import (CMD_NAMES, DIAG_NAMES, STATE_NAMES, controller_function,
                                              controller_initial_state, controller_parameters)
     from telemicro_design.design import load_design
 
     design_path = Path(design_path)
     design = load_design(design_path)
-    gate = run_gate(design, design_path)
+    gate = run_gate(design)
     if not gate["passed"] and not force:
         raise DesignRejected(
             f"{design_path}: the design fails the deployment gate (checks {', '.join(gate['failed'])}); "
             f"run `telemicro-design check {design_path}` for the margins and --suggest for a fix, "
             "or pass --force to generate anyway (the run will record forced = true)")
-    scenario = getattr(design, "scenario", {}) or {}
-    duration = float(scenario.get("duration", scenario.get("t_end", 15.0)))
+    x0 = np.asarray(plant_initial_state(design), float).ravel()
     return generate_sources(
         out,
         controller_function(design),
         parameters=np.asarray(controller_parameters(design), float).ravel(),
-        initial_state=np.asarray(controller_initial_state(design), float).ravel(),
+        # the controller starts where the plant is, as in closed_loop.simulate
+        initial_state=np.asarray(controller_initial_state(design, x0[0], x0[2]), float).ravel(),
         sample_time=float(design.sample_time),
         plant=plant_function(design) if plant else None,
-        plant_initial_state=np.asarray(plant_initial_state(design), float).ravel() if plant else None,
+        plant_output=plant_measure(design) if plant else None,
+        plant_initial_state=x0 if plant else None,
+        cmd_names=list(CMD_NAMES[4:]),
         state_names=list(STATE_NAMES),
         diag_names=list(DIAG_NAMES),
-        runtime=getattr(design, "runtime", None),
-        duration=duration,
+        runtime=design.runtime,
+        duration=float(scenario_of(design)["duration"]),
         design_name=str(design_path),
         design_sha256=_sha256(design_path),
         forced=bool(force and not gate["passed"]),

@@ -208,10 +208,10 @@ def test_c_plant_equals_casadi_on_random_inputs(built):
         x = rng.normal(size=5) * [0.5, 2.0, 5e-5, 1e-3, 1e-7]
         volt = rng.normal(size=2) * [5.0, 30.0]
         t = rng.uniform(0, 1)
-        xn, meas = lib.call("plant_step", [x, volt, np.array([t])], [5, 4])
-        xo, = lib.call("plant_output", [x, np.array([t])], [4])
+        xn, = lib.call("plant_step", [x, volt, np.array([t])], [5])
+        meas, = lib.call("plant_output", [x, np.array([t])], [4])
         p_xn, p_meas = (np.asarray(o).ravel() for o in f(x, volt, t))
-        worst = max(worst, rel_err(xn, p_xn), rel_err(meas, p_meas), rel_err(xo, p_meas))
+        worst = max(worst, rel_err(xn, p_xn), rel_err(meas, p_meas))
     assert worst <= 1e-12
 
 
@@ -230,7 +230,7 @@ def test_bad_functions_and_numbers_are_rejected_before_writing(tmp_path):
     # a plant whose measurement depends on the command would need the command before it exists
     xs, v, t = ca.SX.sym("x", 5), ca.SX.sym("volt", 2), ca.SX.sym("t")
     leaky = ca.Function("p", [xs, v, t], [xs, ca.vertcat(xs[0], v[0], 0, 0)], ["x", "volt", "t"], ["x_next", "meas"])
-    with pytest.raises(CodegenError, match=r"plant: 'meas' depends on 'volt'"):
+    with pytest.raises(CodegenError, match=r"plant: 'meas' depends on 'volt'; .* pass plant_output"):
         generate_standin(out, plant=leaky)
     assert not out.exists() or not any(out.iterdir())
 

@@ -28,7 +28,7 @@ int main(int argc, char **argv)
     if (tm_controller_init(&c) != 0)
         return 1;
     static double state[TM_ALLOC(TM_N_STATE)], next[TM_ALLOC(TM_N_STATE)], diag[TM_ALLOC(TM_N_DIAG)];
-    double cmd[TM_N_CMD];
+    double cmd[TM_N_CMD_OUT];
     double meas[TM_N_MEAS] = {0.35, 2e-6, 0.5, -0.05};
     memcpy(state, tm_controller_state0, sizeof(double) * TM_N_STATE);
     double *ns = malloc(sizeof(double) * (size_t)n_batches);

@@ -80,7 +80,6 @@ int tm_plant_step(tm_plant *p, const double *x, const double *volt, double t, do
     p->step.arg[1] = volt;
     p->step.arg[2] = &t;
     p->step.res[0] = x_next;
-    p->step.res[1] = NULL; /* meas is computed by tm_plant_output */
     return plant_step(p->step.arg, p->step.res, p->step.iw, p->step.w, 0);
 }
 

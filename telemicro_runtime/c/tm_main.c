@@ -238,7 +238,9 @@ enum {
     COL_T1, COL_T2, COL_CMD_VM, COL_CMD_VS, COL_VM, COL_VOLTAGE, COL_SATURATED,
     COL_LATENCY, COL_COMPUTE, COL_STATE
 };
-#define LOG_WIDTH (COL_STATE + TM_N_STATE + TM_N_DIAG)
+#define N_CMD_EXTRA (TM_N_CMD_OUT - TM_N_CMD)
+#define LOG_WIDTH (COL_STATE + N_CMD_EXTRA + TM_N_STATE + TM_N_DIAG)
+#define COL_STATE0 (COL_STATE + N_CMD_EXTRA)
 
 static const char *const fixed_columns[COL_STATE] = {
     "time", "period", "theta", "position", "F1", "force", "T1", "T2",
@@ -434,16 +436,17 @@ int main(int argc, char **argv)
     int logging = o.log_path != NULL;
     if (logging) {
         const char *cols[LOG_WIDTH];
-        static char names[TM_ALLOC(TM_N_STATE + TM_N_DIAG)][96];
+        static char names[TM_ALLOC(LOG_WIDTH - COL_STATE)][96];
         for (int j = 0; j < COL_STATE; j++)
             cols[j] = fixed_columns[j];
-        for (int j = 0; j < TM_N_STATE; j++) {
-            snprintf(names[j], sizeof names[j], "state_%s", tm_state_names[j]);
+        for (int j = 0; j < LOG_WIDTH - COL_STATE; j++) {
+            if (j < N_CMD_EXTRA)
+                snprintf(names[j], sizeof names[j], "cmd_%s", tm_cmd_extra_names[j]);
+            else if (j < N_CMD_EXTRA + TM_N_STATE)
+                snprintf(names[j], sizeof names[j], "state_%s", tm_state_names[j - N_CMD_EXTRA]);
+            else
+                snprintf(names[j], sizeof names[j], "diag_%s", tm_diag_names[j - N_CMD_EXTRA - TM_N_STATE]);
             cols[COL_STATE + j] = names[j];
-        }
-        for (int j = 0; j < TM_N_DIAG; j++) {
-            snprintf(names[TM_N_STATE + j], sizeof names[0], "diag_%s", tm_diag_names[j]);
-            cols[COL_STATE + TM_N_STATE + j] = names[TM_N_STATE + j];
         }
         if (tm_log_open(&log, o.log_path, (size_t)o.ring, LOG_WIDTH, cols, err, sizeof err) != 0 ||
             tm_log_start(&log) != 0) {
@@ -491,13 +494,13 @@ int main(int argc, char **argv)
         int fault = 0;
         if (ops->read(&rig, &smp, why, sizeof why) != 0 || tm_safety_check_sample(&saf, &smp, why, sizeof why) != 0)
             fault = 1;
-        double cmd[TM_N_CMD] = {0.0, 0.0, 0.0, 0.0};
+        double cmd[TM_N_CMD_OUT] = {0.0};
         if (!fault) {
             int st = tm_controller_step(&ctl, smp.meas, state, tm_controller_par, cmd, state_next, diag);
             if (st != 0) {
                 snprintf(why, sizeof why, "controller_step returned %d", st);
                 fault = 1;
-            } else if (tm_safety_check_finite("controller cmd", cmd, TM_N_CMD, why, sizeof why) != 0 ||
+            } else if (tm_safety_check_finite("controller cmd", cmd, TM_N_CMD_OUT, why, sizeof why) != 0 ||
                        tm_safety_check_finite("controller state", state_next, TM_N_STATE, why, sizeof why) != 0) {
                 fault = 1;
             }
@@ -542,10 +545,12 @@ int main(int argc, char **argv)
             record[COL_SATURATED] = (double)sat;
             record[COL_LATENCY] = o.free_run ? 0.0 : (double)(t_wake - deadline) * 1e-3;
             record[COL_COMPUTE] = compute_us;
+            for (int j = 0; j < N_CMD_EXTRA; j++)
+                record[COL_STATE + j] = cmd[TM_N_CMD + j];
             for (int j = 0; j < TM_N_STATE; j++)
-                record[COL_STATE + j] = state_next[j];
+                record[COL_STATE0 + j] = state_next[j];
             for (int j = 0; j < TM_N_DIAG; j++)
-                record[COL_STATE + TM_N_STATE + j] = diag[j];
+                record[COL_STATE0 + TM_N_STATE + j] = diag[j];
             tm_log_push(&log, record, o.free_run);
         }
         if (fault)

@@ -1,0 +1,159 @@
+"""``telemicro-runtime``: generate, build and run the controller's C code.
+
+::
+
+    telemicro-runtime generate DESIGN.toml --out DIR [--force] [--json]
+    telemicro-runtime build DIR [--json]
+    telemicro-runtime run DIR --rig sim --duration S --log FILE.csv [--summary FILE.json] [--json]
+
+``generate`` refuses a design that fails ``telemicro-design check`` (exit 1) unless ``--force``
+is given, which every later run records (``"forced": true``).  ``run`` exits with the C
+program's status: 0 completed or stopped by a signal, 3 safe state latched by a fault.
+Bad input exits 2.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from .build import BuildError, build
+from .codegen import CodegenError, DesignRejected, generate
+from .run import RunError, run
+
+__all__ = ["main", "build_parser"]
+
+
+def _print_json(obj) -> None:
+    print(json.dumps(obj, indent=2, default=str))
+
+
+def _cmd_generate(ns) -> int:
+    from telemicro_design.design import DesignError
+
+    try:
+        res = generate(ns.design, ns.out, force=ns.force, plant=not ns.no_plant)
+    except DesignRejected as exc:
+        print(f"telemicro-runtime generate: {exc}", file=sys.stderr)
+        return 1
+    except (DesignError, CodegenError, FileNotFoundError) as exc:
+        print(f"telemicro-runtime generate: {exc}", file=sys.stderr)
+        return 2
+    m = res.manifest
+    if ns.json:
+        _print_json({"out": str(res.out), "files": [str(f.relative_to(res.out)) for f in res.files], **m})
+    else:
+        gate = "PASSED" if m["gate"]["passed"] else f"FAILED ({', '.join(m['gate']['failed'])}), forced"
+        print(f"[generate] {ns.design}: gate {gate}")
+        print(f"[generate] wrote {len(res.files)} files to {res.out}: controller_step.c "
+              f"({m['controller_instructions']} instructions, state {m['sizes']['state']}, par {m['sizes']['par']})"
+              + (", plant_step.c (sim rig)" if m["plant"] else ""))
+        print(f"[generate] next: telemicro-runtime build {res.out}   (or: make -C {res.out})")
+    return 0
+
+
+def _cmd_build(ns) -> int:
+    try:
+        exe = build(ns.dir)
+    except BuildError as exc:
+        print(f"telemicro-runtime build: {exc}", file=sys.stderr)
+        return 1
+    if ns.json:
+        _print_json({"binary": str(exe)})
+    else:
+        print(f"[build] {exe}")
+    return 0
+
+
+def _cmd_run(ns) -> int:
+    limits = {}
+    for kv in ns.set or []:
+        key, sep, val = kv.partition("=")
+        try:
+            limits[key] = float(val)
+        except ValueError:
+            sep = ""
+        if not sep:
+            print(f"telemicro-runtime run: --set {kv}: expected KEY=NUMBER", file=sys.stderr)
+            return 2
+    opts = list(ns.rig_opt or []) + [f"inject={s}" for s in ns.inject or []]
+    try:
+        s = run(ns.dir, rig=ns.rig, duration=ns.duration, log=ns.log, summary=ns.summary, clock=ns.clock,
+                realtime=not ns.no_rt, cpu=ns.cpu, priority=ns.priority, rig_options=opts, limits=limits,
+                ring=ns.ring)
+    except RunError as exc:
+        print(f"telemicro-runtime run: {exc}", file=sys.stderr)
+        return 2
+    code = s.pop("exit_code")
+    err = s.pop("stderr")
+    if ns.json:
+        _print_json(s)
+    else:
+        lat, comp = s["latency_us"], s["compute_us"]
+        rt = s["realtime"]
+        print(f"[run] {s['cycles']} cycles at {1 / s['sample_time']:.0f} Hz on the {s['rig']} rig "
+              f"({s['clock']} clock), missed deadlines {s['missed_deadlines']}, log dropped {s['log_dropped']}")
+        if lat:
+            print(f"[run] latency us p50 {lat['p50']} p99 {lat['p99']} p99.9 {lat['p999']} max {lat['max']:.1f}; "
+                  f"compute us p50 {comp['p50']} p99 {comp['p99']} max {comp['max']:.1f}")
+        print(f"[run] realtime: {rt['sched_policy']} {rt['sched_priority']}, memory locked {rt['memory_locked']}, "
+              f"cpu {rt['cpu_affinity']}, kernel {rt['preempt']}")
+        if s["safe_state"]:
+            st = s["safe_state"]
+            print(f"[run] SAFE STATE at cycle {st['cycle']} (t = {st['time']:.4f} s): {st['reason']}")
+        if s["forced"]:
+            print("[run] this build was FORCED past a failing design check")
+        if s.get("log"):
+            print(f"[run] log: {s['log']} ({s['log_rows']} rows)")
+        if err.strip() and not s["safe_state"]:
+            print(err.strip(), file=sys.stderr)
+    return code
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="telemicro-runtime", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    g = sub.add_parser("generate", help="write the controller's C code, the design's numbers and a Makefile")
+    g.add_argument("design", help="design file (TOML)")
+    g.add_argument("--out", required=True, help="output directory")
+    g.add_argument("--force", action="store_true",
+                   help="generate even if the design fails `telemicro-design check` (recorded as forced)")
+    g.add_argument("--no-plant", action="store_true", help="do not export the sim rig's plant")
+    g.add_argument("--json", action="store_true", help="print the manifest as JSON")
+    g.set_defaults(func=_cmd_generate)
+
+    b = sub.add_parser("build", help="build a generated directory (make)")
+    b.add_argument("dir")
+    b.add_argument("--json", action="store_true")
+    b.set_defaults(func=_cmd_build)
+
+    r = sub.add_parser("run", help="run the real-time loop")
+    r.add_argument("dir")
+    r.add_argument("--rig", default="sim", help="rig backend: sim (udp, comedi: later)")
+    r.add_argument("--duration", type=float, default=None, help="seconds (default: the design's scenario)")
+    r.add_argument("--log", default=None, help="cycle log FILE.csv (+ FILE.json), readable by telemicro-id")
+    r.add_argument("--summary", default=None, help="also write the JSON summary here")
+    r.add_argument("--clock", choices=["realtime", "free"], default="realtime",
+                   help="free: no waiting (offline simulation in C)")
+    r.add_argument("--no-rt", action="store_true", help="do not request SCHED_FIFO/mlockall/affinity")
+    r.add_argument("--cpu", type=int, default=None)
+    r.add_argument("--priority", type=int, default=None)
+    r.add_argument("--ring", type=int, default=None, help="log ring capacity [cycles]")
+    r.add_argument("--rig-opt", action="append", metavar="KEY=VALUE", help="backend option")
+    r.add_argument("--inject", action="append", metavar="KIND@CYCLE[:CHANNEL]",
+                   help="sim rig fault injection: nan, range or stale (e.g. nan@1000:F1)")
+    r.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a safety limit")
+    r.add_argument("--json", action="store_true", help="print the summary as JSON")
+    r.set_defaults(func=_cmd_run)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    ns = build_parser().parse_args(argv)
+    return ns.func(ns)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
