@@ -80,7 +80,7 @@ def _cmd_run(ns) -> int:
     try:
         s = run(ns.dir, rig=ns.rig, duration=ns.duration, log=ns.log, summary=ns.summary, clock=ns.clock,
                 realtime=not ns.no_rt, cpu=ns.cpu, priority=ns.priority, rig_options=opts, limits=limits,
-                ring=ns.ring)
+                ring=ns.ring, log_diag=not ns.no_log_diag)
     except RunError as exc:
         print(f"telemicro-runtime run: {exc}", file=sys.stderr)
         return 2
@@ -141,6 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--cpu", type=int, default=None)
     r.add_argument("--priority", type=int, default=None)
     r.add_argument("--ring", type=int, default=None, help="log ring capacity [cycles]")
+    r.add_argument("--no-log-diag", action="store_true", help="leave the diagnostic signals out of the log")
     r.add_argument("--rig-opt", action="append", metavar="KEY=VALUE", help="backend option")
     r.add_argument("--inject", action="append", metavar="KIND@CYCLE[:CHANNEL]",
                    help="sim rig fault injection: nan, range or stale (e.g. nan@1000:F1)")

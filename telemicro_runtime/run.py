@@ -31,7 +31,7 @@ def run_command(directory: str | Path, *, rig: str = "sim", duration: float | No
                 log: str | Path | None = None, summary: str | Path | None = None, clock: str = "realtime",
                 realtime: bool = True, cpu: int | None = None, priority: int | None = None,
                 rig_options: Sequence[str] = (), limits: dict | None = None,
-                ring: int | None = None) -> list[str]:
+                ring: int | None = None, log_diag: bool = True) -> list[str]:
     """The ``telemicro_rt`` command line for these options (see :func:`run`)."""
     exe = binary(directory)
     if not exe.is_file():
@@ -53,6 +53,8 @@ def run_command(directory: str | Path, *, rig: str = "sim", duration: float | No
         cmd += ["--priority", str(priority)]
     if ring is not None:
         cmd += ["--ring", str(ring)]
+    if not log_diag:
+        cmd.append("--no-log-diag")
     for opt in rig_options:
         cmd += ["--rig-opt", opt]
     for key, val in (limits or {}).items():
@@ -64,7 +66,7 @@ def run(directory: str | Path, *, rig: str = "sim", duration: float | None = Non
         log: str | Path | None = None, summary: str | Path | None = None, clock: str = "realtime",
         realtime: bool = True, cpu: int | None = None, priority: int | None = None,
         rig_options: Sequence[str] = (), limits: dict | None = None, ring: int | None = None,
-        timeout: float | None = None) -> dict:
+        log_diag: bool = True, timeout: float | None = None) -> dict:
     """Run ``DIR/telemicro_rt`` and return its summary.
 
     Parameters
@@ -91,6 +93,8 @@ def run(directory: str | Path, *, rig: str = "sim", duration: float | None = Non
         Safety limit overrides (``slave_voltage_max``, ``q2_max``, ``stale_cycles``, ...).
     ring : int, optional
         Log ring capacity [cycles].
+    log_diag : bool
+        Log the controller's diagnostic signals too (default).
     timeout : float, optional
         Kill the program after this many seconds (it is first sent SIGTERM).
 
@@ -108,7 +112,7 @@ def run(directory: str | Path, *, rig: str = "sim", duration: float | None = Non
         path = Path(summary) if summary is not None else Path(tmp) / "summary.json"
         cmd = run_command(directory, rig=rig, duration=duration, log=log, summary=path, clock=clock,
                           realtime=realtime, cpu=cpu, priority=priority, rig_options=rig_options,
-                          limits=limits, ring=ring)
+                          limits=limits, ring=ring, log_diag=log_diag)
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
         try:

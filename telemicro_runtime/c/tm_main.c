@@ -52,6 +52,7 @@ typedef struct {
     int priority;
     int cpu;
     long ring;
+    int log_diag;
     int n_rig_opts;
     char *rig_opts[MAX_OPTS];
     tm_limits limits;
@@ -71,6 +72,7 @@ static void usage(FILE *f)
             "  --priority N         SCHED_FIFO priority (default 80)\n"
             "  --cpu N              pin the loop to CPU N (default: the last CPU; -1: no pinning)\n"
             "  --ring N             log ring capacity in cycles (default 65536)\n"
+            "  --no-log-diag        leave the controller's diagnostic signals out of the log\n"
             "  --rig-opt KEY=VALUE  backend option (sim: inject=nan|range|stale@CYCLE[:CHANNEL])\n"
             "  --set KEY=VALUE      override a limit: {theta,q2,F1,F2}_{min,max},\n"
             "                       {master,slave}_voltage_{min,max}, stale_cycles\n"
@@ -135,6 +137,7 @@ static int parse_args(int argc, char **argv, options *o)
     long ncpu = sysconf(_SC_NPROCESSORS_ONLN);
     o->cpu = ncpu > 0 ? (int)ncpu - 1 : -1;
     o->ring = 65536;
+    o->log_diag = 1;
     o->limits = tm_limits_default;
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i];
@@ -177,6 +180,8 @@ static int parse_args(int argc, char **argv, options *o)
                 fprintf(stderr, "telemicro_rt: --clock %s: use realtime or free\n", v);
                 return -1;
             }
+        } else if (strcmp(a, "--no-log-diag") == 0) {
+            o->log_diag = 0;
         } else if (strcmp(a, "--no-rt") == 0) {
             o->rt = 0;
         } else if (strcmp(a, "--priority") == 0) {
@@ -448,7 +453,8 @@ int main(int argc, char **argv)
                 snprintf(names[j], sizeof names[j], "diag_%s", tm_diag_names[j - N_CMD_EXTRA - TM_N_STATE]);
             cols[COL_STATE + j] = names[j];
         }
-        if (tm_log_open(&log, o.log_path, (size_t)o.ring, LOG_WIDTH, cols, err, sizeof err) != 0 ||
+        const size_t width = o.log_diag ? LOG_WIDTH : LOG_WIDTH - TM_N_DIAG; /* diag columns come last */
+        if (tm_log_open(&log, o.log_path, (size_t)o.ring, width, cols, err, sizeof err) != 0 ||
             tm_log_start(&log) != 0) {
             fprintf(stderr, "telemicro_rt: %s\n", err[0] ? err : "cannot start the log thread");
             ops->safe(&rig);
