@@ -8,8 +8,14 @@ Sub-commands
     pass) or, with ``--json``, ``{"passed", "checks": [...], "suggestions": {...}, ...}``.
     ``--suggest OUT.toml`` writes the nearest passing design.
 
+``simulate DESIGN.toml [--scenario paper] [--out DIR] [--duration S] [--no-figures] [--json]``
+    Closed-loop simulation of section 9 (:mod:`telemicro_design.closed_loop`): writes
+    ``DIR/timeseries.npz``, figures like Figs 6-11 and ``DIR/summary.json`` (tracking errors,
+    contact force, energy audit, flywheel speeds, assumption violations, wall seconds).
+
 Exit status: 0 when every check holds, 1 when any fails, 2 on bad input (the message names the
-file and the key).
+file and the key).  ``simulate``: 0 when the energy audit holds (generated energy <= c^2 at every
+sample), 1 when it does not, 2 on bad input.
 """
 from __future__ import annotations
 
@@ -52,6 +58,36 @@ def _cmd_check(ns) -> int:
     return 0 if report.passed else 1
 
 
+def _cmd_simulate(ns) -> int:
+    from .closed_loop import SCENARIOS, save_run, simulate
+
+    if ns.scenario not in SCENARIOS:
+        raise DesignError(f"--scenario {ns.scenario!r} is unknown: choose one of {list(SCENARIOS)} "
+                          "(its parameters are the design's [scenario] section)")
+    design = load_design(ns.design)
+    out = Path(ns.out) if ns.out else Path("out") / "simulate" / design.name
+    summary = save_run(simulate(design, duration=ns.duration), out, figures=not ns.no_figures)
+    if ns.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        um = 1e6
+        print(f"{design.name}: {summary['duration']:g} s, {summary['samples']} samples, "
+              f"{summary['wall_seconds']:.2f} s wall")
+        print(f"  position error rms {summary['position_error_rms'] * um:.3f} um, "
+              f"max {summary['position_error_max'] * um:.3f} um")
+        fe = summary["force_error_rms"]
+        print(f"  contact force max {summary['contact_force_max']:.3f} N, force error rms "
+              + ("(no contact)" if fe is None else f"{fe:.4f} N"))
+        print(f"  generated energy max {summary['controller_energy_max']:.4g} J <= bound "
+              f"{summary['energy_bound']:.4g} J: {summary['controller_energy_max'] <= summary['energy_bound']}")
+        print("  flywheel min speed " + ", ".join(f"{k} {v:.4g}" for k, v in summary["flywheel_min_speed"].items()))
+        for v in summary["assumption_violations"]:
+            print(f"  assumption broken: {v['assumption']} {v['equation']}: worst {v['worst']:.4g} "
+                  f"against {v['bound']:.4g} (first at {v['first_time']:.4f} s)")
+        print(f"wrote {out}/summary.json")
+    return 0 if summary["controller_energy_max"] <= summary["energy_bound"] else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser; sub-commands are sub-parsers with ``func`` set to their handler."""
     ap = argparse.ArgumentParser(prog="telemicro-design", description=__doc__,
@@ -66,6 +102,18 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--suggest", metavar="OUT.toml",
                    help="write the nearest passing design (suggested values applied) to OUT.toml")
     c.set_defaults(func=_cmd_check)
+
+    s = sub.add_parser("simulate", help="closed-loop simulation of section 9 on a design file",
+                       description="Simulate the design's controller on the true plant with the "
+                                   "operator and the wall of its [scenario]. Exit 0: energy audit "
+                                   "holds, 1: it does not, 2: bad input.")
+    s.add_argument("design", help="design file, e.g. data/designs/paper_table_iv.toml")
+    s.add_argument("--scenario", default="paper", help="scenario (only 'paper': the design's [scenario])")
+    s.add_argument("--out", metavar="DIR", help="output directory (default out/simulate/DESIGN)")
+    s.add_argument("--duration", type=float, default=None, help="seconds (default: scenario duration)")
+    s.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    s.add_argument("--json", action="store_true", help="print summary.json")
+    s.set_defaults(func=_cmd_simulate)
     return ap
 
 
