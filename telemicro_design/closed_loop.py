@@ -54,6 +54,9 @@ __all__ = [
     "plant_initial_state",
     "closed_loop_step",
     "SimulationResult",
+    "SCENARIOS",
+    "plot_run",
+    "save_run",
     "simulate",
 ]
 
@@ -318,3 +321,119 @@ def simulate(design, duration: float | None = None, jit: bool = False) -> Simula
                             controller_state={n: Xs[5 + j] for j, n in enumerate(STATE_NAMES)}, meas=meas, cmd=cmd,
                             diag=diag, design=design, wall_seconds=time.perf_counter() - t0,
                             scenario=sc)
+
+
+# ----------------------------------------------------------------------------------------------
+# writing a run: time series, figures like Figs 6-11, summary.json
+
+SCENARIOS = ("paper",)
+
+
+def _atomic_write(path, write) -> None:
+    """Write via ``write(tmp_path)`` to a temporary name, then rename over ``path``."""
+    from pathlib import Path
+
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp" + path.suffix)
+    write(tmp)
+    tmp.replace(path)
+
+
+def plot_run(result, out_dir, prefix: str = "") -> list:
+    """Figures like the paper's Figs 6-11 as PNG files in ``out_dir``; returns their paths.
+
+    ``positions`` (Q1 and q2 with the wall, Fig. 7 top), ``forces`` (F1/k_f and -F2, Fig. 7
+    bottom), ``tracking_error`` (q_E), ``flywheels`` (the four speeds and thresholds, Figs 6, 8,
+    10), ``lyapunov`` (V(t), Figs 6, 8) and ``energy`` (generated energy against c^2).
+    """
+    from pathlib import Path
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .energy import energy_audit
+
+    out_dir = Path(out_dir)
+    d = result.design
+    t = result.time
+    Q1 = d.k_p * d.master["L_eff"] * result.plant["theta"]
+    audit = energy_audit(result)
+    paths = []
+
+    def save(fig, name):
+        p = out_dir / f"{prefix}{name}.png"
+        fig.tight_layout()
+        _atomic_write(p, lambda tmp: fig.savefig(tmp, dpi=100, format="png"))
+        plt.close(fig)
+        paths.append(p)
+
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    ax.plot(t, Q1 * 1e6, label="master Q1 = k_p L_eff theta")
+    ax.plot(t, result.plant["q2"] * 1e6, "--", label="slave q2")
+    ax.axhline(result.scenario["wall_position"] * 1e6, color="k", lw=0.6, ls=":", label="wall")
+    ax.set_xlabel("time [s]"); ax.set_ylabel("position [um]"); ax.legend(); ax.grid(alpha=0.3)
+    save(fig, "positions")
+
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    ax.plot(t, result.meas["F1"] / d.k_f, label="operator F1/k_f")
+    ax.plot(t, -result.meas["F2"], "--", label="environment -F2")
+    ax.set_ylim(-0.2, 1.5 * max(0.1, float(np.max(-result.meas["F2"]))))
+    ax.set_xlabel("time [s]"); ax.set_ylabel("force [N]"); ax.legend(); ax.grid(alpha=0.3)
+    save(fig, "forces")
+
+    fig, ax = plt.subplots(figsize=(8, 3))
+    ax.plot(t, (Q1 - result.plant["q2"]) * 1e6)
+    ax.set_xlabel("time [s]"); ax.set_ylabel("q_E = Q1 - q2 [um]"); ax.grid(alpha=0.3)
+    save(fig, "tracking_error")
+
+    fig, axs = plt.subplots(2, 2, figsize=(8, 5), sharex=True)
+    for ax, n in zip(axs.ravel(), ("E1", "E2", "L1", "L2")):
+        ax.plot(t, result.controller_state[f"xf_{n}"], label="speed")
+        ax.axhline(d.flywheels[n]["f_o"], color="r", ls="--", lw=0.8, label="threshold f_o")
+        ax.set_title(f"flywheel {n}"); ax.grid(alpha=0.3)
+    axs[0, 0].legend(fontsize=8)
+    for ax in axs[1]:
+        ax.set_xlabel("time [s]")
+    save(fig, "flywheels")
+
+    fig, ax = plt.subplots(figsize=(8, 3))
+    ax.semilogy(t, np.maximum(result.diag["V"], 1e-30))
+    ax.set_xlabel("time [s]"); ax.set_ylabel("V(t) (23) [J]"); ax.grid(alpha=0.3)
+    save(fig, "lyapunov")
+
+    fig, ax = plt.subplots(figsize=(8, 3))
+    ax.plot(t, audit["controller_energy"], label="generated energy (actuators), eq. (12)")
+    ax.plot(t, audit["controller_energy_internal"], "--", label="NSD ports T_L V_L + T_E qE'")
+    ax.set_title(f"bound c^2 = {audit['energy_bound']:.4g} J (flywheels' initial energy)")
+    ax.set_xlabel("time [s]"); ax.set_ylabel("energy [J]"); ax.legend(); ax.grid(alpha=0.3)
+    save(fig, "energy")
+    return paths
+
+
+def save_run(result, out_dir, figures: bool = True) -> dict:
+    """Write ``timeseries.npz``, ``summary.json`` and (optionally) the figures into ``out_dir``.
+
+    Every file is written to a temporary name and renamed, so files of an earlier run are never
+    left half-written.  Returns the summary (with ``files``).
+    """
+    import json
+    from pathlib import Path
+
+    from .energy import energy_audit, summarize
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    audit = energy_audit(result)
+    summary = summarize(result, audit)
+    series = result.series()
+    series["controller_energy"] = audit["controller_energy"]
+    series["controller_energy_internal"] = audit["controller_energy_internal"]
+    _atomic_write(out_dir / "timeseries.npz", lambda tmp: np.savez_compressed(tmp, **series))
+    files = ["timeseries.npz"]
+    if figures:
+        files += [p.name for p in plot_run(result, out_dir)]
+    summary["files"] = files + ["summary.json"]
+    text = json.dumps(summary, indent=2) + "\n"
+    _atomic_write(out_dir / "summary.json", lambda tmp: tmp.write_text(text))
+    return summary

@@ -93,7 +93,8 @@ def test_energy_audit_holds_on_paper_design(nominal, design):
 
 def test_shape_flywheels_off_degrade_position_tracking(nominal, design):
     """Figs 8-9: E1, E2 thresholds 30 and 35 (> their initial speeds): q_E grows."""
-    off = design.replace(flywheels={"E1": {"f_o": 30.0}, "E2": {"f_o": 35.0}})
+    off = load_design(DESIGNS / "paper_shape_flywheels_off.toml")
+    assert off.flywheels["E1"]["f_o"] == 30.0 and off.flywheels["E2"]["f_o"] == 35.0
     s = summarize(simulate(off))
     nom = nominal[1]
     assert s["P1_on_fraction"] == s["P2_on_fraction"] == 0.0
@@ -104,7 +105,10 @@ def test_shape_flywheels_off_degrade_position_tracking(nominal, design):
 def test_locked_thresholds_of_the_paper_do_not_switch_L_off(nominal, design):
     """Disagreement with Figs 10-11: f_o = 7 and 10 stay below x0 = 9 and 13.4, and the locked
     flywheels exchange micro-joules, so they stay ON and nothing changes."""
-    s = summarize(simulate(design.replace(flywheels={"L1": {"f_o": 7.0}, "L2": {"f_o": 10.0}})))
+    locked = load_design(DESIGNS / "paper_locked_flywheels_off.toml")
+    assert locked.flywheels["L1"]["f_o"] == 7.0 and locked.flywheels["L2"]["f_o"] == 10.0
+    s = summarize(simulate(locked))
+    assert s["G_L_max"] < 1e-6 < locked.bounds["G_L_bar"]   # measured 1.5e-8 J against 2 J
     assert s["flywheel_on_fraction"]["L1"] == s["flywheel_on_fraction"]["L2"] == 1.0
     assert s["force_error_rms"] == pytest.approx(nominal[1]["force_error_rms"], rel=1e-6)
 
@@ -117,3 +121,36 @@ def test_locked_flywheels_below_threshold_degrade_force_tracking(nominal, design
     assert s["force_error_rms"] > 5 * nom["force_error_rms"]   # measured 0.46 vs 0.043 N
     assert s["position_error_rms"] < 2 * nom["position_error_rms"]
     assert s["controller_energy_max"] <= s["energy_bound"]
+
+
+def test_cli_simulate_writes_summary_series_and_figures(tmp_path, capsys):
+    import json
+
+    from telemicro_design.cli import main
+
+    out = tmp_path / "run"
+    rc = main(["simulate", str(DESIGNS / "paper_table_iv.toml"), "--duration", "0.5", "--out", str(out)])
+    assert rc == 0
+    s = json.loads((out / "summary.json").read_text())
+    for key in ("position_error_rms", "position_error_max", "force_error_rms", "contact_force_max",
+                "controller_energy_max", "energy_bound", "flywheel_min_speed",
+                "assumption_violations", "wall_seconds"):
+        assert key in s
+    assert s["samples"] == 5000 and s["force_error_rms"] is None   # no contact in 0.5 s
+    assert set(s["flywheel_min_speed"]) == {"L1", "L2", "E1", "E2"}
+    for name in ("positions", "forces", "tracking_error", "flywheels", "lyapunov", "energy"):
+        assert (out / f"{name}.png").stat().st_size > 1000
+    with np.load(out / "timeseries.npz") as z:
+        assert z["time"].size == 5000 and "q_E" in z and "state_xf_L1" in z
+    assert not list(out.glob("*.tmp*"))
+    assert "position error rms" in capsys.readouterr().out
+
+
+def test_cli_simulate_bad_scenario_exits_2(tmp_path, capsys):
+    from telemicro_design.cli import main
+
+    rc = main(["simulate", str(DESIGNS / "paper_table_iv.toml"), "--scenario", "moon",
+               "--out", str(tmp_path)])
+    assert rc == 2
+    assert "--scenario 'moon' is unknown: choose one of ['paper']" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())
