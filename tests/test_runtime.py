@@ -16,6 +16,7 @@ import pytest
 
 from telemicro_id.experiments import load_experiment
 from telemicro_runtime.build import build
+from telemicro_runtime.codegen import generate_sources
 from telemicro_runtime.run import EXIT_SAFE_STATE, RunError, run, run_command
 
 from test_codegen import (STANDIN_PAR, STANDIN_STATE0, TS, generate_standin, python_closed_loop,
@@ -155,3 +156,27 @@ def test_bad_command_lines_are_refused(built, tmp_path):
         run(built, rig="udp", duration=0.01, realtime=False)
     with pytest.raises(RunError, match=r"not built; run `telemicro-runtime build"):
         run(tmp_path, duration=0.01)
+
+
+def test_non_finite_controller_output_latches_the_safe_state(tmp_path):
+    """TEST DOUBLE controller whose slave command becomes NaN once theta passes 0.3 rad."""
+    import casadi as ca
+
+    base = standin_controller()
+    meas, state, par = ca.SX.sym("meas", 4), ca.SX.sym("state", 4), ca.SX.sym("par", 6)
+    cmd, s_next, diag = base(meas, state, par)
+    cmd = ca.vertcat(cmd[0:3], cmd[3] + ca.sqrt(0.3 - meas[0]))
+    bad = ca.Function("controller_step", [meas, state, par], [cmd, s_next, diag],
+                      ["meas", "state", "par"], ["cmd", "state_next", "diag"])
+    out = tmp_path / "nan"
+    generate_sources(out, bad, parameters=STANDIN_PAR, initial_state=STANDIN_STATE0, sample_time=TS,
+                     plant=standin_plant(), plant_initial_state=np.zeros(5), duration=1.0)
+    build(out)
+    s = run(out, clock="free", realtime=False, log=tmp_path / "nan.csv")
+    assert s["exit_code"] == EXIT_SAFE_STATE and s["outputs_at_exit"] == [0, 0]
+    assert re.fullmatch(r"controller cmd\[3\] is not finite \(-?nan\)", s["safe_state"]["reason"])
+    exp = load_experiment(tmp_path / "nan.csv")
+    k = s["safe_state"]["cycle"]
+    assert len(exp) == k > 100 and exp.extra["theta"].max() <= 0.3
+    # the faulting cycle read theta > 0.3: the plant moved on from the last logged state
+    assert exp.extra["theta"][-1] > 0.29
