@@ -221,7 +221,11 @@ GEN_SRC  = {gen}
 OWN_SRC  = tm_design.c runtime/tm_controller.c
 RT_SRC   = runtime/tm_main.c runtime/tm_log.c runtime/tm_safety.c runtime/tm_hist.c runtime/tm_rt.c \\
            runtime/tm_json.c runtime/tm_rig_registry.c runtime/tm_rig_sim.c
-HDRS     = $(wildcard *.h runtime/*.h)
+HDRS     = $(wildcard *.h runtime/*.h runtime/*.mk)
+
+# A rig backend plugs in here: runtime/rigs.mk (copied from telemicro_runtime/c/rigs.mk when it
+# exists) may add to RT_SRC, CFLAGS and LDLIBS; tm_rig_registry.c lists the backends.
+-include runtime/rigs.mk
 
 GEN_OBJ  = $(GEN_SRC:%.c=build/%.o)
 OWN_OBJ  = $(OWN_SRC:%.c=build/%.o)
@@ -423,7 +427,7 @@ const tm_limits tm_limits_default = {{
         (tmp / "Makefile").write_text(_makefile(bool(have_plant)))
         rt = tmp / "runtime"
         rt.mkdir()
-        for src in sorted(C_SOURCES.glob("*.[ch]")):
+        for src in sorted([*C_SOURCES.glob("*.[ch]"), *C_SOURCES.glob("*.mk")]):
             shutil.copy2(src, rt / src.name)
         manifest = {
             "design": design_name,
