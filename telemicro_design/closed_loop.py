@@ -41,8 +41,8 @@ import numpy as np
 
 from telemicro_id.models import master_model, rosenbrock_step, slave_model
 
-from .controller import (CMD_NAMES, DIAG_NAMES, MEAS_NAMES, STATE_NAMES, controller_function,
-                         controller_initial_state, controller_parameters)
+from .controller import (CMD_NAMES, DIAG_NAMES, MEAS_NAMES, PARAMETER_NAMES, STATE_NAMES,
+                         controller_function, controller_initial_state, controller_parameters)
 
 __all__ = [
     "ScenarioError",
@@ -55,6 +55,10 @@ __all__ = [
     "closed_loop_step",
     "SimulationResult",
     "SCENARIOS",
+    "METRIC_NAMES",
+    "metrics_step",
+    "believed_samples",
+    "robustness_study",
     "plot_run",
     "save_run",
     "simulate",
@@ -128,13 +132,23 @@ def _plant_parts(design):
         F2 = -sc["wall_stiffness"] * ca.fmax(0.0, x[2] - sc["wall_position"])
         return F1, F2
 
-    x = ca.SX.sym("x", 5)
-    u = ca.SX.sym("u", 3)  # master voltage, slave voltage, theta*
-    p = ca.SX.sym("p", 0)
-    F1, F2 = forces(x, u[2])
-    xdot = ca.vertcat(fm(x[0:2], ca.vertcat(u[0], F1), pm), fs(x[2:5], ca.vertcat(u[1], F2), ps))
-    rhs = ca.Function("closed_loop_plant_rhs", [x, u, p], [xdot])
-    step = rosenbrock_step(rhs, float(design.sample_time), int(sc["plant_substeps"]))
+    # master + operator and slave + wall are decoupled within a sample (voltages held), so each
+    # gets its own composite right-hand side and RODAS3 step (2x2 and 3x3 linear systems)
+    Ts, n_sub = float(design.sample_time), int(sc["plant_substeps"])
+    xm, um = ca.SX.sym("x", 2), ca.SX.sym("u", 2)   # u = [master voltage, theta*]
+    xs, us = ca.SX.sym("x", 3), ca.SX.sym("u", 1)   # u = [slave voltage]
+    p0 = ca.SX.sym("p", 0)
+    F1, _ = forces(ca.vertcat(xm, 0.0, 0.0, 0.0), um[1])
+    _, F2 = forces(ca.vertcat(0.0, 0.0, xs), 0.0)
+    rhs_m = ca.Function("master_operator_rhs", [xm, um, p0], [fm(xm, ca.vertcat(um[0], F1), pm)])
+    rhs_s = ca.Function("slave_wall_rhs", [xs, us, p0], [fs(xs, ca.vertcat(us[0], F2), ps)])
+    step_m = rosenbrock_step(rhs_m, Ts, n_sub)
+    step_s = rosenbrock_step(rhs_s, Ts, n_sub)
+
+    def step(x, u, _p):
+        none = ca.DM.zeros(0, 1)
+        return ca.vertcat(step_m(x[0:2], ca.vertcat(u[0], u[2]), none), step_s(x[2:5], u[1], none))
+
     return sc, forces, step
 
 
@@ -179,23 +193,71 @@ def plant_initial_state(design) -> np.ndarray:
     return np.array([th, 0.0, design.k_p * design.master["L_eff"] * th, 0.0, 0.0])
 
 
-def closed_loop_step(design) -> ca.Function:
+def closed_loop_step(design, parameter_input: bool = False) -> ca.Function:
     """``loop_step(X, t) -> (X_next, Y)``: controller then plant for one sample.
 
     X = [plant x (5); controller state; meas (4)], Y = [plant x; meas; cmd; diag] at time t.
-    The controller's believed parameters are constants of the returned function.
+    The controller's believed parameters are constants of the returned function, or, with
+    ``parameter_input=True``, a third input ``par`` (:func:`controller_parameters`), so that one
+    compiled loop serves every controller design on the same plant and scenario.
     """
     ctrl = controller_function(design)
     plant = plant_function(design)
-    par = ca.DM(controller_parameters(design))
     nc = len(STATE_NAMES)
     X = ca.SX.sym("X", 5 + nc + 4)
     t = ca.SX.sym("t")
+    par = ca.SX.sym("par", len(PARAMETER_NAMES)) if parameter_input else ca.DM(controller_parameters(design))
     x, cs, meas = X[:5], X[5:5 + nc], X[5 + nc:]
     cmd, cs_next, diag = ctrl(meas, cs, par)
     x_next, meas_next = plant(x, cmd[2:4], t)
-    return ca.Function("loop_step", [X, t], [ca.vertcat(x_next, cs_next, meas_next),
-                                             ca.vertcat(x, meas, cmd, diag)], ["X", "t"], ["X_next", "Y"])
+    ins, names = ([X, t, par], ["X", "t", "par"]) if parameter_input else ([X, t], ["X", "t"])
+    return ca.Function("loop_step", ins, [ca.vertcat(x_next, cs_next, meas_next),
+                                          ca.vertcat(x, meas, cmd, diag)], names, ["X_next", "Y"])
+
+
+#: Per-run metrics accumulated inside the loop by :func:`robustness_study` (no time series kept).
+METRIC_NAMES = ("sum_qE2", "max_abs_qE", "sum_force_error2_contact", "contact_samples",
+                "work", "work_max", "min_xf_L1", "min_xf_L2", "min_xf_E1", "min_xf_E2",
+                "saturated_samples")
+
+
+def metrics_step(design) -> ca.Function:
+    """``metrics_step(Xm, t, par) -> Xm_next``: one sample that only updates :data:`METRIC_NAMES`.
+
+    Xm = [X of :func:`closed_loop_step`; metrics].  The generated energy uses the true actuators
+    and the exact work of the held forces, as :func:`telemicro_design.energy.energy_audit`.
+    """
+    step = closed_loop_step(design, parameter_input=True)
+    nX = step.size1_in(0)
+    Xm = ca.SX.sym("Xm", nX + len(METRIC_NAMES))
+    t = ca.SX.sym("t")
+    par = ca.SX.sym("par", len(PARAMETER_NAMES))
+    X, M = Xm[:nX], {n: Xm[nX + i] for i, n in enumerate(METRIC_NAMES)}
+    X_next, Y = step(X, t, par)
+    m, sl = design.master, design.slave
+    scale = design.k_p * m["L_eff"]
+    i_cmd = 5 + len(MEAS_NAMES)
+    v1, v2, sat = Y[i_cmd + 2], Y[i_cmd + 3], Y[i_cmd + 4]
+    qE = scale * X[0] - X[2]
+    F1, F2 = X[nX - 2], X[nX - 1]
+    contact = ca.if_else(F2 < 0, 1.0, 0.0)
+    T1 = m["k"] * m["J"] * v1 / m["L_eff"]
+    T2 = sl["K_prime"] * v2
+    work = M["work"] + T1 * scale * (X_next[0] - X[0]) / design.k_f + T2 * (X_next[2] - X[2])
+    nc0 = 5 + STATE_NAMES.index("xf_L1")
+    new = {
+        "sum_qE2": M["sum_qE2"] + qE ** 2,
+        "max_abs_qE": ca.fmax(M["max_abs_qE"], ca.fabs(qE)),
+        "sum_force_error2_contact": M["sum_force_error2_contact"] + contact * (F1 / design.k_f + F2) ** 2,
+        "contact_samples": M["contact_samples"] + contact,
+        "work": work,
+        "work_max": ca.fmax(M["work_max"], work),
+        **{f"min_xf_{n}": ca.fmin(M[f"min_xf_{n}"], ca.fabs(X_next[nc0 + j]))
+           for j, n in enumerate(("L1", "L2", "E1", "E2"))},
+        "saturated_samples": M["saturated_samples"] + sat,
+    }
+    return ca.Function("metrics_step", [Xm, t, par],
+                       [ca.vertcat(X_next, *[new[n] for n in METRIC_NAMES])], ["Xm", "t", "par"], ["Xm_next"])
 
 
 @dataclass
@@ -236,32 +298,51 @@ class SimulationResult:
 
 
 _SIM_CACHE: dict = {}
-#: Samples per ``mapaccum`` call.  CasADi builds a mapaccum over 150 000 steps in ~10 s but one
-#: over 5 000 in ~0.2 s, so a run is a short Python loop over chunks of one compiled accumulator.
+#: Samples per chunk.  CasADi builds a mapaccum over 150 000 steps in ~10 s but one over 5 000 in
+#: ~0.2 s, so a run is a short Python loop over chunks of one compiled accumulator.
 CHUNK = 5000
+_JIT_OPTIONS = {"jit": True, "compiler": "shell",
+                "jit_options": {"flags": ["-O3"], "verbose": False}}
 
 
-def _design_key(design):
-    from .design import design_to_dict  # local import: only for the cache key
-
-    try:
-        return repr(design_to_dict(design))
-    except Exception:  # pragma: no cover - non-Design objects
-        return str(id(design))
+def _plant_key(design, kind: str, jit: bool, n: int = 1):
+    """Cache key: what the compiled loop bakes in (plant truth, scenario, Ts), not the controller."""
+    return (kind, tuple(design.master.vector()), tuple(design.slave.vector()), design.k_p,
+            design.k_f, float(design.sample_time), repr(sorted(scenario_of(design).items())), jit, n)
 
 
-def _compiled_loop(design, jit: bool):
-    key = (_design_key(design), jit)
+def _chunk_function(design, jit: bool) -> ca.Function:
+    """``chunk(X0, t[1 x CHUNK], par) -> (X[nX x CHUNK], Y[nY x CHUNK])``, optionally compiled to C."""
+    key = _plant_key(design, "chunk", jit)
     if key not in _SIM_CACHE:
-        step = closed_loop_step(design)
-        if jit:
-            opts = {"jit": True, "compiler": "shell",
-                    "jit_options": {"flags": ["-O2"], "verbose": False}}
-            step = ca.Function("loop_step_c", [step.sx_in(0), step.sx_in(1)],
-                               step.call([step.sx_in(0), step.sx_in(1)]), opts)
-        _SIM_CACHE.clear()
-        _SIM_CACHE[key] = step.mapaccum("loop", CHUNK)
+        step = closed_loop_step(design, parameter_input=True)
+        acc = step.mapaccum("loop", CHUNK)
+        X0 = ca.MX.sym("X0", step.size1_in(0))
+        t = ca.MX.sym("t", 1, CHUNK)
+        par = ca.MX.sym("par", step.size1_in(2))
+        _SIM_CACHE[key] = ca.Function("closed_loop_chunk", [X0, t, par],
+                                      acc(X0, t, ca.repmat(par, 1, CHUNK)), ["X0", "t", "par"],
+                                      ["X", "Y"], _JIT_OPTIONS if jit else {})
     return _SIM_CACHE[key]
+
+
+class _BufferedCall:
+    """Evaluate a CasADi function on preallocated NumPy arrays (no DM conversion per call)."""
+
+    def __init__(self, f: ca.Function):
+        self.args = [np.zeros(f.size_in(i)[::-1]) for i in range(f.n_in())]
+        self.res = [np.zeros(f.size_out(i)[::-1]) for i in range(f.n_out())]
+        self.buf, self.eval = f.buffer()
+        for i, a in enumerate(self.args):
+            self.buf.set_arg(i, memoryview(a))
+        for i, r in enumerate(self.res):
+            self.buf.set_res(i, memoryview(r))
+
+    def __call__(self, *inputs):
+        for a, v in zip(self.args, inputs):
+            a[...] = np.reshape(v, a.shape)
+        self.eval()
+        return self.res  # transposed views: column-major CasADi storage
 
 
 def simulate(design, duration: float | None = None, jit: bool = False) -> SimulationResult:
@@ -276,7 +357,9 @@ def simulate(design, duration: float | None = None, jit: bool = False) -> Simula
     duration : float, optional
         Seconds to simulate; default ``scenario.duration`` (15 s).
     jit : bool
-        Compile the loop step to C first (needs a C compiler; see benchmarks/bench_closed_loop.py).
+        Compile the loop to C first (CasADi JIT with the shell compiler, ~2 s once per plant and
+        scenario; the controller parameters are an input, so designs that differ only in the
+        controller share it).  About 5x faster per run; see benchmarks/bench_closed_loop.py.
 
     Returns
     -------
@@ -289,23 +372,27 @@ def simulate(design, duration: float | None = None, jit: bool = False) -> Simula
     if not T > 0:
         raise ScenarioError(f"duration must be > 0 s, got {duration!r}")
     N = int(round(T / Ts))
-    loop = _compiled_loop(design, jit)
+    loop = _BufferedCall(_chunk_function(design, jit))
+    par = controller_parameters(design)
     x0 = plant_initial_state(design)
     cs0 = controller_initial_state(design, x0[0], x0[2])
     meas0 = np.asarray(plant_measure(design)(x0, 0.0)).ravel()
     X = np.concatenate([x0, cs0, meas0])
     n_chunks = -(-N // CHUNK)
     tk = np.arange(n_chunks * CHUNK) * Ts
-    Xs, Ys = [], []
+    Xs = np.empty((n_chunks * CHUNK, X.size))
+    Ys = np.empty((n_chunks * CHUNK, loop.res[1].shape[1]))
+    done = 0
     for c in range(n_chunks):
-        Xc, Yc = loop(X, tk[c * CHUNK:(c + 1) * CHUNK].reshape(1, -1))
-        Xc, Yc = np.asarray(Xc), np.asarray(Yc)
-        Xs.append(Xc); Ys.append(Yc)
-        X = Xc[:, -1]
+        Xc, Yc = loop(X, tk[c * CHUNK:(c + 1) * CHUNK], par)
+        Xs[c * CHUNK:(c + 1) * CHUNK] = Xc
+        Ys[c * CHUNK:(c + 1) * CHUNK] = Yc
+        done = (c + 1) * CHUNK
+        X = Xc[-1].copy()
         if not np.all(np.isfinite(X)):
             break
-    Xs, Ys = np.hstack(Xs)[:, :N], np.hstack(Ys)[:, :N]
-    tk = tk[:Xs.shape[1]]
+    n = min(N, done)
+    Xs, Ys, tk = Xs[:n].T, Ys[:n].T, tk[:n]
     nm, nc, nd = len(MEAS_NAMES), len(CMD_NAMES), len(DIAG_NAMES)
     i = 0
     plant = {n: Ys[i + j] for j, n in enumerate(PLANT_STATE_NAMES)}; i += 5
@@ -437,3 +524,105 @@ def save_run(result, out_dir, figures: bool = True) -> dict:
     text = json.dumps(summary, indent=2) + "\n"
     _atomic_write(out_dir / "summary.json", lambda tmp: tmp.write_text(text))
     return summary
+
+
+# ----------------------------------------------------------------------------------------------
+# robustness: many runs with different believed parameters, in parallel with CasADi map
+
+def believed_samples(design, n: int, spread: float = 0.3, seed: int = 0,
+                     names: tuple = ("M1", "B1", "M2", "B2", "K2", "K_prime", "sigma0", "sigma1",
+                                     "sigma2", "Fc", "Fs", "v_st", "L_eff")) -> list:
+    """``n`` believed-parameter dicts drawn log-normally around the identified values.
+
+    Each believed value is identified * exp(spread * N(0, 1)) (``spread`` = 0.3: about +-30 %),
+    independently per parameter; Fs is kept >= Fc.
+    """
+    rng = np.random.default_rng(seed)
+    truth = design.identified()
+    out = []
+    for _ in range(int(n)):
+        b = {k: truth[k] * float(np.exp(spread * rng.standard_normal())) for k in names}
+        b["Fs"] = max(b.get("Fs", truth["Fs"]), b.get("Fc", truth["Fc"]))
+        out.append(b)
+    return out
+
+
+def robustness_study(design, believed: list, duration: float | None = None, jit: bool = True,
+                     threads: int = 2) -> list:
+    """Simulate ``design`` once per believed-parameter dict, all runs in one CasADi ``map``.
+
+    The runs share the plant (the design's identified parameters) and the scenario; only the
+    controller's believed values change.  Only per-run metrics are accumulated (no time series),
+    so hundreds of runs fit in memory.
+
+    Parameters
+    ----------
+    design : Design
+    believed : list of dict
+        Believed values (keys of ``design.believed``), e.g. from :func:`believed_samples`.
+    duration : float, optional
+        Seconds per run (default: the scenario's).
+    jit : bool
+        Compile the loop to C (recommended).
+    threads : int
+        Parallel evaluation of the map (``"thread"`` mode with this many threads).
+
+    Returns
+    -------
+    list of dict
+        Per run: ``position_error_rms``, ``position_error_max``, ``force_error_rms`` (contact),
+        ``contact_seconds``, ``controller_energy_max``, ``energy_bound``, ``flywheel_min_speed``,
+        ``saturated_fraction``, ``finite`` (False when the run diverged).
+    """
+    from .controller import flywheel_energy_bound
+
+    sc = scenario_of(design)
+    Ts = float(design.sample_time)
+    T = float(sc["duration"] if duration is None else duration)
+    N = int(round(T / Ts))
+    n_chunks = -(-N // CHUNK)
+    runs = len(believed)
+    key = _plant_key(design, "metrics", jit, runs)
+    if key not in _SIM_CACHE:
+        ms = metrics_step(design)
+        acc = ms.mapaccum("metrics", CHUNK)
+        Xm0 = ca.MX.sym("Xm0", ms.size1_in(0))
+        t = ca.MX.sym("t", 1, CHUNK)
+        par = ca.MX.sym("par", len(PARAMETER_NAMES))
+        Xall = acc(Xm0, t, ca.repmat(par, 1, CHUNK))
+        one = ca.Function("metrics_chunk", [Xm0, t, par], [Xall[:, CHUNK - 1]],
+                          _JIT_OPTIONS if jit else {})
+        _SIM_CACHE[key] = one.map(runs, "thread", int(threads))
+    F = _SIM_CACHE[key]
+    pars = np.column_stack([controller_parameters(design.replace(believed=b)) for b in believed])
+    x0 = plant_initial_state(design)
+    meas0 = np.asarray(plant_measure(design)(x0, 0.0)).ravel()
+    M0 = {n: 0.0 for n in METRIC_NAMES}
+    M0.update({f"min_xf_{n}": abs(design.flywheels[n]["x0"]) for n in ("L1", "L2", "E1", "E2")})
+    col = np.concatenate([x0, np.zeros(len(STATE_NAMES)), meas0, [M0[n] for n in METRIC_NAMES]])
+    Xm = np.tile(col[:, None], (1, runs))
+    for j, b in enumerate(believed):  # flywheel speeds and position memory of each controller
+        Xm[5:5 + len(STATE_NAMES), j] = controller_initial_state(design.replace(believed=b), x0[0], x0[2])
+    tk = np.arange(n_chunks * CHUNK) * Ts
+    for c in range(n_chunks):
+        Xm = np.asarray(F(Xm, tk[c * CHUNK:(c + 1) * CHUNK].reshape(1, -1), pars))
+    nX = 5 + len(STATE_NAMES) + 4
+    c2 = flywheel_energy_bound(design)
+    out = []
+    Ntot = n_chunks * CHUNK
+    for j in range(runs):
+        M = {n: float(Xm[nX + i, j]) for i, n in enumerate(METRIC_NAMES)}
+        finite = bool(np.all(np.isfinite(Xm[:, j])))
+        nc = M["contact_samples"]
+        out.append({
+            "position_error_rms": float(np.sqrt(M["sum_qE2"] / Ntot)),
+            "position_error_max": M["max_abs_qE"],
+            "force_error_rms": float(np.sqrt(M["sum_force_error2_contact"] / nc)) if nc > 0 else None,
+            "contact_seconds": nc * Ts,
+            "controller_energy_max": M["work_max"],
+            "energy_bound": c2,
+            "flywheel_min_speed": {n: M[f"min_xf_{n}"] for n in ("L1", "L2", "E1", "E2")},
+            "saturated_fraction": M["saturated_samples"] / Ntot,
+            "finite": finite,
+        })
+    return out

@@ -154,3 +154,20 @@ def test_cli_simulate_bad_scenario_exits_2(tmp_path, capsys):
     assert rc == 2
     assert "--scenario 'moon' is unknown: choose one of ['paper']" in capsys.readouterr().err
     assert not list(tmp_path.iterdir())
+
+
+def test_robustness_study_metrics_equal_the_full_simulation(design):
+    """The metrics-only map over believed parameters reproduces simulate() run by run."""
+    from telemicro_design.closed_loop import believed_samples, robustness_study
+
+    bs = [design.believed] + believed_samples(design, 2, spread=0.3, seed=3)
+    runs = robustness_study(design, bs, duration=1.0, jit=False, threads=1)
+    for b, run in zip(bs, runs):
+        s = summarize(simulate(design.replace(believed=b), duration=1.0))
+        assert run["finite"]
+        assert run["position_error_rms"] == pytest.approx(s["position_error_rms"], rel=1e-9)
+        assert run["position_error_max"] == pytest.approx(s["position_error_max"], rel=1e-9)
+        assert run["controller_energy_max"] == pytest.approx(s["controller_energy_max"], rel=1e-9)
+        for n in ("L1", "L2", "E1", "E2"):
+            assert run["flywheel_min_speed"][n] == pytest.approx(s["flywheel_min_speed"][n], rel=1e-12)
+    assert runs[1]["position_error_rms"] != runs[0]["position_error_rms"]
