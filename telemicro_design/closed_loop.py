@@ -302,7 +302,7 @@ _SIM_CACHE: dict = {}
 #: ~0.2 s, so a run is a short Python loop over chunks of one compiled accumulator.
 CHUNK = 5000
 _JIT_OPTIONS = {"jit": True, "compiler": "shell",
-                "jit_options": {"flags": ["-O3"], "verbose": False}}
+                "jit_options": {"flags": ["-O3", "-march=native"], "verbose": False}}
 
 
 def _plant_key(design, kind: str, jit: bool, n: int = 1):
@@ -372,7 +372,8 @@ def simulate(design, duration: float | None = None, jit: bool = False) -> Simula
     if not T > 0:
         raise ScenarioError(f"duration must be > 0 s, got {duration!r}")
     N = int(round(T / Ts))
-    loop = _BufferedCall(_chunk_function(design, jit))
+    f = _chunk_function(design, jit)
+    buf, evaluate = f.buffer()
     par = controller_parameters(design)
     x0 = plant_initial_state(design)
     cs0 = controller_initial_state(design, x0[0], x0[2])
@@ -380,15 +381,20 @@ def simulate(design, duration: float | None = None, jit: bool = False) -> Simula
     X = np.concatenate([x0, cs0, meas0])
     n_chunks = -(-N // CHUNK)
     tk = np.arange(n_chunks * CHUNK) * Ts
-    Xs = np.empty((n_chunks * CHUNK, X.size))
-    Ys = np.empty((n_chunks * CHUNK, loop.res[1].shape[1]))
+    # the chunk writes straight into the result arrays (column-major CasADi = row-major (N, n))
+    Xs = np.empty((n_chunks * CHUNK, f.size1_out(0)))
+    Ys = np.empty((n_chunks * CHUNK, f.size1_out(1)))
+    buf.set_arg(2, memoryview(par))
     done = 0
     for c in range(n_chunks):
-        Xc, Yc = loop(X, tk[c * CHUNK:(c + 1) * CHUNK], par)
-        Xs[c * CHUNK:(c + 1) * CHUNK] = Xc
-        Ys[c * CHUNK:(c + 1) * CHUNK] = Yc
-        done = (c + 1) * CHUNK
-        X = Xc[-1].copy()
+        lo, hi = c * CHUNK, (c + 1) * CHUNK
+        buf.set_arg(0, memoryview(X))
+        buf.set_arg(1, memoryview(tk[lo:hi]))
+        buf.set_res(0, memoryview(Xs[lo:hi]))
+        buf.set_res(1, memoryview(Ys[lo:hi]))
+        evaluate()
+        done = hi
+        X = Xs[hi - 1].copy()
         if not np.all(np.isfinite(X)):
             break
     n = min(N, done)
@@ -399,8 +405,8 @@ def simulate(design, duration: float | None = None, jit: bool = False) -> Simula
     meas = {n: Ys[i + j] for j, n in enumerate(MEAS_NAMES)}; i += nm
     cmd = {n: Ys[i + j] for j, n in enumerate(CMD_NAMES)}; i += nc
     diag = {n: Ys[i + j] for j, n in enumerate(DIAG_NAMES)}
-    if not np.all(np.isfinite(Ys)):
-        bad = int(np.argmax(~np.all(np.isfinite(Ys), axis=0)))
+    if not np.all(np.isfinite(X)) or n < N:
+        bad = int(np.argmax(~np.all(np.isfinite(Xs), axis=0)))
         raise RuntimeError(f"closed-loop simulation of {getattr(design, 'name', '<design>')} "
                            f"produced non-finite values at t = {tk[bad]:.4f} s: the loop is unstable "
                            "for this design (check the gains, the filters and the sample time)")
