@@ -171,3 +171,27 @@ def test_robustness_study_metrics_equal_the_full_simulation(design):
         for n in ("L1", "L2", "E1", "E2"):
             assert run["flywheel_min_speed"][n] == pytest.approx(s["flywheel_min_speed"][n], rel=1e-12)
     assert runs[1]["position_error_rms"] != runs[0]["position_error_rms"]
+
+
+def test_small_flywheels_show_that_only_the_nsd_ports_are_bounded(design):
+    """Flywheels 1e7 times lighter (c^2 = 1.35e-5 J, less than the run needs): the flywheels
+    empty, the NSD port energy stays <= c^2 and the flywheel ledger stays exact, but the work the
+    real actuators do exceeds c^2 -- (49), the 20 Hz velocity filters, the believed actuator gains
+    and the sampled Kp spring are outside the continuous-time NSD argument -- and the audit says so."""
+    tiny = {n: {"M_f": 1e-7} for n in ("L1", "L2", "E1", "E2")}
+    runs = {}
+    for mod49 in (True, False):
+        r = simulate(design.replace(flywheels=tiny, options={"modification_49": mod49}))
+        a = energy_audit(r)
+        s = summarize(r, a)
+        c2 = s["energy_bound"]
+        assert c2 == pytest.approx(1.3516e-5)
+        assert s["flywheel_min_speed"]["L2"] == 0.0                 # emptied
+        assert s["controller_energy_internal_max"] <= c2             # measured 5.2e-6 / 6.2e-6 J
+        assert s["flywheel_ledger_max_abs"] < 1e-15
+        assert s["controller_energy_max"] > 2 * c2                   # measured 1.8e-4 / 4.0e-5 J
+        broken = [v for v in s["assumption_violations"]
+                  if v["assumption"] == "generated energy <= c^2 (actuator work)"]
+        assert broken and broken[0]["equation"] == "(12), (33)" and broken[0]["bound"] == c2
+        runs[mod49] = s
+    assert runs[True]["controller_energy_max"] > 3 * runs[False]["controller_energy_max"]
