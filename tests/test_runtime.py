@@ -142,7 +142,7 @@ def test_signal_stops_at_a_cycle_boundary_with_zero_outputs_and_a_flushed_log(bu
 def test_bad_command_lines_are_refused(built, tmp_path):
     exe = str(built / "telemicro_rt")
     for args, msg in [
-        (["--rig", "comedi"], "unknown rig 'comedi'; compiled-in rigs: sim"),
+        (["--rig", "nosuchrig"], "unknown rig 'nosuchrig'; compiled-in rigs: sim"),
         (["--set", "q3_max=1"], "--set q3_max=1: expected KEY=NUMBER"),
         (["--duration", "-1"], "--duration -1: expected a positive number of seconds"),
         (["--rig-opt", "inject=boom@3"], "sim rig: unknown fault 'boom' in inject=boom@3"),
@@ -152,8 +152,8 @@ def test_bad_command_lines_are_refused(built, tmp_path):
         p = subprocess.run([exe, "--clock", "free", "--no-rt", "--duration", "0.01", *args],
                            capture_output=True, text=True)
         assert p.returncode in (1, 2) and msg in p.stderr, (args, p.stderr)
-    with pytest.raises(RunError, match="unknown rig 'udp'"):
-        run(built, rig="udp", duration=0.01, realtime=False)
+    with pytest.raises(RunError, match="unknown rig 'nosuchrig'"):
+        run(built, rig="nosuchrig", duration=0.01, realtime=False)
     with pytest.raises(RunError, match=r"not built; run `telemicro-runtime build"):
         run(tmp_path, duration=0.01)
 
