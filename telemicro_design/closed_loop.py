@@ -59,6 +59,7 @@ __all__ = [
     "metrics_step",
     "believed_samples",
     "robustness_study",
+    "batch_metrics",
     "plot_run",
     "save_run",
     "simulate",
@@ -553,19 +554,18 @@ def believed_samples(design, n: int, spread: float = 0.3, seed: int = 0,
     return out
 
 
-def robustness_study(design, believed: list, duration: float | None = None, jit: bool = True,
-                     threads: int = 2) -> list:
-    """Simulate ``design`` once per believed-parameter dict, all runs in one CasADi ``map``.
+def batch_metrics(designs: list, duration: float | None = None, jit: bool = True,
+                  threads: int = 2) -> list:
+    """Simulate several controller designs on one plant, all runs in one CasADi ``map``.
 
-    The runs share the plant (the design's identified parameters) and the scenario; only the
-    controller's believed values change.  Only per-run metrics are accumulated (no time series),
-    so hundreds of runs fit in memory.
+    The designs must share the plant (identified ``master``/``slave``), the scaling, the sample
+    time and the scenario; they may differ in everything the controller holds (gains, flywheels,
+    bounds, believed parameters, options).  Only per-run metrics are accumulated (no time
+    series), so hundreds of runs fit in memory.
 
     Parameters
     ----------
-    design : Design
-    believed : list of dict
-        Believed values (keys of ``design.believed``), e.g. from :func:`believed_samples`.
+    designs : list of Design
     duration : float, optional
         Seconds per run (default: the scenario's).
     jit : bool
@@ -582,43 +582,49 @@ def robustness_study(design, believed: list, duration: float | None = None, jit:
     """
     from .controller import flywheel_energy_bound
 
+    if not designs:
+        raise ScenarioError("batch_metrics: give at least one design")
+    design = designs[0]
+    keys = {_plant_key(d, "metrics", jit) for d in designs}
+    if len(keys) != 1:
+        raise ScenarioError("batch_metrics: the designs differ in the plant, scaling, sample time "
+                            "or [scenario]; run those separately (only controller settings may differ)")
     sc = scenario_of(design)
     Ts = float(design.sample_time)
     T = float(sc["duration"] if duration is None else duration)
     N = int(round(T / Ts))
     n_chunks = -(-N // CHUNK)
-    runs = len(believed)
-    key = _plant_key(design, "metrics", jit, runs)
-    if key not in _SIM_CACHE:
+    runs = len(designs)
+    key1, key = _plant_key(design, "metrics", jit), _plant_key(design, "metrics", jit, runs)
+    if key1 not in _SIM_CACHE:
         ms = metrics_step(design)
         acc = ms.mapaccum("metrics", CHUNK)
         Xm0 = ca.MX.sym("Xm0", ms.size1_in(0))
         t = ca.MX.sym("t", 1, CHUNK)
         par = ca.MX.sym("par", len(PARAMETER_NAMES))
         Xall = acc(Xm0, t, ca.repmat(par, 1, CHUNK))
-        one = ca.Function("metrics_chunk", [Xm0, t, par], [Xall[:, CHUNK - 1]],
-                          _JIT_OPTIONS if jit else {})
-        _SIM_CACHE[key] = one.map(runs, "thread", int(threads))
+        _SIM_CACHE[key1] = ca.Function("metrics_chunk", [Xm0, t, par], [Xall[:, CHUNK - 1]],
+                                       _JIT_OPTIONS if jit else {})
+    if key not in _SIM_CACHE:
+        _SIM_CACHE[key] = _SIM_CACHE[key1].map(runs, "thread", int(threads))
     F = _SIM_CACHE[key]
-    pars = np.column_stack([controller_parameters(design.replace(believed=b)) for b in believed])
+    pars = np.column_stack([controller_parameters(d) for d in designs])
     x0 = plant_initial_state(design)
     meas0 = np.asarray(plant_measure(design)(x0, 0.0)).ravel()
-    M0 = {n: 0.0 for n in METRIC_NAMES}
-    M0.update({f"min_xf_{n}": abs(design.flywheels[n]["x0"]) for n in ("L1", "L2", "E1", "E2")})
-    col = np.concatenate([x0, np.zeros(len(STATE_NAMES)), meas0, [M0[n] for n in METRIC_NAMES]])
-    Xm = np.tile(col[:, None], (1, runs))
-    for j, b in enumerate(believed):  # flywheel speeds and position memory of each controller
-        Xm[5:5 + len(STATE_NAMES), j] = controller_initial_state(design.replace(believed=b), x0[0], x0[2])
+    nX = 5 + len(STATE_NAMES) + 4
+    Xm = np.zeros((nX + len(METRIC_NAMES), runs))
+    for j, d in enumerate(designs):
+        M0 = {n: 0.0 for n in METRIC_NAMES}
+        M0.update({f"min_xf_{n}": abs(d.flywheels[n]["x0"]) for n in ("L1", "L2", "E1", "E2")})
+        Xm[:, j] = np.concatenate([x0, controller_initial_state(d, x0[0], x0[2]), meas0,
+                                   [M0[n] for n in METRIC_NAMES]])
     tk = np.arange(n_chunks * CHUNK) * Ts
     for c in range(n_chunks):
         Xm = np.asarray(F(Xm, tk[c * CHUNK:(c + 1) * CHUNK].reshape(1, -1), pars))
-    nX = 5 + len(STATE_NAMES) + 4
-    c2 = flywheel_energy_bound(design)
     out = []
     Ntot = n_chunks * CHUNK
-    for j in range(runs):
+    for j, d in enumerate(designs):
         M = {n: float(Xm[nX + i, j]) for i, n in enumerate(METRIC_NAMES)}
-        finite = bool(np.all(np.isfinite(Xm[:, j])))
         nc = M["contact_samples"]
         out.append({
             "position_error_rms": float(np.sqrt(M["sum_qE2"] / Ntot)),
@@ -626,9 +632,20 @@ def robustness_study(design, believed: list, duration: float | None = None, jit:
             "force_error_rms": float(np.sqrt(M["sum_force_error2_contact"] / nc)) if nc > 0 else None,
             "contact_seconds": nc * Ts,
             "controller_energy_max": M["work_max"],
-            "energy_bound": c2,
+            "energy_bound": flywheel_energy_bound(d),
             "flywheel_min_speed": {n: M[f"min_xf_{n}"] for n in ("L1", "L2", "E1", "E2")},
             "saturated_fraction": M["saturated_samples"] / Ntot,
-            "finite": finite,
+            "finite": bool(np.all(np.isfinite(Xm[:, j]))),
         })
     return out
+
+
+def robustness_study(design, believed: list, duration: float | None = None, jit: bool = True,
+                     threads: int = 2) -> list:
+    """:func:`batch_metrics` of ``design`` with each believed-parameter dict of ``believed``.
+
+    The runs share the plant (the design's identified parameters, the truth) and the scenario;
+    only the controller's believed values (``[uncertainty]``) change, e.g. drawn by
+    :func:`believed_samples`.
+    """
+    return batch_metrics([design.replace(believed=b) for b in believed], duration, jit, threads)
