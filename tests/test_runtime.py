@@ -180,3 +180,18 @@ def test_non_finite_controller_output_latches_the_safe_state(tmp_path):
     assert len(exp) == k > 100 and exp.extra["theta"].max() <= 0.3
     # the faulting cycle read theta > 0.3: the plant moved on from the last logged state
     assert exp.extra["theta"][-1] > 0.29
+
+
+def test_cli_run_json_and_exit_status(built, tmp_path, capsys):
+    from telemicro_runtime.cli import main
+
+    code = main(["run", str(built), "--clock", "free", "--no-rt", "--duration", "0.05", "--inject", "nan@10:theta",
+                 "--log", str(tmp_path / "cli.csv"), "--json"])
+    assert code == EXIT_SAFE_STATE
+    s = json.loads(capsys.readouterr().out)
+    assert s["safe_state"]["cycle"] == 10 and s["safe_state"]["reason"] == "sensor theta is not finite (nan)"
+    assert main(["run", str(built), "--clock", "free", "--no-rt", "--duration", "0.05", "--set", "q2_max"]) == 2
+    assert "--set q2_max: expected KEY=NUMBER" in capsys.readouterr().err
+    assert main(["run", str(built), "--clock", "free", "--no-rt", "--duration", "0.02"]) == 0
+    out = capsys.readouterr().out
+    assert "[run] 200 cycles at 10000 Hz on the sim rig (free clock), missed deadlines 0, log dropped 0" in out
