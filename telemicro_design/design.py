@@ -31,6 +31,7 @@ which the paper presets take as gamma (it is also kept under ``[unexplained]``).
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import sys
 from dataclasses import dataclass, field
@@ -185,6 +186,8 @@ class Design:
         Table IV entries without explanation in the paper (``Gamma K_g Phi``).
     believed_given : tuple of str
         Which believed keys the file gave explicitly.
+    sources : dict
+        ``{"master": ..., "slave": ...}``: ``"inline"`` or the parameter file they came from.
     """
 
     path: Path | None
@@ -202,6 +205,7 @@ class Design:
     runtime: dict = field(default_factory=lambda: copy.deepcopy(RUNTIME_DEFAULTS))
     unexplained: dict = field(default_factory=dict)
     believed_given: tuple = ()
+    sources: dict = field(default_factory=dict)
 
     @property
     def name(self) -> str:
@@ -259,8 +263,11 @@ class Design:
                 data[key] = dict(value)
             else:
                 raise DesignError(f"Design.replace: unknown attribute {key!r}")
-        return design_from_dict(data, source=str(self.path) if self.path else "<design>",
-                                path=self.path)
+        new = design_from_dict(data, source=str(self.path) if self.path else "<design>",
+                               path=self.path)
+        if not ({"master", "slave"} & set(changes)):
+            new = dataclasses.replace(new, sources=dict(self.sources))
+        return new
 
 
 # ----------------------------------------------------------------------------------------------
@@ -327,7 +334,10 @@ def _defaults(table: Mapping, defaults: Mapping, source: str, section: str) -> d
         if isinstance(d, bool):
             if not isinstance(v, bool):
                 raise DesignError(f"{_where(source, section, k)} must be true or false, got {v!r}")
-        elif isinstance(d, (int, float)):
+        elif isinstance(d, int):
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise DesignError(f"{_where(source, section, k)} must be an integer, got {v!r}")
+        elif isinstance(d, float):
             v = _number(v, "finite", source, section, k)
         elif isinstance(d, list) and not isinstance(v, list):
             raise DesignError(f"{_where(source, section, k)} must be an array, got {v!r}")
@@ -457,7 +467,15 @@ def design_from_dict(data: Mapping, source: str = "<design>", path: Path | None 
         runtime=_defaults(_table(data, "runtime", source, False), RUNTIME_DEFAULTS, source, "runtime"),
         unexplained=unexplained,
         believed_given=tuple(k for k in BELIEVED_KEYS if k in unc),
+        sources={m: _source(_table(data, m, source), base) for m in ("master", "slave")},
     )
+
+
+def _source(table: Mapping, base: Path | None) -> str:
+    if "file" not in table:
+        return "inline"
+    ref = Path(table["file"])
+    return str(ref if ref.is_absolute() or base is None else base / ref)
 
 
 def load_design(path: str | Path) -> Design:

@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 
+from .decomposition import shape_damping_as_printed
 from .design import FLYWHEELS, Design
 
 __all__ = [
@@ -219,13 +220,16 @@ def run_checks(design: Design, believed: bool = False) -> list[Check]:
     need = s1 * (Fs - Fc) / Fc
     rho = lugre_rho(s1, s2, Fc, Fs)
     side = (1.0 / Fs) * (1.0 + s2 / s1) if s1 > 0 else float("inf")
+    fitted = design.sources.get("slave", "inline") != "inline"
+    origin = (f" The slave parameters come from {design.sources['slave']} (a fit?): rely on "
+              "slave_passivity." if fitted and not believed else "")
     out.append(_compare(
         "lugre_passivity", "(10)", s2, ">=", need,
         f"(10) 1/Fc = {1 / Fc:.4g} <= (1/Fs)(1 + sigma2/sigma1) = {side:.4g}, i.e. sigma2 = {s2:g} >= "
         f"sigma1 (Fs - Fc)/Fc = {need:.6g} N s/m; rho = {rho:.6g} N s/m is the input-strict passivity "
         "index of q' -> F_H (needs also |sigma0 z(0)| <= Fs, true for z(0) = 0). It depends on the "
         "split of B2 + sigma2, which no fit can identify: with fitted parameters rely on "
-        "slave_passivity", label))
+        "slave_passivity." + origin, label))
     bsum = p["B2"] + s2
     out.append(_compare(
         "slave_passivity", "(10), (14)", bsum, ">=", need,
@@ -336,7 +340,16 @@ class Report:
     def format_table(self) -> str:
         """Readable table: check, equation, parameters, lhs, relation, rhs, margin, pass."""
         head = f"{'check':28} {'eq.':10} {'params':10} {'lhs':>12}    {'rhs':>12} {'margin':>12}  pass"
-        lines = [f"design: {self.design.path or '<design>'}", head, "-" * len(head)]
+        lines = [f"design: {self.design.path or '<design>'}"]
+        for label in ("identified", "believed"):
+            d = self.derived.get(label)
+            if d:
+                lines.append(f"  {label:10}  M1 = {d['M1']:.5g}  B1 = {d['B1']:.5g}  M_L = {d['M_L']:.5g}  "
+                             f"B_L = {d['B_L']:.5g}  M_E = {d['M_E']:.5g}  B_E = {d['B_E']:.5g}  "
+                             f"B_LE = {d['B_LE']:.5g}  mu = {d['mu']:.5g}")
+        for note in self.derived.get("notes", []):
+            lines.append(f"  note: {note}")
+        lines += [head, "-" * len(head)]
         for c in self.checks:
             lines.append(f"{c.id:28} {c.equation:10} {c.parameters:10} {c.lhs:12.5g} {c.relation:>2} "
                          f"{c.rhs:12.5g} {c.margin:12.5g}  {'yes' if c.passed else 'NO'}")
@@ -358,7 +371,15 @@ class Report:
 
 
 def _derived(design: Design) -> dict:
-    out = {"scaling": design.scaled()}
+    out = {"scaling": design.scaled(), "sources": dict(design.sources)}
+    p = design.identified()
+    printed = shape_damping_as_printed(p["M1"], p["B1"], p["M2"], p["B2"], design.k_f)
+    derived_BE = float(design.decomposition().B_E)
+    notes = []
+    if abs(printed - derived_BE) > 1e-6 * abs(derived_BE):
+        notes.append(f"B_E as printed in (19), B1 B2/(B1 + k_f B2) = {printed:.5g}, differs from the "
+                     f"derived S^-T diag(B1/k_f, B2) S^-1 value {derived_BE:.5g} N s/m (used)")
+    out["notes"] = notes
     for label, bel in (("identified", False), ("believed", True)):
         d = design.decomposition(bel)
         out[label] = {"M1": design.parameters(bel)["M1"], "B1": design.parameters(bel)["B1"],

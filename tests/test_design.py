@@ -100,3 +100,19 @@ def test_round_trip_and_no_corruption(tmp_path, paper):
     with pytest.raises(DesignError):
         paper.replace(controller={"Kv": -1.0})
     assert out.read_text() == before and out.read_text().startswith("# hi\n")
+
+
+def test_sources_and_integer_defaults(tmp_path, paper, text):
+    assert paper.sources == {"master": "inline", "slave": "inline"}
+    save_parameters(paper.slave, tmp_path / "slave_fit.json")
+    start, end = text.index("\n[slave]") + 1, text.index("\n[scaling]") + 1
+    p = _write(tmp_path, text[:start] + '[slave]\nfile = "slave_fit.json"\n\n' + text[end:])
+    d = load_design(p)
+    assert d.sources["slave"] == str(tmp_path / "slave_fit.json")
+    assert d.replace(controller={"delta_v": 0.5}).sources == d.sources
+    from telemicro_design.design import SCENARIO_DEFAULTS
+    ints = [k for k, v in SCENARIO_DEFAULTS.items() if isinstance(v, int) and not isinstance(v, bool)]
+    if ints:
+        q = _write(tmp_path, text + f"\n[scenario]\n{ints[0]} = 1.5\n", "i.toml")
+        with pytest.raises(DesignError, match=rf"\[scenario\] key '{ints[0]}' must be an integer"):
+            load_design(q)

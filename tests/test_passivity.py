@@ -154,3 +154,21 @@ def test_json_shape(report):
                                    "parameters"}
     assert "controller.delta_v" in d["suggestions"]
     assert run_checks(report.design, believed=True)[5].to_dict()["parameters"] == "believed"
+
+
+def test_fitted_slave_points_to_slave_passivity(tmp_path, paper, root):
+    from telemicro_id.parameters import save_parameters
+    save_parameters(paper.slave, tmp_path / "fit.json")
+    text = (root / "data/designs/paper_table_iv.toml").read_text()
+    start, end = text.index("\n[slave]") + 1, text.index("\n[scaling]") + 1
+    p = tmp_path / "d.toml"
+    p.write_text(text[:start] + '[slave]\nfile = "fit.json"\n\n' + text[end:])
+    r = check_design(load_design(p))
+    assert "fit.json (a fit?): rely on slave_passivity" in r.get("lugre_passivity").message
+    assert r.get("lugre_passivity").margin == pytest.approx(19657.142857)
+
+
+def test_report_notes_the_printed_b_e(report):
+    assert any("337.48" in n and "667.81" in n for n in report.derived["notes"])
+    assert "note: B_E as printed in (19)" in report.format_table()
+    assert report.derived["identified"]["M_E"] == pytest.approx(M_E)
