@@ -116,6 +116,20 @@ RUNTIME_DEFAULTS: dict[str, Any] = {
     "master_voltage_min": -24.0, "master_voltage_max": 24.0,    # DC-motor amplifier [V]
     "slave_voltage_min": -150.0, "slave_voltage_max": 150.0,    # piezo amplifier [V]
     "stale_cycles": 3,                                          # cycles without a fresh sensor batch
+    # udp rig (docs/rig_protocol.md): the remote I/O unit or `telemicro-runtime rig-sim`
+    "udp_host": "127.0.0.1", "udp_port": 47000, "udp_bind": "127.0.0.1",
+    "udp_silence": 3,        # periods without a sensor packet before the safe state
+    "udp_late": 1,           # a sample answering a command older than this many commands is late
+    "udp_stuck": 2000,       # packets with bit-identical values before "stuck" (0: off)
+    "udp_wait_us": 50,       # answer budget per read [us]
+    # comedi rig (docs/connect_a_rig.md): "ai.q2=SUBDEV/CHAN/RANGE/AREF[/GAIN[/OFFSET]]",
+    # "enc.theta=SUBDEV/CHAN/COUNTS_PER_REV", "ao.slave=SUBDEV/CHAN/RANGE/AREF[/GAIN]", ...
+    "comedi_device": "/dev/comedi0", "comedi_channels": [],
+    # live telemetry to `telemicro-runtime watch` (0: off) and safe online tuning (0: off)
+    "telemetry_host": "127.0.0.1", "telemetry_port": 0, "telemetry_decimation": 100,
+    "telemetry_allow_remote": False,
+    "tuning_bind": "127.0.0.1", "tuning_port": 0,
+    "tuning_key_file": "",   # hex key shared by the loop and the tuner; relative to the design file
 }
 
 #: Keys of ``[controller]``: name -> (bound, meaning).
