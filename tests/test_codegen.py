@@ -183,6 +183,17 @@ def test_makefile_builds_standalone_with_werror(built):
     assert own and "-Werror" in own[0] and "-Wno-unused-parameter" not in own[0]
 
 
+def test_generated_directory_builds_on_its_own(built, tmp_path):
+    """The user's one command: `make` in a copy of the directory, no Python involved."""
+    copy = tmp_path / "copy"
+    shutil.copytree(built, copy, ignore=shutil.ignore_patterns("build", "telemicro_rt", "tm_bench", "*.so"))
+    proc = subprocess.run(["make", "-C", str(copy), "-j2"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert "warning" not in proc.stderr.lower()
+    p = subprocess.run([str(copy / "telemicro_rt"), "--list-rigs"], capture_output=True, text=True, check=True)
+    assert p.stdout.startswith("sim\t")
+
+
 def test_c_controller_equals_casadi_on_random_inputs(built):
     lib = GeneratedLib(built / "libtelemicro_gen.so")
     f = standin_controller()

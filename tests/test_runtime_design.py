@@ -42,6 +42,19 @@ def deployed(tmp_path_factory) -> Path:
     return out
 
 
+def test_cli_generate_json_and_bad_input(tmp_path, capsys):
+    assert cli_main(["generate", str(PASSING), "--out", str(tmp_path / "j"), "--no-plant", "--json"]) == 0
+    man = json.loads(capsys.readouterr().out)
+    assert man["plant"] is False and "controller_step.c" in man["files"] and "plant_step.c" not in man["files"]
+    build(tmp_path / "j")  # a hardware-only build: no sim rig compiled in
+    p = subprocess.run([str(tmp_path / "j" / "telemicro_rt"), "--rig", "sim"], capture_output=True, text=True)
+    assert p.returncode == 2 and "unknown rig 'sim'" in p.stderr
+    assert cli_main(["generate", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "m")]) == 2
+    assert "missing.toml" in capsys.readouterr().err
+    assert cli_main(["build", str(tmp_path / "nothing")]) == 1
+    assert "no Makefile/manifest.json here; run `telemicro-runtime generate" in capsys.readouterr().err
+
+
 def test_gate_refuses_a_failing_design_unless_forced(tmp_path, capsys):
     with pytest.raises(DesignRejected, match=r"paper_table_iv.toml: the design fails the deployment gate "
                                              r"\(checks delta_v \(identified\), delta_v \(believed\)\); .*--force"):

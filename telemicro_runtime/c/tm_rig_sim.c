@@ -16,6 +16,8 @@
 #include "telemicro_controller.h"
 #include "tm_rig.h"
 
+#if TM_HAVE_PLANT /* generated with the plant (telemicro-runtime generate without --no-plant) */
+
 enum { INJ_NONE = 0, INJ_NAN, INJ_RANGE, INJ_STALE };
 
 typedef struct {
@@ -152,3 +154,4 @@ const tm_rig_ops tm_rig_sim_ops = {
     sim_safe,
     sim_close,
 };
+#endif
