@@ -195,3 +195,14 @@ def test_small_flywheels_show_that_only_the_nsd_ports_are_bounded(design):
         assert broken and broken[0]["equation"] == "(12), (33)" and broken[0]["bound"] == c2
         runs[mod49] = s
     assert runs[True]["controller_energy_max"] > 3 * runs[False]["controller_energy_max"]
+
+
+@pytest.mark.parametrize("opts", [{"lowpass_hz": 0.0}, {"velocity_lowpass_hz": 0.0},
+                                  {"lowpass_hz": 200.0, "velocity_lowpass_hz": 200.0}])
+def test_the_20_hz_filters_keep_the_sampled_loop_out_of_saturation(design, opts):
+    """Section 10's 20 Hz filters are not cosmetic: without them (or at 200 Hz) the sampled loop
+    with Table IV's gains oscillates against the voltage limits (measured 94-100 % saturated)."""
+    s = summarize(simulate(design.replace(options=opts), duration=2.0))
+    nominal = summarize(simulate(design, duration=2.0))
+    assert nominal["saturated_fraction"] < 0.01
+    assert s["saturated_fraction"] > 0.5
