@@ -426,7 +426,11 @@ int main(int argc, char **argv)
     }
     static double state[TM_ALLOC(TM_N_STATE)], state_next[TM_ALLOC(TM_N_STATE)], diag[TM_ALLOC(TM_N_DIAG)];
     static double record[LOG_WIDTH];
+    /* The running parameter vector: a copy, so that a gain update (issue 7's tuning hook) can
+     * swap it between two controller steps without touching the design's constants. */
+    static double par[TM_ALLOC(TM_N_PAR)];
     memcpy(state, tm_controller_state0, sizeof(double) * TM_N_STATE);
+    memcpy(par, tm_controller_par, sizeof(double) * TM_N_PAR);
 
     rig.ops = ops;
     rig.sample_time = tm_sample_time;
@@ -502,7 +506,7 @@ int main(int argc, char **argv)
             fault = 1;
         double cmd[TM_N_CMD_OUT] = {0.0};
         if (!fault) {
-            int st = tm_controller_step(&ctl, smp.meas, state, tm_controller_par, cmd, state_next, diag);
+            int st = tm_controller_step(&ctl, smp.meas, state, par, cmd, state_next, diag);
             if (st != 0) {
                 snprintf(why, sizeof why, "controller_step returned %d", st);
                 fault = 1;
