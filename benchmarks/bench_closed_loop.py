@@ -64,14 +64,26 @@ for _ in range(5):
     cpus.append(time.process_time() - c0)
 t_jit = min(walls)
 
+d1 = design.replace(scenario={"plant_substeps": 1})
+CL.simulate(d1, duration=0.5, jit=True)
+walls1 = []
+for _ in range(5):
+    t0 = time.perf_counter()
+    r1 = CL.simulate(d1, jit=True)
+    walls1.append(time.perf_counter() - t0)
+t_jit1 = min(walls1)
+dq1 = np.max(np.abs(r1.plant["q2"] - r_jit.plant["q2"]))
+
 dq_vm = np.max(np.abs(r_vm.plant["q2"][:N_BASE] - q2_base))
 dq_jit = np.max(np.abs(r_jit.plant["q2"] - r_vm.plant["q2"]))
 print(f"design {design.name}: 15 s at {1 / Ts:.0f} Hz = {N_FULL} samples")
 print(f"{'method':<16}{'wall [s]':>10}{'x real time':>13}{'x baseline':>12}")
-for name, t in (("python-loop", t_base), ("mapaccum-vm", t_vm2), ("mapaccum-jit", t_jit)):
+for name, t in (("python-loop", t_base), ("mapaccum-vm", t_vm2), ("mapaccum-jit", t_jit),
+                ("jit, 1 substep", t_jit1)):
     print(f"{name:<16}{t:>10.3f}{15.0 / t:>13.1f}{t_base / t:>12.1f}")
 print(f"(mapaccum-vm first call incl. building: {t_vm:.3f} s; jit compilation: {t_compile:.2f} s; "
       f"jit runs: {', '.join(f'{w:.3f}' for w in walls)} s)")
+print(f"1 plant sub-step instead of 2: max |q2 difference| = {dq1:.2e} m over the run")
 print(f"agreement: max |q2 vm - q2 python-loop| = {dq_vm:.2e} m (first 1.5 s), "
       f"max |q2 jit - q2 vm| = {dq_jit:.2e} m")
 load = os.getloadavg()[0]
