@@ -18,14 +18,16 @@
  * makes no system call and allocates nothing: an atomic load, and at most one memcpy of the
  * vector when an update is pending, so the swap happens between two controller steps.
  *
- * Packet (TM_TUNE_SIZE = 608 bytes, little-endian):
+ * Packet (TM_TUNE_SIZE = 864 bytes, little-endian):
  *    0   4 magic "TMTU"      4 1 version (1)      5 1 type (1 update, 2 reply, 3 session request)
  *    6   2 n entries (update) / status (reply)
  *    8   8 seq               16 8 cycle (reply: cycle the update was applied at, else 0)
  *   24   8 session id (the loop's random id of this run; 0 in a session request)
  *   32  32 sha256 of the candidate design file (recorded, not checked)
- *   64 512 entries: 32 x {u32 index, u32 reserved = 0, f64 value}; reply: a NUL-terminated text
- *  576  32 HMAC-SHA256(key, bytes 0..575)  (a session request carries zeros here)
+ *   64 768 entries: 48 x {u32 index, u32 reserved = 0, f64 value}; reply: a NUL-terminated text
+ *  832  32 HMAC-SHA256(key, bytes 0..831)  (a session request carries zeros here)
+ * 48 entries hold the whole parameter vector of the paper's controller (43), so an update can
+ * carry every value and does not depend on which earlier update was applied.
  */
 #ifndef TM_TUNING_H
 #define TM_TUNING_H
@@ -34,10 +36,10 @@
 #include <stdint.h>
 #include <stdio.h>
 
-#define TM_TUNE_SIZE 608
+#define TM_TUNE_SIZE 864
 #define TM_TUNE_VERSION 1
-#define TM_TUNE_MAX 32
-#define TM_TUNE_MAC_OFF 576
+#define TM_TUNE_MAX 48
+#define TM_TUNE_MAC_OFF 832
 #define TM_TUNE_MIN_KEY 16
 
 enum { TM_TUNE_UPDATE = 1, TM_TUNE_REPLY = 2, TM_TUNE_SESSION = 3 };

@@ -1,0 +1,376 @@
+"""Safe online tuning, Python side: ``telemicro-runtime tune DESIGN.toml --set Kp=... --port P``.
+
+What the paper's DAQ software offered (changing gains while the rig runs), made safe:
+
+1. the candidate design is the running design with the new ``[controller]`` (or flywheel)
+   values, validated like any design file;
+2. it must pass **every** check of ``telemicro-design check``
+   (:func:`telemicro_design.passivity.check_design`) -- otherwise nothing is sent and
+   :class:`TuningRejected` names the failing checks;
+3. only then is the full controller parameter vector of the candidate
+   (:func:`telemicro_design.controller.controller_parameters`) signed with the shared key of
+   the design (``[runtime] tuning_key_file``, HMAC-SHA256) for the running loop's session and
+   a fresh sequence number, and sent to the loop's tuning port (loopback by default);
+4. the loop (``telemicro_runtime/c/tm_tuning.c``) verifies format, signature, session and
+   sequence, and swaps the vector in at a cycle boundary, atomically; it answers with the cycle
+   it was applied at or the reason it was refused (the running gains then stay untouched).
+
+Where the guarantee lives: the C side cannot run the passivity checks, so it trusts the
+signature; "applied only if it passes every check" therefore holds as long as the key is only
+used by this gate.  Anyone holding the key can sign any vector: keep the key file readable by
+the rig's operators only.  The C side independently refuses malformed, unsigned, replayed,
+other-session and non-finite updates.
+
+HMAC is computed with Python's :mod:`hmac` (OpenSSL-backed) and checked on the C side with
+OpenSSL's libcrypto.  Packet layout: ``telemicro_runtime/c/tm_tuning.h``, docs/rig_protocol.md.
+"""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import hmac
+import json
+import math
+import socket
+import struct
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Mapping, Sequence
+
+__all__ = ["TuningError", "TuningRejected", "PACKET_SIZE", "MAX_ENTRIES", "load_key", "candidate_design",
+           "encode_update", "encode_session_request", "decode_reply", "TuningClient", "tune", "main"]
+
+PACKET_SIZE = 864
+MAX_ENTRIES = 48
+_MAC_OFF = 832
+_MAGIC = b"TMTU"
+_UPDATE, _REPLY, _SESSION = 1, 2, 3
+#: Reply status codes (tm_tune_reason in tm_tuning.h).
+STATUS = ("accepted", "short", "oversized", "bad magic", "wrong version", "wrong type", "bad entry count",
+          "reserved not zero", "bad signature", "wrong session", "replayed", "bad index", "not finite",
+          "outside box", "loop busy")
+#: Flywheel keys an update may change, besides every ``[controller]`` key.
+FLYWHEEL_TUNABLE = ("M_f", "f_o")
+
+
+class TuningError(RuntimeError):
+    """The update could not be delivered, or the loop refused it (the message says why)."""
+
+
+class TuningRejected(TuningError):
+    """The candidate design fails the deployment gate; nothing was sent.
+
+    Attributes
+    ----------
+    failed : list of str
+        The failing checks (``"id (parameters)"``).
+    """
+
+    def __init__(self, message: str, failed: Sequence[str]):
+        super().__init__(message)
+        self.failed = list(failed)
+
+
+def load_key(design) -> bytes:
+    """The shared tuning key of ``design`` (``[runtime] tuning_key_file``, hex digits).
+
+    Raises
+    ------
+    TuningError
+        If the design names no key file, the file is missing, or it holds fewer than 16 bytes.
+    """
+    name = design.runtime.get("tuning_key_file", "")
+    if not name:
+        raise TuningError(f"{design.name}: [runtime] tuning_key_file is not set: create a key with "
+                          "`openssl rand -hex 32 > tuning.key` and set tuning_key_file = \"tuning.key\"")
+    path = Path(name)
+    if not path.is_absolute() and design.path is not None:
+        path = design.path.parent / path
+    try:
+        text = "".join(path.read_text().split())
+        key = bytes.fromhex(text)
+    except FileNotFoundError:
+        raise TuningError(f"{design.name}: [runtime] tuning_key_file {path} does not exist") from None
+    except ValueError:
+        raise TuningError(f"{path}: expected hex digits (e.g. `openssl rand -hex 32 > {path.name}`)") from None
+    if len(key) < 16:
+        raise TuningError(f"{path}: the key has {len(key)} bytes; use at least 16 (`openssl rand -hex 32`)")
+    return key
+
+
+def candidate_design(design, changes: Mapping[str, float]):
+    """The running design with new gains, validated as a design file is.
+
+    Parameters
+    ----------
+    design : telemicro_design.design.Design
+    changes : mapping
+        ``{"Kp": 2e5, "Kv": 900, "L1.f_o": 1e-3, ...}``: any ``[controller]`` key, or
+        ``FLYWHEEL.M_f`` / ``FLYWHEEL.f_o``.
+
+    Raises
+    ------
+    TuningError
+        For a key that cannot be tuned online (the message lists the ones that can).
+    """
+    from telemicro_design.design import CONTROLLER_KEYS, FLYWHEELS, DesignError
+
+    ctrl, fly = {}, {}
+    for key, value in changes.items():
+        if key in CONTROLLER_KEYS:
+            ctrl[key] = value
+        elif "." in key and key.split(".", 1)[0] in FLYWHEELS and key.split(".", 1)[1] in FLYWHEEL_TUNABLE:
+            name, sub = key.split(".", 1)
+            fly.setdefault(name, {})[sub] = value
+        else:
+            raise TuningError(f"{key!r} cannot be tuned online: use a [controller] key ({', '.join(CONTROLLER_KEYS)}) "
+                              f"or FLYWHEEL.M_f / FLYWHEEL.f_o with FLYWHEEL in {', '.join(FLYWHEELS)}")
+    kw = {}
+    if ctrl:
+        kw["controller"] = ctrl
+    if fly:
+        kw["flywheels"] = fly
+    try:
+        return design.replace(**kw)
+    except DesignError as exc:
+        raise TuningError(f"the candidate design is not valid: {exc}") from None
+
+
+def _mac(key: bytes, body: bytes) -> bytes:
+    return hmac.new(key, body[:_MAC_OFF], hashlib.sha256).digest()
+
+
+def encode_update(par: Sequence[float], *, session: int, seq: int, key: bytes, design_sha256: bytes = b"",
+                  indices: Sequence[int] | None = None) -> bytes:
+    """A signed update packet carrying ``par`` (all of it, or the entries at ``indices``).
+
+    Raises
+    ------
+    TuningError
+        With more than :data:`MAX_ENTRIES` entries or a value that is not finite.
+    """
+    idx = list(range(len(par))) if indices is None else list(indices)
+    vals = [float(par[i]) for i in range(len(par))] if indices is None else [float(v) for v in par]
+    if not 1 <= len(idx) <= MAX_ENTRIES or len(idx) != len(vals):
+        raise TuningError(f"an update carries 1..{MAX_ENTRIES} entries, got {len(idx)}")
+    bad = [i for i, v in zip(idx, vals) if not math.isfinite(v)]
+    if bad:
+        raise TuningError(f"par[{bad[0]}] is not finite: refusing to sign it")
+    b = bytearray(PACKET_SIZE)
+    b[0:4] = _MAGIC
+    struct.pack_into("<BBHQQQ", b, 4, 1, _UPDATE, len(idx), seq, 0, session)
+    b[32:64] = (design_sha256 + bytes(32))[:32]
+    for k, (i, v) in enumerate(zip(idx, vals)):
+        struct.pack_into("<IId", b, 64 + 16 * k, i, 0, v)
+    b[_MAC_OFF:] = _mac(key, bytes(b))
+    return bytes(b)
+
+
+def encode_session_request() -> bytes:
+    """The (unsigned) request for the running loop's session id."""
+    return _MAGIC + bytes([1, _SESSION]) + bytes(PACKET_SIZE - 6)
+
+
+def decode_reply(buf: bytes, key: bytes) -> dict:
+    """Verify and decode the loop's reply.
+
+    Returns
+    -------
+    dict
+        ``{"status": int, "reason": str, "seq", "cycle", "session", "text"}``.
+
+    Raises
+    ------
+    TuningError
+        If it is not a correctly signed reply.
+    """
+    if len(buf) != PACKET_SIZE or buf[:4] != _MAGIC or buf[4] != 1 or buf[5] != _REPLY:
+        raise TuningError(f"not a tuning reply ({len(buf)} bytes)")
+    if not hmac.compare_digest(_mac(key, buf), buf[_MAC_OFF:]):
+        raise TuningError("the reply's signature does not verify: the loop uses another key")
+    status, seq, cycle, session = struct.unpack_from("<HQQQ", buf, 6)
+    text = buf[64:_MAC_OFF].split(b"\0", 1)[0].decode("utf-8", "replace")
+    return {"status": status, "reason": STATUS[status] if status < len(STATUS) else f"status {status}",
+            "seq": seq, "cycle": cycle, "session": session, "text": text}
+
+
+class TuningClient:
+    """Talks to one running loop's tuning port.
+
+    Parameters
+    ----------
+    port : int
+        The loop's tuning port.
+    key : bytes
+        The shared key.
+    host : str
+        The loop's address (loopback by default).
+    timeout : float
+        Seconds to wait for each reply.
+    """
+
+    def __init__(self, port: int, key: bytes, host: str = "127.0.0.1", timeout: float = 2.0):
+        self.addr = (host, int(port))
+        self.key = key
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.settimeout(timeout)
+        self._session: int | None = None
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def _exchange(self, pkt: bytes, want_seq: int | None) -> dict:
+        self.sock.sendto(pkt, self.addr)
+        deadline = time.monotonic() + (self.sock.gettimeout() or 2.0)
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise TuningError(f"no reply from the loop at {self.addr[0]}:{self.addr[1]}: is it running with "
+                                  "a tuning port, and with this design's key?")
+            self.sock.settimeout(left)
+            try:
+                buf, _ = self.sock.recvfrom(2048)
+            except socket.timeout:
+                continue
+            try:
+                rep = decode_reply(buf, self.key)
+            except TuningError:
+                continue  # not for us
+            if want_seq is None or rep["seq"] == want_seq:
+                return rep
+
+    def session(self) -> int:
+        """The running loop's session id (asked once, then cached)."""
+        if self._session is None:
+            self._session = self._exchange(encode_session_request(), None)["session"]
+        return self._session
+
+    def send(self, par: Sequence[float], design_sha256: bytes = b"", seq: int | None = None) -> dict:
+        """Sign and send a full parameter vector; returns the loop's reply (see :func:`decode_reply`).
+
+        ``seq`` defaults to the wall clock in ns, which increases across tuner restarts.
+        """
+        seq = time.time_ns() if seq is None else int(seq)
+        pkt = encode_update(par, session=self.session(), seq=seq, key=self.key, design_sha256=design_sha256)
+        return self._exchange(pkt, seq)
+
+
+@dataclass
+class TuneResult:
+    """What :func:`tune` did: the gate's verdict and the loop's answer."""
+
+    changes: dict
+    checks: int
+    applied_cycle: int
+    reply: dict
+
+    def to_dict(self) -> dict:
+        return {"changes": self.changes, "checks_passed": self.checks, "applied_cycle": self.applied_cycle,
+                "reply": self.reply}
+
+
+def tune(design_path: str | Path, changes: Mapping[str, float], *, port: int | None = None,
+         host: str = "127.0.0.1", timeout: float = 2.0) -> TuneResult:
+    """Gate, sign and send a gain update to the loop running ``design_path``.
+
+    Parameters
+    ----------
+    design_path : str or Path
+        The design the loop was generated from (its ``[runtime]`` names the key file and, by
+        default, the port).
+    changes : mapping
+        New values (see :func:`candidate_design`).
+    port : int, optional
+        The loop's tuning port (default ``[runtime] tuning_port``).
+    host : str
+        The loop's address.
+    timeout : float
+        Seconds to wait for each reply.
+
+    Returns
+    -------
+    TuneResult
+
+    Raises
+    ------
+    TuningRejected
+        The candidate fails a check; nothing was sent.
+    TuningError
+        Bad key/port/changes, no reply, or the loop refused the update (reason in the message).
+    """
+    from telemicro_design.controller import controller_parameters
+    from telemicro_design.design import load_design
+    from telemicro_design.passivity import check_design
+
+    design = load_design(design_path)
+    cand = candidate_design(design, changes)
+    report = check_design(cand, suggest=False)
+    if not report.passed:
+        failed = [f"{c.id} ({c.parameters})" for c in report.failed()]
+        raise TuningRejected(f"the update {dict(changes)} fails the deployment gate (checks {', '.join(failed)}); "
+                             "nothing was sent and the running gains are unchanged", failed)
+    key = load_key(design)
+    port = int(port if port is not None else design.runtime.get("tuning_port", 0))
+    if port <= 0:
+        raise TuningError(f"{design_path}: no tuning port: pass --port or set [runtime] tuning_port")
+    par = [float(v) for v in controller_parameters(cand)]
+    sha = hashlib.sha256(Path(design_path).read_bytes()).digest()
+    with TuningClient(port, key, host, timeout) as client:
+        rep = client.send(par, sha)
+    if rep["status"] != 0:
+        raise TuningError(f"the loop refused the update: {rep['text']}")
+    return TuneResult(dict(changes), len(report.checks), int(rep["cycle"]), rep)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``telemicro-runtime tune DESIGN.toml --set KEY=VALUE... [--port P] [--host H] [--json]``.
+
+    Exit 0 applied, 1 refused (by the gate or by the loop) or not delivered, 2 bad input.
+    """
+    ap = argparse.ArgumentParser(prog="telemicro-runtime tune",
+                                 description="Gate, sign and send a gain update to the running loop.")
+    ap.add_argument("design")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", required=True)
+    ap.add_argument("--port", type=int)
+    ap.add_argument("--host", default="127.0.0.1")
+    ap.add_argument("--timeout", type=float, default=2.0)
+    ap.add_argument("--json", action="store_true")
+    ns = ap.parse_args(argv)
+    changes = {}
+    for kv in ns.set:
+        k, sep, v = kv.partition("=")
+        try:
+            changes[k] = float(v)
+        except ValueError:
+            sep = ""
+        if not sep:
+            print(f"telemicro-runtime tune: --set {kv}: expected KEY=NUMBER", file=sys.stderr)
+            return 2
+    try:
+        res = tune(ns.design, changes, port=ns.port, host=ns.host, timeout=ns.timeout)
+    except TuningRejected as exc:
+        print(f"telemicro-runtime tune: {exc}", file=sys.stderr)
+        return 1
+    except TuningError as exc:
+        print(f"telemicro-runtime tune: {exc}", file=sys.stderr)
+        return 1
+    except ValueError as exc:  # DesignError
+        print(f"telemicro-runtime tune: {exc}", file=sys.stderr)
+        return 2
+    if ns.json:
+        print(json.dumps(res.to_dict(), indent=2))
+    else:
+        print(f"[tune] applied {res.changes} at cycle {res.applied_cycle}: {res.reply['text']}")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
