@@ -100,7 +100,7 @@ int main(int argc, char **argv)
         return 2;
     }
     long n_rig = atol(argv[1]), n_tune = atol(argv[2]), n_udp = atol(argv[3]);
-    uint8_t buf[1024];
+    uint8_t buf[2048];
     tm_pkt_stats st = {{0}};
     unsigned long long roundtrip_bad = 0, flip_accepted = 0, fixed_accepted = 0;
     /* ---- rig packets: 1/4 valid round trip, 1/4 1..3 bit flips, 1/4 header mutation with the
