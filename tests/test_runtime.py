@@ -195,3 +195,15 @@ def test_cli_run_json_and_exit_status(built, tmp_path, capsys):
     assert main(["run", str(built), "--clock", "free", "--no-rt", "--duration", "0.02"]) == 0
     out = capsys.readouterr().out
     assert "[run] 200 cycles at 10000 Hz on the sim rig (free clock), missed deadlines 0, log dropped 0" in out
+
+
+def test_a_late_cycle_skips_the_missed_periods_instead_of_bursting(built, tmp_path):
+    """The rig stalls 2 ms (20 periods) in cycle 200: those deadlines are skipped and counted,
+    the loop does not run 20 cycles back to back to catch up."""
+    s = run(built, duration=0.1, log=tmp_path / "stall.csv", realtime=False, rig_options=["inject=stall@200:2000"])
+    assert s["exit_code"] == 0 and s["cycles"] + s["missed_deadlines"] == 1000
+    assert s["missed_deadlines"] >= 19
+    period = load_experiment(tmp_path / "stall.csv").extra["period"]
+    assert np.all(np.diff(period) >= 1)
+    assert period[201] - period[200] >= 20        # the next cycle runs at the next future deadline
+    assert len(period) == s["cycles"] and period[-1] <= 999

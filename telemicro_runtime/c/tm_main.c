@@ -73,7 +73,7 @@ static void usage(FILE *f)
             "  --cpu N              pin the loop to CPU N (default: the last CPU; -1: no pinning)\n"
             "  --ring N             log ring capacity in cycles (default 65536)\n"
             "  --no-log-diag        leave the controller's diagnostic signals out of the log\n"
-            "  --rig-opt KEY=VALUE  backend option (sim: inject=nan|range|stale@CYCLE[:CHANNEL])\n"
+            "  --rig-opt KEY=VALUE  backend option (sim: inject=nan|range|stale@CYCLE[:CHANNEL], stall@CYCLE:US)\n"
             "  --set KEY=VALUE      override a limit: {theta,q2,F1,F2}_{min,max},\n"
             "                       {master,slave}_voltage_{min,max}, stale_cycles\n"
             "design %s (sha256 %.12s), sample time %.6g s, forced %s\n",

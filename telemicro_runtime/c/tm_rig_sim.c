@@ -7,18 +7,21 @@
  *                                 nan | range | stale; CHANNEL one of theta q2 F1 F2 (default q2).
  *                                 From read number CYCLE on, the channel reads NaN, reads 1e6
  *                                 times its value plus 1, or the batch stops updating.
+ *   inject=stall@CYCLE:MICROSECONDS  read number CYCLE takes that long (a late rig: tests that
+ *                                 the loop skips the missed periods instead of bursting).
  */
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <time.h>
 
 #include "telemicro_controller.h"
 #include "tm_rig.h"
 
 #if TM_HAVE_PLANT /* generated with the plant (telemicro-runtime generate without --no-plant) */
 
-enum { INJ_NONE = 0, INJ_NAN, INJ_RANGE, INJ_STALE };
+enum { INJ_NONE = 0, INJ_NAN, INJ_RANGE, INJ_STALE, INJ_STALL };
 
 typedef struct {
     tm_plant plant;
@@ -31,6 +34,7 @@ typedef struct {
     int inject_kind;
     long long inject_cycle;
     int inject_channel;
+    long stall_us;
 } sim_rig;
 
 static int parse_inject(sim_rig *s, const char *spec, char *err, size_t errlen)
@@ -48,8 +52,18 @@ static int parse_inject(sim_rig *s, const char *spec, char *err, size_t errlen)
         s->inject_kind = INJ_RANGE;
     else if (strcmp(kind, "stale") == 0)
         s->inject_kind = INJ_STALE;
-    else {
-        snprintf(err, errlen, "sim rig: unknown fault '%s' in inject=%s: use nan, range or stale", kind, spec);
+    else if (strcmp(kind, "stall") == 0) {
+        char *end;
+        s->inject_kind = INJ_STALL;
+        s->stall_us = strtol(chan, &end, 10);
+        if (n < 3 || *end != 0 || s->stall_us <= 0 || s->stall_us > 10000000) {
+            snprintf(err, errlen, "sim rig: bad inject=%s: expected stall@CYCLE:MICROSECONDS (1 .. 1e7)", spec);
+            return -1;
+        }
+        s->inject_cycle = cycle;
+        return 0;
+    } else {
+        snprintf(err, errlen, "sim rig: unknown fault '%s' in inject=%s: use nan, range, stale or stall", kind, spec);
         return -1;
     }
     s->inject_channel = -1;
@@ -95,6 +109,11 @@ static int sim_read(tm_rig *rig, tm_sample *out, char *err, size_t errlen)
 {
     sim_rig *s = rig->impl;
     long long k = (long long)s->reads++;
+    if (s->inject_kind == INJ_STALL && k == s->inject_cycle) {
+        struct timespec d = {s->stall_us / 1000000, (s->stall_us % 1000000) * 1000};
+        while (nanosleep(&d, &d) != 0)
+            ;
+    }
     if (s->inject_kind == INJ_STALE && k >= s->inject_cycle) {
         *out = s->last; /* the batch stops updating: same values, same sequence number */
         return 0;
@@ -104,7 +123,7 @@ static int sim_read(tm_rig *rig, tm_sample *out, char *err, size_t errlen)
         return -1;
     }
     out->seq = (uint64_t)k + 1;
-    if (s->inject_kind != INJ_NONE && k >= s->inject_cycle) {
+    if ((s->inject_kind == INJ_NAN || s->inject_kind == INJ_RANGE) && k >= s->inject_cycle) {
         if (s->inject_kind == INJ_NAN)
             out->meas[s->inject_channel] = NAN;
         else if (s->inject_kind == INJ_RANGE)
