@@ -6,7 +6,9 @@ Sub-commands
     Run every passivity/stability check of :mod:`telemicro_design.passivity` with the identified
     and the believed parameters.  Prints a table (check, equation, parameters, lhs, rhs, margin,
     pass) or, with ``--json``, ``{"passed", "checks": [...], "suggestions": {...}, ...}``.
-    ``--suggest OUT.toml`` writes the nearest passing design.
+    ``--suggest OUT.toml`` writes the nearest passing design.  ``--cross-check`` adds the numerical
+    LuGre cross-check (:func:`telemicro_design.lugre_passivity.cross_check`, IPOPT search for energy
+    extraction) for both parameter sets; extraction found where (10) holds is a failure.
 
 ``simulate DESIGN.toml [--scenario paper] [--out DIR] [--duration S] [--no-figures] [--json]``
     Closed-loop simulation of section 9 (:mod:`telemicro_design.closed_loop`): writes
@@ -46,16 +48,34 @@ def _cmd_check(ns) -> int:
         written = save_design(target, ns.suggest, header=(
             f"written by telemicro-design check --suggest from {design.path}\n"
             f"changes: {note}"))
+    cross, contradiction = None, False
+    if ns.cross_check:
+        from .lugre_passivity import cross_check
+
+        cross = {}
+        for label, bel in (("identified", False), ("believed", True)):
+            cross[label] = cross_check(design.parameters(bel), ns.cross_check_vmax,
+                                       ns.cross_check_horizon)
+            cross[label]["lugre_passivity_holds"] = report.get("lugre_passivity", label).passed
+            contradiction |= cross[label]["extracts"] and cross[label]["lugre_passivity_holds"]
     if ns.json:
         out = report.to_dict()
         if written:
             out["suggested_design"] = str(written)
+        if cross is not None:
+            out["cross_check"] = cross
+            out["passed"] = out["passed"] and not contradiction
         print(json.dumps(out, indent=2))
     else:
         print(report.format_table())
+        for label, c in (cross or {}).items():
+            print(f"LuGre cross-check ({label}): rho = {c['rho']:.6g} N s/m, largest extraction found "
+                  f"{c['energy']:.4g} J over |q'| <= {c['v_max']:.4g} m/s, T = {c['horizon']:.4g} s"
+                  f" -> {'EXTRACTS' if c['extracts'] else 'none'}"
+                  + ("  CONTRADICTS (10)" if c["extracts"] and c["lugre_passivity_holds"] else ""))
         if written:
             print(f"wrote {written}")
-    return 0 if report.passed else 1
+    return 0 if report.passed and not contradiction else 1
 
 
 def _cmd_simulate(ns) -> int:
@@ -101,6 +121,12 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--json", action="store_true", help="print the report as JSON")
     c.add_argument("--suggest", metavar="OUT.toml",
                    help="write the nearest passing design (suggested values applied) to OUT.toml")
+    c.add_argument("--cross-check", action="store_true",
+                   help="also search numerically (IPOPT) for LuGre energy extraction, both parameter sets")
+    c.add_argument("--cross-check-vmax", type=float, default=None, metavar="V",
+                   help="velocity bound of the cross-check [m/s] (default 20 v_st)")
+    c.add_argument("--cross-check-horizon", type=float, default=None, metavar="T",
+                   help="horizon of the cross-check [s] (default 20 Fs/(sigma0 v_st))")
     c.set_defaults(func=_cmd_check)
 
     s = sub.add_parser("simulate", help="closed-loop simulation of section 9 on a design file",

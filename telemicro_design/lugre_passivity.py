@@ -43,7 +43,7 @@ import numpy as np
 
 from telemicro_id.models import lugre_force, lugre_g, lugre_z_dot
 
-__all__ = ["Extraction", "max_energy_extraction", "extraction_sweep", "lugre_values",
+__all__ = ["Extraction", "max_energy_extraction", "extraction_sweep", "cross_check", "lugre_values",
            "dissipation_rate"]
 
 _LUGRE_KEYS = ("sigma0", "sigma1", "sigma2", "Fc", "Fs", "v_st")
@@ -246,3 +246,32 @@ def extraction_sweep(p: Mapping[str, float], v_maxes, horizons, **kw) -> np.ndar
     """:func:`max_energy_extraction` energies on the grid ``len(v_maxes) x len(horizons)`` [J]."""
     return np.array([[max_energy_extraction(p, vm, T, **kw).energy for T in horizons]
                      for vm in v_maxes])
+
+
+def cross_check(p: Mapping[str, float], v_max: float | None = None,
+                horizon: float | None = None) -> dict:
+    """Item 6 for one parameter set, with natural defaults; the JSON entry of the report.
+
+    Parameters
+    ----------
+    p : mapping
+        LuGre parameters.
+    v_max : float, optional
+        Default 20 v_st (well into the Coulomb regime g -> Fc).
+    horizon : float, optional
+        Default 20 Fs/(sigma0 v_st) (twenty bristle-loading times at v_st).
+
+    Returns
+    -------
+    dict
+        ``{"rho", "v_max", "horizon", "energy", "energy_fine", "extracts", "status"}``;
+        ``extracts`` is True when the search found net extraction (> 1e-9 Fs^2/sigma0).
+    """
+    q = lugre_values(p)
+    v_max = 20.0 * q["v_st"] if v_max is None else float(v_max)
+    horizon = 20.0 * q["Fs"] / (q["sigma0"] * q["v_st"]) if horizon is None else float(horizon)
+    r = max_energy_extraction(q, v_max, horizon)
+    tol = 1e-9 * q["Fs"] ** 2 / q["sigma0"]
+    return {"rho": r.rho, "v_max": v_max, "horizon": horizon, "energy": r.energy,
+            "energy_fine": r.energy_fine, "extracts": bool(r.energy > tol and r.energy_fine > tol),
+            "status": r.status}

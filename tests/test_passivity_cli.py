@@ -67,3 +67,19 @@ def test_parser_has_subcommands():
     ap = build_parser()
     ns = ap.parse_args(["check", "x.toml", "--json"])
     assert ns.command == "check" and ns.json and callable(ns.func)
+
+
+def test_cross_check_option(capsys, root, tmp_path):
+    rc, out, _ = _run(capsys, "check", str(root / "data/designs/corrected_table_iv.toml"), "--cross-check")
+    assert rc == 0
+    assert "LuGre cross-check (identified): rho = 19657.1 N s/m" in out and "-> none" in out
+    # sigma2 = 0 in both sets: (10) fails and the search finds a pump
+    text = (root / "data/designs/corrected_table_iv.toml").read_text()
+    bad = tmp_path / "s2.toml"
+    bad.write_text(text.replace("sigma2 = 2.0e4", "sigma2 = 0.0").replace("sigma2 = 4.0e4", "sigma2 = 0.0"))
+    rc, out, _ = _run(capsys, "check", str(bad), "--cross-check", "--json")
+    d = json.loads(out)
+    assert rc == 1 and d["passed"] is False
+    cc = d["cross_check"]["identified"]
+    assert cc["rho"] == pytest.approx(-342.857, abs=1e-3) and cc["extracts"] and cc["energy"] > 1.0
+    assert cc["lugre_passivity_holds"] is False
