@@ -172,3 +172,10 @@ def test_report_notes_the_printed_b_e(report):
     assert any("337.48" in n and "667.81" in n for n in report.derived["notes"])
     assert "note: B_E as printed in (19)" in report.format_table()
     assert report.derived["identified"]["M_E"] == pytest.approx(M_E)
+
+
+def test_fc_above_fs_fails_lugre_parameters(paper):
+    r = check_design(paper.replace(believed={"Fc": 25.0}), suggest=False)
+    c = r.get("lugre_parameters", "believed")
+    assert not c.passed and (c.lhs, c.rhs, c.margin) == (25.0, 20.0, -5.0)
+    assert r.get("lugre_parameters").passed and not r.passed
