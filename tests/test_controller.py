@@ -203,3 +203,21 @@ def test_lowpass_rejects_cutoff_above_nyquist():
     with pytest.raises(FilterError, match="option 'lowpass_hz' = 6000.0 Hz is not below the Nyquist"):
         lowpass_coefficient(6000.0, 1e-4, "lowpass_hz")
     assert lowpass_coefficient(0.0, 1e-4) == 0.0
+
+
+def test_switching_regions_41_and_47():
+    """P = 1 iff M_f x^2/2 > M_f f_o^2/2 + 2*bound*sqrt(V)/(gamma*delta_v)."""
+    from telemicro_design.flywheels import in_region
+
+    # 0.5*2.4^2 = 2.88 against 0.5*2^2 + 2*4*sqrt(V)/(0.1*5) = 2 + 16*sqrt(V)
+    assert float(in_region(2.4, 1.0, 2.0, 4.0, 0.0, 0.1, 5.0)) == 1.0
+    assert float(in_region(2.4, 1.0, 2.0, 4.0, (0.88 / 16) ** 2 * 0.99, 0.1, 5.0)) == 1.0
+    assert float(in_region(2.4, 1.0, 2.0, 4.0, (0.88 / 16) ** 2 * 1.01, 0.1, 5.0)) == 0.0
+    assert float(in_region(-2.4, 1.0, 2.0, 4.0, 0.0, 0.1, 5.0)) == 1.0
+    assert float(in_region(2.0, 1.0, 2.0, 4.0, 0.0, 0.1, 5.0)) == 0.0   # strict inequality
+
+
+def test_controller_rejects_inverted_slave_voltage_range(design):
+    bad = design.replace(options={"slave_voltage_min": 10.0, "slave_voltage_max": -10.0})
+    with pytest.raises(C.ControllerError, match="options 'slave_voltage_min' < 'slave_voltage_max' required"):
+        C.controller_parameters(bad)
