@@ -95,9 +95,12 @@ def test_shape_flywheels_off_degrade_position_tracking(nominal, design):
     """Figs 8-9: E1, E2 thresholds 30 and 35 (> their initial speeds): q_E grows."""
     off = load_design(DESIGNS / "paper_shape_flywheels_off.toml")
     assert off.flywheels["E1"]["f_o"] == 30.0 and off.flywheels["E2"]["f_o"] == 35.0
-    s = summarize(simulate(off))
+    r = simulate(off)
+    s = summarize(r)
     nom = nominal[1]
     assert s["P1_on_fraction"] == s["P2_on_fraction"] == 0.0
+    # Fig. 8: "V(t) should increase" -- measured mean 6.8e-6 J against 2.3e-7 J
+    assert np.mean(r.diag["V"]) > 10 * np.mean(nominal[0].diag["V"])
     assert s["position_error_rms"] > 4 * nom["position_error_rms"]   # measured 1.65 vs 0.31 um
     assert s["controller_energy_max"] <= s["energy_bound"]
 
