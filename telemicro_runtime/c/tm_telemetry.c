@@ -29,6 +29,25 @@ struct tm_telemetry {
     uint8_t buf[TM_TEL_TEXT_SIZE];
 };
 
+const char *const tm_telemetry_default_signals[] = {
+    "theta", "position", "F1", "force", "master_voltage", "voltage", "latency_us", "compute_us",
+    "state_xf_L1", "state_xf_L2", "state_xf_E1", "state_xf_E2", NULL,
+};
+
+int tm_telemetry_pick(const char *const *columns, int n_columns, const char *const *wanted, const char **names_out,
+                      int *idx_out)
+{
+    int n = 0;
+    for (int w = 0; wanted[w] != NULL && n < TM_TEL_MAX; w++)
+        for (int c = 0; c < n_columns; c++)
+            if (strcmp(columns[c], wanted[w]) == 0) {
+                names_out[n] = columns[c];
+                idx_out[n++] = c;
+                break;
+            }
+    return n;
+}
+
 static void header(tm_telemetry *t, uint8_t *b, int type, long long cycle, double time, uint32_t flags)
 {
     memcpy(b, "TMTL", 4);

@@ -45,6 +45,14 @@ typedef struct {
 
 typedef struct tm_telemetry tm_telemetry;
 
+/* The default signal set of `telemicro-runtime watch`: measurements, applied voltages, timing
+ * and the four flywheel speeds of the paper's controller (log column names). */
+extern const char *const tm_telemetry_default_signals[];
+/* Picks the wanted names (NULL-terminated) that exist among the n_columns record columns:
+ * fills names_out/idx_out (at most TM_TEL_MAX) and returns how many. */
+int tm_telemetry_pick(const char *const *columns, int n_columns, const char *const *wanted, const char **names_out,
+                      int *idx_out);
+
 tm_telemetry *tm_telemetry_open(const tm_telemetry_config *cfg, char *err, size_t errlen);
 /* Every cycle: on every decimation-th cycle sends record[columns[i]]; returns 1 when a
  * datagram went out, 0 when it was not a sending cycle, -1 when it was dropped. */
