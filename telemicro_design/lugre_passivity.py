@@ -43,7 +43,7 @@ import numpy as np
 
 from telemicro_id.models import lugre_force, lugre_g, lugre_z_dot
 
-__all__ = ["Extraction", "max_energy_extraction", "extraction_sweep", "cross_check", "lugre_values",
+__all__ = ["Extraction", "max_energy_extraction", "cross_check", "lugre_values",
            "dissipation_rate"]
 
 _LUGRE_KEYS = ("sigma0", "sigma1", "sigma2", "Fc", "Fs", "v_st")
@@ -240,12 +240,6 @@ def max_energy_extraction(p: Mapping[str, float], v_max: float, horizon: float,
     t = np.r_[0.0, np.cumsum(dq_opt / v_opt)]
     return Extraction(e_opt, e_start, e_fine, t, dq_opt * np.arange(N + 1), v_opt, z_opt, F_opt,
                       rho, float(horizon), float(v_max), status)
-
-
-def extraction_sweep(p: Mapping[str, float], v_maxes, horizons, **kw) -> np.ndarray:
-    """:func:`max_energy_extraction` energies on the grid ``len(v_maxes) x len(horizons)`` [J]."""
-    return np.array([[max_energy_extraction(p, vm, T, **kw).energy for T in horizons]
-                     for vm in v_maxes])
 
 
 def cross_check(p: Mapping[str, float], v_max: float | None = None,
