@@ -149,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     ns = ap.parse_args(argv)
     try:
         return ns.func(ns)
-    except (DesignError, ValueError) as exc:
+    except (DesignError, ValueError, OSError) as exc:
         print(f"telemicro-design {ns.command}: error: {exc}", file=sys.stderr)
         return 2
 

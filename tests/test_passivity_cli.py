@@ -83,3 +83,9 @@ def test_cross_check_option(capsys, root, tmp_path):
     cc = d["cross_check"]["identified"]
     assert cc["rho"] == pytest.approx(-342.857, abs=1e-3) and cc["extracts"] and cc["energy"] > 1.0
     assert cc["lugre_passivity_holds"] is False
+
+
+def test_unwritable_suggest_path_is_bad_input(capsys, root, tmp_path):
+    rc, _, err = _run(capsys, "check", str(root / "data/designs/paper_table_iv.toml"),
+                      "--suggest", str(tmp_path / "no" / "such" / "dir" / "x.toml"))
+    assert rc == 2 and "No such file or directory" in err
