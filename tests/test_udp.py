@@ -189,3 +189,19 @@ def test_rig_sim_applies_only_fresh_well_formed_commands_from_its_peer(built, tm
     assert rs["rejected"] == {"short": 1, "oversized": 1, "bad magic": 0, "wrong version": 1, "bad checksum": 1,
                               "wrong type": 0, "undefined flags": 0, "reserved not zero": 0}
     assert rs["last_volts"] == [0, 0] and rs["exit_reason"] == "bye"
+
+
+def test_comedi_rig_without_a_board_fails_at_open_with_a_clear_message(built):
+    """The loop built by the generated Makefile lists the comedi rig; without a board (and with
+    or without comedilib) `--rig comedi` exits 1 with the reason, never a crash."""
+    exe = loop_binary(built)
+    rigs = subprocess.run([str(exe), "--list-rigs"], capture_output=True, text=True).stdout
+    assert [line.split("\t")[0] for line in rigs.splitlines()] == ["sim", "udp", "comedi"]
+    p = subprocess.run([str(exe), "--rig", "comedi", "--no-rt", "--duration", "0.01", "--rig-opt", "device=/dev/comedi7",
+                        "--rig-opt", "enc.theta=2/0/2000", "--rig-opt", "ai.q2=0/0/0/diff/1e-5",
+                        "--rig-opt", "ai.F1=0/1/0/diff", "--rig-opt", "ai.F2=0/2/0/diff",
+                        "--rig-opt", "ao.master=1/0/0/ground", "--rig-opt", "ao.slave=1/1/0/ground/15"],
+                       capture_output=True, text=True, timeout=30)
+    assert p.returncode == 1
+    assert ("comedi rig: cannot open /dev/comedi7: " in p.stderr
+            or "comedi rig: this program was built without comedilib: install it" in p.stderr), p.stderr

@@ -16,7 +16,9 @@
  * Conversion: the board's own calibration where it has one (comedi_get_softcal_converter with
  * the default calibration file for SDF_SOFT_CALIBRATED subdevices, else
  * comedi_get_hardcal_converter), else comedi_to_phys / comedi_from_phys on the range table.
- * Output voltages are clamped to the output range before conversion.
+ * Output voltages are clamped to the output range before conversion.  comedilib reads a code at
+ * either end of an input range as NaN (its default out-of-range behaviour), so a saturated ADC
+ * latches the loop's safe state through the NaN check instead of passing a clipped value.
  *
  * One cycle = one comedi_do_insnlist for all sensors (read) + one for both outputs (write).
  * A plain DAQ board has no watchdog, so the outputs are zeroed on every exit path we control:
@@ -102,7 +104,7 @@ static int split(char *buf, char **fields, int max)
         *slash = 0;
         p = slash + 1;
     }
-    return strchr(p, '/') ? max + 1 : n; /* more fields than allowed */
+    return max + 1; /* the max-th field ended in '/': more fields than allowed */
 }
 
 static int parse_analog(tm_comedi_chan *c, const char *key, const char *val, int max_fields, char *err,
@@ -274,16 +276,15 @@ double tm_comedi_to_volts(const tm_comedi_conv *cv, lsampl_t raw)
 
 lsampl_t tm_comedi_from_volts(const tm_comedi_conv *cv, double volts)
 {
-    if (cv->poly_ok) {
-        /* comedi_from_physical does not clamp: keep the code inside [0, maxdata] */
-        double lo = comedi_to_physical(0, &cv->poly), hi = comedi_to_physical(cv->maxdata, &cv->poly);
-        if (lo > hi) {
-            double t = lo;
-            lo = hi;
-            hi = t;
-        }
-        volts = volts < lo ? lo : volts > hi ? hi : volts;
-        return comedi_from_physical(volts, &cv->poly);
+    /* inside the board's nominal range first: neither conversion may see a value beyond it */
+    double lo = cv->range.min < cv->range.max ? cv->range.min : cv->range.max;
+    double hi = cv->range.min < cv->range.max ? cv->range.max : cv->range.min;
+    if (isnan(volts))
+        volts = 0.0;
+    volts = volts < lo ? lo : volts > hi ? hi : volts;
+    if (cv->poly_ok) { /* a COMEDI_FROM_PHYSICAL polynomial: volts -> code (clamped below at 0) */
+        lsampl_t raw = comedi_from_physical(volts, &cv->poly);
+        return raw > cv->maxdata ? cv->maxdata : raw;
     }
     comedi_range r = cv->range;
     return comedi_from_phys(volts, &r, cv->maxdata);

@@ -1,0 +1,79 @@
+"""Rig options from a design file: ``[runtime]`` -> the ``--rig-opt KEY=VALUE`` list of a backend.
+
+The C backends take their configuration as ``--rig-opt`` strings (``telemicro_rt --help``);
+this module writes them from the design's ``[runtime]`` section (keys of
+``telemicro_design.design.RUNTIME_DEFAULTS``) so that the channel map and the link settings
+live in the design file next to the gains they were tuned with::
+
+    [runtime]
+    udp_port = 47000
+    comedi_device = "/dev/comedi0"
+    comedi_channels = ["enc.theta=2/0/2000", "ai.q2=0/0/0/diff/1e-5", "ai.F1=0/1/0/diff/2.0",
+                       "ai.F2=0/2/0/diff/0.5", "ao.master=1/0/0/ground/2.4", "ao.slave=1/1/0/ground/15"]
+
+The detailed grammar of each entry is checked where it is used, by ``tm_rig_comedi.c`` (which
+names the entry and the fix); here only the key of each entry is checked, so that a typo is
+reported with the design file's name before anything starts.
+"""
+from __future__ import annotations
+
+from typing import Mapping
+
+__all__ = ["RigConfigError", "rig_options", "COMEDI_KEYS"]
+
+#: Keys a ``comedi_channels`` entry may set (tm_rig_comedi.c).
+COMEDI_KEYS = ("ai.theta", "ai.q2", "ai.F1", "ai.F2", "enc.theta", "ao.master", "ao.slave")
+
+
+class RigConfigError(ValueError):
+    """A ``[runtime]`` rig setting is not usable; the message names the key and the fix."""
+
+
+def _int(runtime: Mapping, key: str, lo: int, hi: int, where: str) -> int:
+    v = runtime[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or int(v) != v or not lo <= v <= hi:
+        raise RigConfigError(f"{where}: [runtime] {key} = {v!r}: expected an integer in [{lo}, {hi}]")
+    return int(v)
+
+
+def rig_options(design, rig: str) -> list[str]:
+    """The ``--rig-opt`` strings of ``rig`` for ``design``.
+
+    Parameters
+    ----------
+    design : telemicro_design.design.Design
+    rig : {"sim", "udp", "comedi"}
+
+    Returns
+    -------
+    list of str
+        ``KEY=VALUE`` options (empty for ``sim``).
+
+    Raises
+    ------
+    RigConfigError
+        For an unknown rig, a value out of range, or a ``comedi_channels`` entry with an unknown
+        key or without ``=``.
+    """
+    from telemicro_design.design import RUNTIME_DEFAULTS
+
+    rt = {**RUNTIME_DEFAULTS, **design.runtime}
+    where = str(design.path) if design.path is not None else design.name
+    if rig == "sim":
+        return []
+    if rig == "udp":
+        return [f"host={rt['udp_host']}", f"port={_int(rt, 'udp_port', 1, 65535, where)}", f"bind={rt['udp_bind']}",
+                f"silence={_int(rt, 'udp_silence', 1, 1000000, where)}",
+                f"late={_int(rt, 'udp_late', 0, 1000000, where)}",
+                f"stuck={_int(rt, 'udp_stuck', 0, 10**9, where)}",
+                f"wait_us={_int(rt, 'udp_wait_us', 0, 10**7, where)}"]
+    if rig == "comedi":
+        opts = [f"device={rt['comedi_device']}"]
+        for entry in rt["comedi_channels"]:
+            key, sep, _ = str(entry).partition("=")
+            if not sep or key not in COMEDI_KEYS:
+                raise RigConfigError(f"{where}: [runtime] comedi_channels entry {entry!r}: expected KEY=VALUE with "
+                                     f"KEY one of {', '.join(COMEDI_KEYS)}")
+            opts.append(str(entry))
+        return opts
+    raise RigConfigError(f"unknown rig {rig!r}: use sim, udp or comedi")
