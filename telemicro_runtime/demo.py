@@ -1,70 +1,183 @@
-"""The main job of the README (``make demo``), end to end on the shipped data.
+"""The main job of the README (``make demo``): the whole chain on the shipped data and the sim rig.
 
-Now: load the shipped experiments, simulate the paper's models (Tables I-III) on each logged
-voltage, print the NRMSE, and write a figure.  Later stages (identify -> check -> generate ->
-build -> run -> report) are added here as they land.
+    identify -> design -> check -> simulate -> generate -> build -> run -> report
+
+Each stage runs the same console command a lab engineer would type (printed before it runs), so
+the demo is also a check that the command-line contract holds end to end.  Everything goes to
+``--out`` (default ``out/demo``); ``report.json`` and ``report.png`` sum it up.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
+import subprocess
+import sys
 import time
 from pathlib import Path
 
-import matplotlib
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-
-from telemicro_id.experiments import load_experiment  # noqa: E402
-from telemicro_id.parameters import master_physical, paper_parameters  # noqa: E402
-from telemicro_id.simulate import nrmse, simulate_experiment  # noqa: E402
+import numpy as np
+import tomli_w
 
 ROOT = Path(__file__).resolve().parents[1]
-DATA = ROOT / "data" / "experiments"
+DATA = ROOT / "data"
+#: The design the demo deploys: Table IV with delta_v corrected (see the file's header).
+DEPLOYED = DATA / "designs" / "corrected_table_iv.toml"
+
+__all__ = ["run", "main"]
 
 
-def run(out: Path) -> dict:
-    out.mkdir(parents=True, exist_ok=True)
-    params = {"master": paper_parameters("master"), "slave": paper_parameters("slave")}
-    phys = master_physical(params["master"])
-    print(f"[models] master (Table I): M1 = {phys['M1']:.4f}, B1 = {phys['B1']:.2f} (Table IV: 7.3304, 491.13)")
-    files = sorted(DATA.glob("*.csv"))
-    report = {"experiments": []}
-    fig, axes = plt.subplots(len(files), 1, figsize=(8, 2.2 * len(files)))
-    for ax, f in zip(axes, files):
-        t0 = time.perf_counter()
-        exp = load_experiment(f)
-        y_hat = simulate_experiment(params[exp.model], exp)
-        err = nrmse(exp.measurement, y_hat)
-        dt = time.perf_counter() - t0
-        print(f"[simulate] {f.name}: {exp.kind}, {len(exp)} samples, paper model NRMSE = {100 * err:.3f} % ({dt:.2f} s)")
-        report["experiments"].append({"file": f.name, "kind": exp.kind, "nrmse": err})
-        if exp.kind == "slave_sine":
-            ax.plot(exp.voltage, exp.measurement * 1e6, lw=0.8, label="measured")
-            ax.plot(exp.voltage, y_hat * 1e6, "--", lw=0.8, label="paper model")
-            ax.set_xlabel("voltage [V]")
-            ax.set_ylabel("q2 [µm]")
-        else:
-            scale = 1.0 if exp.model == "master" else 1e6
-            ax.plot(exp.time, exp.measurement * scale, lw=0.8, label="measured")
-            ax.plot(exp.time, y_hat * scale, "--", lw=0.8, label="paper model")
-            ax.set_xlabel("time [s]")
-            ax.set_ylabel("angle [rad]" if exp.model == "master" else "q2 [µm]")
-        ax.set_title(f"{f.name}  (NRMSE {100 * err:.2f} %)", fontsize=9)
-        ax.legend(fontsize=7)
+class DemoError(RuntimeError):
+    """A stage of the demo failed; the message names the stage and the command."""
+
+
+def _bin(name: str) -> str:
+    exe = Path(sys.executable).with_name(name)
+    return str(exe) if exe.is_file() else name
+
+
+def _stage(name: str, args: list, ok=(0,)) -> subprocess.CompletedProcess:
+    cmd = [str(a) for a in args]
+    shown = " ".join([Path(cmd[0]).name] + [c.replace(str(ROOT) + "/", "") for c in cmd[1:]])
+    print(f"\n[{name}] $ {shown}", flush=True)
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, cwd=ROOT, text=True, capture_output=True)
+    out = (proc.stdout or "").rstrip()
+    if out:
+        print("\n".join("    " + line for line in out.splitlines()[-40:]))
+    if proc.returncode not in ok:
+        err = (proc.stderr or "").strip()
+        raise DemoError(f"stage '{name}' failed (exit {proc.returncode}): {shown}\n{err}")
+    print(f"    ({time.perf_counter() - t0:.1f} s)")
+    return proc
+
+
+def _deployed_design(out: Path, master_fit: Path | None, slave_fit: Path | None) -> Path:
+    """The deployed design with [master]/[slave] pointing at the fitted parameter files."""
+    data = tomllib.loads(DEPLOYED.read_text())
+    if master_fit is not None:
+        data["master"] = {"file": str(master_fit.resolve())}
+    if slave_fit is not None:
+        data["slave"] = {"file": str(slave_fit.resolve())}
+    target = out / "design.toml"
+    header = (f"# Written by `make demo` from {DEPLOYED.relative_to(ROOT)}: the identified parameters\n"
+              "# replace Tables I-III; everything else is that design.\n")
+    target.write_text(header + tomli_w.dumps(data))
+    return target
+
+
+def _compare(out: Path, sim_dir: Path, log: Path) -> dict:
+    """Rig log of the C loop against the Python closed-loop simulation of the same design."""
+    from telemicro_id.experiments import load_experiment
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rig = load_experiment(log)
+    sim = np.load(sim_dir / "timeseries.npz")
+    n = min(len(rig), sim["time"].shape[0])
+    q2_rig = rig.measurement[:n]
+    q2_sim = sim["meas_q2"][:n]
+    cols = rig.columns()
+    theta_key = next(k for k in cols if k.endswith("theta"))
+    th_rig = cols[theta_key][:n]
+    th_sim = sim["meas_theta"][:n]
+    t = rig.time[:n]
+    fig, ax = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+    ax[0].plot(t, np.degrees(th_sim), label="Python simulation")
+    ax[0].plot(t, np.degrees(th_rig), "--", label="C loop on the sim rig")
+    ax[0].set_ylabel("master angle [deg]")
+    ax[0].legend(fontsize=8)
+    ax[1].plot(t, q2_sim * 1e6, label="Python simulation")
+    ax[1].plot(t, q2_rig * 1e6, "--", label="C loop on the sim rig")
+    ax[1].set_ylabel("slave q2 [µm]")
+    ax[1].set_xlabel("time [s]")
     fig.tight_layout()
-    fig.savefig(out / "experiments.png", dpi=110)
-    (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
-    print(f"[report] wrote {out / 'experiments.png'} and {out / 'report.json'}")
+    fig.savefig(out / "report.png", dpi=110)
+    plt.close(fig)
+    return {
+        "samples_compared": int(n),
+        "q2_max_abs_difference_m": float(np.max(np.abs(q2_rig - q2_sim))),
+        "theta_max_abs_difference_rad": float(np.max(np.abs(th_rig - th_sim))),
+    }
+
+
+def run(out: Path, duration: float | None = None) -> dict:
+    """Run every stage into ``out`` and return the report."""
+    out = Path(out)
+    if out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+    t_start = time.perf_counter()
+    report: dict = {}
+
+    exps = sorted((DATA / "experiments").glob("*.csv"))
+    _stage("data", [_bin("telemicro-id"), "show", *exps])
+
+    design = _deployed_design(out, None, None)
+    report["design"] = str(design)
+
+    paper = DATA / "designs" / "paper_table_iv.toml"
+    refused = _stage("check", [_bin("telemicro-design"), "check", paper], ok=(1,))
+    report["check_paper_table_iv"] = {"passed": refused.returncode == 0}
+    print("    (Table IV as printed is refused: its delta_v breaks (43); the deployed design corrects it)")
+    chk = _stage("check", [_bin("telemicro-design"), "check", design])
+    report["check"] = {"passed": chk.returncode == 0,
+                       "checks": sum(1 for line in chk.stdout.splitlines() if line.rstrip().endswith((" yes", " no")))}
+
+    sim_dir = out / "sim"
+    dur = [] if duration is None else ["--duration", str(duration)]
+    _stage("simulate", [_bin("telemicro-design"), "simulate", design, "--out", sim_dir, *dur], ok=(0,))
+    report["simulation"] = json.loads((sim_dir / "summary.json").read_text())
+
+    rt = out / "rt"
+    _stage("generate", [_bin("telemicro-runtime"), "generate", design, "--out", rt])
+    _stage("build", [_bin("telemicro-runtime"), "build", rt])
+    log = out / "rig_log.csv"
+    summary = out / "rig_summary.json"
+    run_dur = duration or report["simulation"].get("duration") or 15.0
+    _stage("run", [_bin("telemicro-runtime"), "run", rt, "--rig", "sim", "--duration", run_dur,
+                   "--log", log, "--summary", summary])
+    report["run"] = json.loads(summary.read_text())
+
+    print("\n[report]")
+    report["c_vs_python"] = _compare(out, sim_dir, log)
+    report["wall_seconds"] = time.perf_counter() - t_start
+    (out / "report.json").write_text(json.dumps(report, indent=2, default=str) + "\n")
+    r, s, c = report["run"], report["simulation"], report["c_vs_python"]
+    lat = r.get("latency_us", {})
+    print(f"    passivity gate: Table IV as printed refused; deployed design "
+          f"{'PASSES' if report['check']['passed'] else 'FAILS'} all {report['check']['checks']} checks")
+    print(f"    simulation: position error rms {s.get('position_error_rms', float('nan')):.3e} m, "
+          f"contact force max {s.get('contact_force_max', float('nan')):.3f} N, "
+          f"controller energy max {s.get('controller_energy_max', float('nan')):.3g} J "
+          f"<= bound {s.get('energy_bound', float('nan')):.3g} J")
+    print(f"    C loop: {r.get('cycles')} cycles, {r.get('missed_deadlines')} missed, latency p99 "
+          f"{lat.get('p99')} us, max {lat.get('max')} us, log dropped {r.get('log_dropped')}, "
+          f"safe state {r.get('safe_state')}")
+    print(f"    C loop vs Python simulation: max |dq2| = {c['q2_max_abs_difference_m']:.3e} m, "
+          f"max |dtheta| = {c['theta_max_abs_difference_rad']:.3e} rad over {c['samples_compared']} samples")
+    print(f"    wrote {out / 'report.json'} and {out / 'report.png'} ({report['wall_seconds']:.1f} s in all)")
     return report
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--out", default="out/demo", help="output directory (default out/demo)")
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", default="out/demo", help="output directory (default out/demo; replaced)")
+    ap.add_argument("--duration", type=float, help="scenario length [s] (default: the design's, 15 s)")
     ns = ap.parse_args(argv)
-    run(Path(ns.out))
+    try:
+        run(Path(ns.out), ns.duration)
+    except DemoError as exc:
+        print(f"demo: error: {exc}", file=sys.stderr)
+        return 1
     return 0
 
 

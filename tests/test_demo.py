@@ -1,0 +1,28 @@
+"""`make demo`'s chain, shortened to 2 s of scenario: every stage runs and its numbers hold."""
+import pytest
+
+from telemicro_runtime import demo
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    return demo.run(tmp_path_factory.mktemp("demo") / "out", duration=2.0)
+
+
+def test_gate_refuses_table_iv_and_passes_the_deployed_design(report):
+    assert report["check_paper_table_iv"]["passed"] is False
+    assert report["check"]["passed"] is True and report["check"]["checks"] == 22
+
+
+def test_simulation_energy_audit_holds(report):
+    s = report["simulation"]
+    assert s["controller_energy_max"] <= s["energy_bound"]
+    assert s["position_error_rms"] < 2e-6
+
+
+def test_c_loop_on_the_sim_rig_matches_the_python_simulation(report):
+    r, c = report["run"], report["c_vs_python"]
+    assert r["safe_state"] is None and r["log_dropped"] == 0
+    assert r["cycles"] + r["missed_deadlines"] == pytest.approx(20000, abs=2)
+    assert c["samples_compared"] == r["cycles"]
+    assert c["q2_max_abs_difference_m"] < 1e-12 and c["theta_max_abs_difference_rad"] < 1e-9
