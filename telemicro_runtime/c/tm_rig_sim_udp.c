@@ -17,7 +17,7 @@
  *   lost         the answer at TIME is not sent (its seq is used up)
  *   duplicate    the answer at TIME is sent twice
  *   reorder      the answer at TIME is held and sent after the next one
- *   late[:D]     from TIME on every answer is sent D commands later (default 3)
+ *   late[:D]     from TIME on every answer is sent D commands later (default 2)
  *   checksum     the answer at TIME has one value byte flipped after the crc was computed
  *   version      the answer at TIME carries version 2 (valid crc)
  *   short        the answer at TIME is cut to 40 bytes
@@ -129,7 +129,7 @@ static int parse_fault(rigsim *s, const char *spec)
     f->time = t;
     f->step = llround(t / tm_sample_time);
     f->fired_at = -1;
-    f->arg = f->kind == F_LATE ? 3 : TM_Q2;
+    f->arg = f->kind == F_LATE ? 2 : TM_Q2;
     if (n == 3) {
         if (f->kind == F_LATE) {
             f->arg = atoi(arg);
