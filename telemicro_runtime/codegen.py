@@ -54,6 +54,7 @@ __all__ = [
     "C_SOURCES",
     "generate",
     "generate_sources",
+    "run_gate",
     "runtime_limits",
 ]
 
