@@ -13,6 +13,7 @@ import re
 import socket
 import struct
 import subprocess
+import time
 import zlib
 
 import numpy as np
@@ -205,3 +206,43 @@ def test_comedi_rig_without_a_board_fails_at_open_with_a_clear_message(built):
     assert p.returncode == 1
     assert ("comedi rig: cannot open /dev/comedi7: " in p.stderr
             or "comedi rig: this program was built without comedilib: install it" in p.stderr), p.stderr
+
+
+def test_rig_sim_command_line_serves_one_run_then_exits(built, tmp_path):
+    """`telemicro-runtime rig-sim DIR --port P` (rigsim.main) serves a loop and exits 0 on its BYE."""
+    import threading
+
+    from telemicro_runtime import rigsim
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    rc = {}
+    th = threading.Thread(target=lambda: rc.setdefault("rc", rigsim.main(
+        [str(built), "--port", str(port), "--watchdog-ms", "5000", "--summary", str(tmp_path / "rs.json")])))
+    th.start()
+    p = subprocess.run([str(loop_binary(built)), "--rig", "udp", "--clock", "free", "--no-rt", "--duration", "0.05",
+                        "--rig-opt", f"port={port}", "--rig-opt", "wait_us=100000", "--summary",
+                        str(tmp_path / "loop.json")], capture_output=True, text=True, timeout=30)
+    th.join(timeout=30)
+    assert p.returncode == 0 and rc["rc"] == 0
+    assert json.loads((tmp_path / "rs.json").read_text())["steps"] == 500
+    assert rigsim.main([str(tmp_path / "nowhere")]) == 1
+
+
+def test_rig_process_killed_mid_run_latches_the_safe_state(built, tmp_path):
+    proc, port = start_rig_sim(built, watchdog_ms=5000)
+    try:
+        loop = subprocess.Popen([str(loop_binary(built)), "--rig", "udp", "--duration", "30", "--no-rt",
+                                 "--rig-opt", f"port={port}", "--rig-opt", "wait_us=2000",
+                                 "--summary", str(tmp_path / "loop.json")],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        time.sleep(0.3)
+        proc.kill()
+        out, err = loop.communicate(timeout=30)
+    finally:
+        stop_rig_sim(proc)
+    s = json.loads((tmp_path / "loop.json").read_text())
+    assert loop.returncode == 3 and s["cycles"] > 100 and s["outputs_at_exit"] == [0, 0]
+    assert re.match(r"udp: (rig at 127\.0\.0\.1:\d+ unreachable \(connection refused\)|silence: no sensor packet)",
+                    s["safe_state"]["reason"]), s["safe_state"]
