@@ -172,3 +172,13 @@ void tm_telemetry_close(tm_telemetry *t)
         close(t->fd);
     free(t);
 }
+
+tm_telemetry *tm_telemetry_start(const char *host, int port, int decimation, const char *const *columns, int n_columns,
+                                 double sample_time, char *err, size_t errlen)
+{
+    const char *names[TM_TEL_MAX];
+    int idx[TM_TEL_MAX];
+    int n = tm_telemetry_pick(columns, n_columns, tm_telemetry_default_signals, names, idx);
+    tm_telemetry_config cfg = {host, port, decimation, 0, sample_time, n, names, idx};
+    return tm_telemetry_open(&cfg, err, errlen);
+}

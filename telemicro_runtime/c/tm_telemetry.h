@@ -53,6 +53,11 @@ extern const char *const tm_telemetry_default_signals[];
 int tm_telemetry_pick(const char *const *columns, int n_columns, const char *const *wanted, const char **names_out,
                       int *idx_out);
 
+/* The loop's one-call start-up: the default signals found among the record's columns, every
+ * decimation-th cycle, to host:port (host NULL: 127.0.0.1; loopback only).  NULL with err. */
+tm_telemetry *tm_telemetry_start(const char *host, int port, int decimation, const char *const *columns, int n_columns,
+                                 double sample_time, char *err, size_t errlen);
+
 tm_telemetry *tm_telemetry_open(const tm_telemetry_config *cfg, char *err, size_t errlen);
 /* Every cycle: on every decimation-th cycle sends record[columns[i]]; returns 1 when a
  * datagram went out, 0 when it was not a sending cycle, -1 when it was dropped. */

@@ -449,3 +449,20 @@ int tm_tuning_read_key(const char *path, uint8_t *key, size_t cap, char *err, si
     OPENSSL_cleanse(hex, sizeof hex);
     return (int)len;
 }
+
+tm_tuning *tm_tuning_start(const char *bind_addr, int port, const char *key_file, int n_par, const double *par,
+                           char *err, size_t errlen)
+{
+    if (key_file == NULL) {
+        snprintf(err, errlen, "--tune-port needs --tune-key-file FILE (the design's [runtime] tuning_key_file)");
+        return NULL;
+    }
+    uint8_t key[256];
+    int kl = tm_tuning_read_key(key_file, key, sizeof key, err, errlen);
+    if (kl < 0)
+        return NULL;
+    tm_tuning_config cfg = {bind_addr, port, key, (size_t)kl, n_par, par, NULL, NULL, 200};
+    tm_tuning *t = tm_tuning_open(&cfg, err, errlen);
+    OPENSSL_cleanse(key, sizeof key);
+    return t;
+}
