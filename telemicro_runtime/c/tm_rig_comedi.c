@@ -311,7 +311,7 @@ static void comedi_zero_outputs(comedi_rig *c)
     if (c == NULL || c->dev == NULL)
         return;
     if (comedi_do_insnlist(c->dev, &c->zl) != (int)c->zl.n_insns)
-        for (int i = 0; i < TM_N_OUT; i++) /* the batch failed: try each channel on its own */
+        for (unsigned i = 0; i < c->zl.n_insns; i++) /* the batch failed: try each channel on its own */
             comedi_data_write(c->dev, c->map.ao[i].subdev, c->map.ao[i].chan, c->map.ao[i].range, c->map.ao[i].aref,
                               c->ao_zero[i]);
 }
@@ -405,14 +405,16 @@ static int comedi_open_rig(tm_rig *rig, int n_opts, char *const *opts, char *err
         c->ao_zero[i] = tm_comedi_from_volts(&c->ao_conv[i], 0.0);
         insn(&c->wr[i], INSN_WRITE, &c->map.ao[i], &c->ao_raw[i]);
         insn(&c->zero[i], INSN_WRITE, &c->map.ao[i], &c->ao_zero[i]);
+        c->zl.n_insns = (unsigned)i + 1; /* a later failure still zeroes the outputs configured so far */
+        c->zl.insns = c->zero;
+        comedi_zero_outputs(c);
     }
     c->wl.n_insns = TM_N_OUT;
     c->wl.insns = c->wr;
-    c->zl.n_insns = TM_N_OUT;
-    c->zl.insns = c->zero;
     g_open_rig = c;
-    atexit(comedi_atexit);
-    comedi_zero_outputs(c);
+    static int atexit_registered;
+    if (!atexit_registered)
+        atexit_registered = atexit(comedi_atexit) == 0;
     unsigned n = 0;
     for (int i = 0; i < TM_N_MEAS; i++) {
         if (!c->map.ai[i].used)
