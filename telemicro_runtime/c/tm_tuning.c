@@ -191,7 +191,7 @@ struct tm_tuning {
     uint64_t session;
     uint64_t last_seq;
     int apply_timeout_ms;
-    _Atomic int slot;              /* 0 empty, 1 pending (thread -> loop), 2 taken (loop -> thread) */
+    _Atomic int slot;              /* 0 empty, 1 pending (thread -> loop), 3 being copied, 2 taken */
     _Atomic long long taken_cycle;
     _Atomic int stop;
     pthread_t thread;
@@ -255,12 +255,14 @@ static void handle(tm_tuning *t, const uint8_t *buf, size_t len, const struct so
         nanosleep(&step, NULL);
     }
     int expect = 1;
-    if (atomic_compare_exchange_strong(&t->slot, &expect, 0)) { /* the loop never took it */
+    if (atomic_compare_exchange_strong(&t->slot, &expect, 0)) { /* the loop never claimed it */
         t->count[TM_TUNE_BUSY]++;
         reply(t, from, m.seq, TM_TUNE_BUSY, 0, "rejected (loop busy): the loop did not reach a cycle boundary in time; "
                                                "the running gains are unchanged");
         return;
     }
+    while (atomic_load_explicit(&t->slot, memory_order_acquire) != 2) /* claimed (3): the copy takes ns */
+        nanosleep(&step, NULL);
     long long cyc = atomic_load(&t->taken_cycle);
     memcpy(t->shadow, t->pending, sizeof(double) * (size_t)t->n_par);
     t->applied++;
@@ -294,7 +296,10 @@ static void *receiver(void *arg)
 
 int tm_tuning_poll(tm_tuning *t, double *par, long long cycle)
 {
-    if (t == NULL || atomic_load_explicit(&t->slot, memory_order_acquire) != 1)
+    if (t == NULL || atomic_load_explicit(&t->slot, memory_order_relaxed) != 1)
+        return 0;
+    int pending = 1; /* claim it (3), so that the receiver's timeout cannot withdraw it mid-copy */
+    if (!atomic_compare_exchange_strong_explicit(&t->slot, &pending, 3, memory_order_acquire, memory_order_relaxed))
         return 0;
     memcpy(par, t->pending, sizeof(double) * (size_t)t->n_par);
     atomic_store(&t->taken_cycle, cycle);
