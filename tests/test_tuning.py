@@ -97,12 +97,15 @@ int main(int argc, char **argv)
 """
 
 
-@pytest.fixture(scope="module")
-def driver(tmp_path_factory):
+@pytest.fixture(scope="module", params=["plain", "tsan"])
+def driver(tmp_path_factory, request):
+    """The loop driver, also built with ThreadSanitizer: the receiver thread and the loop share
+    only the mailbox, and TSan reports any access outside it (the run then fails)."""
     d = tmp_path_factory.mktemp("tune")
     (d / "drv.c").write_text(DRIVER)
     exe = d / "drv"
-    p = subprocess.run(["gcc", "-std=c11", "-D_GNU_SOURCE", "-O2", "-Wall", "-Wextra", "-Werror", f"-I{C}",
+    san = ["-fsanitize=thread", "-g"] if request.param == "tsan" else []
+    p = subprocess.run(["gcc", "-std=c11", "-D_GNU_SOURCE", "-O2", *san, "-Wall", "-Wextra", "-Werror", f"-I{C}",
                         str(d / "drv.c"), str(C / "tm_tuning.c"), str(C / "tm_packet.c"), "-o", str(exe),
                         "-lcrypto", "-lz", "-lpthread"], capture_output=True, text=True)
     assert p.returncode == 0, p.stderr
@@ -121,7 +124,8 @@ def rig(driver, tmp_path):
     (tmp_path / "par.txt").write_text("\n".join(repr(float(v)) for v in par0))
     port_file = tmp_path / "port"
     proc = subprocess.Popen([str(driver), str(tmp_path / "par.txt"), str(key), "20", str(port_file)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={"PATH": "/usr/bin:/bin", "TSAN_OPTIONS": "halt_on_error=1 exitcode=66"})
     t_end = time.monotonic() + 5
     while not port_file.is_file() and time.monotonic() < t_end:
         time.sleep(0.01)
@@ -130,7 +134,7 @@ def rig(driver, tmp_path):
     def finish() -> dict:
         (tmp_path / "port.stop").write_text("")
         out, err = proc.communicate(timeout=15)
-        assert proc.returncode == 0, err
+        assert proc.returncode == 0 and "ThreadSanitizer" not in err, err
         return json.loads(out)
     yield {"path": path, "design": design, "par0": par0, "port": port, "key": bytes.fromhex(key.read_text().strip()),
            "finish": finish}
