@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 from typing import Sequence
 
-from .build import build
+from .build import BuildError, build
 
 __all__ = ["RigSimError", "FAULTS", "build_rigs", "loop_binary", "rig_sim_binary", "start_rig_sim",
            "stop_rig_sim", "have_comedilib", "main"]
@@ -216,7 +216,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ns = ap.parse_args(argv)
     try:
         exe = rig_sim_binary(ns.dir)
-    except (RigSimError, Exception) as exc:  # noqa: BLE001 - BuildError too: report and exit 1
+    except (RigSimError, BuildError) as exc:
         print(f"telemicro-runtime rig-sim: {exc}", file=sys.stderr)
         return 1
     cmd = [str(exe), "--port", str(ns.port), "--bind", ns.bind, "--watchdog-ms", str(ns.watchdog_ms)]
