@@ -7,9 +7,24 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 OUT    ?= out/demo
 
-.PHONY: demo test venv clean
+.PHONY: demo test venv deps clean
 
 venv: $(STAMP)
+
+# System libraries of the C runtime: comedilib for --rig comedi (optional: its tests skip without it);
+# libcrypto (tuning HMAC) and zlib (packet CRC) come with gcc's usual -dev set.  Best effort: installs
+# only what is missing, only as root with apt-get, and never fails the build.
+DEPS_STAMP := $(VENV)/.deps
+deps: $(DEPS_STAMP)
+$(DEPS_STAMP): $(STAMP)
+	@if [ -f /usr/include/comedilib.h ]; then echo "deps: comedilib present"; \
+	elif command -v apt-get >/dev/null 2>&1 && [ "$$(id -u)" -eq 0 ]; then \
+	    echo "deps: installing libcomedi-dev (apt-get)"; \
+	    (apt-get install -y -qq --no-install-recommends libcomedi-dev >/dev/null 2>&1 || \
+	     (apt-get update -qq >/dev/null 2>&1 && apt-get install -y -qq --no-install-recommends libcomedi-dev >/dev/null 2>&1)) \
+	    || echo "deps: libcomedi-dev not installed; --rig comedi will be unavailable"; \
+	else echo "deps: no apt-get/root: install libcomedi-dev yourself for --rig comedi"; fi
+	@touch $(DEPS_STAMP)
 
 $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -17,10 +32,10 @@ $(STAMP): pyproject.toml constraints.txt
 	$(PY) -m pip install --quiet -c constraints.txt -e '.[test]'
 	touch $(STAMP)
 
-demo: $(STAMP)
+demo: $(DEPS_STAMP)
 	MPLBACKEND=Agg $(PY) -m telemicro_runtime.demo --out $(OUT)
 
-test: $(STAMP)
+test: $(DEPS_STAMP)
 	MPLBACKEND=Agg $(PY) -m pytest -q
 
 clean:
