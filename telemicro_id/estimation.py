@@ -1,0 +1,895 @@
+"""Output-error identification of the master (eqs 2-4) and the LuGre slave (eqs 5-6).
+
+The fit minimises the squared difference between the measured output and the model's
+simulated output on the logged voltage, over one or several experiments at once:
+
+    min  sum_e sum_k ((y_e[k] - q_e[k] - offset_e) / s_e)^2 / (2 N)
+    s.t. x_e[k+1] = step(x_e[k], u_e[k], p)          (multiple shooting)
+
+a CasADi NLP solved by IPOPT with exact first and second derivatives.  The states of every
+sample are decision variables (initialised from the data: position measured, velocity
+differentiated, bristle state z integrated along the measured velocity), so a start far from
+the truth does not have to simulate the far-off model through the whole record -- the
+property that makes multiple shooting converge where single shooting needs luck.
+
+Scaling, so that the paper's 1e-4 ... 1e5 spans do no harm:
+
+* parameters in log scale, ``p = p_ref * exp(s)``; a column of ``s`` may carry several
+  parameters that the data can only see together (``B2 + sigma2``, which multiply the same
+  q2dot in (5)-(6));
+* states scaled by their range in the data, constraints by the same factors;
+* residuals divided by each record's noise level (estimated from its second differences),
+  so experiments of different size and sensor weigh by their information.
+
+The smooth |q2dot| (``slave_model(abs_eps)``, ``sqrt(q2dot^2 + eps^2)``) makes the LuGre
+model twice differentiable.  ``abs_eps`` is chosen as a power of ten about 1e-3 of the
+record's rms velocity; ``tests/test_estimation.py`` shows the bias is negligible (a fit of
+data made with the exact |q2dot| recovers the truth).
+
+The derivatives come from per-sample kernels (:mod:`telemicro_id.kernels`) compiled once
+and cached; the NLP's sparse Jacobian and Hessian are assembled from their mapped blocks.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Iterable, Mapping, Sequence
+
+import casadi as ca
+import numpy as np
+from scipy.signal import savgol_filter
+
+from .experiments import Experiment
+from .kernels import step_kernels
+from .models import master_model, slave_model
+from .parameters import SPECS, ParameterError, ParameterSet
+
+__all__ = [
+    "FitError",
+    "ParameterLayout",
+    "FitResult",
+    "SLAVE_FORCE_SCALE",
+    "noise_level",
+    "decimate",
+    "default_abs_eps",
+    "output_error_fit",
+]
+
+#: Slave parameters that scale together with the forces: with none of them fixed, (5)-(6)
+#: give the same v -> q2 for p and c*p (c > 0), so only ratios are identifiable.
+SLAVE_FORCE_SCALE = ("M2", "B2", "K2", "K_prime", "sigma0", "sigma1", "sigma2", "Fc", "Fs")
+
+#: Default log-bounds of a free parameter around its starting value: a factor of 1e4 either way.
+DEFAULT_SPAN = 1e4
+
+
+class FitError(RuntimeError):
+    """The solver did not converge.  ``result`` holds the best point found (a :class:`FitResult`)."""
+
+    def __init__(self, message: str, result: "FitResult | None" = None) -> None:
+        super().__init__(message)
+        self.result = result
+
+
+# ----------------------------------------------------------------------------------------
+# parameters: free columns in log scale
+# ----------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ParameterLayout:
+    """Which parameters the fit moves, and how: ``theta = log(p) = theta_ref + T s``.
+
+    Parameters
+    ----------
+    model : {"master", "slave"}
+    reference : ParameterSet
+        The starting values (free parameters) and the fixed values.
+    columns : tuple of tuple of str
+        One entry per decision variable ``s_j``; a column with several names moves them by
+        the same factor (their ratio stays as in ``reference``).
+    lower, upper : numpy.ndarray
+        Bounds on ``s`` (log of the factor relative to ``reference``).
+    """
+
+    model: str
+    reference: ParameterSet
+    columns: tuple[tuple[str, ...], ...]
+    lower: np.ndarray
+    upper: np.ndarray
+
+    @property
+    def names(self) -> list[str]:
+        return self.reference.names
+
+    @property
+    def nf(self) -> int:
+        return len(self.columns)
+
+    @property
+    def free(self) -> list[str]:
+        return [n for c in self.columns for n in c]
+
+    @property
+    def fixed(self) -> list[str]:
+        free = set(self.free)
+        return [n for n in self.names if n not in free]
+
+    @property
+    def column_names(self) -> list[str]:
+        return ["+".join(c) for c in self.columns]
+
+    @property
+    def T(self) -> np.ndarray:
+        """0/1 matrix (n_theta x n_free): column j marks the parameters moved by ``s_j``."""
+        T = np.zeros((len(self.names), self.nf))
+        for j, col in enumerate(self.columns):
+            for n in col:
+                T[self.names.index(n), j] = 1.0
+        return T
+
+    @property
+    def theta_ref(self) -> np.ndarray:
+        # a parameter may be 0 (B2, sigma1, sigma2 >= 0): keep the log finite
+        return np.log(np.maximum(np.asarray(self.reference.vector()), 1e-300))
+
+    def theta(self, s) -> np.ndarray:
+        return self.theta_ref + self.T @ np.asarray(s, float)
+
+    def values(self, s) -> ParameterSet:
+        v = np.exp(self.theta(s))
+        ref = self.reference
+        # fixed parameters keep their exact value (0 stays 0)
+        vals = {n: (ref[n] if n in self.fixed else float(v[i])) for i, n in enumerate(self.names)}
+        return ParameterSet(self.model, vals, "fit")
+
+    def column_value(self, params: Mapping[str, float], j: int) -> float:
+        """The identifiable combination of column ``j``: the sum of its parameters."""
+        return float(sum(params[n] for n in self.columns[j]))
+
+    def s_of(self, params: Mapping[str, float]) -> np.ndarray:
+        """Log-factors ``s`` that reproduce ``params`` (for a column: its sum)."""
+        return np.array([math.log(self.column_value(params, j) / self.column_value(self.reference, j))
+                         for j in range(self.nf)])
+
+    def restrict(self, hold: Iterable[str]) -> "ParameterLayout":
+        """The same layout with the parameters ``hold`` fixed at their reference value."""
+        hold = set(hold)
+        keep = [j for j, c in enumerate(self.columns) if not (set(c) & hold)]
+        return ParameterLayout(self.model, self.reference, tuple(self.columns[j] for j in keep),
+                               self.lower[keep], self.upper[keep])
+
+    def rebase(self, params: ParameterSet) -> "ParameterLayout":
+        """The same free set with ``params`` as the new reference (bounds move along)."""
+        s = self.s_of(params)
+        return ParameterLayout(self.model, params, self.columns, self.lower - s, self.upper - s)
+
+
+def make_layout(init: ParameterSet, fix: Mapping[str, float] | None = None,
+                tie: Sequence[Sequence[str]] = (), bounds: Mapping[str, tuple] | None = None,
+                free: Sequence[str] | None = None, span: float = DEFAULT_SPAN) -> ParameterLayout:
+    """Build the :class:`ParameterLayout` of a fit.
+
+    Parameters
+    ----------
+    init : ParameterSet
+        Starting values.
+    fix : mapping, optional
+        ``name -> value`` held fixed.
+    tie : sequence of sequences of str
+        Groups of parameters moved by one common factor.
+    bounds : mapping, optional
+        ``name -> (lower, upper)`` in the parameter's unit (None for no bound).
+    free : sequence of str, optional
+        Parameters to fit (default: every parameter that is not fixed).
+    span : float
+        Default bounds: ``init / span`` ... ``init * span``.
+    """
+    fix = dict(fix or {})
+    spec = SPECS[init.model]
+    for n in list(fix) + [m for g in tie for m in g] + list(bounds or {}) + list(free or []):
+        if n not in spec:
+            raise ParameterError(f"unknown {init.model} parameter {n!r}: expected one of {list(spec)}")
+    ref = init.replace(**fix) if fix else init
+    free = [n for n in (free if free is not None else ref.names) if n not in fix]
+    columns, used = [], set()
+    for group in tie:
+        g = tuple(n for n in group if n in free)
+        if len(g) == len(group) and not (set(g) & used):
+            columns.append(g)
+            used |= set(g)
+    columns += [(n,) for n in ref.names if n in free and n not in used]
+    columns.sort(key=lambda c: ref.names.index(c[0]))
+    for c in columns:
+        if sum(ref[n] for n in c) <= 0.0:
+            raise ParameterError(
+                f"parameter {'+'.join(c)} starts at 0: a log-scale fit cannot move it; "
+                f"give a positive starting value (--init) or fix it (--fix {c[0]}=0)")
+    lo = np.full(len(columns), -math.log(span))
+    hi = np.full(len(columns), math.log(span))
+    for j, c in enumerate(columns):
+        for n in c:
+            if bounds and n in bounds:
+                b_lo, b_hi = bounds[n]
+                if b_lo is not None:
+                    lo[j] = max(lo[j], math.log(max(b_lo, 1e-300) / ref[n]))
+                if b_hi is not None:
+                    hi[j] = min(hi[j], math.log(b_hi / ref[n]))
+        if lo[j] > 0.0 or hi[j] < 0.0:
+            raise ParameterError(f"starting value of {'+'.join(c)} lies outside its bounds: "
+                                 f"move the start (--init) or widen the bounds")
+    return ParameterLayout(init.model, ref, tuple(columns), lo, hi)
+
+
+# ----------------------------------------------------------------------------------------
+# records: one experiment prepared for the NLP
+# ----------------------------------------------------------------------------------------
+def noise_level(y: np.ndarray) -> float:
+    """Measurement noise [unit of y, rms] from second differences: std(diff2(y))/sqrt(6).
+
+    Exact for white noise on a signal that is smooth at the sample rate; an upper bound
+    otherwise (the signal's own curvature adds)."""
+    y = np.asarray(y, float)
+    s = float(np.sqrt(np.mean(np.diff(y, 2) ** 2) / 6.0)) if len(y) > 2 else 0.0
+    return max(s, 1e-9 * float(np.ptp(y)), 1e-300)
+
+
+def decimate(exp: Experiment, factor: int) -> Experiment:
+    """Every ``factor``-th sample (input held over ``factor * Ts``): for a fast first stage."""
+    if factor <= 1:
+        return exp
+    sl = slice(None, None, factor)
+    cut = lambda a: None if a is None else a[sl]  # noqa: E731
+    return Experiment(f"{exp.name}/{factor}", exp.kind, exp.time[sl], exp.voltage[sl],
+                      exp.measurement[sl], exp.sample_time * factor, cut(exp.reference),
+                      cut(exp.force), {}, dict(exp.metadata), exp.path)
+
+
+def _velocity(y: np.ndarray, Ts: float) -> np.ndarray:
+    win = max(5, int(round(2e-3 / Ts)) | 1)
+    win = min(win, (len(y) - 1) | 1 if len(y) % 2 == 0 else len(y))
+    if win < 5:
+        return np.gradient(y, Ts)
+    return savgol_filter(y, win, 2, deriv=1, delta=Ts)
+
+
+def default_abs_eps(exp: Experiment) -> float:
+    """Smoothing of |q2dot|: the power of ten nearest below 1e-3 of the rms velocity.
+
+    A power of ten keeps the compiled kernels cached across records of similar speed."""
+    v = _velocity(exp.measurement, exp.sample_time)
+    rms = float(np.sqrt(np.mean(v ** 2)))
+    return 10.0 ** math.floor(math.log10(max(1e-3 * rms, 1e-300)))
+
+
+def _inputs(exp: Experiment, nu: int) -> np.ndarray:
+    force = np.zeros(len(exp)) if exp.force is None else exp.force
+    return np.vstack([exp.voltage, force])[:nu]
+
+
+@dataclass
+class _Record:
+    exp: Experiment
+    kernels: object
+    y: np.ndarray
+    U: np.ndarray
+    sigma: float
+    D: np.ndarray
+    O: float
+    offset: bool
+    X0: np.ndarray      # initial guess of the states (physical), nx x N
+    off0: float
+
+    @property
+    def N(self) -> int:
+        return len(self.y)
+
+    @property
+    def Ts(self) -> float:
+        return self.exp.sample_time
+
+
+def _state_guess(model_name: str, exp: Experiment, params: ParameterSet, offset: bool,
+                 x0: Sequence[float] | None = None, states: np.ndarray | None = None):
+    """Initial state trajectory: a given one, or the simulation at the start parameters.
+
+    A simulated start is feasible (every defect zero), so IPOPT begins on the model's own
+    trajectory and only has to reduce the misfit.  Measured: started with the position
+    taken from the data (zero misfit, large defects) the same fit wanders for 100+
+    iterations or ends in a wrong basin; started from the simulation it converges in ~15."""
+    y = exp.measurement
+    if states is None:
+        model = master_model() if model_name == "master" else slave_model()
+        states = model.simulate(params, _inputs(exp, model.nu).T, x0=x0, Ts=exp.sample_time).T
+    off0 = float(np.mean(y - states[0])) if offset else 0.0
+    return np.asarray(states, float), off0
+
+
+def _record(model_name: str, exp: Experiment, params: ParameterSet, offset: bool,
+            abs_eps: float, states=None, x0=None) -> _Record:
+    if exp.model != model_name:
+        raise ParameterError(f"{exp.path}: a {exp.kind} experiment belongs to the {exp.model} model, "
+                             f"not to --model {model_name}")
+    k = step_kernels(model_name, exp.sample_time, abs_eps if model_name == "slave" else 0.0)
+    X0, off0 = _state_guess(model_name, exp, params, offset, x0=x0, states=states)
+    D = np.maximum(np.max(np.abs(X0), axis=1), 1e-300)
+    D[0] = max(D[0], float(np.ptp(exp.measurement)))
+    if model_name == "slave":
+        D[2] = max(D[2], 1e-3 * D[0])
+    O = max(float(np.max(np.abs(exp.measurement))), D[0])
+    return _Record(exp, k, exp.measurement.astype(float), _inputs(exp, k.model.nu),
+                   noise_level(exp.measurement), D, O, offset, X0, off0)
+
+
+# ----------------------------------------------------------------------------------------
+# the NLP with derivatives assembled from the per-sample kernels
+# ----------------------------------------------------------------------------------------
+def _triplet_matrix(nrow, ncol, rows, cols, values: ca.MX) -> ca.MX:
+    """Sparse MX matrix with ``values[t]`` added at ``(rows[t], cols[t])`` (duplicates summed)."""
+    rows = np.asarray(rows, dtype=np.int64)
+    cols = np.asarray(cols, dtype=np.int64)
+    sp, mapping = ca.Sparsity.triplet(int(nrow), int(ncol), rows.tolist(), cols.tolist(), True)
+    nt = len(mapping)
+    A = ca.DM(ca.Sparsity.triplet(sp.nnz(), nt, list(mapping), list(range(nt))), 1.0)
+    return ca.MX(sp, ca.mtimes(A, values))
+
+
+class _Iterations(ca.Callback):
+    """IPOPT iteration callback: one progress line per iteration."""
+
+    def __init__(self, nx, ng, stream, label):
+        ca.Callback.__init__(self)
+        self.nx, self.ng, self.stream, self.label = nx, ng, stream, label
+        self.it, self.t0 = 0, time.perf_counter()
+        self.construct("progress", {})
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "ret"
+
+    def get_sparsity_in(self, i):
+        n = ca.nlpsol_out(i)
+        if n == "f":
+            return ca.Sparsity.scalar()
+        if n in ("x", "lam_x"):
+            return ca.Sparsity.dense(self.nx)
+        if n in ("g", "lam_g"):
+            return ca.Sparsity.dense(self.ng)
+        return ca.Sparsity(0, 0)
+
+    def eval(self, arg):
+        if self.stream is not None:
+            g = np.asarray(arg[ca.nlpsol_out().index("g")]).ravel()
+            f = float(arg[ca.nlpsol_out().index("f")])
+            inf = float(np.max(np.abs(g))) if g.size else 0.0
+            print(f"  [{self.label}] iter {self.it:3d}  cost {f:11.5e}  max|defect| {inf:8.2e}  "
+                  f"{time.perf_counter() - self.t0:6.2f} s", file=self.stream, flush=True)
+        self.it += 1
+        return [0]
+
+
+@dataclass
+class _Solution:
+    s: np.ndarray
+    states: list          # physical state trajectories per record (nx x N)
+    offsets: list
+    cost: float
+    status: str
+    success: bool
+    iterations: int
+    seconds: float
+
+
+class _OutputErrorNLP:
+    def __init__(self, records: list[_Record], layout: ParameterLayout,
+                 extra_constraints: ca.Function | None = None, hessian: str = "exact"):
+        self.records, self.layout = records, layout
+        nf = layout.nf
+        T = layout.T
+        ntheta = T.shape[0]
+        nx = records[0].kernels.nx
+        self.nx = nx
+        Ntot = float(sum(r.N for r in records))
+        # variable layout
+        self.base, self.offidx = [], []
+        nw = nf
+        for r in records:
+            self.base.append(nw)
+            nw += nx * r.N
+            self.offidx.append(nw if r.offset else None)
+            nw += 1 if r.offset else 0
+        self.nw = nw
+        w = ca.MX.sym("w", nw)
+        s = w[:nf]
+        theta = ca.DM(layout.theta_ref) + ca.mtimes(ca.DM(T), s)
+        f = 0
+        g_parts = []
+        J_rows, J_cols, J_vals = [], [], []
+        H_rows, H_cols, H_vals = [], [], []
+        lam_f = ca.MX.sym("lam_f")
+        ng = sum(nx * (r.N - 1) for r in records) + (extra_constraints.size1_out(0) if extra_constraints else 0)
+        self.ng = ng
+        lam_g = ca.MX.sym("lam_g", ng)
+        gbase = 0
+        self.gslices = []
+        for e, r in enumerate(records):
+            N, b = r.N, self.base[e]
+            Xs = ca.reshape(w[b:b + nx * N], nx, N)
+            off = w[self.offidx[e]] if r.offset else 0
+            Y = ca.DM(r.y).T
+            res = (Y - r.D[0] * Xs[0, :] - r.O * off) / r.sigma
+            f = f + 0.5 * ca.sumsqr(res) / Ntot
+            U = ca.DM(r.U[:, :-1])
+            D = ca.DM(r.D)
+            kG = r.kernels.G.map("mG", "serial", N - 1, [2, 3], [])
+            kJ = r.kernels.J.map("mJ", "serial", N - 1, [2, 3], [])
+            kH = r.kernels.H.map("mH", "serial", N - 1, [2, 3], [2])
+            X0 = Xs[:, :-1]
+            g_parts.append(ca.vec(Xs[:, 1:] - kG(X0, U, theta, D)))
+            # constraint Jacobian: c_k = xs[k+1] - G(xs[k]); blocks -Jx, +I, -Jtheta T
+            _, Jx, Jt = kJ(X0, U, theta, D)
+            KT = _block_diag(T, N - 1)
+            JsT = ca.mtimes(Jt, KT)              # nx x nf(N-1)
+            k = np.arange(N - 1)
+            i, j = np.meshgrid(np.arange(nx), np.arange(nx), indexing="ij")
+            # vec(Jx) index: i + nx*(j + nx*k)
+            rr = gbase + nx * k[None, None, :] + i[:, :, None]
+            cc = b + nx * k[None, None, :] + j[:, :, None]
+            J_rows.append(np.transpose(rr, (0, 1, 2)).reshape(-1, order="F"))
+            J_cols.append(np.transpose(cc, (0, 1, 2)).reshape(-1, order="F"))
+            J_vals.append(-ca.vec(Jx))
+            ii = np.arange(nx)
+            J_rows.append((gbase + nx * k[None, :] + ii[:, None]).reshape(-1, order="F"))
+            J_cols.append((b + nx * (k[None, :] + 1) + ii[:, None]).reshape(-1, order="F"))
+            J_vals.append(ca.DM.ones(nx * (N - 1)))
+            if nf:
+                ci = np.arange(nf)
+                # vec(JsT) index: i + nx*(c + nf*k)
+                rr = gbase + nx * k[None, None, :] + ii[:, None, None] + 0 * ci[None, :, None]
+                cc = ci[None, :, None] + 0 * ii[:, None, None] + 0 * k[None, None, :]
+                J_rows.append(rr.reshape(-1, order="F"))
+                J_cols.append(cc.reshape(-1, order="F"))
+                J_vals.append(-ca.vec(JsT))
+            # Hessian of the Lagrangian (upper triangle), constraint part: -lam_k' G_k
+            Lam = ca.reshape(lam_g[gbase:gbase + nx * (N - 1)], nx, N - 1)
+            if hessian == "exact":
+                Hxx, Hxt, Htt = kH(X0, U, theta, D, Lam)
+            else:  # Gauss-Newton: the objective's curvature only (positive semi-definite)
+                Hxx, Hxt, Htt = ca.MX.zeros(nx, nx * (N - 1)), ca.MX.zeros(nx, ntheta * (N - 1)), ca.MX.zeros(ntheta, ntheta)
+            up = (i <= j)
+            rr = b + nx * k[None, None, :] + i[:, :, None]
+            cc = b + nx * k[None, None, :] + j[:, :, None]
+            sel = np.broadcast_to(up[:, :, None], rr.shape).reshape(-1, order="F")
+            idx = np.flatnonzero(sel)
+            H_rows.append(rr.reshape(-1, order="F")[idx])
+            H_cols.append(cc.reshape(-1, order="F")[idx])
+            H_vals.append(-ca.vec(Hxx)[idx.tolist()])
+            if nf:
+                HsT = ca.mtimes(Hxt, KT)          # nx x nf(N-1): (xs_k_i, s_c)
+                rr = ci[None, :, None] + 0 * ii[:, None, None] + 0 * k[None, None, :]
+                cc = b + nx * k[None, None, :] + ii[:, None, None] + 0 * ci[None, :, None]
+                H_rows.append(rr.reshape(-1, order="F"))
+                H_cols.append(cc.reshape(-1, order="F"))
+                H_vals.append(-ca.vec(HsT))
+                Hss = ca.mtimes([ca.DM(T).T, Htt, ca.DM(T)])
+                c1, c2 = np.meshgrid(ci, ci, indexing="ij")
+                m = (c1 <= c2).reshape(-1, order="F")
+                H_rows.append(c1.reshape(-1, order="F")[m])
+                H_cols.append(c2.reshape(-1, order="F")[m])
+                H_vals.append(-ca.vec(Hss)[np.flatnonzero(m).tolist()])
+            # objective part (constant): d2f/dxs0^2, d2f/dxs0 doff, d2f/doff^2
+            wgt = 1.0 / (r.sigma ** 2 * Ntot)
+            col0 = b + nx * np.arange(N)
+            H_rows.append(col0)
+            H_cols.append(col0)
+            H_vals.append(lam_f * ca.DM.ones(N) * (r.D[0] ** 2 * wgt))
+            if r.offset:
+                oi = self.offidx[e]
+                H_rows.append(np.append(col0, oi))
+                H_cols.append(np.append(np.full(N, oi), oi))
+                H_vals.append(lam_f * ca.vertcat(ca.DM.ones(N) * (r.D[0] * r.O * wgt), N * r.O ** 2 * wgt))
+            self.gslices.append(slice(gbase, gbase + nx * (N - 1)))
+            gbase += nx * (N - 1)
+        if extra_constraints is not None:
+            ne = extra_constraints.size1_out(0)
+            ce = extra_constraints(s)
+            g_parts.append(ce)
+            ss, ll = ca.MX.sym("s", nf), ca.MX.sym("l", ne)
+            Je = ca.Function("je", [ss], [ca.jacobian(extra_constraints(ss), ss)])(s)
+            re, ce_ = np.meshgrid(np.arange(ne), np.arange(nf), indexing="ij")
+            J_rows.append(gbase + re.reshape(-1, order="F"))
+            J_cols.append(ce_.reshape(-1, order="F"))
+            J_vals.append(ca.vec(ca.densify(Je)))
+            He = ca.Function("he", [ss, ll], [ca.hessian(ca.dot(ll, extra_constraints(ss)), ss)[0]])(
+                s, lam_g[gbase:gbase + ne])
+            c1, c2 = np.meshgrid(np.arange(nf), np.arange(nf), indexing="ij")
+            m = (c1 <= c2).reshape(-1, order="F")
+            H_rows.append(c1.reshape(-1, order="F")[m])
+            H_cols.append(c2.reshape(-1, order="F")[m])
+            H_vals.append(ca.vec(ca.densify(He))[np.flatnonzero(m).tolist()])
+        g = ca.vertcat(*g_parts)
+        p = ca.MX.sym("p", 0)
+        Jmat = _triplet_matrix(ng, nw, np.concatenate(J_rows), np.concatenate(J_cols), ca.vertcat(*J_vals))
+        Hmat = _triplet_matrix(nw, nw, np.concatenate(H_rows), np.concatenate(H_cols), ca.vertcat(*H_vals))
+        self.f_fun = ca.Function("nlp_f", [w], [f])
+        self.grad_f = ca.Function("nlp_grad_f", [w, p], [f, ca.gradient(f, w)], ["x", "p"], ["f", "grad"])
+        self.jac_g = ca.Function("nlp_jac_g", [w, p], [g, Jmat], ["x", "p"], ["g", "jac"])
+        self.hess_l = ca.Function("nlp_hess_l", [w, p, lam_f, lam_g], [Hmat],
+                                  ["x", "p", "lam_f", "lam_g"], ["hess"])
+        self.nlp = {"x": w, "f": f, "g": g}
+        self.n_dyn = gbase
+
+    def initial(self, s0: np.ndarray) -> np.ndarray:
+        w0 = np.zeros(self.nw)
+        w0[:self.layout.nf] = s0
+        for e, r in enumerate(self.records):
+            w0[self.base[e]:self.base[e] + self.nx * r.N] = (r.X0 / r.D[:, None]).ravel(order="F")
+            if r.offset:
+                w0[self.offidx[e]] = r.off0 / r.O
+        return w0
+
+    def unpack(self, wv: np.ndarray):
+        s = wv[:self.layout.nf].copy()
+        states, offs = [], []
+        for e, r in enumerate(self.records):
+            Xs = wv[self.base[e]:self.base[e] + self.nx * r.N].reshape(self.nx, r.N, order="F")
+            states.append(Xs * r.D[:, None])
+            offs.append(float(wv[self.offidx[e]] * r.O) if r.offset else 0.0)
+        return s, states, offs
+
+    def solve(self, s0, *, x0_rest: bool = False, max_iter: int = 300, tol: float = 1e-9,
+              stream=None, label: str = "fit", extra_bounds=None) -> _Solution:
+        lay = self.layout
+        lbx = np.full(self.nw, -np.inf)
+        ubx = np.full(self.nw, np.inf)
+        lbx[:lay.nf], ubx[:lay.nf] = lay.lower, lay.upper
+        if x0_rest:
+            for b in self.base:
+                lbx[b:b + self.nx] = ubx[b:b + self.nx] = 0.0
+        lbg = np.zeros(self.ng)
+        ubg = np.zeros(self.ng)
+        if self.ng > self.n_dyn:
+            lbg[self.n_dyn:], ubg[self.n_dyn:] = extra_bounds
+        cb = _Iterations(self.nw, self.ng, stream, label)
+        opts = {
+            "grad_f": self.grad_f, "jac_g": self.jac_g, "hess_lag": self.hess_l,
+            "print_time": False, "calc_lam_p": False, "calc_lam_x": False, "no_nlp_grad": True,
+            "iteration_callback": cb,
+            "ipopt": {"print_level": 0, "sb": "yes", "tol": tol, "max_iter": max_iter,
+                      "acceptable_tol": 1e-6, "acceptable_iter": 5,
+                      "fixed_variable_treatment": "make_constraint"},
+        }
+        solver = ca.nlpsol("oe", "ipopt", self.nlp, opts)
+        w0 = self.initial(np.clip(s0, lay.lower, lay.upper))
+        if x0_rest:
+            for b in self.base:
+                w0[b:b + self.nx] = 0.0
+        t0 = time.perf_counter()
+        sol = solver(x0=w0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        dt = time.perf_counter() - t0
+        st = solver.stats()
+        wv = np.asarray(sol["x"]).ravel()
+        s, states, offs = self.unpack(wv)
+        status = st["return_status"]
+        ok = status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+        return _Solution(s, states, offs, float(sol["f"]), status, ok, int(st["iter_count"]), dt)
+
+
+def _block_diag(T: np.ndarray, n: int) -> ca.DM:
+    """kron(I_n, T) as a sparse DM."""
+    r, c = np.nonzero(T)
+    v = T[r, c]
+    k = np.arange(n)
+    rows = (r[None, :] + T.shape[0] * k[:, None]).ravel()
+    cols = (c[None, :] + T.shape[1] * k[:, None]).ravel()
+    sp = ca.Sparsity.triplet(T.shape[0] * n, T.shape[1] * n, rows.tolist(), cols.tolist())
+    # triplet() sorts column-major; build values in that order
+    order = np.lexsort((rows, cols))
+    return ca.DM(sp, np.tile(v, n)[order])
+
+
+# ----------------------------------------------------------------------------------------
+# one output-error fit
+# ----------------------------------------------------------------------------------------
+@dataclass
+class FitResult:
+    """Outcome of :func:`output_error_fit`.
+
+    Attributes
+    ----------
+    params : ParameterSet
+        Fitted values (fixed ones as given).
+    layout : ParameterLayout
+        What was free, tied, fixed.
+    s : numpy.ndarray
+        Log-factors of the free columns relative to ``layout.reference``.
+    experiments : list of Experiment
+        As fitted (possibly decimated).
+    states, offsets : list
+        Estimated state trajectories (physical units, nx x N) and output offsets per experiment.
+    cost : float
+        Final objective (mean squared noise-normalised residual / 2).
+    status, success, iterations, seconds
+        Solver report (summed over stages in a staged fit).
+    stages : list of dict
+        One entry per solver call.
+    notes : list of str
+        What the fit decided on its own (held parameters, offsets, smoothing), to report.
+    """
+
+    params: ParameterSet
+    layout: ParameterLayout
+    s: np.ndarray
+    experiments: list
+    states: list
+    offsets: list
+    cost: float
+    status: str
+    success: bool
+    iterations: int
+    seconds: float
+    abs_eps: float = 0.0
+    stages: list = field(default_factory=list)
+    notes: list = field(default_factory=list)
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def model(self) -> str:
+        return self.params.model
+
+    def x0(self, e: int) -> np.ndarray:
+        return self.states[e][:, 0]
+
+
+def _passive_constraint(layout: ParameterLayout) -> tuple[ca.Function, str] | None:
+    """sigma2 >= sigma1*(Fs - Fc)/Fc, eq. (10), written Fc*S - sigma1*(Fs - Fc) >= 0 and scaled.
+
+    When B2 and sigma2 share a column only their sum S = B2 + sigma2 is known, and a passive
+    split exists iff S >= sigma1*(Fs - Fc)/Fc (B2 >= 0); with sigma2 on its own, S = sigma2."""
+    s = ca.MX.sym("s", layout.nf)
+    v = ca.exp(ca.DM(layout.theta_ref) + ca.mtimes(ca.DM(layout.T), s))
+    P = {n: v[i] for i, n in enumerate(layout.names)}
+    tied = any(set(c) == {"B2", "sigma2"} for c in layout.columns)
+    S = P["B2"] + P["sigma2"] if tied else P["sigma2"]
+    ref = layout.reference
+    scale = ref["Fc"] * (ref["B2"] + ref["sigma2"] if tied else max(ref["sigma2"], 1e-300))
+    c = (P["Fc"] * S - P["sigma1"] * (P["Fs"] - P["Fc"])) / scale
+    return ca.Function("passive", [s], [c]), ("B2+sigma2" if tied else "sigma2")
+
+
+def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout, *,
+                     offset: Sequence[bool] | bool = False, abs_eps: float | None = None,
+                     passive: bool = False, x0_rest: bool = False, states: list | None = None,
+                     x0s: list | None = None,
+                     max_iter: int = 300, tol: float = 1e-9, stream=None,
+                     label: str = "fit", hessian: str = "exact") -> FitResult:
+    """One IPOPT solve of the multiple-shooting output-error NLP.
+
+    Parameters
+    ----------
+    experiments : sequence of Experiment
+        All of the same model.
+    layout : ParameterLayout
+        Free columns, their start (``layout.reference``) and bounds.
+    offset : bool or sequence of bool
+        Estimate a constant output offset (per experiment).
+    abs_eps : float, optional
+        Smoothing of |q2dot| (slave); default :func:`default_abs_eps` of the first record.
+    passive : bool
+        Add the passivity constraint (10).
+    x0_rest : bool
+        Hold the initial state at rest (zero) instead of estimating it.
+    states : list of arrays, optional
+        Initial guess of the state trajectories (default: simulated at ``layout.reference``).
+    x0s : list of arrays, optional
+        Initial states of those simulations (default: at rest).
+    stream : file, optional
+        Where to print one progress line per iteration (None: silent).
+    """
+    model_name = layout.model
+    offs = [offset] * len(experiments) if isinstance(offset, bool) else list(offset)
+    if model_name == "slave" and abs_eps is None:
+        abs_eps = min(default_abs_eps(e) for e in experiments)
+    abs_eps = float(abs_eps or 0.0)
+    records = [_record(model_name, e, layout.reference, o, abs_eps,
+                       states=None if states is None else states[i],
+                       x0=None if x0s is None else x0s[i])
+               for i, (e, o) in enumerate(zip(experiments, offs))]
+    extra, extra_bounds, tag = None, None, ""
+    if passive:
+        extra, tag = _passive_constraint(layout)
+        extra_bounds = (np.zeros(1), np.full(1, np.inf))
+    nlp = _OutputErrorNLP(records, layout, extra, hessian)
+    sol = nlp.solve(np.zeros(layout.nf), x0_rest=x0_rest, max_iter=max_iter, tol=tol, stream=stream,
+                    label=label, extra_bounds=extra_bounds)
+    params = layout.values(sol.s)
+    res = FitResult(params, layout, sol.s, list(experiments), sol.states, sol.offsets, sol.cost,
+                    sol.status, sol.success, sol.iterations, sol.seconds, abs_eps,
+                    stages=[{"label": label, "status": sol.status, "iterations": sol.iterations,
+                             "seconds": sol.seconds, "samples": int(sum(r.N for r in records)),
+                             "cost": sol.cost}])
+    res.extra["noise"] = [r.sigma for r in records]
+    if passive:
+        res.extra["passive_quantity"] = tag
+    return res
+
+
+# ----------------------------------------------------------------------------------------
+# the user's fit: defaults that follow from identifiability, stages, one call
+# ----------------------------------------------------------------------------------------
+def _auto_offset(exp: Experiment) -> bool:
+    """A record that does not start near zero has an arbitrary sensor zero: fit an offset."""
+    y = exp.measurement
+    return bool(abs(y[0]) > 5.0 * noise_level(y) + 1e-2 * float(np.ptp(y)))
+
+
+def default_layout(model: str, init: ParameterSet, experiments: Sequence[Experiment],
+                   fix: Mapping[str, float] | None = None, bounds=None, free=None,
+                   stribeck: str = "auto", notes: list | None = None) -> ParameterLayout:
+    """The parameters a fit of ``experiments`` can move, with the reasons in ``notes``.
+
+    * master: ``a`` and ``k`` (a voltage -> angle record with F1 = 0 does not see ``J`` or
+      ``L_eff``; ``J`` comes from the datasheet, paper §3.2);
+    * slave: ``B2`` and ``sigma2`` tied (only their sum acts, (5)-(6)); ``K2`` held at its
+      start (datasheet) value when no parameter of the force scale is fixed (otherwise
+      M2, B2, K2, K_prime and the LuGre forces are known only up to a common factor);
+      ``Fc`` and ``v_st`` held when the Stribeck term is flat over the record's velocities
+      (``stribeck="auto"``: v_st > 100 x the largest simulated |q2dot|).
+    """
+    notes = notes if notes is not None else []
+    fix = dict(fix or {})
+    tie: list = []
+    if model == "master":
+        if free is None:
+            free = ["a", "k"]
+            for n in ("J", "L_eff"):
+                if n not in fix:
+                    fix[n] = init[n]
+            notes.append("J and L_eff held (a voltage -> angle record with F1 = 0 does not see them; "
+                         "J from the datasheet): B = a*J, K = k*J, M1, B1 follow")
+    else:
+        if not any(n in fix for n in SLAVE_FORCE_SCALE) and (free is None or "K2" in free):
+            fix["K2"] = init["K2"]
+            notes.append(f"K2 held at {init['K2']:.6g} N/m: with no force-scale parameter fixed, "
+                         "M2, B2, K2, K_prime and the LuGre forces are identifiable only up to a "
+                         "common factor -- fix K2 from the datasheet (--fix K2=VALUE)")
+        if "B2" not in fix and "sigma2" not in fix:
+            tie.append(("B2", "sigma2"))
+            notes.append("B2 and sigma2 fitted as their sum B2+sigma2 (they multiply the same q2dot "
+                         "in (5)-(6)); the split is kept as in the start values")
+        if stribeck == "auto" and "v_st" not in fix and "Fc" not in fix:
+            ref = init.replace(**fix) if fix else init
+            vmax = max(float(np.max(np.abs(slave_model().simulate(ref, _inputs(e, 2).T, Ts=e.sample_time)[:, 1])))
+                       for e in experiments)
+            if ref["v_st"] > 100.0 * vmax:
+                fix["v_st"], fix["Fc"] = ref["v_st"], ref["Fc"]
+                notes.append(f"Fc and v_st held: v_st = {ref['v_st']:.3g} m/s is > 100x the record's "
+                             f"largest |q2dot| ({vmax:.2g} m/s), the Stribeck term is flat and their "
+                             "gradient vanishes; to fit them start v_st near the record's velocities "
+                             "(--init) or pass --stribeck free")
+    return make_layout(init, fix, tie, bounds, free)
+
+
+def _decimation(exp: Experiment, target_Ts: float, min_samples: int = 5000) -> int:
+    if len(exp) < min_samples or exp.sample_time >= target_Ts / 1.5:
+        return 1
+    return max(1, int(round(target_Ts / exp.sample_time)))
+
+
+def fit(experiments: Sequence[Experiment], model: str | None = None, init: ParameterSet | None = None,
+        fix: Mapping[str, float] | None = None, bounds: Mapping[str, tuple] | None = None,
+        free: Sequence[str] | None = None, offset: bool | str = "auto", passive: bool = False,
+        stribeck: str = "auto", hessian: str = "gauss-newton", stage_Ts: float | None = 1e-3,
+        x0_rest: bool = False, max_iter: int = 300, stream=None) -> FitResult:
+    """Fit ``model`` to ``experiments`` (one command, staged).
+
+    Stage 1 fits long records decimated to ``stage_Ts`` (default 1 kHz) from ``init``; stage 2
+    fits every record at full rate from stage 1's answer.  Both start on the simulation of
+    their start parameters.
+
+    Parameters
+    ----------
+    experiments : sequence of Experiment
+        One model's experiments (fitted jointly).
+    model : {"master", "slave"}, optional
+        Default: the experiments' model.
+    init : ParameterSet, optional
+        Start values (default: the paper's Tables I-III).
+    fix, bounds, free
+        See :func:`make_layout`; the identifiability defaults of :func:`default_layout` apply.
+    offset : bool or "auto"
+        Estimate an output offset per record; "auto": when a record does not start near zero.
+    passive : bool
+        Constrain to passive LuGre parameters, eq. (10).
+    stribeck : {"auto", "free"}
+        "auto" holds Fc and v_st when the Stribeck curve is flat over the record.
+    hessian : {"gauss-newton", "exact"}
+        Lagrangian Hessian for IPOPT.  Far from the optimum the exact one is indefinite and
+        IPOPT's inertia correction can stall MUMPS for minutes on 10 kHz records (measured);
+        Gauss-Newton is positive semi-definite and reaches the same KKT point.
+    stage_Ts : float or None
+        Sample time of the first, decimated stage (None: single stage).
+    stream : file, optional
+        Progress output (e.g. ``sys.stderr``).
+
+    Raises
+    ------
+    FitError
+        When IPOPT does not converge; ``err.result`` holds the best point found.
+    """
+    from .parameters import paper_parameters
+
+    experiments = list(experiments)
+    if not experiments:
+        raise ParameterError("fit: no experiment given")
+    models = {e.model for e in experiments}
+    model = model or experiments[0].model
+    bad = [str(e.path or e.name) for e in experiments if e.model != model]
+    if bad:
+        raise ParameterError(f"{bad[0]}: a {experiments[0].kind if len(models) == 1 else 'different'} "
+                             f"experiment cannot be fitted by the {model} model; pass only {model} experiments")
+    init = init or paper_parameters(model)
+    if init.model != model:
+        raise ParameterError(f"--init holds {init.model} parameters, the experiments need {model}")
+    notes: list[str] = []
+    layout = default_layout(model, init, experiments, fix, bounds, free, stribeck, notes)
+    if offset == "auto":
+        offs = [_auto_offset(e) for e in experiments]
+        for e, o in zip(experiments, offs):
+            if o:
+                notes.append(f"{e.name}: output offset estimated (the record does not start near zero)")
+    else:
+        offs = [bool(offset)] * len(experiments)
+    abs_eps = min(default_abs_eps(e) for e in experiments) if model == "slave" else 0.0
+    if model == "slave":
+        notes.append(f"|q2dot| smoothed as sqrt(q2dot^2 + eps^2), eps = {abs_eps:.1e} m/s")
+    stages, t_all = [], time.perf_counter()
+    x0s, current = None, layout
+    factors = [_decimation(e, stage_Ts) if stage_Ts else 1 for e in experiments]
+    if any(f > 1 for f in factors):
+        dec = [decimate(e, f) for e, f in zip(experiments, factors)]
+        r1 = output_error_fit(dec, current, offset=offs, abs_eps=abs_eps, passive=passive, x0_rest=x0_rest,
+                              max_iter=max_iter, stream=stream, label="stage 1, decimated",
+                              hessian=hessian)
+        stages += r1.stages
+        if r1.success:
+            current = layout.rebase(r1.params)
+            x0s = [r1.x0(i) for i in range(len(experiments))]
+    res = output_error_fit(experiments, current, offset=offs, abs_eps=abs_eps, passive=passive,
+                           x0_rest=x0_rest, x0s=x0s, max_iter=max_iter, stream=stream,
+                           label="stage 2, full rate" if stages else "fit", hessian=hessian)
+    stages += res.stages
+    res.layout = current
+    res.stages = stages
+    res.notes = notes
+    res.iterations = sum(s["iterations"] for s in stages)
+    res.seconds = time.perf_counter() - t_all
+    res.extra["offset"] = offs
+    if passive:
+        res = _split_passive(res)
+    if not res.success:
+        raise FitError(f"IPOPT did not converge: {res.status} after {res.iterations} iterations "
+                       "(best point kept in the error's result)", res)
+    return res
+
+
+def _split_passive(res: FitResult) -> FitResult:
+    """With B2+sigma2 tied, put at least sigma1*(Fs-Fc)/Fc into sigma2 (same output, eq. (10))."""
+    p = res.params
+    if not any(set(c) == {"B2", "sigma2"} for c in res.layout.columns):
+        return res
+    need = p["sigma1"] * (p["Fs"] - p["Fc"]) / p["Fc"]
+    total = p["B2"] + p["sigma2"]
+    if p["sigma2"] < need <= total:
+        res.params = p.replace(sigma2=need, B2=total - need)
+        res.notes.append(f"passive split: sigma2 raised to sigma1*(Fs-Fc)/Fc = {need:.6g}, B2 = {total - need:.6g} "
+                         "(the output depends on B2+sigma2 only)")
+    return res

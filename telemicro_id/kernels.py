@@ -1,0 +1,132 @@
+"""Compiled per-sample derivative kernels of a model's discrete step, cached on disk.
+
+The output-error NLP of :mod:`telemicro_id.estimation` has one constraint block per sample,
+``xs[k+1] = G(xs[k], u[k], theta)`` with ``G`` the model's RODAS3 step
+(:meth:`telemicro_id.models.Model.step`) in scaled states ``xs = x / d`` and log-parameters
+``theta = log p``.  Its Jacobian and the Hessian of its Lagrangian are block-sparse: each
+sample couples only its own states with the parameters.  Rather than let CasADi
+differentiate the whole mapped graph (measured: ~0.5 s per Hessian on 11 000 samples in the
+virtual machine, and ~100 s of gcc to JIT it), we differentiate one step symbolically --
+``G``, ``[dG/dxs, dG/dtheta]`` and the Hessian of ``lam' G`` -- compile these three small
+functions to C once per (model, Ts, abs_eps, n_sub), and map them over the samples.  The
+estimation assembles the sparse NLP derivatives from the mapped blocks.
+
+Compiled libraries are cached in ``$TELEMICRO_CACHE`` (default ``~/.cache/telemicro``) under
+the hash of their C source, so a second run with the same model and sample time loads in
+milliseconds.  Without a C compiler the same functions run in CasADi's virtual machine.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import casadi as ca
+
+from .models import Model, master_model, slave_model
+
+__all__ = ["StepKernels", "step_kernels", "cache_dir"]
+
+
+def cache_dir() -> Path:
+    """Where compiled kernels live: ``$TELEMICRO_CACHE`` or ``~/.cache/telemicro``."""
+    return Path(os.environ.get("TELEMICRO_CACHE", Path.home() / ".cache" / "telemicro"))
+
+
+@dataclass(frozen=True)
+class StepKernels:
+    """The per-sample functions of one discrete step (all evaluated on a single sample).
+
+    ``G(xs, u, theta, d) -> xs_next``;
+    ``J(xs, u, theta, d) -> (xs_next, dG/dxs, dG/dtheta)``;
+    ``H(xs, u, theta, d, lam) -> (Hxx, Hxtheta, Hthetatheta)`` of ``lam' G``.
+    """
+
+    model: Model
+    Ts: float
+    abs_eps: float
+    G: ca.Function
+    J: ca.Function
+    H: ca.Function
+    compiled: bool
+
+    @property
+    def nx(self) -> int:
+        return self.model.nx
+
+    @property
+    def ntheta(self) -> int:
+        return len(self.model.parameters)
+
+
+def _symbolic(model: Model, Ts: float, n_sub: int):
+    F = model.step(Ts, n_sub)
+    nx, nth = model.nx, len(model.parameters)
+    xs = ca.SX.sym("xs", nx)
+    u = ca.SX.sym("u", model.nu)
+    th = ca.SX.sym("theta", nth)
+    d = ca.SX.sym("d", nx)
+    lam = ca.SX.sym("lam", nx)
+    G = F(d * xs, u, ca.exp(th)) / d
+    Jx, Jt = ca.jacobian(G, xs), ca.jacobian(G, th)
+    H = ca.hessian(ca.dot(lam, G), ca.vertcat(xs, th))[0]
+    tag = f"{model.name}"
+    fG = ca.Function(f"{tag}_kG", [xs, u, th, d], [G])
+    fJ = ca.Function(f"{tag}_kJ", [xs, u, th, d], [G, Jx, Jt])
+    fH = ca.Function(f"{tag}_kH", [xs, u, th, d, lam], [H[:nx, :nx], H[:nx, nx:], H[nx:, nx:]])
+    return fG, fJ, fH
+
+
+def _compile(functions, key: str) -> Path | None:
+    cc = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
+    if cc is None:
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        cg = ca.CodeGenerator("kernels.c", {"with_header": False})
+        for f in functions:
+            cg.add(f)
+        cg.generate(tmp + os.sep)
+        src = Path(tmp, "kernels.c").read_text()
+        digest = hashlib.sha256((src + key).encode()).hexdigest()[:20]
+        lib = cache_dir() / f"kernels_{digest}.so"
+        if lib.is_file():
+            return lib
+        lib.parent.mkdir(parents=True, exist_ok=True)
+        part = lib.with_name(lib.name + f".{os.getpid()}.part")
+        res = subprocess.run([cc, "-O1", "-fPIC", "-shared", str(Path(tmp, "kernels.c")), "-o", str(part)],
+                             capture_output=True, text=True)
+        if res.returncode != 0:  # pragma: no cover - compiler broken: fall back to the VM
+            part.unlink(missing_ok=True)
+            return None
+        part.replace(lib)  # atomic: a concurrent run sees the old state or the whole library
+        return lib
+
+
+@lru_cache(maxsize=32)
+def step_kernels(model_name: str, Ts: float, abs_eps: float = 0.0, n_sub: int = 1,
+                 compile: bool = True) -> StepKernels:
+    """Kernels of ``model_name``'s step over ``Ts`` (slave: with smooth |q2dot| of ``abs_eps``).
+
+    Parameters
+    ----------
+    model_name : {"master", "slave"}
+    Ts : float
+        Sample time [s] (the step integrates one sample with the input held).
+    abs_eps : float
+        Smoothing of |q2dot| for the slave (:func:`telemicro_id.models.slave_model`).
+    n_sub : int
+        RODAS3 sub-steps per sample.
+    compile : bool
+        Compile to C (cached); ``False`` evaluates in CasADi's virtual machine.
+    """
+    model = master_model() if model_name == "master" else slave_model(float(abs_eps))
+    fG, fJ, fH = _symbolic(model, float(Ts), int(n_sub))
+    lib = _compile((fG, fJ, fH), f"{model_name}|{Ts!r}|{abs_eps!r}|{n_sub}") if compile else None
+    if lib is not None:
+        fG, fJ, fH = (ca.external(f.name(), str(lib)) for f in (fG, fJ, fH))
+    return StepKernels(model, float(Ts), float(abs_eps), fG, fJ, fH, lib is not None)
