@@ -5,8 +5,12 @@ Sub-commands
 ``synth``       write synthetic experiments from a parameter set (the rig simulator)
 ``import-dbo``  convert the measured piezo-dbo data set into experiment files
 ``show``        validate experiment files and print what they hold (``--json`` for JSON)
+``fit``         identify master or slave parameters from experiment files (IPOPT output-error fit)
+``validate``    simulate a parameter file open loop on experiment files and print the NRMSE
 
-Exit status: 0 on success, 2 on bad input (the message names the file and the problem).
+Exit status: 0 on success, 2 on bad input (the message names the file and the problem),
+1 when a fit does not converge (the best point is printed and written to OUT.failed.json;
+OUT itself is left as it was).
 """
 from __future__ import annotations
 
@@ -86,6 +90,114 @@ def _cmd_show(ns) -> int:
     return 0
 
 
+def _fixes(items) -> dict:
+    out = {}
+    for it in items or []:
+        name, sep, val = it.partition("=")
+        if not sep:
+            raise ParameterError(f"--fix {it!r}: expected NAME=VALUE, e.g. --fix K2=3e5")
+        try:
+            out[name.strip()] = float(val)
+        except ValueError:
+            raise ParameterError(f"--fix {it!r}: {val!r} is not a number") from None
+    return out
+
+
+def _bounds(items) -> dict:
+    out = {}
+    for it in items or []:
+        name, sep, rng = it.partition("=")
+        lo, sep2, hi = rng.partition(":")
+        if not sep or not sep2:
+            raise ParameterError(f"--bound {it!r}: expected NAME=LOWER:UPPER (either may be empty)")
+        try:
+            out[name.strip()] = (float(lo) if lo else None, float(hi) if hi else None)
+        except ValueError:
+            raise ParameterError(f"--bound {it!r}: LOWER and UPPER must be numbers") from None
+    return out
+
+
+def _cmd_fit(ns) -> int:
+    from .estimation import FitError, fit
+    from .identifiability import analyse
+    from .parameters import master_physical
+    from .recipes import fit_report, format_table, write_report
+
+    exps = [load_experiment(f) for f in ns.files]
+    model = ns.model
+    wrong = [e for e in exps if e.model != model]
+    if wrong:
+        raise ExperimentError(f"{wrong[0].path}: a {wrong[0].kind} experiment belongs to the {wrong[0].model} "
+                              f"model, not to --model {model}")
+    init = _params(ns.init, model)
+    out = Path(ns.out)
+    if out.suffix != ".json":
+        raise ParameterError(f"--out {out}: a fit writes JSON, name the file NAME.json")
+    offset = {"auto": "auto", "yes": True, "no": False}[ns.offset]
+    stream = None if ns.quiet else sys.stderr
+    try:
+        res = fit(exps, model, init, fix=_fixes(ns.fix), bounds=_bounds(ns.bound), offset=offset,
+                  passive=ns.passive, stribeck=ns.stribeck, hessian=ns.hessian, stream=stream)
+    except FitError as exc:
+        best = exc.result
+        print(f"telemicro-id: fit did not converge: {exc}", file=sys.stderr)
+        if best is not None:
+            print("best point found:", file=sys.stderr)
+            for n in best.params.names:
+                print(f"  {n:<10} {best.params[n]:.6g}", file=sys.stderr)
+            failed = out.with_name(out.stem + ".failed.json")
+            write_report({"model": best.model,
+                          "parameters": {n: {"value": best.params[n]} for n in best.params.names},
+                          "solver": {"status": best.status, "success": False, "iterations": best.iterations,
+                                     "seconds": best.seconds, "stages": best.stages},
+                          "notes": best.notes}, failed)
+            print(f"best point written to {failed} ({out} left unchanged)", file=sys.stderr)
+        return 1
+    rep = analyse(res)
+    if model == "master":
+        rep["derived"] = master_physical(res.params)
+    report = fit_report(res, rep, ns.files)
+    write_report(report, out)
+    if ns.plot:
+        from .fitplots import plot_fit
+
+        plot_fit(res, ns.plot)
+    if ns.json:
+        print(json.dumps(report, indent=2))
+        return 0
+    for n in res.notes:
+        print(f"note: {n}")
+    print(format_table(res, rep))
+    for e in report["experiments"]:
+        print(f"{e['file']}: NRMSE {100 * e['nrmse']:.4f} %  (noise {e['noise_rms']:.3g}, "
+              f"residual {'white' if e['residual_white'] else 'not white'}: max autocorrelation "
+              f"{e['residual_autocorrelation_max']:.3f}, max input correlation {e['residual_input_correlation_max']:.3f})")
+    for s in rep["statement"]:
+        print(f"identifiability: {s}")
+    if "passive" in report:
+        ps = report["passive"]
+        print(f"passive (eq. 10): margin rho = {ps['margin_rho']:.6g}; cost {ps['cost_passive']:.6g} vs "
+              f"{ps['cost_unconstrained']:.6g} unconstrained ({100 * ps['cost_increase_relative']:+.3g} %)")
+    print(f"solver: {res.status}, {res.iterations} iterations, {res.seconds:.2f} s; wrote {out}")
+    return 0
+
+
+def _cmd_validate(ns) -> int:
+    from .recipes import validate
+
+    params = load_parameters(ns.params)
+    exps = [load_experiment(f) for f in ns.files]
+    offset = {"auto": "auto", "yes": True, "no": False}[ns.offset]
+    rows = validate(params, exps, offset)
+    if ns.json:
+        print(json.dumps(rows, indent=2))
+    else:
+        for r in rows:
+            off = "" if r["offset"] is None else f", offset {r['offset']:.4g}"
+            print(f"{r['file']}: NRMSE {100 * r['nrmse']:.4f} % (fit {r['fit_percent']:.2f} %{off})")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="telemicro-id", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -115,6 +227,38 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("files", nargs="+")
     w.add_argument("--json", action="store_true", help="print JSON")
     w.set_defaults(func=_cmd_show)
+
+    f = sub.add_parser("fit", help="identify parameters from experiment files (IPOPT output-error fit)",
+                       description="Fit the master or slave model to one or several experiments jointly. "
+                                   "Prints progress (stderr), then a parameter table; writes the JSON "
+                                   "parameter file. Exit 1 when the solver does not converge.")
+    f.add_argument("files", nargs="+", help="experiment files (.csv with .json, or .mat)")
+    f.add_argument("--model", required=True, choices=["master", "slave"])
+    f.add_argument("--fix", action="append", metavar="NAME=VALUE", help="hold a parameter (repeatable)")
+    f.add_argument("--bound", action="append", metavar="NAME=LO:HI", help="bound a parameter (repeatable)")
+    f.add_argument("--init", help="start values: parameter file (.toml/.json, only 'value' needed) or "
+                                  "'paper' (Tables I-III, default)")
+    f.add_argument("--passive", action="store_true",
+                   help="constrain to passive LuGre parameters, sigma2 >= sigma1*(Fs-Fc)/Fc (eq. 10)")
+    f.add_argument("--offset", choices=["auto", "yes", "no"], default="auto",
+                   help="estimate an output offset per file (auto: when a record does not start near zero)")
+    f.add_argument("--stribeck", choices=["auto", "free"], default="auto",
+                   help="auto: hold Fc, v_st when the Stribeck curve is flat over the record")
+    f.add_argument("--hessian", choices=["gauss-newton", "exact"], default="gauss-newton",
+                   help="Lagrangian Hessian given to IPOPT (default gauss-newton)")
+    f.add_argument("--out", required=True, help="parameter file to write (NAME.json)")
+    f.add_argument("--plot", help="figure of measured vs fitted output, loop and residuals (PNG)")
+    f.add_argument("--quiet", action="store_true", help="no progress lines")
+    f.add_argument("--json", action="store_true", help="print the JSON report instead of the table")
+    f.set_defaults(func=_cmd_fit)
+
+    v = sub.add_parser("validate", help="open-loop simulation NRMSE of a parameter file on experiments")
+    v.add_argument("params", help="parameter file (.json from fit, or .toml); only 'value' is needed")
+    v.add_argument("files", nargs="+")
+    v.add_argument("--offset", choices=["auto", "yes", "no"], default="auto",
+                   help="estimate an output offset (auto: when a record does not start near zero)")
+    v.add_argument("--json", action="store_true", help="print JSON")
+    v.set_defaults(func=_cmd_validate)
     return ap
 
 

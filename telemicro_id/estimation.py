@@ -761,6 +761,11 @@ def default_layout(model: str, init: ParameterSet, experiments: Sequence[Experim
             notes.append(f"K2 held at {init['K2']:.6g} N/m: with no force-scale parameter fixed, "
                          "M2, B2, K2, K_prime and the LuGre forces are identifiable only up to a "
                          "common factor -- fix K2 from the datasheet (--fix K2=VALUE)")
+        if "M2" not in fix and (free is None or "M2" in free) and not any(
+                e.kind == "slave_step" for e in experiments):
+            fix["M2"] = init["M2"]
+            notes.append(f"M2 held at {init['M2']:.6g} kg: a slow sine barely shows the inertia "
+                         "(its resonance is far above the excitation); fit a step with it to find M2")
         if "B2" not in fix and "sigma2" not in fix:
             tie.append(("B2", "sigma2"))
             notes.append("B2 and sigma2 fitted as their sum B2+sigma2 (they multiply the same q2dot "
@@ -873,8 +878,20 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     res.iterations = sum(s["iterations"] for s in stages)
     res.seconds = time.perf_counter() - t_all
     res.extra["offset"] = offs
-    if passive:
+    res.extra["hessian"] = hessian
+    if passive and res.success:
         res = _split_passive(res)
+        free_fit = output_error_fit(experiments, layout.rebase(res.params), offset=offs, abs_eps=abs_eps,
+                                    x0s=[res.x0(i) for i in range(len(experiments))], max_iter=max_iter,
+                                    stream=stream, label="unconstrained, for comparison", hessian=hessian)
+        p = res.params
+        res.extra["passive"] = {
+            "constraint": "sigma2 >= sigma1*(Fs - Fc)/Fc (eq. 10)",
+            "margin_rho": p["sigma2"] - p["sigma1"] * (p["Fs"] - p["Fc"]) / p["Fc"],
+            "cost_passive": res.cost, "cost_unconstrained": free_fit.cost,
+            "cost_increase_relative": (res.cost - free_fit.cost) / max(free_fit.cost, 1e-300),
+            "unconstrained_status": free_fit.status,
+        }
     if not res.success:
         raise FitError(f"IPOPT did not converge: {res.status} after {res.iterations} iterations "
                        "(best point kept in the error's result)", res)

@@ -1,0 +1,258 @@
+"""What the data can and cannot determine: sensitivities, intervals, residual tests.
+
+For a fitted model (:class:`telemicro_id.estimation.FitResult`) this module computes
+
+* the scaled sensitivity matrix ``S = d y_hat / d log p / s_e`` of the simulated output with
+  respect to the log of *every* model parameter (fixed ones too), each record's rows divided
+  by its residual noise level ``s_e``; initial states and offsets are nuisance parameters
+  and are projected out;
+* its singular values and the directions of the small ones, named by the parameters they
+  move (e.g. the common force scale ``M2, B2, K2, K_prime, sigma0, ...`` or ``B2 - sigma2``);
+* the Gauss-Newton covariance of the free parameters, ``(J' J)^-1`` with ``J`` the scaled
+  sensitivity of the free columns (and the nuisance), from which standard deviations,
+  95 % intervals (in log scale, so they stay positive) and correlations follow;
+* residual whiteness (autocorrelation) and cross-correlation with the input.
+
+A free parameter is called identifiable when its 95 % interval is narrower than
+``REL_HALF_WIDTH`` (±5 %) of its value; a structurally unidentifiable combination
+(zero singular value) is named whatever the threshold.
+"""
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+
+from .simulate import nrmse
+
+__all__ = ["REL_HALF_WIDTH", "sensitivities", "analyse", "residual_tests"]
+
+#: A free parameter is "identifiable" when its 95 % interval lies within ±5 % of the value.
+REL_HALF_WIDTH = 0.05
+#: Relative singular value below which a direction is reported as not determined by the data.
+SV_NULL = 1e-6
+SV_WEAK = 1e-3
+Z95 = 1.959963984540054
+
+
+def sensitivities(result):
+    """Per record: output sensitivities w.r.t. log-parameters and w.r.t. the nuisance.
+
+    Returns
+    -------
+    list of (S_theta, S_nuisance)
+        ``S_theta``: N x n_theta, d y_hat / d log p (physical output units);
+        ``S_nuisance``: N x (nx [+1]), d y_hat / d x0 (scaled states) and d y_hat / d offset.
+    """
+    from .estimation import _record  # the same scaling as the fit
+
+    theta = np.log(np.maximum(np.asarray(result.params.vector()), 1e-300))
+    out = []
+    for e, exp in enumerate(result.experiments):
+        offset = bool(result.extra.get("offset", [False] * len(result.experiments))[e])
+        r = _record(result.model, exp, result.params, offset, result.abs_eps, states=result.states[e])
+        k = r.kernels
+        N, nx = r.N, k.nx
+        Xs = r.X0 / r.D[:, None]
+        _, Jx, Jt = k.J.map("mJ", "serial", N - 1, [2, 3], [])(Xs[:, :-1], r.U[:, :-1], theta, r.D)
+        Jx = np.asarray(Jx).reshape(nx, N - 1, nx).transpose(1, 0, 2)       # (k, i, j)
+        nth = k.ntheta
+        Jt = np.asarray(Jt).reshape(nx, N - 1, nth).transpose(1, 0, 2)
+        St = np.zeros((N, nth))
+        Sx = np.zeros((N, nx))
+        s_t = np.zeros((nx, nth))
+        s_x = np.eye(nx)
+        St[0], Sx[0] = s_t[0], s_x[0]
+        for i in range(N - 1):
+            s_t = Jx[i] @ s_t + Jt[i]
+            s_x = Jx[i] @ s_x
+            St[i + 1], Sx[i + 1] = s_t[0], s_x[0]
+        St *= r.D[0]
+        Sx *= r.D[0]
+        nuis = np.column_stack([Sx, np.ones(N)]) if offset else Sx
+        out.append((St, nuis))
+    return out
+
+
+def _project_out(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """A minus its least-squares projection on the columns of B."""
+    if B.shape[1] == 0:
+        return A
+    Bn = B / np.maximum(np.linalg.norm(B, axis=0), 1e-300)
+    U, s, _ = np.linalg.svd(Bn, full_matrices=False)
+    U = U[:, s > 1e-10 * s[0]]
+    return A - U @ (U.T @ A)
+
+
+def residual_tests(r: np.ndarray, u: np.ndarray, max_lag: int = 20) -> dict:
+    """Whiteness of ``r`` and its cross-correlation with the input ``u`` (lags 0..max_lag).
+
+    Returns the largest |normalised correlation| at lags 1..max_lag (auto) and 0..max_lag
+    (cross), the 95 % band 1.96/sqrt(N) of a white residual, and whether each stays inside."""
+    r = np.asarray(r, float) - np.mean(r)
+    u = np.asarray(u, float) - np.mean(u)
+    N = len(r)
+    band = Z95 / math.sqrt(N)
+    den = float(np.dot(r, r)) or 1.0
+    auto = np.array([np.dot(r[:-k], r[k:]) / den for k in range(1, max_lag + 1)])
+    du = math.sqrt(den * (float(np.dot(u, u)) or 1.0))
+    cross = np.array([np.dot(u[:N - k], r[k:]) / du for k in range(0, max_lag + 1)])
+    return {
+        "band95": band,
+        "autocorrelation_max": float(np.max(np.abs(auto))),
+        "autocorrelation_lag1": float(auto[0]),
+        "white": bool(np.max(np.abs(auto)) <= band),
+        "cross_correlation_max": float(np.max(np.abs(cross))),
+        "uncorrelated_with_input": bool(np.max(np.abs(cross)) <= band),
+    }
+
+
+def _name_direction(v: np.ndarray, names: list[str]) -> str:
+    v = v / v[np.argmax(np.abs(v))]
+    parts = [(n, c) for n, c in zip(names, v) if abs(c) > 0.1]
+    same = all(c > 0 for _, c in parts) and all(abs(c - 1) < 0.05 for _, c in parts)
+    if same and len(parts) > 1:
+        return "common factor on " + ", ".join(n for n, _ in parts)
+    return " ".join(f"{c:+.2f}*log({n})" for n, c in parts)
+
+
+def _structural(result, S: np.ndarray, names: list[str]) -> list[dict]:
+    """The known structural non-identifiabilities of (5)-(6), checked on the sensitivities."""
+    out = []
+    if result.model != "slave":
+        return out
+    col = {n: S[:, i] for i, n in enumerate(names)}
+    ref = np.linalg.norm(S)
+    p = result.params
+    # d y / d B2 == d y / d sigma2: in log coordinates S_B2 / B2 == S_sigma2 / sigma2
+    if p["B2"] > 0 and p["sigma2"] > 0:
+        d = np.linalg.norm(col["B2"] / p["B2"] - col["sigma2"] / p["sigma2"]) / max(
+            np.linalg.norm(col["B2"] / p["B2"]), 1e-300)
+        out.append({"direction": "B2 - sigma2 (only B2 + sigma2 acts)", "structural": bool(d < 1e-6),
+                    "detail": f"|dy/dB2 - dy/dsigma2| / |dy/dB2| = {d:.1e}"})
+    from .estimation import SLAVE_FORCE_SCALE
+
+    v = np.array([1.0 if n in SLAVE_FORCE_SCALE else 0.0 for n in names])
+    d = float(np.linalg.norm(S @ v) / max(ref, 1e-300))
+    held = [n for n in SLAVE_FORCE_SCALE if n in result.layout.fixed]
+    out.append({"direction": "common factor on " + ", ".join(SLAVE_FORCE_SCALE), "structural": bool(d < 1e-6),
+                "detail": f"|S v| / |S| = {d:.1e}; "
+                          + (f"set by the fixed {', '.join(held)}" if held else "no parameter fixed: fix K2")})
+    return out
+
+
+def analyse(result) -> dict:
+    """Identifiability report, standard deviations and residual tests of a fit.
+
+    Returns
+    -------
+    dict
+        ``singular_values`` (relative, all parameters), ``unidentifiable_directions`` (named),
+        ``columns`` (per free column: value, std, ci95, identifiable), ``parameters``
+        (per parameter: std, ci95, status), ``correlation`` (free columns), ``noise``,
+        ``residuals`` (per record), ``statement`` (a few sentences).
+    """
+    lay = result.layout
+    names = result.params.names
+    sens = sensitivities(result)
+    Tm = lay.T
+    nf = lay.nf
+    rows_full, rows_free, resid_tests, noise = [], [], [], []
+    blocks = []
+    for e, (exp, (St, Sn)) in enumerate(zip(result.experiments, sens)):
+        y_hat = result.states[e][0] + result.offsets[e]
+        r = exp.measurement - y_hat
+        dof = max(len(r) - nf / len(sens) - Sn.shape[1], 1)
+        s_e = max(math.sqrt(float(np.dot(r, r)) / dof), 1e-300)
+        noise.append(s_e)
+        resid_tests.append({"file": str(exp.path or exp.name), "nrmse": nrmse(exp.measurement, y_hat),
+                            "noise_rms": s_e, **residual_tests(r, exp.voltage)})
+        rows_full.append(_project_out(St / s_e, Sn / s_e))
+        blocks.append((St @ Tm / s_e, Sn / s_e))
+    # covariance of the free columns with the nuisance of every record (block structure)
+    nn = sum(b[1].shape[1] for b in blocks)
+    Ntot = sum(b[0].shape[0] for b in blocks)
+    J = np.zeros((Ntot, nf + nn))
+    row, col = 0, nf
+    for A, B in blocks:
+        n = A.shape[0]
+        J[row:row + n, :nf] = A
+        J[row:row + n, col:col + B.shape[1]] = B
+        row += n
+        col += B.shape[1]
+    scale = np.maximum(np.linalg.norm(J, axis=0), 1e-300)
+    Jn = J / scale
+    U, sv, Vt = np.linalg.svd(Jn, full_matrices=False)
+    keep = sv > 1e-12 * sv[0]
+    Cn = (Vt[keep].T / sv[keep] ** 2) @ Vt[keep]
+    C = Cn / np.outer(scale, scale)
+    Cs = C[:nf, :nf]
+    std_s = np.sqrt(np.maximum(np.diag(Cs), 0.0))
+    # directions of the free set that the data do not determine
+    weak_free = [Vt[i, :nf] for i in range(len(sv)) if sv[i] < SV_WEAK * sv[0]]
+    d = np.sqrt(np.maximum(np.diag(Cs), 1e-300))
+    corr = Cs / np.outer(d, d)
+    columns = []
+    for j, c in enumerate(lay.columns):
+        val = lay.column_value(result.params, j)
+        sd = float(std_s[j])
+        weak = any(abs(v[j]) > 0.3 for v in weak_free)
+        ident = bool(Z95 * sd <= REL_HALF_WIDTH and not weak)
+        columns.append({"name": "+".join(c), "value": val, "std": val * sd,
+                        "ci95": [val * math.exp(-Z95 * sd), val * math.exp(Z95 * sd)],
+                        "relative_std": sd, "identifiable": ident})
+    # all parameters: singular values of the full scaled sensitivity (nuisance projected out)
+    S = np.vstack(rows_full)
+    sc = np.maximum(np.linalg.norm(S, axis=0), 1e-300)
+    svf = np.linalg.svd(S / sc, compute_uv=False)
+    rel = svf / svf[0]
+    directions = _structural(result, S, names)
+    for v in weak_free:
+        directions.append({"direction": _name_direction(v, lay.column_names), "structural": False,
+                           "detail": "a direction of the free parameters these data barely determine"})
+    insensitive = [n for n, s in zip(names, sc) if s < 1e-9 * sc.max()]
+    params = {}
+    col_of = {n: j for j, c in enumerate(lay.columns) for n in c}
+    for n in names:
+        if n in col_of:
+            cj = columns[col_of[n]]
+            if len(lay.columns[col_of[n]]) > 1:
+                params[n] = {"std": None, "ci95": None, "fixed": False, "identifiable": False,
+                             "status": f"only {cj['name']} is identifiable "
+                                       f"({cj['value']:.6g} ± {cj['std']:.2g})"}
+            else:
+                params[n] = {"std": cj["std"], "ci95": cj["ci95"], "fixed": False,
+                             "identifiable": cj["identifiable"],
+                             "status": "identifiable" if cj["identifiable"] else
+                             f"poorly determined (95 % interval ±{100 * Z95 * cj['relative_std']:.3g} %)"}
+        else:
+            params[n] = {"std": None, "ci95": None, "fixed": True, "identifiable": False,
+                         "status": "fixed" + (" (no effect on this output)" if n in insensitive else "")}
+    statement = _statement(result, columns, directions, insensitive)
+    return {
+        "singular_values": [float(x) for x in rel],
+        "parameter_order": names,
+        "unidentifiable_directions": directions,
+        "insensitive": insensitive,
+        "columns": columns,
+        "parameters": params,
+        "correlation": {"names": [c["name"] for c in columns], "matrix": corr.tolist()},
+        "noise_rms": noise,
+        "residuals": resid_tests,
+        "statement": statement,
+    }
+
+
+def _statement(result, columns, directions, insensitive) -> list[str]:
+    out = []
+    for d in directions:
+        kind = "not identifiable (structural)" if d["structural"] else "barely determined"
+        if d["structural"] or "free" in d.get("detail", ""):
+            out.append(f"{kind}: {d['direction']} -- {d['detail']}")
+    weak = [c["name"] for c in columns if not c["identifiable"]]
+    if weak:
+        out.append("free but poorly determined by these data: " + ", ".join(weak))
+    if insensitive:
+        out.append("no effect on the output at the fitted values: " + ", ".join(insensitive))
+    return out
