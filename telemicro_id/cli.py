@@ -137,7 +137,8 @@ def _cmd_fit(ns) -> int:
     stream = None if ns.quiet else sys.stderr
     try:
         res = fit(exps, model, init, fix=_fixes(ns.fix), bounds=_bounds(ns.bound), offset=offset,
-                  passive=ns.passive, stribeck=ns.stribeck, hessian=ns.hessian, stream=stream)
+                  passive=ns.passive, stribeck=ns.stribeck, hessian=ns.hessian, max_iter=ns.max_iter,
+                  stream=stream)
     except FitError as exc:
         best = exc.result
         print(f"telemicro-id: fit did not converge: {exc}", file=sys.stderr)
@@ -246,6 +247,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="auto: hold Fc, v_st when the Stribeck curve is flat over the record")
     f.add_argument("--hessian", choices=["gauss-newton", "exact"], default="gauss-newton",
                    help="Lagrangian Hessian given to IPOPT (default gauss-newton)")
+    f.add_argument("--max-iter", type=int, default=300, help="IPOPT iterations per stage (default 300)")
     f.add_argument("--out", required=True, help="parameter file to write (NAME.json)")
     f.add_argument("--plot", help="figure of measured vs fitted output, loop and residuals (PNG)")
     f.add_argument("--quiet", action="store_true", help="no progress lines")

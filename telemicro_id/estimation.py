@@ -905,8 +905,9 @@ def _split_passive(res: FitResult) -> FitResult:
         return res
     need = p["sigma1"] * (p["Fs"] - p["Fc"]) / p["Fc"]
     total = p["B2"] + p["sigma2"]
-    if p["sigma2"] < need <= total:
-        res.params = p.replace(sigma2=need, B2=total - need)
-        res.notes.append(f"passive split: sigma2 raised to sigma1*(Fs-Fc)/Fc = {need:.6g}, B2 = {total - need:.6g} "
+    if p["sigma2"] < need:
+        s2 = min(need, total)  # the constraint holds on the sum to IPOPT's tolerance
+        res.params = p.replace(sigma2=s2, B2=total - s2)
+        res.notes.append(f"passive split: sigma2 raised to sigma1*(Fs-Fc)/Fc = {s2:.6g}, B2 = {total - s2:.6g} "
                          "(the output depends on B2+sigma2 only)")
     return res

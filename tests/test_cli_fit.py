@@ -1,0 +1,64 @@
+"""telemicro-id fit / validate: the JSON contract, the table, progress, non-convergence."""
+import json
+
+import pytest
+
+from telemicro_id.cli import main
+
+TRUTH = 'model = "master"\n[parameters]\na = 20.0\nk = 2500.0\nJ = 0.35e-4\nL_eff = 0.15\n'
+
+
+@pytest.fixture(scope="module")
+def step(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cli")
+    (d / "truth.toml").write_text(TRUTH)
+    assert main(["synth", "master_step", "--master", str(d / "truth.toml"), "--out", str(d)]) == 0
+    return d / "master_step_24V.csv"
+
+
+def test_fit_writes_the_documented_json_and_prints_a_table(step, tmp_path, capsys):
+    out = tmp_path / "P.json"
+    assert main(["fit", str(step), "--model", "master", "--out", str(out), "--plot", str(tmp_path / "f.png")]) == 0
+    cap = capsys.readouterr()
+    assert "iter" in cap.err  # progress while it solves
+    assert "parameter" in cap.out and "identifiable" in cap.out and "fixed" in cap.out
+    doc = json.loads(out.read_text())
+    assert doc["model"] == "master"
+    assert set(doc["parameters"]["a"]) >= {"value", "std", "unit", "fixed"}
+    assert doc["parameters"]["a"]["unit"] == "1/s" and doc["parameters"]["J"]["fixed"] is True
+    assert doc["parameters"]["a"]["value"] == pytest.approx(20.0, rel=0.01)
+    assert doc["experiments"][0]["file"] == str(step) and doc["experiments"][0]["nrmse"] < 0.01
+    assert doc["solver"]["status"] == "Solve_Succeeded" and doc["solver"]["iterations"] > 0
+    assert "identifiability" in doc and doc["derived"]["M1"] > 0
+    assert (tmp_path / "f.png").stat().st_size > 10_000
+
+
+def test_validate_accepts_a_values_only_file(step, tmp_path, capsys):
+    p = tmp_path / "values.json"
+    p.write_text(json.dumps({"model": "master", "parameters": {
+        "a": {"value": 20.0}, "k": {"value": 2500.0}, "J": {"value": 0.35e-4}, "L_eff": {"value": 0.15}}}))
+    assert main(["validate", str(p), str(step), "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert rows[0]["nrmse"] < 0.002 and rows[0]["fit_percent"] > 99.8
+    # --init takes the same file
+    assert main(["fit", str(step), "--model", "master", "--init", str(p), "--out", str(tmp_path / "q.json"),
+                 "--quiet"]) == 0
+
+
+def test_non_convergence_exits_1_and_keeps_the_good_file(step, tmp_path, capsys):
+    good = tmp_path / "P.json"
+    good.write_text('{"model": "master", "parameters": {}}\n')
+    before = good.read_text()
+    assert main(["fit", str(step), "--model", "master", "--max-iter", "2", "--out", str(good), "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert "did not converge" in err and "Maximum_Iterations_Exceeded" in err and "best point found" in err
+    assert good.read_text() == before
+    failed = json.loads((tmp_path / "P.failed.json").read_text())
+    assert failed["solver"]["success"] is False and "a" in failed["parameters"]
+
+
+def test_wrong_model_is_refused_with_exit_2(step, tmp_path, capsys):
+    assert main(["fit", str(step), "--model", "slave", "--out", str(tmp_path / "x.json")]) == 2
+    assert "belongs to the master model" in capsys.readouterr().err
+    assert main(["fit", str(step), "--model", "master", "--fix", "a", "--out", str(tmp_path / "x.json")]) == 2
+    assert "expected NAME=VALUE" in capsys.readouterr().err
