@@ -121,7 +121,25 @@ def run(out: Path, duration: float | None = None) -> dict:
     exps = sorted((DATA / "experiments").glob("*.csv"))
     _stage("data", [_bin("telemicro-id"), "show", *exps])
 
-    design = _deployed_design(out, None, None)
+    exp = DATA / "experiments"
+    master_fit, slave_fit = out / "master.json", out / "slave.json"
+    # paper §3.2: a, k from the 24 V step, J from the datasheet (the step does not see it)
+    _stage("identify", [_bin("telemicro-id"), "fit", exp / "master_step_24V.csv", "--model", "master",
+                        "--fix", "J=0.35e-4", "--fix", "L_eff=0.15", "--quiet", "--out", master_fit])
+    # paper §3.4: the linear part from the P-loop step and LuGre from the 1 Hz loop, jointly;
+    # K2 from the datasheet (without one fixed force-scale parameter only ratios are identifiable)
+    _stage("identify", [_bin("telemicro-id"), "fit", exp / "slave_step_52V.csv", exp / "slave_sine_1Hz.csv",
+                        "--model", "slave", "--fix", "K2=3e5", "--quiet", "--out", slave_fit,
+                        "--plot", out / "slave_fit.png"])
+    val = _stage("validate", [_bin("telemicro-id"), "validate", slave_fit, exp / "slave_sine_0p5Hz.csv",
+                              exp / "slave_sine_3Hz.csv", exp / "slave_sine_10Hz.csv", "--json"])
+    report["identify"] = {
+        "master": json.loads(master_fit.read_text())["parameters"],
+        "slave": json.loads(slave_fit.read_text())["parameters"],
+        "validation": json.loads(val.stdout),
+    }
+
+    design = _deployed_design(out, master_fit, slave_fit)
     report["design"] = str(design)
 
     paper = DATA / "designs" / "paper_table_iv.toml"
@@ -153,6 +171,8 @@ def run(out: Path, duration: float | None = None) -> dict:
     (out / "report.json").write_text(json.dumps(report, indent=2, default=str) + "\n")
     r, s, c = report["run"], report["simulation"], report["c_vs_python"]
     lat = r.get("latency_us", {})
+    for v in report["identify"]["validation"]:
+        print(f"    identified slave on {Path(v['file']).name}: validation NRMSE {100 * v['nrmse']:.3f} %")
     print(f"    passivity gate: Table IV as printed refused; deployed design "
           f"{'PASSES' if report['check']['passed'] else 'FAILS'} all {report['check']['checks']} checks")
     print(f"    simulation: position error rms {s.get('position_error_rms', float('nan')):.3e} m, "

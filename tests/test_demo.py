@@ -26,3 +26,14 @@ def test_c_loop_on_the_sim_rig_matches_the_python_simulation(report):
     assert r["cycles"] + r["missed_deadlines"] == pytest.approx(20000, abs=2)
     assert c["samples_compared"] == r["cycles"]
     assert c["q2_max_abs_difference_m"] < 1e-12 and c["theta_max_abs_difference_rad"] < 1e-9
+
+
+def test_identification_stage_recovers_the_shipped_truth(report):
+    # the shipped experiments are synthetic with Tables I-III as truth (data/README.md)
+    m = report["identify"]["master"]
+    assert m["a"]["value"] == pytest.approx(67.0, rel=0.01) and m["k"]["value"] == pytest.approx(648.1, rel=0.01)
+    s = report["identify"]["slave"]
+    assert s["M2"]["value"] == pytest.approx(2.17, rel=0.02)
+    assert s["sigma1"]["value"] == pytest.approx(800.0, rel=0.05)
+    for v in report["identify"]["validation"]:
+        assert v["nrmse"] < 0.005  # other frequencies than the fit's 1 Hz
