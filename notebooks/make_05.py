@@ -96,30 +96,43 @@ for n, (a, b) in pairs.items():
     nbf.v4.new_markdown_cell("""## Back into telemicro-id
 
 The log's `voltage` (applied slave voltage), `position` (q2) and `force` (the wall's F2, the slave model's second
-input) are what an identification experiment holds. Fit the slave on the contact phase of the run, starting 30 %
-off the truth, with K2 fixed (from a v → q record only ratios to M2 are identifiable, DESIGN.md) and B2 + σ2 tied:"""),
+input) are what an identification experiment holds, so the run goes straight into `telemicro_id.estimation.fit`.
+Closed-loop data: the voltage is itself a function of the position, and the first second (free motion to 20°)
+does not show every parameter. With the datasheet values M2 and K2 held (from a v → q record only ratios are
+identifiable, DESIGN.md) and the Stribeck parameters held (flat at these µm/s speeds), the fit starts 30 % off the
+truth and recovers K′, σ0, σ1 and the identifiable sum B2 + σ2:"""),
 ]
 
-#: The fit cell needs telemicro_id.estimation (issue 3).
-WITH_FIT = False
-
-FIT_CELL = """from telemicro_id.estimation import make_layout, output_error_fit
-seg = log.segment(3.5, 4.0)
+FIT_CELL = """from telemicro_id.estimation import fit
+from telemicro_id.simulate import nrmse, simulate_experiment
+rec = log.segment(0.0, 1.0, name="05_first_second")
 truth = design.slave
-start = truth.scaled(1.3, ["M2", "K_prime", "sigma0", "sigma1"])
-layout = make_layout(start, fix={"K2": truth["K2"], "Fc": truth["Fc"], "Fs": truth["Fs"], "v_st": truth["v_st"]},
-                     tie=[("B2", "sigma2")])
-fit = output_error_fit([seg], layout, max_iter=100)
-print("IPOPT:", fit.status, f"{fit.iterations} iterations, {fit.seconds:.1f} s")
-for n in ["M2", "K_prime", "sigma0", "sigma1"]:
-    print(f"{n:8s} truth {truth[n]:.5g}  start {start[n]:.5g}  fit {fit.params[n]:.5g}  "
-          f"error {100 * (fit.params[n] / truth[n] - 1):+.2f} %")
-print(f"B2+sigma2 truth {truth['B2'] + truth['sigma2']:.5g}  fit {fit.params['B2'] + fit.params['sigma2']:.5g}")"""
+start = truth.scaled(1.3, ["K_prime", "sigma0", "sigma1", "sigma2"])
+held = {k: truth[k] for k in ["M2", "K2", "Fc", "Fs", "v_st"]}
+res = fit([rec], model="slave", init=start, fix=held, offset=False, x0_rest=True)
+print("IPOPT:", res.status, f"({res.iterations} iterations, {res.seconds:.1f} s)")
+for note in res.notes:
+    print("note:", note)
+for n in ["K_prime", "sigma0", "sigma1"]:
+    print(f"{n:9s} truth {truth[n]:10.5g}  start {start[n]:10.5g}  fit {res.params[n]:10.5g}  "
+          f"({100 * (res.params[n] / truth[n] - 1):+.2f} %)")
+bs = lambda p: p["B2"] + p["sigma2"]
+print(f"B2+sigma2 truth {bs(truth):10.5g}  start {bs(start):10.5g}  fit {bs(res.params):10.5g}  "
+      f"({100 * (bs(res.params) / bs(truth) - 1):+.2f} %)")
+y_start, y_fit = simulate_experiment(start, rec), simulate_experiment(res.params, rec)
+print(f"NRMSE of the logged position: start {100 * nrmse(rec.measurement, y_start):.2f} %, "
+      f"fit {100 * nrmse(rec.measurement, y_fit):.4f} %")
+fig, ax = plt.subplots(figsize=(8, 3))
+ax.plot(rec.time, rec.measurement * 1e6, label="logged by telemicro_rt")
+ax.plot(rec.time, y_start * 1e6, ":", label="start (30 % off)")
+ax.plot(rec.time, y_fit * 1e6, "--", label="fitted")
+ax.set_xlabel("time [s]"); ax.set_ylabel("q2 [µm]"); ax.legend(fontsize=8)
+fig.tight_layout(); fig.savefig(OUT / "05_fit.png", dpi=100)"""
 
 
 def main() -> None:
     nb = nbf.v4.new_notebook()
-    nb["cells"] = cells + [nbf.v4.new_code_cell(FIT_CELL)] if WITH_FIT else cells[:-1]
+    nb["cells"] = cells + [nbf.v4.new_code_cell(FIT_CELL)]
     nb["metadata"]["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
     path = Path(__file__).with_name("05_codegen_runtime.ipynb")
     nbf.write(nb, path)
