@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 from .build import BuildError, build
 from .codegen import CodegenError, DesignRejected, generate
@@ -77,11 +78,26 @@ def _cmd_run(ns) -> int:
             print(f"telemicro-runtime run: --set {kv}: expected KEY=NUMBER", file=sys.stderr)
             return 2
     opts = list(ns.rig_opt or []) + [f"inject={s}" for s in ns.inject or []]
+    extra = []
+    if ns.telemetry_port:
+        extra += ["--telemetry-port", str(ns.telemetry_port), "--telemetry-decimation", str(ns.telemetry_decimation)]
+    if ns.tune_port:
+        if not ns.tune_key_file:
+            print("telemicro-runtime run: --tune-port needs --tune-key-file (the design's shared key)", file=sys.stderr)
+            return 2
+        extra += ["--tune-port", str(ns.tune_port), "--tune-key-file", ns.tune_key_file]
     try:
+        if ns.rig in ("udp", "comedi"):
+            # the backend's settings come from the design's [runtime]; --rig-opt values given later win
+            from telemicro_design.design import load_design
+
+            from .rigconfig import rig_options
+            manifest = json.loads((Path(ns.dir) / "manifest.json").read_text())
+            opts = rig_options(load_design(manifest["design"]), ns.rig) + opts
         s = run(ns.dir, rig=ns.rig, duration=ns.duration, log=ns.log, summary=ns.summary, clock=ns.clock,
                 realtime=not ns.no_rt, cpu=ns.cpu, priority=ns.priority, rig_options=opts, limits=limits,
-                ring=ns.ring, log_diag=not ns.no_log_diag)
-    except RunError as exc:
+                ring=ns.ring, log_diag=not ns.no_log_diag, extra=extra)
+    except (RunError, ValueError, OSError) as exc:
         print(f"telemicro-runtime run: {exc}", file=sys.stderr)
         return 2
     code = s.pop("exit_code")
@@ -131,7 +147,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="run the real-time loop")
     r.add_argument("dir")
-    r.add_argument("--rig", default="sim", help="rig backend: sim (udp, comedi: later)")
+    r.add_argument("--rig", default="sim", help="rig backend: sim, udp (telemicro-runtime rig-sim or a remote I/O unit), comedi")
     r.add_argument("--duration", type=float, default=None, help="seconds (default: the design's scenario)")
     r.add_argument("--log", default=None, help="cycle log FILE.csv (+ FILE.json), readable by telemicro-id")
     r.add_argument("--summary", default=None, help="also write the JSON summary here")
@@ -146,9 +162,30 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--inject", action="append", metavar="KIND@CYCLE[:CHANNEL]",
                    help="sim rig fault injection: nan, range or stale (e.g. nan@1000:F1)")
     r.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a safety limit")
+    r.add_argument("--telemetry-port", type=int, default=0,
+                   help="stream telemetry to this loopback UDP port (telemicro-runtime watch)")
+    r.add_argument("--telemetry-decimation", type=int, default=100, help="send every N-th cycle (default 100)")
+    r.add_argument("--tune-port", type=int, default=0,
+                   help="accept signed gain updates on this loopback port (telemicro-runtime tune)")
+    r.add_argument("--tune-key-file", default=None, help="shared HMAC key file for --tune-port")
     r.add_argument("--json", action="store_true", help="print the summary as JSON")
     r.set_defaults(func=_cmd_run)
+
+    # issue 7: these have parsers of their own
+    for name, text in (("rig-sim", "play the rig on the far end of --rig udp (docs/rig_protocol.md)"),
+                       ("watch", "live plots and status line of a running loop's telemetry"),
+                       ("tune", "gate, sign and send a gain update to the running loop")):
+        d = sub.add_parser(name, help=text, add_help=False, prefix_chars="\0")
+        d.add_argument("args", nargs=argparse.REMAINDER)
+        d.set_defaults(func=_delegate)
     return ap
+
+
+def _delegate(ns) -> int:
+    """rig-sim, watch and tune keep their own argument parsers (issue 7)."""
+    from . import rigsim, tuning, watch
+
+    return {"rig-sim": rigsim.main, "watch": watch.main, "tune": tuning.main}[ns.command](ns.args)
 
 
 def main(argv: list[str] | None = None) -> int:

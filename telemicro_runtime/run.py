@@ -31,7 +31,7 @@ def run_command(directory: str | Path, *, rig: str = "sim", duration: float | No
                 log: str | Path | None = None, summary: str | Path | None = None, clock: str = "realtime",
                 realtime: bool = True, cpu: int | None = None, priority: int | None = None,
                 rig_options: Sequence[str] = (), limits: dict | None = None,
-                ring: int | None = None, log_diag: bool = True) -> list[str]:
+                ring: int | None = None, log_diag: bool = True, extra: Sequence[str] = ()) -> list[str]:
     """The ``telemicro_rt`` command line for these options (see :func:`run`)."""
     exe = binary(directory)
     if not exe.is_file():
@@ -59,14 +59,14 @@ def run_command(directory: str | Path, *, rig: str = "sim", duration: float | No
         cmd += ["--rig-opt", opt]
     for key, val in (limits or {}).items():
         cmd += ["--set", f"{key}={val!r}"]
-    return cmd
+    return cmd + [str(a) for a in extra]
 
 
 def run(directory: str | Path, *, rig: str = "sim", duration: float | None = None,
         log: str | Path | None = None, summary: str | Path | None = None, clock: str = "realtime",
         realtime: bool = True, cpu: int | None = None, priority: int | None = None,
         rig_options: Sequence[str] = (), limits: dict | None = None, ring: int | None = None,
-        log_diag: bool = True, timeout: float | None = None) -> dict:
+        log_diag: bool = True, timeout: float | None = None, extra: Sequence[str] = ()) -> dict:
     """Run ``DIR/telemicro_rt`` and return its summary.
 
     Parameters
@@ -97,6 +97,9 @@ def run(directory: str | Path, *, rig: str = "sim", duration: float | None = Non
         Log the controller's diagnostic signals too (default).
     timeout : float, optional
         Kill the program after this many seconds (it is first sent SIGTERM).
+    extra : sequence of str
+        Further ``telemicro_rt`` options, e.g. ``--telemetry-port 47010`` or
+        ``--tune-port 47020 --tune-key-file KEY`` (docs/rig_protocol.md).
 
     Returns
     -------
@@ -112,7 +115,7 @@ def run(directory: str | Path, *, rig: str = "sim", duration: float | None = Non
         path = Path(summary) if summary is not None else Path(tmp) / "summary.json"
         cmd = run_command(directory, rig=rig, duration=duration, log=log, summary=path, clock=clock,
                           realtime=realtime, cpu=cpu, priority=priority, rig_options=rig_options,
-                          limits=limits, ring=ring, log_diag=log_diag)
+                          limits=limits, ring=ring, log_diag=log_diag, extra=extra)
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
         try:

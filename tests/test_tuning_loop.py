@@ -1,15 +1,11 @@
 """Tuning and telemetry inside the real loop (``telemicro_rt --tune-port/--telemetry-port``).
 
-These run once the loop is wired to the hooks of tm_tuning.h / tm_telemetry.h (the wiring is
-proposed in the issue-7 report); until then ``telemicro_rt --help`` does not list the options
-and the tests skip.  ``TM_WIRED_MAIN=/path/to/tm_main.c`` builds the generated directory with
-that tm_main.c instead, to check a proposed wiring before it lands.
+The loop (tm_main.c) calls the hooks of tm_tuning.h (a validated update is applied at a cycle
+boundary) and tm_telemetry.h (every N-th cycle's record to a loopback port).
 """
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import subprocess
 import threading
 import time
@@ -33,13 +29,9 @@ KEY_HEX = "a5" * 32
 def wired(tmp_path_factory):
     out = tmp_path_factory.mktemp("wired")
     generate_standin(out)
-    main_c = os.environ.get("TM_WIRED_MAIN")
-    if main_c:
-        shutil.copy(main_c, out / "runtime" / "tm_main.c")
     build(out)
     helptext = subprocess.run([str(out / "telemicro_rt"), "--help"], capture_output=True, text=True).stdout
-    if "--tune-port" not in helptext or "--telemetry-port" not in helptext:
-        pytest.skip("telemicro_rt is not wired to the tuning/telemetry hooks yet (see the issue-7 report)")
+    assert "--tune-port" in helptext and "--telemetry-port" in helptext, "the loop lost its tuning/telemetry hooks"
     (out / "tuning.key").write_text(KEY_HEX + "\n")
     return out
 

@@ -28,6 +28,8 @@
 #include "tm_rt.h"
 #include "tm_runtime.h"
 #include "tm_safety.h"
+#include "tm_telemetry.h"
+#include "tm_tuning.h"
 
 const char *const tm_meas_names[TM_N_MEAS] = {"theta", "q2", "F1", "F2"};
 const char *const tm_out_names[TM_N_OUT] = {"master_voltage", "slave_voltage"};
@@ -53,6 +55,10 @@ typedef struct {
     int cpu;
     long ring;
     int log_diag;
+    int tel_port, tel_decimation; /* live telemetry (0: off), tm_telemetry.h */
+    const char *tel_host;
+    int tune_port;                /* online tuning (0: off), tm_tuning.h */
+    const char *tune_key, *tune_bind;
     int n_rig_opts;
     char *rig_opts[MAX_OPTS];
     tm_limits limits;
@@ -73,6 +79,10 @@ static void usage(FILE *f)
             "  --cpu N              pin the loop to CPU N (default: the last CPU; -1: no pinning)\n"
             "  --ring N             log ring capacity in cycles (default 65536)\n"
             "  --no-log-diag        leave the controller's diagnostic signals out of the log\n"
+            "  --telemetry-port N   stream telemetry to N (telemicro-runtime watch); --telemetry-host A\n"
+            "                       (default 127.0.0.1), --telemetry-decimation N (default 100)\n"
+            "  --tune-port N        accept signed gain updates on N (telemicro-runtime tune), with\n"
+            "                       --tune-key-file F (required), --tune-bind A (default 127.0.0.1)\n"
             "  --rig-opt KEY=VALUE  backend option (sim: inject=nan|range|stale@CYCLE[:CHANNEL], stall@CYCLE:US)\n"
             "  --set KEY=VALUE      override a limit: {theta,q2,F1,F2}_{min,max},\n"
             "                       {master,slave}_voltage_{min,max}, stale_cycles\n"
@@ -138,6 +148,9 @@ static int parse_args(int argc, char **argv, options *o)
     o->cpu = ncpu > 0 ? (int)ncpu - 1 : -1;
     o->ring = 65536;
     o->log_diag = 1;
+    o->tel_decimation = 100;
+    o->tel_host = "127.0.0.1";
+    o->tune_bind = "127.0.0.1";
     o->limits = tm_limits_default;
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i];
@@ -182,6 +195,24 @@ static int parse_args(int argc, char **argv, options *o)
             }
         } else if (strcmp(a, "--no-log-diag") == 0) {
             o->log_diag = 0;
+        } else if (strcmp(a, "--telemetry-port") == 0) {
+            NEED_VALUE;
+            o->tel_port = atoi(v);
+        } else if (strcmp(a, "--telemetry-host") == 0) {
+            NEED_VALUE;
+            o->tel_host = v;
+        } else if (strcmp(a, "--telemetry-decimation") == 0) {
+            NEED_VALUE;
+            o->tel_decimation = atoi(v);
+        } else if (strcmp(a, "--tune-port") == 0) {
+            NEED_VALUE;
+            o->tune_port = atoi(v);
+        } else if (strcmp(a, "--tune-key-file") == 0) {
+            NEED_VALUE;
+            o->tune_key = v;
+        } else if (strcmp(a, "--tune-bind") == 0) {
+            NEED_VALUE;
+            o->tune_bind = v;
         } else if (strcmp(a, "--no-rt") == 0) {
             o->rt = 0;
         } else if (strcmp(a, "--priority") == 0) {
@@ -287,6 +318,8 @@ typedef struct {
     int log_ok;
     const tm_safety *saf;
     const tm_rig *rig;
+    tm_telemetry *tel;
+    tm_tuning *tun;
 } run_result;
 
 static void summary_json(FILE *f, const run_result *r)
@@ -336,7 +369,11 @@ static void summary_json(FILE *f, const run_result *r)
         fprintf(f, "\"%s_min\": %.17g, \"%s_max\": %.17g, ", tm_out_names[i], l->volt_min[i], tm_out_names[i],
                 l->volt_max[i]);
     fprintf(f, "\"stale_cycles\": %d},\n", l->stale_cycles);
-    fprintf(f, "  \"wall_seconds\": %.6f\n}\n", r->wall_s);
+    fputs("  \"telemetry\": ", f);
+    tm_telemetry_json(f, r->tel);
+    fputs(",\n  \"tuning\": ", f);
+    tm_tuning_json(f, r->tun);
+    fprintf(f, ",\n  \"wall_seconds\": %.6f\n}\n", r->wall_s);
 }
 
 /* The experiment sidecar NAME.json (kind, sample_time + the run's metadata). */
@@ -443,20 +480,31 @@ int main(int argc, char **argv)
     ops->safe(&rig);
 
     int logging = o.log_path != NULL;
+    const char *cols[LOG_WIDTH];
+    static char names[TM_ALLOC(LOG_WIDTH - COL_STATE)][96];
+    for (int j = 0; j < COL_STATE; j++)
+        cols[j] = fixed_columns[j];
+    for (int j = 0; j < LOG_WIDTH - COL_STATE; j++) {
+        if (j < N_CMD_EXTRA)
+            snprintf(names[j], sizeof names[j], "cmd_%s", tm_cmd_extra_names[j]);
+        else if (j < N_CMD_EXTRA + TM_N_STATE)
+            snprintf(names[j], sizeof names[j], "state_%s", tm_state_names[j - N_CMD_EXTRA]);
+        else
+            snprintf(names[j], sizeof names[j], "diag_%s", tm_diag_names[j - N_CMD_EXTRA - TM_N_STATE]);
+        cols[COL_STATE + j] = names[j];
+    }
+    /* Telemetry and tuning (issue 7): opened here, before the log thread and the loop. */
+    if ((o.tel_port > 0 && (r.tel = tm_telemetry_start(o.tel_host, o.tel_port, o.tel_decimation, cols, LOG_WIDTH,
+                                                       tm_sample_time, err, sizeof err)) == NULL) ||
+        (o.tune_port > 0 && (r.tun = tm_tuning_start(o.tune_bind, o.tune_port, o.tune_key, TM_N_PAR, par, err,
+                                                     sizeof err)) == NULL)) {
+        fprintf(stderr, "telemicro_rt: %s\n", err);
+        tm_telemetry_close(r.tel);
+        ops->safe(&rig);
+        ops->close(&rig);
+        return 1;
+    }
     if (logging) {
-        const char *cols[LOG_WIDTH];
-        static char names[TM_ALLOC(LOG_WIDTH - COL_STATE)][96];
-        for (int j = 0; j < COL_STATE; j++)
-            cols[j] = fixed_columns[j];
-        for (int j = 0; j < LOG_WIDTH - COL_STATE; j++) {
-            if (j < N_CMD_EXTRA)
-                snprintf(names[j], sizeof names[j], "cmd_%s", tm_cmd_extra_names[j]);
-            else if (j < N_CMD_EXTRA + TM_N_STATE)
-                snprintf(names[j], sizeof names[j], "state_%s", tm_state_names[j - N_CMD_EXTRA]);
-            else
-                snprintf(names[j], sizeof names[j], "diag_%s", tm_diag_names[j - N_CMD_EXTRA - TM_N_STATE]);
-            cols[COL_STATE + j] = names[j];
-        }
         const size_t width = o.log_diag ? LOG_WIDTH : LOG_WIDTH - TM_N_DIAG; /* diag columns come last */
         if (tm_log_open(&log, o.log_path, (size_t)o.ring, width, cols, err, sizeof err) != 0 ||
             tm_log_start(&log) != 0) {
@@ -499,6 +547,8 @@ int main(int argc, char **argv)
         const long long t_wake = now_ns();
         if (!o.free_run)
             tm_hist_add(&r.lat, (double)(t_wake - deadline) * 1e-3);
+        if (r.tun != NULL)
+            tm_tuning_poll(r.tun, par, cycle); /* a validated gain update takes effect here, between two steps */
 
         char why[256] = {0};
         int fault = 0;
@@ -539,7 +589,7 @@ int main(int argc, char **argv)
 
         /* The faulting cycle is not logged: its values are invalid by definition (they are in
          * safe_state.reason), and the log stays an experiment telemicro-id loads. */
-        if (logging && !fault) {
+        if ((logging || r.tel != NULL) && !fault) {
             record[COL_TIME] = (double)cycle * tm_sample_time;
             record[COL_PERIOD] = (double)k;
             record[COL_THETA] = smp.meas[TM_THETA];
@@ -561,7 +611,14 @@ int main(int argc, char **argv)
                 record[COL_STATE0 + j] = state_next[j];
             for (int j = 0; j < TM_N_DIAG; j++)
                 record[COL_STATE0 + TM_N_STATE + j] = diag[j];
-            tm_log_push(&log, record, o.free_run);
+            if (logging)
+                tm_log_push(&log, record, o.free_run);
+        }
+        if (r.tel != NULL) {
+            if (fault)
+                tm_telemetry_event(r.tel, cycle, r.safe.time, r.safe.reason);
+            else
+                tm_telemetry_cycle(r.tel, cycle, record[COL_TIME], 0, record);
         }
         if (fault)
             break;
@@ -633,6 +690,8 @@ int main(int argc, char **argv)
         fprintf(stderr, "telemicro_rt: SAFE STATE at cycle %lld (t = %.4f s): %s; outputs at 0 V\n", r.safe.cycle,
                 r.safe.time, r.safe.reason);
     ops->close(&rig);
+    tm_telemetry_close(r.tel);
+    tm_tuning_close(r.tun);
     if (logging)
         tm_log_free(&log);
     tm_controller_free(&ctl);
