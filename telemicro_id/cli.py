@@ -117,6 +117,16 @@ def _bounds(items) -> dict:
     return out
 
 
+def _window(arg, flag):
+    if not arg:
+        return None
+    a, sep, b = arg.partition(":")
+    try:
+        return (float(a) if a else -float("inf"), float(b) if b else float("inf"))
+    except ValueError:
+        raise ParameterError(f"{flag} {arg!r}: expected START:STOP in seconds (either may be empty)") from None
+
+
 def _cmd_fit(ns) -> int:
     from .estimation import FitError, fit
     from .identifiability import analyse
@@ -124,6 +134,9 @@ def _cmd_fit(ns) -> int:
     from .recipes import fit_report, format_table, write_report
 
     exps = [load_experiment(f) for f in ns.files]
+    win = _window(ns.segment, "--segment")
+    if win:
+        exps = [e.segment(*win) for e in exps]
     model = ns.model
     wrong = [e for e in exps if e.model != model]
     if wrong:
@@ -157,7 +170,7 @@ def _cmd_fit(ns) -> int:
     rep = analyse(res)
     if model == "master":
         rep["derived"] = master_physical(res.params)
-    report = fit_report(res, rep, ns.files)
+    report = fit_report(res, rep, [f"{f}[{ns.segment}]" if win else f for f in ns.files])
     write_report(report, out)
     if ns.plot:
         from .fitplots import plot_fit
@@ -189,7 +202,7 @@ def _cmd_validate(ns) -> int:
     params = load_parameters(ns.params)
     exps = [load_experiment(f) for f in ns.files]
     offset = {"auto": "auto", "yes": True, "no": False}[ns.offset]
-    rows = validate(params, exps, offset)
+    rows = validate(params, exps, offset, score=_window(ns.score, "--score"))
     if ns.json:
         print(json.dumps(rows, indent=2))
     else:
@@ -247,6 +260,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="auto: hold Fc, v_st when the Stribeck curve is flat over the record")
     f.add_argument("--hessian", choices=["gauss-newton", "exact"], default="gauss-newton",
                    help="Lagrangian Hessian given to IPOPT (default gauss-newton)")
+    f.add_argument("--segment", metavar="START:STOP", help="fit only this time window of each file [s]")
     f.add_argument("--max-iter", type=int, default=300, help="IPOPT iterations per stage (default 300)")
     f.add_argument("--out", required=True, help="parameter file to write (NAME.json)")
     f.add_argument("--plot", help="figure of measured vs fitted output, loop and residuals (PNG)")
@@ -259,6 +273,8 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("files", nargs="+")
     v.add_argument("--offset", choices=["auto", "yes", "no"], default="auto",
                    help="estimate an output offset (auto: when a record does not start near zero)")
+    v.add_argument("--score", metavar="START:STOP",
+                   help="simulate the whole file, score the NRMSE only in this time window [s]")
     v.add_argument("--json", action="store_true", help="print JSON")
     v.set_defaults(func=_cmd_validate)
     return ap

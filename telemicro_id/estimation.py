@@ -61,6 +61,9 @@ __all__ = [
 #: give the same v -> q2 for p and c*p (c > 0), so only ratios are identifiable.
 SLAVE_FORCE_SCALE = ("M2", "B2", "K2", "K_prime", "sigma0", "sigma1", "sigma2", "Fc", "Fs")
 
+#: Iterations allowed to the decimated first stage before the full-rate stage takes over.
+STAGE1_MAX_ITER = 80
+
 #: Default log-bounds of a free parameter around its starting value: a factor of 1e4 either way.
 DEFAULT_SPAN = 1e4
 
@@ -235,14 +238,21 @@ def noise_level(y: np.ndarray) -> float:
 
 
 def decimate(exp: Experiment, factor: int) -> Experiment:
-    """Every ``factor``-th sample (input held over ``factor * Ts``): for a fast first stage."""
+    """Every ``factor``-th sample, for a fast first stage.
+
+    The measurement is sampled; the input is the mean over each block of ``factor``
+    samples, held (ZOH) over ``factor * Ts``.  Holding the block's first sample instead
+    delays the input by half a block, which biases the LuGre parameters of a thin loop
+    (measured on the paper's 1 Hz loop at 1 kHz: Fs 4.4 instead of 10)."""
     if factor <= 1:
         return exp
-    sl = slice(None, None, factor)
-    cut = lambda a: None if a is None else a[sl]  # noqa: E731
-    return Experiment(f"{exp.name}/{factor}", exp.kind, exp.time[sl], exp.voltage[sl],
-                      exp.measurement[sl], exp.sample_time * factor, cut(exp.reference),
-                      cut(exp.force), {}, dict(exp.metadata), exp.path)
+    n = len(exp) // factor
+    sl = slice(0, n * factor, factor)
+    mean = lambda a: None if a is None else a[:n * factor].reshape(n, factor).mean(axis=1)  # noqa: E731
+    return Experiment(f"{exp.name}/{factor}", exp.kind, exp.time[sl], mean(exp.voltage),
+                      exp.measurement[sl], exp.sample_time * factor,
+                      None if exp.reference is None else exp.reference[sl],
+                      mean(exp.force), {}, dict(exp.metadata), exp.path)
 
 
 def _velocity(y: np.ndarray, Ts: float) -> np.ndarray:
@@ -861,13 +871,16 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     factors = [_decimation(e, stage_Ts) if stage_Ts else 1 for e in experiments]
     if any(f > 1 for f in factors):
         dec = [decimate(e, f) for e, f in zip(experiments, factors)]
+        # a first stage that does not converge quickly is abandoned: stage 2 starts from init
         r1 = output_error_fit(dec, current, offset=offs, abs_eps=abs_eps, passive=passive, x0_rest=x0_rest,
-                              max_iter=max_iter, stream=stream, label="stage 1, decimated",
-                              hessian=hessian)
+                              max_iter=min(max_iter, STAGE1_MAX_ITER), stream=stream,
+                              label="stage 1, decimated", hessian=hessian)
         stages += r1.stages
         if r1.success:
             current = layout.rebase(r1.params)
             x0s = [r1.x0(i) for i in range(len(experiments))]
+        else:
+            notes.append(f"stage 1 (decimated) ended with {r1.status}; stage 2 started from the initial values")
     res = output_error_fit(experiments, current, offset=offs, abs_eps=abs_eps, passive=passive,
                            x0_rest=x0_rest, x0s=x0s, max_iter=max_iter, stream=stream,
                            label="stage 2, full rate" if stages else "fit", hessian=hessian)

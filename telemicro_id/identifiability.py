@@ -200,7 +200,8 @@ def analyse(result) -> dict:
         weak = any(abs(v[j]) > 0.3 for v in weak_free)
         ident = bool(Z95 * sd <= REL_HALF_WIDTH and not weak)
         columns.append({"name": "+".join(c), "value": val, "std": val * sd,
-                        "ci95": [val * math.exp(-Z95 * sd), val * math.exp(Z95 * sd)],
+                        "ci95": ([val * math.exp(-Z95 * sd), val * math.exp(Z95 * sd)]
+                                 if Z95 * sd < 50 else None),  # e^50: the data say nothing
                         "relative_std": sd, "identifiable": ident})
     # all parameters: singular values of the full scaled sensitivity (nuisance projected out)
     S = np.vstack(rows_full)

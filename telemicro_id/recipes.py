@@ -161,20 +161,27 @@ def format_table(res: FitResult, rep: Mapping) -> str:
     return "\n".join(lines)
 
 
-def validate(params: ParameterSet, experiments: Sequence[Experiment], offset: str | bool = "auto") -> list[dict]:
+def validate(params: ParameterSet, experiments: Sequence[Experiment], offset: str | bool = "auto",
+             score: tuple[float, float] | None = None) -> list[dict]:
     """Open-loop simulation from rest on each experiment's logged voltage: NRMSE per record.
 
     ``offset``: estimate a constant output offset (the mean residual) -- ``"auto"`` when the
-    record does not start near zero (a sensor with an arbitrary zero)."""
+    record does not start near zero (a sensor with an arbitrary zero).  ``score``: a time
+    window ``(start, stop)``; the whole record is simulated, the NRMSE (and the offset)
+    taken in the window only (e.g. the part of a record a fit did not see)."""
     rows = []
     for e in experiments:
         if e.model != params.model:
             raise ParameterError(f"{e.path}: a {e.kind} experiment needs {e.model} parameters, "
                                  f"the file holds {params.model} parameters")
         y_hat = simulate_experiment(params, e)
+        m = np.ones(len(e), bool) if score is None else (e.time >= score[0]) & (e.time < score[1])
+        if not m.any():
+            raise ParameterError(f"{e.path}: --score window {score} holds no sample "
+                                 f"(the record spans {e.time[0]:g} ... {e.time[-1]:g} s)")
         off = _auto_offset(e) if offset == "auto" else bool(offset)
-        c = float(np.mean(e.measurement - y_hat)) if off else 0.0
-        err = nrmse(e.measurement, y_hat + c)
+        c = float(np.mean(e.measurement[m] - y_hat[m])) if off else 0.0
+        err = nrmse(e.measurement[m], y_hat[m] + c)
         rows.append({"file": str(e.path or e.name), "kind": e.kind, "samples": len(e), "nrmse": err,
                      "fit_percent": 100.0 * (1.0 - err), "offset": c if off else None})
     return rows
