@@ -20,7 +20,7 @@ from pathlib import Path
 
 from .build import BuildError, build
 from .codegen import CodegenError, DesignRejected, generate
-from .run import RunError, run
+from .run import RunError, parse_settings, run
 
 __all__ = ["main", "build_parser"]
 
@@ -67,16 +67,11 @@ def _cmd_build(ns) -> int:
 
 
 def _cmd_run(ns) -> int:
-    limits = {}
-    for kv in ns.set or []:
-        key, sep, val = kv.partition("=")
-        try:
-            limits[key] = float(val)
-        except ValueError:
-            sep = ""
-        if not sep:
-            print(f"telemicro-runtime run: --set {kv}: expected KEY=NUMBER", file=sys.stderr)
-            return 2
+    try:
+        limits = parse_settings(ns.set)
+    except ValueError as exc:
+        print(f"telemicro-runtime run: {exc}", file=sys.stderr)
+        return 2
     opts = list(ns.rig_opt or []) + [f"inject={s}" for s in ns.inject or []]
     extra = []
     if ns.telemetry_port:

@@ -17,7 +17,7 @@ from typing import Sequence
 
 from .build import binary
 
-__all__ = ["RunError", "run", "run_command", "EXIT_SAFE_STATE"]
+__all__ = ["RunError", "run", "run_command", "parse_settings", "EXIT_SAFE_STATE"]
 
 #: Exit status of telemicro_rt when a fault latched the safe state.
 EXIT_SAFE_STATE = 3
@@ -25,6 +25,26 @@ EXIT_SAFE_STATE = 3
 
 class RunError(RuntimeError):
     """The runtime could not start or did not write its summary."""
+
+
+def parse_settings(items, option: str = "--set") -> dict:
+    """``["KEY=NUMBER", ...]`` (repeated command-line options) as ``{KEY: float}``.
+
+    Raises
+    ------
+    ValueError
+        Naming the option and the item that is not ``KEY=NUMBER``.
+    """
+    out = {}
+    for kv in items or []:
+        key, sep, val = kv.partition("=")
+        try:
+            out[key] = float(val)
+        except ValueError:
+            sep = ""
+        if not sep or not key:
+            raise ValueError(f"{option} {kv}: expected KEY=NUMBER")
+    return out
 
 
 def run_command(directory: str | Path, *, rig: str = "sim", duration: float | None = None,

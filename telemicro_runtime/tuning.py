@@ -344,16 +344,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--timeout", type=float, default=2.0)
     ap.add_argument("--json", action="store_true")
     ns = ap.parse_args(argv)
-    changes = {}
-    for kv in ns.set:
-        k, sep, v = kv.partition("=")
-        try:
-            changes[k] = float(v)
-        except ValueError:
-            sep = ""
-        if not sep:
-            print(f"telemicro-runtime tune: --set {kv}: expected KEY=NUMBER", file=sys.stderr)
-            return 2
+    from .run import parse_settings
+
+    try:
+        changes = parse_settings(ns.set)
+    except ValueError as exc:
+        print(f"telemicro-runtime tune: {exc}", file=sys.stderr)
+        return 2
     try:
         res = tune(ns.design, changes, port=ns.port, host=ns.host, timeout=ns.timeout)
     except TuningRejected as exc:
