@@ -1,0 +1,42 @@
+"""Residual tests and the layout rules that encode what (5)-(6) cannot identify."""
+import numpy as np
+import pytest
+
+from telemicro_id.estimation import make_layout
+from telemicro_id.identifiability import residual_tests
+from telemicro_id.parameters import ParameterError, paper_parameters
+
+
+def test_white_residual_passes_and_a_coloured_one_fails():
+    rng = np.random.default_rng(1)
+    u = np.sin(np.linspace(0, 20, 5000))
+    white = residual_tests(rng.standard_normal(5000), u)
+    assert white["white"] and white["uncorrelated_with_input"]
+    assert white["band95"] == pytest.approx(1.96 / np.sqrt(5000), rel=1e-3)
+    coloured = np.convolve(rng.standard_normal(5000), np.ones(10) / 10, mode="same")
+    t = residual_tests(coloured, u)
+    assert not t["white"] and t["autocorrelation_lag1"] > 0.8
+    leaked = residual_tests(rng.standard_normal(5000) + 3 * u, u)
+    assert not leaked["uncorrelated_with_input"]
+
+
+def test_tied_column_moves_both_and_keeps_the_split():
+    p = paper_parameters("slave")
+    lay = make_layout(p, fix={"K2": 3e5}, tie=[("B2", "sigma2")])
+    assert ("B2", "sigma2") in lay.columns and "K2" in lay.fixed
+    j = lay.columns.index(("B2", "sigma2"))
+    s = np.zeros(lay.nf)
+    s[j] = np.log(2.0)
+    v = lay.values(s)
+    assert v["B2"] == pytest.approx(2 * p["B2"]) and v["sigma2"] == pytest.approx(2 * p["sigma2"])
+    assert lay.s_of(v)[j] == pytest.approx(np.log(2.0))
+
+
+def test_layout_errors_name_the_parameter_and_the_fix():
+    p = paper_parameters("slave")
+    with pytest.raises(ParameterError, match="unknown slave parameter 'K3'"):
+        make_layout(p, fix={"K3": 1.0})
+    with pytest.raises(ParameterError, match=r"sigma1 starts at 0.*--fix sigma1=0"):
+        make_layout(p.replace(sigma1=0.0))
+    with pytest.raises(ParameterError, match="outside its bounds"):
+        make_layout(p, bounds={"M2": (3.0, 4.0)})
