@@ -3,7 +3,8 @@
 Baseline (the best options we know for it): ``scipy.optimize.least_squares`` method 'trf',
 finite differences with ``diff_step=1e-3``, ``x_scale=1``, on log-parameters, each residual a
 ``solve_ivp`` LSODA simulation of the same CasADi right-hand side (voltage interpolated
-linearly between samples).  Ours: ``telemicro_id.estimation.fit`` (IPOPT, multiple shooting).
+linearly between samples; rtol 1e-6, atol 1e-12 m -- the defaults' atol 1e-6 m is larger than
+the whole stroke, and rtol 1e-8 made one simulation take 22 s).  Ours: ``telemicro_id.estimation.fit`` (IPOPT, multiple shooting).
 Same data (a 1 Hz, 10 V loop of 2 s at 10 kHz, 2 nm noise, truth far from Tables II-III),
 same start (the paper's values), K2 fixed, Fc and v_st held (invisible at v_st = 45 m/s),
 B2 + sigma2 as one parameter, M2 held at the truth (a 1 Hz loop does not show it).  Validation:
@@ -63,7 +64,7 @@ def baseline(exp):
     def residual(s):
         p = params_of(s)
         f = lambda tt, x: np.asarray(rhs(x, [np.interp(tt, t, v), 0.0], p)).ravel()  # noqa: E731
-        sol = solve_ivp(f, (t[0], t[-1]), [0.0, 0.0, 0.0], method="LSODA", t_eval=t, rtol=1e-8, atol=1e-13)
+        sol = solve_ivp(f, (t[0], t[-1]), [0.0, 0.0, 0.0], method="LSODA", t_eval=t, rtol=1e-6, atol=1e-12)
         if not sol.success or sol.y.shape[1] != len(t):
             return np.full(len(t), 1e3)
         return (sol.y[0] - y) / np.std(y)

@@ -6,11 +6,11 @@ simulated output on the logged voltage, over one or several experiments at once:
     min  sum_e sum_k ((y_e[k] - q_e[k] - offset_e) / s_e)^2 / (2 N)
     s.t. x_e[k+1] = step(x_e[k], u_e[k], p)          (multiple shooting)
 
-a CasADi NLP solved by IPOPT with exact first and second derivatives.  The states of every
-sample are decision variables (initialised from the data: position measured, velocity
-differentiated, bristle state z integrated along the measured velocity), so a start far from
-the truth does not have to simulate the far-off model through the whole record -- the
-property that makes multiple shooting converge where single shooting needs luck.
+a CasADi NLP solved by IPOPT with exact gradients and constraint Jacobians and the
+Gauss-Newton (default) or exact Hessian of the Lagrangian.  The states of every sample are
+decision variables, initialised with the simulation at the start parameters; the solver may
+then leave the dynamics violated on the way (the defects close only at convergence), which
+is what lets multiple shooting converge from far where single shooting needs luck.
 
 Scaling, so that the paper's 1e-4 ... 1e5 spans do no harm:
 
@@ -257,7 +257,7 @@ def decimate(exp: Experiment, factor: int) -> Experiment:
 
 def _velocity(y: np.ndarray, Ts: float) -> np.ndarray:
     win = max(5, int(round(2e-3 / Ts)) | 1)
-    win = min(win, (len(y) - 1) | 1 if len(y) % 2 == 0 else len(y))
+    win = min(win, len(y) if len(y) % 2 else len(y) - 1)  # odd and no longer than the record
     if win < 5:
         return np.gradient(y, Ts)
     return savgol_filter(y, win, 2, deriv=1, delta=Ts)
@@ -453,8 +453,8 @@ class _OutputErrorNLP:
             # vec(Jx) index: i + nx*(j + nx*k)
             rr = gbase + nx * k[None, None, :] + i[:, :, None]
             cc = b + nx * k[None, None, :] + j[:, :, None]
-            J_rows.append(np.transpose(rr, (0, 1, 2)).reshape(-1, order="F"))
-            J_cols.append(np.transpose(cc, (0, 1, 2)).reshape(-1, order="F"))
+            J_rows.append(rr.reshape(-1, order="F"))
+            J_cols.append(cc.reshape(-1, order="F"))
             J_vals.append(-ca.vec(Jx))
             ii = np.arange(nx)
             J_rows.append((gbase + nx * k[None, :] + ii[:, None]).reshape(-1, order="F"))
@@ -468,33 +468,32 @@ class _OutputErrorNLP:
                 J_rows.append(rr.reshape(-1, order="F"))
                 J_cols.append(cc.reshape(-1, order="F"))
                 J_vals.append(-ca.vec(JsT))
-            # Hessian of the Lagrangian (upper triangle), constraint part: -lam_k' G_k
-            Lam = ca.reshape(lam_g[gbase:gbase + nx * (N - 1)], nx, N - 1)
+            # Hessian of the Lagrangian (upper triangle), constraint part: -lam_k' G_k.
+            # Gauss-Newton leaves it out: the objective's curvature alone (positive semi-definite).
             if hessian == "exact":
+                Lam = ca.reshape(lam_g[gbase:gbase + nx * (N - 1)], nx, N - 1)
                 Hxx, Hxt, Htt = kH(X0, U, theta, D, Lam)
-            else:  # Gauss-Newton: the objective's curvature only (positive semi-definite)
-                Hxx, Hxt, Htt = ca.MX.zeros(nx, nx * (N - 1)), ca.MX.zeros(nx, ntheta * (N - 1)), ca.MX.zeros(ntheta, ntheta)
-            up = (i <= j)
-            rr = b + nx * k[None, None, :] + i[:, :, None]
-            cc = b + nx * k[None, None, :] + j[:, :, None]
-            sel = np.broadcast_to(up[:, :, None], rr.shape).reshape(-1, order="F")
-            idx = np.flatnonzero(sel)
-            H_rows.append(rr.reshape(-1, order="F")[idx])
-            H_cols.append(cc.reshape(-1, order="F")[idx])
-            H_vals.append(-ca.vec(Hxx)[idx.tolist()])
-            if nf:
-                HsT = ca.mtimes(Hxt, KT)          # nx x nf(N-1): (xs_k_i, s_c)
-                rr = ci[None, :, None] + 0 * ii[:, None, None] + 0 * k[None, None, :]
-                cc = b + nx * k[None, None, :] + ii[:, None, None] + 0 * ci[None, :, None]
-                H_rows.append(rr.reshape(-1, order="F"))
-                H_cols.append(cc.reshape(-1, order="F"))
-                H_vals.append(-ca.vec(HsT))
-                Hss = ca.mtimes([ca.DM(T).T, Htt, ca.DM(T)])
-                c1, c2 = np.meshgrid(ci, ci, indexing="ij")
-                m = (c1 <= c2).reshape(-1, order="F")
-                H_rows.append(c1.reshape(-1, order="F")[m])
-                H_cols.append(c2.reshape(-1, order="F")[m])
-                H_vals.append(-ca.vec(Hss)[np.flatnonzero(m).tolist()])
+                up = (i <= j)
+                rr = b + nx * k[None, None, :] + i[:, :, None]
+                cc = b + nx * k[None, None, :] + j[:, :, None]
+                sel = np.broadcast_to(up[:, :, None], rr.shape).reshape(-1, order="F")
+                idx = np.flatnonzero(sel)
+                H_rows.append(rr.reshape(-1, order="F")[idx])
+                H_cols.append(cc.reshape(-1, order="F")[idx])
+                H_vals.append(-ca.vec(Hxx)[idx.tolist()])
+                if nf:
+                    HsT = ca.mtimes(Hxt, KT)          # nx x nf(N-1): (xs_k_i, s_c)
+                    rr = ci[None, :, None] + 0 * ii[:, None, None] + 0 * k[None, None, :]
+                    cc = b + nx * k[None, None, :] + ii[:, None, None] + 0 * ci[None, :, None]
+                    H_rows.append(rr.reshape(-1, order="F"))
+                    H_cols.append(cc.reshape(-1, order="F"))
+                    H_vals.append(-ca.vec(HsT))
+                    Hss = ca.mtimes([ca.DM(T).T, Htt, ca.DM(T)])
+                    c1, c2 = np.meshgrid(ci, ci, indexing="ij")
+                    m = (c1 <= c2).reshape(-1, order="F")
+                    H_rows.append(c1.reshape(-1, order="F")[m])
+                    H_cols.append(c2.reshape(-1, order="F")[m])
+                    H_vals.append(-ca.vec(Hss)[np.flatnonzero(m).tolist()])
             # objective part (constant): d2f/dxs0^2, d2f/dxs0 doff, d2f/doff^2
             wgt = 1.0 / (r.sigma ** 2 * Ntot)
             col0 = b + nx * np.arange(N)
@@ -575,7 +574,10 @@ class _OutputErrorNLP:
             "iteration_callback": cb,
             "ipopt": {"print_level": 0, "sb": "yes", "tol": tol, "max_iter": max_iter,
                       "acceptable_tol": 1e-6, "acceptable_iter": 5,
-                      "fixed_variable_treatment": "make_constraint"},
+                      "fixed_variable_treatment": "make_constraint",
+                      # AMD ordering, no MUMPS scaling (the NLP is scaled already): measured
+                      # on 20 000 samples, 3 iterations take 0.8 s instead of 6 s with the defaults
+                      "mumps_pivot_order": 0, "mumps_permuting_scaling": 0, "mumps_scaling": 0},
         }
         solver = ca.nlpsol("oe", "ipopt", self.nlp, opts)
         w0 = self.initial(np.clip(s0, lay.lower, lay.upper))
@@ -806,9 +808,9 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         x0_rest: bool = False, max_iter: int = 300, stream=None) -> FitResult:
     """Fit ``model`` to ``experiments`` (one command, staged).
 
-    Stage 1 fits long records decimated to ``stage_Ts`` (default 1 kHz) from ``init``; stage 2
-    fits every record at full rate from stage 1's answer.  Both start on the simulation of
-    their start parameters.
+    Stage 0 (slave) holds Fs and fits the rest, stage 1 frees everything, both on the long
+    records decimated to ``stage_Ts`` (default 1 kHz); stage 2 fits every record at full rate
+    from there.  Each stage starts on the simulation of its start parameters.
 
     Parameters
     ----------
@@ -869,22 +871,34 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     stages, t_all = [], time.perf_counter()
     x0s, current = None, layout
     factors = [_decimation(e, stage_Ts) if stage_Ts else 1 for e in experiments]
-    if any(f > 1 for f in factors):
-        dec = [decimate(e, f) for e, f in zip(experiments, factors)]
-        # a first stage that does not converge quickly is abandoned: stage 2 starts from init
-        r1 = output_error_fit(dec, current, offset=offs, abs_eps=abs_eps, passive=passive, x0_rest=x0_rest,
-                              max_iter=min(max_iter, STAGE1_MAX_ITER), stream=stream,
-                              label="stage 1, decimated", hessian=hessian)
+    coarse = [decimate(e, f) for e, f in zip(experiments, factors)]
+    common = dict(offset=offs, abs_eps=abs_eps, passive=passive, x0_rest=x0_rest, hessian=hessian,
+                  stream=stream)
+    # Stage 0 (slave): hold Fs, the LuGre saturation level, and fit the rest.  Measured: from the
+    # paper's thin loop (Fs = 10 N) straight to a wide one, IPOPT can slide into Fs -> 0 (the
+    # hysteresis switched off, a linear model) and stay; with Fs held first, the rest settles and
+    # the next stage finds Fs.
+    pre = []
+    if model == "slave" and "Fs" in layout.free and len(layout.columns) > 1:
+        pre.append(("stage 0, Fs held", layout.restrict(["Fs"])))
+    if any(f > 1 for f in factors) or pre:
+        pre.append(("stage 1, decimated" if any(f > 1 for f in factors) else "stage 1", layout))
+    final_needed = any(f > 1 for f in factors) or not pre
+    for label, lay in pre:
+        # a stage that does not converge quickly is abandoned; the next starts where the last good one ended
+        r1 = output_error_fit(coarse, lay.rebase(current.reference) if lay is not layout else current,
+                              x0s=x0s, max_iter=min(max_iter, STAGE1_MAX_ITER), label=label, **common)
         stages += r1.stages
         if r1.success:
             current = layout.rebase(r1.params)
             x0s = [r1.x0(i) for i in range(len(experiments))]
+            res = r1
         else:
-            notes.append(f"stage 1 (decimated) ended with {r1.status}; stage 2 started from the initial values")
-    res = output_error_fit(experiments, current, offset=offs, abs_eps=abs_eps, passive=passive,
-                           x0_rest=x0_rest, x0s=x0s, max_iter=max_iter, stream=stream,
-                           label="stage 2, full rate" if stages else "fit", hessian=hessian)
-    stages += res.stages
+            notes.append(f"{label} ended with {r1.status}; the next stage starts from the previous values")
+    if final_needed or not stages[-1]["status"].startswith("Solve"):
+        res = output_error_fit(experiments, current, x0s=x0s, max_iter=max_iter,
+                               label="stage 2, full rate" if stages else "fit", **common)
+        stages += res.stages
     res.layout = current
     res.stages = stages
     res.notes = notes

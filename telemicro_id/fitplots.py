@@ -10,7 +10,7 @@ __all__ = ["plot_fit"]
 
 
 def plot_fit(result, path: str | Path, dpi: int = 110) -> Path:
-    """One row per experiment: output vs time, loop (slave) or zoom (master), residuals.
+    """One row per experiment: output vs time, loop (slave sine) or input, residuals.
 
     The simulated output is the fitted model's open-loop simulation on the logged voltage
     from the estimated initial state, plus the estimated offset.
@@ -35,7 +35,7 @@ def plot_fit(result, path: str | Path, dpi: int = 110) -> Path:
         ax.set_title(f"{exp.name}: NRMSE {100 * nrmse(exp.measurement, y_hat):.3f} %", fontsize=9)
         ax.legend(fontsize=7)
         ax = axes[i, 1]
-        if exp.model == "slave":
+        if exp.kind in ("slave_sine", "slave_response"):
             ax.plot(exp.voltage, exp.measurement * scale, lw=0.6, label="measured")
             ax.plot(exp.voltage, y_hat * scale, "--", lw=0.8, label="fitted model")
             ax.set_xlabel("voltage [V]")
