@@ -258,8 +258,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="estimate an output offset per file (auto: when a record does not start near zero)")
     f.add_argument("--stribeck", choices=["auto", "free"], default="auto",
                    help="auto: hold Fc, v_st when the Stribeck curve is flat over the record")
-    f.add_argument("--hessian", choices=["gauss-newton", "exact"], default="gauss-newton",
-                   help="Lagrangian Hessian given to IPOPT (default gauss-newton)")
+    f.add_argument("--hessian", choices=["auto", "gauss-newton", "exact"], default="auto",
+                   help="Lagrangian Hessian given to IPOPT (auto: exact on the decimated stages, "
+                        "Gauss-Newton at full rate)")
     f.add_argument("--segment", metavar="START:STOP", help="fit only this time window of each file [s]")
     f.add_argument("--max-iter", type=int, default=300, help="IPOPT iterations per stage (default 300)")
     f.add_argument("--out", required=True, help="parameter file to write (NAME.json)")

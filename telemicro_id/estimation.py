@@ -804,7 +804,7 @@ def _decimation(exp: Experiment, target_Ts: float, min_samples: int = 5000) -> i
 def fit(experiments: Sequence[Experiment], model: str | None = None, init: ParameterSet | None = None,
         fix: Mapping[str, float] | None = None, bounds: Mapping[str, tuple] | None = None,
         free: Sequence[str] | None = None, offset: bool | str = "auto", passive: bool = False,
-        stribeck: str = "auto", hessian: str = "gauss-newton", stage_Ts: float | None = 1e-3,
+        stribeck: str = "auto", hessian: str = "auto", stage_Ts: float | None = 1e-3,
         x0_rest: bool = False, max_iter: int = 300, stream=None) -> FitResult:
     """Fit ``model`` to ``experiments`` (one command, staged).
 
@@ -828,10 +828,11 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         Constrain to passive LuGre parameters, eq. (10).
     stribeck : {"auto", "free"}
         "auto" holds Fc and v_st when the Stribeck curve is flat over the record.
-    hessian : {"gauss-newton", "exact"}
-        Lagrangian Hessian for IPOPT.  Far from the optimum the exact one is indefinite and
-        IPOPT's inertia correction can stall MUMPS for minutes on 10 kHz records (measured);
-        Gauss-Newton is positive semi-definite and reaches the same KKT point.
+    hessian : {"auto", "gauss-newton", "exact"}
+        Lagrangian Hessian for IPOPT.  "auto": exact on the decimated first stages (large
+        residuals, where Gauss-Newton crawls), Gauss-Newton at full rate (where the exact,
+        indefinite Hessian made IPOPT's inertia correction stall MUMPS for minutes on 10 kHz
+        records, measured).  Both reach the same KKT point.
     stage_Ts : float or None
         Sample time of the first, decimated stage (None: single stage).
     stream : file, optional
@@ -872,8 +873,15 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     x0s, current = None, layout
     factors = [_decimation(e, stage_Ts) if stage_Ts else 1 for e in experiments]
     coarse = [decimate(e, f) for e, f in zip(experiments, factors)]
-    common = dict(offset=offs, abs_eps=abs_eps, passive=passive, x0_rest=x0_rest, hessian=hessian,
-                  stream=stream)
+    common = dict(offset=offs, abs_eps=abs_eps, passive=passive, x0_rest=x0_rest, stream=stream)
+    # "auto": the exact Hessian on the small first stages (far from the optimum the residual is
+    # large and Gauss-Newton crawls: measured 80+ iterations against 38), Gauss-Newton at full
+    # rate (near the optimum both converge alike, and the exact one stalled MUMPS for minutes
+    # on 10 kHz records -- also on a 0.1 s step left at 10 kHz in the first stages)
+    # and on a passive (constrained) 1 kHz fit: Gauss-Newton there
+    coarse_only = all(c.sample_time >= 0.5e-3 for c in coarse) and not passive
+    h_first = ("exact" if coarse_only else "gauss-newton") if hessian == "auto" else hessian
+    h_final = "gauss-newton" if hessian == "auto" else hessian
     # Stage 0 (slave): hold Fs, the LuGre saturation level, and fit the rest.  Measured: from the
     # paper's thin loop (Fs = 10 N) straight to a wide one, IPOPT can slide into Fs -> 0 (the
     # hysteresis switched off, a linear model) and stay; with Fs held first, the rest settles and
@@ -887,7 +895,8 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     for label, lay in pre:
         # a stage that does not converge quickly is abandoned; the next starts where the last good one ended
         r1 = output_error_fit(coarse, lay.rebase(current.reference) if lay is not layout else current,
-                              x0s=x0s, max_iter=min(max_iter, STAGE1_MAX_ITER), label=label, **common)
+                              x0s=x0s, max_iter=min(max_iter, STAGE1_MAX_ITER), label=label,
+                              hessian=h_first, **common)
         stages += r1.stages
         if r1.success:
             current = layout.rebase(r1.params)
@@ -897,7 +906,7 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
             notes.append(f"{label} ended with {r1.status}; the next stage starts from the previous values")
     if final_needed or not stages[-1]["status"].startswith("Solve"):
         res = output_error_fit(experiments, current, x0s=x0s, max_iter=max_iter,
-                               label="stage 2, full rate" if stages else "fit", **common)
+                               label="stage 2, full rate" if stages else "fit", hessian=h_final, **common)
         stages += res.stages
     res.layout = current
     res.stages = stages
