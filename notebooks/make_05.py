@@ -97,15 +97,15 @@ for n, (a, b) in pairs.items():
 
 The log's `voltage` (applied slave voltage), `position` (q2) and `force` (the wall's F2, the slave model's second
 input) are what an identification experiment holds, so the run goes straight into `telemicro_id.estimation.fit`.
-Closed-loop data: the voltage is itself a function of the position, and the first second (free motion to 20°)
-does not show every parameter. With the datasheet values M2 and K2 held (from a v → q record only ratios are
+Closed-loop data: the voltage is itself a function of the position, and its first 0.3 s (free motion toward 20°)
+do not show every parameter. With the datasheet values M2 and K2 held (from a v → q record only ratios are
 identifiable, DESIGN.md) and the Stribeck parameters held (flat at these µm/s speeds), the fit starts 30 % off the
 truth and recovers K′, σ0, σ1 and the identifiable sum B2 + σ2:"""),
 ]
 
 FIT_CELL = """from telemicro_id.estimation import fit
 from telemicro_id.simulate import nrmse, simulate_experiment
-rec = log.segment(0.0, 1.0, name="05_first_second")
+rec = log.segment(0.0, 0.3, name="05_first_0p3s")
 truth = design.slave
 start = truth.scaled(1.3, ["K_prime", "sigma0", "sigma1", "sigma2"])
 held = {k: truth[k] for k in ["M2", "K2", "Fc", "Fs", "v_st"]}
