@@ -63,6 +63,8 @@ SLAVE_FORCE_SCALE = ("M2", "B2", "K2", "K_prime", "sigma0", "sigma1", "sigma2", 
 
 #: Iterations allowed to the decimated first stage before the full-rate stage takes over.
 STAGE1_MAX_ITER = 80
+#: ... and seconds (a slow first stage is abandoned, the next starts from the last good point).
+STAGE1_MAX_SECONDS = 20.0
 
 #: Default log-bounds of a free parameter around its starting value: a factor of 1e4 either way.
 DEFAULT_SPAN = 1e4
@@ -555,7 +557,7 @@ class _OutputErrorNLP:
         return s, states, offs
 
     def solve(self, s0, *, x0_rest: bool = False, max_iter: int = 300, tol: float = 1e-9,
-              stream=None, label: str = "fit", extra_bounds=None) -> _Solution:
+              stream=None, label: str = "fit", extra_bounds=None, max_seconds: float | None = None) -> _Solution:
         lay = self.layout
         lbx = np.full(self.nw, -np.inf)
         ubx = np.full(self.nw, np.inf)
@@ -579,6 +581,8 @@ class _OutputErrorNLP:
                       # on 20 000 samples, 3 iterations take 0.8 s instead of 6 s with the defaults
                       "mumps_pivot_order": 0, "mumps_permuting_scaling": 0, "mumps_scaling": 0},
         }
+        if max_seconds:
+            opts["ipopt"]["max_wall_time"] = float(max_seconds)
         solver = ca.nlpsol("oe", "ipopt", self.nlp, opts)
         w0 = self.initial(np.clip(s0, lay.lower, lay.upper))
         if x0_rest:
@@ -682,7 +686,7 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
                      passive: bool = False, x0_rest: bool = False, states: list | None = None,
                      x0s: list | None = None,
                      max_iter: int = 300, tol: float = 1e-9, stream=None,
-                     label: str = "fit", hessian: str = "exact") -> FitResult:
+                     label: str = "fit", hessian: str = "exact", max_seconds: float | None = None) -> FitResult:
     """One IPOPT solve of the multiple-shooting output-error NLP.
 
     Parameters
@@ -721,7 +725,7 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
         extra_bounds = (np.zeros(1), np.full(1, np.inf))
     nlp = _OutputErrorNLP(records, layout, extra, hessian)
     sol = nlp.solve(np.zeros(layout.nf), x0_rest=x0_rest, max_iter=max_iter, tol=tol, stream=stream,
-                    label=label, extra_bounds=extra_bounds)
+                    label=label, extra_bounds=extra_bounds, max_seconds=max_seconds)
     params = layout.values(sol.s)
     res = FitResult(params, layout, sol.s, list(experiments), sol.states, sol.offsets, sol.cost,
                     sol.status, sol.success, sol.iterations, sol.seconds, abs_eps,
@@ -896,7 +900,7 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         # a stage that does not converge quickly is abandoned; the next starts where the last good one ended
         r1 = output_error_fit(coarse, lay.rebase(current.reference) if lay is not layout else current,
                               x0s=x0s, max_iter=min(max_iter, STAGE1_MAX_ITER), label=label,
-                              hessian=h_first, **common)
+                              hessian=h_first, max_seconds=STAGE1_MAX_SECONDS, **common)
         stages += r1.stages
         if r1.success:
             current = layout.rebase(r1.params)
