@@ -142,6 +142,17 @@ def _structural(result, S: np.ndarray, names: list[str]) -> list[dict]:
     return out
 
 
+def ci95_log(value: float, rel_std: float) -> list | None:
+    """95 % interval of a log-scale parameter: ``value * exp(+-1.96 * rel_std)``.
+
+    ``None`` when the interval spans more than e^50 either way (the data say nothing about the
+    parameter; ``math.exp`` would overflow for the huge standard deviations of a direction the
+    record does not excite)."""
+    if not math.isfinite(rel_std) or Z95 * rel_std >= 50.0:
+        return None
+    return [value * math.exp(-Z95 * rel_std), value * math.exp(Z95 * rel_std)]
+
+
 def analyse(result) -> dict:
     """Identifiability report, standard deviations and residual tests of a fit.
 
@@ -200,8 +211,7 @@ def analyse(result) -> dict:
         weak = any(abs(v[j]) > 0.3 for v in weak_free)
         ident = bool(Z95 * sd <= REL_HALF_WIDTH and not weak)
         columns.append({"name": "+".join(c), "value": val, "std": val * sd,
-                        "ci95": ([val * math.exp(-Z95 * sd), val * math.exp(Z95 * sd)]
-                                 if Z95 * sd < 50 else None),  # e^50: the data say nothing
+                        "ci95": ci95_log(val, sd),
                         "relative_std": sd, "identifiable": ident})
     # all parameters: singular values of the full scaled sensitivity (nuisance projected out)
     S = np.vstack(rows_full)

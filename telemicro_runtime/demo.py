@@ -41,20 +41,35 @@ def _bin(name: str) -> str:
     return str(exe) if exe.is_file() else name
 
 
-def _stage(name: str, args: list, ok=(0,)) -> subprocess.CompletedProcess:
+def _stage(name: str, args: list, ok=(0,), show: bool = True) -> subprocess.CompletedProcess:
     cmd = [str(a) for a in args]
     shown = " ".join([Path(cmd[0]).name] + [c.replace(str(ROOT) + "/", "") for c in cmd[1:]])
     print(f"\n[{name}] $ {shown}", flush=True)
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, cwd=ROOT, text=True, capture_output=True)
     out = (proc.stdout or "").rstrip()
-    if out:
+    if out and show:
         print("\n".join("    " + line for line in out.splitlines()[-40:]))
     if proc.returncode not in ok:
         err = (proc.stderr or "").strip()
         raise DemoError(f"stage '{name}' failed (exit {proc.returncode}): {shown}\n{err}")
     print(f"    ({time.perf_counter() - t0:.1f} s)")
     return proc
+
+
+def _gate(design: Path) -> dict:
+    """Run the passivity gate on ``design`` (its JSON report, so the count does not depend on
+    the table's layout) and print one line per check."""
+    chk = _stage("check", [_bin("telemicro-design"), "check", design, "--json"], ok=(0, 1), show=False)
+    rep = json.loads(chk.stdout)
+    for c in rep["checks"]:
+        print(f"    {c['id']:<28} {c['equation']:<11} {c['parameters']:<11} margin {c['margin']:<12.5g} "
+              f"{'yes' if c['passed'] else 'NO'}")
+    if chk.returncode != 0:
+        raise DemoError(f"the passivity gate refused the deployed design {design}: "
+                        + "; ".join(c["message"] for c in rep["checks"] if not c["passed"]))
+    return {"passed": bool(rep["passed"]), "checks": len(rep["checks"]),
+            "failed": [c["id"] for c in rep["checks"] if not c["passed"]]}
 
 
 def _deployed_design(out: Path, master_fit: Path | None, slave_fit: Path | None) -> Path:
@@ -146,9 +161,7 @@ def run(out: Path, duration: float | None = None) -> dict:
     refused = _stage("check", [_bin("telemicro-design"), "check", paper], ok=(1,))
     report["check_paper_table_iv"] = {"passed": refused.returncode == 0}
     print("    (Table IV as printed is refused: its delta_v breaks (43); the deployed design corrects it)")
-    chk = _stage("check", [_bin("telemicro-design"), "check", design])
-    report["check"] = {"passed": chk.returncode == 0,
-                       "checks": sum(1 for line in chk.stdout.splitlines() if line.rstrip().endswith((" yes", " no")))}
+    report["check"] = _gate(design)
 
     sim_dir = out / "sim"
     dur = [] if duration is None else ["--duration", str(duration)]

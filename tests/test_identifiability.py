@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from telemicro_id.estimation import make_layout
-from telemicro_id.identifiability import residual_tests
+from telemicro_id.identifiability import ci95_log, residual_tests
 from telemicro_id.parameters import ParameterError, paper_parameters
 
 
@@ -40,3 +40,11 @@ def test_layout_errors_name_the_parameter_and_the_fix():
         make_layout(p.replace(sigma1=0.0))
     with pytest.raises(ParameterError, match="outside its bounds"):
         make_layout(p, bounds={"M2": (3.0, 4.0)})
+
+
+def test_ci95_of_an_unseen_direction_is_none_not_an_overflow():
+    # a closed-loop segment once gave rel_std ~ 1e3: math.exp(1.96e3) raised OverflowError
+    lo, hi = ci95_log(2.0, 0.01)
+    assert lo == pytest.approx(2.0 * np.exp(-0.0196)) and hi == pytest.approx(2.0 * np.exp(0.0196))
+    assert ci95_log(2.0, 1e3) is None and ci95_log(2.0, float("inf")) is None
+    assert ci95_log(2.0, float("nan")) is None
