@@ -148,10 +148,19 @@ def _cmd_fit(ns) -> int:
         raise ParameterError(f"--out {out}: a fit writes JSON, name the file NAME.json")
     offset = {"auto": "auto", "yes": True, "no": False}[ns.offset]
     stream = None if ns.quiet else sys.stderr
+    kw = dict(fix=_fixes(ns.fix), bounds=_bounds(ns.bound), offset=offset, passive=ns.passive,
+              stribeck=ns.stribeck, hessian=ns.hessian, max_iter=ns.max_iter)
+    if ns.starts < 1:
+        raise ParameterError(f"--starts {ns.starts}: need at least 1 start")
+    if ns.starts > 1 and model != "slave":
+        raise ParameterError("--starts spreads LuGre start values: it needs --model slave")
     try:
-        res = fit(exps, model, init, fix=_fixes(ns.fix), bounds=_bounds(ns.bound), offset=offset,
-                  passive=ns.passive, stribeck=ns.stribeck, hessian=ns.hessian, max_iter=ns.max_iter,
-                  stream=stream)
+        if ns.starts > 1:
+            from .multistart import multistart_fit
+
+            res, _ = multistart_fit(exps, init, ns.starts, stream=sys.stderr, timeout=ns.start_timeout, **kw)
+        else:
+            res = fit(exps, model, init, stream=stream, **kw)
     except FitError as exc:
         best = exc.result
         print(f"telemicro-id: fit did not converge: {exc}", file=sys.stderr)
@@ -263,6 +272,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "Gauss-Newton at full rate)")
     f.add_argument("--segment", metavar="START:STOP", help="fit only this time window of each file [s]")
     f.add_argument("--max-iter", type=int, default=300, help="IPOPT iterations per stage (default 300)")
+    f.add_argument("--starts", type=int, default=1,
+                   help="multi-start (slave): fit from N start values (the given one, then sigma0, Fs, "
+                        "sigma1, B2+sigma2 -- and v_st, Fc with --stribeck free -- spread log-uniformly), "
+                        "keep the lowest cost on the fitted data; one progress line per start")
+    f.add_argument("--start-timeout", type=float, default=30.0,
+                   help="seconds allowed to one start of --starts (a stalled solve is stopped; default 30)")
     f.add_argument("--out", required=True, help="parameter file to write (NAME.json)")
     f.add_argument("--plot", help="figure of measured vs fitted output, loop and residuals (PNG)")
     f.add_argument("--quiet", action="store_true", help="no progress lines")
