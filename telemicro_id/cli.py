@@ -127,6 +127,22 @@ def _window(arg, flag):
         raise ParameterError(f"{flag} {arg!r}: expected START:STOP in seconds (either may be empty)") from None
 
 
+def _rescale_arg(arg: str, model: str) -> tuple[str, float]:
+    from .estimation import SLAVE_FORCE_SCALE
+
+    name, sep, val = arg.partition("=")
+    try:
+        value = float(val) if sep else float("nan")
+    except ValueError:
+        value = float("nan")
+    if not value > 0:
+        raise ParameterError(f"--rescale {arg!r}: expected NAME=VALUE with VALUE > 0, e.g. --rescale K2=3e5")
+    if model != "slave" or name.strip() not in SLAVE_FORCE_SCALE:
+        raise ParameterError(f"--rescale {arg!r}: applies to a slave force-scale parameter, one of "
+                             f"{list(SLAVE_FORCE_SCALE)}")
+    return name.strip(), value
+
+
 def _cmd_fit(ns) -> int:
     from .estimation import FitError, fit
     from .identifiability import analyse
@@ -150,6 +166,7 @@ def _cmd_fit(ns) -> int:
     stream = None if ns.quiet else sys.stderr
     kw = dict(fix=_fixes(ns.fix), bounds=_bounds(ns.bound), offset=offset, passive=ns.passive,
               stribeck=ns.stribeck, hessian=ns.hessian, max_iter=ns.max_iter)
+    rescale_to = _rescale_arg(ns.rescale, model) if ns.rescale else None
     if ns.starts < 1:
         raise ParameterError(f"--starts {ns.starts}: need at least 1 start")
     if ns.starts > 1 and model != "slave":
@@ -177,6 +194,10 @@ def _cmd_fit(ns) -> int:
             print(f"best point written to {failed} ({out} left unchanged)", file=sys.stderr)
         return 1
     rep = analyse(res)
+    if ns.rescale:
+        from .multistart import rescale
+
+        rescale(res, rep, *rescale_to)
     if model == "master":
         rep["derived"] = master_physical(res.params)
     report = fit_report(res, rep, [f"{f}[{ns.segment}]" if win else f for f in ns.files])
@@ -278,6 +299,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "keep the lowest cost on the fitted data; one progress line per start")
     f.add_argument("--start-timeout", type=float, default=30.0,
                    help="seconds allowed to one start of --starts (a stalled solve is stopped; default 30)")
+    f.add_argument("--rescale", metavar="NAME=VALUE",
+                   help="slave: after the fit, scale every force-scale parameter (M2, B2, K2, K_prime, "
+                        "sigma0, sigma1, sigma2, Fc, Fs) by one factor so that NAME = VALUE; the output is "
+                        "unchanged (e.g. --rescale K2=3e5 after a fit that held M2 and let K2 float)")
     f.add_argument("--out", required=True, help="parameter file to write (NAME.json)")
     f.add_argument("--plot", help="figure of measured vs fitted output, loop and residuals (PNG)")
     f.add_argument("--quiet", action="store_true", help="no progress lines")

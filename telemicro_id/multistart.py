@@ -23,13 +23,13 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from .estimation import FitError, FitResult, fit
+from .estimation import SLAVE_FORCE_SCALE, FitError, FitResult, fit
 from .experiments import Experiment
 from .parameters import ParameterError, ParameterSet
 from .simulate import nrmse, simulate_experiment
 
 __all__ = ["START_BOX", "lugre_starts", "multistart_fit", "linear_fit", "LINEAR_FIX",
-           "harmonic_floor", "input_frequency", "StartRow", "scale_gain"]
+           "harmonic_floor", "input_frequency", "StartRow", "scale_gain", "rescale"]
 
 #: Log-uniform box of the starts [unit of each parameter]; ``v_st`` spans the 1 Hz loop's
 #: velocities (peak |q2dot| ~ 1.4e-4 m/s on the piezo-dbo record), ``B2`` stands for B2+sigma2.
@@ -312,3 +312,45 @@ def harmonic_floor(exp: Experiment, harmonics: Sequence[int], window: tuple[floa
     A = np.column_stack(cols)
     c, *_ = np.linalg.lstsq(A, y, rcond=None)
     return nrmse(y, A @ c)
+
+
+def rescale(res: FitResult, rep: dict, name: str, value: float) -> float:
+    """Multiply every force-scale parameter of a slave fit by one factor c so that ``name``
+    becomes ``value``; the output is unchanged ((5)-(6) are homogeneous in M2, B2, K2, K',
+    sigma0, sigma1, sigma2, Fc, Fs: p and c*p give the same v -> q).
+
+    Used when a fit held M2 and let K2 float (a sine record does not fix the force scale): the
+    answer is brought back to the datasheet stiffness, e.g. ``--rescale K2=3e5``.  Standard
+    deviations and intervals scale along (their relative size is unchanged).  ``res.params``
+    and ``rep`` (from :func:`telemicro_id.identifiability.analyse`) are changed in place;
+    returns c."""
+    if res.model != "slave":
+        raise ParameterError("--rescale applies to slave fits (the force scale of (5)-(6))")
+    if name not in SLAVE_FORCE_SCALE:
+        raise ParameterError(f"--rescale {name}: expected one of {list(SLAVE_FORCE_SCALE)}")
+    if not (value > 0) or res.params[name] <= 0:
+        raise ParameterError(f"--rescale {name}={value:g}: both the value and the fitted {name} must be > 0")
+    c = float(value) / res.params[name]
+    res.params = res.params.replace(**{n: res.params[n] * c for n in SLAVE_FORCE_SCALE})
+    for n in SLAVE_FORCE_SCALE:
+        a = rep["parameters"][n]
+        if a.get("std") is not None:
+            a["std"] *= c
+        if a.get("ci95") is not None:
+            a["ci95"] = [x * c for x in a["ci95"]]
+        if a.get("fixed"):
+            a["status"] += f" (held in the fit, then scaled by {c:.6g})"
+    for col in rep["columns"]:
+        if set(col["name"].split("+")) <= set(SLAVE_FORCE_SCALE):
+            col["value"] *= c
+            col["std"] *= c
+            if col.get("ci95") is not None:
+                col["ci95"] = [x * c for x in col["ci95"]]
+            for n in col["name"].split("+"):
+                if rep["parameters"][n]["status"].startswith("only"):
+                    rep["parameters"][n]["status"] = (f"only {col['name']} is identifiable "
+                                                      f"({col['value']:.6g} ± {col['std']:.2g})")
+    res.notes.append(f"rescaled: every force-scale parameter ({', '.join(SLAVE_FORCE_SCALE)}) multiplied by "
+                     f"{c:.6g} so that {name} = {value:g} (the output is unchanged; only their ratios are "
+                     "identifiable from a v -> q record)")
+    return c

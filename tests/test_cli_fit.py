@@ -62,3 +62,38 @@ def test_wrong_model_is_refused_with_exit_2(step, tmp_path, capsys):
     assert "belongs to the master model" in capsys.readouterr().err
     assert main(["fit", str(step), "--model", "master", "--fix", "a", "--out", str(tmp_path / "x.json")]) == 2
     assert "expected NAME=VALUE" in capsys.readouterr().err
+
+
+def test_starts_flag_is_checked(step, tmp_path, capsys):
+    assert main(["fit", str(step), "--model", "master", "--starts", "0", "--out", str(tmp_path / "x.json")]) == 2
+    assert "at least 1 start" in capsys.readouterr().err
+    assert main(["fit", str(step), "--model", "master", "--starts", "3", "--out", str(tmp_path / "x.json")]) == 2
+    assert "needs --model slave" in capsys.readouterr().err
+
+
+def test_starts_runs_a_multistart_and_reports_each_start(data_dir, tmp_path, capsys):
+    """Two starts of the linear slave on 4 s of the measured piezo record: one line per start,
+    the best kept; sigma0 held frees K2 (M2 held), --rescale brings it back to 3e5."""
+    out = tmp_path / "ms.json"
+    rc = main(["fit", str(data_dir / "piezo-dbo" / "piezo_dbo_model.csv"), "--model", "slave",
+               "--segment", "0:4", "--starts", "2", "--start-timeout", "10", "--fix", "sigma0=1e-12",
+               "--fix", "sigma1=0", "--fix", "sigma2=0", "--fix", "Fs=10", "--rescale", "K2=3e5", "--out", str(out)])
+    cap = capsys.readouterr()
+    assert rc == 0
+    assert "start 1/2:" in cap.err and "start 2/2:" in cap.err and " *" in cap.err
+    assert "multi-start: best of 2 starts" in cap.out
+    doc = json.loads(out.read_text())
+    assert doc["experiments"][0]["nrmse"] < 0.05
+    assert "rescaled: every force-scale parameter" in cap.out
+    p = doc["parameters"]
+    assert p["K2"]["value"] == pytest.approx(3e5) and p["M2"]["value"] > 10.0  # measured 80.4 kg
+    assert p["B2"]["value"] / p["K2"]["value"] == pytest.approx(0.0314, rel=0.02)  # the loop's lag, 31 ms
+
+
+def test_rescale_input_is_checked(data_dir, tmp_path, capsys):
+    f = str(data_dir / "piezo-dbo" / "piezo_dbo_model.csv")
+    assert main(["fit", f, "--model", "slave", "--segment", "0:1", "--rescale", "K2", "--out",
+                 str(tmp_path / "x.json"), "--quiet"]) == 2
+    assert "expected NAME=VALUE" in capsys.readouterr().err
+    assert main(["fit", f, "--model", "slave", "--rescale", "v_st=1", "--out", str(tmp_path / "x.json")]) == 2
+    assert "force-scale parameter" in capsys.readouterr().err
