@@ -186,7 +186,7 @@ def main(argv=None) -> int:
            "residual_lugre": residual_parts(pl, rec), "residual_linear": residual_parts(pn, rec),
            "quadratic_output_map_unseen": {"lugre": quadratic_output_map(pl, rec),
                                            "linear": quadratic_output_map(pn, rec)}}
-    print(f"{'model':<26} {'fit 0-20 s':>11} {'2-20 s, rest':>13} {'unseen 20-40 s':>15} {'test record':>12}")
+    print(f"{'model':<26} {'fit window':>11} {'2-20 s, rest':>13} {'unseen 20-40 s':>15} {'test record':>12}")
     for name, s in (("LuGre slave", sl), ("linear, no hysteresis", sn)):
         print(f"{name:<26} {100 * s['fit']:>10.3f}% {100 * s['fit_from_rest_2_20']:>12.3f}% "
               f"{100 * s['unseen']:>14.3f}% {100 * s['test']:>11.3f}%")

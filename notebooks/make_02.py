@@ -75,10 +75,12 @@ plot_fit(res_m, OUT / "02_master_fit.png")
 print(sorted(p.name for p in OUT.glob("02_*.png")))"""),
     nbf.v4.new_markdown_cell("""## Measured piezo data (Aye & Ang 2018)
 
-Fitted on the first 20 s of the 1 Hz record, validated on the remaining 20 s and on the authors' test
-record; the parameter files in `data/parameters/` were written by the commands in
-`docs/identification.md`. The LuGre slave against the best linear model (no hysteresis) fitted the
-same way:"""),
+Fitted on the first 20 s of the 1 Hz record by a multi-start (`telemicro-id fit ... --starts N`),
+validated on the remaining 20 s and on the authors' test record; the parameter files in
+`data/parameters/` were written by the commands in `docs/real_data.md`. The LuGre slave against the
+best linear model (no hysteresis) fitted the same way, and the floors no model of each kind can beat on
+20-40 s: any linear model makes only the input's harmonic 1, the LuGre slave (5)-(6) only odd harmonics
+(it is odd in (q, z, v)):"""),
     nbf.v4.new_code_cell("""dbo = load_experiment(ROOT / "data/piezo-dbo/piezo_dbo_model.csv")
 test = load_experiment(ROOT / "data/piezo-dbo/piezo_dbo_test.csv")
 fig, ax = plt.subplots(figsize=(5, 4))
@@ -93,7 +95,11 @@ for name in ("lugre", "linear"):
     y = simulate_experiment(p, dbo) + rest["offset"]
     ax.plot(dbo.voltage[late], y[late] * 1e6, "--", lw=1, label=name)
 ax.set_xlabel("voltage [V]"); ax.set_ylabel("position [µm, sensor zero]"); ax.legend()
-fig.savefig(OUT / "02_piezo_dbo.png", dpi=100)"""),
+fig.savefig(OUT / "02_piezo_dbo.png", dpi=100)
+from telemicro_id.multistart import harmonic_floor
+lin, odd = harmonic_floor(dbo, [1], (20.0, 1e9)), harmonic_floor(dbo, range(1, 40, 2), (20.0, 1e9))
+print(f"floors on 20-40 s: any linear model {100 * lin:.2f} %, any LuGre slave {100 * odd:.2f} % "
+      f"-> the best ratio reachable is {odd / lin:.2f} (the issue asks <= 0.5)")"""),
 ]
 nb = nbf.v4.new_notebook(cells=cells, metadata={"kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"}})
 nbf.write(nb, Path(__file__).with_name("02_identification.ipynb"))
