@@ -62,10 +62,18 @@ __all__ = [
 #: give the same v -> q2 for p and c*p (c > 0), so only ratios are identifiable.
 SLAVE_FORCE_SCALE = ("M2", "B2", "K2", "K_prime", "sigma0", "sigma1", "sigma2", "Fc", "Fs")
 
-#: Iterations allowed to the decimated first stage before the full-rate stage takes over.
+#: Iterations allowed to a first stage; one that does not converge within them is abandoned
+#: and the next starts from the last good point.  An iteration bound, not wall time: the
+#: fit's path is the same on any machine.
 STAGE1_MAX_ITER = 80
-#: ... and seconds (a slow first stage is abandoned, the next starts from the last good point).
-STAGE1_MAX_SECONDS = 20.0
+#: An iterate whose largest defect exceeds this (scaled states: 1 = the state's range) has
+#: blown up; the solve is stopped there (see ``_Iterations``).
+DIVERGED_DEFECT = 1e6
+#: Extra IPOPT options of every solve (for experiments; the defaults are measured).
+IPOPT_OPTIONS: dict = {}
+#: Converged when the last step moved the parameters by less than sqrt(STAT_TOL) standard
+#: deviations (Mahalanobis): 2 N |delta cost| < STAT_TOL, see ``_OutputErrorNLP.solve``.
+STAT_TOL = 1e-2
 
 #: Default log-bounds of a free parameter around its starting value: a factor of 1e4 either way.
 DEFAULT_SPAN = 1e4
@@ -348,12 +356,18 @@ def _triplet_matrix(nrow, ncol, rows, cols, values: ca.MX) -> ca.MX:
 
 
 class _Iterations(ca.Callback):
-    """IPOPT iteration callback: one progress line per iteration."""
+    """IPOPT iteration callback: one progress line per iteration, and a guard.
+
+    The guard stops the solve (IPOPT's ``User_Requested_Stop``) when an iterate has blown up
+    (max|defect| > DIVERGED_DEFECT in scaled states, or a non-finite cost).  Measured: along a
+    direction the data do not determine, a line-search trial point reached defects of 1e27,
+    and MUMPS then spent minutes reallocating for the fill-in of the next factorization --
+    a single iteration that ``max_iter`` cannot bound."""
 
     def __init__(self, nx, ng, stream, label):
         ca.Callback.__init__(self)
         self.nx, self.ng, self.stream, self.label = nx, ng, stream, label
-        self.it, self.t0 = 0, time.perf_counter()
+        self.it, self.t0, self.diverged = 0, time.perf_counter(), False
         self.construct("progress", {})
 
     def get_n_in(self):
@@ -372,20 +386,23 @@ class _Iterations(ca.Callback):
         n = ca.nlpsol_out(i)
         if n == "f":
             return ca.Sparsity.scalar()
-        if n in ("x", "lam_x"):
+        if n == "x":
             return ca.Sparsity.dense(self.nx)
-        if n in ("g", "lam_g"):
+        if n == "g":
             return ca.Sparsity.dense(self.ng)
         return ca.Sparsity(0, 0)
 
     def eval(self, arg):
+        g = np.asarray(arg[ca.nlpsol_out().index("g")]).ravel()
+        f = float(arg[ca.nlpsol_out().index("f")])
+        inf = float(np.max(np.abs(g))) if g.size else 0.0
         if self.stream is not None:
-            g = np.asarray(arg[ca.nlpsol_out().index("g")]).ravel()
-            f = float(arg[ca.nlpsol_out().index("f")])
-            inf = float(np.max(np.abs(g))) if g.size else 0.0
             print(f"  [{self.label}] iter {self.it:3d}  cost {f:11.5e}  max|defect| {inf:8.2e}  "
                   f"{time.perf_counter() - self.t0:6.2f} s", file=self.stream, flush=True)
         self.it += 1
+        if not (math.isfinite(f) and inf <= DIVERGED_DEFECT):
+            self.diverged = True
+            return [1]
         return [0]
 
 
@@ -399,6 +416,7 @@ class _Solution:
     success: bool
     iterations: int
     seconds: float
+    ipopt_status: str = ""
 
 
 class _OutputErrorNLP:
@@ -538,6 +556,8 @@ class _OutputErrorNLP:
                                   ["x", "p", "lam_f", "lam_g"], ["hess"])
         self.nlp = {"x": w, "f": f, "g": g}
         self.n_dyn = gbase
+        self.n_samples = int(Ntot)
+        self.hessian = hessian
 
     def initial(self, s0: np.ndarray) -> np.ndarray:
         w0 = np.zeros(self.nw)
@@ -558,7 +578,13 @@ class _OutputErrorNLP:
         return s, states, offs
 
     def solve(self, s0, *, x0_rest: bool = False, max_iter: int = 300, tol: float = 1e-9,
-              stream=None, label: str = "fit", extra_bounds=None, max_seconds: float | None = None) -> _Solution:
+              stat_tol: float | None = STAT_TOL, stream=None, label: str = "fit",
+              extra_bounds=None) -> _Solution:
+        """Solve with IPOPT.  Converged: IPOPT's ``tol``, or (``stat_tol``) its acceptable level
+        tied to the statistics -- the last step changed the cost by less than
+        ``stat_tol / (2 N)`` (N samples), i.e. its length in parameter standard deviations
+        (Mahalanobis, Gauss-Newton covariance) is below sqrt(stat_tol), with the defects
+        below 1e-8 of the state ranges and IPOPT's overall error below 1e-3."""
         lay = self.layout
         lbx = np.full(self.nw, -np.inf)
         ubx = np.full(self.nw, np.inf)
@@ -577,13 +603,20 @@ class _OutputErrorNLP:
             "iteration_callback": cb,
             "ipopt": {"print_level": 0, "sb": "yes", "tol": tol, "max_iter": max_iter,
                       "acceptable_tol": 1e-6, "acceptable_iter": 5,
+                      **({} if stat_tol is None else
+                         {"acceptable_tol": 1e-3, "acceptable_iter": 1, "acceptable_constr_viol_tol": 1e-8,
+                          "acceptable_obj_change_tol": stat_tol / (2.0 * self.n_samples)}),
                       "fixed_variable_treatment": "make_constraint",
                       # AMD ordering, no MUMPS scaling (the NLP is scaled already): measured
                       # on 20 000 samples, 3 iterations take 0.8 s instead of 6 s with the defaults
-                      "mumps_pivot_order": 0, "mumps_permuting_scaling": 0, "mumps_scaling": 0},
+                      "mumps_pivot_order": 0, "mumps_permuting_scaling": 0, "mumps_scaling": 0,
+                      # the exact Hessian is indefinite far from the optimum: IPOPT's inertia-free
+                      # curvature test (Chiang & Zavala) instead of refactorising until the inertia
+                      # is right -- measured on a 1 kHz record from the paper's start, 12 iterations
+                      # took 18.8 s with inertia correction (MUMPS reallocating for fill-in), 0.5 s with it
+                      **({"neg_curv_test_tol": 1e-12} if self.hessian == "exact" else {}),
+                      **IPOPT_OPTIONS},
         }
-        if max_seconds:
-            opts["ipopt"]["max_wall_time"] = float(max_seconds)
         solver = ca.nlpsol("oe", "ipopt", self.nlp, opts)
         w0 = self.initial(np.clip(s0, lay.lower, lay.upper))
         if x0_rest:
@@ -595,9 +628,12 @@ class _OutputErrorNLP:
         st = solver.stats()
         wv = np.asarray(sol["x"]).ravel()
         s, states, offs = self.unpack(wv)
-        status = st["return_status"]
+        raw = "Diverging_Iterates_Stopped" if cb.diverged else st["return_status"]
+        # IPOPT's acceptable level here is the statistical criterion: that is our convergence
+        # (IPOPT's own string is kept in ``ipopt_status``)
+        status = "Solve_Succeeded" if raw == "Solved_To_Acceptable_Level" and stat_tol is not None else raw
         ok = status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-        return _Solution(s, states, offs, float(sol["f"]), status, ok, int(st["iter_count"]), dt)
+        return _Solution(s, states, offs, float(sol["f"]), status, ok, int(st["iter_count"]), dt, raw)
 
 
 def _block_diag(T: np.ndarray, n: int) -> ca.DM:
@@ -686,8 +722,8 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
                      offset: Sequence[bool] | bool = False, abs_eps: float | None = None,
                      passive: bool = False, x0_rest: bool = False, states: list | None = None,
                      x0s: list | None = None,
-                     max_iter: int = 300, tol: float = 1e-9, stream=None,
-                     label: str = "fit", hessian: str = "exact", max_seconds: float | None = None) -> FitResult:
+                     max_iter: int = 300, tol: float = 1e-9, stat_tol: float | None = STAT_TOL, stream=None,
+                     label: str = "fit", hessian: str = "exact") -> FitResult:
     """One IPOPT solve of the multiple-shooting output-error NLP.
 
     Parameters
@@ -708,6 +744,8 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
         Initial guess of the state trajectories (default: simulated at ``layout.reference``).
     x0s : list of arrays, optional
         Initial states of those simulations (default: at rest).
+    tol, stat_tol : float
+        IPOPT's tolerance; the statistical stop (see ``_OutputErrorNLP.solve``; None: off).
     stream : file, optional
         Where to print one progress line per iteration (None: silent).
     """
@@ -725,14 +763,14 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
         extra, tag = _passive_constraint(layout)
         extra_bounds = (np.zeros(1), np.full(1, np.inf))
     nlp = _OutputErrorNLP(records, layout, extra, hessian)
-    sol = nlp.solve(np.zeros(layout.nf), x0_rest=x0_rest, max_iter=max_iter, tol=tol, stream=stream,
-                    label=label, extra_bounds=extra_bounds, max_seconds=max_seconds)
+    sol = nlp.solve(np.zeros(layout.nf), x0_rest=x0_rest, max_iter=max_iter, tol=tol, stat_tol=stat_tol,
+                    stream=stream, label=label, extra_bounds=extra_bounds)
     params = layout.values(sol.s)
     res = FitResult(params, layout, sol.s, list(experiments), sol.states, sol.offsets, sol.cost,
                     sol.status, sol.success, sol.iterations, sol.seconds, abs_eps,
                     stages=[{"label": label, "status": sol.status, "iterations": sol.iterations,
                              "seconds": sol.seconds, "samples": int(sum(r.N for r in records)),
-                             "cost": sol.cost}])
+                             "cost": sol.cost, "ipopt_status": sol.ipopt_status}])
     res.extra["noise"] = [r.sigma for r in records]
     if passive:
         res.extra["passive_quantity"] = tag
@@ -1076,7 +1114,7 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         # a stage that does not converge quickly is abandoned; the next starts where the last good one ended
         r1 = output_error_fit(coarse, lay.rebase(current.reference) if lay is not layout else current,
                               x0s=x0s, max_iter=min(max_iter, STAGE1_MAX_ITER), label=label,
-                              hessian=h_first, max_seconds=STAGE1_MAX_SECONDS, **common)
+                              hessian=h_first, **common)
         stages += r1.stages
         if r1.success:
             current = layout.rebase(r1.params)
