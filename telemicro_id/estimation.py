@@ -346,13 +346,26 @@ def _record(model_name: str, exp: Experiment, params: ParameterSet, offset: bool
 # the NLP with derivatives assembled from the per-sample kernels
 # ----------------------------------------------------------------------------------------
 def _triplet_matrix(nrow, ncol, rows, cols, values: ca.MX) -> ca.MX:
-    """Sparse MX matrix with ``values[t]`` added at ``(rows[t], cols[t])`` (duplicates summed)."""
+    """Sparse MX matrix with ``values[t]`` added at ``(rows[t], cols[t])`` (duplicates summed).
+
+    The compressed-column pattern is computed in NumPy and the values are gathered into it
+    (one nonzero-index node per level of duplication) -- measured 10x cheaper to build than
+    ``Sparsity.triplet`` with a mapping matrix multiplied in MX."""
     rows = np.asarray(rows, dtype=np.int64)
     cols = np.asarray(cols, dtype=np.int64)
-    sp, mapping = ca.Sparsity.triplet(int(nrow), int(ncol), rows.tolist(), cols.tolist(), True)
-    nt = len(mapping)
-    A = ca.DM(ca.Sparsity.triplet(sp.nnz(), nt, list(mapping), list(range(nt))), 1.0)
-    return ca.MX(sp, ca.mtimes(A, values))
+    order = np.lexsort((rows, cols))                  # column-major, rows ascending
+    key = cols[order] * int(nrow) + rows[order]
+    first = np.r_[True, key[1:] != key[:-1]]
+    start = np.flatnonzero(first)                     # first triplet of each nonzero
+    count = np.diff(np.r_[start, len(order)])
+    colind = np.r_[0, np.cumsum(np.bincount(cols[order][start], minlength=int(ncol)))]
+    sp = ca.Sparsity(int(nrow), int(ncol), colind.tolist(), rows[order][start].tolist())
+    padded = ca.vertcat(values, ca.MX(1, 1))          # index len(values) reads a zero
+    nz = 0
+    for level in range(int(count.max()) if len(count) else 0):
+        idx = np.where(count > level, order[np.minimum(start + level, len(order) - 1)], len(order))
+        nz = nz + padded[idx.tolist()]
+    return ca.MX(sp, nz) if len(count) else ca.MX(int(nrow), int(ncol))
 
 
 class _Iterations(ca.Callback):
@@ -459,17 +472,16 @@ class _OutputErrorNLP:
             res = (Y - r.D[0] * Xs[0, :] - r.O * off) / r.sigma
             f = f + 0.5 * ca.sumsqr(res) / Ntot
             U = ca.DM(r.U[:, :-1])
+            M = N - 1
+            # plain maps (theta, D broadcast): measured 0.1 ms to build against 0.05-0.25 s for
+            # maps with reduced (repeated) arguments on 20 000 samples
+            kG, kJ, kH = (fn.map(M) for fn in (r.kernels.G, r.kernels.J, r.kernels.H))
             D = ca.DM(r.D)
-            kG = r.kernels.G.map("mG", "serial", N - 1, [2, 3], [])
-            kJ = r.kernels.J.map("mJ", "serial", N - 1, [2, 3], [])
-            kH = r.kernels.H.map("mH", "serial", N - 1, [2, 3], [2])
             X0 = Xs[:, :-1]
             g_parts.append(ca.vec(Xs[:, 1:] - kG(X0, U, theta, D)))
             # constraint Jacobian: c_k = xs[k+1] - G(xs[k]); blocks -Jx, +I, -Jtheta T
             _, Jx, Jt = kJ(X0, U, theta, D)
-            KT = _block_diag(T, N - 1)
-            JsT = ca.mtimes(Jt, KT)              # nx x nf(N-1)
-            k = np.arange(N - 1)
+            k = np.arange(M)
             i, j = np.meshgrid(np.arange(nx), np.arange(nx), indexing="ij")
             # vec(Jx) index: i + nx*(j + nx*k)
             rr = gbase + nx * k[None, None, :] + i[:, :, None]
@@ -480,19 +492,22 @@ class _OutputErrorNLP:
             ii = np.arange(nx)
             J_rows.append((gbase + nx * k[None, :] + ii[:, None]).reshape(-1, order="F"))
             J_cols.append((b + nx * (k[None, :] + 1) + ii[:, None]).reshape(-1, order="F"))
-            J_vals.append(ca.DM.ones(nx * (N - 1)))
+            J_vals.append(ca.DM.ones(nx * M))
             if nf:
                 ci = np.arange(nf)
-                # vec(JsT) index: i + nx*(c + nf*k)
-                rr = gbase + nx * k[None, None, :] + ii[:, None, None] + 0 * ci[None, :, None]
-                cc = ci[None, :, None] + 0 * ii[:, None, None] + 0 * k[None, None, :]
-                J_rows.append(rr.reshape(-1, order="F"))
-                J_cols.append(cc.reshape(-1, order="F"))
+                # per-sample Jtheta_k T for all k at once: T' reshape(Jt', ntheta, nx*M) is
+                # nf x nx*M with column i*M + k = (Jtheta_k T)[i, :]'
+                JsT = ca.mtimes(ca.DM(T).T, ca.reshape(Jt.T, ntheta, nx * M))
+                rr = gbase + nx * k[None, None, :] + ii[None, :, None] + 0 * ci[:, None, None]
+                cc = ci[:, None, None] + 0 * ii[None, :, None] + 0 * k[None, None, :]
+                # vec(JsT) index: c + nf*(i*M + k): c fastest, then k, then i
+                J_rows.append(rr.transpose(0, 2, 1).reshape(-1, order="F"))
+                J_cols.append(cc.transpose(0, 2, 1).reshape(-1, order="F"))
                 J_vals.append(-ca.vec(JsT))
             # Hessian of the Lagrangian (upper triangle), constraint part: -lam_k' G_k.
             # Gauss-Newton leaves it out: the objective's curvature alone (positive semi-definite).
             if hessian == "exact":
-                Lam = ca.reshape(lam_g[gbase:gbase + nx * (N - 1)], nx, N - 1)
+                Lam = ca.reshape(lam_g[gbase:gbase + nx * M], nx, M)
                 Hxx, Hxt, Htt = kH(X0, U, theta, D, Lam)
                 up = (i <= j)
                 rr = b + nx * k[None, None, :] + i[:, :, None]
@@ -503,13 +518,15 @@ class _OutputErrorNLP:
                 H_cols.append(cc.reshape(-1, order="F")[idx])
                 H_vals.append(-ca.vec(Hxx)[idx.tolist()])
                 if nf:
-                    HsT = ca.mtimes(Hxt, KT)          # nx x nf(N-1): (xs_k_i, s_c)
-                    rr = ci[None, :, None] + 0 * ii[:, None, None] + 0 * k[None, None, :]
-                    cc = b + nx * k[None, None, :] + ii[:, None, None] + 0 * ci[None, :, None]
-                    H_rows.append(rr.reshape(-1, order="F"))
-                    H_cols.append(cc.reshape(-1, order="F"))
+                    HsT = ca.mtimes(ca.DM(T).T, ca.reshape(Hxt.T, ntheta, nx * M))   # (s_c, xs_k_i)
+                    rr = ci[:, None, None] + 0 * ii[None, :, None] + 0 * k[None, None, :]
+                    cc = b + nx * k[None, None, :] + ii[None, :, None] + 0 * ci[:, None, None]
+                    H_rows.append(rr.transpose(0, 2, 1).reshape(-1, order="F"))
+                    H_cols.append(cc.transpose(0, 2, 1).reshape(-1, order="F"))
                     H_vals.append(-ca.vec(HsT))
-                    Hss = ca.mtimes([ca.DM(T).T, Htt, ca.DM(T)])
+                    # sum over the samples of Htheta_k: column k of reshape(Htt) is vec(Htheta_k)
+                    Hsum = ca.reshape(ca.mtimes(ca.reshape(Htt, ntheta * ntheta, M), ca.DM.ones(M)), ntheta, ntheta)
+                    Hss = ca.mtimes([ca.DM(T).T, Hsum, ca.DM(T)])
                     c1, c2 = np.meshgrid(ci, ci, indexing="ij")
                     m = (c1 <= c2).reshape(-1, order="F")
                     H_rows.append(c1.reshape(-1, order="F")[m])
@@ -634,19 +651,6 @@ class _OutputErrorNLP:
         status = "Solve_Succeeded" if raw == "Solved_To_Acceptable_Level" and stat_tol is not None else raw
         ok = status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
         return _Solution(s, states, offs, float(sol["f"]), status, ok, int(st["iter_count"]), dt, raw)
-
-
-def _block_diag(T: np.ndarray, n: int) -> ca.DM:
-    """kron(I_n, T) as a sparse DM."""
-    r, c = np.nonzero(T)
-    v = T[r, c]
-    k = np.arange(n)
-    rows = (r[None, :] + T.shape[0] * k[:, None]).ravel()
-    cols = (c[None, :] + T.shape[1] * k[:, None]).ravel()
-    sp = ca.Sparsity.triplet(T.shape[0] * n, T.shape[1] * n, rows.tolist(), cols.tolist())
-    # triplet() sorts column-major; build values in that order
-    order = np.lexsort((rows, cols))
-    return ca.DM(sp, np.tile(v, n)[order])
 
 
 # ----------------------------------------------------------------------------------------
@@ -1089,8 +1093,10 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     x0s, current = None, layout
     factors = [_decimation(e, stage_Ts) if stage_Ts else 1 for e in experiments]
     coarse = [decimate(e, f) for e, f in zip(experiments, factors)]
+    from_data = False
     if model == "slave" and start_mode != "given":
         current = _choose_start(layout, coarse, offs, notes, start_mode)
+        from_data = current is not layout
     common = dict(offset=offs, abs_eps=abs_eps, passive=passive, x0_rest=x0_rest, stream=stream)
     # "auto": the exact Hessian on the small first stages (far from the optimum the residual is
     # large and Gauss-Newton crawls: measured 80+ iterations against 38), Gauss-Newton at full
@@ -1105,7 +1111,8 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     # hysteresis switched off, a linear model) and stay; with Fs held first, the rest settles and
     # the next stage finds Fs.
     pre = []
-    if model == "slave" and "Fs" in layout.free and len(layout.columns) > 1 and pre_stages == "both":
+    if (model == "slave" and "Fs" in layout.free and len(layout.columns) > 1 and pre_stages == "both"
+            and not from_data):
         pre.append(("stage 0, Fs held", layout.restrict(["Fs"])))
     if (any(f > 1 for f in factors) or pre) and pre_stages != "none":
         pre.append(("stage 1, decimated" if any(f > 1 for f in factors) else "stage 1", layout))
