@@ -9,7 +9,9 @@ Same data (a 1 Hz, 10 V loop of 2 s at 10 kHz, 2 nm noise, truth far from Tables
 same start (the paper's values), K2 fixed, Fc and v_st held (invisible at v_st = 45 m/s),
 B2 + sigma2 as one parameter, M2 held at the truth (a 1 Hz loop does not show it).  Validation:
 open-loop NRMSE on a 3 Hz record.  Printed: wall times, their ratio, both NRMSEs, at 10 kHz
-and decimated to 1 kHz; then our fit time for 2, 10 and 30 s records.
+and decimated to 1 kHz; the baseline once more at 10 kHz from our fit's own start (its
+equation-error estimate), to show both reach the same optimum; then our fit time for 2, 10
+and 30 s records.
 
     .venv/bin/python benchmarks/bench_fit.py [--quick]
 
@@ -25,7 +27,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import least_squares
 
-from telemicro_id.estimation import decimate, fit
+from telemicro_id.estimation import decimate, default_layout, equation_error_start, fit
 from telemicro_id.models import slave_model
 from telemicro_id.parameters import paper_parameters
 from telemicro_id.recipes import validate
@@ -46,9 +48,9 @@ def ours(exp):
     return res.params, time.perf_counter() - t0, res.iterations
 
 
-def baseline(exp):
+def baseline(exp, p0=None):
     """least_squares (trf, FD diff_step 1e-3, x_scale 1, log-parameters) over solve_ivp LSODA."""
-    p0 = start()
+    p0 = p0 or start()
     rhs = slave_model().rhs
     t, v, y = exp.time, exp.voltage, exp.measurement
 
@@ -93,6 +95,14 @@ def main(argv=None) -> int:
         p2, t2, nfev = baseline(e)
         n2 = validate(p2, [val])[0]["nrmse"]
         print(f"{label:>7} {t1:9.2f} {t2:13.2f} {t2 / t1:8.1f}x {100 * n1:10.3f}% {100 * n2:14.3f}%", flush=True)
+    if not ns.quick:
+        # the same optimum: the baseline started where our fit starts (its equation-error estimate)
+        lay = default_layout("slave", start(), [fit_exp], fix={"K2": 3e5, "M2": TRUTH["M2"]})
+        p0 = equation_error_start(lay, [decimate(fit_exp, 10)], [False])
+        p2, t2, nfev = baseline(fit_exp, p0)
+        n2 = validate(p2, [val])[0]["nrmse"]
+        print(f"baseline at 10 kHz started from our equation-error estimate: {t2:.2f} s ({nfev} simulations), "
+              f"NRMSE {100 * n2:.3f}%")
     print("\nour fit time vs record length (10 kHz, 1 Hz loop):")
     base = None
     for dur in (2.0, 10.0) if ns.quick else (2.0, 10.0, 30.0):

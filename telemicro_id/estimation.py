@@ -473,9 +473,9 @@ class _OutputErrorNLP:
             f = f + 0.5 * ca.sumsqr(res) / Ntot
             U = ca.DM(r.U[:, :-1])
             M = N - 1
-            # plain maps (theta, D broadcast): measured 0.1 ms to build against 0.05-0.25 s for
-            # maps with reduced (repeated) arguments on 20 000 samples
-            kG, kJ, kH = (fn.map(M) for fn in (r.kernels.G, r.kernels.J, r.kernels.H))
+            # plain maps (theta, D broadcast): measured 3-5x cheaper to build than maps with
+            # reduced (repeated) arguments; the Hessian kernel only for the exact Hessian
+            kG, kJ = r.kernels.G.map(M), r.kernels.J.map(M)
             D = ca.DM(r.D)
             X0 = Xs[:, :-1]
             g_parts.append(ca.vec(Xs[:, 1:] - kG(X0, U, theta, D)))
@@ -508,7 +508,7 @@ class _OutputErrorNLP:
             # Gauss-Newton leaves it out: the objective's curvature alone (positive semi-definite).
             if hessian == "exact":
                 Lam = ca.reshape(lam_g[gbase:gbase + nx * M], nx, M)
-                Hxx, Hxt, Htt = kH(X0, U, theta, D, Lam)
+                Hxx, Hxt, Htt = r.kernels.H.map(M)(X0, U, theta, D, Lam)
                 up = (i <= j)
                 rr = b + nx * k[None, None, :] + i[:, :, None]
                 cc = b + nx * k[None, None, :] + j[:, :, None]
@@ -576,6 +576,16 @@ class _OutputErrorNLP:
         self.n_samples = int(Ntot)
         self.hessian = hessian
 
+    def pivot_order(self) -> int:
+        """MUMPS ordering: QAMD (6) with the Gauss-Newton Hessian, AMD (0) with the exact one.
+
+        The parameter columns couple to every sample: the KKT matrix has a few quasi-dense
+        rows, which AMD's analysis handles superlinearly (measured: symbolic factorisation
+        0.53 s at 10 000 samples, 7.3 s at 100 000) and QAMD detects (the full-rate stage of a
+        10 s record 10.9 s -> 4.0 s, same answer).  With the indefinite exact Hessian QAMD's
+        delayed pivots stalled MUMPS (measured earlier), so the exact Hessian keeps AMD."""
+        return 6 if self.hessian == "gauss-newton" else 0
+
     def initial(self, s0: np.ndarray) -> np.ndarray:
         w0 = np.zeros(self.nw)
         w0[:self.layout.nf] = s0
@@ -626,7 +636,8 @@ class _OutputErrorNLP:
                       "fixed_variable_treatment": "make_constraint",
                       # AMD ordering, no MUMPS scaling (the NLP is scaled already): measured
                       # on 20 000 samples, 3 iterations take 0.8 s instead of 6 s with the defaults
-                      "mumps_pivot_order": 0, "mumps_permuting_scaling": 0, "mumps_scaling": 0,
+                      "mumps_pivot_order": self.pivot_order(), "mumps_permuting_scaling": 0,
+                      "mumps_scaling": 0,
                       # the exact Hessian is indefinite far from the optimum: IPOPT's inertia-free
                       # curvature test (Chiang & Zavala) instead of refactorising until the inertia
                       # is right -- measured on a 1 kHz record from the paper's start, 12 iterations
@@ -1024,13 +1035,15 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         fix: Mapping[str, float] | None = None, bounds: Mapping[str, tuple] | None = None,
         free: Sequence[str] | None = None, offset: bool | str = "auto", passive: bool = False,
         stribeck: str = "auto", hessian: str = "auto", stage_Ts: float | None = 1e-3,
-        x0_rest: bool = False, max_iter: int = 300, stream=None, start_mode: str = "auto",
-        pre_stages: str = "both") -> FitResult:
+        x0_rest: bool = False, max_iter: int = 300, stream=None, start: str = "auto") -> FitResult:
     """Fit ``model`` to ``experiments`` (one command, staged).
 
-    Stage 0 (slave) holds Fs and fits the rest, stage 1 frees everything, both on the long
-    records decimated to ``stage_Ts`` (default 1 kHz); stage 2 fits every record at full rate
-    from there.  Each stage starts on the simulation of its start parameters.
+    The slave starts from the equation-error estimate of its free parameters when that
+    simulates the records better than ``init`` (``start``).  Stage 0 (slave, from ``init``
+    only) holds Fs and fits the rest, stage 1 frees everything, both on the long records
+    decimated to ``stage_Ts`` (default 1 kHz) and bounded to ``STAGE1_MAX_ITER`` iterations;
+    stage 2 fits every record at full rate from there.  Each stage starts on the simulation
+    of its start parameters and ends by the statistical stop (``STAT_TOL``).
 
     Parameters
     ----------
@@ -1055,6 +1068,10 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         records, measured).  Both reach the same KKT point.
     stage_Ts : float or None
         Sample time of the first, decimated stage (None: single stage).
+    start : {"auto", "init", "equation-error"}
+        Slave: "auto" starts from the equation-error estimate
+        (:func:`equation_error_start`) when its simulation fits the (decimated) records
+        better than ``init``, "init" always from ``init``.
     stream : file, optional
         Progress output (e.g. ``sys.stderr``).
 
@@ -1094,8 +1111,10 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     factors = [_decimation(e, stage_Ts) if stage_Ts else 1 for e in experiments]
     coarse = [decimate(e, f) for e, f in zip(experiments, factors)]
     from_data = False
-    if model == "slave" and start_mode != "given":
-        current = _choose_start(layout, coarse, offs, notes, start_mode)
+    if start not in ("auto", "init", "equation-error"):
+        raise ParameterError(f"start={start!r}: expected 'auto', 'init' or 'equation-error'")
+    if model == "slave" and start != "init":
+        current = _choose_start(layout, coarse, offs, notes, start)
         from_data = current is not layout
     common = dict(offset=offs, abs_eps=abs_eps, passive=passive, x0_rest=x0_rest, stream=stream)
     # "auto": the exact Hessian on the small first stages (far from the optimum the residual is
@@ -1104,17 +1123,17 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     # on 10 kHz records -- also on a 0.1 s step left at 10 kHz in the first stages)
     # and on a passive (constrained) 1 kHz fit: Gauss-Newton there
     coarse_only = all(c.sample_time >= 0.5e-3 for c in coarse) and not passive
-    h_first = ("exact" if coarse_only else "gauss-newton") if hessian == "auto" else hessian
+    # ... and from the equation-error start (residuals near the noise already) Gauss-Newton too
+    h_first = ("exact" if coarse_only and not from_data else "gauss-newton") if hessian == "auto" else hessian
     h_final = "gauss-newton" if hessian == "auto" else hessian
     # Stage 0 (slave): hold Fs, the LuGre saturation level, and fit the rest.  Measured: from the
     # paper's thin loop (Fs = 10 N) straight to a wide one, IPOPT can slide into Fs -> 0 (the
     # hysteresis switched off, a linear model) and stay; with Fs held first, the rest settles and
     # the next stage finds Fs.
     pre = []
-    if (model == "slave" and "Fs" in layout.free and len(layout.columns) > 1 and pre_stages == "both"
-            and not from_data):
+    if model == "slave" and "Fs" in layout.free and len(layout.columns) > 1 and not from_data:
         pre.append(("stage 0, Fs held", layout.restrict(["Fs"])))
-    if (any(f > 1 for f in factors) or pre) and pre_stages != "none":
+    if any(f > 1 for f in factors) or pre:
         pre.append(("stage 1, decimated" if any(f > 1 for f in factors) else "stage 1", layout))
     final_needed = any(f > 1 for f in factors) or not pre
     for label, lay in pre:

@@ -154,3 +154,32 @@ def test_passive_option_enforces_eq10_and_reports_the_cost(rig):
     # measured cost 18.0 vs 0.50 (x36)
     assert ps["cost_increase_relative"] > 10.0
     assert ps["unconstrained_status"] == "Solve_Succeeded"
+
+
+# Two far truths of `benchmarks/bench_convergence.py` (seed 0, draws 3 and 5): every parameter a
+# factor 2-30 from Tables II-III (K2 x4.2 and x2.6, sigma1 /11 and x18, Fs /3 and /28, ...).
+FAR_TRUTHS = [
+    {"M2": 8.89, "B2": 52.2, "K2": 1.25e6, "K_prime": 2.72, "sigma0": 4.66e5, "sigma1": 72.9,
+     "sigma2": 885.0, "Fc": 22.2, "Fs": 3.33, "v_st": 16.2},
+    {"M2": 0.0915, "B2": 1.09e4, "K2": 7.83e5, "K_prime": 1.95, "sigma0": 5.34e5, "sigma1": 1.44e4,
+     "sigma2": 1.93e5, "Fc": 24.2, "Fs": 0.362, "v_st": 10.1},
+]
+
+
+@pytest.mark.parametrize("k", range(len(FAR_TRUTHS)))
+def test_converges_from_the_paper_on_far_truths(k):
+    """Issue item 1: from Tables II-III, no tuning, to the noise floor (1 s, 10 kHz, 1 Hz loop)."""
+    truth = ParameterSet("slave", FAR_TRUTHS[k])
+    exp = synth_slave_sine(truth, frequency=1.0, duration=1.0, seed=20 + k)
+    val = synth_slave_sine(truth, frequency=3.0, duration=0.5, seed=30 + k)
+    res = est.fit([exp], "slave", paper_parameters("slave"), fix={"K2": truth["K2"], "M2": truth["M2"]})
+    assert res.success
+    floor = validate(truth, [val])[0]["nrmse"]
+    assert validate(res.params, [val])[0]["nrmse"] <= 1.2 * floor
+    rep = analyse(res)
+    checked = [c for c in rep["columns"] if c["identifiable"]]
+    assert {"K_prime", "sigma0"} <= {c["name"] for c in checked}
+    for c in checked:
+        true = sum(truth[n] for n in c["name"].split("+"))
+        assert c["value"] == pytest.approx(true, rel=0.05), c["name"]
+        assert abs(c["value"] - true) <= 4.0 * c["std"], c["name"]
