@@ -69,6 +69,9 @@ STAGE1_MAX_ITER = 80
 #: An iterate whose largest defect exceeds this (scaled states: 1 = the state's range) has
 #: blown up; the solve is stopped there (see ``_Iterations``).
 DIVERGED_DEFECT = 1e6
+#: A start whose cost (mean squared residual in noise units / 2; 0.5 at the noise floor) is
+#: below this is "near the noise": its first stage uses the Gauss-Newton Hessian.
+NEAR_NOISE_COST = 2.0
 #: Extra IPOPT options of every solve (for experiments; the defaults are measured).
 IPOPT_OPTIONS: dict = {}
 #: Converged when the last step moved the parameters by less than sqrt(STAT_TOL) standard
@@ -1014,21 +1017,22 @@ def _output_error_cost(params: ParameterSet, experiments: Sequence[Experiment], 
 
 
 def _choose_start(layout: ParameterLayout, coarse: Sequence[Experiment], offsets, notes: list,
-                  mode: str = "auto") -> ParameterLayout:
-    """The given start or the equation-error start, whichever simulates the records better."""
+                  mode: str = "auto") -> tuple[ParameterLayout, float]:
+    """The given start or the equation-error start, whichever simulates the records better;
+    and the chosen start's cost (inf when not evaluated)."""
     ee = equation_error_start(layout, coarse, offsets)
     if ee is None:
-        return layout
+        return layout, math.inf
     c_given = _output_error_cost(layout.reference, coarse, offsets)
     c_ee = _output_error_cost(ee, coarse, offsets)
     if mode == "equation-error" or c_ee < c_given:
         changed = ", ".join(f"{n} = {ee[n]:.4g}" for c in layout.columns for n in c)
         notes.append(f"started from the equation-error estimate ({changed}): its simulation misfit is "
                      f"{c_ee:.3g} against {c_given:.3g} for the given start")
-        return layout.rebase(ee)
+        return layout.rebase(ee), c_ee
     notes.append(f"kept the given start: its simulation misfit {c_given:.3g} is below the "
                  f"equation-error estimate's {c_ee:.3g}")
-    return layout
+    return layout, c_given
 
 
 def fit(experiments: Sequence[Experiment], model: str | None = None, init: ParameterSet | None = None,
@@ -1110,11 +1114,11 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     x0s, current = None, layout
     factors = [_decimation(e, stage_Ts) if stage_Ts else 1 for e in experiments]
     coarse = [decimate(e, f) for e, f in zip(experiments, factors)]
-    from_data = False
+    from_data, c_start = False, math.inf
     if start not in ("auto", "init", "equation-error"):
         raise ParameterError(f"start={start!r}: expected 'auto', 'init' or 'equation-error'")
     if model == "slave" and start != "init":
-        current = _choose_start(layout, coarse, offs, notes, start)
+        current, c_start = _choose_start(layout, coarse, offs, notes, start)
         from_data = current is not layout
     common = dict(offset=offs, abs_eps=abs_eps, passive=passive, x0_rest=x0_rest, stream=stream)
     # "auto": the exact Hessian on the small first stages (far from the optimum the residual is
@@ -1123,8 +1127,11 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     # on 10 kHz records -- also on a 0.1 s step left at 10 kHz in the first stages)
     # and on a passive (constrained) 1 kHz fit: Gauss-Newton there
     coarse_only = all(c.sample_time >= 0.5e-3 for c in coarse) and not passive
-    # ... and from the equation-error start (residuals near the noise already) Gauss-Newton too
-    h_first = ("exact" if coarse_only and not from_data else "gauss-newton") if hessian == "auto" else hessian
+    # ... and Gauss-Newton too from a start whose residuals are near the noise already (rms below
+    # NEAR_NOISE_COST: there it approximates the Hessian well; measured on the piezo-dbo record,
+    # rms 5.5x the noise, it wandered off from the equation-error start where the exact one converges)
+    near = c_start <= NEAR_NOISE_COST
+    h_first = ("exact" if coarse_only and not near else "gauss-newton") if hessian == "auto" else hessian
     h_final = "gauss-newton" if hessian == "auto" else hessian
     # Stage 0 (slave): hold Fs, the LuGre saturation level, and fit the rest.  Measured: from the
     # paper's thin loop (Fs = 10 N) straight to a wide one, IPOPT can slide into Fs -> 0 (the
@@ -1133,7 +1140,7 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     pre = []
     if model == "slave" and "Fs" in layout.free and len(layout.columns) > 1 and not from_data:
         pre.append(("stage 0, Fs held", layout.restrict(["Fs"])))
-    if any(f > 1 for f in factors) or pre:
+    if any(f > 1 for f in factors) or pre or (from_data and not near):
         pre.append(("stage 1, decimated" if any(f > 1 for f in factors) else "stage 1", layout))
     final_needed = any(f > 1 for f in factors) or not pre
     for label, lay in pre:
