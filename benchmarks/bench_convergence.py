@@ -15,7 +15,7 @@ NRMSE on a 3 Hz record (open loop from rest) against its noise floor (the NRMSE 
 itself on that record).  "converged" = IPOPT succeeded and the validation NRMSE is within 1.5x
 the noise floor.
 
-    .venv/bin/python benchmarks/bench_convergence.py [--truths 8] [--duration 2] [--seed 0]
+    .venv/bin/python benchmarks/bench_convergence.py [--truths 8] [--duration 2] [--seed 0] [--start init]
 """
 from __future__ import annotations
 
@@ -54,14 +54,15 @@ def far_truth(rng: np.random.Generator, lo: float = 2.0, hi: float = 30.0) -> Pa
             return p
 
 
-def study_one(truth: ParameterSet, duration: float, seed: int) -> dict:
+def study_one(truth: ParameterSet, duration: float, seed: int, start: str = "auto") -> dict:
     """Fit one truth from the paper's values; the numbers of one table row."""
     exp = synth_slave_sine(truth, frequency=1.0, duration=duration, seed=seed)
     val = synth_slave_sine(truth, frequency=3.0, duration=1.0, seed=seed + 1)
     floor = validate(truth, [val])[0]["nrmse"]
     t0 = time.perf_counter()
     try:
-        res = fit([exp], "slave", paper_parameters("slave"), fix={"K2": truth["K2"], "M2": truth["M2"]})
+        res = fit([exp], "slave", paper_parameters("slave"), fix={"K2": truth["K2"], "M2": truth["M2"]},
+                  start=start)
     except FitError as err:
         res = err.result
     seconds = time.perf_counter() - t0
@@ -81,6 +82,8 @@ def main(argv=None) -> int:
     ap.add_argument("--truths", type=int, default=8)
     ap.add_argument("--duration", type=float, default=2.0, help="length of the 1 Hz record [s]")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--start", default="auto", choices=["auto", "init"],
+                    help="fit(start=...): 'init' skips the equation-error start (the paper's values only)")
     ap.add_argument("--verbose", action="store_true", help="print the truths and the fits' notes")
     ns = ap.parse_args(argv)
     rng = np.random.default_rng(ns.seed)
@@ -90,7 +93,7 @@ def main(argv=None) -> int:
           f"{'NRMSE 3 Hz':>10} {'floor':>8}  factors vs paper")
     rows = []
     for i, truth in enumerate(truths):
-        r = study_one(truth, ns.duration, seed=100 + 2 * i)
+        r = study_one(truth, ns.duration, seed=100 + 2 * i, start=ns.start)
         rows.append(r)
         fac = " ".join(f"{n}{truth[n] / paper[n]:.2g}" for n in MOVED)
         print(f"{i:>2} {('yes' if r['converged'] else 'NO'):>9} {r['iterations']:>5} {r['seconds']:8.2f} "

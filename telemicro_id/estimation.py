@@ -356,8 +356,9 @@ def _triplet_matrix(nrow, ncol, rows, cols, values: ca.MX) -> ca.MX:
     ``Sparsity.triplet`` with a mapping matrix multiplied in MX."""
     rows = np.asarray(rows, dtype=np.int64)
     cols = np.asarray(cols, dtype=np.int64)
-    order = np.lexsort((rows, cols))                  # column-major, rows ascending
-    key = cols[order] * int(nrow) + rows[order]
+    key = cols * int(nrow) + rows                     # column-major, rows ascending
+    order = np.argsort(key, kind="stable")
+    key = key[order]
     first = np.r_[True, key[1:] != key[:-1]]
     start = np.flatnonzero(first)                     # first triplet of each nonzero
     count = np.diff(np.r_[start, len(order)])
@@ -579,16 +580,6 @@ class _OutputErrorNLP:
         self.n_samples = int(Ntot)
         self.hessian = hessian
 
-    def pivot_order(self) -> int:
-        """MUMPS ordering: QAMD (6) with the Gauss-Newton Hessian, AMD (0) with the exact one.
-
-        The parameter columns couple to every sample: the KKT matrix has a few quasi-dense
-        rows, which AMD's analysis handles superlinearly (measured: symbolic factorisation
-        0.53 s at 10 000 samples, 7.3 s at 100 000) and QAMD detects (the full-rate stage of a
-        10 s record 10.9 s -> 4.0 s, same answer).  With the indefinite exact Hessian QAMD's
-        delayed pivots stalled MUMPS (measured earlier), so the exact Hessian keeps AMD."""
-        return 6 if self.hessian == "gauss-newton" else 0
-
     def initial(self, s0: np.ndarray) -> np.ndarray:
         w0 = np.zeros(self.nw)
         w0[:self.layout.nf] = s0
@@ -637,10 +628,17 @@ class _OutputErrorNLP:
                          {"acceptable_tol": 1e-3, "acceptable_iter": 1, "acceptable_constr_viol_tol": 1e-8,
                           "acceptable_obj_change_tol": stat_tol / (2.0 * self.n_samples)}),
                       "fixed_variable_treatment": "make_constraint",
-                      # AMD ordering, no MUMPS scaling (the NLP is scaled already): measured
-                      # on 20 000 samples, 3 iterations take 0.8 s instead of 6 s with the defaults
-                      "mumps_pivot_order": self.pivot_order(), "mumps_permuting_scaling": 0,
-                      "mumps_scaling": 0,
+                      # no MUMPS scaling (the NLP is scaled already): measured on 20 000 samples,
+                      # 3 iterations took 0.8 s instead of 6 s with the defaults
+                      # QAMD ordering: the parameter columns couple to every sample, the KKT matrix
+                      # has a few quasi-dense rows, which AMD's analysis handled superlinearly
+                      # (symbolic factorisation 0.53 s at 10 000 samples, 7.3 s at 100 000; 4.9 s at
+                      # 30 000 with the exact Hessian) and QAMD detects (10.9 s -> 4.0 s for the
+                      # full-rate stage of a 10 s record, 6.7 s -> 1.6 s for a 30 s record's first
+                      # stage; same answers).  QAMD with the indefinite exact Hessian stalled MUMPS
+                      # under inertia correction; with the inertia-free test below it does not
+                      # (measured: 80 iterations from the paper's start in 2.0 s).
+                      "mumps_pivot_order": 6, "mumps_permuting_scaling": 0, "mumps_scaling": 0,
                       # the exact Hessian is indefinite far from the optimum: IPOPT's inertia-free
                       # curvature test (Chiang & Zavala) instead of refactorising until the inertia
                       # is right -- measured on a 1 kHz record from the paper's start, 12 iterations
@@ -788,7 +786,7 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
                     sol.status, sol.success, sol.iterations, sol.seconds, abs_eps,
                     stages=[{"label": label, "status": sol.status, "iterations": sol.iterations,
                              "seconds": sol.seconds, "samples": int(sum(r.N for r in records)),
-                             "cost": sol.cost, "ipopt_status": sol.ipopt_status}])
+                             "cost": sol.cost, "ipopt_status": sol.ipopt_status, "hessian": hessian}])
     res.extra["noise"] = [r.sigma for r in records]
     if passive:
         res.extra["passive_quantity"] = tag
@@ -865,8 +863,12 @@ def _ee_solve(j, a, sig, mem, mem_d, unknown, free, ref, damp_free):
     A, b = np.vstack(rows), np.concatenate(rhs)
     scale = np.linalg.norm(A, axis=0)
     scale[scale == 0.0] = 1.0
-    x, rnorm = nnls(A / scale, b)
-    return rnorm, x[:len(unknown)] / scale[:len(unknown)]
+    # NNLS on the thin QR factor: the same minimiser, measured 3.6 s -> ms on 30 000 rows
+    Q, R = np.linalg.qr(A / scale)
+    qb = Q.T @ b
+    x, rnorm = nnls(R, qb)
+    resid2 = max(float(b @ b - qb @ qb), 0.0) + rnorm ** 2
+    return math.sqrt(resid2), x[:len(unknown)] / scale[:len(unknown)]
 
 
 def equation_error_start(layout: ParameterLayout, experiments: Sequence[Experiment],
