@@ -39,6 +39,7 @@ from typing import Iterable, Mapping, Sequence
 
 import casadi as ca
 import numpy as np
+from scipy.optimize import nnls
 from scipy.signal import savgol_filter
 
 from .experiments import Experiment
@@ -61,10 +62,21 @@ __all__ = [
 #: give the same v -> q2 for p and c*p (c > 0), so only ratios are identifiable.
 SLAVE_FORCE_SCALE = ("M2", "B2", "K2", "K_prime", "sigma0", "sigma1", "sigma2", "Fc", "Fs")
 
-#: Iterations allowed to the decimated first stage before the full-rate stage takes over.
+#: Iterations allowed to a first stage; one that does not converge within them is abandoned
+#: and the next starts from the last good point.  An iteration bound, not wall time: the
+#: fit's path is the same on any machine.
 STAGE1_MAX_ITER = 80
-#: ... and seconds (a slow first stage is abandoned, the next starts from the last good point).
-STAGE1_MAX_SECONDS = 20.0
+#: An iterate whose largest defect exceeds this (scaled states: 1 = the state's range) has
+#: blown up; the solve is stopped there (see ``_Iterations``).
+DIVERGED_DEFECT = 1e6
+#: A start whose cost (mean squared residual in noise units / 2; 0.5 at the noise floor) is
+#: below this is "near the noise": its first stage uses the Gauss-Newton Hessian.
+NEAR_NOISE_COST = 2.0
+#: Extra IPOPT options of every solve (for experiments; the defaults are measured).
+IPOPT_OPTIONS: dict = {}
+#: Converged when the last step moved the parameters by less than sqrt(STAT_TOL) standard
+#: deviations (Mahalanobis): 2 N |delta cost| < STAT_TOL, see ``_OutputErrorNLP.solve``.
+STAT_TOL = 1e-2
 
 #: Default log-bounds of a free parameter around its starting value: a factor of 1e4 either way.
 DEFAULT_SPAN = 1e4
@@ -337,22 +349,42 @@ def _record(model_name: str, exp: Experiment, params: ParameterSet, offset: bool
 # the NLP with derivatives assembled from the per-sample kernels
 # ----------------------------------------------------------------------------------------
 def _triplet_matrix(nrow, ncol, rows, cols, values: ca.MX) -> ca.MX:
-    """Sparse MX matrix with ``values[t]`` added at ``(rows[t], cols[t])`` (duplicates summed)."""
+    """Sparse MX matrix with ``values[t]`` added at ``(rows[t], cols[t])`` (duplicates summed).
+
+    The compressed-column pattern is computed in NumPy and the values are gathered into it
+    (one nonzero-index node per level of duplication) -- measured 10x cheaper to build than
+    ``Sparsity.triplet`` with a mapping matrix multiplied in MX."""
     rows = np.asarray(rows, dtype=np.int64)
     cols = np.asarray(cols, dtype=np.int64)
-    sp, mapping = ca.Sparsity.triplet(int(nrow), int(ncol), rows.tolist(), cols.tolist(), True)
-    nt = len(mapping)
-    A = ca.DM(ca.Sparsity.triplet(sp.nnz(), nt, list(mapping), list(range(nt))), 1.0)
-    return ca.MX(sp, ca.mtimes(A, values))
+    key = cols * int(nrow) + rows                     # column-major, rows ascending
+    order = np.argsort(key, kind="stable")
+    key = key[order]
+    first = np.r_[True, key[1:] != key[:-1]]
+    start = np.flatnonzero(first)                     # first triplet of each nonzero
+    count = np.diff(np.r_[start, len(order)])
+    colind = np.r_[0, np.cumsum(np.bincount(cols[order][start], minlength=int(ncol)))]
+    sp = ca.Sparsity(int(nrow), int(ncol), colind.tolist(), rows[order][start].tolist())
+    padded = ca.vertcat(values, ca.MX(1, 1))          # index len(values) reads a zero
+    nz = 0
+    for level in range(int(count.max()) if len(count) else 0):
+        idx = np.where(count > level, order[np.minimum(start + level, len(order) - 1)], len(order))
+        nz = nz + padded[idx.tolist()]
+    return ca.MX(sp, nz) if len(count) else ca.MX(int(nrow), int(ncol))
 
 
 class _Iterations(ca.Callback):
-    """IPOPT iteration callback: one progress line per iteration."""
+    """IPOPT iteration callback: one progress line per iteration, and a guard.
+
+    The guard stops the solve (IPOPT's ``User_Requested_Stop``) when an iterate has blown up
+    (max|defect| > DIVERGED_DEFECT in scaled states, or a non-finite cost).  Measured: along a
+    direction the data do not determine, a line-search trial point reached defects of 1e27,
+    and MUMPS then spent minutes reallocating for the fill-in of the next factorization --
+    a single iteration that ``max_iter`` cannot bound."""
 
     def __init__(self, nx, ng, stream, label):
         ca.Callback.__init__(self)
         self.nx, self.ng, self.stream, self.label = nx, ng, stream, label
-        self.it, self.t0 = 0, time.perf_counter()
+        self.it, self.t0, self.diverged = 0, time.perf_counter(), False
         self.construct("progress", {})
 
     def get_n_in(self):
@@ -371,20 +403,23 @@ class _Iterations(ca.Callback):
         n = ca.nlpsol_out(i)
         if n == "f":
             return ca.Sparsity.scalar()
-        if n in ("x", "lam_x"):
+        if n == "x":
             return ca.Sparsity.dense(self.nx)
-        if n in ("g", "lam_g"):
+        if n == "g":
             return ca.Sparsity.dense(self.ng)
         return ca.Sparsity(0, 0)
 
     def eval(self, arg):
+        g = np.asarray(arg[ca.nlpsol_out().index("g")]).ravel()
+        f = float(arg[ca.nlpsol_out().index("f")])
+        inf = float(np.max(np.abs(g))) if g.size else 0.0
         if self.stream is not None:
-            g = np.asarray(arg[ca.nlpsol_out().index("g")]).ravel()
-            f = float(arg[ca.nlpsol_out().index("f")])
-            inf = float(np.max(np.abs(g))) if g.size else 0.0
             print(f"  [{self.label}] iter {self.it:3d}  cost {f:11.5e}  max|defect| {inf:8.2e}  "
                   f"{time.perf_counter() - self.t0:6.2f} s", file=self.stream, flush=True)
         self.it += 1
+        if not (math.isfinite(f) and inf <= DIVERGED_DEFECT):
+            self.diverged = True
+            return [1]
         return [0]
 
 
@@ -398,6 +433,7 @@ class _Solution:
     success: bool
     iterations: int
     seconds: float
+    ipopt_status: str = ""
 
 
 class _OutputErrorNLP:
@@ -440,17 +476,16 @@ class _OutputErrorNLP:
             res = (Y - r.D[0] * Xs[0, :] - r.O * off) / r.sigma
             f = f + 0.5 * ca.sumsqr(res) / Ntot
             U = ca.DM(r.U[:, :-1])
+            M = N - 1
+            # plain maps (theta, D broadcast): measured 3-5x cheaper to build than maps with
+            # reduced (repeated) arguments; the Hessian kernel only for the exact Hessian
+            kG, kJ = r.kernels.G.map(M), r.kernels.J.map(M)
             D = ca.DM(r.D)
-            kG = r.kernels.G.map("mG", "serial", N - 1, [2, 3], [])
-            kJ = r.kernels.J.map("mJ", "serial", N - 1, [2, 3], [])
-            kH = r.kernels.H.map("mH", "serial", N - 1, [2, 3], [2])
             X0 = Xs[:, :-1]
             g_parts.append(ca.vec(Xs[:, 1:] - kG(X0, U, theta, D)))
             # constraint Jacobian: c_k = xs[k+1] - G(xs[k]); blocks -Jx, +I, -Jtheta T
             _, Jx, Jt = kJ(X0, U, theta, D)
-            KT = _block_diag(T, N - 1)
-            JsT = ca.mtimes(Jt, KT)              # nx x nf(N-1)
-            k = np.arange(N - 1)
+            k = np.arange(M)
             i, j = np.meshgrid(np.arange(nx), np.arange(nx), indexing="ij")
             # vec(Jx) index: i + nx*(j + nx*k)
             rr = gbase + nx * k[None, None, :] + i[:, :, None]
@@ -461,20 +496,23 @@ class _OutputErrorNLP:
             ii = np.arange(nx)
             J_rows.append((gbase + nx * k[None, :] + ii[:, None]).reshape(-1, order="F"))
             J_cols.append((b + nx * (k[None, :] + 1) + ii[:, None]).reshape(-1, order="F"))
-            J_vals.append(ca.DM.ones(nx * (N - 1)))
+            J_vals.append(ca.DM.ones(nx * M))
             if nf:
                 ci = np.arange(nf)
-                # vec(JsT) index: i + nx*(c + nf*k)
-                rr = gbase + nx * k[None, None, :] + ii[:, None, None] + 0 * ci[None, :, None]
-                cc = ci[None, :, None] + 0 * ii[:, None, None] + 0 * k[None, None, :]
-                J_rows.append(rr.reshape(-1, order="F"))
-                J_cols.append(cc.reshape(-1, order="F"))
+                # per-sample Jtheta_k T for all k at once: T' reshape(Jt', ntheta, nx*M) is
+                # nf x nx*M with column i*M + k = (Jtheta_k T)[i, :]'
+                JsT = ca.mtimes(ca.DM(T).T, ca.reshape(Jt.T, ntheta, nx * M))
+                rr = gbase + nx * k[None, None, :] + ii[None, :, None] + 0 * ci[:, None, None]
+                cc = ci[:, None, None] + 0 * ii[None, :, None] + 0 * k[None, None, :]
+                # vec(JsT) index: c + nf*(i*M + k): c fastest, then k, then i
+                J_rows.append(rr.transpose(0, 2, 1).reshape(-1, order="F"))
+                J_cols.append(cc.transpose(0, 2, 1).reshape(-1, order="F"))
                 J_vals.append(-ca.vec(JsT))
             # Hessian of the Lagrangian (upper triangle), constraint part: -lam_k' G_k.
             # Gauss-Newton leaves it out: the objective's curvature alone (positive semi-definite).
             if hessian == "exact":
-                Lam = ca.reshape(lam_g[gbase:gbase + nx * (N - 1)], nx, N - 1)
-                Hxx, Hxt, Htt = kH(X0, U, theta, D, Lam)
+                Lam = ca.reshape(lam_g[gbase:gbase + nx * M], nx, M)
+                Hxx, Hxt, Htt = r.kernels.H.map(M)(X0, U, theta, D, Lam)
                 up = (i <= j)
                 rr = b + nx * k[None, None, :] + i[:, :, None]
                 cc = b + nx * k[None, None, :] + j[:, :, None]
@@ -484,13 +522,15 @@ class _OutputErrorNLP:
                 H_cols.append(cc.reshape(-1, order="F")[idx])
                 H_vals.append(-ca.vec(Hxx)[idx.tolist()])
                 if nf:
-                    HsT = ca.mtimes(Hxt, KT)          # nx x nf(N-1): (xs_k_i, s_c)
-                    rr = ci[None, :, None] + 0 * ii[:, None, None] + 0 * k[None, None, :]
-                    cc = b + nx * k[None, None, :] + ii[:, None, None] + 0 * ci[None, :, None]
-                    H_rows.append(rr.reshape(-1, order="F"))
-                    H_cols.append(cc.reshape(-1, order="F"))
+                    HsT = ca.mtimes(ca.DM(T).T, ca.reshape(Hxt.T, ntheta, nx * M))   # (s_c, xs_k_i)
+                    rr = ci[:, None, None] + 0 * ii[None, :, None] + 0 * k[None, None, :]
+                    cc = b + nx * k[None, None, :] + ii[None, :, None] + 0 * ci[:, None, None]
+                    H_rows.append(rr.transpose(0, 2, 1).reshape(-1, order="F"))
+                    H_cols.append(cc.transpose(0, 2, 1).reshape(-1, order="F"))
                     H_vals.append(-ca.vec(HsT))
-                    Hss = ca.mtimes([ca.DM(T).T, Htt, ca.DM(T)])
+                    # sum over the samples of Htheta_k: column k of reshape(Htt) is vec(Htheta_k)
+                    Hsum = ca.reshape(ca.mtimes(ca.reshape(Htt, ntheta * ntheta, M), ca.DM.ones(M)), ntheta, ntheta)
+                    Hss = ca.mtimes([ca.DM(T).T, Hsum, ca.DM(T)])
                     c1, c2 = np.meshgrid(ci, ci, indexing="ij")
                     m = (c1 <= c2).reshape(-1, order="F")
                     H_rows.append(c1.reshape(-1, order="F")[m])
@@ -537,6 +577,8 @@ class _OutputErrorNLP:
                                   ["x", "p", "lam_f", "lam_g"], ["hess"])
         self.nlp = {"x": w, "f": f, "g": g}
         self.n_dyn = gbase
+        self.n_samples = int(Ntot)
+        self.hessian = hessian
 
     def initial(self, s0: np.ndarray) -> np.ndarray:
         w0 = np.zeros(self.nw)
@@ -557,7 +599,13 @@ class _OutputErrorNLP:
         return s, states, offs
 
     def solve(self, s0, *, x0_rest: bool = False, max_iter: int = 300, tol: float = 1e-9,
-              stream=None, label: str = "fit", extra_bounds=None, max_seconds: float | None = None) -> _Solution:
+              stat_tol: float | None = STAT_TOL, stream=None, label: str = "fit",
+              extra_bounds=None) -> _Solution:
+        """Solve with IPOPT.  Converged: IPOPT's ``tol``, or (``stat_tol``) its acceptable level
+        tied to the statistics -- the last step changed the cost by less than
+        ``stat_tol / (2 N)`` (N samples), i.e. its length in parameter standard deviations
+        (Mahalanobis, Gauss-Newton covariance) is below sqrt(stat_tol), with the defects
+        below 1e-8 of the state ranges and IPOPT's overall error below 1e-3."""
         lay = self.layout
         lbx = np.full(self.nw, -np.inf)
         ubx = np.full(self.nw, np.inf)
@@ -576,13 +624,28 @@ class _OutputErrorNLP:
             "iteration_callback": cb,
             "ipopt": {"print_level": 0, "sb": "yes", "tol": tol, "max_iter": max_iter,
                       "acceptable_tol": 1e-6, "acceptable_iter": 5,
+                      **({} if stat_tol is None else
+                         {"acceptable_tol": 1e-3, "acceptable_iter": 1, "acceptable_constr_viol_tol": 1e-8,
+                          "acceptable_obj_change_tol": stat_tol / (2.0 * self.n_samples)}),
                       "fixed_variable_treatment": "make_constraint",
-                      # AMD ordering, no MUMPS scaling (the NLP is scaled already): measured
-                      # on 20 000 samples, 3 iterations take 0.8 s instead of 6 s with the defaults
-                      "mumps_pivot_order": 0, "mumps_permuting_scaling": 0, "mumps_scaling": 0},
+                      # no MUMPS scaling (the NLP is scaled already): measured on 20 000 samples,
+                      # 3 iterations took 0.8 s instead of 6 s with the defaults
+                      # QAMD ordering: the parameter columns couple to every sample, the KKT matrix
+                      # has a few quasi-dense rows, which AMD's analysis handled superlinearly
+                      # (symbolic factorisation 0.53 s at 10 000 samples, 7.3 s at 100 000; 4.9 s at
+                      # 30 000 with the exact Hessian) and QAMD detects (10.9 s -> 4.0 s for the
+                      # full-rate stage of a 10 s record, 6.7 s -> 1.6 s for a 30 s record's first
+                      # stage; same answers).  QAMD with the indefinite exact Hessian stalled MUMPS
+                      # under inertia correction; with the inertia-free test below it does not
+                      # (measured: 80 iterations from the paper's start in 2.0 s).
+                      "mumps_pivot_order": 6, "mumps_permuting_scaling": 0, "mumps_scaling": 0,
+                      # the exact Hessian is indefinite far from the optimum: IPOPT's inertia-free
+                      # curvature test (Chiang & Zavala) instead of refactorising until the inertia
+                      # is right -- measured on a 1 kHz record from the paper's start, 12 iterations
+                      # took 18.8 s with inertia correction (MUMPS reallocating for fill-in), 0.5 s with it
+                      **({"neg_curv_test_tol": 1e-12} if self.hessian == "exact" else {}),
+                      **IPOPT_OPTIONS},
         }
-        if max_seconds:
-            opts["ipopt"]["max_wall_time"] = float(max_seconds)
         solver = ca.nlpsol("oe", "ipopt", self.nlp, opts)
         w0 = self.initial(np.clip(s0, lay.lower, lay.upper))
         if x0_rest:
@@ -594,22 +657,12 @@ class _OutputErrorNLP:
         st = solver.stats()
         wv = np.asarray(sol["x"]).ravel()
         s, states, offs = self.unpack(wv)
-        status = st["return_status"]
+        raw = "Diverging_Iterates_Stopped" if cb.diverged else st["return_status"]
+        # IPOPT's acceptable level here is the statistical criterion: that is our convergence
+        # (IPOPT's own string is kept in ``ipopt_status``)
+        status = "Solve_Succeeded" if raw == "Solved_To_Acceptable_Level" and stat_tol is not None else raw
         ok = status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-        return _Solution(s, states, offs, float(sol["f"]), status, ok, int(st["iter_count"]), dt)
-
-
-def _block_diag(T: np.ndarray, n: int) -> ca.DM:
-    """kron(I_n, T) as a sparse DM."""
-    r, c = np.nonzero(T)
-    v = T[r, c]
-    k = np.arange(n)
-    rows = (r[None, :] + T.shape[0] * k[:, None]).ravel()
-    cols = (c[None, :] + T.shape[1] * k[:, None]).ravel()
-    sp = ca.Sparsity.triplet(T.shape[0] * n, T.shape[1] * n, rows.tolist(), cols.tolist())
-    # triplet() sorts column-major; build values in that order
-    order = np.lexsort((rows, cols))
-    return ca.DM(sp, np.tile(v, n)[order])
+        return _Solution(s, states, offs, float(sol["f"]), status, ok, int(st["iter_count"]), dt, raw)
 
 
 # ----------------------------------------------------------------------------------------
@@ -685,8 +738,8 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
                      offset: Sequence[bool] | bool = False, abs_eps: float | None = None,
                      passive: bool = False, x0_rest: bool = False, states: list | None = None,
                      x0s: list | None = None,
-                     max_iter: int = 300, tol: float = 1e-9, stream=None,
-                     label: str = "fit", hessian: str = "exact", max_seconds: float | None = None) -> FitResult:
+                     max_iter: int = 300, tol: float = 1e-9, stat_tol: float | None = STAT_TOL, stream=None,
+                     label: str = "fit", hessian: str = "exact") -> FitResult:
     """One IPOPT solve of the multiple-shooting output-error NLP.
 
     Parameters
@@ -707,6 +760,8 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
         Initial guess of the state trajectories (default: simulated at ``layout.reference``).
     x0s : list of arrays, optional
         Initial states of those simulations (default: at rest).
+    tol, stat_tol : float
+        IPOPT's tolerance; the statistical stop (see ``_OutputErrorNLP.solve``; None: off).
     stream : file, optional
         Where to print one progress line per iteration (None: silent).
     """
@@ -724,18 +779,161 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
         extra, tag = _passive_constraint(layout)
         extra_bounds = (np.zeros(1), np.full(1, np.inf))
     nlp = _OutputErrorNLP(records, layout, extra, hessian)
-    sol = nlp.solve(np.zeros(layout.nf), x0_rest=x0_rest, max_iter=max_iter, tol=tol, stream=stream,
-                    label=label, extra_bounds=extra_bounds, max_seconds=max_seconds)
+    sol = nlp.solve(np.zeros(layout.nf), x0_rest=x0_rest, max_iter=max_iter, tol=tol, stat_tol=stat_tol,
+                    stream=stream, label=label, extra_bounds=extra_bounds)
     params = layout.values(sol.s)
     res = FitResult(params, layout, sol.s, list(experiments), sol.states, sol.offsets, sol.cost,
                     sol.status, sol.success, sol.iterations, sol.seconds, abs_eps,
                     stages=[{"label": label, "status": sol.status, "iterations": sol.iterations,
                              "seconds": sol.seconds, "samples": int(sum(r.N for r in records)),
-                             "cost": sol.cost}])
+                             "cost": sol.cost, "ipopt_status": sol.ipopt_status, "hessian": hessian}])
     res.extra["noise"] = [r.sigma for r in records]
     if passive:
         res.extra["passive_quantity"] = tag
     return res
+
+
+# ----------------------------------------------------------------------------------------
+# the equation-error start (slave): linear least squares along the measured path
+# ----------------------------------------------------------------------------------------
+#: Grid of alpha = sigma0/Fs [1/m] scanned by the equation-error start (refined around the best).
+EE_ALPHAS = np.logspace(1.0, 10.0, 37)
+
+
+#: Regressors of (5) per coefficient: (signals, w, w', alpha) -> column.
+_EE_COLUMNS = {"K_prime": lambda s, W, Wd, a: s["v"], "M2": lambda s, W, Wd, a: -s["qdd"],
+               "B2": lambda s, W, Wd, a: -s["qd"], "K2": lambda s, W, Wd, a: -s["q"],
+               "Fs": lambda s, W, Wd, a: -W, "sigma1": lambda s, W, Wd, a: -Wd / a}
+
+
+def _bristle_memory(dq: np.ndarray, alphas: np.ndarray, ratio: np.ndarray) -> np.ndarray:
+    """w = sigma0*z/Fs along a measured path, for each alpha = sigma0/Fs (eq. 6).
+
+    With w, (6) reads dw = alpha*(dq - r*|dq|*w), r = Fs/g(q2dot); over one sample with
+    a monotone displacement dq it integrates exactly to
+    w+ = s/r + (w - s/r)*exp(-alpha*r*|dq|), s = sign(dq).  Returns N x len(alphas)."""
+    W = np.zeros((len(dq), len(alphas)))
+    w = np.zeros(len(alphas))
+    decay = np.exp(-np.outer(ratio * np.abs(dq), alphas))
+    target = np.sign(dq) / ratio
+    for k in range(1, len(dq)):
+        w = target[k] + (w - target[k]) * decay[k]
+        W[k] = w
+    return W
+
+
+def _ee_signals(exp: Experiment, ref: ParameterSet, offset: bool):
+    """Smoothed q, q2dot, q2ddot, the input force side and the bristle ratio of one record."""
+    Ts = exp.sample_time
+    y = exp.measurement.astype(float)
+    win = max(5, int(round(4e-3 / Ts)) | 1)
+    win = min(win, len(y) if len(y) % 2 else len(y) - 1)
+    if win < 5:
+        return None
+    q = savgol_filter(y, win, 2)
+    qd = savgol_filter(y, win, 2, deriv=1, delta=Ts)
+    qdd = savgol_filter(y, win, 2, deriv=2, delta=Ts)
+    U = _inputs(exp, 2)
+    g = ref["Fc"] + (ref["Fs"] - ref["Fc"]) * np.exp(-(qd / ref["v_st"]) ** 2)
+    ratio = ref["Fs"] / np.maximum(g, 1e-12 * ref["Fs"])
+    return dict(q=q, qd=qd, qdd=qdd, v=U[0], F2=U[1], dq=np.diff(q, prepend=q[0]), ratio=ratio,
+                Ts=Ts, offset=offset)
+
+
+def _ee_solve(j, a, sig, mem, mem_d, unknown, free, ref, damp_free):
+    """One alpha of :func:`equation_error_start`: NNLS of the free coefficients; (residual, coefficients)."""
+    rows, rhs = [], []
+    for e, (s, W, Wd) in enumerate(zip(sig, mem, mem_d)):
+        cols = [_EE_COLUMNS["B2" if n == "B2+sigma2" else n](s, W[:, j], Wd[:, j], a) for n in unknown]
+        if s["offset"]:  # the output offset o enters as K2*(q - o): a free constant of either sign
+            one = np.zeros((len(s["q"]), 2 * len(sig)))
+            one[:, 2 * e], one[:, 2 * e + 1] = 1.0, -1.0
+            cols += list(one.T)
+        b = -s["F2"].copy()
+        fixed = {"K_prime": s["v"], "M2": -s["qdd"], "K2": -s["q"], "sigma1": -Wd[:, j] / a}
+        for n, col in fixed.items():
+            if n not in free:
+                b -= ref[n] * col
+        if not damp_free:
+            b += (ref["B2"] + ref["sigma2"]) * s["qd"]
+        if "Fs" not in free:
+            b += ref["Fs"] * W[:, j]
+        rows.append(np.column_stack(cols) if cols else np.zeros((len(b), 0)))
+        rhs.append(b)
+    A, b = np.vstack(rows), np.concatenate(rhs)
+    scale = np.linalg.norm(A, axis=0)
+    scale[scale == 0.0] = 1.0
+    # NNLS on the thin QR factor: the same minimiser, measured 3.6 s -> ms on 30 000 rows
+    Q, R = np.linalg.qr(A / scale)
+    qb = Q.T @ b
+    x, rnorm = nnls(R, qb)
+    resid2 = max(float(b @ b - qb @ qb), 0.0) + rnorm ** 2
+    return math.sqrt(resid2), x[:len(unknown)] / scale[:len(unknown)]
+
+
+def equation_error_start(layout: ParameterLayout, experiments: Sequence[Experiment],
+                         offsets: Sequence[bool]) -> ParameterSet | None:
+    """A start for the slave's free parameters from the equation error of (5)-(6).
+
+    Along the measured (smoothed) path, (5) is linear in K', M2, B2+sigma2, K2, Fs and
+    sigma1/alpha once the bristle memory w = sigma0*z/Fs (:func:`_bristle_memory`) is known,
+    which depends on alpha = sigma0/Fs alone:
+
+        K'*v + F2 = M2*q'' + (B2+sigma2)*q' + K2*q + Fs*w + (sigma1/alpha)*w'
+
+    For each alpha of a log grid, a non-negative least-squares fit of the free
+    coefficients (fixed ones moved to the left); the alpha of smallest residual wins.
+    Fc and v_st keep their start values (in g).  Returns ``None`` when no force-scale
+    parameter is fixed (the equation is then homogeneous) or the records are too short."""
+    ref = layout.reference
+    free = {n for c in layout.columns for n in c}
+    if layout.model != "slave" or not (set(SLAVE_FORCE_SCALE) - free):
+        return None
+    sig = [_ee_signals(e, ref, o) for e, o in zip(experiments, offsets)]
+    if any(s is None for s in sig):
+        return None
+    damp_free = ("B2" in free) or ("sigma2" in free)
+    unknown = [n for n in ("K_prime", "M2", "K2", "Fs", "sigma1") if n in free]
+    if damp_free:
+        unknown.insert(2, "B2+sigma2")
+
+    def scan(alphas):
+        mem = [_bristle_memory(s["dq"], alphas, s["ratio"]) for s in sig]
+        mem_d = [np.gradient(W, s["Ts"], axis=0) for W, s in zip(mem, sig)]
+        fits = [_ee_solve(j, alphas[j], sig, mem, mem_d, unknown, free, ref, damp_free)
+                for j in range(len(alphas))]
+        j = int(np.argmin([f[0] for f in fits]))
+        return float(alphas[j]), fits[j][1]
+
+    if "sigma0" in free:  # a grid of 4 per decade, then 16 per decade around its best
+        a, _ = scan(EE_ALPHAS)
+        a, x = scan(a * np.logspace(-0.25, 0.25, 9))
+    else:
+        a, x = scan(np.array([ref["sigma0"] / ref["Fs"]]))
+    coef = dict(zip(unknown, x))
+    vals = {}
+    for n, c in coef.items():
+        if n == "B2+sigma2":
+            r0 = ref["B2"] + ref["sigma2"]
+            if "B2" in free and "sigma2" in free:  # tied: keep the start's split
+                vals["B2"], vals["sigma2"] = ref["B2"] * c / r0, ref["sigma2"] * c / r0
+            elif "B2" in free:
+                vals["B2"] = c - ref["sigma2"]
+            else:
+                vals["sigma2"] = c - ref["B2"]
+        else:
+            vals[n] = c
+    Fs = vals.get("Fs", ref["Fs"])
+    if "sigma0" in free:
+        vals["sigma0"] = a * Fs
+    out = {}
+    for n, v in vals.items():
+        if n in free:
+            out[n] = max(float(v), 1e-2 * ref[n]) if ref[n] > 0 else float(v)
+    start = ref.replace(**out)
+    # keep the start inside the layout's bounds
+    s = np.clip(layout.s_of(start), layout.lower, layout.upper)
+    return layout.values(s) if np.all(np.isfinite(s)) else None
 
 
 # ----------------------------------------------------------------------------------------
@@ -805,16 +1003,53 @@ def _decimation(exp: Experiment, target_Ts: float, min_samples: int = 5000) -> i
     return max(1, int(round(target_Ts / exp.sample_time)))
 
 
+def _output_error_cost(params: ParameterSet, experiments: Sequence[Experiment], offsets) -> float:
+    """Cost of the NLP on the simulation from rest (single shooting): sum of the records' mean
+    squared noise-normalised residuals / 2, the offset (if any) at its least-squares value."""
+    model = slave_model() if params.model == "slave" else master_model()
+    total = 0.0
+    for e, o in zip(experiments, offsets):
+        q = model.simulate(params, _inputs(e, model.nu).T, Ts=e.sample_time)[:, 0]
+        r = e.measurement - q
+        if o:
+            r = r - np.mean(r)
+        c = float(np.mean((r / noise_level(e.measurement)) ** 2)) / 2.0
+        total += c if np.isfinite(c) else np.inf
+    return total
+
+
+def _choose_start(layout: ParameterLayout, coarse: Sequence[Experiment], offsets, notes: list,
+                  mode: str = "auto") -> tuple[ParameterLayout, float]:
+    """The given start or the equation-error start, whichever simulates the records better;
+    and the chosen start's cost (inf when not evaluated)."""
+    ee = equation_error_start(layout, coarse, offsets)
+    if ee is None:
+        return layout, math.inf
+    c_given = _output_error_cost(layout.reference, coarse, offsets)
+    c_ee = _output_error_cost(ee, coarse, offsets)
+    if mode == "equation-error" or c_ee < c_given:
+        changed = ", ".join(f"{n} = {ee[n]:.4g}" for c in layout.columns for n in c)
+        notes.append(f"started from the equation-error estimate ({changed}): its simulation misfit is "
+                     f"{c_ee:.3g} against {c_given:.3g} for the given start")
+        return layout.rebase(ee), c_ee
+    notes.append(f"kept the given start: its simulation misfit {c_given:.3g} is below the "
+                 f"equation-error estimate's {c_ee:.3g}")
+    return layout, c_given
+
+
 def fit(experiments: Sequence[Experiment], model: str | None = None, init: ParameterSet | None = None,
         fix: Mapping[str, float] | None = None, bounds: Mapping[str, tuple] | None = None,
         free: Sequence[str] | None = None, offset: bool | str = "auto", passive: bool = False,
         stribeck: str = "auto", hessian: str = "auto", stage_Ts: float | None = 1e-3,
-        x0_rest: bool = False, max_iter: int = 300, stream=None) -> FitResult:
+        x0_rest: bool = False, max_iter: int = 300, stream=None, start: str = "auto") -> FitResult:
     """Fit ``model`` to ``experiments`` (one command, staged).
 
-    Stage 0 (slave) holds Fs and fits the rest, stage 1 frees everything, both on the long
-    records decimated to ``stage_Ts`` (default 1 kHz); stage 2 fits every record at full rate
-    from there.  Each stage starts on the simulation of its start parameters.
+    The slave starts from the equation-error estimate of its free parameters when that
+    simulates the records better than ``init`` (``start``).  Stage 0 (slave, from ``init``
+    only) holds Fs and fits the rest, stage 1 frees everything, both on the long records
+    decimated to ``stage_Ts`` (default 1 kHz) and bounded to ``STAGE1_MAX_ITER`` iterations;
+    stage 2 fits every record at full rate from there.  Each stage starts on the simulation
+    of its start parameters and ends by the statistical stop (``STAT_TOL``).
 
     Parameters
     ----------
@@ -839,6 +1074,10 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         records, measured).  Both reach the same KKT point.
     stage_Ts : float or None
         Sample time of the first, decimated stage (None: single stage).
+    start : {"auto", "init", "equation-error"}
+        Slave: "auto" starts from the equation-error estimate
+        (:func:`equation_error_start`) when its simulation fits the (decimated) records
+        better than ``init``, "init" always from ``init``.
     stream : file, optional
         Progress output (e.g. ``sys.stderr``).
 
@@ -877,6 +1116,12 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     x0s, current = None, layout
     factors = [_decimation(e, stage_Ts) if stage_Ts else 1 for e in experiments]
     coarse = [decimate(e, f) for e, f in zip(experiments, factors)]
+    from_data, c_start = False, math.inf
+    if start not in ("auto", "init", "equation-error"):
+        raise ParameterError(f"start={start!r}: expected 'auto', 'init' or 'equation-error'")
+    if model == "slave" and start != "init":
+        current, c_start = _choose_start(layout, coarse, offs, notes, start)
+        from_data = current is not layout
     common = dict(offset=offs, abs_eps=abs_eps, passive=passive, x0_rest=x0_rest, stream=stream)
     # "auto": the exact Hessian on the small first stages (far from the optimum the residual is
     # large and Gauss-Newton crawls: measured 80+ iterations against 38), Gauss-Newton at full
@@ -884,23 +1129,27 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     # on 10 kHz records -- also on a 0.1 s step left at 10 kHz in the first stages)
     # and on a passive (constrained) 1 kHz fit: Gauss-Newton there
     coarse_only = all(c.sample_time >= 0.5e-3 for c in coarse) and not passive
-    h_first = ("exact" if coarse_only else "gauss-newton") if hessian == "auto" else hessian
+    # ... and Gauss-Newton too from a start whose residuals are near the noise already (rms below
+    # NEAR_NOISE_COST: there it approximates the Hessian well; measured on the piezo-dbo record,
+    # rms 5.5x the noise, it wandered off from the equation-error start where the exact one converges)
+    near = c_start <= NEAR_NOISE_COST
+    h_first = ("exact" if coarse_only and not near else "gauss-newton") if hessian == "auto" else hessian
     h_final = "gauss-newton" if hessian == "auto" else hessian
     # Stage 0 (slave): hold Fs, the LuGre saturation level, and fit the rest.  Measured: from the
     # paper's thin loop (Fs = 10 N) straight to a wide one, IPOPT can slide into Fs -> 0 (the
     # hysteresis switched off, a linear model) and stay; with Fs held first, the rest settles and
     # the next stage finds Fs.
     pre = []
-    if model == "slave" and "Fs" in layout.free and len(layout.columns) > 1:
+    if model == "slave" and "Fs" in layout.free and len(layout.columns) > 1 and not from_data:
         pre.append(("stage 0, Fs held", layout.restrict(["Fs"])))
-    if any(f > 1 for f in factors) or pre:
+    if any(f > 1 for f in factors) or pre or (from_data and not near):
         pre.append(("stage 1, decimated" if any(f > 1 for f in factors) else "stage 1", layout))
     final_needed = any(f > 1 for f in factors) or not pre
     for label, lay in pre:
         # a stage that does not converge quickly is abandoned; the next starts where the last good one ended
         r1 = output_error_fit(coarse, lay.rebase(current.reference) if lay is not layout else current,
                               x0s=x0s, max_iter=min(max_iter, STAGE1_MAX_ITER), label=label,
-                              hessian=h_first, max_seconds=STAGE1_MAX_SECONDS, **common)
+                              hessian=h_first, **common)
         stages += r1.stages
         if r1.success:
             current = layout.rebase(r1.params)
