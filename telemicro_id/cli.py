@@ -165,7 +165,7 @@ def _cmd_fit(ns) -> int:
     offset = {"auto": "auto", "yes": True, "no": False}[ns.offset]
     stream = None if ns.quiet else sys.stderr
     kw = dict(fix=_fixes(ns.fix), bounds=_bounds(ns.bound), offset=offset, passive=ns.passive,
-              stribeck=ns.stribeck, hessian=ns.hessian, max_iter=ns.max_iter)
+              stribeck=ns.stribeck, hessian=ns.hessian, max_iter=ns.max_iter, start=ns.start)
     rescale_to = _rescale_arg(ns.rescale, model) if ns.rescale else None
     if ns.starts < 1:
         raise ParameterError(f"--starts {ns.starts}: need at least 1 start")
@@ -293,6 +293,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "Gauss-Newton at full rate)")
     f.add_argument("--segment", metavar="START:STOP", help="fit only this time window of each file [s]")
     f.add_argument("--max-iter", type=int, default=300, help="IPOPT iterations per stage (default 300)")
+    f.add_argument("--start", choices=["auto", "init", "equation-error"], default="auto",
+                   help="slave start: the equation-error estimate from the data when it simulates the records better than --init (auto, default), --init as given (init), or always the data-based one")
     f.add_argument("--starts", type=int, default=1,
                    help="multi-start (slave): fit from N start values (the given one, then sigma0, Fs, "
                         "sigma1, B2+sigma2 -- and v_st, Fc with --stribeck free -- spread log-uniformly), "

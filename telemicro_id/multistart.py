@@ -233,7 +233,10 @@ def multistart_fit(experiments: Sequence[Experiment], init: ParameterSet, starts
     for i, p0 in enumerate(points):
         p0 = scale_gain(p0.replace(**fix) if fix else p0, experiments)
         t0 = time.perf_counter()
-        out = _fit_with_timeout(experiments, p0, fix, fit_kw, timeout)
+        # start 0 may take fit's equation-error start; the spread starts are taken as given
+        # (otherwise each would be replaced by the same data-based start)
+        kw = dict(fit_kw, start=fit_kw.get("start", "auto") if i == 0 else "init")
+        out = _fit_with_timeout(experiments, p0, fix, kw, timeout)
         row = StartRow(i, {n: p0[n] for n in vary + ["K_prime"]}, out["status"], out["cost"],
                        out["nrmse"], time.perf_counter() - t0, out["params"] if out["success"] else {})
         rows.append(row)
@@ -248,7 +251,8 @@ def multistart_fit(experiments: Sequence[Experiment], init: ParameterSet, starts
     if not good:
         raise FitError(f"none of the {len(points)} starts converged", None)
     win = min(good, key=lambda r: r.cost)
-    best = fit(experiments, "slave", ParameterSet("slave", win.params, "multi-start"), fix=fix, **fit_kw)
+    best = fit(experiments, "slave", ParameterSet("slave", win.params, "multi-start"), fix=fix,
+               **dict(fit_kw, start="init"))
     best.notes.append(f"multi-start: best of {len(points)} starts (start {win.index + 1}; "
                       f"{', '.join(vary)} spread log-uniformly; {len(good)} converged), chosen by the "
                       "cost on the fitted data, refitted from its answer")

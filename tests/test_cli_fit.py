@@ -97,3 +97,23 @@ def test_rescale_input_is_checked(data_dir, tmp_path, capsys):
     assert "expected NAME=VALUE" in capsys.readouterr().err
     assert main(["fit", f, "--model", "slave", "--rescale", "v_st=1", "--out", str(tmp_path / "x.json")]) == 2
     assert "force-scale parameter" in capsys.readouterr().err
+
+
+def test_start_flag_chooses_between_the_data_based_and_the_given_start(data_dir, tmp_path, capsys):
+    """--start auto compares the given start with the equation-error estimate and says which it
+    kept; init keeps --init without the comparison; equation-error always takes the estimate;
+    a wrong value is refused by argparse (exit 2)."""
+    f = str(data_dir / "experiments" / "slave_sine_1Hz.csv")
+    said = {}
+    for mode in ("auto", "init", "equation-error"):
+        out = tmp_path / f"{mode}.json"
+        assert main(["fit", f, "--model", "slave", "--start", mode, "--quiet", "--out", str(out)]) == 0
+        doc = json.loads(out.read_text())
+        said[mode] = " ".join(doc["notes"])
+        assert doc["experiments"][0]["nrmse"] < 1e-3  # measured 0.0485 %, the record's noise floor
+    assert "kept the given start" in said["auto"]
+    assert "equation-error" not in said["init"]
+    assert "started from the equation-error estimate" in said["equation-error"]
+    with pytest.raises(SystemExit) as exc:
+        main(["fit", f, "--model", "slave", "--start", "bogus", "--out", str(tmp_path / "x.json")])
+    assert exc.value.code == 2
