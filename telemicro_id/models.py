@@ -137,6 +137,9 @@ _G2 = 1.0 + 1.0 / np.sqrt(2.0)
 ROS2 = RosenbrockMethod("ros2", 2, _G2, (1.0 / _G2,), (-2.0 / _G2,), (1.5 / _G2, 0.5 / _G2))
 METHODS = {m.name: m for m in (RODAS3, ROS2)}
 
+#: Steps per piece in :meth:`Model.simulate` (a mapaccum built once per model and sample time).
+SIM_CHUNK = 2048
+
 
 def rosenbrock_step(rhs: ca.Function, h: float, n_sub: int = 1,
                     method: RosenbrockMethod = RODAS3) -> ca.Function:
@@ -266,8 +269,25 @@ class Model:
         x0 = np.zeros(self.nx) if x0 is None else np.asarray(x0, dtype=float)
         if N < 2:
             return x0.reshape(1, -1)
-        X = self.simulator(N, Ts, n_sub)(x0, u[:-1].T, p)
-        return np.asarray(X).T
+        X = np.empty((N, self.nx))
+        X[0] = x0
+        U = u[:-1].T
+        for k0 in range(0, N - 1, SIM_CHUNK):  # fixed-length pieces: one build, reused
+            n = min(SIM_CHUNK, N - 1 - k0)
+            X[k0 + 1:k0 + 1 + n] = np.asarray(
+                self._chunk(n, Ts, n_sub)(X[k0], U[:, k0:k0 + n], p)).T
+        return X
+
+    def _chunk(self, n: int, Ts: float, n_sub: int) -> ca.Function:
+        """``n`` steps of :meth:`step` as one mapaccum (``(x, U, p) -> x_1 ... x_n``), cached.
+
+        :meth:`simulate` runs a record in pieces of :data:`SIM_CHUNK` steps: building a mapaccum
+        costs about 3.5 us per step (measured: 1.06 s for 300 000 steps, 4x the evaluation), a
+        piece is built once per model and sample time."""
+        key = ("chunk", int(n), float(Ts), int(n_sub))
+        if key not in self._cache:
+            self._cache[key] = self.step(Ts, n_sub).mapaccum("acc", int(n))
+        return self._cache[key]
 
     def outputs_of(self, X: np.ndarray, params: ParameterSet | Sequence[float]) -> np.ndarray:
         """Measured output for each row of the state trajectory ``X`` (N x ny)."""
