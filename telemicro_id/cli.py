@@ -294,7 +294,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--segment", metavar="START:STOP", help="fit only this time window of each file [s]")
     f.add_argument("--max-iter", type=int, default=300, help="IPOPT iterations per stage (default 300)")
     f.add_argument("--start", choices=["auto", "init", "equation-error"], default="auto",
-                   help="slave start: the equation-error estimate from the data when it simulates the records better than --init (auto, default), --init as given (init), or always the data-based one")
+                   help="slave start: the equation-error estimate from the data when it simulates the "
+                        "records better than --init (auto, default), --init as given (init), or always the "
+                        "data-based one (equation-error)")
     f.add_argument("--starts", type=int, default=1,
                    help="multi-start (slave): fit from N start values (the given one, then sigma0, Fs, "
                         "sigma1, B2+sigma2 -- and v_st, Fc with --stribeck free -- spread log-uniformly), "

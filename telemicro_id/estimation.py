@@ -44,7 +44,7 @@ from scipy.signal import savgol_filter
 
 from .experiments import Experiment
 from .kernels import step_kernels
-from .models import master_model, slave_model
+from .models import lugre_g, master_model, slave_model
 from .parameters import SPECS, ParameterError, ParameterSet
 
 __all__ = [
@@ -72,8 +72,6 @@ DIVERGED_DEFECT = 1e6
 #: A start whose cost (mean squared residual in noise units / 2; 0.5 at the noise floor) is
 #: below this is "near the noise": its first stage uses the Gauss-Newton Hessian.
 NEAR_NOISE_COST = 2.0
-#: Extra IPOPT options of every solve (for experiments; the defaults are measured).
-IPOPT_OPTIONS: dict = {}
 #: Converged when the last step moved the parameters by less than sqrt(STAT_TOL) standard
 #: deviations (Mahalanobis): 2 N |delta cost| < STAT_TOL, see ``_OutputErrorNLP.solve``.
 STAT_TOL = 1e-2
@@ -269,9 +267,15 @@ def decimate(exp: Experiment, factor: int) -> Experiment:
                       mean(exp.force), {}, dict(exp.metadata), exp.path)
 
 
+def _savgol_window(n: int, Ts: float, span: float) -> int:
+    """Odd Savitzky-Golay window of about ``span`` seconds (at least 5 samples), no longer than
+    the record of ``n`` samples; below 5 when the record is too short for one."""
+    win = max(5, int(round(span / Ts)) | 1)
+    return min(win, n if n % 2 else n - 1)
+
+
 def _velocity(y: np.ndarray, Ts: float) -> np.ndarray:
-    win = max(5, int(round(2e-3 / Ts)) | 1)
-    win = min(win, len(y) if len(y) % 2 else len(y) - 1)  # odd and no longer than the record
+    win = _savgol_window(len(y), Ts, 2e-3)
     if win < 5:
         return np.gradient(y, Ts)
     return savgol_filter(y, win, 2, deriv=1, delta=Ts)
@@ -623,8 +627,7 @@ class _OutputErrorNLP:
             "print_time": False, "calc_lam_p": False, "calc_lam_x": False, "no_nlp_grad": True,
             "iteration_callback": cb,
             "ipopt": {"print_level": 0, "sb": "yes", "tol": tol, "max_iter": max_iter,
-                      "acceptable_tol": 1e-6, "acceptable_iter": 5,
-                      **({} if stat_tol is None else
+                      **({"acceptable_tol": 1e-6, "acceptable_iter": 5} if stat_tol is None else
                          {"acceptable_tol": 1e-3, "acceptable_iter": 1, "acceptable_constr_viol_tol": 1e-8,
                           "acceptable_obj_change_tol": stat_tol / (2.0 * self.n_samples)}),
                       "fixed_variable_treatment": "make_constraint",
@@ -643,8 +646,7 @@ class _OutputErrorNLP:
                       # curvature test (Chiang & Zavala) instead of refactorising until the inertia
                       # is right -- measured on a 1 kHz record from the paper's start, 12 iterations
                       # took 18.8 s with inertia correction (MUMPS reallocating for fill-in), 0.5 s with it
-                      **({"neg_curv_test_tol": 1e-12} if self.hessian == "exact" else {}),
-                      **IPOPT_OPTIONS},
+                      **({"neg_curv_test_tol": 1e-12} if self.hessian == "exact" else {})},
         }
         solver = ca.nlpsol("oe", "ipopt", self.nlp, opts)
         w0 = self.initial(np.clip(s0, lay.lower, lay.upper))
@@ -826,15 +828,14 @@ def _ee_signals(exp: Experiment, ref: ParameterSet, offset: bool):
     """Smoothed q, q2dot, q2ddot, the input force side and the bristle ratio of one record."""
     Ts = exp.sample_time
     y = exp.measurement.astype(float)
-    win = max(5, int(round(4e-3 / Ts)) | 1)
-    win = min(win, len(y) if len(y) % 2 else len(y) - 1)
+    win = _savgol_window(len(y), Ts, 4e-3)
     if win < 5:
         return None
     q = savgol_filter(y, win, 2)
     qd = savgol_filter(y, win, 2, deriv=1, delta=Ts)
     qdd = savgol_filter(y, win, 2, deriv=2, delta=Ts)
     U = _inputs(exp, 2)
-    g = ref["Fc"] + (ref["Fs"] - ref["Fc"]) * np.exp(-(qd / ref["v_st"]) ** 2)
+    g = np.asarray(lugre_g(ca.DM(qd), ref)).ravel()  # the model's Stribeck curve, eq. (6)
     ratio = ref["Fs"] / np.maximum(g, 1e-12 * ref["Fs"])
     return dict(q=q, qd=qd, qdd=qdd, v=U[0], F2=U[1], dq=np.diff(q, prepend=q[0]), ratio=ratio,
                 Ts=Ts, offset=offset)

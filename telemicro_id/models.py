@@ -234,18 +234,6 @@ class Model:
             )
         return self._cache[key]
 
-    def simulator(self, N: int, Ts: float = 1e-4, n_sub: int = 1) -> ca.Function:
-        """``(x0, U, p) -> X``: N-1 steps from x0; X holds x0 ... x_{N-1} (nx x N)."""
-        key = ("sim", int(N), float(Ts), int(n_sub))
-        if key not in self._cache:
-            F = self.step(Ts, n_sub).mapaccum("acc", N - 1)
-            x0 = ca.MX.sym("x0", self.nx)
-            U = ca.MX.sym("U", self.nu, N - 1)
-            p = ca.MX.sym("p", len(self.parameters))
-            X = ca.horzcat(x0, F(x0, U, p))
-            self._cache[key] = ca.Function(f"{self.name}_sim", [x0, U, p], [X])
-        return self._cache[key]
-
     def simulate(
         self,
         params: ParameterSet | Sequence[float],
