@@ -33,7 +33,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from telemicro_id.estimation import noise_level  # noqa: E402
+from telemicro_id.records import noise_level  # noqa: E402
 from telemicro_id.experiments import load_experiment  # noqa: E402
 from telemicro_id.multistart import harmonic_floor, input_frequency  # noqa: E402
 from telemicro_id.parameters import ParameterSet, load_parameters  # noqa: E402

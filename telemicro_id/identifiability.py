@@ -45,13 +45,13 @@ def sensitivities(result):
         ``S_theta``: N x n_theta, d y_hat / d log p (physical output units);
         ``S_nuisance``: N x (nx [+1]), d y_hat / d x0 (scaled states) and d y_hat / d offset.
     """
-    from .estimation import _record  # the same scaling as the fit
+    from .records import make_record  # the same scaling as the fit
 
     theta = np.log(np.maximum(np.asarray(result.params.vector()), 1e-300))
     out = []
     for e, exp in enumerate(result.experiments):
         offset = bool(result.extra.get("offset", [False] * len(result.experiments))[e])
-        r = _record(result.model, exp, result.params, offset, result.abs_eps, states=result.states[e])
+        r = make_record(result.model, exp, result.params, offset, result.abs_eps, states=result.states[e])
         k = r.kernels
         N, nx = r.N, k.nx
         Xs = r.X0 / r.D[:, None]
@@ -131,7 +131,7 @@ def _structural(result, S: np.ndarray, names: list[str]) -> list[dict]:
             np.linalg.norm(col["B2"] / p["B2"]), 1e-300)
         out.append({"direction": "B2 - sigma2 (only B2 + sigma2 acts)", "structural": bool(d < 1e-6),
                     "detail": f"|dy/dB2 - dy/dsigma2| / |dy/dB2| = {d:.1e}"})
-    from .estimation import SLAVE_FORCE_SCALE
+    from .layout import SLAVE_FORCE_SCALE
 
     v = np.array([1.0 if n in SLAVE_FORCE_SCALE else 0.0 for n in names])
     d = float(np.linalg.norm(S @ v) / max(ref, 1e-300))

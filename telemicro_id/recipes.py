@@ -21,7 +21,8 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from .estimation import FitResult, _auto_offset, fit
+from .estimation import FitResult, fit
+from .records import auto_offset
 from .experiments import Experiment, load_experiment
 from .identifiability import analyse
 from .parameters import SPECS, ParameterError, ParameterSet, master_physical, paper_parameters
@@ -179,7 +180,7 @@ def validate(params: ParameterSet, experiments: Sequence[Experiment], offset: st
         if not m.any():
             raise ParameterError(f"{e.path}: --score window {score} holds no sample "
                                  f"(the record spans {e.time[0]:g} ... {e.time[-1]:g} s)")
-        off = _auto_offset(e) if offset == "auto" else bool(offset)
+        off = auto_offset(e) if offset == "auto" else bool(offset)
         c = float(np.mean(e.measurement[m] - y_hat[m])) if off else 0.0
         err = nrmse(e.measurement[m], y_hat[m] + c)
         rows.append({"file": str(e.path or e.name), "kind": e.kind, "samples": len(e), "nrmse": err,

@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 
 import telemicro_id.estimation as est
+import telemicro_id.shooting as shooting
+from telemicro_id.records import make_record
 from telemicro_id.cli import main
 from telemicro_id.experiments import load_experiment
 from telemicro_id.identifiability import analyse
@@ -55,9 +57,9 @@ def test_assembled_jacobian_and_hessian_are_exact(monkeypatch):
     paper = paper_parameters("slave")
     e = synth_slave_sine(paper, frequency=20.0, duration=0.004, seed=2)
     lay = est.make_layout(paper, fix={"K2": 3e5}, tie=[("B2", "sigma2")])
-    monkeypatch.setattr(est, "step_kernels", lambda *a, **k: step_kernels(*a, compile=False))
-    recs = [est._record("slave", e, paper, True, 1e-7), est._record("slave", e, paper, False, 1e-7)]
-    nlp = est._OutputErrorNLP(recs, lay, est._passive_constraint(lay)[0])
+    monkeypatch.setattr("telemicro_id.records.step_kernels", lambda *a, **k: step_kernels(*a, compile=False))
+    recs = [make_record("slave", e, paper, True, 1e-7), make_record("slave", e, paper, False, 1e-7)]
+    nlp = shooting._OutputErrorNLP(recs, lay, shooting._passive_constraint(lay)[0])
     w, g, f = nlp.nlp["x"], nlp.nlp["g"], nlp.nlp["f"]
     lf, lg = ca.MX.sym("lf"), ca.MX.sym("lg", nlp.ng)
     rng = np.random.default_rng(0)

@@ -1,0 +1,147 @@
+"""Records: one logged experiment prepared for the output-error NLP, and its noise level.
+
+A record holds the measured output, the inputs, the estimated measurement noise (from second
+differences), the state scaling (each state's range in the data) and the initial guess of
+the state trajectory (the simulation at the start parameters).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+from scipy.signal import savgol_filter
+
+from .experiments import Experiment
+from .kernels import step_kernels
+from .models import master_model, slave_model
+from .parameters import ParameterError, ParameterSet
+
+__all__ = ["noise_level", "decimate", "decimation_factor", "default_abs_eps", "velocity", "savgol_window",
+           "inputs", "auto_offset", "Record", "state_guess", "make_record"]
+
+
+def noise_level(y: np.ndarray) -> float:
+    """Measurement noise [unit of y, rms] from second differences: std(diff2(y))/sqrt(6).
+
+    Exact for white noise on a signal that is smooth at the sample rate; an upper bound
+    otherwise (the signal's own curvature adds)."""
+    y = np.asarray(y, float)
+    s = float(np.sqrt(np.mean(np.diff(y, 2) ** 2) / 6.0)) if len(y) > 2 else 0.0
+    return max(s, 1e-9 * float(np.ptp(y)), 1e-300)
+
+
+def decimate(exp: Experiment, factor: int) -> Experiment:
+    """Every ``factor``-th sample, for a fast first stage.
+
+    The measurement is sampled; the input is the mean over each block of ``factor``
+    samples, held (ZOH) over ``factor * Ts``.  Holding the block's first sample instead
+    delays the input by half a block, which biases the LuGre parameters of a thin loop
+    (measured on the paper's 1 Hz loop at 1 kHz: Fs 4.4 instead of 10)."""
+    if factor <= 1:
+        return exp
+    n = len(exp) // factor
+    sl = slice(0, n * factor, factor)
+    mean = lambda a: None if a is None else a[:n * factor].reshape(n, factor).mean(axis=1)  # noqa: E731
+    return Experiment(f"{exp.name}/{factor}", exp.kind, exp.time[sl], mean(exp.voltage),
+                      exp.measurement[sl], exp.sample_time * factor,
+                      None if exp.reference is None else exp.reference[sl],
+                      mean(exp.force), {}, dict(exp.metadata), exp.path)
+
+
+def savgol_window(n: int, Ts: float, span: float) -> int:
+    """Odd Savitzky-Golay window of about ``span`` seconds (at least 5 samples), no longer than
+    the record of ``n`` samples; below 5 when the record is too short for one."""
+    win = max(5, int(round(span / Ts)) | 1)
+    return min(win, n if n % 2 else n - 1)
+
+
+def velocity(y: np.ndarray, Ts: float) -> np.ndarray:
+    win = savgol_window(len(y), Ts, 2e-3)
+    if win < 5:
+        return np.gradient(y, Ts)
+    return savgol_filter(y, win, 2, deriv=1, delta=Ts)
+
+
+def default_abs_eps(exp: Experiment) -> float:
+    """Smoothing of |q2dot|: the power of ten nearest below 1e-3 of the rms velocity.
+
+    A power of ten keeps the compiled kernels cached across records of similar speed."""
+    v = velocity(exp.measurement, exp.sample_time)
+    rms = float(np.sqrt(np.mean(v ** 2)))
+    return 10.0 ** math.floor(math.log10(max(1e-3 * rms, 1e-300)))
+
+
+def inputs(exp: Experiment, nu: int) -> np.ndarray:
+    force = np.zeros(len(exp)) if exp.force is None else exp.force
+    return np.vstack([exp.voltage, force])[:nu]
+
+
+@dataclass
+class Record:
+    exp: Experiment
+    kernels: object
+    y: np.ndarray
+    U: np.ndarray
+    sigma: float
+    D: np.ndarray
+    O: float
+    offset: bool
+    X0: np.ndarray      # initial guess of the states (physical), nx x N
+    off0: float
+
+    @property
+    def N(self) -> int:
+        return len(self.y)
+
+    @property
+    def Ts(self) -> float:
+        return self.exp.sample_time
+
+
+def state_guess(model_name: str, exp: Experiment, params: ParameterSet, offset: bool,
+                 x0: Sequence[float] | None = None, states: np.ndarray | None = None):
+    """Initial state trajectory: a given one, or the simulation at the start parameters.
+
+    A simulated start is feasible (every defect zero), so IPOPT begins on the model's own
+    trajectory and only has to reduce the misfit.  Measured: started with the position
+    taken from the data (zero misfit, large defects) the same fit wanders for 100+
+    iterations or ends in a wrong basin; started from the simulation it converges in ~15."""
+    y = exp.measurement
+    if states is None:
+        model = master_model() if model_name == "master" else slave_model()
+        states = model.simulate(params, inputs(exp, model.nu).T, x0=x0, Ts=exp.sample_time).T
+    off0 = float(np.mean(y - states[0])) if offset else 0.0
+    return np.asarray(states, float), off0
+
+
+def make_record(model_name: str, exp: Experiment, params: ParameterSet, offset: bool,
+            abs_eps: float, states=None, x0=None) -> Record:
+    if exp.model != model_name:
+        raise ParameterError(f"{exp.path}: a {exp.kind} experiment belongs to the {exp.model} model, "
+                             f"not to --model {model_name}")
+    k = step_kernels(model_name, exp.sample_time, abs_eps if model_name == "slave" else 0.0)
+    X0, off0 = state_guess(model_name, exp, params, offset, x0=x0, states=states)
+    D = np.maximum(np.max(np.abs(X0), axis=1), 1e-300)
+    D[0] = max(D[0], float(np.ptp(exp.measurement)))
+    if model_name == "slave":
+        D[2] = max(D[2], 1e-3 * D[0])
+    O = max(float(np.max(np.abs(exp.measurement))), D[0])
+    return Record(exp, k, exp.measurement.astype(float), inputs(exp, k.model.nu),
+                   noise_level(exp.measurement), D, O, offset, X0, off0)
+
+
+
+def auto_offset(exp: Experiment) -> bool:
+    """A record that does not start near zero has an arbitrary sensor zero: fit an offset."""
+    y = exp.measurement
+    return bool(abs(y[0]) > 5.0 * noise_level(y) + 1e-2 * float(np.ptp(y)))
+
+
+
+def decimation_factor(exp: Experiment, target_Ts: float, min_samples: int = 5000) -> int:
+    if len(exp) < min_samples or exp.sample_time >= target_Ts / 1.5:
+        return 1
+    return max(1, int(round(target_Ts / exp.sample_time)))
+

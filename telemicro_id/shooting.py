@@ -1,0 +1,498 @@
+"""The multiple-shooting output-error NLP, solved by IPOPT.
+
+    min  sum_e sum_k ((y_e[k] - q_e[k] - offset_e) / s_e)^2 / (2 N)
+    s.t. x_e[k+1] = step(x_e[k], u_e[k], p)          (multiple shooting)
+
+The states of every sample are decision variables, initialised with the simulation at the
+start parameters; the solver may leave the dynamics violated on the way (the defects close
+only at convergence), which lets multiple shooting converge from far where single shooting
+needs luck.  Parameters in log scale (:mod:`telemicro_id.layout`), states scaled by their
+range in the data, residuals by each record's noise level (:mod:`telemicro_id.records`).
+
+The derivatives come from per-sample kernels (:mod:`telemicro_id.kernels`) compiled once
+and cached; the NLP's sparse Jacobian and Hessian are assembled from their mapped blocks.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import casadi as ca
+import numpy as np
+
+from .experiments import Experiment
+from .layout import ParameterLayout
+from .parameters import ParameterSet
+from .records import Record, default_abs_eps, make_record
+
+__all__ = ["FitError", "FitResult", "STAT_TOL", "output_error_fit"]
+
+#: Iterations allowed to a first stage; one that does not converge within them is abandoned
+#: and the next starts from the last good point.  An iteration bound, not wall time: the
+#: fit's path is the same on any machine.
+STAGE1_MAX_ITER = 80
+#: An iterate whose largest defect exceeds this (scaled states: 1 = the state's range) has
+#: blown up; the solve is stopped there (see ``_Iterations``).
+DIVERGED_DEFECT = 1e6
+#: A start whose cost (mean squared residual in noise units / 2; 0.5 at the noise floor) is
+#: below this is "near the noise": its first stage uses the Gauss-Newton Hessian.
+NEAR_NOISE_COST = 2.0
+#: Converged when the last step moved the parameters by less than sqrt(STAT_TOL) standard
+#: deviations (Mahalanobis): 2 N |delta cost| < STAT_TOL, see ``_OutputErrorNLP.solve``.
+STAT_TOL = 1e-2
+
+
+class FitError(RuntimeError):
+    """The solver did not converge.  ``result`` holds the best point found (a :class:`FitResult`)."""
+
+    def __init__(self, message: str, result: "FitResult | None" = None) -> None:
+        super().__init__(message)
+        self.result = result
+
+
+
+def _triplet_matrix(nrow, ncol, rows, cols, values: ca.MX) -> ca.MX:
+    """Sparse MX matrix with ``values[t]`` added at ``(rows[t], cols[t])`` (duplicates summed).
+
+    The compressed-column pattern is computed in NumPy and the values are gathered into it
+    (one nonzero-index node per level of duplication) -- measured 10x cheaper to build than
+    ``Sparsity.triplet`` with a mapping matrix multiplied in MX."""
+    rows = np.asarray(rows, dtype=np.int64)
+    cols = np.asarray(cols, dtype=np.int64)
+    key = cols * int(nrow) + rows                     # column-major, rows ascending
+    order = np.argsort(key, kind="stable")
+    key = key[order]
+    first = np.r_[True, key[1:] != key[:-1]]
+    start = np.flatnonzero(first)                     # first triplet of each nonzero
+    count = np.diff(np.r_[start, len(order)])
+    colind = np.r_[0, np.cumsum(np.bincount(cols[order][start], minlength=int(ncol)))]
+    sp = ca.Sparsity(int(nrow), int(ncol), colind.tolist(), rows[order][start].tolist())
+    padded = ca.vertcat(values, ca.MX(1, 1))          # index len(values) reads a zero
+    nz = 0
+    for level in range(int(count.max()) if len(count) else 0):
+        idx = np.where(count > level, order[np.minimum(start + level, len(order) - 1)], len(order))
+        nz = nz + padded[idx.tolist()]
+    return ca.MX(sp, nz) if len(count) else ca.MX(int(nrow), int(ncol))
+
+
+class _Iterations(ca.Callback):
+    """IPOPT iteration callback: one progress line per iteration, and a guard.
+
+    The guard stops the solve (IPOPT's ``User_Requested_Stop``) when an iterate has blown up
+    (max|defect| > DIVERGED_DEFECT in scaled states, or a non-finite cost).  Measured: along a
+    direction the data do not determine, a line-search trial point reached defects of 1e27,
+    and MUMPS then spent minutes reallocating for the fill-in of the next factorization --
+    a single iteration that ``max_iter`` cannot bound."""
+
+    def __init__(self, nx, ng, stream, label):
+        ca.Callback.__init__(self)
+        self.nx, self.ng, self.stream, self.label = nx, ng, stream, label
+        self.it, self.t0, self.diverged = 0, time.perf_counter(), False
+        self.construct("progress", {})
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "ret"
+
+    def get_sparsity_in(self, i):
+        n = ca.nlpsol_out(i)
+        if n == "f":
+            return ca.Sparsity.scalar()
+        if n == "x":
+            return ca.Sparsity.dense(self.nx)
+        if n == "g":
+            return ca.Sparsity.dense(self.ng)
+        return ca.Sparsity(0, 0)
+
+    def eval(self, arg):
+        g = np.asarray(arg[ca.nlpsol_out().index("g")]).ravel()
+        f = float(arg[ca.nlpsol_out().index("f")])
+        inf = float(np.max(np.abs(g))) if g.size else 0.0
+        if self.stream is not None:
+            print(f"  [{self.label}] iter {self.it:3d}  cost {f:11.5e}  max|defect| {inf:8.2e}  "
+                  f"{time.perf_counter() - self.t0:6.2f} s", file=self.stream, flush=True)
+        self.it += 1
+        if not (math.isfinite(f) and inf <= DIVERGED_DEFECT):
+            self.diverged = True
+            return [1]
+        return [0]
+
+
+@dataclass
+class _Solution:
+    s: np.ndarray
+    states: list          # physical state trajectories per record (nx x N)
+    offsets: list
+    cost: float
+    status: str
+    success: bool
+    iterations: int
+    seconds: float
+    ipopt_status: str = ""
+
+
+class _OutputErrorNLP:
+    def __init__(self, records: list[Record], layout: ParameterLayout,
+                 extra_constraints: ca.Function | None = None, hessian: str = "exact"):
+        self.records, self.layout = records, layout
+        nf = layout.nf
+        T = layout.T
+        ntheta = T.shape[0]
+        nx = records[0].kernels.nx
+        self.nx = nx
+        Ntot = float(sum(r.N for r in records))
+        # variable layout
+        self.base, self.offidx = [], []
+        nw = nf
+        for r in records:
+            self.base.append(nw)
+            nw += nx * r.N
+            self.offidx.append(nw if r.offset else None)
+            nw += 1 if r.offset else 0
+        self.nw = nw
+        w = ca.MX.sym("w", nw)
+        s = w[:nf]
+        theta = ca.DM(layout.theta_ref) + ca.mtimes(ca.DM(T), s)
+        f = 0
+        g_parts = []
+        J_rows, J_cols, J_vals = [], [], []
+        H_rows, H_cols, H_vals = [], [], []
+        lam_f = ca.MX.sym("lam_f")
+        ng = sum(nx * (r.N - 1) for r in records) + (extra_constraints.size1_out(0) if extra_constraints else 0)
+        self.ng = ng
+        lam_g = ca.MX.sym("lam_g", ng)
+        gbase = 0
+        self.gslices = []
+        for e, r in enumerate(records):
+            N, b = r.N, self.base[e]
+            Xs = ca.reshape(w[b:b + nx * N], nx, N)
+            off = w[self.offidx[e]] if r.offset else 0
+            Y = ca.DM(r.y).T
+            res = (Y - r.D[0] * Xs[0, :] - r.O * off) / r.sigma
+            f = f + 0.5 * ca.sumsqr(res) / Ntot
+            U = ca.DM(r.U[:, :-1])
+            M = N - 1
+            # plain maps (theta, D broadcast): measured 3-5x cheaper to build than maps with
+            # reduced (repeated) arguments; the Hessian kernel only for the exact Hessian
+            kG, kJ = r.kernels.G.map(M), r.kernels.J.map(M)
+            D = ca.DM(r.D)
+            X0 = Xs[:, :-1]
+            g_parts.append(ca.vec(Xs[:, 1:] - kG(X0, U, theta, D)))
+            # constraint Jacobian: c_k = xs[k+1] - G(xs[k]); blocks -Jx, +I, -Jtheta T
+            _, Jx, Jt = kJ(X0, U, theta, D)
+            k = np.arange(M)
+            i, j = np.meshgrid(np.arange(nx), np.arange(nx), indexing="ij")
+            # vec(Jx) index: i + nx*(j + nx*k)
+            rr = gbase + nx * k[None, None, :] + i[:, :, None]
+            cc = b + nx * k[None, None, :] + j[:, :, None]
+            J_rows.append(rr.reshape(-1, order="F"))
+            J_cols.append(cc.reshape(-1, order="F"))
+            J_vals.append(-ca.vec(Jx))
+            ii = np.arange(nx)
+            J_rows.append((gbase + nx * k[None, :] + ii[:, None]).reshape(-1, order="F"))
+            J_cols.append((b + nx * (k[None, :] + 1) + ii[:, None]).reshape(-1, order="F"))
+            J_vals.append(ca.DM.ones(nx * M))
+            if nf:
+                ci = np.arange(nf)
+                # per-sample Jtheta_k T for all k at once: T' reshape(Jt', ntheta, nx*M) is
+                # nf x nx*M with column i*M + k = (Jtheta_k T)[i, :]'
+                JsT = ca.mtimes(ca.DM(T).T, ca.reshape(Jt.T, ntheta, nx * M))
+                rr = gbase + nx * k[None, None, :] + ii[None, :, None] + 0 * ci[:, None, None]
+                cc = ci[:, None, None] + 0 * ii[None, :, None] + 0 * k[None, None, :]
+                # vec(JsT) index: c + nf*(i*M + k): c fastest, then k, then i
+                J_rows.append(rr.transpose(0, 2, 1).reshape(-1, order="F"))
+                J_cols.append(cc.transpose(0, 2, 1).reshape(-1, order="F"))
+                J_vals.append(-ca.vec(JsT))
+            # Hessian of the Lagrangian (upper triangle), constraint part: -lam_k' G_k.
+            # Gauss-Newton leaves it out: the objective's curvature alone (positive semi-definite).
+            if hessian == "exact":
+                Lam = ca.reshape(lam_g[gbase:gbase + nx * M], nx, M)
+                Hxx, Hxt, Htt = r.kernels.H.map(M)(X0, U, theta, D, Lam)
+                up = (i <= j)
+                rr = b + nx * k[None, None, :] + i[:, :, None]
+                cc = b + nx * k[None, None, :] + j[:, :, None]
+                sel = np.broadcast_to(up[:, :, None], rr.shape).reshape(-1, order="F")
+                idx = np.flatnonzero(sel)
+                H_rows.append(rr.reshape(-1, order="F")[idx])
+                H_cols.append(cc.reshape(-1, order="F")[idx])
+                H_vals.append(-ca.vec(Hxx)[idx.tolist()])
+                if nf:
+                    HsT = ca.mtimes(ca.DM(T).T, ca.reshape(Hxt.T, ntheta, nx * M))   # (s_c, xs_k_i)
+                    rr = ci[:, None, None] + 0 * ii[None, :, None] + 0 * k[None, None, :]
+                    cc = b + nx * k[None, None, :] + ii[None, :, None] + 0 * ci[:, None, None]
+                    H_rows.append(rr.transpose(0, 2, 1).reshape(-1, order="F"))
+                    H_cols.append(cc.transpose(0, 2, 1).reshape(-1, order="F"))
+                    H_vals.append(-ca.vec(HsT))
+                    # sum over the samples of Htheta_k: column k of reshape(Htt) is vec(Htheta_k)
+                    Hsum = ca.reshape(ca.mtimes(ca.reshape(Htt, ntheta * ntheta, M), ca.DM.ones(M)), ntheta, ntheta)
+                    Hss = ca.mtimes([ca.DM(T).T, Hsum, ca.DM(T)])
+                    c1, c2 = np.meshgrid(ci, ci, indexing="ij")
+                    m = (c1 <= c2).reshape(-1, order="F")
+                    H_rows.append(c1.reshape(-1, order="F")[m])
+                    H_cols.append(c2.reshape(-1, order="F")[m])
+                    H_vals.append(-ca.vec(Hss)[np.flatnonzero(m).tolist()])
+            # objective part (constant): d2f/dxs0^2, d2f/dxs0 doff, d2f/doff^2
+            wgt = 1.0 / (r.sigma ** 2 * Ntot)
+            col0 = b + nx * np.arange(N)
+            H_rows.append(col0)
+            H_cols.append(col0)
+            H_vals.append(lam_f * ca.DM.ones(N) * (r.D[0] ** 2 * wgt))
+            if r.offset:
+                oi = self.offidx[e]
+                H_rows.append(np.append(col0, oi))
+                H_cols.append(np.append(np.full(N, oi), oi))
+                H_vals.append(lam_f * ca.vertcat(ca.DM.ones(N) * (r.D[0] * r.O * wgt), N * r.O ** 2 * wgt))
+            self.gslices.append(slice(gbase, gbase + nx * (N - 1)))
+            gbase += nx * (N - 1)
+        if extra_constraints is not None:
+            ne = extra_constraints.size1_out(0)
+            ce = extra_constraints(s)
+            g_parts.append(ce)
+            ss, ll = ca.MX.sym("s", nf), ca.MX.sym("l", ne)
+            Je = ca.Function("je", [ss], [ca.jacobian(extra_constraints(ss), ss)])(s)
+            re, ce_ = np.meshgrid(np.arange(ne), np.arange(nf), indexing="ij")
+            J_rows.append(gbase + re.reshape(-1, order="F"))
+            J_cols.append(ce_.reshape(-1, order="F"))
+            J_vals.append(ca.vec(ca.densify(Je)))
+            He = ca.Function("he", [ss, ll], [ca.hessian(ca.dot(ll, extra_constraints(ss)), ss)[0]])(
+                s, lam_g[gbase:gbase + ne])
+            c1, c2 = np.meshgrid(np.arange(nf), np.arange(nf), indexing="ij")
+            m = (c1 <= c2).reshape(-1, order="F")
+            H_rows.append(c1.reshape(-1, order="F")[m])
+            H_cols.append(c2.reshape(-1, order="F")[m])
+            H_vals.append(ca.vec(ca.densify(He))[np.flatnonzero(m).tolist()])
+        g = ca.vertcat(*g_parts)
+        p = ca.MX.sym("p", 0)
+        Jmat = _triplet_matrix(ng, nw, np.concatenate(J_rows), np.concatenate(J_cols), ca.vertcat(*J_vals))
+        Hmat = _triplet_matrix(nw, nw, np.concatenate(H_rows), np.concatenate(H_cols), ca.vertcat(*H_vals))
+        self.f_fun = ca.Function("nlp_f", [w], [f])
+        self.grad_f = ca.Function("nlp_grad_f", [w, p], [f, ca.gradient(f, w)], ["x", "p"], ["f", "grad"])
+        self.jac_g = ca.Function("nlp_jac_g", [w, p], [g, Jmat], ["x", "p"], ["g", "jac"])
+        self.hess_l = ca.Function("nlp_hess_l", [w, p, lam_f, lam_g], [Hmat],
+                                  ["x", "p", "lam_f", "lam_g"], ["hess"])
+        self.nlp = {"x": w, "f": f, "g": g}
+        self.n_dyn = gbase
+        self.n_samples = int(Ntot)
+        self.hessian = hessian
+
+    def initial(self, s0: np.ndarray) -> np.ndarray:
+        w0 = np.zeros(self.nw)
+        w0[:self.layout.nf] = s0
+        for e, r in enumerate(self.records):
+            w0[self.base[e]:self.base[e] + self.nx * r.N] = (r.X0 / r.D[:, None]).ravel(order="F")
+            if r.offset:
+                w0[self.offidx[e]] = r.off0 / r.O
+        return w0
+
+    def unpack(self, wv: np.ndarray):
+        s = wv[:self.layout.nf].copy()
+        states, offs = [], []
+        for e, r in enumerate(self.records):
+            Xs = wv[self.base[e]:self.base[e] + self.nx * r.N].reshape(self.nx, r.N, order="F")
+            states.append(Xs * r.D[:, None])
+            offs.append(float(wv[self.offidx[e]] * r.O) if r.offset else 0.0)
+        return s, states, offs
+
+    def solve(self, s0, *, x0_rest: bool = False, max_iter: int = 300, tol: float = 1e-9,
+              stat_tol: float | None = STAT_TOL, stream=None, label: str = "fit",
+              extra_bounds=None) -> _Solution:
+        """Solve with IPOPT.  Converged: IPOPT's ``tol``, or (``stat_tol``) its acceptable level
+        tied to the statistics -- the last step changed the cost by less than
+        ``stat_tol / (2 N)`` (N samples), i.e. its length in parameter standard deviations
+        (Mahalanobis, Gauss-Newton covariance) is below sqrt(stat_tol), with the defects
+        below 1e-8 of the state ranges and IPOPT's overall error below 1e-3."""
+        lay = self.layout
+        lbx = np.full(self.nw, -np.inf)
+        ubx = np.full(self.nw, np.inf)
+        lbx[:lay.nf], ubx[:lay.nf] = lay.lower, lay.upper
+        if x0_rest:
+            for b in self.base:
+                lbx[b:b + self.nx] = ubx[b:b + self.nx] = 0.0
+        lbg = np.zeros(self.ng)
+        ubg = np.zeros(self.ng)
+        if self.ng > self.n_dyn:
+            lbg[self.n_dyn:], ubg[self.n_dyn:] = extra_bounds
+        cb = _Iterations(self.nw, self.ng, stream, label)
+        opts = {
+            "grad_f": self.grad_f, "jac_g": self.jac_g, "hess_lag": self.hess_l,
+            "print_time": False, "calc_lam_p": False, "calc_lam_x": False, "no_nlp_grad": True,
+            "iteration_callback": cb,
+            "ipopt": {"print_level": 0, "sb": "yes", "tol": tol, "max_iter": max_iter,
+                      **({"acceptable_tol": 1e-6, "acceptable_iter": 5} if stat_tol is None else
+                         {"acceptable_tol": 1e-3, "acceptable_iter": 1, "acceptable_constr_viol_tol": 1e-8,
+                          "acceptable_obj_change_tol": stat_tol / (2.0 * self.n_samples)}),
+                      "fixed_variable_treatment": "make_constraint",
+                      # no MUMPS scaling (the NLP is scaled already): measured on 20 000 samples,
+                      # 3 iterations took 0.8 s instead of 6 s with the defaults
+                      # QAMD ordering: the parameter columns couple to every sample, the KKT matrix
+                      # has a few quasi-dense rows, which AMD's analysis handled superlinearly
+                      # (symbolic factorisation 0.53 s at 10 000 samples, 7.3 s at 100 000; 4.9 s at
+                      # 30 000 with the exact Hessian) and QAMD detects (10.9 s -> 4.0 s for the
+                      # full-rate stage of a 10 s record, 6.7 s -> 1.6 s for a 30 s record's first
+                      # stage; same answers).  QAMD with the indefinite exact Hessian stalled MUMPS
+                      # under inertia correction; with the inertia-free test below it does not
+                      # (measured: 80 iterations from the paper's start in 2.0 s).
+                      "mumps_pivot_order": 6, "mumps_permuting_scaling": 0, "mumps_scaling": 0,
+                      # the exact Hessian is indefinite far from the optimum: IPOPT's inertia-free
+                      # curvature test (Chiang & Zavala) instead of refactorising until the inertia
+                      # is right -- measured on a 1 kHz record from the paper's start, 12 iterations
+                      # took 18.8 s with inertia correction (MUMPS reallocating for fill-in), 0.5 s with it
+                      **({"neg_curv_test_tol": 1e-12} if self.hessian == "exact" else {})},
+        }
+        solver = ca.nlpsol("oe", "ipopt", self.nlp, opts)
+        w0 = self.initial(np.clip(s0, lay.lower, lay.upper))
+        if x0_rest:
+            for b in self.base:
+                w0[b:b + self.nx] = 0.0
+        t0 = time.perf_counter()
+        sol = solver(x0=w0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        dt = time.perf_counter() - t0
+        st = solver.stats()
+        wv = np.asarray(sol["x"]).ravel()
+        s, states, offs = self.unpack(wv)
+        raw = "Diverging_Iterates_Stopped" if cb.diverged else st["return_status"]
+        # IPOPT's acceptable level here is the statistical criterion: that is our convergence
+        # (IPOPT's own string is kept in ``ipopt_status``)
+        status = "Solve_Succeeded" if raw == "Solved_To_Acceptable_Level" and stat_tol is not None else raw
+        ok = status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+        return _Solution(s, states, offs, float(sol["f"]), status, ok, int(st["iter_count"]), dt, raw)
+
+
+# ----------------------------------------------------------------------------------------
+# one output-error fit
+# ----------------------------------------------------------------------------------------
+@dataclass
+class FitResult:
+    """Outcome of :func:`output_error_fit`.
+
+    Attributes
+    ----------
+    params : ParameterSet
+        Fitted values (fixed ones as given).
+    layout : ParameterLayout
+        What was free, tied, fixed.
+    s : numpy.ndarray
+        Log-factors of the free columns relative to ``layout.reference``.
+    experiments : list of Experiment
+        As fitted (possibly decimated).
+    states, offsets : list
+        Estimated state trajectories (physical units, nx x N) and output offsets per experiment.
+    cost : float
+        Final objective (mean squared noise-normalised residual / 2).
+    status, success, iterations, seconds
+        Solver report (summed over stages in a staged fit).
+    stages : list of dict
+        One entry per solver call.
+    notes : list of str
+        What the fit decided on its own (held parameters, offsets, smoothing), to report.
+    """
+
+    params: ParameterSet
+    layout: ParameterLayout
+    s: np.ndarray
+    experiments: list
+    states: list
+    offsets: list
+    cost: float
+    status: str
+    success: bool
+    iterations: int
+    seconds: float
+    abs_eps: float = 0.0
+    stages: list = field(default_factory=list)
+    notes: list = field(default_factory=list)
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def model(self) -> str:
+        return self.params.model
+
+    def x0(self, e: int) -> np.ndarray:
+        return self.states[e][:, 0]
+
+
+def _passive_constraint(layout: ParameterLayout) -> tuple[ca.Function, str] | None:
+    """sigma2 >= sigma1*(Fs - Fc)/Fc, eq. (10), written Fc*S - sigma1*(Fs - Fc) >= 0 and scaled.
+
+    When B2 and sigma2 share a column only their sum S = B2 + sigma2 is known, and a passive
+    split exists iff S >= sigma1*(Fs - Fc)/Fc (B2 >= 0); with sigma2 on its own, S = sigma2."""
+    s = ca.MX.sym("s", layout.nf)
+    v = ca.exp(ca.DM(layout.theta_ref) + ca.mtimes(ca.DM(layout.T), s))
+    P = {n: v[i] for i, n in enumerate(layout.names)}
+    tied = any(set(c) == {"B2", "sigma2"} for c in layout.columns)
+    S = P["B2"] + P["sigma2"] if tied else P["sigma2"]
+    ref = layout.reference
+    scale = ref["Fc"] * (ref["B2"] + ref["sigma2"] if tied else max(ref["sigma2"], 1e-300))
+    c = (P["Fc"] * S - P["sigma1"] * (P["Fs"] - P["Fc"])) / scale
+    return ca.Function("passive", [s], [c]), ("B2+sigma2" if tied else "sigma2")
+
+
+def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout, *,
+                     offset: Sequence[bool] | bool = False, abs_eps: float | None = None,
+                     passive: bool = False, x0_rest: bool = False, states: list | None = None,
+                     x0s: list | None = None,
+                     max_iter: int = 300, tol: float = 1e-9, stat_tol: float | None = STAT_TOL, stream=None,
+                     label: str = "fit", hessian: str = "exact") -> FitResult:
+    """One IPOPT solve of the multiple-shooting output-error NLP.
+
+    Parameters
+    ----------
+    experiments : sequence of Experiment
+        All of the same model.
+    layout : ParameterLayout
+        Free columns, their start (``layout.reference``) and bounds.
+    offset : bool or sequence of bool
+        Estimate a constant output offset (per experiment).
+    abs_eps : float, optional
+        Smoothing of |q2dot| (slave); default :func:`default_abs_eps` of the first record.
+    passive : bool
+        Add the passivity constraint (10).
+    x0_rest : bool
+        Hold the initial state at rest (zero) instead of estimating it.
+    states : list of arrays, optional
+        Initial guess of the state trajectories (default: simulated at ``layout.reference``).
+    x0s : list of arrays, optional
+        Initial states of those simulations (default: at rest).
+    tol, stat_tol : float
+        IPOPT's tolerance; the statistical stop (see ``_OutputErrorNLP.solve``; None: off).
+    stream : file, optional
+        Where to print one progress line per iteration (None: silent).
+    """
+    model_name = layout.model
+    offs = [offset] * len(experiments) if isinstance(offset, bool) else list(offset)
+    if model_name == "slave" and abs_eps is None:
+        abs_eps = min(default_abs_eps(e) for e in experiments)
+    abs_eps = float(abs_eps or 0.0)
+    records = [make_record(model_name, e, layout.reference, o, abs_eps,
+                       states=None if states is None else states[i],
+                       x0=None if x0s is None else x0s[i])
+               for i, (e, o) in enumerate(zip(experiments, offs))]
+    extra, extra_bounds, tag = None, None, ""
+    if passive:
+        extra, tag = _passive_constraint(layout)
+        extra_bounds = (np.zeros(1), np.full(1, np.inf))
+    nlp = _OutputErrorNLP(records, layout, extra, hessian)
+    sol = nlp.solve(np.zeros(layout.nf), x0_rest=x0_rest, max_iter=max_iter, tol=tol, stat_tol=stat_tol,
+                    stream=stream, label=label, extra_bounds=extra_bounds)
+    params = layout.values(sol.s)
+    res = FitResult(params, layout, sol.s, list(experiments), sol.states, sol.offsets, sol.cost,
+                    sol.status, sol.success, sol.iterations, sol.seconds, abs_eps,
+                    stages=[{"label": label, "status": sol.status, "iterations": sol.iterations,
+                             "seconds": sol.seconds, "samples": int(sum(r.N for r in records)),
+                             "cost": sol.cost, "ipopt_status": sol.ipopt_status, "hessian": hessian}])
+    res.extra["noise"] = [r.sigma for r in records]
+    if passive:
+        res.extra["passive_quantity"] = tag
+    return res
+
+
