@@ -1,142 +1,254 @@
 """The data-based start of the slave fit: the equation error of eqs. (5)-(6) along the measured path.
 
-Along the measured (smoothed) path, (5) is linear in K', M2, B2+sigma2, K2, Fs and
-sigma1/alpha once the bristle memory w = sigma0*z/Fs is known, which depends on
-alpha = sigma0/Fs (and the shape of the Stribeck curve) alone; a grid over those and a
-non-negative least-squares fit of the linear coefficients give a start for the output-error
-fit in milliseconds.
+Write the bristle force of eq. (6) as ``sigma0*z = Fs*w``.  Along a measured (smoothed)
+path q(t), the memory w obeys ``dw = alpha*(dq - r(q2dot)*|dq|*w)`` with ``alpha = sigma0/Fs``
+and ``r = Fs/g(q2dot) = 1/(rho + (1 - rho)*exp(-(q2dot/v_st)^2))``, ``rho = Fc/Fs``: it is
+known once ``(alpha, rho, v_st)`` are.  Eq. (5) is then linear in the rest,
+
+    K'*v + F2 = M2*q'' + (B2+sigma2)*q' + K2*q + Fs*w + (sigma1/alpha)*w',
+
+so a grid over ``(alpha, rho, v_st)`` -- v_st over the records' own velocities -- and a
+non-negative least-squares fit of the linear coefficients at each grid point give a start for
+the output-error fit in a fraction of a second, with the Stribeck curve found from the data
+instead of carried over from the start values.
 """
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Sequence
 
-import casadi as ca
 import numpy as np
 from scipy.optimize import nnls
 from scipy.signal import savgol_filter
 
 from .experiments import Experiment
 from .layout import SLAVE_FORCE_SCALE, ParameterLayout
-from .models import lugre_g
 from .parameters import ParameterSet
-from .records import inputs, savgol_window
+from .records import inputs, smoothing_window
 
-__all__ = ["EE_ALPHAS", "equation_error_start"]
+__all__ = ["EE_ALPHAS", "EE_RHOS", "EE_VST_FACTORS", "EECandidate", "equation_error_candidates",
+           "equation_error_start"]
 
-#: Grid of alpha = sigma0/Fs [1/m] scanned by the equation-error start (refined around the best).
+#: Grid of alpha = sigma0/Fs [1/m] (4 per decade; refined to 16 per decade around the best).
 EE_ALPHAS = np.logspace(1.0, 10.0, 37)
+#: Grid of the Stribeck ratio rho = Fc/Fs (1: no Stribeck effect); eq. (6) needs rho <= 1.
+EE_RHOS = (1.0, 0.8, 0.6, 0.4, 0.25, 0.1)
+#: Grid of v_st as a factor of the records' largest |q2dot| (log-spaced 0.03 ... 3).
+EE_VST_FACTORS = tuple(np.logspace(-1.5, 0.5, 9))
+#: Candidates handed on (the best grid point of each distinct (rho, v_st) cell first).
+EE_CANDIDATES = 4
 
 
-#: Regressors of (5) per coefficient: (signals, w, w', alpha) -> column.
-_EE_COLUMNS = {"K_prime": lambda s, W, Wd, a: s["v"], "M2": lambda s, W, Wd, a: -s["qdd"],
-               "B2": lambda s, W, Wd, a: -s["qd"], "K2": lambda s, W, Wd, a: -s["q"],
-               "Fs": lambda s, W, Wd, a: -W, "sigma1": lambda s, W, Wd, a: -Wd / a}
+@dataclass(frozen=True)
+class EECandidate:
+    """One grid point of the scan and its least-squares coefficients.
+
+    Attributes
+    ----------
+    residual : float
+        Weighted rms equation error [N].
+    alpha, rho, v_st : float
+        sigma0/Fs [1/m], Fc/Fs and v_st [m/s] of the grid point.
+    params : ParameterSet
+        The start it gives.
+    offsets : tuple of float
+        Output offset per record [m] (0 where none is estimated).
+    """
+
+    residual: float
+    alpha: float
+    rho: float
+    v_st: float
+    params: ParameterSet
+    offsets: tuple = ()
+
+    def path_states(self, experiments: Sequence[Experiment]) -> list[np.ndarray]:
+        """State trajectories along the measured path, consistent with this candidate (nx x N each):
+        the smoothed position (offset removed), its derivative, and the bristle state
+        z = Fs*w/sigma0 of eq. (6) along it.
+
+        As the multiple-shooting NLP's initial guess they start it at the data's misfit with
+        defects of the size of the equation error: measured on a light stage with the Stribeck
+        effect in its loop, 8-10 IPOPT iterations to the noise floor, where the simulation at the
+        same parameters as the guess took 40-100 or ended in a wrong basin."""
+        out = []
+        for e, o in zip(experiments, self.offsets or [0.0] * len(experiments)):
+            s = _signals(e, False)
+            if s is None:
+                return []
+            W = _bristle_memory(s["dq"], np.array([self.alpha]), _stribeck_ratio(s["qd"], self.rho, self.v_st)[:, None])
+            out.append(np.vstack([s["q"] - o, s["qd"], W[:, 0] * self.params["Fs"] / self.params["sigma0"]]))
+        return out
 
 
-def _bristle_memory(dq: np.ndarray, alphas: np.ndarray, ratio: np.ndarray) -> np.ndarray:
-    """w = sigma0*z/Fs along a measured path, for each alpha = sigma0/Fs (eq. 6).
-
-    With w, (6) reads dw = alpha*(dq - r*|dq|*w), r = Fs/g(q2dot); over one sample with
-    a monotone displacement dq it integrates exactly to
-    w+ = s/r + (w - s/r)*exp(-alpha*r*|dq|), s = sign(dq).  Returns N x len(alphas)."""
-    W = np.zeros((len(dq), len(alphas)))
-    w = np.zeros(len(alphas))
-    decay = np.exp(-np.outer(ratio * np.abs(dq), alphas))
-    target = np.sign(dq) / ratio
-    for k in range(1, len(dq)):
-        w = target[k] + (w - target[k]) * decay[k]
-        W[k] = w
-    return W
-
-
-def _ee_signals(exp: Experiment, ref: ParameterSet, offset: bool):
-    """Smoothed q, q2dot, q2ddot, the input force side and the bristle ratio of one record."""
+def _signals(exp: Experiment, offset: bool) -> dict | None:
+    """Smoothed q, q', q'' (window of :func:`telemicro_id.records.smoothing_window`) and the inputs."""
     Ts = exp.sample_time
     y = exp.measurement.astype(float)
-    win = savgol_window(len(y), Ts, 4e-3)
+    win = smoothing_window(y, Ts)
     if win < 5:
         return None
     q = savgol_filter(y, win, 2)
     qd = savgol_filter(y, win, 2, deriv=1, delta=Ts)
     qdd = savgol_filter(y, win, 2, deriv=2, delta=Ts)
     U = inputs(exp, 2)
-    g = np.asarray(lugre_g(ca.DM(qd), ref)).ravel()  # the model's Stribeck curve, eq. (6)
-    ratio = ref["Fs"] / np.maximum(g, 1e-12 * ref["Fs"])
-    return dict(q=q, qd=qd, qdd=qdd, v=U[0], F2=U[1], dq=np.diff(q, prepend=q[0]), ratio=ratio,
-                Ts=Ts, offset=offset)
+    return dict(q=q, qd=qd, qdd=qdd, v=U[0], F2=U[1], dq=np.diff(q, prepend=q[0]), Ts=Ts, offset=offset)
 
 
-def _ee_solve(j, a, sig, mem, mem_d, unknown, free, ref, damp_free):
-    """One alpha of :func:`equation_error_start`: NNLS of the free coefficients; (residual, coefficients)."""
-    rows, rhs = [], []
-    for e, (s, W, Wd) in enumerate(zip(sig, mem, mem_d)):
-        cols = [_EE_COLUMNS["B2" if n == "B2+sigma2" else n](s, W[:, j], Wd[:, j], a) for n in unknown]
-        if s["offset"]:  # the output offset o enters as K2*(q - o): a free constant of either sign
-            one = np.zeros((len(s["q"]), 2 * len(sig)))
+def _bristle_memory(dq: np.ndarray, alphas: np.ndarray, ratio: np.ndarray) -> np.ndarray:
+    """w = sigma0*z/Fs along a measured path, for every column of ``alphas`` and ``ratio``, eq. (6).
+
+    ``alphas``: (n_grid,) values of sigma0/Fs; ``ratio``: (N, n_grid) values of Fs/g(q2dot).
+    Over one sample with a monotone displacement dq, dw = alpha*(dq - r*|dq|*w) integrates
+    exactly to w+ = s/r + (w - s/r)*exp(-alpha*r*|dq|), s = sign(dq).  Returns N x n_grid."""
+    N = len(dq)
+    W = np.zeros((N, len(alphas)))
+    decay = np.exp(-np.abs(dq)[:, None] * ratio * alphas[None, :])
+    target = np.sign(dq)[:, None] / ratio
+    w = np.zeros(len(alphas))
+    for k in range(1, N):
+        w = target[k] + (w - target[k]) * decay[k]
+        W[k] = w
+    return W
+
+
+def _stribeck_ratio(qd: np.ndarray, rho: float, v_st: float) -> np.ndarray:
+    """r = Fs/g(q2dot) of eq. (6) with g = Fs*(rho + (1 - rho)*exp(-(q2dot/v_st)^2))."""
+    return 1.0 / (rho + (1.0 - rho) * np.exp(-(qd / v_st) ** 2))
+
+
+#: Largest number of memory samples (rows x grid points) held at once by :func:`_scan`.
+_SCAN_BLOCK = 2_000_000
+
+
+def _fixed_columns(s: dict, unknown, free, ref, e: int, n_rec: int, offsets: bool):
+    """Regressors of one record that do not depend on the grid, and the grid-free right-hand side.
+
+    Returns ``(F, b0)``: F holds the unknown coefficients' columns other than Fs and sigma1 (and
+    the output-offset columns), b0 the input side minus the held coefficients' terms."""
+    col = {"K_prime": s["v"], "M2": -s["qdd"], "B2+sigma2": -s["qd"], "K2": -s["q"]}
+    cols = [col[n] for n in unknown if n in col]
+    if offsets:  # the output offset o enters as K2*(q - o): a free constant of either sign
+        one = np.zeros((len(s["q"]), 2 * n_rec))
+        if s["offset"]:
             one[:, 2 * e], one[:, 2 * e + 1] = 1.0, -1.0
-            cols += list(one.T)
-        b = -s["F2"].copy()
-        fixed = {"K_prime": s["v"], "M2": -s["qdd"], "K2": -s["q"], "sigma1": -Wd[:, j] / a}
-        for n, col in fixed.items():
-            if n not in free:
-                b -= ref[n] * col
-        if not damp_free:
-            b += (ref["B2"] + ref["sigma2"]) * s["qd"]
-        if "Fs" not in free:
-            b += ref["Fs"] * W[:, j]
-        rows.append(np.column_stack(cols) if cols else np.zeros((len(b), 0)))
-        rhs.append(b)
-    A, b = np.vstack(rows), np.concatenate(rhs)
-    scale = np.linalg.norm(A, axis=0)
-    scale[scale == 0.0] = 1.0
-    # NNLS on the thin QR factor: the same minimiser, measured 3.6 s -> ms on 30 000 rows
-    Q, R = np.linalg.qr(A / scale)
-    qb = Q.T @ b
+        cols += list(one.T)
+    b = -s["F2"].copy()
+    for n in ("K_prime", "M2", "K2"):
+        if n not in free:
+            b -= ref[n] * col[n]
+    if "B2+sigma2" not in unknown:
+        b -= (ref["B2"] + ref["sigma2"]) * col["B2+sigma2"]
+    F = np.column_stack(cols) if cols else np.zeros((len(b), 0))
+    return F, b
+
+
+def _nnls_gram(G: np.ndarray, c: np.ndarray, bb: float) -> tuple[float, np.ndarray]:
+    """min ||A x - b||, x >= 0, from the Gram matrix G = A'A, c = A'b and bb = b'b.
+
+    Columns scaled to unit norm, then NNLS on the Cholesky factor R (R'R = G): the residual is
+    ||b||^2 - ||R^-T c||^2 + ||R x - R^-T c||^2."""
+    d = np.sqrt(np.maximum(np.diag(G), 1e-300))
+    Gs = G / np.outer(d, d) + 1e-12 * np.eye(len(d))
+    cs = c / d
+    try:
+        R = np.linalg.cholesky(Gs).T
+    except np.linalg.LinAlgError:
+        return math.inf, np.zeros(len(d))
+    qb = np.linalg.solve(R.T, cs)
     x, rnorm = nnls(R, qb)
-    resid2 = max(float(b @ b - qb @ qb), 0.0) + rnorm ** 2
-    return math.sqrt(resid2), x[:len(unknown)] / scale[:len(unknown)]
+    return math.sqrt(max(bb - float(qb @ qb), 0.0) + rnorm ** 2), x / d
 
 
-def equation_error_start(layout: ParameterLayout, experiments: Sequence[Experiment],
-                         offsets: Sequence[bool]) -> ParameterSet | None:
-    """A start for the slave's free parameters from the equation error of (5)-(6).
+def _scan(sig, grid, unknown, free, ref, weights):
+    """Residual and coefficients at every grid point ``(alpha, rho, v_st)``, from Gram matrices.
 
-    Along the measured (smoothed) path, (5) is linear in K', M2, B2+sigma2, K2, Fs and
-    sigma1/alpha once the bristle memory w = sigma0*z/Fs (:func:`_bristle_memory`) is known,
-    which depends on alpha = sigma0/Fs alone:
+    The columns that vary over the grid are Fs's ``-w`` and sigma1's ``-w'/alpha``; everything
+    else is computed once, so a grid point costs its memory recursion and a k x k NNLS."""
+    n_rec = len(sig)
+    any_off = any(s["offset"] for s in sig)
+    fixed = [_fixed_columns(s, unknown, free, ref, e, n_rec, any_off) for e, s in enumerate(sig)]
+    # Gram of [F, b0] summed over the records (weighted)
+    FB = [np.column_stack([F, b]) * weights[e] for e, (F, b) in enumerate(fixed)]
+    G0 = sum(A.T @ A for A in FB)
+    nG = len(grid)
+    GW = np.zeros((G0.shape[0], nG))
+    GWd = np.zeros((G0.shape[0], nG))
+    ww, wwd, wdwd = np.zeros(nG), np.zeros(nG), np.zeros(nG)
+    alphas = np.array([g[0] for g in grid])
+    for e, s in enumerate(sig):
+        N = len(s["dq"])
+        step = max(1, _SCAN_BLOCK // max(N, 1))
+        for j0 in range(0, nG, step):
+            sl = slice(j0, min(nG, j0 + step))
+            ratio = np.column_stack([_stribeck_ratio(s["qd"], rho, vst) for _, rho, vst in grid[sl]])
+            W = _bristle_memory(s["dq"], alphas[sl], ratio) * weights[e]
+            Wd = np.gradient(W, s["Ts"], axis=0)
+            GW[:, sl] += FB[e].T @ W
+            GWd[:, sl] += FB[e].T @ Wd
+            ww[sl] += np.einsum("ij,ij->j", W, W)
+            wwd[sl] += np.einsum("ij,ij->j", W, Wd)
+            wdwd[sl] += np.einsum("ij,ij->j", Wd, Wd)
+    k = G0.shape[0] - 1  # columns of F (the last row/column of G0 is b0)
+    out = []
+    for j, (a, rho, vst) in enumerate(grid):
+        # full Gram of [F, w, wd, b0]; then the unknowns' columns and the right-hand side
+        M = np.zeros((k + 3, k + 3))
+        M[:k, :k] = G0[:k, :k]
+        M[:k, k], M[:k, k + 1], M[:k, k + 2] = GW[:k, j], GWd[:k, j], G0[:k, k]
+        M[k, k], M[k, k + 1], M[k + 1, k + 1] = ww[j], wwd[j], wdwd[j]
+        M[k, k + 2], M[k + 1, k + 2], M[k + 2, k + 2] = GW[k, j], GWd[k, j], G0[k, k]
+        M = np.triu(M) + np.triu(M, 1).T
+        # A = [F, -w (Fs), -wd/a (sigma1)] restricted to the unknowns, b = b0 + Fs_ref w + s1_ref/a wd
+        Tcol = [np.eye(k + 3)[:, i] for i in range(k)]
+        if "Fs" in free:
+            Tcol.append(-np.eye(k + 3)[:, k])
+        if "sigma1" in free:
+            Tcol.append(-np.eye(k + 3)[:, k + 1] / a)
+        tb = np.eye(k + 3)[:, k + 2].copy()
+        if "Fs" not in free:
+            tb[k] += ref["Fs"]
+        if "sigma1" not in free:
+            tb[k + 1] += ref["sigma1"] / a
+        TA = np.column_stack(Tcol)
+        r, x = _nnls_gram(TA.T @ M @ TA, TA.T @ M @ tb, float(tb @ M @ tb))
+        # x in the order [F's unknowns, offset columns, Fs, sigma1]; back to the order of ``unknown``
+        lin = [n for n in unknown if n not in ("Fs", "sigma1")]
+        coef = dict(zip(lin, x[:len(lin)]))
+        i = k
+        for n in ("Fs", "sigma1"):
+            if n in free:
+                coef[n] = x[i]
+                i += 1
+        # per-record output offsets: the pair of offset columns carries K2*o (either sign)
+        offc = x[len(lin):k]
+        out.append((r, a, rho, vst, np.array([coef[n] for n in unknown]),
+                    np.array([offc[2 * e] - offc[2 * e + 1] for e in range(n_rec)]) if offc.size else np.zeros(n_rec)))
+    return out
 
-        K'*v + F2 = M2*q'' + (B2+sigma2)*q' + K2*q + Fs*w + (sigma1/alpha)*w'
 
-    For each alpha of a log grid, a non-negative least-squares fit of the free
-    coefficients (fixed ones moved to the left); the alpha of smallest residual wins.
-    Fc and v_st keep their start values (in g).  Returns ``None`` when no force-scale
-    parameter is fixed (the equation is then homogeneous) or the records are too short."""
-    ref = layout.reference
-    free = {n for c in layout.columns for n in c}
-    if layout.model != "slave" or not (set(SLAVE_FORCE_SCALE) - free):
-        return None
-    sig = [_ee_signals(e, ref, o) for e, o in zip(experiments, offsets)]
-    if any(s is None for s in sig):
-        return None
-    damp_free = ("B2" in free) or ("sigma2" in free)
-    unknown = [n for n in ("K_prime", "M2", "K2", "Fs", "sigma1") if n in free]
-    if damp_free:
-        unknown.insert(2, "B2+sigma2")
+def _record_residuals(sig, point, unknown, free, ref) -> np.ndarray:
+    """rms equation error of each record at one grid point (unweighted), for the record weights."""
+    r, a, rho, vst, x, _ = point
+    coef = dict(zip(unknown, x))
+    out = []
+    for s in sig:
+        W = _bristle_memory(s["dq"], np.array([a]), _stribeck_ratio(s["qd"], rho, vst)[:, None])[:, 0]
+        Wd = np.gradient(W, s["Ts"])
+        val = {n: coef.get(n, ref[n]) for n in ("K_prime", "M2", "K2", "Fs", "sigma1")}
+        damp = coef.get("B2+sigma2", ref["B2"] + ref["sigma2"])
+        res = (val["K_prime"] * s["v"] + s["F2"] - val["M2"] * s["qdd"] - damp * s["qd"] - val["K2"] * s["q"]
+               - val["Fs"] * W - val["sigma1"] / a * Wd)
+        if s["offset"]:
+            res = res - np.mean(res)
+        out.append(float(np.sqrt(np.mean(res ** 2))))
+    return np.array(out)
 
-    def scan(alphas):
-        mem = [_bristle_memory(s["dq"], alphas, s["ratio"]) for s in sig]
-        mem_d = [np.gradient(W, s["Ts"], axis=0) for W, s in zip(mem, sig)]
-        fits = [_ee_solve(j, alphas[j], sig, mem, mem_d, unknown, free, ref, damp_free)
-                for j in range(len(alphas))]
-        j = int(np.argmin([f[0] for f in fits]))
-        return float(alphas[j]), fits[j][1]
 
-    if "sigma0" in free:  # a grid of 4 per decade, then 16 per decade around its best
-        a, _ = scan(EE_ALPHAS)
-        a, x = scan(a * np.logspace(-0.25, 0.25, 9))
-    else:
-        a, x = scan(np.array([ref["sigma0"] / ref["Fs"]]))
+def _to_params(point, unknown, free, ref: ParameterSet) -> ParameterSet:
+    """The parameter set of one grid point; free parameters the scan found at 0 stay small but > 0."""
+    r, a, rho, vst, x, _ = point
     coef = dict(zip(unknown, x))
     vals = {}
     for n, c in coef.items():
@@ -150,15 +262,84 @@ def equation_error_start(layout: ParameterLayout, experiments: Sequence[Experime
                 vals["sigma2"] = c - ref["B2"]
         else:
             vals[n] = c
-    Fs = vals.get("Fs", ref["Fs"])
-    if "sigma0" in free:
-        vals["sigma0"] = a * Fs
     out = {}
-    for n, v in vals.items():
+    for n, v in vals.items():  # a coefficient NNLS put at its bound 0 keeps 1 % of the start
         if n in free:
             out[n] = max(float(v), 1e-2 * ref[n]) if ref[n] > 0 else float(v)
-    start = ref.replace(**out)
-    # keep the start inside the layout's bounds
-    s = np.clip(layout.s_of(start), layout.lower, layout.upper)
-    return layout.values(s) if np.all(np.isfinite(s)) else None
+    Fs = out.get("Fs", ref["Fs"])
+    if "sigma0" in free:
+        out["sigma0"] = a * Fs
+    if "Fc" in free:
+        out["Fc"] = rho * Fs
+    if "v_st" in free:
+        out["v_st"] = vst
+    return ref.replace(**out)
 
+
+def equation_error_candidates(layout: ParameterLayout, experiments: Sequence[Experiment],
+                              offsets: Sequence[bool], n: int = EE_CANDIDATES) -> list[EECandidate]:
+    """Starts for the slave's free parameters from the equation error of eqs. (5)-(6), best first.
+
+    The grid: :data:`EE_ALPHAS` (when sigma0 is free) x the Stribeck shapes ``(rho, v_st)``
+    of :data:`EE_RHOS` x :data:`EE_VST_FACTORS` times the records' largest smoothed |q2dot|
+    (when Fc and v_st are free; otherwise the start's own curve).  Each record's rows are
+    weighted by the inverse of its rms equation error at the first pass's best point (a fast
+    step, whose derivatives are rough, would otherwise outweigh a slow loop), then the grid is
+    scanned again and alpha refined around the best.  Returns the best point of each of the
+    ``n`` best distinct ``(rho, v_st)`` cells, best first (and the best flat curve, rho = 1,
+    when it is not among them); empty when no force-scale parameter is fixed (the equation
+    is then homogeneous) or a record is too short."""
+    ref = layout.reference
+    free = set(layout.free)
+    if layout.model != "slave" or not (set(SLAVE_FORCE_SCALE) - free):
+        return []
+    if not any(ref[n] > 0 for n in set(SLAVE_FORCE_SCALE) - free):  # only zeros held (K2 = 0)
+        return []
+    sig = [_signals(e, o) for e, o in zip(experiments, offsets)]
+    if any(s is None for s in sig):
+        return []
+    unknown = [n for n in ("K_prime", "M2", "K2", "Fs", "sigma1") if n in free]
+    if "B2" in free or "sigma2" in free:
+        unknown.insert(2, "B2+sigma2")
+    vmax = max(float(np.max(np.abs(s["qd"]))) for s in sig)
+    if "Fc" in free and "v_st" in free and vmax > 0:
+        shapes = [(1.0, ref["v_st"])] + [(rho, f * vmax) for rho in EE_RHOS if rho < 1 for f in EE_VST_FACTORS]
+    else:
+        shapes = [(ref["Fc"] / ref["Fs"], ref["v_st"])]
+    alphas = EE_ALPHAS if "sigma0" in free else np.array([ref["sigma0"] / ref["Fs"]])
+    weights = np.ones(len(sig))
+    for _ in range(2):  # second pass with the record weights of the first pass's best point
+        pts = _scan(sig, [(a, rho, v) for rho, v in shapes for a in alphas], unknown, free, ref, weights)
+        best = min(pts, key=lambda p: p[0])
+        if len(sig) == 1:
+            break
+        res = _record_residuals(sig, best, unknown, free, ref)
+        weights = 1.0 / np.maximum(res, 1e-300)
+        weights /= weights.max()
+    cells: dict = {}
+    for p in sorted(pts, key=lambda p: p[0]):
+        cells.setdefault((p[2], p[3]), p)
+    chosen = list(cells.values())[:n]
+    flat = [p for p in cells.values() if p[2] == 1.0]
+    if len(shapes) > 1 and flat and flat[0] not in chosen:  # the best flat curve, for the Stribeck test
+        chosen.append(flat[0])
+    if len(alphas) > 1:  # refine alpha around each chosen cell's best: 16 per decade
+        chosen = [min(_scan(sig, [(p[1] * f, p[2], p[3]) for f in np.logspace(-0.25, 0.25, 9)],
+                            unknown, free, ref, weights), key=lambda q: q[0]) for p in chosen]
+    out = []
+    for p in sorted(chosen, key=lambda p: p[0]):
+        params = _to_params(p, unknown, free, ref)
+        s = np.clip(layout.s_of(params), layout.lower, layout.upper)
+        if np.all(np.isfinite(s)):
+            params = layout.values(s)
+            K2 = params["K2"]
+            offs = tuple(float(c) / K2 if (K2 > 0 and sg["offset"]) else 0.0 for c, sg in zip(p[5], sig))
+            out.append(EECandidate(float(p[0]), float(p[1]), float(p[2]), float(p[3]), params, offs))
+    return out
+
+
+def equation_error_start(layout: ParameterLayout, experiments: Sequence[Experiment],
+                         offsets: Sequence[bool]) -> ParameterSet | None:
+    """The best of :func:`equation_error_candidates` (None when there is none)."""
+    c = equation_error_candidates(layout, experiments, offsets, n=1)
+    return c[0].params if c else None

@@ -17,17 +17,19 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass, replace
 from typing import Mapping, Sequence
 
 import numpy as np
 
 from .equation_error import equation_error_start
 from .experiments import Experiment
+from .structure import held_by_structure
 from .layout import DEFAULT_SPAN, SLAVE_FORCE_SCALE, ParameterLayout, make_layout
 from .models import master_model, slave_model
 from .parameters import ParameterError, ParameterSet
 from .records import auto_offset, decimate, decimation_factor, default_abs_eps, inputs, noise_level
-from .shooting import STAGE1_MAX_ITER, NEAR_NOISE_COST, STAT_TOL, FitError, FitResult, output_error_fit
+from .shooting import NEAR_NOISE_COST, STAGE1_MAX_ITER, STAT_TOL, FitError, FitResult, output_error_fit
 
 __all__ = [
     "FitError",
@@ -44,63 +46,41 @@ __all__ = [
     "equation_error_start",
     "output_error_fit",
     "fit",
+    "fit_quality",
+    "check_priors",
 ]
+
+
+#: Stages of a structure test stop after this many iterations (a test compares costs; the
+#: chosen structure is refined at full rate afterwards).
+TEST_MAX_ITER = 60
+#: Ratio Fc/Fs held when the records show no Stribeck effect: the curve flat at Fs, eq. (6).
+FLAT_RATIO = 1.0
+#: Data-based starts tried in turn by a decimated fit until one ends near the noise.
+START_TRIES = 3
 
 
 def default_layout(model: str, init: ParameterSet, experiments: Sequence[Experiment],
                    fix: Mapping[str, float] | None = None, bounds=None, free=None,
-                   stribeck: str = "auto", notes: list | None = None) -> ParameterLayout:
-    """The parameters a fit of ``experiments`` can move, with the reasons in ``notes``.
+                   stribeck: str = "auto", notes: list | None = None,
+                   priors: Mapping[str, tuple] | None = None) -> ParameterLayout:
+    """The parameters a fit of ``experiments`` can move before any data-based decision
+    (:func:`telemicro_id.structure.held_by_structure`), with the reasons in ``notes``.
 
-    * master: ``a`` and ``k`` (a voltage -> angle record with F1 = 0 does not see ``J`` or
-      ``L_eff``; ``J`` comes from the datasheet, paper §3.2);
-    * slave: ``B2`` and ``sigma2`` tied (only their sum acts, (5)-(6)); ``K2`` held at its
-      start (datasheet) value when no parameter of the force scale is fixed (otherwise
-      M2, B2, K2, K_prime and the LuGre forces are known only up to a common factor);
-      ``Fc`` and ``v_st`` held when the Stribeck term is flat over the record's velocities
-      (``stribeck="auto"``: v_st > 100 x the largest simulated |q2dot|).
-    """
+    ``stribeck="flat"`` holds the Stribeck curve flat (Fc = Fs, v_st as given); the default
+    leaves Fc/Fs and v_st to the records (:func:`fit`)."""
     notes = notes if notes is not None else []
-    fix = dict(fix or {})
-    tie: list = []
-    if model == "master":
-        if free is None:
-            free = ["a", "k"]
-            for n in ("J", "L_eff"):
-                if n not in fix:
-                    fix[n] = init[n]
-            notes.append("J and L_eff held (a voltage -> angle record with F1 = 0 does not see them; "
-                         "J from the datasheet): B = a*J, K = k*J, M1, B1 follow")
-    else:
-        if not any(n in fix for n in SLAVE_FORCE_SCALE) and (free is None or "K2" in free):
-            fix["K2"] = init["K2"]
-            notes.append(f"K2 held at {init['K2']:.6g} N/m: with no force-scale parameter fixed, "
-                         "M2, B2, K2, K_prime and the LuGre forces are identifiable only up to a "
-                         "common factor -- fix K2 from the datasheet (--fix K2=VALUE)")
-        if "M2" not in fix and (free is None or "M2" in free) and not any(
-                e.kind == "slave_step" for e in experiments):
-            fix["M2"] = init["M2"]
-            notes.append(f"M2 held at {init['M2']:.6g} kg: a slow sine barely shows the inertia "
-                         "(its resonance is far above the excitation); fit a step with it to find M2")
-        if "B2" not in fix and "sigma2" not in fix:
-            tie.append(("B2", "sigma2"))
-            notes.append("B2 and sigma2 fitted as their sum B2+sigma2 (they multiply the same q2dot "
-                         "in (5)-(6)); the split is kept as in the start values")
-        if stribeck == "auto" and "v_st" not in fix and "Fc" not in fix:
-            ref = init.replace(**fix) if fix else init
-            vmax = max(float(np.max(np.abs(slave_model().simulate(ref, inputs(e, 2).T, Ts=e.sample_time)[:, 1])))
-                       for e in experiments)
-            if ref["v_st"] > 100.0 * vmax:
-                fix["v_st"], fix["Fc"] = ref["v_st"], ref["Fc"]
-                notes.append(f"Fc and v_st held: v_st = {ref['v_st']:.3g} m/s is > 100x the record's "
-                             f"largest |q2dot| ({vmax:.2g} m/s), the Stribeck term is flat and their "
-                             "gradient vanishes; to fit them start v_st near the record's velocities "
-                             "(--init) or pass --stribeck free")
-    return make_layout(init, fix, tie, bounds, free)
+    fx, tie = held_by_structure(model, init, dict(fix or {}), free, dict(priors or {}), notes)
+    hold_ratio = False
+    if model == "slave" and stribeck == "flat":
+        fx.setdefault("v_st", init["v_st"])
+        hold_ratio = "Fc" not in fx
+        notes.append("Stribeck curve held flat (--stribeck flat): Fc = Fs, v_st as given")
+    ref = init.replace(Fc=init["Fs"]) if hold_ratio else init
+    return make_layout(ref, fx, tie, bounds, free, hold_ratio=hold_ratio)
 
 
-
-def _output_error_cost(params: ParameterSet, experiments: Sequence[Experiment], offsets) -> float:
+def _sim_cost(params: ParameterSet, experiments: Sequence[Experiment], offsets) -> float:
     """Cost of the NLP on the simulation from rest (single shooting): sum of the records' mean
     squared noise-normalised residuals / 2, the offset (if any) at its least-squares value."""
     model = slave_model() if params.model == "slave" else master_model()
@@ -115,38 +95,184 @@ def _output_error_cost(params: ParameterSet, experiments: Sequence[Experiment], 
     return total
 
 
-def _choose_start(layout: ParameterLayout, coarse: Sequence[Experiment], offsets, notes: list,
-                  mode: str = "auto") -> tuple[ParameterLayout, float]:
-    """The given start or the equation-error start, whichever simulates the records better;
-    and the chosen start's cost (inf when not evaluated)."""
-    ee = equation_error_start(layout, coarse, offsets)
-    if ee is None:
-        return layout, math.inf
-    c_given = _output_error_cost(layout.reference, coarse, offsets)
-    c_ee = _output_error_cost(ee, coarse, offsets)
-    if mode == "equation-error" or c_ee < c_given:
-        changed = ", ".join(f"{n} = {ee[n]:.4g}" for c in layout.columns for n in c)
-        notes.append(f"started from the equation-error estimate ({changed}): its simulation misfit is "
-                     f"{c_ee:.3g} against {c_given:.3g} for the given start")
-        return layout.rebase(ee), c_ee
-    notes.append(f"kept the given start: its simulation misfit {c_given:.3g} is below the "
-                 f"equation-error estimate's {c_ee:.3g}")
-    return layout, c_given
+def check_priors(priors: Mapping[str, tuple] | None, init: ParameterSet, fix: Mapping[str, float],
+                 bounds: Mapping[str, tuple] | None) -> dict:
+    """Validate ``name -> (mean, std)`` priors against the model, the fixed values and the bounds.
+
+    Refused before any solve: an unknown name, a non-finite or non-positive mean or std (every
+    model parameter is positive in log scale), a parameter both fixed and given a prior, a
+    mean outside the parameter's ``--bound``, and Fc's mean above Fs's (eq. (6))."""
+    from .parameters import SPECS
+
+    out = {}
+    spec = SPECS[init.model]
+    for n, v in (priors or {}).items():
+        if n not in spec:
+            raise ParameterError(f"--prior {n}: unknown {init.model} parameter, expected one of {list(spec)}")
+        try:
+            mean, std = (float(x) for x in v)
+        except (TypeError, ValueError):
+            raise ParameterError(f"--prior {n}: expected MEAN:STD, two numbers") from None
+        if not (math.isfinite(mean) and mean > 0):
+            raise ParameterError(f"--prior {n}={mean}:{std}: the mean must be finite and > 0 [{spec[n].unit}]")
+        if not (math.isfinite(std) and std > 0):
+            raise ParameterError(f"--prior {n}={mean}:{std}: the std must be finite and > 0 [{spec[n].unit}]")
+        if n in fix:
+            raise ParameterError(f"--prior {n} and --fix {n} contradict each other: a held parameter "
+                                 "takes no prior; drop one of them")
+        lo, hi = (bounds or {}).get(n, (None, None))
+        if (lo is not None and mean < lo) or (hi is not None and mean > hi):
+            raise ParameterError(f"--prior {n}={mean:g}:{std:g} lies outside --bound {n}={lo}:{hi}: "
+                                 "widen the bound or correct the prior")
+        out[n] = (mean, std)
+    if "Fc" in out and "Fs" in out and out["Fc"][0] > out["Fs"][0]:
+        raise ParameterError(f"--prior Fc={out['Fc'][0]:g} > --prior Fs={out['Fs'][0]:g} breaks eq. (6) "
+                             "(Fc <= Fs)")
+    for n, (lo, hi) in (bounds or {}).items():
+        if lo is not None and hi is not None and lo > hi:
+            raise ParameterError(f"--bound {n}={lo}:{hi}: the lower bound is above the upper one")
+        if (lo is not None and not lo > 0 and n in spec and spec[n].bound == "positive") or \
+                (hi is not None and not hi > 0):
+            raise ParameterError(f"--bound {n}={lo}:{hi}: {n} must be > 0 (eq. (6) and the log-scale fit)")
+    return out
+
+
+def _offsets(experiments, offset, notes) -> list[bool]:
+    if offset == "auto":
+        offs = [auto_offset(e) for e in experiments]
+        for e, o in zip(experiments, offs):
+            if o:
+                notes.append(f"{e.name}: output offset estimated (the record does not start near zero)")
+        return offs
+    return [bool(offset)] * len(experiments)
+
+
+def _hessians(hessian: str, coarse, passive: bool, c_start: float) -> tuple[str, str]:
+    """IPOPT's Lagrangian Hessian for the first stages and for the full-rate stage.
+
+    "auto": the exact Hessian on small decimated stages far from the optimum (there the residual
+    is large and Gauss-Newton crawls: measured 80+ iterations against 38), Gauss-Newton at full
+    rate (near the optimum both converge alike, and the exact one stalled MUMPS for minutes on
+    10 kHz records), on passive (constrained) fits, and from a start whose residuals are near the
+    noise already (cost below NEAR_NOISE_COST)."""
+    if hessian != "auto":
+        return hessian, hessian
+    coarse_only = all(c.sample_time >= 0.5e-3 for c in coarse) and not passive
+    return ("exact" if coarse_only and c_start > NEAR_NOISE_COST else "gauss-newton"), "gauss-newton"
+
+
+def _x0s(res: FitResult) -> list:
+    return [res.x0(i) for i in range(len(res.experiments))]
+
+
+def _residuals(res: FitResult) -> list[np.ndarray]:
+    return [e.measurement - X[0] - o for e, X, o in zip(res.experiments, res.states, res.offsets)]
+
+
+@dataclass(frozen=True)
+class _Start:
+    """A start of the decimated fit: its parameters and, for a data-based one, the state
+    trajectories along the measured path (None: the NLP starts on the simulation)."""
+
+    label: str
+    params: ParameterSet
+    states: list | None
+    flat: bool
+
+
+def _starts(layout: ParameterLayout, coarse, offs, start: str) -> list[_Start]:
+    """The data-based candidates (best first), then the given start ("auto"); or one of them."""
+    from .equation_error import equation_error_candidates
+
+    ref = layout.reference
+    given = _Start("the given start", ref, None, layout.model != "slave" or ref["Fc"] >= ref["Fs"])
+    if layout.model != "slave" or start == "init":
+        return [given]
+    ee = []
+    for c in equation_error_candidates(layout, coarse, offs):
+        states = c.path_states(coarse)
+        ee.append(_Start(f"the equation-error estimate Fc/Fs = {c.rho:.2g}, v_st = {c.v_st:.3g} m/s, "
+                         f"sigma0/Fs = {c.alpha:.3g} 1/m", c.params, states or None, c.rho >= 1.0))
+    return ee + [given] if start == "auto" or not ee else ee
+
+
+def _stribeck_flat(layout: ParameterLayout, params: ParameterSet) -> ParameterLayout:
+    """The layout with the Stribeck curve flat: Fc = Fs (the ratio held at 1), v_st held, eq. (6)."""
+    p = params.replace(Fc=FLAT_RATIO * params["Fs"])
+    fix = {n: p[n] for n in layout.fixed}
+    fix["v_st"] = p["v_st"]
+    free = [n for n in layout.free if n != "v_st"]
+    tie = [c.parameters for c in layout.columns if c.is_sum]
+    s = layout.s_of(p)
+    bounds = {c.name: (p[c.name] * math.exp(lo), p[c.name] * math.exp(hi))
+              for c, lo, hi in zip(layout.columns, layout.lower - s, layout.upper - s)
+              if not c.is_sum and not c.is_ratio and c.name != "Fs"}
+    return make_layout(p, fix, tie, bounds, free, hold_ratio="Fc" in free)
+
+
+def _record_velocities(coarse) -> tuple[float, float]:
+    """Smallest and largest of the records' peak smoothed |q2dot| [m/s]."""
+    from .records import velocity
+
+    v = [float(np.max(np.abs(velocity(e.measurement, e.sample_time)))) for e in coarse]
+    return min(v), max(v)
+
+
+def _near_noise(res: FitResult) -> bool:
+    """The fit's misfit is within POOR_COST_RATIO of what the noise predicts (0.5 per record)."""
+    return bool(res.success and res.extra["data_cost"] <= 0.5 * POOR_COST_RATIO * len(res.experiments))
+
+
+def _fit_from(starts: Sequence[_Start], layout_of, coarse, common, hessian, max_iter, label, stages,
+              tries: int = START_TRIES) -> FitResult | None:
+    """The decimated fit from each start in turn until one ends near the noise (at most ``tries``);
+    the best converged one (None when none converged)."""
+    best = None
+    for st in list(starts)[:tries]:
+        r = output_error_fit(coarse, layout_of(st.params), states=st.states, max_iter=max_iter,
+                             label=f"{label} (from {st.label.split(' Fc/Fs')[0]})", hessian=hessian, **common)
+        r.extra["start"] = st.label
+        stages += r.stages
+        if r.success and (best is None or r.extra["data_cost"] < best.extra["data_cost"]):
+            best = r
+        if _near_noise(r):
+            break
+    return best
+
+
+def _test(name: str, null: FitResult | None, alt: FitResult | None, k: int, extra: str = ""):
+    """F-test of two decimated fits: (the alternative wins, Decision)."""
+    from .structure import F_TEST_LEVEL, Decision, effective_samples, f_test
+
+    if alt is None:
+        return False, Decision(name, False, "no fit with it free converged")
+    if null is None:
+        return True, Decision(name, True, "no fit with it held converged")
+    c0, c1 = null.extra["data_cost"], alt.extra["data_cost"]
+    n_eff = effective_samples(_residuals(alt))
+    F, thr, sig = f_test(c0, c1, k, n_eff)
+    detail = (f"F = {F:.3g} against {thr:.3g} at level {F_TEST_LEVEL:g} (misfit {c0:.4g} held, {c1:.4g} free; "
+              f"{n_eff:.0f} effective samples){extra}")
+    return sig, Decision(name, sig, detail)
 
 
 def fit(experiments: Sequence[Experiment], model: str | None = None, init: ParameterSet | None = None,
         fix: Mapping[str, float] | None = None, bounds: Mapping[str, tuple] | None = None,
         free: Sequence[str] | None = None, offset: bool | str = "auto", passive: bool = False,
         stribeck: str = "auto", hessian: str = "auto", stage_Ts: float | None = 1e-3,
-        x0_rest: bool = False, max_iter: int = 300, stream=None, start: str = "auto") -> FitResult:
-    """Fit ``model`` to ``experiments`` (one command, staged).
+        x0_rest: bool = False, max_iter: int = 300, stream=None, start: str = "auto",
+        priors: Mapping[str, tuple] | None = None, structure: str = "auto") -> FitResult:
+    """Fit ``model`` to ``experiments`` (one command; the records decide the structure).
 
-    The slave starts from the equation-error estimate of its free parameters when that
-    simulates the records better than ``init`` (``start``).  Stage 0 (slave, from ``init``
-    only) holds Fs and fits the rest, stage 1 frees everything, both on the long records
-    decimated to ``stage_Ts`` (default 1 kHz) and bounded to ``STAGE1_MAX_ITER`` iterations;
-    stage 2 fits every record at full rate from there.  Each stage starts on the simulation
-    of its start parameters and ends by the statistical stop (``STAT_TOL``).
+    Slave: (1) what no record can see is held (:func:`telemicro_id.structure.held_by_structure`);
+    (2) the starts are the equation-error candidates (:mod:`telemicro_id.equation_error`, which
+    find the Stribeck curve from the records' own velocities), each with the state trajectory
+    along the measured path, then ``init``; (3) columns the records do not excite at the best
+    start are held (:func:`telemicro_id.structure.unexcited`); (4) on the records decimated to
+    ``stage_Ts``, the Stribeck curve (Fc/Fs, v_st) and the inertia M2 are fitted only when an
+    F-test says the records need them; (5) the chosen structure is refined at full rate.
+    Every decision is a note with its numbers.  Fc <= Fs (eq. (6)) is a bound of the NLP,
+    v_st is bounded to 1e-3 ... 1e3 x the records' largest velocity.
 
     Parameters
     ----------
@@ -155,121 +281,275 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     model : {"master", "slave"}, optional
         Default: the experiments' model.
     init : ParameterSet, optional
-        Start values (default: the paper's Tables I-III).
+        Start values and the values held (default: the paper's Tables I-III).
     fix, bounds, free
-        See :func:`make_layout`; the identifiability defaults of :func:`default_layout` apply.
+        See :func:`telemicro_id.layout.make_layout` [units of the parameters].
     offset : bool or "auto"
         Estimate an output offset per record; "auto": when a record does not start near zero.
     passive : bool
         Constrain to passive LuGre parameters, eq. (10).
-    stribeck : {"auto", "free"}
-        "auto" holds Fc and v_st when the Stribeck curve is flat over the record.
+    stribeck : {"auto", "free", "flat"}
+        "auto": the F-test decides; "free": always fit Fc/Fs and v_st; "flat": hold Fc = Fs.
     hessian : {"auto", "gauss-newton", "exact"}
-        Lagrangian Hessian for IPOPT.  "auto": exact on the decimated first stages (large
-        residuals, where Gauss-Newton crawls), Gauss-Newton at full rate (where the exact,
-        indefinite Hessian made IPOPT's inertia correction stall MUMPS for minutes on 10 kHz
-        records, measured).  Both reach the same KKT point.
+        Lagrangian Hessian for IPOPT (see ``_hessians``).
     stage_Ts : float or None
-        Sample time of the first, decimated stage (None: single stage).
-    start : {"auto", "init", "equation-error"}
-        Slave: "auto" starts from the equation-error estimate
-        (:func:`equation_error_start`) when its simulation fits the (decimated) records
-        better than ``init``, "init" always from ``init``.
+        Sample time [s] of the decimated first stages (None: single stage).
+    x0_rest : bool
+        Hold the initial states at rest instead of estimating them.
+    max_iter : int
+        IPOPT iterations per stage.
     stream : file, optional
         Progress output (e.g. ``sys.stderr``).
+    start : {"auto", "init", "equation-error"}
+        Slave: "auto" the data-based candidates then ``init``; "init" only ``init`` (the NLP
+        starts on its simulation); "equation-error" only the data-based candidates.
+    priors : mapping, optional
+        ``name -> (mean, std)``: datasheet values with their uncertainty [unit of the parameter].
+    structure : {"auto", "full"}
+        "auto": the F-tests decide what is fitted; "full": every parameter not held by
+        structure or excitation is fitted.
 
     Raises
     ------
     FitError
         When IPOPT does not converge; ``err.result`` holds the best point found.
+    ParameterError
+        On contradictory options (priors, bounds, fixes) or records of the wrong model.
     """
     from .parameters import paper_parameters
+    from .records import make_record
+    from .structure import Decision, unexcited
 
     experiments = list(experiments)
     if not experiments:
         raise ParameterError("fit: no experiment given")
-    models = {e.model for e in experiments}
     model = model or experiments[0].model
-    bad = [str(e.path or e.name) for e in experiments if e.model != model]
+    bad = [e for e in experiments if e.model != model]
     if bad:
-        raise ParameterError(f"{bad[0]}: a {experiments[0].kind if len(models) == 1 else 'different'} "
-                             f"experiment cannot be fitted by the {model} model; pass only {model} experiments")
+        raise ParameterError(f"{bad[0].path or bad[0].name}: a {bad[0].kind} experiment cannot be fitted by the "
+                             f"{model} model; pass only {model} experiments")
+    for opt, val, allowed in (("start", start, ("auto", "init", "equation-error")),
+                              ("stribeck", stribeck, ("auto", "free", "flat")),
+                              ("structure", structure, ("auto", "full")),
+                              ("hessian", hessian, ("auto", "gauss-newton", "exact"))):
+        if val not in allowed:
+            raise ParameterError(f"{opt}={val!r}: expected one of {list(allowed)}")
     init = init or paper_parameters(model)
     if init.model != model:
         raise ParameterError(f"--init holds {init.model} parameters, the experiments need {model}")
+    fix = dict(fix or {})
+    if model == "slave" and fix.get("Fc", 0.0) > fix.get("Fs", math.inf):
+        raise ParameterError(f"--fix Fc={fix['Fc']:g} > --fix Fs={fix['Fs']:g} breaks eq. (6) (Fc <= Fs)")
+    priors = check_priors(priors, init, fix, bounds)
+    init = init.replace(**{n: m for n, (m, _) in priors.items()}) if priors else init
     notes: list[str] = []
-    layout = default_layout(model, init, experiments, fix, bounds, free, stribeck, notes)
-    if offset == "auto":
-        offs = [auto_offset(e) for e in experiments]
-        for e, o in zip(experiments, offs):
-            if o:
-                notes.append(f"{e.name}: output offset estimated (the record does not start near zero)")
-    else:
-        offs = [bool(offset)] * len(experiments)
+    decisions: list = []
+    t_all = time.perf_counter()
+    offs = _offsets(experiments, offset, notes)
     abs_eps = min(default_abs_eps(e) for e in experiments) if model == "slave" else 0.0
-    if model == "slave":
-        notes.append(f"|q2dot| smoothed as sqrt(q2dot^2 + eps^2), eps = {abs_eps:.1e} m/s")
-    stages, t_all = [], time.perf_counter()
-    x0s, current = None, layout
     factors = [decimation_factor(e, stage_Ts) if stage_Ts else 1 for e in experiments]
     coarse = [decimate(e, f) for e, f in zip(experiments, factors)]
-    from_data, c_start = False, math.inf
-    if start not in ("auto", "init", "equation-error"):
-        raise ParameterError(f"start={start!r}: expected 'auto', 'init' or 'equation-error'")
-    if model == "slave" and start != "init":
-        current, c_start = _choose_start(layout, coarse, offs, notes, start)
-        from_data = current is not layout
-    common = dict(offset=offs, abs_eps=abs_eps, passive=passive, x0_rest=x0_rest, stream=stream)
-    # "auto": the exact Hessian on the small first stages (far from the optimum the residual is
-    # large and Gauss-Newton crawls: measured 80+ iterations against 38), Gauss-Newton at full
-    # rate (near the optimum both converge alike, and the exact one stalled MUMPS for minutes
-    # on 10 kHz records -- also on a 0.1 s step left at 10 kHz in the first stages)
-    # and on a passive (constrained) 1 kHz fit: Gauss-Newton there
-    coarse_only = all(c.sample_time >= 0.5e-3 for c in coarse) and not passive
-    # ... and Gauss-Newton too from a start whose residuals are near the noise already (rms below
-    # NEAR_NOISE_COST: there it approximates the Hessian well; measured on the piezo-dbo record,
-    # rms 5.5x the noise, it wandered off from the equation-error start where the exact one converges)
-    near = c_start <= NEAR_NOISE_COST
-    h_first = ("exact" if coarse_only and not near else "gauss-newton") if hessian == "auto" else hessian
-    h_final = "gauss-newton" if hessian == "auto" else hessian
-    # Stage 0 (slave): hold Fs, the LuGre saturation level, and fit the rest.  Measured: from the
-    # paper's thin loop (Fs = 10 N) straight to a wide one, IPOPT can slide into Fs -> 0 (the
-    # hysteresis switched off, a linear model) and stay; with Fs held first, the rest settles and
-    # the next stage finds Fs.
-    pre = []
-    if model == "slave" and "Fs" in layout.free and len(layout.columns) > 1 and not from_data:
-        pre.append(("stage 0, Fs held", layout.restrict(["Fs"])))
-    if any(f > 1 for f in factors) or pre or (from_data and not near):
-        pre.append(("stage 1, decimated" if any(f > 1 for f in factors) else "stage 1", layout))
-    final_needed = any(f > 1 for f in factors) or not pre
-    for label, lay in pre:
-        # a stage that does not converge quickly is abandoned; the next starts where the last good one ended
-        r1 = output_error_fit(coarse, lay.rebase(current.reference) if lay is not layout else current,
-                              x0s=x0s, max_iter=min(max_iter, STAGE1_MAX_ITER), label=label,
-                              hessian=h_first, **common)
+    bounds = dict(bounds or {})
+    if model == "slave":
+        notes.append(f"|q2dot| smoothed as sqrt(q2dot^2 + eps^2), eps = {abs_eps:.1e} m/s")
+        init = _physical_start(init, fix, coarse, bounds, notes)
+    common = dict(offset=offs, abs_eps=abs_eps, passive=passive, x0_rest=x0_rest, stream=stream, priors=priors)
+    layout = default_layout(model, init, experiments, fix, bounds, free, stribeck, notes, priors)
+    stages: list = []
+    starts = _starts(layout, coarse, offs, start)
+    c_start = _sim_cost(starts[0].params, coarse, offs) if starts[0].states is None else 0.0
+    h_first, h_final = _hessians(hessian, coarse, passive, c_start)
+    current = layout.rebase(starts[0].params)
+    res = None
+    if starts[0].states is not None:
+        # (3) excitation, along the best data-based start
+        recs = [make_record("slave", e, current.reference, o, abs_eps, states=X)
+                for e, o, X in zip(coarse, offs, starts[0].states)]
+        protect = ("Fc/Fs", "v_st") if (structure == "auto" and stribeck == "auto") else ()
+        for name, sd in unexcited(current, recs, offs, protect):
+            val = current.column(name).value(current.reference)
+            current = current.restrict(current.column(name).moves)
+            decisions.append(Decision(name, False, f"not excited by these records: at the start its 95 % "
+                                      f"interval would span a factor {math.exp(1.96 * sd):.3g} either way; "
+                                      f"held at {val:.6g}"))
+        held = {n: current.reference[n] for n in current.fixed}
+        starts = [replace(s, params=s.params.replace(**held)) for s in starts]
+        # (4) structure, on the decimated records
+        res, current = _decide_structure(current, starts, coarse, common, h_first, max_iter, stribeck,
+                                         structure, priors, init, decisions, stages, notes)
+    else:
+        res, current = _staged_from_given(current, coarse, common, h_first, max_iter, factors, start,
+                                          stages, notes)
+    # (5) full rate
+    if res is None or any(f > 1 for f in factors) or not res.success:
+        x0s = _x0s(res) if res is not None and res.success else None
+        res = output_error_fit(experiments, current, x0s=x0s, max_iter=max_iter,
+                               label="full rate" if stages else "fit", hessian=h_final, **common)
+        stages += res.stages
+    return _finish(res, current, stages, notes, decisions, offs, hessian, passive, t_all, experiments, max_iter,
+                   common, stream)
+
+
+def _physical_start(init: ParameterSet, fix, coarse, bounds: dict, notes: list) -> ParameterSet:
+    """Bring the slave start inside what eq. (6) and the records allow: Fc <= Fs, and v_st
+    within 1e-3 ... 1e3 x the records' largest |q2dot| (beyond, the Stribeck curve is flat or a
+    step over the records; the bound is added to ``bounds``)."""
+    p = init
+    if p["Fc"] > p["Fs"] and "Fc" not in fix:
+        notes.append(f"start Fc = {p['Fc']:.4g} N > Fs = {p['Fs']:.4g} N breaks eq. (6): started at Fc = Fs")
+        p = p.replace(Fc=p["Fs"])
+    _, vmax = _record_velocities(coarse)
+    if vmax > 0 and "v_st" not in fix and "v_st" not in bounds:
+        lo, hi = 1e-3 * vmax, 1e3 * vmax
+        bounds["v_st"] = (lo, hi)
+        if not lo <= p["v_st"] <= hi:
+            p = p.replace(v_st=float(np.clip(p["v_st"], lo, hi)))
+    return p
+
+
+def _staged_from_given(current, coarse, common, hessian, max_iter, factors, start, stages, notes):
+    """The decimated stages from the given start, on its simulation: stage 0 with Fs held (slave,
+    start="init"), then everything (measured: from the paper's thin loop straight to a wide one
+    IPOPT can slide into Fs -> 0, a linear model, and stay; with Fs held first the rest settles)."""
+    res = None
+    if current.model == "slave" and start == "init" and "Fs" in current.free and current.nf > 1:
+        r0 = output_error_fit(coarse, current.restrict(["Fs", "Fc"]), max_iter=min(max_iter, STAGE1_MAX_ITER),
+                              label="stage 0, Fs held", hessian=hessian, **common)
+        stages += r0.stages
+        if r0.success:
+            current = current.rebase(r0.params)
+    if any(f > 1 for f in factors) or stages:
+        r1 = output_error_fit(coarse, current, max_iter=min(max_iter, STAGE1_MAX_ITER),
+                              label="stage 1, decimated" if any(f > 1 for f in factors) else "stage 1",
+                              hessian=hessian, **common)
         stages += r1.stages
         if r1.success:
-            current = layout.rebase(r1.params)
-            x0s = [r1.x0(i) for i in range(len(experiments))]
-            res = r1
+            res, current = r1, current.rebase(r1.params)
         else:
-            notes.append(f"{label} ended with {r1.status}; the next stage starts from the previous values")
-    if final_needed or not stages[-1]["status"].startswith("Solve"):
-        res = output_error_fit(experiments, current, x0s=x0s, max_iter=max_iter,
-                               label="stage 2, full rate" if stages else "fit", hessian=h_final, **common)
-        stages += res.stages
+            notes.append(f"stage 1 ended with {r1.status}; the full-rate stage starts from its start")
+    return res, current
+
+
+def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian, max_iter, stribeck,
+                      structure, priors, init, decisions, stages, notes):
+    """Step (4) of :func:`fit`: the decimated fit, with the Stribeck curve and M2 decided by F-tests.
+
+    Returns ``(result, layout)`` of the chosen structure (result None when nothing converged)."""
+    from .structure import Decision
+
+    it = min(max_iter, TEST_MAX_ITER)
+    vmax = _record_velocities(coarse)[1]
+    can_drop = current.column("Fc/Fs") is not None and "v_st" in current.free
+    if structure == "auto" and stribeck == "auto" and can_drop:
+        alt = _fit_from([s for s in starts if not s.flat], current.rebase, coarse, common, hessian, it,
+                        "Stribeck curve fitted", stages)
+        flat = [s for s in starts if s.flat] or [replace(starts[0], flat=True)]
+        null = _fit_from(flat, lambda p: _stribeck_flat(current, p), coarse, common, hessian, it,
+                         "Stribeck curve flat", stages)
+        extra = ""
+        if alt is not None:
+            p = alt.params
+            extra = f"; fitted Fc/Fs = {p['Fc'] / p['Fs']:.3g}, v_st = {p['v_st']:.3g} m/s"
+        win, dec = _test("Stribeck curve (Fc/Fs, v_st)", null, alt, 2, extra)
+        if not win:
+            dec = Decision(dec.what, False, dec.detail + f"; held flat at Fc = Fs (no Stribeck drop seen at "
+                           f"|q2dot| <= {vmax:.3g} m/s, where eq. (10) then holds for any sigma1; faster motion "
+                           "would show one)")
+        decisions.append(dec)
+        res = alt if win else null
+        lay = current if win else (_stribeck_flat(current, null.params) if null is not None else current)
+    else:
+        lay_of = (lambda p: _stribeck_flat(current, p)) if (stribeck == "flat" and can_drop) else current.rebase
+        res = _fit_from(starts, lay_of, coarse, common, hessian, it, "decimated", stages)
+        lay = lay_of(res.params) if res is not None else current
+    if res is None:
+        notes.append("no decimated fit converged from the data-based starts; the full-rate fit starts from "
+                     "the best of them")
+        return None, lay
+    lay = lay.rebase(res.params)
+    if structure == "auto" and "M2" in lay.free and "M2" not in priors:
+        held = lay.rebase(res.params.replace(M2=init["M2"])).restrict(["M2"])
+        st = _Start(f"M2 = {init['M2']:.4g} kg", held.reference, [X for X in res.states], False)
+        r_held = _fit_from([st], lambda p: held, coarse, common, hessian, it, "M2 held", stages)
+        win, dec = _test("M2", r_held, res, 1, f"; fitted M2 = {res.params['M2']:.4g} kg")
+        if not win:
+            dec = Decision("M2", False, dec.detail + f"; held at {init['M2']:.6g} kg (the start value: these "
+                           "records barely show the inertia; a step shows it, or give --prior M2=MEAN:STD)")
+            if r_held is not None:
+                res, lay = r_held, held.rebase(r_held.params)
+        decisions.append(dec)
+    return res, lay
+
+
+#: A fit is poor when its residual's mean square exceeds this many times the noise estimate.
+POOR_COST_RATIO = 10.0
+#: ... or when its lag-1 autocorrelation exceeds this with a mean square above twice the noise.
+POOR_AUTOCORRELATION = 0.9
+
+
+def fit_quality(res: FitResult) -> dict:
+    """Residual against noise, per record: ``{"poor", "records": [...], "reason", "next"}``.
+
+    A record is poorly fitted when its residual's mean square is above :data:`POOR_COST_RATIO`
+    times the noise estimate (second differences), or strongly coloured (lag-1 autocorrelation
+    above :data:`POOR_AUTOCORRELATION`) at more than twice the noise."""
+    rows = []
+    for e, r in zip(res.experiments, _residuals(res)):
+        s = noise_level(e.measurement)
+        ratio = float(np.mean((r - np.mean(r)) ** 2) / s ** 2)
+        rc = r - np.mean(r)
+        den = float(rc @ rc) or 1.0
+        lag1 = float(rc[:-1] @ rc[1:]) / den
+        poor = ratio > POOR_COST_RATIO or (lag1 > POOR_AUTOCORRELATION and ratio > 2.0)
+        rows.append({"record": e.name, "cost_ratio": ratio, "autocorrelation_lag1": lag1, "poor": bool(poor)})
+    bad = [r for r in rows if r["poor"]]
+    out = {"poor": bool(bad), "records": rows, "reason": "", "next": ""}
+    if bad:
+        out["reason"] = "; ".join(f"{r['record']}: residual {math.sqrt(r['cost_ratio']):.3g}x the noise rms "
+                                  f"(lag-1 autocorrelation {r['autocorrelation_lag1']:.3f})" for r in bad)
+        out["next"] = _next_step(res, bad)
+    return out
+
+
+def _next_step(res: FitResult, bad: list) -> str:
+    """What to try after a poor fit, from what the residual looks like."""
+    from .multistart import periodic_share
+
+    share = [periodic_share(e, r) for e, r in zip(res.experiments, _residuals(res))
+             if e.name in {b["record"] for b in bad}]
+    share = [s for s in share if s is not None]
+    if share and max(s[0] for s in share) > 0.5:
+        tot, even = max(share)
+        return (f"the residual repeats with the input ({100 * tot:.0f} % of it at harmonics of the input "
+                f"frequency, {100 * even:.0f} % at even ones, which eqs. (5)-(6) cannot produce): the model "
+                "structure misses it, not the solver -- a richer hysteresis model is the next step; "
+                "--accept-poor keeps this fit")
+    if not any(s.get("label", "").startswith("start") for s in res.stages):
+        return ("try a global phase around the data-based start (--starts 8), check the records' units and "
+                "sign (telemicro-id show), or add a record that excites what the notes call held")
+    return "check the records' units and sign (telemicro-id show) and the noise level; --accept-poor keeps this fit"
+
+
+def _finish(res, current, stages, notes, decisions, offs, hessian, passive, t_all, experiments, max_iter,
+            common, stream):
+    """Bookkeeping of :func:`fit`: layout, notes and decisions, passive split, conditions, quality."""
+    from .physics import slave_conditions
+
     res.layout = current
     res.stages = stages
-    res.notes = notes
+    res.notes = notes + [d.note() for d in decisions]
+    res.extra["decisions"] = [{"what": d.what, "fitted": d.fitted, "detail": d.detail} for d in decisions]
     res.iterations = sum(s["iterations"] for s in stages)
     res.seconds = time.perf_counter() - t_all
     res.extra["offset"] = offs
     res.extra["hessian"] = hessian
+    if res.success and res.model == "slave":
+        res = _split_passive(res, announce=passive)
     if passive and res.success:
-        res = _split_passive(res)
-        free_fit = output_error_fit(experiments, layout.rebase(res.params), offset=offs, abs_eps=abs_eps,
-                                    x0s=[res.x0(i) for i in range(len(experiments))], max_iter=max_iter,
-                                    stream=stream, label="unconstrained, for comparison", hessian=hessian)
+        kw = {k: v for k, v in common.items() if k != "passive"}
+        free_fit = output_error_fit(experiments, current.rebase(res.params), x0s=_x0s(res), max_iter=max_iter,
+                                    label="unconstrained, for comparison", hessian=hessian if hessian != "auto"
+                                    else "gauss-newton", **kw)
         p = res.params
         res.extra["passive"] = {
             "constraint": "sigma2 >= sigma1*(Fs - Fc)/Fc (eq. 10)",
@@ -278,16 +558,24 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
             "cost_increase_relative": (res.cost - free_fit.cost) / max(free_fit.cost, 1e-300),
             "unconstrained_status": free_fit.status,
         }
+    if res.model == "slave":
+        conds = slave_conditions(res.params)
+        res.extra["conditions"] = [c.to_dict() for c in conds]
+        for c in conds:
+            if not c.passed:
+                res.notes.append(f"the fitted parameters break the gate's {c.id} {c.equation}: {c.message}"
+                                 + ("" if passive else "; refit with --passive to constrain the fit to it"))
+    res.extra["quality"] = fit_quality(res)
     if not res.success:
         raise FitError(f"IPOPT did not converge: {res.status} after {res.iterations} iterations "
                        "(best point kept in the error's result)", res)
     return res
 
 
-def _split_passive(res: FitResult) -> FitResult:
+def _split_passive(res: FitResult, announce: bool = True) -> FitResult:
     """With B2+sigma2 tied, put at least sigma1*(Fs-Fc)/Fc into sigma2 (same output, eq. (10))."""
     p = res.params
-    if not any(set(c) == {"B2", "sigma2"} for c in res.layout.columns):
+    if res.layout.column("B2+sigma2") is None:
         return res
     need = p["sigma1"] * (p["Fs"] - p["Fc"]) / p["Fc"]
     total = p["B2"] + p["sigma2"]
@@ -295,5 +583,5 @@ def _split_passive(res: FitResult) -> FitResult:
         s2 = min(need, total)  # the constraint holds on the sum to IPOPT's tolerance
         res.params = p.replace(sigma2=s2, B2=total - s2)
         res.notes.append(f"passive split: sigma2 raised to sigma1*(Fs-Fc)/Fc = {s2:.6g}, B2 = {total - s2:.6g} "
-                         "(the output depends on B2+sigma2 only)")
+                         "(the output depends on B2+sigma2 only; eq. (10))")
     return res

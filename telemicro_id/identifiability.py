@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import math
 
-import casadi as ca
 import numpy as np
 
 from .simulate import nrmse
@@ -34,6 +33,33 @@ REL_HALF_WIDTH = 0.05
 SV_NULL = 1e-6
 SV_WEAK = 1e-3
 Z95 = 1.959963984540054
+
+
+def record_sensitivities(r, theta: np.ndarray, offset: bool):
+    """Output sensitivities of one :class:`telemicro_id.records.Record` along its state guess.
+
+    Returns ``(S_theta, S_nuisance)``: N x n_theta, d y_hat / d log p (physical output units),
+    and N x (nx [+1]), d y_hat / d x0 (scaled states) [and d y_hat / d offset]."""
+    k = r.kernels
+    N, nx = r.N, k.nx
+    Xs = r.X0 / r.D[:, None]
+    _, Jx, Jt = k.J.map("mJ", "serial", N - 1, [2, 3], [])(Xs[:, :-1], r.U[:, :-1], theta, r.D)
+    Jx = np.asarray(Jx).reshape(nx, N - 1, nx).transpose(1, 0, 2)       # (k, i, j)
+    nth = k.ntheta
+    Jt = np.asarray(Jt).reshape(nx, N - 1, nth).transpose(1, 0, 2)
+    St = np.zeros((N, nth))
+    Sx = np.zeros((N, nx))
+    s_t = np.zeros((nx, nth))
+    s_x = np.eye(nx)
+    St[0], Sx[0] = s_t[0], s_x[0]
+    for i in range(N - 1):
+        s_t = Jx[i] @ s_t + Jt[i]
+        s_x = Jx[i] @ s_x
+        St[i + 1], Sx[i + 1] = s_t[0], s_x[0]
+    St *= r.D[0]
+    Sx *= r.D[0]
+    nuis = np.column_stack([Sx, np.ones(N)]) if offset else Sx
+    return St, nuis
 
 
 def sensitivities(result):
@@ -52,27 +78,51 @@ def sensitivities(result):
     for e, exp in enumerate(result.experiments):
         offset = bool(result.extra.get("offset", [False] * len(result.experiments))[e])
         r = make_record(result.model, exp, result.params, offset, result.abs_eps, states=result.states[e])
-        k = r.kernels
-        N, nx = r.N, k.nx
-        Xs = r.X0 / r.D[:, None]
-        _, Jx, Jt = k.J.map("mJ", "serial", N - 1, [2, 3], [])(Xs[:, :-1], r.U[:, :-1], theta, r.D)
-        Jx = np.asarray(Jx).reshape(nx, N - 1, nx).transpose(1, 0, 2)       # (k, i, j)
-        nth = k.ntheta
-        Jt = np.asarray(Jt).reshape(nx, N - 1, nth).transpose(1, 0, 2)
-        St = np.zeros((N, nth))
-        Sx = np.zeros((N, nx))
-        s_t = np.zeros((nx, nth))
-        s_x = np.eye(nx)
-        St[0], Sx[0] = s_t[0], s_x[0]
-        for i in range(N - 1):
-            s_t = Jx[i] @ s_t + Jt[i]
-            s_x = Jx[i] @ s_x
-            St[i + 1], Sx[i + 1] = s_t[0], s_x[0]
-        St *= r.D[0]
-        Sx *= r.D[0]
-        nuis = np.column_stack([Sx, np.ones(N)]) if offset else Sx
-        out.append((St, nuis))
+        out.append(record_sensitivities(r, theta, offset))
     return out
+
+
+def predicted_std(layout, records, offsets) -> np.ndarray:
+    """Standard deviation of each free column's log-factor that the records *would* give at
+    ``layout.reference``: the Gauss-Newton covariance of the output-error fit with the noise of
+    each record (initial states and offsets estimated along).  A value above 1 means the data
+    do not pin the column down to within a factor e: the records do not excite it."""
+    theta = layout.theta_ref
+    Tm = layout.T
+    blocks = []
+    for r, o in zip(records, offsets):
+        St, Sn = record_sensitivities(r, theta, bool(o))
+        blocks.append((St @ Tm / r.sigma, Sn / r.sigma))
+    return np.sqrt(np.maximum(np.diag(_free_covariance(blocks, layout.nf)), 0.0))
+
+
+def _free_covariance(blocks, nf: int, prior_rows: np.ndarray | None = None) -> np.ndarray:
+    """Covariance of the free columns from per-record (J_free, J_nuisance) blocks (the nuisance of
+    each record its own columns) and optional prior rows on the free columns."""
+    nn = sum(b[1].shape[1] for b in blocks)
+    Ntot = sum(b[0].shape[0] for b in blocks) + (0 if prior_rows is None else prior_rows.shape[0])
+    J = np.zeros((Ntot, nf + nn))
+    row, col = 0, nf
+    for A, B in blocks:
+        n = A.shape[0]
+        J[row:row + n, :nf] = A
+        J[row:row + n, col:col + B.shape[1]] = B
+        row += n
+        col += B.shape[1]
+    if prior_rows is not None:
+        J[row:, :nf] = prior_rows
+    scale = np.maximum(np.linalg.norm(J, axis=0), 1e-300)
+    _, sv, Vt = np.linalg.svd(J / scale, full_matrices=False)
+    keep = sv > 1e-12 * sv[0]
+    Cn = (Vt[keep].T / sv[keep] ** 2) @ Vt[keep]
+    # directions dropped by ``keep`` are unseen: infinite variance there
+    unseen = Vt[~keep]
+    C = Cn / np.outer(scale, scale)
+    Cs = C[:nf, :nf]
+    if unseen.size:
+        bad = np.any(np.abs(unseen[:, :nf]) > 1e-6, axis=0)
+        Cs[bad, bad] = np.inf
+    return Cs
 
 
 def _project_out(A: np.ndarray, B: np.ndarray) -> np.ndarray:
@@ -169,7 +219,7 @@ def analyse(result) -> dict:
     sens = sensitivities(result)
     Tm = lay.T
     nf = lay.nf
-    rows_full, rows_free, resid_tests, noise = [], [], [], []
+    rows_full, resid_tests, noise = [], [], []
     blocks = []
     for e, (exp, (St, Sn)) in enumerate(zip(result.experiments, sens)):
         y_hat = result.states[e][0] + result.offsets[e]
@@ -181,38 +231,29 @@ def analyse(result) -> dict:
                             "noise_rms": s_e, **residual_tests(r, exp.voltage)})
         rows_full.append(_project_out(St / s_e, Sn / s_e))
         blocks.append((St @ Tm / s_e, Sn / s_e))
+    # datasheet priors: one pseudo-observation each, d p / d s = p T_n, with the prior's std
+    priors = {n: v for n, v in result.extra.get("priors", {}).items() if n in lay.free}
+    prior_rows = np.array([result.params[n] * Tm[names.index(n)] / std for n, (_, std) in priors.items()]) \
+        if priors else None
     # covariance of the free columns with the nuisance of every record (block structure)
-    nn = sum(b[1].shape[1] for b in blocks)
-    Ntot = sum(b[0].shape[0] for b in blocks)
-    J = np.zeros((Ntot, nf + nn))
-    row, col = 0, nf
-    for A, B in blocks:
-        n = A.shape[0]
-        J[row:row + n, :nf] = A
-        J[row:row + n, col:col + B.shape[1]] = B
-        row += n
-        col += B.shape[1]
-    scale = np.maximum(np.linalg.norm(J, axis=0), 1e-300)
-    Jn = J / scale
-    U, sv, Vt = np.linalg.svd(Jn, full_matrices=False)
-    keep = sv > 1e-12 * sv[0]
-    Cn = (Vt[keep].T / sv[keep] ** 2) @ Vt[keep]
-    C = Cn / np.outer(scale, scale)
-    Cs = C[:nf, :nf]
-    std_s = np.sqrt(np.maximum(np.diag(Cs), 0.0))
+    Cs = _free_covariance(blocks, nf, prior_rows)
+    std_s = np.sqrt(np.maximum(np.where(np.isfinite(np.diag(Cs)), np.diag(Cs), np.inf), 0.0))
     # directions of the free set that the data do not determine
-    weak_free = [Vt[i, :nf] for i in range(len(sv)) if sv[i] < SV_WEAK * sv[0]]
-    d = np.sqrt(np.maximum(np.diag(Cs), 1e-300))
-    corr = Cs / np.outer(d, d)
+    Jp = np.vstack([_project_out(A, B) for A, B in blocks] + ([prior_rows] if prior_rows is not None else []))
+    sc_f = np.maximum(np.linalg.norm(Jp, axis=0), 1e-300)
+    _, sv, Vt = np.linalg.svd(Jp / sc_f, full_matrices=False) if nf else (None, np.zeros(0), np.zeros((0, 0)))
+    weak_free = [Vt[i] for i in range(len(sv)) if sv[i] < SV_WEAK * sv[0]]
+    Cf = np.where(np.isfinite(Cs), Cs, 0.0)
+    d = np.sqrt(np.maximum(np.diag(Cf), 1e-300))
+    corr = Cf / np.outer(d, d)
     columns = []
     for j, c in enumerate(lay.columns):
         val = lay.column_value(result.params, j)
         sd = float(std_s[j])
         weak = any(abs(v[j]) > 0.3 for v in weak_free)
         ident = bool(Z95 * sd <= REL_HALF_WIDTH and not weak)
-        columns.append({"name": "+".join(c), "value": val, "std": val * sd,
-                        "ci95": ci95_log(val, sd),
-                        "relative_std": sd, "identifiable": ident})
+        columns.append({"name": c.name, "value": val, "std": val * sd if math.isfinite(sd) else None,
+                        "ci95": ci95_log(val, sd), "relative_std": sd, "identifiable": ident})
     # all parameters: singular values of the full scaled sensitivity (nuisance projected out)
     S = np.vstack(rows_full)
     sc = np.maximum(np.linalg.norm(S, axis=0), 1e-300)
@@ -224,19 +265,28 @@ def analyse(result) -> dict:
                            "detail": "a direction of the free parameters these data barely determine"})
     insensitive = [n for n, s in zip(names, sc) if s < 1e-9 * sc.max()]
     params = {}
-    col_of = {n: j for j, c in enumerate(lay.columns) for n in c}
+    sums = {n: c for c in lay.columns if c.is_sum for n in c.parameters}
+    free = set(lay.free)
     for n in names:
-        if n in col_of:
-            cj = columns[col_of[n]]
-            if len(lay.columns[col_of[n]]) > 1:
-                params[n] = {"std": None, "ci95": None, "fixed": False, "identifiable": False,
-                             "status": f"only {cj['name']} is identifiable "
-                                       f"({cj['value']:.6g} ± {cj['std']:.2g})"}
-            else:
-                params[n] = {"std": cj["std"], "ci95": cj["ci95"], "fixed": False,
-                             "identifiable": cj["identifiable"],
-                             "status": "identifiable" if cj["identifiable"] else
-                             f"poorly determined (95 % interval ±{100 * Z95 * cj['relative_std']:.3g} %)"}
+        if n in sums:
+            cj = next(x for x in columns if x["name"] == sums[n].name)
+            std_txt = "" if cj["std"] is None else f" ± {cj['std']:.2g}"
+            params[n] = {"std": None, "ci95": None, "fixed": False, "identifiable": False,
+                         "status": f"only {cj['name']} is identifiable ({cj['value']:.6g}{std_txt})"}
+        elif n in free:
+            t = Tm[names.index(n)]
+            var = float(t @ Cs @ t) if np.all(np.isfinite(Cs[np.ix_(t > 0, t > 0)])) else math.inf
+            rs = math.sqrt(max(var, 0.0))
+            weak = any(abs(float(v @ t)) > 0.3 for v in weak_free)
+            ident = bool(Z95 * rs <= REL_HALF_WIDTH and not weak)
+            p = result.params[n]
+            params[n] = {"std": p * rs if math.isfinite(rs) else None, "ci95": ci95_log(p, rs), "fixed": False,
+                         "identifiable": ident,
+                         "status": "identifiable" if ident else
+                         (f"poorly determined (95 % interval ±{100 * Z95 * rs:.3g} %)" if math.isfinite(rs)
+                          else "not determined by these data")}
+            if n in priors:
+                params[n]["status"] += f" (with the prior {priors[n][0]:.6g} ± {priors[n][1]:.2g})"
         else:
             params[n] = {"std": None, "ci95": None, "fixed": True, "identifiable": False,
                          "status": "fixed" + (" (no effect on this output)" if n in insensitive else "")}

@@ -1,8 +1,18 @@
 """Which parameters a fit moves, and how: the free columns in log scale.
 
-``theta = log(p) = theta_ref + T s``: each decision variable ``s_j`` (a *column*) moves one or
-several parameters by a common factor.  A column with several parameters is an identifiable
-combination (``B2 + sigma2``, which multiply the same q2dot in eqs. (5)-(6)).
+``theta = log(p) = theta_ref + T s``: each decision variable ``s_j`` (a *column*) multiplies
+one or several parameters by ``exp(s_j)``.  Three kinds of column:
+
+* a single parameter (``M2``);
+* an identifiable sum (``B2+sigma2``: B2 and sigma2 multiply the same q2dot in eqs. (5)-(6),
+  only their sum acts), which moves both by one factor and keeps their split;
+* the Stribeck ratio ``Fc/Fs`` of eq. (6): with Fc and Fs both free, the column ``Fs`` moves
+  Fs *and* Fc (the shape of the Stribeck curve kept) and the column ``Fc/Fs`` moves Fc alone,
+  so that the physical condition ``Fc <= Fs`` of eq. (6) is the bound ``Fc/Fs <= 1`` on one
+  variable.
+
+Log scale keeps every parameter positive (eq. (6): sigma0, Fc, Fs, v_st > 0; masses and
+stiffnesses > 0); bounds are boxes on ``s``.
 """
 from __future__ import annotations
 
@@ -14,14 +24,53 @@ import numpy as np
 
 from .parameters import SPECS, ParameterError, ParameterSet
 
-__all__ = ["SLAVE_FORCE_SCALE", "DEFAULT_SPAN", "ParameterLayout", "make_layout"]
+__all__ = ["SLAVE_FORCE_SCALE", "DEFAULT_SPAN", "RATIO_MIN", "Column", "ParameterLayout", "make_layout"]
 
 #: Slave parameters that scale together with the forces: with none of them fixed, (5)-(6)
 #: give the same v -> q2 for p and c*p (c > 0), so only ratios are identifiable.
 SLAVE_FORCE_SCALE = ("M2", "B2", "K2", "K_prime", "sigma0", "sigma1", "sigma2", "Fc", "Fs")
 
-#: Default log-bounds of a free parameter around its starting value: a factor of 1e4 either way.
-DEFAULT_SPAN = 1e4
+#: Default log-bounds of a free parameter around its starting value: a factor of 1e6 either way.
+DEFAULT_SPAN = 1e6
+
+#: Smallest Stribeck ratio Fc/Fs a fit may reach (eq. (6) needs Fc > 0).
+RATIO_MIN = 1e-3
+
+
+@dataclass(frozen=True)
+class Column:
+    """One decision variable of a fit.
+
+    Parameters
+    ----------
+    name : str
+        ``"M2"``, a sum ``"B2+sigma2"`` or the ratio ``"Fc/Fs"``.
+    moves : tuple of str
+        The parameters multiplied by ``exp(s_j)``.
+    """
+
+    name: str
+    moves: tuple[str, ...]
+
+    @property
+    def parameters(self) -> tuple[str, ...]:
+        """The parameters whose values define the column (``("Fc", "Fs")`` for the ratio)."""
+        return tuple(self.name.replace("/", "+").split("+"))
+
+    @property
+    def is_sum(self) -> bool:
+        return "+" in self.name
+
+    @property
+    def is_ratio(self) -> bool:
+        return "/" in self.name
+
+    def value(self, p: Mapping[str, float]) -> float:
+        """The column's quantity at ``p``: the parameter, the sum, or the ratio."""
+        if self.is_ratio:
+            a, b = self.name.split("/")
+            return float(p[a]) / float(p[b])
+        return float(sum(p[n] for n in self.parameters))
 
 
 @dataclass(frozen=True)
@@ -33,16 +82,15 @@ class ParameterLayout:
     model : {"master", "slave"}
     reference : ParameterSet
         The starting values (free parameters) and the fixed values.
-    columns : tuple of tuple of str
-        One entry per decision variable ``s_j``; a column with several names moves them by
-        the same factor (their ratio stays as in ``reference``).
+    columns : tuple of Column
+        One entry per decision variable ``s_j``.
     lower, upper : numpy.ndarray
         Bounds on ``s`` (log of the factor relative to ``reference``).
     """
 
     model: str
     reference: ParameterSet
-    columns: tuple[tuple[str, ...], ...]
+    columns: tuple[Column, ...]
     lower: np.ndarray
     upper: np.ndarray
 
@@ -56,7 +104,9 @@ class ParameterLayout:
 
     @property
     def free(self) -> list[str]:
-        return [n for c in self.columns for n in c]
+        """Parameters moved by some column, in the model's order."""
+        moved = {n for c in self.columns for n in c.moves}
+        return [n for n in self.names if n in moved]
 
     @property
     def fixed(self) -> list[str]:
@@ -65,14 +115,18 @@ class ParameterLayout:
 
     @property
     def column_names(self) -> list[str]:
-        return ["+".join(c) for c in self.columns]
+        return [c.name for c in self.columns]
+
+    def column(self, name: str) -> Column | None:
+        """The column called ``name`` (None when there is none)."""
+        return next((c for c in self.columns if c.name == name), None)
 
     @property
     def T(self) -> np.ndarray:
         """0/1 matrix (n_theta x n_free): column j marks the parameters moved by ``s_j``."""
         T = np.zeros((len(self.names), self.nf))
         for j, col in enumerate(self.columns):
-            for n in col:
+            for n in col.moves:
                 T[self.names.index(n), j] = 1.0
         return T
 
@@ -87,35 +141,53 @@ class ParameterLayout:
     def values(self, s) -> ParameterSet:
         v = np.exp(self.theta(s))
         ref = self.reference
+        fixed = set(self.fixed)
         # fixed parameters keep their exact value (0 stays 0)
-        vals = {n: (ref[n] if n in self.fixed else float(v[i])) for i, n in enumerate(self.names)}
+        vals = {n: (ref[n] if n in fixed else float(v[i])) for i, n in enumerate(self.names)}
         return ParameterSet(self.model, vals, "fit")
 
     def column_value(self, params: Mapping[str, float], j: int) -> float:
-        """The identifiable combination of column ``j``: the sum of its parameters."""
-        return float(sum(params[n] for n in self.columns[j]))
+        """The quantity of column ``j`` at ``params`` (parameter, sum or ratio)."""
+        return self.columns[j].value(params)
 
     def s_of(self, params: Mapping[str, float]) -> np.ndarray:
-        """Log-factors ``s`` that reproduce ``params`` (for a column: its sum)."""
+        """Log-factors ``s`` that reproduce ``params`` (for a sum column: its sum)."""
         return np.array([math.log(self.column_value(params, j) / self.column_value(self.reference, j))
                          for j in range(self.nf)])
 
     def restrict(self, hold: Iterable[str]) -> "ParameterLayout":
-        """The same layout with the parameters ``hold`` fixed at their reference value."""
+        """The same start with the parameters ``hold`` fixed at their reference value.
+
+        A held parameter drops every column that moves it; holding ``Fc`` keeps ``Fs``
+        moving alone (its bound then keeps Fs >= Fc), holding ``Fs`` keeps the ratio."""
         hold = set(hold)
-        keep = [j for j, c in enumerate(self.columns) if not (set(c) & hold)]
-        return ParameterLayout(self.model, self.reference, tuple(self.columns[j] for j in keep),
-                               self.lower[keep], self.upper[keep])
+        fix = {n: self.reference[n] for n in hold}
+        free = [n for n in self.free if n not in hold]
+        bounds = self._bounds_in_units()
+        fs = self.column("Fs")
+        held_ratio = fs is not None and "Fc" in fs.moves and self.column("Fc/Fs") is None
+        return make_layout(self.reference, fix, tie=[c.parameters for c in self.columns if c.is_sum],
+                           bounds=bounds, free=free, hold_ratio=held_ratio)
 
     def rebase(self, params: ParameterSet) -> "ParameterLayout":
         """The same free set with ``params`` as the new reference (bounds move along)."""
         s = self.s_of(params)
         return ParameterLayout(self.model, params, self.columns, self.lower - s, self.upper - s)
 
+    def _bounds_in_units(self) -> dict:
+        """The bounds of the single-parameter columns in the parameters' units (for restrict)."""
+        out = {}
+        for j, c in enumerate(self.columns):
+            if not c.is_sum and not c.is_ratio:
+                v = self.column_value(self.reference, j)
+                out[c.name] = (v * math.exp(self.lower[j]), v * math.exp(self.upper[j]))
+        return out
+
 
 def make_layout(init: ParameterSet, fix: Mapping[str, float] | None = None,
                 tie: Sequence[Sequence[str]] = (), bounds: Mapping[str, tuple] | None = None,
-                free: Sequence[str] | None = None, span: float = DEFAULT_SPAN) -> ParameterLayout:
+                free: Sequence[str] | None = None, span: float = DEFAULT_SPAN,
+                hold_ratio: bool = False) -> ParameterLayout:
     """Build the :class:`ParameterLayout` of a fit.
 
     Parameters
@@ -123,15 +195,23 @@ def make_layout(init: ParameterSet, fix: Mapping[str, float] | None = None,
     init : ParameterSet
         Starting values.
     fix : mapping, optional
-        ``name -> value`` held fixed.
+        ``name -> value`` held fixed [unit of the parameter].
     tie : sequence of sequences of str
-        Groups of parameters moved by one common factor.
+        Groups of parameters moved by one common factor (a sum column).
     bounds : mapping, optional
         ``name -> (lower, upper)`` in the parameter's unit (None for no bound).
     free : sequence of str, optional
         Parameters to fit (default: every parameter that is not fixed).
     span : float
         Default bounds: ``init / span`` ... ``init * span``.
+    hold_ratio : bool
+        Slave: hold the Stribeck ratio Fc/Fs at its start value (Fs moves Fc along).
+
+    Notes
+    -----
+    With ``Fc`` and ``Fs`` both free the columns are ``Fs`` (moving Fs and Fc) and ``Fc/Fs``
+    bounded by ``RATIO_MIN <= Fc/Fs <= 1`` (eq. (6)).  With one of them held, the free one is
+    bounded so that ``Fc <= Fs`` still holds.
     """
     fix = dict(fix or {})
     spec = SPECS[init.model]
@@ -144,27 +224,45 @@ def make_layout(init: ParameterSet, fix: Mapping[str, float] | None = None,
     for group in tie:
         g = tuple(n for n in group if n in free)
         if len(g) == len(group) and not (set(g) & used):
-            columns.append(g)
+            columns.append(Column("+".join(g), g))
             used |= set(g)
-    columns += [(n,) for n in ref.names if n in free and n not in used]
-    columns.sort(key=lambda c: ref.names.index(c[0]))
+    stribeck = init.model == "slave" and "Fc" in free and "Fs" in free
+    for n in ref.names:
+        if n not in free or n in used:
+            continue
+        if stribeck and n == "Fs":
+            columns.append(Column("Fs", ("Fs", "Fc")))
+        elif stribeck and n == "Fc":
+            if not hold_ratio:
+                columns.append(Column("Fc/Fs", ("Fc",)))
+        else:
+            columns.append(Column(n, (n,)))
+    order = {n: i for i, n in enumerate(ref.names)}
+    columns.sort(key=lambda c: order[c.parameters[0]])
     for c in columns:
-        if sum(ref[n] for n in c) <= 0.0:
+        if c.value(ref) <= 0.0:
             raise ParameterError(
-                f"parameter {'+'.join(c)} starts at 0: a log-scale fit cannot move it; "
-                f"give a positive starting value (--init) or fix it (--fix {c[0]}=0)")
+                f"parameter {c.name} starts at 0: a log-scale fit cannot move it; "
+                f"give a positive starting value (--init) or fix it (--fix {c.parameters[0]}=0)")
     lo = np.full(len(columns), -math.log(span))
     hi = np.full(len(columns), math.log(span))
     for j, c in enumerate(columns):
-        for n in c:
+        v = c.value(ref)
+        for n in c.parameters if not c.is_ratio else ():
             if bounds and n in bounds:
                 b_lo, b_hi = bounds[n]
                 if b_lo is not None:
                     lo[j] = max(lo[j], math.log(max(b_lo, 1e-300) / ref[n]))
                 if b_hi is not None:
                     hi[j] = min(hi[j], math.log(b_hi / ref[n]))
-        if lo[j] > 0.0 or hi[j] < 0.0:
-            raise ParameterError(f"starting value of {'+'.join(c)} lies outside its bounds: "
-                                 f"move the start (--init) or widen the bounds")
+        if c.is_ratio:  # RATIO_MIN <= Fc/Fs <= 1, eq. (6)
+            lo[j], hi[j] = math.log(RATIO_MIN / v), min(math.log(1.0 / v), hi[j])
+        elif init.model == "slave" and c.name == "Fs" and "Fc" not in c.moves:  # Fc held: Fs >= Fc
+            lo[j] = max(lo[j], math.log(ref["Fc"] / v))
+        elif init.model == "slave" and c.name == "Fc":  # Fs held: Fc <= Fs
+            hi[j] = min(hi[j], math.log(ref["Fs"] / v))
+        if lo[j] > 1e-12 or hi[j] < -1e-12:
+            what = ("Fc > Fs breaks eq. (6): start with Fc <= Fs" if c.is_ratio or c.name in ("Fc", "Fs")
+                    else "move the start (--init) or widen the bounds")
+            raise ParameterError(f"starting value of {c.name} = {v:.6g} lies outside its bounds: {what}")
     return ParameterLayout(init.model, ref, tuple(columns), lo, hi)
-

@@ -29,7 +29,7 @@ from .parameters import ParameterError, ParameterSet
 from .simulate import nrmse, simulate_experiment
 
 __all__ = ["START_BOX", "lugre_starts", "multistart_fit", "linear_fit", "LINEAR_FIX",
-           "harmonic_floor", "input_frequency", "StartRow", "scale_gain", "rescale"]
+           "harmonic_floor", "input_frequency", "periodic_share", "StartRow", "scale_gain", "rescale"]
 
 #: Log-uniform box of the starts [unit of each parameter]; ``v_st`` spans the 1 Hz loop's
 #: velocities (peak |q2dot| ~ 1.4e-4 m/s on the piezo-dbo record), ``B2`` stands for B2+sigma2.
@@ -316,6 +316,33 @@ def harmonic_floor(exp: Experiment, harmonics: Sequence[int], window: tuple[floa
     A = np.column_stack(cols)
     c, *_ = np.linalg.lstsq(A, y, rcond=None)
     return nrmse(y, A @ c)
+
+
+def periodic_share(exp: Experiment, residual: np.ndarray, harmonics: int = 20) -> tuple[float, float] | None:
+    """Share of a residual's power at harmonics of a sine input: ``(all harmonics, even ones)``.
+
+    None when the input is not a sine (its voltage is not within 10 % rms of one sinusoid):
+    a residual that repeats with the input is a model error the structure cannot remove,
+    and its even part is what the odd model (5)-(6) cannot produce (see :func:`harmonic_floor`)."""
+    v = exp.voltage - exp.voltage.mean()
+    if len(v) < 8 or np.ptp(v) == 0:
+        return None
+    f = input_frequency(exp)
+    t = exp.time
+    A1 = np.column_stack([np.sin(2 * np.pi * f * t), np.cos(2 * np.pi * f * t)])
+    c, *_ = np.linalg.lstsq(A1, v, rcond=None)
+    if np.linalg.norm(v - A1 @ c) > 0.1 * np.linalg.norm(v) or f * exp.duration < 2:
+        return None
+    r = np.asarray(residual, float) - np.mean(residual)
+    den = float(r @ r)
+    if den == 0:
+        return None
+
+    def share(hs):
+        A = np.column_stack([g(2 * np.pi * h * f * t) for h in hs for g in (np.sin, np.cos)])
+        c, *_ = np.linalg.lstsq(A, r, rcond=None)
+        return float(np.sum((A @ c) ** 2)) / den
+    return share(range(1, harmonics + 1)), share(range(2, harmonics + 1, 2))
 
 
 def rescale(res: FitResult, rep: dict, name: str, value: float) -> float:

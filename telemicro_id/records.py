@@ -19,6 +19,7 @@ from .models import master_model, slave_model
 from .parameters import ParameterError, ParameterSet
 
 __all__ = ["noise_level", "decimate", "decimation_factor", "default_abs_eps", "velocity", "savgol_window",
+           "smoothing_window",
            "inputs", "auto_offset", "Record", "state_guess", "make_record"]
 
 
@@ -57,20 +58,58 @@ def savgol_window(n: int, Ts: float, span: float) -> int:
     return min(win, n if n % 2 else n - 1)
 
 
+#: Longest smoothing window tried by :func:`smoothing_window` [s].
+SMOOTHING_MAX_SPAN = 20e-3
+
+
+def smoothing_window(y: np.ndarray, Ts: float, max_span: float = SMOOTHING_MAX_SPAN) -> int:
+    """The longest quadratic Savitzky-Golay window that removes no more than the noise.
+
+    Windows from 5 samples up, each 1.5x the last, to ``max_span``: a window is accepted while
+    the rms of ``y`` minus its smoothed self stays within 10 % of what white noise of
+    :func:`noise_level` alone would leave (a quadratic window of m samples keeps the fraction
+    h0 = 3(3m^2 - 7)/(4m(m^2 - 4)) of it).  A slow record (a 1 Hz loop) gets a long window and
+    clean derivatives; a step with a millisecond transient a short one, which keeps the
+    transient (measured: a 4 ms window on a P-loop step doubled the equation error at the truth)."""
+    n = len(y)
+    if n < 5:
+        return n if n % 2 else n - 1
+    s = noise_level(y)
+    best, m = 5, 5.0
+    while True:
+        win = int(round(m)) | 1
+        if win > n or win * Ts > max_span:
+            break
+        h0 = 3.0 * (3.0 * win * win - 7.0) / (4.0 * win * (win * win - 4.0))
+        r = y - savgol_filter(y, win, 2)
+        if float(np.sqrt(np.mean(r * r))) > 1.1 * s * math.sqrt(max(1.0 - h0, 1e-12)):
+            break
+        best = win
+        m *= 1.5
+    return best
+
+
 def velocity(y: np.ndarray, Ts: float) -> np.ndarray:
-    win = savgol_window(len(y), Ts, 2e-3)
+    """Measured velocity: the derivative of the :func:`smoothing_window` fit (np.gradient below 5 samples)."""
+    win = smoothing_window(y, Ts)
     if win < 5:
         return np.gradient(y, Ts)
     return savgol_filter(y, win, 2, deriv=1, delta=Ts)
 
 
 def default_abs_eps(exp: Experiment) -> float:
-    """Smoothing of |q2dot|: the power of ten nearest below 1e-3 of the rms velocity.
+    """Smoothing of |q2dot| [m/s]: a power of ten below 1e-3 of the rms velocity and below
+    1e-2 noise / duration.
 
-    A power of ten keeps the compiled kernels cached across records of similar speed."""
+    The second bound keeps the smoothing's bias under the noise: at rest the smooth
+    sqrt(q2dot^2 + eps^2) lets the bristle state of eq. (6) relax at sigma0*eps/g, which moves
+    the position by about sigma0*eps*T/K2 over a record of T seconds (measured on a 0.2 s P-loop
+    step: eps = 1e-7 m/s biased M2 by 4 % and put the fit's simulation at 1.2x the truth's misfit;
+    1e-10 and below: no bias).  A power of ten keeps the compiled kernels cached across records."""
     v = velocity(exp.measurement, exp.sample_time)
     rms = float(np.sqrt(np.mean(v ** 2)))
-    return 10.0 ** math.floor(math.log10(max(1e-3 * rms, 1e-300)))
+    bound = min(1e-3 * rms, 1e-2 * noise_level(exp.measurement) / max(exp.duration, exp.sample_time))
+    return 10.0 ** math.floor(math.log10(max(bound, 1e-300)))
 
 
 def inputs(exp: Experiment, nu: int) -> np.ndarray:

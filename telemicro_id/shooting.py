@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import casadi as ca
 import numpy as np
@@ -143,7 +143,8 @@ class _Solution:
 
 class _OutputErrorNLP:
     def __init__(self, records: list[Record], layout: ParameterLayout,
-                 extra_constraints: ca.Function | None = None, hessian: str = "exact"):
+                 extra_constraints: ca.Function | None = None, hessian: str = "exact",
+                 priors: Mapping[str, tuple[float, float]] | None = None):
         self.records, self.layout = records, layout
         nf = layout.nf
         T = layout.T
@@ -271,6 +272,22 @@ class _OutputErrorNLP:
             H_rows.append(c1.reshape(-1, order="F")[m])
             H_cols.append(c2.reshape(-1, order="F")[m])
             H_vals.append(ca.vec(ca.densify(He))[np.flatnonzero(m).tolist()])
+        if priors and nf:
+            # datasheet priors: 0.5*((p - mean)/std)^2 / N, p = exp(theta); Hessian in s exact, or
+            # its Gauss-Newton part ((p/std)^2 T'T) -- positive semi-definite like the rest of it
+            Hp = ca.MX(nf, nf)
+            for n, (mean, std) in priors.items():
+                i = layout.names.index(n)
+                t = ca.DM(T[i:i + 1, :])
+                pn = ca.exp(theta[i])
+                f = f + 0.5 * ((pn - mean) / std) ** 2 / Ntot
+                curv = pn * pn if hessian != "exact" else pn * (2.0 * pn - mean)
+                Hp = Hp + lam_f * curv / (std * std * Ntot) * ca.mtimes(t.T, t)
+            c1, c2 = np.meshgrid(np.arange(nf), np.arange(nf), indexing="ij")
+            m = (c1 <= c2).reshape(-1, order="F")
+            H_rows.append(c1.reshape(-1, order="F")[m])
+            H_cols.append(c2.reshape(-1, order="F")[m])
+            H_vals.append(ca.vec(Hp)[np.flatnonzero(m).tolist()])
         g = ca.vertcat(*g_parts)
         p = ca.MX.sym("p", 0)
         Jmat = _triplet_matrix(ng, nw, np.concatenate(J_rows), np.concatenate(J_cols), ca.vertcat(*J_vals))
@@ -429,7 +446,7 @@ def _passive_constraint(layout: ParameterLayout) -> tuple[ca.Function, str] | No
     s = ca.MX.sym("s", layout.nf)
     v = ca.exp(ca.DM(layout.theta_ref) + ca.mtimes(ca.DM(layout.T), s))
     P = {n: v[i] for i, n in enumerate(layout.names)}
-    tied = any(set(c) == {"B2", "sigma2"} for c in layout.columns)
+    tied = layout.column("B2+sigma2") is not None
     S = P["B2"] + P["sigma2"] if tied else P["sigma2"]
     ref = layout.reference
     scale = ref["Fc"] * (ref["B2"] + ref["sigma2"] if tied else max(ref["sigma2"], 1e-300))
@@ -437,12 +454,22 @@ def _passive_constraint(layout: ParameterLayout) -> tuple[ca.Function, str] | No
     return ca.Function("passive", [s], [c]), ("B2+sigma2" if tied else "sigma2")
 
 
+def data_cost(records: Sequence[Record], states: Sequence[np.ndarray], offsets: Sequence[float]) -> float:
+    """The misfit part of the NLP's cost (priors left out): sum_e sum_k (r/s_e)^2 / (2 N)."""
+    N = float(sum(r.N for r in records))
+    total = 0.0
+    for r, X, o in zip(records, states, offsets):
+        total += 0.5 * float(np.sum(((r.y - X[0] - o) / r.sigma) ** 2)) / N
+    return total
+
+
 def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout, *,
                      offset: Sequence[bool] | bool = False, abs_eps: float | None = None,
                      passive: bool = False, x0_rest: bool = False, states: list | None = None,
                      x0s: list | None = None,
                      max_iter: int = 300, tol: float = 1e-9, stat_tol: float | None = STAT_TOL, stream=None,
-                     label: str = "fit", hessian: str = "exact") -> FitResult:
+                     label: str = "fit", hessian: str = "exact",
+                     priors: Mapping[str, tuple[float, float]] | None = None) -> FitResult:
     """One IPOPT solve of the multiple-shooting output-error NLP.
 
     Parameters
@@ -467,6 +494,11 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
         IPOPT's tolerance; the statistical stop (see ``_OutputErrorNLP.solve``; None: off).
     stream : file, optional
         Where to print one progress line per iteration (None: silent).
+    hessian : {"exact", "gauss-newton"}
+        Lagrangian Hessian given to IPOPT.
+    priors : mapping, optional
+        ``name -> (mean, std)`` [unit of the parameter]: a Gaussian prior (a datasheet value with
+        its uncertainty) added to the cost as ``((p - mean)/std)^2 / (2 N)``.
     """
     model_name = layout.model
     offs = [offset] * len(experiments) if isinstance(offset, bool) else list(offset)
@@ -481,7 +513,8 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
     if passive:
         extra, tag = _passive_constraint(layout)
         extra_bounds = (np.zeros(1), np.full(1, np.inf))
-    nlp = _OutputErrorNLP(records, layout, extra, hessian)
+    priors = {n: v for n, v in (priors or {}).items() if n in layout.free}
+    nlp = _OutputErrorNLP(records, layout, extra, hessian, priors)
     sol = nlp.solve(np.zeros(layout.nf), x0_rest=x0_rest, max_iter=max_iter, tol=tol, stat_tol=stat_tol,
                     stream=stream, label=label, extra_bounds=extra_bounds)
     params = layout.values(sol.s)
@@ -491,6 +524,8 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
                              "seconds": sol.seconds, "samples": int(sum(r.N for r in records)),
                              "cost": sol.cost, "ipopt_status": sol.ipopt_status, "hessian": hessian}])
     res.extra["noise"] = [r.sigma for r in records]
+    res.extra["priors"] = dict(priors)
+    res.extra["data_cost"] = data_cost(records, sol.states, sol.offsets)
     if passive:
         res.extra["passive_quantity"] = tag
     return res
