@@ -178,6 +178,14 @@ class _Start:
     params: ParameterSet
     states: list | None
     flat: bool
+    hessian: str | None = None
+
+
+def _warm(res: FitResult, label: str, **changes) -> _Start:
+    """A start at a converged fit's answer (some values changed) on its state trajectories."""
+    p = res.params.replace(**changes) if changes else res.params
+    return _Start(label, p, [np.asarray(X) for X in res.states], p["Fc"] >= p["Fs"],
+                  "exact" if res.extra["data_cost"] > NEAR_NOISE_COST * len(res.experiments) else "gauss-newton")
 
 
 def _starts(layout: ParameterLayout, coarse, offs, start: str) -> list[_Start]:
@@ -193,7 +201,11 @@ def _starts(layout: ParameterLayout, coarse, offs, start: str) -> list[_Start]:
         states = c.path_states(coarse)
         ee.append(_Start(f"the equation-error estimate Fc/Fs = {c.rho:.2g}, v_st = {c.v_st:.3g} m/s, "
                          f"sigma0/Fs = {c.alpha:.3g} 1/m", c.params, states or None, c.rho >= 1.0))
-    return ee + [given] if start == "auto" or not ee else ee
+    if not ee:
+        return [given]
+    if start == "auto" and _sim_cost(ref, coarse, offs) <= min(_sim_cost(c.params, coarse, offs) for c in ee):
+        return ee + [given]  # a good given start (a previous fit) is tried too; a far one is not:
+    return ee                # measured, from the paper's values a light stage's fit stalled MUMPS for minutes
 
 
 def _stribeck_flat(layout: ParameterLayout, params: ParameterSet) -> ParameterLayout:
@@ -218,6 +230,18 @@ def _record_velocities(coarse) -> tuple[float, float]:
     return min(v), max(v)
 
 
+#: Largest defect (scaled states) of a stage that ran out of iterations for its answer to be used
+#: as a feasible point (a structure test's cost, the next stage's start).
+USABLE_DEFECT = 1e-6
+
+
+def _usable(res: FitResult) -> bool:
+    """Converged, or out of iterations on a feasible trajectory (defects closed): the misfit of a
+    misspecified record can keep creeping down for many iterations after the answer is settled."""
+    return bool(res.success or (res.status == "Maximum_Iterations_Exceeded" and math.isfinite(res.extra["data_cost"])
+                                and res.extra.get("max_defect", math.inf) <= USABLE_DEFECT))
+
+
 def _near_noise(res: FitResult) -> bool:
     """The fit's misfit is within POOR_COST_RATIO of what the noise predicts (0.5 per record)."""
     return bool(res.success and res.extra["data_cost"] <= 0.5 * POOR_COST_RATIO * len(res.experiments))
@@ -226,14 +250,19 @@ def _near_noise(res: FitResult) -> bool:
 def _fit_from(starts: Sequence[_Start], layout_of, coarse, common, hessian, max_iter, label, stages,
               tries: int = START_TRIES) -> FitResult | None:
     """The decimated fit from each start in turn until one ends near the noise (at most ``tries``);
-    the best converged one (None when none converged)."""
+    the best converged one (None when none converged).
+
+    A start on the measured path (``states`` given) is solved with the Gauss-Newton Hessian (its
+    residual starts at the noise); a start on a simulation with ``hessian`` (exact, on decimated
+    records far from the optimum)."""
     best = None
     for st in list(starts)[:tries]:
+        h = st.hessian or ("gauss-newton" if st.states is not None else hessian)
         r = output_error_fit(coarse, layout_of(st.params), states=st.states, max_iter=max_iter,
-                             label=f"{label} (from {st.label.split(' Fc/Fs')[0]})", hessian=hessian, **common)
+                             label=f"{label} (from {st.label.split(' Fc/Fs')[0]})", hessian=h, **common)
         r.extra["start"] = st.label
         stages += r.stages
-        if r.success and (best is None or r.extra["data_cost"] < best.extra["data_cost"]):
+        if _usable(r) and (best is None or r.extra["data_cost"] < best.extra["data_cost"]):
             best = r
         if _near_noise(r):
             break
@@ -357,7 +386,7 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     layout = default_layout(model, init, experiments, fix, bounds, free, stribeck, notes, priors)
     stages: list = []
     starts = _starts(layout, coarse, offs, start)
-    c_start = _sim_cost(starts[0].params, coarse, offs) if starts[0].states is None else 0.0
+    c_start = _sim_cost(starts[0].params, coarse, offs)
     h_first, h_final = _hessians(hessian, coarse, passive, c_start)
     current = layout.rebase(starts[0].params)
     res = None
@@ -365,7 +394,10 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         # (3) excitation, along the best data-based start
         recs = [make_record("slave", e, current.reference, o, abs_eps, states=X)
                 for e, o, X in zip(coarse, offs, starts[0].states)]
-        protect = ("Fc/Fs", "v_st") if (structure == "auto" and stribeck == "auto") else ()
+        # the Stribeck group is decided by its test; damping terms may be small without being unseen
+        # (their log-scale sensitivity scales with their value)
+        protect = ("sigma1", "B2+sigma2", "B2", "sigma2") + (
+            ("Fc/Fs", "v_st") if (structure == "auto" and stribeck == "auto") else ())
         for name, sd in unexcited(current, recs, offs, protect):
             val = current.column(name).value(current.reference)
             current = current.restrict(current.column(name).moves)
@@ -432,53 +464,97 @@ def _staged_from_given(current, coarse, common, hessian, max_iter, factors, star
 
 def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian, max_iter, stribeck,
                       structure, priors, init, decisions, stages, notes):
-    """Step (4) of :func:`fit`: the decimated fit, with the Stribeck curve and M2 decided by F-tests.
+    """Step (4) of :func:`fit`: the decimated fit, its structure chosen by stepwise forward selection.
 
-    Returns ``(result, layout)`` of the chosen structure (result None when nothing converged)."""
+    The base model holds the Stribeck curve flat (Fc = Fs) and M2 at its start value.  Each step
+    fits every remaining extension (the Stribeck curve, M2) on top of the current model -- from
+    the current answer (a feasible, converged start: freeing a group can only lower the misfit)
+    and from the data-based candidates -- and keeps the most significant one by its F-test;
+    it stops when none is significant.  Measured: on a misspecified measured record the full
+    model fitted from the data-based starts slid into wrong basins (M2 in tonnes, v_st -> 1e-7
+    m/s) where the base fitted from the same starts converged and extending it did not; and on
+    a light stage M2 is only significant once the Stribeck curve is in.  Returns ``(result,
+    layout)`` (result None when nothing converged)."""
     from .structure import Decision
 
     it = min(max_iter, TEST_MAX_ITER)
     vmax = _record_velocities(coarse)[1]
-    can_drop = current.column("Fc/Fs") is not None and "v_st" in current.free
-    if structure == "auto" and stribeck == "auto" and can_drop:
-        alt = _fit_from([s for s in starts if not s.flat], current.rebase, coarse, common, hessian, it,
-                        "Stribeck curve fitted", stages)
-        flat = [s for s in starts if s.flat] or [replace(starts[0], flat=True)]
-        null = _fit_from(flat, lambda p: _stribeck_flat(current, p), coarse, common, hessian, it,
-                         "Stribeck curve flat", stages)
-        extra = ""
-        if alt is not None:
-            p = alt.params
-            extra = f"; fitted Fc/Fs = {p['Fc'] / p['Fs']:.3g}, v_st = {p['v_st']:.3g} m/s"
-        win, dec = _test("Stribeck curve (Fc/Fs, v_st)", null, alt, 2, extra)
-        if not win:
-            dec = Decision(dec.what, False, dec.detail + f"; held flat at Fc = Fs (no Stribeck drop seen at "
-                           f"|q2dot| <= {vmax:.3g} m/s, where eq. (10) then holds for any sigma1; faster motion "
-                           "would show one)")
-        decisions.append(dec)
-        res = alt if win else null
-        lay = current if win else (_stribeck_flat(current, null.params) if null is not None else current)
-    else:
-        lay_of = (lambda p: _stribeck_flat(current, p)) if (stribeck == "flat" and can_drop) else current.rebase
-        res = _fit_from(starts, lay_of, coarse, common, hessian, it, "decimated", stages)
-        lay = lay_of(res.params) if res is not None else current
+    S, M = "Stribeck curve (Fc/Fs, v_st)", "M2"
+    groups = []
+    if structure == "auto" and stribeck == "auto" and current.column("Fc/Fs") is not None and "v_st" in current.free:
+        groups.append(S)
+    if structure == "auto" and "M2" in current.free and "M2" not in priors:
+        groups.append(M)
+    flat_always = stribeck == "flat" and current.column("Fc/Fs") is not None
+
+    def layout(on: set):
+        def of(p):
+            lay = _stribeck_flat(current, p) if (S in groups and S not in on) or flat_always else current.rebase(p)
+            return lay.restrict(["M2"]) if M in groups and M not in on else lay
+        return of
+
+    def data_starts(on: set, like: ParameterSet | None = None):
+        """The data-based candidates that suit the structure ``on``, M2 as in ``like`` when held."""
+        out = []
+        flat = (S in groups and S not in on) or flat_always
+        for st in starts:
+            if st.states is None or (flat and not st.flat) or (not flat and S in groups and st.flat):
+                continue
+            p = st.params
+            if M in groups and M not in on:
+                p = p.replace(M2=(like or init)["M2"])
+            out.append(replace(st, params=p))
+        return out
+
+    on: set = set()
+    base_c = data_starts(on)
+    base_c += [replace(st, states=None) for st in base_c]  # on their simulation: a misspecified record's fallback
+    base_c += [st for st in starts if st.states is None]   # the given start, when it simulates best (see _starts)
+    res = _fit_from(base_c, layout(on), coarse, common, hessian, it, "base", stages)
     if res is None:
         notes.append("no decimated fit converged from the data-based starts; the full-rate fit starts from "
                      "the best of them")
-        return None, lay
-    lay = lay.rebase(res.params)
-    if structure == "auto" and "M2" in lay.free and "M2" not in priors:
-        held = lay.rebase(res.params.replace(M2=init["M2"])).restrict(["M2"])
-        st = _Start(f"M2 = {init['M2']:.4g} kg", held.reference, [X for X in res.states], False)
-        r_held = _fit_from([st], lambda p: held, coarse, common, hessian, it, "M2 held", stages)
-        win, dec = _test("M2", r_held, res, 1, f"; fitted M2 = {res.params['M2']:.4g} kg")
-        if not win:
-            dec = Decision("M2", False, dec.detail + f"; held at {init['M2']:.6g} kg (the start value: these "
-                           "records barely show the inertia; a step shows it, or give --prior M2=MEAN:STD)")
-            if r_held is not None:
-                res, lay = r_held, held.rebase(r_held.params)
+        return None, current
+    last: dict = {}
+    remaining = list(groups)
+    while remaining:
+        trials = {}
+        for g in remaining:
+            nxt = on | {g}
+            if g == M:
+                cands = [_warm(res, "the current fit")] + data_starts(nxt)[:1]
+                extra = (lambda r: f"; fitted M2 = {r.params['M2']:.4g} kg")
+                k = 1
+            else:
+                vs = next((st.params["v_st"] for st in starts if not st.flat), vmax)
+                cands = data_starts(nxt, res.params)[:2] + [
+                    _warm(res, "the current fit", Fc=0.9 * res.params["Fs"], v_st=vs)]
+                extra = (lambda r: f"; fitted Fc/Fs = {r.params['Fc'] / r.params['Fs']:.3g}, "
+                                   f"v_st = {r.params['v_st']:.3g} m/s")
+                k = 2
+            r = _fit_from(cands, layout(nxt), coarse, common, hessian, it, f"{g.split(' (')[0]} fitted", stages)
+            win, dec = _test(g, res, r, k, extra(r) if r is not None else "")
+            F = float(dec.detail.split("F = ")[1].split()[0]) if "F = " in dec.detail else (math.inf if win else 0.0)
+            trials[g] = (win, dec, r, F)
+        winners = [g for g in remaining if trials[g][0]]
+        for g in remaining:
+            last[g] = trials[g][1]
+        if not winners:
+            break
+        g = max(winners, key=lambda g: trials[g][3])
+        on.add(g)
+        res = trials[g][2]
+        remaining.remove(g)
+    for g in groups:
+        dec = last[g]
+        if g not in on:
+            tail = (f"; held flat at Fc = Fs (no Stribeck drop seen at |q2dot| <= {vmax:.3g} m/s, where eq. (10) "
+                    "then holds for any sigma1; faster motion would show one)" if g == S else
+                    f"; held at {init['M2']:.6g} kg (the start value: these records barely show the inertia; a step "
+                    "shows it, or give --prior M2=MEAN:STD)")
+            dec = Decision(dec.what, False, dec.detail + tail)
         decisions.append(dec)
-    return res, lay
+    return res, layout(on)(res.params)
 
 
 #: A fit is poor when its residual's mean square exceeds this many times the noise estimate.

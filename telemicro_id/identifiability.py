@@ -273,6 +273,10 @@ def analyse(result) -> dict:
             std_txt = "" if cj["std"] is None else f" ± {cj['std']:.2g}"
             params[n] = {"std": None, "ci95": None, "fixed": False, "identifiable": False,
                          "status": f"only {cj['name']} is identifiable ({cj['value']:.6g}{std_txt})"}
+        elif n == "Fc" and lay.column("Fc/Fs") is None and n in free:  # the ratio held, Fc moves with Fs
+            ratio = result.params["Fc"] / result.params["Fs"]
+            params[n] = {"std": None, "ci95": None, "fixed": True, "identifiable": False,
+                         "status": f"held at Fc/Fs = {ratio:.6g} (moves with Fs)"}
         elif n in free:
             t = Tm[names.index(n)]
             var = float(t @ Cs @ t) if np.all(np.isfinite(Cs[np.ix_(t > 0, t > 0)])) else math.inf

@@ -89,7 +89,7 @@ class _Iterations(ca.Callback):
     def __init__(self, nx, ng, stream, label):
         ca.Callback.__init__(self)
         self.nx, self.ng, self.stream, self.label = nx, ng, stream, label
-        self.it, self.t0, self.diverged = 0, time.perf_counter(), False
+        self.it, self.t0, self.diverged, self.last_defect = 0, time.perf_counter(), False, math.inf
         self.construct("progress", {})
 
     def get_n_in(self):
@@ -122,6 +122,7 @@ class _Iterations(ca.Callback):
             print(f"  [{self.label}] iter {self.it:3d}  cost {f:11.5e}  max|defect| {inf:8.2e}  "
                   f"{time.perf_counter() - self.t0:6.2f} s", file=self.stream, flush=True)
         self.it += 1
+        self.last_defect = inf
         if not (math.isfinite(f) and inf <= DIVERGED_DEFECT):
             self.diverged = True
             return [1]
@@ -139,6 +140,7 @@ class _Solution:
     iterations: int
     seconds: float
     ipopt_status: str = ""
+    max_defect: float = math.inf
 
 
 class _OutputErrorNLP:
@@ -382,7 +384,8 @@ class _OutputErrorNLP:
         # (IPOPT's own string is kept in ``ipopt_status``)
         status = "Solve_Succeeded" if raw == "Solved_To_Acceptable_Level" and stat_tol is not None else raw
         ok = status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-        return _Solution(s, states, offs, float(sol["f"]), status, ok, int(st["iter_count"]), dt, raw)
+        return _Solution(s, states, offs, float(sol["f"]), status, ok, int(st["iter_count"]), dt, raw,
+                         cb.last_defect)
 
 
 # ----------------------------------------------------------------------------------------
@@ -526,6 +529,7 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
     res.extra["noise"] = [r.sigma for r in records]
     res.extra["priors"] = dict(priors)
     res.extra["data_cost"] = data_cost(records, sol.states, sol.offsets)
+    res.extra["max_defect"] = sol.max_defect
     if passive:
         res.extra["passive_quantity"] = tag
     return res
