@@ -464,22 +464,25 @@ def _staged_from_given(current, coarse, common, hessian, max_iter, factors, star
 
 def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian, max_iter, stribeck,
                       structure, priors, init, decisions, stages, notes):
-    """Step (4) of :func:`fit`: the decimated fit, its structure chosen by stepwise forward selection.
+    """Step (4) of :func:`fit`: the decimated fit, its structure chosen among every subset of the
+    tested groups (the Stribeck curve Fc/Fs, v_st; the inertia M2) by backward elimination.
 
-    The base model holds the Stribeck curve flat (Fc = Fs) and M2 at its start value.  Each step
-    fits every remaining extension (the Stribeck curve, M2) on top of the current model -- from
-    the current answer (a feasible, converged start: freeing a group can only lower the misfit)
-    and from the data-based candidates -- and keeps the most significant one by its F-test;
-    it stops when none is significant.  Measured: on a misspecified measured record the full
-    model fitted from the data-based starts slid into wrong basins (M2 in tonnes, v_st -> 1e-7
-    m/s) where the base fitted from the same starts converged and extending it did not; and on
-    a light stage M2 is only significant once the Stribeck curve is in.  Returns ``(result,
-    layout)`` (result None when nothing converged)."""
+    Every subset is fitted -- the full one first, from the data-based candidates on the measured
+    path; each smaller one from its own candidates and warm from the fits before it (a feasible,
+    converged start) -- and then, from the full model, the group whose F-test against the model
+    without it is least significant is dropped while it is not significant.  Measured: a light
+    stage needs both groups and neither alone fits (a flat curve or the wrong M2 leaves 1e4 x
+    the noise, and extending such a fit one group at a time failed); a misspecified measured
+    record fitted in full slid into wrong basins (M2 in tonnes, v_st -> 1e-7 m/s) where its
+    smaller models converged.  Returns ``(result, layout)`` (result None when nothing converged)."""
+    from itertools import combinations
+
     from .structure import Decision
 
     it = min(max_iter, TEST_MAX_ITER)
     vmax = _record_velocities(coarse)[1]
     S, M = "Stribeck curve (Fc/Fs, v_st)", "M2"
+    K = {S: 2, M: 1}
     groups = []
     if structure == "auto" and stribeck == "auto" and current.column("Fc/Fs") is not None and "v_st" in current.free:
         groups.append(S)
@@ -487,74 +490,92 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
         groups.append(M)
     flat_always = stribeck == "flat" and current.column("Fc/Fs") is not None
 
-    def layout(on: set):
+    def layout(on: frozenset):
         def of(p):
             lay = _stribeck_flat(current, p) if (S in groups and S not in on) or flat_always else current.rebase(p)
             return lay.restrict(["M2"]) if M in groups and M not in on else lay
         return of
 
-    def data_starts(on: set, like: ParameterSet | None = None):
-        """The data-based candidates that suit the structure ``on``, M2 as in ``like`` when held."""
+    def data_starts(on: frozenset):
+        """The data-based candidates that suit the structure ``on`` (M2 at its start value when held)."""
         out = []
         flat = (S in groups and S not in on) or flat_always
         for st in starts:
             if st.states is None or (flat and not st.flat) or (not flat and S in groups and st.flat):
                 continue
-            p = st.params
-            if M in groups and M not in on:
-                p = p.replace(M2=(like or init)["M2"])
-            out.append(replace(st, params=p))
+            out.append(replace(st, params=st.params.replace(M2=init["M2"])) if (M in groups and M not in on) else st)
         return out
 
-    on: set = set()
-    base_c = data_starts(on)
-    base_c += [replace(st, states=None) for st in base_c]  # on their simulation: a misspecified record's fallback
-    base_c += [st for st in starts if st.states is None]   # the given start, when it simulates best (see _starts)
-    res = _fit_from(base_c, layout(on), coarse, common, hessian, it, "base", stages)
-    if res is None:
+    def warm(r: FitResult, on: frozenset) -> _Start:
+        ch = {}
+        if M in groups and M not in on:
+            ch["M2"] = init["M2"]
+        if S in groups and S not in on:
+            ch["Fc"] = r.params["Fs"]
+        elif S in groups and r.params["Fc"] >= r.params["Fs"]:
+            ch.update(Fc=0.9 * r.params["Fs"], v_st=next((st.params["v_st"] for st in starts if not st.flat), vmax))
+        return _warm(r, "a fit of another structure", **ch)
+
+    subsets = sorted((frozenset(c) for n in range(len(groups), -1, -1) for c in combinations(groups, n)),
+                     key=lambda c: -len(c))
+    fits: dict = {}
+    for on in subsets:
+        cands = data_starts(on)[:2] + [warm(r, on) for r in sorted(
+            (r for r in fits.values() if r is not None), key=lambda r: r.extra["data_cost"])][:1]
+        if not on or len(subsets) == 1:  # the smallest model: also on the simulation, and the given start
+            cands += [replace(st, states=None) for st in data_starts(on)][:1] + [st for st in starts if st.states is None]
+        label = "fit" if len(subsets) == 1 else ("base" if not on else " and ".join(g.split(" (")[0] for g in sorted(on))
+                                                 + " fitted")
+        fits[on] = _fit_from(cands, layout(on), coarse, common, hessian, it, label, stages)
+    if not any(fits.values()):
         notes.append("no decimated fit converged from the data-based starts; the full-rate fit starts from "
                      "the best of them")
         return None, current
+    # backward elimination from the best-fitting largest model
+    on = max((o for o in subsets if fits[o] is not None), key=lambda o: (len(o), -fits[o].extra["data_cost"]))
     last: dict = {}
-    remaining = list(groups)
-    while remaining:
-        trials = {}
-        for g in remaining:
-            nxt = on | {g}
-            if g == M:
-                cands = [_warm(res, "the current fit")] + data_starts(nxt)[:1]
-                extra = (lambda r: f"; fitted M2 = {r.params['M2']:.4g} kg")
-                k = 1
-            else:
-                vs = next((st.params["v_st"] for st in starts if not st.flat), vmax)
-                cands = data_starts(nxt, res.params)[:2] + [
-                    _warm(res, "the current fit", Fc=0.9 * res.params["Fs"], v_st=vs)]
-                extra = (lambda r: f"; fitted Fc/Fs = {r.params['Fc'] / r.params['Fs']:.3g}, "
-                                   f"v_st = {r.params['v_st']:.3g} m/s")
-                k = 2
-            r = _fit_from(cands, layout(nxt), coarse, common, hessian, it, f"{g.split(' (')[0]} fitted", stages)
-            win, dec = _test(g, res, r, k, extra(r) if r is not None else "")
-            F = float(dec.detail.split("F = ")[1].split()[0]) if "F = " in dec.detail else (math.inf if win else 0.0)
-            trials[g] = (win, dec, r, F)
-        winners = [g for g in remaining if trials[g][0]]
-        for g in remaining:
-            last[g] = trials[g][1]
-        if not winners:
+    while on:
+        tests = {}
+        for g in on:
+            smaller = on - {g}
+            win, dec = _test(g, fits.get(smaller), fits[on], K[g], _extra(g, fits[on]))
+            F = _f_of(dec)
+            tests[g] = (win, dec, F)
+            last[g] = dec
+        weakest = min(on, key=lambda g: tests[g][2])
+        if tests[weakest][0] or fits.get(on - {weakest}) is None:
             break
-        g = max(winners, key=lambda g: trials[g][3])
-        on.add(g)
-        res = trials[g][2]
-        remaining.remove(g)
+        on = on - {weakest}
     for g in groups:
-        dec = last[g]
+        dec = last.get(g) or _test(g, fits.get(on), fits.get(on | {g}), K[g],
+                                   _extra(g, fits.get(on | {g})))[1]
         if g not in on:
             tail = (f"; held flat at Fc = Fs (no Stribeck drop seen at |q2dot| <= {vmax:.3g} m/s, where eq. (10) "
                     "then holds for any sigma1; faster motion would show one)" if g == S else
                     f"; held at {init['M2']:.6g} kg (the start value: these records barely show the inertia; a step "
                     "shows it, or give --prior M2=MEAN:STD)")
             dec = Decision(dec.what, False, dec.detail + tail)
+        else:
+            dec = Decision(dec.what, True, dec.detail)
         decisions.append(dec)
+    res = fits[on]
     return res, layout(on)(res.params)
+
+
+def _extra(group: str, r: FitResult | None) -> str:
+    """The fitted values of a tested group, for its decision's note."""
+    if r is None:
+        return ""
+    if group == "M2":
+        return f"; fitted M2 = {r.params['M2']:.4g} kg"
+    return f"; fitted Fc/Fs = {r.params['Fc'] / r.params['Fs']:.3g}, v_st = {r.params['v_st']:.3g} m/s"
+
+
+def _f_of(dec) -> float:
+    """The F statistic of a decision (inf when the smaller model did not converge, 0 when the larger did not)."""
+    if "F = " in dec.detail:
+        return float(dec.detail.split("F = ")[1].split()[0])
+    return math.inf if dec.fitted else 0.0
 
 
 #: A fit is poor when its residual's mean square exceeds this many times the noise estimate.
