@@ -53,7 +53,7 @@ __all__ = [
 
 #: Stages of a structure test stop after this many iterations (a test compares costs; the
 #: chosen structure is refined at full rate afterwards).
-TEST_MAX_ITER = 60
+TEST_MAX_ITER = 40
 #: Ratio Fc/Fs held when the records show no Stribeck effect: the curve flat at Fs, eq. (6).
 FLAT_RATIO = 1.0
 #: Data-based starts tried in turn by a decimated fit until one ends near the noise.
@@ -248,9 +248,9 @@ def _near_noise(res: FitResult) -> bool:
 
 
 def _fit_from(starts: Sequence[_Start], layout_of, coarse, common, hessian, max_iter, label, stages,
-              tries: int = START_TRIES) -> FitResult | None:
-    """The decimated fit from each start in turn until one ends near the noise (at most ``tries``);
-    the best converged one (None when none converged).
+              tries: int = START_TRIES, enough=None) -> FitResult | None:
+    """The decimated fit from each start in turn until one is ``enough`` (default: ends near the
+    noise; at most ``tries``); the best usable one (None when none is).
 
     A start on the measured path (``states`` given) is solved with the Gauss-Newton Hessian (its
     residual starts at the noise); a start on a simulation with ``hessian`` (exact, on decimated
@@ -264,7 +264,7 @@ def _fit_from(starts: Sequence[_Start], layout_of, coarse, common, hessian, max_
         stages += r.stages
         if _usable(r) and (best is None or r.extra["data_cost"] < best.extra["data_cost"]):
             best = r
-        if _near_noise(r):
+        if (enough or _near_noise)(r):
             break
     return best
 
@@ -526,7 +526,11 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
             cands += [replace(st, states=None) for st in data_starts(on)][:1] + [st for st in starts if st.states is None]
         label = "fit" if len(subsets) == 1 else ("base" if not on else " and ".join(g.split(" (")[0] for g in sorted(on))
                                                  + " fitted")
-        fits[on] = _fit_from(cands, layout(on), coarse, common, hessian, it, label, stages)
+        # the largest model is tried until one start ends near the noise; a smaller (nested) one is only
+        # needed for its misfit, so its first converged start is enough (its misfit cannot beat the
+        # largest model's, and a misspecified subset never ends near the noise)
+        enough = None if on == subsets[0] else (lambda r: r.success)
+        fits[on] = _fit_from(cands, layout(on), coarse, common, hessian, it, label, stages, enough=enough)
     if not any(fits.values()):
         notes.append("no decimated fit converged from the data-based starts; the full-rate fit starts from "
                      "the best of them")
