@@ -17,10 +17,44 @@ from typing import Callable, Iterable
 
 from .errors import OutputError
 
-__all__ = ["atomic_write", "temporary_path", "write_failure", "Outputs"]
+__all__ = ["read_text", "atomic_write", "temporary_path", "write_failure", "Outputs"]
 
 _FULL = {errno.ENOSPC, errno.EFBIG, errno.EDQUOT}
 _DENIED = {errno.EACCES, errno.EPERM, errno.EROFS}
+
+
+def read_text(path: str | Path, error: type, what: str = "file") -> str:
+    """The text of a UTF-8 file, or ``error`` naming the file and what is wrong with it.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file.
+    error : type
+        The :class:`~telemicro_contract.errors.InputError` subclass to raise.
+    what : str, optional
+        What the file should be (``"CSV"``, ``"TOML"`` ...), for the message.
+
+    Returns
+    -------
+    str
+
+    Raises
+    ------
+    InputError
+        (``error``) when the file cannot be read or is not UTF-8 text (a binary file, another
+        encoding): the message gives the byte offset.
+    """
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise error(f"{path}: cannot read ({exc.strerror or exc}): check the path and its permissions") from None
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise error(f"{path}: not a UTF-8 text {what} (byte 0x{data[exc.start]:02x} at offset {exc.start}): "
+                    f"save it as UTF-8 text") from None
 
 
 def temporary_path(path: str | Path) -> Path:

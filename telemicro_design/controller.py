@@ -35,11 +35,11 @@ diagnostic entries: :data:`STATE_NAMES`, :data:`PARAMETER_NAMES`, :data:`DIAG_NA
 """
 from __future__ import annotations
 
-from typing import Mapping
-
 import casadi as ca
 import numpy as np
 
+from telemicro_contract.signals import (CMD_NAMES, DIAG_NAMES, FLYWHEEL_NAMES, MEAS_NAMES, PARAMETER_NAMES,
+                                        STATE_NAMES, believed_parameter)
 from telemicro_id.models import lugre_force, lugre_z_dot
 
 from .decomposition import decompose, to_locked_shape, to_master_slave
@@ -47,88 +47,18 @@ from .filters import lowpass_coefficient, lowpass_update
 from .flywheels import flywheel_energy, flywheel_update, in_region, switch_factor
 
 __all__ = [
-    "ControllerError",
     "MEAS_NAMES",
     "CMD_NAMES",
     "STATE_NAMES",
     "PARAMETER_NAMES",
     "DIAG_NAMES",
     "FLYWHEEL_NAMES",
-    "OPTION_FALLBACKS",
     "controller_function",
     "controller_parameters",
     "controller_initial_state",
-    "controller_options",
     "flywheel_energy_bound",
+    "named",
 ]
-
-
-class ControllerError(ValueError):
-    """A design cannot be turned into a controller; the message names the key and the fix."""
-
-
-FLYWHEEL_NAMES = ("L1", "L2", "E1", "E2")
-MEAS_NAMES = ("theta", "q2", "F1", "F2")
-CMD_NAMES = ("T1", "T2", "v_master", "v_slave", "saturated")
-
-#: Controller state: previous positions (differentiation), filtered velocities and forces, the
-#: LuGre observer state, the four flywheel speeds and a flag set after the first sample.
-STATE_NAMES = ("Q1_prev", "q2_prev", "Q1dot_f", "q2dot_f", "F1_f", "F2_f", "z_hat",
-               "xf_L1", "xf_L2", "xf_E1", "xf_E2", "primed")
-
-#: Numeric parameters, in the order of :func:`controller_parameters`.  ``*_hat`` are the values the
-#: controller believes (``[uncertainty]``); ``position_scale`` = k_p*L_eff [m/rad] maps the master
-#: angle into the slave's space (eq. 7); ``K_torque`` = k*J [N m/V].
-PARAMETER_NAMES = (
-    "Ts", "k_f", "position_scale", "L_eff_hat", "K_torque", "K_prime_hat",
-    "M1_hat", "B1_hat", "M2_hat", "B2_hat", "K2_hat",
-    "sigma0_hat", "sigma1_hat", "sigma2_hat", "Fc_hat", "Fs_hat", "v_st_hat",
-    "Kp", "Kv", "M_L_des", "B_L_des", "K_L_des", "epsilon", "gamma", "delta_v",
-    "F_E_hat_max", "A_max",
-    "M_f_L1", "f_o_L1", "M_f_L2", "f_o_L2", "M_f_E1", "f_o_E1", "M_f_E2", "f_o_E2",
-    "velocity_alpha", "force_alpha",
-    "use_modification_49", "use_saturation", "use_lugre_compensation",
-    "v_master_max", "v_slave_min", "v_slave_max",
-)
-
-#: Diagnostic signals (all at the current sample).  ``h_*`` = g(x)*x of each flywheel (1 = ON),
-#: ``P1``, ``P2`` the switches of (41), (47), ``draw_*`` the power each flywheel gives the
-#: controller [W], ``lam_*`` the granted fraction, ``s_c_internal`` = T_L*V_L + T_E*qE' with the
-#: controller's velocity estimates, ``E_flywheels`` the flywheels' energy after the update.
-DIAG_NAMES = (
-    "Q1", "Q1dot", "q2dot", "F1_f", "F2_f", "q_E", "qdot_E", "q_L", "V_L", "V", "G_L",
-    "F_L", "F_E_hat", "F_H_hat", "K_L_hat", "K_E_hat", "A",
-    "h_L1", "h_L2", "h_E1", "h_E2", "P1", "P2",
-    "draw_L1", "draw_L2", "draw_E1", "draw_E2",
-    "lam_L1", "lam_L2", "lam_E1", "lam_E2",
-    "T_L", "T_E", "T1_nsd", "T2_nsd", "T1_unsat", "T2_unsat",
-    "s_c_internal", "E_flywheels",
-)
-
-#: Options the controller reads from ``design.options`` (values used when a key is absent).
-OPTION_FALLBACKS: dict = {
-    "modification_49": True,
-    "saturation": True,
-    "lowpass_hz": 20.0,            # force sensors, section 10
-    "velocity_lowpass_hz": 20.0,   # differentiated positions, section 10
-    "lugre_compensation": True,
-    "master_voltage_max": 24.0,    # V, the motor's 24 V step (section 3.2)
-    "slave_voltage_min": -150.0,   # V, piezo amplifier range (assumed)
-    "slave_voltage_max": 150.0,
-}
-
-
-def controller_options(design) -> dict:
-    """The controller options of ``design`` (``design.options`` over :data:`OPTION_FALLBACKS`)."""
-    opts = dict(OPTION_FALLBACKS)
-    opts.update({k: v for k, v in dict(getattr(design, "options", {}) or {}).items()
-                 if k in OPTION_FALLBACKS})
-    if opts["master_voltage_max"] <= 0:
-        raise ControllerError(f"option 'master_voltage_max' must be > 0 V, got {opts['master_voltage_max']}")
-    if not opts["slave_voltage_min"] < opts["slave_voltage_max"]:
-        raise ControllerError("options 'slave_voltage_min' < 'slave_voltage_max' required, got "
-                              f"{opts['slave_voltage_min']} and {opts['slave_voltage_max']}")
-    return opts
 
 
 def controller_parameters(design) -> np.ndarray:
@@ -138,24 +68,27 @@ def controller_parameters(design) -> np.ndarray:
     ----------
     design : telemicro_design.design.Design
         Uses ``design.believed`` for every model value the controller needs (Table IV's hats), the
-        identified master ``k*J`` and ``k_p*L_eff`` for the torque constant and the position map.
+        identified master ``k*J`` and ``k_p*L_eff`` for the torque constant and the position map,
+        and ``design.options`` (validated when the design was loaded).
+
+    Returns
+    -------
+    numpy.ndarray
+        len(PARAMETER_NAMES) values.
     """
     b = design.believed
     c = design.controller
     fw = design.flywheels
     bo = design.bounds
-    opts = controller_options(design)
+    opts = design.options
     Ts = float(design.sample_time)
     m = design.master
     values = {
         "Ts": Ts,
         "k_f": design.k_f,
         "position_scale": design.k_p * m["L_eff"],
-        "L_eff_hat": b["L_eff"],
         "K_torque": m["k"] * m["J"],
-        "K_prime_hat": b["K_prime"],
-        **{f"{k}_hat": b[k] for k in ("M1", "B1", "M2", "B2", "K2", "sigma0", "sigma1", "sigma2",
-                                      "Fc", "Fs", "v_st")},
+        **{believed_parameter(k): b[k] for k in b},
         **{k: c[k] for k in ("Kp", "Kv", "M_L_des", "B_L_des", "K_L_des", "epsilon", "gamma",
                              "delta_v")},
         "F_E_hat_max": bo["F_E_hat_max"],
@@ -212,7 +145,7 @@ def _controller_expressions(meas, state, par):
     F2f = lowpass_update(F2_prev, F2, P["force_alpha"])
 
     # 3. LuGre observer (6) on the believed parameters; implicit Euler in z (linear in z)
-    lugre = {k: P[f"{k}_hat"] for k in ("sigma0", "sigma1", "sigma2", "Fc", "Fs", "v_st")}
+    lugre = {k: P[believed_parameter(k)] for k in ("sigma0", "sigma1", "sigma2", "Fc", "Fs", "v_st")}
     z = S["z_hat"]
     zdot = lugre_z_dot(q2dot, z, lugre)
     a_z = -ca.jacobian(zdot, z)  # sigma0*|q2dot|/g(q2dot) >= 0
@@ -302,13 +235,12 @@ def _controller_expressions(meas, state, par):
 _FUNCTION_CACHE: dict = {}
 
 
-def controller_function(design=None) -> ca.Function:
+def controller_function() -> ca.Function:
     """The controller for one sample, ``controller_step(meas, state, par) -> (cmd, state_next, diag)``.
 
     Built on SX, so :meth:`casadi.Function.generate` writes plain C with no allocation.  The
     design's numbers enter only through ``par`` (:func:`controller_parameters`), so one function
-    (and one generated C file) serves every design; ``design`` is accepted for symmetry with the
-    other builders and is not used.
+    (and one generated C file) serves every design.
 
     Returns
     -------
@@ -328,7 +260,19 @@ def controller_function(design=None) -> ca.Function:
 
 
 def named(values, names) -> dict:
-    """``{name: row}`` of a vector or of a (len(names) x N) array, for reading diagnostics."""
+    """``{name: row}`` of a vector or of a (len(names) x N) array, for reading diagnostics.
+
+    Parameters
+    ----------
+    values : array_like
+        A vector, or one row per name.
+    names : sequence of str
+        E.g. :data:`DIAG_NAMES`.
+
+    Returns
+    -------
+    dict
+    """
     arr = np.asarray(values, dtype=float)
     if arr.ndim == 1:
         return {n: float(arr[i]) for i, n in enumerate(names)}

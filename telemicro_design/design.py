@@ -1,24 +1,26 @@
 """Controller design files: everything a passive bilateral controller design needs, in one TOML file.
 
-A design file has these sections (names as in DESIGN.md; every key is checked, unknown keys are
-errors that name the file, the section and the key)::
+A design file has these sections (names as in docs/model_notes.md; keys, bounds and defaults are
+the contract's, :mod:`telemicro_contract.sections` and :mod:`telemicro_contract.runtime`; every
+key is checked once, here, and unknown keys are errors that name the file, the section and the
+key)::
 
     sample_time = 1e-4          # optional, top level: controller period Ts [s] (default 1e-4)
 
-    [master]                    # Table I: a k J L_eff (eqs 2-4) -- or  file = "fit.json"
+    [master]                    # Table I: a k J L_eff (eqs. (2)-(4)) -- or  file = "fit.json"
     [slave]                     # Tables II-III: M2 B2 K2 K_prime sigma0 sigma1 sigma2 Fc Fs v_st
-                                #   (eqs 5-6) -- or  file = "fit.json"
-    [scaling]                   # k_p (optional, default 1e-4/(L_eff*pi), section 8), k_f (eq. 7)
+                                #   (eqs. (5)-(6)) -- or  file = "fit.json"
+    [scaling]                   # k_p (optional, default 1e-4/(L_eff*pi), section 8), k_f (eq. (7))
     [controller]                # Kp Kv M_L_des B_L_des K_L_des epsilon gamma delta_v
-                                #   (eqs 21, 23-25, 29, 43); sample_time may also be given here
-    [flywheels.L1] ... [flywheels.E2]   # M_f x0 f_o each (eqs 32-48)
-    [bounds]                    # G_L_bar F_E_hat_max A_max V0 (eqs 35, 42, 48), optional F_tilde_max (26)
+                                #   (eqs. (21), (23)-(25), (29), (43)); sample_time may also be given here
+    [flywheels.L1] ... [flywheels.E2]   # M_f x0 f_o each (eqs. (32)-(48))
+    [bounds]                    # G_L_bar F_E_hat_max A_max V0 (eqs. (35), (42), (48)), optional F_tilde_max (26)
     [uncertainty]               # the values the controller believes (Table IV's hatted values):
                                 #   any of M1 B1 M2 B2 K2 K_prime sigma0 sigma1 sigma2 Fc Fs v_st L_eff;
                                 #   omitted keys default to the identified values
-    [scenario]                  # simulation scenario (keys of SCENARIO_DEFAULTS)
-    [options]                   # controller/simulation options (keys of OPTION_DEFAULTS)
-    [runtime]                   # real-time runtime settings (keys of RUNTIME_DEFAULTS)
+    [scenario]                  # simulation scenario (telemicro_contract.sections.SCENARIO)
+    [options]                   # controller options (telemicro_contract.sections.OPTIONS)
+    [runtime]                   # the loop's limits and rig link settings (telemicro_contract.runtime)
     [unexplained]               # Table IV entries the paper never explains: Gamma K_g Phi
 
 A ``file = "..."`` entry in ``[master]`` or ``[slave]`` loads a parameter file written by
@@ -32,11 +34,11 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import math
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from types import MappingProxyType
+from typing import Mapping
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -45,6 +47,15 @@ else:  # pragma: no cover
 
 import tomli_w
 
+from telemicro_contract.errors import InputError
+from telemicro_contract.io import atomic_write, read_text
+from telemicro_contract.runtime import RUNTIME, RUNTIME_DEFAULTS
+from telemicro_contract.sections import (BELIEVED_BOUNDS, BELIEVED_KEYS, BOUND_KEYS, CONTROLLER_KEYS,
+                                         DEFAULT_SAMPLE_TIME, FLYWHEEL_KEYS, FLYWHEELS, OPTIONAL_BOUND_KEYS,
+                                         OPTIONS, REQUIRED_SECTIONS, SAMPLE_TIME_MAX, SCENARIO, TOP_KEYS,
+                                         UNEXPLAINED_KEYS)
+from telemicro_contract.settings import defaults
+from telemicro_contract.values import check_number
 from telemicro_id.parameters import (MASTER_SPEC, SLAVE_SPEC, ParameterError, ParameterSet,
                                      load_parameters, master_physical, position_scale)
 
@@ -70,103 +81,13 @@ __all__ = [
 ]
 
 
-class DesignError(ValueError):
+class DesignError(InputError):
     """A design file or design value is not acceptable; the message names the file and the key."""
 
 
-DEFAULT_SAMPLE_TIME = 1e-4
-
-#: Simulation scenario of section 9 (other engineers may add keys here).
-SCENARIO_DEFAULTS: dict[str, Any] = {
-    "duration": 15.0,            # s
-    "human_K": 70.0,             # N/m, operator modelled as spring-damper (section 9)
-    "human_B": 50.0,             # N s/m
-    # master position targets [t_start, t_end, angle_deg]
-    "targets": [[0.0, 3.5, 20.0], [3.5, 12.0, 60.0], [12.0, 15.0, 0.0]],
-    "wall_stiffness": 3.0e4,     # N/m, slave force sensor as environment (section 8)
-    # closed-loop simulation (telemicro_design.closed_loop): wall at the master angle of the
-    # experiment's first contact (28.8 deg, Fig. 13), plant at rest at initial_angle_deg,
-    # RODAS3 sub-steps per sample
-    "wall_position": 16.0e-6,    # m
-    "initial_angle_deg": 0.0,    # deg
-    "plant_substeps": 2,
-}
-
-#: Controller options (other engineers may add keys here).
-OPTION_DEFAULTS: dict[str, Any] = {
-    "modification_49": True,     # the modification of (49)
-    "saturation": True,          # actuator saturation on
-    "lowpass_hz": 20.0,          # force-sensor low-pass cut-off [Hz]
-    # controller (telemicro_design.controller), section 10
-    "velocity_lowpass_hz": 20.0, # low-pass on the differentiated positions [Hz], 0 = off
-    "lugre_compensation": True,  # F_H^ of the LuGre observer in K_L^ (16), (19)
-    "master_voltage_max": 24.0,  # V, |v1| limit of the saturation (the 24 V motor)
-    "slave_voltage_min": -150.0, # V, piezo amplifier range of the saturation (assumed)
-    "slave_voltage_max": 150.0,  # V
-}
-
-#: Real-time runtime settings (other engineers may add keys here).  The safety limits of the C loop
-#: (telemicro_runtime): a sensor outside its range, or a batch not updated for ``stale_cycles``
-#: cycles, latches the safe state; commands are clamped to the voltage ranges.
-RUNTIME_DEFAULTS: dict[str, Any] = {
-    "theta_min": -math.pi, "theta_max": math.pi,                # master angle [rad]
-    "q2_min": -200e-6, "q2_max": 200e-6,                        # slave position [m] (100 um stroke)
-    "F1_min": -50.0, "F1_max": 50.0,                            # operator force [N]
-    "F2_min": -50.0, "F2_max": 50.0,                            # environment force [N]
-    "master_voltage_min": -24.0, "master_voltage_max": 24.0,    # DC-motor amplifier [V]
-    "slave_voltage_min": -150.0, "slave_voltage_max": 150.0,    # piezo amplifier [V]
-    "stale_cycles": 3,                                          # cycles without a fresh sensor batch
-    # udp rig (docs/rig_protocol.md): the remote I/O unit or `telemicro-runtime rig-sim`
-    "udp_host": "127.0.0.1", "udp_port": 47000, "udp_bind": "127.0.0.1",
-    "udp_silence": 3,        # periods without a sensor packet before the safe state
-    "udp_late": 1,           # a sample answering a command older than this many commands is late
-    "udp_stuck": 2000,       # packets with bit-identical values before "stuck" (0: off)
-    "udp_wait_us": 50,       # answer budget per read [us]
-    # comedi rig (docs/connect_a_rig.md): "ai.q2=SUBDEV/CHAN/RANGE/AREF[/GAIN[/OFFSET]]",
-    # "enc.theta=SUBDEV/CHAN/COUNTS_PER_REV", "ao.slave=SUBDEV/CHAN/RANGE/AREF[/GAIN]", ...
-    "comedi_device": "/dev/comedi0", "comedi_channels": [],
-    # live telemetry to `telemicro-runtime watch` (0: off) and safe online tuning (0: off)
-    "telemetry_host": "127.0.0.1", "telemetry_port": 0, "telemetry_decimation": 100,
-    "telemetry_allow_remote": False,
-    "tuning_bind": "127.0.0.1", "tuning_port": 0,
-    "tuning_key_file": "",   # hex key shared by the loop and the tuner; relative to the design file
-}
-
-#: Keys of ``[controller]``: name -> (bound, meaning).
-CONTROLLER_KEYS: dict[str, tuple[str, str]] = {
-    "Kp": ("positive", "shape-system position gain, eq. (21)"),
-    "Kv": ("positive", "shape-system velocity gain, eq. (21)"),
-    "M_L_des": ("positive", "desired locked inertia M'_L, eq. (29)"),
-    "B_L_des": ("nonnegative", "desired locked damping B'_L, eq. (29)"),
-    "K_L_des": ("nonnegative", "desired locked stiffness K'_L, eq. (29)"),
-    "epsilon": ("positive", "cross term of the Lyapunov function, eq. (23)"),
-    "gamma": ("positive", "decay rate of V, eq. (25)"),
-    "delta_v": ("positive", "lower-bound factor V >= delta_v^2 qE'^2, eq. (43)"),
-}
-FLYWHEELS = ("L1", "L2", "E1", "E2")
-FLYWHEEL_KEYS: dict[str, tuple[str, str]] = {
-    "M_f": ("positive", "flywheel inertia, eq. (32)"),
-    "x0": ("finite", "flywheel initial speed, eqs (35), (42), (48)"),
-    "f_o": ("positive", "flywheel speed threshold of g(.), eq. (33)"),
-}
-BOUND_KEYS: dict[str, tuple[str, str]] = {
-    "G_L_bar": ("nonnegative", "bound on the locked-system troublesome terms, eq. (35)"),
-    "F_E_hat_max": ("nonnegative", "bound on the estimated shape force, eq. (42)"),
-    "A_max": ("nonnegative", "bound on the shape-system term of (48)"),
-    "V0": ("nonnegative", "initial value V(0) of the Lyapunov function (23)"),
-}
-OPTIONAL_BOUND_KEYS: dict[str, tuple[str, str]] = {
-    "F_tilde_max": ("nonnegative", "bound on the disturbance F~ of (26)-(27)"),
-}
-BELIEVED_KEYS = ("M1", "B1", "M2", "B2", "K2", "K_prime", "sigma0", "sigma1", "sigma2", "Fc",
-                 "Fs", "v_st", "L_eff")
-_BELIEVED_BOUND = {"B1": "nonnegative", "B2": "nonnegative", "sigma1": "nonnegative",
-                   "sigma2": "nonnegative"}
-UNEXPLAINED_KEYS = ("Gamma", "K_g", "Phi")
-
-_TOP_KEYS = ("sample_time", "master", "slave", "scaling", "controller", "flywheels", "bounds",
-             "uncertainty", "scenario", "options", "runtime", "unexplained")
-_REQUIRED_SECTIONS = ("master", "slave", "scaling", "controller", "flywheels", "bounds")
+#: ``[scenario]`` and ``[options]`` defaults (read-only views of the contract's sections).
+SCENARIO_DEFAULTS = MappingProxyType(defaults(SCENARIO))
+OPTION_DEFAULTS = MappingProxyType(defaults(OPTIONS))
 
 
 @dataclass(frozen=True)
@@ -214,9 +135,9 @@ class Design:
     bounds: dict
     believed: dict
     sample_time: float = DEFAULT_SAMPLE_TIME
-    scenario: dict = field(default_factory=lambda: copy.deepcopy(SCENARIO_DEFAULTS))
-    options: dict = field(default_factory=lambda: copy.deepcopy(OPTION_DEFAULTS))
-    runtime: dict = field(default_factory=lambda: copy.deepcopy(RUNTIME_DEFAULTS))
+    scenario: dict = field(default_factory=lambda: defaults(SCENARIO))
+    options: dict = field(default_factory=lambda: defaults(OPTIONS))
+    runtime: dict = field(default_factory=lambda: defaults(RUNTIME))
     unexplained: dict = field(default_factory=dict)
     believed_given: tuple = ()
     sources: dict = field(default_factory=dict)
@@ -280,7 +201,8 @@ class Design:
         new = design_from_dict(data, source=str(self.path) if self.path else "<design>",
                                path=self.path)
         if not ({"master", "slave"} & set(changes)):
-            new = dataclasses.replace(new, sources=dict(self.sources))
+            # same values: keep the parameter sets as loaded (with the fit's status) and their files
+            new = dataclasses.replace(new, master=self.master, slave=self.slave, sources=dict(self.sources))
         return new
 
 
@@ -293,18 +215,7 @@ def _where(source: str, section: str, key: str | None = None) -> str:
 
 
 def _number(value, bound: str, source: str, section: str, key: str, meaning: str = "") -> float:
-    where = _where(source, section, key)
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise DesignError(f"{where} must be a number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise DesignError(f"{where} must be finite, got {v}")
-    about = f" ({meaning})" if meaning else ""
-    if bound == "positive" and v <= 0.0:
-        raise DesignError(f"{where} must be > 0{about}, got {v}")
-    if bound == "nonnegative" and v < 0.0:
-        raise DesignError(f"{where} must be >= 0{about}, got {v}")
-    return v
+    return check_number(value, bound, _where(source, section, key), meaning, error=DesignError)
 
 
 def _table(data: Mapping, key: str, source: str, required: bool = True) -> dict:
@@ -340,25 +251,26 @@ def _keyed(table: Mapping, spec: Mapping[str, tuple[str, str]], source: str, sec
     return out
 
 
-def _defaults(table: Mapping, defaults: Mapping, source: str, section: str) -> dict:
-    _unknown(table, list(defaults), source, section)
-    out = copy.deepcopy(dict(defaults))
+def _settings(table: Mapping, settings: Mapping, source: str, section: str) -> dict:
+    """A section of typed settings over its defaults, every given key checked."""
+    _unknown(table, list(settings), source, section)
+    out = defaults(settings)
     for k, v in table.items():
-        d = defaults[k]
-        if isinstance(d, bool):
-            if not isinstance(v, bool):
-                raise DesignError(f"{_where(source, section, k)} must be true or false, got {v!r}")
-        elif isinstance(d, int):
-            if isinstance(v, bool) or not isinstance(v, int):
-                raise DesignError(f"{_where(source, section, k)} must be an integer, got {v!r}")
-        elif isinstance(d, float):
-            v = _number(v, "finite", source, section, k)
-        elif isinstance(d, list) and not isinstance(v, list):
-            raise DesignError(f"{_where(source, section, k)} must be an array, got {v!r}")
-        elif isinstance(d, str) and not isinstance(v, str):
-            raise DesignError(f"{_where(source, section, k)} must be a string, got {v!r}")
-        out[k] = v
+        out[k] = settings[k].check(v, _where(source, section, k), DesignError)
     return out
+
+
+def _check_options(options: dict, sample_time: float, source: str) -> None:
+    """Cross-key checks of ``[options]``: the voltage range, the filters below Nyquist."""
+    if not options["slave_voltage_min"] < options["slave_voltage_max"]:
+        raise DesignError(f"{_where(source, 'options', 'slave_voltage_min')} = {options['slave_voltage_min']} "
+                          f"must be below slave_voltage_max = {options['slave_voltage_max']}")
+    nyquist = 0.5 / sample_time
+    for key in ("lowpass_hz", "velocity_lowpass_hz"):
+        if options[key] >= nyquist:
+            raise DesignError(f"{_where(source, 'options', key)} = {options[key]} Hz is not below the Nyquist "
+                              f"frequency {nyquist:g} Hz of sample_time = {sample_time} s: lower it, or set 0 "
+                              "to switch the filter off")
 
 
 def _parameter_section(table: dict, model: str, source: str, base: Path | None) -> ParameterSet:
@@ -380,13 +292,10 @@ def _parameter_section(table: dict, model: str, source: str, base: Path | None) 
     if missing:
         raise DesignError(f"{_where(source, model, missing[0])} is missing: [{model}] needs "
                           f"{list(spec)} or file = \"PARAMS.json\"")
-    for k in spec:
-        s = spec[k]
-        _number(table[k], s.bound, source, model, k, s.description)
     try:
-        return ParameterSet(model, table, source)
-    except ParameterError as exc:  # pragma: no cover - _number already checked
-        raise DesignError(f"{source}: {exc}") from None
+        return ParameterSet(model, table)
+    except ParameterError as exc:
+        raise DesignError(f"{_where(source, model)}: {exc}") from None
 
 
 # ----------------------------------------------------------------------------------------------
@@ -410,9 +319,9 @@ def design_from_dict(data: Mapping, source: str = "<design>", path: Path | None 
     """
     if not isinstance(data, Mapping):
         raise DesignError(f"{source}: expected a TOML table at top level")
-    _unknown(data, _TOP_KEYS, source, "")
+    _unknown(data, TOP_KEYS, source, "")
     base = path.parent if path is not None else None
-    for sec in _REQUIRED_SECTIONS:
+    for sec in REQUIRED_SECTIONS:
         _table(data, sec, source)
     master = _parameter_section(_table(data, "master", source), "master", source, base)
     slave = _parameter_section(_table(data, "slave", source), "slave", source, base)
@@ -437,6 +346,9 @@ def design_from_dict(data: Mapping, source: str = "<design>", path: Path | None 
         if "sample_time" in holder:
             sample_time = _number(holder["sample_time"], "positive", source, sec, "sample_time",
                                   "controller period Ts [s]")
+            if not sample_time < SAMPLE_TIME_MAX:
+                raise DesignError(f"{_where(source, sec, 'sample_time')} = {sample_time} s is not a controller "
+                                  f"period: expected 0 < Ts < {SAMPLE_TIME_MAX:g} s (the paper's is 1e-4 s, 10 kHz)")
     ctrl_table.pop("sample_time", None)
     controller = _keyed(ctrl_table, CONTROLLER_KEYS, source, "controller")
 
@@ -458,8 +370,11 @@ def design_from_dict(data: Mapping, source: str = "<design>", path: Path | None 
     identified = Design(None, master, slave, k_p, k_f, controller, flywheels, bounds, {}).identified()
     believed = dict(identified)
     for k, v in unc.items():
-        believed[k] = _number(v, _BELIEVED_BOUND.get(k, "positive"), source, "uncertainty", k,
+        believed[k] = _number(v, BELIEVED_BOUNDS[k], source, "uncertainty", k,
                               f"believed value of {k}")
+
+    options = _settings(_table(data, "options", source, False), OPTIONS, source, "options")
+    _check_options(options, sample_time, source)
 
     unexplained = _table(data, "unexplained", source, required=False)
     _unknown(unexplained, UNEXPLAINED_KEYS, source, "unexplained")
@@ -476,9 +391,9 @@ def design_from_dict(data: Mapping, source: str = "<design>", path: Path | None 
         bounds=bounds,
         believed=believed,
         sample_time=sample_time,
-        scenario=_defaults(_table(data, "scenario", source, False), SCENARIO_DEFAULTS, source, "scenario"),
-        options=_defaults(_table(data, "options", source, False), OPTION_DEFAULTS, source, "options"),
-        runtime=_defaults(_table(data, "runtime", source, False), RUNTIME_DEFAULTS, source, "runtime"),
+        scenario=_settings(_table(data, "scenario", source, False), SCENARIO, source, "scenario"),
+        options=options,
+        runtime=_settings(_table(data, "runtime", source, False), RUNTIME, source, "runtime"),
         unexplained=unexplained,
         believed_given=tuple(k for k in BELIEVED_KEYS if k in unc),
         sources={m: _source(_table(data, m, source), base) for m in ("master", "slave")},
@@ -514,7 +429,7 @@ def load_design(path: str | Path) -> Design:
     if not path.is_file():
         raise DesignError(f"design file {path} does not exist")
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(read_text(path, DesignError, "TOML file"))
     except tomllib.TOMLDecodeError as exc:
         raise DesignError(f"{path}: not valid TOML: {exc}") from None
     return design_from_dict(data, str(path), path)
@@ -559,7 +474,4 @@ def save_design(design: Design, path: str | Path, header: str = "") -> Path:
         text = "".join(f"# {line}\n" for line in header.splitlines()) + text
     # refuse to write something that does not load back
     design_from_dict(tomllib.loads(text), str(path), path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
-    return path
+    return atomic_write(path, text)

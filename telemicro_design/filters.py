@@ -13,10 +13,12 @@ import math
 import numpy as np
 from scipy.signal import cont2discrete
 
+from telemicro_contract.errors import InputError
+
 __all__ = ["FilterError", "lowpass_coefficient", "lowpass_update"]
 
 
-class FilterError(ValueError):
+class FilterError(InputError):
     """A filter cut-off or sample time is not acceptable; the message names it."""
 
 

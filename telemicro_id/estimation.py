@@ -32,7 +32,6 @@ and cached; the NLP's sparse Jacobian and Hessian are assembled from their mappe
 from __future__ import annotations
 
 import math
-import sys
 import time
 from dataclasses import dataclass, field
 from typing import Iterable, Mapping, Sequence
@@ -41,6 +40,8 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import nnls
 from scipy.signal import savgol_filter
+
+from telemicro_contract.errors import SolverError
 
 from .experiments import Experiment
 from .kernels import step_kernels
@@ -80,7 +81,7 @@ STAT_TOL = 1e-2
 DEFAULT_SPAN = 1e4
 
 
-class FitError(RuntimeError):
+class FitError(SolverError):
     """The solver did not converge.  ``result`` holds the best point found (a :class:`FitResult`)."""
 
     def __init__(self, message: str, result: "FitResult | None" = None) -> None:

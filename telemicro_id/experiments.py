@@ -1,11 +1,11 @@
 """Logged experiments: ``NAME.csv`` + ``NAME.json`` (or ``NAME.mat``), loaded and validated.
 
-File format (DESIGN.md):
+File format (:mod:`telemicro_contract.formats`, docs/identification.md):
 
 * ``NAME.csv`` with a header row; columns ``time`` [s], ``voltage`` [V] (the actuator voltage
   actually applied) and the measurement, ``angle`` [rad] (master) or ``position`` [m]
   (slave); optional ``reference``, ``force`` and any further named columns (kept in
-  :attr:`Experiment.extra`).
+  :attr:`Experiment.extra`).  The C loop's log is such a file.
 * ``NAME.json`` beside it: ``{"kind": ..., "sample_time": 1e-4, ...}`` plus free-form
   metadata.
 * ``NAME.mat`` (MATLAB) holding the same field names as variables (``kind`` and
@@ -25,44 +25,23 @@ from typing import Mapping
 
 import numpy as np
 
+from telemicro_contract.errors import InputError
+from telemicro_contract.formats import KINDS, TIME_TOLERANCE, KindSpec
+from telemicro_contract.io import Outputs, atomic_write, read_text
+
 __all__ = [
     "ExperimentError",
     "Experiment",
     "KINDS",
+    "KindSpec",
     "load_experiment",
     "save_experiment",
     "validate_experiment",
 ]
 
 
-class ExperimentError(ValueError):
+class ExperimentError(InputError):
     """A logged experiment file is unusable; the message names the file and the problem."""
-
-
-@dataclass(frozen=True)
-class KindSpec:
-    """What an experiment kind contains: its model, measured column, and whether the
-    voltage must vary (an identification experiment needs excitation)."""
-
-    model: str
-    measurement: str
-    needs_excitation: bool
-    description: str
-
-
-#: The experiment kinds telemicro knows (paper §3 plus free-form responses and rig logs).
-KINDS: dict[str, KindSpec] = {
-    "master_step": KindSpec("master", "angle", True, "master voltage step (paper §3.2: 24 V)"),
-    "master_response": KindSpec("master", "angle", True, "master response to any voltage"),
-    "slave_step": KindSpec("slave", "position", True,
-                           "slave step, possibly in a P loop (paper §3.4.1: P = 1.031, 52 V)"),
-    "slave_sine": KindSpec("slave", "position", True, "slave sine, hysteresis loop (paper §3.4.2)"),
-    "slave_response": KindSpec("slave", "position", True, "slave response to any voltage"),
-    "slave_rest": KindSpec("slave", "position", False, "slave at rest (noise record)"),
-}
-
-#: Relative tolerance on the spacing of the time column against ``sample_time``.
-TIME_TOLERANCE = 1e-3
 
 
 @dataclass(frozen=True, eq=False)
@@ -145,10 +124,15 @@ def _err(path, msg: str) -> ExperimentError:
 
 
 def _read_csv(path: Path) -> dict[str, np.ndarray]:
-    text = path.read_text()
+    text = read_text(path, ExperimentError, "CSV file")
     if not text.strip():
         raise _err(path, "file is empty: expected a header row 'time,voltage,...' and samples")
-    rows = list(csv.reader(text.splitlines()))
+    reader = csv.reader(text.splitlines())
+    try:
+        rows = list(reader)
+    except csv.Error as exc:  # e.g. a field over csv.field_size_limit() (128 kB): not a number
+        raise _err(path, f"row {reader.line_num}: not CSV the loader reads ({exc}): expected numbers "
+                         "separated by commas") from None
     header = [h.strip() for h in rows[0]]
     if len(set(header)) != len(header):
         raise _err(path, f"duplicate column names in header {header}")
@@ -172,7 +156,7 @@ def _read_json(path: Path) -> dict:
     if not path.is_file():
         raise _err(path, "missing metadata file: write {\"kind\": ..., \"sample_time\": ...} beside the data")
     try:
-        meta = json.loads(path.read_text())
+        meta = json.loads(read_text(path, ExperimentError, "JSON file"))
     except json.JSONDecodeError as exc:
         raise _err(path, f"not valid JSON: {exc}") from None
     if not isinstance(meta, dict):
@@ -310,22 +294,19 @@ def save_experiment(exp: Experiment, path: str | Path, fmt: str | None = None) -
         from scipy.io import savemat
 
         target = path.with_suffix(".mat")
-        tmp = target.with_name(target.stem + ".tmp.mat")
         flat = {k: v for k, v in meta.items() if isinstance(v, (str, int, float))}
-        savemat(tmp, {**cols, **flat})
-        tmp.replace(target)
-        return target
+        return atomic_write(target, lambda tmp: savemat(tmp, {**cols, **flat}))
     if fmt != "csv":
         raise ExperimentError(f"{path}: unknown format {fmt!r}, use 'csv' or 'mat'")
     target = path.with_suffix(".csv")
     names = list(cols)
     data = np.column_stack([cols[n] for n in names])
-    tmp = target.with_name(target.name + ".tmp")
-    np.savetxt(tmp, data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
-    jtmp = target.with_suffix(".json.tmp")
-    jtmp.write_text(json.dumps(meta, indent=2, default=_jsonable) + "\n")
-    tmp.replace(target)
-    jtmp.replace(target.with_suffix(".json"))
+    sidecar = target.with_suffix(".json")
+    text = json.dumps(meta, indent=2, default=_jsonable) + "\n"
+    outs = Outputs([target, sidecar], force=True)
+    with outs:
+        np.savetxt(outs.path(target), data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
+        outs.path(sidecar).write_text(text)
     return target
 
 

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import math
 
-import casadi as ca
 import numpy as np
 
 from .simulate import nrmse
@@ -30,8 +29,6 @@ __all__ = ["REL_HALF_WIDTH", "sensitivities", "analyse", "residual_tests"]
 
 #: A free parameter is "identifiable" when its 95 % interval lies within ±5 % of the value.
 REL_HALF_WIDTH = 0.05
-#: Relative singular value below which a direction is reported as not determined by the data.
-SV_NULL = 1e-6
 SV_WEAK = 1e-3
 Z95 = 1.959963984540054
 
@@ -169,7 +166,7 @@ def analyse(result) -> dict:
     sens = sensitivities(result)
     Tm = lay.T
     nf = lay.nf
-    rows_full, rows_free, resid_tests, noise = [], [], [], []
+    rows_full, resid_tests, noise = [], [], []
     blocks = []
     for e, (exp, (St, Sn)) in enumerate(zip(result.experiments, sens)):
         y_hat = result.states[e][0] + result.offsets[e]

@@ -90,7 +90,7 @@ def master_rhs(x, u, p: Mapping):
     u : [v (V), F1 (N), operator force at L_eff]
     p : mapping with ``a, k, J, L_eff``
     """
-    theta, omega = x[0], x[1]
+    omega = x[1]
     v, F1 = u[0], u[1]
     return ca.vertcat(omega, -p["a"] * omega + p["k"] * v + F1 * p["L_eff"] / p["J"])
 

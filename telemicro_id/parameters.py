@@ -1,10 +1,14 @@
-"""Parameter sets of the master (eqs 2-4, 7-8) and of the LuGre slave (eqs 5-6).
+"""Parameter sets of the master (eqs. (2)-(4), (7)-(8)) and of the LuGre slave (eqs. (5)-(6)).
 
-A :class:`ParameterSet` is an ordered mapping ``name -> value`` for one model, validated
-against the specification :data:`MASTER_SPEC` / :data:`SLAVE_SPEC` (unit, physical bound,
-meaning).  It loads from and saves to TOML or JSON; the JSON shape is the one the
-identification writes (``{"model": ..., "parameters": {NAME: {"value": ...}}}``), and a
-plain ``{NAME: value}`` table is accepted too.
+A :class:`ParameterSet` is an ordered mapping ``name -> value`` for one model, validated once
+against the specification :data:`MASTER_SPEC` / :data:`SLAVE_SPEC` of
+:mod:`telemicro_contract.parameters` (unit, physical bound, meaning).  It loads from and saves to
+TOML or JSON; the JSON shape is the one the identification writes
+(``{"model": ..., "parameters": {NAME: {"value", "unit", "status", ...}}, "identifiability":
+{"combinations": [...]}}``), and a plain ``{NAME: value}`` table is accepted too.  A file's units
+are checked against the specification, and what the fit said about each parameter (its
+``status``, and which combinations alone are identifiable, e.g. ``B2+sigma2``) travels with
+the values into the design and the gate.
 
 The paper's Tables I-III are the preset :func:`paper_parameters`.
 """
@@ -13,7 +17,6 @@ from __future__ import annotations
 import json
 import math
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator, Mapping
 
@@ -23,6 +26,10 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 import tomli_w
+
+from telemicro_contract.io import atomic_write, read_text
+from telemicro_contract.parameters import (MASTER_SPEC, SLAVE_COMBINATIONS, SLAVE_SPEC, SPECS, ParameterError,
+                                           ParameterSpec)
 
 __all__ = [
     "ParameterSpec",
@@ -39,84 +46,6 @@ __all__ = [
 ]
 
 
-class ParameterError(ValueError):
-    """A parameter value or parameter file is not acceptable; the message names it."""
-
-
-@dataclass(frozen=True)
-class ParameterSpec:
-    """Specification of one model parameter.
-
-    Parameters
-    ----------
-    name : str
-        The parameter's name in files and APIs (DESIGN.md).
-    unit : str
-        SI unit.
-    bound : str
-        ``"positive"`` (> 0) or ``"nonnegative"`` (>= 0).
-    description : str
-        What it is, with the paper's equation.
-    """
-
-    name: str
-    unit: str
-    bound: str
-    description: str
-
-    def check(self, value: float, where: str = "") -> float:
-        """Return ``value`` as float or raise :class:`ParameterError` naming it."""
-        place = f" in {where}" if where else ""
-        try:
-            v = float(value)
-        except (TypeError, ValueError):
-            raise ParameterError(
-                f"parameter '{self.name}'{place} must be a number [{self.unit}], got {value!r}"
-            ) from None
-        if not math.isfinite(v):
-            raise ParameterError(
-                f"parameter '{self.name}'{place} must be finite, got {v}: give a finite value in {self.unit}"
-            )
-        if self.bound == "positive" and v <= 0.0:
-            raise ParameterError(
-                f"parameter '{self.name}'{place} must be > 0 ({self.description}), got {v}"
-            )
-        if self.bound == "nonnegative" and v < 0.0:
-            raise ParameterError(
-                f"parameter '{self.name}'{place} must be >= 0 ({self.description}), got {v}"
-            )
-        return v
-
-
-def _spec(*rows: tuple[str, str, str, str]) -> dict[str, ParameterSpec]:
-    return {r[0]: ParameterSpec(*r) for r in rows}
-
-
-#: Master DC motor, first-order velocity model (2)-(3) and Newton's law (4).
-MASTER_SPEC: dict[str, ParameterSpec] = _spec(
-    ("a", "1/s", "positive", "pole of the velocity model k/(s+a), eq. (2)"),
-    ("k", "rad/(V*s^2)", "positive", "voltage gain of the velocity model, eq. (2)"),
-    ("J", "kg*m^2", "positive", "rotor inertia J_theta (datasheet), eq. (4)"),
-    ("L_eff", "m", "positive", "effective arm of the operator's force F1, eq. (4)"),
-)
-
-#: Slave piezo stage: linear part (5) and LuGre hysteresis (6).
-SLAVE_SPEC: dict[str, ParameterSpec] = _spec(
-    ("M2", "kg", "positive", "slave inertia, eq. (5)"),
-    ("B2", "N*s/m", "nonnegative", "slave viscous damping, eq. (5)"),
-    ("K2", "N/m", "positive", "slave stiffness, eq. (5)"),
-    ("K_prime", "N/V", "positive", "voltage-to-force factor K', eq. (5)"),
-    ("sigma0", "N/m", "positive", "LuGre bristle stiffness, eq. (6)"),
-    ("sigma1", "N*s/m", "nonnegative", "LuGre bristle damping, eq. (6)"),
-    ("sigma2", "N*s/m", "nonnegative", "LuGre viscous term, eq. (6)"),
-    ("Fc", "N", "positive", "LuGre Coulomb level F_C, eq. (6)"),
-    ("Fs", "N", "positive", "LuGre static level F_S, eq. (6)"),
-    ("v_st", "m/s", "positive", "LuGre Stribeck velocity v_St, eq. (6)"),
-)
-
-SPECS: dict[str, dict[str, ParameterSpec]] = {"master": MASTER_SPEC, "slave": SLAVE_SPEC}
-
-
 class ParameterSet(Mapping[str, float]):
     """Validated, ordered parameter values of one model.
 
@@ -125,13 +54,20 @@ class ParameterSet(Mapping[str, float]):
     model : {"master", "slave"}
         Which model the values belong to.
     values : mapping
-        ``name -> value``; every name of the model's specification is required and no
-        other name is allowed.
+        ``name -> value`` in the units of the specification; every name of the model's
+        specification is required and no other name is allowed.
     source : str, optional
         Where the values came from (file name, preset), used in error messages.
+    status : mapping, optional
+        ``name -> status`` as a fit reported it (``"identifiable"``, ``"fixed"``,
+        ``"only B2+sigma2 is identifiable (...)"`` ...); kept, not interpreted.
+    combinations : sequence of str, optional
+        Combinations that alone are identifiable from the data the values were fitted on, e.g.
+        ``("B2+sigma2",)`` (names of parameters joined by ``+``).
     """
 
-    def __init__(self, model: str, values: Mapping[str, float], source: str = "") -> None:
+    def __init__(self, model: str, values: Mapping[str, float], source: str = "",
+                 status: Mapping[str, str] | None = None, combinations=()) -> None:
         if model not in SPECS:
             raise ParameterError(
                 f"unknown model {model!r}{_in(source)}: expected one of {sorted(SPECS)}"
@@ -150,6 +86,14 @@ class ParameterSet(Mapping[str, float]):
         self.model = model
         self.source = source
         self._values = {n: spec[n].check(values[n], source) for n in spec}
+        self.status = {n: str(v) for n, v in (status or {}).items() if n in spec}
+        combos = tuple(str(c) for c in combinations)
+        for c in combos:
+            parts = c.split("+")
+            if len(parts) < 2 or not set(parts) <= set(spec):
+                raise ParameterError(f"combination {c!r}{_in(source)}: expected {model} parameter names "
+                                     f"joined by '+', e.g. {SLAVE_COMBINATIONS[0].name!r}")
+        self.combinations = combos
 
     # Mapping interface -------------------------------------------------------------
     def __getitem__(self, name: str) -> float:
@@ -175,13 +119,37 @@ class ParameterSet(Mapping[str, float]):
         return list(self._values.values())
 
     def replace(self, **changes: float) -> "ParameterSet":
-        """Return a copy with some values changed (validated again)."""
+        """A copy with some values changed (validated again).
+
+        Parameters
+        ----------
+        **changes : float
+            ``NAME=value``; the fit's status of a changed parameter is dropped, its
+            identifiable combinations are kept (they are a property of the data).
+
+        Returns
+        -------
+        ParameterSet
+        """
         new = dict(self._values)
         new.update(changes)
-        return ParameterSet(self.model, new)
+        status = {n: v for n, v in self.status.items() if n not in changes}
+        return ParameterSet(self.model, new, status=status, combinations=self.combinations)
 
     def scaled(self, factor: float, names: list[str] | None = None) -> "ParameterSet":
-        """Return a copy with the given (default: all) values multiplied by ``factor``."""
+        """A copy with the given (default: all) values multiplied by ``factor``.
+
+        Parameters
+        ----------
+        factor : float
+            The common factor.
+        names : list of str, optional
+            Which parameters (default all).
+
+        Returns
+        -------
+        ParameterSet
+        """
         names = self.names if names is None else names
         return self.replace(**{n: self._values[n] * factor for n in names})
 
@@ -189,15 +157,34 @@ class ParameterSet(Mapping[str, float]):
         """Unit of each parameter."""
         return {n: SPECS[self.model][n].unit for n in self._values}
 
+    def only_combined(self, name: str) -> bool:
+        """Whether the data determined ``name`` only within a combination (e.g. B2 in B2+sigma2).
+
+        Parameters
+        ----------
+        name : str
+            A parameter of the model.
+
+        Returns
+        -------
+        bool
+        """
+        return any(name in c.split("+") for c in self.combinations)
+
     def to_dict(self) -> dict:
-        """The JSON/TOML shape: ``{"model", "parameters": {NAME: {"value", "unit"}}}``."""
+        """The JSON/TOML shape: ``{"model", "parameters": {NAME: {"value", "unit"[, "status"]}}}``
+        plus ``"identifiability": {"combinations": [{"name"}]}`` when combinations are known."""
         spec = SPECS[self.model]
-        return {
+        out = {
             "model": self.model,
             "parameters": {
-                n: {"value": v, "unit": spec[n].unit} for n, v in self._values.items()
+                n: {"value": v, "unit": spec[n].unit, **({"status": self.status[n]} if n in self.status else {})}
+                for n, v in self._values.items()
             },
         }
+        if self.combinations:
+            out["identifiability"] = {"combinations": [{"name": c} for c in self.combinations]}
+        return out
 
 
 def _in(source: str) -> str:
@@ -247,15 +234,26 @@ def _parse(data: Mapping, source: str, model: str | None) -> ParameterSet:
     table = data.get("parameters")
     if not isinstance(table, Mapping):
         raise ParameterError(f"{source}: missing table 'parameters' with NAME = value entries")
-    values = {}
+    spec = SPECS.get(file_model, {})
+    values, status = {}, {}
     for name, entry in table.items():
         if isinstance(entry, Mapping):
             if "value" not in entry:
                 raise ParameterError(f"{source}: parameter '{name}' has no 'value'")
             values[name] = entry["value"]
+            unit = entry.get("unit")
+            if unit is not None and name in spec and unit != spec[name].unit:
+                raise ParameterError(f"{source}: parameter '{name}' is given in {unit!r}, expected "
+                                     f"{spec[name].unit!r} (docs/model_notes.md): convert the value")
+            if entry.get("status") is not None:
+                status[name] = entry["status"]
         else:
             values[name] = entry
-    return ParameterSet(file_model, values, source)
+    ident = data.get("identifiability", {})
+    combos = ident.get("combinations", []) if isinstance(ident, Mapping) else []
+    if not isinstance(combos, list) or not all(isinstance(c, Mapping) and "name" in c for c in combos):
+        raise ParameterError(f"{source}: 'identifiability.combinations' must be a list of {{\"name\": ...}}")
+    return ParameterSet(file_model, values, source, status, [c["name"] for c in combos])
 
 
 def load_parameters(path: str | Path, model: str | None = None) -> ParameterSet:
@@ -271,7 +269,7 @@ def load_parameters(path: str | Path, model: str | None = None) -> ParameterSet:
     path = Path(path)
     if not path.is_file():
         raise ParameterError(f"parameter file {path} does not exist")
-    text = path.read_text()
+    text = read_text(path, ParameterError, "parameter file")
     try:
         if path.suffix == ".toml":
             data = tomllib.loads(text)
@@ -289,6 +287,19 @@ def save_parameters(params: ParameterSet, path: str | Path, extra: Mapping | Non
 
     The file is written to a temporary name and renamed, so an existing good file is never
     left half-written.
+
+    Parameters
+    ----------
+    params : ParameterSet
+        The values (with their status and combinations, when known).
+    path : str or Path
+        ``NAME.toml`` or ``NAME.json``.
+    extra : mapping, optional
+        Further top-level entries.
+
+    Returns
+    -------
+    Path
     """
     path = Path(path)
     data = params.to_dict()
@@ -300,7 +311,4 @@ def save_parameters(params: ParameterSet, path: str | Path, extra: Mapping | Non
         text = json.dumps(data, indent=2) + "\n"
     else:
         raise ParameterError(f"{path}: unknown parameter file type, use .toml or .json")
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
-    return path
+    return atomic_write(path, text)

@@ -15,14 +15,15 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 from typing import Mapping, Sequence
 
 import numpy as np
 
 from .estimation import FitResult, _auto_offset, fit
-from .experiments import Experiment, load_experiment
+from telemicro_contract.io import atomic_write
+
+from .experiments import Experiment
 from .identifiability import analyse
 from .parameters import SPECS, ParameterError, ParameterSet, master_physical, paper_parameters
 from .simulate import nrmse, simulate_experiment
@@ -129,10 +130,7 @@ def write_report(report: Mapping, path: str | Path) -> Path:
     if path.suffix != ".json":
         raise ParameterError(f"{path}: a fit writes JSON, name the file NAME.json")
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(report, indent=2, default=_plain) + "\n")
-    tmp.replace(path)
-    return path
+    return atomic_write(path, json.dumps(report, indent=2, default=_plain) + "\n")
 
 
 def _plain(o):
@@ -187,9 +185,3 @@ def validate(params: ParameterSet, experiments: Sequence[Experiment], offset: st
     return rows
 
 
-def load_files(files: Sequence[str]) -> list[Experiment]:
-    return [load_experiment(f) for f in files]
-
-
-def progress_stream(quiet: bool):
-    return None if quiet else sys.stderr

@@ -10,13 +10,15 @@ import shutil
 import subprocess
 from pathlib import Path
 
+from telemicro_contract.errors import SolverError
+
 __all__ = ["BuildError", "build", "binary", "check_object_symbols", "FORBIDDEN_SYMBOLS"]
 
 #: Undefined symbols a generated object must not reference: it allocates nothing.
 FORBIDDEN_SYMBOLS = ("malloc", "calloc", "realloc", "free", "aligned_alloc", "posix_memalign", "alloca")
 
 
-class BuildError(RuntimeError):
+class BuildError(SolverError):
     """``make`` failed, or the generated code breaks a rule of the runtime."""
 
 

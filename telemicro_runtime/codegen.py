@@ -44,6 +44,7 @@ from typing import Mapping, Sequence
 import casadi as ca
 import numpy as np
 
+from telemicro_contract.errors import InputError, SolverError
 from telemicro_design.design import RUNTIME_DEFAULTS as _RUNTIME_DEFAULTS
 
 __all__ = [
@@ -74,11 +75,11 @@ _MEAS = ("theta", "q2", "F1", "F2")
 _OUTS = ("master_voltage", "slave_voltage")
 
 
-class CodegenError(ValueError):
+class CodegenError(InputError):
     """The functions or numbers handed to the code generator do not fit the runtime's API."""
 
 
-class DesignRejected(RuntimeError):
+class DesignRejected(SolverError):
     """The design fails the deployment gate (``telemicro-design check``); ``--force`` overrides."""
 
 
@@ -504,7 +505,7 @@ def generate(design_path: str | Path, out: str | Path, *, force: bool = False, p
     DesignRejected
         When the design fails a check and ``force`` is false; names the failing checks.
     """
-    from telemicro_design.closed_loop import plant_function, plant_initial_state, plant_measure, scenario_of
+    from telemicro_design.closed_loop import plant_function, plant_initial_state, plant_measure
     from telemicro_design.controller import (CMD_NAMES, DIAG_NAMES, STATE_NAMES, controller_function,
                                              controller_initial_state, controller_parameters)
     from telemicro_design.design import load_design
@@ -520,7 +521,7 @@ def generate(design_path: str | Path, out: str | Path, *, force: bool = False, p
     x0 = np.asarray(plant_initial_state(design), float).ravel()
     return generate_sources(
         out,
-        controller_function(design),
+        controller_function(),
         parameters=np.asarray(controller_parameters(design), float).ravel(),
         # the controller starts where the plant is, as in closed_loop.simulate
         initial_state=np.asarray(controller_initial_state(design, x0[0], x0[2]), float).ravel(),
@@ -532,7 +533,7 @@ def generate(design_path: str | Path, out: str | Path, *, force: bool = False, p
         state_names=list(STATE_NAMES),
         diag_names=list(DIAG_NAMES),
         runtime=design.runtime,
-        duration=float(scenario_of(design)["duration"]),
+        duration=float(design.scenario["duration"]),
         design_name=str(design_path),
         design_sha256=_sha256(design_path),
         forced=bool(force and not gate["passed"]),

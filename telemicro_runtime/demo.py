@@ -24,6 +24,8 @@ else:  # pragma: no cover
 import numpy as np
 import tomli_w
 
+from telemicro_contract.errors import SolverError
+
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "data"
 #: The design the demo deploys: Table IV with delta_v corrected (see the file's header).
@@ -32,7 +34,7 @@ DEPLOYED = DATA / "designs" / "corrected_table_iv.toml"
 __all__ = ["run", "main"]
 
 
-class DemoError(RuntimeError):
+class DemoError(SolverError):
     """A stage of the demo failed; the message names the stage and the command."""
 
 

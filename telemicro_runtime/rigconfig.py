@@ -19,13 +19,15 @@ from __future__ import annotations
 
 from typing import Mapping
 
+from telemicro_contract.errors import InputError
+
 __all__ = ["RigConfigError", "rig_options", "COMEDI_KEYS"]
 
 #: Keys a ``comedi_channels`` entry may set (tm_rig_comedi.c).
 COMEDI_KEYS = ("ai.theta", "ai.q2", "ai.F1", "ai.F2", "enc.theta", "ao.master", "ao.slave")
 
 
-class RigConfigError(ValueError):
+class RigConfigError(InputError):
     """A ``[runtime]`` rig setting is not usable; the message names the key and the fix."""
 
 

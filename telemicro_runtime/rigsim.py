@@ -14,7 +14,6 @@ rigs through ``DIR/runtime/rigs.mk`` (the generated Makefile's plug-in point), a
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shutil
 import subprocess
@@ -22,6 +21,8 @@ import sys
 import time
 from pathlib import Path
 from typing import Sequence
+
+from telemicro_contract.errors import SolverError
 
 from .build import BuildError, build
 
@@ -36,7 +37,7 @@ FAULTS = ("silence", "lost", "duplicate", "reorder", "late", "checksum", "versio
 CFLAGS = ["-O2", "-std=c11", "-D_GNU_SOURCE", "-Wall", "-Wextra", "-Werror", "-ffp-contract=off", "-fPIC"]
 
 
-class RigSimError(RuntimeError):
+class RigSimError(SolverError):
     """The rig simulator (or the hardware-backend build) could not be built or started."""
 
 

@@ -15,6 +15,8 @@ import tempfile
 from pathlib import Path
 from typing import Sequence
 
+from telemicro_contract.errors import InputError
+
 from .build import binary
 
 __all__ = ["RunError", "run", "run_command", "parse_settings", "EXIT_SAFE_STATE"]
@@ -23,7 +25,7 @@ __all__ = ["RunError", "run", "run_command", "parse_settings", "EXIT_SAFE_STATE"
 EXIT_SAFE_STATE = 3
 
 
-class RunError(RuntimeError):
+class RunError(InputError):
     """The runtime could not start or did not write its summary."""
 
 

@@ -17,6 +17,8 @@ import time
 import zlib
 from dataclasses import dataclass, field
 
+from telemicro_contract.errors import InputError
+
 __all__ = ["TelemetryError", "DATA_SIZE", "TEXT_SIZE", "decode", "encode_data", "TelemetryReceiver"]
 
 DATA_SIZE = 172
@@ -26,7 +28,7 @@ _DATA, _SCHEMA, _EVENT = 1, 2, 3
 _HEAD = struct.Struct("<4sBBHQQdII")   # magic version type n seq cycle time flags reserved (40 bytes)
 
 
-class TelemetryError(ValueError):
+class TelemetryError(InputError):
     """A datagram that is not a valid telemetry packet (the message says which check failed)."""
 
 

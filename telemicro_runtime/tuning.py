@@ -39,6 +39,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Sequence
 
+from telemicro_contract.errors import SolverError
+
 __all__ = ["TuningError", "TuningRejected", "PACKET_SIZE", "MAX_ENTRIES", "load_key", "candidate_design",
            "encode_update", "encode_session_request", "decode_reply", "TuningClient", "tune", "main"]
 
@@ -55,7 +57,7 @@ STATUS = ("accepted", "short", "oversized", "bad magic", "wrong version", "wrong
 FLYWHEEL_TUNABLE = ("M_f", "f_o")
 
 
-class TuningError(RuntimeError):
+class TuningError(SolverError):
     """The update could not be delivered, or the loop refused it (the message says why)."""
 
 

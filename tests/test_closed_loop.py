@@ -47,9 +47,12 @@ def test_operator_and_wall_forces(design):
 
 
 def test_bad_scenario_names_the_key(design):
-    bad = design.replace(scenario={"targets": [[0.0, 1.0]]})
-    with pytest.raises(ScenarioError, match=r"\[scenario\] key 'targets' must be a list of \[t_start, t_end, angle_deg\]"):
-        simulate(bad, duration=0.01)
+    """A bad [scenario] never reaches the simulation: the design refuses it when it loads."""
+    from telemicro_design.design import DesignError
+    with pytest.raises(DesignError, match=r"\[scenario\] key 'targets' must be a list of \[t_start, t_end, angle_deg\]"):
+        design.replace(scenario={"targets": [[0.0, 1.0]]})
+    with pytest.raises(ScenarioError, match=r"duration must be > 0 s, got -1"):
+        simulate(design, duration=-1)
 
 
 @pytest.fixture(scope="module")

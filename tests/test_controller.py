@@ -217,7 +217,10 @@ def test_switching_regions_41_and_47():
     assert float(in_region(2.0, 1.0, 2.0, 4.0, 0.0, 0.1, 5.0)) == 0.0   # strict inequality
 
 
-def test_controller_rejects_inverted_slave_voltage_range(design):
-    bad = design.replace(options={"slave_voltage_min": 10.0, "slave_voltage_max": -10.0})
-    with pytest.raises(C.ControllerError, match="options 'slave_voltage_min' < 'slave_voltage_max' required"):
-        C.controller_parameters(bad)
+def test_controller_options_are_checked_when_the_design_loads(design):
+    """An inverted voltage range never reaches the controller: the design refuses it."""
+    from telemicro_design.design import DesignError
+    with pytest.raises(DesignError, match=r"\[options\] key 'slave_voltage_min' = 10.0 must be below slave_voltage_max"):
+        design.replace(options={"slave_voltage_min": 10.0, "slave_voltage_max": -10.0})
+    with pytest.raises(DesignError, match=r"\[options\] key 'master_voltage_max' must be > 0"):
+        design.replace(options={"master_voltage_max": 0.0})

@@ -1,6 +1,8 @@
 """Design files: loading, validation messages, defaults, round trip."""
+import math
 import re
 
+import numpy as np
 import pytest
 
 from telemicro_design.design import (OPTION_DEFAULTS, SCENARIO_DEFAULTS, DesignError, load_design,
@@ -53,7 +55,16 @@ def test_believed_values_and_their_decomposition(paper):
     ("a = 67.0", "a = 67.0\nbogus = 1", r"\[master\] key 'bogus' is unknown"),
     ("Kv = 7.45\n", "", r"\[controller\] key 'Kv' is missing"),
     ("Kv = 7.45", "Kv = -7.45", r"\[controller\] key 'Kv' must be > 0"),
-    ("sigma0 = 0.5e5", "sigma0 = 0.0", r"\[slave\] key 'sigma0' must be > 0"),
+    ("sigma0 = 0.5e5", "sigma0 = 0.0", r"\[slave\]: parameter 'sigma0' must be > 0"),
+    ("K2 = 3.0e5", "K2 = -1.0", r"\[slave\]: parameter 'K2' must be >= 0"),
+    ("sample_time = 1e-4", "sample_time = 10", r"top level key 'sample_time' = 10.0 s is not a controller period"),
+    ("[unexplained]", "[options]\nlowpass_hz = 6000.0\n[unexplained]",
+     r"\[options\] key 'lowpass_hz' = 6000.0 Hz is not below the Nyquist frequency 5000 Hz"),
+    ("[unexplained]", "[options]\nslave_voltage_min = 10.0\nslave_voltage_max = -10.0\n[unexplained]",
+     r"\[options\] key 'slave_voltage_min' = 10.0 must be below slave_voltage_max = -10.0"),
+    ("[unexplained]", "[scenario]\nduration = -1.0\n[unexplained]", r"\[scenario\] key 'duration' must be > 0"),
+    ("[unexplained]", "[scenario]\ntargets = [[0.0, 1.0]]\n[unexplained]",
+     r"\[scenario\] key 'targets' must be a list of \[t_start, t_end, angle_deg\] rows"),
     ("f_o = 4.0", "f_o = \"x\"", r"\[flywheels.L2\] key 'f_o' must be a number"),
     ("[bounds]", "[bounds]\nfoo = 1", r"\[bounds\] key 'foo' is unknown"),
     ("M2 = 1.5", "M2 = 0", r"\[uncertainty\] key 'M2' must be > 0"),
@@ -78,6 +89,10 @@ def test_missing_section_and_bad_toml(tmp_path, text):
         load_design(_write(tmp_path, "[a\n", "bad.toml"))
     with pytest.raises(DesignError, match="does not exist"):
         load_design(tmp_path / "nope.toml")
+    binary = tmp_path / "binary.toml"
+    binary.write_bytes(b"\x00\x01sample_time = \xff\xfe")
+    with pytest.raises(DesignError, match=re.escape(str(binary)) + r": not a UTF-8 text TOML file \(byte 0xff at offset 16\)"):
+        load_design(binary)
 
 
 def test_master_from_a_parameter_file(tmp_path, paper, text):
@@ -110,9 +125,25 @@ def test_sources_and_integer_defaults(tmp_path, paper, text):
     d = load_design(p)
     assert d.sources["slave"] == str(tmp_path / "slave_fit.json")
     assert d.replace(controller={"delta_v": 0.5}).sources == d.sources
-    from telemicro_design.design import SCENARIO_DEFAULTS
     ints = [k for k, v in SCENARIO_DEFAULTS.items() if isinstance(v, int) and not isinstance(v, bool)]
-    if ints:
-        q = _write(tmp_path, text + f"\n[scenario]\n{ints[0]} = 1.5\n", "i.toml")
-        with pytest.raises(DesignError, match=rf"\[scenario\] key '{ints[0]}' must be an integer"):
-            load_design(q)
+    assert ints == ["plant_substeps"]
+    q = _write(tmp_path, text + "\n[scenario]\nplant_substeps = 1.5\n", "i.toml")
+    with pytest.raises(DesignError, match=r"\[scenario\] key 'plant_substeps' must be an integer, got 1.5"):
+        load_design(q)
+    q = _write(tmp_path, text + "\n[scenario]\nplant_substeps = 0\n", "z.toml")
+    with pytest.raises(DesignError, match=r"\[scenario\] key 'plant_substeps' must be an integer in \[1, "):
+        load_design(q)
+
+
+def test_a_slave_without_spring_is_a_valid_design(tmp_path, text):
+    """K2 = 0 (a friction-driven stage): loaded, checked and simulated with finite numbers."""
+    from telemicro_design.closed_loop import simulate
+    from telemicro_design.passivity import check_design
+
+    d = load_design(_write(tmp_path, text.replace("K2 = 3.0e5", "K2 = 0.0", 1)))
+    assert d.slave["K2"] == 0.0
+    report = check_design(d, suggest=False)
+    assert all(math.isfinite(c.margin) for c in report.checks if c.id != "delta_v")
+    assert report.get("slave_passivity").passed
+    r = simulate(d.replace(controller={"delta_v": 0.82}), duration=0.05)
+    assert all(np.all(np.isfinite(v)) for v in r.plant.values()) and r.plant["q2"].shape == (500,)

@@ -36,7 +36,8 @@ def test_paper_slave_preset_values():
 
 @pytest.mark.parametrize("name,value,match", [
     ("M2", -1.0, r"parameter 'M2' must be > 0"),
-    ("K2", 0.0, r"parameter 'K2' must be > 0"),
+    ("K2", -1.0, r"parameter 'K2' must be >= 0 \(slave stiffness, eq. \(5\)\), got -1.0"),
+    ("K_prime", 0.0, r"parameter 'K_prime' must be > 0"),
     ("B2", -3.0, r"parameter 'B2' must be >= 0"),
     ("sigma1", float("nan"), r"parameter 'sigma1' must be finite"),
     ("Fs", float("inf"), r"parameter 'Fs' must be finite"),
@@ -45,6 +46,33 @@ def test_paper_slave_preset_values():
 def test_nonphysical_values_are_refused_by_name(name, value, match):
     with pytest.raises(ParameterError, match=match):
         paper_parameters("slave").replace(**{name: value})
+
+
+def test_a_stage_without_spring_is_valid():
+    """K2 = 0 (friction-driven stage, issue 16): nonnegative, not positive."""
+    assert paper_parameters("slave").replace(K2=0.0)["K2"] == 0.0
+
+
+def test_file_units_status_and_combinations(tmp_path):
+    """A fit file's units are checked; its status and identifiable combinations are kept."""
+    import json
+    f = tmp_path / "fit.json"
+    body = {"model": "slave", "parameters": {n: {"value": v, "unit": u} for (n, v), u in
+                                             zip(paper_parameters("slave").items(), paper_parameters("slave").units().values())},
+            "identifiability": {"combinations": [{"name": "B2+sigma2", "value": 1.0}]}}
+    body["parameters"]["B2"]["status"] = "only B2+sigma2 is identifiable (21000 ± 30)"
+    f.write_text(json.dumps(body))
+    p = load_parameters(f)
+    assert p.combinations == ("B2+sigma2",) and p.only_combined("sigma2") and not p.only_combined("K2")
+    assert p.status == {"B2": "only B2+sigma2 is identifiable (21000 ± 30)"}
+    assert p.replace(K2=1.0).combinations == p.combinations and "B2" not in p.replace(B2=1.0).status
+    body["parameters"]["K2"]["unit"] = "N/um"
+    f.write_text(json.dumps(body))
+    with pytest.raises(ParameterError, match=r"fit.json: parameter 'K2' is given in 'N/um', expected 'N/m'"):
+        load_parameters(f)
+    f.write_bytes(b'{"model": "slave", "parameters": {"M2": 2\xe9}}')
+    with pytest.raises(ParameterError, match=r"fit.json: not a UTF-8 text parameter file \(byte 0xe9 at offset 41\)"):
+        load_parameters(f)
 
 
 def test_unknown_and_missing_names():

@@ -157,15 +157,26 @@ def test_json_shape(report):
 
 
 def test_fitted_slave_points_to_slave_passivity(tmp_path, paper, root):
-    from telemicro_id.parameters import save_parameters
-    save_parameters(paper.slave, tmp_path / "fit.json")
+    """The fit's "only B2+sigma2 is identifiable" reaches the gate through the parameter file;
+    a file without it (or inline values) gets no such note."""
+    from telemicro_id.parameters import ParameterSet, save_parameters
+    fitted = ParameterSet("slave", dict(paper.slave), combinations=["B2+sigma2"])
+    save_parameters(fitted, tmp_path / "fit.json")
+    save_parameters(paper.slave, tmp_path / "plain.json")
     text = (root / "data/designs/paper_table_iv.toml").read_text()
     start, end = text.index("\n[slave]") + 1, text.index("\n[scaling]") + 1
-    p = tmp_path / "d.toml"
-    p.write_text(text[:start] + '[slave]\nfile = "fit.json"\n\n' + text[end:])
-    r = check_design(load_design(p))
-    assert "fit.json (a fit?): rely on slave_passivity" in r.get("lugre_passivity").message
+    for name in ("fit", "plain"):
+        (tmp_path / f"{name}.toml").write_text(text[:start] + f'[slave]\nfile = "{name}.json"\n\n' + text[end:])
+    d = load_design(tmp_path / "fit.toml")
+    assert d.slave.combinations == ("B2+sigma2",) and d.replace(controller={"Kv": 8.0}).slave.combinations
+    r = check_design(d)
+    assert ("fit.json, a fit that identifies only B2+sigma2: rely on slave_passivity"
+            in r.get("lugre_passivity").message)
+    assert "a fit that" not in r.get("lugre_passivity", "believed").message
     assert r.get("lugre_passivity").margin == pytest.approx(19657.142857)
+    plain = check_design(load_design(tmp_path / "plain.toml"))
+    assert "a fit that" not in plain.get("lugre_passivity").message
+    assert plain.get("lugre_passivity").margin == r.get("lugre_passivity").margin
 
 
 def test_report_notes_the_printed_b_e(report):

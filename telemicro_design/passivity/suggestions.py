@@ -1,0 +1,167 @@
+"""Suggestions for a failing design: the nearest passing values, found by check-and-change rounds.
+
+Changes, in order (later ones depend on earlier ones): eps (23) -> gamma (largest allowed by
+Proposition 1 and (25)) or Kv -> delta_v (largest admissible in (43)) -> flywheel initial speeds
+x0 (smallest with :data:`FLYWHEEL_SAFETY` on the energy bound).  The LuGre conditions concern the
+plant and get no automatic change.
+"""
+from __future__ import annotations
+
+import math
+
+from ..design import FLYWHEELS, Design
+from .checks import run_checks
+
+__all__ = ["FLYWHEEL_SAFETY", "all_checks", "suggest_design"]
+
+#: Safety factor on the initial flywheel kinetic energy used by the suggestions:
+#: suggested M_f x0^2/2 = FLYWHEEL_SAFETY * (right-hand side of (35 i), (42), (48)),
+#: and |x0| = sqrt(FLYWHEEL_SAFETY) * f_o for (35 ii).
+FLYWHEEL_SAFETY = 1.2
+
+
+def all_checks(design: Design) -> list:
+    """Every check with the identified, then with the believed parameters.
+
+    Parameters
+    ----------
+    design : Design
+
+    Returns
+    -------
+    list of Check
+    """
+    return run_checks(design, believed=False) + run_checks(design, believed=True)
+
+
+def _round(x: float, up: bool, sig: int = 3) -> float:
+    """x rounded to ``sig`` significant digits, up or down."""
+    if x == 0 or not math.isfinite(x):
+        return x
+    e = math.floor(math.log10(abs(x))) - sig + 1
+    q = 10.0 ** e
+    return float(f"{(math.ceil(x / q) if up else math.floor(x / q)) * q:.12g}")
+
+
+def _proposals(design: Design, checks: list) -> dict:
+    """Changes that fix the failing checks (most restrictive over both parameter sets)."""
+    c = design.controller
+    by = {}
+    for ch in checks:
+        by.setdefault(ch.id, []).append(ch)
+    failing = {ch.id for ch in checks if not ch.passed}
+    prop = {}
+
+    def put(key, value, cid, reason):
+        cur = _lookup(design, key)
+        prop[key] = {"current": cur, "suggested": value, "check": cid, "reason": reason}
+
+    for cid in ("lugre_parameters", "lugre_passivity", "slave_passivity"):
+        if cid in failing:
+            prop[f"slave.{cid}"] = {
+                "current": None, "suggested": None, "check": cid,
+                "reason": "the plant's (or believed) LuGre parameters violate this; it cannot be fixed "
+                          "by the controller: re-identify the slave or use another actuator "
+                          "(see the message for the required values)"}
+    if "lyapunov_positive_definite" in failing:
+        M_E = max(ch.lhs / c["epsilon"] ** 2 for ch in by["lyapunov_positive_definite"])
+        put("controller.epsilon", _round(0.5 * math.sqrt(c["Kp"] / M_E), up=False),
+            "lyapunov_positive_definite", "half the largest eps with eps^2 M_E < Kp")
+        return prop  # the other checks depend on eps: re-check first
+    if failing & {"proposition_1", "decay_rate"}:
+        gmax = min(min(ch.rhs for ch in by["proposition_1"]), min(ch.rhs for ch in by["decay_rate"]))
+        if gmax > 0:
+            g = _round(gmax, up=False)
+            if g >= gmax:  # proposition 1 is strict
+                g = _round(gmax * (1 - 1e-3), up=False)
+            put("controller.gamma", g, "proposition_1/decay_rate",
+                "largest gamma (3 significant digits) allowed by Proposition 1 and (25)")
+        else:
+            M_E = max(_M_E(design, bel) for bel in (False, True))
+            put("controller.Kv", _round(1.2 * (c["epsilon"] + c["gamma"] / 2) * M_E, up=True),
+                "proposition_1", "1.2 x (eps + gamma/2) M_E: gamma cannot be lowered far enough")
+    if "delta_v" in failing:
+        dmax = min(ch.rhs for ch in by["delta_v"])
+        put("controller.delta_v", _round(dmax, up=False), "delta_v",
+            "largest delta_v (3 significant digits) admissible in (43) with both parameter sets")
+    for name in FLYWHEELS:
+        cid = f"flywheel_{name}"
+        if cid not in failing:
+            continue
+        f = design.flywheels[name]
+        if name == "L2":
+            x0 = math.sqrt(FLYWHEEL_SAFETY) * f["f_o"]
+            reason = f"sqrt({FLYWHEEL_SAFETY}) x f_o"
+        else:
+            need = max(ch.rhs for ch in by[cid])
+            x0 = math.sqrt(2.0 * FLYWHEEL_SAFETY * need / f["M_f"])
+            reason = f"smallest x0 with M_f x0^2/2 = {FLYWHEEL_SAFETY} x the bound"
+        put(f"flywheels.{name}.x0", math.copysign(_round(x0, up=True), f["x0"] or 1.0), cid,
+            reason + f" (safety factor {FLYWHEEL_SAFETY} on the energy)")
+    return prop
+
+
+def _M_E(design, believed):
+    return float(design.decomposition(believed).M_E)
+
+
+def _lookup(design: Design, key: str):
+    parts = key.split(".")
+    if parts[0] == "controller":
+        return design.controller[parts[1]]
+    if parts[0] == "flywheels":
+        return design.flywheels[parts[1]][parts[2]]
+    return None
+
+
+def _apply(design: Design, prop: dict) -> Design:
+    ctrl, fws = {}, {}
+    for key, s in prop.items():
+        if s["suggested"] is None:
+            continue
+        parts = key.split(".")
+        if parts[0] == "controller":
+            ctrl[parts[1]] = s["suggested"]
+        elif parts[0] == "flywheels":
+            fws.setdefault(parts[1], {})[parts[2]] = s["suggested"]
+    changes = {}
+    if ctrl:
+        changes["controller"] = ctrl
+    if fws:
+        changes["flywheels"] = fws
+    return design.replace(**changes) if changes else design
+
+
+def suggest_design(design: Design, max_rounds: int = 5) -> tuple[Design, dict, bool]:
+    """Nearest passing design: repeat (check, change what fails) until every check holds.
+
+    Changes, in order (later ones depend on earlier ones): eps (23) -> gamma (largest allowed by
+    Proposition 1 and (25)) or Kv -> delta_v (largest admissible in (43)) -> flywheel initial
+    speeds x0 (smallest with :data:`FLYWHEEL_SAFETY` on the energy bound).  The LuGre conditions
+    concern the plant and get no automatic change.
+
+    Returns
+    -------
+    corrected : Design
+    suggestions : dict
+        ``"controller.delta_v" -> {"current", "suggested", "check", "reason"}`` ...
+    passed : bool
+        Whether the corrected design passes every check.
+    """
+    suggestions: dict = {}
+    current = design
+    for _ in range(max_rounds):
+        checks = all_checks(current)
+        if all(ch.passed for ch in checks):
+            return current, suggestions, True
+        prop = _proposals(current, checks)
+        if not any(s["suggested"] is not None for s in prop.values()):
+            for k, s in prop.items():
+                suggestions.setdefault(k, s)
+            return current, suggestions, False
+        for k, s in prop.items():
+            if k in suggestions:
+                s = {**s, "current": suggestions[k]["current"]}
+            suggestions[k] = s
+        current = _apply(current, prop)
+    return current, suggestions, all(ch.passed for ch in all_checks(current))
