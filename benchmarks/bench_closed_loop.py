@@ -31,7 +31,7 @@ N_FULL = int(round(15.0 / Ts))
 N_BASE = N_FULL // 10
 
 # baseline: per-sample Python loop over the same CasADi functions
-ctrl, plant_function = controller_function(design), CL.plant_function(design)
+ctrl, plant_function = controller_function(), CL.plant_function(design)
 par = controller_parameters(design)
 x = CL.plant_initial_state(design)
 cs = controller_initial_state(design)

@@ -41,7 +41,7 @@ def bench_step(out: Path, calls: int) -> dict:
 def bench_casadi_python(design, n: int = 20000) -> float:
     from telemicro_design.controller import controller_function, controller_initial_state, controller_parameters
 
-    f = controller_function(design)
+    f = controller_function()
     par = np.asarray(controller_parameters(design), float)
     s = np.asarray(controller_initial_state(design), float)
     meas = np.array([0.35, 2e-6, 0.5, -0.05])

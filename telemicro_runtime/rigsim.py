@@ -25,6 +25,7 @@ from typing import Sequence
 from telemicro_contract.errors import SolverError
 
 from .build import BuildError, build
+from .codegen import CFLAGS
 
 __all__ = ["RigSimError", "FAULTS", "build_rigs", "loop_binary", "rig_sim_binary", "start_rig_sim",
            "stop_rig_sim", "have_comedilib", "main"]
@@ -33,8 +34,6 @@ __all__ = ["RigSimError", "FAULTS", "build_rigs", "loop_binary", "rig_sim_binary
 FAULTS = ("silence", "lost", "duplicate", "reorder", "late", "checksum", "version", "short", "nan",
           "range", "stuck")
 
-#: Flags of the generated Makefile (``telemicro_runtime.codegen``) for our own C.
-CFLAGS = ["-O2", "-std=c11", "-D_GNU_SOURCE", "-Wall", "-Wextra", "-Werror", "-ffp-contract=off", "-fPIC"]
 
 
 class RigSimError(SolverError):

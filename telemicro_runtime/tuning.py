@@ -40,19 +40,18 @@ from pathlib import Path
 from typing import Mapping, Sequence
 
 from telemicro_contract.errors import SolverError
+from telemicro_contract.packets import TUNE_STATUS, TUNE_TYPES, TUNING
 
 __all__ = ["TuningError", "TuningRejected", "PACKET_SIZE", "MAX_ENTRIES", "load_key", "candidate_design",
            "encode_update", "encode_session_request", "decode_reply", "TuningClient", "tune", "main"]
 
-PACKET_SIZE = 864
-MAX_ENTRIES = 48
-_MAC_OFF = 832
-_MAGIC = b"TMTU"
-_UPDATE, _REPLY, _SESSION = 1, 2, 3
-#: Reply status codes (tm_tune_reason in tm_tuning.h).
-STATUS = ("accepted", "short", "oversized", "bad magic", "wrong version", "wrong type", "bad entry count",
-          "reserved not zero", "bad signature", "wrong session", "replayed", "bad index", "not finite",
-          "outside box", "loop busy")
+PACKET_SIZE = TUNING.size
+MAX_ENTRIES = TUNING.max_entries
+_MAC_OFF = TUNING.mac_offset
+_MAGIC = TUNING.magic
+_UPDATE, _REPLY, _SESSION = TUNE_TYPES["update"], TUNE_TYPES["reply"], TUNE_TYPES["session"]
+#: Reply status codes (tm_tune_reason of the generated tm_contract.h).
+STATUS = tuple(text for _, text in TUNE_STATUS)
 #: Flywheel keys an update may change, besides every ``[controller]`` key.
 FLYWHEEL_TUNABLE = ("M_f", "f_o")
 
@@ -97,8 +96,8 @@ def load_key(design) -> bytes:
         raise TuningError(f"{design.name}: [runtime] tuning_key_file {path} does not exist") from None
     except ValueError:
         raise TuningError(f"{path}: expected hex digits (e.g. `openssl rand -hex 32 > {path.name}`)") from None
-    if len(key) < 16:
-        raise TuningError(f"{path}: the key has {len(key)} bytes; use at least 16 (`openssl rand -hex 32`)")
+    if len(key) < TUNING.min_key:
+        raise TuningError(f"{path}: the key has {len(key)} bytes; use at least {TUNING.min_key} (`openssl rand -hex 32`)")
     return key
 
 
@@ -162,17 +161,17 @@ def encode_update(par: Sequence[float], *, session: int, seq: int, key: bytes, d
         raise TuningError(f"par[{bad[0]}] is not finite: refusing to sign it")
     b = bytearray(PACKET_SIZE)
     b[0:4] = _MAGIC
-    struct.pack_into("<BBHQQQ", b, 4, 1, _UPDATE, len(idx), seq, 0, session)
-    b[32:64] = (design_sha256 + bytes(32))[:32]
+    struct.pack_into("<BBHQQQ", b, 4, TUNING.version, _UPDATE, len(idx), seq, 0, session)
+    b[TUNING.sha_offset:TUNING.sha_offset + 32] = (design_sha256 + bytes(32))[:32]
     for k, (i, v) in enumerate(zip(idx, vals)):
-        struct.pack_into("<IId", b, 64 + 16 * k, i, 0, v)
+        struct.pack_into("<IId", b, TUNING.entries_offset + TUNING.entry_size * k, i, 0, v)
     b[_MAC_OFF:] = _mac(key, bytes(b))
     return bytes(b)
 
 
 def encode_session_request() -> bytes:
     """The (unsigned) request for the running loop's session id."""
-    return _MAGIC + bytes([1, _SESSION]) + bytes(PACKET_SIZE - 6)
+    return _MAGIC + bytes([TUNING.version, _SESSION]) + bytes(PACKET_SIZE - 6)
 
 
 def decode_reply(buf: bytes, key: bytes) -> dict:
@@ -188,12 +187,12 @@ def decode_reply(buf: bytes, key: bytes) -> dict:
     TuningError
         If it is not a correctly signed reply.
     """
-    if len(buf) != PACKET_SIZE or buf[:4] != _MAGIC or buf[4] != 1 or buf[5] != _REPLY:
+    if len(buf) != PACKET_SIZE or buf[:4] != _MAGIC or buf[4] != TUNING.version or buf[5] != _REPLY:
         raise TuningError(f"not a tuning reply ({len(buf)} bytes)")
     if not hmac.compare_digest(_mac(key, buf), buf[_MAC_OFF:]):
         raise TuningError("the reply's signature does not verify: the loop uses another key")
     status, seq, cycle, session = struct.unpack_from("<HQQQ", buf, 6)
-    text = buf[64:_MAC_OFF].split(b"\0", 1)[0].decode("utf-8", "replace")
+    text = buf[TUNING.entries_offset:_MAC_OFF].split(b"\0", 1)[0].decode("utf-8", "replace")
     return {"status": status, "reason": STATUS[status] if status < len(STATUS) else f"status {status}",
             "seq": seq, "cycle": cycle, "session": session, "text": text}
 

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from telemicro_runtime.contract_c import write_contract_header
+
 from telemicro_design.design import load_design
 from telemicro_runtime.rigconfig import RigConfigError, rig_options
 
@@ -31,7 +33,7 @@ DRIVER = r"""
 #if TM_HAVE_COMEDI
 #include <comedilib.h>
 #endif
-const char *const tm_meas_names[TM_N_MEAS] = {"theta", "q2", "F1", "F2"};
+const char *const tm_meas_names[TM_N_MEAS] = TM_MEAS_NAMES;
 extern const tm_rig_ops tm_rig_comedi_ops;
 /* the backend's pure helpers (tm_rig_comedi.c) */
 typedef struct { int used; unsigned subdev, chan, range, aref; double gain, offset; } tm_comedi_chan;
@@ -117,6 +119,7 @@ int main(int argc, char **argv)
 def _build(tmp_path_factory, with_comedi: bool) -> Path:
     d = tmp_path_factory.mktemp("comedi_on" if with_comedi else "comedi_off")
     (d / "tm_design.h").write_text(STUB)
+    write_contract_header(d)
     (d / "drv.c").write_text(DRIVER)
     exe = d / "drv"
     cmd = ["gcc", "-std=c11", "-D_GNU_SOURCE", "-O2", "-Wall", "-Wextra", "-Werror", "-Wno-div-by-zero",

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import pytest
 
+from telemicro_runtime.contract_c import write_contract_header
+
 C = Path(__file__).resolve().parents[1] / "telemicro_runtime" / "c"
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
@@ -41,7 +43,7 @@ DRIVER = r"""
 #include "tm_rig.h"
 #include "tm_tuning.h"
 
-const char *const tm_meas_names[TM_N_MEAS] = {"theta", "q2", "F1", "F2"};
+const char *const tm_meas_names[TM_N_MEAS] = TM_MEAS_NAMES;
 extern const tm_rig_ops tm_rig_udp_ops;
 
 static unsigned long long rng = 0x9E3779B97F4A7C15ull;
@@ -304,6 +306,7 @@ int main(int argc, char **argv)
 def fuzzer(tmp_path_factory):
     d = tmp_path_factory.mktemp("fuzz")
     (d / "tm_design.h").write_text(DESIGN_STUB)
+    write_contract_header(d)
     (d / "fuzz.c").write_text(DRIVER)
     exe = d / "fuzz"
     cmd = ["gcc", "-std=c11", "-D_GNU_SOURCE", "-O1", "-g", "-fsanitize=address,undefined",

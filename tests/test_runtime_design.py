@@ -89,7 +89,7 @@ def test_compiled_controller_equals_casadi_on_random_inputs(deployed):
     from telemicro_design.design import load_design
 
     design = load_design(PASSING)
-    f = controller_function(design)
+    f = controller_function()
     par0 = np.asarray(controller_parameters(design), float)
     s0 = np.asarray(controller_initial_state(design), float)
     lib = GeneratedLib(deployed / "libtelemicro_gen.so")

@@ -17,6 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from telemicro_runtime.contract_c import write_contract_header
+
 from telemicro_design.controller import controller_parameters
 from telemicro_design.design import load_design, save_design
 from telemicro_runtime import tuning as tn
@@ -103,9 +105,10 @@ def driver(tmp_path_factory, request):
     only the mailbox, and TSan reports any access outside it (the run then fails)."""
     d = tmp_path_factory.mktemp("tune")
     (d / "drv.c").write_text(DRIVER)
+    write_contract_header(d)
     exe = d / "drv"
     san = ["-fsanitize=thread", "-g"] if request.param == "tsan" else []
-    p = subprocess.run(["gcc", "-std=c11", "-D_GNU_SOURCE", "-O2", *san, "-Wall", "-Wextra", "-Werror", f"-I{C}",
+    p = subprocess.run(["gcc", "-std=c11", "-D_GNU_SOURCE", "-O2", *san, "-Wall", "-Wextra", "-Werror", f"-I{d}", f"-I{C}",
                         str(d / "drv.c"), str(C / "tm_tuning.c"), str(C / "tm_packet.c"), "-o", str(exe),
                         "-lcrypto", "-lz", "-lpthread"], capture_output=True, text=True)
     assert p.returncode == 0, p.stderr

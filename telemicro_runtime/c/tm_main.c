@@ -1,6 +1,6 @@
 /* telemicro_rt: the fixed-rate real-time loop around the generated controller.
  *
- * One cycle (DESIGN.md, Runtime):
+ * One cycle (docs/runtime.md):
  *   wait for the deadline (clock_nanosleep, CLOCK_MONOTONIC, TIMER_ABSTIME)
  *   -> rig read (one batch) -> validate -> controller step -> validate -> saturate
  *   -> rig write -> log ring.
@@ -31,8 +31,8 @@
 #include "tm_telemetry.h"
 #include "tm_tuning.h"
 
-const char *const tm_meas_names[TM_N_MEAS] = {"theta", "q2", "F1", "F2"};
-const char *const tm_out_names[TM_N_OUT] = {"master_voltage", "slave_voltage"};
+const char *const tm_meas_names[TM_N_MEAS] = TM_MEAS_NAMES;
+const char *const tm_out_names[TM_N_OUT] = TM_OUT_NAMES;
 
 #define MAX_OPTS 32
 #define NSEC 1000000000LL
@@ -268,21 +268,12 @@ static struct timespec to_ts(long long ns)
     return ts;
 }
 
-/* Log record layout: the columns of the CSV, in this order. */
-enum {
-    COL_TIME = 0, COL_PERIOD, COL_THETA, COL_POSITION, COL_F1, COL_FORCE,
-    COL_T1, COL_T2, COL_CMD_VM, COL_CMD_VS, COL_VM, COL_VOLTAGE, COL_SATURATED,
-    COL_LATENCY, COL_COMPUTE, COL_STATE
-};
+/* Log record layout: the fixed columns COL_TIME .. COL_STATE of tm_contract.h, then these. */
 #define N_CMD_EXTRA (TM_N_CMD_OUT - TM_N_CMD)
 #define LOG_WIDTH (COL_STATE + N_CMD_EXTRA + TM_N_STATE + TM_N_DIAG)
 #define COL_STATE0 (COL_STATE + N_CMD_EXTRA)
 
-static const char *const fixed_columns[COL_STATE] = {
-    "time", "period", "theta", "position", "F1", "force", "T1", "T2",
-    "cmd_master_voltage", "cmd_slave_voltage", "master_voltage", "voltage", "saturated",
-    "latency_us", "compute_us",
-};
+static const char *const fixed_columns[COL_STATE] = TM_LOG_COLUMNS;
 
 typedef struct {
     int latched;
@@ -395,13 +386,11 @@ static int write_sidecar(const char *csv_path, const run_result *r)
     FILE *f = fopen(tmp, "w");
     int ok = f != NULL;
     if (ok) {
-        fprintf(f, "{\n  \"kind\": \"slave_response\",\n  \"sample_time\": %.17g,\n", tm_sample_time);
+        fprintf(f, "{\n  \"kind\": \"" TM_LOG_KIND "\",\n  \"sample_time\": %.17g,\n", tm_sample_time);
         fputs("  \"source\": \"telemicro_rt\",\n  \"notes\": \"closed-loop run: voltage and position are the "
               "slave's; theta, F1, master_voltage the master's; T1, T2, state_*, diag_* the controller's\",\n",
               f);
-        fputs("  \"units\": {\"time\": \"s\", \"theta\": \"rad\", \"position\": \"m\", \"F1\": \"N\", \"force\": \"N\", "
-              "\"voltage\": \"V\", \"master_voltage\": \"V\", \"latency_us\": \"us\", \"compute_us\": \"us\"},\n",
-              f);
+        fputs("  \"units\": " TM_LOG_UNITS_JSON ",\n", f);
         fputs("  \"run\": ", f);
         summary_json(f, r);
         fputs("}\n", f);

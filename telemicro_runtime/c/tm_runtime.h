@@ -1,6 +1,6 @@
 /* telemicro runtime: shared types of the real-time loop (C11 + POSIX).
  *
- * Data flow of one cycle (DESIGN.md, Runtime):
+ * Data flow of one cycle (docs/runtime.md):
  *   rig read (one batch) -> validate (NaN, range, staleness) -> controller step
  *   -> saturate -> rig write -> log ring.
  * The generated tm_design.h supplies the sizes and the design's numbers.
@@ -11,14 +11,8 @@
 #include <stddef.h>
 #include <stdint.h>
 
+#include "tm_contract.h" /* channels TM_THETA.., TM_T1.., TM_N_OUT and their names (generated) */
 #include "tm_design.h"
-
-/* Measurement channels, in the order of the controller's `meas` input. */
-enum { TM_THETA = 0, TM_Q2 = 1, TM_F1 = 2, TM_F2 = 3, TM_N_MEAS = 4 };
-/* Controller command channels: T1, T2, master voltage, slave voltage. */
-enum { TM_T1 = 0, TM_T2 = 1, TM_V_MASTER = 2, TM_V_SLAVE = 3, TM_N_CMD = 4 };
-/* Rig outputs (voltages): master, slave. */
-enum { TM_N_OUT = 2 };
 
 #define TM_ALLOC(n) ((n) > 0 ? (n) : 1)
 

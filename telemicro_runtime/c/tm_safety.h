@@ -1,4 +1,4 @@
-/* Safety chain, every cycle (DESIGN.md, Runtime): sensor validation (NaN/inf, range,
+/* Safety chain, every cycle (docs/runtime.md): sensor validation (NaN/inf, range,
  * staleness), controller output validation, command saturation.  A fault returns a reason
  * the loop latches into the safe state (outputs 0 V, reason, cycle and time recorded). */
 #ifndef TM_SAFETY_H

@@ -24,28 +24,12 @@
 #include "tm_packet.h" /* little-endian helpers */
 #include "tm_tuning.h"
 
-static const uint8_t magic[4] = {'T', 'M', 'T', 'U'};
+static const uint8_t magic[4] = TM_TUNE_MAGIC_BYTES;
+static const char *const reason_names[TM_TUNE_N_REASONS] = TM_TUNE_REASON_NAMES;
 
 const char *tm_tune_reason_name(tm_tune_reason r)
 {
-    switch (r) {
-    case TM_TUNE_OK: return "accepted";
-    case TM_TUNE_SHORT: return "short";
-    case TM_TUNE_LONG: return "oversized";
-    case TM_TUNE_MAGIC: return "bad magic";
-    case TM_TUNE_BAD_VERSION: return "wrong version";
-    case TM_TUNE_TYPE: return "wrong type";
-    case TM_TUNE_BAD_N: return "bad entry count";
-    case TM_TUNE_RESERVED: return "reserved not zero";
-    case TM_TUNE_MAC: return "bad signature";
-    case TM_TUNE_SESSION_ID: return "wrong session";
-    case TM_TUNE_REPLAY: return "replayed";
-    case TM_TUNE_INDEX: return "bad index";
-    case TM_TUNE_NONFINITE: return "not finite";
-    case TM_TUNE_BOX: return "outside box";
-    case TM_TUNE_BUSY: return "loop busy";
-    default: return "unknown reason";
-    }
+    return (unsigned)r < TM_TUNE_N_REASONS ? reason_names[r] : "unknown reason";
 }
 
 static void mac(const uint8_t *key, size_t keylen, const uint8_t *buf, uint8_t out[32])
@@ -64,14 +48,14 @@ void tm_tune_encode(const tm_tune_msg *m, const uint8_t *key, size_t keylen, uin
     tm_put_u64(buf + 8, m->seq);
     tm_put_u64(buf + 16, m->cycle);
     tm_put_u64(buf + 24, m->session);
-    memcpy(buf + 32, m->design_sha256, 32);
+    memcpy(buf + TM_TUNE_SHA_OFF, m->design_sha256, 32);
     if (m->type == TM_TUNE_REPLY) {
         size_t n = strnlen(m->text, sizeof m->text - 1);
-        memcpy(buf + 64, m->text, n);
+        memcpy(buf + TM_TUNE_ENTRIES_OFF, m->text, n);
     } else if (m->type == TM_TUNE_UPDATE) {
         for (int i = 0; i < m->n && i < TM_TUNE_MAX; i++) {
-            tm_put_u32(buf + 64 + 16 * i, m->index[i]);
-            tm_put_f64(buf + 64 + 16 * i + 8, m->value[i]);
+            tm_put_u32(buf + TM_TUNE_ENTRIES_OFF + TM_TUNE_ENTRY_SIZE * i, m->index[i]);
+            tm_put_f64(buf + TM_TUNE_ENTRIES_OFF + TM_TUNE_ENTRY_SIZE * i + 8, m->value[i]);
         }
     }
     if (m->type != TM_TUNE_SESSION)
@@ -100,9 +84,9 @@ tm_tune_reason tm_tune_decode(const uint8_t *buf, size_t len, const uint8_t *key
                 return TM_TUNE_RESERVED;
     } else if (type == TM_TUNE_UPDATE) {
         for (int i = 0; i < TM_TUNE_MAX; i++) {
-            if (tm_get_u32(buf + 64 + 16 * i + 4) != 0)
+            if (tm_get_u32(buf + TM_TUNE_ENTRIES_OFF + TM_TUNE_ENTRY_SIZE * i + 4) != 0)
                 return TM_TUNE_RESERVED;
-            if (i >= n && (tm_get_u32(buf + 64 + 16 * i) != 0 || tm_get_u64(buf + 64 + 16 * i + 8) != 0))
+            if (i >= n && (tm_get_u32(buf + TM_TUNE_ENTRIES_OFF + TM_TUNE_ENTRY_SIZE * i) != 0 || tm_get_u64(buf + TM_TUNE_ENTRIES_OFF + TM_TUNE_ENTRY_SIZE * i + 8) != 0))
                 return TM_TUNE_RESERVED;
         }
     }
@@ -118,14 +102,14 @@ tm_tune_reason tm_tune_decode(const uint8_t *buf, size_t len, const uint8_t *key
     m->seq = tm_get_u64(buf + 8);
     m->cycle = tm_get_u64(buf + 16);
     m->session = tm_get_u64(buf + 24);
-    memcpy(m->design_sha256, buf + 32, 32);
+    memcpy(m->design_sha256, buf + TM_TUNE_SHA_OFF, 32);
     if (type == TM_TUNE_UPDATE) {
         for (int i = 0; i < n; i++) {
-            m->index[i] = tm_get_u32(buf + 64 + 16 * i);
-            m->value[i] = tm_get_f64(buf + 64 + 16 * i + 8);
+            m->index[i] = tm_get_u32(buf + TM_TUNE_ENTRIES_OFF + TM_TUNE_ENTRY_SIZE * i);
+            m->value[i] = tm_get_f64(buf + TM_TUNE_ENTRIES_OFF + TM_TUNE_ENTRY_SIZE * i + 8);
         }
     } else if (type == TM_TUNE_REPLY) {
-        memcpy(m->text, buf + 64, sizeof m->text - 1);
+        memcpy(m->text, buf + TM_TUNE_ENTRIES_OFF, sizeof m->text - 1);
         m->text[sizeof m->text - 1] = 0;
     }
     return TM_TUNE_OK;
@@ -241,7 +225,7 @@ static void handle(tm_tuning *t, const uint8_t *buf, size_t len, const struct so
                          sizeof why);
     if (r != TM_TUNE_OK) {
         t->count[r]++;
-        char text[256];
+        char text[512]; /* why (200) + the longest reason name, with room */
         snprintf(text, sizeof text, "rejected (%s): %s; the running gains are unchanged", tm_tune_reason_name(r), why);
         reply(t, from, m.seq, r, 0, text);
         return;

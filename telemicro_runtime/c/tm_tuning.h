@@ -36,33 +36,12 @@
 #include <stdint.h>
 #include <stdio.h>
 
-#define TM_TUNE_SIZE 864
-#define TM_TUNE_VERSION 1
-#define TM_TUNE_MAX 48
-#define TM_TUNE_MAC_OFF 832
-#define TM_TUNE_MIN_KEY 16
-
-enum { TM_TUNE_UPDATE = 1, TM_TUNE_REPLY = 2, TM_TUNE_SESSION = 3 };
-
-/* Verdicts, as reply status and as reject counters. */
-typedef enum {
-    TM_TUNE_OK = 0,
-    TM_TUNE_SHORT,
-    TM_TUNE_LONG,
-    TM_TUNE_MAGIC,
-    TM_TUNE_BAD_VERSION,
-    TM_TUNE_TYPE,
-    TM_TUNE_BAD_N,
-    TM_TUNE_RESERVED,
-    TM_TUNE_MAC,       /* HMAC does not verify */
-    TM_TUNE_SESSION_ID,/* another run's session */
-    TM_TUNE_REPLAY,    /* seq not above the last accepted */
-    TM_TUNE_INDEX,     /* index outside the parameter vector, or repeated */
-    TM_TUNE_NONFINITE,
-    TM_TUNE_BOX,       /* outside the configured per-parameter box */
-    TM_TUNE_BUSY,      /* the loop did not take the update (not running) */
-    TM_TUNE_N_REASONS
-} tm_tune_reason;
+/* TM_TUNE_SIZE, _VERSION, _MAX, _MAC_OFF, _MIN_KEY, the packet types TM_TUNE_UPDATE/_REPLY/_SESSION
+ * and the verdicts tm_tune_reason (TM_TUNE_OK .. TM_TUNE_BUSY: MAC = HMAC does not verify,
+ * SESSION_ID = another run's session, REPLAY = seq not above the last accepted, INDEX = outside the
+ * parameter vector or repeated, BOX = outside the per-parameter box, BUSY = the loop did not take
+ * the update) come from the generated tm_contract.h (telemicro_contract.packets). */
+#include "tm_contract.h"
 
 typedef struct {
     uint8_t type;
