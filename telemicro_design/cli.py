@@ -15,8 +15,9 @@ Sub-commands
     ``DIR/timeseries.npz``, figures like Figs 6-11 and ``DIR/summary.json`` (tracking errors,
     contact force, energy audit, flywheel speeds, assumption violations, wall seconds).
 
-Exit status: 0 when every check holds, 1 when any fails, 2 on bad input (the message names the
-file and the key).  ``simulate``: 0 when the energy audit holds (generated energy <= c^2 at every
+Exit status: 0 when every check holds, 1 when any fails, 2 on bad input (one line naming the file
+and the key, the contract of :mod:`telemicro_contract.cli`); ``--suggest`` refuses an existing
+file unless ``--force`` is given.  ``simulate``: 0 when the energy audit holds (generated energy <= c^2 at every
 sample), 1 when it does not, 2 on bad input.
 """
 from __future__ import annotations
@@ -25,6 +26,9 @@ import argparse
 import json
 import sys
 from pathlib import Path
+
+from telemicro_contract.cli import run_command
+from telemicro_contract.io import Outputs
 
 from .design import DesignError, load_design, save_design
 
@@ -45,6 +49,7 @@ def _cmd_check(ns) -> int:
             target = report.corrected
             note = "; ".join(f"{k}: {s['current']} -> {s['suggested']}"
                              for k, s in report.suggestions.items() if s.get("suggested") is not None)
+        Outputs([ns.suggest], force=ns.force)  # an earlier suggestion is not silently replaced
         written = save_design(target, ns.suggest, header=(
             f"written by telemicro-design check --suggest from {design.path}\n"
             f"changes: {note}"))
@@ -86,7 +91,7 @@ def _cmd_simulate(ns) -> int:
                           "(its parameters are the design's [scenario] section)")
     design = load_design(ns.design)
     out = Path(ns.out) if ns.out else Path("out") / "simulate" / design.name
-    summary = save_run(simulate(design, duration=ns.duration), out, figures=not ns.no_figures)
+    summary = save_run(simulate(design, duration=ns.duration), out, figures=not ns.no_figures, force=True)
     if ns.json:
         print(json.dumps(summary, indent=2))
     else:
@@ -121,6 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--json", action="store_true", help="print the report as JSON")
     c.add_argument("--suggest", metavar="OUT.toml",
                    help="write the nearest passing design (suggested values applied) to OUT.toml")
+    c.add_argument("--force", action="store_true", help="replace an existing --suggest file")
     c.add_argument("--cross-check", action="store_true",
                    help="also search numerically (IPOPT) for LuGre energy extraction, both parameter sets")
     c.add_argument("--cross-check-vmax", type=float, default=None, metavar="V",
@@ -144,14 +150,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Console-script entry point; returns the exit status."""
-    ap = build_parser()
-    ns = ap.parse_args(argv)
-    try:
-        return ns.func(ns)
-    except (DesignError, ValueError, OSError) as exc:
-        print(f"telemicro-design {ns.command}: error: {exc}", file=sys.stderr)
-        return 2
+    """Console-script entry point; returns the exit status (module docstring).
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+    """
+    ns = build_parser().parse_args(argv)
+    return run_command("telemicro-design", ns.command, ns.func, ns)
 
 
 if __name__ == "__main__":  # pragma: no cover

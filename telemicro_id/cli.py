@@ -8,9 +8,11 @@ Sub-commands
 ``fit``         identify master or slave parameters from experiment files (IPOPT output-error fit)
 ``validate``    simulate a parameter file open loop on experiment files and print the NRMSE
 
-Exit status: 0 on success, 2 on bad input (the message names the file and the problem),
-1 when a fit does not converge (the best point is printed and written to OUT.failed.json;
-OUT itself is left as it was).
+Exit status: 0 on success, 2 on bad input (one line naming the file or field and the fix, the
+contract of :mod:`telemicro_contract.cli`), 1 when a fit does not converge (the best point is
+printed and written to OUT.failed.json; OUT itself is left as it was).  ``fit`` refuses an
+existing ``--out`` or ``--plot`` unless ``--force`` is given, and writes both only when the whole
+command succeeded.
 """
 from __future__ import annotations
 
@@ -18,6 +20,9 @@ import argparse
 import json
 import sys
 from pathlib import Path
+
+from telemicro_contract.cli import run_command
+from telemicro_contract.io import Outputs
 
 from .experiments import ExperimentError, load_experiment, save_experiment
 from .parameters import ParameterError, load_parameters, paper_parameters
@@ -143,6 +148,17 @@ def _rescale_arg(arg: str, model: str) -> tuple[str, float]:
     return name.strip(), value
 
 
+def _figure_format(path: str) -> None:
+    """Refuse, before any work, a figure file whose format matplotlib cannot write."""
+    from matplotlib.figure import Figure
+
+    fmt = Path(path).suffix.lstrip(".").lower()
+    formats = Figure().canvas.get_supported_filetypes()
+    if fmt not in formats:
+        raise ParameterError(f"--plot {path}: matplotlib cannot write '.{fmt}': name the figure NAME.png "
+                             f"(or one of {', '.join('.' + f for f in sorted(formats))})")
+
+
 def _cmd_fit(ns) -> int:
     from .estimation import FitError, fit
     from .identifiability import analyse
@@ -162,6 +178,9 @@ def _cmd_fit(ns) -> int:
     out = Path(ns.out)
     if out.suffix != ".json":
         raise ParameterError(f"--out {out}: a fit writes JSON, name the file NAME.json")
+    if ns.plot:
+        _figure_format(ns.plot)
+    outputs = Outputs([out, ns.plot], force=ns.force)  # refuse an earlier result before fitting
     offset = {"auto": "auto", "yes": True, "no": False}[ns.offset]
     stream = None if ns.quiet else sys.stderr
     kw = dict(fix=_fixes(ns.fix), bounds=_bounds(ns.bound), offset=offset, passive=ns.passive,
@@ -201,11 +220,12 @@ def _cmd_fit(ns) -> int:
     if model == "master":
         rep["derived"] = master_physical(res.params)
     report = fit_report(res, rep, [f"{f}[{ns.segment}]" if win else f for f in ns.files])
-    write_report(report, out)
-    if ns.plot:
-        from .fitplots import plot_fit
+    with outputs:  # both files, or (when a step fails) neither
+        write_report(report, outputs.path(out))
+        if ns.plot:
+            from .fitplots import plot_fit
 
-        plot_fit(res, ns.plot)
+            plot_fit(res, outputs.path(ns.plot))
     if ns.json:
         print(json.dumps(report, indent=2))
         return 0
@@ -309,6 +329,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "unchanged (e.g. --rescale K2=3e5 after a fit that held M2 and let K2 float)")
     f.add_argument("--out", required=True, help="parameter file to write (NAME.json)")
     f.add_argument("--plot", help="figure of measured vs fitted output, loop and residuals (PNG)")
+    f.add_argument("--force", action="store_true", help="replace an existing --out / --plot")
     f.add_argument("--quiet", action="store_true", help="no progress lines")
     f.add_argument("--json", action="store_true", help="print the JSON report instead of the table")
     f.set_defaults(func=_cmd_fit)
@@ -326,12 +347,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Console-script entry point; returns the exit status (module docstring).
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+    """
     ns = build_parser().parse_args(argv)
-    try:
-        return ns.func(ns)
-    except (ExperimentError, ParameterError) as exc:
-        print(f"telemicro-id: error: {exc}", file=sys.stderr)
-        return 2
+    return run_command("telemicro-id", ns.command, ns.func, ns)
 
 
 if __name__ == "__main__":  # pragma: no cover

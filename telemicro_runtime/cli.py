@@ -18,8 +18,10 @@ import json
 import sys
 from pathlib import Path
 
+from telemicro_contract.cli import run_command
+
 from .build import BuildError, build
-from .codegen import CodegenError, DesignRejected, generate
+from .codegen import DesignRejected, generate
 from .run import RunError, parse_settings, run
 
 __all__ = ["main", "build_parser"]
@@ -30,16 +32,11 @@ def _print_json(obj) -> None:
 
 
 def _cmd_generate(ns) -> int:
-    from telemicro_design.design import DesignError
-
     try:
         res = generate(ns.design, ns.out, force=ns.force, plant=not ns.no_plant)
     except DesignRejected as exc:
         print(f"telemicro-runtime generate: {exc}", file=sys.stderr)
         return 1
-    except (DesignError, CodegenError, FileNotFoundError) as exc:
-        print(f"telemicro-runtime generate: {exc}", file=sys.stderr)
-        return 2
     m = res.manifest
     if ns.json:
         _print_json({"out": str(res.out), "files": [str(f.relative_to(res.out)) for f in res.files], **m})
@@ -184,8 +181,19 @@ def _delegate(ns) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Console-script entry point; returns the exit status (module docstring).
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+    """
     ns = build_parser().parse_args(argv)
-    return ns.func(ns)
+    return run_command("telemicro-runtime", ns.command, ns.func, ns)
 
 
 if __name__ == "__main__":

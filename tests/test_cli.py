@@ -22,14 +22,22 @@ def test_bad_file_exits_2_and_names_it(tmp_path, capsys):
     (tmp_path / "broken.json").write_text('{"kind": "slave_sine", "sample_time": 1e-4}')
     assert main(["show", str(f)]) == 2
     err = capsys.readouterr().err
-    assert "broken.csv: missing column(s) ['position']" in err
+    assert err.startswith("telemicro-id show: error: ") and "broken.csv: missing column(s) ['position']" in err
 
 
 def test_bad_parameter_file_exits_2(tmp_path, capsys):
+    """A complete slave file with M2 = -1 is refused for M2 (not for something else); an
+    incomplete one for the names it lacks."""
+    from telemicro_id.parameters import paper_parameters
+    values = {**paper_parameters("slave"), "M2": -1}
     p = tmp_path / "p.toml"
-    p.write_text('model = "slave"\n[parameters]\nM2 = -1\n')
+    p.write_text('model = "slave"\n[parameters]\n' + "".join(f"{k} = {v!r}\n" for k, v in values.items()))
     assert main(["synth", "slave_sine", "--slave", str(p), "--out", str(tmp_path)]) == 2
-    assert "missing slave parameter(s)" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert f"telemicro-id synth: error: parameter 'M2' in {p} must be > 0 (slave inertia, eq. (5)), got -1.0" in err
+    p.write_text('model = "slave"\n[parameters]\nM2 = 2.0\n')
+    assert main(["synth", "slave_sine", "--slave", str(p), "--out", str(tmp_path)]) == 2
+    assert "missing slave parameter(s) ['B2', 'K2'" in capsys.readouterr().err
 
 
 def test_console_script_help():

@@ -49,7 +49,8 @@ def test_non_convergence_exits_1_and_keeps_the_good_file(step, tmp_path, capsys)
     good = tmp_path / "P.json"
     good.write_text('{"model": "master", "parameters": {}}\n')
     before = good.read_text()
-    assert main(["fit", str(step), "--model", "master", "--max-iter", "2", "--out", str(good), "--quiet"]) == 1
+    assert main(["fit", str(step), "--model", "master", "--max-iter", "2", "--out", str(good), "--quiet",
+                 "--force"]) == 1
     err = capsys.readouterr().err
     assert "did not converge" in err and "Maximum_Iterations_Exceeded" in err and "best point found" in err
     assert good.read_text() == before
