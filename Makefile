@@ -33,7 +33,7 @@ $(STAMP): pyproject.toml constraints.txt
 	touch $(STAMP)
 
 demo: $(DEPS_STAMP)
-	MPLBACKEND=Agg $(PY) -m telemicro_runtime.demo --out $(OUT)
+	MPLBACKEND=Agg $(PY) -m telemicro_demo --out $(OUT)
 
 test: $(DEPS_STAMP)
 	MPLBACKEND=Agg $(PY) -m pytest -q

@@ -1,7 +1,7 @@
 """`make demo`'s chain, shortened to 2 s of scenario: every stage runs and its numbers hold."""
 import pytest
 
-from telemicro_runtime import demo
+from telemicro_demo import demo
 
 
 @pytest.fixture(scope="module")

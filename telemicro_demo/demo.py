@@ -25,6 +25,7 @@ import numpy as np
 import tomli_w
 
 from telemicro_contract.errors import SolverError
+from telemicro_contract.formats import LOG_COLUMNS
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "data"
@@ -103,7 +104,7 @@ def _compare(out: Path, sim_dir: Path, log: Path) -> dict:
     q2_rig = rig.measurement[:n]
     q2_sim = sim["meas_q2"][:n]
     cols = rig.columns()
-    theta_key = next(k for k in cols if k.endswith("theta"))
+    theta_key = next(c.name for c in LOG_COLUMNS if c.c_id == "COL_THETA")  # the angle as the loop read it
     th_rig = cols[theta_key][:n]
     th_sim = sim["meas_theta"][:n]
     t = rig.time[:n]
