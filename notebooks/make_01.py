@@ -5,7 +5,7 @@ from pathlib import Path
 cells = [
     nbf.v4.new_markdown_cell("""# 01 — A tour of the models and the data
 
-The master (eqs 2–4) and the LuGre slave (eqs 5–6) are symbolic CasADi models in `telemicro_id.models`,
+The master (eqs. (2)-(4)) and the LuGre slave (eqs. (5)-(6)) are symbolic CasADi models in `telemicro_id.models`,
 the single source of truth for the dynamics. This notebook simulates them on the shipped experiments
 (`data/experiments`, synthetic, made by `telemicro-id synth paper-set`) and looks at the measured
 piezo data (`data/piezo-dbo`, Aye & Ang 2018, MIT licence)."""),
@@ -41,7 +41,7 @@ print(f"NRMSE = {100 * nrmse(step.measurement, sim):.3f} %")"""),
     nbf.v4.new_markdown_cell("""## The slave's 1 Hz hysteresis loop (§3.4.2)
 
 The loop's width comes from σ1, σ2 (rate dependence); its tilt from σ0; Fc, Fs and v_st hardly show
-at v_st = 45 m/s (see DESIGN.md)."""),
+at v_st = 45 m/s (see docs/model_notes.md)."""),
     nbf.v4.new_code_cell("""sine = load_experiment(ROOT / "data/experiments/slave_sine_1Hz.csv")
 sim = simulate_experiment(slave, sine)
 fig, ax = plt.subplots(figsize=(5, 4))

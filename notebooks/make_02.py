@@ -34,7 +34,7 @@ truth_s = paper_parameters("slave").replace(M2=0.6, B2=400.0, K_prime=0.75, sigm
 print(truth_m); print(truth_s)"""),
     nbf.v4.new_markdown_cell("""## Master: `a`, `k` from the 24 V step (§3.2)
 
-The encoder is quantised to 0.5°. `J` comes from the datasheet; `B = a·J`, `K = k·J`, `M1`, `B1` follow (eqs 7–8)."""),
+The encoder is quantised to 0.5°. `J` comes from the datasheet; `B = a·J`, `K = k·J`, `M1`, `B1` follow (eqs. (7)-(8))."""),
     nbf.v4.new_code_cell("""step_m = synth_master_step(truth_m)
 res_m, rep_m = identify_master(step_m)
 print(format_table(res_m, rep_m))

@@ -99,7 +99,7 @@ The log's `voltage` (applied slave voltage), `position` (q2) and `force` (the wa
 input) are what an identification experiment holds, so the run goes straight into `telemicro_id.estimation.fit`.
 Closed-loop data: the voltage is itself a function of the position, and its first 0.3 s (free motion toward 20°)
 do not show every parameter. With the datasheet values M2 and K2 held (from a v → q record only ratios are
-identifiable, DESIGN.md) and the Stribeck parameters held (flat at these µm/s speeds), the fit starts 30 % off the
+identifiable, docs/model_notes.md) and the Stribeck parameters held (flat at these µm/s speeds), the fit starts 30 % off the
 truth and recovers K′, σ0, σ1 and the identifiable sum B2 + σ2:"""),
 ]
 

@@ -128,7 +128,15 @@ def _compare(out: Path, sim_dir: Path, log: Path) -> dict:
 
 
 def run(out: Path, duration: float | None = None) -> dict:
-    """Run every stage into ``out`` and return the report."""
+    """Run every stage into ``out`` and return the report.
+
+    Parameters
+    ----------
+    out : Path
+        Output directory (replaced).
+    duration : float, optional
+        Scenario length [s] (default the design's).
+    """
     out = Path(out)
     if out.exists():
         shutil.rmtree(out)
@@ -205,6 +213,17 @@ def run(out: Path, duration: float | None = None) -> dict:
 
 
 def main(argv=None) -> int:
+    """``python -m telemicro_demo [--out DIR] [--duration S]``: exit 0, or 1 when a stage fails.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        Command-line arguments.
+
+    Returns
+    -------
+    int
+    """
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="out/demo", help="output directory (default out/demo; replaced)")
     ap.add_argument("--duration", type=float, help="scenario length [s] (default: the design's, 15 s)")

@@ -4,7 +4,7 @@ One call of :func:`controller_function` is one sample period Ts of the rig's con
 it runs in the C runtime (which generates C from this very function) and in the closed-loop
 simulation (:mod:`telemicro_design.closed_loop`).  Per sample it
 
-1. scales the master angle into the slave's space, Q1 = k_p*L_eff*theta (eq. 7);
+1. scales the master angle into the slave's space, Q1 = k_p*L_eff*theta (eq. (7));
 2. differentiates Q1 and q2 (backward difference) and low-passes the velocities and the two force
    signals (first-order, 20 Hz by default, section 10; :mod:`telemicro_design.filters`);
 3. runs a LuGre observer (6) on the *believed* parameters, z+ from the linearly implicit Euler rule
@@ -18,7 +18,7 @@ simulation (:mod:`telemicro_design.closed_loop`).  Per sample it
    (:mod:`telemicro_design.flywheels`);
 7. maps (T_L, T_E) back to (T1, T2) through S^T (the inverse of S^-T), applies the experiment's
    modification (49) and the voltage saturation when the design switches them on, and converts to
-   voltages: v1 = T1*L_eff^/K (eq. 4, K = k*J), v2 = T2/K'^ (eq. 5).
+   voltages: v1 = T1*L_eff^/K (eq. (4), K = k*J), v2 = T2/K'^ (eq. (5)).
 
 Sign of Gamma_d.  (34)(i) prints Gamma_d = -[1 - g(x)x]*B'_L*M_L/M'_L, which makes the (1,1)
 entry -Gamma_d of Omega in (32) non-negative, i.e. Omega not negative semi-definite, and makes the
@@ -111,6 +111,15 @@ def controller_initial_state(design, theta0: float = 0.0, q20: float = 0.0) -> n
 
     ``theta0``, ``q20`` seed the position memory; the first sample (``primed`` = 0) uses zero
     velocity and the raw forces whatever they are.
+
+    Parameters
+    ----------
+    design : telemicro_design.design.Design
+        The design.
+    theta0 : float, optional
+        Master angle at t = 0 [rad].
+    q20 : float, optional
+        Slave position at t = 0 [m].
     """
     x = dict.fromkeys(STATE_NAMES, 0.0)
     x["Q1_prev"] = design.k_p * design.master["L_eff"] * theta0
@@ -121,7 +130,13 @@ def controller_initial_state(design, theta0: float = 0.0, q20: float = 0.0) -> n
 
 
 def flywheel_energy_bound(design) -> float:
-    """c^2 of (33): the flywheels' initial energy sum(M_f*x0^2/2) [J]."""
+    """c^2 of (33): the flywheels' initial energy sum(M_f*x0^2/2) [J].
+
+    Parameters
+    ----------
+    design : telemicro_design.design.Design
+        The design.
+    """
     return float(sum(0.5 * f["M_f"] * f["x0"] ** 2 for f in design.flywheels.values()))
 
 

@@ -1,6 +1,6 @@
-"""Locked/shape decomposition of the scaled teleoperator, eqs (15)-(19).
+"""Locked/shape decomposition of the scaled teleoperator, eqs. (15)-(19).
 
-The master in scaled coordinates (eq. 8) is (1/k_f)(M1*Q1'' + B1*Q1') = (T1 + F1)/k_f and the slave
+The master in scaled coordinates (eq. (8)) is (1/k_f)(M1*Q1'' + B1*Q1') = (T1 + F1)/k_f and the slave
 (5) is M2*q2'' + B2*q2' + K2*q2 + F_H = T2 + F2.  The transformation (17)-(18)
 
     [V_L; qE'] = S [Q1'; q2'],   S = [[x, y], [1, -1]],
@@ -32,7 +32,7 @@ class Decomposition:
     Attributes
     ----------
     M_L, B_L : locked-system inertia and damping, eq. (16)
-    M_E, B_E : shape-system inertia and damping, eq. (19)
+    M_E, B_E : shape-system inertia [kg] and damping [N*s/m], eq. (19)
     B_LE : coupling damping (= B_EL), eq. (19)
     x, y : entries of S, eq. (18)
     k_f : force scaling
@@ -56,7 +56,21 @@ class Decomposition:
 
 
 def decompose(M1, B1, M2, B2, k_f=1.0) -> Decomposition:
-    """Decomposition (15)-(19) of the scaled master (M1, B1) and slave (M2, B2) linear parts."""
+    """Decomposition (15)-(19) of the scaled master (M1, B1) and slave (M2, B2) linear parts.
+
+    Parameters
+    ----------
+    M1 : float
+        Scaled master inertia [kg].
+    B1 : float
+        Scaled master damping [N*s/m].
+    M2 : float
+        Slave inertia [kg].
+    B2 : float
+        Slave damping [N*s/m].
+    k_f : float
+        Force scale of eq. (7).
+    """
     m1 = M1 / k_f
     M_L = m1 + M2
     den = M1 + k_f * M2
@@ -74,15 +88,49 @@ def decompose(M1, B1, M2, B2, k_f=1.0) -> Decomposition:
 
 
 def shape_damping_as_printed(M1, B1, M2, B2, k_f=1.0):
-    """B_E as eq. (19) prints it, B1*B2/(B1 + k_f*B2), for the consistency report."""
+    """B_E as eq. (19) prints it, B1*B2/(B1 + k_f*B2), for the consistency report.
+
+    Parameters
+    ----------
+    M1 : float
+        Scaled master inertia [kg].
+    B1 : float
+        Scaled master damping [N*s/m].
+    M2 : float
+        Slave inertia [kg].
+    B2 : float
+        Slave damping [N*s/m].
+    k_f : float
+        Force scale of eq. (7).
+    """
     return B1 * B2 / (B1 + k_f * B2)
 
 
 def to_locked_shape(d: Decomposition, Q1dot, q2dot):
-    """(V_L, qE') = S (Q1', q2'), eq. (17)."""
+    """(V_L, qE') = S (Q1', q2'), eq. (17).
+
+    Parameters
+    ----------
+    d : Decomposition
+        From :func:`decompose`.
+    Q1dot : float or casadi.SX
+        Scaled master velocity [m/s].
+    q2dot : float or casadi.SX
+        Slave velocity [m/s].
+    """
     return d.x * Q1dot + d.y * q2dot, Q1dot - q2dot
 
 
 def to_master_slave(d: Decomposition, T_L, T_E):
-    """(T1, T2) from (T_L, T_E) through S^T (the inverse of S^-T): T1 = k_f*(x*T_L + T_E), T2 = y*T_L - T_E."""
+    """(T1, T2) from (T_L, T_E) through S^T (the inverse of S^-T): T1 = k_f*(x*T_L + T_E), T2 = y*T_L - T_E.
+
+    Parameters
+    ----------
+    d : Decomposition
+        From :func:`decompose`.
+    T_L : float or casadi.SX
+        Locked-system force [N].
+    T_E : float or casadi.SX
+        Shape-system force [N].
+    """
     return d.k_f * (d.x * T_L + T_E), d.y * T_L - T_E

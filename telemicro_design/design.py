@@ -103,7 +103,7 @@ class Design:
     slave : ParameterSet
         Slave parameters (Tables II-III).
     k_p, k_f : float
-        Position and force scaling (eq. 7; section 8).
+        Position scale [1/rad] and force scale [-] (eq. (7); section 8).
     controller : dict
         ``Kp Kv M_L_des B_L_des K_L_des epsilon gamma delta_v``.
     flywheels : dict
@@ -148,7 +148,7 @@ class Design:
         return self.path.stem if self.path is not None else "<design>"
 
     def scaled(self) -> dict:
-        """Identified scaled master (eq. 8) via :func:`telemicro_id.parameters.master_physical`.
+        """Identified scaled master (eq. (8)) via :func:`telemicro_id.parameters.master_physical`.
 
         Returns
         -------
@@ -167,20 +167,46 @@ class Design:
         return out
 
     def parameters(self, believed: bool = False) -> dict:
-        """The identified (default) or believed values of :data:`BELIEVED_KEYS`."""
+        """The identified (default) or believed values of :data:`BELIEVED_KEYS`.
+
+        Parameters
+        ----------
+        believed : bool, optional
+            Use the believed values (``[uncertainty]``) instead of the identified ones.
+        """
         return dict(self.believed) if believed else self.identified()
 
     def decomposition(self, believed: bool = False) -> Decomposition:
-        """Locked/shape decomposition (15)-(19) with the identified or believed M1, B1, M2, B2."""
+        """Locked/shape decomposition (15)-(19) with the identified or believed M1, B1, M2, B2.
+
+        Parameters
+        ----------
+        believed : bool, optional
+            Use the believed values (``[uncertainty]``) instead of the identified ones.
+        """
         p = self.parameters(believed)
         return decompose(p["M1"], p["B1"], p["M2"], p["B2"], self.k_f)
 
     def mu(self, believed: bool = False) -> float:
-        """mu = M_L/M'_L - 1, the inertia ratio of the locked-system target (29)."""
+        """mu = M_L/M'_L - 1, the inertia ratio of the locked-system target (29).
+
+        Parameters
+        ----------
+        believed : bool, optional
+            Use the believed values (``[uncertainty]``) instead of the identified ones.
+        """
         return float(self.decomposition(believed).M_L / self.controller["M_L_des"] - 1.0)
 
     def replace(self, **changes) -> "Design":
-        """Copy with some attributes replaced (``controller=``, ``flywheels=`` ...), re-validated."""
+        """Copy with some attributes replaced (``controller=``, ``flywheels=`` ...), re-validated.
+
+        Parameters
+        ----------
+        **changes
+            ``controller=``, ``flywheels=``, ``bounds=``, ``scenario=``, ``options=``, ``runtime=``,
+            ``unexplained=`` (merged into the section), ``k_p=``, ``k_f=``, ``sample_time=``,
+            ``believed=`` or ``master=``/``slave=`` (whole parameter sets).
+        """
         data = design_to_dict(self)
         for key, value in changes.items():
             if key in ("controller", "bounds", "scenario", "options", "runtime", "unexplained"):
@@ -436,7 +462,13 @@ def load_design(path: str | Path) -> Design:
 
 
 def design_to_dict(design: Design) -> dict:
-    """The TOML layout of ``design`` (self-contained: parameters inlined, k_p explicit)."""
+    """The TOML layout of ``design`` (self-contained: parameters inlined, k_p explicit).
+
+    Parameters
+    ----------
+    design : telemicro_design.design.Design
+        The design.
+    """
     data: dict = {"sample_time": design.sample_time}
     data["master"] = dict(design.master)
     data["slave"] = dict(design.slave)

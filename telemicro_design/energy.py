@@ -1,4 +1,4 @@
-"""Energy audit of a closed-loop run (Definitions 2-3, eqs 12 and 33) and of the assumed bounds.
+"""Energy audit of a closed-loop run (Definitions 2-3, eqs. (12) and (33)) and of the assumed bounds.
 
 Three ledgers, from the most physical to the most internal:
 
@@ -35,10 +35,15 @@ def _scaled_positions(result):
 def energy_audit(result) -> dict:
     """Energy ledgers and assumption checks of a :class:`~telemicro_design.closed_loop.SimulationResult`.
 
+    Parameters
+    ----------
+    result : SimulationResult
+        A closed-loop run.
+
     Returns
     -------
     dict
-        ``controller_energy`` (N,) running generated energy [J] (eq. 12 with the true actuators),
+        ``controller_energy`` (N,) running generated energy [J] (eq. (12) with the true actuators),
         ``controller_energy_internal`` (N,), ``flywheel_ledger_residual`` (N,) [J],
         ``energy_bound`` c^2 [J], ``controller_energy_max``, ``controller_energy_internal_max``,
         ``flywheel_ledger_max_abs`` and ``assumption_violations`` (list of dicts).
@@ -96,7 +101,13 @@ def energy_audit(result) -> dict:
 
 
 def contact_mask(result) -> np.ndarray:
-    """Samples in which the slave presses on the wall (F2 != 0)."""
+    """Samples in which the slave presses on the wall (F2 != 0).
+
+    Parameters
+    ----------
+    result : SimulationResult
+        A closed-loop run.
+    """
     return result.meas["F2"] < 0.0
 
 
@@ -106,6 +117,13 @@ def summarize(result, audit: dict | None = None) -> dict:
     ``position_error_*`` use q_E = Q1 - q2 with the true Q1 = k_p*L_eff*theta [m];
     ``force_error_rms`` is the rms of F1/k_f + F2 (true forces) over the contact samples (null when
     the slave never touches the wall), ``force_error_rms_free`` the same outside contact.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        A closed-loop run.
+    audit : dict, optional
+        Its :func:`energy_audit` (computed when omitted).
     """
     audit = energy_audit(result) if audit is None else audit
     d = result.design

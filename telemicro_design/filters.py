@@ -55,5 +55,15 @@ def lowpass_coefficient(cutoff_hz: float | None, Ts: float, name: str = "cutoff"
 
 
 def lowpass_update(y, u, a):
-    """One sample of the first-order low-pass: ``a*y + (1 - a)*u`` (floats or CasADi symbols)."""
+    """One sample of the first-order low-pass: ``a*y + (1 - a)*u`` (floats or CasADi symbols).
+
+    Parameters
+    ----------
+    y : float or casadi.SX
+        Filter state (previous output).
+    u : float or casadi.SX
+        Input, same unit.
+    a : float or casadi.SX
+        Pole from :func:`lowpass_coefficient`.
+    """
     return a * y + (1.0 - a) * u

@@ -28,12 +28,27 @@ def switch_factor(xdot, f_o):
     g(x) = 1/x for |x| > f_o, sgn(x)/f_o for 0 < |x| <= f_o and 1/f_o at 0, so the product that
     multiplies every flywheel term is min(1, |x|/f_o): the flywheel is fully ON above its
     threshold and fades out linearly as it empties.
+
+    Parameters
+    ----------
+    xdot : float or casadi.SX
+        Flywheel speed [m/s].
+    f_o : float or casadi.SX
+        Threshold of g(.) [m/s].
     """
     return ca.fmin(1.0, ca.fabs(xdot) / f_o)
 
 
 def flywheel_energy(xdot, M_f):
-    """Kinetic energy M_f*xdot^2/2 of a flywheel."""
+    """Kinetic energy M_f*xdot^2/2 of a flywheel.
+
+    Parameters
+    ----------
+    xdot : float or casadi.SX
+        Flywheel speed [m/s].
+    M_f : float or casadi.SX
+        Flywheel inertia [kg].
+    """
     return 0.5 * M_f * xdot * xdot
 
 
@@ -42,8 +57,8 @@ def flywheel_update(xdot, M_f, demand, Ts):
 
     Parameters
     ----------
-    xdot : flywheel speed at the start of the sample
-    M_f : flywheel inertia
+    xdot : flywheel speed at the start of the sample [m/s]
+    M_f : flywheel inertia [kg]
     demand : power the controller wants to draw from it this sample [W] (negative: it charges)
     Ts : sample time [s]
 
@@ -66,6 +81,23 @@ def in_region(xdot, M_f, f_o, bound, V, gamma, delta_v):
     """Switching regions C1 (41) and C2 (47): 1 when M_f*xdot^2/2 > M_f*f_o^2/2 + 2*bound*sqrt(V)/(gamma*delta_v).
 
     ``bound`` is F_E_hat_max for C1 and A_max for C2; ``V`` is the Lyapunov function (23).
+
+    Parameters
+    ----------
+    xdot : float or casadi.SX
+        Flywheel speed [m/s].
+    M_f : float or casadi.SX
+        Flywheel inertia [kg].
+    f_o : float or casadi.SX
+        Threshold [m/s].
+    bound : float or casadi.SX
+        F_E_hat_max [N] (41) or A_max [N] (47).
+    V : float or casadi.SX
+        Lyapunov function (23) [J].
+    gamma : float or casadi.SX
+        Decay rate [1/s].
+    delta_v : float or casadi.SX
+        Factor of (43) [sqrt(kg)].
     """
     lhs = flywheel_energy(xdot, M_f)
     rhs = flywheel_energy(f_o, M_f) + 2.0 * bound * ca.sqrt(ca.fmax(V, 0.0)) / (gamma * delta_v)

@@ -72,6 +72,7 @@ class Extraction:
     rho : float
         sigma2 - sigma1 (Fs - Fc)/Fc [N s/m].
     horizon, v_max : float
+        The search's time bound [s] and velocity bound [m/s].
     status : str
         IPOPT's return status.
     """
@@ -91,7 +92,13 @@ class Extraction:
 
 
 def lugre_values(p: Mapping[str, float]) -> dict:
-    """The LuGre entries ``sigma0 sigma1 sigma2 Fc Fs v_st`` of ``p`` as floats."""
+    """The LuGre entries ``sigma0 sigma1 sigma2 Fc Fs v_st`` of ``p`` as floats.
+
+    Parameters
+    ----------
+    p : mapping
+        At least the LuGre parameters (SI units).
+    """
     missing = [k for k in _LUGRE_KEYS if k not in p]
     if missing:
         raise ValueError(f"LuGre parameters {missing} missing: give {list(_LUGRE_KEYS)}")
@@ -116,6 +123,15 @@ def dissipation_rate(p: Mapping[str, float], v, z):
 
     Non-negative for every state with |sigma0 z| <= Fs when rho >= 0 (the storage argument of
     the module docstring); it takes negative values at high speed when rho < 0.
+
+    Parameters
+    ----------
+    p : mapping
+        LuGre parameters (SI units).
+    v : array_like
+        Velocity q2' [m/s].
+    z : array_like
+        Bristle state [m].
     """
     q = lugre_values(p)
     zdot, force, _, _ = _functions(q)
@@ -178,7 +194,7 @@ def max_energy_extraction(p: Mapping[str, float], v_max: float, horizon: float,
     n_max : int
         Largest number of grid intervals.
     resolution : int
-        Initial position step dq = (Fs/sigma0)/resolution.
+        Points per bristle length [-]: initial position step dq = (Fs/sigma0)/resolution.
     max_iter : int
         IPOPT iteration limit.
 
@@ -251,9 +267,9 @@ def cross_check(p: Mapping[str, float], v_max: float | None = None,
     p : mapping
         LuGre parameters.
     v_max : float, optional
-        Default 20 v_st (well into the Coulomb regime g -> Fc).
+        Velocity bound [m/s]; default 20 v_st (well into the Coulomb regime g -> Fc).
     horizon : float, optional
-        Default 20 Fs/(sigma0 v_st) (twenty bristle-loading times at v_st).
+        Time bound [s]; default 20 Fs/(sigma0 v_st) (twenty bristle-loading times at v_st).
 
     Returns
     -------

@@ -240,7 +240,7 @@ def _cmd_fit(ns) -> int:
         print(f"identifiability: {s}")
     if "passive" in report:
         ps = report["passive"]
-        print(f"passive (eq. 10): margin rho = {ps['margin_rho']:.6g}; cost {ps['cost_passive']:.6g} vs "
+        print(f"passive (eq. (10)): margin rho = {ps['margin_rho']:.6g}; cost {ps['cost_passive']:.6g} vs "
               f"{ps['cost_unconstrained']:.6g} unconstrained ({100 * ps['cost_increase_relative']:+.3g} %)")
     print(f"solver: {res.status}, {res.iterations} iterations, {res.seconds:.2f} s; wrote {out}")
     return 0
@@ -303,7 +303,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--init", help="start values: parameter file (.toml/.json, only 'value' needed) or "
                                   "'paper' (Tables I-III, default)")
     f.add_argument("--passive", action="store_true",
-                   help="constrain to passive LuGre parameters, sigma2 >= sigma1*(Fs-Fc)/Fc (eq. 10)")
+                   help="constrain to passive LuGre parameters, sigma2 >= sigma1*(Fs-Fc)/Fc (eq. (10))")
     f.add_argument("--offset", choices=["auto", "yes", "no"], default="auto",
                    help="estimate an output offset per file (auto: when a record does not start near zero)")
     f.add_argument("--stribeck", choices=["auto", "free"], default="auto",

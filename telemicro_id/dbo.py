@@ -34,7 +34,13 @@ _SOURCE = ("Y. N. Aye and W. T. Ang, 'A Discrete Backlash Operator for Identific
 
 
 def load_dbo(path: str | Path) -> Experiment:
-    """Read one source ``.dat`` file as an :class:`Experiment` (position in metres)."""
+    """Read one source ``.dat`` file as an :class:`Experiment` (position in metres).
+
+    Parameters
+    ----------
+    path : str or Path
+        One of the piezo-dbo ``.dat`` files (``Model_Vi_Do.dat`` or ``Test_Vi_Do_Di.dat``).
+    """
     path = Path(path)
     if path.name not in DBO_FILES:
         raise ExperimentError(f"{path}: not one of the piezo-dbo files {sorted(DBO_FILES)}")
@@ -58,7 +64,15 @@ def load_dbo(path: str | Path) -> Experiment:
 
 
 def convert_dbo(src_dir: str | Path, out_dir: str | Path) -> list[Path]:
-    """Convert both source files of ``src_dir`` into ``out_dir`` (CSV + JSON)."""
+    """Convert both source files of ``src_dir`` into ``out_dir`` (CSV + JSON).
+
+    Parameters
+    ----------
+    src_dir : str or Path
+        Directory with the source ``.dat`` files.
+    out_dir : str or Path
+        Where the experiment files are written.
+    """
     src, out = Path(src_dir), Path(out_dir)
     written = []
     for fname in DBO_FILES:

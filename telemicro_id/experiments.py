@@ -108,7 +108,15 @@ class Experiment:
         return cols
 
     def segment(self, start: float, stop: float, name: str | None = None) -> "Experiment":
-        """The samples with ``start <= time < stop`` (e.g. to fit on part of a record)."""
+        """The samples with ``start <= time < stop`` (e.g. to fit on part of a record).
+
+        Parameters
+        ----------
+        start, stop : float
+            Time window [s], ``start <= time < stop``.
+        name : str, optional
+            Name of the segment (default ``NAME[start:stop]``).
+        """
         keep = (self.time >= start) & (self.time < stop)
         cut = lambda a: None if a is None else a[keep]  # noqa: E731
         return Experiment(
@@ -191,6 +199,15 @@ def _read_mat(path: Path) -> tuple[dict[str, np.ndarray], dict]:
 
 def validate_experiment(cols: Mapping[str, np.ndarray], meta: Mapping, path) -> Experiment:
     """Check the columns and metadata of one experiment and build the :class:`Experiment`.
+
+    Parameters
+    ----------
+    cols : mapping
+        Column name -> samples.
+    meta : mapping
+        The sidecar's metadata (``kind``, ``sample_time`` [s], ...).
+    path : str or Path
+        Where it came from, for the messages.
 
     Raises
     ------
@@ -283,6 +300,15 @@ def save_experiment(exp: Experiment, path: str | Path, fmt: str | None = None) -
 
     Files are written under temporary names and renamed, so a good file is never replaced
     by a half-written one.
+
+    Parameters
+    ----------
+    exp : Experiment
+        The record.
+    path : str or Path
+        ``NAME.csv`` (+ ``NAME.json`` beside it) or ``NAME.mat``.
+    fmt : {'csv', 'mat'}, optional
+        Format (default from the suffix, else csv).
     """
     path = Path(path)
     fmt = fmt or path.suffix.lstrip(".") or "csv"

@@ -14,6 +14,15 @@ def plot_fit(result, path: str | Path, dpi: int = 110) -> Path:
 
     The simulated output is the fitted model's open-loop simulation on the logged voltage
     from the estimated initial state, plus the estimated offset.
+
+    Parameters
+    ----------
+    result : FitResult
+        The fit.
+    path : str or Path
+        Figure file (format from the suffix, e.g. ``.png``).
+    dpi : int, optional
+        Resolution [dots per inch].
     """
     import matplotlib
 

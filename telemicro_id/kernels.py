@@ -45,6 +45,19 @@ class StepKernels:
     ``G(xs, u, theta, d) -> xs_next``;
     ``J(xs, u, theta, d) -> (xs_next, dG/dxs, dG/dtheta)``;
     ``H(xs, u, theta, d, lam) -> (Hxx, Hxtheta, Hthetatheta)`` of ``lam' G``.
+
+    Attributes
+    ----------
+    model : Model
+        The model stepped.
+    Ts : float
+        Sample time [s].
+    abs_eps : float
+        Smoothing of |q2'| [m/s].
+    G, J, H : casadi.Function
+        The step, its Jacobians and the Hessian blocks (above).
+    compiled : bool
+        Whether they run as compiled C.
     """
 
     model: Model

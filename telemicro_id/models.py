@@ -1,4 +1,4 @@
-"""Symbolic CasADi models of the master (eqs 2-4) and of the LuGre slave (eqs 5-6).
+"""Symbolic CasADi models of the master (eqs. (2)-(4)) and of the LuGre slave (eqs. (5)-(6)).
 
 These expressions are the single source of truth for the dynamics: the identification fits
 them, the controller and the closed-loop simulator of ``telemicro_design`` reuse them, and
@@ -56,6 +56,13 @@ def smooth_abs(x, eps: float = 0.0):
 
     The smooth form over-estimates |x| by at most ``eps`` and keeps the LuGre invariance
     |sigma0*z| <= Fs (it is never smaller than |x|).
+
+    Parameters
+    ----------
+    x : casadi.SX or float
+        The argument.
+    eps : float, optional
+        Smoothing, in the unit of ``x`` (0: exact |x|).
     """
     if eps > 0.0:
         return ca.sqrt(x * x + eps * eps)
@@ -63,22 +70,54 @@ def smooth_abs(x, eps: float = 0.0):
 
 
 def lugre_g(qd, p: Mapping):
-    """Stribeck curve g(q2dot) = Fc + (Fs - Fc) exp(-(q2dot/v_st)^2), eq. (6)."""
+    """Stribeck curve g(q2dot) = Fc + (Fs - Fc) exp(-(q2dot/v_st)^2), eq. (6).
+
+    Parameters
+    ----------
+    qd : casadi.SX or float
+        Velocity q2' [m/s].
+    p : mapping
+        ``Fc``, ``Fs`` [N], ``v_st`` [m/s].
+    """
     return p["Fc"] + (p["Fs"] - p["Fc"]) * ca.exp(-((qd / p["v_st"]) ** 2))
 
 
 def lugre_z_dot(qd, z, p: Mapping, abs_eps: float = 0.0):
-    """Bristle dynamics zdot = q2dot - sigma0*|q2dot|/g(q2dot)*z, eq. (6)."""
+    """Bristle dynamics zdot = q2dot - sigma0*|q2dot|/g(q2dot)*z, eq. (6).
+
+    Parameters
+    ----------
+    qd : casadi.SX or float
+        Velocity q2' [m/s].
+    z : casadi.SX or float
+        Bristle state [m].
+    p : mapping
+        ``sigma0`` [N/m], ``Fc``, ``Fs`` [N], ``v_st`` [m/s].
+    abs_eps : float, optional
+        Smoothing of |q2'| [m/s] (0: exact).
+    """
     return qd - p["sigma0"] * smooth_abs(qd, abs_eps) / lugre_g(qd, p) * z
 
 
 def lugre_force(qd, z, p: Mapping, abs_eps: float = 0.0):
-    """Hysteresis force F_H = sigma0*z + sigma1*zdot + sigma2*q2dot, eq. (6)."""
+    """Hysteresis force F_H = sigma0*z + sigma1*zdot + sigma2*q2dot, eq. (6).
+
+    Parameters
+    ----------
+    qd : casadi.SX or float
+        Velocity q2' [m/s].
+    z : casadi.SX or float
+        Bristle state [m].
+    p : mapping
+        ``sigma0`` [N/m], ``sigma1``, ``sigma2`` [N*s/m], ``Fc``, ``Fs`` [N], ``v_st`` [m/s].
+    abs_eps : float, optional
+        Smoothing of |q2'| [m/s] (0: exact).
+    """
     return p["sigma0"] * z + p["sigma1"] * lugre_z_dot(qd, z, p, abs_eps) + p["sigma2"] * qd
 
 
 def master_rhs(x, u, p: Mapping):
-    """Master DC motor, eqs (3)-(4): theta' = omega, J*omega' + B*omega = K*v + F1*L_eff.
+    """Master DC motor, eqs. (3)-(4): theta' = omega, J*omega' + B*omega = K*v + F1*L_eff.
 
     With B = a*J and K = k*J this is omega' = -a*omega + k*v + F1*L_eff/J.  (The paper's
     eq. (3) prints ``-k*v``; with its positive k = 648.1 and K = k*J = 0.0227 > 0 the sign of
@@ -96,7 +135,7 @@ def master_rhs(x, u, p: Mapping):
 
 
 def slave_rhs(x, u, p: Mapping, abs_eps: float = 0.0):
-    """Slave piezo stage, eqs (5)-(6): M2*q'' + B2*q' + K2*q + F_H = K'*v + F2.
+    """Slave piezo stage, eqs. (5)-(6): M2*q'' + B2*q' + K2*q + F_H = K'*v + F2.
 
     Parameters
     ----------
@@ -203,6 +242,10 @@ class Model:
         ``(x, u, p) -> xdot``.
     output : casadi.Function
         ``(x, p) -> y``.
+    abs_eps : float
+        Smoothing of |q2'| in the LuGre model [m/s] (0: exact).
+    _cache : dict
+        Built step and simulation functions (internal).
     """
 
     name: str
@@ -224,7 +267,17 @@ class Model:
         return len(self.inputs)
 
     def step(self, Ts: float = 1e-4, n_sub: int = 1, method: str = "rodas3") -> ca.Function:
-        """Discrete-time step ``(x, u, p) -> x_next`` over ``Ts`` with u held (ZOH)."""
+        """Discrete-time step ``(x, u, p) -> x_next`` over ``Ts`` with u held (ZOH).
+
+        Parameters
+        ----------
+        Ts : float, optional
+            Sample time [s].
+        n_sub : int, optional
+            Sub-steps of the integrator per sample.
+        method : str, optional
+            Integrator: ``"rodas3"`` (default) or ``"ros2"``.
+        """
         key = ("step", float(Ts), int(n_sub), method)
         if key not in self._cache:
             f = rosenbrock_step(self.rhs, Ts, n_sub, METHODS[method])
@@ -243,6 +296,19 @@ class Model:
         n_sub: int = 1,
     ) -> np.ndarray:
         """Simulate with the input samples ``u`` (N x nu, or N for the voltage alone).
+
+        Parameters
+        ----------
+        params : ParameterSet or sequence of float
+            The model's parameters (SI units).
+        u : numpy.ndarray
+            Inputs per sample, N x nu (voltage [V], force [N]), or N voltages.
+        x0 : sequence of float, optional
+            Initial state (default at rest).
+        Ts : float, optional
+            Sample time [s].
+        n_sub : int, optional
+            Sub-steps per sample.
 
         Returns
         -------
@@ -278,7 +344,15 @@ class Model:
         return self._cache[key]
 
     def outputs_of(self, X: np.ndarray, params: ParameterSet | Sequence[float]) -> np.ndarray:
-        """Measured output for each row of the state trajectory ``X`` (N x ny)."""
+        """Measured output for each row of the state trajectory ``X`` (N x ny).
+
+        Parameters
+        ----------
+        X : numpy.ndarray
+            States, N x nx.
+        params : ParameterSet or sequence of float
+            The model's parameters.
+        """
         p = params.vector() if isinstance(params, ParameterSet) else list(params)
         return np.asarray(self.output.map(X.shape[0])(X.T, p)).T
 
@@ -289,7 +363,7 @@ def _named(spec: Mapping, p) -> dict:
 
 @lru_cache(maxsize=None)
 def master_model() -> Model:
-    """The master DC motor model, eqs (2)-(4); output: the angle theta [rad]."""
+    """The master DC motor model, eqs. (2)-(4); output: the angle theta [rad]."""
     x = ca.SX.sym("x", 2)
     u = ca.SX.sym("u", 2)
     p = ca.SX.sym("p", len(MASTER_SPEC))
@@ -302,7 +376,7 @@ def master_model() -> Model:
 
 @lru_cache(maxsize=None)
 def slave_model(abs_eps: float = 0.0) -> Model:
-    """The LuGre slave model, eqs (5)-(6); output: the position q2 [m].
+    """The LuGre slave model, eqs. (5)-(6); output: the position q2 [m].
 
     Parameters
     ----------

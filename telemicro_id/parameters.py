@@ -193,7 +193,18 @@ def _in(source: str) -> str:
 
 def position_scale(L_eff: float, stroke: float = 100e-6, master_range: float = math.pi) -> float:
     """Position scaling k_p of section 8: ``master_range`` radians of the master map onto the
-    slave's ``stroke`` metres, Q1 = k_p * L_eff * theta  (Table IV: k_p = 1e-4/(L_eff*pi))."""
+
+    slave's ``stroke`` metres, Q1 = k_p * L_eff * theta  (Table IV: k_p = 1e-4/(L_eff*pi)).
+
+    Parameters
+    ----------
+    L_eff : float
+        Effective arm of the master [m].
+    stroke : float, optional
+        Slave stroke [m] (100 um).
+    master_range : float, optional
+        Master angle mapped onto it [rad] (pi).
+    """
     return stroke / (L_eff * master_range)
 
 
@@ -201,7 +212,14 @@ def master_physical(p: Mapping[str, float], k_p: float | None = None) -> dict[st
     """Physical and scaled master parameters from ``a, k, J, L_eff``.
 
     B = a*J and K = k*J (comparison of (3) and (4)); M1 = J/(k_p*L_eff^2) and
-    B1 = B/(k_p*L_eff^2) (eq. 8).  ``k_p`` defaults to :func:`position_scale`.
+    B1 = B/(k_p*L_eff^2) (eq. (8)).  ``k_p`` defaults to :func:`position_scale`.
+
+    Parameters
+    ----------
+    p : mapping
+        ``a`` [1/s], ``k`` [rad/(V*s^2)], ``J`` [kg*m^2], ``L_eff`` [m].
+    k_p : float, optional
+        Position scale [1/rad] (default :func:`position_scale`).
 
     Returns
     -------
@@ -219,7 +237,13 @@ _PRESET_DIR = Path(__file__).with_name("presets")
 
 
 def paper_parameters(model: str) -> ParameterSet:
-    """The paper's identified values: Table I (master) or Tables II-III (slave)."""
+    """The paper's identified values: Table I (master) or Tables II-III (slave).
+
+    Parameters
+    ----------
+    model : {'master', 'slave'}
+        Which table.
+    """
     return load_parameters(_PRESET_DIR / f"paper_{model}.toml")
 
 

@@ -83,7 +83,22 @@ def identify_slave(experiments: Sequence[Experiment], init: ParameterSet | None 
 
 
 def fit_report(res: FitResult, rep: Mapping, files: Sequence[str] | None = None) -> dict:
-    """The parameter file of a fit (DESIGN.md / issue shape)."""
+    """The parameter file of a fit: values, units, status and identifiable combinations
+    (docs/model_notes.md), per-record residuals, solver and identifiability reports.
+
+    Parameters
+    ----------
+    res : FitResult
+        The fit.
+    rep : mapping
+        Its :func:`telemicro_id.identifiability.analyse` report.
+    files : sequence of str, optional
+        The experiment files as the user named them.
+
+    Returns
+    -------
+    dict
+    """
     spec = SPECS[res.model]
     params = {}
     for n in res.params.names:

@@ -14,7 +14,15 @@ __all__ = ["nrmse", "model_for", "simulate_experiment"]
 
 
 def nrmse(y: np.ndarray, y_hat: np.ndarray) -> float:
-    """Normalised root-mean-square error ||y - y_hat|| / ||y - mean(y)||."""
+    """Normalised root-mean-square error ||y - y_hat|| / ||y - mean(y)||.
+
+    Parameters
+    ----------
+    y : numpy.ndarray
+        Measured output.
+    y_hat : numpy.ndarray
+        Simulated output, same unit.
+    """
     y = np.asarray(y, float)
     y_hat = np.asarray(y_hat, float)
     den = np.linalg.norm(y - y.mean())
@@ -24,7 +32,13 @@ def nrmse(y: np.ndarray, y_hat: np.ndarray) -> float:
 
 
 def model_for(exp: Experiment) -> Model:
-    """The model that explains ``exp`` (master or slave)."""
+    """The model that explains ``exp`` (master or slave).
+
+    Parameters
+    ----------
+    exp : Experiment
+        A master or slave record.
+    """
     return master_model() if exp.model == "master" else slave_model()
 
 
@@ -40,6 +54,10 @@ def simulate_experiment(params: ParameterSet, exp: Experiment, x0=None, offset: 
         Initial state (default: at rest, zero).
     offset : float
         Output offset added to the simulated measurement.
+    exp : Experiment
+        The record whose logged voltage (and force) drive the model.
+    n_sub : int, optional
+        Integrator sub-steps per sample.
     """
     if params.model != exp.model:
         raise ValueError(f"{exp.path}: a {exp.kind} experiment needs {exp.model} parameters, got {params.model}")

@@ -8,7 +8,7 @@ measures them with realistic sensors:
   optionally low-pass filtered (causal Butterworth, as a sensor amplifier would).
 
 The experiments are the paper's (§3): the master 24 V step; the slave step inside the P loop
-of §3.4.1 (v = P*(v_ref - c*q_measured), P = 1.031, 52 V, c = 1.04e6 V/m, see DESIGN.md); the
+of §3.4.1 (v = P*(v_ref - c*q_measured), P = 1.031, 52 V, c = 1.04e6 V/m, docs/model_notes.md); the
 slave 10 V sine at 1 Hz and at other frequencies.  The voltage logged is the one applied.
 """
 from __future__ import annotations
@@ -36,7 +36,7 @@ __all__ = [
 ENCODER_RESOLUTION = math.radians(0.5)
 #: Slave position-sensor noise [m rms].
 SLAVE_NOISE = 2e-9
-#: Position feedback gain of the §3.4.1 P loop [V/m] (DESIGN.md: K2 + K'*P*c = M2*wn^2).
+#: Position feedback gain of the §3.4.1 P loop [V/m] (docs/model_notes.md: K2 + K'*P*c = M2*wn^2).
 STEP_FEEDBACK_GAIN = 1.04e6
 
 
@@ -86,6 +86,16 @@ def synth_master_step(params: ParameterSet | None = None, voltage: float = 24.0,
         Step height [V], applied from ``t_step`` on.
     resolution : float
         Encoder resolution [rad]; the measured angle is ``round(theta/res)*res``.
+    duration : float, optional
+        Record length [s].
+    t_step : float, optional
+        Time of the step [s].
+    Ts : float, optional
+        Sample time [s].
+    seed : int, optional
+        Seed of the noise.
+    name : str, optional
+        Record name.
     """
     params = params or paper_parameters("master")
     N = int(round(duration / Ts))
@@ -105,6 +115,31 @@ def synth_slave_step(params: ParameterSet | None = None, reference: float = 52.0
     """Slave step inside the P loop of §3.4.1: v = P*(reference - c*q_measured).
 
     The logged ``voltage`` is the voltage applied to the stage, ``reference`` the 52 V step.
+
+    Parameters
+    ----------
+    params : ParameterSet, optional
+        Slave parameters (default Tables II-III).
+    reference : float, optional
+        Step of the reference [V].
+    P : float, optional
+        Proportional gain of the loop.
+    feedback_gain : float, optional
+        Position feedback c [V/m] (docs/model_notes.md).
+    duration : float, optional
+        Record length [s].
+    t_step : float, optional
+        Time of the step [s].
+    Ts : float, optional
+        Sample time [s].
+    noise : float, optional
+        Sensor noise [m rms].
+    cutoff : float, optional
+        Sensor low-pass cut-off [Hz] (None: none).
+    seed : int, optional
+        Seed of the noise.
+    name : str, optional
+        Record name.
     """
     params = params or paper_parameters("slave")
     rng = np.random.default_rng(seed)
@@ -127,6 +162,27 @@ def synth_slave_sine(params: ParameterSet | None = None, amplitude: float = 10.0
     """Slave open-loop sine v = amplitude*sin(2*pi*f*t), the hysteresis loop of §3.4.2.
 
     ``duration`` defaults to 3 periods, at least 0.5 s.
+
+    Parameters
+    ----------
+    params : ParameterSet, optional
+        Slave parameters (default Tables II-III).
+    amplitude : float, optional
+        Voltage amplitude [V].
+    frequency : float, optional
+        Frequency [Hz].
+    duration : float, optional
+        Record length [s] (default 3 periods, at least 0.5 s).
+    Ts : float, optional
+        Sample time [s].
+    noise : float, optional
+        Sensor noise [m rms].
+    cutoff : float, optional
+        Sensor low-pass cut-off [Hz] (None: none).
+    seed : int, optional
+        Seed of the noise.
+    name : str, optional
+        Record name.
     """
     params = params or paper_parameters("slave")
     rng = np.random.default_rng(seed)
@@ -146,7 +202,21 @@ def synth_slave_sine(params: ParameterSet | None = None, amplitude: float = 10.0
 def synth_paper_set(out_dir: str | Path, master: ParameterSet | None = None,
                     slave: ParameterSet | None = None, seed: int = 0,
                     validation_frequencies=(0.5, 3.0, 10.0)) -> list[Path]:
-    """Write the paper's three experiments (+ slave sines at other frequencies) to ``out_dir``."""
+    """Write the paper's three experiments (+ slave sines at other frequencies) to ``out_dir``.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        Output directory.
+    master : ParameterSet, optional
+        Master parameters (default Table I).
+    slave : ParameterSet, optional
+        Slave parameters (default Tables II-III).
+    seed : int, optional
+        Seed of the noise.
+    validation_frequencies : sequence of float, optional
+        Frequencies of the validation sines [Hz].
+    """
     out = Path(out_dir)
     exps = [
         synth_master_step(master, seed=seed),

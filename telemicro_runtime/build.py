@@ -23,7 +23,15 @@ class BuildError(SolverError):
 
 
 def binary(directory: str | Path, name: str = "telemicro_rt") -> Path:
-    """Path of a program built in ``directory`` (``telemicro_rt`` or ``tm_bench``)."""
+    """Path of a program built in ``directory`` (``telemicro_rt`` or ``tm_bench``).
+
+    Parameters
+    ----------
+    directory : str or Path
+        A generated and built directory.
+    name : str, optional
+        ``telemicro_rt`` or ``tm_bench``.
+    """
     return Path(directory) / name
 
 
@@ -67,6 +75,11 @@ def check_object_symbols(obj: str | Path) -> dict:
     Reads the symbol table with ``nm``: an undefined reference to any of
     :data:`FORBIDDEN_SYMBOLS` means allocation; a symbol in .data or .bss (``nm`` types
     d, D, b, B) is mutable static state.  Read-only tables (type r/R) are fine.
+
+    Parameters
+    ----------
+    obj : str or Path
+        A compiled object file.
 
     Returns
     -------

@@ -107,6 +107,11 @@ def runtime_limits(runtime: Mapping | None = None) -> dict:
     Only the limit keys are taken from ``runtime`` (a design's ``[runtime]`` section may hold
     other settings too).
 
+    Parameters
+    ----------
+    runtime : mapping, optional
+        A design's ``[runtime]`` section.
+
     Raises
     ------
     CodegenError
@@ -472,7 +477,13 @@ def _sha256(path: Path) -> str:
 
 def run_gate(design) -> dict:
     """The deployment gate: every check of :func:`telemicro_design.passivity.check_design`
+
     (identified and believed parameters), as ``telemicro-design check`` runs it.
+
+    Parameters
+    ----------
+    design : telemicro_design.design.Design
+        The design.
 
     Returns
     -------

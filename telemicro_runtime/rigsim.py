@@ -107,6 +107,11 @@ def _rigs_of(exe: Path) -> list[str]:
 def loop_binary(directory: str | Path) -> Path:
     """``DIR/telemicro_rt``, checked to have the ``udp`` rig compiled in (built if needed).
 
+    Parameters
+    ----------
+    directory : str or Path
+        A generated directory.
+
     Raises
     ------
     RigSimError
@@ -122,7 +127,13 @@ def loop_binary(directory: str | Path) -> Path:
 
 
 def rig_sim_binary(directory: str | Path) -> Path:
-    """``DIR/tm_rig_sim_udp`` (built by :func:`build_rigs` if needed)."""
+    """``DIR/tm_rig_sim_udp`` (built by :func:`build_rigs` if needed).
+
+    Parameters
+    ----------
+    directory : str or Path
+        A generated directory.
+    """
     d = Path(directory)
     exe = d / "tm_rig_sim_udp"
     return exe if exe.is_file() else build_rigs(d)["rig_sim"]
@@ -148,7 +159,7 @@ def start_rig_sim(directory: str | Path, *, port: int = 0, bind: str = "127.0.0.
     summary : str or Path, optional
         Where the simulator writes its JSON summary when it exits.
     timeout : float
-        Seconds to wait for it to listen.
+        Seconds to wait for it to listen [s].
 
     Returns
     -------
@@ -189,7 +200,16 @@ def start_rig_sim(directory: str | Path, *, port: int = 0, bind: str = "127.0.0.
 
 def stop_rig_sim(proc: subprocess.Popen, timeout: float = 10.0) -> int:
     """Wait for the simulator to exit (it does after the loop's BYE or its watchdog); kill it
-    after ``timeout`` seconds.  Returns its exit status."""
+
+    after ``timeout`` seconds.  Returns its exit status.
+
+    Parameters
+    ----------
+    proc : subprocess.Popen
+        From :func:`start_rig_sim`.
+    timeout : float, optional
+        Seconds to wait before killing it [s].
+    """
     try:
         proc.wait(timeout=timeout)
     except subprocess.TimeoutExpired:
@@ -202,7 +222,13 @@ def stop_rig_sim(proc: subprocess.Popen, timeout: float = 10.0) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``telemicro-runtime rig-sim DIR [--port P] [--bind ADDR] [--fault K@T[:A]]... [--summary F]``."""
+    """``telemicro-runtime rig-sim DIR [--port P] [--bind ADDR] [--fault K@T[:A]]... [--summary F]``.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        Command-line arguments.
+    """
     ap = argparse.ArgumentParser(prog="telemicro-runtime rig-sim",
                                  description="Play the rig on the far end of --rig udp (docs/rig_protocol.md).")
     ap.add_argument("dir", help="directory written by `telemicro-runtime generate` and built")

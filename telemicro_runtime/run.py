@@ -32,6 +32,13 @@ class RunError(InputError):
 def parse_settings(items, option: str = "--set") -> dict:
     """``["KEY=NUMBER", ...]`` (repeated command-line options) as ``{KEY: float}``.
 
+    Parameters
+    ----------
+    items : sequence of str
+        ``KEY=NUMBER`` items.
+    option : str, optional
+        The option they came from, for the message.
+
     Raises
     ------
     ValueError
@@ -54,7 +61,39 @@ def run_command(directory: str | Path, *, rig: str = "sim", duration: float | No
                 realtime: bool = True, cpu: int | None = None, priority: int | None = None,
                 rig_options: Sequence[str] = (), limits: dict | None = None,
                 ring: int | None = None, log_diag: bool = True, extra: Sequence[str] = ()) -> list[str]:
-    """The ``telemicro_rt`` command line for these options (see :func:`run`)."""
+    """The ``telemicro_rt`` command line for these options (see :func:`run`).
+
+    Parameters
+    ----------
+    directory : str or Path
+        A built directory.
+    rig : str, optional
+        Rig backend.
+    duration : float, optional
+        Run time [s].
+    log : str or Path, optional
+        Cycle log file.
+    summary : str or Path, optional
+        Summary file.
+    clock : {'realtime', 'free'}, optional
+        Waiting for the deadlines or not.
+    realtime : bool, optional
+        Ask for real-time scheduling.
+    cpu : int, optional
+        Loop CPU.
+    priority : int, optional
+        SCHED_FIFO priority.
+    rig_options : sequence of str, optional
+        ``KEY=VALUE`` backend options.
+    limits : dict, optional
+        Safety limit overrides (units of ``[runtime]``).
+    ring : int, optional
+        Log ring capacity [cycles].
+    log_diag : bool, optional
+        Log the diagnostic signals.
+    extra : sequence of str, optional
+        Further options.
+    """
     exe = binary(directory)
     if not exe.is_file():
         raise RunError(f"{exe}: not built; run `telemicro-runtime build {directory}` first")
@@ -118,7 +157,7 @@ def run(directory: str | Path, *, rig: str = "sim", duration: float | None = Non
     log_diag : bool
         Log the controller's diagnostic signals too (default).
     timeout : float, optional
-        Kill the program after this many seconds (it is first sent SIGTERM).
+        Kill the program after this many seconds [s] (it is first sent SIGTERM).
     extra : sequence of str
         Further ``telemicro_rt`` options, e.g. ``--telemetry-port 47010`` or
         ``--tune-port 47020 --tune-key-file KEY`` (docs/rig_protocol.md).

@@ -35,6 +35,11 @@ class TelemetryError(InputError):
 def decode(buf: bytes) -> dict:
     """Check and decode one datagram.
 
+    Parameters
+    ----------
+    buf : bytes
+        One datagram.
+
     Returns
     -------
     dict
@@ -75,7 +80,21 @@ def decode(buf: bytes) -> dict:
 
 
 def encode_data(values, *, seq: int, cycle: int, time_s: float, safe: bool = False) -> bytes:
-    """A data datagram as the C side writes it (for tests and tools)."""
+    """A data datagram as the C side writes it (for tests and tools).
+
+    Parameters
+    ----------
+    values : sequence of float
+        Signal values (at most 16).
+    seq : int
+        Datagram sequence number.
+    cycle : int
+        Loop cycle.
+    time_s : float
+        Controller time [s].
+    safe : bool, optional
+        Safe state latched.
+    """
     vals = list(values) + [0.0] * (MAX_SIGNALS - len(values))
     body = _HEAD.pack(b"TMTL", 1, _DATA, len(values), seq, cycle, time_s, int(safe), 0) + struct.pack("<16d", *vals)
     return body + struct.pack("<I", zlib.crc32(body))
@@ -171,7 +190,15 @@ class TelemetryReceiver:
                 d.popleft()
 
     def poll(self, timeout: float = 0.0, max_datagrams: int = 100000) -> int:
-        """Receive what has arrived (waiting up to ``timeout`` s for the first); returns the count."""
+        """Receive what has arrived (waiting up to ``timeout`` s for the first); returns the count.
+
+        Parameters
+        ----------
+        timeout : float, optional
+            Seconds to wait for the first datagram [s].
+        max_datagrams : int, optional
+            Datagrams read at most.
+        """
         n = 0
         end = time.monotonic() + timeout
         while n < max_datagrams:

@@ -67,6 +67,10 @@ class TuningRejected(TuningError):
     ----------
     failed : list of str
         The failing checks (``"id (parameters)"``).
+    message : str
+        Why, with the failing checks.
+    failed : sequence of str
+        The failing checks.
     """
 
     def __init__(self, message: str, failed: Sequence[str]):
@@ -76,6 +80,11 @@ class TuningRejected(TuningError):
 
 def load_key(design) -> bytes:
     """The shared tuning key of ``design`` (``[runtime] tuning_key_file``, hex digits).
+
+    Parameters
+    ----------
+    design : telemicro_design.design.Design
+        The design.
 
     Raises
     ------
@@ -147,6 +156,21 @@ def encode_update(par: Sequence[float], *, session: int, seq: int, key: bytes, d
                   indices: Sequence[int] | None = None) -> bytes:
     """A signed update packet carrying ``par`` (all of it, or the entries at ``indices``).
 
+    Parameters
+    ----------
+    par : sequence of float
+        The parameter vector (or the values at ``indices``).
+    session : int
+        The running loop's session id.
+    seq : int
+        Sequence number (above the last accepted).
+    key : bytes
+        The shared key.
+    design_sha256 : bytes, optional
+        sha256 of the candidate design file.
+    indices : sequence of int, optional
+        Indices of the entries (default all).
+
     Raises
     ------
     TuningError
@@ -176,6 +200,13 @@ def encode_session_request() -> bytes:
 
 def decode_reply(buf: bytes, key: bytes) -> dict:
     """Verify and decode the loop's reply.
+
+    Parameters
+    ----------
+    buf : bytes
+        The datagram.
+    key : bytes
+        The shared key.
 
     Returns
     -------
@@ -209,7 +240,7 @@ class TuningClient:
     host : str
         The loop's address (loopback by default).
     timeout : float
-        Seconds to wait for each reply.
+        Seconds to wait for each reply [s].
     """
 
     def __init__(self, port: int, key: bytes, host: str = "127.0.0.1", timeout: float = 2.0):
@@ -258,6 +289,15 @@ class TuningClient:
         """Sign and send a full parameter vector; returns the loop's reply (see :func:`decode_reply`).
 
         ``seq`` defaults to the wall clock in ns, which increases across tuner restarts.
+
+        Parameters
+        ----------
+        par : sequence of float
+            The full parameter vector.
+        design_sha256 : bytes, optional
+            sha256 of the candidate design file.
+        seq : int, optional
+            Sequence number (default the wall clock in ns).
         """
         seq = time.time_ns() if seq is None else int(seq)
         pkt = encode_update(par, session=self.session(), seq=seq, key=self.key, design_sha256=design_sha256)
@@ -294,7 +334,7 @@ def tune(design_path: str | Path, changes: Mapping[str, float], *, port: int | N
     host : str
         The loop's address.
     timeout : float
-        Seconds to wait for each reply.
+        Seconds to wait for each reply [s].
 
     Returns
     -------
@@ -335,6 +375,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     """``telemicro-runtime tune DESIGN.toml --set KEY=VALUE... [--port P] [--host H] [--json]``.
 
     Exit 0 applied, 1 refused (by the gate or by the loop) or not delivered, 2 bad input.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        Command-line arguments.
     """
     ap = argparse.ArgumentParser(prog="telemicro-runtime tune",
                                  description="Gate, sign and send a gain update to the running loop.")

@@ -82,7 +82,13 @@ class Watch:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``telemicro-runtime watch`` (exit 0; 2 on bad input)."""
+    """Entry point of ``telemicro-runtime watch`` (exit 0; 2 on bad input).
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        Command-line arguments.
+    """
     ap = argparse.ArgumentParser(prog="telemicro-runtime watch", description="Live plots of a running loop.")
     ap.add_argument("--port", type=int, default=47001, help="telemetry port (the design's [runtime] telemetry_port)")
     ap.add_argument("--host", default="127.0.0.1", help="local address to listen on (default loopback)")

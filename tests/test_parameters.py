@@ -20,7 +20,7 @@ def test_table_iv_scaled_master_from_table_i():
 
 
 def test_printed_b_theta_does_not_give_table_iv_b1():
-    # DESIGN.md: Table IV's B1 = 491.13 follows from B = a*J, not from the printed 0.0023.
+    # docs/model_notes.md: Table IV's B1 = 491.13 follows from B = a*J, not from the printed 0.0023.
     p = paper_parameters("master")
     b1_from_printed = 0.0023 / (position_scale(p["L_eff"]) * p["L_eff"] ** 2)
     assert b1_from_printed == pytest.approx(481.7, abs=0.05)

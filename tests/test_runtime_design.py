@@ -1,6 +1,6 @@
 """The real design through the whole runtime chain: gate -> generate -> build -> run.
 
-* the gate refuses paper_table_iv.toml (delta_v fails, eq. 43) unless forced, and a forced
+* the gate refuses paper_table_iv.toml (delta_v fails, eq. (43)) unless forced, and a forced
   build says so in every run;
 * the compiled controller_step equals telemicro_design.controller.controller_function on random
   inputs to 1e-12;

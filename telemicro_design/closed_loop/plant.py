@@ -1,6 +1,6 @@
 """The true plant of the closed-loop simulation (section 9): master, slave, operator and wall.
 
-The plant is the master (eqs 2-4) and the LuGre slave (eqs 5-6) of :mod:`telemicro_id.models`
+The plant is the master (eqs. (2)-(4)) and the LuGre slave (eqs. (5)-(6)) of :mod:`telemicro_id.models`
 with the design's *identified* parameters (the truth), coupled in continuous time to
 
 * the operator, the paper's spring-damper (section 9, ref. 31) acting at the handle:
@@ -87,7 +87,13 @@ def _plant_parts(design):
 
 
 def plant_measure(design) -> ca.Function:
-    """``plant_measure(x, t) -> meas`` = [theta, q2, F1, F2] of the plant state x at time t."""
+    """``plant_measure(x, t) -> meas`` = [theta, q2, F1, F2] of the plant state x at time t.
+
+    Parameters
+    ----------
+    design : telemicro_design.design.Design
+        The design.
+    """
     sc, forces, _ = _plant_parts(design)
     x = ca.SX.sym("x", 5)
     t = ca.SX.sym("t")

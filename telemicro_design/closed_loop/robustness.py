@@ -25,6 +25,11 @@ def metrics_step(design) -> ca.Function:
 
     Xm = [X of :func:`closed_loop_step`; metrics].  The generated energy uses the true actuators
     and the exact work of the held forces, as :func:`telemicro_design.energy.energy_audit`.
+
+    Parameters
+    ----------
+    design : telemicro_design.design.Design
+        The design.
     """
     step = closed_loop_step(design, parameter_input=True)
     nX = step.size1_in(0)
@@ -68,6 +73,19 @@ def believed_samples(design, n: int, spread: float = 0.3, seed: int = 0,
 
     Each believed value is identified * exp(spread * N(0, 1)) (``spread`` = 0.3: about +-30 %),
     independently per parameter; Fs is kept >= Fc.
+
+    Parameters
+    ----------
+    design : telemicro_design.design.Design
+        The design.
+    n : int
+        Number of draws.
+    spread : float, optional
+        Standard deviation of the log-normal factor (0.3: about +-30 %).
+    seed : int, optional
+        Seed of the draws.
+    names : tuple of str, optional
+        Which believed values to draw.
     """
     rng = np.random.default_rng(seed)
     truth = design.identified()
@@ -92,7 +110,7 @@ def batch_metrics(designs: list, duration: float | None = None, jit: bool = True
     ----------
     designs : list of Design
     duration : float, optional
-        Seconds per run (default: the scenario's).
+        Seconds per run [s] (default: the scenario's).
     jit : bool
         Compile the loop to C (recommended).
     threads : int
@@ -170,5 +188,18 @@ def robustness_study(design, believed: list, duration: float | None = None, jit:
     The runs share the plant (the design's identified parameters, the truth) and the scenario;
     only the controller's believed values (``[uncertainty]``) change, e.g. drawn by
     :func:`believed_samples`.
+
+    Parameters
+    ----------
+    design : telemicro_design.design.Design
+        The design.
+    believed : list of dict
+        Believed-parameter sets, e.g. from :func:`believed_samples`.
+    duration : float, optional
+        Seconds per run [s] (default: the scenario's).
+    jit : bool, optional
+        Compile the loop to C.
+    threads : int, optional
+        Parallel evaluation threads.
     """
     return batch_metrics([design.replace(believed=b) for b in believed], duration, jit, threads)

@@ -34,6 +34,13 @@ def closed_loop_step(design, parameter_input: bool = False) -> ca.Function:
     The controller's believed parameters are constants of the returned function, or, with
     ``parameter_input=True``, a third input ``par`` (:func:`controller_parameters`), so that one
     compiled loop serves every controller design on the same plant and scenario.
+
+    Parameters
+    ----------
+    design : telemicro_design.design.Design
+        The design.
+    parameter_input : bool, optional
+        Take the controller parameters as a third input ``par`` instead of constants.
     """
     ctrl = controller_function()
     plant = plant_function(design)
@@ -62,6 +69,8 @@ class SimulationResult:
     meas, cmd, diag : dict of (N,) arrays, named by MEAS_NAMES, CMD_NAMES, DIAG_NAMES
     design : the design simulated
     wall_seconds : wall-clock time of the run, compilation included
+    scenario : dict
+        The scenario of the run (``design.scenario``).
     """
 
     time: np.ndarray
@@ -125,7 +134,7 @@ def simulate(design, duration: float | None = None, jit: bool = False) -> Simula
     ----------
     design : telemicro_design.design.Design
     duration : float, optional
-        Seconds to simulate; default ``scenario.duration`` (15 s).
+        Seconds to simulate [s]; default ``scenario.duration`` (15 s).
     jit : bool
         Compile the loop to C first (CasADi JIT with the shell compiler, ~2 s once per plant and
         scenario; the controller parameters are an input, so designs that differ only in the

@@ -49,7 +49,15 @@ class Report:
         return [c for c in self.checks if not c.passed]
 
     def get(self, cid: str, parameters: str = "identified") -> Check:
-        """The check ``cid`` of the given parameter set."""
+        """The check ``cid`` of the given parameter set.
+
+        Parameters
+        ----------
+        cid : str
+            One of :data:`CHECK_IDS`.
+        parameters : {'identified', 'believed'}, optional
+            Which parameter set.
+        """
         for c in self.checks:
             if c.id == cid and c.parameters == parameters:
                 return c

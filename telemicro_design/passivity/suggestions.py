@@ -140,6 +140,13 @@ def suggest_design(design: Design, max_rounds: int = 5) -> tuple[Design, dict, b
     speeds x0 (smallest with :data:`FLYWHEEL_SAFETY` on the energy bound).  The LuGre conditions
     concern the plant and get no automatic change.
 
+    Parameters
+    ----------
+    design : telemicro_design.design.Design
+        The design.
+    max_rounds : int, optional
+        Check-and-change rounds at most.
+
     Returns
     -------
     corrected : Design
