@@ -2,7 +2,7 @@
 
 The C backends take their configuration as ``--rig-opt`` strings (``telemicro_rt --help``);
 this module writes them from the design's ``[runtime]`` section (keys of
-``telemicro_design.design.RUNTIME_DEFAULTS``) so that the channel map and the link settings
+``telemicro_contract.runtime.LINK``) so that the channel map and the link settings
 live in the design file next to the gains they were tuned with::
 
     [runtime]
@@ -20,11 +20,10 @@ from __future__ import annotations
 from typing import Mapping
 
 from telemicro_contract.errors import InputError
+from telemicro_contract.runtime import COMEDI_KEYS, RUNTIME_DEFAULTS
 
 __all__ = ["RigConfigError", "rig_options", "COMEDI_KEYS"]
 
-#: Keys a ``comedi_channels`` entry may set (tm_rig_comedi.c).
-COMEDI_KEYS = ("ai.theta", "ai.q2", "ai.F1", "ai.F2", "enc.theta", "ao.master", "ao.slave")
 
 
 class RigConfigError(InputError):
@@ -57,8 +56,6 @@ def rig_options(design, rig: str) -> list[str]:
         For an unknown rig, a value out of range, or a ``comedi_channels`` entry with an unknown
         key or without ``=``.
     """
-    from telemicro_design.design import RUNTIME_DEFAULTS
-
     rt = {**RUNTIME_DEFAULTS, **design.runtime}
     where = str(design.path) if design.path is not None else design.name
     if rig == "sim":

@@ -13,7 +13,6 @@ import pkgutil
 import re
 from pathlib import Path
 
-
 from telemicro_contract.parameters import SPECS
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -30,7 +29,6 @@ PHYSICAL = ({n for spec in SPECS.values() for n in spec} - {"a", "k"}) | {
     "horizon", "qd", "z", "v", "dpi", "voltage", "resolution"}
 _SECTION = re.compile(r"^(?:Parameters|Other Parameters|Attributes)\n-+\n(.*?)(?=^\S[^\n]*\n-+\n|\Z)", re.S | re.M)
 
-
 def documented(doc: str) -> dict:
     """``{name: entry text}`` of the parameter-like sections of a numpydoc docstring."""
     out, name = {}, None
@@ -45,7 +43,6 @@ def documented(doc: str) -> dict:
                 for n in last:
                     out[n] += " " + line.strip()
     return out
-
 
 def _public():
     for pkg in PACKAGES:
@@ -67,15 +64,12 @@ def _public():
                         if not mn.startswith("_") and inspect.isfunction(meth):
                             yield m.__name__, f"{name}.{mn}", meth, meth.__doc__
 
-
 PUBLIC = list(_public())
-
 
 def test_the_walk_finds_the_packages():
     modules = {m for m, *_ in PUBLIC}
     assert len(PUBLIC) > 200 and {"telemicro_contract.conditions", "telemicro_design.passivity.checks",
                                   "telemicro_runtime.codegen", "telemicro_demo.demo"} <= modules
-
 
 def test_every_public_function_documents_its_parameters():
     missing = []
@@ -89,7 +83,6 @@ def test_every_public_function_documents_its_parameters():
             missing.append(f"{mod}.{name}: {miss}")
     assert not missing, "undocumented parameters:\n" + "\n".join(missing)
 
-
 def test_physical_parameters_give_their_unit():
     bare = []
     for mod, name, fn, doc in PUBLIC:
@@ -102,7 +95,6 @@ def test_physical_parameters_give_their_unit():
                     and not re.search(r"\[[^\]]+\]", entry):
                 bare.append(f"{mod}.{name}({p}): {docd[p]!r}")
     assert not bare, "physical parameters without a unit in [brackets]:\n" + "\n".join(bare)
-
 
 def test_documented_parses_numpydoc():
     d = documented("""Summary.
@@ -121,10 +113,8 @@ def test_documented_parses_numpydoc():
     """)
     assert set(d) == {"lhs", "rhs", "args"} and "[N]" in d["lhs"] and "continued" in d["rhs"]
 
-
 #: Equation references not in the one format "eq. (10)" / "eqs. (5)-(6)".
 BAD_EQ = re.compile(r"\b[Ee]qs?\.?[ \t]*\d|\b[Ee]qs[ \t]*\(|\b[Ee]q[ \t]+\(")
-
 
 def test_one_equation_reference_format():
     files = [p for pat in ("telemicro_*/**/*.py", "telemicro_*/**/*.[ch]", "docs/*.md", "README.md", "tests/*.py",
