@@ -42,6 +42,7 @@ from scipy.optimize import nnls
 from scipy.signal import savgol_filter
 
 from telemicro_contract.errors import SolverError
+from telemicro_contract.parameters import SLAVE_FORCE_SCALE  # only ratios identifiable unless one is held
 
 from .experiments import Experiment
 from .kernels import step_kernels
@@ -59,9 +60,6 @@ __all__ = [
     "output_error_fit",
 ]
 
-#: Slave parameters that scale together with the forces: with none of them fixed, (5)-(6)
-#: give the same v -> q2 for p and c*p (c > 0), so only ratios are identifiable.
-SLAVE_FORCE_SCALE = ("M2", "B2", "K2", "K_prime", "sigma0", "sigma1", "sigma2", "Fc", "Fs")
 
 #: Iterations allowed to a first stage; one that does not converge within them is abandoned
 #: and the next starts from the last good point.  An iteration bound, not wall time: the
