@@ -17,9 +17,17 @@ module                     owns
 ``packets``                the online-tuning packet layout and status codes
 ``io``                     atomic writes and the outputs of one command
 ``cli``                    the exit-status contract of the command lines
+``logs``                   progress and warnings through logging; the command lines' stderr
 =========================  =====================================================================
 
 Everything here is frozen (tuples, read-only mappings, frozen dataclasses) and checked once when
 the module is imported.  The generated C header ``tm_contract.h``
 (``telemicro_runtime.contract_c``) is written from these tables.
 """
+from importlib.metadata import PackageNotFoundError as _NotInstalled, version as _version
+
+try:
+    #: The version of the installed ``telemicro`` distribution (pyproject.toml), one for all packages.
+    __version__ = _version("telemicro")
+except _NotInstalled:  # pragma: no cover - run from a source tree without installing
+    __version__ = "0+unknown"

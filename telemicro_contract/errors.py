@@ -5,11 +5,13 @@ message names the offender and the fix, and every command line exits 2 with it.
 :class:`SolverError` is a computation, a build or a run on valid input that did not succeed (a fit
 that does not converge, a design the gate refuses, a compiler failure); the command lines exit 1.
 Every error class of the packages derives from one of them, so a caller catches
-``TelemicroError`` (or one of the two) and nothing else.
+``TelemicroError`` (or one of the two) and nothing else.  :class:`TelemicroWarning` is the base of
+the warnings: input that is usable but suspect (a record that looks like a unit mistake); the
+command lines print them as ``PROG COMMAND: warning: ...``.
 """
 from __future__ import annotations
 
-__all__ = ["TelemicroError", "InputError", "SolverError", "OutputError"]
+__all__ = ["TelemicroError", "InputError", "SolverError", "OutputError", "TelemicroWarning"]
 
 
 class TelemicroError(Exception):
@@ -26,3 +28,7 @@ class SolverError(TelemicroError, RuntimeError):
 
 class OutputError(InputError):
     """An output cannot be written (exists, read-only or full directory); names the file and the fix."""
+
+
+class TelemicroWarning(UserWarning):
+    """Base of every warning telemicro issues: usable but suspect input; the message names it and the fix."""

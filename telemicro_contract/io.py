@@ -24,7 +24,7 @@ _DENIED = {errno.EACCES, errno.EPERM, errno.EROFS}
 
 
 def read_text(path: str | Path, error: type, what: str = "file") -> str:
-    """The text of a UTF-8 file, or ``error`` naming the file and what is wrong with it.
+    """The text of a UTF-8 file (without a byte-order mark), or ``error`` naming the file and what is wrong.
 
     Parameters
     ----------
@@ -51,7 +51,7 @@ def read_text(path: str | Path, error: type, what: str = "file") -> str:
     except OSError as exc:
         raise error(f"{path}: cannot read ({exc.strerror or exc}): check the path and its permissions") from None
     try:
-        return data.decode("utf-8")
+        return data.decode("utf-8-sig")  # a UTF-8 byte-order mark (spreadsheet exports) is dropped
     except UnicodeDecodeError as exc:
         raise error(f"{path}: not a UTF-8 text {what} (byte 0x{data[exc.start]:02x} at offset {exc.start}): "
                     f"save it as UTF-8 text") from None
@@ -170,7 +170,7 @@ class Outputs:
         ...                                                    # the work
         with outs:
             write_report(report, outs.path(out_json))
-            plot_fit(res, outs.path(plot_png))                 # fails: neither file is written
+            save_figure(plot_fit(res), outs.path(plot_png))    # fails: neither file is written
     """
 
     def __init__(self, paths: Iterable, force: bool = False, option: str = "--force") -> None:

@@ -7,6 +7,7 @@ Sub-commands
 ``show``        validate experiment files and print what they hold (``--json`` for JSON)
 ``fit``         identify master or slave parameters from experiment files (IPOPT output-error fit)
 ``validate``    simulate a parameter file open loop on experiment files and print the NRMSE
+``export``      the linearised model and the parameters of a parameter file as MATLAB data
 
 Exit status: 0 on success, 2 on bad input (one line naming the file or field and the fix, the
 contract of :mod:`telemicro_contract.cli`), 1 when a fit does not converge (the best point is
@@ -18,13 +19,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 from pathlib import Path
 
+from telemicro_contract import __version__
 from telemicro_contract.cli import run_command
+from telemicro_contract.formats import COLUMN_QUANTITY, KINDS, UNITS
 from telemicro_contract.io import Outputs
+from telemicro_contract.logs import LogStream, cli_logging
 
-from .experiments import ExperimentError, load_experiment, save_experiment
+from .experiments import ExperimentError, load_experiment, save_experiment, si_format
 from .parameters import ParameterError, load_parameters, paper_parameters
 from . import synth as _synth
 
@@ -70,28 +75,78 @@ def _cmd_import_dbo(ns) -> int:
     return 0
 
 
+def _pairs(items, flag: str, example: str) -> dict:
+    out = {}
+    for it in items or []:
+        name, sep, val = it.partition("=")
+        if not sep or not name.strip() or not val.strip():
+            raise ExperimentError(f"{flag} {it!r}: expected NAME=VALUE, e.g. {flag} {example}")
+        if name.strip() in out and out[name.strip()] != val.strip():
+            raise ExperimentError(f"{flag} {name.strip()} given twice ({out[name.strip()]!r}, {val.strip()!r}): give one")
+        out[name.strip()] = val.strip()
+    return out
+
+
+def _load(ns) -> list:
+    """The experiment files of a command, with its --column/--unit/--kind; refuses implausible
+    records unless --accept-implausible (where the command has it)."""
+    columns = _pairs(ns.column, "--column", "position=x_um")
+    units = _pairs(ns.unit, "--unit", "position=um")
+    exps = [load_experiment(f, columns=columns, units=units, kind=ns.kind) for f in ns.files]
+    if not getattr(ns, "accept_implausible", True):
+        for e in exps:
+            if e.implausible:
+                raise ExperimentError(f"{e.path}: {e.implausible[0]}" + (f" (and {len(e.implausible) - 1} more "
+                                      "finding(s), see telemicro-id show)" if len(e.implausible) > 1 else "")
+                                      + "; fix the units, or pass --accept-implausible if the record is right")
+    return exps
+
+
+def _ranges(exp) -> dict:
+    cols = {"voltage": (exp.voltage, "V"), exp.measurement_name: (exp.measurement,
+                                                                  "m" if exp.model == "slave" else "rad")}
+    if exp.force is not None:
+        cols["force"] = (exp.force, "N")
+    return {n: [float(c.min()), float(c.max()), u] for n, (c, u) in cols.items()}
+
+
 def _summary(exp) -> dict:
-    y = exp.measurement
     return {
         "file": str(exp.path), "kind": exp.kind, "model": exp.model, "samples": len(exp),
         "sample_time": exp.sample_time, "duration": exp.duration,
         "voltage_range": [float(exp.voltage.min()), float(exp.voltage.max())],
-        f"{exp.measurement_name}_range": [float(y.min()), float(y.max())],
+        f"{exp.measurement_name}_range": [float(exp.measurement.min()), float(exp.measurement.max())],
         "synthetic": bool(exp.metadata.get("synthetic", False)),
+        "columns": {n: {"column": s.column, "unit": s.unit, "factor_to_si": s.factor, "unit_from": s.given or "SI"}
+                    for n, s in exp.sources.items()},
+        "further_columns": {n: exp.extra_units.get(n) for n in exp.extra},
+        "implausible": list(exp.implausible),
     }
 
 
+def _show_text(exp) -> list[str]:
+    lines = [f"{exp.path}: {exp.kind} ({exp.model}), {len(exp)} samples at {si_format(1 / exp.sample_time, 'Hz')} "
+             f"(Ts {si_format(exp.sample_time, 's')}), {exp.duration:g} s"
+             + (" (synthetic)" if exp.metadata.get("synthetic") else "")]
+    for name, src in exp.sources.items():
+        scale = "" if src.factor == 1.0 else f" x {src.factor:g}"
+        origin = {"sidecar": "sidecar", "option": "--unit", "file": "file"}.get(src.given, "no unit given: SI")
+        lines.append(f"  {name:<10} <- '{src.column}' [{src.unit or '-'}]{scale} ({origin})")
+    if exp.extra:
+        lines.append("  further columns, as logged: " + ", ".join(
+            f"{n} [{exp.extra_units[n]}]" if n in exp.extra_units else n for n in exp.extra))
+    lines.append("  in SI: " + "; ".join(f"{n} {si_format(lo, u)} ... {si_format(hi, u)}"
+                                          for n, (lo, hi, u) in _ranges(exp).items()))
+    return lines
+
+
 def _cmd_show(ns) -> int:
-    rows = [_summary(load_experiment(f)) for f in ns.files]
+    exps = _load(ns)
     if ns.json:
-        print(json.dumps(rows, indent=2))
+        print(json.dumps([_summary(e) for e in exps], indent=2))
     else:
-        for r in rows:
-            meas = [k for k in r if k.endswith("_range") and k != "voltage_range"][0]
-            print(f"{r['file']}: {r['kind']} ({r['model']}), {r['samples']} samples at "
-                  f"{1 / r['sample_time']:g} Hz, {r['duration']:g} s, voltage "
-                  f"{r['voltage_range'][0]:.4g}..{r['voltage_range'][1]:.4g} V, {meas[:-6]} "
-                  f"{r[meas][0]:.4g}..{r[meas][1]:.4g}{' (synthetic)' if r['synthetic'] else ''}")
+        for e in exps:
+            print("\n".join(_show_text(e)))
     return 0
 
 
@@ -165,11 +220,11 @@ def _cmd_fit(ns) -> int:
     from .parameters import master_physical
     from .recipes import fit_report, format_table, write_report
 
-    exps = [load_experiment(f) for f in ns.files]
+    exps = _load(ns)
     win = _window(ns.segment, "--segment")
     if win:
         exps = [e.segment(*win) for e in exps]
-    model = ns.model
+    model = ns.model or _model_of(exps)
     wrong = [e for e in exps if e.model != model]
     if wrong:
         raise ExperimentError(f"{wrong[0].path}: a {wrong[0].kind} experiment belongs to the {wrong[0].model} "
@@ -182,7 +237,7 @@ def _cmd_fit(ns) -> int:
         _figure_format(ns.plot)
     outputs = Outputs([out, ns.plot], force=ns.force)  # refuse an earlier result before fitting
     offset = {"auto": "auto", "yes": True, "no": False}[ns.offset]
-    stream = None if ns.quiet else sys.stderr
+    stream = LogStream(logging.getLogger("telemicro_id.estimation"))  # progress: stderr unless --quiet
     kw = dict(fix=_fixes(ns.fix), bounds=_bounds(ns.bound), offset=offset, passive=ns.passive,
               stribeck=ns.stribeck, hessian=ns.hessian, max_iter=ns.max_iter, start=ns.start)
     rescale_to = _rescale_arg(ns.rescale, model) if ns.rescale else None
@@ -194,7 +249,7 @@ def _cmd_fit(ns) -> int:
         if ns.starts > 1:
             from .multistart import multistart_fit
 
-            res, _ = multistart_fit(exps, init, ns.starts, stream=sys.stderr, timeout=ns.start_timeout, **kw)
+            res, _ = multistart_fit(exps, init, ns.starts, stream=stream, timeout=ns.start_timeout, **kw)
         else:
             res = fit(exps, model, init, stream=stream, **kw)
     except FitError as exc:
@@ -223,9 +278,9 @@ def _cmd_fit(ns) -> int:
     with outputs:  # both files, or (when a step fails) neither
         write_report(report, outputs.path(out))
         if ns.plot:
-            from .fitplots import plot_fit
+            from .fitplots import plot_fit, save_figure
 
-            plot_fit(res, outputs.path(ns.plot))
+            save_figure(plot_fit(res), outputs.path(ns.plot))
     if ns.json:
         print(json.dumps(report, indent=2))
         return 0
@@ -246,11 +301,21 @@ def _cmd_fit(ns) -> int:
     return 0
 
 
+def _model_of(exps) -> str:
+    """The model the experiment files belong to (their sidecars' kinds), for ``fit`` without --model."""
+    models = sorted({e.model for e in exps})
+    if len(models) > 1:
+        first = {m: next(e for e in exps if e.model == m) for m in models}
+        raise ExperimentError("the files belong to different models (" + ", ".join(
+            f"{first[m].path}: {first[m].kind} -> {m}" for m in models) + "): fit one model's files at a time")
+    return models[0]
+
+
 def _cmd_validate(ns) -> int:
     from .recipes import validate
 
     params = load_parameters(ns.params)
-    exps = [load_experiment(f) for f in ns.files]
+    exps = _load(ns)
     offset = {"auto": "auto", "yes": True, "no": False}[ns.offset]
     rows = validate(params, exps, offset, score=_window(ns.score, "--score"))
     if ns.json:
@@ -262,14 +327,85 @@ def _cmd_validate(ns) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="telemicro-id", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = ap.add_subparsers(dest="command", required=True)
+DESCRIPTION = """\
+Logged experiments and the models behind them: read a logger's or MATLAB's files, fit the master
+(eqs. (2)-(4)) or the LuGre slave (eqs. (5)-(6)) with IPOPT, validate a fit on other records,
+export the model to MATLAB.
 
-    s = sub.add_parser("synth", help="write synthetic experiments (rig simulator)")
+commands:
+  show FILE...               what each file holds, as understood in SI (columns, units, ranges)
+  fit FILE... --out P.json   identify the parameters (the model from the files' kind)
+  validate P.json FILE...    open-loop NRMSE of a parameter file on other records
+  export P.json --out M.mat  the linearised model (A, B, C, D) and the parameters for MATLAB
+  synth KIND --out DIR       synthetic experiments from a parameter set (the rig simulator)
+  import-dbo SRC --out DIR   convert the measured piezo-dbo data set
+
+Exit status: 0 on success, 2 on bad input (one line naming the file or field and the fix),
+1 when a computation on valid input fails (a fit that does not converge; its best point goes to
+OUT.failed.json). Run "telemicro-id COMMAND --help" for a command's options.
+"""
+
+UNIT_HELP = "; ".join(f"{q} {'/'.join(u for u in us if u.isascii())}" for q, us in UNITS.items())
+
+
+def _common(quiet_help: str = "only warnings and errors on stderr (no progress lines)") -> argparse.ArgumentParser:
+    c = argparse.ArgumentParser(add_help=False)
+    c.add_argument("--quiet", "-q", action="store_true", help=quiet_help)
+    return c
+
+
+def _loader() -> argparse.ArgumentParser:
+    lo = argparse.ArgumentParser(add_help=False)
+    g = lo.add_argument_group("reading the files (as the sidecar's \"columns\", \"units\", \"kind\")")
+    g.add_argument("--column", action="append", metavar="NAME=COLUMN",
+                   help=f"read our column NAME ({', '.join(COLUMN_QUANTITY)}) from the file's COLUMN, "
+                        "e.g. --column position=x_um (repeatable)")
+    g.add_argument("--unit", action="append", metavar="NAME=UNIT",
+                   help=f"the unit a column is logged in, converted to SI on reading ({UNIT_HELP}), "
+                        "e.g. --unit position=um --unit time=ms (repeatable)")
+    g.add_argument("--kind", choices=sorted(KINDS),
+                   help="the experiment kind, for a file whose sidecar does not say (e.g. an iddata-style .mat)")
+    return lo
+
+
+def _cmd_export(ns) -> int:
+    from scipy.io import savemat
+
+    from .linearization import model_mat
+
+    out = Path(ns.out)
+    if out.suffix != ".mat":
+        raise ParameterError(f"--out {out}: export writes MATLAB data, name the file NAME.mat")
+    params = load_parameters(ns.params)
+    report = json.loads(Path(ns.params).read_text()) if Path(ns.params).suffix == ".json" else None
+    variables = model_mat(params, ns.regime, report)
+    outputs = Outputs([out], force=ns.force)
+    with outputs:
+        savemat(outputs.path(out), variables)
+    print(f"wrote {out}: A {variables['A'].shape[0]}x{variables['A'].shape[1]}, inputs "
+          f"{', '.join(variables['InputName'])}, output {variables['OutputName'][0]} ({params.model}, "
+          f"{variables['regime']}); parameters with units, std and 95 % intervals")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``telemicro-id`` (every option has its help).
+
+    Returns
+    -------
+    argparse.ArgumentParser
+    """
+    ap = argparse.ArgumentParser(prog="telemicro-id", description=DESCRIPTION,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    common, loader = _common(), _loader()
+
+    s = sub.add_parser("synth", parents=[common], help="write synthetic experiments (rig simulator)",
+                       description="Write synthetic experiments from a parameter set: the rig simulator, "
+                                   "with the sensors' quantisation and noise.")
     s.add_argument("kind", choices=["master_step", "slave_step", "slave_sine", "paper-set"],
-                   help="experiment to make; 'paper-set' writes all of the paper's (§3) plus validation sines")
+                   help="experiment to make; 'paper-set' writes all of the paper's (section 3) plus validation sines")
     s.add_argument("--master", help="master parameter file (.toml/.json) or 'paper' (Table I)")
     s.add_argument("--slave", help="slave parameter file (.toml/.json) or 'paper' (Tables II-III)")
     s.add_argument("--amplitude", type=float, help="step voltage / sine amplitude [V]")
@@ -278,26 +414,34 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--sample-time", type=float, default=1e-4, help="Ts [s] (default 1e-4)")
     s.add_argument("--noise", type=float, default=_synth.SLAVE_NOISE, help="slave sensor noise [m rms]")
     s.add_argument("--lowpass", type=float, help="slave sensor low-pass cut-off [Hz] (default none)")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--seed", type=int, default=0, help="random seed of the sensor noise (default 0)")
     s.add_argument("--out", required=True, help="output file NAME.csv or directory")
     s.set_defaults(func=_cmd_synth)
 
-    d = sub.add_parser("import-dbo", help="convert the measured piezo-dbo data set")
+    d = sub.add_parser("import-dbo", parents=[common], help="convert the measured piezo-dbo data set",
+                       description="Convert the measured piezo-dbo data set (Aye & Ang 2018) into experiment files.")
     d.add_argument("src", help="directory with Model_Vi_Do.dat and Test_Vi_Do_Di.dat")
     d.add_argument("--out", required=True, help="output directory")
     d.set_defaults(func=_cmd_import_dbo)
 
-    w = sub.add_parser("show", help="validate experiment files and summarise them")
-    w.add_argument("files", nargs="+")
+    w = sub.add_parser("show", parents=[common, loader], help="what experiment files hold, in SI",
+                       description="Validate experiment files and print what was understood: each of our columns "
+                                   "with the file's column and unit it is read from, the ranges in SI, and "
+                                   "warnings where a record looks like a unit mistake.")
+    w.add_argument("files", nargs="+", metavar="FILE", help="experiment files (.csv with .json, or .mat)")
     w.add_argument("--json", action="store_true", help="print JSON")
     w.set_defaults(func=_cmd_show)
 
-    f = sub.add_parser("fit", help="identify parameters from experiment files (IPOPT output-error fit)",
-                       description="Fit the master or slave model to one or several experiments jointly. "
-                                   "Prints progress (stderr), then a parameter table; writes the JSON "
-                                   "parameter file. Exit 1 when the solver does not converge.")
-    f.add_argument("files", nargs="+", help="experiment files (.csv with .json, or .mat)")
-    f.add_argument("--model", required=True, choices=["master", "slave"])
+    f = sub.add_parser("fit", parents=[common, loader],
+                       help="identify parameters from experiment files (IPOPT output-error fit)",
+                       description="Fit the master or slave model to one or several experiments jointly (the "
+                                   "model from the files' kind unless --model). Progress goes to stderr, then a "
+                                   "parameter table; writes the JSON parameter file. Exit 1 when the solver does "
+                                   "not converge; exit 2 when a record looks like a unit mistake (see "
+                                   "telemicro-id show) unless --accept-implausible.")
+    f.add_argument("files", nargs="+", metavar="FILE", help="experiment files (.csv with .json, or .mat)")
+    f.add_argument("--model", choices=["master", "slave"],
+                   help="the model to fit (default: the one the files' kinds belong to)")
     f.add_argument("--fix", action="append", metavar="NAME=VALUE", help="hold a parameter (repeatable)")
     f.add_argument("--bound", action="append", metavar="NAME=LO:HI", help="bound a parameter (repeatable)")
     f.add_argument("--init", help="start values: parameter file (.toml/.json, only 'value' needed) or "
@@ -330,19 +474,38 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--out", required=True, help="parameter file to write (NAME.json)")
     f.add_argument("--plot", help="figure of measured vs fitted output, loop and residuals (PNG)")
     f.add_argument("--force", action="store_true", help="replace an existing --out / --plot")
-    f.add_argument("--quiet", action="store_true", help="no progress lines")
+    f.add_argument("--accept-implausible", action="store_true",
+                   help="fit a record even though it looks like a unit mistake (telemicro-id show lists why)")
     f.add_argument("--json", action="store_true", help="print the JSON report instead of the table")
     f.set_defaults(func=_cmd_fit)
 
-    v = sub.add_parser("validate", help="open-loop simulation NRMSE of a parameter file on experiments")
+    v = sub.add_parser("validate", parents=[common, loader],
+                       help="open-loop simulation NRMSE of a parameter file on experiments",
+                       description="Simulate a parameter file open loop on each record's logged voltage and "
+                                   "print the NRMSE. Exit 2 when a record looks like a unit mistake unless "
+                                   "--accept-implausible.")
     v.add_argument("params", help="parameter file (.json from fit, or .toml); only 'value' is needed")
-    v.add_argument("files", nargs="+")
+    v.add_argument("files", nargs="+", metavar="FILE", help="experiment files (.csv with .json, or .mat)")
     v.add_argument("--offset", choices=["auto", "yes", "no"], default="auto",
                    help="estimate an output offset (auto: when a record does not start near zero)")
     v.add_argument("--score", metavar="START:STOP",
                    help="simulate the whole file, score the NRMSE only in this time window [s]")
+    v.add_argument("--accept-implausible", action="store_true",
+                   help="validate on a record even though it looks like a unit mistake")
     v.add_argument("--json", action="store_true", help="print JSON")
     v.set_defaults(func=_cmd_validate)
+
+    x = sub.add_parser("export", parents=[common], help="the identified model for MATLAB (.mat)",
+                       description="Write a parameter file's model as MATLAB data: the linearised state space "
+                                   "A, B, C, D (telemicro_id.linearize) and each parameter with its unit, "
+                                   "standard deviation and 95 % interval where the fit estimated one.")
+    x.add_argument("params", help="parameter file (.json from fit, or .toml)")
+    x.add_argument("--out", required=True, help="MATLAB file to write (NAME.mat)")
+    x.add_argument("--regime", choices=["presliding", "sliding"], default="presliding",
+                   help="slave linearisation: presliding (bristles stiff, sigma0 in parallel with K2; default) "
+                        "or sliding (Coulomb level removed, sigma2 kept); ignored for the master")
+    x.add_argument("--force", action="store_true", help="replace an existing --out")
+    x.set_defaults(func=_cmd_export)
     return ap
 
 
@@ -359,7 +522,8 @@ def main(argv: list[str] | None = None) -> int:
     int
     """
     ns = build_parser().parse_args(argv)
-    return run_command("telemicro-id", ns.command, ns.func, ns)
+    with cli_logging("telemicro-id", ns.command, ns.quiet):
+        return run_command("telemicro-id", ns.command, ns.func, ns)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,47 +1,65 @@
-"""Logged experiments: ``NAME.csv`` + ``NAME.json`` (or ``NAME.mat``), loaded and validated.
+"""Logged experiments: ``NAME.csv`` + ``NAME.json`` (or ``NAME.mat``), loaded, mapped to SI and
+validated.
 
-File format (:mod:`telemicro_contract.formats`, docs/identification.md):
+File format (:mod:`telemicro_contract.formats`, docs/identification.md, docs/your_data.md):
 
 * ``NAME.csv`` with a header row; columns ``time`` [s], ``voltage`` [V] (the actuator voltage
   actually applied) and the measurement, ``angle`` [rad] (master) or ``position`` [m]
   (slave); optional ``reference``, ``force`` and any further named columns (kept in
-  :attr:`Experiment.extra`).  The C loop's log is such a file.
+  :attr:`Experiment.extra`, as logged).  The C loop's log is such a file.
 * ``NAME.json`` beside it: ``{"kind": ..., "sample_time": 1e-4, ...}`` plus free-form
-  metadata.
-* ``NAME.mat`` (MATLAB) holding the same field names as variables (``kind`` and
-  ``sample_time`` included; a ``NAME.json`` beside it is merged in when present).
+  metadata; a logger's own names and units are given by ``"columns"`` (our name -> the file's)
+  and ``"units"`` (column -> unit), or by the same arguments of :func:`load_experiment`
+  (``--column``, ``--unit`` on the command line).
+* ``NAME.mat`` (MATLAB, v4-v7.3): the same names as variables or as the fields of one struct,
+  or iddata-style ``y``, ``u``, ``Ts`` (:mod:`telemicro_id.readers`); a ``NAME.json`` beside it
+  is merged in when present.
 
 Every problem found is raised as :class:`ExperimentError` naming the file, the column or row
-and what was expected.
+and what was expected.  A record that loads but looks like a unit mistake (a stroke beyond any
+piezo stage, a sample time too slow for the dynamics ...) carries the findings in
+:attr:`Experiment.implausible` and issues a :class:`PlausibilityWarning` for each.
 """
 from __future__ import annotations
 
-import csv
 import json
 import math
-from dataclasses import dataclass, field
+import warnings
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from types import MappingProxyType
 from typing import Mapping
 
 import numpy as np
 
-from telemicro_contract.errors import InputError
-from telemicro_contract.formats import KINDS, TIME_TOLERANCE, KindSpec
+from telemicro_contract.errors import InputError, TelemicroWarning
+from telemicro_contract.formats import (ANGLE, COLUMN_QUANTITY, FORCE, KINDS, PLAUSIBLE, POSITION, REFERENCE,
+                                        SI_UNITS, SIDECAR_COLUMNS, SIDECAR_UNITS, TIME, TIME_TOLERANCE, UNITS,
+                                        VOLTAGE, ColumnSource, KindSpec, resolve_columns, unit_in_name)
 from telemicro_contract.io import Outputs, atomic_write, read_text
+
+from .readers import read_csv, read_mat
 
 __all__ = [
     "ExperimentError",
+    "PlausibilityWarning",
     "Experiment",
     "KINDS",
     "KindSpec",
     "load_experiment",
     "save_experiment",
     "validate_experiment",
+    "plausibility",
+    "si_format",
 ]
 
 
 class ExperimentError(InputError):
     """A logged experiment file is unusable; the message names the file and the problem."""
+
+
+class PlausibilityWarning(TelemicroWarning):
+    """A record loads but looks like a unit mistake; the message names the column and the fix."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -66,6 +84,13 @@ class Experiment:
         The JSON sidecar (``kind`` and ``sample_time`` included).
     path : Path or None
         Where it was loaded from.
+    sources : mapping
+        How each of our columns was read (:class:`~telemicro_contract.formats.ColumnSource`:
+        file column, unit, factor to SI); empty for a record made in memory (SI).
+    extra_units : mapping
+        Units the sidecar gives for the further columns (kept as logged, not converted).
+    implausible : tuple of str
+        Findings that look like a unit mistake (:func:`plausibility`).
     """
 
     name: str
@@ -79,6 +104,9 @@ class Experiment:
     extra: dict = field(default_factory=dict)
     metadata: dict = field(default_factory=dict)
     path: Path | None = None
+    sources: Mapping = field(default_factory=dict)
+    extra_units: Mapping = field(default_factory=dict)
+    implausible: tuple = ()
 
     @property
     def model(self) -> str:
@@ -123,41 +151,12 @@ class Experiment:
             name or f"{self.name}[{start:g}:{stop:g}]", self.kind, self.time[keep],
             self.voltage[keep], self.measurement[keep], self.sample_time,
             cut(self.reference), cut(self.force), {k: v[keep] for k, v in self.extra.items()},
-            dict(self.metadata), self.path,
+            dict(self.metadata), self.path, self.sources, self.extra_units, self.implausible,
         )
 
 
 def _err(path, msg: str) -> ExperimentError:
     return ExperimentError(f"{path}: {msg}")
-
-
-def _read_csv(path: Path) -> dict[str, np.ndarray]:
-    text = read_text(path, ExperimentError, "CSV file")
-    if not text.strip():
-        raise _err(path, "file is empty: expected a header row 'time,voltage,...' and samples")
-    reader = csv.reader(text.splitlines())
-    try:
-        rows = list(reader)
-    except csv.Error as exc:  # e.g. a field over csv.field_size_limit() (128 kB): not a number
-        raise _err(path, f"row {reader.line_num}: not CSV the loader reads ({exc}): expected numbers "
-                         "separated by commas") from None
-    header = [h.strip() for h in rows[0]]
-    if len(set(header)) != len(header):
-        raise _err(path, f"duplicate column names in header {header}")
-    body = [r for r in rows[1:] if any(c.strip() for c in r)]
-    if not body:
-        raise _err(path, f"no samples after the header row {header}")
-    data = np.empty((len(body), len(header)))
-    for i, row in enumerate(body):
-        line = i + 2
-        if len(row) != len(header):
-            raise _err(path, f"row {line} has {len(row)} fields, the header has {len(header)}")
-        for j, cell in enumerate(row):
-            try:
-                data[i, j] = float(cell)
-            except ValueError:
-                raise _err(path, f"row {line}, column '{header[j]}': {cell!r} is not a number") from None
-    return {h: data[:, j] for j, h in enumerate(header)}
 
 
 def _read_json(path: Path) -> dict:
@@ -173,69 +172,109 @@ def _read_json(path: Path) -> dict:
 
 
 def _read_mat(path: Path) -> tuple[dict[str, np.ndarray], dict]:
-    from scipy.io import loadmat
-
-    try:
-        raw = loadmat(path, squeeze_me=True)
-    except Exception as exc:  # scipy raises several types for corrupt files
-        raise _err(path, f"cannot read as a MATLAB .mat file: {exc}") from None
-    cols, meta = {}, {}
-    for key, val in raw.items():
-        if key.startswith("__"):
-            continue
-        if isinstance(val, str) or (isinstance(val, np.ndarray) and val.dtype.kind in "US"):
-            meta[key] = str(val)
-        elif np.ndim(val) == 0:
-            meta[key] = float(val)
-        else:
-            cols[key] = np.asarray(val, dtype=float).ravel()
+    cols, meta = read_mat(path, ExperimentError)
     sidecar = path.with_suffix(".json")
     if sidecar.is_file():
         meta = {**_read_json(sidecar), **meta}
-    if not cols:
-        raise _err(path, "file is empty: no sample vectors 'time', 'voltage', ... found")
+    if meta.pop("iddata_kind", None) and "kind" not in meta:
+        meta["kind"] = _iddata_kind(cols, meta)
     return cols, meta
 
 
-def validate_experiment(cols: Mapping[str, np.ndarray], meta: Mapping, path) -> Experiment:
+def _iddata_kind(cols, meta) -> str:
+    unit = (meta.get(SIDECAR_UNITS) or {}).get("y", "")
+    return "slave_response" if unit in UNITS["position"] else "master_response"
+
+
+def _kind_spec(path: Path, meta: Mapping, cols: Mapping) -> tuple[str, KindSpec]:
+    kind = meta.get("kind")
+    if kind not in KINDS:
+        if kind is None and meta.get("iddata"):
+            raise _err(path, "an iddata-style file (y, u, Ts) does not say which model it is: give its kind "
+                             f"(one of {sorted(KINDS)}) as a variable 'kind' in the file, in a sidecar "
+                             f"{path.with_suffix('.json').name}, or with --kind; or set OutputUnit "
+                             "(um: slave, rad: master)")
+        if kind is None:
+            raise _err(path, f"no 'kind' in the metadata: give one of {sorted(KINDS)} (sidecar or --kind)")
+        raise _err(path, f"unknown kind {kind!r} in the metadata: expected one of {sorted(KINDS)}")
+    return kind, KINDS[kind]
+
+
+def _sidecar_name(path: Path) -> str:
+    return str(path.with_suffix(".json")) if path.suffix != ".json" else str(path)
+
+
+def _map_columns(cols: Mapping[str, np.ndarray], meta: Mapping, path: Path, spec: KindSpec,
+                 options: Mapping | None) -> tuple[dict, dict, dict]:
+    """Our columns in SI from the file's (sidecar / option ``columns`` and ``units``), the
+    further columns as logged, and how each of ours was read."""
+    if meta.get("iddata") and "y" in cols:  # iddata's output is the kind's measurement
+        meta = {**meta, SIDECAR_COLUMNS: {spec.measurement: "y", **(meta.get(SIDECAR_COLUMNS) or {})},
+                SIDECAR_UNITS: {(spec.measurement if k == "y" else k): v
+                                for k, v in (meta.get(SIDECAR_UNITS) or {}).items()}}
+    where = path if path.suffix == ".mat" else _sidecar_name(path)
+    sources = resolve_columns(list(cols), meta, options, where=str(where), error=ExperimentError)
+    extra_units = sources.pop("extra_units")
+    ours = {name: np.asarray(cols[src.column], float) * src.factor if src.factor != 1.0
+            else np.asarray(cols[src.column], float) for name, src in sources.items()}
+    used = {src.column for src in sources.values()}
+    extra = {k: np.asarray(c, float) for k, c in cols.items() if k not in used}
+    return ours, extra, {"sources": sources, "extra_units": extra_units}
+
+
+def validate_experiment(cols: Mapping[str, np.ndarray], meta: Mapping, path,
+                        options: Mapping | None = None) -> Experiment:
     """Check the columns and metadata of one experiment and build the :class:`Experiment`.
 
     Parameters
     ----------
     cols : mapping
-        Column name -> samples.
+        Column name -> samples, in the file's names and units.
     meta : mapping
-        The sidecar's metadata (``kind``, ``sample_time`` [s], ...).
+        The sidecar's metadata (``kind``, ``sample_time`` [s], optional ``columns`` and
+        ``units``, ...).
     path : str or Path
         Where it came from, for the messages.
+    options : mapping, optional
+        ``{"columns": {...}, "units": {...}, "kind": ...}`` given on the command line (the
+        same as the sidecar's; a disagreement with it is refused).
 
     Raises
     ------
     ExperimentError
-        Naming ``path`` and the problem: unknown kind, missing column, NaN/inf, empty,
-        non-increasing or irregular time, constant voltage where the kind needs excitation.
+        Naming ``path`` and the problem: unknown kind, missing column, a mapping to a missing
+        column, an unknown or conflicting unit, NaN/inf, empty, non-increasing or irregular
+        time (with the factor when the time column is in another unit than ``sample_time``),
+        constant voltage where the kind needs excitation.
     """
     path = Path(path)
-    kind = meta.get("kind")
-    if kind not in KINDS:
-        raise _err(path, f"unknown kind {kind!r} in the metadata: expected one of {sorted(KINDS)}")
-    spec = KINDS[kind]
-    needed = ["time", "voltage", spec.measurement]
-    missing = [c for c in needed if c not in cols]
+    options = dict(options or {})
+    kind_opt = options.pop("kind", None)
+    meta = dict(meta)
+    if kind_opt is not None:
+        if meta.get("kind") not in (None, kind_opt):
+            raise _err(path, f"conflicting kinds: the metadata says {meta['kind']!r}, --kind says {kind_opt!r}: "
+                             "give one")
+        meta["kind"] = kind_opt
+    kind, spec = _kind_spec(path, meta, cols)
+    ours, extra, how = _map_columns(cols, meta, path, spec, options)
+    needed = [TIME, VOLTAGE, spec.measurement]
+    missing = [c for c in needed if c not in ours]
     if missing:
         raise _err(path, f"missing column(s) {missing} for kind '{kind}': "
-                         f"expected columns {needed} (+ optional 'reference', 'force'); found {list(cols)}")
-    n = len(cols["time"])
+                         f"expected columns {needed} (+ optional 'reference', 'force'); found {list(cols)}; "
+                         "map a column of the file with \"columns\" in the sidecar or --column NAME=COLUMN")
+    n = len(ours[TIME])
     if n < 2:
         raise _err(path, f"only {n} sample(s): an experiment needs at least 2")
-    for name, col in cols.items():
+    for name, col in {**ours, **extra}.items():
         if len(col) != n:
             raise _err(path, f"column '{name}' has {len(col)} samples, 'time' has {n}")
         bad = np.flatnonzero(~np.isfinite(col))
         if bad.size:
             raise _err(path, f"column '{name}' is not finite (NaN or inf) at row {bad[0] + 2} "
                              f"(time index {bad[0]}); {bad.size} such value(s): remove or repair them")
-    t = cols["time"]
+    t = ours[TIME]
     dt = np.diff(t)
     back = np.flatnonzero(dt <= 0)
     if back.size:
@@ -250,35 +289,147 @@ def validate_experiment(cols: Mapping[str, np.ndarray], meta: Mapping, path) -> 
         raise _err(path, f"sample_time {Ts!r} is not a number (seconds)") from None
     if not (math.isfinite(Ts) and Ts > 0):
         raise _err(path, f"sample_time must be a positive number of seconds, got {Ts}")
+    _time_unit_mistake(path, float(np.median(dt)), Ts, how["sources"][TIME])
     off = np.flatnonzero(np.abs(dt - Ts) > TIME_TOLERANCE * Ts)
     if off.size:
         i = off[0]
         raise _err(path, f"irregular time at row {i + 3}: step {dt[i]:.6g} s where sample_time is {Ts:.6g} s "
                          f"({off.size} irregular step(s)); resample the record or fix 'sample_time'")
-    v = cols["voltage"]
+    v = ours[VOLTAGE]
     if spec.needs_excitation and np.ptp(v) == 0.0:
         raise _err(path, f"voltage is constant ({v[0]:g} V) but kind '{kind}' needs excitation: "
                          "log the voltage actually applied")
-    extra = {k: np.asarray(c, float) for k, c in cols.items()
-             if k not in ("time", "voltage", spec.measurement, "reference", "force")}
-    meta = dict(meta)
     meta["sample_time"] = Ts
-    return Experiment(
-        path.stem, kind, np.asarray(t, float), np.asarray(v, float),
-        np.asarray(cols[spec.measurement], float), Ts,
-        None if "reference" not in cols else np.asarray(cols["reference"], float),
-        None if "force" not in cols else np.asarray(cols["force"], float),
-        extra, meta, path,
+    sources = how["sources"]
+    exp = Experiment(
+        path.stem, kind, t, v, ours[spec.measurement], Ts, ours.get(REFERENCE), ours.get(FORCE),
+        extra, meta, path, sources=MappingProxyType(sources), extra_units=MappingProxyType(how["extra_units"]),
     )
+    return replace(exp, implausible=tuple(plausibility(exp)))
 
 
-def load_experiment(path: str | Path) -> Experiment:
-    """Load and validate ``NAME.csv`` (+ ``NAME.json``) or ``NAME.mat``.
+def _time_unit_mistake(path: Path, step: float, Ts: float, src: ColumnSource) -> None:
+    """Refuse a time column whose step is ``sample_time`` times a power of 1000 (a unit mistake)."""
+    ratio = step / Ts
+    if not 0.5 < ratio < 2.0:
+        k = round(math.log10(ratio) / 3.0)
+        if k != 0 and abs(math.log10(ratio) - 3 * k) < 0.05:
+            unit = {1: "ms", 2: "us"}.get(k, "") if src.unit == "s" else ""
+            hint = (f"is the time column in {unit}? give \"units\": {{\"time\": \"{unit}\"}} or --unit time={unit}"
+                    if unit else "check the time column's unit (\"units\": {\"time\": ...}) and 'sample_time' [s]")
+            raise _err(path, f"the time column '{src.column}' steps by {step:.6g} s (read in {src.unit}) but "
+                             f"sample_time is {Ts:.6g} s, a factor {ratio:.4g}: {hint}")
+
+
+def plausibility(exp: Experiment) -> list[str]:
+    """Findings that make a unit mistake more likely than a measurement (:data:`PLAUSIBLE`).
+
+    Parameters
+    ----------
+    exp : Experiment
+        The record (SI).
+
+    Returns
+    -------
+    list of str
+        One message per finding, naming the column, what was read and the likely fix; empty
+        when the record is plausible.
+    """
+    found = []
+    src = exp.sources
+
+    def read_as(name):
+        s = src.get(name)
+        if s is None:
+            return ""
+        how = f"'{s.column}' read in {s.unit}" + (f" ({s.given} units)" if s.given else " (no unit given: SI assumed)")
+        return how
+
+    for name, s in src.items():
+        announced = unit_in_name(s.column, COLUMN_QUANTITY.get(name))
+        if announced and announced != s.unit and _factor(announced) != s.factor:
+            found.append(f"column {read_as(name)}, but its name says {announced}: give \"units\": "
+                         f"{{\"{name}\": \"{announced}\"}} or --unit {name}={announced}")
+    y = exp.measurement
+    span = float(np.ptp(y))
+    if exp.measurement_name == POSITION:
+        stroke = exp.metadata.get("stroke", PLAUSIBLE["position_span"])
+        stroke = float(stroke) if isinstance(stroke, (int, float)) and stroke > 0 else PLAUSIBLE["position_span"]
+        if span > stroke:
+            found.append(f"position spans {si_format(span, 'm')} peak to peak, beyond a piezo stage's stroke "
+                         f"({si_format(stroke, 'm')}; set \"stroke\" [m] in the sidecar for yours): column "
+                         f"{read_as(POSITION)}; is the unit right?")
+        elif KINDS[exp.kind].needs_excitation and span < PLAUSIBLE["position_step"]:
+            found.append(f"position spans only {si_format(span, 'm')}, below the stage's smallest step "
+                         f"({si_format(PLAUSIBLE['position_step'], 'm')}): column {read_as(POSITION)}; is the unit right?")
+    elif span > PLAUSIBLE["angle_span"]:
+        found.append(f"angle spans {span:.4g} rad ({span / (2 * math.pi):.3g} turns): column {read_as(ANGLE)}; "
+                     "degrees? give \"units\": {\"angle\": \"deg\"}")
+    vmax = float(np.max(np.abs(exp.voltage)))
+    if vmax > PLAUSIBLE["voltage_abs"]:
+        found.append(f"voltage reaches {vmax:.4g} V, beyond any piezo or motor amplifier "
+                     f"({PLAUSIBLE['voltage_abs']:g} V): column {read_as(VOLTAGE)}; millivolts? give "
+                     "\"units\": {\"voltage\": \"mV\"}")
+    if exp.sample_time > PLAUSIBLE["sample_time"]:
+        found.append(f"sample time {si_format(exp.sample_time, 's')} ({1 / exp.sample_time:.3g} Hz) is too slow "
+                     f"to show the stage's dynamics (>= {1 / PLAUSIBLE['sample_time']:g} Hz expected): column "
+                     f"{read_as(TIME)}; milliseconds? give \"units\": {{\"time\": \"ms\"}}")
+    if exp.duration > PLAUSIBLE["duration"]:
+        found.append(f"the record lasts {exp.duration:.4g} s ({exp.duration / 3600:.3g} h): column "
+                     f"{read_as(TIME)}; milliseconds? give \"units\": {{\"time\": \"ms\"}}")
+    return found
+
+
+def _factor(unit: str) -> float:
+    """The SI factor of a unit of any quantity (:data:`UNITS`)."""
+    return next(us[unit] for us in UNITS.values() if unit in us)
+
+
+def si_format(value: float, unit: str, digits: int = 4) -> str:
+    """``value`` with an SI prefix: ``si_format(2e-5, "m") == "20 µm"``.
+
+    Parameters
+    ----------
+    value : float
+        In ``unit``.
+    unit : str
+        SI unit.
+    digits : int, optional
+        Significant digits.
+
+    Returns
+    -------
+    str
+    """
+    if value == 0 or not math.isfinite(value):
+        return f"{value:g} {unit}"
+    e = int(math.floor(math.log10(abs(value)) / 3.0)) * 3
+    e = max(-9, min(3 if unit != "m" else 0, e))
+    prefix = {-9: "n", -6: "µ", -3: "m", 0: "", 3: "k"}[e]
+    return f"{value / 10.0 ** e:.{digits}g} {prefix}{unit}"
+
+
+def load_experiment(path: str | Path, *, columns: Mapping[str, str] | None = None,
+                    units: Mapping[str, str] | None = None, kind: str | None = None) -> Experiment:
+    """Load and validate ``NAME.csv`` (+ ``NAME.json``) or ``NAME.mat``, in SI.
 
     Parameters
     ----------
     path : str or Path
         The ``.csv`` or ``.mat`` file (or the ``.json`` sidecar of a ``.csv``).
+    columns : mapping, optional
+        Our column name -> the file's (``{"position": "x_um"}``), as the sidecar's ``"columns"``.
+    units : mapping, optional
+        Column -> unit (``{"position": "um", "time": "ms"}``, :data:`UNITS`), as the sidecar's
+        ``"units"``.
+    kind : str, optional
+        The experiment kind, as the sidecar's ``"kind"`` (for a file without sidecar).
+
+    Returns
+    -------
+    Experiment
+        Its :attr:`Experiment.implausible` lists findings that look like a unit mistake (each
+        also issued as a :class:`PlausibilityWarning`).
     """
     path = Path(path)
     if path.suffix == ".json":
@@ -286,13 +437,18 @@ def load_experiment(path: str | Path) -> Experiment:
     if not path.is_file():
         raise ExperimentError(f"{path}: no such experiment file")
     if path.suffix == ".csv":
-        cols = _read_csv(path)
-        meta = _read_json(path.with_suffix(".json"))
+        cols = read_csv(path, ExperimentError)
+        sidecar = path.with_suffix(".json")
+        meta = _read_json(sidecar) if sidecar.is_file() or kind is None else {}
     elif path.suffix == ".mat":
         cols, meta = _read_mat(path)
     else:
         raise _err(path, "unknown experiment file type: use NAME.csv (+ NAME.json) or NAME.mat")
-    return validate_experiment(cols, meta, path)
+    options = {k: v for k, v in ((SIDECAR_COLUMNS, columns), (SIDECAR_UNITS, units), ("kind", kind)) if v}
+    exp = validate_experiment(cols, meta, path, options)
+    for msg in exp.implausible:
+        warnings.warn(f"{path}: {msg}", PlausibilityWarning, stacklevel=2)
+    return exp
 
 
 def save_experiment(exp: Experiment, path: str | Path, fmt: str | None = None) -> Path:
@@ -313,8 +469,15 @@ def save_experiment(exp: Experiment, path: str | Path, fmt: str | None = None) -
     path = Path(path)
     fmt = fmt or path.suffix.lstrip(".") or "csv"
     cols = exp.columns()
-    meta = dict(exp.metadata)
+    meta = {k: v for k, v in exp.metadata.items() if k not in (SIDECAR_COLUMNS, SIDECAR_UNITS, "iddata")}
     meta.update(kind=exp.kind, sample_time=exp.sample_time)
+    units = {n: SI_UNITS[COLUMN_QUANTITY[n]] for n in cols if COLUMN_QUANTITY.get(n)}
+    ref = exp.sources.get(REFERENCE)
+    if ref is not None and ref.unit:
+        units[REFERENCE] = next(SI_UNITS[q] for q, us in UNITS.items() if ref.unit in us)
+    units.update({n: u for n, u in exp.extra_units.items() if n in cols})
+    if exp.sources or exp.metadata.get(SIDECAR_UNITS):
+        meta[SIDECAR_UNITS] = units  # what was read is written in SI, under our names
     path.parent.mkdir(parents=True, exist_ok=True)
     if fmt == "mat":
         from scipy.io import savemat

@@ -90,7 +90,7 @@ def _setup_suggest_existing(tmp):
 #: id -> (setup(tmp) -> argv, expected exit, text the one line must hold, files that must keep their content)
 CASES = {
     "non-UTF-8 CSV": (_setup_non_utf8, 2, r"latin1.csv: not a UTF-8 text CSV file (byte 0xb0 at offset 32): save it as UTF-8", ()),
-    "50 MB field": (_setup_huge_field, 2, "huge.csv: row 3: not CSV the loader reads (field larger than field limit", ()),
+    "50 MB field": (_setup_huge_field, 2, "huge.csv: column 'voltage' is not finite (NaN or inf) at row 3", ()),
     "binary TOML": (_setup_binary_toml, 2, "binary.toml: not a UTF-8 text TOML file (byte 0x80 at offset 128): save it as UTF-8", ()),
     "sample_time = 10 (check)": (_setup_sample_time, 2, "d.toml: top level key 'sample_time' = 10.0 s is not a controller "
                                  "period: expected 0 < Ts < 1 s", ()),
@@ -132,10 +132,10 @@ def test_fit_with_force_replaces_and_a_failing_plot_leaves_nothing(tmp_path, cap
     err = capsys.readouterr().err
     assert "--plot" in err and "fig.unknownformat: matplotlib cannot write '.unknownformat'" in err, err
 
-    def plot_fills_the_disk(res, path):
+    def save_fills_the_disk(fig, path):
         Path(path).write_bytes(b"\x89PNG partial")
         raise OSError(errno.ENOSPC, "No space left on device", str(path))
-    monkeypatch.setattr(telemicro_id.fitplots, "plot_fit", plot_fills_the_disk)
+    monkeypatch.setattr(telemicro_id.fitplots, "save_figure", save_fills_the_disk)
     assert main(args + ["--plot", str(tmp_path / "fig.png"), "--force"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and f"{tmp_path / 'fig.png'}: cannot write (No space left on device)" in err, err
@@ -238,7 +238,7 @@ def test_every_error_class_derives_from_the_two_bases():
     import inspect
     import pkgutil
 
-    from telemicro_contract.errors import TelemicroError
+    from telemicro_contract.errors import TelemicroError, TelemicroWarning
 
     found = []
     for pkg in ("telemicro_contract", "telemicro_id", "telemicro_design", "telemicro_runtime"):
@@ -248,5 +248,6 @@ def test_every_error_class_derives_from_the_two_bases():
             for name, obj in vars(m).items():
                 if inspect.isclass(obj) and issubclass(obj, Exception) and obj.__module__ == m.__name__:
                     found.append(obj)
-                    assert issubclass(obj, (InputError, SolverError)) or obj is TelemicroError, obj
+                    assert (issubclass(obj, (InputError, SolverError)) or obj is TelemicroError
+                            or issubclass(obj, TelemicroWarning)), obj
     assert len(found) >= 17
