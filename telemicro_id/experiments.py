@@ -403,6 +403,7 @@ def si_format(value: float, unit: str, digits: int = 4) -> str:
     """
     if value == 0 or not math.isfinite(value):
         return f"{value:g} {unit}"
+    value = float(f"{value:.{digits}g}")  # 999.99999 Hz is 1 kHz
     e = int(math.floor(math.log10(abs(value)) / 3.0)) * 3
     e = max(-9, min(3 if unit != "m" else 0, e))
     prefix = {-9: "n", -6: "µ", -3: "m", 0: "", 3: "k"}[e]
