@@ -1,4 +1,4 @@
-"""``telemicro-design``: controller designs, their passivity gate and (later) closed-loop simulation.
+"""``telemicro-design``: controller designs, their passivity gate and closed-loop simulation.
 
 Sub-commands
 ------------
@@ -27,8 +27,10 @@ import json
 import sys
 from pathlib import Path
 
+from telemicro_contract import __version__
 from telemicro_contract.cli import run_command
 from telemicro_contract.io import Outputs
+from telemicro_contract.logs import cli_logging
 
 from .design import DesignError, load_design, save_design
 
@@ -113,13 +115,36 @@ def _cmd_simulate(ns) -> int:
     return 0 if summary["controller_energy_max"] <= summary["energy_bound"] else 1
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser; sub-commands are sub-parsers with ``func`` set to their handler."""
-    ap = argparse.ArgumentParser(prog="telemicro-design", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = ap.add_subparsers(dest="command", required=True)
+DESCRIPTION = """\
+Controller designs (TOML), their passivity gate and the closed-loop simulation of section 9.
 
-    c = sub.add_parser("check", help="passivity gate: run every check on a design file",
+commands:
+  check DESIGN.toml      run every passivity and stability check with the identified and the
+                         believed parameters; --suggest writes the nearest passing design
+  simulate DESIGN.toml   the controller on the true plant with the scenario's operator and wall:
+                         time series, figures like Figs 6-11 and summary.json
+
+Exit status: check 0 when every check holds, 1 when any fails; simulate 0 when the energy audit
+holds (generated energy <= c^2), 1 when it does not; 2 on bad input (one line naming the file
+and the key). Run "telemicro-design COMMAND --help" for a command's options.
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser; sub-commands are sub-parsers with ``func`` set to their handler.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+    """
+    ap = argparse.ArgumentParser(prog="telemicro-design", description=DESCRIPTION,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--quiet", "-q", action="store_true", help="only warnings and errors on stderr")
+
+    c = sub.add_parser("check", parents=[common], help="passivity gate: run every check on a design file",
                        description="Check a design (TOML) against the paper's passivity and "
                                    "stability conditions. Exit 0: all hold, 1: some fail, 2: bad input.")
     c.add_argument("design", help="design file, e.g. data/designs/paper_table_iv.toml")
@@ -135,7 +160,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="horizon of the cross-check [s] (default 20 Fs/(sigma0 v_st))")
     c.set_defaults(func=_cmd_check)
 
-    s = sub.add_parser("simulate", help="closed-loop simulation of section 9 on a design file",
+    s = sub.add_parser("simulate", parents=[common], help="closed-loop simulation of section 9 on a design file",
                        description="Simulate the design's controller on the true plant with the "
                                    "operator and the wall of its [scenario]. Exit 0: energy audit "
                                    "holds, 1: it does not, 2: bad input.")
@@ -162,7 +187,8 @@ def main(argv: list[str] | None = None) -> int:
     int
     """
     ns = build_parser().parse_args(argv)
-    return run_command("telemicro-design", ns.command, ns.func, ns)
+    with cli_logging("telemicro-design", ns.command, ns.quiet):
+        return run_command("telemicro-design", ns.command, ns.func, ns)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -18,7 +18,9 @@ import json
 import sys
 from pathlib import Path
 
+from telemicro_contract import __version__
 from telemicro_contract.cli import run_command
+from telemicro_contract.logs import cli_logging
 
 from .build import BuildError, build
 from .codegen import DesignRejected, generate
@@ -118,10 +120,34 @@ def _cmd_run(ns) -> int:
     return code
 
 
+DESCRIPTION = """\
+Generate, build and run the controller's C code (10 kHz loop against a simulated, UDP or Comedi rig).
+
+commands:
+  generate DESIGN.toml --out DIR   C code of the controller, the design's numbers and a Makefile;
+                                   refuses a design that fails telemicro-design check (exit 1)
+                                   unless --force, which every later run records
+  build DIR                        compile it (make)
+  run DIR --rig sim|udp|comedi     run the real-time loop; the log is a telemicro-id experiment
+  rig-sim, watch, tune             the UDP rig simulator, live telemetry, signed online tuning
+
+Exit status: run exits with the C program's status (0 completed or stopped by a signal, 3 safe
+state latched by a fault); 2 on bad input. Run "telemicro-runtime COMMAND --help" for options.
+"""
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="telemicro-runtime", description=__doc__,
+    """The argument parser of ``telemicro-runtime``.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+    """
+    ap = argparse.ArgumentParser(prog="telemicro-runtime", description=DESCRIPTION,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = ap.add_subparsers(dest="command", required=True)
+    ap.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    ap.add_argument("--quiet", "-q", action="store_true", help="only warnings and errors on stderr")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     g = sub.add_parser("generate", help="write the controller's C code, the design's numbers and a Makefile")
     g.add_argument("design", help="design file (TOML)")
@@ -133,12 +159,12 @@ def build_parser() -> argparse.ArgumentParser:
     g.set_defaults(func=_cmd_generate)
 
     b = sub.add_parser("build", help="build a generated directory (make)")
-    b.add_argument("dir")
-    b.add_argument("--json", action="store_true")
+    b.add_argument("dir", help="directory written by telemicro-runtime generate")
+    b.add_argument("--json", action="store_true", help="print the build result as JSON")
     b.set_defaults(func=_cmd_build)
 
     r = sub.add_parser("run", help="run the real-time loop")
-    r.add_argument("dir")
+    r.add_argument("dir", help="directory written by generate and build")
     r.add_argument("--rig", default="sim", help="rig backend: sim, udp (telemicro-runtime rig-sim or a remote I/O unit), comedi")
     r.add_argument("--duration", type=float, default=None, help="seconds (default: the design's scenario)")
     r.add_argument("--log", default=None, help="cycle log FILE.csv (+ FILE.json), readable by telemicro-id")
@@ -146,8 +172,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--clock", choices=["realtime", "free"], default="realtime",
                    help="free: no waiting (offline simulation in C)")
     r.add_argument("--no-rt", action="store_true", help="do not request SCHED_FIFO/mlockall/affinity")
-    r.add_argument("--cpu", type=int, default=None)
-    r.add_argument("--priority", type=int, default=None)
+    r.add_argument("--cpu", type=int, default=None, help="pin the loop to this CPU (default: the last one)")
+    r.add_argument("--priority", type=int, default=None, help="SCHED_FIFO priority (default: the C loop's)")
     r.add_argument("--ring", type=int, default=None, help="log ring capacity [cycles]")
     r.add_argument("--no-log-diag", action="store_true", help="leave the diagnostic signals out of the log")
     r.add_argument("--rig-opt", action="append", metavar="KEY=VALUE", help="backend option")
@@ -168,7 +194,7 @@ def build_parser() -> argparse.ArgumentParser:
                        ("watch", "live plots and status line of a running loop's telemetry"),
                        ("tune", "gate, sign and send a gain update to the running loop")):
         d = sub.add_parser(name, help=text, add_help=False, prefix_chars="\0")
-        d.add_argument("args", nargs=argparse.REMAINDER)
+        d.add_argument("args", nargs=argparse.REMAINDER, help=f"the options of {name} (telemicro-runtime {name} --help)")
         d.set_defaults(func=_delegate)
     return ap
 
@@ -193,7 +219,8 @@ def main(argv: list[str] | None = None) -> int:
     int
     """
     ns = build_parser().parse_args(argv)
-    return run_command("telemicro-runtime", ns.command, ns.func, ns)
+    with cli_logging("telemicro-runtime", ns.command, ns.quiet):
+        return run_command("telemicro-runtime", ns.command, ns.func, ns)
 
 
 if __name__ == "__main__":
