@@ -7,7 +7,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 OUT    ?= out/demo
 
-.PHONY: demo test venv deps clean
+.PHONY: demo test venv deps clean notebooks
 
 venv: $(STAMP)
 
@@ -37,6 +37,10 @@ demo: $(DEPS_STAMP)
 
 test: $(DEPS_STAMP)
 	MPLBACKEND=Agg $(PY) -m pytest -q
+
+# Re-execute the notebooks and keep their outputs and figures (commit the .ipynb files).
+notebooks: $(DEPS_STAMP)
+	$(PY) notebooks/run_notebooks.py
 
 clean:
 	rm -rf $(VENV) out build *.egg-info

@@ -2,6 +2,12 @@
 import nbformat as nbf
 from pathlib import Path
 
+def key_numbers_cell(expr):
+    """The last cell of every notebook: the numbers tests/test_notebooks.py re-executes and asserts."""
+    return nbf.v4.new_code_cell("# key numbers (asserted by tests/test_notebooks.py)\nimport json\nKEY = " + expr
+                                + "\nprint(\"key numbers:\", json.dumps(KEY, sort_keys=True))")
+
+
 cells = [
     nbf.v4.new_markdown_cell("""# 01 — A tour of the models and the data
 
@@ -12,8 +18,7 @@ piezo data (`data/piezo-dbo`, Aye & Ang 2018, MIT licence)."""),
     nbf.v4.new_code_cell("""import os
 from pathlib import Path
 import numpy as np
-import matplotlib
-matplotlib.use("Agg")
+%matplotlib inline
 import matplotlib.pyplot as plt
 
 from telemicro_id.parameters import paper_parameters, master_physical
@@ -32,6 +37,7 @@ print(master); print(slave)"""),
     nbf.v4.new_markdown_cell("## Master 24 V step, encoder quantised to 0.5°"),
     nbf.v4.new_code_cell("""step = load_experiment(ROOT / "data/experiments/master_step_24V.csv")
 sim = simulate_experiment(master, step)
+step_nrmse = 100 * nrmse(step.measurement, sim)
 fig, ax = plt.subplots(figsize=(7, 3))
 ax.step(step.time, np.degrees(step.measurement), where="post", lw=0.8, label="encoder")
 ax.plot(step.time, np.degrees(sim), "--", label="model (Table I)")
@@ -44,6 +50,7 @@ The loop's width comes from σ1, σ2 (rate dependence); its tilt from σ0; Fc, F
 at v_st = 45 m/s (see docs/model_notes.md)."""),
     nbf.v4.new_code_cell("""sine = load_experiment(ROOT / "data/experiments/slave_sine_1Hz.csv")
 sim = simulate_experiment(slave, sine)
+sine_nrmse = 100 * nrmse(sine.measurement, sim)
 fig, ax = plt.subplots(figsize=(5, 4))
 ax.plot(sine.voltage, sine.measurement * 1e6, lw=0.6, label="measured (synthetic)")
 ax.plot(sine.voltage, sim * 1e6, "--", lw=0.8, label="model (Tables II-III)")
@@ -80,6 +87,8 @@ for label, p in [("paper", slave), ("10x damped", slave.replace(B2=1.0787e4, sig
     A = np.array(m.rhs.jacobian()([0, 0, 0], [0, 0], p.vector(), 0)[0])
     lam = np.linalg.eigvals(A)
     print(f"{label:>10}: eigenvalues {np.sort(lam.real)} 1/s,  h*lambda_min = {1e-4 * lam.real.min():.2f}")"""),
+    key_numbers_cell('{"master_step_nrmse_percent": step_nrmse, "slave_1Hz_nrmse_percent": sine_nrmse, '
+                     '"M1": phys["M1"], "B1": phys["B1"], "piezo_dbo_samples": len(dbo)}'),
 ]
 nb = nbf.v4.new_notebook(cells=cells, metadata={"kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"}})
 nbf.write(nb, Path(__file__).with_name("01_models_and_data.ipynb"))

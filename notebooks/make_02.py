@@ -2,6 +2,12 @@
 import nbformat as nbf
 from pathlib import Path
 
+def key_numbers_cell(expr):
+    """The last cell of every notebook: the numbers tests/test_notebooks.py re-executes and asserts."""
+    return nbf.v4.new_code_cell("# key numbers (asserted by tests/test_notebooks.py)\nimport json\nKEY = " + expr
+                                + "\nprint(\"key numbers:\", json.dumps(KEY, sort_keys=True))")
+
+
 cells = [
     nbf.v4.new_markdown_cell("""# 02 — Identification by optimization
 
@@ -12,8 +18,7 @@ Then: what the data can and cannot determine, the plots, and the measured piezo 
     nbf.v4.new_code_cell("""import os, json
 from pathlib import Path
 import numpy as np
-import matplotlib
-matplotlib.use("Agg")
+%matplotlib inline
 import matplotlib.pyplot as plt
 
 from telemicro_id.parameters import ParameterSet, paper_parameters
@@ -56,7 +61,8 @@ print(f"{res_s.iterations} IPOPT iterations, {res_s.seconds:.1f} s")"""),
     print(f"{c['name']:>10}: {c['value']:11.5g}  truth {true:11.5g}  error {100 * (c['value'] / true - 1):+.3f} %  "
           f"95% [{c['ci95'][0]:.5g}, {c['ci95'][1]:.5g}]")
 val = synth_slave_sine(truth_s, frequency=3.0, duration=0.5, seed=8)
-print("validation NRMSE at 3 Hz:", f"{100 * validate(res_s.params, [val])[0]['nrmse']:.4f} %")"""),
+val_nrmse = 100 * validate(res_s.params, [val])[0]["nrmse"]
+print("validation NRMSE at 3 Hz:", f"{val_nrmse:.4f} %")"""),
     nbf.v4.new_markdown_cell("""### Identifiability report
 
 Singular values of the scaled sensitivity matrix (all ten parameters, initial state and offset projected
@@ -70,9 +76,8 @@ for r in rep_s["residuals"]:
     print(f"{r['file']}: residual max autocorrelation {r['autocorrelation_max']:.3f} (band {r['band95']:.3f}), "
           f"max input cross-correlation {r['cross_correlation_max']:.3f}")"""),
     nbf.v4.new_markdown_cell("## Plots: output over time, the hysteresis loop, residuals"),
-    nbf.v4.new_code_cell("""plot_fit(res_s, OUT / "02_slave_fit.png")
-plot_fit(res_m, OUT / "02_master_fit.png")
-print(sorted(p.name for p in OUT.glob("02_*.png")))"""),
+    nbf.v4.new_code_cell("""plot_fit(res_s)"""),
+    nbf.v4.new_code_cell("""plot_fit(res_m)"""),
     nbf.v4.new_markdown_cell("""## Measured piezo data (Aye & Ang 2018)
 
 Fitted on the first 20 s of the 1 Hz record by a multi-start (`telemicro-id fit ... --starts N`),
@@ -87,19 +92,26 @@ fig, ax = plt.subplots(figsize=(5, 4))
 late = dbo.time >= 36
 ax.plot(dbo.voltage[late], dbo.measurement[late] * 1e6, lw=1, label="measured")
 from telemicro_id.simulate import simulate_experiment
+unseen = {}
 for name in ("lugre", "linear"):
     p = load_parameters(ROOT / f"data/parameters/piezo_dbo_{name}.json")
     rest = validate(p, [dbo], score=(20.0, 1e9))[0]
     other = validate(p, [test])[0]
+    unseen[name] = 100 * rest["nrmse"]
     print(f"{name:>6}: NRMSE on the unseen 20-40 s {100 * rest['nrmse']:.2f} %, on the test record {100 * other['nrmse']:.2f} %")
     y = simulate_experiment(p, dbo) + rest["offset"]
     ax.plot(dbo.voltage[late], y[late] * 1e6, "--", lw=1, label=name)
-ax.set_xlabel("voltage [V]"); ax.set_ylabel("position [µm, sensor zero]"); ax.legend()
+ax.set_xlabel("voltage [V]"); ax.set_ylabel("position [µm, sensor zero]"); ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1))
 fig.savefig(OUT / "02_piezo_dbo.png", dpi=100)
 from telemicro_id.multistart import harmonic_floor
 lin, odd = harmonic_floor(dbo, [1], (20.0, 1e9)), harmonic_floor(dbo, range(1, 40, 2), (20.0, 1e9))
 print(f"floors on 20-40 s: any linear model {100 * lin:.2f} %, any LuGre slave {100 * odd:.2f} % "
       f"-> the best ratio reachable is {odd / lin:.2f} (the issue asks <= 0.5)")"""),
+    key_numbers_cell('{"master_a_error_percent": 100 * (res_m.params["a"] / 20 - 1), '
+                     '"master_k_error_percent": 100 * (res_m.params["k"] / 2500 - 1), '
+                     '"slave_3Hz_validation_nrmse_percent": val_nrmse, '
+                     '"piezo_lugre_unseen_nrmse_percent": unseen["lugre"], '
+                     '"piezo_linear_unseen_nrmse_percent": unseen["linear"], "harmonic_floor_ratio": odd / lin}'),
 ]
 nb = nbf.v4.new_notebook(cells=cells, metadata={"kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"}})
 nbf.write(nb, Path(__file__).with_name("02_identification.ipynb"))

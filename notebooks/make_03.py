@@ -3,6 +3,12 @@ from pathlib import Path
 
 import nbformat as nbf
 
+def key_numbers_cell(expr):
+    """The last cell of every notebook: the numbers tests/test_notebooks.py re-executes and asserts."""
+    return nbf.v4.new_code_cell("# key numbers (asserted by tests/test_notebooks.py)\nimport json\nKEY = " + expr
+                                + "\nprint(\"key numbers:\", json.dumps(KEY, sort_keys=True))")
+
+
 cells = [
     nbf.v4.new_markdown_cell("""# 03 — Passivity design: margins, regions of passing designs, LuGre cross-check
 
@@ -14,8 +20,7 @@ move with the design choices and where the passing designs are."""),
     nbf.v4.new_code_cell("""import os
 from pathlib import Path
 import numpy as np
-import matplotlib
-matplotlib.use("Agg")
+%matplotlib inline
 import matplotlib.pyplot as plt
 
 from telemicro_design.design import load_design
@@ -128,6 +133,53 @@ fig.tight_layout(); fig.savefig(OUT / "03_lugre_extraction.png", dpi=100)"""),
 release them at full speed (g → Fc), where σ1 ż q' < 0 outweighs the dissipation. r_b < Fs exactly
 when ρ < 0, which is why (10) is the boundary. The paper's slave has ρ = 1.966e4 N s/m: passive with
 a wide margin, identified and believed."""),
+    nbf.v4.new_markdown_cell("""## The loop in the frequency domain
+
+`telemicro_id.linearize` gives the identified slave as a python-control state space (presliding: σ0 in
+parallel with K2; sliding: the Coulomb level removed, σ2 kept), and
+`telemicro_design.closed_loop.linearize_loop` the design's sampled loop at rest (the very controller
+step the runtime compiles, with the plant stepped over Ts). Bode: how the master (Q1) and the slave (q2)
+follow the operator's force F1; Nyquist: the loop gain at the slave's voltage, with its margins."""),
+    nbf.v4.new_code_cell("""import control
+from telemicro_id import linearize
+from telemicro_design.closed_loop import linearize_loop, loop_gain, loop_margins
+
+for regime in ("presliding", "sliding"):
+    Gs = linearize(corrected.slave, regime)
+    wn = np.sqrt(abs(np.prod(np.linalg.eigvals(Gs.A))))
+    print(f"slave {regime:>10}: DC gain {float(control.dcgain(Gs)[0, 0]) * 1e6:.4f} µm/V, "
+          f"poles {np.round(np.linalg.eigvals(Gs.A), 1)} 1/s")
+loop = linearize_loop(corrected)
+f = np.logspace(-1, np.log10(0.5 / corrected.sample_time) - 0.01, 600)
+z = np.exp(2j * np.pi * f * corrected.sample_time)
+H = np.array([loop(zi) for zi in z])          # (frequency, output, input)
+fig, axs = plt.subplots(2, 1, figsize=(8, 5), sharex=True, layout="constrained")
+for j, (name, unit) in enumerate((("Q1 (master, eq. (7))", "m/N"), ("q2 (slave)", "m/N"))):
+    axs[0].loglog(f, np.abs(H[:, j, 0]) * 1e6, label=f"{name} / F1")
+    axs[1].semilogx(f, np.degrees(np.unwrap(np.angle(H[:, j, 0]))), label=f"{name} / F1")
+axs[0].set_ylabel("gain [µm/N]"); axs[1].set_ylabel("phase [deg]"); axs[1].set_xlabel("frequency [Hz]")
+axs[0].legend(loc="upper left", bbox_to_anchor=(1.01, 1), fontsize=8, frameon=False)
+axs[0].set_title("corrected Table IV: the pair's response to the operator's force (linearised at rest)")
+for ax in axs: ax.grid(alpha=0.3, which="both")
+follow = abs(H[np.argmin(abs(f - 1.0)), 1, 0] / H[np.argmin(abs(f - 1.0)), 0, 0])
+print(f"|q2/Q1| at 1 Hz = {follow:.4f}")"""),
+    nbf.v4.new_code_cell("""L = loop_gain(corrected)
+Lw = np.array([complex(L(zi)) for zi in z])
+m = loop_margins(corrected)
+fig, ax = plt.subplots(figsize=(5.5, 5), layout="constrained")
+ax.plot(Lw.real, Lw.imag, label="L(e^{jωTs}), 0.1 Hz ... Nyquist")
+ax.plot(Lw.real, -Lw.imag, ":", color="C0", lw=0.8, label="negative frequencies")
+ax.plot([-1], [0], "r+", ms=12, label="-1")
+ax.add_patch(__import__("matplotlib").patches.Circle((-1, 0), m["stability_margin"], fill=False, ls="--", color="r", lw=0.6))
+ax.set_xlim(-3, 16); ax.set_ylim(-9, 9); ax.set_aspect("equal")
+ax.set_xlabel("Re L"); ax.set_ylabel("Im L"); ax.set_title("loop gain at the slave's voltage")
+ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1), fontsize=8, frameon=False)
+print(f"gain margin {m['gain_margin_db']:.1f} dB at {m['phase_crossover_hz']:.0f} Hz, phase margin "
+      f"{m['phase_margin_deg']:.1f} deg at {m['gain_crossover_hz']:.1f} Hz, stability margin {m['stability_margin']:.3f}")"""),
+    key_numbers_cell('{"paper_table_iv_passes": bool(report.passed), "corrected_passes": bool(rc.passed), '
+                     '"grid_pass_fraction": float(ok.mean()), "phase_margin_deg": m["phase_margin_deg"], '
+                     '"gain_margin_db": m["gain_margin_db"], "stability_margin": m["stability_margin"], '
+                     '"slave_follows_master_1Hz": float(follow)}'),
 ]
 
 nb = nbf.v4.new_notebook(cells=cells, metadata={"kernelspec": {"name": "python3", "display_name": "Python 3",

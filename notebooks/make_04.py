@@ -2,6 +2,12 @@
 import nbformat as nbf
 from pathlib import Path
 
+def key_numbers_cell(expr):
+    """The last cell of every notebook: the numbers tests/test_notebooks.py re-executes and asserts."""
+    return nbf.v4.new_code_cell("# key numbers (asserted by tests/test_notebooks.py)\nimport json\nKEY = " + expr
+                                + "\nprint(\"key numbers:\", json.dumps(KEY, sort_keys=True))")
+
+
 cells = [
     nbf.v4.new_markdown_cell("""# 04 — The closed loop of section 9: three scenarios, robustness, flywheel thresholds
 
@@ -14,8 +20,7 @@ values. All runs are CasADi `mapaccum` loops compiled to C; the batches are one 
     nbf.v4.new_code_cell("""import os, time
 from pathlib import Path
 import numpy as np
-import matplotlib
-matplotlib.use("Agg")
+%matplotlib inline
 import matplotlib.pyplot as plt
 
 from telemicro_design.design import load_design
@@ -127,7 +132,7 @@ print(f"largest generated energy {W.max():.3g} J against c^2 = {rob[0]['energy_b
 table_iv = robustness_study(base, [base.believed], duration=6.0, threads=1)[0]
 fig, axs = plt.subplots(1, 2, figsize=(10, 3))
 axs[0].hist(pe, bins=30); axs[0].axvline(table_iv["position_error_rms"] * 1e6, color="r", label="Table IV beliefs")
-axs[0].set_xlabel("position error rms [um]"); axs[0].legend(fontsize=8)
+axs[0].set_xlabel("position error rms [µm]"); axs[0].legend(fontsize=8)
 axs[1].hist(fe[np.isfinite(fe)], bins=30); axs[1].axvline(table_iv["force_error_rms"], color="r")
 axs[1].set_xlabel("force error rms in contact [N]")
 fig.tight_layout(); fig.savefig(OUT / "04_robustness.png", dpi=90)
@@ -142,6 +147,10 @@ for k in bs[0]:
     rho = spearmanr(ratio, pe).statistic
     rho_f = spearmanr(ratio[np.isfinite(fe)], fe[np.isfinite(fe)]).statistic
     print(f"{k:>8}: rho(position) = {rho:+.2f}   rho(force) = {rho_f:+.2f}")"""),
+    key_numbers_cell('{"position_error_rms_um": {n: s["position_error_rms"] * 1e6 for n, s in summ.items()}, '
+                     '"contact_force_max_N": summ["paper_table_iv"]["contact_force_max"], '
+                     '"robustness_stable": int(ok.sum()), "robustness_runs": int(ok.size), '
+                     '"robustness_energy_max_J": float(W.max()), "energy_bound_J": float(rob[0]["energy_bound"])}'),
 ]
 nb = nbf.v4.new_notebook(cells=cells, metadata={"kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"}})
 nbf.write(nb, Path(__file__).with_name("04_closed_loop.ipynb"))

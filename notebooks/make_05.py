@@ -2,6 +2,12 @@
 import nbformat as nbf
 from pathlib import Path
 
+def key_numbers_cell(expr):
+    """The last cell of every notebook: the numbers tests/test_notebooks.py re-executes and asserts."""
+    return nbf.v4.new_code_cell("# key numbers (asserted by tests/test_notebooks.py)\nimport json\nKEY = " + expr
+                                + "\nprint(\"key numbers:\", json.dumps(KEY, sort_keys=True))")
+
+
 cells = [
     nbf.v4.new_markdown_cell("""# 05 — From the design to C, and a 10 kHz loop on the simulated rig
 
@@ -13,8 +19,7 @@ The loop (`telemicro_rt`, plain C11 + POSIX) logs every cycle into a file that `
     nbf.v4.new_code_cell("""import json, os
 from pathlib import Path
 import numpy as np
-import matplotlib
-matplotlib.use("Agg")
+%matplotlib inline
 import matplotlib.pyplot as plt
 
 from telemicro_design.design import load_design
@@ -91,8 +96,9 @@ with `-ffp-contract=off`, so the two agree to rounding, sample by sample, over t
 pairs = {"theta": (log.extra["theta"], ref.meas["theta"]), "q2": (log.measurement, ref.meas["q2"]),
          "F2": (log.force, ref.meas["F2"]), "v_slave": (log.voltage, ref.cmd["v_slave"]),
          "v_master": (log.extra["master_voltage"], ref.cmd["v_master"])}
-for n, (a, b) in pairs.items():
-    print(f"{n:9s} max |C - Python| / max|Python| = {np.max(np.abs(a - b)) / np.max(np.abs(b)):.2e}")"""),
+c_vs_python = {n: float(np.max(np.abs(a - b)) / np.max(np.abs(b))) for n, (a, b) in pairs.items()}
+for n, d in c_vs_python.items():
+    print(f"{n:9s} max |C - Python| / max|Python| = {d:.2e}")"""),
     nbf.v4.new_markdown_cell("""## Back into telemicro-id
 
 The log's `voltage` (applied slave voltage), `position` (q2) and `force` (the wall's F2, the slave model's second
@@ -132,7 +138,10 @@ fig.tight_layout(); fig.savefig(OUT / "05_fit.png", dpi=100)"""
 
 def main() -> None:
     nb = nbf.v4.new_notebook()
-    nb["cells"] = cells + [nbf.v4.new_code_cell(FIT_CELL)]
+    nb["cells"] = cells + [nbf.v4.new_code_cell(FIT_CELL), key_numbers_cell(
+        '{"free_clock_cycles": s["cycles"], "log_dropped": s["log_dropped"], '
+        '"c_vs_python_max_relative": max(c_vs_python.values()), '
+        '"fit_nrmse_percent": 100 * nrmse(rec.measurement, y_fit)}')]
     nb["metadata"]["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
     path = Path(__file__).with_name("05_codegen_runtime.ipynb")
     nbf.write(nb, path)

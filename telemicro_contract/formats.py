@@ -319,7 +319,7 @@ def resolve_columns(file_columns, sidecar: Mapping, options: Mapping | None = No
                             f"{label} '{key}' says '{unit}': give one")
             units[name] = (unit, f"{label} '{key}'", given)
     out: dict = {}
-    for name, (col, _) in mapping.items():
+    for name, (col, _) in sorted(mapping.items(), key=lambda kv: ours.index(kv[0])):
         quantity = COLUMN_QUANTITY[name]
         if name in units:
             unit, label, given = units[name]

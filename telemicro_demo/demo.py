@@ -90,13 +90,14 @@ def _deployed_design(out: Path, master_fit: Path | None, slave_fit: Path | None)
 
 
 def _compare(out: Path, sim_dir: Path, log: Path) -> dict:
-    """Rig log of the C loop against the Python closed-loop simulation of the same design."""
+    """Rig log of the C loop against the Python closed-loop simulation of the same design.
+
+    The two are compared cycle by cycle (the controller's time, cycle x Ts); the periods the
+    loop missed (the log's ``period`` column skips them) are shown against the deadlines' time,
+    so a 15 s run that ends at 14.8 s of controller time says why.
+    """
     from telemicro_id.experiments import load_experiment
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from telemicro_id.figures import legend_outside, new_figure, save_figure
 
     rig = load_experiment(log)
     sim = np.load(sim_dir / "timeseries.npz")
@@ -105,23 +106,35 @@ def _compare(out: Path, sim_dir: Path, log: Path) -> dict:
     q2_sim = sim["meas_q2"][:n]
     cols = rig.columns()
     theta_key = next(c.name for c in LOG_COLUMNS if c.c_id == "COL_THETA")  # the angle as the loop read it
+    period_key = next(c.name for c in LOG_COLUMNS if c.c_id == "COL_PERIOD")
     th_rig = cols[theta_key][:n]
     th_sim = sim["meas_theta"][:n]
     t = rig.time[:n]
-    fig, ax = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+    period = cols[period_key]
+    Ts = rig.sample_time
+    deadline_time = period * Ts
+    missed = period - np.arange(len(period)) - period[0]
+    fig, ax = new_figure(3, 1, figsize=(9, 6.5), sharex=True)
     ax[0].plot(t, np.degrees(th_sim), label="Python simulation")
     ax[0].plot(t, np.degrees(th_rig), "--", label="C loop on the sim rig")
     ax[0].set_ylabel("master angle [deg]")
-    ax[0].legend(fontsize=8)
+    legend_outside(ax[0])
     ax[1].plot(t, q2_sim * 1e6, label="Python simulation")
     ax[1].plot(t, q2_rig * 1e6, "--", label="C loop on the sim rig")
     ax[1].set_ylabel("slave q2 [µm]")
-    ax[1].set_xlabel("time [s]")
-    fig.tight_layout()
-    fig.savefig(out / "report.png", dpi=110)
-    plt.close(fig)
+    ax[1].set_xlabel("controller time = cycle × Ts [s] (both compared cycle by cycle)", fontsize=8)
+    ax[2].plot(deadline_time, missed, color="C3", lw=0.8)
+    ax[2].set_ylabel("missed periods", fontsize=9)
+    ax[2].set_xlabel("deadline time = period × Ts [s]")
+    ax[2].set_title(f"{len(period)} cycles over {deadline_time[-1] + Ts:.3g} s of deadlines: {int(missed[-1])} periods "
+                    f"missed (skipped, not run late), so the cycles end at {rig.time[-1] + Ts:.3g} s of controller time",
+                    fontsize=8)
+    for a in ax:
+        a.grid(alpha=0.3)
+    save_figure(fig, out / "report.png", dpi=110)
     return {
         "samples_compared": int(n),
+        "missed_periods": int(missed[-1]),
         "q2_max_abs_difference_m": float(np.max(np.abs(q2_rig - q2_sim))),
         "theta_max_abs_difference_rad": float(np.max(np.abs(th_rig - th_sim))),
     }

@@ -56,9 +56,7 @@ def plot_run(result, out_dir, prefix: str = "", outputs: Outputs | None = None) 
 
 
 def _figures(result, out_dir: Path, prefix: str, outs: Outputs) -> list:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from telemicro_id.figures import legend_outside, new_figure, save_figure
 
     from ..energy import energy_audit
 
@@ -70,50 +68,49 @@ def _figures(result, out_dir: Path, prefix: str, outs: Outputs) -> list:
 
     def save(fig, name):
         p = out_dir / f"{prefix}{name}.png"
-        fig.tight_layout()
-        fig.savefig(outs.path(p), dpi=100, format="png")
-        plt.close(fig)
+        save_figure(fig, outs.path(p), dpi=100)
         paths.append(p)
 
-    fig, ax = plt.subplots(figsize=(8, 3.5))
-    ax.plot(t, Q1 * 1e6, label="master Q1 = k_p L_eff theta")
+    fig, ax = new_figure(figsize=(9, 3.5))
+    ax.plot(t, Q1 * 1e6, label="master Q1 = k_p L_eff θ (eq. (7))")
     ax.plot(t, result.plant["q2"] * 1e6, "--", label="slave q2")
     ax.axhline(result.scenario["wall_position"] * 1e6, color="k", lw=0.6, ls=":", label="wall")
-    ax.set_xlabel("time [s]"); ax.set_ylabel("position [um]"); ax.legend(); ax.grid(alpha=0.3)
+    ax.set_xlabel("time [s]"); ax.set_ylabel("position [µm]"); legend_outside(ax); ax.grid(alpha=0.3)
     save(fig, "positions")
 
-    fig, ax = plt.subplots(figsize=(8, 3.5))
+    fig, ax = new_figure(figsize=(9, 3.5))
     ax.plot(t, result.meas["F1"] / d.k_f, label="operator F1/k_f")
-    ax.plot(t, -result.meas["F2"], "--", label="environment -F2")
+    ax.plot(t, -result.meas["F2"], "--", label="environment −F2")
     ax.set_ylim(-0.2, 1.5 * max(0.1, float(np.max(-result.meas["F2"]))))
-    ax.set_xlabel("time [s]"); ax.set_ylabel("force [N]"); ax.legend(); ax.grid(alpha=0.3)
+    ax.set_xlabel("time [s]"); ax.set_ylabel("force [N]"); legend_outside(ax); ax.grid(alpha=0.3)
     save(fig, "forces")
 
-    fig, ax = plt.subplots(figsize=(8, 3))
+    fig, ax = new_figure(figsize=(9, 3))
     ax.plot(t, (Q1 - result.plant["q2"]) * 1e6)
-    ax.set_xlabel("time [s]"); ax.set_ylabel("q_E = Q1 - q2 [um]"); ax.grid(alpha=0.3)
+    ax.set_xlabel("time [s]"); ax.set_ylabel("q_E = Q1 − q2 [µm]"); ax.grid(alpha=0.3)
     save(fig, "tracking_error")
 
-    fig, axs = plt.subplots(2, 2, figsize=(8, 5), sharex=True)
+    fig, axs = new_figure(2, 2, figsize=(9, 5), sharex=True)
     for ax, n in zip(axs.ravel(), ("E1", "E2", "L1", "L2")):
-        ax.plot(t, result.controller_state[f"xf_{n}"], label="speed")
+        ax.plot(t, result.controller_state[f"xf_{n}"], label="speed x_f")
         ax.axhline(d.flywheels[n]["f_o"], color="r", ls="--", lw=0.8, label="threshold f_o")
-        ax.set_title(f"flywheel {n}"); ax.grid(alpha=0.3)
-    axs[0, 0].legend(fontsize=8)
+        ax.set_title(f"flywheel {n}", fontsize=9); ax.grid(alpha=0.3)
+        ax.set_ylabel(f"x_f of {n} (energy M_f x_f²/2 [J])", fontsize=8)
+    legend_outside(axs[0, 1])
     for ax in axs[1]:
         ax.set_xlabel("time [s]")
     save(fig, "flywheels")
 
-    fig, ax = plt.subplots(figsize=(8, 3))
+    fig, ax = new_figure(figsize=(9, 3))
     ax.semilogy(t, np.maximum(result.diag["V"], 1e-30))
     ax.set_xlabel("time [s]"); ax.set_ylabel("V(t) (23) [J]"); ax.grid(alpha=0.3)
     save(fig, "lyapunov")
 
-    fig, ax = plt.subplots(figsize=(8, 3))
+    fig, ax = new_figure(figsize=(9, 3))
     ax.plot(t, audit["controller_energy"], label="generated energy (actuators), eq. (12)")
-    ax.plot(t, audit["controller_energy_internal"], "--", label="NSD ports T_L V_L + T_E qE'")
-    ax.set_title(f"bound c^2 = {audit['energy_bound']:.4g} J (flywheels' initial energy)")
-    ax.set_xlabel("time [s]"); ax.set_ylabel("energy [J]"); ax.legend(); ax.grid(alpha=0.3)
+    ax.plot(t, audit["controller_energy_internal"], "--", label="NSD ports T_L V_L + T_E q_E'")
+    ax.set_title(f"bound c² = {audit['energy_bound']:.4g} J (the flywheels' initial energy)", fontsize=9)
+    ax.set_xlabel("time [s]"); ax.set_ylabel("energy [J]"); legend_outside(ax); ax.grid(alpha=0.3)
     save(fig, "energy")
     return paths
 
