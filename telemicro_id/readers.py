@@ -6,8 +6,8 @@ to ours and the units to SI (the sidecar's ``"columns"`` / ``"units"``,
 :mod:`telemicro_id.experiments`' job.
 
 * CSV: a header row and numbers, comma-separated (a UTF-8 byte-order mark is fine).  The body is
-  parsed by :func:`numpy.loadtxt` in one call; only when that fails is the file read again row by
-  row, to name the row, the column and the cell.  A last row cut by a writer that stopped
+  parsed from disk by :func:`numpy.loadtxt` in one call; only when that fails is the file read
+  again as text, row by row, to name the row, the column and the cell.  A last row cut by a writer that stopped
   mid-row (no end of line, fewer fields) is dropped with a warning.
 * MATLAB ``.mat``: variables named like the columns (``time``, ``voltage``, ``position`` ...,
   ``kind``, ``sample_time``), or one struct holding them (``save x.mat exp``), or iddata-style
@@ -42,6 +42,10 @@ def _err(error: type, path, msg: str):
 def read_csv(path: str | Path, error: type) -> dict[str, np.ndarray]:
     """The columns of a CSV file with a header row, by the header's names.
 
+    The usual file (UTF-8, every row ended) is parsed straight from disk by one
+    :func:`numpy.loadtxt` call; anything else -- a bad cell, a cut last row, another encoding --
+    goes through the text, row by row, to name the problem.
+
     Parameters
     ----------
     path : str or Path
@@ -55,22 +59,54 @@ def read_csv(path: str | Path, error: type) -> dict[str, np.ndarray]:
         ``{name: samples}`` in file order.
     """
     path = Path(path)
-    text = read_text(path, error, "CSV file")
-    if not text.strip():
-        raise _err(error, path, "file is empty: expected a header row 'time,voltage,...' and samples")
-    first, _, body = text.partition("\n")
     try:
-        header = [h.strip() for h in next(csv.reader([first]))]
+        with open(path, "rb") as f:
+            first = f.readline()
+            f.seek(0, 2)
+            size = f.tell()
+            f.seek(max(0, size - 1))
+            ended = f.read(1) == b"\n"
+        header = _header(path, first.decode("utf-8-sig"), error)
+    except (OSError, UnicodeDecodeError):
+        header, ended = None, False  # the text path names the problem
+    if header is not None and ended and size > len(first):
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("error")  # loadtxt warns on an input without data
+                data = np.loadtxt(path, delimiter=",", skiprows=1, encoding="utf-8-sig", comments=None,
+                                  quotechar='"', ndmin=2)
+            if data.shape[1] == len(header):
+                return {h: data[:, j] for j, h in enumerate(header)}
+        except (ValueError, UserWarning, UnicodeDecodeError):
+            pass
+    return _read_csv_text(path, error)
+
+
+def _header(path: Path, line: str, error: type) -> list[str] | None:
+    if not line.strip():
+        return None
+    try:
+        header = [h.strip() for h in next(csv.reader([line]))]
     except csv.Error as exc:
         raise _err(error, path, f"row 1: not a CSV header ({exc}): expected names separated by commas") from None
     if len(set(header)) != len(header):
         raise _err(error, path, f"duplicate column names in header {header}")
+    return header
+
+
+def _read_csv_text(path: Path, error: type) -> dict[str, np.ndarray]:
+    """The slow path: the whole text, a cut last row dropped, every bad cell named."""
+    text = read_text(path, error, "CSV file")
+    if not text.strip():
+        raise _err(error, path, "file is empty: expected a header row 'time,voltage,...' and samples")
+    first, _, body = text.partition("\n")
+    header = _header(path, first, error)
     body = _drop_cut_row(path, body, len(header))
     if not body.strip():
         raise _err(error, path, f"no samples after the header row {header}")
     try:
         with warnings.catch_warnings():
-            warnings.simplefilter("error")  # loadtxt warns (e.g. on an empty input): take the slow path
+            warnings.simplefilter("error")
             data = np.loadtxt(io.StringIO(body), delimiter=",", comments=None, quotechar='"', ndmin=2)
     except (ValueError, UserWarning):
         _diagnose(path, body, header, error)  # raises, naming row and column

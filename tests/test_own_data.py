@@ -263,3 +263,41 @@ def test_unreadable_matlab_content_is_named(tmp_path):
     (tmp_path / "bad73.mat").write_bytes(b"\0" * 512 + b"\x89HDF\r\n\x1a\n" + b"\0" * 64)
     with pytest.raises(ExperimentError, match=r"bad73.mat: cannot read as a MATLAB v7.3 \(HDF5\) .mat file"):
         load_experiment(tmp_path / "bad73.mat")
+
+
+# ------------------------------------------------------------------------------ the API and the CLI
+
+def test_fit_infers_the_model_logs_progress_and_quiet_silences_it(tmp_path, data_dir):
+    step = data_dir / "experiments" / "master_step_24V.csv"
+    base = ["fit", step, "--fix", "J=0.35e-4", "--fix", "L_eff=0.15"]
+    p = _run(*base, "--out", tmp_path / "m.json")
+    assert p.returncode == 0, p.stderr
+    assert json.loads((tmp_path / "m.json").read_text())["model"] == "master"
+    assert "[fit] iter   0  cost" in p.stderr  # progress: the estimation's log records on stderr
+    q = _run(*base, "--out", tmp_path / "q.json", "--quiet")
+    assert q.returncode == 0 and q.stderr == "", q.stderr
+    mixed = _run("fit", step, data_dir / "experiments" / "slave_sine_1Hz.csv", "--out", tmp_path / "x.json")
+    assert mixed.returncode == 2 and "the files belong to different models" in mixed.stderr
+    assert "master_step_24V.csv: master_step -> master" in mixed.stderr and not (tmp_path / "x.json").exists()
+
+
+def test_python_api_returns_figures_and_leaves_the_backend(data_dir, caplog):
+    import logging
+
+    import matplotlib
+    from matplotlib.figure import Figure
+
+    import telemicro_id
+    from telemicro_id import fit, plot_fit, validate
+
+    backend = matplotlib.get_backend()
+    with caplog.at_level(logging.INFO, logger="telemicro_id"):
+        res = fit(data_dir / "experiments" / "master_step_24V.csv", fix={"J": 0.35e-4, "L_eff": 0.15})
+    assert any("iter" in r.getMessage() for r in caplog.records if r.name == "telemicro_id.estimation")
+    assert res.params["a"] == pytest.approx(67.0, rel=0.01)  # Table I: a = 67
+    fig = plot_fit(res)
+    assert isinstance(fig, Figure) and matplotlib.get_backend() == backend
+    assert fig.axes[0].get_ylabel() == "angle [rad]" and fig.axes[0].get_xlabel() == "time [s]"
+    rows = validate(res.params, data_dir / "experiments" / "master_step_24V.csv")
+    assert rows[0]["nrmse"] < 0.01
+    assert telemicro_id.__version__ == "0.1.0" and "linearize" in dir(telemicro_id)
