@@ -31,3 +31,33 @@ try:
     __version__ = _version("telemicro")
 except _NotInstalled:  # pragma: no cover - run from a source tree without installing
     __version__ = "0+unknown"
+
+
+def lazy_api(package: str, api: dict):
+    """``(__getattr__, __dir__)`` for a package whose names are imported from its modules on first use.
+
+    Parameters
+    ----------
+    package : str
+        The package (``__name__``).
+    api : dict
+        ``{name: module}``: ``name`` is ``package.module.name``.
+
+    Returns
+    -------
+    tuple of callables
+    """
+    import importlib
+    import sys
+
+    def __getattr__(name):
+        if name in api:
+            value = getattr(importlib.import_module(f"{package}.{api[name]}"), name)
+            setattr(sys.modules[package], name, value)
+            return value
+        raise AttributeError(f"module {package!r} has no attribute {name!r}")
+
+    def __dir__():
+        return sorted(set(vars(sys.modules[package])) | set(api))
+
+    return __getattr__, __dir__

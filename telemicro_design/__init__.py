@@ -8,9 +8,7 @@ The everyday API (loaded on first use)::
     run = simulate(d, duration=2.0)        # the controller on the true plant
     G = linearize_loop(d)                  # the sampled loop at rest, a control.StateSpace
 """
-from importlib import import_module as _import
-
-from telemicro_contract import __version__
+from telemicro_contract import __version__, lazy_api
 
 _API = {
     "load_design": "design", "save_design": "design", "Design": "design", "DesignError": "design",
@@ -22,13 +20,4 @@ _API = {
 __all__ = ["__version__", *_API]
 
 
-def __getattr__(name):
-    if name in _API:
-        value = getattr(_import(f"{__name__}.{_API[name]}"), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__():
-    return sorted(set(globals()) | set(_API))
+__getattr__, __dir__ = lazy_api(__name__, _API)

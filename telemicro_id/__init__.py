@@ -12,9 +12,7 @@ stays light)::
 Progress goes to :mod:`logging` (logger ``telemicro_id``): ``logging.basicConfig(level="INFO")``
 shows it.
 """
-from importlib import import_module as _import
-
-from telemicro_contract import __version__
+from telemicro_contract import __version__, lazy_api
 
 #: name -> module of the lazily imported API
 _API = {
@@ -32,13 +30,4 @@ _API = {
 __all__ = ["__version__", *_API]
 
 
-def __getattr__(name):
-    if name in _API:
-        value = getattr(_import(f"{__name__}.{_API[name]}"), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__():
-    return sorted(set(globals()) | set(_API))
+__getattr__, __dir__ = lazy_api(__name__, _API)
