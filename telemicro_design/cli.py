@@ -100,8 +100,8 @@ def _cmd_simulate(ns) -> int:
         um = 1e6
         print(f"{design.name}: {summary['duration']:g} s, {summary['samples']} samples, "
               f"{summary['wall_seconds']:.2f} s wall")
-        print(f"  position error rms {summary['position_error_rms'] * um:.3f} um, "
-              f"max {summary['position_error_max'] * um:.3f} um")
+        print(f"  position error rms {summary['position_error_rms'] * um:.3f} µm, "
+              f"max {summary['position_error_max'] * um:.3f} µm")
         fe = summary["force_error_rms"]
         print(f"  contact force max {summary['contact_force_max']:.3f} N, force error rms "
               + ("(no contact)" if fe is None else f"{fe:.4f} N"))
