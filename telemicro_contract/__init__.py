@@ -17,9 +17,47 @@ module                     owns
 ``packets``                the online-tuning packet layout and status codes
 ``io``                     atomic writes and the outputs of one command
 ``cli``                    the exit-status contract of the command lines
+``logs``                   progress and warnings through logging; the command lines' stderr
 =========================  =====================================================================
 
 Everything here is frozen (tuples, read-only mappings, frozen dataclasses) and checked once when
 the module is imported.  The generated C header ``tm_contract.h``
 (``telemicro_runtime.contract_c``) is written from these tables.
 """
+from importlib.metadata import PackageNotFoundError as _NotInstalled, version as _version
+
+try:
+    #: The version of the installed ``telemicro`` distribution (pyproject.toml), one for all packages.
+    __version__ = _version("telemicro")
+except _NotInstalled:  # pragma: no cover - run from a source tree without installing
+    __version__ = "0+unknown"
+
+
+def lazy_api(package: str, api: dict):
+    """``(__getattr__, __dir__)`` for a package whose names are imported from its modules on first use.
+
+    Parameters
+    ----------
+    package : str
+        The package (``__name__``).
+    api : dict
+        ``{name: module}``: ``name`` is ``package.module.name``.
+
+    Returns
+    -------
+    tuple of callables
+    """
+    import importlib
+    import sys
+
+    def __getattr__(name):
+        if name in api:
+            value = getattr(importlib.import_module(f"{package}.{api[name]}"), name)
+            setattr(sys.modules[package], name, value)
+            return value
+        raise AttributeError(f"module {package!r} has no attribute {name!r}")
+
+    def __dir__():
+        return sorted(set(vars(sys.modules[package])) | set(api))
+
+    return __getattr__, __dir__
