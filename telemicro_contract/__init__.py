@@ -17,6 +17,7 @@ module                     owns
 ``packets``                the online-tuning packet layout and status codes
 ``io``                     atomic writes and the outputs of one command
 ``cli``                    the exit-status contract of the command lines
+``executors``              one interface to run many tasks: this process, a local pool or Dask
 =========================  =====================================================================
 
 Everything here is frozen (tuples, read-only mappings, frozen dataclasses) and checked once when

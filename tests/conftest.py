@@ -18,3 +18,15 @@ def root() -> Path:
 @pytest.fixture(scope="session")
 def data_dir() -> Path:
     return ROOT / "data"
+
+
+@pytest.fixture(scope="session")
+def dask_client():
+    """A ``dask.distributed.LocalCluster`` of 2 single-threaded worker processes on this machine."""
+    from distributed import Client, LocalCluster
+
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None)
+    client = Client(cluster)
+    yield client
+    client.close()
+    cluster.close()
