@@ -15,6 +15,20 @@ Sub-commands
     ``DIR/timeseries.npz``, figures like Figs 6-11 and ``DIR/summary.json`` (tracking errors,
     contact force, energy audit, flywheel speeds, assumption violations, wall seconds).
 
+``sweep STUDY.toml --out DIR [--scheduler tcp://HOST:PORT | --workers N] [--force] [--no-progress]``
+    A design study (:mod:`telemicro_design.studies`): every point's gate checks with margins and
+    the scenario's metrics, one table ``DIR/results.csv`` / ``results.parquet`` with provenance,
+    figures; resumable (points in ``DIR/points.jsonl`` are not run again); a progress bar with an
+    ETA.  Runs on a local process pool (all cores) or, with ``--scheduler`` or the environment
+    variable ``TELEMICRO_SCHEDULER``, on a Dask cluster.  Exit 0 when every point ran, 1 when some
+    failed (rerun to retry them), 2 on a bad study file.
+
+``optimize DESIGN.toml --vary KEY,... --objective NAME --out BEST.toml [--robust N]``
+    The design that minimises a tracking objective of the scenario with every gate check kept as
+    a constraint (:mod:`telemicro_design.studies.optimize`); writes a design file that passes the
+    gate and prints the objective before and after.  Exit 0 when the result passes the gate and
+    is no worse than the start, 1 otherwise, 2 on bad input.
+
 Exit status: 0 when every check holds, 1 when any fails, 2 on bad input (one line naming the file
 and the key, the contract of :mod:`telemicro_contract.cli`); ``--suggest`` refuses an existing
 file unless ``--force`` is given.  ``simulate``: 0 when the energy audit holds (generated energy <= c^2 at every
@@ -113,6 +127,37 @@ def _cmd_simulate(ns) -> int:
     return 0 if summary["controller_energy_max"] <= summary["energy_bound"] else 1
 
 
+def _cmd_sweep(ns) -> int:
+    from telemicro_contract.executors import get_executor
+
+    from .studies import load_study, run_sweep
+    from .studies.sweep import check_sweep
+
+    study = load_study(ns.study)
+    progress = sys.stderr.isatty() if ns.progress is None else ns.progress
+    with get_executor(ns.scheduler, ns.workers) as ex:
+        print(f"{study.path}: {len(study.points)} points ({study.method}, axes {', '.join(study.keys)}) on "
+              f"{ex.name} with {ex.workers} worker(s)", flush=True)
+        try:
+            res = run_sweep(study, ns.out, ex, force=ns.force, progress=progress, figures=not ns.no_figures)
+        except KeyboardInterrupt:
+            print(f"interrupted: the finished points are in {ns.out}/points.jsonl; rerun the same command "
+                  "to resume", file=sys.stderr)
+            return 130
+    rows = res.rows
+    ok = [r for r in rows if r["gate_passed"]]
+    print(f"{len(rows)} of {len(study.points)} points in the table ({res.ran} run now, "
+          f"{len(rows) - res.ran} resumed); {len(ok)} pass the gate")
+    sim = [r for r in ok if r.get("status") == "ok"]
+    if sim:
+        best = min(sim, key=lambda r: r["position_error_rms"])
+        print(f"best passing position error rms {best['position_error_rms'] * 1e6:.4g} um at point "
+              f"{best['point']}: " + ", ".join(f"{k} = {best[k]:.6g}" for k in study.keys))
+    print("wrote " + ", ".join(str(p) for p in res.files))
+    check_sweep(res)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser; sub-commands are sub-parsers with ``func`` set to their handler."""
     ap = argparse.ArgumentParser(prog="telemicro-design", description=__doc__,
@@ -146,6 +191,23 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     s.add_argument("--json", action="store_true", help="print summary.json")
     s.set_defaults(func=_cmd_simulate)
+
+    w = sub.add_parser("sweep", help="design study: gate and scenario over grids / LHS / Monte Carlo",
+                       description="Run a study file (docs/studies.md): per point the gate's checks with "
+                                   "margins and the scenario's metrics; one table (CSV, Parquet), figures; "
+                                   "resumable. Exit 0: all points ran, 1: some failed, 2: bad input.")
+    w.add_argument("study", help="study file (TOML), e.g. data/studies/gains.toml")
+    w.add_argument("--out", required=True, metavar="DIR", help="output directory (resumed when it holds this study)")
+    w.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                   help="run on this Dask scheduler (default: $TELEMICRO_SCHEDULER, else a local pool)")
+    w.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="local worker processes (default: every core; 1: in this process)")
+    w.add_argument("--force", action="store_true", help="replace the results of another study in DIR")
+    w.add_argument("--progress", dest="progress", action="store_true", default=None,
+                   help="progress bar with ETA on stderr (default: when stderr is a terminal)")
+    w.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
+    w.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    w.set_defaults(func=_cmd_sweep)
     return ap
 
 
