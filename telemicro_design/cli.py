@@ -158,6 +158,43 @@ def _cmd_sweep(ns) -> int:
     return 0
 
 
+def _cmd_optimize(ns) -> int:
+    from telemicro_contract.executors import get_executor
+
+    from .passivity import check_design
+    from .studies.optimize import optimize_design
+
+    design = load_design(ns.design)
+    Outputs([ns.out], force=ns.force)  # an earlier result is not silently replaced
+    if ns.duration is not None and not ns.duration > 0:
+        raise DesignError(f"--duration {ns.duration}: must be > 0 s")
+    with get_executor(ns.scheduler, ns.workers if ns.robust else (ns.workers or 1)) as ex:
+        res = optimize_design(design, ns.vary.split(","), ns.objective, robust=ns.robust, spread=ns.spread,
+                              seed=ns.seed, executor=ex, max_evals=ns.max_evals, range_factor=ns.range,
+                              duration=ns.duration, stream=sys.stdout if ns.verbose else None)
+    report = check_design(res.design, suggest=False)
+    changes = "; ".join(f"{k}: {a:.6g} -> {b:.6g}" for k, (a, b) in res.values.items())
+    header = (f"written by telemicro-design optimize from {design.path}\n"
+              f"objective {ns.objective}{f' (mean over {ns.robust} believed samples)' if ns.robust else ''}: "
+              f"{res.start_objective:.6g} -> {res.objective:.6g} ({res.improvement:.3g}x); {res.method}, "
+              f"{res.evaluations} evaluations\nchanged: {changes}\ntightest check: {res.tightest}")
+    written = save_design(res.design, ns.out, header=header)
+    out = {"objective": ns.objective, "start_objective": res.start_objective, "objective_value": res.objective,
+           "improvement": res.improvement, "start_passes_gate": res.start_passes, "passes_gate": report.passed,
+           "values": res.values, "evaluations": res.evaluations, "method": res.method, "message": res.message,
+           "tightest": res.tightest, "design": str(written)}
+    if ns.json:
+        print(json.dumps(out, indent=2))
+    else:
+        print(f"{design.name}: {ns.objective} {res.start_objective:.6g} (start{'' if res.start_passes else ', fails the gate'})"
+              f" -> {res.objective:.6g} ({res.improvement:.3g}x better) after {res.evaluations} evaluations ({res.method})")
+        for k, (a, b) in res.values.items():
+            print(f"  {k}: {a:.6g} -> {b:.6g}")
+        print(f"  gate: {'passes every check' if report.passed else 'FAILS'}; tightest {res.tightest}")
+        print(f"wrote {written}")
+    return 0 if report.passed and res.objective <= res.start_objective else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser; sub-commands are sub-parsers with ``func`` set to their handler."""
     ap = argparse.ArgumentParser(prog="telemicro-design", description=__doc__,
@@ -208,6 +245,31 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     w.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     w.set_defaults(func=_cmd_sweep)
+
+    o = sub.add_parser("optimize", help="best tracking design with every gate check kept (COBYQA)",
+                       description="Minimise a tracking objective of the design's scenario over the --vary keys "
+                                   "with every gate check as a constraint; write the best design that passes "
+                                   "the gate. Exit 0: written and no worse than the start, 1: not, 2: bad input.")
+    o.add_argument("design", help="start design, e.g. data/designs/paper_table_iv.toml")
+    o.add_argument("--vary", required=True, metavar="KEY,...", help="design keys, e.g. Kp,Kv,delta_v or flywheels.E1.f_o")
+    o.add_argument("--objective", default="position_error_rms",
+                   help="position_error_rms (default), position_error_max, force_error_rms or tracking")
+    o.add_argument("--out", required=True, metavar="BEST.toml", help="the optimised design file")
+    o.add_argument("--force", action="store_true", help="replace an existing --out")
+    o.add_argument("--robust", type=int, default=0, metavar="N",
+                   help="mean objective over N believed-parameter samples, every check with each")
+    o.add_argument("--spread", type=float, default=0.3, help="log-normal spread of the samples (default 0.3)")
+    o.add_argument("--seed", type=int, default=0, help="seed of the samples")
+    o.add_argument("--max-evals", type=int, default=120, help="objective evaluations at most (default 120)")
+    o.add_argument("--range", type=float, default=10.0, metavar="FACTOR",
+                   help="each value within [start/FACTOR, start*FACTOR] (default 10)")
+    o.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="seconds of the scenario per run (default: the design's; the file keeps its own)")
+    o.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run the robust samples on this Dask scheduler")
+    o.add_argument("--workers", type=int, default=None, metavar="N", help="local worker processes for --robust")
+    o.add_argument("--verbose", action="store_true", help="one line per evaluation")
+    o.add_argument("--json", action="store_true", help="print the result as JSON")
+    o.set_defaults(func=_cmd_optimize)
     return ap
 
 
