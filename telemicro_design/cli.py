@@ -23,7 +23,7 @@ Sub-commands
     variable ``TELEMICRO_SCHEDULER``, on a Dask cluster.  Exit 0 when every point ran, 1 when some
     failed (rerun to retry them), 2 on a bad study file.
 
-``optimize DESIGN.toml --vary KEY,... --objective NAME --out BEST.toml [--robust N]``
+``optimize DESIGN.toml --vary KEY,... --objective NAME --out BEST.toml [--robust N] [--starts N]``
     The design that minimises a tracking objective of the scenario with every gate check kept as
     a constraint (:mod:`telemicro_design.studies.optimize`); writes a design file that passes the
     gate and prints the objective before and after.  Exit 0 when the result passes the gate and
@@ -168,10 +168,10 @@ def _cmd_optimize(ns) -> int:
     Outputs([ns.out], force=ns.force)  # an earlier result is not silently replaced
     if ns.duration is not None and not ns.duration > 0:
         raise DesignError(f"--duration {ns.duration}: must be > 0 s")
-    with get_executor(ns.scheduler, ns.workers if ns.robust else (ns.workers or 1)) as ex:
+    with get_executor(ns.scheduler, ns.workers if ns.starts > 1 else (ns.workers or 1)) as ex:
         res = optimize_design(design, ns.vary.split(","), ns.objective, robust=ns.robust, spread=ns.spread,
                               seed=ns.seed, executor=ex, max_evals=ns.max_evals, range_factor=ns.range,
-                              duration=ns.duration, stream=sys.stdout if ns.verbose else None)
+                              duration=ns.duration, starts=ns.starts, verbose=ns.verbose)
     report = check_design(res.design, suggest=False)
     changes = "; ".join(f"{k}: {a:.6g} -> {b:.6g}" for k, (a, b) in res.values.items())
     header = (f"written by telemicro-design optimize from {design.path}\n"
@@ -265,8 +265,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="each value within [start/FACTOR, start*FACTOR] (default 10)")
     o.add_argument("--duration", type=float, default=None, metavar="S",
                    help="seconds of the scenario per run (default: the design's; the file keeps its own)")
-    o.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run the robust samples on this Dask scheduler")
-    o.add_argument("--workers", type=int, default=None, metavar="N", help="local worker processes for --robust")
+    o.add_argument("--starts", type=int, default=1, metavar="N",
+                   help="local searches: from the design and N-1 Latin-hypercube points of the box (default 1)")
+    o.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run the local searches on this Dask scheduler")
+    o.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="local worker processes for --starts (default: every core)")
     o.add_argument("--verbose", action="store_true", help="one line per evaluation")
     o.add_argument("--json", action="store_true", help="print the result as JSON")
     o.set_defaults(func=_cmd_optimize)

@@ -75,3 +75,15 @@ def test_existing_output_is_not_replaced(short_table_iv, tmp_path, capsys):
 def test_unknown_objective_raises_before_any_run(short_table_iv):
     with pytest.raises(OptimizeError, match="choose one of"):
         optimize_design(load_design(short_table_iv), ["Kp"], objective="nope")
+
+
+def test_several_starts_run_as_tasks_and_the_best_passing_wins(short_table_iv):
+    from telemicro_contract.executors import LocalPool
+
+    start = load_design(short_table_iv).replace(controller={"delta_v": 0.8})
+    with LocalPool(2) as ex:
+        res = optimize_design(start, ["Kp", "Kv"], starts=3, max_evals=8, executor=ex)
+    assert {h["start"] for h in res.history} == {0, 1, 2}
+    best = min(h["objective"] for h in res.history if h["feasible"])
+    assert res.objective == best <= res.start_objective
+    assert check_design(res.design, suggest=False).passed

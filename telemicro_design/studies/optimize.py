@@ -35,7 +35,8 @@ from ..energy import summarize
 from ..passivity import all_checks, check_design
 from .keys import key_value, resolve_key, with_values
 
-__all__ = ["OBJECTIVES", "MARGIN_TOL", "OptimizeError", "OptimizeResult", "objective_value", "optimize_design"]
+__all__ = ["OBJECTIVES", "MARGIN_TOL", "OptimizeError", "OptimizeResult", "Problem", "objective_value",
+           "optimize_design"]
 
 #: Objectives: a metric of :func:`telemicro_design.energy.summarize`, or ``tracking`` = position
 #: error rms / its start value + force error rms in contact / its start value.
@@ -147,9 +148,107 @@ def _relative_margins(designs: list) -> np.ndarray:
     return np.array(out)
 
 
+@dataclass
+class Problem:
+    """The optimisation problem in log coordinates z (picklable: one local search is a task).
+
+    Attributes
+    ----------
+    design : Design
+        The start.
+    keys : list of str
+        Varied dotted keys.
+    x0 : numpy.ndarray
+        Their start values.
+    believed : list
+        Believed-parameter sets of the robust samples (``[None]``: the design's own).
+    objective : str
+    duration : float or None
+    reference : dict
+        Start metrics for the ``tracking`` objective.
+    J0 : float
+        The start's objective.
+    limit : float
+        |z_i| <= limit = log(range factor).
+    verbose : bool
+        Print one line per evaluation.
+    """
+
+    design: Design
+    keys: list
+    x0: np.ndarray
+    believed: list
+    objective: str
+    duration: float | None
+    reference: dict = field(default_factory=dict)
+    J0: float = math.nan
+    limit: float = math.log(10.0)
+    verbose: bool = False
+
+    def at(self, z) -> Design:
+        """The design at z (v = x0 * exp(z))."""
+        return with_values(self.design, {k: float(v) for k, v in zip(self.keys, self.x0 * np.exp(z))})
+
+    def runs(self, d: Design) -> list:
+        """``d`` with each robust sample's believed values (or ``[d]``)."""
+        return [d if b is None else d.replace(believed=b) for b in self.believed]
+
+    def metrics(self, d: Design) -> list:
+        """The runs' metrics, in this process."""
+        return [_metrics((r, self.duration)) for r in self.runs(d)]
+
+    def margins(self, z) -> np.ndarray:
+        """Relative margins minus :data:`MARGIN_TOL` of every check of every run (>= 0: feasible)."""
+        return _relative_margins(self.runs(self.at(z)))
+
+
+def _local_search(task: tuple) -> dict:
+    """One local search from ``z_start`` (an executor task): ``{"history", "message"}``.
+
+    Parameters
+    ----------
+    task : tuple
+        ``(problem, z_start, method, max_evals)``; method ``"COBYQA"`` or ``"SLSQP"`` (gradient-based
+        with finite differences, the comparison of benchmarks/bench_optimize.py).
+    """
+    from scipy.optimize import Bounds, NonlinearConstraint, minimize
+
+    pb, z_start, method, max_evals = task
+    history: list = []
+    cache: dict = {}
+
+    def fun(z):
+        key = tuple(np.round(z, 15))
+        if key not in cache:
+            d = pb.at(z)
+            J = objective_value(pb.metrics(d), pb.objective, pb.reference)
+            J = J if math.isfinite(J) else UNSTABLE_PENALTY * pb.J0
+            cache[key] = J
+            feas = bool(np.all(_relative_margins(pb.runs(d)) >= 0))
+            history.append({"z": list(map(float, z)), "objective": J, "feasible": feas})
+            if pb.verbose:
+                vals = ", ".join(f"{k.split('.')[-1]}={v:.5g}" for k, v in zip(pb.keys, pb.x0 * np.exp(z)))
+                print(f"eval {len(history)}: {vals} -> {pb.objective} {J:.6g}{'' if feas else ' (infeasible)'}",
+                      flush=True)
+        return cache[key]
+
+    n = len(pb.keys)
+    bounds = Bounds(-pb.limit * np.ones(n), pb.limit * np.ones(n))
+    cons = [NonlinearConstraint(pb.margins, 0.0, np.inf)]
+    if method == "COBYQA":
+        res = minimize(fun, z_start, method="COBYQA", bounds=bounds, constraints=cons,
+                       options={"maxfev": int(max_evals), "initial_tr_radius": 1.0, "final_tr_radius": 1e-4})
+    else:
+        res = minimize(fun, z_start, method="SLSQP", bounds=bounds,
+                       constraints=[{"type": "ineq", "fun": pb.margins}],
+                       options={"maxiter": int(max_evals), "ftol": 1e-12})
+    return {"history": history, "message": str(res.message)}
+
+
 def optimize_design(design: Design, vary, objective: str = "position_error_rms", robust: int = 0,
                     spread: float = 0.3, seed: int = 0, executor=None, max_evals: int = 120,
-                    range_factor: float = 10.0, duration: float | None = None, stream=None) -> OptimizeResult:
+                    range_factor: float = 10.0, duration: float | None = None, starts: int = 1,
+                    method: str = "COBYQA", verbose: bool = False) -> OptimizeResult:
     """Minimise ``objective`` over the ``vary`` keys subject to every gate check (module docstring).
 
     Parameters
@@ -167,28 +266,35 @@ def optimize_design(design: Design, vary, objective: str = "position_error_rms",
     spread : float, optional
         Log-normal spread of the samples.
     seed : int, optional
-        Seed of the samples.
+        Seed of the samples and of the extra starts.
     executor : telemicro_contract.executors.Executor, optional
-        Runs the samples of one evaluation (default: in this process).
+        Runs the local searches, one task per start (default: in this process).
     max_evals : int, optional
-        Objective evaluations at most.
+        Objective evaluations of one local search at most.
     range_factor : float, optional
         Each value stays within [start / range_factor, start * range_factor].
     duration : float, optional
         Seconds of the scenario per run [s] (default: the design's).
-    stream : file, optional
-        One line per evaluation.
+    starts : int, optional
+        Local searches: from the design, and ``starts - 1`` from Latin-hypercube points of the box
+        (a local method finds a local optimum; the best passing design of all wins).
+    method : {"COBYQA", "SLSQP"}, optional
+        Derivative-free (default) or gradient-based with finite differences (for comparison).
+    verbose : bool, optional
+        One line per evaluation on stdout.
 
     Returns
     -------
     OptimizeResult
     """
-    from scipy.optimize import Bounds, NonlinearConstraint, minimize
+    from scipy.stats import qmc
 
     from telemicro_contract.executors import SerialExecutor
 
     if objective not in OBJECTIVES:
         raise OptimizeError(f"--objective {objective!r} is unknown: choose one of {list(OBJECTIVES)}")
+    if method not in ("COBYQA", "SLSQP"):
+        raise OptimizeError(f"method {method!r}: choose COBYQA or SLSQP")
     keys = [resolve_key(k.strip(), "--vary", OptimizeError) for k in vary if k.strip()]
     if not keys:
         raise OptimizeError("--vary names no key: give e.g. --vary Kp,Kv")
@@ -206,74 +312,50 @@ def optimize_design(design: Design, vary, objective: str = "position_error_rms",
     if int(max_evals) < 2 * len(keys) + 2:
         raise OptimizeError(f"--max-evals {max_evals}: COBYQA needs at least {2 * len(keys) + 2} "
                             f"evaluations for {len(keys)} key(s)")
+    if int(starts) < 1:
+        raise OptimizeError(f"--starts {starts}: need at least 1")
     executor = executor or SerialExecutor()
     believed = believed_samples(design, robust, spread=spread, seed=seed) if robust else [None]
-    x0 = np.array(x0)
-
-    def at(z) -> Design:
-        return with_values(design, {k: float(v) for k, v in zip(keys, x0 * np.exp(z))})
-
-    def runs(d: Design) -> list:
-        return [d if b is None else d.replace(believed=b) for b in believed]
-
-    def metrics(d: Design) -> list:
-        res = executor.map(_metrics, [(r, duration) for r in runs(d)])
-        bad = [r for r in res if not r.ok]
-        if bad:
-            raise SolverError(f"optimize: a closed-loop run failed: {bad[0].error}")
-        return [r.value for r in res]
-
-    z0 = np.zeros(len(keys))
-    start = design
-    m0 = metrics(start)
-    reference = {k: float(np.mean([m[k] for m in m0 if m.get(k) is not None] or [math.nan]))
-                 for k in ("position_error_rms", "force_error_rms")}
-    if not math.isfinite(reference["position_error_rms"]):
+    pb = Problem(design, keys, np.array(x0), believed, objective, duration, limit=math.log(range_factor),
+                 verbose=verbose)
+    m0 = pb.metrics(design)
+    if any(m.get("unstable") for m in m0):
         raise SolverError("optimize: the start design's closed loop diverges; start from a stable design")
-    J0 = objective_value(m0, objective, reference)
-    history = [{"z": z0.tolist(), "objective": J0, "feasible": bool(np.all(_relative_margins(runs(start)) >= 0))}]
-    cache = {tuple(z0): J0}
-
-    def fun(z):
-        key = tuple(np.round(z, 15))
-        if key not in cache:
-            d = at(z)
-            J = objective_value(metrics(d), objective, reference)
-            J = J if math.isfinite(J) else UNSTABLE_PENALTY * J0
-            cache[key] = J
-            feas = bool(np.all(_relative_margins(runs(d)) >= 0))
-            history.append({"z": list(map(float, z)), "objective": J, "feasible": feas})
-            if stream is not None:
-                vals = ", ".join(f"{k.split('.')[-1]}={v:.5g}" for k, v in zip(keys, x0 * np.exp(z)))
-                print(f"eval {len(history) - 1}: {vals} -> {objective} {J:.6g}{'' if feas else ' (infeasible)'}",
-                      file=stream, flush=True)
-        return cache[key]
-
-    def cons(z):
-        return _relative_margins(runs(at(z)))
-
-    lim = math.log(range_factor)
-    res = minimize(fun, z0, method="COBYQA", bounds=Bounds(-lim * np.ones(len(keys)), lim * np.ones(len(keys))),
-                   constraints=[NonlinearConstraint(cons, 0.0, np.inf)],
-                   options={"maxfev": int(max_evals), "initial_tr_radius": 0.5, "final_tr_radius": 1e-3})
-    start_passes = check_design(start, suggest=False).passed
+    pb.reference = {k: float(np.mean([m[k] for m in m0 if m.get(k) is not None] or [math.nan]))
+                    for k in ("position_error_rms", "force_error_rms")}
+    pb.J0 = J0 = objective_value(m0, objective, pb.reference)
+    z0 = np.zeros(len(keys))
+    history = [{"z": z0.tolist(), "objective": J0, "feasible": bool(np.all(pb.margins(z0) >= 0)), "start": 0}]
+    zs = [z0]
+    if starts > 1:
+        u = qmc.LatinHypercube(d=len(keys), seed=seed).random(int(starts) - 1)
+        zs += [pb.limit * (2.0 * row - 1.0) for row in u]
+    out = executor.map(_local_search, [(pb, z, method, max_evals) for z in zs])
+    bad = [r for r in out if not r.ok]
+    if bad:
+        raise SolverError(f"optimize: a local search failed: {bad[0].error}")
+    messages = []
+    for i, r in enumerate(out):
+        history += [{**h, "start": i} for h in r.value["history"]]
+        messages.append(r.value["message"])
+    start_passes = check_design(design, suggest=False).passed
     best = None
     for h in sorted(history, key=lambda h: h["objective"]):
         if not h["feasible"]:
             continue
-        cand = at(np.array(h["z"]))
-        if all(check_design(r, suggest=False).passed for r in runs(cand)):
+        cand = pb.at(np.array(h["z"]))
+        if all(check_design(r, suggest=False).passed for r in pb.runs(cand)):
             best = (cand, h)
             break
     if best is None:
         raise SolverError(f"optimize: none of the {len(history)} evaluated designs passes every check of the "
-                          f"gate ({res.message}); widen --range or vary other keys")
+                          f"gate ({messages[0]}); widen --range or vary other keys")
     final, h = best
-    checks = [c for r in runs(final) for c in all_checks(r)]
+    checks = [c for r in pb.runs(final) for c in all_checks(r)]
     tight = min(checks, key=lambda c: c.margin / max(abs(c.lhs), abs(c.rhs), 1e-300))
     rel = tight.margin / max(abs(tight.lhs), abs(tight.rhs), 1e-300)
     return OptimizeResult(
         design=final, start_objective=J0, objective=h["objective"], start_passes=start_passes,
-        values={k: (float(a), float(b)) for k, a, b in zip(keys, x0, x0 * np.exp(np.array(h["z"])))},
-        evaluations=len(history), history=history, message=str(res.message),
+        values={k: (float(a), float(b)) for k, a, b in zip(keys, pb.x0, pb.x0 * np.exp(np.array(h["z"])))},
+        evaluations=len(history), history=history, method=method, message=messages[h["start"]],
         tightest=f"{tight.id}/{tight.parameters} (relative margin {rel:.3g})")
