@@ -177,6 +177,9 @@ class Executor:
         TaskResult
             In completion order; ``index`` is the argument's position.
         """
+        yield from self._imap(fn, args, _check_timeout(timeout))
+
+    def _imap(self, fn, args, timeout):  # the executor's own way; timeout already checked
         raise NotImplementedError
 
     def map(self, fn: Callable, args: Sequence, timeout: float | None = None) -> list:
@@ -220,8 +223,7 @@ class SerialExecutor(Executor):
     name = "serial"
     workers = 1
 
-    def imap(self, fn, args, timeout=None):
-        timeout = _check_timeout(timeout)
+    def _imap(self, fn, args, timeout):
         for i, arg in enumerate(args):
             status, value, seconds = _call(fn, arg) if timeout is None else _call_in_child(fn, arg, timeout)
             yield _result(i, status, value, seconds)
@@ -280,9 +282,7 @@ class LocalPool(Executor):
         self.workers = n
         self._pool = pebble.ProcessPool(max_workers=n, context=multiprocessing.get_context(context))
 
-    def imap(self, fn, args, timeout=None):
-        timeout = _check_timeout(timeout)
-
+    def _imap(self, fn, args, timeout):
         def submit(arg):
             return self._pool.schedule(_call, args=(fn, arg), timeout=timeout)
 
@@ -333,10 +333,9 @@ class DaskExecutor(Executor):
         info = self._client.scheduler_info()
         self.workers = max(1, sum(w.get("nthreads", 1) for w in info.get("workers", {}).values()))
 
-    def imap(self, fn, args, timeout=None):
+    def _imap(self, fn, args, timeout):
         from distributed import as_completed
 
-        timeout = _check_timeout(timeout)
         done = as_completed()
 
         def submit(arg):

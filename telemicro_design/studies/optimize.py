@@ -164,6 +164,7 @@ class Problem:
         Believed-parameter sets of the robust samples (``[None]``: the design's own).
     objective : str
     duration : float or None
+        Seconds of the scenario per run [s] (None: the design's).
     reference : dict
         Start metrics for the ``tracking`` objective.
     J0 : float
@@ -186,19 +187,41 @@ class Problem:
     verbose: bool = False
 
     def at(self, z) -> Design:
-        """The design at z (v = x0 * exp(z))."""
+        """The design at z (v = x0 * exp(z)).
+
+        Parameters
+        ----------
+        z : array_like
+            Log coordinates log(v / v0), one per key [-].
+        """
         return with_values(self.design, {k: float(v) for k, v in zip(self.keys, self.x0 * np.exp(z))})
 
     def runs(self, d: Design) -> list:
-        """``d`` with each robust sample's believed values (or ``[d]``)."""
+        """``d`` with each robust sample's believed values (or ``[d]``).
+
+        Parameters
+        ----------
+        d : Design
+        """
         return [d if b is None else d.replace(believed=b) for b in self.believed]
 
     def metrics(self, d: Design) -> list:
-        """The runs' metrics, in this process."""
+        """The runs' metrics, in this process.
+
+        Parameters
+        ----------
+        d : Design
+        """
         return [_metrics((r, self.duration)) for r in self.runs(d)]
 
     def margins(self, z) -> np.ndarray:
-        """Relative margins minus :data:`MARGIN_TOL` of every check of every run (>= 0: feasible)."""
+        """Relative margins minus :data:`MARGIN_TOL` of every check of every run (>= 0: feasible).
+
+        Parameters
+        ----------
+        z : array_like
+            Log coordinates log(v / v0), one per key [-].
+        """
         return _relative_margins(self.runs(self.at(z)))
 
 
@@ -230,7 +253,7 @@ def _local_search(task: tuple) -> dict:
                 vals = ", ".join(f"{k.split('.')[-1]}={v:.5g}" for k, v in zip(pb.keys, pb.x0 * np.exp(z)))
                 print(f"eval {len(history)}: {vals} -> {pb.objective} {J:.6g}{'' if feas else ' (infeasible)'}",
                       flush=True)
-        return cache[key]
+        return cache[key] / pb.J0  # order one for the optimiser (a rms error is ~1e-7 m)
 
     n = len(pb.keys)
     bounds = Bounds(-pb.limit * np.ones(n), pb.limit * np.ones(n))

@@ -108,7 +108,13 @@ class Axis:
         return [self.actual(v) for v in raw]
 
     def from_unit(self, u: float) -> float:
-        """The axis value at u in [0, 1) of the range (Latin hypercube and uniform draws)."""
+        """The axis value at u in [0, 1) of the range (Latin hypercube and uniform draws).
+
+        Parameters
+        ----------
+        u : float
+            Position in the range, 0 = min, 1 = max (in the axis' scale).
+        """
         if self.scale == "log":
             v = math.exp(math.log(self.low) + u * (math.log(self.high) - math.log(self.low)))
         else:
@@ -116,7 +122,13 @@ class Axis:
         return self.actual(v)
 
     def actual(self, v):
-        """A drawn or listed number as the design value (times the base value when relative)."""
+        """A drawn or listed number as the design value (times the base value when relative).
+
+        Parameters
+        ----------
+        v : float or bool
+            The number [unit of the key; a factor [-] when ``relative``].
+        """
         if isinstance(v, bool):
             return v
         v = float(v)
@@ -140,6 +152,7 @@ class Study:
     samples, seed : int
     simulate : bool
     timeout : float or None
+        Seconds one point may take [s] (None: no limit).
     points : list of dict
         ``{axis key: value}`` per point, in point order.
     designs : list of Design
