@@ -43,6 +43,12 @@ def main():
     base = time.perf_counter() - t
     rows = [("single process (plain loop, baseline)", 1, base, warm)]
 
+    gate_tasks = [(d, False) for d in designs] * 20  # the gate only: ~1 ms of work per task
+    t = time.perf_counter()
+    gate_ref = [evaluate_point(x) for x in gate_tasks]
+    gate_base = time.perf_counter() - t
+    gate = {}
+
     def timed(make, label):
         t = time.perf_counter()
         ex = make()
@@ -53,6 +59,9 @@ def main():
         dt = time.perf_counter() - t
         assert all(r.ok for r in out), [r.error for r in out if not r.ok]
         same = [r.value for r in out] == reference
+        t = time.perf_counter()
+        g = ex.map(evaluate_point, gate_tasks)
+        gate[label] = (time.perf_counter() - t, ex.workers, [r.value for r in g] == gate_ref)
         ex.close()
         rows.append((label + ("" if same else "  TABLE DIFFERS"), ex.workers, dt, w))
 
@@ -74,6 +83,12 @@ def main():
         over = (dt - base / w) / n  # against the ideal share of the plain loop
         print(f"{label:<40} {w:>7} {dt:>8.2f} {n / dt:>9.2f} {base / dt:>10.2f} {over * 1e3:>12.1f} ms "
               f"{wu:>7.1f}s")
+    print(f"\nper-task overhead, {len(gate_tasks)} gate-only tasks (no simulation; plain loop "
+          f"{1e3 * gate_base / len(gate_tasks):.2f} ms per task):")
+    for label, (dt, w, same) in gate.items():
+        print(f"  {label:<38} {1e3 * dt / len(gate_tasks):7.2f} ms per task wall, "
+              f"{1e3 * (dt * w - gate_base) / len(gate_tasks):7.2f} ms of worker time over the plain loop"
+              + ("" if same else "  RESULTS DIFFER"))
     one = next(dt for label, w, dt, _ in rows if label.startswith("local pool, 1"))
     two = next(dt for label, w, dt, _ in rows if label.startswith("local pool, 2"))
     dask = next(dt for label, w, dt, _ in rows if label.startswith("Dask"))
