@@ -7,6 +7,7 @@ runs it for the scenario's duration and returns a :class:`SimulationResult`.
 """
 from __future__ import annotations
 
+import tempfile
 import time
 from dataclasses import dataclass, field
 
@@ -99,8 +100,12 @@ _SIM_CACHE: dict = {}
 #: Samples per chunk.  CasADi builds a mapaccum over 150 000 steps in ~10 s but one over 5 000 in
 #: ~0.2 s, so a run is a short Python loop over chunks of one compiled accumulator.
 CHUNK = 5000
+#: CasADi's shell compiler keeps its jit_tmp*.c/.so until the function is destroyed; a worker that is
+#: killed (a task over its timeout, a pool shut down) never destroys it, so they go to the temporary
+#: directory, not into the current one.
 _JIT_OPTIONS = {"jit": True, "compiler": "shell",
-                "jit_options": {"flags": ["-O3", "-march=native"], "verbose": False}}
+                "jit_options": {"flags": ["-O3", "-march=native"], "verbose": False,
+                                "directory": tempfile.gettempdir()}}
 
 
 def _plant_key(design, kind: str, jit: bool, n: int = 1):
