@@ -35,12 +35,12 @@ DESIGNS = ROOT / "data" / "designs"
 pool = LocalPool(2)"""),
     nbf.v4.new_markdown_cell("""## A grid over the shape gains Kp, Kv (eq. (21))
 
-The same layout as `data/studies/shape_gains.toml`, smaller: 4 × 4 points, log-spaced, 3 s each."""),
+The same layout as `data/studies/shape_gains.toml`, smaller: 3 × 3 points, log-spaced, 3 s each."""),
     nbf.v4.new_code_cell("""grid = study_from_dict({
     "study": {"design": str(DESIGNS / "corrected_table_iv.toml"), "method": "grid"},
     "set": {"scenario.duration": 3.0},
-    "axis": [{"key": "controller.Kp", "min": 1e6, "max": 5e7, "num": 4, "scale": "log"},
-             {"key": "controller.Kv", "min": 0.1, "max": 40.0, "num": 4, "scale": "log"}]}, "grid")
+    "axis": [{"key": "controller.Kp", "min": 1e6, "max": 5e7, "num": 3, "scale": "log"},
+             {"key": "controller.Kv", "min": 0.1, "max": 40.0, "num": 3, "scale": "log"}]}, "grid")
 t0 = time.perf_counter()
 res = run_sweep(grid, OUT / "sweep_grid", pool, force=True)
 print(f"{len(res.rows)} points in {time.perf_counter() - t0:.1f} s (2 workers, their compilation included)")
@@ -51,7 +51,7 @@ for r in res.rows:
     print(f"Kp {r['controller.Kp']:9.3g} Kv {r['controller.Kv']:6.3g}  gate {'pass' if r['gate_passed'] else 'FAIL':4} "
           f"tightest {r['tightest_check']:26} {r['tightest_relative_margin']:+8.3f}  "
           f"pos rms {r['position_error_rms'] * 1e6:7.4f} um  sat {r['saturated_fraction']:.3f}")
-assert len(res.rows) == 16 and not res.failed"""),
+assert len(res.rows) == 9 and not res.failed"""),
     nbf.v4.new_markdown_cell("""Which check limits the gains: the margin figure shows the tightest check of every point
 (Proposition 1, Kv > (ε + γ/2)·M_E, refuses the lowest Kv), the tracking figure the position error
 of the points that pass and of those refused."""),
@@ -65,10 +65,10 @@ for n in ("margins", "tracking", "tradeoff"):
     nbf.v4.new_markdown_cell("""## Monte Carlo over the believed parameters
 
 The corrected Table IV controller with its believed M1, M2, B2, K2 and L_eff drawn log-normally
-around Table IV's (spread 0.3), 12 points of 3 s: the gate's margins move with the beliefs
+around Table IV's (spread 0.3), 8 points of 3 s: the gate's margins move with the beliefs
 (δ_v,max of (43) depends on the believed M_E), and so does the tracking."""),
     nbf.v4.new_code_cell("""mc = study_from_dict({
-    "study": {"design": str(DESIGNS / "corrected_table_iv.toml"), "method": "monte_carlo", "samples": 12, "seed": 0},
+    "study": {"design": str(DESIGNS / "corrected_table_iv.toml"), "method": "monte_carlo", "samples": 8, "seed": 0},
     "set": {"scenario.duration": 3.0},
     "axis": [{"key": f"uncertainty.{k}", "relative": True, "spread": 0.3} for k in ("M1", "M2", "B2", "K2", "L_eff")]},
     "monte_carlo")
@@ -82,19 +82,19 @@ fig, ax = plt.subplots(figsize=(5, 3.2))
 ax.scatter([r["uncertainty.M2"] for r in mres.rows], dv, c=np.where(passed, "C0", "C3"))
 ax.axhline(0, color="k", lw=0.8); ax.set_xlabel("believed M2 [kg]"); ax.set_ylabel("delta_v margin (43), believed")
 fig.tight_layout(); fig.savefig(OUT / "06_monte_carlo.png", dpi=90)
-assert len(mres.rows) == 12"""),
+assert len(mres.rows) == 8"""),
     nbf.v4.new_markdown_cell("""## Optimisation from Table IV with every guarantee kept
 
 COBYQA (derivative-free, SciPy) over Kp, Kv, M′_L, B′_L and δ_v in log scale, each within ×/÷10
 of Table IV, every check of the gate (identified and believed parameters) a constraint; the
 objective is the position error rms. Table IV as printed fails (43), so the start is infeasible; the answer is the best evaluated
-design that passes the whole gate. (3 s runs and 30 evaluations here; `docs/studies.md` has the
+design that passes the whole gate. (2 s runs and 24 evaluations here; `docs/studies.md` has the
 15 s answer.)"""),
     nbf.v4.new_code_cell("""start = load_design(DESIGNS / "paper_table_iv.toml")
 t0 = time.perf_counter()
 opt = optimize_design(start, ["Kp", "Kv", "M_L_des", "B_L_des", "delta_v"], "position_error_rms",
-                      max_evals=30, duration=3.0)
-print(f"position error rms over 3 s: {opt.start_objective * 1e6:.4f} -> {opt.objective * 1e6:.4f} um "
+                      max_evals=24, duration=2.0)
+print(f"position error rms over 2 s: {opt.start_objective * 1e6:.4f} -> {opt.objective * 1e6:.4f} um "
       f"({opt.improvement:.2f}x) in {opt.evaluations} evaluations, {time.perf_counter() - t0:.1f} s")
 for k, (a, b) in opt.values.items():
     print(f"  {k}: {a:.5g} -> {b:.5g}")
