@@ -189,8 +189,10 @@ def test_cli_sweep_runs_and_reports(tmp_path, data_dir, capsys):
     study = write_study(tmp_path, data_dir, GRID.replace("values = [0.5, 0.9]", "values = [0.5]")
                         .replace("[2e6, 5e6]", "[5e6]"))
     out = tmp_path / "cli"
-    assert main(["sweep", str(study), "--out", str(out), "--workers", "1", "--no-figures"]) == 0
-    text = capsys.readouterr().out
+    assert main(["sweep", str(study), "--out", str(out), "--workers", "1", "--no-figures", "--progress"]) == 0
+    cap = capsys.readouterr()
+    text = cap.out
+    assert "1/1" in cap.err and "point" in cap.err and "<00:00" in cap.err  # tqdm's bar with its ETA
     assert "1 of 1 points in the table (1 run now, 0 resumed); 1 pass the gate" in text
     assert "best passing position error rms" in text and "controller.Kp = 5e+06" in text
     assert (out / "results.parquet").exists() and not list(out.glob("*.png"))
