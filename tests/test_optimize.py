@@ -78,10 +78,10 @@ def test_unknown_objective_raises_before_any_run(short_table_iv):
 
 
 def test_several_starts_run_as_tasks_and_the_best_passing_wins(short_table_iv):
-    from telemicro_contract.executors import LocalPool
+    from telemicro_contract.executors import SerialExecutor
 
     start = load_design(short_table_iv).replace(controller={"delta_v": 0.8})
-    with LocalPool(2) as ex:
+    with SerialExecutor() as ex:  # any executor: the starts are its tasks (pools: tests/test_executors.py)
         res = optimize_design(start, ["Kp", "Kv"], starts=3, max_evals=8, executor=ex)
     assert {h["start"] for h in res.history} == {0, 1, 2}
     best = min(h["objective"] for h in res.history if h["feasible"])

@@ -259,3 +259,16 @@ def test_missing_and_non_toml_study_files(tmp_path, capsys):
     bad.write_bytes(b"[study\n")
     assert main(["sweep", str(bad), "--out", str(tmp_path / "o")]) == 2
     assert "not valid TOML" in capsys.readouterr().err
+
+
+def test_cli_sweep_on_a_dask_scheduler(tmp_path, data_dir, dask_client, capsys, grid_runs):
+    study = write_study(tmp_path, data_dir)
+    out = tmp_path / "cli_dask"
+    assert main(["sweep", str(study), "--out", str(out), "--scheduler", dask_client.scheduler.address,
+                 "--no-figures"]) == 0
+    assert "on dask with 2 worker(s)" in capsys.readouterr().out
+    # the same table as the local pool's run of the same study
+    assert (out / "results.csv").read_bytes() == (grid_runs[1]["pool"][1] / "results.csv").read_bytes()
+    assert main(["sweep", str(study), "--out", str(tmp_path / "x"), "--scheduler", "tcp://127.0.0.1:1",
+                 "--workers", "2"]) == 2
+    assert "with --scheduler the Dask workers decide" in capsys.readouterr().err
