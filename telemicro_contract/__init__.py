@@ -18,6 +18,7 @@ module                     owns
 ``io``                     atomic writes and the outputs of one command
 ``cli``                    the exit-status contract of the command lines
 ``logs``                   progress and warnings through logging; the command lines' stderr
+``executors``              one interface to run many tasks: this process, a local pool or Dask
 =========================  =====================================================================
 
 Everything here is frozen (tuples, read-only mappings, frozen dataclasses) and checked once when
