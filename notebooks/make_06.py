@@ -13,8 +13,6 @@ The runs are short (3 s of the 15 s scenario) so that the notebook executes in t
     nbf.v4.new_code_cell("""import os, time
 from pathlib import Path
 import numpy as np
-import matplotlib
-matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import pyarrow.parquet as pq
 from IPython.display import Image, display
@@ -50,7 +48,7 @@ print(table.num_rows, "rows,", table.num_columns, "columns; provenance keys:",
 for r in res.rows:
     print(f"Kp {r['controller.Kp']:9.3g} Kv {r['controller.Kv']:6.3g}  gate {'pass' if r['gate_passed'] else 'FAIL':4} "
           f"tightest {r['tightest_check']:26} {r['tightest_relative_margin']:+8.3f}  "
-          f"pos rms {r['position_error_rms'] * 1e6:7.4f} um  sat {r['saturated_fraction']:.3f}")
+          f"pos rms {r['position_error_rms'] * 1e6:7.4f} µm  sat {r['saturated_fraction']:.3f}")
 assert len(res.rows) == 9 and not res.failed"""),
     nbf.v4.new_markdown_cell("""Which check limits the gains: the margin figure shows the tightest check of every point
 (Proposition 1, Kv > (ε + γ/2)·M_E, refuses the lowest Kv), the tracking figure the position error
@@ -77,7 +75,7 @@ passed = np.array([r["gate_passed"] for r in mres.rows])
 dv = np.array([r["margin.believed.delta_v"] for r in mres.rows])
 pe = np.array([r["position_error_rms"] for r in mres.rows]) * 1e6
 print(f"{passed.sum()} of {passed.size} belief draws pass the gate; delta_v margin (believed) "
-      f"{dv.min():+.3f} .. {dv.max():+.3f}; position error rms {pe.min():.3f} .. {pe.max():.3f} um")
+      f"{dv.min():+.3f} .. {dv.max():+.3f}; position error rms {pe.min():.3f} .. {pe.max():.3f} µm")
 fig, ax = plt.subplots(figsize=(5, 3.2))
 ax.scatter([r["uncertainty.M2"] for r in mres.rows], dv, c=np.where(passed, "C0", "C3"))
 ax.axhline(0, color="k", lw=0.8); ax.set_xlabel("believed M2 [kg]"); ax.set_ylabel("delta_v margin (43), believed")
@@ -94,7 +92,7 @@ design that passes the whole gate. (2 s runs and 24 evaluations here; `docs/stud
 t0 = time.perf_counter()
 opt = optimize_design(start, ["Kp", "Kv", "M_L_des", "B_L_des", "delta_v"], "position_error_rms",
                       max_evals=24, duration=2.0)
-print(f"position error rms over 2 s: {opt.start_objective * 1e6:.4f} -> {opt.objective * 1e6:.4f} um "
+print(f"position error rms over 2 s: {opt.start_objective * 1e6:.4f} -> {opt.objective * 1e6:.4f} µm "
       f"({opt.improvement:.2f}x) in {opt.evaluations} evaluations, {time.perf_counter() - t0:.1f} s")
 for k, (a, b) in opt.values.items():
     print(f"  {k}: {a:.5g} -> {b:.5g}")
@@ -105,7 +103,7 @@ J = np.array([h["objective"] for h in opt.history]) * 1e6
 feas = np.array([h["feasible"] for h in opt.history])
 ax.semilogy(np.flatnonzero(feas), J[feas], "o", ms=4, label="passes the checks")
 ax.semilogy(np.flatnonzero(~feas), J[~feas], "x", color="C3", label="violates a check")
-ax.set_xlabel("evaluation"); ax.set_ylabel("position error rms [um]"); ax.legend(fontsize=8); ax.grid(alpha=0.3)
+ax.set_xlabel("evaluation"); ax.set_ylabel("position error rms [µm]"); ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1)); ax.grid(alpha=0.3)
 fig.tight_layout(); fig.savefig(OUT / "06_optimisation.png", dpi=90)"""),
     nbf.v4.new_markdown_cell("""The optimum on the full 15 s scenario against Table IV (the tracking error q_E = Q1 − q2)."""),
     nbf.v4.new_code_cell("""runs = {"Table IV": simulate(start, jit=True), "optimised": simulate(opt.design, jit=True)}
@@ -114,11 +112,18 @@ for name, r in runs.items():
     d = r.design
     qE = d.k_p * d.master["L_eff"] * r.plant["theta"] - r.plant["q2"]
     s = summarize(r)
-    ax.plot(r.time, qE * 1e6, lw=0.8, label=f"{name}: rms {s['position_error_rms'] * 1e6:.3f} um, "
+    ax.plot(r.time, qE * 1e6, lw=0.8, label=f"{name}: rms {s['position_error_rms'] * 1e6:.3f} µm, "
             f"force error {s['force_error_rms']:.4f} N")
-ax.set_xlabel("time [s]"); ax.set_ylabel("q_E [um]"); ax.legend(fontsize=8); ax.grid(alpha=0.3)
+ax.set_xlabel("time [s]"); ax.set_ylabel("q_E [µm]"); ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1)); ax.grid(alpha=0.3)
 fig.tight_layout(); fig.savefig(OUT / "06_tracking_error.png", dpi=90)
 pool.close()"""),
+    nbf.v4.new_code_cell("""# key numbers (asserted by tests/test_notebooks.py)
+import json
+KEY = {"grid_points": len(res.rows), "grid_passed": int(sum(r["gate_passed"] for r in res.rows)),
+       "mc_points": len(mres.rows), "mc_passed": int(passed.sum()),
+       "optimised_passes": bool(check_design(opt.design, suggest=False).passed),
+       "optimisation_improvement": float(opt.improvement)}
+print("key numbers:", json.dumps(KEY, sort_keys=True))"""),
 ]
 nb = nbf.v4.new_notebook(cells=cells, metadata={"kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"}})
 nbf.write(nb, Path(__file__).with_name("06_design_study.ipynb"))

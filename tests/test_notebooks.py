@@ -42,6 +42,10 @@ EXPECTED = {
         "free_clock_cycles": (150000, 150000), "log_dropped": (0, 0), "c_vs_python_max_relative": (0.0, 1e-9),
         "fit_nrmse_percent": (0.0, 0.05),
     },
+    "06_design_study": {
+        "grid_points": (9, 9), "grid_passed": (1, 9), "mc_points": (8, 8), "mc_passed": (0, 8),
+        "optimised_passes": (True, True), "optimisation_improvement": (1.0, 1e3),   # docs/studies.md: 9.7x at 15 s
+    },
 }
 
 
