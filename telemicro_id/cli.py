@@ -7,19 +7,29 @@ Sub-commands
 ``show``        validate experiment files and print what they hold (``--json`` for JSON)
 ``fit``         identify master or slave parameters from experiment files (IPOPT output-error fit)
 ``validate``    simulate a parameter file open loop on experiment files and print the NRMSE
+``export``      the linearised model and the parameters of a parameter file as MATLAB data
 
-Exit status: 0 on success, 2 on bad input (the message names the file and the problem),
-1 when a fit does not converge (the best point is printed and written to OUT.failed.json;
-OUT itself is left as it was).
+Exit status: 0 on success, 2 on bad input (one line naming the file or field and the fix, the
+contract of :mod:`telemicro_contract.cli`), 1 when a fit does not converge (the best point is
+printed and written to OUT.failed.json; OUT itself is left as it was).  ``fit`` refuses an
+existing ``--out`` or ``--plot`` unless ``--force`` is given, and writes both only when the whole
+command succeeded.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 from pathlib import Path
 
-from .experiments import ExperimentError, load_experiment, save_experiment
+from telemicro_contract import __version__
+from telemicro_contract.cli import run_command
+from telemicro_contract.formats import COLUMN_QUANTITY, KINDS, UNITS
+from telemicro_contract.io import Outputs
+from telemicro_contract.logs import LogStream, cli_logging
+
+from .experiments import ExperimentError, load_experiment, save_experiment, si_format
 from .parameters import ParameterError, load_parameters, paper_parameters
 from . import synth as _synth
 
@@ -65,28 +75,78 @@ def _cmd_import_dbo(ns) -> int:
     return 0
 
 
+def _pairs(items, flag: str, example: str) -> dict:
+    out = {}
+    for it in items or []:
+        name, sep, val = it.partition("=")
+        if not sep or not name.strip() or not val.strip():
+            raise ExperimentError(f"{flag} {it!r}: expected NAME=VALUE, e.g. {flag} {example}")
+        if name.strip() in out and out[name.strip()] != val.strip():
+            raise ExperimentError(f"{flag} {name.strip()} given twice ({out[name.strip()]!r}, {val.strip()!r}): give one")
+        out[name.strip()] = val.strip()
+    return out
+
+
+def _load(ns) -> list:
+    """The experiment files of a command, with its --column/--unit/--kind; refuses implausible
+    records unless --accept-implausible (where the command has it)."""
+    columns = _pairs(ns.column, "--column", "position=x_um")
+    units = _pairs(ns.unit, "--unit", "position=um")
+    exps = [load_experiment(f, columns=columns, units=units, kind=ns.kind) for f in ns.files]
+    if not getattr(ns, "accept_implausible", True):
+        for e in exps:
+            if e.implausible:
+                raise ExperimentError(f"{e.path}: {e.implausible[0]}" + (f" (and {len(e.implausible) - 1} more "
+                                      "finding(s), see telemicro-id show)" if len(e.implausible) > 1 else "")
+                                      + "; fix the units, or pass --accept-implausible if the record is right")
+    return exps
+
+
+def _ranges(exp) -> dict:
+    cols = {"voltage": (exp.voltage, "V"), exp.measurement_name: (exp.measurement,
+                                                                  "m" if exp.model == "slave" else "rad")}
+    if exp.force is not None:
+        cols["force"] = (exp.force, "N")
+    return {n: [float(c.min()), float(c.max()), u] for n, (c, u) in cols.items()}
+
+
 def _summary(exp) -> dict:
-    y = exp.measurement
     return {
         "file": str(exp.path), "kind": exp.kind, "model": exp.model, "samples": len(exp),
         "sample_time": exp.sample_time, "duration": exp.duration,
         "voltage_range": [float(exp.voltage.min()), float(exp.voltage.max())],
-        f"{exp.measurement_name}_range": [float(y.min()), float(y.max())],
+        f"{exp.measurement_name}_range": [float(exp.measurement.min()), float(exp.measurement.max())],
         "synthetic": bool(exp.metadata.get("synthetic", False)),
+        "columns": {n: {"column": s.column, "unit": s.unit, "factor_to_si": s.factor, "unit_from": s.given or "SI"}
+                    for n, s in exp.sources.items()},
+        "further_columns": {n: exp.extra_units.get(n) for n in exp.extra},
+        "implausible": list(exp.implausible),
     }
 
 
+def _show_text(exp) -> list[str]:
+    lines = [f"{exp.path}: {exp.kind} ({exp.model}), {len(exp)} samples at {si_format(1 / exp.sample_time, 'Hz')} "
+             f"(Ts {si_format(exp.sample_time, 's')}), {exp.duration:g} s"
+             + (" (synthetic)" if exp.metadata.get("synthetic") else "")]
+    for name, src in exp.sources.items():
+        scale = "" if src.factor == 1.0 else f" x {src.factor:g}"
+        origin = {"sidecar": "sidecar", "option": "--unit", "file": "file"}.get(src.given, "no unit given: SI")
+        lines.append(f"  {name:<10} <- '{src.column}' [{src.unit or '-'}]{scale} ({origin})")
+    if exp.extra:
+        lines.append("  further columns, as logged: " + ", ".join(
+            f"{n} [{exp.extra_units[n]}]" if n in exp.extra_units else n for n in exp.extra))
+    lines.append("  in SI: " + "; ".join(f"{n} {si_format(lo, u)} ... {si_format(hi, u)}"
+                                          for n, (lo, hi, u) in _ranges(exp).items()))
+    return lines
+
+
 def _cmd_show(ns) -> int:
-    rows = [_summary(load_experiment(f)) for f in ns.files]
+    exps = _load(ns)
     if ns.json:
-        print(json.dumps(rows, indent=2))
+        print(json.dumps([_summary(e) for e in exps], indent=2))
     else:
-        for r in rows:
-            meas = [k for k in r if k.endswith("_range") and k != "voltage_range"][0]
-            print(f"{r['file']}: {r['kind']} ({r['model']}), {r['samples']} samples at "
-                  f"{1 / r['sample_time']:g} Hz, {r['duration']:g} s, voltage "
-                  f"{r['voltage_range'][0]:.4g}..{r['voltage_range'][1]:.4g} V, {meas[:-6]} "
-                  f"{r[meas][0]:.4g}..{r[meas][1]:.4g}{' (synthetic)' if r['synthetic'] else ''}")
+        for e in exps:
+            print("\n".join(_show_text(e)))
     return 0
 
 
@@ -117,6 +177,21 @@ def _bounds(items) -> dict:
     return out
 
 
+def _priors(items) -> dict:
+    """``--prior NAME=MEAN:STD`` (repeatable): a datasheet value with its uncertainty."""
+    out = {}
+    for it in items or []:
+        name, sep, rng = it.partition("=")
+        mean, sep2, std = rng.partition(":")
+        if not sep or not sep2:
+            raise ParameterError(f"--prior {it!r}: expected NAME=MEAN:STD, e.g. --prior M2=2.17:0.4")
+        try:
+            out[name.strip()] = (float(mean), float(std))
+        except ValueError:
+            raise ParameterError(f"--prior {it!r}: MEAN and STD must be numbers") from None
+    return out
+
+
 def _window(arg, flag):
     if not arg:
         return None
@@ -143,17 +218,28 @@ def _rescale_arg(arg: str, model: str) -> tuple[str, float]:
     return name.strip(), value
 
 
+def _figure_format(path: str) -> None:
+    """Refuse, before any work, a figure file whose format matplotlib cannot write."""
+    from matplotlib.figure import Figure
+
+    fmt = Path(path).suffix.lstrip(".").lower()
+    formats = Figure().canvas.get_supported_filetypes()
+    if fmt not in formats:
+        raise ParameterError(f"--plot {path}: matplotlib cannot write '.{fmt}': name the figure NAME.png "
+                             f"(or one of {', '.join('.' + f for f in sorted(formats))})")
+
+
 def _cmd_fit(ns) -> int:
     from .estimation import FitError, fit
     from .identifiability import analyse
     from .parameters import master_physical
     from .recipes import fit_report, format_table, write_report
 
-    exps = [load_experiment(f) for f in ns.files]
+    exps = _load(ns)
     win = _window(ns.segment, "--segment")
     if win:
         exps = [e.segment(*win) for e in exps]
-    model = ns.model
+    model = ns.model or _model_of(exps)
     wrong = [e for e in exps if e.model != model]
     if wrong:
         raise ExperimentError(f"{wrong[0].path}: a {wrong[0].kind} experiment belongs to the {wrong[0].model} "
@@ -162,10 +248,16 @@ def _cmd_fit(ns) -> int:
     out = Path(ns.out)
     if out.suffix != ".json":
         raise ParameterError(f"--out {out}: a fit writes JSON, name the file NAME.json")
+    if ns.plot:
+        _figure_format(ns.plot)
+    outputs = Outputs([out, ns.plot], force=ns.force)  # refuse an earlier result before fitting
     offset = {"auto": "auto", "yes": True, "no": False}[ns.offset]
-    stream = None if ns.quiet else sys.stderr
+    stream = LogStream(logging.getLogger("telemicro_id.estimation"))  # progress: stderr unless --quiet
     kw = dict(fix=_fixes(ns.fix), bounds=_bounds(ns.bound), offset=offset, passive=ns.passive,
-              stribeck=ns.stribeck, hessian=ns.hessian, max_iter=ns.max_iter, start=ns.start)
+              stribeck=ns.stribeck, hessian=ns.hessian, max_iter=ns.max_iter, start=ns.start,
+              priors=_priors(ns.prior), structure=ns.structure)
+    if model == "master":
+        kw.pop("structure")
     rescale_to = _rescale_arg(ns.rescale, model) if ns.rescale else None
     if ns.starts < 1:
         raise ParameterError(f"--starts {ns.starts}: need at least 1 start")
@@ -175,7 +267,7 @@ def _cmd_fit(ns) -> int:
         if ns.starts > 1:
             from .multistart import multistart_fit
 
-            res, _ = multistart_fit(exps, init, ns.starts, stream=sys.stderr, timeout=ns.start_timeout, **kw)
+            res, _ = multistart_fit(exps, init, ns.starts, stream=stream, timeout=ns.start_timeout, **kw)
         else:
             res = fit(exps, model, init, stream=stream, **kw)
     except FitError as exc:
@@ -194,6 +286,16 @@ def _cmd_fit(ns) -> int:
             print(f"best point written to {failed} ({out} left unchanged)", file=sys.stderr)
         return 1
     rep = analyse(res)
+    quality = res.extra.get("quality", {})
+    if quality.get("poor") and not ns.accept_poor:
+        poor = out.with_name(out.stem + ".poor.json")
+        write_report(fit_report(res, rep, [f"{f}[{ns.segment}]" if win else f for f in ns.files]), poor)
+        for n in res.notes:
+            print(f"note: {n}", file=sys.stderr)
+        print(f"telemicro-id: poor fit: {quality['reason']}.\nnext: {quality['next']}.\n"
+              f"the fit is written to {poor} ({out} left unchanged); --accept-poor writes it to {out}",
+              file=sys.stderr)
+        return 1
     if ns.rescale:
         from .multistart import rescale
 
@@ -201,11 +303,12 @@ def _cmd_fit(ns) -> int:
     if model == "master":
         rep["derived"] = master_physical(res.params)
     report = fit_report(res, rep, [f"{f}[{ns.segment}]" if win else f for f in ns.files])
-    write_report(report, out)
-    if ns.plot:
-        from .fitplots import plot_fit
+    with outputs:  # both files, or (when a step fails) neither
+        write_report(report, outputs.path(out))
+        if ns.plot:
+            from .fitplots import plot_fit, save_figure
 
-        plot_fit(res, ns.plot)
+            save_figure(plot_fit(res), outputs.path(ns.plot))
     if ns.json:
         print(json.dumps(report, indent=2))
         return 0
@@ -218,19 +321,31 @@ def _cmd_fit(ns) -> int:
               f"{e['residual_autocorrelation_max']:.3f}, max input correlation {e['residual_input_correlation_max']:.3f})")
     for s in rep["statement"]:
         print(f"identifiability: {s}")
+    if quality.get("poor"):
+        print(f"poor fit accepted (--accept-poor): {quality['reason']}; next: {quality['next']}")
     if "passive" in report:
         ps = report["passive"]
-        print(f"passive (eq. 10): margin rho = {ps['margin_rho']:.6g}; cost {ps['cost_passive']:.6g} vs "
+        print(f"passive (eq. (10)): margin rho = {ps['margin_rho']:.6g}; cost {ps['cost_passive']:.6g} vs "
               f"{ps['cost_unconstrained']:.6g} unconstrained ({100 * ps['cost_increase_relative']:+.3g} %)")
     print(f"solver: {res.status}, {res.iterations} iterations, {res.seconds:.2f} s; wrote {out}")
     return 0
+
+
+def _model_of(exps) -> str:
+    """The model the experiment files belong to (their sidecars' kinds), for ``fit`` without --model."""
+    models = sorted({e.model for e in exps})
+    if len(models) > 1:
+        first = {m: next(e for e in exps if e.model == m) for m in models}
+        raise ExperimentError("the files belong to different models (" + ", ".join(
+            f"{first[m].path}: {first[m].kind} -> {m}" for m in models) + "): fit one model's files at a time")
+    return models[0]
 
 
 def _cmd_validate(ns) -> int:
     from .recipes import validate
 
     params = load_parameters(ns.params)
-    exps = [load_experiment(f) for f in ns.files]
+    exps = _load(ns)
     offset = {"auto": "auto", "yes": True, "no": False}[ns.offset]
     rows = validate(params, exps, offset, score=_window(ns.score, "--score"))
     if ns.json:
@@ -242,14 +357,85 @@ def _cmd_validate(ns) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="telemicro-id", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = ap.add_subparsers(dest="command", required=True)
+DESCRIPTION = """\
+Logged experiments and the models behind them: read a logger's or MATLAB's files, fit the master
+(eqs. (2)-(4)) or the LuGre slave (eqs. (5)-(6)) with IPOPT, validate a fit on other records,
+export the model to MATLAB.
 
-    s = sub.add_parser("synth", help="write synthetic experiments (rig simulator)")
+commands:
+  show FILE...               what each file holds, as understood in SI (columns, units, ranges)
+  fit FILE... --out P.json   identify the parameters (the model from the files' kind)
+  validate P.json FILE...    open-loop NRMSE of a parameter file on other records
+  export P.json --out M.mat  the linearised model (A, B, C, D) and the parameters for MATLAB
+  synth KIND --out DIR       synthetic experiments from a parameter set (the rig simulator)
+  import-dbo SRC --out DIR   convert the measured piezo-dbo data set
+
+Exit status: 0 on success, 2 on bad input (one line naming the file or field and the fix),
+1 when a computation on valid input fails (a fit that does not converge; its best point goes to
+OUT.failed.json). Run "telemicro-id COMMAND --help" for a command's options.
+"""
+
+UNIT_HELP = "; ".join(f"{q} {'/'.join(u for u in us if u.isascii())}" for q, us in UNITS.items())
+
+
+def _common(quiet_help: str = "only warnings and errors on stderr (no progress lines)") -> argparse.ArgumentParser:
+    c = argparse.ArgumentParser(add_help=False)
+    c.add_argument("--quiet", "-q", action="store_true", help=quiet_help)
+    return c
+
+
+def _loader() -> argparse.ArgumentParser:
+    lo = argparse.ArgumentParser(add_help=False)
+    g = lo.add_argument_group("reading the files (as the sidecar's \"columns\", \"units\", \"kind\")")
+    g.add_argument("--column", action="append", metavar="NAME=COLUMN",
+                   help=f"read our column NAME ({', '.join(COLUMN_QUANTITY)}) from the file's COLUMN, "
+                        "e.g. --column position=x_um (repeatable)")
+    g.add_argument("--unit", action="append", metavar="NAME=UNIT",
+                   help=f"the unit a column is logged in, converted to SI on reading ({UNIT_HELP}), "
+                        "e.g. --unit position=um --unit time=ms (repeatable)")
+    g.add_argument("--kind", choices=sorted(KINDS),
+                   help="the experiment kind, for a file whose sidecar does not say (e.g. an iddata-style .mat)")
+    return lo
+
+
+def _cmd_export(ns) -> int:
+    from scipy.io import savemat
+
+    from .linearization import model_mat
+
+    out = Path(ns.out)
+    if out.suffix != ".mat":
+        raise ParameterError(f"--out {out}: export writes MATLAB data, name the file NAME.mat")
+    params = load_parameters(ns.params)
+    report = json.loads(Path(ns.params).read_text()) if Path(ns.params).suffix == ".json" else None
+    variables = model_mat(params, ns.regime, report)
+    outputs = Outputs([out], force=ns.force)
+    with outputs:
+        savemat(outputs.path(out), variables)
+    print(f"wrote {out}: A {variables['A'].shape[0]}x{variables['A'].shape[1]}, inputs "
+          f"{', '.join(variables['InputName'])}, output {variables['OutputName'][0]} ({params.model}, "
+          f"{variables['regime']}); parameters with units, std and 95 % intervals")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``telemicro-id`` (every option has its help).
+
+    Returns
+    -------
+    argparse.ArgumentParser
+    """
+    ap = argparse.ArgumentParser(prog="telemicro-id", description=DESCRIPTION,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    common, loader = _common(), _loader()
+
+    s = sub.add_parser("synth", parents=[common], help="write synthetic experiments (rig simulator)",
+                       description="Write synthetic experiments from a parameter set: the rig simulator, "
+                                   "with the sensors' quantisation and noise.")
     s.add_argument("kind", choices=["master_step", "slave_step", "slave_sine", "paper-set"],
-                   help="experiment to make; 'paper-set' writes all of the paper's (§3) plus validation sines")
+                   help="experiment to make; 'paper-set' writes all of the paper's (section 3) plus validation sines")
     s.add_argument("--master", help="master parameter file (.toml/.json) or 'paper' (Table I)")
     s.add_argument("--slave", help="slave parameter file (.toml/.json) or 'paper' (Tables II-III)")
     s.add_argument("--amplitude", type=float, help="step voltage / sine amplitude [V]")
@@ -258,36 +444,54 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--sample-time", type=float, default=1e-4, help="Ts [s] (default 1e-4)")
     s.add_argument("--noise", type=float, default=_synth.SLAVE_NOISE, help="slave sensor noise [m rms]")
     s.add_argument("--lowpass", type=float, help="slave sensor low-pass cut-off [Hz] (default none)")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--seed", type=int, default=0, help="random seed of the sensor noise (default 0)")
     s.add_argument("--out", required=True, help="output file NAME.csv or directory")
     s.set_defaults(func=_cmd_synth)
 
-    d = sub.add_parser("import-dbo", help="convert the measured piezo-dbo data set")
+    d = sub.add_parser("import-dbo", parents=[common], help="convert the measured piezo-dbo data set",
+                       description="Convert the measured piezo-dbo data set (Aye & Ang 2018) into experiment files.")
     d.add_argument("src", help="directory with Model_Vi_Do.dat and Test_Vi_Do_Di.dat")
     d.add_argument("--out", required=True, help="output directory")
     d.set_defaults(func=_cmd_import_dbo)
 
-    w = sub.add_parser("show", help="validate experiment files and summarise them")
-    w.add_argument("files", nargs="+")
+    w = sub.add_parser("show", parents=[common, loader], help="what experiment files hold, in SI",
+                       description="Validate experiment files and print what was understood: each of our columns "
+                                   "with the file's column and unit it is read from, the ranges in SI, and "
+                                   "warnings where a record looks like a unit mistake.")
+    w.add_argument("files", nargs="+", metavar="FILE", help="experiment files (.csv with .json, or .mat)")
     w.add_argument("--json", action="store_true", help="print JSON")
     w.set_defaults(func=_cmd_show)
 
-    f = sub.add_parser("fit", help="identify parameters from experiment files (IPOPT output-error fit)",
-                       description="Fit the master or slave model to one or several experiments jointly. "
-                                   "Prints progress (stderr), then a parameter table; writes the JSON "
-                                   "parameter file. Exit 1 when the solver does not converge.")
-    f.add_argument("files", nargs="+", help="experiment files (.csv with .json, or .mat)")
-    f.add_argument("--model", required=True, choices=["master", "slave"])
+    f = sub.add_parser("fit", parents=[common, loader],
+                       help="identify parameters from experiment files (IPOPT output-error fit)",
+                       description="Fit the master or slave model to one or several experiments jointly (the "
+                                   "model from the files' kind unless --model). Progress goes to stderr, then a "
+                                   "parameter table; writes the JSON parameter file. Exit 1 when the solver does "
+                                   "not converge; exit 2 when a record looks like a unit mistake (see "
+                                   "telemicro-id show) unless --accept-implausible.")
+    f.add_argument("files", nargs="+", metavar="FILE", help="experiment files (.csv with .json, or .mat)")
+    f.add_argument("--model", choices=["master", "slave"],
+                   help="the model to fit (default: the one the files' kinds belong to)")
     f.add_argument("--fix", action="append", metavar="NAME=VALUE", help="hold a parameter (repeatable)")
     f.add_argument("--bound", action="append", metavar="NAME=LO:HI", help="bound a parameter (repeatable)")
     f.add_argument("--init", help="start values: parameter file (.toml/.json, only 'value' needed) or "
                                   "'paper' (Tables I-III, default)")
     f.add_argument("--passive", action="store_true",
-                   help="constrain to passive LuGre parameters, sigma2 >= sigma1*(Fs-Fc)/Fc (eq. 10)")
+                   help="constrain to passive LuGre parameters, sigma2 >= sigma1*(Fs-Fc)/Fc (eq. (10))")
     f.add_argument("--offset", choices=["auto", "yes", "no"], default="auto",
                    help="estimate an output offset per file (auto: when a record does not start near zero)")
-    f.add_argument("--stribeck", choices=["auto", "free"], default="auto",
-                   help="auto: hold Fc, v_st when the Stribeck curve is flat over the record")
+    f.add_argument("--prior", action="append", metavar="NAME=MEAN:STD",
+                   help="a datasheet value with its uncertainty, e.g. --prior M2=2.17:0.4 (repeatable); "
+                        "reflected in the reported intervals")
+    f.add_argument("--stribeck", choices=["auto", "free", "flat"], default="auto",
+                   help="slave: the records decide whether Fc/Fs and v_st are fitted (auto: an F-test against "
+                        "a flat curve Fc = Fs); free: always fitted; flat: held at Fc = Fs")
+    f.add_argument("--structure", choices=["auto", "full"], default="auto",
+                   help="slave: auto: the records decide (F-tests) whether the Stribeck curve and M2 are "
+                        "fitted; full: every parameter the records excite is fitted")
+    f.add_argument("--accept-poor", action="store_true",
+                   help="write a fit whose residual is far above the noise (it is reported with the next "
+                        "thing to try; without this option it goes to OUT.poor.json and the exit is 1)")
     f.add_argument("--hessian", choices=["auto", "gauss-newton", "exact"], default="auto",
                    help="Lagrangian Hessian given to IPOPT (auto: exact on the decimated stages, "
                         "Gauss-Newton at full rate)")
@@ -309,29 +513,57 @@ def build_parser() -> argparse.ArgumentParser:
                         "unchanged (e.g. --rescale K2=3e5 after a fit that held M2 and let K2 float)")
     f.add_argument("--out", required=True, help="parameter file to write (NAME.json)")
     f.add_argument("--plot", help="figure of measured vs fitted output, loop and residuals (PNG)")
-    f.add_argument("--quiet", action="store_true", help="no progress lines")
+    f.add_argument("--force", action="store_true", help="replace an existing --out / --plot")
+    f.add_argument("--accept-implausible", action="store_true",
+                   help="fit a record even though it looks like a unit mistake (telemicro-id show lists why)")
     f.add_argument("--json", action="store_true", help="print the JSON report instead of the table")
     f.set_defaults(func=_cmd_fit)
 
-    v = sub.add_parser("validate", help="open-loop simulation NRMSE of a parameter file on experiments")
+    v = sub.add_parser("validate", parents=[common, loader],
+                       help="open-loop simulation NRMSE of a parameter file on experiments",
+                       description="Simulate a parameter file open loop on each record's logged voltage and "
+                                   "print the NRMSE. Exit 2 when a record looks like a unit mistake unless "
+                                   "--accept-implausible.")
     v.add_argument("params", help="parameter file (.json from fit, or .toml); only 'value' is needed")
-    v.add_argument("files", nargs="+")
+    v.add_argument("files", nargs="+", metavar="FILE", help="experiment files (.csv with .json, or .mat)")
     v.add_argument("--offset", choices=["auto", "yes", "no"], default="auto",
                    help="estimate an output offset (auto: when a record does not start near zero)")
     v.add_argument("--score", metavar="START:STOP",
                    help="simulate the whole file, score the NRMSE only in this time window [s]")
+    v.add_argument("--accept-implausible", action="store_true",
+                   help="validate on a record even though it looks like a unit mistake")
     v.add_argument("--json", action="store_true", help="print JSON")
     v.set_defaults(func=_cmd_validate)
+
+    x = sub.add_parser("export", parents=[common], help="the identified model for MATLAB (.mat)",
+                       description="Write a parameter file's model as MATLAB data: the linearised state space "
+                                   "A, B, C, D (telemicro_id.linearize) and each parameter with its unit, "
+                                   "standard deviation and 95 % interval where the fit estimated one.")
+    x.add_argument("params", help="parameter file (.json from fit, or .toml)")
+    x.add_argument("--out", required=True, help="MATLAB file to write (NAME.mat)")
+    x.add_argument("--regime", choices=["presliding", "sliding"], default="presliding",
+                   help="slave linearisation: presliding (bristles stiff, sigma0 in parallel with K2; default) "
+                        "or sliding (Coulomb level removed, sigma2 kept); ignored for the master")
+    x.add_argument("--force", action="store_true", help="replace an existing --out")
+    x.set_defaults(func=_cmd_export)
     return ap
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Console-script entry point; returns the exit status (module docstring).
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+    """
     ns = build_parser().parse_args(argv)
-    try:
-        return ns.func(ns)
-    except (ExperimentError, ParameterError) as exc:
-        print(f"telemicro-id: error: {exc}", file=sys.stderr)
-        return 2
+    with cli_logging("telemicro-id", ns.command, ns.quiet):
+        return run_command("telemicro-id", ns.command, ns.func, ns)
 
 
 if __name__ == "__main__":  # pragma: no cover

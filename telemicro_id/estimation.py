@@ -386,6 +386,15 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     layout = default_layout(model, init, experiments, fix, bounds, free, stribeck, notes, priors)
     stages: list = []
     starts = _starts(layout, coarse, offs, start)
+    ee = [st for st in starts if st.states is not None]
+    if ee:
+        notes.append(f"started from {len(ee)} equation-error estimates along the measured path (best: "
+                     f"{ee[0].label.split('estimate ')[1]})" + ("; the given start is tried too (it simulates "
+                     "as well as they do)" if len(ee) < len(starts) else ""))
+    else:
+        notes.append("started from the given start, on its simulation" + (" (--start init)" if start == "init" else
+                     " (no data-based estimate: the records are too short or no force-scale parameter is held)"
+                     if model == "slave" else ""))
     c_start = _sim_cost(starts[0].params, coarse, offs)
     h_first, h_final = _hessians(hessian, coarse, passive, c_start)
     current = layout.rebase(starts[0].params)
@@ -402,8 +411,10 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
             val = current.column(name).value(current.reference)
             current = current.restrict(current.column(name).moves)
             decisions.append(Decision(name, False, f"not excited by these records: at the start its 95 % "
-                                      f"interval would span a factor {math.exp(1.96 * sd):.3g} either way; "
+                                      f"interval would span a factor {_factor(sd)} either way; "
                                       f"held at {val:.6g}"))
+        current, starts = _stribeck_excited(current, starts, coarse, offs, abs_eps, stribeck, structure,
+                                            decisions)
         held = {n: current.reference[n] for n in current.fixed}
         starts = [replace(s, params=s.params.replace(**held)) for s in starts]
         # (4) structure, on the decimated records
@@ -420,6 +431,48 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         stages += res.stages
     return _finish(res, current, stages, notes, decisions, offs, hessian, passive, t_all, experiments, max_iter,
                    common, stream)
+
+
+def _factor(std: float) -> str:
+    """The factor exp(1.96 std) of a log-scale 95 % interval, as text ("> 1e300" when it overflows)."""
+    return f"{math.exp(1.96 * std):.3g}" if 1.96 * std < 690 else "> 1e300"
+
+
+def _stribeck_excited(current: ParameterLayout, starts, coarse, offs, abs_eps, stribeck, structure, decisions):
+    """Whether the records can see a Stribeck drop at all: the predicted intervals of Fc/Fs and v_st
+    at the best data-based candidate with a drop, along its measured path.  When either would span
+    more than a factor exp(1.96 UNSEEN_STD) the curve is held flat (Fc = Fs) before any solve --
+    measured on the paper's 1 Hz loop (v_st = 45 m/s, the curve flat over |q2dot| < 4e-5 m/s): the
+    fits with the curve free ended out of iterations or diverging, 6 s of a 14 s fit."""
+    from .identifiability import predicted_std
+    from .records import make_record
+    from .structure import UNSEEN_STD, Decision
+
+    if not (stribeck == "auto" and structure == "auto" and current.column("Fc/Fs") is not None
+            and "v_st" in current.free):
+        return current, starts
+    drops = [st for st in starts if st.states is not None and not st.flat][:3]
+    if not drops:
+        return current, starts
+    seen = []
+    for st in drops:  # the candidate whose drop the records would see best
+        lay = current.rebase(st.params)
+        recs = [make_record("slave", e, st.params, o, abs_eps, states=X) for e, o, X in zip(coarse, offs, st.states)]
+        std = dict(zip(lay.column_names, predicted_std(lay, recs, offs)))
+        seen.append((max(std["Fc/Fs"], std["v_st"]), st, std))
+    sd, drop, std = min(seen, key=lambda t: t[0])
+    if not sd > UNSEEN_STD:
+        return current, starts
+    vmax = _record_velocities(coarse)[1]
+    decisions.append(Decision("Stribeck curve (Fc/Fs, v_st)", False,
+                              f"not excited by these records: at the data-based candidate with a drop the records see best "
+                              f"(Fc/Fs = {drop.params['Fc'] / drop.params['Fs']:.2g}, v_st = {drop.params['v_st']:.3g} "
+                              f"m/s) the 95 % interval of Fc/Fs would span a factor {_factor(std['Fc/Fs'])} "
+                              f"and of v_st {_factor(std['v_st'])} either way; held flat at Fc = Fs "
+                              f"(|q2dot| <= {vmax:.3g} m/s; faster motion would show a drop)"))
+    flat = [st for st in starts if st.flat] or [replace(starts[0], flat=True)]
+    flat = [replace(st, params=st.params.replace(Fc=st.params["Fs"])) for st in flat]
+    return _stribeck_flat(current, current.reference), flat
 
 
 def _physical_start(init: ParameterSet, fix, coarse, bounds: dict, notes: list) -> ParameterSet:
@@ -634,7 +687,9 @@ def _next_step(res: FitResult, bad: list) -> str:
 def _finish(res, current, stages, notes, decisions, offs, hessian, passive, t_all, experiments, max_iter,
             common, stream):
     """Bookkeeping of :func:`fit`: layout, notes and decisions, passive split, conditions, quality."""
-    from .physics import slave_conditions
+    from dataclasses import asdict
+
+    from telemicro_contract.conditions import slave_conditions
 
     res.layout = current
     res.stages = stages
@@ -661,7 +716,8 @@ def _finish(res, current, stages, notes, decisions, offs, hessian, passive, t_al
         }
     if res.model == "slave":
         conds = slave_conditions(res.params)
-        res.extra["conditions"] = [c.to_dict() for c in conds]
+        res.extra["conditions"] = [{k: (v if not isinstance(v, float) or math.isfinite(v) else None)
+                                    for k, v in asdict(c).items()} for c in conds]
         for c in conds:
             if not c.passed:
                 res.notes.append(f"the fitted parameters break the gate's {c.id} {c.equation}: {c.message}"

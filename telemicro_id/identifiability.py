@@ -29,8 +29,6 @@ __all__ = ["REL_HALF_WIDTH", "sensitivities", "analyse", "residual_tests"]
 
 #: A free parameter is "identifiable" when its 95 % interval lies within ±5 % of the value.
 REL_HALF_WIDTH = 0.05
-#: Relative singular value below which a direction is reported as not determined by the data.
-SV_NULL = 1e-6
 SV_WEAK = 1e-3
 Z95 = 1.959963984540054
 

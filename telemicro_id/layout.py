@@ -22,13 +22,11 @@ from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
+from telemicro_contract.parameters import SLAVE_FORCE_SCALE  # only ratios identifiable unless one is held
+
 from .parameters import SPECS, ParameterError, ParameterSet
 
 __all__ = ["SLAVE_FORCE_SCALE", "DEFAULT_SPAN", "RATIO_MIN", "Column", "ParameterLayout", "make_layout"]
-
-#: Slave parameters that scale together with the forces: with none of them fixed, (5)-(6)
-#: give the same v -> q2 for p and c*p (c > 0), so only ratios are identifiable.
-SLAVE_FORCE_SCALE = ("M2", "B2", "K2", "K_prime", "sigma0", "sigma1", "sigma2", "Fc", "Fs")
 
 #: Default log-bounds of a free parameter around its starting value: a factor of 1e6 either way.
 DEFAULT_SPAN = 1e6

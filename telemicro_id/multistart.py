@@ -1,13 +1,13 @@
 """Multi-start output-error fits, the best linear comparison model, and the harmonic floors
 that bound what the slave model (5)-(6) can reach on a sine record.
 
-* :func:`lugre_starts` -- start values spread log-uniformly (Halton points) over a box of the
-  LuGre (and damping) parameters; start 0 is the given start itself;
-* :func:`multistart_fit` -- :func:`telemicro_id.estimation.fit` from each start, the lowest
+* :func:`multistart_fit` -- :func:`telemicro_id.estimation.fit` (which decides the structure
+  and starts from the data), then a global phase: starts spread around its answer
+  (:func:`spread_starts`), each bounded in iterations and time, run on an executor; the lowest
   cost **on the fitted data** wins (the validation part is never looked at);
+* :func:`lugre_starts` -- start values spread log-uniformly over a given box (blind starts);
 * :func:`linear_fit` -- the slave without hysteresis (sigma0 -> 0, sigma1 = sigma2 = 0:
-  M2 q'' + B2 q' + K2 q = K' v), fitted the same way (same records, offset, K2), from several
-  B2 starts;
+  M2 q'' + B2 q' + K2 q = K' v), fitted the same way (same records, offset, K2);
 * :func:`harmonic_floor` -- the least-squares NRMSE of the best periodic output made of chosen
   harmonics of the input's frequency.  On a pure sine input (offset + sine) any linear model
   reaches at best the floor of harmonic 1, and the LuGre slave (5)-(6) at best that of the odd
@@ -16,27 +16,25 @@ that bound what the slave model (5)-(6) can reach on a sine record.
 from __future__ import annotations
 
 import math
-import multiprocessing as mp
 import time
 from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
 import numpy as np
 
-from .estimation import SLAVE_FORCE_SCALE, FitError, FitResult, fit
+from .estimation import SLAVE_FORCE_SCALE, FitResult, fit
 from .experiments import Experiment
 from .parameters import ParameterError, ParameterSet
 from .simulate import nrmse, simulate_experiment
 
-__all__ = ["START_BOX", "lugre_starts", "multistart_fit", "linear_fit", "LINEAR_FIX",
-           "harmonic_floor", "input_frequency", "periodic_share", "StartRow", "scale_gain", "rescale"]
+__all__ = ["SPREAD", "START_MAX_ITER", "spread_starts", "lugre_starts", "multistart_fit", "linear_fit",
+           "LINEAR_FIX", "harmonic_floor", "input_frequency", "periodic_share", "StartRow", "rescale"]
 
-#: Log-uniform box of the starts [unit of each parameter]; ``v_st`` spans the 1 Hz loop's
-#: velocities (peak |q2dot| ~ 1.4e-4 m/s on the piezo-dbo record), ``B2`` stands for B2+sigma2.
-START_BOX: dict[str, tuple[float, float]] = {
-    "sigma0": (1e3, 1e7), "Fs": (0.3, 100.0), "sigma1": (10.0, 1e5), "B2": (1.0, 1e5),
-    "v_st": (1e-5, 1e-3), "Fc": (0.1, 100.0),
-}
+#: Starts of the global phase spread log-uniformly within this factor of the first fit's answer.
+SPREAD = 3.0
+#: IPOPT iterations allowed to one start of the global phase (on the decimated records): a start that
+#: does not converge within them fails in seconds instead of minutes.
+START_MAX_ITER = 40
 
 #: The linear slave (no hysteresis): sigma0 -> 0 (log scale needs > 0), sigma1 = sigma2 = 0.
 LINEAR_FIX = {"sigma0": 1e-12, "sigma1": 0.0, "sigma2": 0.0}
@@ -44,7 +42,7 @@ LINEAR_FIX = {"sigma0": 1e-12, "sigma1": 0.0, "sigma2": 0.0}
 
 def _halton(n: int, dim: int) -> np.ndarray:
     """First ``n`` points of the (unscrambled, deterministic) Halton sequence in [0, 1)^dim."""
-    primes = [2, 3, 5, 7, 11, 13, 17, 19][:dim]
+    primes = [2, 3, 5, 7, 11, 13, 17, 19, 23, 29, 31, 37][:dim]
     out = np.zeros((n, dim))
     for j, b in enumerate(primes):
         for i in range(n):
@@ -57,26 +55,54 @@ def _halton(n: int, dim: int) -> np.ndarray:
     return out
 
 
+def spread_starts(layout, n: int, spread: float = SPREAD) -> list[ParameterSet]:
+    """``n`` starts around ``layout.reference``: every free column multiplied by a factor drawn
+    log-uniformly in [1/spread, spread] (Halton points, deterministic), clipped to its bounds
+    (so Fc/Fs <= 1 holds, eq. (6)).
+
+    Parameters
+    ----------
+    layout : ParameterLayout
+        The decided structure, its reference the first fit's answer.
+    n : int
+        Number of starts (>= 0).
+    spread : float
+        Largest factor either way (> 1).
+    """
+    if n < 0 or not spread > 1:
+        raise ParameterError(f"spread_starts: need n >= 0 and spread > 1, got n = {n}, spread = {spread}")
+    pts = _halton(n, layout.nf)
+    out = []
+    for row in pts:
+        s = np.clip((2.0 * row - 1.0) * math.log(spread), layout.lower, layout.upper)
+        out.append(layout.values(s))
+    return out
+
+
 def lugre_starts(init: ParameterSet, n: int, vary: Sequence[str],
                  box: Mapping[str, tuple[float, float]] | None = None) -> list[ParameterSet]:
-    """``n`` start values: ``init`` first, then Halton points log-uniform in ``box``.
+    """``n`` start values over a given box: ``init`` first, then Halton points log-uniform in ``box``
+    [unit of each parameter] (kept for studies that want blind starts; the fit's global phase uses
+    :func:`spread_starts` around its data-based answer).
 
     Parameters
     ----------
     init : ParameterSet
-        Slave start (paper Tables II-III or a previous fit); parameters not in ``vary`` keep
-        their value.  ``B2`` in ``vary`` sets B2+sigma2 (the split of ``init`` kept, (5)-(6)).
+        Slave start; parameters not in ``vary`` keep their value.  ``B2`` in ``vary`` sets
+        B2+sigma2 (the split of ``init`` kept, eqs. (5)-(6)).
     n : int
         Number of starts (>= 1).
     vary : sequence of str
-        Names from :data:`START_BOX` to spread.
+        Names of ``box`` to spread.
+    box : mapping
+        ``name -> (low, high)``.
     """
     if n < 1:
         raise ParameterError(f"--starts {n}: need at least 1 start")
-    box = dict(START_BOX, **(box or {}))
+    box = dict(box or {})
     bad = [v for v in vary if v not in box]
     if bad:
-        raise ParameterError(f"cannot spread start values of {bad}: choose from {sorted(box)}")
+        raise ParameterError(f"cannot spread start values of {bad}: give their range in box (have {sorted(box)})")
     pts = _halton(max(n - 1, 0), len(vary))
     starts = [init]
     for row in pts:
@@ -90,21 +116,6 @@ def lugre_starts(init: ParameterSet, n: int, vary: Sequence[str],
             ch["B2"], ch["sigma2"] = ch["B2"] * (1 - share), ch["B2"] * share
         starts.append(init.replace(**ch))
     return starts
-
-
-def scale_gain(params: ParameterSet, experiments: Sequence[Experiment]) -> ParameterSet:
-    """K' scaled so that the simulated stroke (peak to peak) matches the measured one.
-
-    A start whose LuGre forces (Fs, sigma0) differ by decades from the paper's would otherwise
-    begin far from the record's amplitude; (5) is linear in K' v, so one factor is a good start."""
-    ratio = []
-    for e in experiments:
-        y_hat = simulate_experiment(params, e)
-        if np.ptp(y_hat) > 0:
-            ratio.append(np.ptp(e.measurement) / np.ptp(y_hat))
-    if not ratio:
-        return params
-    return params.replace(K_prime=params["K_prime"] * float(np.median(ratio)))
 
 
 @dataclass
@@ -129,149 +140,140 @@ def _fitted_nrmse(res: FitResult) -> list[float]:
     return out
 
 
-def _fit_summary(experiments, init, fix, fit_kw) -> dict:
-    """One fit, reduced to what a parent process needs (picklable)."""
+def _start_task(args) -> dict:
+    """One start of the global phase (module level: it runs in a worker process)."""
+    from .shooting import output_error_fit
+
+    coarse, layout, kw = args
     try:
-        res = fit(experiments, "slave", init, fix=fix, **fit_kw)
-        status = res.status
-    except FitError as exc:
-        res = exc.result
-        status = f"failed: {res.status if res is not None else exc}"
+        r = output_error_fit(coarse, layout, **kw)
     except (RuntimeError, ValueError) as exc:  # a start the solver cannot even begin from
-        return {"status": f"error: {exc}", "success": False, "cost": math.inf, "params": {}, "nrmse": [math.nan]}
-    if res is None:
-        return {"status": status, "success": False, "cost": math.inf, "params": {}, "nrmse": [math.nan]}
-    return {"status": status, "success": bool(res.success), "cost": float(res.cost),
-            "params": dict(res.params), "nrmse": _fitted_nrmse(res)}
+        return {"status": f"error: {exc}", "usable": False, "cost": math.inf, "params": {}}
+    usable = bool(r.success or (r.status == "Maximum_Iterations_Exceeded" and r.extra["max_defect"] <= 1e-6))
+    return {"status": r.status, "usable": usable, "cost": float(r.extra["data_cost"]),
+            "params": dict(r.params), "x0": [list(map(float, r.x0(i))) for i in range(len(coarse))]}
 
 
-def _child(conn, experiments, init, fix, fit_kw):  # pragma: no cover - runs in a forked process
-    try:
-        conn.send(_fit_summary(experiments, init, fix, fit_kw))
-    finally:
-        conn.close()
+def multistart_fit(experiments: Sequence[Experiment], init: ParameterSet, starts: int = 8,
+                   fix: Mapping[str, float] | None = None, stream=None, timeout: float | None = 60.0,
+                   spread: float = SPREAD, scheduler: str | None = None, workers: int | None = None,
+                   **fit_kw) -> tuple[FitResult, list[StartRow]]:
+    """:func:`telemicro_id.estimation.fit`, then a global phase around its answer.
 
-
-def _fit_with_timeout(experiments, init, fix, fit_kw, timeout: float | None) -> dict:
-    """``_fit_summary`` in a forked child that is ended after ``timeout`` seconds.
-
-    Measured on the piezo-dbo record: from some starts IPOPT's inertia correction with the
-    exact Hessian stalls MUMPS inside one iteration (no callback returns, so the stage's own
-    time limit cannot act); the Gauss-Newton Hessian does not stall but fails from most starts
-    (large residuals).  A child process bounds the stall."""
-    if timeout is None:
-        return _fit_summary(experiments, init, fix, fit_kw)
-    ctx = mp.get_context("fork")
-    parent, child = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_child, args=(child, experiments, init, fix, fit_kw), daemon=True)
-    proc.start()
-    child.close()
-    out = None
-    if parent.poll(timeout):
-        try:
-            out = parent.recv()
-        except EOFError:
-            out = None
-    proc.join(1.0)
-    if proc.is_alive():
-        proc.kill()
-        proc.join()
-    if out is None:
-        out = {"status": f"stopped after {timeout:g} s (solver stalled)" if proc.exitcode in (None, -9)
-               else f"error: worker exited with {proc.exitcode}",
-               "success": False, "cost": math.inf, "params": {}, "nrmse": [math.nan]}
-    return out
-
-
-def multistart_fit(experiments: Sequence[Experiment], init: ParameterSet, starts: int = 16,
-                   vary: Sequence[str] | None = None, fix: Mapping[str, float] | None = None,
-                   stream=None, box: Mapping[str, tuple[float, float]] | None = None,
-                   timeout: float | None = 60.0, **fit_kw) -> tuple[FitResult, list[StartRow]]:
-    """:func:`telemicro_id.estimation.fit` of the slave (5)-(6) from ``starts`` start values;
-    the lowest final cost on ``experiments`` wins, and is refitted from its answer in this
-    process to give the full :class:`FitResult` (report, intervals).
+    The first fit decides the structure from the records and starts from their data
+    (start 1).  Starts 2..N spread every free column of that structure log-uniformly within a
+    factor ``spread`` of its answer (:func:`spread_starts`, deterministic Halton points); each is
+    solved on the decimated records with at most :data:`START_MAX_ITER` iterations, as a task of
+    an executor (:mod:`telemicro_contract.executors`: a local pool over the cores, or Dask with
+    ``scheduler``) with a ``timeout`` [s] -- a stalled solve is stopped.  The lowest misfit on the
+    fitted records wins (nothing else is looked at); when a spread start beats the first fit it is
+    refined at full rate, and kept only if it still does.
 
     Parameters
     ----------
     experiments : sequence of Experiment
-        The records fitted (e.g. the fit segment only; nothing else is looked at).
+        The records fitted.
     init : ParameterSet
-        Start 0, and the values of every parameter not spread.
+        The first fit's start and the values held.
     starts : int
-        Number of starts.
-    vary : sequence of str, optional
-        Parameters to spread (default: sigma0, Fs, sigma1, B2 (+sigma2) when not in ``fix``;
-        also ``v_st`` and ``Fc`` with ``stribeck="free"``).
+        Number of starts, the first fit included (>= 1).
     fix : mapping, optional
-        Held parameters (as for ``fit``); never spread.
+        Held parameters, as for ``fit`` [units of the parameters].
     stream : file, optional
-        One line per start (IPOPT's own lines are not printed).
+        One line per start.
     timeout : float or None
-        Seconds allowed to one start (run in a forked child); None: in process, unbounded.
+        Seconds allowed to one spread start.
+    spread : float
+        Largest factor of a spread start from the first fit's answer.
+    scheduler, workers
+        The executor (:func:`telemicro_contract.executors.get_executor`).
     **fit_kw
-        Passed to ``fit`` (``offset``, ``stribeck``, ``bounds``, ``hessian``, ``max_iter``...).
+        Passed to ``fit`` (``offset``, ``priors``, ``bounds``, ...).
 
     Returns
     -------
     (FitResult, list of StartRow)
         The best fit and the table of all starts.
-
-    Raises
-    ------
-    FitError
-        When no start converges (``err.result``: None).
     """
-    fix = dict(fix or {})
+    from telemicro_contract.executors import get_executor
+
+    from .records import decimate, decimation_factor
+    from .shooting import output_error_fit
+
+    if starts < 1:
+        raise ParameterError(f"--starts {starts}: need at least 1 start")
     fit_kw.pop("stream", None)
-    if vary is None:
-        vary = ["sigma0", "Fs", "sigma1", "B2"]
-        if fit_kw.get("stribeck") == "free":
-            vary += ["v_st", "Fc"]
-    vary = [v for v in vary if v not in fix]
-    rows: list[StartRow] = []
-    points = lugre_starts(init, starts, vary, box)
-    for i, p0 in enumerate(points):
-        p0 = scale_gain(p0.replace(**fix) if fix else p0, experiments)
-        t0 = time.perf_counter()
-        # start 0 may take fit's equation-error start; the spread starts are taken as given
-        # (otherwise each would be replaced by the same data-based start)
-        kw = dict(fit_kw, start=fit_kw.get("start", "auto") if i == 0 else "init")
-        out = _fit_with_timeout(experiments, p0, fix, kw, timeout)
-        row = StartRow(i, {n: p0[n] for n in vary + ["K_prime"]}, out["status"], out["cost"],
-                       out["nrmse"], time.perf_counter() - t0, out["params"] if out["success"] else {})
-        rows.append(row)
+    t0 = time.perf_counter()
+    first = fit(experiments, "slave", init, fix=fix, **fit_kw)
+    rows = [StartRow(0, {}, first.status, float(first.extra["data_cost"]), _fitted_nrmse(first),
+                     time.perf_counter() - t0, dict(first.params))]
+    if stream is not None:
+        print(f"start 1/{starts}: the data-based fit -> misfit {rows[0].cost:.6g}, {first.status}, "
+              f"{rows[0].seconds:.1f} s", file=stream, flush=True)
+    if starts == 1:
+        first.extra["multistart"] = [dict(r.__dict__) for r in rows]
+        return first, rows
+    stage_Ts = fit_kw.get("stage_Ts", 1e-3)
+    coarse = [decimate(e, decimation_factor(e, stage_Ts) if stage_Ts else 1) for e in experiments]
+    lay = first.layout.rebase(first.params)
+    kw = dict(offset=first.extra["offset"], abs_eps=first.abs_eps, passive=fit_kw.get("passive", False),
+              x0_rest=fit_kw.get("x0_rest", False), priors=first.extra.get("priors"),
+              max_iter=START_MAX_ITER, hessian="exact" if all(c.sample_time >= 0.5e-3 for c in coarse)
+              else "gauss-newton")
+    ref_cost = _start_task((coarse, lay, dict(kw, max_iter=1)))["cost"]  # the first fit's misfit, decimated
+    points = spread_starts(lay, starts - 1, spread)
+    with get_executor(scheduler, workers) as ex:
+        results = ex.map(_start_task, [(coarse, lay.rebase(p), kw) for p in points], timeout=timeout)
+    for i, (p, r) in enumerate(zip(points, results), start=1):
+        out = r.value if r.ok else {"status": "stopped after {:g} s (solver stalled)".format(timeout)
+                                    if r.status == "timeout" else f"error: {r.error}", "usable": False,
+                                    "cost": math.inf, "params": {}}
+        rows.append(StartRow(i, {c.name: c.value(p) for c in lay.columns}, out["status"], out["cost"], [],
+                             r.seconds, out["params"] if out["usable"] else {}))
         if stream is not None:
-            ok = [r for r in rows if r.params]
-            mark = " *" if row.params and min(ok, key=lambda r: r.cost) is row else ""
-            err = "n/a" if not row.params else f"{100 * float(np.mean(row.nrmse)):.4f} %"
-            print(f"start {i + 1}/{len(points)}: " + ", ".join(f"{n}={p0[n]:.3g}" for n in vary) +
-                  f" -> NRMSE {err}, cost {row.cost:.6g}, {row.status}, {row.seconds:.1f} s{mark}",
-                  file=stream, flush=True)
-    good = [r for r in rows if r.params]
-    if not good:
-        raise FitError(f"none of the {len(points)} starts converged", None)
-    win = min(good, key=lambda r: r.cost)
-    best = fit(experiments, "slave", ParameterSet("slave", win.params, "multi-start"), fix=fix,
-               **dict(fit_kw, start="init"))
-    best.notes.append(f"multi-start: best of {len(points)} starts (start {win.index + 1}; "
-                      f"{', '.join(vary)} spread log-uniformly; {len(good)} converged), chosen by the "
-                      "cost on the fitted data, refitted from its answer")
-    best.extra["multistart"] = [{k: v for k, v in r.__dict__.items()} for r in rows]
+            print(f"start {i + 1}/{starts}: " + ", ".join(f"{k}={v:.3g}" for k, v in rows[-1].start.items()) +
+                  f" -> misfit {out['cost']:.6g} (decimated; the first fit: {ref_cost:.6g}), {out['status']}, "
+                  f"{r.seconds:.1f} s", file=stream, flush=True)
+    good = [r for r in rows[1:] if r.params]
+    best = first
+    if good:
+        win = min(good, key=lambda r: r.cost)
+        # a spread start that beats the first fit by more than noise (2 N dcost > 1) is refined at full rate
+        N = sum(len(c) for c in coarse)
+        if 2 * N * (ref_cost - win.cost) > 1.0:
+            cand = output_error_fit(experiments, first.layout.rebase(ParameterSet("slave", win.params)),
+                                    offset=kw["offset"], abs_eps=kw["abs_eps"], passive=kw["passive"],
+                                    x0_rest=kw["x0_rest"], priors=kw["priors"],
+                                    max_iter=fit_kw.get("max_iter", 300), label="global phase, full rate",
+                                    hessian="gauss-newton")
+            if cand.success and cand.extra["data_cost"] < first.extra["data_cost"]:
+                from .estimation import fit_quality
+
+                cand.notes = list(first.notes)
+                cand.extra.update({k: v for k, v in first.extra.items() if k not in cand.extra})
+                cand.extra["quality"] = fit_quality(cand)
+                cand.stages = first.stages + cand.stages
+                best = cand
+    best.notes.append(f"multi-start: {len(good)} of {starts - 1} spread starts converged (within a factor "
+                      f"{spread:g} of the data-based fit, each bounded to {START_MAX_ITER} iterations and "
+                      f"{timeout:g} s); " + ("a spread start was better and is kept" if best is not first else
+                                             "the data-based fit is kept (no spread start was better)"))
+    best.extra["multistart"] = [dict(r.__dict__) for r in rows]
     return best, rows
 
 
-def linear_fit(experiments: Sequence[Experiment], init: ParameterSet, starts: int = 4,
+def linear_fit(experiments: Sequence[Experiment], init: ParameterSet, starts: int = 1,
                fix: Mapping[str, float] | None = None, stream=None,
                **fit_kw) -> tuple[FitResult, list[StartRow]]:
     """The best slave **without hysteresis**, M2 q'' + B2 q' + K2 q = K' v ((5) with F = 0),
-    fitted like the LuGre slave: ``multistart_fit`` with :data:`LINEAR_FIX` and B2 spread."""
+    fitted like the LuGre slave (:func:`multistart_fit` with :data:`LINEAR_FIX`)."""
     # Fs and the Stribeck curve act only through sigma0*z, which is ~0: hold them (measured: left
     # free, the flat direction made IPOPT stall from the paper's start)
     fx = {**LINEAR_FIX, "Fs": init["Fs"], "Fc": init["Fc"], "v_st": init["v_st"], **dict(fix or {})}
     base = init.replace(**fx)
     if base["B2"] <= 0:
         base = base.replace(B2=1e3)
-    return multistart_fit(experiments, base, starts, vary=["B2"], fix=fx, stream=stream, **fit_kw)
+    return multistart_fit(experiments, base, starts, fix=fx, stream=stream, **fit_kw)
 
 
 def input_frequency(exp: Experiment) -> float:

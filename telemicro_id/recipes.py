@@ -15,15 +15,16 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 from typing import Mapping, Sequence
 
 import numpy as np
 
+from telemicro_contract.io import atomic_write
+
 from .estimation import FitResult, fit
+from .experiments import Experiment
 from .records import auto_offset
-from .experiments import Experiment, load_experiment
 from .identifiability import analyse
 from .parameters import SPECS, ParameterError, ParameterSet, master_physical, paper_parameters
 from .simulate import nrmse, simulate_experiment
@@ -83,7 +84,22 @@ def identify_slave(experiments: Sequence[Experiment], init: ParameterSet | None 
 
 
 def fit_report(res: FitResult, rep: Mapping, files: Sequence[str] | None = None) -> dict:
-    """The parameter file of a fit (DESIGN.md / issue shape)."""
+    """The parameter file of a fit: values, units, status and identifiable combinations
+    (docs/model_notes.md), per-record residuals, solver and identifiability reports.
+
+    Parameters
+    ----------
+    res : FitResult
+        The fit.
+    rep : mapping
+        Its :func:`telemicro_id.identifiability.analyse` report.
+    files : sequence of str, optional
+        The experiment files as the user named them.
+
+    Returns
+    -------
+    dict
+    """
     spec = SPECS[res.model]
     params = {}
     for n in res.params.names:
@@ -130,10 +146,7 @@ def write_report(report: Mapping, path: str | Path) -> Path:
     if path.suffix != ".json":
         raise ParameterError(f"{path}: a fit writes JSON, name the file NAME.json")
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(report, indent=2, default=_plain) + "\n")
-    tmp.replace(path)
-    return path
+    return atomic_write(path, json.dumps(report, indent=2, default=_plain) + "\n")
 
 
 def _plain(o):
@@ -188,9 +201,3 @@ def validate(params: ParameterSet, experiments: Sequence[Experiment], offset: st
     return rows
 
 
-def load_files(files: Sequence[str]) -> list[Experiment]:
-    return [load_experiment(f) for f in files]
-
-
-def progress_stream(quiet: bool):
-    return None if quiet else sys.stderr

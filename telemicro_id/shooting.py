@@ -22,6 +22,8 @@ from typing import Mapping, Sequence
 import casadi as ca
 import numpy as np
 
+from telemicro_contract.errors import SolverError
+
 from .experiments import Experiment
 from .layout import ParameterLayout
 from .parameters import ParameterSet
@@ -44,7 +46,7 @@ NEAR_NOISE_COST = 2.0
 STAT_TOL = 1e-2
 
 
-class FitError(RuntimeError):
+class FitError(SolverError):
     """The solver did not converge.  ``result`` holds the best point found (a :class:`FitResult`)."""
 
     def __init__(self, message: str, result: "FitResult | None" = None) -> None:

@@ -49,7 +49,8 @@ def test_non_convergence_exits_1_and_keeps_the_good_file(step, tmp_path, capsys)
     good = tmp_path / "P.json"
     good.write_text('{"model": "master", "parameters": {}}\n')
     before = good.read_text()
-    assert main(["fit", str(step), "--model", "master", "--max-iter", "2", "--out", str(good), "--quiet"]) == 1
+    assert main(["fit", str(step), "--model", "master", "--max-iter", "2", "--out", str(good), "--quiet",
+                 "--force"]) == 1
     err = capsys.readouterr().err
     assert "did not converge" in err and "Maximum_Iterations_Exceeded" in err and "best point found" in err
     assert good.read_text() == before
@@ -71,23 +72,25 @@ def test_starts_flag_is_checked(step, tmp_path, capsys):
     assert "needs --model slave" in capsys.readouterr().err
 
 
-def test_starts_runs_a_multistart_and_reports_each_start(data_dir, tmp_path, capsys):
-    """Two starts of the linear slave on 4 s of the measured piezo record: one line per start,
-    the best kept; sigma0 held frees K2 (M2 held), --rescale brings it back to 3e5."""
+def test_starts_runs_a_global_phase_around_the_data_based_fit(data_dir, tmp_path, capsys):
+    """--starts 3: the data-based fit, then 2 starts spread around its answer (factor 3), each bounded
+    in iterations and time on a process pool; one line per start, how many converged, deterministic."""
     out = tmp_path / "ms.json"
-    rc = main(["fit", str(data_dir / "piezo-dbo" / "piezo_dbo_model.csv"), "--model", "slave",
-               "--segment", "0:4", "--starts", "2", "--start-timeout", "10", "--fix", "sigma0=1e-12",
-               "--fix", "sigma1=0", "--fix", "sigma2=0", "--fix", "Fs=10", "--rescale", "K2=3e5", "--out", str(out)])
+    f = str(data_dir / "experiments" / "slave_sine_1Hz.csv")
+    rc = main(["fit", f, "--starts", "3", "--start-timeout", "60", "--fix", "K2=3e5", "--out", str(out)])
     cap = capsys.readouterr()
-    assert rc == 0
-    assert "start 1/2:" in cap.err and "start 2/2:" in cap.err and " *" in cap.err
-    assert "multi-start: best of 2 starts" in cap.out
+    assert rc == 0, cap.err
+    assert "start 1/3: the data-based fit" in cap.err and "start 2/3:" in cap.err and "start 3/3:" in cap.err
+    (note,) = [n for n in json.loads(out.read_text())["notes"] if n.startswith("multi-start:")]
+    converged = int(note.split("multi-start: ")[1].split(" of ")[0])
+    assert 1 <= converged <= 2 and "of 2 spread starts converged" in note
     doc = json.loads(out.read_text())
-    assert doc["experiments"][0]["nrmse"] < 0.05
-    assert "rescaled: every force-scale parameter" in cap.out
-    p = doc["parameters"]
-    assert p["K2"]["value"] == pytest.approx(3e5) and p["M2"]["value"] > 10.0  # measured 80.4 kg
-    assert p["B2"]["value"] / p["K2"]["value"] == pytest.approx(0.0314, rel=0.02)  # the loop's lag, 31 ms
+    assert doc["experiments"][0]["nrmse"] < 1e-3      # the record's noise floor: 0.05 %
+    lines = [ln for ln in cap.err.splitlines() if ln.startswith("start 2/3:")]
+    rc = main(["fit", f, "--starts", "3", "--fix", "K2=3e5", "--out", str(out), "--force"])
+    again = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("start 2/3:")]
+    strip = lambda ln: ln.rsplit(",", 1)[0]  # noqa: E731 - the seconds differ
+    assert rc == 0 and [strip(x) for x in again] == [strip(x) for x in lines]
 
 
 def test_rescale_input_is_checked(data_dir, tmp_path, capsys):
@@ -100,20 +103,21 @@ def test_rescale_input_is_checked(data_dir, tmp_path, capsys):
 
 
 def test_start_flag_chooses_between_the_data_based_and_the_given_start(data_dir, tmp_path, capsys):
-    """--start auto compares the given start with the equation-error estimate and says which it
-    kept; init keeps --init without the comparison; equation-error always takes the estimate;
-    a wrong value is refused by argparse (exit 2)."""
+    """--start auto starts from the equation-error estimates along the measured path (and the given
+    start when it simulates as well); init only from --init, on its simulation; equation-error only
+    from the data; a wrong value is refused by argparse (exit 2)."""
     f = str(data_dir / "experiments" / "slave_sine_1Hz.csv")
     said = {}
     for mode in ("auto", "init", "equation-error"):
         out = tmp_path / f"{mode}.json"
-        assert main(["fit", f, "--model", "slave", "--start", mode, "--quiet", "--out", str(out)]) == 0
+        assert main(["fit", f, "--start", mode, "--quiet", "--fix", "K2=3e5", "--out", str(out)]) == 0
         doc = json.loads(out.read_text())
         said[mode] = " ".join(doc["notes"])
         assert doc["experiments"][0]["nrmse"] < 1e-3  # measured 0.0485 %, the record's noise floor
-    assert "kept the given start" in said["auto"]
-    assert "equation-error" not in said["init"]
-    assert "started from the equation-error estimate" in said["equation-error"]
+    assert "equation-error estimates along the measured path" in said["auto"]
+    assert "started from the given start, on its simulation (--start init)" in said["init"]
+    assert "equation-error estimates along the measured path" in said["equation-error"]
+    assert "the given start is tried too" not in said["equation-error"]
     with pytest.raises(SystemExit) as exc:
         main(["fit", f, "--model", "slave", "--start", "bogus", "--out", str(tmp_path / "x.json")])
     assert exc.value.code == 2

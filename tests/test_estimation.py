@@ -105,21 +105,30 @@ def test_report_names_what_the_data_cannot_determine(slave_fit):
     res, rep = slave_fit
     p = rep["parameters"]
     assert "only B2+sigma2" in p["B2"]["status"] and p["B2"]["std"] is None
-    assert p["K2"]["fixed"] and p["Fc"]["fixed"] and p["v_st"]["fixed"]
-    assert set(rep["insensitive"]) == {"Fc", "v_st"}
+    # v_st = 2 m/s is far above the records' velocities: the curve is flat, held at Fc = Fs
+    assert p["K2"]["fixed"] and p["v_st"]["fixed"] and p["Fc"]["fixed"]
+    assert p["Fc"]["status"].startswith("held at Fc/Fs = 1")
+    assert res.params["Fc"] == res.params["Fs"]
+    assert "v_st" in rep["insensitive"]
     text = "\n".join(rep["statement"])
     assert "B2 - sigma2" in text and "structural" in text
     assert "common factor on M2, B2, K2, K_prime" in text and "set by the fixed K2" in text
-    assert any("Fc and v_st held" in n for n in res.notes)
+    (stribeck,) = [n for n in res.notes if n.startswith("Stribeck curve (Fc/Fs, v_st): held -- F = ")]
+    F, thr = (float(x) for x in stribeck.split("F = ")[1].split(" at level")[0].split(" against "))
+    assert F < thr
+    # the step shows M2: fitted by the F-test
+    (m2,) = [n for n in res.notes if n.startswith("M2: fitted -- F = ")]
+    F, thr = (float(x) for x in m2.split("F = ")[1].split(" at level")[0].split(" against "))
+    assert F > 100 * thr
 
 
 def test_no_fixed_scale_fixes_K2_and_says_so(rig):
+    """K2 is held (no force scale given); M2 is not held by the layout but decided from the data."""
     exps = [load_experiment(rig / "slave_sine_1Hz.csv")]
     notes = []
     lay = est.default_layout("slave", paper_parameters("slave"), exps, notes=notes)
-    assert "K2" in lay.fixed and "M2" in lay.fixed
-    assert any("fix K2 from the datasheet" in n for n in notes)
-    assert any("M2 held" in n for n in notes)
+    assert "K2" in lay.fixed and "M2" in lay.free
+    assert any("give the datasheet stiffness (--fix K2=VALUE)" in n for n in notes)
 
 
 def test_master_a_and_k_within_one_percent(rig):

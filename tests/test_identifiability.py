@@ -23,13 +23,35 @@ def test_white_residual_passes_and_a_coloured_one_fails():
 def test_tied_column_moves_both_and_keeps_the_split():
     p = paper_parameters("slave")
     lay = make_layout(p, fix={"K2": 3e5}, tie=[("B2", "sigma2")])
-    assert ("B2", "sigma2") in lay.columns and "K2" in lay.fixed
-    j = lay.columns.index(("B2", "sigma2"))
+    assert "B2+sigma2" in lay.column_names and "K2" in lay.fixed
+    j = lay.column_names.index("B2+sigma2")
     s = np.zeros(lay.nf)
     s[j] = np.log(2.0)
     v = lay.values(s)
     assert v["B2"] == pytest.approx(2 * p["B2"]) and v["sigma2"] == pytest.approx(2 * p["sigma2"])
     assert lay.s_of(v)[j] == pytest.approx(np.log(2.0))
+
+
+def test_stribeck_ratio_column_bounds_fc_below_fs():
+    """With Fc and Fs free the columns are Fs (moving Fs and Fc) and Fc/Fs <= 1: eq. (6) is a bound."""
+    p = paper_parameters("slave")  # Fc/Fs = 0.7
+    lay = make_layout(p, fix={"K2": 3e5})
+    fs, r = lay.column_names.index("Fs"), lay.column_names.index("Fc/Fs")
+    assert lay.columns[fs].moves == ("Fs", "Fc") and lay.columns[r].moves == ("Fc",)
+    assert lay.upper[r] == pytest.approx(np.log(1 / 0.7))            # Fc/Fs <= 1
+    s = np.zeros(lay.nf)
+    s[fs], s[r] = np.log(3.0), lay.upper[r]
+    v = lay.values(s)
+    assert v["Fs"] == pytest.approx(30.0) and v["Fc"] == pytest.approx(30.0)   # at the bound: Fc = Fs
+    assert lay.s_of(v) == pytest.approx(s)
+    held = make_layout(p, fix={"K2": 3e5}, hold_ratio=True)
+    assert "Fc/Fs" not in held.column_names and "Fc" in held.free
+    assert held.restrict(["M2"]).column("Fc/Fs") is None            # the held ratio survives a restrict
+    with pytest.raises(ParameterError, match=r"Fc > Fs breaks eq. \(6\)"):
+        make_layout(p.replace(Fc=12.0), fix={"K2": 3e5})
+    only_fs = make_layout(p, fix={"K2": 3e5, "Fc": 7.0})            # Fc held: Fs may not go below it
+    j = only_fs.column_names.index("Fs")
+    assert only_fs.lower[j] == pytest.approx(np.log(0.7))
 
 
 def test_layout_errors_name_the_parameter_and_the_fix():

@@ -1,6 +1,6 @@
 """The real design through the whole runtime chain: gate -> generate -> build -> run.
 
-* the gate refuses paper_table_iv.toml (delta_v fails, eq. 43) unless forced, and a forced
+* the gate refuses paper_table_iv.toml (delta_v fails, eq. (43)) unless forced, and a forced
   build says so in every run;
 * the compiled controller_step equals telemicro_design.controller.controller_function on random
   inputs to 1e-12;
@@ -89,7 +89,7 @@ def test_compiled_controller_equals_casadi_on_random_inputs(deployed):
     from telemicro_design.design import load_design
 
     design = load_design(PASSING)
-    f = controller_function(design)
+    f = controller_function()
     par0 = np.asarray(controller_parameters(design), float)
     s0 = np.asarray(controller_initial_state(design), float)
     lib = GeneratedLib(deployed / "libtelemicro_gen.so")
