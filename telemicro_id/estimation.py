@@ -204,8 +204,8 @@ def _starts(layout: ParameterLayout, coarse, offs, start: str) -> list[_Start]:
     if not ee:
         return [given]
     if start == "auto" and _sim_cost(ref, coarse, offs) <= min(_sim_cost(c.params, coarse, offs) for c in ee):
-        return ee + [given]  # a good given start (a previous fit) is tried too; a far one is not:
-    return ee                # measured, from the paper's values a light stage's fit stalled MUMPS for minutes
+        return [given] + ee  # a given start that simulates best (a previous fit, a datasheet) goes first;
+    return ee                # a far one is not tried: from the paper's values a light stage's fit stalled MUMPS
 
 
 def _stribeck_flat(layout: ParameterLayout, params: ParameterSet) -> ParameterLayout:
@@ -389,8 +389,8 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     ee = [st for st in starts if st.states is not None]
     if ee:
         notes.append(f"started from {len(ee)} equation-error estimates along the measured path (best: "
-                     f"{ee[0].label.split('estimate ')[1]})" + ("; the given start is tried too (it simulates "
-                     "as well as they do)" if len(ee) < len(starts) else ""))
+                     f"{ee[0].label.split('estimate ')[1]})" + ("; the given start first (it simulates better "
+                     "than they do)" if len(ee) < len(starts) else ""))
     else:
         notes.append("started from the given start, on its simulation" + (" (--start init)" if start == "init" else
                      " (no data-based estimate: the records are too short or no force-scale parameter is held)"
@@ -399,10 +399,12 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     h_first, h_final = _hessians(hessian, coarse, passive, c_start)
     current = layout.rebase(starts[0].params)
     res = None
-    if starts[0].states is not None:
+    data = [st for st in starts if st.states is not None]
+    if data:
         # (3) excitation, along the best data-based start
-        recs = [make_record("slave", e, current.reference, o, abs_eps, states=X)
-                for e, o, X in zip(coarse, offs, starts[0].states)]
+        recs = [make_record("slave", e, data[0].params, o, abs_eps, states=X)
+                for e, o, X in zip(coarse, offs, data[0].states)]
+        current = current.rebase(data[0].params)
         # the Stribeck group is decided by its test; damping terms may be small without being unseen
         # (their log-scale sensitivity scales with their value)
         protect = ("sigma1", "B2+sigma2", "B2", "sigma2") + (
@@ -470,8 +472,10 @@ def _stribeck_excited(current: ParameterLayout, starts, coarse, offs, abs_eps, s
                               f"m/s) the 95 % interval of Fc/Fs would span a factor {_factor(std['Fc/Fs'])} "
                               f"and of v_st {_factor(std['v_st'])} either way; held flat at Fc = Fs "
                               f"(|q2dot| <= {vmax:.3g} m/s; faster motion would show a drop)"))
-    flat = [st for st in starts if st.flat] or [replace(starts[0], flat=True)]
-    flat = [replace(st, params=st.params.replace(Fc=st.params["Fs"])) for st in flat]
+    # the data-based candidates of a flat curve stay, the given start is made flat; the candidates with
+    # a drop go (their measured-path states carry that drop)
+    flat = [replace(st, params=st.params.replace(Fc=st.params["Fs"]), flat=True) for st in starts
+            if st.flat or st.states is None] or [replace(starts[0], flat=True)]
     return _stribeck_flat(current, current.reference), flat
 
 
@@ -569,14 +573,29 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
             ch.update(Fc=0.9 * r.params["Fs"], v_st=next((st.params["v_st"] for st in starts if not st.flat), vmax))
         return _warm(r, "a fit of another structure", **ch)
 
+    def given(on: frozenset):
+        """The given start adapted to ``on`` (M2 at its start value when held, the curve flat when held)."""
+        out = []
+        for st in starts:
+            if st.states is None:
+                p = st.params
+                if M in groups and M not in on:
+                    p = p.replace(M2=init["M2"])
+                if (S in groups and S not in on) or flat_always:
+                    p = p.replace(Fc=p["Fs"])
+                out.append(replace(st, params=p))
+        return out
+
+    given_first = starts[0].states is None  # it simulates better than the data-based candidates
     subsets = sorted((frozenset(c) for n in range(len(groups), -1, -1) for c in combinations(groups, n)),
                      key=lambda c: -len(c))
     fits: dict = {}
     for on in subsets:
-        cands = data_starts(on)[:2] + [warm(r, on) for r in sorted(
-            (r for r in fits.values() if r is not None), key=lambda r: r.extra["data_cost"])][:1]
-        if not on or len(subsets) == 1:  # the smallest model: also on the simulation, and the given start
-            cands += [replace(st, states=None) for st in data_starts(on)][:1] + [st for st in starts if st.states is None]
+        warmed = [warm(r, on) for r in sorted((r for r in fits.values() if r is not None),
+                                              key=lambda r: r.extra["data_cost"])][:1]
+        cands = (given(on) if given_first else []) + data_starts(on)[:2] + warmed
+        if not on or len(subsets) == 1:  # the smallest model: also on the simulation (a misspecified record)
+            cands += [replace(st, states=None) for st in data_starts(on)][:1]
         label = "fit" if len(subsets) == 1 else ("base" if not on else " and ".join(g.split(" (")[0] for g in sorted(on))
                                                  + " fitted")
         # the largest model is tried until one start ends near the noise; a smaller (nested) one is only
@@ -609,8 +628,8 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
         if g not in on:
             tail = (f"; held flat at Fc = Fs (no Stribeck drop seen at |q2dot| <= {vmax:.3g} m/s, where eq. (10) "
                     "then holds for any sigma1; faster motion would show one)" if g == S else
-                    f"; held at {init['M2']:.6g} kg (the start value: these records barely show the inertia; a step "
-                    "shows it, or give --prior M2=MEAN:STD)")
+                    f"; held at {init['M2']:.6g} kg (the start value: freeing it does not lower the misfit beyond "
+                    "noise -- the records show no other inertia; a step shows it best, or give --prior M2=MEAN:STD)")
             dec = Decision(dec.what, False, dec.detail + tail)
         else:
             dec = Decision(dec.what, True, dec.detail)

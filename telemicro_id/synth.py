@@ -29,6 +29,7 @@ __all__ = [
     "synth_master_step",
     "synth_slave_step",
     "synth_slave_sine",
+    "synth_slave_tracking",
     "synth_paper_set",
 ]
 
@@ -197,6 +198,65 @@ def synth_slave_sine(params: ParameterSet | None = None, amplitude: float = 10.0
                  frequency_hz=frequency, noise_m_rms=noise, lowpass_hz=cutoff, seed=seed)
     name = name or f"slave_sine_{frequency:g}Hz".replace(".", "p")
     return Experiment(name, "slave_sine", t, v, y, Ts, metadata=meta)
+
+
+def synth_slave_tracking(params: ParameterSet | None = None, amplitude: float = 10e-6,
+                         frequency: float = 1.0, duration: float | None = None, kp: float | None = None,
+                         ki: float | None = None, v_max: float = 150.0, Ts: float = 1e-4,
+                         noise: float = SLAVE_NOISE, seed: int = 0, name: str | None = None) -> Experiment:
+    """The slave in a PI position loop tracking a sine, as a lab records one (a closed-loop log).
+
+    v = kp e + ki int(e) dt, e = r - q_measured, r = amplitude*sin(2 pi f t), saturated at
+    +-``v_max``; the logged ``voltage`` is the one applied (measurement noise fed back included),
+    ``reference`` the sine.  Gains default to a loop of about 20 Hz bandwidth on the static gain
+    K'/K2 (kp = 0.2 K2/K', ki = 2 pi 20 K2/K').
+
+    Parameters
+    ----------
+    params : ParameterSet, optional
+        Slave parameters (default Tables II-III).
+    amplitude : float, optional
+        Reference amplitude [m].
+    frequency : float, optional
+        Reference frequency [Hz].
+    duration : float, optional
+        Record length [s] (default 3 periods, at least 0.5 s).
+    kp, ki : float, optional
+        Proportional [V/m] and integral [V/(m s)] gains.
+    v_max : float, optional
+        Amplifier limit [V].
+    Ts : float, optional
+        Sample time [s].
+    noise : float, optional
+        Sensor noise [m rms].
+    seed : int, optional
+        Seed of the noise.
+    name : str, optional
+        Record name.
+    """
+    params = params or paper_parameters("slave")
+    rng = np.random.default_rng(seed)
+    duration = duration or max(3.0 / frequency, 0.5)
+    N = int(round(duration / Ts))
+    t = np.arange(N) * Ts
+    ref = amplitude * np.sin(2 * np.pi * frequency * t)
+    gain = max(params["K2"], 1e3) / params["K_prime"]  # V per m of static deflection
+    kp = 0.2 * gain if kp is None else kp
+    ki = 2 * np.pi * 20.0 * gain if ki is None else ki
+    integ = [0.0]
+
+    def law(k, yk):
+        e = ref[k] - yk
+        integ[0] += e * Ts
+        return float(np.clip(kp * e + ki * integ[0], -v_max, v_max))
+
+    sensor = lambda q: q + noise * rng.standard_normal()  # noqa: E731
+    v, y = _run(slave_model(), params, law, N, Ts, sensor)
+    meta = _meta(params, "telemicro-id synth slave_tracking", reference_amplitude_m=amplitude,
+                 frequency_hz=frequency, kp_V_per_m=kp, ki_V_per_m_s=ki, v_max_V=v_max, noise_m_rms=noise,
+                 seed=seed)
+    name = name or f"slave_tracking_{frequency:g}Hz".replace(".", "p")
+    return Experiment(name, "slave_response", t, v, y, Ts, reference=ref, metadata=meta)
 
 
 def synth_paper_set(out_dir: str | Path, master: ParameterSet | None = None,

@@ -16,7 +16,7 @@ from telemicro_id.identifiability import analyse
 from telemicro_id.kernels import step_kernels
 from telemicro_id.parameters import ParameterSet, paper_parameters
 from telemicro_id.recipes import identify_master, validate
-from telemicro_id.synth import synth_slave_sine
+from telemicro_id.synth import synth_slave_sine, synth_slave_step, synth_slave_tracking
 
 # Our own truth, a factor 2.7 ... 22 away from Tables II-III (K2 is the datasheet value, fixed).
 SLAVE_TRUTH = {"M2": 0.6, "B2": 400.0, "K2": 3.0e5, "K_prime": 0.75, "sigma0": 1.5e5, "sigma1": 3.0e3,
@@ -194,3 +194,94 @@ def test_converges_from_the_paper_on_far_truths(k):
         true = sum(truth[n] for n in c["name"].split("+"))
         assert c["value"] == pytest.approx(true, rel=0.05), c["name"]
         assert abs(c["value"] - true) <= 4.0 * c["std"], c["name"]
+
+
+# --- issue 16: rigs unlike Tables II-III, from the defaults with only the datasheet K2 --------------------
+# A light, soft stage whose Stribeck velocity lies inside the 1 Hz loop's velocities (peak |q2dot| ~ 2.6e-4
+# m/s), Fc/Fs = 0.49: the fit that held Fc, v_st at the paper's 7 N, 45 m/s validated at 16.5 % here.
+LIGHT = {"M2": 0.3, "B2": 150.0, "K2": 5e4, "K_prime": 0.2194, "sigma0": 2e5, "sigma1": 300.0, "sigma2": 2000.0,
+         "Fc": 0.22, "Fs": 0.45, "v_st": 1e-4}
+
+
+@pytest.fixture(scope="module")
+def light_fit():
+    truth = ParameterSet("slave", LIGHT)
+    loop = synth_slave_sine(truth, frequency=1.0, duration=1.5, seed=41)
+    step = synth_slave_step(truth, duration=0.1, seed=42)
+    res = est.fit([loop, step], "slave", paper_parameters("slave"), fix={"K2": LIGHT["K2"]})
+    return truth, res, analyse(res)
+
+
+def test_stribeck_inside_the_records_velocities_is_found_from_the_defaults(light_fit):
+    truth, res, rep = light_fit
+    val = synth_slave_sine(truth, frequency=3.0, duration=0.5, seed=43)
+    floor = validate(truth, [val])[0]["nrmse"]
+    assert validate(res.params, [val])[0]["nrmse"] <= 1.2 * floor   # measured 1.00x
+    assert any(n.startswith("Stribeck curve (Fc/Fs, v_st): fitted -- F = ") for n in res.notes)
+    assert any(n.startswith("M2: fitted") for n in res.notes)
+    checked = []
+    for n, a in rep["parameters"].items():
+        if a["identifiable"]:
+            assert abs(res.params[n] - truth[n]) <= 3.0 * a["std"], n
+            checked.append(n)
+    assert {"M2", "K_prime", "sigma0", "Fs", "Fc", "v_st"} <= set(checked)
+    # the answer passes the gate's parameter conditions (eqs. (6), (10), (14)), computed by the fit itself
+    conds = {c["id"]: c for c in res.extra["conditions"]}
+    assert conds["lugre_parameters"]["passed"] and conds["slave_passivity"]["passed"]
+    assert res.params["Fc"] <= res.params["Fs"] and not res.extra["quality"]["poor"]
+
+
+def test_closed_loop_log_fits_as_well_as_an_open_loop_one():
+    """A PI position loop around the light stage tracking a 1 Hz sine (the voltage logged as applied,
+    the sensor noise fed back): the same answer as from open-loop records."""
+    truth = ParameterSet("slave", LIGHT)
+    rec = synth_slave_tracking(truth, amplitude=20e-6, duration=1.5, seed=44)
+    val = synth_slave_sine(truth, frequency=3.0, duration=0.5, seed=43)
+    res = est.fit([rec], "slave", paper_parameters("slave"), fix={"K2": LIGHT["K2"]})
+    floor = validate(truth, [val])[0]["nrmse"]
+    assert validate(res.params, [val])[0]["nrmse"] <= 1.2 * floor   # measured 1.00x
+    for n in ("M2", "K_prime", "sigma0", "Fc", "Fs", "v_st"):
+        assert res.params[n] == pytest.approx(truth[n], rel=0.05), n
+
+
+def test_friction_driven_stage_without_a_spring():
+    """K2 = 0 (no restoring spring) is a valid slave; the force scale then comes from M2."""
+    truth = paper_parameters("slave").replace(M2=0.5, K2=0.0, B2=200.0, sigma0=2e5, sigma1=400.0, sigma2=3000.0,
+                                              Fc=0.3, Fs=0.5, v_st=2e-4, K_prime=0.2)
+    rec = synth_slave_sine(truth, frequency=1.0, duration=1.5, seed=45)
+    val = synth_slave_sine(truth, frequency=3.0, duration=0.5, seed=46)
+    with pytest.raises(ParameterError, match="no force scale: K2 = 0"):
+        est.fit([rec], "slave", paper_parameters("slave"), fix={"K2": 0.0})
+    res = est.fit([rec], "slave", paper_parameters("slave"), fix={"K2": 0.0, "M2": 0.5})
+    assert res.params["K2"] == 0.0
+    floor = validate(truth, [val])[0]["nrmse"]
+    assert validate(res.params, [val])[0]["nrmse"] <= 1.2 * floor   # measured 1.00x
+    for n in ("K_prime", "sigma0", "Fc", "Fs"):
+        assert res.params[n] == pytest.approx(truth[n], rel=0.05), n
+
+
+def test_priors_and_bounds_that_contradict_are_refused_before_solving(rig):
+    exps = [load_experiment(rig / "slave_sine_1Hz.csv")]
+    p = paper_parameters("slave")
+    cases = [({"priors": {"M2": (2.17, 0.0)}}, "std must be finite and > 0"),
+             ({"priors": {"M2": (-1.0, 0.4)}}, "mean must be finite and > 0"),
+             ({"priors": {"K3": (1.0, 0.1)}}, "unknown slave parameter"),
+             ({"priors": {"M2": (2.17, 0.4)}, "fix": {"M2": 2.0}}, "contradict each other"),
+             ({"priors": {"M2": (2.17, 0.4)}, "bounds": {"M2": (3.0, 4.0)}}, "outside --bound M2"),
+             ({"priors": {"Fc": (2.0, 0.1), "Fs": (1.0, 0.1)}}, r"breaks eq. \(6\)"),
+             ({"fix": {"Fc": 2.0, "Fs": 1.0}}, r"breaks eq. \(6\)"),
+             ({"bounds": {"M2": (4.0, 3.0)}}, "lower bound is above the upper one")]
+    for kw, msg in cases:
+        with pytest.raises(ParameterError, match=msg):
+            est.fit(exps, "slave", p, **kw)
+
+
+def test_a_prior_enters_the_fit_and_its_interval(rig):
+    """A loop alone barely sees M2: with a datasheet prior M2 = 0.6 +- 0.05 kg the answer stays near it and
+    its reported interval is no wider than the prior's."""
+    exps = [load_experiment(rig / "slave_sine_1Hz.csv")]
+    res = est.fit(exps, "slave", paper_parameters("slave"), fix={"K2": 3e5}, priors={"M2": (0.6, 0.05)})
+    rep = analyse(res)
+    assert res.params["M2"] == pytest.approx(0.6, abs=0.1)
+    assert rep["parameters"]["M2"]["std"] <= 0.05 * 1.01
+    assert "with the prior 0.6" in rep["parameters"]["M2"]["status"]
