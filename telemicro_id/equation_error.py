@@ -71,7 +71,13 @@ class EECandidate:
         As the multiple-shooting NLP's initial guess they start it at the data's misfit with
         defects of the size of the equation error: measured on a light stage with the Stribeck
         effect in its loop, 8-10 IPOPT iterations to the noise floor, where the simulation at the
-        same parameters as the guess took 40-100 or ended in a wrong basin."""
+        same parameters as the guess took 40-100 or ended in a wrong basin.
+
+        Parameters
+        ----------
+        experiments : sequence of Experiment
+            The records of the scan, in its order.
+        """
         out = []
         for e, o in zip(experiments, self.offsets or [0.0] * len(experiments)):
             s = _signals(e, False)
@@ -288,7 +294,19 @@ def equation_error_candidates(layout: ParameterLayout, experiments: Sequence[Exp
     scanned again and alpha refined around the best.  Returns the best point of each of the
     ``n`` best distinct ``(rho, v_st)`` cells, best first (and the best flat curve, rho = 1,
     when it is not among them); empty when no force-scale parameter is fixed (the equation
-    is then homogeneous) or a record is too short."""
+    is then homogeneous) or a record is too short.
+
+    Parameters
+    ----------
+    layout : ParameterLayout
+        What is free and the start values of the rest.
+    experiments : sequence of Experiment
+        Slave records (decimated ones are fine).
+    offsets : sequence of bool
+        Whether each record has an output offset.
+    n : int, optional
+        Number of distinct Stribeck shapes returned.
+    """
     ref = layout.reference
     free = set(layout.free)
     if layout.model != "slave" or not (set(SLAVE_FORCE_SCALE) - free):
@@ -340,6 +358,16 @@ def equation_error_candidates(layout: ParameterLayout, experiments: Sequence[Exp
 
 def equation_error_start(layout: ParameterLayout, experiments: Sequence[Experiment],
                          offsets: Sequence[bool]) -> ParameterSet | None:
-    """The best of :func:`equation_error_candidates` (None when there is none)."""
+    """The best of :func:`equation_error_candidates` (None when there is none).
+
+    Parameters
+    ----------
+    layout : ParameterLayout
+        What is free and the start values of the rest.
+    experiments : sequence of Experiment
+        Slave records.
+    offsets : sequence of bool
+        Whether each record has an output offset.
+    """
     c = equation_error_candidates(layout, experiments, offsets, n=1)
     return c[0].params if c else None

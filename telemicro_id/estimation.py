@@ -68,7 +68,28 @@ def default_layout(model: str, init: ParameterSet, experiments: Sequence[Experim
     (:func:`telemicro_id.structure.held_by_structure`), with the reasons in ``notes``.
 
     ``stribeck="flat"`` holds the Stribeck curve flat (Fc = Fs, v_st as given); the default
-    leaves Fc/Fs and v_st to the records (:func:`fit`)."""
+    leaves Fc/Fs and v_st to the records (:func:`fit`).
+
+    Parameters
+    ----------
+    model : {"master", "slave"}
+    init : ParameterSet
+        Start values.
+    experiments : sequence of Experiment
+        The records.
+    fix : mapping, optional
+        Parameters held [their units].
+    bounds : mapping, optional
+        ``name -> (low, high)`` [units of the parameters].
+    free : sequence of str, optional
+        Parameters to fit (default: all not held).
+    stribeck : {"auto", "free", "flat"}
+        See :func:`fit`.
+    notes : list, optional
+        Gets the reasons.
+    priors : mapping, optional
+        ``name -> (mean, std)`` [units of the parameters].
+    """
     notes = notes if notes is not None else []
     fx, tie = held_by_structure(model, init, dict(fix or {}), free, dict(priors or {}), notes)
     hold_ratio = False
@@ -101,7 +122,24 @@ def check_priors(priors: Mapping[str, tuple] | None, init: ParameterSet, fix: Ma
 
     Refused before any solve: an unknown name, a non-finite or non-positive mean or std (every
     model parameter is positive in log scale), a parameter both fixed and given a prior, a
-    mean outside the parameter's ``--bound``, and Fc's mean above Fs's (eq. (6))."""
+    mean outside the parameter's ``--bound``, and Fc's mean above Fs's (eq. (6)).
+
+    Parameters
+    ----------
+    priors : mapping or None
+        ``name -> (mean, std)`` [units of the parameters].
+    init : ParameterSet
+        The model's start values (for the names).
+    fix : mapping
+        Held parameters [their units].
+    bounds : mapping or None
+        ``name -> (low, high)`` [units of the parameters].
+
+    Returns
+    -------
+    dict
+        The validated priors.
+    """
     from .parameters import SPECS
 
     out = {}
@@ -159,6 +197,16 @@ def _hessians(hessian: str, coarse, passive: bool, c_start: float) -> tuple[str,
         return hessian, hessian
     coarse_only = all(c.sample_time >= 0.5e-3 for c in coarse) and not passive
     return ("exact" if coarse_only and c_start > NEAR_NOISE_COST else "gauss-newton"), "gauss-newton"
+
+
+#: Every decimated fit of the current structure search that reached a sane point (finite misfit,
+#: defects below the state ranges), converged or not: the fallback when none converged.
+_TRIED: list = []
+
+
+def hessian_of(res: FitResult) -> str:
+    """The Hessian a stage ran with (its last stage's), to go on with it."""
+    return res.stages[-1].get("hessian", "gauss-newton") if res.stages else "gauss-newton"
 
 
 def _x0s(res: FitResult) -> list:
@@ -261,7 +309,10 @@ def _fit_from(starts: Sequence[_Start], layout_of, coarse, common, hessian, max_
         r = output_error_fit(coarse, layout_of(st.params), states=st.states, max_iter=max_iter,
                              label=f"{label} (from {st.label.split(' Fc/Fs')[0]})", hessian=h, **common)
         r.extra["start"] = st.label
+        r.extra["layout_of"] = layout_of
         stages += r.stages
+        if math.isfinite(r.extra["data_cost"]) and r.extra.get("max_defect", math.inf) <= 1.0:
+            _TRIED.append(r)  # an unconverged but sane point: the fallback start (see _decide_structure)
         if _usable(r) and (best is None or r.extra["data_cost"] < best.extra["data_cost"]):
             best = r
         if (enough or _near_noise)(r):
@@ -426,10 +477,16 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         res, current = _staged_from_given(current, coarse, common, h_first, max_iter, factors, start,
                                           stages, notes)
     # (5) full rate
-    if res is None or any(f > 1 for f in factors) or not res.success:
-        x0s = _x0s(res) if res is not None and res.success else None
-        res = output_error_fit(experiments, current, x0s=x0s, max_iter=max_iter,
-                               label="full rate" if stages else "fit", hessian=h_final, **common)
+    decimated = any(f > 1 for f in factors)
+    if res is None or decimated or not res.success:
+        # on from the decimated answer: its initial states (records decimated), or its whole trajectories
+        # (the same records: an unconverged stage goes on where it stopped)
+        x0s = _x0s(res) if res is not None and decimated else None
+        states = [np.asarray(X) for X in res.states] if res is not None and not decimated else None
+        h = h_final if res is None or res.success or decimated else hessian_of(res)
+        res = output_error_fit(experiments, current, x0s=x0s, states=states, max_iter=max_iter,
+                               label="full rate" if decimated else ("fit" if not stages else "final"),
+                               hessian=h, **common)
         stages += res.stages
     return _finish(res, current, stages, notes, decisions, offs, hessian, passive, t_all, experiments, max_iter,
                    common, stream)
@@ -536,9 +593,11 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
 
     from .structure import Decision
 
-    it = min(max_iter, TEST_MAX_ITER)
+    # records not decimated (slow sampling, short records) are cheap per iteration: more of them
+    it = min(max_iter, TEST_MAX_ITER if any(c.sample_time < 0.5e-3 for c in coarse) else 2 * TEST_MAX_ITER)
     vmax = _record_velocities(coarse)[1]
     S, M = "Stribeck curve (Fc/Fs, v_st)", "M2"
+    _TRIED.clear()
     K = {S: 2, M: 1}
     groups = []
     if structure == "auto" and stribeck == "auto" and current.column("Fc/Fs") is not None and "v_st" in current.free:
@@ -604,9 +663,14 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
         enough = None if on == subsets[0] else (lambda r: r.success)
         fits[on] = _fit_from(cands, layout(on), coarse, common, hessian, it, label, stages, enough=enough)
     if not any(fits.values()):
-        notes.append("no decimated fit converged from the data-based starts; the full-rate fit starts from "
-                     "the best of them")
-        return None, current
+        if not _TRIED:
+            notes.append("no decimated fit converged from the data-based starts; the full-rate fit starts from "
+                         "the best of them")
+            return None, current
+        r = min(_TRIED, key=lambda r: r.extra["data_cost"])
+        notes.append(f"no decimated fit converged within {it} iterations; the final stage goes on from the best "
+                     f"point reached ({r.stages[0]['label']}, misfit {r.extra['data_cost']:.4g})")
+        return r, r.extra["layout_of"](r.params)
     # backward elimination from the best-fitting largest model
     on = max((o for o in subsets if fits[o] is not None), key=lambda o: (len(o), -fits[o].extra["data_cost"]))
     last: dict = {}
@@ -665,7 +729,13 @@ def fit_quality(res: FitResult) -> dict:
 
     A record is poorly fitted when its residual's mean square is above :data:`POOR_COST_RATIO`
     times the noise estimate (second differences), or strongly coloured (lag-1 autocorrelation
-    above :data:`POOR_AUTOCORRELATION`) at more than twice the noise."""
+    above :data:`POOR_AUTOCORRELATION`) at more than twice the noise.
+
+    Parameters
+    ----------
+    res : FitResult
+        A fit.
+    """
     rows = []
     for e, r in zip(res.experiments, _residuals(res)):
         s = noise_level(e.measurement)
@@ -727,7 +797,7 @@ def _finish(res, current, stages, notes, decisions, offs, hessian, passive, t_al
                                     else "gauss-newton", **kw)
         p = res.params
         res.extra["passive"] = {
-            "constraint": "sigma2 >= sigma1*(Fs - Fc)/Fc (eq. 10)",
+            "constraint": "sigma2 >= sigma1*(Fs - Fc)/Fc (eq. (10))",
             "margin_rho": p["sigma2"] - p["sigma1"] * (p["Fs"] - p["Fc"]) / p["Fc"],
             "cost_passive": res.cost, "cost_unconstrained": free_fit.cost,
             "cost_increase_relative": (res.cost - free_fit.cost) / max(free_fit.cost, 1e-300),

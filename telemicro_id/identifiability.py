@@ -63,6 +63,11 @@ def record_sensitivities(r, theta: np.ndarray, offset: bool):
 def sensitivities(result):
     """Per record: output sensitivities w.r.t. log-parameters and w.r.t. the nuisance.
 
+    Parameters
+    ----------
+    result : FitResult
+        A fit (its parameters, state trajectories and records).
+
     Returns
     -------
     list of (S_theta, S_nuisance)
@@ -137,7 +142,17 @@ def residual_tests(r: np.ndarray, u: np.ndarray, max_lag: int = 20) -> dict:
     """Whiteness of ``r`` and its cross-correlation with the input ``u`` (lags 0..max_lag).
 
     Returns the largest |normalised correlation| at lags 1..max_lag (auto) and 0..max_lag
-    (cross), the 95 % band 1.96/sqrt(N) of a white residual, and whether each stays inside."""
+    (cross), the 95 % band 1.96/sqrt(N) of a white residual, and whether each stays inside.
+
+    Parameters
+    ----------
+    r : numpy.ndarray
+        Residual [unit of the output].
+    u : numpy.ndarray
+        Input [V].
+    max_lag : int, optional
+        Largest lag [samples].
+    """
     r = np.asarray(r, float) - np.mean(r)
     u = np.asarray(u, float) - np.mean(u)
     N = len(r)
@@ -203,6 +218,11 @@ def ci95_log(value: float, rel_std: float) -> list | None:
 
 def analyse(result) -> dict:
     """Identifiability report, standard deviations and residual tests of a fit.
+
+    Parameters
+    ----------
+    result : FitResult
+        A fit (priors in ``result.extra["priors"]`` enter as pseudo-observations).
 
     Returns
     -------
@@ -301,6 +321,8 @@ def analyse(result) -> dict:
         "columns": columns,
         "parameters": params,
         "correlation": {"names": [c["name"] for c in columns], "matrix": corr.tolist()},
+        "covariance_log": {"names": [c["name"] for c in columns],
+                           "matrix": [[float(x) if math.isfinite(x) else None for x in row] for row in Cs]},
         "noise_rms": noise,
         "residuals": resid_tests,
         "statement": statement,

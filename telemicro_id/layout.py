@@ -64,7 +64,13 @@ class Column:
         return "/" in self.name
 
     def value(self, p: Mapping[str, float]) -> float:
-        """The column's quantity at ``p``: the parameter, the sum, or the ratio."""
+        """The column's quantity at ``p``: the parameter, the sum, or the ratio.
+
+        Parameters
+        ----------
+        p : mapping
+            Parameter values [SI units].
+        """
         if self.is_ratio:
             a, b = self.name.split("/")
             return float(p[a]) / float(p[b])
@@ -116,7 +122,13 @@ class ParameterLayout:
         return [c.name for c in self.columns]
 
     def column(self, name: str) -> Column | None:
-        """The column called ``name`` (None when there is none)."""
+        """The column called ``name`` (None when there is none).
+
+        Parameters
+        ----------
+        name : str
+            E.g. ``"Fc/Fs"``.
+        """
         return next((c for c in self.columns if c.name == name), None)
 
     @property
@@ -134,9 +146,23 @@ class ParameterLayout:
         return np.log(np.maximum(np.asarray(self.reference.vector()), 1e-300))
 
     def theta(self, s) -> np.ndarray:
+        """Log-parameters at the log-factors ``s``.
+
+        Parameters
+        ----------
+        s : array_like
+            One log-factor per column.
+        """
         return self.theta_ref + self.T @ np.asarray(s, float)
 
     def values(self, s) -> ParameterSet:
+        """The parameter set at the log-factors ``s`` (fixed parameters exact).
+
+        Parameters
+        ----------
+        s : array_like
+            One log-factor per column.
+        """
         v = np.exp(self.theta(s))
         ref = self.reference
         fixed = set(self.fixed)
@@ -145,11 +171,25 @@ class ParameterLayout:
         return ParameterSet(self.model, vals, "fit")
 
     def column_value(self, params: Mapping[str, float], j: int) -> float:
-        """The quantity of column ``j`` at ``params`` (parameter, sum or ratio)."""
+        """The quantity of column ``j`` at ``params`` (parameter, sum or ratio).
+
+        Parameters
+        ----------
+        params : mapping
+            Parameter values [SI units].
+        j : int
+            Column index.
+        """
         return self.columns[j].value(params)
 
     def s_of(self, params: Mapping[str, float]) -> np.ndarray:
-        """Log-factors ``s`` that reproduce ``params`` (for a sum column: its sum)."""
+        """Log-factors ``s`` that reproduce ``params`` (for a sum column: its sum).
+
+        Parameters
+        ----------
+        params : mapping
+            Parameter values [SI units] (the fixed ones as in the reference).
+        """
         return np.array([math.log(self.column_value(params, j) / self.column_value(self.reference, j))
                          for j in range(self.nf)])
 
@@ -157,7 +197,13 @@ class ParameterLayout:
         """The same start with the parameters ``hold`` fixed at their reference value.
 
         A held parameter drops every column that moves it; holding ``Fc`` keeps ``Fs``
-        moving alone (its bound then keeps Fs >= Fc), holding ``Fs`` keeps the ratio."""
+        moving alone (its bound then keeps Fs >= Fc), holding ``Fs`` keeps the ratio.
+
+        Parameters
+        ----------
+        hold : iterable of str
+            Parameter names.
+        """
         hold = set(hold)
         fix = {n: self.reference[n] for n in hold}
         free = [n for n in self.free if n not in hold]
@@ -168,7 +214,13 @@ class ParameterLayout:
                            bounds=bounds, free=free, hold_ratio=held_ratio)
 
     def rebase(self, params: ParameterSet) -> "ParameterLayout":
-        """The same free set with ``params`` as the new reference (bounds move along)."""
+        """The same free set with ``params`` as the new reference (bounds move along).
+
+        Parameters
+        ----------
+        params : ParameterSet
+            The new reference.
+        """
         s = self.s_of(params)
         return ParameterLayout(self.model, params, self.columns, self.lower - s, self.upper - s)
 

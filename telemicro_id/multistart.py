@@ -120,7 +120,25 @@ def lugre_starts(init: ParameterSet, n: int, vary: Sequence[str],
 
 @dataclass
 class StartRow:
-    """One start of a multi-start fit and its outcome."""
+    """One start of a multi-start fit and its outcome.
+
+    Parameters
+    ----------
+    index : int
+        0 for the data-based fit, then the spread starts.
+    start : dict
+        The start's column values [units of the columns].
+    status : str
+        IPOPT's status (or why the start was stopped).
+    cost : float
+        Misfit on the fitted records.
+    nrmse : list
+        NRMSE per fitted record (the data-based fit only).
+    seconds : float
+        Wall time [s].
+    params : dict
+        The answer (empty when the start did not converge).
+    """
 
     index: int
     start: dict
@@ -182,7 +200,7 @@ def multistart_fit(experiments: Sequence[Experiment], init: ParameterSet, starts
     stream : file, optional
         One line per start.
     timeout : float or None
-        Seconds allowed to one spread start.
+        Time allowed to one spread start [s].
     spread : float
         Largest factor of a spread start from the first fit's answer.
     scheduler, workers
@@ -266,7 +284,23 @@ def linear_fit(experiments: Sequence[Experiment], init: ParameterSet, starts: in
                fix: Mapping[str, float] | None = None, stream=None,
                **fit_kw) -> tuple[FitResult, list[StartRow]]:
     """The best slave **without hysteresis**, M2 q'' + B2 q' + K2 q = K' v ((5) with F = 0),
-    fitted like the LuGre slave (:func:`multistart_fit` with :data:`LINEAR_FIX`)."""
+    fitted like the LuGre slave (:func:`multistart_fit` with :data:`LINEAR_FIX`).
+
+    Parameters
+    ----------
+    experiments : sequence of Experiment
+        The records.
+    init : ParameterSet
+        Start values (its Fs, Fc, v_st held: they act through sigma0 z ~ 0).
+    starts : int, optional
+        Starts of the global phase (1: the data-based fit only).
+    fix : mapping, optional
+        Further held parameters [their units].
+    stream : file, optional
+        One line per start.
+    **fit_kw
+        Passed to :func:`multistart_fit`.
+    """
     # Fs and the Stribeck curve act only through sigma0*z, which is ~0: hold them (measured: left
     # free, the flat direction made IPOPT stall from the paper's start)
     fx = {**LINEAR_FIX, "Fs": init["Fs"], "Fc": init["Fc"], "v_st": init["v_st"], **dict(fix or {})}
@@ -278,7 +312,13 @@ def linear_fit(experiments: Sequence[Experiment], init: ParameterSet, starts: in
 
 def input_frequency(exp: Experiment) -> float:
     """Frequency [Hz] of a sine input: the peak of the voltage's spectrum, refined by a
-    bounded scalar least-squares sine fit around it (to 1e-9 Hz)."""
+    bounded scalar least-squares sine fit around it (to 1e-9 Hz).
+
+    Parameters
+    ----------
+    exp : Experiment
+        A record with a sine voltage.
+    """
     from scipy.optimize import minimize_scalar
 
     v = exp.voltage - exp.voltage.mean()
@@ -306,6 +346,17 @@ def harmonic_floor(exp: Experiment, harmonics: Sequence[int], window: tuple[floa
     odd harmonics the LuGre slave (5)-(6): (5)-(6) are odd in (q, z, v) and F depends on q
     only through q2dot, so the response to ``v0 + a sin(wt)`` is a constant plus a
     half-wave-antisymmetric part, q~(t + T/2) = -q~(t), which has odd harmonics only.
+
+    Parameters
+    ----------
+    exp : Experiment
+        A sine record.
+    harmonics : sequence of int
+        Harmonics of the input frequency allowed.
+    window : (float, float), optional
+        Time window scored [s].
+    frequency : float, optional
+        Input frequency [Hz] (default :func:`input_frequency`).
     """
     f = frequency if frequency is not None else input_frequency(exp)
     m = np.ones(len(exp), bool) if window is None else (exp.time >= window[0]) & (exp.time < window[1])
@@ -325,7 +376,17 @@ def periodic_share(exp: Experiment, residual: np.ndarray, harmonics: int = 20) -
 
     None when the input is not a sine (its voltage is not within 10 % rms of one sinusoid):
     a residual that repeats with the input is a model error the structure cannot remove,
-    and its even part is what the odd model (5)-(6) cannot produce (see :func:`harmonic_floor`)."""
+    and its even part is what the odd model (5)-(6) cannot produce (see :func:`harmonic_floor`).
+
+    Parameters
+    ----------
+    exp : Experiment
+        The record.
+    residual : numpy.ndarray
+        Its residual [unit of the output].
+    harmonics : int, optional
+        Harmonics considered.
+    """
     v = exp.voltage - exp.voltage.mean()
     if len(v) < 8 or np.ptp(v) == 0:
         return None
@@ -356,7 +417,19 @@ def rescale(res: FitResult, rep: dict, name: str, value: float) -> float:
     answer is brought back to the datasheet stiffness, e.g. ``--rescale K2=3e5``.  Standard
     deviations and intervals scale along (their relative size is unchanged).  ``res.params``
     and ``rep`` (from :func:`telemicro_id.identifiability.analyse`) are changed in place;
-    returns c."""
+    returns c.
+
+    Parameters
+    ----------
+    res : FitResult
+        A slave fit.
+    rep : dict
+        Its identifiability report.
+    name : str
+        A force-scale parameter.
+    value : float
+        Its value after the rescaling [its unit].
+    """
     if res.model != "slave":
         raise ParameterError("--rescale applies to slave fits (the force scale of (5)-(6))")
     if name not in SLAVE_FORCE_SCALE:

@@ -2,7 +2,7 @@
 
 * :func:`identify_master` -- ``a`` and ``k`` from the 24 V step with the quantised encoder
   (§3.2), ``J`` fixed from the datasheet, then ``B = a*J``, ``K = k*J``, ``M1``, ``B1``
-  (eqs 7-8) derived;
+  (eqs. (7)-(8)) derived;
 * :func:`identify_slave` -- the slave from any set of its experiments jointly (the step
   carries M2 and the linear part, the 1 Hz loop the LuGre hysteresis); ``recipe="paper"``
   follows the paper's order instead: the linear part from the step (LuGre held), then the
@@ -40,6 +40,19 @@ def identify_master(step: Sequence[Experiment] | Experiment, J: float | None = N
                     init: ParameterSet | None = None, stream=None, **kw):
     """§3.2: ``a``, ``k`` from the master step; ``J`` (datasheet) fixed; B, K, M1, B1 derived.
 
+    Parameters
+    ----------
+    step : Experiment or sequence of Experiment
+        Master records.
+    J : float, optional
+        Rotor inertia from the datasheet [kg*m^2] (default: ``init``'s).
+    init : ParameterSet, optional
+        Start values (default Table I).
+    stream : file, optional
+        Progress output.
+    **kw
+        Passed to :func:`telemicro_id.estimation.fit`.
+
     Returns
     -------
     (FitResult, dict)
@@ -62,6 +75,24 @@ def identify_slave(experiments: Sequence[Experiment], init: ParameterSet | None 
     ``"paper"`` fits the linear part on the step(s) with the LuGre parameters held, then the
     LuGre parameters on the sine(s) with the linear part held (§3.4), then everything jointly
     from there.
+
+    Parameters
+    ----------
+    experiments : sequence of Experiment
+        Slave records.
+    init : ParameterSet, optional
+        Start values (default Tables II-III).
+    recipe : {"joint", "paper"}
+        The procedure.
+    stream : file, optional
+        Progress output.
+    **kw
+        Passed to :func:`telemicro_id.estimation.fit`.
+
+    Returns
+    -------
+    (FitResult, dict)
+        The fit and its identifiability analysis.
     """
     init = init or paper_parameters("slave")
     exps = list(experiments)
@@ -141,7 +172,15 @@ def fit_report(res: FitResult, rep: Mapping, files: Sequence[str] | None = None)
 
 
 def write_report(report: Mapping, path: str | Path) -> Path:
-    """Write the JSON atomically (temporary name, then rename): never a half-written file."""
+    """Write the JSON atomically (temporary name, then rename): never a half-written file.
+
+    Parameters
+    ----------
+    report : mapping
+        The document (:func:`fit_report`).
+    path : str or Path
+        ``NAME.json``.
+    """
     path = Path(path)
     if path.suffix != ".json":
         raise ParameterError(f"{path}: a fit writes JSON, name the file NAME.json")
@@ -158,7 +197,15 @@ def _plain(o):
 
 
 def format_table(res: FitResult, rep: Mapping) -> str:
-    """Parameter table: name, value, std, unit, fixed/identifiable."""
+    """Parameter table: name, value, std, unit, fixed/identifiable.
+
+    Parameters
+    ----------
+    res : FitResult
+        A fit.
+    rep : mapping
+        Its identifiability report.
+    """
     spec = SPECS[res.model]
     lines = [f"{'parameter':<10} {'value':>13} {'std':>11} {'unit':<12} status"]
     for n in res.params.names:
@@ -171,7 +218,7 @@ def format_table(res: FitResult, rep: Mapping) -> str:
                          f"{'identifiable' if c['identifiable'] else 'poorly determined'} (combination)")
     if "derived" in rep:
         d = rep["derived"]
-        lines.append("derived (eqs 7-8): " + ", ".join(f"{k} = {v:.6g}" for k, v in d.items()))
+        lines.append("derived (eqs. (7)-(8)): " + ", ".join(f"{k} = {v:.6g}" for k, v in d.items()))
     return "\n".join(lines)
 
 
@@ -182,7 +229,19 @@ def validate(params: ParameterSet, experiments: Sequence[Experiment], offset: st
     ``offset``: estimate a constant output offset (the mean residual) -- ``"auto"`` when the
     record does not start near zero (a sensor with an arbitrary zero).  ``score``: a time
     window ``(start, stop)``; the whole record is simulated, the NRMSE (and the offset)
-    taken in the window only (e.g. the part of a record a fit did not see)."""
+    taken in the window only (e.g. the part of a record a fit did not see).
+
+    Parameters
+    ----------
+    params : ParameterSet
+        The model's parameters.
+    experiments : sequence of Experiment
+        Records of that model.
+    offset : bool or "auto"
+        Estimate an output offset.
+    score : (float, float), optional
+        Time window scored [s].
+    """
     rows = []
     for e in experiments:
         if e.model != params.model:

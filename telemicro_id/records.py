@@ -18,8 +18,7 @@ from .kernels import step_kernels
 from .models import master_model, slave_model
 from .parameters import ParameterError, ParameterSet
 
-__all__ = ["noise_level", "decimate", "decimation_factor", "default_abs_eps", "velocity", "savgol_window",
-           "smoothing_window",
+__all__ = ["noise_level", "decimate", "decimation_factor", "default_abs_eps", "velocity", "smoothing_window",
            "inputs", "auto_offset", "Record", "state_guess", "make_record"]
 
 
@@ -27,7 +26,18 @@ def noise_level(y: np.ndarray) -> float:
     """Measurement noise [unit of y, rms] from second differences: std(diff2(y))/sqrt(6).
 
     Exact for white noise on a signal that is smooth at the sample rate; an upper bound
-    otherwise (the signal's own curvature adds)."""
+    otherwise (the signal's own curvature adds).
+
+    Parameters
+    ----------
+    y : numpy.ndarray
+        The measured output [its unit: m or rad].
+
+    Returns
+    -------
+    float
+        The noise's rms [unit of y], at least 1e-9 of its range.
+    """
     y = np.asarray(y, float)
     s = float(np.sqrt(np.mean(np.diff(y, 2) ** 2) / 6.0)) if len(y) > 2 else 0.0
     return max(s, 1e-9 * float(np.ptp(y)), 1e-300)
@@ -39,7 +49,19 @@ def decimate(exp: Experiment, factor: int) -> Experiment:
     The measurement is sampled; the input is the mean over each block of ``factor``
     samples, held (ZOH) over ``factor * Ts``.  Holding the block's first sample instead
     delays the input by half a block, which biases the LuGre parameters of a thin loop
-    (measured on the paper's 1 Hz loop at 1 kHz: Fs 4.4 instead of 10)."""
+    (measured on the paper's 1 Hz loop at 1 kHz: Fs 4.4 instead of 10).
+
+    Parameters
+    ----------
+    exp : Experiment
+        The record.
+    factor : int
+        Samples per block (1: the record itself).
+
+    Returns
+    -------
+    Experiment
+    """
     if factor <= 1:
         return exp
     n = len(exp) // factor
@@ -49,13 +71,6 @@ def decimate(exp: Experiment, factor: int) -> Experiment:
                       exp.measurement[sl], exp.sample_time * factor,
                       None if exp.reference is None else exp.reference[sl],
                       mean(exp.force), {}, dict(exp.metadata), exp.path)
-
-
-def savgol_window(n: int, Ts: float, span: float) -> int:
-    """Odd Savitzky-Golay window of about ``span`` seconds (at least 5 samples), no longer than
-    the record of ``n`` samples; below 5 when the record is too short for one."""
-    win = max(5, int(round(span / Ts)) | 1)
-    return min(win, n if n % 2 else n - 1)
 
 
 #: Longest smoothing window tried by :func:`smoothing_window` [s].
@@ -70,7 +85,22 @@ def smoothing_window(y: np.ndarray, Ts: float, max_span: float = SMOOTHING_MAX_S
     :func:`noise_level` alone would leave (a quadratic window of m samples keeps the fraction
     h0 = 3(3m^2 - 7)/(4m(m^2 - 4)) of it).  A slow record (a 1 Hz loop) gets a long window and
     clean derivatives; a step with a millisecond transient a short one, which keeps the
-    transient (measured: a 4 ms window on a P-loop step doubled the equation error at the truth)."""
+    transient (measured: a 4 ms window on a P-loop step doubled the equation error at the truth).
+
+    Parameters
+    ----------
+    y : numpy.ndarray
+        The measured output [m].
+    Ts : float
+        Sample time [s].
+    max_span : float, optional
+        Longest window [s].
+
+    Returns
+    -------
+    int
+        Odd window length in samples (below 5 only for a record shorter than that).
+    """
     n = len(y)
     if n < 5:
         return n if n % 2 else n - 1
@@ -90,7 +120,20 @@ def smoothing_window(y: np.ndarray, Ts: float, max_span: float = SMOOTHING_MAX_S
 
 
 def velocity(y: np.ndarray, Ts: float) -> np.ndarray:
-    """Measured velocity: the derivative of the :func:`smoothing_window` fit (np.gradient below 5 samples)."""
+    """Measured velocity: the derivative of the :func:`smoothing_window` fit (np.gradient below 5 samples).
+
+    Parameters
+    ----------
+    y : numpy.ndarray
+        The measured position [m].
+    Ts : float
+        Sample time [s].
+
+    Returns
+    -------
+    numpy.ndarray
+        Velocity [m/s], one per sample.
+    """
     win = smoothing_window(y, Ts)
     if win < 5:
         return np.gradient(y, Ts)
@@ -105,7 +148,18 @@ def default_abs_eps(exp: Experiment) -> float:
     sqrt(q2dot^2 + eps^2) lets the bristle state of eq. (6) relax at sigma0*eps/g, which moves
     the position by about sigma0*eps*T/K2 over a record of T seconds (measured on a 0.2 s P-loop
     step: eps = 1e-7 m/s biased M2 by 4 % and put the fit's simulation at 1.2x the truth's misfit;
-    1e-10 and below: no bias).  A power of ten keeps the compiled kernels cached across records."""
+    1e-10 and below: no bias).  A power of ten keeps the compiled kernels cached across records.
+
+    Parameters
+    ----------
+    exp : Experiment
+        A slave record.
+
+    Returns
+    -------
+    float
+        eps [m/s].
+    """
     v = velocity(exp.measurement, exp.sample_time)
     rms = float(np.sqrt(np.mean(v ** 2)))
     bound = min(1e-3 * rms, 1e-2 * noise_level(exp.measurement) / max(exp.duration, exp.sample_time))
@@ -113,12 +167,47 @@ def default_abs_eps(exp: Experiment) -> float:
 
 
 def inputs(exp: Experiment, nu: int) -> np.ndarray:
+    """The model inputs of a record, ``nu x N``: the voltage [V] and the force [N] (0 when not logged).
+
+    Parameters
+    ----------
+    exp : Experiment
+        The record.
+    nu : int
+        Number of inputs of the model (2).
+    """
     force = np.zeros(len(exp)) if exp.force is None else exp.force
     return np.vstack([exp.voltage, force])[:nu]
 
 
 @dataclass
 class Record:
+    """One experiment prepared for the NLP (:func:`make_record`).
+
+    Parameters
+    ----------
+    exp : Experiment
+        The record.
+    kernels : StepKernels
+        The compiled step of its model at its sample time.
+    y : numpy.ndarray
+        Measured output [m or rad].
+    U : numpy.ndarray
+        Inputs, nu x N [V, N].
+    sigma : float
+        Noise level [unit of y] (:func:`noise_level`).
+    D : numpy.ndarray
+        State scales (each state's range) [units of the states].
+    O : float
+        Offset scale [unit of y].
+    offset : bool
+        Whether an output offset is estimated.
+    X0 : numpy.ndarray
+        Initial guess of the states, nx x N [physical units].
+    off0 : float
+        Initial guess of the offset [unit of y].
+    """
+
     exp: Experiment
     kernels: object
     y: np.ndarray
@@ -146,7 +235,29 @@ def state_guess(model_name: str, exp: Experiment, params: ParameterSet, offset: 
     A simulated start is feasible (every defect zero), so IPOPT begins on the model's own
     trajectory and only has to reduce the misfit.  Measured: started with the position
     taken from the data (zero misfit, large defects) the same fit wanders for 100+
-    iterations or ends in a wrong basin; started from the simulation it converges in ~15."""
+    iterations or ends in a wrong basin; started from the simulation it converges in ~15.
+    (With the bristle state along the measured path as well -- the equation-error candidates'
+    :meth:`telemicro_id.equation_error.EECandidate.path_states` -- the data is the better start.)
+
+    Parameters
+    ----------
+    model_name : {"master", "slave"}
+    exp : Experiment
+        The record.
+    params : ParameterSet
+        Parameters of the simulation.
+    offset : bool
+        Whether an output offset is estimated (its guess is the mean residual).
+    x0 : sequence of float, optional
+        Initial state of the simulation [physical units] (default at rest).
+    states : numpy.ndarray, optional
+        A given trajectory, nx x N [physical units].
+
+    Returns
+    -------
+    (numpy.ndarray, float)
+        The trajectory and the offset guess.
+    """
     y = exp.measurement
     if states is None:
         model = master_model() if model_name == "master" else slave_model()
@@ -156,7 +267,25 @@ def state_guess(model_name: str, exp: Experiment, params: ParameterSet, offset: 
 
 
 def make_record(model_name: str, exp: Experiment, params: ParameterSet, offset: bool,
-            abs_eps: float, states=None, x0=None) -> Record:
+                abs_eps: float, states=None, x0=None) -> Record:
+    """A :class:`Record` of ``exp`` for the NLP at ``params``.
+
+    Parameters
+    ----------
+    model_name : {"master", "slave"}
+    exp : Experiment
+        The record (of that model).
+    params : ParameterSet
+        Start parameters (for the state guess).
+    offset : bool
+        Estimate an output offset.
+    abs_eps : float
+        Smoothing of |q2dot| [m/s] (slave).
+    states : numpy.ndarray, optional
+        The state guess, nx x N (default: the simulation at ``params``).
+    x0 : sequence of float, optional
+        Initial state of that simulation.
+    """
     if exp.model != model_name:
         raise ParameterError(f"{exp.path}: a {exp.kind} experiment belongs to the {exp.model} model, "
                              f"not to --model {model_name}")
@@ -173,13 +302,30 @@ def make_record(model_name: str, exp: Experiment, params: ParameterSet, offset: 
 
 
 def auto_offset(exp: Experiment) -> bool:
-    """A record that does not start near zero has an arbitrary sensor zero: fit an offset."""
+    """A record that does not start near zero has an arbitrary sensor zero: fit an offset.
+
+    Parameters
+    ----------
+    exp : Experiment
+        The record.
+    """
     y = exp.measurement
     return bool(abs(y[0]) > 5.0 * noise_level(y) + 1e-2 * float(np.ptp(y)))
 
 
 
 def decimation_factor(exp: Experiment, target_Ts: float, min_samples: int = 5000) -> int:
+    """Samples per block that bring a long record near ``target_Ts`` (1: keep it as it is).
+
+    Parameters
+    ----------
+    exp : Experiment
+        The record.
+    target_Ts : float
+        Sample time of the decimated stages [s].
+    min_samples : int, optional
+        A shorter record is kept at its own rate.
+    """
     if len(exp) < min_samples or exp.sample_time >= target_Ts / 1.5:
         return 1
     return max(1, int(round(target_Ts / exp.sample_time)))

@@ -47,7 +47,15 @@ STAT_TOL = 1e-2
 
 
 class FitError(SolverError):
-    """The solver did not converge.  ``result`` holds the best point found (a :class:`FitResult`)."""
+    """The solver did not converge.  ``result`` holds the best point found (a :class:`FitResult`).
+
+    Parameters
+    ----------
+    message : str
+        What happened, with the solver's status.
+    result : FitResult, optional
+        The best point found.
+    """
 
     def __init__(self, message: str, result: "FitResult | None" = None) -> None:
         super().__init__(message)
@@ -415,8 +423,19 @@ class FitResult:
         Solver report (summed over stages in a staged fit).
     stages : list of dict
         One entry per solver call.
+    abs_eps : float
+        Smoothing of |q2dot| used [m/s].
+    stages : list of dict
+        One entry per solver call.
     notes : list of str
-        What the fit decided on its own (held parameters, offsets, smoothing), to report.
+        What the fit decided on its own (held parameters, offsets, smoothing, the structure's
+        tests), to report.
+    extra : dict
+        Further results: ``"noise"``, ``"priors"``, ``"data_cost"``, ``"decisions"``,
+        ``"conditions"`` (the gate's eqs. (6), (10), (14) on the answer), ``"quality"``.
+
+    The identifiability report (:func:`telemicro_id.identifiability.analyse`) is computed on
+    first use: :meth:`identifiability`, :attr:`covariance`, :attr:`intervals`.
     """
 
     params: ParameterSet
@@ -440,7 +459,33 @@ class FitResult:
         return self.params.model
 
     def x0(self, e: int) -> np.ndarray:
+        """The estimated initial state of record ``e`` [physical units].
+
+        Parameters
+        ----------
+        e : int
+            Record index.
+        """
         return self.states[e][:, 0]
+
+    def identifiability(self) -> dict:
+        """The identifiability report of :func:`telemicro_id.identifiability.analyse` (computed once)."""
+        if "identifiability" not in self.extra:
+            from .identifiability import analyse
+
+            self.extra["identifiability"] = analyse(self)
+        return self.extra["identifiability"]
+
+    @property
+    def covariance(self) -> tuple[list, np.ndarray]:
+        """``(column names, covariance)`` of the free columns' log-factors (Gauss-Newton, priors in)."""
+        rep = self.identifiability()
+        return list(rep["covariance_log"]["names"]), np.asarray(rep["covariance_log"]["matrix"])
+
+    @property
+    def intervals(self) -> dict:
+        """95 % interval per parameter ``[low, high]`` [its unit], None where not estimated."""
+        return {n: a["ci95"] for n, a in self.identifiability()["parameters"].items()}
 
 
 def _passive_constraint(layout: ParameterLayout) -> tuple[ca.Function, str] | None:
@@ -497,8 +542,12 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
         Initial states of those simulations (default: at rest).
     tol, stat_tol : float
         IPOPT's tolerance; the statistical stop (see ``_OutputErrorNLP.solve``; None: off).
+    max_iter : int
+        IPOPT's iteration limit.
     stream : file, optional
         Where to print one progress line per iteration (None: silent).
+    label : str
+        The stage's name in the progress lines and ``stages``.
     hessian : {"exact", "gauss-newton"}
         Lagrangian Hessian given to IPOPT.
     priors : mapping, optional

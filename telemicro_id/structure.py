@@ -66,6 +66,20 @@ def held_by_structure(model: str, init: ParameterSet, fix: Mapping[str, float], 
     Master: J and L_eff (a voltage -> angle record with F1 = 0 does not see them; J from the
     datasheet).  Slave: K2 when no force-scale parameter is given (held, or with a prior):
     eqs. (5)-(6) map p and c*p onto the same v -> q2; B2 and sigma2 tied (only their sum acts).
+
+    Parameters
+    ----------
+    model : {"master", "slave"}
+    init : ParameterSet
+        Start values (the held ones are taken from it).
+    fix : mapping
+        Parameters the user holds [units of the parameters].
+    free : sequence of str or None
+        Parameters the user wants fitted (None: all).
+    priors : mapping
+        ``name -> (mean, std)``; a prior on a force-scale parameter sets the scale.
+    notes : list
+        Gets one sentence per decision.
     """
     fix = dict(fix)
     tie: list = []
@@ -97,8 +111,19 @@ def unexcited(layout, records, offsets, protect: Sequence[str] = ()) -> list[tup
     """Free columns the records do not excite at ``layout.reference``, worst first.
 
     Repeatedly drops the column of largest predicted standard deviation (log scale) while it is
-    above :data:`UNSEEN_STD`; returns ``[(column name, predicted std), ...]``.  ``protect``:
-    columns decided elsewhere (never dropped here)."""
+    above :data:`UNSEEN_STD`; returns ``[(column name, predicted std), ...]``.
+
+    Parameters
+    ----------
+    layout : ParameterLayout
+        The free columns and the start.
+    records : list of Record
+        The records along the start's trajectories.
+    offsets : sequence of bool
+        Output offsets estimated.
+    protect : sequence of str, optional
+        Columns decided elsewhere (never dropped here).
+    """
     from .identifiability import predicted_std
 
     out = []
@@ -118,7 +143,13 @@ def unexcited(layout, records, offsets, protect: Sequence[str] = ()) -> list[tup
 
 def effective_samples(residuals: Sequence[np.ndarray]) -> float:
     """Independent samples in coloured residuals: sum_e N_e (1 - rho_e)/(1 + rho_e), rho_e >= 0 the
-    lag-1 autocorrelation of record e's residual (an AR(1) approximation)."""
+    lag-1 autocorrelation of record e's residual (an AR(1) approximation).
+
+    Parameters
+    ----------
+    residuals : sequence of numpy.ndarray
+        One residual per record [unit of the output].
+    """
     n = 0.0
     for r in residuals:
         r = np.asarray(r, float) - np.mean(r)
@@ -135,7 +166,17 @@ def f_test(cost_null: float, cost_alt: float, k: int, n_eff: float) -> tuple[flo
     ``cost_*``: the data part of the NLP cost, sum (r/s)^2 / (2 N), at the null (fewer
     parameters) and alternative fit; ``k`` parameters more in the alternative; ``n_eff``
     effective samples (:func:`effective_samples`).  F = n_eff (c0 - c1)/(k c1) against the
-    F(k, n_eff) quantile at 1 - :data:`F_TEST_LEVEL`."""
+    F(k, n_eff) quantile at 1 - :data:`F_TEST_LEVEL`.
+
+    Parameters
+    ----------
+    cost_null, cost_alt : float
+        Misfits of the smaller and the larger fit.
+    k : int
+        Parameters more in the larger one.
+    n_eff : float
+        Effective samples.
+    """
     if not (math.isfinite(cost_alt) and cost_alt > 0):
         return math.nan, math.nan, False
     if not math.isfinite(cost_null):

@@ -19,8 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("telemicro_contract", "telemicro_id", "telemicro_design", "telemicro_runtime", "telemicro_demo")
 #: Rewritten under issue 16 (identification) at the same time as this test was written; they are
 #: held to it once that rewrite lands (remove them from here then).
-EXEMPT = {"telemicro_id.estimation", "telemicro_id.multistart", "telemicro_id.identifiability",
-          "telemicro_id.recipes"}
+EXEMPT: set = set()
 #: Parameter names that are physical quantities: their entry must name the unit, "[...]".
 PHYSICAL = ({n for spec in SPECS.values() for n in spec} - {"a", "k"}) | {
     "Ts", "sample_time", "duration", "timeout", "t_step", "amplitude", "frequency", "noise", "cutoff",

@@ -14,7 +14,7 @@ from telemicro_id.cli import main
 from telemicro_id.experiments import load_experiment
 from telemicro_id.identifiability import analyse
 from telemicro_id.kernels import step_kernels
-from telemicro_id.parameters import ParameterSet, paper_parameters
+from telemicro_id.parameters import ParameterError, ParameterSet, paper_parameters
 from telemicro_id.recipes import identify_master, validate
 from telemicro_id.synth import synth_slave_sine, synth_slave_step, synth_slave_tracking
 
@@ -217,7 +217,7 @@ def test_stribeck_inside_the_records_velocities_is_found_from_the_defaults(light
     val = synth_slave_sine(truth, frequency=3.0, duration=0.5, seed=43)
     floor = validate(truth, [val])[0]["nrmse"]
     assert validate(res.params, [val])[0]["nrmse"] <= 1.2 * floor   # measured 1.00x
-    assert any(n.startswith("Stribeck curve (Fc/Fs, v_st): fitted -- F = ") for n in res.notes)
+    assert any(n.startswith("Stribeck curve (Fc/Fs, v_st): fitted") for n in res.notes)
     assert any(n.startswith("M2: fitted") for n in res.notes)
     checked = []
     for n, a in rep["parameters"].items():
