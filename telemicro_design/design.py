@@ -116,6 +116,7 @@ RUNTIME_DEFAULTS: dict[str, Any] = {
     "master_voltage_min": -24.0, "master_voltage_max": 24.0,    # DC-motor amplifier [V]
     "slave_voltage_min": -150.0, "slave_voltage_max": 150.0,    # piezo amplifier [V]
     "stale_cycles": 3,                                          # cycles without a fresh sensor batch
+    "missed_periods_max": 10,                                   # periods in a row without a completed cycle
     # udp rig (docs/rig_protocol.md): the remote I/O unit or `telemicro-runtime rig-sim`
     "udp_host": "127.0.0.1", "udp_port": 47000, "udp_bind": "127.0.0.1",
     "udp_silence": 3,        # periods without a sensor packet before the safe state

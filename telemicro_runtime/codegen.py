@@ -63,7 +63,10 @@ C_SOURCES = Path(__file__).resolve().parent / "c"
 
 _LIMIT_KEYS = ("theta_min", "theta_max", "q2_min", "q2_max", "F1_min", "F1_max", "F2_min", "F2_max",
                "master_voltage_min", "master_voltage_max", "slave_voltage_min", "slave_voltage_max",
-               "stale_cycles")
+               "stale_cycles", "missed_periods_max")
+_COUNT_KEYS = ("stale_cycles", "missed_periods_max")
+#: Largest count a limit may hold (cycles); the C loop enforces the same (tm_options.c).
+COUNT_MAX = 1000
 
 #: Safety limits of the loop, from ``telemicro_design.design.RUNTIME_DEFAULTS`` (the design's
 #: ``[runtime]`` section overrides them).  Ranges are generous physical bounds: a sensor outside
@@ -111,7 +114,7 @@ def runtime_limits(runtime: Mapping | None = None) -> dict:
     ------
     CodegenError
         If a limit is not a finite number, a minimum is not below its maximum, or
-        ``stale_cycles`` is not a positive integer.
+        ``stale_cycles`` / ``missed_periods_max`` is not an integer in [1, :data:`COUNT_MAX`].
     """
     lim = dict(RUNTIME_LIMIT_DEFAULTS)
     for key, val in (runtime or {}).items():
@@ -124,9 +127,10 @@ def runtime_limits(runtime: Mapping | None = None) -> dict:
         lo, hi = lim[f"{name}_min"], lim[f"{name}_max"]
         if not lo < hi:
             raise CodegenError(f"[runtime] {name}_min = {lo} must be below {name}_max = {hi}")
-    if int(lim["stale_cycles"]) != lim["stale_cycles"] or lim["stale_cycles"] < 1:
-        raise CodegenError(f"[runtime] stale_cycles = {lim['stale_cycles']!r}: expected an integer >= 1")
-    lim["stale_cycles"] = int(lim["stale_cycles"])
+    for key in _COUNT_KEYS:
+        if int(lim[key]) != lim[key] or not 1 <= lim[key] <= COUNT_MAX:
+            raise CodegenError(f"[runtime] {key} = {lim[key]!r}: expected an integer in [1, {COUNT_MAX}] (cycles)")
+        lim[key] = int(lim[key])
     return lim
 
 
@@ -220,8 +224,8 @@ LDLIBS   = -lpthread -lm
 
 GEN_SRC  = {gen}
 OWN_SRC  = tm_design.c runtime/tm_controller.c
-RT_SRC   = runtime/tm_main.c runtime/tm_log.c runtime/tm_safety.c runtime/tm_hist.c runtime/tm_rt.c \\
-           runtime/tm_json.c runtime/tm_rig_registry.c runtime/tm_rig_sim.c
+RT_SRC   = runtime/tm_main.c runtime/tm_options.c runtime/tm_summary.c runtime/tm_log.c runtime/tm_safety.c \\
+           runtime/tm_hist.c runtime/tm_rt.c runtime/tm_json.c runtime/tm_rig_registry.c runtime/tm_rig_sim.c
 HDRS     = $(wildcard *.h runtime/*.h runtime/*.mk)
 
 # A rig backend plugs in here: runtime/rigs.mk (copied from telemicro_runtime/c/rigs.mk when it
@@ -266,6 +270,7 @@ def generate_sources(
     cmd_names: Sequence[str] | None = None,
     state_names: Sequence[str] | None = None,
     diag_names: Sequence[str] | None = None,
+    par_names: Sequence[str] | None = None,
     runtime: Mapping | None = None,
     duration: float = 15.0,
     design_name: str = "",
@@ -298,6 +303,9 @@ def generate_sources(
         Names of the controller's ``cmd`` entries beyond the first four (log ``cmd_<name>``).
     state_names, diag_names : sequence of str, optional
         Log column names (``state_<name>``, ``diag_<name>``).
+    par_names : sequence of str, optional
+        Names of the ``par`` entries (``tm_par_names``: tuning records and the loop's check that
+        its voltage limits contain the controller's ``v_master_max``, ``v_slave_min/max``).
     runtime : mapping, optional
         Safety limits overriding :data:`RUNTIME_LIMIT_DEFAULTS`.
     duration : float
@@ -337,6 +345,7 @@ def generate_sources(
     xnames = _names(cmd_names, n_cmd - 4, "c", "cmd_names")
     snames = _names(state_names, n_state, "s", "state_names")
     dnames = _names(diag_names, n_diag, "d", "diag_names")
+    pnames = _names(par_names, n_par, "p", "par_names")
     lim = runtime_limits(runtime)
 
     ctl = _as_sx(controller)
@@ -397,6 +406,7 @@ extern const double tm_plant_x0[];
 extern const char *const tm_cmd_extra_names[];
 extern const char *const tm_state_names[];
 extern const char *const tm_diag_names[];
+extern const char *const tm_par_names[];
 extern const char tm_design_name[];
 extern const char tm_design_sha256[];
 extern const int tm_forced;
@@ -418,11 +428,13 @@ const double tm_plant_x0[TM_ALLOC(TM_N_PLANT_X)] = {_c_array(x0)};
 const char *const tm_cmd_extra_names[TM_ALLOC(TM_N_CMD_OUT - 4)] = {_c_names(xnames)};
 const char *const tm_state_names[TM_ALLOC(TM_N_STATE)] = {_c_names(snames)};
 const char *const tm_diag_names[TM_ALLOC(TM_N_DIAG)] = {_c_names(dnames)};
+const char *const tm_par_names[TM_ALLOC(TM_N_PAR)] = {_c_names(pnames)};
 const char tm_design_name[] = {_c_str(design_name)};
 const char tm_design_sha256[] = {_c_str(design_sha256)};
 const int tm_forced = {int(bool(forced))};
 const tm_limits tm_limits_default = {{
-    {_c_array(mins)}, {_c_array(maxs)}, {_c_array(vmin)}, {_c_array(vmax)}, {lim['stale_cycles']}
+    {_c_array(mins)}, {_c_array(maxs)}, {_c_array(vmin)}, {_c_array(vmax)}, {lim['stale_cycles']},
+    {lim['missed_periods_max']}
 }};
 """)
         (tmp / "Makefile").write_text(_makefile(bool(have_plant)))
@@ -442,6 +454,7 @@ const tm_limits tm_limits_default = {{
             "cmd_names": ["T1", "T2", "master_voltage", "slave_voltage"] + xnames,
             "state_names": snames,
             "diag_names": dnames,
+            "par_names": pnames,
             "limits": lim,
             "controller_instructions": int(ctl.n_instructions()),
             "plant": bool(have_plant),
@@ -505,8 +518,9 @@ def generate(design_path: str | Path, out: str | Path, *, force: bool = False, p
         When the design fails a check and ``force`` is false; names the failing checks.
     """
     from telemicro_design.closed_loop import plant_function, plant_initial_state, plant_measure, scenario_of
-    from telemicro_design.controller import (CMD_NAMES, DIAG_NAMES, STATE_NAMES, controller_function,
-                                             controller_initial_state, controller_parameters)
+    from telemicro_design.controller import (CMD_NAMES, DIAG_NAMES, PARAMETER_NAMES, STATE_NAMES,
+                                             controller_function, controller_initial_state,
+                                             controller_parameters)
     from telemicro_design.design import load_design
 
     design_path = Path(design_path)
@@ -531,6 +545,7 @@ def generate(design_path: str | Path, out: str | Path, *, force: bool = False, p
         cmd_names=list(CMD_NAMES[4:]),
         state_names=list(STATE_NAMES),
         diag_names=list(DIAG_NAMES),
+        par_names=list(PARAMETER_NAMES),
         runtime=design.runtime,
         duration=float(scenario_of(design)["duration"]),
         design_name=str(design_path),

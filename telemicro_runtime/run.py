@@ -27,6 +27,12 @@ class RunError(RuntimeError):
     """The runtime could not start or did not write its summary."""
 
 
+def _no_constant(path):
+    def refuse(name):
+        raise RunError(f"{path}: the summary holds {name}, which is not JSON (a bug of telemicro_rt)")
+    return refuse
+
+
 def parse_settings(items, option: str = "--set") -> dict:
     """``["KEY=NUMBER", ...]`` (repeated command-line options) as ``{KEY: float}``.
 
@@ -154,7 +160,7 @@ def run(directory: str | Path, *, rig: str = "sim", duration: float | None = Non
                 signal.signal(s, h)
         if proc.returncode == 2 or not path.is_file():
             raise RunError(f"{cmd[0]} exited with {proc.returncode} without a summary: {err.strip() or out.strip()}")
-        result = json.loads(path.read_text())
+        result = json.loads(path.read_text(), parse_constant=_no_constant(path))
     result["exit_code"] = proc.returncode
     result["stderr"] = err
     return result

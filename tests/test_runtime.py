@@ -144,7 +144,7 @@ def test_bad_command_lines_are_refused(built, tmp_path):
     for args, msg in [
         (["--rig", "nosuchrig"], "unknown rig 'nosuchrig'; compiled-in rigs: sim"),
         (["--set", "q3_max=1"], "--set q3_max=1: expected KEY=NUMBER"),
-        (["--duration", "-1"], "--duration -1: expected a positive number of seconds"),
+        (["--duration", "-1"], "--duration -1: expected a finite number of seconds in [0.0001, 1e+06]"),
         (["--rig-opt", "inject=boom@3"], "sim rig: unknown fault 'boom' in inject=boom@3"),
         (["--log", str(tmp_path / "no" / "dir" / "x.csv")], "log: cannot write"),
         (["--log", str(tmp_path / "a.csv"), "--summary", str(tmp_path / "a.json")], "is the log's sidecar"),
@@ -156,6 +156,49 @@ def test_bad_command_lines_are_refused(built, tmp_path):
         run(built, rig="nosuchrig", duration=0.01, realtime=False)
     with pytest.raises(RunError, match=r"not built; run `telemicro-runtime build"):
         run(tmp_path, duration=0.01)
+
+
+@pytest.mark.parametrize("args, msg", [
+    # issue 12: each of these used to run (a check turned off, INT_MIN, 0 cycles, port 4464)
+    (["--set", "q2_max=nan"], "--set q2_max=nan: q2_max must be a finite number"),
+    (["--set", "q2_min=-inf"], "--set q2_min=-inf: q2_min must be a finite number"),
+    (["--set", "stale_cycles=1e30"], "--set stale_cycles=1e30: stale_cycles must be an integer in [1, 1000]"),
+    (["--set", "stale_cycles=2.5"], "--set stale_cycles=2.5: stale_cycles must be an integer in [1, 1000]"),
+    (["--set", "missed_periods_max=0"], "missed_periods_max must be an integer in [1, 1000]"),
+    (["--duration", "inf"], "--duration inf: expected a finite number of seconds"),
+    (["--duration", "nan"], "--duration nan: expected a finite number of seconds"),
+    (["--duration", "1e-5"], "--duration 1e-5: expected a finite number of seconds in [0.0001, 1e+06] (at least one"),
+    (["--duration", "2e6"], "--duration 2e6: expected a finite number of seconds in [0.0001, 1e+06]"),
+    (["--tune-port", "70000"], "--tune-port 70000: expected a port number in 1..65535"),
+    (["--telemetry-port", "0"], "--telemetry-port 0: expected a port number in 1..65535"),
+    (["--telemetry-decimation", "10x"], "--telemetry-decimation 10x: expected an integer in 1..1000000"),
+    (["--priority", "100"], "--priority 100: expected 1..99"),
+    (["--ring", "1e9"], "--ring 1e9: expected 16..16777216 records"),
+    (["--set", "q2_max=1"], "limit q2 range [-0.0002, 1] m is wider than the design's [-0.0002, 0.0002]: --set may "
+                            "only narrow it"),
+    (["--set", "q2_min=1e-4", "--set", "q2_max=-1e-4"], "limit q2_min = 0.0001 m must be below q2_max = -0.0001 m"),
+    (["--duration"], "--duration needs a value"),
+    (["--bogus"], "unknown option '--bogus'"),
+    (["extra"], "unexpected argument 'extra'"),
+])
+def test_bad_numbers_are_refused_before_anything_starts(built, tmp_path, args, msg):
+    """Every number of the command line is validated where it is read: exit 2, the option, the
+    value and what is expected; no log is started."""
+    log = tmp_path / "never.csv"
+    p = subprocess.run([str(built / "telemicro_rt"), "--clock", "free", "--no-rt", "--log", str(log), *args],
+                       capture_output=True, text=True)
+    assert p.returncode == 2 and msg in p.stderr, (args, p.stderr)
+    assert p.stderr.count("\n") == 1 and not log.exists() and not log.with_suffix(".json").exists()
+
+
+def test_overrides_and_limits_are_in_the_summary_as_valid_json(built, tmp_path):
+    s = free_run(built, tmp_path, limits={"q2_max": 1e-4, "stale_cycles": 7})
+    assert s["limits"]["q2_max"] == 1e-4 and s["limits"]["stale_cycles"] == 7
+    assert s["limits"]["missed_periods_max"] == 10
+    assert {"key": "q2_max", "design": 2e-4, "value": 1e-4} in s["limits_set"]
+    assert {"key": "stale_cycles", "design": 3, "value": 7} in s["limits_set"]
+    # the launcher parses strictly: NaN/Infinity would not be JSON (run() refuses them)
+    assert s["duration"] == 0.05 and s["latency_us"] is None
 
 
 def test_non_finite_controller_output_latches_the_safe_state(tmp_path):

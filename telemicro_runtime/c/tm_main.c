@@ -1,12 +1,16 @@
 /* telemicro_rt: the fixed-rate real-time loop around the generated controller.
  *
- * One cycle (DESIGN.md, Runtime):
- *   wait for the deadline (clock_nanosleep, CLOCK_MONOTONIC, TIMER_ABSTIME)
- *   -> rig read (one batch) -> validate -> controller step -> validate -> saturate
- *   -> rig write -> log ring.
- * Missed periods are skipped, never run in a burst, and counted.  Any fault latches the safe
- * state: outputs to 0 V, reason, cycle and time recorded, clean exit.  SIGINT/SIGTERM stop
- * the loop at a cycle boundary; every exit path zeroes the outputs and flushes the log.
+ * main = options -> start-up -> loop -> finish -> cleanup:
+ *   startup()  allocates and opens everything (rig, controller, log, telemetry, tuning), each
+ *              recorded in the run so that cleanup() -- the one cleanup path -- releases
+ *              exactly what was opened, whatever step failed;
+ *   loop()     waits for each deadline (clock_nanosleep, CLOCK_MONOTONIC, TIMER_ABSTIME) and
+ *              runs one cycle; missed periods are skipped, never run in a burst, and counted;
+ *   cycle()    rig read (one batch) -> validate -> controller step -> validate -> saturate
+ *              -> rig write -> log ring; any fault latches the safe state (outputs to 0 V,
+ *              reason, cycle and time recorded);
+ *   finish()   outputs to 0 V, log flushed and committed, summary written.
+ * SIGINT/SIGTERM stop the loop at a cycle boundary.
  *
  * Run `telemicro_rt --help` for the options.  Exit status: 0 run completed or stopped by a
  * signal, 3 safe state latched by a fault, 2 bad command line, 1 start-up failure.
@@ -20,239 +24,24 @@
 #include <time.h>
 #include <unistd.h>
 
-#include "telemicro_controller.h"
-#include "tm_hist.h"
-#include "tm_json.h"
-#include "tm_log.h"
-#include "tm_rig.h"
-#include "tm_rt.h"
-#include "tm_runtime.h"
-#include "tm_safety.h"
-#include "tm_telemetry.h"
-#include "tm_tuning.h"
+#include "tm_run.h"
 
 const char *const tm_meas_names[TM_N_MEAS] = {"theta", "q2", "F1", "F2"};
 const char *const tm_out_names[TM_N_OUT] = {"master_voltage", "slave_voltage"};
+const char *const tm_fixed_columns[COL_STATE] = {
+    "time", "period", "theta", "position", "F1", "force", "T1", "T2",
+    "cmd_master_voltage", "cmd_slave_voltage", "master_voltage", "voltage", "saturated",
+    "latency_us", "compute_us",
+};
 
-#define MAX_OPTS 32
 #define NSEC 1000000000LL
+#define EXIT_SAFE_STATE 3
 
 static volatile sig_atomic_t g_stop_signal = 0;
 
 static void on_signal(int sig)
 {
     g_stop_signal = sig;
-}
-
-typedef struct {
-    const char *rig;
-    double duration;
-    const char *log_path;
-    const char *summary_path;
-    int free_run;
-    int rt;
-    int priority;
-    int cpu;
-    long ring;
-    int log_diag;
-    int tel_port, tel_decimation; /* live telemetry (0: off), tm_telemetry.h */
-    const char *tel_host;
-    int tune_port;                /* online tuning (0: off), tm_tuning.h */
-    const char *tune_key, *tune_bind;
-    int n_rig_opts;
-    char *rig_opts[MAX_OPTS];
-    tm_limits limits;
-} options;
-
-static void usage(FILE *f)
-{
-    fprintf(f,
-            "usage: telemicro_rt [options]\n"
-            "  --rig NAME           rig backend (default sim); --list-rigs lists them\n"
-            "  --duration S         run time [s] (default: the design's scenario, %.6g s)\n"
-            "  --log FILE.csv       cycle log, an experiment telemicro-id reads (+ FILE.json)\n"
-            "  --summary FILE.json  run summary (default: stdout)\n"
-            "  --clock realtime|free  realtime (default): one cycle per sample time;\n"
-            "                       free: no waiting, as fast as possible (offline simulation)\n"
-            "  --no-rt              do not ask for SCHED_FIFO, mlockall, affinity, cpu_dma_latency\n"
-            "  --priority N         SCHED_FIFO priority (default 80)\n"
-            "  --cpu N              pin the loop to CPU N (default: the last CPU; -1: no pinning)\n"
-            "  --ring N             log ring capacity in cycles (default 65536)\n"
-            "  --no-log-diag        leave the controller's diagnostic signals out of the log\n"
-            "  --telemetry-port N   stream telemetry to N (telemicro-runtime watch); --telemetry-host A\n"
-            "                       (default 127.0.0.1), --telemetry-decimation N (default 100)\n"
-            "  --tune-port N        accept signed gain updates on N (telemicro-runtime tune), with\n"
-            "                       --tune-key-file F (required), --tune-bind A (default 127.0.0.1)\n"
-            "  --rig-opt KEY=VALUE  backend option (sim: inject=nan|range|stale@CYCLE[:CHANNEL], stall@CYCLE:US)\n"
-            "  --set KEY=VALUE      override a limit: {theta,q2,F1,F2}_{min,max},\n"
-            "                       {master,slave}_voltage_{min,max}, stale_cycles\n"
-            "design %s (sha256 %.12s), sample time %.6g s, forced %s\n",
-            tm_duration_default, tm_design_name, tm_design_sha256, tm_sample_time, tm_forced ? "yes" : "no");
-}
-
-static int set_limit(tm_limits *l, const char *kv)
-{
-    char key[64];
-    const char *eq = strchr(kv, '=');
-    if (eq == NULL || (size_t)(eq - kv) >= sizeof key)
-        return -1;
-    memcpy(key, kv, (size_t)(eq - kv));
-    key[eq - kv] = 0;
-    char *end;
-    double v = strtod(eq + 1, &end);
-    if (*end != 0 || end == eq + 1)
-        return -1;
-    if (strcmp(key, "stale_cycles") == 0) {
-        if (v < 1)
-            return -1;
-        l->stale_cycles = (int)v;
-        return 0;
-    }
-    for (int i = 0; i < TM_N_MEAS; i++) {
-        char k[64];
-        snprintf(k, sizeof k, "%s_min", tm_meas_names[i]);
-        if (strcmp(key, k) == 0) {
-            l->meas_min[i] = v;
-            return 0;
-        }
-        snprintf(k, sizeof k, "%s_max", tm_meas_names[i]);
-        if (strcmp(key, k) == 0) {
-            l->meas_max[i] = v;
-            return 0;
-        }
-    }
-    for (int i = 0; i < TM_N_OUT; i++) {
-        char k[64];
-        snprintf(k, sizeof k, "%s_min", tm_out_names[i]);
-        if (strcmp(key, k) == 0) {
-            l->volt_min[i] = v;
-            return 0;
-        }
-        snprintf(k, sizeof k, "%s_max", tm_out_names[i]);
-        if (strcmp(key, k) == 0) {
-            l->volt_max[i] = v;
-            return 0;
-        }
-    }
-    return -1;
-}
-
-static int parse_args(int argc, char **argv, options *o)
-{
-    memset(o, 0, sizeof *o);
-    o->rig = "sim";
-    o->duration = tm_duration_default;
-    o->rt = 1;
-    o->priority = 80;
-    long ncpu = sysconf(_SC_NPROCESSORS_ONLN);
-    o->cpu = ncpu > 0 ? (int)ncpu - 1 : -1;
-    o->ring = 65536;
-    o->log_diag = 1;
-    o->tel_decimation = 100;
-    o->tel_host = "127.0.0.1";
-    o->tune_bind = "127.0.0.1";
-    o->limits = tm_limits_default;
-    for (int i = 1; i < argc; i++) {
-        const char *a = argv[i];
-        const char *v = i + 1 < argc ? argv[i + 1] : NULL;
-#define NEED_VALUE                                                    \
-    if (v == NULL) {                                                  \
-        fprintf(stderr, "telemicro_rt: %s needs a value\n", a);       \
-        return -1;                                                    \
-    }                                                                 \
-    i++
-        if (strcmp(a, "--help") == 0 || strcmp(a, "-h") == 0) {
-            usage(stdout);
-            exit(0);
-        } else if (strcmp(a, "--list-rigs") == 0) {
-            for (size_t k = 0; tm_rig_backends[k] != NULL; k++)
-                printf("%s\t%s\n", tm_rig_backends[k]->name, tm_rig_backends[k]->description);
-            exit(0);
-        } else if (strcmp(a, "--rig") == 0) {
-            NEED_VALUE;
-            o->rig = v;
-        } else if (strcmp(a, "--duration") == 0) {
-            NEED_VALUE;
-            char *end;
-            o->duration = strtod(v, &end);
-            if (*end != 0 || !(o->duration > 0)) {
-                fprintf(stderr, "telemicro_rt: --duration %s: expected a positive number of seconds\n", v);
-                return -1;
-            }
-        } else if (strcmp(a, "--log") == 0) {
-            NEED_VALUE;
-            o->log_path = v;
-        } else if (strcmp(a, "--summary") == 0) {
-            NEED_VALUE;
-            o->summary_path = v;
-        } else if (strcmp(a, "--clock") == 0) {
-            NEED_VALUE;
-            if (strcmp(v, "free") == 0)
-                o->free_run = 1;
-            else if (strcmp(v, "realtime") != 0) {
-                fprintf(stderr, "telemicro_rt: --clock %s: use realtime or free\n", v);
-                return -1;
-            }
-        } else if (strcmp(a, "--no-log-diag") == 0) {
-            o->log_diag = 0;
-        } else if (strcmp(a, "--telemetry-port") == 0) {
-            NEED_VALUE;
-            o->tel_port = atoi(v);
-        } else if (strcmp(a, "--telemetry-host") == 0) {
-            NEED_VALUE;
-            o->tel_host = v;
-        } else if (strcmp(a, "--telemetry-decimation") == 0) {
-            NEED_VALUE;
-            o->tel_decimation = atoi(v);
-        } else if (strcmp(a, "--tune-port") == 0) {
-            NEED_VALUE;
-            o->tune_port = atoi(v);
-        } else if (strcmp(a, "--tune-key-file") == 0) {
-            NEED_VALUE;
-            o->tune_key = v;
-        } else if (strcmp(a, "--tune-bind") == 0) {
-            NEED_VALUE;
-            o->tune_bind = v;
-        } else if (strcmp(a, "--no-rt") == 0) {
-            o->rt = 0;
-        } else if (strcmp(a, "--priority") == 0) {
-            NEED_VALUE;
-            o->priority = atoi(v);
-            if (o->priority < 1 || o->priority > 99) {
-                fprintf(stderr, "telemicro_rt: --priority %s: expected 1..99\n", v);
-                return -1;
-            }
-        } else if (strcmp(a, "--cpu") == 0) {
-            NEED_VALUE;
-            o->cpu = atoi(v);
-        } else if (strcmp(a, "--ring") == 0) {
-            NEED_VALUE;
-            o->ring = atol(v);
-            if (o->ring < 16) {
-                fprintf(stderr, "telemicro_rt: --ring %s: expected at least 16 records\n", v);
-                return -1;
-            }
-        } else if (strcmp(a, "--rig-opt") == 0) {
-            NEED_VALUE;
-            if (o->n_rig_opts >= MAX_OPTS) {
-                fprintf(stderr, "telemicro_rt: at most %d --rig-opt\n", MAX_OPTS);
-                return -1;
-            }
-            o->rig_opts[o->n_rig_opts++] = argv[i];
-        } else if (strcmp(a, "--set") == 0) {
-            NEED_VALUE;
-            if (set_limit(&o->limits, v) != 0) {
-                fprintf(stderr, "telemicro_rt: --set %s: expected KEY=NUMBER with KEY one of "
-                                "{theta,q2,F1,F2}_{min,max}, {master,slave}_voltage_{min,max}, stale_cycles\n", v);
-                return -1;
-            }
-        } else {
-            fprintf(stderr, "telemicro_rt: unknown option '%s' (see --help)\n", a);
-            return -1;
-        }
-#undef NEED_VALUE
-    }
-    return 0;
 }
 
 static long long now_ns(void)
@@ -268,250 +57,98 @@ static struct timespec to_ts(long long ns)
     return ts;
 }
 
-/* Log record layout: the columns of the CSV, in this order. */
-enum {
-    COL_TIME = 0, COL_PERIOD, COL_THETA, COL_POSITION, COL_F1, COL_FORCE,
-    COL_T1, COL_T2, COL_CMD_VM, COL_CMD_VS, COL_VM, COL_VOLTAGE, COL_SATURATED,
-    COL_LATENCY, COL_COMPUTE, COL_STATE
-};
-#define N_CMD_EXTRA (TM_N_CMD_OUT - TM_N_CMD)
-#define LOG_WIDTH (COL_STATE + N_CMD_EXTRA + TM_N_STATE + TM_N_DIAG)
-#define COL_STATE0 (COL_STATE + N_CMD_EXTRA)
+/* ---- start-up and the one cleanup path ---------------------------------------------------- */
 
-static const char *const fixed_columns[COL_STATE] = {
-    "time", "period", "theta", "position", "F1", "force", "T1", "T2",
-    "cmd_master_voltage", "cmd_slave_voltage", "master_voltage", "voltage", "saturated",
-    "latency_us", "compute_us",
-};
-
-typedef struct {
-    int latched;
-    char reason[256];
-    long long cycle;
-    double time;       /* controller time of the faulting cycle [s] */
-    double wall_time;  /* since the loop started [s] */
-} safe_state;
-
-static void hist_json(FILE *f, const tm_hist *h, int with_p999)
+static void log_columns(tm_run *x)
 {
-    if (h->count == 0) {
-        fputs("null", f);
-        return;
-    }
-    fprintf(f, "{\"p50\": %.1f, \"p99\": %.1f, ", tm_hist_quantile(h, 0.5), tm_hist_quantile(h, 0.99));
-    if (with_p999)
-        fprintf(f, "\"p999\": %.1f, ", tm_hist_quantile(h, 0.999));
-    fprintf(f, "\"max\": %.3f, \"min\": %.3f, \"mean\": %.3f, \"overflow\": %llu, \"bin_us\": %.1f}",
-            h->max_us, h->min_us, h->sum_us / (double)h->count, h->overflow, h->bin_us);
-}
-
-typedef struct {
-    const options *o;
-    long long cycles, periods, missed;
-    tm_hist lat, comp;
-    tm_rt rt;
-    safe_state safe;
-    int stop_signal;
-    const char *stop_reason;
-    double wall_s;
-    unsigned long long log_dropped, log_rows;
-    int log_ok;
-    const tm_safety *saf;
-    const tm_rig *rig;
-    tm_telemetry *tel;
-    tm_tuning *tun;
-} run_result;
-
-static void summary_json(FILE *f, const run_result *r)
-{
-    const options *o = r->o;
-    fputs("{\n", f);
-    fprintf(f, "  \"tool\": \"telemicro_rt\",\n  \"design\": ");
-    tm_json_str(f, tm_design_name);
-    fprintf(f, ",\n  \"design_sha256\": \"%s\",\n  \"forced\": %s,\n", tm_design_sha256, tm_forced ? "true" : "false");
-    fprintf(f, "  \"rig\": ");
-    tm_json_str(f, o->rig);
-    fprintf(f, ",\n  \"clock\": \"%s\",\n  \"sample_time\": %.17g,\n  \"duration\": %.17g,\n",
-            o->free_run ? "free" : "realtime", tm_sample_time, o->duration);
-    fprintf(f, "  \"cycles\": %lld,\n  \"periods\": %lld,\n  \"missed_deadlines\": %lld,\n", r->cycles, r->periods,
-            r->missed);
-    fputs("  \"latency_us\": ", f);
-    hist_json(f, &r->lat, 1);
-    fputs(",\n  \"compute_us\": ", f);
-    hist_json(f, &r->comp, 0);
-    fprintf(f, ",\n  \"log_dropped\": %llu,\n  \"log_rows\": %llu,\n  \"log\": ", r->log_dropped, r->log_rows);
-    if (o->log_path)
-        tm_json_str(f, o->log_path);
-    else
-        fputs("null", f);
-    fprintf(f, ",\n  \"log_ok\": %s,\n  \"realtime\": ", r->log_ok ? "true" : "false");
-    tm_rt_json(f, &r->rt);
-    fputs(",\n  \"safe_state\": ", f);
-    if (r->safe.latched) {
-        fputs("{\"reason\": ", f);
-        tm_json_str(f, r->safe.reason);
-        fprintf(f, ", \"cycle\": %lld, \"time\": %.17g, \"wall_time\": %.6f}", r->safe.cycle, r->safe.time,
-                r->safe.wall_time);
-    } else {
-        fputs("null", f);
-    }
-    fputs(",\n  \"stop_reason\": ", f);
-    tm_json_str(f, r->stop_reason);
-    fprintf(f, ",\n  \"saturated_cycles\": %llu,\n  \"saturated\": {\"master_voltage\": %llu, \"slave_voltage\": %llu},\n",
-            r->saf->saturated_cycles, r->saf->saturated[0], r->saf->saturated[1]);
-    fprintf(f, "  \"outputs_at_exit\": [%.17g, %.17g],\n", r->rig->last_out[0], r->rig->last_out[1]);
-    const tm_limits *l = &r->saf->limits;
-    fputs("  \"limits\": {", f);
-    for (int i = 0; i < TM_N_MEAS; i++)
-        fprintf(f, "\"%s_min\": %.17g, \"%s_max\": %.17g, ", tm_meas_names[i], l->meas_min[i], tm_meas_names[i],
-                l->meas_max[i]);
-    for (int i = 0; i < TM_N_OUT; i++)
-        fprintf(f, "\"%s_min\": %.17g, \"%s_max\": %.17g, ", tm_out_names[i], l->volt_min[i], tm_out_names[i],
-                l->volt_max[i]);
-    fprintf(f, "\"stale_cycles\": %d},\n", l->stale_cycles);
-    fputs("  \"telemetry\": ", f);
-    tm_telemetry_json(f, r->tel);
-    fputs(",\n  \"tuning\": ", f);
-    tm_tuning_json(f, r->tun);
-    fprintf(f, ",\n  \"wall_seconds\": %.6f\n}\n", r->wall_s);
-}
-
-/* The experiment sidecar NAME.json (kind, sample_time + the run's metadata). */
-static int write_sidecar(const char *csv_path, const run_result *r)
-{
-    size_t n = strlen(csv_path);
-    char *json = malloc(n + 16), *tmp = malloc(n + 16);
-    if (json == NULL || tmp == NULL) {
-        free(json);
-        free(tmp);
-        return -1;
-    }
-    strcpy(json, csv_path);
-    if (n > 4 && strcmp(json + n - 4, ".csv") == 0)
-        json[n - 4] = 0;
-    strcat(json, ".json");
-    strcpy(tmp, json);
-    strcat(tmp, ".tmp");
-    FILE *f = fopen(tmp, "w");
-    int ok = f != NULL;
-    if (ok) {
-        fprintf(f, "{\n  \"kind\": \"slave_response\",\n  \"sample_time\": %.17g,\n", tm_sample_time);
-        fputs("  \"source\": \"telemicro_rt\",\n  \"notes\": \"closed-loop run: voltage and position are the "
-              "slave's; theta, F1, master_voltage the master's; T1, T2, state_*, diag_* the controller's\",\n",
-              f);
-        fputs("  \"units\": {\"time\": \"s\", \"theta\": \"rad\", \"position\": \"m\", \"F1\": \"N\", \"force\": \"N\", "
-              "\"voltage\": \"V\", \"master_voltage\": \"V\", \"latency_us\": \"us\", \"compute_us\": \"us\"},\n",
-              f);
-        fputs("  \"run\": ", f);
-        summary_json(f, r);
-        fputs("}\n", f);
-        ok = fflush(f) == 0;
-        ok = (fclose(f) == 0) && ok;
-        ok = ok && rename(tmp, json) == 0;
-    }
-    free(json);
-    free(tmp);
-    return ok ? 0 : -1;
-}
-
-int main(int argc, char **argv)
-{
-    options o;
-    if (parse_args(argc, argv, &o) != 0)
-        return 2;
-    if (o.log_path != NULL && o.summary_path != NULL) {
-        size_t n = strlen(o.log_path);
-        int same = n > 4 && strlen(o.summary_path) == n + 1 && strcmp(o.log_path + n - 4, ".csv") == 0 &&
-                   strncmp(o.log_path, o.summary_path, n - 4) == 0 &&
-                   strcmp(o.summary_path + n - 4, ".json") == 0;
-        if (same) {
-            fprintf(stderr, "telemicro_rt: --summary %s is the log's sidecar; give the summary another name\n",
-                    o.summary_path);
-            return 2;
-        }
-    }
-    const tm_rig_ops *ops = tm_rig_find(o.rig);
-    if (ops == NULL) {
-        fprintf(stderr, "telemicro_rt: unknown rig '%s'; compiled-in rigs:", o.rig);
-        for (size_t k = 0; tm_rig_backends[k] != NULL; k++)
-            fprintf(stderr, " %s", tm_rig_backends[k]->name);
-        fputc('\n', stderr);
-        return 2;
-    }
-
-    /* ---- start-up: everything is allocated here, nothing in the loop ---- */
-    static run_result r;
-    static tm_safety saf;
-    static tm_rig rig;
-    static tm_log log;
-    char err[512] = {0};
-    r.o = &o;
-    r.saf = &saf;
-    r.rig = &rig;
-    r.stop_reason = "duration";
-    r.log_ok = 1;
-    tm_rt_kernel_info(&r.rt);
-    tm_safety_init(&saf, &o.limits);
-    if (tm_hist_init(&r.lat, 10000.0, 0.1) != 0 || tm_hist_init(&r.comp, 10000.0, 0.1) != 0) {
-        fprintf(stderr, "telemicro_rt: cannot allocate the histograms\n");
-        return 1;
-    }
-    tm_controller ctl;
-    if (tm_controller_init(&ctl) != 0) {
-        fprintf(stderr, "telemicro_rt: cannot allocate the controller's work vectors\n");
-        return 1;
-    }
-    static double state[TM_ALLOC(TM_N_STATE)], state_next[TM_ALLOC(TM_N_STATE)], diag[TM_ALLOC(TM_N_DIAG)];
-    static double record[LOG_WIDTH];
-    /* The running parameter vector: a copy, so that a gain update (issue 7's tuning hook) can
-     * swap it between two controller steps without touching the design's constants. */
-    static double par[TM_ALLOC(TM_N_PAR)];
-    memcpy(state, tm_controller_state0, sizeof(double) * TM_N_STATE);
-    memcpy(par, tm_controller_par, sizeof(double) * TM_N_PAR);
-
-    rig.ops = ops;
-    rig.sample_time = tm_sample_time;
-    if (ops->open(&rig, o.n_rig_opts, o.rig_opts, err, sizeof err) != 0) {
-        fprintf(stderr, "telemicro_rt: %s\n", err);
-        ops->safe(&rig);
-        ops->close(&rig);
-        return 1;
-    }
-    ops->safe(&rig);
-
-    int logging = o.log_path != NULL;
-    const char *cols[LOG_WIDTH];
-    static char names[TM_ALLOC(LOG_WIDTH - COL_STATE)][96];
     for (int j = 0; j < COL_STATE; j++)
-        cols[j] = fixed_columns[j];
+        x->cols[j] = tm_fixed_columns[j];
     for (int j = 0; j < LOG_WIDTH - COL_STATE; j++) {
         if (j < N_CMD_EXTRA)
-            snprintf(names[j], sizeof names[j], "cmd_%s", tm_cmd_extra_names[j]);
+            snprintf(x->names[j], sizeof x->names[j], "cmd_%s", tm_cmd_extra_names[j]);
         else if (j < N_CMD_EXTRA + TM_N_STATE)
-            snprintf(names[j], sizeof names[j], "state_%s", tm_state_names[j - N_CMD_EXTRA]);
+            snprintf(x->names[j], sizeof x->names[j], "state_%s", tm_state_names[j - N_CMD_EXTRA]);
         else
-            snprintf(names[j], sizeof names[j], "diag_%s", tm_diag_names[j - N_CMD_EXTRA - TM_N_STATE]);
-        cols[COL_STATE + j] = names[j];
+            snprintf(x->names[j], sizeof x->names[j], "diag_%s", tm_diag_names[j - N_CMD_EXTRA - TM_N_STATE]);
+        x->cols[COL_STATE + j] = x->names[j];
     }
-    /* Telemetry and tuning (issue 7): opened here, before the log thread and the loop. */
-    if ((o.tel_port > 0 && (r.tel = tm_telemetry_start(o.tel_host, o.tel_port, o.tel_decimation, cols, LOG_WIDTH,
-                                                       tm_sample_time, err, sizeof err)) == NULL) ||
-        (o.tune_port > 0 && (r.tun = tm_tuning_start(o.tune_bind, o.tune_port, o.tune_key, TM_N_PAR, par, err,
-                                                     sizeof err)) == NULL)) {
-        fprintf(stderr, "telemicro_rt: %s\n", err);
-        tm_telemetry_close(r.tel);
-        ops->safe(&rig);
-        ops->close(&rig);
-        return 1;
+}
+
+/* Releases what startup() opened, in reverse order; safe to call after any partial start-up. */
+static void cleanup(tm_run *x)
+{
+    if (x->rig_open) {
+        x->ops->safe(&x->rig);
+        x->ops->close(&x->rig);
+        x->rig_open = 0;
     }
-    if (logging) {
-        const size_t width = o.log_diag ? LOG_WIDTH : LOG_WIDTH - TM_N_DIAG; /* diag columns come last */
-        if (tm_log_open(&log, o.log_path, (size_t)o.ring, width, cols, err, sizeof err) != 0 ||
-            tm_log_start(&log) != 0) {
-            fprintf(stderr, "telemicro_rt: %s\n", err[0] ? err : "cannot start the log thread");
-            ops->safe(&rig);
-            ops->close(&rig);
-            return 1;
+    tm_telemetry_close(x->tel);
+    x->tel = NULL;
+    tm_tuning_close(x->tun);
+    x->tun = NULL;
+    if (x->log_open) {
+        tm_log_free(&x->log);
+        x->log_open = 0;
+    }
+    if (x->ctl_open) {
+        tm_controller_free(&x->ctl);
+        x->ctl_open = 0;
+    }
+    if (x->hist_open) {
+        tm_hist_free(&x->lat);
+        tm_hist_free(&x->comp);
+        x->hist_open = 0;
+    }
+}
+
+/* Everything is allocated and opened here, nothing in the loop.  0, or -1 with the reason in
+ * err (the caller runs cleanup()). */
+static int startup(tm_run *x, char *err, size_t errlen)
+{
+    x->stop_reason = "duration";
+    x->log_ok = 1;
+    pthread_mutex_init(&x->io, NULL);
+    tm_rt_kernel_info(&x->rt);
+    tm_safety_init(&x->saf, &x->o.limits);
+    if (tm_limits_check_controller(&x->o.limits, tm_controller_par, tm_par_names, TM_N_PAR, err, errlen) != 0)
+        return -1;
+    if (tm_hist_init(&x->lat, 10000.0, 0.1) != 0 || tm_hist_init(&x->comp, 10000.0, 0.1) != 0) {
+        snprintf(err, errlen, "cannot allocate the histograms");
+        return -1;
+    }
+    x->hist_open = 1;
+    if (tm_controller_init(&x->ctl) != 0) {
+        snprintf(err, errlen, "cannot allocate the controller's work vectors");
+        return -1;
+    }
+    x->ctl_open = 1;
+    memcpy(x->state, tm_controller_state0, sizeof(double) * TM_N_STATE);
+    /* The running parameter vector: a copy, so that a gain update can swap it between two
+     * controller steps without touching the design's constants. */
+    memcpy(x->par, tm_controller_par, sizeof(double) * TM_N_PAR);
+
+    x->rig.ops = x->ops;
+    x->rig.sample_time = tm_sample_time;
+    x->rig_open = 1;
+    if (x->ops->open(&x->rig, x->o.n_rig_opts, x->o.rig_opts, err, errlen) != 0)
+        return -1;
+    x->ops->safe(&x->rig);
+
+    log_columns(x);
+    if (x->o.tel_port > 0 && (x->tel = tm_telemetry_start(x->o.tel_host, x->o.tel_port, x->o.tel_decimation, x->cols,
+                                                          LOG_WIDTH, tm_sample_time, err, errlen)) == NULL)
+        return -1;
+    if (x->o.tune_port > 0 && (x->tun = tm_tuning_start(x->o.tune_bind, x->o.tune_port, x->o.tune_key, TM_N_PAR,
+                                                        x->par, err, errlen)) == NULL)
+        return -1;
+    if (x->o.log_path != NULL) {
+        const size_t width = x->o.log_diag ? LOG_WIDTH : LOG_WIDTH - TM_N_DIAG; /* diag columns come last */
+        x->log_open = 1;
+        if (tm_log_open(&x->log, x->o.log_path, (size_t)x->o.ring, width, x->cols, err, errlen) != 0)
+            return -1;
+        if (tm_log_start(&x->log) != 0) {
+            snprintf(err, errlen, "cannot start the log thread");
+            return -1;
         }
     }
 
@@ -523,179 +160,225 @@ int main(int argc, char **argv)
     sigaction(SIGTERM, &sa, NULL);
 
     /* The logger thread exists already, so it keeps the default policy and CPU set. */
-    if (o.rt && !o.free_run)
-        tm_rt_setup(&r.rt, o.priority, o.cpu);
+    if (x->o.rt && !x->o.free_run)
+        tm_rt_setup(&x->rt, x->o.priority, x->o.cpu);
+    x->period = llround(tm_sample_time * 1e9);
+    x->n_periods = llround(x->o.duration / tm_sample_time);
+    return 0;
+}
 
-    /* ---- the loop ---- */
-    const long long period = llround(tm_sample_time * 1e9);
-    const long long n_periods = llround(o.duration / tm_sample_time);
-    const long long t_start = now_ns() + 1000000; /* first deadline 1 ms from now */
-    long long deadline = t_start;
-    long long k = 0;     /* deadline (period) index */
-    long long cycle = 0; /* executed cycles = controller steps */
+/* ---- one cycle ------------------------------------------------------------------------------ */
+
+static void latch(tm_run *x, const char *why, long long cycle, long long t)
+{
+    x->ops->safe(&x->rig);
+    x->safe.latched = 1;
+    snprintf(x->safe.reason, sizeof x->safe.reason, "%s", why);
+    x->safe.cycle = cycle;
+    x->safe.time = (double)cycle * tm_sample_time;
+    x->safe.wall_time = (double)(t - x->t_start) * 1e-9;
+    x->stop_reason = "safe_state";
+}
+
+static void fill_record(tm_run *x, const tm_sample *smp, const double *cmd, const double *applied, int sat,
+                        long long cycle, long long k, double latency_us, double compute_us)
+{
+    double *rec = x->record;
+    rec[COL_TIME] = (double)cycle * tm_sample_time;
+    rec[COL_PERIOD] = (double)k;
+    rec[COL_THETA] = smp->meas[TM_THETA];
+    rec[COL_POSITION] = smp->meas[TM_Q2];
+    rec[COL_F1] = smp->meas[TM_F1];
+    rec[COL_FORCE] = smp->meas[TM_F2];
+    rec[COL_T1] = cmd[TM_T1];
+    rec[COL_T2] = cmd[TM_T2];
+    rec[COL_CMD_VM] = cmd[TM_V_MASTER];
+    rec[COL_CMD_VS] = cmd[TM_V_SLAVE];
+    rec[COL_VM] = applied[0];
+    rec[COL_VOLTAGE] = applied[1];
+    rec[COL_SATURATED] = (double)sat;
+    rec[COL_LATENCY] = latency_us;
+    rec[COL_COMPUTE] = compute_us;
+    for (int j = 0; j < N_CMD_EXTRA; j++)
+        rec[COL_STATE + j] = cmd[TM_N_CMD + j];
+    for (int j = 0; j < TM_N_STATE; j++)
+        rec[COL_STATE0 + j] = x->state_next[j];
+    for (int j = 0; j < TM_N_DIAG; j++)
+        rec[COL_STATE0 + TM_N_STATE + j] = x->diag[j];
+}
+
+/* One cycle at deadline index k: 0, or 1 when a fault latched the safe state (the faulting
+ * cycle is not logged: its values are invalid by definition and are in the reason, and the
+ * log stays an experiment telemicro-id loads). */
+static int cycle(tm_run *x, long long cyc, long long k, long long deadline, long long t_wake)
+{
+    const double latency_us = x->o.free_run ? 0.0 : (double)(t_wake - deadline) * 1e-3;
+    if (!x->o.free_run)
+        tm_hist_add(&x->lat, latency_us);
+    if (x->tun != NULL)
+        tm_tuning_poll(x->tun, x->par, cyc); /* a validated gain update takes effect here, between two steps */
+
+    char why[256] = {0};
+    int fault = 0;
     tm_sample smp;
-    double volts[TM_N_OUT], applied[TM_N_OUT];
-    while (k < n_periods) {
-        if (!o.free_run) {
+    double cmd[TM_N_CMD_OUT] = {0.0}, volts[TM_N_OUT], applied[TM_N_OUT] = {0.0, 0.0};
+    if (x->ops->read(&x->rig, &smp, why, sizeof why) != 0 || tm_safety_check_sample(&x->saf, &smp, why, sizeof why) != 0)
+        fault = 1;
+    if (!fault) {
+        int st = tm_controller_step(&x->ctl, smp.meas, x->state, x->par, cmd, x->state_next, x->diag);
+        if (st != 0) {
+            snprintf(why, sizeof why, "controller_step returned %d", st);
+            fault = 1;
+        } else if (tm_safety_check_finite("controller cmd", cmd, TM_N_CMD_OUT, why, sizeof why) != 0 ||
+                   tm_safety_check_finite("controller state", x->state_next, TM_N_STATE, why, sizeof why) != 0) {
+            fault = 1;
+        }
+    }
+    int sat = 0;
+    if (!fault) {
+        volts[0] = cmd[TM_V_MASTER];
+        volts[1] = cmd[TM_V_SLAVE];
+        sat = tm_safety_saturate(&x->saf, volts, applied);
+        pthread_mutex_lock(&x->io);
+        if (x->ops->write(&x->rig, applied, why, sizeof why) != 0)
+            fault = 1;
+        pthread_mutex_unlock(&x->io);
+    }
+    if (fault)
+        latch(x, why, cyc, t_wake);
+    const long long t_done = now_ns();
+    const double compute_us = (double)(t_done - t_wake) * 1e-3;
+    tm_hist_add(&x->comp, compute_us);
+
+    if (!fault && (x->log_open || x->tel != NULL)) {
+        fill_record(x, &smp, cmd, applied, sat, cyc, k, latency_us, compute_us);
+        if (x->log_open)
+            tm_log_push(&x->log, x->record, x->o.free_run);
+    }
+    if (x->tel != NULL) {
+        if (fault)
+            tm_telemetry_event(x->tel, cyc, x->safe.time, x->safe.reason);
+        else
+            tm_telemetry_cycle(x->tel, cyc, x->record[COL_TIME], 0, x->record);
+    }
+    if (fault)
+        return 1;
+    memcpy(x->state, x->state_next, sizeof(double) * TM_N_STATE);
+    return 0;
+}
+
+/* ---- the loop --------------------------------------------------------------------------------- */
+
+static void loop(tm_run *x)
+{
+    x->t_start = now_ns() + 1000000; /* first deadline 1 ms from now */
+    long long deadline = x->t_start;
+    long long k = 0;   /* deadline (period) index */
+    long long cyc = 0; /* executed cycles = controller steps */
+    while (k < x->n_periods) {
+        if (!x->o.free_run) {
             struct timespec ts = to_ts(deadline);
-            int e;
-            while ((e = clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, NULL)) == EINTR && !g_stop_signal)
+            while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, NULL) == EINTR && !g_stop_signal)
                 ;
         }
         if (g_stop_signal) /* a cycle boundary: nothing of this cycle has happened yet */
             break;
-        const long long t_wake = now_ns();
-        if (!o.free_run)
-            tm_hist_add(&r.lat, (double)(t_wake - deadline) * 1e-3);
-        if (r.tun != NULL)
-            tm_tuning_poll(r.tun, par, cycle); /* a validated gain update takes effect here, between two steps */
-
-        char why[256] = {0};
-        int fault = 0;
-        if (ops->read(&rig, &smp, why, sizeof why) != 0 || tm_safety_check_sample(&saf, &smp, why, sizeof why) != 0)
-            fault = 1;
-        double cmd[TM_N_CMD_OUT] = {0.0};
-        if (!fault) {
-            int st = tm_controller_step(&ctl, smp.meas, state, par, cmd, state_next, diag);
-            if (st != 0) {
-                snprintf(why, sizeof why, "controller_step returned %d", st);
-                fault = 1;
-            } else if (tm_safety_check_finite("controller cmd", cmd, TM_N_CMD_OUT, why, sizeof why) != 0 ||
-                       tm_safety_check_finite("controller state", state_next, TM_N_STATE, why, sizeof why) != 0) {
-                fault = 1;
-            }
-        }
-        int sat = 0;
-        if (!fault) {
-            volts[0] = cmd[TM_V_MASTER];
-            volts[1] = cmd[TM_V_SLAVE];
-            sat = tm_safety_saturate(&saf, volts, applied);
-            if (ops->write(&rig, applied, why, sizeof why) != 0)
-                fault = 1;
-        }
-        if (fault) {
-            ops->safe(&rig);
-            applied[0] = applied[1] = 0.0;
-            r.safe.latched = 1;
-            snprintf(r.safe.reason, sizeof r.safe.reason, "%s", why);
-            r.safe.cycle = cycle;
-            r.safe.time = (double)cycle * tm_sample_time;
-            r.safe.wall_time = (double)(t_wake - t_start) * 1e-9;
-            r.stop_reason = "safe_state";
-        }
-        const long long t_done = now_ns();
-        const double compute_us = (double)(t_done - t_wake) * 1e-3;
-        tm_hist_add(&r.comp, compute_us);
-
-        /* The faulting cycle is not logged: its values are invalid by definition (they are in
-         * safe_state.reason), and the log stays an experiment telemicro-id loads. */
-        if ((logging || r.tel != NULL) && !fault) {
-            record[COL_TIME] = (double)cycle * tm_sample_time;
-            record[COL_PERIOD] = (double)k;
-            record[COL_THETA] = smp.meas[TM_THETA];
-            record[COL_POSITION] = smp.meas[TM_Q2];
-            record[COL_F1] = smp.meas[TM_F1];
-            record[COL_FORCE] = smp.meas[TM_F2];
-            record[COL_T1] = cmd[TM_T1];
-            record[COL_T2] = cmd[TM_T2];
-            record[COL_CMD_VM] = cmd[TM_V_MASTER];
-            record[COL_CMD_VS] = cmd[TM_V_SLAVE];
-            record[COL_VM] = applied[0];
-            record[COL_VOLTAGE] = applied[1];
-            record[COL_SATURATED] = (double)sat;
-            record[COL_LATENCY] = o.free_run ? 0.0 : (double)(t_wake - deadline) * 1e-3;
-            record[COL_COMPUTE] = compute_us;
-            for (int j = 0; j < N_CMD_EXTRA; j++)
-                record[COL_STATE + j] = cmd[TM_N_CMD + j];
-            for (int j = 0; j < TM_N_STATE; j++)
-                record[COL_STATE0 + j] = state_next[j];
-            for (int j = 0; j < TM_N_DIAG; j++)
-                record[COL_STATE0 + TM_N_STATE + j] = diag[j];
-            if (logging)
-                tm_log_push(&log, record, o.free_run);
-        }
-        if (r.tel != NULL) {
-            if (fault)
-                tm_telemetry_event(r.tel, cycle, r.safe.time, r.safe.reason);
-            else
-                tm_telemetry_cycle(r.tel, cycle, record[COL_TIME], 0, record);
-        }
-        if (fault)
+        if (cycle(x, cyc, k, deadline, now_ns()) != 0)
             break;
-        cycle++;
-        memcpy(state, state_next, sizeof(double) * TM_N_STATE);
-
+        cyc++;
         k++;
-        deadline += period;
-        if (!o.free_run) {
+        deadline += x->period;
+        if (!x->o.free_run) {
             /* Skip, never burst: a deadline whose whole period has already passed is dropped. */
             const long long now = now_ns();
-            if (now >= deadline + period) {
-                long long skip = (now - deadline) / period;
-                if (k + skip > n_periods) /* only deadlines inside the run count as missed */
-                    skip = n_periods - k;
-                deadline += skip * period;
+            if (now >= deadline + x->period) {
+                long long skip = (now - deadline) / x->period;
+                if (k + skip > x->n_periods) /* only deadlines inside the run count as missed */
+                    skip = x->n_periods - k;
+                deadline += skip * x->period;
                 k += skip;
-                r.missed += skip;
+                x->missed += skip;
             }
         }
     }
-    const long long t_end = now_ns();
+    x->cycles = cyc;
+    x->periods = k < x->n_periods ? k : x->n_periods;
+    x->wall_s = (double)(now_ns() - x->t_start) * 1e-9;
+}
 
-    /* ---- every exit path: outputs to 0 V, log flushed ---- */
-    ops->safe(&rig);
-    if (g_stop_signal && !r.safe.latched) {
-        r.stop_signal = g_stop_signal;
-        r.stop_reason = g_stop_signal == SIGINT ? "SIGINT" : g_stop_signal == SIGTERM ? "SIGTERM" : "signal";
+/* ---- finish ----------------------------------------------------------------------------------- */
+
+/* Outputs to 0 V, log flushed and committed, summary written; returns the exit status. */
+static int finish(tm_run *x)
+{
+    x->ops->safe(&x->rig);
+    if (g_stop_signal && !x->safe.latched) {
+        x->stop_signal = g_stop_signal;
+        x->stop_reason = g_stop_signal == SIGINT ? "SIGINT" : g_stop_signal == SIGTERM ? "SIGTERM" : "signal";
     }
-    tm_rt_release(&r.rt);
-    r.cycles = cycle;
-    r.periods = k < n_periods ? k : n_periods;
-    r.wall_s = (double)(t_end - t_start) * 1e-9;
-    int rc = r.safe.latched ? 3 : 0;
-    if (logging) {
-        if (tm_log_finish(&log) != 0) {
-            fprintf(stderr, "telemicro_rt: writing %s failed: %s\n", log.tmp_path, strerror(log.io_error));
-            r.log_ok = 0;
+    tm_rt_release(&x->rt);
+    int rc = x->safe.latched ? EXIT_SAFE_STATE : 0;
+    if (x->log_open) {
+        if (tm_log_finish(&x->log) != 0) {
+            fprintf(stderr, "telemicro_rt: writing %s failed: %s\n", x->log.tmp_path, strerror(x->log.io_error));
+            x->log_ok = 0;
             rc = rc ? rc : 1;
         }
-        r.log_dropped = log.dropped;
-        r.log_rows = log.written;
-        if (r.log_ok && (write_sidecar(o.log_path, &r) != 0 || tm_log_commit(&log) != 0)) {
-            fprintf(stderr, "telemicro_rt: cannot finish the log %s: %s\n", o.log_path, strerror(errno));
-            r.log_ok = 0;
+        x->log_dropped = x->log.dropped;
+        x->log_rows = x->log.written;
+        if (x->log_ok && (tm_sidecar_write(x->o.log_path, x) != 0 || tm_log_commit(&x->log) != 0)) {
+            fprintf(stderr, "telemicro_rt: cannot finish the log %s: %s\n", x->o.log_path, strerror(errno));
+            x->log_ok = 0;
             rc = rc ? rc : 1;
         }
     }
-    if (o.summary_path != NULL) {
-        size_t n = strlen(o.summary_path);
+    if (x->o.summary_path != NULL) {
+        size_t n = strlen(x->o.summary_path);
         char *tmp = malloc(n + 8);
         if (tmp != NULL) {
-            snprintf(tmp, n + 8, "%s.tmp", o.summary_path);
+            snprintf(tmp, n + 8, "%s.tmp", x->o.summary_path);
             FILE *f = fopen(tmp, "w");
             if (f != NULL) {
-                summary_json(f, &r);
+                tm_summary_json(f, x);
                 if (fclose(f) == 0)
-                    rename(tmp, o.summary_path);
+                    rename(tmp, x->o.summary_path);
             } else {
-                fprintf(stderr, "telemicro_rt: cannot write %s: %s\n", o.summary_path, strerror(errno));
+                fprintf(stderr, "telemicro_rt: cannot write %s: %s\n", x->o.summary_path, strerror(errno));
                 rc = rc ? rc : 1;
             }
             free(tmp);
         }
     } else {
-        summary_json(stdout, &r);
+        tm_summary_json(stdout, x);
     }
-    if (r.safe.latched)
-        fprintf(stderr, "telemicro_rt: SAFE STATE at cycle %lld (t = %.4f s): %s; outputs at 0 V\n", r.safe.cycle,
-                r.safe.time, r.safe.reason);
-    ops->close(&rig);
-    tm_telemetry_close(r.tel);
-    tm_tuning_close(r.tun);
-    if (logging)
-        tm_log_free(&log);
-    tm_controller_free(&ctl);
-    tm_hist_free(&r.lat);
-    tm_hist_free(&r.comp);
+    if (x->safe.latched)
+        fprintf(stderr, "telemicro_rt: SAFE STATE at cycle %lld (t = %.4f s): %s; outputs at 0 V\n", x->safe.cycle,
+                x->safe.time, x->safe.reason);
+    return rc;
+}
+
+int main(int argc, char **argv)
+{
+    static tm_run x;
+    int p = tm_options_parse(argc, argv, &x.o);
+    if (p != 0)
+        return p > 0 ? 0 : 2;
+    x.ops = tm_rig_find(x.o.rig);
+    if (x.ops == NULL) {
+        fprintf(stderr, "telemicro_rt: unknown rig '%s'; compiled-in rigs:", x.o.rig);
+        for (size_t k = 0; tm_rig_backends[k] != NULL; k++)
+            fprintf(stderr, " %s", tm_rig_backends[k]->name);
+        fputc('\n', stderr);
+        return 2;
+    }
+    char err[512] = {0};
+    if (startup(&x, err, sizeof err) != 0) {
+        fprintf(stderr, "telemicro_rt: %s\n", err);
+        cleanup(&x);
+        return 1;
+    }
+    loop(&x);
+    int rc = finish(&x);
+    cleanup(&x);
     return rc;
 }

@@ -24,6 +24,8 @@ enum { TM_N_OUT = 2 };
 
 extern const char *const tm_meas_names[TM_N_MEAS];
 extern const char *const tm_out_names[TM_N_OUT];
+/* Names of the controller's parameters (tm_design.c), in the order of its `par` input. */
+extern const char *const tm_par_names[];
 
 /* Limits enforced by the safety chain every cycle (design [runtime] section). */
 typedef struct {
@@ -32,6 +34,7 @@ typedef struct {
     double volt_min[TM_N_OUT];
     double volt_max[TM_N_OUT];
     int stale_cycles; /* a sensor batch not updated for this many cycles is a fault */
+    int missed_periods_max; /* this many periods in a row without a completed cycle is a fault */
 } tm_limits;
 
 extern const tm_limits tm_limits_default;

@@ -1,0 +1,84 @@
+/* One run of the loop: everything start-up opens, the loop uses and finish reports
+ * (tm_main.c), and what the summary (tm_summary.c) prints. */
+#ifndef TM_RUN_H
+#define TM_RUN_H
+
+#include <pthread.h>
+#include <stdatomic.h>
+
+#include "telemicro_controller.h"
+#include "tm_hist.h"
+#include "tm_log.h"
+#include "tm_options.h"
+#include "tm_rig.h"
+#include "tm_rt.h"
+#include "tm_runtime.h"
+#include "tm_safety.h"
+#include "tm_telemetry.h"
+#include "tm_tuning.h"
+
+/* Log record layout: the columns of the CSV, in this order (the design's extra command
+ * entries, controller state and diagnostics follow). */
+enum {
+    COL_TIME = 0, COL_PERIOD, COL_THETA, COL_POSITION, COL_F1, COL_FORCE,
+    COL_T1, COL_T2, COL_CMD_VM, COL_CMD_VS, COL_VM, COL_VOLTAGE, COL_SATURATED,
+    COL_LATENCY, COL_COMPUTE, COL_STATE
+};
+#define N_CMD_EXTRA (TM_N_CMD_OUT - TM_N_CMD)
+#define LOG_WIDTH (COL_STATE + N_CMD_EXTRA + TM_N_STATE + TM_N_DIAG)
+#define COL_STATE0 (COL_STATE + N_CMD_EXTRA)
+
+extern const char *const tm_fixed_columns[COL_STATE];
+
+typedef struct {
+    int latched;
+    char reason[256];
+    long long cycle;
+    double time;      /* controller time of the faulting cycle [s] */
+    double wall_time; /* since the loop started [s] */
+} tm_safe_state;
+
+typedef struct {
+    tm_options o;
+    const tm_rig_ops *ops;
+    tm_rig rig;
+    int rig_open;     /* ops->open was called: ops->close is due */
+    tm_safety saf;
+    tm_controller ctl;
+    int ctl_open;
+    tm_log log;
+    int log_open;
+    tm_telemetry *tel;
+    tm_tuning *tun;
+    tm_rt rt;
+    tm_hist lat, comp;
+    int hist_open;
+    pthread_mutex_t io; /* serialises rig write with the timing watchdog's safe() */
+
+    /* the controller's running vectors */
+    double state[TM_ALLOC(TM_N_STATE)], state_next[TM_ALLOC(TM_N_STATE)], diag[TM_ALLOC(TM_N_DIAG)];
+    double par[TM_ALLOC(TM_N_PAR)];
+    double record[LOG_WIDTH];
+    const char *cols[LOG_WIDTH];
+    char names[TM_ALLOC(LOG_WIDTH - COL_STATE)][96];
+
+    /* timing */
+    long long period, n_periods, t_start;
+
+    /* results */
+    long long cycles, periods, missed;
+    tm_safe_state safe;
+    int stop_signal;
+    const char *stop_reason;
+    double wall_s;
+    unsigned long long log_dropped, log_rows;
+    int log_ok;
+} tm_run;
+
+/* The run summary (cyclictest-like JSON, docs/runtime.md). */
+void tm_summary_json(FILE *f, const tm_run *x);
+/* The experiment sidecar NAME.json of the log NAME.csv (kind, sample_time, units, the summary
+ * under "run"); written with a temporary file and a rename.  0 or -1 (errno set). */
+int tm_sidecar_write(const char *csv_path, const tm_run *x);
+
+#endif
