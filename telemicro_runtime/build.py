@@ -10,7 +10,9 @@ import shutil
 import subprocess
 from pathlib import Path
 
-__all__ = ["BuildError", "build", "binary", "check_object_symbols", "FORBIDDEN_SYMBOLS"]
+from .seal import IntegrityError, verify_directory
+
+__all__ = ["BuildError", "IntegrityError", "build", "binary", "check_object_symbols", "FORBIDDEN_SYMBOLS"]
 
 #: Undefined symbols a generated object must not reference: it allocates nothing.
 FORBIDDEN_SYMBOLS = ("malloc", "calloc", "realloc", "free", "aligned_alloc", "posix_memalign", "alloca")
@@ -47,10 +49,13 @@ def build(directory: str | Path, jobs: int = 2, targets: tuple[str, ...] = ("all
     BuildError
         If the directory was not generated, ``make``/``gcc`` is missing, or the build fails
         (the message carries the compiler's output).
+    IntegrityError
+        If a generated file differs from ``manifest.json`` (names the file; nothing is built).
     """
     d = Path(directory)
     if not (d / "Makefile").is_file() or not (d / "manifest.json").is_file():
         raise BuildError(f"{d}: no Makefile/manifest.json here; run `telemicro-runtime generate DESIGN.toml --out {d}` first")
+    verify_directory(d, inputs=False)
     if shutil.which("make") is None:
         raise BuildError("make is not installed: install make and gcc (Debian: apt-get install build-essential)")
     proc = subprocess.run(["make", "-C", str(d), f"-j{jobs}", *targets], capture_output=True, text=True)

@@ -21,6 +21,7 @@ from pathlib import Path
 from .build import BuildError, build
 from .codegen import CodegenError, DesignRejected, generate
 from .run import RunError, parse_settings, run
+from .seal import IntegrityError
 
 __all__ = ["main", "build_parser"]
 
@@ -56,6 +57,9 @@ def _cmd_generate(ns) -> int:
 def _cmd_build(ns) -> int:
     try:
         exe = build(ns.dir)
+    except IntegrityError as exc:
+        print(f"telemicro-runtime build: {exc}", file=sys.stderr)
+        return 2
     except BuildError as exc:
         print(f"telemicro-runtime build: {exc}", file=sys.stderr)
         return 1
@@ -87,12 +91,14 @@ def _cmd_run(ns) -> int:
             from telemicro_design.design import load_design
 
             from .rigconfig import rig_options
-            manifest = json.loads((Path(ns.dir) / "manifest.json").read_text())
-            opts = rig_options(load_design(manifest["design"]), ns.rig) + opts
+            from .seal import verify_directory
+            design_file = (verify_directory(ns.dir).get("inputs") or {}).get("design")
+            if design_file is not None:  # a directory generated without a design file takes --rig-opt only
+                opts = rig_options(load_design(design_file["path"]), ns.rig) + opts
         s = run(ns.dir, rig=ns.rig, duration=ns.duration, log=ns.log, summary=ns.summary, clock=ns.clock,
                 realtime=not ns.no_rt, cpu=ns.cpu, priority=ns.priority, rig_options=opts, limits=limits,
                 ring=ns.ring, log_diag=not ns.no_log_diag, extra=extra)
-    except (RunError, ValueError, OSError) as exc:
+    except (RunError, IntegrityError, ValueError, OSError) as exc:
         print(f"telemicro-runtime run: {exc}", file=sys.stderr)
         return 2
     code = s.pop("exit_code")
@@ -113,7 +119,7 @@ def _cmd_run(ns) -> int:
             st = s["safe_state"]
             print(f"[run] SAFE STATE at cycle {st['cycle']} (t = {st['time']:.4f} s): {st['reason']}")
         if s["forced"]:
-            print("[run] this build was FORCED past a failing design check")
+            print(f"[run] this build was FORCED past a failing design check ({s.get('gate_failed')})")
         if s.get("log"):
             print(f"[run] log: {s['log']} ({s['log_rows']} rows)")
         if err.strip() and not s["safe_state"]:

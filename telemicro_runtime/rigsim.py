@@ -84,7 +84,8 @@ def build_rigs(directory: str | Path) -> dict:
     if not (d / "runtime" / "rigs.mk").is_file():
         raise RigSimError(f"{d}: runtime/rigs.mk is missing: regenerate {d} with this version of telemicro")
     objs = [d / "build" / "controller_step.o", d / "build" / "plant_step.o", d / "build" / "tm_design.o",
-            d / "build" / "runtime" / "tm_controller.o", d / "build" / "runtime" / "tm_packet.o"]
+            d / "build" / "runtime" / "tm_controller.o", d / "build" / "runtime" / "tm_seal.o",
+            d / "build" / "runtime" / "tm_packet.o"]
     loop = d / "telemicro_rt"
     if not loop.is_file() or not all(p.is_file() for p in objs):
         build(d)
@@ -95,7 +96,7 @@ def build_rigs(directory: str | Path) -> dict:
         _cc([*CFLAGS, f"-I{d}", f"-I{d / 'runtime'}", "-c", str(src), "-o", str(obj)], src.name)
     sim = d / "tm_rig_sim_udp"
     if _stale(sim, [obj, *objs]):
-        _cc(["-O2", "-o", str(sim), str(obj), *map(str, objs), "-lz", "-lm"], sim.name)
+        _cc(["-O2", "-o", str(sim), str(obj), *map(str, objs), "-lz", "-lm", "-lcrypto"], sim.name)
     return {"rig_sim": sim, "loop": loop, "comedi": "comedi" in _rigs_of(loop) and have_comedilib()}
 
 

@@ -16,8 +16,9 @@ from pathlib import Path
 from typing import Sequence
 
 from .build import binary
+from .seal import IntegrityError, verify_directory
 
-__all__ = ["RunError", "run", "run_command", "parse_settings", "EXIT_SAFE_STATE"]
+__all__ = ["RunError", "IntegrityError", "run", "run_command", "parse_settings", "EXIT_SAFE_STATE"]
 
 #: Exit status of telemicro_rt when a fault latched the safe state.
 EXIT_SAFE_STATE = 3
@@ -58,11 +59,15 @@ def run_command(directory: str | Path, *, rig: str = "sim", duration: float | No
                 realtime: bool = True, cpu: int | None = None, priority: int | None = None,
                 rig_options: Sequence[str] = (), limits: dict | None = None,
                 ring: int | None = None, log_diag: bool = True, extra: Sequence[str] = ()) -> list[str]:
-    """The ``telemicro_rt`` command line for these options (see :func:`run`)."""
+    """The ``telemicro_rt`` command line for these options (see :func:`run`), after checking the
+    directory against its manifest (:func:`telemicro_runtime.seal.verify_directory`): the
+    binary is told the manifest's ``tables_sha256`` and this process's id (it stops, outputs at
+    0 V, when this process is gone)."""
+    man = verify_directory(directory)
     exe = binary(directory)
     if not exe.is_file():
         raise RunError(f"{exe}: not built; run `telemicro-runtime build {directory}` first")
-    cmd = [str(exe), "--rig", rig, "--clock", clock]
+    cmd = [str(exe), "--rig", rig, "--clock", clock, "--expect-tables", man["tables_sha256"]]
     if duration is not None:
         if not duration > 0:
             raise RunError(f"--duration {duration}: expected a positive number of seconds")
@@ -136,6 +141,8 @@ def run(directory: str | Path, *, rig: str = "sim", duration: float | None = Non
     ------
     RunError
         If the program rejects its options or exits without a summary.
+    IntegrityError
+        If the directory, its design files or its binary are not what ``generate`` sealed.
     """
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(summary) if summary is not None else Path(tmp) / "summary.json"
@@ -158,6 +165,8 @@ def run(directory: str | Path, *, rig: str = "sim", duration: float | None = Non
         finally:
             for s, h in old.items():
                 signal.signal(s, h)
+        if proc.returncode == 2 and "telemicro_rt: integrity: " in err:
+            raise IntegrityError(f"{cmd[0]}: {err.strip().removeprefix('telemicro_rt: integrity: ')}")
         if proc.returncode == 2 or not path.is_file():
             raise RunError(f"{cmd[0]} exited with {proc.returncode} without a summary: {err.strip() or out.strip()}")
         result = json.loads(path.read_text(), parse_constant=_no_constant(path))

@@ -17,7 +17,7 @@ import pytest
 from telemicro_id.experiments import load_experiment
 from telemicro_runtime.build import build
 from telemicro_runtime.codegen import generate_sources
-from telemicro_runtime.run import EXIT_SAFE_STATE, RunError, run, run_command
+from telemicro_runtime.run import EXIT_SAFE_STATE, IntegrityError, RunError, run, run_command
 
 from test_codegen import (STANDIN_PAR, STANDIN_STATE0, TS, generate_standin, python_closed_loop,
                           standin_controller, standin_plant)
@@ -154,8 +154,14 @@ def test_bad_command_lines_are_refused(built, tmp_path):
         assert p.returncode in (1, 2) and msg in p.stderr, (args, p.stderr)
     with pytest.raises(RunError, match="unknown rig 'nosuchrig'"):
         run(built, rig="nosuchrig", duration=0.01, realtime=False)
-    with pytest.raises(RunError, match=r"not built; run `telemicro-runtime build"):
+    with pytest.raises(IntegrityError, match=r"manifest.json: missing; run `telemicro-runtime generate"):
         run(tmp_path, duration=0.01)
+    (built / "telemicro_rt").rename(tmp_path / "moved_rt")
+    try:
+        with pytest.raises(RunError, match=r"not built; run `telemicro-runtime build"):
+            run(built, duration=0.01)
+    finally:
+        (tmp_path / "moved_rt").rename(built / "telemicro_rt")
 
 
 @pytest.mark.parametrize("args, msg", [

@@ -66,8 +66,23 @@ def test_gate_refuses_a_failing_design_unless_forced(tmp_path, capsys):
     assert res.manifest["forced"] is True and res.manifest["gate"]["passed"] is False
     assert "const int tm_forced = 1;" in (tmp_path / "forced" / "tm_design.c").read_text()
     build(tmp_path / "forced")
-    s = run(tmp_path / "forced", clock="free", realtime=False, duration=0.01)
+    s = run(tmp_path / "forced", clock="free", realtime=False, duration=0.01, log=tmp_path / "forced.csv")
     assert s["forced"] is True and s["design"].endswith("paper_table_iv.toml")
+    assert s["gate_failed"] == "delta_v (identified), delta_v (believed)"
+    assert "WARNING: FORCED build: the design failed the deployment gate (delta_v (identified)" in s["stderr"]
+    assert load_experiment(tmp_path / "forced.csv").metadata["run"]["forced"] is True
+    # the forced flag is part of the design hash (a tuning update must carry it)
+    from telemicro_design.design import load_design
+    from telemicro_runtime.seal import design_digest
+    assert s["design_sha256"] == res.manifest["design_sha256"] == design_digest(load_design(FAILING), True)[0]
+    assert s["design_sha256"] != design_digest(load_design(FAILING), False)[0]
+    # issue 12: flipping tm_forced to 0 in tm_design.c (and make) used to hide a --force build
+    design_c = tmp_path / "forced" / "tm_design.c"
+    design_c.write_text(design_c.read_text().replace("const int tm_forced = 1;", "const int tm_forced = 0;"))
+    subprocess.run(["make", "-C", str(tmp_path / "forced")], capture_output=True, check=True)
+    p = subprocess.run([str(tmp_path / "forced" / "telemicro_rt"), "--clock", "free", "--no-rt", "--duration", "0.01"],
+                       capture_output=True, text=True)
+    assert p.returncode == 2 and "integrity: generated file(s) changed since generate: tm_design.c" in p.stderr
 
 
 def test_manifest_of_the_deployed_design(deployed):

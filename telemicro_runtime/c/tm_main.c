@@ -25,6 +25,7 @@
 #include <unistd.h>
 
 #include "tm_run.h"
+#include "tm_seal.h"
 
 const char *const tm_meas_names[TM_N_MEAS] = {"theta", "q2", "F1", "F2"};
 const char *const tm_out_names[TM_N_OUT] = {"master_voltage", "slave_voltage"};
@@ -58,6 +59,25 @@ static struct timespec to_ts(long long ns)
 }
 
 /* ---- start-up and the one cleanup path ---------------------------------------------------- */
+
+/* The integrity check before anything is opened (tm_seal.h): the generated sources as make
+ * found them, the compiled-in tables, the manifest's tables when the launcher passes them. */
+static int seal(tm_run *x, char *err, size_t errlen)
+{
+    if (tm_sources_modified[0] != 0) {
+        snprintf(err, errlen,
+                 "generated file(s) changed since generate: %s(sha256 differs from SHA256SUMS / manifest.json): "
+                 "generated files must not be edited; change the design, run telemicro-runtime generate, then build",
+                 tm_sources_modified);
+        return -1;
+    }
+    if (tm_seal_check(x->o.expect_tables, x->tables_sha256, err, errlen) != 0)
+        return -1;
+    if (tm_forced)
+        fprintf(stderr, "telemicro_rt: WARNING: FORCED build: the design failed the deployment gate (%s) and was "
+                        "generated with --force\n", tm_gate_failed);
+    return 0;
+}
 
 static void log_columns(tm_run *x)
 {
@@ -371,7 +391,11 @@ int main(int argc, char **argv)
         fputc('\n', stderr);
         return 2;
     }
-    char err[512] = {0};
+    char err[768] = {0};
+    if (seal(&x, err, sizeof err) != 0) { /* the binary bound to its gate: refuse, exit 2 */
+        fprintf(stderr, "telemicro_rt: integrity: %s\n", err);
+        return 2;
+    }
     if (startup(&x, err, sizeof err) != 0) {
         fprintf(stderr, "telemicro_rt: %s\n", err);
         cleanup(&x);

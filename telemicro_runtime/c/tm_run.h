@@ -65,6 +65,8 @@ typedef struct {
     /* timing */
     long long period, n_periods, t_start;
 
+    char tables_sha256[65]; /* recomputed at start-up (tm_seal.h) */
+
     /* results */
     long long cycles, periods, missed;
     tm_safe_state safe;

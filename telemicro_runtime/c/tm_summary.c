@@ -64,7 +64,11 @@ void tm_summary_json(FILE *f, const tm_run *x)
     tm_json_str(f, tm_design_name);
     fputs(",\n  \"design_sha256\": ", f);
     tm_json_str(f, tm_design_sha256);
-    fprintf(f, ",\n  \"forced\": %s,\n  \"rig\": ", tm_forced ? "true" : "false");
+    fputs(",\n  \"tables_sha256\": ", f);
+    tm_json_str(f, x->tables_sha256);
+    fprintf(f, ",\n  \"forced\": %s,\n  \"gate_failed\": ", tm_forced ? "true" : "false");
+    tm_json_str(f, tm_gate_failed);
+    fputs(",\n  \"rig\": ", f);
     tm_json_str(f, o->rig);
     fprintf(f, ",\n  \"clock\": \"%s\",\n  ", o->free_run ? "free" : "realtime");
     key_num(f, "sample_time", tm_sample_time, ",\n  ");
