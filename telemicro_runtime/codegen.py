@@ -67,7 +67,7 @@ _LIMIT_KEYS = ("theta_min", "theta_max", "q2_min", "q2_max", "F1_min", "F1_max",
                "stale_cycles", "missed_periods_max")
 _COUNT_KEYS = ("stale_cycles", "missed_periods_max")
 #: Largest count a limit may hold (cycles); the C loop enforces the same (tm_options.c).
-COUNT_MAX = 1000
+COUNT_MAX = 10000
 
 #: Safety limits of the loop, from ``telemicro_design.design.RUNTIME_DEFAULTS`` (the design's
 #: ``[runtime]`` section overrides them).  Ranges are generous physical bounds: a sensor outside
@@ -304,7 +304,8 @@ LDLIBS   = -lpthread -lm -lcrypto
 GEN_SRC  = {gen}
 OWN_SRC  = tm_design.c runtime/tm_controller.c runtime/tm_seal.c
 RT_SRC   = runtime/tm_main.c runtime/tm_options.c runtime/tm_summary.c runtime/tm_log.c runtime/tm_safety.c \\
-           runtime/tm_hist.c runtime/tm_rt.c runtime/tm_json.c runtime/tm_rig_registry.c runtime/tm_rig_sim.c
+           runtime/tm_hist.c runtime/tm_rt.c runtime/tm_json.c runtime/tm_rig_registry.c runtime/tm_rig_sim.c \\
+           runtime/tm_watchdog.c
 HDRS     = $(wildcard *.h runtime/*.h runtime/*.mk)
 SUMMED   = $(shell sed 's/^[0-9a-f]*  //' SHA256SUMS 2>/dev/null)
 

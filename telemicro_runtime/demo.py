@@ -174,8 +174,12 @@ def run(out: Path, duration: float | None = None) -> dict:
     log = out / "rig_log.csv"
     summary = out / "rig_summary.json"
     run_dur = duration or report["simulation"].get("duration") or 15.0
+    # The sim rig on a machine without a real-time kernel: its scheduler stalls a process for up
+    # to ~0.1 s now and then (docs/runtime.md), so the demo raises the timing watchdog from the
+    # design's 10 periods to 1 s.  On a rig, keep the design's bound.
+    print("    (timing watchdog raised to 10000 periods = 1 s for the sim rig on this non-real-time machine)")
     _stage("run", [_bin("telemicro-runtime"), "run", rt, "--rig", "sim", "--duration", run_dur,
-                   "--log", log, "--summary", summary])
+                   "--log", log, "--summary", summary, "--set", "missed_periods_max=10000"])
     report["run"] = json.loads(summary.read_text())
 
     print("\n[report]")

@@ -89,7 +89,8 @@ def run_command(directory: str | Path, *, rig: str = "sim", duration: float | No
     for opt in rig_options:
         cmd += ["--rig-opt", opt]
     for key, val in (limits or {}).items():
-        cmd += ["--set", f"{key}={val!r}"]
+        val = float(val)
+        cmd += ["--set", f"{key}={int(val) if val.is_integer() and abs(val) < 2 ** 53 else repr(val)}"]
     return cmd + [str(a) for a in extra]
 
 

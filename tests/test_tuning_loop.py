@@ -60,7 +60,8 @@ def test_update_takes_effect_exactly_at_the_reported_cycle(wired, tmp_path):
     with TelemetryReceiver(tel_port) as rx:
         th = threading.Thread(target=tuner)
         th.start()
-        cmd = run_command(wired, duration=1.0, log=tmp_path / "tuned.csv", summary=tmp_path / "summary.json")
+        cmd = run_command(wired, duration=1.0, log=tmp_path / "tuned.csv", summary=tmp_path / "summary.json",
+                          limits={"missed_periods_max": 1000})  # not a real-time machine: see test_timing.py
         cmd += ["--tune-port", str(port), "--tune-key-file", str(wired / "tuning.key"),
                 "--telemetry-port", str(tel_port), "--telemetry-decimation", "50"]
         p = subprocess.run(cmd, capture_output=True, text=True, timeout=60)

@@ -97,6 +97,8 @@ static void log_columns(tm_run *x)
 /* Releases what startup() opened, in reverse order; safe to call after any partial start-up. */
 static void cleanup(tm_run *x)
 {
+    tm_watchdog_stop(x->wd);
+    x->wd = NULL;
     if (x->rig_open) {
         x->ops->safe(&x->rig);
         x->ops->close(&x->rig);
@@ -119,6 +121,30 @@ static void cleanup(tm_run *x)
         tm_hist_free(&x->comp);
         x->hist_open = 0;
     }
+}
+
+/* The watchdog thread, when the loop did not complete a cycle in time (tm_watchdog.h): outputs
+ * to 0 V now, under the lock that keeps the loop's rig write out, and the reason for the loop
+ * to latch when it gets back. */
+static int fired(tm_run *x)
+{
+    return atomic_load_explicit(&x->wd_fired, memory_order_acquire);
+}
+
+static void watchdog_fired(void *ctx, long long now, long long alive_until)
+{
+    tm_run *x = ctx;
+    const int n = x->o.limits.missed_periods_max;
+    pthread_mutex_lock(&x->io);
+    x->ops->safe(&x->rig);
+    const long long late = now_ns() - (alive_until - (long long)n * x->period);
+    x->wd_time = now;
+    snprintf(x->wd_reason, sizeof x->wd_reason,
+             "timing: no cycle completed for %d periods (%.6g ms) after the deadline of cycle %lld (limit "
+             "missed_periods_max = %d); the watchdog zeroed the outputs %.3f ms after that deadline",
+             n, n * tm_sample_time * 1e3, (long long)atomic_load(&x->done_cycles), n, (double)late * 1e-6);
+    atomic_store_explicit(&x->wd_fired, 1, memory_order_release);
+    pthread_mutex_unlock(&x->io);
 }
 
 /* Everything is allocated and opened here, nothing in the loop.  0, or -1 with the reason in
@@ -179,11 +205,18 @@ static int startup(tm_run *x, char *err, size_t errlen)
     sigaction(SIGINT, &sa, NULL);
     sigaction(SIGTERM, &sa, NULL);
 
-    /* The logger thread exists already, so it keeps the default policy and CPU set. */
-    if (x->o.rt && !x->o.free_run)
-        tm_rt_setup(&x->rt, x->o.priority, x->o.cpu);
     x->period = llround(tm_sample_time * 1e9);
     x->n_periods = llround(x->o.duration / tm_sample_time);
+    if (!x->o.free_run && (x->wd = tm_watchdog_start(watchdog_fired, x, err, errlen)) == NULL)
+        return -1;
+
+    /* The logger and watchdog threads exist already, so they keep the default policy and CPU
+     * set; the watchdog is then raised above the loop. */
+    if (x->o.rt && !x->o.free_run) {
+        tm_rt_setup(&x->rt, x->o.priority, x->o.cpu);
+        if (strcmp(x->rt.sched_policy, "SCHED_FIFO") == 0)
+            tm_watchdog_priority(x->wd, x->rt.sched_priority);
+    }
     return 0;
 }
 
@@ -244,6 +277,11 @@ static int cycle(tm_run *x, long long cyc, long long k, long long deadline, long
     double cmd[TM_N_CMD_OUT] = {0.0}, volts[TM_N_OUT], applied[TM_N_OUT] = {0.0, 0.0};
     if (x->ops->read(&x->rig, &smp, why, sizeof why) != 0 || tm_safety_check_sample(&x->saf, &smp, why, sizeof why) != 0)
         fault = 1;
+    if (cyc == x->o.stall_cycle) { /* --inject-stall: the loop itself stalls (tests the watchdog) */
+        struct timespec d = {x->o.stall_us / 1000000, (x->o.stall_us % 1000000) * 1000};
+        while (nanosleep(&d, &d) != 0)
+            ;
+    }
     if (!fault) {
         int st = tm_controller_step(&x->ctl, smp.meas, x->state, x->par, cmd, x->state_next, x->diag);
         if (st != 0) {
@@ -260,12 +298,16 @@ static int cycle(tm_run *x, long long cyc, long long k, long long deadline, long
         volts[1] = cmd[TM_V_SLAVE];
         sat = tm_safety_saturate(&x->saf, volts, applied);
         pthread_mutex_lock(&x->io);
-        if (x->ops->write(&x->rig, applied, why, sizeof why) != 0)
+        if (fired(x)) { /* the watchdog zeroed the outputs during this cycle: nothing more goes out */
+            snprintf(why, sizeof why, "%s", x->wd_reason);
             fault = 1;
+        } else if (x->ops->write(&x->rig, applied, why, sizeof why) != 0) {
+            fault = 1;
+        }
         pthread_mutex_unlock(&x->io);
     }
     if (fault)
-        latch(x, why, cyc, t_wake);
+        latch(x, why, cyc, fired(x) ? x->wd_time : t_wake);
     const long long t_done = now_ns();
     const double compute_us = (double)(t_done - t_wake) * 1e-3;
     tm_hist_add(&x->comp, compute_us);
@@ -291,10 +333,12 @@ static int cycle(tm_run *x, long long cyc, long long k, long long deadline, long
 
 static void loop(tm_run *x)
 {
+    const int n_max = x->o.limits.missed_periods_max;
     x->t_start = now_ns() + 1000000; /* first deadline 1 ms from now */
     long long deadline = x->t_start;
     long long k = 0;   /* deadline (period) index */
     long long cyc = 0; /* executed cycles = controller steps */
+    tm_watchdog_feed(x->wd, deadline + n_max * x->period);
     while (k < x->n_periods) {
         if (!x->o.free_run) {
             struct timespec ts = to_ts(deadline);
@@ -306,21 +350,39 @@ static void loop(tm_run *x)
         if (cycle(x, cyc, k, deadline, now_ns()) != 0)
             break;
         cyc++;
+        atomic_store_explicit(&x->done_cycles, cyc, memory_order_release);
         k++;
         deadline += x->period;
-        if (!x->o.free_run) {
-            /* Skip, never burst: a deadline whose whole period has already passed is dropped. */
-            const long long now = now_ns();
-            if (now >= deadline + x->period) {
-                long long skip = (now - deadline) / x->period;
-                if (k + skip > x->n_periods) /* only deadlines inside the run count as missed */
-                    skip = x->n_periods - k;
-                deadline += skip * x->period;
-                k += skip;
-                x->missed += skip;
-            }
+        if (x->o.free_run)
+            continue;
+        /* Skip, never burst: a deadline whose whole period has already passed is dropped. */
+        const long long now = now_ns();
+        long long skip = 0;
+        if (now >= deadline + x->period) {
+            skip = (now - deadline) / x->period;
+            if (k + skip > x->n_periods) /* only deadlines inside the run count as missed */
+                skip = x->n_periods - k;
+            deadline += skip * x->period;
+            k += skip;
+            x->missed += skip;
+        }
+        tm_watchdog_feed(x->wd, deadline + n_max * x->period);
+        if (fired(x)) { /* it fired after this cycle's write: latch before the next one */
+            latch(x, x->wd_reason, cyc, x->wd_time);
+            break;
+        }
+        if (skip >= n_max && k < x->n_periods) { /* the watchdog did not run (one CPU, a stopped process) */
+            char why[256];
+            snprintf(why, sizeof why, "timing: %lld consecutive periods missed after cycle %lld (limit "
+                     "missed_periods_max = %d)", skip, cyc - 1, n_max);
+            latch(x, why, cyc, now);
+            break;
         }
     }
+    if (fired(x) && !x->safe.latched) /* it fired in the last cycle */
+        latch(x, x->wd_reason, cyc, x->wd_time);
+    tm_watchdog_stop(x->wd); /* disarmed before anything of finish() can take time */
+    x->wd = NULL;
     x->cycles = cyc;
     x->periods = k < x->n_periods ? k : x->n_periods;
     x->wall_s = (double)(now_ns() - x->t_start) * 1e-9;

@@ -10,7 +10,7 @@
 #include "tm_rig.h"
 
 /* Limits of the counts a run may set (cycles at the design's rate). */
-#define TM_COUNT_MAX 1000
+#define TM_COUNT_MAX 10000
 
 int tm_parse_double(const char *s, double lo, double hi, double *out)
 {

@@ -16,6 +16,7 @@
 #include "tm_safety.h"
 #include "tm_telemetry.h"
 #include "tm_tuning.h"
+#include "tm_watchdog.h"
 
 /* Log record layout: the columns of the CSV, in this order (the design's extra command
  * entries, controller state and diagnostics follow). */
@@ -54,6 +55,11 @@ typedef struct {
     tm_hist lat, comp;
     int hist_open;
     pthread_mutex_t io; /* serialises rig write with the timing watchdog's safe() */
+    tm_watchdog *wd;    /* realtime clock only */
+    _Atomic long long done_cycles; /* cycles completed (the watchdog names the next one) */
+    _Atomic int wd_fired;          /* set by the watchdog, under io, after it zeroed the outputs */
+    char wd_reason[256];           /* written by the watchdog before it sets wd_fired */
+    long long wd_time;             /* when it fired [ns, CLOCK_MONOTONIC] */
 
     /* the controller's running vectors */
     double state[TM_ALLOC(TM_N_STATE)], state_next[TM_ALLOC(TM_N_STATE)], diag[TM_ALLOC(TM_N_DIAG)];
