@@ -235,6 +235,7 @@ def test_rig_process_killed_mid_run_latches_the_safe_state(built, tmp_path):
     try:
         loop = subprocess.Popen([str(loop_binary(built)), "--rig", "udp", "--duration", "30", "--no-rt",
                                  "--rig-opt", f"port={port}", "--rig-opt", "wait_us=2000",
+                                 "--set", "missed_periods_max=1000",  # about the rig, not timing (test_timing.py)
                                  "--summary", str(tmp_path / "loop.json")],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         time.sleep(0.3)
