@@ -48,8 +48,10 @@ print(exe, "built; generated code: no allocation, no mutable static state")"""),
     nbf.v4.new_markdown_cell("""## A real-time run
 
 Two seconds at 10 kHz on the sim rig. The summary records what the kernel granted (in a container:
-SCHED_FIFO and mlockall may or may not be allowed) and the wake-up latency and compute time of each cycle."""),
-    nbf.v4.new_code_cell("""rt = run(GEN, duration=2.0, log=OUT / "05_rt.csv")
+SCHED_FIFO and mlockall may or may not be allowed) and the wake-up latency and compute time of each cycle.
+The timing watchdog is raised from the design's 10 periods to 1 s here: a notebook server is not a
+real-time machine (on a rig, keep the design's bound)."""),
+    nbf.v4.new_code_cell("""rt = run(GEN, duration=2.0, log=OUT / "05_rt.csv", overwrite_log=True, limits={"missed_periods_max": 10000})
 print({k: rt[k] for k in ["cycles", "missed_deadlines", "log_dropped", "safe_state", "stop_reason"]})
 print("latency us:", rt["latency_us"])
 print("compute us:", rt["compute_us"])
@@ -66,7 +68,7 @@ fig.tight_layout(); fig.savefig(OUT / "05_latency.png", dpi=100)"""),
 
 The same loop with `--clock free` (no waiting) runs the whole 15 s scenario of §9 in a few seconds: operator pulling
 to 20°, 60°, 0°, the slave meeting the wall on the way to 60°. The log is an experiment (`kind = slave_response`)."""),
-    nbf.v4.new_code_cell("""s = run(GEN, clock="free", realtime=False, log=OUT / "05_paper.csv", log_diag=False)
+    nbf.v4.new_code_cell("""s = run(GEN, clock="free", realtime=False, log=OUT / "05_paper.csv", log_diag=False, overwrite_log=True)
 print({k: s[k] for k in ["cycles", "log_dropped", "safe_state", "saturated_cycles", "wall_seconds"]})
 log = load_experiment(OUT / "05_paper.csv")
 design = load_design(DESIGN)

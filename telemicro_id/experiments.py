@@ -19,6 +19,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping
@@ -144,6 +145,15 @@ def _err(path, msg: str) -> ExperimentError:
     return ExperimentError(f"{path}: {msg}")
 
 
+def _complete(row: list, width: int) -> bool:
+    """A row with every field, each a number (a row cut by a crash is not)."""
+    try:
+        [float(c) for c in row]
+    except ValueError:
+        return False
+    return len(row) == width
+
+
 def _read_csv(path: Path) -> dict[str, np.ndarray]:
     text = path.read_text()
     if not text.strip():
@@ -153,6 +163,11 @@ def _read_csv(path: Path) -> dict[str, np.ndarray]:
     if len(set(header)) != len(header):
         raise _err(path, f"duplicate column names in header {header}")
     body = [r for r in rows[1:] if any(c.strip() for c in r)]
+    if body and not text.endswith("\n") and not _complete(body[-1], len(header)):
+        # a writer stopped mid-row (telemicro_rt killed): the rows before it are the experiment
+        warnings.warn(f"{path}: the last row ({len(body) + 1}) is cut ({len(body[-1])} of {len(header)} fields, "
+                      "no end of line): dropped", stacklevel=3)
+        body = body[:-1]
     if not body:
         raise _err(path, f"no samples after the header row {header}")
     data = np.empty((len(body), len(header)))

@@ -97,7 +97,7 @@ def _cmd_run(ns) -> int:
                 opts = rig_options(load_design(design_file["path"]), ns.rig) + opts
         s = run(ns.dir, rig=ns.rig, duration=ns.duration, log=ns.log, summary=ns.summary, clock=ns.clock,
                 realtime=not ns.no_rt, cpu=ns.cpu, priority=ns.priority, rig_options=opts, limits=limits,
-                ring=ns.ring, log_diag=not ns.no_log_diag, extra=extra)
+                ring=ns.ring, log_diag=not ns.no_log_diag, overwrite_log=ns.overwrite_log, extra=extra)
     except (RunError, IntegrityError, ValueError, OSError) as exc:
         print(f"telemicro-runtime run: {exc}", file=sys.stderr)
         return 2
@@ -151,6 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--rig", default="sim", help="rig backend: sim, udp (telemicro-runtime rig-sim or a remote I/O unit), comedi")
     r.add_argument("--duration", type=float, default=None, help="seconds (default: the design's scenario)")
     r.add_argument("--log", default=None, help="cycle log FILE.csv (+ FILE.json), readable by telemicro-id")
+    r.add_argument("--overwrite-log", action="store_true", help="replace an existing log (refused otherwise)")
     r.add_argument("--summary", default=None, help="also write the JSON summary here")
     r.add_argument("--clock", choices=["realtime", "free"], default="realtime",
                    help="free: no waiting (offline simulation in C)")

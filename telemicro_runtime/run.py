@@ -9,6 +9,7 @@ its outputs at 0 V and its log flushed.
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import tempfile
@@ -58,7 +59,8 @@ def run_command(directory: str | Path, *, rig: str = "sim", duration: float | No
                 log: str | Path | None = None, summary: str | Path | None = None, clock: str = "realtime",
                 realtime: bool = True, cpu: int | None = None, priority: int | None = None,
                 rig_options: Sequence[str] = (), limits: dict | None = None,
-                ring: int | None = None, log_diag: bool = True, extra: Sequence[str] = ()) -> list[str]:
+                ring: int | None = None, log_diag: bool = True, overwrite_log: bool = False,
+                extra: Sequence[str] = ()) -> list[str]:
     """The ``telemicro_rt`` command line for these options (see :func:`run`), after checking the
     directory against its manifest (:func:`telemicro_runtime.seal.verify_directory`): the
     binary is told the manifest's ``tables_sha256`` and this process's id (it stops, outputs at
@@ -67,13 +69,14 @@ def run_command(directory: str | Path, *, rig: str = "sim", duration: float | No
     exe = binary(directory)
     if not exe.is_file():
         raise RunError(f"{exe}: not built; run `telemicro-runtime build {directory}` first")
-    cmd = [str(exe), "--rig", rig, "--clock", clock, "--expect-tables", man["tables_sha256"]]
+    cmd = [str(exe), "--rig", rig, "--clock", clock, "--expect-tables", man["tables_sha256"],
+           "--parent-pid", str(os.getpid())]
     if duration is not None:
         if not duration > 0:
             raise RunError(f"--duration {duration}: expected a positive number of seconds")
         cmd += ["--duration", repr(float(duration))]
     if log is not None:
-        cmd += ["--log", str(log)]
+        cmd += ["--log", str(log)] + (["--overwrite-log"] if overwrite_log else [])
     if summary is not None:
         cmd += ["--summary", str(summary)]
     if not realtime:
@@ -98,7 +101,8 @@ def run(directory: str | Path, *, rig: str = "sim", duration: float | None = Non
         log: str | Path | None = None, summary: str | Path | None = None, clock: str = "realtime",
         realtime: bool = True, cpu: int | None = None, priority: int | None = None,
         rig_options: Sequence[str] = (), limits: dict | None = None, ring: int | None = None,
-        log_diag: bool = True, timeout: float | None = None, extra: Sequence[str] = ()) -> dict:
+        log_diag: bool = True, overwrite_log: bool = False, timeout: float | None = None,
+        extra: Sequence[str] = ()) -> dict:
     """Run ``DIR/telemicro_rt`` and return its summary.
 
     Parameters
@@ -110,7 +114,10 @@ def run(directory: str | Path, *, rig: str = "sim", duration: float | None = Non
     duration : float, optional
         Run time [s]; default the design's scenario duration.
     log : str or Path, optional
-        Cycle log ``FILE.csv`` (+ ``FILE.json``), an experiment ``telemicro-id`` reads.
+        Cycle log ``FILE.csv`` (+ ``FILE.json``, written at start and at the end), an experiment
+        ``telemicro-id`` reads, also after a crash (complete rows reach the file every 2 ms).
+    overwrite_log : bool
+        Replace an existing log (refused otherwise).
     summary : str or Path, optional
         Where the JSON summary goes (default: a temporary file, returned only).
     clock : {"realtime", "free"}
@@ -149,7 +156,7 @@ def run(directory: str | Path, *, rig: str = "sim", duration: float | None = Non
         path = Path(summary) if summary is not None else Path(tmp) / "summary.json"
         cmd = run_command(directory, rig=rig, duration=duration, log=log, summary=path, clock=clock,
                           realtime=realtime, cpu=cpu, priority=priority, rig_options=rig_options,
-                          limits=limits, ring=ring, log_diag=log_diag, extra=extra)
+                          limits=limits, ring=ring, log_diag=log_diag, overwrite_log=overwrite_log, extra=extra)
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
         try:

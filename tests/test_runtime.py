@@ -124,9 +124,8 @@ def test_signal_stops_at_a_cycle_boundary_with_zero_outputs_and_a_flushed_log(bu
     log, summ = tmp_path / "sig.csv", tmp_path / "summary.json"
     cmd = run_command(built, duration=60.0, log=log, summary=summ, realtime=False, limits={"missed_periods_max": 1000})
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    tmp = log.with_name(log.name + ".tmp")
     for _ in range(200):  # wait until the loop logs (the drain thread writes every 2 ms)
-        if tmp.is_file() and tmp.stat().st_size > 200_000:
+        if log.is_file() and log.stat().st_size > 200_000:
             break
         time.sleep(0.02)
     proc.send_signal(sig)
@@ -136,7 +135,7 @@ def test_signal_stops_at_a_cycle_boundary_with_zero_outputs_and_a_flushed_log(bu
     assert s["stop_reason"] == sig.name and s["safe_state"] is None
     assert s["outputs_at_exit"] == [0, 0]
     assert 0 < s["cycles"] < 600000 and s["log_rows"] == s["cycles"] and s["log_dropped"] == 0
-    assert not tmp.exists()
+    assert not list(tmp_path.glob("*.tmp"))
     exp = load_experiment(log)
     assert len(exp) == s["cycles"]
 

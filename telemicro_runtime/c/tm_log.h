@@ -1,6 +1,18 @@
-/* Lossless cycle log: a preallocated single-producer/single-consumer ring filled by the
- * real-time loop and drained by a non-real-time thread into NAME.csv (+ NAME.json written at
- * the end), the experiment format that telemicro_id.experiments.load_experiment reads.
+/* Crash-safe cycle log: a preallocated single-producer/single-consumer ring filled by the
+ * real-time loop and drained by a non-real-time thread into NAME.csv, the experiment format
+ * that telemicro_id.experiments.load_experiment reads (its sidecar NAME.json is written by the
+ * loop at start and again at the end, tm_summary.c).
+ *
+ * Crash safety: the file is NAME.csv from the first byte (no temporary name to rename), the
+ * drain thread wakes every 2 ms and hands every complete row it has to the kernel with
+ * write(2) (whole rows only, no stdio buffer), so after SIGKILL the file holds every row up to
+ * at most ~2 ms (plus scheduling delay) before the kill, and at most one row cut by the kill
+ * (telemicro-id drops a cut last row with a warning).
+ *
+ * A write error (disk full, file size limit, I/O error) is reported to the loop through
+ * tm_log_failed(), which latches the safe state ("log: disk full ..."); the drain thread then
+ * keeps emptying the ring without writing, so the loop never blocks on a dead log.  `written`
+ * counts the rows that reached the file, complete.
  *
  * The loop never blocks on the log in real-time mode: a full ring drops the record and counts
  * it (log_dropped in the summary).  In free-running mode (--clock free) the producer waits for
@@ -11,7 +23,7 @@
 
 #include <pthread.h>
 #include <stdatomic.h>
-#include <stdio.h>
+#include <stddef.h>
 
 typedef struct {
     double *buf;          /* capacity * width doubles */
@@ -20,27 +32,29 @@ typedef struct {
     _Atomic size_t head;  /* written by the producer only */
     _Atomic size_t tail;  /* written by the consumer only */
     _Atomic int stop;
+    _Atomic int io_error; /* errno of the first failed write, 0 while none */
     unsigned long long dropped;  /* producer side */
-    unsigned long long written;  /* consumer side: rows in the file */
-    int io_error;
-    FILE *fp;
-    char *tmp_path;
-    char *final_path;
+    _Atomic unsigned long long written; /* consumer side: complete rows in the file */
+    unsigned long long discarded;       /* consumer side: rows not written after an error */
+    int fd;
+    char *text;           /* row text, whole rows only */
+    size_t text_cap, text_len;
+    char *path;
     pthread_t thread;
     int started;
-    char errbuf[256];
 } tm_log;
 
-/* Allocates the ring, opens final_path + ".tmp" and writes the CSV header. */
-int tm_log_open(tm_log *log, const char *final_path, size_t capacity, size_t width,
+/* Allocates the ring, creates final_path (refused when it exists, unless overwrite) and writes
+ * the CSV header.  0, or -1 with the reason in err. */
+int tm_log_open(tm_log *log, const char *final_path, int overwrite, size_t capacity, size_t width,
                 const char *const *columns, char *err, size_t errlen);
 int tm_log_start(tm_log *log);
 /* Producer: copy one record; returns 0, or 1 if the ring was full (record dropped). */
 int tm_log_push(tm_log *log, const double *record, int wait_if_full);
-/* Stops the thread after it drained everything, flushes and closes the file (still .tmp). */
+/* The loop, every cycle: errno of a failed write (0: none).  One atomic load. */
+int tm_log_failed(const tm_log *log);
+/* Stops the thread after it drained everything and closes the file (fsync first). */
 int tm_log_finish(tm_log *log);
-/* Renames the .tmp file to its final name (after the sidecar has been written). */
-int tm_log_commit(tm_log *log);
 void tm_log_free(tm_log *log);
 
 #endif

@@ -9,8 +9,9 @@
  *   cycle()    rig read (one batch) -> validate -> controller step -> validate -> saturate
  *              -> rig write -> log ring; any fault latches the safe state (outputs to 0 V,
  *              reason, cycle and time recorded);
- *   finish()   outputs to 0 V, log flushed and committed, summary written.
- * SIGINT/SIGTERM stop the loop at a cycle boundary.
+ *   finish()   outputs to 0 V, log flushed and closed, its sidecar and the summary written.
+ * SIGINT/SIGTERM/SIGHUP stop the loop at a cycle boundary; with --parent-pid the loop also stops
+ * when the launcher is gone (PR_SET_PDEATHSIG), outputs at 0 V.
  *
  * Run `telemicro_rt --help` for the options.  Exit status: 0 run completed or stopped by a
  * signal, 3 safe state latched by a fault, 2 bad command line, 1 start-up failure.
@@ -21,6 +22,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/prctl.h>
 #include <time.h>
 #include <unistd.h>
 
@@ -151,7 +153,7 @@ static void watchdog_fired(void *ctx, long long now, long long alive_until)
  * err (the caller runs cleanup()). */
 static int startup(tm_run *x, char *err, size_t errlen)
 {
-    x->stop_reason = "duration";
+    x->stop_reason = "running";
     x->log_ok = 1;
     pthread_mutex_init(&x->io, NULL);
     tm_rt_kernel_info(&x->rt);
@@ -189,9 +191,21 @@ static int startup(tm_run *x, char *err, size_t errlen)
         return -1;
     if (x->o.log_path != NULL) {
         const size_t width = x->o.log_diag ? LOG_WIDTH : LOG_WIDTH - TM_N_DIAG; /* diag columns come last */
-        x->log_open = 1;
-        if (tm_log_open(&x->log, x->o.log_path, (size_t)x->o.ring, width, x->cols, err, errlen) != 0)
+        if (!x->o.overwrite_log && (access(x->o.log_path, F_OK) == 0 || tm_sidecar_exists(x->o.log_path, err, errlen))) {
+            if (access(x->o.log_path, F_OK) == 0)
+                snprintf(err, errlen, "log: %s exists; a log is never replaced: give another --log, remove it, or pass "
+                                      "--overwrite-log", x->o.log_path);
             return -1;
+        }
+        x->log_open = 1;
+        if (tm_log_open(&x->log, x->o.log_path, x->o.overwrite_log, (size_t)x->o.ring, width, x->cols, err,
+                        errlen) != 0)
+            return -1;
+        /* the sidecar first, so that the log is an experiment from its first row on */
+        if (tm_sidecar_write(x->o.log_path, x, 0) != 0) {
+            snprintf(err, errlen, "log: cannot write the sidecar of %s: %s", x->o.log_path, strerror(errno));
+            return -1;
+        }
         if (tm_log_start(&x->log) != 0) {
             snprintf(err, errlen, "cannot start the log thread");
             return -1;
@@ -204,6 +218,16 @@ static int startup(tm_run *x, char *err, size_t errlen)
     sigemptyset(&sa.sa_mask);
     sigaction(SIGINT, &sa, NULL);
     sigaction(SIGTERM, &sa, NULL);
+    sigaction(SIGHUP, &sa, NULL);
+    signal(SIGXFSZ, SIG_IGN); /* a file size limit is a write error (EFBIG) the loop reports, not a kill */
+    signal(SIGPIPE, SIG_IGN);
+    if (x->o.parent_pid > 0) { /* the launcher's death stops the loop (SIGHUP), outputs at 0 V */
+        prctl(PR_SET_PDEATHSIG, SIGHUP);
+        if (getppid() != (pid_t)x->o.parent_pid) {
+            snprintf(err, errlen, "the launcher (pid %ld) is gone already", x->o.parent_pid);
+            return -1;
+        }
+    }
 
     x->period = llround(tm_sample_time * 1e9);
     x->n_periods = llround(x->o.duration / tm_sample_time);
@@ -274,10 +298,17 @@ static int cycle(tm_run *x, long long cyc, long long k, long long deadline, long
     char why[256] = {0};
     int fault = 0;
     tm_sample smp;
-    double cmd[TM_N_CMD_OUT] = {0.0}, volts[TM_N_OUT], applied[TM_N_OUT] = {0.0, 0.0};
-    if (x->ops->read(&x->rig, &smp, why, sizeof why) != 0 || tm_safety_check_sample(&x->saf, &smp, why, sizeof why) != 0)
+    int log_errno = x->log_open ? tm_log_failed(&x->log) : 0;
+    if (log_errno != 0) { /* rows are being lost: an unrecorded experiment is not run */
+        snprintf(why, sizeof why, "log: %s writing %s (%s)", log_errno == ENOSPC ? "disk full" : "write failed",
+                 x->o.log_path, strerror(log_errno));
         fault = 1;
-    if (cyc == x->o.stall_cycle) { /* --inject-stall: the loop itself stalls (tests the watchdog) */
+    }
+    double cmd[TM_N_CMD_OUT] = {0.0}, volts[TM_N_OUT], applied[TM_N_OUT] = {0.0, 0.0};
+    if (!fault && (x->ops->read(&x->rig, &smp, why, sizeof why) != 0 ||
+                   tm_safety_check_sample(&x->saf, &smp, why, sizeof why) != 0))
+        fault = 1;
+    if (cyc == x->o.stall_cycle && !fault) { /* --inject-stall: the loop itself stalls (tests the watchdog) */
         struct timespec d = {x->o.stall_us / 1000000, (x->o.stall_us % 1000000) * 1000};
         while (nanosleep(&d, &d) != 0)
             ;
@@ -390,26 +421,35 @@ static void loop(tm_run *x)
 
 /* ---- finish ----------------------------------------------------------------------------------- */
 
-/* Outputs to 0 V, log flushed and committed, summary written; returns the exit status. */
+/* Outputs to 0 V, log flushed and closed, sidecar and summary written; returns the exit status. */
 static int finish(tm_run *x)
 {
     x->ops->safe(&x->rig);
     if (g_stop_signal && !x->safe.latched) {
         x->stop_signal = g_stop_signal;
-        x->stop_reason = g_stop_signal == SIGINT ? "SIGINT" : g_stop_signal == SIGTERM ? "SIGTERM" : "signal";
+        x->stop_reason = g_stop_signal == SIGINT ? "SIGINT" : g_stop_signal == SIGTERM ? "SIGTERM" : "SIGHUP";
+        /* PR_SET_PDEATHSIG sends SIGHUP when the launcher's thread that started us exits (the
+         * process may still be dying then): with --parent-pid, SIGHUP means the launcher is gone */
+        if (x->o.parent_pid > 0 && g_stop_signal == SIGHUP)
+            x->stop_reason = "launcher died";
+    } else if (!x->safe.latched) {
+        x->stop_reason = "duration";
     }
     tm_rt_release(&x->rt);
     int rc = x->safe.latched ? EXIT_SAFE_STATE : 0;
     if (x->log_open) {
         if (tm_log_finish(&x->log) != 0) {
-            fprintf(stderr, "telemicro_rt: writing %s failed: %s\n", x->log.tmp_path, strerror(x->log.io_error));
+            int e = tm_log_failed(&x->log);
+            fprintf(stderr, "telemicro_rt: writing %s failed: %s; %llu complete rows are on disk\n", x->o.log_path,
+                    e == ENOSPC ? "disk full" : strerror(e), (unsigned long long)atomic_load(&x->log.written));
             x->log_ok = 0;
             rc = rc ? rc : 1;
         }
         x->log_dropped = x->log.dropped;
-        x->log_rows = x->log.written;
-        if (x->log_ok && (tm_sidecar_write(x->o.log_path, x) != 0 || tm_log_commit(&x->log) != 0)) {
-            fprintf(stderr, "telemicro_rt: cannot finish the log %s: %s\n", x->o.log_path, strerror(errno));
+        x->log_rows = atomic_load(&x->log.written);
+        if (tm_sidecar_write(x->o.log_path, x, 1) != 0) {
+            fprintf(stderr, "telemicro_rt: cannot finish the sidecar of %s: %s (the one written at start is kept)\n",
+                    x->o.log_path, strerror(errno));
             x->log_ok = 0;
             rc = rc ? rc : 1;
         }
@@ -421,7 +461,7 @@ static int finish(tm_run *x)
             snprintf(tmp, n + 8, "%s.tmp", x->o.summary_path);
             FILE *f = fopen(tmp, "w");
             if (f != NULL) {
-                tm_summary_json(f, x);
+                tm_summary_json(f, x, 1);
                 if (fclose(f) == 0)
                     rename(tmp, x->o.summary_path);
             } else {
@@ -431,7 +471,7 @@ static int finish(tm_run *x)
             free(tmp);
         }
     } else {
-        tm_summary_json(stdout, x);
+        tm_summary_json(stdout, x, 1);
     }
     if (x->safe.latched)
         fprintf(stderr, "telemicro_rt: SAFE STATE at cycle %lld (t = %.4f s): %s; outputs at 0 V\n", x->safe.cycle,

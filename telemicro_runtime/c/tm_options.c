@@ -44,7 +44,8 @@ void tm_options_usage(FILE *f)
             "usage: telemicro_rt [options]\n"
             "  --rig NAME           rig backend (default sim); --list-rigs lists them\n"
             "  --duration S         run time [s] (default: the design's scenario, %.6g s; at most %.0e)\n"
-            "  --log FILE.csv       cycle log, an experiment telemicro-id reads (+ FILE.json, written at start)\n"
+            "  --log FILE.csv       cycle log, an experiment telemicro-id reads (+ FILE.json, written at start);\n"
+            "                       an existing log is refused unless --overwrite-log\n"
             "  --summary FILE.json  run summary (default: stdout)\n"
             "  --clock realtime|free  realtime (default): one cycle per sample time;\n"
             "                       free: no waiting, as fast as possible (offline simulation)\n"
@@ -230,7 +231,7 @@ static int bad(const char *opt, const char *val, const char *expected)
 enum {
     OPT_RIG = 1000, OPT_LIST_RIGS, OPT_DURATION, OPT_LOG, OPT_SUMMARY, OPT_CLOCK, OPT_NO_RT, OPT_PRIORITY, OPT_CPU,
     OPT_RING, OPT_NO_LOG_DIAG, OPT_TEL_PORT, OPT_TEL_HOST, OPT_TEL_DEC, OPT_TUNE_PORT, OPT_TUNE_KEY, OPT_TUNE_BIND,
-    OPT_TUNE_REMOTE, OPT_RIG_OPT, OPT_SET, OPT_EXPECT, OPT_PARENT, OPT_STALL,
+    OPT_TUNE_REMOTE, OPT_RIG_OPT, OPT_SET, OPT_EXPECT, OPT_PARENT, OPT_STALL, OPT_OVERWRITE_LOG,
 };
 
 static const struct option long_options[] = {
@@ -239,6 +240,7 @@ static const struct option long_options[] = {
     {"list-rigs", no_argument, NULL, OPT_LIST_RIGS},
     {"duration", required_argument, NULL, OPT_DURATION},
     {"log", required_argument, NULL, OPT_LOG},
+    {"overwrite-log", no_argument, NULL, OPT_OVERWRITE_LOG},
     {"summary", required_argument, NULL, OPT_SUMMARY},
     {"clock", required_argument, NULL, OPT_CLOCK},
     {"no-rt", no_argument, NULL, OPT_NO_RT},
@@ -305,6 +307,7 @@ static int one(int c, const char *v, tm_options *o, char *const *argv)
         o->duration = d;
         return 0;
     case OPT_LOG: o->log_path = v; return 0;
+    case OPT_OVERWRITE_LOG: o->overwrite_log = 1; return 0;
     case OPT_SUMMARY: o->summary_path = v; return 0;
     case OPT_CLOCK:
         if (strcmp(v, "free") == 0)

@@ -26,6 +26,7 @@ typedef struct {
     const char *rig;
     double duration;
     const char *log_path;
+    int overwrite_log;            /* --overwrite-log: an existing log (and sidecar) is replaced */
     const char *summary_path;
     int free_run;
     int rt;

@@ -83,10 +83,13 @@ typedef struct {
     int log_ok;
 } tm_run;
 
-/* The run summary (cyclictest-like JSON, docs/runtime.md). */
-void tm_summary_json(FILE *f, const tm_run *x);
+/* The run summary (cyclictest-like JSON, docs/runtime.md); final = 0 while the loop runs (the
+ * sidecar written at start: stop_reason "running"). */
+void tm_summary_json(FILE *f, const tm_run *x, int final);
 /* The experiment sidecar NAME.json of the log NAME.csv (kind, sample_time, units, the summary
  * under "run"); written with a temporary file and a rename.  0 or -1 (errno set). */
-int tm_sidecar_write(const char *csv_path, const tm_run *x);
+int tm_sidecar_write(const char *csv_path, const tm_run *x, int final);
+/* 1 (with the reason in err) when the sidecar NAME.json of csv_path exists already. */
+int tm_sidecar_exists(const char *csv_path, char *err, size_t errlen);
 
 #endif

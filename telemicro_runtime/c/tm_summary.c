@@ -57,7 +57,7 @@ static void limits_json(FILE *f, const tm_limits *l)
     fprintf(f, "\"stale_cycles\": %d, \"missed_periods_max\": %d}", l->stale_cycles, l->missed_periods_max);
 }
 
-void tm_summary_json(FILE *f, const tm_run *x)
+void tm_summary_json(FILE *f, const tm_run *x, int final)
 {
     const tm_options *o = &x->o;
     fputs("{\n  \"tool\": \"telemicro_rt\",\n  \"design\": ", f);
@@ -115,24 +115,50 @@ void tm_summary_json(FILE *f, const tm_run *x)
     fputs("],\n  \"telemetry\": ", f);
     tm_telemetry_json(f, x->tel);
     fputs(",\n  \"tuning\": ", f);
-    tm_tuning_json(f, x->tun);
+    if (final || x->tun == NULL)
+        tm_tuning_json(f, x->tun); /* stops its receiver: the counters are final */
+    else
+        fprintf(f, "{\"port\": %d, \"running\": true}", tm_tuning_port(x->tun));
     fputs(",\n  ", f);
     key_num(f, "wall_seconds", x->wall_s, "\n}\n");
 }
 
-int tm_sidecar_write(const char *csv_path, const tm_run *x)
+/* NAME.json for NAME.csv (or FILE.json for any other FILE); malloc'd, NULL when out of memory. */
+static char *sidecar_path(const char *csv_path)
 {
     size_t n = strlen(csv_path);
-    char *json = malloc(n + 16), *tmp = malloc(n + 16);
+    char *json = malloc(n + 16);
+    if (json == NULL)
+        return NULL;
+    strcpy(json, csv_path);
+    if (n > 4 && strcmp(json + n - 4, ".csv") == 0)
+        json[n - 4] = 0;
+    strcat(json, ".json");
+    return json;
+}
+
+int tm_sidecar_exists(const char *csv_path, char *err, size_t errlen)
+{
+    char *json = sidecar_path(csv_path);
+    FILE *f = json != NULL ? fopen(json, "r") : NULL;
+    if (f != NULL) {
+        fclose(f);
+        snprintf(err, errlen, "log: %s exists; a log is never replaced: give another --log, remove it, or pass "
+                              "--overwrite-log", json);
+    }
+    free(json);
+    return f != NULL;
+}
+
+int tm_sidecar_write(const char *csv_path, const tm_run *x, int final)
+{
+    size_t n = strlen(csv_path);
+    char *json = sidecar_path(csv_path), *tmp = malloc(n + 24);
     if (json == NULL || tmp == NULL) {
         free(json);
         free(tmp);
         return -1;
     }
-    strcpy(json, csv_path);
-    if (n > 4 && strcmp(json + n - 4, ".csv") == 0)
-        json[n - 4] = 0;
-    strcat(json, ".json");
     strcpy(tmp, json);
     strcat(tmp, ".tmp");
     FILE *f = fopen(tmp, "w");
@@ -147,7 +173,7 @@ int tm_sidecar_write(const char *csv_path, const tm_run *x)
               "\"voltage\": \"V\", \"master_voltage\": \"V\", \"latency_us\": \"us\", \"compute_us\": \"us\"},\n",
               f);
         fputs("  \"run\": ", f);
-        tm_summary_json(f, x);
+        tm_summary_json(f, x, final);
         fputs("}\n", f);
         ok = fflush(f) == 0;
         ok = (fclose(f) == 0) && ok;
