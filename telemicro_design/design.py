@@ -123,6 +123,8 @@ RUNTIME_DEFAULTS: dict[str, Any] = {
     "udp_late": 1,           # a sample answering a command older than this many commands is late
     "udp_stuck": 2000,       # packets with bit-identical values before "stuck" (0: off)
     "udp_wait_us": 50,       # answer budget per read [us]
+    "udp_auth": "auto",      # per-packet HMAC: "auto" = on when udp_host is not 127.x, "on", "off"
+    "udp_key_file": "",      # hex key shared with the rig (chmod 600); relative to the design file
     # comedi rig (docs/connect_a_rig.md): "ai.q2=SUBDEV/CHAN/RANGE/AREF[/GAIN[/OFFSET]]",
     # "enc.theta=SUBDEV/CHAN/COUNTS_PER_REV", "ao.slave=SUBDEV/CHAN/RANGE/AREF[/GAIN]", ...
     "comedi_device": "/dev/comedi0", "comedi_channels": [],
@@ -130,6 +132,7 @@ RUNTIME_DEFAULTS: dict[str, Any] = {
     "telemetry_host": "127.0.0.1", "telemetry_port": 0, "telemetry_decimation": 100,
     "telemetry_allow_remote": False,
     "tuning_bind": "127.0.0.1", "tuning_port": 0,
+    "tuning_allow_remote": False,  # a non-loopback tuning_bind is refused unless true
     "tuning_key_file": "",   # hex key shared by the loop and the tuner; relative to the design file
 }
 

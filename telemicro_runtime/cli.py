@@ -20,6 +20,7 @@ from pathlib import Path
 
 from .build import BuildError, build
 from .codegen import CodegenError, DesignRejected, generate
+from .rigconfig import port_number
 from .run import RunError, parse_settings, run
 from .seal import IntegrityError
 
@@ -85,6 +86,8 @@ def _cmd_run(ns) -> int:
             print("telemicro-runtime run: --tune-port needs --tune-key-file (the design's shared key)", file=sys.stderr)
             return 2
         extra += ["--tune-port", str(ns.tune_port), "--tune-key-file", ns.tune_key_file]
+        extra += ["--tune-bind", ns.tune_bind] if ns.tune_bind else []
+        extra += ["--tune-allow-remote"] if ns.tune_allow_remote else []
     try:
         if ns.rig in ("udp", "comedi"):
             # the backend's settings come from the design's [runtime]; --rig-opt values given later win
@@ -164,12 +167,14 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--inject", action="append", metavar="KIND@CYCLE[:CHANNEL]",
                    help="sim rig fault injection: nan, range or stale (e.g. nan@1000:F1)")
     r.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a safety limit")
-    r.add_argument("--telemetry-port", type=int, default=0,
+    r.add_argument("--telemetry-port", type=port_number, default=0,
                    help="stream telemetry to this loopback UDP port (telemicro-runtime watch)")
     r.add_argument("--telemetry-decimation", type=int, default=100, help="send every N-th cycle (default 100)")
-    r.add_argument("--tune-port", type=int, default=0,
+    r.add_argument("--tune-port", type=port_number, default=0,
                    help="accept signed gain updates on this loopback port (telemicro-runtime tune)")
-    r.add_argument("--tune-key-file", default=None, help="shared HMAC key file for --tune-port")
+    r.add_argument("--tune-key-file", default=None, help="shared HMAC key file for --tune-port (chmod 600)")
+    r.add_argument("--tune-bind", default=None, help="address of the tuning port (default 127.0.0.1)")
+    r.add_argument("--tune-allow-remote", action="store_true", help="accept a non-loopback --tune-bind")
     r.add_argument("--json", action="store_true", help="print the summary as JSON")
     r.set_defaults(func=_cmd_run)
 

@@ -17,9 +17,10 @@ reported with the design file's name before anything starts.
 """
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Mapping
 
-__all__ = ["RigConfigError", "rig_options", "COMEDI_KEYS"]
+__all__ = ["RigConfigError", "rig_options", "COMEDI_KEYS", "port_number", "any_port_number"]
 
 #: Keys a ``comedi_channels`` entry may set (tm_rig_comedi.c).
 COMEDI_KEYS = ("ai.theta", "ai.q2", "ai.F1", "ai.F2", "enc.theta", "ao.master", "ao.slave")
@@ -27,6 +28,33 @@ COMEDI_KEYS = ("ai.theta", "ai.q2", "ai.F1", "ai.F2", "enc.theta", "ao.master", 
 
 class RigConfigError(ValueError):
     """A ``[runtime]`` rig setting is not usable; the message names the key and the fix."""
+
+
+def port_number(text: str, lo: int = 1) -> int:
+    """An ``argparse`` type: a UDP port in [lo, 65535] (``--port 70000`` is refused, exit 2,
+    instead of wrapping to 4464 or failing deep inside a socket call).
+
+    Parameters
+    ----------
+    text : str
+        The command-line value.
+    lo : int
+        Smallest port accepted (1; 0 = "any free port" where a program can bind one).
+    """
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        value = None
+    if value is None or not lo <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a port number in {lo}..65535")
+    return value
+
+
+def any_port_number(text: str) -> int:
+    """:func:`port_number` with 0 allowed (bind any free port)."""
+    return port_number(text, lo=0)
 
 
 def _int(runtime: Mapping, key: str, lo: int, hi: int, where: str) -> int:
@@ -62,7 +90,15 @@ def rig_options(design, rig: str) -> list[str]:
     if rig == "sim":
         return []
     if rig == "udp":
-        return [f"host={rt['udp_host']}", f"port={_int(rt, 'udp_port', 1, 65535, where)}", f"bind={rt['udp_bind']}",
+        opts = [f"auth={rt['udp_auth']}"]
+        if rt["udp_key_file"]:
+            key = Path(rt["udp_key_file"])
+            if not key.is_absolute() and design.path is not None:
+                key = Path(design.path).parent / key
+            opts.append(f"key_file={key}")
+        if rt["udp_auth"] not in ("auto", "on", "off"):
+            raise RigConfigError(f"{where}: [runtime] udp_auth = {rt['udp_auth']!r}: expected \"auto\", \"on\" or \"off\"")
+        return opts + [f"host={rt['udp_host']}", f"port={_int(rt, 'udp_port', 1, 65535, where)}", f"bind={rt['udp_bind']}",
                 f"silence={_int(rt, 'udp_silence', 1, 1000000, where)}",
                 f"late={_int(rt, 'udp_late', 0, 1000000, where)}",
                 f"stuck={_int(rt, 'udp_stuck', 0, 10**9, where)}",

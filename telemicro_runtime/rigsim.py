@@ -24,13 +24,14 @@ from pathlib import Path
 from typing import Sequence
 
 from .build import BuildError, build
+from .rigconfig import any_port_number
 
 __all__ = ["RigSimError", "FAULTS", "build_rigs", "loop_binary", "rig_sim_binary", "start_rig_sim",
            "stop_rig_sim", "have_comedilib", "main"]
 
 #: Faults the simulator injects (``--fault KIND@TIME[:ARG]``), see ``docs/rig_protocol.md``.
 FAULTS = ("silence", "lost", "duplicate", "reorder", "late", "checksum", "version", "short", "nan",
-          "range", "stuck")
+          "range", "stuck", "forge", "plain")
 
 #: Flags of the generated Makefile (``telemicro_runtime.codegen``) for our own C.
 CFLAGS = ["-O2", "-std=c11", "-D_GNU_SOURCE", "-Wall", "-Wextra", "-Werror", "-ffp-contract=off", "-fPIC"]
@@ -85,7 +86,7 @@ def build_rigs(directory: str | Path) -> dict:
         raise RigSimError(f"{d}: runtime/rigs.mk is missing: regenerate {d} with this version of telemicro")
     objs = [d / "build" / "controller_step.o", d / "build" / "plant_step.o", d / "build" / "tm_design.o",
             d / "build" / "runtime" / "tm_controller.o", d / "build" / "runtime" / "tm_seal.o",
-            d / "build" / "runtime" / "tm_packet.o"]
+            d / "build" / "runtime" / "tm_packet.o", d / "build" / "runtime" / "tm_packet_auth.o"]
     loop = d / "telemicro_rt"
     if not loop.is_file() or not all(p.is_file() for p in objs):
         build(d)
@@ -131,7 +132,7 @@ def rig_sim_binary(directory: str | Path) -> Path:
 
 def start_rig_sim(directory: str | Path, *, port: int = 0, bind: str = "127.0.0.1",
                   faults: Sequence[str] = (), watchdog_ms: int = 2000, summary: str | Path | None = None,
-                  timeout: float = 10.0) -> tuple[subprocess.Popen, int]:
+                  key_file: str | Path | None = None, timeout: float = 10.0) -> tuple[subprocess.Popen, int]:
     """Start the rig simulator and wait until it listens.
 
     Parameters
@@ -148,6 +149,8 @@ def start_rig_sim(directory: str | Path, *, port: int = 0, bind: str = "127.0.0.
         The simulator zeroes its outputs and exits after this long without a command.
     summary : str or Path, optional
         Where the simulator writes its JSON summary when it exits.
+    key_file : str or Path, optional
+        Authenticate the link with this hex key (the loop's ``key_file=``), docs/rig_protocol.md.
     timeout : float
         Seconds to wait for it to listen.
 
@@ -173,6 +176,8 @@ def start_rig_sim(directory: str | Path, *, port: int = 0, bind: str = "127.0.0.
         cmd += ["--fault", f]
     if summary is not None:
         cmd += ["--summary", str(summary)]
+    if key_file is not None:
+        cmd += ["--key-file", str(key_file)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     t_end = time.monotonic() + timeout
     while not port_file.is_file():
@@ -207,13 +212,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="telemicro-runtime rig-sim",
                                  description="Play the rig on the far end of --rig udp (docs/rig_protocol.md).")
     ap.add_argument("dir", help="directory written by `telemicro-runtime generate` and built")
-    ap.add_argument("--port", type=int, default=47000, help="UDP port (default 47000)")
+    ap.add_argument("--port", type=any_port_number, default=47000, help="UDP port (default 47000; 0: any free port)")
     ap.add_argument("--bind", default="127.0.0.1", help="local IPv4 address (default loopback)")
     ap.add_argument("--fault", action="append", default=[], metavar="KIND@TIME[:ARG]",
                     help=f"inject a fault at plant time TIME [s]; KIND one of {', '.join(FAULTS)}")
     ap.add_argument("--watchdog-ms", type=int, default=2000, help="exit with outputs at 0 V after this long "
                     "without a command (default 2000)")
     ap.add_argument("--summary", help="write the simulator's JSON summary here (default: stdout)")
+    ap.add_argument("--key-file", help="authenticate the link with this hex key (chmod 600), as the loop's key_file=")
     ns = ap.parse_args(argv)
     try:
         exe = rig_sim_binary(ns.dir)
@@ -225,6 +231,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         cmd += ["--fault", f]
     if ns.summary:
         cmd += ["--summary", ns.summary]
+    if ns.key_file:
+        cmd += ["--key-file", ns.key_file]
     print(f"[rig-sim] {exe.name} listening on {ns.bind}:{ns.port}; run the loop with "
           f"--rig udp --rig-opt port={ns.port}", file=sys.stderr)
     return subprocess.call(cmd)

@@ -89,12 +89,16 @@ def load_key(design) -> bytes:
     if not path.is_absolute() and design.path is not None:
         path = design.path.parent / path
     try:
+        mode = path.stat().st_mode & 0o777
         text = "".join(path.read_text().split())
         key = bytes.fromhex(text)
     except FileNotFoundError:
         raise TuningError(f"{design.name}: [runtime] tuning_key_file {path} does not exist") from None
     except ValueError:
         raise TuningError(f"{path}: expected hex digits (e.g. `openssl rand -hex 32 > {path.name}`)") from None
+    if mode & 0o077:
+        raise TuningError(f"{path} is readable or writable by others (mode {mode:04o}): anyone who can read it can "
+                          f"sign updates; chmod 600 {path}")
     if len(key) < 16:
         raise TuningError(f"{path}: the key has {len(key)} bytes; use at least 16 (`openssl rand -hex 32`)")
     return key
@@ -318,9 +322,10 @@ def tune(design_path: str | Path, changes: Mapping[str, float], *, port: int | N
         raise TuningRejected(f"the update {dict(changes)} fails the deployment gate (checks {', '.join(failed)}); "
                              "nothing was sent and the running gains are unchanged", failed)
     key = load_key(design)
-    port = int(port if port is not None else design.runtime.get("tuning_port", 0))
-    if port <= 0:
-        raise TuningError(f"{design_path}: no tuning port: pass --port or set [runtime] tuning_port")
+    port = port if port is not None else design.runtime.get("tuning_port", 0)
+    if isinstance(port, bool) or not isinstance(port, int) or not 1 <= port <= 65535:
+        raise TuningError(f"{design_path}: tuning port {port!r}: pass --port P or set [runtime] tuning_port to a port "
+                          "in 1..65535")
     par = [float(v) for v in controller_parameters(cand)]
     sha = hashlib.sha256(Path(design_path).read_bytes()).digest()
     with TuningClient(port, key, host, timeout) as client:
@@ -335,11 +340,13 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     Exit 0 applied, 1 refused (by the gate or by the loop) or not delivered, 2 bad input.
     """
+    from .rigconfig import port_number
+
     ap = argparse.ArgumentParser(prog="telemicro-runtime tune",
                                  description="Gate, sign and send a gain update to the running loop.")
     ap.add_argument("design")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", required=True)
-    ap.add_argument("--port", type=int)
+    ap.add_argument("--port", type=port_number)
     ap.add_argument("--host", default="127.0.0.1")
     ap.add_argument("--timeout", type=float, default=2.0)
     ap.add_argument("--json", action="store_true")

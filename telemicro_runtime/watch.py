@@ -20,6 +20,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
+from .rigconfig import port_number
 from .telemetry import TelemetryError, TelemetryReceiver
 
 __all__ = ["Watch", "main"]
@@ -84,7 +85,7 @@ class Watch:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``telemicro-runtime watch`` (exit 0; 2 on bad input)."""
     ap = argparse.ArgumentParser(prog="telemicro-runtime watch", description="Live plots of a running loop.")
-    ap.add_argument("--port", type=int, default=47001, help="telemetry port (the design's [runtime] telemetry_port)")
+    ap.add_argument("--port", type=port_number, default=47001, help="telemetry port (the design's [runtime] telemetry_port)")
     ap.add_argument("--host", default="127.0.0.1", help="local address to listen on (default loopback)")
     ap.add_argument("--signals", help="comma-separated signals to plot (default: all but the flywheels)")
     ap.add_argument("--window", type=float, default=5.0, help="seconds of history (default 5)")

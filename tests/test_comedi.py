@@ -233,8 +233,12 @@ def test_no_board_fails_at_open_with_a_clear_message(withlib):
 def test_rig_options_come_from_the_design_runtime_section():
     d = load_design(ROOT / "data" / "designs" / "corrected_table_iv.toml")
     assert rig_options(d, "sim") == []
-    assert rig_options(d, "udp") == ["host=127.0.0.1", "port=47000", "bind=127.0.0.1", "silence=3", "late=1",
-                                     "stuck=2000", "wait_us=50"]
+    assert rig_options(d, "udp") == ["auth=auto", "host=127.0.0.1", "port=47000", "bind=127.0.0.1", "silence=3",
+                                     "late=1", "stuck=2000", "wait_us=50"]
+    keyed = d.replace(runtime={"udp_key_file": "link.key", "udp_auth": "on"})
+    assert rig_options(keyed, "udp")[:2] == ["auth=on", f"key_file={d.path.parent / 'link.key'}"]
+    with pytest.raises(RigConfigError, match=r"\[runtime\] udp_auth = 'maybe': expected \"auto\", \"on\" or \"off\""):
+        rig_options(d.replace(runtime={"udp_auth": "maybe"}), "udp")
     d2 = d.replace(runtime={"comedi_channels": FULL_MAP[1:], "comedi_device": "/dev/comedi1", "udp_silence": 5})
     assert rig_options(d2, "comedi") == ["device=/dev/comedi1", *FULL_MAP[1:]]
     assert "silence=5" in rig_options(d2, "udp")

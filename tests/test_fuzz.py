@@ -308,7 +308,7 @@ def fuzzer(tmp_path_factory):
     exe = d / "fuzz"
     cmd = ["gcc", "-std=c11", "-D_GNU_SOURCE", "-O1", "-g", "-fsanitize=address,undefined",
            "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-Wall", "-Wextra", "-Werror",
-           f"-I{d}", f"-I{C}", str(d / "fuzz.c"), str(C / "tm_packet.c"),
+           f"-I{d}", f"-I{C}", str(d / "fuzz.c"), str(C / "tm_packet.c"), str(C / "tm_packet_auth.c"),
            str(C / "tm_tuning.c"), str(C / "tm_rig_udp.c"), "-o", str(exe), "-lz", "-lcrypto", "-lm", "-lpthread"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr

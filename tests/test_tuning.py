@@ -106,7 +106,8 @@ def driver(tmp_path_factory, request):
     exe = d / "drv"
     san = ["-fsanitize=thread", "-g"] if request.param == "tsan" else []
     p = subprocess.run(["gcc", "-std=c11", "-D_GNU_SOURCE", "-O2", *san, "-Wall", "-Wextra", "-Werror", f"-I{C}",
-                        str(d / "drv.c"), str(C / "tm_tuning.c"), str(C / "tm_packet.c"), "-o", str(exe),
+                        str(d / "drv.c"), str(C / "tm_tuning.c"), str(C / "tm_packet.c"),
+                        str(C / "tm_packet_auth.c"), "-o", str(exe),
                         "-lcrypto", "-lz", "-lpthread"], capture_output=True, text=True)
     assert p.returncode == 0, p.stderr
     return exe
@@ -117,6 +118,7 @@ def rig(driver, tmp_path):
     """A design with a key file, and the loop driver running its parameters (until finish())."""
     key = tmp_path / "tuning.key"
     key.write_text("00112233445566778899aabbccddeeff" * 2 + "\n")
+    key.chmod(0o600)  # a key readable by others is refused
     base = load_design(ROOT / "data" / "designs" / "corrected_table_iv.toml")
     path = save_design(base.replace(runtime={"tuning_key_file": "tuning.key"}), tmp_path / "design.toml")
     design = load_design(path)

@@ -33,6 +33,7 @@ def wired(tmp_path_factory):
     helptext = subprocess.run([str(out / "telemicro_rt"), "--help"], capture_output=True, text=True).stdout
     assert "--tune-port" in helptext and "--telemetry-port" in helptext, "the loop lost its tuning/telemetry hooks"
     (out / "tuning.key").write_text(KEY_HEX + "\n")
+    (out / "tuning.key").chmod(0o600)  # a key readable by others is refused
     return out
 
 

@@ -188,6 +188,7 @@ def test_rig_sim_applies_only_fresh_well_formed_commands_from_its_peer(built, tm
     rs = json.loads(rs_path.read_text())
     assert rs["steps"] == 1 and rs["replayed"] == 1 and rs["foreign"] == 1
     assert rs["rejected"] == {"short": 1, "oversized": 1, "bad magic": 0, "wrong version": 1, "bad checksum": 1,
+                              "unauthenticated": 0, "bad signature": 0,
                               "wrong type": 0, "undefined flags": 0, "reserved not zero": 0}
     assert rs["last_volts"] == [0, 0] and rs["exit_reason"] == "bye"
 

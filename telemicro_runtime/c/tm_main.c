@@ -186,8 +186,8 @@ static int startup(tm_run *x, char *err, size_t errlen)
     if (x->o.tel_port > 0 && (x->tel = tm_telemetry_start(x->o.tel_host, x->o.tel_port, x->o.tel_decimation, x->cols,
                                                           LOG_WIDTH, tm_sample_time, err, errlen)) == NULL)
         return -1;
-    if (x->o.tune_port > 0 && (x->tun = tm_tuning_start(x->o.tune_bind, x->o.tune_port, x->o.tune_key, TM_N_PAR,
-                                                        x->par, err, errlen)) == NULL)
+    if (x->o.tune_port > 0 && (x->tun = tm_tuning_start(x->o.tune_bind, x->o.tune_allow_remote, x->o.tune_port,
+                                                        x->o.tune_key, TM_N_PAR, x->par, err, errlen)) == NULL)
         return -1;
     if (x->o.log_path != NULL) {
         const size_t width = x->o.log_diag ? LOG_WIDTH : LOG_WIDTH - TM_N_DIAG; /* diag columns come last */
@@ -494,7 +494,10 @@ int main(int argc, char **argv)
         return 2;
     }
     char err[768] = {0};
-    if (seal(&x, err, sizeof err) != 0) { /* the binary bound to its gate: refuse, exit 2 */
+    const long long t_seal = now_ns();
+    int sealed = seal(&x, err, sizeof err);
+    x.seal_us = (double)(now_ns() - t_seal) * 1e-3;
+    if (sealed != 0) { /* the binary bound to its gate: refuse, exit 2 */
         fprintf(stderr, "telemicro_rt: integrity: %s\n", err);
         return 2;
     }

@@ -80,8 +80,13 @@ uint32_t tm_pkt_crc(const uint8_t buf[TM_PKT_SIZE])
 
 void tm_pkt_encode(const tm_pkt *p, uint8_t buf[TM_PKT_SIZE])
 {
+    tm_pkt_encode_version(p, TM_PKT_VERSION, buf);
+}
+
+void tm_pkt_encode_version(const tm_pkt *p, uint8_t version, uint8_t *buf)
+{
     memcpy(buf + OFF_MAGIC, magic, 4);
-    buf[OFF_VERSION] = TM_PKT_VERSION;
+    buf[OFF_VERSION] = version;
     buf[OFF_TYPE] = p->type;
     tm_put_u16(buf + OFF_FLAGS, p->flags);
     tm_put_u64(buf + OFF_SEQ, p->seq);
@@ -93,15 +98,15 @@ void tm_pkt_encode(const tm_pkt *p, uint8_t buf[TM_PKT_SIZE])
     tm_put_u32(buf + OFF_CRC, tm_pkt_crc(buf));
 }
 
-static tm_pkt_reason check(const uint8_t *buf, size_t len, int expect_type)
+tm_pkt_reason tm_pkt_check(const uint8_t *buf, size_t len, int expect_type, uint8_t version, size_t size)
 {
-    if (len < TM_PKT_SIZE)
+    if (len < size)
         return TM_PKT_SHORT;
-    if (len > TM_PKT_SIZE)
+    if (len > size)
         return TM_PKT_LONG;
     if (memcmp(buf + OFF_MAGIC, magic, 4) != 0)
         return TM_PKT_MAGIC;
-    if (buf[OFF_VERSION] != TM_PKT_VERSION)
+    if (buf[OFF_VERSION] != version)
         return TM_PKT_BAD_VERSION;
     if (tm_get_u32(buf + OFF_CRC) != tm_pkt_crc(buf))
         return TM_PKT_CHECKSUM;
@@ -117,13 +122,8 @@ static tm_pkt_reason check(const uint8_t *buf, size_t len, int expect_type)
     return TM_PKT_OK;
 }
 
-tm_pkt_reason tm_pkt_decode(const uint8_t *buf, size_t len, int expect_type, tm_pkt *p, tm_pkt_stats *stats)
+void tm_pkt_fields(const uint8_t *buf, tm_pkt *p)
 {
-    tm_pkt_reason r = buf == NULL ? TM_PKT_SHORT : check(buf, len, expect_type);
-    if (stats != NULL)
-        stats->count[r]++;
-    if (r != TM_PKT_OK)
-        return r;
     p->type = buf[OFF_TYPE];
     p->flags = tm_get_u16(buf + OFF_FLAGS);
     p->seq = tm_get_u64(buf + OFF_SEQ);
@@ -131,7 +131,16 @@ tm_pkt_reason tm_pkt_decode(const uint8_t *buf, size_t len, int expect_type, tm_
     p->ack = tm_get_u64(buf + OFF_ACK);
     for (int i = 0; i < TM_PKT_N_VALUES; i++)
         p->value[i] = tm_get_f64(buf + OFF_VALUE + 8 * i);
-    return TM_PKT_OK;
+}
+
+tm_pkt_reason tm_pkt_decode(const uint8_t *buf, size_t len, int expect_type, tm_pkt *p, tm_pkt_stats *stats)
+{
+    tm_pkt_reason r = buf == NULL ? TM_PKT_SHORT : tm_pkt_check(buf, len, expect_type, TM_PKT_VERSION, TM_PKT_SIZE);
+    if (stats != NULL)
+        stats->count[r]++;
+    if (r == TM_PKT_OK)
+        tm_pkt_fields(buf, p);
+    return r;
 }
 
 const char *tm_pkt_reason_name(tm_pkt_reason r)
@@ -146,6 +155,8 @@ const char *tm_pkt_reason_name(tm_pkt_reason r)
     case TM_PKT_TYPE: return "wrong type";
     case TM_PKT_FLAGS: return "undefined flags";
     case TM_PKT_RESERVED: return "reserved not zero";
+    case TM_PKT_UNAUTH: return "unauthenticated";
+    case TM_PKT_BAD_TAG: return "bad signature";
     default: return "unknown reason";
     }
 }

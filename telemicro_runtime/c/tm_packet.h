@@ -20,6 +20,17 @@
  * Decoding never trusts the datagram: it checks the length first, then magic, version, the
  * checksum, the type, the flags and the reserved word, and returns the first reason that
  * fails (tm_pkt_reason_name names it).  It allocates nothing and reads no byte past len.
+ *
+ * Authenticated link (version 2, TM_PKT_AUTH_SIZE = 112 bytes, tm_packet_auth.c): bytes 0..71
+ * as above with version 2, then
+ *       72    8  nonce      HELLO command: the loop's random nonce N_l; the sensor packet that
+ *                           answers it: the rig's random nonce N_r; every other packet: 0
+ *       80   32  tag        HMAC-SHA256 of bytes 0..79: with the shared key K for the HELLO
+ *                           command, with the session key Ks = HMAC-SHA256(K, "TMRP session" ||
+ *                           N_l || N_r) (nonces u64 LE) for everything else
+ * A fresh Ks per run binds every packet to this session: a packet of another run, a forged
+ * one with a valid crc, or a plain version 1 packet is refused ("bad signature",
+ * "unauthenticated"); sequence numbers still order packets inside the session.
  */
 #ifndef TM_PACKET_H
 #define TM_PACKET_H
@@ -46,6 +57,8 @@ typedef enum {
     TM_PKT_TYPE,       /* unknown type, or not the type the receiver expects */
     TM_PKT_FLAGS,      /* undefined flag bits set */
     TM_PKT_RESERVED,   /* reserved word not 0 */
+    TM_PKT_UNAUTH,     /* a version 1 (plain) packet on an authenticated link */
+    TM_PKT_BAD_TAG,    /* HMAC tag does not verify (forged, corrupted, or another session) */
     TM_PKT_N_REASONS
 } tm_pkt_reason;
 
@@ -72,6 +85,40 @@ tm_pkt_reason tm_pkt_decode(const uint8_t *buf, size_t len, int expect_type, tm_
 const char *tm_pkt_reason_name(tm_pkt_reason r);
 /* crc32 of bytes 0..67 (what the packet must carry at offset 68). */
 uint32_t tm_pkt_crc(const uint8_t buf[TM_PKT_SIZE]);
+/* The parts of encode / decode both versions share (tm_packet_auth.c). */
+void tm_pkt_encode_version(const tm_pkt *p, uint8_t version, uint8_t *buf);
+tm_pkt_reason tm_pkt_check(const uint8_t *buf, size_t len, int expect_type, uint8_t version, size_t size);
+void tm_pkt_fields(const uint8_t *buf, tm_pkt *p);
+
+/* ---- authenticated link (tm_packet_auth.c, libcrypto) ---- */
+#define TM_PKT_AUTH_VERSION 2
+#define TM_PKT_AUTH_SIZE 112
+#define TM_PKT_NONCE_OFF 72
+#define TM_PKT_TAG_OFF 80
+#define TM_KEY_MIN 16
+#define TM_KEY_MAX 256
+
+typedef struct tm_pkt_auth tm_pkt_auth;
+enum { TM_PKT_KEY_SHARED = 0, TM_PKT_KEY_SESSION = 1 };
+
+/* The link's keys (allocated here, at open); NULL with the reason in err. */
+tm_pkt_auth *tm_pkt_auth_new(const uint8_t *key, size_t keylen, char *err, size_t errlen);
+void tm_pkt_auth_free(tm_pkt_auth *a);
+/* A random 64-bit nonce (OpenSSL's RAND_bytes); 0 only when it fails. */
+uint64_t tm_pkt_auth_nonce(void);
+/* Derives the session key Ks from both nonces; 0 or -1. */
+int tm_pkt_auth_session(tm_pkt_auth *a, uint64_t nonce_loop, uint64_t nonce_rig);
+/* Writes TM_PKT_AUTH_SIZE bytes, tagged with the shared or the session key. */
+void tm_pkt_encode_auth(tm_pkt_auth *a, int which, const tm_pkt *p, uint64_t nonce, uint8_t *buf);
+/* As tm_pkt_decode for version 2, then the tag (constant-time compare); *nonce gets the nonce. */
+tm_pkt_reason tm_pkt_decode_auth(tm_pkt_auth *a, int which, const uint8_t *buf, size_t len, int expect_type,
+                                 tm_pkt *p, uint64_t *nonce, tm_pkt_stats *stats);
+/* The nonce field of a datagram that passed the structural checks of version 2 (0 otherwise). */
+uint64_t tm_pkt_peek_nonce(const uint8_t *buf, size_t len);
+
+/* A key file: hex digits (whitespace ignored), TM_KEY_MIN..cap bytes, not readable or writable
+ * by group or others (chmod 600).  Returns the key's length, or -1 with the file and the fix. */
+int tm_key_read(const char *path, uint8_t *key, size_t cap, char *err, size_t errlen);
 
 /* Little-endian helpers shared with the tuning and telemetry packets. */
 void tm_put_u16(uint8_t *b, uint16_t v);

@@ -19,11 +19,18 @@
  *   reorder      the answer at TIME is held and sent after the next one
  *   late[:D]     from TIME on every answer is sent D commands later (default 2)
  *   checksum     the answer at TIME has one value byte flipped after the crc was computed
- *   version      the answer at TIME carries version 2 (valid crc)
+ *   version      the answer at TIME carries version 127 (valid crc)
  *   short        the answer at TIME is cut to 40 bytes
  *   nan[:CH]     from TIME on channel CH (theta q2 F1 F2, default q2) reads NaN
  *   range[:CH]   from TIME on channel CH reads 1e6 * (|value| + 1)
  *   stuck        from TIME on the values freeze (the seq still advances)
+ *   forge        the answer at TIME has q2 changed by 1 um after it was signed, with a valid
+ *                crc (what a forger on the network sends: on a plain link it is a sample)
+ *   plain        the answer at TIME is a plain version 1 packet (on an authenticated link)
+ *
+ * --key-file F: the link is authenticated (version 2 packets, HMAC-SHA256 with a session key,
+ * tm_packet.h); the first HELLO must be signed with the shared key, every later command with
+ * the session key, anything else is rejected and counted.
  *
  * Exit status 0 after BYE, 3 after the watchdog, 2 bad command line, 1 start-up failure.
  * The summary (--summary FILE, else stdout) counts commands, answers, rejects by reason and
@@ -55,9 +62,9 @@
 #define MAX_LATE 64
 
 enum { F_SILENCE, F_LOST, F_DUPLICATE, F_REORDER, F_LATE, F_CHECKSUM, F_VERSION, F_SHORT, F_NAN, F_RANGE,
-       F_STUCK, F_N };
+       F_STUCK, F_FORGE, F_PLAIN, F_N };
 static const char *const fault_names[F_N] = {"silence", "lost", "duplicate", "reorder", "late", "checksum",
-                                             "version", "short", "nan", "range", "stuck"};
+                                             "version", "short", "nan", "range", "stuck", "forge", "plain"};
 
 typedef struct {
     int kind;
@@ -91,9 +98,9 @@ typedef struct {
     fault faults[MAX_FAULTS];
     double frozen[TM_N_MEAS];
     int have_frozen;
-    uint8_t held[TM_PKT_SIZE];
+    uint8_t held[TM_PKT_AUTH_SIZE];
     int have_held;
-    uint8_t late_q[MAX_LATE][TM_PKT_SIZE];
+    uint8_t late_q[MAX_LATE][TM_PKT_AUTH_SIZE];
     int late_head, late_n;
     long long first_fault_cmd;     /* command seq at which the first fault fired */
     long long first_safe_after;    /* first SAFE command seq after it */
@@ -102,6 +109,10 @@ typedef struct {
     tm_pkt_stats stats;
     const char *exit_reason;
     char rt_granted[96];
+    tm_pkt_auth *auth;  /* NULL: plain link */
+    size_t size;        /* TM_PKT_SIZE or TM_PKT_AUTH_SIZE */
+    uint64_t nonce_rig; /* N_r of this session, sent once in the HELLO answer */
+    int nonce_due;
 } rigsim;
 
 static int parse_fault(rigsim *s, const char *spec)
@@ -214,15 +225,29 @@ static int answer(rigsim *s, uint64_t ack)
         p.value[f->arg] = 1e6 * (fabs(p.value[f->arg]) + 1.0);
         fired(s, f);
     }
-    uint8_t buf[TM_PKT_SIZE];
-    tm_pkt_encode(&p, buf);
-    size_t len = TM_PKT_SIZE;
+    uint8_t buf[TM_PKT_AUTH_SIZE];
+    size_t len = s->size;
+    if ((f = active(s, F_PLAIN, 1)) != NULL) {
+        tm_pkt_encode(&p, buf);
+        len = TM_PKT_SIZE;
+        fired(s, f);
+    } else if (s->auth != NULL) {
+        tm_pkt_encode_auth(s->auth, TM_PKT_KEY_SESSION, &p, s->nonce_due ? s->nonce_rig : 0, buf);
+        s->nonce_due = 0;
+    } else {
+        tm_pkt_encode(&p, buf);
+    }
+    if ((f = active(s, F_FORGE, 1)) != NULL) {
+        tm_put_f64(buf + 40, p.value[1] + 1e-6); /* q2 moved by 1 um, crc made valid again */
+        tm_put_u32(buf + 68, tm_pkt_crc(buf));
+        fired(s, f);
+    }
     if ((f = active(s, F_CHECKSUM, 1)) != NULL) {
         buf[40] ^= 0x01;
         fired(s, f);
     }
     if ((f = active(s, F_VERSION, 1)) != NULL) {
-        buf[4] = TM_PKT_VERSION + 1;
+        buf[4] = 0x7f; /* neither version 1 nor 2 */
         tm_put_u32(buf + 68, tm_pkt_crc(buf));
         fired(s, f);
     }
@@ -240,24 +265,24 @@ static int answer(rigsim *s, uint64_t ack)
     }
     if ((f = active(s, F_LATE, 0)) != NULL) {
         fired(s, f);
-        memcpy(s->late_q[(s->late_head + s->late_n) % MAX_LATE], buf, TM_PKT_SIZE);
+        memcpy(s->late_q[(s->late_head + s->late_n) % MAX_LATE], buf, s->size);
         s->late_n++;
         if (s->late_n > f->arg) {
-            send_raw(s, s->late_q[s->late_head], TM_PKT_SIZE);
+            send_raw(s, s->late_q[s->late_head], s->size);
             s->late_head = (s->late_head + 1) % MAX_LATE;
             s->late_n--;
         }
         return 0;
     }
     if ((f = active(s, F_REORDER, 1)) != NULL) {
-        memcpy(s->held, buf, TM_PKT_SIZE);
+        memcpy(s->held, buf, s->size);
         s->have_held = 1;
         fired(s, f);
         return 0;
     }
     send_raw(s, buf, len);
     if (s->have_held) {
-        send_raw(s, s->held, TM_PKT_SIZE);
+        send_raw(s, s->held, s->size);
         s->have_held = 0;
     }
     if ((f = active(s, F_DUPLICATE, 1)) != NULL) {
@@ -282,6 +307,7 @@ static void summary(FILE *f, const rigsim *s)
             s->first_safe_after);
     fprintf(f, "  \"steps_after_fault\": %llu,\n  \"nonzero_after_safe\": %llu,\n", s->steps_after_fault,
             s->nonzero_after_safe);
+    fprintf(f, "  \"authenticated\": %s,\n", s->auth != NULL ? "true" : "false");
     fputs("  \"rejected\": {", f);
     for (int r = 1; r < TM_PKT_N_REASONS; r++)
         fprintf(f, "%s\"%s\": %llu", r > 1 ? ", " : "", tm_pkt_reason_name((tm_pkt_reason)r), s->stats.count[r]);
@@ -302,6 +328,7 @@ static void usage(FILE *f)
                "  --fault K@T[:A]  silence lost duplicate reorder late[:D] checksum version short\n"
                "                   nan[:CH] range[:CH] stuck, from plant time T [s]\n"
                "  --watchdog-ms MS outputs to 0 V and exit when no command arrives for MS (default 2000)\n"
+               "  --key-file F     authenticate the link (HMAC-SHA256, session key) with the hex key in F\n"
                "  --priority N     SCHED_FIFO priority (default 70; 0: do not ask), with mlockall\n"
                "  --cpu N          pin to CPU N (default 0 on a machine with more CPUs, the loop takes the last; -1: none)\n");
 }
@@ -309,7 +336,7 @@ static void usage(FILE *f)
 int main(int argc, char **argv)
 {
     static rigsim s;
-    const char *bind_addr = "127.0.0.1", *summary_path = NULL, *port_file = NULL;
+    const char *bind_addr = "127.0.0.1", *summary_path = NULL, *port_file = NULL, *key_file = NULL;
     long port = 47000, watchdog_ms = 2000, priority = 70, cpu = sysconf(_SC_NPROCESSORS_ONLN) > 1 ? 0 : -1;
     s.first_fault_cmd = -1;
     s.first_safe_after = -1;
@@ -359,10 +386,24 @@ int main(int argc, char **argv)
             summary_path = v;
         } else if (strcmp(a, "--port-file") == 0) {
             port_file = v;
+        } else if (strcmp(a, "--key-file") == 0) {
+            key_file = v;
         } else {
             fprintf(stderr, "tm_rig_sim_udp: unknown option '%s' (see --help)\n", a);
             return 2;
         }
+    }
+    s.size = TM_PKT_SIZE;
+    if (key_file != NULL) {
+        uint8_t key[TM_KEY_MAX];
+        char err[512];
+        int kl = tm_key_read(key_file, key, sizeof key, err, sizeof err);
+        if (kl < 0 || (s.auth = tm_pkt_auth_new(key, (size_t)kl, err, sizeof err)) == NULL) {
+            fprintf(stderr, "tm_rig_sim_udp: %s\n", err);
+            return 2;
+        }
+        memset(key, 0, sizeof key);
+        s.size = TM_PKT_AUTH_SIZE;
     }
     if (tm_plant_init(&s.plant) != 0) {
         fprintf(stderr, "tm_rig_sim_udp: cannot allocate the plant's work vectors\n");
@@ -430,7 +471,7 @@ int main(int argc, char **argv)
         }
         if (nr < 0)
             continue; /* EINTR: the loop head looks at g_stop */
-        uint8_t buf[TM_PKT_SIZE + 64];
+        uint8_t buf[TM_PKT_AUTH_SIZE + 64];
         struct sockaddr_in from;
         socklen_t fl = sizeof from;
         ssize_t n = recvfrom(s.fd, buf, sizeof buf, MSG_TRUNC, (struct sockaddr *)&from, &fl);
@@ -441,14 +482,26 @@ int main(int argc, char **argv)
             continue;
         }
         tm_pkt p;
-        if (tm_pkt_decode(buf, (size_t)n, TM_PKT_COMMAND, &p, &s.stats) != TM_PKT_OK) {
-            s.volts[0] = s.volts[1] = 0.0; /* a malformed command is never applied */
+        uint64_t nonce = 0;
+        tm_pkt_reason r = s.auth == NULL ? tm_pkt_decode(buf, (size_t)n, TM_PKT_COMMAND, &p, &s.stats)
+                                         : tm_pkt_decode_auth(s.auth, s.have_peer ? TM_PKT_KEY_SESSION : TM_PKT_KEY_SHARED,
+                                                              buf, (size_t)n, TM_PKT_COMMAND, &p, &nonce, &s.stats);
+        if (r != TM_PKT_OK) {
+            s.volts[0] = s.volts[1] = 0.0; /* a malformed or unauthenticated command is never applied */
             continue;
         }
         if (!s.have_peer) {
             if (!(p.flags & TM_PKT_F_HELLO)) {
                 s.foreign++;
                 continue;
+            }
+            if (s.auth != NULL) { /* this session's key, from the loop's nonce and ours */
+                if ((s.nonce_rig = tm_pkt_auth_nonce()) == 0 || tm_pkt_auth_session(s.auth, nonce, s.nonce_rig) != 0) {
+                    fprintf(stderr, "tm_rig_sim_udp: cannot derive the session key (libcrypto)\n");
+                    rc = 1;
+                    break;
+                }
+                s.nonce_due = 1;
             }
             s.peer = from;
             s.have_peer = 1;
@@ -508,5 +561,6 @@ int main(int argc, char **argv)
     }
     close(s.fd);
     tm_plant_free(&s.plant);
+    tm_pkt_auth_free(s.auth);
     return rc;
 }

@@ -29,13 +29,21 @@
  * connect()ed to it, so the kernel drops datagrams from anyone else), bind=127.0.0.1 (local
  * address), silence=3, late=1, stuck=2000, wait_us=50 (answer budget per read; use a large
  * value with --clock free for lock-step runs), connect_ms=2000 (how long open waits for the
- * rig's first answer), stats=FILE (JSON counters written at close).
+ * rig's first answer), stats=FILE (JSON counters written at close), auth=auto|on|off and
+ * key_file=FILE: per-packet HMAC-SHA256 with a session key (version 2 packets, tm_packet.h),
+ * on by default (auto) for a rig that is not on this machine (host outside 127.0.0.0/8): a
+ * connect() does not stop a forged source address on a network, a crc does not stop a forger.
+ *
+ * Threads: safe() may run on the timing watchdog's thread while the loop is inside read()
+ * (never with write(): the loop serialises those); the command sequence number is atomic and
+ * sending has its own HMAC context.
  */
 #ifndef _POSIX_C_SOURCE
 #define _POSIX_C_SOURCE 200809L
 #endif
 #include <arpa/inet.h>
 #include <errno.h>
+#include <stdatomic.h>
 #include <math.h>
 #include <netinet/in.h>
 #include <stdarg.h>
@@ -46,6 +54,8 @@
 #include <sys/socket.h>
 #include <time.h>
 #include <unistd.h>
+
+#include <openssl/crypto.h>
 
 #include "tm_packet.h"
 #include "tm_rig.h"
@@ -66,7 +76,13 @@ typedef struct {
     long long wait_ns;
     long connect_ms;
     char stats_path[256];
-    uint64_t cmd_seq;        /* seq of the last command sent (the hello is 1) */
+    int auth_mode;           /* -1 auto, 0 off, 1 on */
+    int auth;                /* packets are authenticated (version 2) */
+    char key_file[256];
+    tm_pkt_auth *tx, *rx;    /* HMAC contexts for sending (loop or watchdog) and receiving (loop) */
+    uint64_t nonce;          /* this run's N_l */
+    _Atomic uint64_t cmd_seq;  /* seq of the last command sent (the hello is 1) */
+    _Atomic uint64_t ack_seq;  /* seq of the last sensor packet used (the ack of the next command) */
     uint64_t cmd_count;      /* commands sent by write (cycle counter for time_ns) */
     int have_sample;
     tm_pkt last;             /* last accepted sensor packet */
@@ -144,6 +160,28 @@ static int parse_opts(udp_rig *u, int n_opts, char *const *opts, char *err, size
             snprintf(KEY("host") ? u->host : u->bind_addr, sizeof u->host, "%s", v);
             continue;
         }
+        if (KEY("auth")) {
+            if (strcmp(v, "auto") == 0)
+                u->auth_mode = -1;
+            else if (strcmp(v, "on") == 0)
+                u->auth_mode = 1;
+            else if (strcmp(v, "off") == 0)
+                u->auth_mode = 0;
+            else {
+                snprintf(err, errlen, "udp rig: %s: expected auth=auto, on or off", o);
+                return -1;
+            }
+            continue;
+        }
+        if (KEY("key_file")) {
+            if (strlen(v) >= sizeof u->key_file || v[0] == 0) {
+                snprintf(err, errlen, "udp rig: %s: expected a file name shorter than %zu characters", o,
+                         sizeof u->key_file);
+                return -1;
+            }
+            snprintf(u->key_file, sizeof u->key_file, "%s", v);
+            continue;
+        }
         if (KEY("stats")) {
             if (strlen(v) >= sizeof u->stats_path || v[0] == 0) {
                 snprintf(err, errlen, "udp rig: %s: expected a file name shorter than %zu characters", o,
@@ -157,7 +195,7 @@ static int parse_opts(udp_rig *u, int n_opts, char *const *opts, char *err, size
 #undef KEY
         snprintf(err, errlen,
                  "udp rig: unknown option '%s': the udp rig takes host, port, bind, silence, late, stuck, "
-                 "wait_us, connect_ms, stats",
+                 "wait_us, connect_ms, stats, auth, key_file",
                  o);
         return -1;
     }
@@ -170,15 +208,22 @@ static int send_command(udp_rig *u, uint16_t flags, const double *volts, char *e
     memset(&p, 0, sizeof p);
     p.type = TM_PKT_COMMAND;
     p.flags = flags;
-    p.seq = ++u->cmd_seq;
-    p.ack = u->have_sample ? u->last.seq : 0;
+    p.seq = atomic_fetch_add(&u->cmd_seq, 1) + 1;
+    p.ack = atomic_load(&u->ack_seq);
     p.time_ns = u->cmd_count;
     for (int i = 0; i < TM_N_OUT; i++)
         p.value[i] = volts != NULL ? volts[i] : 0.0;
-    uint8_t buf[TM_PKT_SIZE];
-    tm_pkt_encode(&p, buf);
-    ssize_t n = send(u->fd, buf, sizeof buf, 0);
-    if (n != (ssize_t)sizeof buf) {
+    uint8_t buf[TM_PKT_AUTH_SIZE];
+    size_t size = TM_PKT_SIZE;
+    if (u->auth) {
+        const int hello = (flags & TM_PKT_F_HELLO) != 0;
+        tm_pkt_encode_auth(u->tx, hello ? TM_PKT_KEY_SHARED : TM_PKT_KEY_SESSION, &p, hello ? u->nonce : 0, buf);
+        size = TM_PKT_AUTH_SIZE;
+    } else {
+        tm_pkt_encode(&p, buf);
+    }
+    ssize_t n = send(u->fd, buf, size, 0);
+    if (n != (ssize_t)size) {
         if (err != NULL)
             snprintf(err, errlen, "udp: sending the command to %s:%d failed: %s", u->host, u->port,
                      n < 0 ? strerror(errno) : "short send");
@@ -204,7 +249,10 @@ static int take(udp_rig *u, const uint8_t *buf, size_t len, tm_pkt *best, int *h
                 size_t errlen)
 {
     tm_pkt p;
-    tm_pkt_reason r = tm_pkt_decode(buf, len, TM_PKT_SENSOR, &p, &u->stats);
+    uint64_t nonce = 0;
+    tm_pkt_reason r = u->auth ? tm_pkt_decode_auth(u->rx, TM_PKT_KEY_SESSION, buf, len, TM_PKT_SENSOR, &p, &nonce,
+                                                   &u->stats)
+                              : tm_pkt_decode(buf, len, TM_PKT_SENSOR, &p, &u->stats);
     if (r != TM_PKT_OK)
         return udp_fault(u, err, errlen, "udp: malformed sensor packet (%s, %zu bytes) from %s:%d",
                          tm_pkt_reason_name(r), len, u->host, u->port);
@@ -236,10 +284,11 @@ static int take(udp_rig *u, const uint8_t *buf, size_t len, tm_pkt *best, int *h
     } else {
         u->max_seq = p.seq;
     }
-    if (p.ack > u->cmd_seq)
+    const uint64_t cmd_seq = atomic_load(&u->cmd_seq);
+    if (p.ack > cmd_seq)
         return udp_fault(u, err, errlen, "udp: sensor packet seq %llu answers command %llu, which was never sent",
                          (unsigned long long)p.seq, (unsigned long long)p.ack);
-    uint64_t lag = u->cmd_seq - p.ack;
+    uint64_t lag = cmd_seq - p.ack;
     if (lag > (uint64_t)u->late_max) {
         u->late++;
         return udp_fault(u, err, errlen,
@@ -250,6 +299,42 @@ static int take(udp_rig *u, const uint8_t *buf, size_t len, tm_pkt *best, int *h
     *best = p;
     *have_best = 1;
     return 1;
+}
+
+/* Authentication on for auth=on, and for auth=auto when the rig is not on this machine. */
+static int auth_setup(udp_rig *u, char *err, size_t errlen)
+{
+    struct in_addr a;
+    inet_pton(AF_INET, u->host, &a);
+    const int loopback = (ntohl(a.s_addr) >> 24) == 127;
+    u->auth = u->auth_mode == 1 || (u->auth_mode == -1 && !loopback);
+    if (!u->auth)
+        return 0;
+    if (u->key_file[0] == 0) {
+        snprintf(err, errlen,
+                 "udp rig: the rig at %s %s: its packets must be authenticated; set key_file=FILE (the design's "
+                 "[runtime] udp_key_file, the key the rig holds too)%s",
+                 u->host, loopback ? "asks for auth=on" : "is not on this machine",
+                 loopback ? "" : ", or auth=off to accept unauthenticated samples from the network");
+        return -1;
+    }
+    uint8_t key[TM_KEY_MAX];
+    char why[400];
+    int kl = tm_key_read(u->key_file, key, sizeof key, why, sizeof why);
+    if (kl < 0) {
+        snprintf(err, errlen, "udp rig: %s", why);
+        return -1;
+    }
+    u->tx = tm_pkt_auth_new(key, (size_t)kl, err, errlen);
+    u->rx = tm_pkt_auth_new(key, (size_t)kl, err, errlen);
+    OPENSSL_cleanse(key, sizeof key);
+    if (u->tx == NULL || u->rx == NULL)
+        return -1;
+    if ((u->nonce = tm_pkt_auth_nonce()) == 0) {
+        snprintf(err, errlen, "udp rig: no random nonce from OpenSSL");
+        return -1;
+    }
+    return 0;
 }
 
 static int udp_open(tm_rig *rig, int n_opts, char *const *opts, char *err, size_t errlen)
@@ -269,7 +354,10 @@ static int udp_open(tm_rig *rig, int n_opts, char *const *opts, char *err, size_
     u->stuck_max = 2000;
     u->wait_ns = 50000;
     u->connect_ms = 2000;
+    u->auth_mode = -1;
     if (parse_opts(u, n_opts, opts, err, errlen) != 0)
+        return -1;
+    if (auth_setup(u, err, errlen) != 0)
         return -1;
     u->fd = socket(AF_INET, SOCK_DGRAM, 0);
     if (u->fd < 0) {
@@ -296,15 +384,22 @@ static int udp_open(tm_rig *rig, int n_opts, char *const *opts, char *err, size_
         return -1;
     const long long until = mono_ns() + (long long)u->connect_ms * 1000000LL;
     for (;;) {
-        uint8_t buf[TM_PKT_SIZE + 64];
+        uint8_t buf[TM_PKT_AUTH_SIZE + 64];
         ssize_t n = recv(u->fd, buf, sizeof buf, MSG_DONTWAIT | MSG_TRUNC);
         if (n >= 0) {
             tm_pkt best;
             int have = 0;
             size_t len = (size_t)n;
+            uint64_t rig_nonce = u->auth ? tm_pkt_peek_nonce(buf, len) : 0;
+            if (u->auth && rig_nonce != 0 && (tm_pkt_auth_session(u->tx, u->nonce, rig_nonce) != 0 ||
+                                              tm_pkt_auth_session(u->rx, u->nonce, rig_nonce) != 0)) {
+                snprintf(err, errlen, "udp rig: cannot derive the session key (libcrypto)");
+                return -1;
+            }
             if (take(u, buf, len, &best, &have, err, errlen) < 0)
                 return -1;
             u->last = best;
+            atomic_store(&u->ack_seq, best.seq);
             u->have_sample = 1;
             u->fresh++;
             return 0;
@@ -346,13 +441,13 @@ static int udp_read(tm_rig *rig, tm_sample *out, char *err, size_t errlen)
     int have_best = 0, answered = 0;
     const long long until = mono_ns() + u->wait_ns;
     for (int drained = 0; drained < UDP_MAX_DRAIN;) {
-        uint8_t buf[TM_PKT_SIZE + 64];
+        uint8_t buf[TM_PKT_AUTH_SIZE + 64];
         ssize_t n = recv(u->fd, buf, sizeof buf, MSG_DONTWAIT | MSG_TRUNC);
         if (n >= 0) {
             drained++;
             if (take(u, buf, (size_t)n, &best, &have_best, err, errlen) < 0)
                 return -1;
-            if (best.ack == u->cmd_seq)
+            if (best.ack == atomic_load(&u->cmd_seq))
                 answered = 1;
             continue;
         }
@@ -391,7 +486,7 @@ static int udp_read(tm_rig *rig, tm_sample *out, char *err, size_t errlen)
     } else {
         u->silent = 0;
         u->fresh++;
-        if (best.ack != u->cmd_seq)
+        if (best.ack != atomic_load(&u->cmd_seq))
             u->lagging++;
         if (memcmp(best.value, u->last.value, sizeof best.value) == 0) {
             if (u->stuck_max > 0 && ++u->stuck_run >= u->stuck_max) {
@@ -403,6 +498,7 @@ static int udp_read(tm_rig *rig, tm_sample *out, char *err, size_t errlen)
             u->stuck_run = 0;
         }
         u->last = best;
+        atomic_store(&u->ack_seq, best.seq);
     }
     for (int i = 0; i < TM_N_MEAS; i++)
         out->meas[i] = u->last.value[i];
@@ -441,11 +537,11 @@ static void write_stats(const udp_rig *u)
     fprintf(f, "{\"reads\": %llu, \"fresh\": %llu, \"commands\": %llu, \"silent_reads\": %llu, "
                "\"lagging\": %llu, \"duplicates\": %llu, \"reordered\": %llu, \"lost\": %llu, \"late\": %llu, "
                "\"stuck\": %llu, \"packets\": {",
-            u->reads, u->fresh, (unsigned long long)u->cmd_seq, u->silent_reads, u->lagging, u->duplicates,
+            u->reads, u->fresh, (unsigned long long)atomic_load(&u->cmd_seq), u->silent_reads, u->lagging, u->duplicates,
             u->reordered, u->lost, u->late, u->stuck);
     for (int r = 0; r < TM_PKT_N_REASONS; r++)
         fprintf(f, "%s\"%s\": %llu", r ? ", " : "", tm_pkt_reason_name((tm_pkt_reason)r), u->stats.count[r]);
-    fputs("}, \"fault\": ", f);
+    fprintf(f, "}, \"authenticated\": %s, \"fault\": ", u->auth ? "true" : "false");
     if (u->fault[0]) {
         fputc('"', f);
         for (const char *c = u->fault; *c; c++)
@@ -471,6 +567,8 @@ static void udp_close(tm_rig *rig)
         }
         if (u->stats_path[0])
             write_stats(u);
+        tm_pkt_auth_free(u->tx);
+        tm_pkt_auth_free(u->rx);
         free(u);
     }
     rig->impl = NULL;

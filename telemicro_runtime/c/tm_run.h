@@ -72,6 +72,7 @@ typedef struct {
     long long period, n_periods, t_start;
 
     char tables_sha256[65]; /* recomputed at start-up (tm_seal.h) */
+    double seal_us;         /* what that check took */
 
     /* results */
     long long cycles, periods, missed;

@@ -66,6 +66,8 @@ void tm_summary_json(FILE *f, const tm_run *x, int final)
     tm_json_str(f, tm_design_sha256);
     fputs(",\n  \"tables_sha256\": ", f);
     tm_json_str(f, x->tables_sha256);
+    fputs(",\n  ", f);
+    key_num(f, "seal_us", x->seal_us, "");
     fprintf(f, ",\n  \"forced\": %s,\n  \"gate_failed\": ", tm_forced ? "true" : "false");
     tm_json_str(f, tm_gate_failed);
     fputs(",\n  \"rig\": ", f);

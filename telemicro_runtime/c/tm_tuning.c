@@ -425,39 +425,24 @@ void tm_tuning_close(tm_tuning *t)
 
 int tm_tuning_read_key(const char *path, uint8_t *key, size_t cap, char *err, size_t errlen)
 {
-    FILE *f = fopen(path, "r");
-    if (f == NULL) {
-        snprintf(err, errlen, "tuning: cannot read the key file %s: %s", path, strerror(errno));
-        return -1;
-    }
-    char hex[1024];
-    size_t n = 0;
-    int c, bad = 0;
-    while ((c = fgetc(f)) != EOF) {
-        if (c == ' ' || c == '\n' || c == '\r' || c == '\t')
-            continue;
-        if (n + 1 >= sizeof hex) {
-            bad = 1;
-            break;
-        }
-        hex[n++] = (char)c;
-    }
-    hex[n] = 0;
-    fclose(f);
-    size_t len = 0;
-    if (bad || OPENSSL_hexstr2buf_ex(key, cap, &len, hex, '\0') != 1 || len < TM_TUNE_MIN_KEY) {
-        OPENSSL_cleanse(hex, sizeof hex);
-        snprintf(err, errlen, "tuning: %s must hold %d to %zu bytes as hex digits (e.g. `openssl rand -hex 32 > %s`)",
-                 path, TM_TUNE_MIN_KEY, cap, path);
-        return -1;
-    }
-    OPENSSL_cleanse(hex, sizeof hex);
-    return (int)len;
+    char why[400];
+    int n = tm_key_read(path, key, cap, why, sizeof why);
+    if (n < 0)
+        snprintf(err, errlen, "tuning: %s", why);
+    return n;
 }
 
-tm_tuning *tm_tuning_start(const char *bind_addr, int port, const char *key_file, int n_par, const double *par,
-                           char *err, size_t errlen)
+tm_tuning *tm_tuning_start(const char *bind_addr, int allow_remote, int port, const char *key_file, int n_par,
+                           const double *par, char *err, size_t errlen)
 {
+    struct in_addr a;
+    if (bind_addr != NULL && inet_pton(AF_INET, bind_addr, &a) == 1 && (ntohl(a.s_addr) >> 24) != 127 &&
+        !allow_remote) {
+        snprintf(err, errlen, "tuning: --tune-bind %s is not a loopback address: gain updates would be accepted from "
+                 "the network; pass --tune-allow-remote ([runtime] tuning_allow_remote = true) if that is meant",
+                 bind_addr);
+        return NULL;
+    }
     if (key_file == NULL) {
         snprintf(err, errlen, "--tune-port needs --tune-key-file FILE (the design's [runtime] tuning_key_file)");
         return NULL;

@@ -113,11 +113,12 @@ uint64_t tm_tuning_session(const tm_tuning *t);
  * receiver first (call it after the loop, before tm_tuning_close). */
 void tm_tuning_json(FILE *f, tm_tuning *t);
 void tm_tuning_close(tm_tuning *t);
-/* The loop's one-call start-up: reads the hex key file, binds bind_addr:port (bind_addr NULL:
- * loopback) for the n_par parameters in par.  NULL with the reason in err (a missing key file
- * names the design key to set). */
-tm_tuning *tm_tuning_start(const char *bind_addr, int port, const char *key_file, int n_par, const double *par,
-                           char *err, size_t errlen);
+/* The loop's one-call start-up: reads the hex key file (refused when others may read it),
+ * binds bind_addr:port (bind_addr NULL: loopback; another address only with allow_remote) for
+ * the n_par parameters in par.  NULL with the reason in err (a missing key file names the
+ * design key to set). */
+tm_tuning *tm_tuning_start(const char *bind_addr, int allow_remote, int port, const char *key_file, int n_par,
+                           const double *par, char *err, size_t errlen);
 /* Reads a hex key file (whitespace ignored) into key; returns its length or -1 with err. */
 int tm_tuning_read_key(const char *path, uint8_t *key, size_t cap, char *err, size_t errlen);
 
