@@ -56,6 +56,8 @@ __all__ = [
     "FLYWHEEL_NAMES",
     "OPTION_FALLBACKS",
     "controller_function",
+    "controller_storage_function",
+    "STORAGE_NAMES",
     "controller_parameters",
     "controller_initial_state",
     "controller_options",
@@ -325,6 +327,43 @@ def controller_function(design=None) -> ca.Function:
             "controller_step", [meas, state, par], [cmd, state_next, diag],
             ["meas", "state", "par"], ["cmd", "state_next", "diag"])
     return _FUNCTION_CACHE["f"]
+
+
+#: The controller's stored energy an online change of ``par`` acts on (:func:`controller_storage_function`).
+STORAGE_NAMES = ("E_flywheels", "E_shape_spring", "E_locked_spring")
+
+
+def controller_storage_function() -> ca.Function:
+    """``controller_storage(state, par) -> storage[3]`` [J], the energy the controller holds at a state.
+
+    The flywheels' kinetic energy sum(M_f x_f^2/2) (eq. (33)), the shape spring Kp q_E^2/2 of V
+    (eq. (23)) and the locked spring K'_L (M_L/M'_L) q_L^2/2 of G_L (eq. (36)), at the positions the
+    state holds (the previous sample, q_E = Q1 - q2, q_L = x Q1 + y q2 with the believed S of
+    eq. (18)).  A parameter change applied at that state changes these at once; the runtime refuses
+    one that would add energy (``telemicro_runtime`` online tuning: a flywheel mass 1 -> 2 kg at
+    9 rad/s adds 40.5 J).  Same expressions as :func:`controller_function`.
+
+    Returns
+    -------
+    casadi.Function
+        Inputs ``state`` (len(STATE_NAMES)), ``par`` (len(PARAMETER_NAMES)); output ``storage``
+        (len(STORAGE_NAMES)) [J].
+    """
+    if "storage" not in _FUNCTION_CACHE:
+        state = ca.SX.sym("state", len(STATE_NAMES))
+        par = ca.SX.sym("par", len(PARAMETER_NAMES))
+        P = {n: par[i] for i, n in enumerate(PARAMETER_NAMES)}
+        S = {n: state[i] for i, n in enumerate(STATE_NAMES)}
+        d = decompose(P["M1_hat"], P["B1_hat"], P["M2_hat"], P["B2_hat"], P["k_f"])
+        Q1, q2 = S["Q1_prev"], S["q2_prev"]
+        q_E, q_L = Q1 - q2, d.x * Q1 + d.y * q2
+        flywheels = sum(flywheel_energy(S[f"xf_{n}"], P[f"M_f_{n}"]) for n in FLYWHEEL_NAMES)
+        shape = 0.5 * P["Kp"] * q_E ** 2
+        locked = 0.5 * P["K_L_des"] * (d.M_L / P["M_L_des"]) * q_L ** 2
+        _FUNCTION_CACHE["storage"] = ca.Function("controller_storage", [state, par],
+                                                 [ca.vertcat(flywheels, shape, locked)],
+                                                 ["state", "par"], ["storage"])
+    return _FUNCTION_CACHE["storage"]
 
 
 def named(values, names) -> dict:

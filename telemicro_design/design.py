@@ -134,6 +134,7 @@ RUNTIME_DEFAULTS: dict[str, Any] = {
     "tuning_bind": "127.0.0.1", "tuning_port": 0,
     "tuning_allow_remote": False,  # a non-loopback tuning_bind is refused unless true
     "tuning_key_file": "",   # hex key shared by the loop and the tuner; relative to the design file
+    "tuning_energy_max": 1e-6,  # J an online update may add to the controller's stored energy
 }
 
 #: Keys of ``[controller]``: name -> (bound, meaning).

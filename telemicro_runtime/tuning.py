@@ -7,13 +7,19 @@ What the paper's DAQ software offered (changing gains while the rig runs), made 
 2. it must pass **every** check of ``telemicro-design check``
    (:func:`telemicro_design.passivity.check_design`) -- otherwise nothing is sent and
    :class:`TuningRejected` names the failing checks;
-3. only then is the full controller parameter vector of the candidate
+3. and lie inside the admissible box of every parameter (:func:`admissible_box`: the box the
+   gate computed at generation, compiled into the loop);
+4. only then is the full controller parameter vector of the candidate
    (:func:`telemicro_design.controller.controller_parameters`) signed with the shared key of
-   the design (``[runtime] tuning_key_file``, HMAC-SHA256) for the running loop's session and
-   a fresh sequence number, and sent to the loop's tuning port (loopback by default);
-4. the loop (``telemicro_runtime/c/tm_tuning.c``) verifies format, signature, session and
-   sequence, and swaps the vector in at a cycle boundary, atomically; it answers with the cycle
-   it was applied at or the reason it was refused (the running gains then stay untouched).
+   the design (``[runtime] tuning_key_file``, HMAC-SHA256) for the running loop's session, its
+   design (``design_sha256``, which must be the loop's) and a fresh sequence number, and sent to
+   the loop's tuning port (loopback by default);
+5. the loop (``telemicro_runtime/c/tm_tuning.c``) verifies format, signature, session, design,
+   sequence and box, and at the cycle boundary it would apply the vector, that the change adds
+   no energy to the controller at its current state (flywheels, virtual springs:
+   ``controller_storage``); it swaps the vector in atomically, records each changed entry
+   (cycle, name, old, new) and answers with the cycle, or the reason it was refused (the
+   running gains then stay untouched).
 
 Where the guarantee lives: the C side cannot run the passivity checks, so it trusts the
 signature; "applied only if it passes every check" therefore holds as long as the key is only
@@ -39,7 +45,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Sequence
 
-__all__ = ["TuningError", "TuningRejected", "PACKET_SIZE", "MAX_ENTRIES", "load_key", "candidate_design",
+import numpy as np
+
+__all__ = ["TuningError", "TuningRejected", "PACKET_SIZE", "MAX_ENTRIES", "BOX_LADDER", "load_key",
+           "tunable_parameters", "admissible_box", "candidate_design",
            "encode_update", "encode_session_request", "decode_reply", "TuningClient", "tune", "main"]
 
 PACKET_SIZE = 864
@@ -50,7 +59,7 @@ _UPDATE, _REPLY, _SESSION = 1, 2, 3
 #: Reply status codes (tm_tune_reason in tm_tuning.h).
 STATUS = ("accepted", "short", "oversized", "bad magic", "wrong version", "wrong type", "bad entry count",
           "reserved not zero", "bad signature", "wrong session", "replayed", "bad index", "not finite",
-          "outside box", "loop busy")
+          "outside box", "loop busy", "other design", "adds energy")
 #: Flywheel keys an update may change, besides every ``[controller]`` key.
 FLYWHEEL_TUNABLE = ("M_f", "f_o")
 
@@ -102,6 +111,134 @@ def load_key(design) -> bytes:
     if len(key) < 16:
         raise TuningError(f"{path}: the key has {len(key)} bytes; use at least 16 (`openssl rand -hex 32`)")
     return key
+
+
+#: Factors tried when widening a parameter's online-tuning box, outwards from the design's value.
+BOX_LADDER = (1.05, 1.1, 1.25, 1.5, 2.0, 3.0, 5.0, 10.0)
+
+
+def tunable_parameters(design) -> dict[str, tuple[str, str]]:
+    """The entries of the controller's ``par`` an online update may change, with where they live
+    in the design: ``{"Kp": ("controller", "Kp"), "M_f_L1": ("L1", "M_f"), ...}`` (every
+    ``[controller]`` key, and ``M_f``, ``f_o`` of each flywheel).  Every other entry (sample time,
+    believed plant values, voltage limits, filters, switches) is fixed at its design value."""
+    from telemicro_design.controller import PARAMETER_NAMES
+    from telemicro_design.design import CONTROLLER_KEYS, FLYWHEELS
+
+    out = {k: ("controller", k) for k in CONTROLLER_KEYS}
+    out.update({f"{k}_{n}": (n, k) for n in FLYWHEELS for k in FLYWHEEL_TUNABLE})
+    assert set(out) <= set(PARAMETER_NAMES)
+    return out
+
+
+def _with(design, values: Mapping[str, float]):
+    """``design`` with tunable parameters replaced (no re-validation: the box search only scales
+    values the design file validated by positive factors)."""
+    import dataclasses
+
+    where = tunable_parameters(design)
+    ctrl, fly = dict(design.controller), {n: dict(f) for n, f in design.flywheels.items()}
+    for name, v in values.items():
+        sec, key = where[name]
+        (ctrl if sec == "controller" else fly[sec])[key] = float(v)
+    return dataclasses.replace(design, controller=ctrl, flywheels=fly)
+
+
+def _margins(design) -> np.ndarray:
+    from telemicro_design.passivity import run_checks
+
+    return np.array([c.margin for believed in (False, True) for c in run_checks(design, believed)])
+
+
+def _passes(design) -> bool:
+    from telemicro_design.passivity import run_checks
+
+    return all(c.passed for believed in (False, True) for c in run_checks(design, believed))
+
+
+def _groups(design, names: Sequence[str]) -> list[list[str]]:
+    """Tunables that share a check (a margin moves when either moves), as connected groups."""
+    base = _margins(design)
+    touches = {}
+    for n in names:
+        v = _value(design, n)
+        moved = _margins(_with(design, {n: v * 1.05})) if v != 0 else base
+        touches[n] = set(np.flatnonzero(~np.isclose(moved, base, rtol=1e-12, atol=0.0)))
+    groups: list[tuple[set, list]] = []
+    for n in names:
+        merged = [g for g in groups if g[0] & touches[n]]
+        for g in merged:
+            groups.remove(g)
+        checks = set(touches[n]).union(*(g[0] for g in merged))
+        groups.append((checks, [m for g in merged for m in g[1]] + [n]))
+    return [g[1] for g in groups]
+
+
+def _value(design, name: str) -> float:
+    sec, key = tunable_parameters(design)[name]
+    return float(design.controller[key] if sec == "controller" else design.flywheels[sec][key])
+
+
+def admissible_box(design) -> tuple[np.ndarray, np.ndarray]:
+    """The box of ``par`` inside which an online update keeps the design admissible: every check
+    of the gate (:func:`telemicro_design.passivity.run_checks`, identified and believed) holds at
+    every vertex of the box.
+
+    Each tunable (:func:`tunable_parameters`) is widened alone along :data:`BOX_LADDER` (up to
+    10x and 1/10x of its design value) while the gate holds at each step; then, for each group of
+    tunables that share a check, the gate is evaluated at every vertex of the group's box, and
+    the group's factors are narrowed one ladder step at a time until all vertices pass.  The
+    checks are monotone in each tunable (inequalities in it, the decay rate of (25) checked
+    numerically at the vertices too), so a box whose vertices pass passes inside.  A parameter
+    whose design value is 0 keeps the box {0}; the entries that are not tunable keep their
+    design value ([v, v]).  The loop enforces the box (``tm_tuning.c``); the tuner still runs
+    the whole gate on each candidate before it signs.
+
+    Returns
+    -------
+    (numpy.ndarray, numpy.ndarray)
+        Lower and upper bounds over ``PARAMETER_NAMES``.
+    """
+    import itertools
+
+    from telemicro_design.controller import PARAMETER_NAMES, controller_parameters
+
+    par = np.asarray(controller_parameters(design), float)
+    lo, hi = par.copy(), par.copy()
+    names = [n for n in tunable_parameters(design) if _value(design, n) != 0]
+    if not _passes(design):
+        return lo, hi  # a forced build: nothing is tunable
+    step = {}
+    for n in names:
+        v = _value(design, n)
+        up = down = 0
+        for i, f in enumerate(BOX_LADDER):
+            if not _passes(_with(design, {n: v * f})):
+                break
+            up = i + 1
+        for i, f in enumerate(BOX_LADDER):
+            if not _passes(_with(design, {n: v / f})):
+                break
+            down = i + 1
+        step[n] = [down, up]
+
+    def bounds(n):
+        v, (d, u) = _value(design, n), step[n]
+        return (v / BOX_LADDER[d - 1] if d else v, v * BOX_LADDER[u - 1] if u else v)
+
+    for group in _groups(design, names):
+        while True:
+            corners = itertools.product(*[bounds(n) for n in group])
+            if all(_passes(_with(design, dict(zip(group, c)))) for c in corners):
+                break
+            for n in group:  # narrow the whole group one ladder step
+                step[n] = [max(0, step[n][0] - 1), max(0, step[n][1] - 1)]
+            if all(s == [0, 0] for s in (step[n] for n in group)):
+                break
+    index = {n: i for i, n in enumerate(PARAMETER_NAMES)}
+    for n in names:
+        lo[index[n]], hi[index[n]] = bounds(n)
+    return lo, hi
 
 
 def candidate_design(design, changes: Mapping[str, float]):
@@ -197,7 +334,7 @@ def decode_reply(buf: bytes, key: bytes) -> dict:
     status, seq, cycle, session = struct.unpack_from("<HQQQ", buf, 6)
     text = buf[64:_MAC_OFF].split(b"\0", 1)[0].decode("utf-8", "replace")
     return {"status": status, "reason": STATUS[status] if status < len(STATUS) else f"status {status}",
-            "seq": seq, "cycle": cycle, "session": session, "text": text}
+            "seq": seq, "cycle": cycle, "session": session, "design_sha256": buf[32:64].hex(), "text": text}
 
 
 class TuningClient:
@@ -221,6 +358,8 @@ class TuningClient:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.settimeout(timeout)
         self._session: int | None = None
+        #: design_sha256 of the design the loop runs (from its answer to the session request)
+        self.loop_design: str | None = None
 
     def close(self) -> None:
         self.sock.close()
@@ -254,7 +393,8 @@ class TuningClient:
     def session(self) -> int:
         """The running loop's session id (asked once, then cached)."""
         if self._session is None:
-            self._session = self._exchange(encode_session_request(), None)["session"]
+            rep = self._exchange(encode_session_request(), None)
+            self._session, self.loop_design = rep["session"], rep["design_sha256"]
         return self._session
 
     def send(self, par: Sequence[float], design_sha256: bytes = b"", seq: int | None = None) -> dict:
@@ -321,15 +461,30 @@ def tune(design_path: str | Path, changes: Mapping[str, float], *, port: int | N
         failed = [f"{c.id} ({c.parameters})" for c in report.failed()]
         raise TuningRejected(f"the update {dict(changes)} fails the deployment gate (checks {', '.join(failed)}); "
                              "nothing was sent and the running gains are unchanged", failed)
+    from telemicro_design.controller import PARAMETER_NAMES
+
+    lo, hi = admissible_box(design)
+    par = [float(v) for v in controller_parameters(cand)]
+    for i, (v, a, b) in enumerate(zip(par, lo, hi)):
+        if not a <= v <= b:
+            name = PARAMETER_NAMES[i]
+            raise TuningRejected(f"{name} = {v:.9g} is outside its admissible box [{a:.9g}, {b:.9g}] (every vertex of it "
+                                 "passes the gate; the loop enforces it): nothing was sent", [f"box ({name})"])
     key = load_key(design)
     port = port if port is not None else design.runtime.get("tuning_port", 0)
     if isinstance(port, bool) or not isinstance(port, int) or not 1 <= port <= 65535:
         raise TuningError(f"{design_path}: tuning port {port!r}: pass --port P or set [runtime] tuning_port to a port "
                           "in 1..65535")
-    par = [float(v) for v in controller_parameters(cand)]
-    sha = hashlib.sha256(Path(design_path).read_bytes()).digest()
+    from .seal import design_digest
+
     with TuningClient(port, key, host, timeout) as client:
-        rep = client.send(par, sha)
+        client.session()
+        mine = {design_digest(design, forced)[0]: forced for forced in (False, True)}
+        if client.loop_design not in mine:
+            raise TuningError(f"the loop at {host}:{port} runs design {client.loop_design[:16]}..., not {design_path} "
+                              f"({next(iter(mine))[:16]}...): tune with the design the loop was generated from; "
+                              "nothing was sent")
+        rep = client.send(par, bytes.fromhex(client.loop_design))
     if rep["status"] != 0:
         raise TuningError(f"the loop refused the update: {rep['text']}")
     return TuneResult(dict(changes), len(report.checks), int(rep["cycle"]), rep)

@@ -250,5 +250,5 @@ def test_runtime_limits_validation():
     assert runtime_limits({"slave_voltage_max": 60.0, "other_setting": "x"})["slave_voltage_max"] == 60.0
     with pytest.raises(CodegenError, match=r"\[runtime\] q2_min = 0.001 must be below q2_max = 0.0002"):
         runtime_limits({"q2_min": 1e-3})
-    with pytest.raises(CodegenError, match=r"\[runtime\] stale_cycles = 0: expected an integer in \[1, 1000\]"):
+    with pytest.raises(CodegenError, match=r"\[runtime\] stale_cycles = 0: expected an integer in \[1, 10000\]"):
         runtime_limits({"stale_cycles": 0})

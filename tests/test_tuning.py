@@ -20,6 +20,7 @@ import pytest
 from telemicro_design.controller import controller_parameters
 from telemicro_design.design import load_design, save_design
 from telemicro_runtime import tuning as tn
+from telemicro_runtime.seal import design_digest
 
 ROOT = Path(__file__).resolve().parents[1]
 C = ROOT / "telemicro_runtime" / "c"
@@ -31,12 +32,15 @@ DRIVER = r"""
 #include <string.h>
 #include <time.h>
 #include "tm_tuning.h"
-/* usage: drv PAR_FILE KEY_FILE SECONDS PORT_FILE -> JSON: events, final par, counters.
+/* usage: drv PAR_FILE KEY_FILE SECONDS PORT_FILE DESIGN_SHA256 -> JSON: events, final par, counters.
  * Stops early when PORT_FILE.stop exists (looked at every 1000 cycles). */
 int main(int argc, char **argv)
 {
-    if (argc != 5)
+    if (argc != 6 || strlen(argv[5]) != 64)
         return 2;
+    uint8_t design[32];
+    for (int i = 0; i < 32; i++)
+        sscanf(argv[5] + 2 * i, "%2hhx", &design[i]);
     static double par[64];
     int n = 0;
     FILE *f = fopen(argv[1], "r");
@@ -50,7 +54,7 @@ int main(int argc, char **argv)
         fprintf(stderr, "%s\n", err);
         return 1;
     }
-    tm_tuning_config cfg = {"127.0.0.1", 0, key, (size_t)kl, n, par, NULL, NULL, 500};
+    tm_tuning_config cfg = {"127.0.0.1", 0, key, (size_t)kl, n, par, NULL, NULL, 500, design, NULL, NULL, NULL};
     tm_tuning *t = tm_tuning_open(&cfg, err, sizeof err);
     if (t == NULL) {
         fprintf(stderr, "%s\n", err);
@@ -125,7 +129,8 @@ def rig(driver, tmp_path):
     par0 = controller_parameters(design)
     (tmp_path / "par.txt").write_text("\n".join(repr(float(v)) for v in par0))
     port_file = tmp_path / "port"
-    proc = subprocess.Popen([str(driver), str(tmp_path / "par.txt"), str(key), "20", str(port_file)],
+    proc = subprocess.Popen([str(driver), str(tmp_path / "par.txt"), str(key), "20", str(port_file),
+                             design_digest(design, False)[0]],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={"PATH": "/usr/bin:/bin", "TSAN_OPTIONS": "halt_on_error=1 exitcode=66"})
     t_end = time.monotonic() + 5
@@ -150,7 +155,7 @@ def test_gated_update_is_applied_at_a_cycle_boundary_and_the_rest_is_refused(rig
     new_kp = design.controller["Kp"] * 1.1
     res = tn.tune(rig["path"], {"Kp": new_kp}, port=port)
     assert res.reply["reason"] == "accepted" and res.applied_cycle > 0
-    assert res.reply["text"] == f"applied 43 entries at cycle {res.applied_cycle}"
+    assert res.reply["text"] == f"applied 43 entries (1 changed) at cycle {res.applied_cycle}"
 
     # Table IV's delta_v = 5 violates (43): refused by the gate, never sent
     with pytest.raises(tn.TuningRejected, match=r"fails the deployment gate \(checks delta_v .*nothing was sent") as exc:
@@ -159,31 +164,45 @@ def test_gated_update_is_applied_at_a_cycle_boundary_and_the_rest_is_refused(rig
 
     with tn.TuningClient(port, key, timeout=0.5) as cl:
         session = cl.session()
+        assert cl.loop_design == design_digest(design, False)[0]
+        sha = bytes.fromhex(cl.loop_design)
+        # an update computed from another design (issue 12: it used to be applied)
+        rep = cl._exchange(tn.encode_update(controller_parameters(design), session=session, seq=time.time_ns(),
+                                            key=key, design_sha256=bytes(32)), None)
+        assert rep["reason"] == "other design" and "tune with the design the loop was generated from" in rep["text"]
+        other = load_design(save_design(design.replace(sample_time=5e-5), rig["path"].with_name("other.toml")))
+        assert controller_parameters(other)[0] == 5e-5
+        rep = cl._exchange(tn.encode_update(controller_parameters(other), session=session, seq=time.time_ns(),
+                                            key=key, design_sha256=bytes.fromhex(design_digest(other, False)[0])), None)
+        assert rep["reason"] == "other design"
+        with pytest.raises(tn.TuningError, match=r"the loop at 127.0.0.1:\d+ runs design [0-9a-f]{16}\.\.\., not .*other"
+                                                 r".toml \([0-9a-f]{16}\.\.\.\): tune with the design the loop was"):
+            tn.tune(rig["path"].with_name("other.toml"), {"Kp": design.controller["Kp"]}, port=port)
         bad_par = list(controller_parameters(tn.candidate_design(design, {"Kv": 1.0})))
         # a replay of a signed packet: refused, with the reason
-        pkt = tn.encode_update(bad_par, session=session, seq=5, key=key)
+        pkt = tn.encode_update(bad_par, session=session, seq=5, key=key, design_sha256=sha)
         rep = cl._exchange(pkt, 5)
         assert rep["reason"] == "replayed" and "not above the last accepted" in rep["text"]
         assert "the running gains are unchanged" in rep["text"]
         # another run's session
-        rep = cl._exchange(tn.encode_update(bad_par, session=session ^ 1, seq=time.time_ns(), key=key), None)
+        rep = cl._exchange(tn.encode_update(bad_par, session=session ^ 1, seq=time.time_ns(), key=key, design_sha256=sha), None)
         assert rep["reason"] == "wrong session"
         # a non-finite value, correctly signed (encode_update refuses to sign one: build it by hand)
-        raw = bytearray(tn.encode_update(bad_par, session=session, seq=time.time_ns(), key=key))
+        raw = bytearray(tn.encode_update(bad_par, session=session, seq=time.time_ns(), key=key, design_sha256=sha))
         struct.pack_into("<d", raw, 64 + 16 * 3 + 8, float("nan"))
         raw[832:] = hmac.new(key, bytes(raw[:832]), hashlib.sha256).digest()
         rep = cl._exchange(bytes(raw), None)
         assert rep["reason"] == "not finite" and "par[3] = nan is not finite" in rep["text"]
         # an index outside the vector
-        rep = cl._exchange(tn.encode_update([1.0], session=session, seq=time.time_ns(), key=key, indices=[43]), None)
+        rep = cl._exchange(tn.encode_update([1.0], session=session, seq=time.time_ns(), key=key, indices=[43], design_sha256=sha), None)
         assert rep["reason"] == "bad index" and "index 43 outside the 43 parameters" in rep["text"]
         # forged (changed after signing) and wrongly keyed packets get no answer at all
-        forged = bytearray(tn.encode_update(bad_par, session=session, seq=time.time_ns(), key=key))
+        forged = bytearray(tn.encode_update(bad_par, session=session, seq=time.time_ns(), key=key, design_sha256=sha))
         forged[72] ^= 1  # the first value: only the signature can tell
         with pytest.raises(tn.TuningError, match="no reply from the loop at 127.0.0.1"):
             cl._exchange(bytes(forged), None)
         with pytest.raises(tn.TuningError, match="no reply from the loop"):
-            cl._exchange(tn.encode_update(bad_par, session=session, seq=time.time_ns(), key=b"k" * 32), None)
+            cl._exchange(tn.encode_update(bad_par, session=session, seq=time.time_ns(), key=b"k" * 32, design_sha256=sha), None)
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             s.sendto(b"TMTU\x01\x01" + bytes(10), ("127.0.0.1", port))   # short
             s.sendto(bytes(tn.PACKET_SIZE + 1), ("127.0.0.1", port))     # oversized
@@ -197,7 +216,8 @@ def test_gated_update_is_applied_at_a_cycle_boundary_and_the_rest_is_refused(rig
     assert t["applied"] == 1 and t["last_applied_cycle"] == res.applied_cycle
     assert t["rejected"] == {"short": 1, "oversized": 1, "bad magic": 0, "wrong version": 0, "wrong type": 0,
                              "bad entry count": 0, "reserved not zero": 0, "bad signature": 2, "wrong session": 1,
-                             "replayed": 1, "bad index": 1, "not finite": 1, "outside box": 0, "loop busy": 0}
+                             "replayed": 1, "bad index": 1, "not finite": 1, "outside box": 0, "loop busy": 0,
+                             "other design": 2, "adds energy": 0}
 
 
 def test_untunable_keys_and_missing_keys_are_named(rig, tmp_path):

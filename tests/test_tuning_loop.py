@@ -6,6 +6,7 @@ boundary) and tm_telemetry.h (every N-th cycle's record to a loopback port).
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import threading
 import time
@@ -92,3 +93,109 @@ def test_tune_port_without_key_is_refused_at_start(wired):
     p = subprocess.run([str(wired / "telemicro_rt"), "--no-rt", "--clock", "free", "--duration", "0.01",
                         "--telemetry-port", "5000", "--telemetry-host", "10.1.2.3"], capture_output=True, text=True)
     assert p.returncode == 1 and "telemetry: host 10.1.2.3 is not a loopback address" in p.stderr
+
+
+# ---------------------------------------------------------------------------------------------
+# issue 12, item 2: tuning bound to the running design, on the real design's loop
+# ---------------------------------------------------------------------------------------------
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def deployed(tmp_path_factory):
+    """corrected_table_iv.toml with a tuning key, generated (gate, admissible box, storage
+    function) and built."""
+    from telemicro_design.design import load_design, save_design
+    from telemicro_runtime.codegen import generate
+
+    d = tmp_path_factory.mktemp("deployed")
+    (d / "tuning.key").write_text(KEY_HEX + "\n")
+    (d / "tuning.key").chmod(0o600)
+    base = load_design(ROOT / "data" / "designs" / "corrected_table_iv.toml")
+    path = save_design(base.replace(runtime={"tuning_key_file": "tuning.key"}), d / "design.toml")
+    other = save_design(load_design(path).replace(sample_time=5e-5), d / "other.toml")
+    generate(path, d / "gen")
+    build(d / "gen")
+    return {"dir": d / "gen", "path": path, "other": other, "key": d / "tuning.key"}
+
+
+def test_tuning_is_bound_to_the_running_design_its_box_and_its_energy(deployed, tmp_path):
+    """The issue's failures, each refused now: an update computed from another design (Ts 5e-5)
+    replaced Ts; delta_v = 5, a 1000 V limit and Kp = 1e300 were applied with the key; a
+    flywheel mass 1 -> 2 put 40 J into the flywheels; changes were not recorded."""
+    from telemicro_design.controller import PARAMETER_NAMES, controller_parameters
+    from telemicro_design.design import load_design
+    from telemicro_runtime import tuning as tn
+    from telemicro_runtime.seal import design_digest
+
+    design = load_design(deployed["path"])
+    par0 = [float(v) for v in controller_parameters(design)]
+    idx = {n: i for i, n in enumerate(PARAMETER_NAMES)}
+    port, key = free_port(), bytes.fromhex(KEY_HEX)
+    out = {}
+
+    def raw(cl, changes, sha):
+        par = list(par0)
+        for n, v in changes.items():
+            par[idx[n]] = v
+        return cl._exchange(tn.encode_update(par, session=cl.session(), seq=time.time_ns(), key=key,
+                                             design_sha256=sha), None)
+
+    def tuner():
+        time.sleep(0.5)
+        try:
+            with pytest.raises(tn.TuningError, match=r"runs design [0-9a-f]{16}\.\.\., not .*other\.toml"):
+                tn.tune(deployed["other"], {"Kp": 5e6}, port=port)
+            with TuningClient(port, key, timeout=2.0) as cl:
+                cl.session()
+                sha = bytes.fromhex(cl.loop_design)
+                assert cl.loop_design == design_digest(design, False)[0]
+                other = [float(v) for v in controller_parameters(load_design(deployed["other"]))]
+                out["other"] = cl._exchange(tn.encode_update(other, session=cl.session(), seq=time.time_ns(), key=key,
+                                                             design_sha256=bytes.fromhex(design_digest(
+                                                                 load_design(deployed["other"]), False)[0])), None)
+                out["Ts"] = raw(cl, {"Ts": 5e-5}, sha)
+                out["delta_v"] = raw(cl, {"delta_v": 5.0}, sha)
+                out["v_slave_max"] = raw(cl, {"v_slave_max": 1000.0}, sha)
+                out["Kp_huge"] = raw(cl, {"Kp": 1e300}, sha)
+            with pytest.raises(tn.TuningError, match=r"the loop refused the update: rejected \(adds energy\)") as exc:
+                tn.tune(deployed["path"], {"L1.M_f": 2.0}, port=port)
+            out["flywheel"] = str(exc.value)
+            with pytest.raises(tn.TuningRejected, match=r"Kp = 1e\+300 is outside its admissible box"):
+                tn.tune(deployed["path"], {"Kp": 1e300}, port=port)
+            out["applied"] = tn.tune(deployed["path"], {"Kp": 4.5e6}, port=port)
+        except BaseException as e:  # reported by the test thread
+            out["error"] = e
+
+    th = threading.Thread(target=tuner)
+    th.start()
+    cmd = run_command(deployed["dir"], duration=2.5, log=tmp_path / "tuned.csv", summary=tmp_path / "s.json",
+                      limits={"missed_periods_max": 10000})  # not a real-time machine: see test_timing.py
+    cmd += ["--tune-port", str(port), "--tune-key-file", str(deployed["key"])]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    th.join()
+    if "error" in out:
+        raise out["error"]
+    assert p.returncode == 0, p.stderr
+    assert out["other"]["reason"] == "other design"
+    assert out["Ts"]["reason"] == "outside box" and "Ts = 5e-05: Ts is not tunable online" in out["Ts"]["text"]
+    assert out["delta_v"]["reason"] == "outside box"
+    assert re.search(r"delta_v = 5 is outside its admissible box \[0\.16\d*, 0\.82\]", out["delta_v"]["text"])
+    assert "v_slave_max = 1000: v_slave_max is not tunable online (fixed at 150" in out["v_slave_max"]["text"]
+    assert re.search(r"Kp = 1e\+300 is outside its admissible box \[1000000, 25000000\]", out["Kp_huge"]["text"])
+    m = re.search(r"it would add ([\d.]+) J to the controller at its current state \(flywheels \+([\d.]+) J",
+                  out["flywheel"])
+    assert m and float(m.group(2)) > 30.0, out["flywheel"]  # 0.5 * (2 - 1) * 9^2 = 40.5 J at the initial speed
+    c = out["applied"].applied_cycle
+    s = json.loads((tmp_path / "s.json").read_text())
+    t = s["tuning"]
+    assert t["applied"] == 1 and t["rejected"]["other design"] == 1 and t["rejected"]["outside box"] == 4
+    assert t["rejected"]["adds energy"] == 1
+    assert t["changes"] == [{"cycle": c, "seq": out["applied"].reply["seq"], "name": "Kp", "old": 5e6, "new": 4.5e6,
+                             "energy_J": t["changes"][0]["energy_J"]}]
+    assert t["changes"][0]["energy_J"] <= 0.0  # a softer spring gives energy back
+    log = load_experiment(tmp_path / "tuned.csv")
+    kp = log.extra["par_Kp"]
+    assert np.all(kp[:c] == 5e6) and np.all(kp[c:] == 4.5e6) and log.extra["par_M_f_L1"].max() == 1.0
+    assert "par_Ts" not in log.extra and "par_v_slave_max" not in log.extra  # not tunable: no column
+    assert load_experiment(tmp_path / "tuned.csv").metadata["run"]["tuning"]["changes"] == t["changes"]

@@ -28,6 +28,15 @@ int tm_controller_step(tm_controller *c, const double *meas, const double *state
                        double *cmd, double *state_next, double *diag);
 void tm_controller_free(tm_controller *c);
 
+/* The controller's stored energy at a state (only when TM_HAVE_STORAGE):
+ * controller_storage(state, par) -> storage[TM_N_STORAGE] [J] (telemicro_design.controller's
+ * controller_storage_function: flywheels, shape spring, locked spring).  Online tuning refuses a
+ * change that would raise their sum at the loop's current state. */
+typedef tm_casadi_work tm_storage;
+int tm_storage_init(tm_storage *s);
+int tm_storage_eval(tm_storage *s, const double *state, const double *par, double *storage);
+void tm_storage_free(tm_storage *s);
+
 /* The simulated rig's plant (only when TM_HAVE_PLANT):
  * plant_output(x, t) -> meas;  plant_step(x, volt, t) -> (x_next, meas). */
 typedef struct {

@@ -58,6 +58,26 @@ void tm_controller_free(tm_controller *c)
     work_free(c);
 }
 
+#if TM_HAVE_STORAGE
+int tm_storage_init(tm_storage *s)
+{
+    return work_init(s, controller_storage_work);
+}
+
+int tm_storage_eval(tm_storage *s, const double *state, const double *par, double *storage)
+{
+    s->arg[0] = state;
+    s->arg[1] = par;
+    s->res[0] = storage;
+    return controller_storage(s->arg, s->res, s->iw, s->w, 0);
+}
+
+void tm_storage_free(tm_storage *s)
+{
+    work_free(s);
+}
+#endif
+
 #if TM_HAVE_PLANT
 int tm_plant_init(tm_plant *p)
 {

@@ -81,19 +81,35 @@ static int seal(tm_run *x, char *err, size_t errlen)
     return 0;
 }
 
+/* The record's columns: fixed, cmd_*, state_*, par_* (tunable parameters, with tuning), diag_*. */
 static void log_columns(tm_run *x)
 {
-    for (int j = 0; j < COL_STATE; j++)
+    int j = 0;
+    for (; j < COL_STATE; j++)
         x->cols[j] = tm_fixed_columns[j];
-    for (int j = 0; j < LOG_WIDTH - COL_STATE; j++) {
-        if (j < N_CMD_EXTRA)
-            snprintf(x->names[j], sizeof x->names[j], "cmd_%s", tm_cmd_extra_names[j]);
-        else if (j < N_CMD_EXTRA + TM_N_STATE)
-            snprintf(x->names[j], sizeof x->names[j], "state_%s", tm_state_names[j - N_CMD_EXTRA]);
-        else
-            snprintf(x->names[j], sizeof x->names[j], "diag_%s", tm_diag_names[j - N_CMD_EXTRA - TM_N_STATE]);
-        x->cols[COL_STATE + j] = x->names[j];
+    char (*nm)[96] = x->names;
+    for (int i = 0; i < N_CMD_EXTRA; i++, j++, nm++) {
+        snprintf(*nm, sizeof *nm, "cmd_%s", tm_cmd_extra_names[i]);
+        x->cols[j] = *nm;
     }
+    for (int i = 0; i < TM_N_STATE; i++, j++, nm++) {
+        snprintf(*nm, sizeof *nm, "state_%s", tm_state_names[i]);
+        x->cols[j] = *nm;
+    }
+    x->n_tuned = 0;
+    for (int i = 0; i < TM_N_PAR && x->o.tune_port > 0; i++) {
+        if (!(tm_tune_box_min[i] < tm_tune_box_max[i]))
+            continue;
+        x->tuned[x->n_tuned++] = i;
+        snprintf(*nm, sizeof *nm, "par_%s", tm_par_names[i]);
+        x->cols[j++] = *nm++;
+    }
+    x->col_diag = j;
+    for (int i = 0; i < TM_N_DIAG; i++, j++, nm++) {
+        snprintf(*nm, sizeof *nm, "diag_%s", tm_diag_names[i]);
+        x->cols[j] = *nm;
+    }
+    x->width = j;
 }
 
 /* Releases what startup() opened, in reverse order; safe to call after any partial start-up. */
@@ -110,6 +126,12 @@ static void cleanup(tm_run *x)
     x->tel = NULL;
     tm_tuning_close(x->tun);
     x->tun = NULL;
+#if TM_HAVE_STORAGE
+    if (x->storage_open) {
+        tm_storage_free(&x->storage);
+        x->storage_open = 0;
+    }
+#endif
     if (x->log_open) {
         tm_log_free(&x->log);
         x->log_open = 0;
@@ -149,6 +171,71 @@ static void watchdog_fired(void *ctx, long long now, long long alive_until)
     pthread_mutex_unlock(&x->io);
 }
 
+/* The tuning hook's check at the cycle it would apply an update (tm_tuning.h): the controller's
+ * stored energy at its current state may not rise by more than tuning_energy_max. */
+static int admit_update(void *ctx, const double *par, const double *next, double *energy, char *why, size_t len)
+{
+    tm_run *x = ctx;
+    *energy = 0.0;
+#if TM_HAVE_STORAGE
+    double before[TM_ALLOC(TM_N_STORAGE)], after[TM_ALLOC(TM_N_STORAGE)];
+    if (tm_storage_eval(&x->storage, x->state, par, before) != 0 || tm_storage_eval(&x->storage, x->state, next, after)) {
+        snprintf(why, len, "its energy could not be evaluated");
+        return -1;
+    }
+    double added = 0.0;
+    for (int i = 0; i < TM_N_STORAGE; i++)
+        added += after[i] - before[i];
+    *energy = added;
+    if (!(added <= x->o.limits.tune_energy_max)) {
+        snprintf(why, len, "it would add %.6g J to the controller at its current state (flywheels %+.6g J, shape "
+                 "spring %+.6g J, locked spring %+.6g J; limit tuning_energy_max = %g J)", added,
+                 after[0] - before[0], TM_N_STORAGE > 1 ? after[1] - before[1] : 0.0,
+                 TM_N_STORAGE > 2 ? after[2] - before[2] : 0.0, x->o.limits.tune_energy_max);
+        return -1;
+    }
+#else
+    (void)x;
+    (void)par;
+    (void)next;
+    (void)why;
+    (void)len;
+#endif
+    return 0;
+}
+
+static int hexbyte(const char *h)
+{
+    int v = 0;
+    for (int i = 0; i < 2; i++) {
+        char c = h[i];
+        v = v * 16 + (c >= '0' && c <= '9' ? c - '0' : c >= 'a' && c <= 'f' ? c - 'a' + 10 : -1000);
+    }
+    return v;
+}
+
+static int tuning_start(tm_run *x, char *err, size_t errlen)
+{
+    static uint8_t design[32];
+    int have_design = strlen(tm_design_sha256) == 64;
+    for (int i = 0; i < 32 && have_design; i++) {
+        int b = hexbyte(tm_design_sha256 + 2 * i);
+        have_design = b >= 0;
+        design[i] = (uint8_t)b;
+    }
+#if TM_HAVE_STORAGE
+    if (tm_storage_init(&x->storage) != 0) {
+        snprintf(err, errlen, "cannot allocate the storage function's work vectors");
+        return -1;
+    }
+    x->storage_open = 1;
+#endif
+    tm_tuning_config cfg = {x->o.tune_bind, x->o.tune_port, NULL, 0, TM_N_PAR, x->par, tm_tune_box_min,
+                            tm_tune_box_max, 200, have_design ? design : NULL, tm_par_names, admit_update, x};
+    x->tun = tm_tuning_start(&cfg, x->o.tune_allow_remote, x->o.tune_key, err, errlen);
+    return x->tun != NULL ? 0 : -1;
+}
+
 /* Everything is allocated and opened here, nothing in the loop.  0, or -1 with the reason in
  * err (the caller runs cleanup()). */
 static int startup(tm_run *x, char *err, size_t errlen)
@@ -184,13 +271,12 @@ static int startup(tm_run *x, char *err, size_t errlen)
 
     log_columns(x);
     if (x->o.tel_port > 0 && (x->tel = tm_telemetry_start(x->o.tel_host, x->o.tel_port, x->o.tel_decimation, x->cols,
-                                                          LOG_WIDTH, tm_sample_time, err, errlen)) == NULL)
+                                                          x->width, tm_sample_time, err, errlen)) == NULL)
         return -1;
-    if (x->o.tune_port > 0 && (x->tun = tm_tuning_start(x->o.tune_bind, x->o.tune_allow_remote, x->o.tune_port,
-                                                        x->o.tune_key, TM_N_PAR, x->par, err, errlen)) == NULL)
+    if (x->o.tune_port > 0 && tuning_start(x, err, errlen) != 0)
         return -1;
     if (x->o.log_path != NULL) {
-        const size_t width = x->o.log_diag ? LOG_WIDTH : LOG_WIDTH - TM_N_DIAG; /* diag columns come last */
+        const size_t width = (size_t)(x->o.log_diag ? x->width : x->col_diag); /* diag columns come last */
         if (!x->o.overwrite_log && (access(x->o.log_path, F_OK) == 0 || tm_sidecar_exists(x->o.log_path, err, errlen))) {
             if (access(x->o.log_path, F_OK) == 0)
                 snprintf(err, errlen, "log: %s exists; a log is never replaced: give another --log, remove it, or pass "
@@ -280,8 +366,10 @@ static void fill_record(tm_run *x, const tm_sample *smp, const double *cmd, cons
         rec[COL_STATE + j] = cmd[TM_N_CMD + j];
     for (int j = 0; j < TM_N_STATE; j++)
         rec[COL_STATE0 + j] = x->state_next[j];
+    for (int j = 0; j < x->n_tuned; j++) /* the gains this cycle ran with */
+        rec[COL_PAR0 + j] = x->par[x->tuned[j]];
     for (int j = 0; j < TM_N_DIAG; j++)
-        rec[COL_STATE0 + TM_N_STATE + j] = x->diag[j];
+        rec[x->col_diag + j] = x->diag[j];
 }
 
 /* One cycle at deadline index k: 0, or 1 when a fault latched the safe state (the faulting

@@ -61,7 +61,8 @@ void tm_options_usage(FILE *f)
             "                       --tune-bind A (default 127.0.0.1; another address needs --tune-allow-remote)\n"
             "  --rig-opt KEY=VALUE  backend option (sim: inject=nan|range|stale@CYCLE[:CHANNEL], stall@CYCLE:US)\n"
             "  --set KEY=VALUE      narrow a limit: {theta,q2,F1,F2}_{min,max}, {master,slave}_voltage_{min,max}\n"
-            "                       (inside the design's [runtime] range), stale_cycles, missed_periods_max (1..%d)\n"
+            "                       (inside the design's [runtime] range), stale_cycles, missed_periods_max (1..%d),\n"
+            "                       tuning_energy_max [J] (at most the design's)\n"
             "  --inject-stall C:US  stall cycle C for US microseconds in the loop itself (tests the timing watchdog)\n"
             "  --expect-tables HEX  refuse to run unless the compiled-in tables hash to HEX (manifest.json)\n"
             "  --parent-pid PID     stop with zero outputs when process PID (the launcher) is gone\n"
@@ -93,6 +94,13 @@ static double *limit_slot(tm_limits *l, const char *key)
     return NULL;
 }
 
+static int *count_slot(tm_limits *l, const char *key);
+
+static double *energy_slot(tm_limits *l, const char *key)
+{
+    return strcmp(key, "tuning_energy_max") == 0 ? &l->tune_energy_max : NULL;
+}
+
 static int *count_slot(tm_limits *l, const char *key)
 {
     if (strcmp(key, "stale_cycles") == 0)
@@ -103,7 +111,7 @@ static int *count_slot(tm_limits *l, const char *key)
 }
 
 static const char set_keys[] = "{theta,q2,F1,F2}_{min,max}, {master,slave}_voltage_{min,max}, stale_cycles, "
-                               "missed_periods_max";
+                               "missed_periods_max, tuning_energy_max";
 
 int tm_limits_set(tm_limits *l, const char *kv, tm_override *record, char *why, size_t len)
 {
@@ -117,6 +125,8 @@ int tm_limits_set(tm_limits *l, const char *kv, tm_override *record, char *why, 
     key[eq - kv] = 0;
     const char *val = eq + 1;
     double *slot = limit_slot(l, key);
+    if (slot == NULL)
+        slot = energy_slot(l, key);
     int *count = count_slot(l, key);
     if (slot == NULL && count == NULL) {
         snprintf(why, len, "--set %s: expected KEY=NUMBER with KEY one of %s", kv, set_keys);
@@ -179,6 +189,11 @@ int tm_limits_check(const tm_limits *l, const tm_limits *design, char *why, size
             return -1;
     if (l->stale_cycles < 1 || l->stale_cycles > TM_COUNT_MAX) {
         snprintf(why, len, "limit stale_cycles = %d: expected an integer in [1, %d]", l->stale_cycles, TM_COUNT_MAX);
+        return -1;
+    }
+    if (!(l->tune_energy_max >= 0.0 && l->tune_energy_max <= design->tune_energy_max)) {
+        snprintf(why, len, "limit tuning_energy_max = %g J: expected a number in [0, %g] (the design's; --set may only "
+                 "lower it)", l->tune_energy_max, design->tune_energy_max);
         return -1;
     }
     if (l->missed_periods_max < 1 || l->missed_periods_max > TM_COUNT_MAX) {

@@ -19,15 +19,17 @@
 #include "tm_watchdog.h"
 
 /* Log record layout: the columns of the CSV, in this order (the design's extra command
- * entries, controller state and diagnostics follow). */
+ * entries cmd_*, the controller state state_*, with online tuning the tunable parameters
+ * par_*, and the diagnostics diag_* follow; the diagnostics come last, --no-log-diag drops them). */
 enum {
     COL_TIME = 0, COL_PERIOD, COL_THETA, COL_POSITION, COL_F1, COL_FORCE,
     COL_T1, COL_T2, COL_CMD_VM, COL_CMD_VS, COL_VM, COL_VOLTAGE, COL_SATURATED,
     COL_LATENCY, COL_COMPUTE, COL_STATE
 };
 #define N_CMD_EXTRA (TM_N_CMD_OUT - TM_N_CMD)
-#define LOG_WIDTH (COL_STATE + N_CMD_EXTRA + TM_N_STATE + TM_N_DIAG)
 #define COL_STATE0 (COL_STATE + N_CMD_EXTRA)
+#define COL_PAR0 (COL_STATE0 + TM_N_STATE)
+#define LOG_WIDTH_MAX (COL_PAR0 + TM_N_PAR + TM_N_DIAG)
 
 extern const char *const tm_fixed_columns[COL_STATE];
 
@@ -64,9 +66,17 @@ typedef struct {
     /* the controller's running vectors */
     double state[TM_ALLOC(TM_N_STATE)], state_next[TM_ALLOC(TM_N_STATE)], diag[TM_ALLOC(TM_N_DIAG)];
     double par[TM_ALLOC(TM_N_PAR)];
-    double record[LOG_WIDTH];
-    const char *cols[LOG_WIDTH];
-    char names[TM_ALLOC(LOG_WIDTH - COL_STATE)][96];
+    double record[LOG_WIDTH_MAX];
+    const char *cols[LOG_WIDTH_MAX];
+    char names[TM_ALLOC(LOG_WIDTH_MAX - COL_STATE)][96];
+    int width;                    /* columns of this run's record */
+    int n_tuned;                  /* par_* columns (tunable parameters, with --tune-port) */
+    int tuned[TM_ALLOC(TM_N_PAR)];
+    int col_diag;                 /* first diag_* column */
+#if TM_HAVE_STORAGE
+    tm_storage storage;           /* the controller's stored energy, for tuning's admit check */
+    int storage_open;
+#endif
 
     /* timing */
     long long period, n_periods, t_start;

@@ -35,6 +35,7 @@ typedef struct {
     double volt_max[TM_N_OUT];
     int stale_cycles; /* a sensor batch not updated for this many cycles is a fault */
     int missed_periods_max; /* this many periods in a row without a completed cycle is a fault */
+    double tune_energy_max; /* [J] an online update may add at most this to the controller's energy */
 } tm_limits;
 
 extern const tm_limits tm_limits_default;

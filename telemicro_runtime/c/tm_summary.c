@@ -54,7 +54,8 @@ static void limits_json(FILE *f, const tm_limits *l)
         snprintf(k, sizeof k, "%s_max", tm_out_names[i]);
         key_num(f, k, l->volt_max[i], ", ");
     }
-    fprintf(f, "\"stale_cycles\": %d, \"missed_periods_max\": %d}", l->stale_cycles, l->missed_periods_max);
+    fprintf(f, "\"stale_cycles\": %d, \"missed_periods_max\": %d, ", l->stale_cycles, l->missed_periods_max);
+    key_num(f, "tuning_energy_max", l->tune_energy_max, "}");
 }
 
 void tm_summary_json(FILE *f, const tm_run *x, int final)

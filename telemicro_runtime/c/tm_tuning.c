@@ -44,6 +44,8 @@ const char *tm_tune_reason_name(tm_tune_reason r)
     case TM_TUNE_NONFINITE: return "not finite";
     case TM_TUNE_BOX: return "outside box";
     case TM_TUNE_BUSY: return "loop busy";
+    case TM_TUNE_DESIGN: return "other design";
+    case TM_TUNE_ENERGY: return "adds energy";
     default: return "unknown reason";
     }
 }
@@ -179,6 +181,13 @@ tm_tune_reason tm_tune_validate(const tm_tune_msg *m, uint64_t session, uint64_t
 
 /* ---- the receiver ---- */
 
+typedef struct {
+    long long cycle;
+    uint64_t seq;
+    int index;
+    double old, value, energy;
+} tm_tune_change;
+
 struct tm_tuning {
     int fd;
     int port;
@@ -191,7 +200,16 @@ struct tm_tuning {
     uint64_t session;
     uint64_t last_seq;
     int apply_timeout_ms;
-    _Atomic int slot;              /* 0 empty, 1 pending (thread -> loop), 3 being copied, 2 taken */
+    uint8_t design[32];
+    int have_design;
+    const char *const *names;
+    int (*admit)(void *, const double *, const double *, double *, char *, size_t);
+    void *admit_ctx;
+    double pending_energy;         /* written by the loop before it reports taken (2) */
+    char refused[200];             /* written by the loop before it reports refused (4) */
+    tm_tune_change *changes;       /* TM_TUNE_RECORD_MAX */
+    unsigned long long n_changes;
+    _Atomic int slot;              /* 0 empty, 1 pending (thread -> loop), 3 being claimed, 2 taken, 4 refused */
     _Atomic long long taken_cycle;
     _Atomic int stop;
     pthread_t thread;
@@ -213,10 +231,39 @@ static void reply(tm_tuning *t, const struct sockaddr_in *to, uint64_t seq, tm_t
     r.seq = seq;
     r.cycle = cycle > 0 ? (uint64_t)cycle : 0;
     r.session = t->session;
+    memcpy(r.design_sha256, t->design, 32);
     snprintf(r.text, sizeof r.text, "%s", text);
     uint8_t buf[TM_TUNE_SIZE];
     tm_tune_encode(&r, t->key, t->keylen, buf);
     sendto(t->fd, buf, sizeof buf, 0, (const struct sockaddr *)to, sizeof *to);
+}
+
+static const char *par_name(const tm_tuning *t, int i, char *buf, size_t len)
+{
+    if (t->names != NULL && t->names[i] != NULL && t->names[i][0])
+        return t->names[i];
+    snprintf(buf, len, "par[%d]", i);
+    return buf;
+}
+
+/* The refusal of a value outside its box, with the parameter's name and what the box means. */
+static void name_box(const tm_tuning *t, const tm_tune_msg *m, char *why, size_t len)
+{
+    for (int i = 0; i < m->n; i++) {
+        uint32_t k = m->index[i];
+        double v = m->value[i];
+        if ((t->box_min != NULL && v < t->box_min[k]) || (t->box_max != NULL && v > t->box_max[k])) {
+            char nb[24];
+            const char *name = par_name(t, (int)k, nb, sizeof nb);
+            if (t->box_min[k] == t->box_max[k])
+                snprintf(why, len, "%s = %.9g: %s is not tunable online (fixed at %.9g by the design)", name, v, name,
+                         t->box_min[k]);
+            else
+                snprintf(why, len, "%s = %.9g is outside its admissible box [%.9g, %.9g] (the gate's, at generation)",
+                         name, v, t->box_min[k], t->box_max[k]);
+            return;
+        }
+    }
 }
 
 static void handle(tm_tuning *t, const uint8_t *buf, size_t len, const struct sockaddr_in *from)
@@ -237,8 +284,18 @@ static void handle(tm_tuning *t, const uint8_t *buf, size_t len, const struct so
         return;
     }
     char why[200];
-    r = tm_tune_validate(&m, t->session, t->last_seq, t->n_par, t->shadow, t->box_min, t->box_max, t->pending, why,
-                         sizeof why);
+    if (t->have_design && memcmp(m.design_sha256, t->design, 32) != 0) {
+        r = TM_TUNE_DESIGN;
+        snprintf(why, sizeof why, "the update was computed from design %02x%02x%02x%02x..., this loop runs "
+                 "%02x%02x%02x%02x...: tune with the design the loop was generated from", m.design_sha256[0],
+                 m.design_sha256[1], m.design_sha256[2], m.design_sha256[3], t->design[0], t->design[1], t->design[2],
+                 t->design[3]);
+    } else {
+        r = tm_tune_validate(&m, t->session, t->last_seq, t->n_par, t->shadow, t->box_min, t->box_max, t->pending, why,
+                             sizeof why);
+        if (r == TM_TUNE_BOX)
+            name_box(t, &m, why, sizeof why);
+    }
     if (r != TM_TUNE_OK) {
         t->count[r]++;
         char text[256];
@@ -250,7 +307,8 @@ static void handle(tm_tuning *t, const uint8_t *buf, size_t len, const struct so
     atomic_store_explicit(&t->slot, 1, memory_order_release);
     struct timespec step = {0, 200000};
     for (int waited = 0; waited < t->apply_timeout_ms * 5; waited++) {
-        if (atomic_load_explicit(&t->slot, memory_order_acquire) == 2)
+        int sl = atomic_load_explicit(&t->slot, memory_order_acquire);
+        if (sl == 2 || sl == 4)
             break;
         nanosleep(&step, NULL);
     }
@@ -261,15 +319,34 @@ static void handle(tm_tuning *t, const uint8_t *buf, size_t len, const struct so
                                                "the running gains are unchanged");
         return;
     }
-    while (atomic_load_explicit(&t->slot, memory_order_acquire) != 2) /* claimed (3): the copy takes ns */
+    int sl;
+    while ((sl = atomic_load_explicit(&t->slot, memory_order_acquire)) != 2 && sl != 4) /* claimed (3): ns */
         nanosleep(&step, NULL);
     long long cyc = atomic_load(&t->taken_cycle);
+    if (sl == 4) { /* the loop refused it at its current state */
+        t->count[TM_TUNE_ENERGY]++;
+        char text[320];
+        snprintf(text, sizeof text, "rejected (adds energy): at cycle %lld %s; the running gains are unchanged", cyc,
+                 t->refused);
+        atomic_store(&t->slot, 0);
+        reply(t, from, m.seq, TM_TUNE_ENERGY, cyc, text);
+        return;
+    }
+    unsigned changed = 0;
+    for (int i = 0; i < t->n_par; i++) {
+        if (t->pending[i] == t->shadow[i])
+            continue;
+        changed++;
+        if (t->n_changes < TM_TUNE_RECORD_MAX)
+            t->changes[t->n_changes] = (tm_tune_change){cyc, m.seq, i, t->shadow[i], t->pending[i], t->pending_energy};
+        t->n_changes++;
+    }
     memcpy(t->shadow, t->pending, sizeof(double) * (size_t)t->n_par);
     t->applied++;
     t->last_applied_cycle = cyc;
     t->count[TM_TUNE_OK]++;
-    char text[128];
-    snprintf(text, sizeof text, "applied %u entries at cycle %lld", (unsigned)m.n, cyc);
+    char text[160];
+    snprintf(text, sizeof text, "applied %u entries (%u changed) at cycle %lld", (unsigned)m.n, changed, cyc);
     atomic_store(&t->slot, 0);
     reply(t, from, m.seq, TM_TUNE_OK, cyc, text);
 }
@@ -301,8 +378,14 @@ int tm_tuning_poll(tm_tuning *t, double *par, long long cycle)
     int pending = 1; /* claim it (3), so that the receiver's timeout cannot withdraw it mid-copy */
     if (!atomic_compare_exchange_strong_explicit(&t->slot, &pending, 3, memory_order_acquire, memory_order_relaxed))
         return 0;
-    memcpy(par, t->pending, sizeof(double) * (size_t)t->n_par);
     atomic_store(&t->taken_cycle, cycle);
+    double energy = 0.0;
+    if (t->admit != NULL && t->admit(t->admit_ctx, par, t->pending, &energy, t->refused, sizeof t->refused) != 0) {
+        atomic_store_explicit(&t->slot, 4, memory_order_release);
+        return 0;
+    }
+    t->pending_energy = energy;
+    memcpy(par, t->pending, sizeof(double) * (size_t)t->n_par);
     atomic_store_explicit(&t->slot, 2, memory_order_release);
     return 1;
 }
@@ -345,6 +428,19 @@ tm_tuning *tm_tuning_open(const tm_tuning_config *cfg, char *err, size_t errlen)
     t->keylen = cfg->keylen;
     t->n_par = cfg->n_par;
     t->apply_timeout_ms = cfg->apply_timeout_ms > 0 ? cfg->apply_timeout_ms : 200;
+    if (cfg->design_sha256 != NULL) {
+        memcpy(t->design, cfg->design_sha256, 32);
+        t->have_design = 1;
+    }
+    t->names = cfg->names;
+    t->admit = cfg->admit;
+    t->admit_ctx = cfg->admit_ctx;
+    t->changes = calloc(TM_TUNE_RECORD_MAX, sizeof *t->changes);
+    if (t->changes == NULL) {
+        snprintf(err, errlen, "tuning: out of memory");
+        tm_tuning_close(t);
+        return NULL;
+    }
     if (RAND_bytes((unsigned char *)&t->session, sizeof t->session) != 1 || t->session == 0) {
         snprintf(err, errlen, "tuning: no random session id from OpenSSL");
         tm_tuning_close(t);
@@ -405,7 +501,16 @@ void tm_tuning_json(FILE *f, tm_tuning *t)
             t->port, (unsigned long long)t->session, t->applied, t->last_applied_cycle);
     for (int r = 1; r < TM_TUNE_N_REASONS; r++)
         fprintf(f, "%s\"%s\": %llu", r > 1 ? ", " : "", tm_tune_reason_name((tm_tune_reason)r), t->count[r]);
-    fputs("}}", f);
+    fprintf(f, "}, \"changes_total\": %llu, \"changes\": [", t->n_changes);
+    for (unsigned long long i = 0; i < t->n_changes && i < TM_TUNE_RECORD_MAX; i++) {
+        const tm_tune_change *c = &t->changes[i];
+        char nb[24];
+        fprintf(f, "%s{\"cycle\": %lld, \"seq\": %llu, \"name\": \"%s\", \"old\": %.17g, \"new\": %.17g, "
+                   "\"energy_J\": %.17g}",
+                i ? ", " : "", c->cycle, (unsigned long long)c->seq, par_name(t, c->index, nb, sizeof nb), c->old,
+                c->value, isfinite(c->energy) ? c->energy : 0.0);
+    }
+    fputs("]}", f);
 }
 
 void tm_tuning_close(tm_tuning *t)
@@ -420,6 +525,7 @@ void tm_tuning_close(tm_tuning *t)
     free(t->pending);
     free(t->box_min);
     free(t->box_max);
+    free(t->changes);
     free(t);
 }
 
@@ -432,10 +538,11 @@ int tm_tuning_read_key(const char *path, uint8_t *key, size_t cap, char *err, si
     return n;
 }
 
-tm_tuning *tm_tuning_start(const char *bind_addr, int allow_remote, int port, const char *key_file, int n_par,
-                           const double *par, char *err, size_t errlen)
+tm_tuning *tm_tuning_start(const tm_tuning_config *base, int allow_remote, const char *key_file, char *err,
+                           size_t errlen)
 {
     struct in_addr a;
+    const char *bind_addr = base->bind_addr;
     if (bind_addr != NULL && inet_pton(AF_INET, bind_addr, &a) == 1 && (ntohl(a.s_addr) >> 24) != 127 &&
         !allow_remote) {
         snprintf(err, errlen, "tuning: --tune-bind %s is not a loopback address: gain updates would be accepted from "
@@ -451,7 +558,9 @@ tm_tuning *tm_tuning_start(const char *bind_addr, int allow_remote, int port, co
     int kl = tm_tuning_read_key(key_file, key, sizeof key, err, errlen);
     if (kl < 0)
         return NULL;
-    tm_tuning_config cfg = {bind_addr, port, key, (size_t)kl, n_par, par, NULL, NULL, 200};
+    tm_tuning_config cfg = *base;
+    cfg.key = key;
+    cfg.keylen = (size_t)kl;
     tm_tuning *t = tm_tuning_open(&cfg, err, errlen);
     OPENSSL_cleanse(key, sizeof key);
     return t;

@@ -8,10 +8,14 @@
  *     to the gate (a key holder can sign anything).
  *   - This module refuses everything that is not such a certificate: wrong size, magic,
  *     version, type or reserved bits, a bad HMAC-SHA256 (OpenSSL, constant-time compare),
- *     another run's session id, a sequence number not above the last accepted one (replay),
- *     an index outside the parameter vector or given twice, a value that is not finite or
- *     outside the optional per-parameter box.  Each refusal is counted and, for an
- *     authenticated request, answered with the reason; the running gains stay untouched.
+ *     another run's session id, another design than the running one (its design_sha256), a
+ *     sequence number not above the last accepted one (replay), an index outside the parameter
+ *     vector or given twice, a value that is not finite or outside the admissible box the gate
+ *     computed at generation (tm_tune_box_min/max: the entries that are not tunable have equal
+ *     bounds), and -- in the loop, at the cycle it would apply -- a change that adds energy to
+ *     the controller at its current state (the admit hook: flywheels, springs).  Each refusal is
+ *     counted and, for an authenticated request, answered with the reason; the running gains
+ *     stay untouched.  Every applied change is recorded (cycle, name, old, new, energy).
  *
  * Threads: a non-real-time thread owns the socket and the crypto; it hands a validated full
  * parameter vector to the loop through a one-slot mailbox.  The loop's hook tm_tuning_poll()
@@ -41,6 +45,7 @@
 #define TM_TUNE_MAX 48
 #define TM_TUNE_MAC_OFF 832
 #define TM_TUNE_MIN_KEY 16
+#define TM_TUNE_RECORD_MAX 1024 /* changes recorded per run (the summary); more are counted */
 
 enum { TM_TUNE_UPDATE = 1, TM_TUNE_REPLY = 2, TM_TUNE_SESSION = 3 };
 
@@ -61,6 +66,8 @@ typedef enum {
     TM_TUNE_NONFINITE,
     TM_TUNE_BOX,       /* outside the configured per-parameter box */
     TM_TUNE_BUSY,      /* the loop did not take the update (not running) */
+    TM_TUNE_DESIGN,    /* computed from another design than the one running (design_sha256) */
+    TM_TUNE_ENERGY,    /* would add energy to the controller at its current state */
     TM_TUNE_N_REASONS
 } tm_tune_reason;
 
@@ -98,6 +105,12 @@ typedef struct {
     const double *box_min;  /* optional, n_par each */
     const double *box_max;
     int apply_timeout_ms;   /* how long the thread waits for the loop to take an update (default 200) */
+    const uint8_t *design_sha256;   /* 32 bytes: updates must carry it (NULL: not checked) */
+    const char *const *names;       /* n_par names, for the record (NULL: par[i]) */
+    /* Called by the loop (tm_tuning_poll) with the running and the new vector: 0 admits it
+     * (*energy: what it adds [J]), -1 refuses with the reason in why. */
+    int (*admit)(void *ctx, const double *par, const double *next, double *energy, char *why, size_t whylen);
+    void *admit_ctx;
 } tm_tuning_config;
 
 typedef struct tm_tuning tm_tuning;
@@ -109,16 +122,17 @@ tm_tuning *tm_tuning_open(const tm_tuning_config *cfg, char *err, size_t errlen)
 int tm_tuning_poll(tm_tuning *t, double *par, long long cycle);
 int tm_tuning_port(const tm_tuning *t);
 uint64_t tm_tuning_session(const tm_tuning *t);
-/* {"port", "session", "applied", "last_applied_cycle", "rejected": {reason: count}}; stops the
- * receiver first (call it after the loop, before tm_tuning_close). */
+/* {"port", "session", "applied", "last_applied_cycle", "rejected": {reason: count},
+ * "changes": [{"cycle", "seq", "name", "old", "new", "energy_J"}]}; stops the receiver first
+ * (call it after the loop, before tm_tuning_close). */
 void tm_tuning_json(FILE *f, tm_tuning *t);
 void tm_tuning_close(tm_tuning *t);
-/* The loop's one-call start-up: reads the hex key file (refused when others may read it),
- * binds bind_addr:port (bind_addr NULL: loopback; another address only with allow_remote) for
- * the n_par parameters in par.  NULL with the reason in err (a missing key file names the
- * design key to set). */
-tm_tuning *tm_tuning_start(const char *bind_addr, int allow_remote, int port, const char *key_file, int n_par,
-                           const double *par, char *err, size_t errlen);
+/* The loop's one-call start-up: cfg without its key, which is read from the hex key file
+ * (refused when others may read it); binds cfg->bind_addr (NULL: loopback; another address only
+ * with allow_remote).  NULL with the reason in err (a missing key file names the design key to
+ * set). */
+tm_tuning *tm_tuning_start(const tm_tuning_config *cfg, int allow_remote, const char *key_file, char *err,
+                           size_t errlen);
 /* Reads a hex key file (whitespace ignored) into key; returns its length or -1 with err. */
 int tm_tuning_read_key(const char *path, uint8_t *key, size_t cap, char *err, size_t errlen);
 
