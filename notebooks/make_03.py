@@ -57,13 +57,14 @@ fig.tight_layout(); fig.savefig(OUT / "03_delta_gamma_vs_eps.png", dpi=100)
 print("gamma_max(25) at eps = 0.06:", decay_rate_max(0.06, c["Kv"], c["Kp"], float(paper.decomposition().M_E)))"""),
     nbf.v4.new_markdown_cell("""## Region of passing designs in the (ε, γ) plane
 
-Every other value from the corrected design; a point passes when all 22 checks hold (both parameter
-sets). The upper edge is γ = γ_max(ε) of (25) (just below 2ε here); ε itself is free up to the
+Every other value from the corrected design; a point passes when all 22 checks of the paper's conditions
+hold (both parameter sets; `sampled=False` leaves out the gate's two checks of the sampled loop, which
+simulate the scenario, ~1 s a point). The upper edge is γ = γ_max(ε) of (25) (just below 2ε here); ε itself is free up to the
 positive-definiteness of (23), which Kp = 5e6 makes irrelevant."""),
     nbf.v4.new_code_cell("""E = np.linspace(0.01, 0.3, 40)
 G = np.linspace(0.01, 0.5, 40)
 ok = np.array([[check_design(corrected.replace(controller={"epsilon": float(e), "gamma": float(g)}),
-                             suggest=False).passed for e in E] for g in G])
+                             suggest=False, sampled=False).passed for e in E] for g in G])
 fig, ax = plt.subplots(figsize=(5, 4))
 ax.contourf(E, G, ok, levels=[-0.5, 0.5, 1.5], colors=["#f4c7c3", "#b7e1cd"])
 ax.plot(E, 2 * E, "k:", label="γ = 2ε")
@@ -82,7 +83,7 @@ initialisation (the locked flywheels switch off during the run, when G_L exceeds
     nbf.v4.new_code_cell("""fo = np.linspace(0.5, 40, 200)
 fig, ax = plt.subplots(figsize=(6, 3.5))
 for name, col in (("L1", "C0"), ("E1", "C1"), ("E2", "C2")):
-    m = [check_design(corrected.replace(flywheels={name: {"f_o": float(f)}}), suggest=False)
+    m = [check_design(corrected.replace(flywheels={name: {"f_o": float(f)}}), suggest=False, sampled=False)
          .get(f"flywheel_{name}").margin for f in fo]
     ax.plot(fo, m, col, label=f"{name}: x0 = {corrected.flywheels[name]['x0']:g}")
     ax.axvline(corrected.flywheels[name]["f_o"], color=col, ls=":", lw=0.8)
@@ -100,7 +101,7 @@ passes (42), as a function of V(0), for Table IV's δ_v = 5 (invalid by (43)) an
 fig, ax = plt.subplots(figsize=(5, 3.5))
 for dv in (5.0, 0.82):
     need = [check_design(corrected.replace(bounds={"V0": float(v)}, controller={"delta_v": dv}),
-                         suggest=False).get("flywheel_E1").rhs for v in V0]  # rhs of (42)
+                         suggest=False, sampled=False).get("flywheel_E1").rhs for v in V0]  # rhs of (42)
     ax.loglog(V0, np.sqrt(2 * np.array(need) / corrected.flywheels["E1"]["M_f"]), label=f"δ_v = {dv:g}")
 ax.set_xlabel("V(0) [J]"); ax.set_ylabel("smallest E1 x0"); ax.legend()
 fig.savefig(OUT / "03_e1_x0_vs_V0.png", dpi=100)"""),

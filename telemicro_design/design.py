@@ -103,6 +103,9 @@ OPTION_DEFAULTS: dict[str, Any] = {
     "master_voltage_max": 24.0,  # V, |v1| limit of the saturation (the 24 V motor)
     "slave_voltage_min": -150.0, # V, piezo amplifier range of the saturation (assumed)
     "slave_voltage_max": 150.0,  # V
+    # deployment gate (telemicro_design.sampled_loop): largest fraction of the nominal scenario's
+    # samples with a voltage at its limit
+    "saturation_duty_max": 0.05,
 }
 
 #: Real-time runtime settings (other engineers may add keys here).  The safety limits of the C loop
@@ -470,6 +473,9 @@ def design_from_dict(data: Mapping, source: str = "<design>", path: Path | None 
     _unknown(unexplained, UNEXPLAINED_KEYS, source, "unexplained")
     unexplained = {k: _number(v, "finite", source, "unexplained", k) for k, v in unexplained.items()}
 
+    options = _defaults(_table(data, "options", source, False), OPTION_DEFAULTS, source, "options")
+    runtime = _defaults(_table(data, "runtime", source, False), RUNTIME_DEFAULTS, source, "runtime")
+    _check_limits(options, runtime, source)
     return Design(
         path=path,
         master=master,
@@ -482,12 +488,61 @@ def design_from_dict(data: Mapping, source: str = "<design>", path: Path | None 
         believed=believed,
         sample_time=sample_time,
         scenario=_defaults(_table(data, "scenario", source, False), SCENARIO_DEFAULTS, source, "scenario"),
-        options=_defaults(_table(data, "options", source, False), OPTION_DEFAULTS, source, "options"),
-        runtime=_defaults(_table(data, "runtime", source, False), RUNTIME_DEFAULTS, source, "runtime"),
+        options=options,
+        runtime=runtime,
         unexplained=unexplained,
         believed_given=tuple(k for k in BELIEVED_KEYS if k in unc),
         sources={m: _source(_table(data, m, source), base) for m in ("master", "slave")},
     )
+
+
+#: Largest count a [runtime] limit may hold (cycles); the C loop enforces the same (tm_options.c).
+RUNTIME_COUNT_MAX = 10000
+_RANGES = ("theta", "q2", "F1", "F2", "master_voltage", "slave_voltage")
+#: [runtime] keys with a range of their own: key -> (lo, hi, what).
+_RUNTIME_RANGES = {
+    "stale_cycles": (1, RUNTIME_COUNT_MAX, "an integer number of cycles"),
+    "missed_periods_max": (1, RUNTIME_COUNT_MAX, "an integer number of periods"),
+    "tuning_energy_max": (0.0, 1.0, "joules"),
+    "udp_port": (1, 65535, "a port"),
+    "telemetry_port": (0, 65535, "a port (0: off)"),
+    "tuning_port": (0, 65535, "a port (0: off)"),
+    "telemetry_decimation": (1, 1000000, "cycles per datagram"),
+}
+
+
+def _check_limits(options: Mapping, runtime: Mapping, source: str) -> None:
+    """The [runtime] limits and their consistency with [options] (issue 12): every range with
+    min < max, the counts, ports and energies of :data:`_RUNTIME_RANGES` in range, and the
+    controller's saturation ([options] voltages) inside the loop's voltage ranges ([runtime]: what
+    the amplifiers take), since the loop clamps to the latter without the controller knowing."""
+    for name in _RANGES:
+        lo, hi = runtime[f"{name}_min"], runtime[f"{name}_max"]
+        if not lo < hi:
+            raise DesignError(f"{_where(source, 'runtime', name + '_min')} = {lo!r} must be below "
+                              f"{name}_max = {hi!r}")
+    for key, (lo, hi, what) in _RUNTIME_RANGES.items():
+        v = runtime[key]
+        if isinstance(v, bool) or not lo <= v <= hi:
+            raise DesignError(f"{_where(source, 'runtime', key)} = {v!r}: expected {what} in [{lo}, {hi}]")
+    if runtime["udp_auth"] not in ("auto", "on", "off"):
+        raise DesignError(f"{_where(source, 'runtime', 'udp_auth')} = {runtime['udp_auth']!r}: expected \"auto\", "
+                          "\"on\" or \"off\"")
+    if not 0.0 <= options["saturation_duty_max"] <= 1.0:
+        raise DesignError(f"{_where(source, 'options', 'saturation_duty_max')} = {options['saturation_duty_max']!r}: "
+                          "expected a fraction in [0, 1]")
+    vm = options["master_voltage_max"]
+    for opt, val, rt, inside in (("master_voltage_max", -vm, "master_voltage_min", lambda a, b: a >= b),
+                                 ("master_voltage_max", vm, "master_voltage_max", lambda a, b: a <= b),
+                                 ("slave_voltage_min", options["slave_voltage_min"], "slave_voltage_min",
+                                  lambda a, b: a >= b),
+                                 ("slave_voltage_max", options["slave_voltage_max"], "slave_voltage_max",
+                                  lambda a, b: a <= b)):
+        if not inside(val, runtime[rt]):
+            raise DesignError(f"{_where(source, 'options', opt)}: the controller saturates at {val:g} V, outside "
+                              f"[runtime] {rt} = {runtime[rt]:g} V (the amplifier's range): the loop would clamp what "
+                              "the controller believes it applied; narrow the option or, if the amplifier takes "
+                              "it, widen the runtime limit")
 
 
 def _source(table: Mapping, base: Path | None) -> str:

@@ -327,7 +327,10 @@ class Report:
         for c in self.checks:
             if c.id == cid and c.parameters == parameters:
                 return c
-        raise KeyError(f"no check {cid!r} with {parameters} parameters; ids are {list(CHECK_IDS)}")
+        from .sampled_loop import CHECK_IDS as SAMPLED_IDS
+
+        raise KeyError(f"no check {cid!r} with {parameters} parameters; ids are "
+                       f"{list(CHECK_IDS) + list(SAMPLED_IDS)}")
 
     def to_dict(self) -> dict:
         """``{"passed", "design", "checks": [...], "suggestions": {...}, "derived": {...}}``."""
@@ -525,20 +528,27 @@ def suggest_design(design: Design, max_rounds: int = 5) -> tuple[Design, dict, b
     return current, suggestions, all(ch.passed for ch in _checks(current))
 
 
-def check_design(design: Design, suggest: bool = True) -> Report:
-    """Run every check with the identified and the believed parameters.
+def check_design(design: Design, suggest: bool = True, sampled: bool = True) -> Report:
+    """Run every check with the identified and the believed parameters, then the sampled loop's.
 
     Parameters
     ----------
     design : Design
     suggest : bool
         Also compute the nearest passing design for failing checks (:func:`suggest_design`).
+    sampled : bool
+        Also check the loop the rig runs at Ts (:mod:`telemicro_design.sampled_loop`: spectral
+        radius of the linearised sampled loop, actuator saturation in the simulated nominal
+        scenario, ~1 s); the deployment gate always does.  False: the paper's conditions only
+        (the 22 entries of this module), e.g. for sweeps.
 
     Returns
     -------
     Report
     """
-    checks = _checks(design)
+    from .sampled_loop import sampled_checks
+
+    checks = _checks(design) + (sampled_checks(design) if sampled else [])
     suggestions, corrected = {}, None
     if suggest and not all(c.passed for c in checks):
         corrected, suggestions, ok = suggest_design(design)

@@ -43,6 +43,7 @@ from typing import Mapping, Sequence
 import casadi as ca
 import numpy as np
 
+from telemicro_design.design import RUNTIME_COUNT_MAX as COUNT_MAX
 from telemicro_design.design import RUNTIME_DEFAULTS as _RUNTIME_DEFAULTS
 
 from . import seal
@@ -66,8 +67,6 @@ _LIMIT_KEYS = ("theta_min", "theta_max", "q2_min", "q2_max", "F1_min", "F1_max",
                "master_voltage_min", "master_voltage_max", "slave_voltage_min", "slave_voltage_max",
                "stale_cycles", "missed_periods_max", "tuning_energy_max")
 _COUNT_KEYS = ("stale_cycles", "missed_periods_max")
-#: Largest count a limit may hold (cycles); the C loop enforces the same (tm_options.c).
-COUNT_MAX = 10000
 
 #: Safety limits of the loop, from ``telemicro_design.design.RUNTIME_DEFAULTS`` (the design's
 #: ``[runtime]`` section overrides them).  Ranges are generous physical bounds: a sensor outside

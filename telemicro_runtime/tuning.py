@@ -156,6 +156,14 @@ def _passes(design) -> bool:
     return all(c.passed for believed in (False, True) for c in run_checks(design, believed))
 
 
+def _passes_alone(design, par) -> bool:
+    """The paper's checks and the sampled loop's stability at Ts (what one parameter's widening
+    needs); ``par`` is the design's parameter vector."""
+    from telemicro_design.sampled_loop import check_sampled_stability
+
+    return _passes(design) and check_sampled_stability(design, par).passed
+
+
 def _groups(design, names: Sequence[str]) -> list[list[str]]:
     """Tunables that share a check (a margin moves when either moves), as connected groups."""
     base = _margins(design)
@@ -181,18 +189,22 @@ def _value(design, name: str) -> float:
 
 def admissible_box(design) -> tuple[np.ndarray, np.ndarray]:
     """The box of ``par`` inside which an online update keeps the design admissible: every check
-    of the gate (:func:`telemicro_design.passivity.run_checks`, identified and believed) holds at
-    every vertex of the box.
+    of the paper (:func:`telemicro_design.passivity.run_checks`, identified and believed) holds at
+    every vertex of the box, and the sampled loop is stable at Ts along each parameter's range.
 
     Each tunable (:func:`tunable_parameters`) is widened alone along :data:`BOX_LADDER` (up to
-    10x and 1/10x of its design value) while the gate holds at each step; then, for each group of
-    tunables that share a check, the gate is evaluated at every vertex of the group's box, and
-    the group's factors are narrowed one ladder step at a time until all vertices pass.  The
-    checks are monotone in each tunable (inequalities in it, the decay rate of (25) checked
-    numerically at the vertices too), so a box whose vertices pass passes inside.  A parameter
-    whose design value is 0 keeps the box {0}; the entries that are not tunable keep their
-    design value ([v, v]).  The loop enforces the box (``tm_tuning.c``); the tuner still runs
-    the whole gate on each candidate before it signs.
+    10x and 1/10x of its design value) while the paper's checks and the sampled loop's spectral
+    radius (:func:`telemicro_design.sampled_loop.check_sampled_stability`) hold at each step;
+    then, for each group of tunables that share a paper check, those checks are evaluated at
+    every vertex of the group's box, and the group's factors are narrowed one ladder step at a
+    time until all vertices pass.  The paper's checks are inequalities monotone in each tunable
+    (the decay rate of (25) is checked at the vertices too), so a box whose vertices pass
+    passes inside; the spectral radius and the saturation of the nominal scenario are not
+    checked at the vertices (every parameter's own range only, and the saturation not at all:
+    it needs a 15 s simulation per point).  A parameter whose design value is 0 keeps the box
+    {0}; the entries that are not tunable keep their design value ([v, v]).  The loop enforces
+    the box (``tm_tuning.c``); the tuner still runs the whole gate, saturation included, on each
+    candidate before it signs.
 
     Returns
     -------
@@ -208,16 +220,23 @@ def admissible_box(design) -> tuple[np.ndarray, np.ndarray]:
     names = [n for n in tunable_parameters(design) if _value(design, n) != 0]
     if not _passes(design):
         return lo, hi  # a forced build: nothing is tunable
+    index = {n: i for i, n in enumerate(PARAMETER_NAMES)}
+
+    def alone(n, value):
+        p = par.copy()
+        p[index[n]] = value
+        return _passes_alone(_with(design, {n: value}), p)
+
     step = {}
     for n in names:
         v = _value(design, n)
         up = down = 0
         for i, f in enumerate(BOX_LADDER):
-            if not _passes(_with(design, {n: v * f})):
+            if not alone(n, v * f):
                 break
             up = i + 1
         for i, f in enumerate(BOX_LADDER):
-            if not _passes(_with(design, {n: v / f})):
+            if not alone(n, v / f):
                 break
             down = i + 1
         step[n] = [down, up]
@@ -235,7 +254,6 @@ def admissible_box(design) -> tuple[np.ndarray, np.ndarray]:
                 step[n] = [max(0, step[n][0] - 1), max(0, step[n][1] - 1)]
             if all(s == [0, 0] for s in (step[n] for n in group)):
                 break
-    index = {n: i for i, n in enumerate(PARAMETER_NAMES)}
     for n in names:
         lo[index[n]], hi[index[n]] = bounds(n)
     return lo, hi

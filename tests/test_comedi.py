@@ -231,19 +231,21 @@ def test_no_board_fails_at_open_with_a_clear_message(withlib):
 
 
 def test_rig_options_come_from_the_design_runtime_section():
+    from telemicro_design.design import DesignError
+
     d = load_design(ROOT / "data" / "designs" / "corrected_table_iv.toml")
     assert rig_options(d, "sim") == []
     assert rig_options(d, "udp") == ["auth=auto", "host=127.0.0.1", "port=47000", "bind=127.0.0.1", "silence=3",
                                      "late=1", "stuck=2000", "wait_us=50"]
     keyed = d.replace(runtime={"udp_key_file": "link.key", "udp_auth": "on"})
     assert rig_options(keyed, "udp")[:2] == ["auth=on", f"key_file={d.path.parent / 'link.key'}"]
-    with pytest.raises(RigConfigError, match=r"\[runtime\] udp_auth = 'maybe': expected \"auto\", \"on\" or \"off\""):
-        rig_options(d.replace(runtime={"udp_auth": "maybe"}), "udp")
+    with pytest.raises(DesignError, match=r"\[runtime\] key 'udp_auth' = 'maybe': expected \"auto\", \"on\" or \"off\""):
+        d.replace(runtime={"udp_auth": "maybe"})
     d2 = d.replace(runtime={"comedi_channels": FULL_MAP[1:], "comedi_device": "/dev/comedi1", "udp_silence": 5})
     assert rig_options(d2, "comedi") == ["device=/dev/comedi1", *FULL_MAP[1:]]
     assert "silence=5" in rig_options(d2, "udp")
     with pytest.raises(RigConfigError, match=r"comedi_channels entry 'ai.F9=0/1/0/diff': expected KEY=VALUE with KEY "
                                              r"one of ai.theta"):
         rig_options(d.replace(runtime={"comedi_channels": ["ai.F9=0/1/0/diff"]}), "comedi")
-    with pytest.raises(RigConfigError, match=r"\[runtime\] udp_port = 70000: expected an integer in \[1, 65535\]"):
-        rig_options(d.replace(runtime={"udp_port": 70000}), "udp")
+    with pytest.raises(DesignError, match=r"\[runtime\] key 'udp_port' = 70000: expected a port in \[1, 65535\]"):
+        d.replace(runtime={"udp_port": 70000})  # refused when the design is read, before any rig option

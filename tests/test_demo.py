@@ -11,7 +11,7 @@ def report(tmp_path_factory):
 
 def test_gate_refuses_table_iv_and_passes_the_deployed_design(report):
     assert report["check_paper_table_iv"]["passed"] is False
-    assert report["check"]["passed"] is True and report["check"]["checks"] == 22
+    assert report["check"]["passed"] is True and report["check"]["checks"] == 24
 
 
 def test_simulation_energy_audit_holds(report):

@@ -22,9 +22,11 @@ def report(paper):
 
 
 def test_table_iv_outcome(report):
+    from telemicro_design.sampled_loop import CHECK_IDS as SAMPLED_IDS
+
     ids = [c.id for c in report.checks]
-    assert ids == list(CHECK_IDS) * 2
-    assert [c.parameters for c in report.checks] == ["identified"] * 11 + ["believed"] * 11
+    assert ids == list(CHECK_IDS) * 2 + list(SAMPLED_IDS)  # the paper's 22, then the sampled loop's 2
+    assert [c.parameters for c in report.checks] == ["identified"] * 11 + ["believed"] * 11 + ["identified"] * 2
     assert {(c.id, c.parameters) for c in report.failed()} == {("delta_v", "identified"),
                                                                ("delta_v", "believed")}
     assert not report.passed

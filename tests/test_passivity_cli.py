@@ -18,7 +18,7 @@ def test_paper_design_fails_with_exit_1_and_a_table(capsys, root):
     assert rc == 1
     assert "delta_v" in out and "(43)" in out and "0.91497" in out and "NO" in out
     assert "controller.delta_v: 5 -> 0.823" in out
-    assert "FAILED: 2 of 22 checks do not hold" in out
+    assert "FAILED: 2 of 24 checks do not hold" in out
 
 
 def test_json_report(capsys, root):
