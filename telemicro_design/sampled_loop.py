@@ -117,17 +117,32 @@ def check_actuator_saturation(design):
     from .passivity import _compare
 
     limit = float(design.options.get("saturation_duty_max", SATURATION_DUTY_MAX))
-    try:
-        sim = simulate(design)
-        duty = float(np.mean(sim.cmd["saturated"] != 0))
-        vm, vs = (float(np.max(np.abs(sim.cmd[k]))) for k in ("v_master", "v_slave"))
-        msg = (f"in the nominal scenario ({sim.time.size} samples) a voltage is at its limit in {100 * duty:.3g} % "
-               f"of the samples (max |v_master| = {vm:.4g} V, max |v_slave| = {vs:.4g} V); at most "
-               f"{100 * limit:g} % ([options] saturation_duty_max): a loop on its limits is not the designed one")
-    except RuntimeError as exc:  # the simulation diverged
-        duty = math.inf
-        msg = f"the nominal scenario's simulation diverged: {exc}"
+    duty, msg = _saturation(design)
+    msg += f"; at most {100 * limit:g} % ([options] saturation_duty_max): a loop on its limits is not the designed one"
     return _compare("actuator_saturation", "scenario", duty, "<=", limit, msg, "identified")
+
+
+_SATURATION: dict = {}
+
+
+def _saturation(design) -> tuple[float, str]:
+    """(duty, what was seen) of the nominal scenario; one simulation per plant, scenario and
+    controller parameters (the same design checked twice in a process is simulated once)."""
+    from .closed_loop import _plant_key, simulate
+    from .controller import controller_parameters
+
+    key = (_plant_key(design, "saturation", False), tuple(np.asarray(controller_parameters(design), float)))
+    if key not in _SATURATION:
+        try:
+            sim = simulate(design)
+            duty = float(np.mean(sim.cmd["saturated"] != 0))
+            vm, vs = (float(np.max(np.abs(sim.cmd[k]))) for k in ("v_master", "v_slave"))
+            msg = (f"in the nominal scenario ({sim.time.size} samples) a voltage is at its limit in {100 * duty:.3g} % "
+                   f"of the samples (max |v_master| = {vm:.4g} V, max |v_slave| = {vs:.4g} V)")
+        except RuntimeError as exc:  # the simulation diverged
+            duty, msg = math.inf, f"the nominal scenario's simulation diverged: {exc}"
+        _SATURATION[key] = (duty, msg)
+    return _SATURATION[key]
 
 
 #: The sampled-loop checks: ``(id, equation, function)``, in report order.

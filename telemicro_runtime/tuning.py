@@ -187,6 +187,9 @@ def _value(design, name: str) -> float:
     return float(design.controller[key] if sec == "controller" else design.flywheels[sec][key])
 
 
+_BOXES: dict = {}
+
+
 def admissible_box(design) -> tuple[np.ndarray, np.ndarray]:
     """The box of ``par`` inside which an online update keeps the design admissible: every check
     of the paper (:func:`telemicro_design.passivity.run_checks`, identified and believed) holds at
@@ -211,6 +214,19 @@ def admissible_box(design) -> tuple[np.ndarray, np.ndarray]:
     (numpy.ndarray, numpy.ndarray)
         Lower and upper bounds over ``PARAMETER_NAMES``.
     """
+    import itertools
+
+    from telemicro_design.controller import PARAMETER_NAMES, controller_parameters
+    from telemicro_design.design import design_to_dict
+
+    fingerprint = json.dumps(design_to_dict(design), sort_keys=True, default=str)
+    if fingerprint in _BOXES:  # the same design in one process (generate, then each tune): one search
+        return tuple(b.copy() for b in _BOXES[fingerprint])
+    _BOXES[fingerprint] = box = _admissible_box(design)
+    return tuple(b.copy() for b in box)
+
+
+def _admissible_box(design) -> tuple[np.ndarray, np.ndarray]:
     import itertools
 
     from telemicro_design.controller import PARAMETER_NAMES, controller_parameters
@@ -468,40 +484,38 @@ def tune(design_path: str | Path, changes: Mapping[str, float], *, port: int | N
     TuningError
         Bad key/port/changes, no reply, or the loop refused the update (reason in the message).
     """
-    from telemicro_design.controller import controller_parameters
+    from telemicro_design.controller import PARAMETER_NAMES, controller_parameters
     from telemicro_design.design import load_design
     from telemicro_design.passivity import check_design
 
+    from .seal import design_digest
+
     design = load_design(design_path)
     cand = candidate_design(design, changes)
-    report = check_design(cand, suggest=False)
-    if not report.passed:
-        failed = [f"{c.id} ({c.parameters})" for c in report.failed()]
-        raise TuningRejected(f"the update {dict(changes)} fails the deployment gate (checks {', '.join(failed)}); "
-                             "nothing was sent and the running gains are unchanged", failed)
-    from telemicro_design.controller import PARAMETER_NAMES
-
-    lo, hi = admissible_box(design)
-    par = [float(v) for v in controller_parameters(cand)]
-    for i, (v, a, b) in enumerate(zip(par, lo, hi)):
-        if not a <= v <= b:
-            name = PARAMETER_NAMES[i]
-            raise TuningRejected(f"{name} = {v:.9g} is outside its admissible box [{a:.9g}, {b:.9g}] (every vertex of it "
-                                 "passes the gate; the loop enforces it): nothing was sent", [f"box ({name})"])
     key = load_key(design)
     port = port if port is not None else design.runtime.get("tuning_port", 0)
     if isinstance(port, bool) or not isinstance(port, int) or not 1 <= port <= 65535:
         raise TuningError(f"{design_path}: tuning port {port!r}: pass --port P or set [runtime] tuning_port to a port "
                           "in 1..65535")
-    from .seal import design_digest
-
     with TuningClient(port, key, host, timeout) as client:
-        client.session()
+        client.session()  # which design the loop runs: the one the update is computed from, or nothing is sent
         mine = {design_digest(design, forced)[0]: forced for forced in (False, True)}
         if client.loop_design not in mine:
             raise TuningError(f"the loop at {host}:{port} runs design {client.loop_design[:16]}..., not {design_path} "
                               f"({next(iter(mine))[:16]}...): tune with the design the loop was generated from; "
                               "nothing was sent")
+        report = check_design(cand, suggest=False)
+        if not report.passed:
+            failed = [f"{c.id} ({c.parameters})" for c in report.failed()]
+            raise TuningRejected(f"the update {dict(changes)} fails the deployment gate (checks {', '.join(failed)}); "
+                                 "nothing was sent and the running gains are unchanged", failed)
+        lo, hi = admissible_box(design)
+        par = [float(v) for v in controller_parameters(cand)]
+        for i, (v, a, b) in enumerate(zip(par, lo, hi)):
+            if not a <= v <= b:
+                name = PARAMETER_NAMES[i]
+                raise TuningRejected(f"{name} = {v:.9g} is outside its admissible box [{a:.9g}, {b:.9g}] (every vertex "
+                                     "of it passes the gate; the loop enforces it): nothing was sent", [f"box ({name})"])
         rep = client.send(par, bytes.fromhex(client.loop_design))
     if rep["status"] != 0:
         raise TuningError(f"the loop refused the update: {rep['text']}")

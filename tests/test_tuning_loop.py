@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import re
+import signal
 import subprocess
 import threading
 import time
@@ -161,28 +162,30 @@ def test_tuning_is_bound_to_the_running_design_its_box_and_its_energy(deployed, 
             with pytest.raises(tn.TuningError, match=r"the loop refused the update: rejected \(adds energy\)") as exc:
                 tn.tune(deployed["path"], {"L1.M_f": 2.0}, port=port)
             out["flywheel"] = str(exc.value)
-            with pytest.raises(tn.TuningRejected, match=r"Kp = 1e\+300 is outside its admissible box"):
-                tn.tune(deployed["path"], {"Kp": 1e300}, port=port)
+            with pytest.raises(tn.TuningRejected, match=r"fails the deployment gate \(checks sampled_stability"):
+                tn.tune(deployed["path"], {"Kp": 1e300}, port=port)  # the gate itself refuses it now
             out["applied"] = tn.tune(deployed["path"], {"Kp": 4.5e6}, port=port)
         except BaseException as e:  # reported by the test thread
             out["error"] = e
 
-    th = threading.Thread(target=tuner)
-    th.start()
-    cmd = run_command(deployed["dir"], duration=2.5, log=tmp_path / "tuned.csv", summary=tmp_path / "s.json",
+    cmd = run_command(deployed["dir"], duration=60.0, log=tmp_path / "tuned.csv", summary=tmp_path / "s.json",
                       limits={"missed_periods_max": 10000})  # not a real-time machine: see test_timing.py
     cmd += ["--tune-port", str(port), "--tune-key-file", str(deployed["key"])]
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
-    th.join()
+    loop = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    th = threading.Thread(target=tuner)
+    th.start()
+    th.join(timeout=120)
+    loop.send_signal(signal.SIGINT)  # the tuner is done: stop the loop at a cycle boundary
+    _, err = loop.communicate(timeout=30)
     if "error" in out:
         raise out["error"]
-    assert p.returncode == 0, p.stderr
+    assert loop.returncode == 0, err
     assert out["other"]["reason"] == "other design"
     assert out["Ts"]["reason"] == "outside box" and "Ts = 5e-05: Ts is not tunable online" in out["Ts"]["text"]
     assert out["delta_v"]["reason"] == "outside box"
     assert re.search(r"delta_v = 5 is outside its admissible box \[0\.16\d*, 0\.82\]", out["delta_v"]["text"])
     assert "v_slave_max = 1000: v_slave_max is not tunable online (fixed at 150" in out["v_slave_max"]["text"]
-    assert re.search(r"Kp = 1e\+300 is outside its admissible box \[1000000, 25000000\]", out["Kp_huge"]["text"])
+    assert re.search(r"Kp = 1e\+300 is outside its admissible box \[4000000, 25000000\]", out["Kp_huge"]["text"])
     m = re.search(r"it would add ([\d.]+) J to the controller at its current state \(flywheels \+([\d.]+) J",
                   out["flywheel"])
     assert m and float(m.group(2)) > 30.0, out["flywheel"]  # 0.5 * (2 - 1) * 9^2 = 40.5 J at the initial speed
