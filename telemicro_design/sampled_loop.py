@@ -28,7 +28,9 @@ A Jacobian that is not finite (gains that overflow) fails.
 (``[scenario]``, 15 s by default), and the fraction of its samples in which the controller's
 saturation clamped a voltage (``cmd["saturated"]``); a simulation that diverges fails.
 
-A new check is one function ``(design) -> Check`` and one row of :data:`CHECKS`.
+A new check is one function ``(design) -> Check`` and one row of :data:`CHECKS`; they run after
+the paper's 22 in :func:`telemicro_design.passivity.check_design` (``sampled=False`` leaves them
+out).
 """
 from __future__ import annotations
 
@@ -48,6 +50,15 @@ UNIT_CIRCLE_TOL = 1e-9
 _JACOBIAN: dict = {}
 
 
+def _check(cid, equation, lhs, relation, rhs, message):
+    """A gate ``Check`` (identified parameters) of ``lhs relation rhs``."""
+    from telemicro_contract.conditions import compare
+
+    from .passivity import Check
+
+    return Check.of(compare(cid, equation, lhs, relation, rhs, message), "identified")
+
+
 def sampled_jacobian(design, par=None) -> np.ndarray:
     """dX_next/dX of the sampled loop at the scenario's initial state, controller primed.
 
@@ -64,7 +75,8 @@ def sampled_jacobian(design, par=None) -> np.ndarray:
     numpy.ndarray
         Square, of the loop state X = [plant x (5); controller state; held meas (4)].
     """
-    from .closed_loop import _plant_key, closed_loop_step, plant_initial_state, plant_measure
+    from .closed_loop import closed_loop_step, plant_initial_state, plant_measure
+    from .closed_loop.simulation import _plant_key
     from .controller import STATE_NAMES, controller_initial_state, controller_parameters
 
     key = _plant_key(design, "jacobian", False)
@@ -82,21 +94,40 @@ def sampled_jacobian(design, par=None) -> np.ndarray:
     return np.asarray(jac(X0, 0.0, par))
 
 
-def spectral_radius(J: np.ndarray) -> tuple[float, float, int]:
-    """(rho, largest modulus off the unit circle, eigenvalues on it) of J; inf when J is not finite."""
-    if not np.all(np.isfinite(J)):
+def spectral_radius(jac: np.ndarray) -> tuple[float, float, int]:
+    """(rho, largest modulus off the unit circle, eigenvalues on it) of ``jac``; inf when it is not finite.
+
+    Parameters
+    ----------
+    jac : numpy.ndarray
+        A square matrix (the sampled loop's Jacobian).
+
+    Returns
+    -------
+    (float, float, int)
+    """
+    if not np.all(np.isfinite(jac)):
         return math.inf, math.inf, 0
-    mod = np.abs(np.linalg.eigvals(J))
+    mod = np.abs(np.linalg.eigvals(jac))
     on = np.abs(mod - 1.0) <= UNIT_CIRCLE_TOL
     off = mod[~on]
     return float(mod.max()), float(off.max()) if off.size else 0.0, int(on.sum())
 
 
 def check_sampled_stability(design, par=None):
-    """Ts: the spectral radius of the linearised sampled loop is at most 1 (neutral flywheels);
-    ``par`` as :func:`sampled_jacobian`."""
-    from .passivity import _compare
+    """Ts: the spectral radius of the linearised sampled loop is at most 1 (neutral flywheels).
 
+    Parameters
+    ----------
+    design : telemicro_design.design.Design
+        The design.
+    par : array_like, optional
+        Its controller parameters, as :func:`sampled_jacobian`.
+
+    Returns
+    -------
+    telemicro_design.passivity.Check
+    """
     rho, off, n_on = spectral_radius(sampled_jacobian(design, par))
     Ts = float(design.sample_time)
     if not math.isfinite(rho):
@@ -108,18 +139,25 @@ def check_sampled_stability(design, par=None):
                f"the LuGre observer; largest off it "
                f"{off:.9g}); rho > 1 means the loop the rig runs diverges from rest whatever the paper's "
                "conditions say -- lower the gains or the sample time")
-    return _compare("sampled_stability", "Ts", rho, "<=", 1.0 + UNIT_CIRCLE_TOL, msg, "identified")
+    return _check("sampled_stability", "Ts", rho, "<=", 1.0 + UNIT_CIRCLE_TOL, msg)
 
 
 def check_actuator_saturation(design):
-    """scenario: the simulated nominal scenario keeps the voltages off their limits most of the time."""
-    from .closed_loop import simulate
-    from .passivity import _compare
+    """scenario: the simulated nominal scenario keeps the voltages off their limits most of the time.
 
+    Parameters
+    ----------
+    design : telemicro_design.design.Design
+        The design (its ``[scenario]`` and ``[options] saturation_duty_max``).
+
+    Returns
+    -------
+    telemicro_design.passivity.Check
+    """
     limit = float(design.options.get("saturation_duty_max", SATURATION_DUTY_MAX))
     duty, msg = _saturation(design)
     msg += f"; at most {100 * limit:g} % ([options] saturation_duty_max): a loop on its limits is not the designed one"
-    return _compare("actuator_saturation", "scenario", duty, "<=", limit, msg, "identified")
+    return _check("actuator_saturation", "scenario", duty, "<=", limit, msg)
 
 
 _SATURATION: dict = {}
@@ -128,7 +166,8 @@ _SATURATION: dict = {}
 def _saturation(design) -> tuple[float, str]:
     """(duty, what was seen) of the nominal scenario; one simulation per plant, scenario and
     controller parameters (the same design checked twice in a process is simulated once)."""
-    from .closed_loop import _plant_key, simulate
+    from .closed_loop import simulate
+    from .closed_loop.simulation import _plant_key
     from .controller import controller_parameters
 
     key = (_plant_key(design, "saturation", False), tuple(np.asarray(controller_parameters(design), float)))
@@ -154,5 +193,17 @@ CHECK_IDS = tuple(row[0] for row in CHECKS)
 
 
 def sampled_checks(design, ids=CHECK_IDS) -> list:
-    """The checks of :data:`CHECKS` (those in ``ids``) on ``design``, as ``passivity.Check``."""
+    """The checks of :data:`CHECKS` (those in ``ids``) on ``design``.
+
+    Parameters
+    ----------
+    design : telemicro_design.design.Design
+        The design.
+    ids : sequence of str, optional
+        Which checks (default all of :data:`CHECK_IDS`).
+
+    Returns
+    -------
+    list of telemicro_design.passivity.Check
+    """
     return [fn(design) for cid, _, fn in CHECKS if cid in ids]

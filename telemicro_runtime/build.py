@@ -10,6 +10,8 @@ import shutil
 import subprocess
 from pathlib import Path
 
+from telemicro_contract.errors import SolverError
+
 from .seal import IntegrityError, verify_directory
 
 __all__ = ["BuildError", "IntegrityError", "build", "binary", "check_object_symbols", "FORBIDDEN_SYMBOLS"]
@@ -18,12 +20,20 @@ __all__ = ["BuildError", "IntegrityError", "build", "binary", "check_object_symb
 FORBIDDEN_SYMBOLS = ("malloc", "calloc", "realloc", "free", "aligned_alloc", "posix_memalign", "alloca")
 
 
-class BuildError(RuntimeError):
+class BuildError(SolverError):
     """``make`` failed, or the generated code breaks a rule of the runtime."""
 
 
 def binary(directory: str | Path, name: str = "telemicro_rt") -> Path:
-    """Path of a program built in ``directory`` (``telemicro_rt`` or ``tm_bench``)."""
+    """Path of a program built in ``directory`` (``telemicro_rt`` or ``tm_bench``).
+
+    Parameters
+    ----------
+    directory : str or Path
+        A generated and built directory.
+    name : str, optional
+        ``telemicro_rt`` or ``tm_bench``.
+    """
     return Path(directory) / name
 
 
@@ -70,6 +80,11 @@ def check_object_symbols(obj: str | Path) -> dict:
     Reads the symbol table with ``nm``: an undefined reference to any of
     :data:`FORBIDDEN_SYMBOLS` means allocation; a symbol in .data or .bss (``nm`` types
     d, D, b, B) is mutable static state.  Read-only tables (type r/R) are fine.
+
+    Parameters
+    ----------
+    obj : str or Path
+        A compiled object file.
 
     Returns
     -------

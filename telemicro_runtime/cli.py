@@ -18,11 +18,12 @@ import json
 import sys
 from pathlib import Path
 
+from telemicro_contract.cli import run_command
+
 from .build import BuildError, build
-from .codegen import CodegenError, DesignRejected, generate
+from .codegen import DesignRejected, generate
 from .rigconfig import port_number
 from .run import RunError, parse_settings, run
-from .seal import IntegrityError
 
 __all__ = ["main", "build_parser"]
 
@@ -32,16 +33,11 @@ def _print_json(obj) -> None:
 
 
 def _cmd_generate(ns) -> int:
-    from telemicro_design.design import DesignError
-
     try:
         res = generate(ns.design, ns.out, force=ns.force, plant=not ns.no_plant)
     except DesignRejected as exc:
         print(f"telemicro-runtime generate: {exc}", file=sys.stderr)
         return 1
-    except (DesignError, CodegenError, FileNotFoundError) as exc:
-        print(f"telemicro-runtime generate: {exc}", file=sys.stderr)
-        return 2
     m = res.manifest
     if ns.json:
         _print_json({"out": str(res.out), "files": [str(f.relative_to(res.out)) for f in res.files], **m})
@@ -57,10 +53,7 @@ def _cmd_generate(ns) -> int:
 
 def _cmd_build(ns) -> int:
     try:
-        exe = build(ns.dir)
-    except IntegrityError as exc:
-        print(f"telemicro-runtime build: {exc}", file=sys.stderr)
-        return 2
+        exe = build(ns.dir)  # an IntegrityError (a changed generated file) is bad input: exit 2
     except BuildError as exc:
         print(f"telemicro-runtime build: {exc}", file=sys.stderr)
         return 1
@@ -101,7 +94,7 @@ def _cmd_run(ns) -> int:
         s = run(ns.dir, rig=ns.rig, duration=ns.duration, log=ns.log, summary=ns.summary, clock=ns.clock,
                 realtime=not ns.no_rt, cpu=ns.cpu, priority=ns.priority, rig_options=opts, limits=limits,
                 ring=ns.ring, log_diag=not ns.no_log_diag, overwrite_log=ns.overwrite_log, extra=extra)
-    except (RunError, IntegrityError, ValueError, OSError) as exc:
+    except (RunError, ValueError, OSError) as exc:  # IntegrityError is a ValueError
         print(f"telemicro-runtime run: {exc}", file=sys.stderr)
         return 2
     code = s.pop("exit_code")
@@ -196,8 +189,19 @@ def _delegate(ns) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Console-script entry point; returns the exit status (module docstring).
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+    """
     ns = build_parser().parse_args(argv)
-    return ns.func(ns)
+    return run_command("telemicro-runtime", ns.command, ns.func, ns)
 
 
 if __name__ == "__main__":

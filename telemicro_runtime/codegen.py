@@ -43,8 +43,12 @@ from typing import Mapping, Sequence
 import casadi as ca
 import numpy as np
 
+from telemicro_contract.errors import InputError, SolverError
+from telemicro_contract.runtime import LIMIT_KEYS, RUNTIME_DEFAULTS as _RUNTIME_DEFAULTS
+from telemicro_contract.signals import CMD_NAMES, MEAS_NAMES, N_CMD_RIG, OUT_NAMES
 from telemicro_design.design import RUNTIME_COUNT_MAX as COUNT_MAX
-from telemicro_design.design import RUNTIME_DEFAULTS as _RUNTIME_DEFAULTS
+
+from .contract_c import write_contract_header
 
 from . import seal
 
@@ -63,25 +67,22 @@ __all__ = [
 #: Hand-written runtime sources shipped with the package (copied into DIR/runtime).
 C_SOURCES = Path(__file__).resolve().parent / "c"
 
-_LIMIT_KEYS = ("theta_min", "theta_max", "q2_min", "q2_max", "F1_min", "F1_max", "F2_min", "F2_max",
-               "master_voltage_min", "master_voltage_max", "slave_voltage_min", "slave_voltage_max",
-               "stale_cycles", "missed_periods_max", "tuning_energy_max")
 _COUNT_KEYS = ("stale_cycles", "missed_periods_max")
 
-#: Safety limits of the loop, from ``telemicro_design.design.RUNTIME_DEFAULTS`` (the design's
+#: Safety limits of the loop, from ``telemicro_contract.runtime.LIMITS`` (the design's
 #: ``[runtime]`` section overrides them).  Ranges are generous physical bounds: a sensor outside
 #: them is broken, not merely far away.
-RUNTIME_LIMIT_DEFAULTS: dict[str, float] = {k: _RUNTIME_DEFAULTS[k] for k in _LIMIT_KEYS}
+RUNTIME_LIMIT_DEFAULTS: dict[str, float] = {k: _RUNTIME_DEFAULTS[k] for k in LIMIT_KEYS}
 
-_MEAS = ("theta", "q2", "F1", "F2")
-_OUTS = ("master_voltage", "slave_voltage")
+#: Compiler flags of our own C (the generated Makefile's CFLAGS and the rig simulator's build).
+CFLAGS = ("-O2", "-std=c11", "-D_GNU_SOURCE", "-Wall", "-Wextra", "-Werror", "-ffp-contract=off", "-fPIC")
 
 
-class CodegenError(ValueError):
+class CodegenError(InputError):
     """The functions or numbers handed to the code generator do not fit the runtime's API."""
 
 
-class DesignRejected(RuntimeError):
+class DesignRejected(SolverError):
     """The design fails the deployment gate (``telemicro-design check``); ``--force`` overrides."""
 
 
@@ -110,6 +111,11 @@ def runtime_limits(runtime: Mapping | None = None) -> dict:
     Only the limit keys are taken from ``runtime`` (a design's ``[runtime]`` section may hold
     other settings too).
 
+    Parameters
+    ----------
+    runtime : mapping, optional
+        A design's ``[runtime]`` section.
+
     Raises
     ------
     CodegenError
@@ -123,7 +129,7 @@ def runtime_limits(runtime: Mapping | None = None) -> dict:
     for key, val in lim.items():
         if not isinstance(val, (int, float)) or isinstance(val, bool) or not math.isfinite(val):
             raise CodegenError(f"[runtime] {key} = {val!r}: expected a finite number")
-    for name in _MEAS + _OUTS:
+    for name in MEAS_NAMES + OUT_NAMES:
         lo, hi = lim[f"{name}_min"], lim[f"{name}_max"]
         if not lo < hi:
             raise CodegenError(f"[runtime] {name}_min = {lo} must be below {name}_max = {hi}")
@@ -249,10 +255,10 @@ def _design_tables(*, sample_time, duration, par, s0, x0, xnames, snames, dnames
         T("design_sha256", "str", (design_sha256,), "(const char *const[]){tm_design_sha256}", "1"),
         T("forced", "i64", (int(forced),), "(const long long[]){tm_forced}", "1"),
         T("gate_failed", "str", (gate_failed,), "(const char *const[]){tm_gate_failed}", "1"),
-        T("limits.meas_min", "f64", tuple(lim[f"{n}_min"] for n in _MEAS), "tm_limits_default.meas_min", "TM_N_MEAS"),
-        T("limits.meas_max", "f64", tuple(lim[f"{n}_max"] for n in _MEAS), "tm_limits_default.meas_max", "TM_N_MEAS"),
-        T("limits.volt_min", "f64", tuple(lim[f"{n}_min"] for n in _OUTS), "tm_limits_default.volt_min", "TM_N_OUT"),
-        T("limits.volt_max", "f64", tuple(lim[f"{n}_max"] for n in _OUTS), "tm_limits_default.volt_max", "TM_N_OUT"),
+        T("limits.meas_min", "f64", tuple(lim[f"{n}_min"] for n in MEAS_NAMES), "tm_limits_default.meas_min", "TM_N_MEAS"),
+        T("limits.meas_max", "f64", tuple(lim[f"{n}_max"] for n in MEAS_NAMES), "tm_limits_default.meas_max", "TM_N_MEAS"),
+        T("limits.volt_min", "f64", tuple(lim[f"{n}_min"] for n in OUT_NAMES), "tm_limits_default.volt_min", "TM_N_OUT"),
+        T("limits.volt_max", "f64", tuple(lim[f"{n}_max"] for n in OUT_NAMES), "tm_limits_default.volt_max", "TM_N_OUT"),
         T("limits.counts", "i64", (lim["stale_cycles"], lim["missed_periods_max"]),
           "(const long long[]){tm_limits_default.stale_cycles, tm_limits_default.missed_periods_max}", "2"),
         T("limits.tune_energy_max", "f64", (lim["tuning_energy_max"],), "&tm_limits_default.tune_energy_max", "1"),
@@ -314,8 +320,8 @@ def _makefile(have_plant: bool) -> str:
 # build/tm_sources.c holds the names of the generated files whose sha256 differs from
 # SHA256SUMS: telemicro_rt refuses to start when it is not empty (seal.py, tm_seal.h).
 CC       = gcc
-OPT      = -O2
-CFLAGS   = $(OPT) -std=c11 -D_GNU_SOURCE -Wall -Wextra -Werror -ffp-contract=off -fPIC -I. -Iruntime
+OPT      = {CFLAGS[0]}
+CFLAGS   = $(OPT) {" ".join(CFLAGS[1:])} -I. -Iruntime
 GENFLAGS = $(CFLAGS) -Wno-unused-parameter
 LDLIBS   = -lpthread -lm -lcrypto
 
@@ -449,10 +455,11 @@ def generate_sources(
         When a function's inputs/outputs or a number do not fit; nothing is written then.
     """
     out = Path(out)
-    _check_io(controller, "controller", ["meas", "state", "par"], ["cmd", "state_next", "diag"], {"meas": 4})
+    _check_io(controller, "controller", ["meas", "state", "par"], ["cmd", "state_next", "diag"], {"meas": len(MEAS_NAMES)})
     n_cmd = controller.size1_out("cmd")
-    if n_cmd < 4:
-        raise CodegenError(f"controller: 'cmd' must hold at least T1, T2, master V, slave V (4 entries), got {n_cmd}")
+    if n_cmd < N_CMD_RIG:
+        raise CodegenError(f"controller: 'cmd' must hold at least {', '.join(CMD_NAMES[:N_CMD_RIG])} "
+                           f"({N_CMD_RIG} entries), got {n_cmd}")
     n_state = controller.size1_in("state")
     if controller.size1_out("state_next") != n_state:
         raise CodegenError(f"controller: state_next has {controller.size1_out('state_next')} entries, "
@@ -561,6 +568,7 @@ extern const double tm_tune_box_max[];
                                 box_lo=box_lo, box_hi=box_hi)
         tables_sha256 = seal.tables_digest((t.tag, t.kind, t.values) for t in tables)
         (tmp / "tm_design.c").write_text(_design_c(tables, design_name, tables_sha256))
+        write_contract_header(tmp)
         (tmp / "Makefile").write_text(_makefile(bool(have_plant)))
         rt = tmp / "runtime"
         rt.mkdir()
@@ -576,8 +584,8 @@ extern const double tm_tune_box_max[];
             "casadi": ca.__version__,
             "sample_time": float(sample_time),
             "duration": float(duration),
-            "sizes": {"meas": 4, "cmd": n_cmd, "state": n_state, "par": n_par, "diag": n_diag, "plant_x": nx},
-            "cmd_names": ["T1", "T2", "master_voltage", "slave_voltage"] + xnames,
+            "sizes": {"meas": len(MEAS_NAMES), "cmd": n_cmd, "state": n_state, "par": n_par, "diag": n_diag, "plant_x": nx},
+            "cmd_names": ["T1", "T2", *OUT_NAMES] + xnames,
             "state_names": snames,
             "diag_names": dnames,
             "par_names": pnames,
@@ -610,7 +618,13 @@ extern const double tm_tune_box_max[];
 
 def run_gate(design) -> dict:
     """The deployment gate: every check of :func:`telemicro_design.passivity.check_design`
+
     (identified and believed parameters), as ``telemicro-design check`` runs it.
+
+    Parameters
+    ----------
+    design : telemicro_design.design.Design
+        The design.
 
     Returns
     -------
@@ -644,13 +658,14 @@ def generate(design_path: str | Path, out: str | Path, *, force: bool = False, p
     DesignRejected
         When the design fails a check and ``force`` is false; names the failing checks.
     """
-    from telemicro_design.closed_loop import plant_function, plant_initial_state, plant_measure, scenario_of
-    from telemicro_design.controller import (CMD_NAMES, DIAG_NAMES, PARAMETER_NAMES, STATE_NAMES,
-                                             controller_function, controller_initial_state,
-                                             controller_parameters, controller_storage_function)
+    from telemicro_design.closed_loop import plant_function, plant_initial_state, plant_measure
+    from telemicro_design.controller import (DIAG_NAMES, PARAMETER_NAMES, STATE_NAMES, controller_function,
+                                             controller_initial_state, controller_parameters,
+                                             controller_storage_function)
+
+    from telemicro_design.design import load_design
 
     from .tuning import admissible_box
-    from telemicro_design.design import load_design
 
     design_path = Path(design_path)
     design = load_design(design_path)
@@ -665,7 +680,7 @@ def generate(design_path: str | Path, out: str | Path, *, force: bool = False, p
     x0 = np.asarray(plant_initial_state(design), float).ravel()
     return generate_sources(
         out,
-        controller_function(design),
+        controller_function(),
         parameters=np.asarray(controller_parameters(design), float).ravel(),
         # the controller starts where the plant is, as in closed_loop.simulate
         initial_state=np.asarray(controller_initial_state(design, x0[0], x0[2]), float).ravel(),
@@ -673,14 +688,14 @@ def generate(design_path: str | Path, out: str | Path, *, force: bool = False, p
         plant=plant_function(design) if plant else None,
         plant_output=plant_measure(design) if plant else None,
         plant_initial_state=x0 if plant else None,
-        cmd_names=list(CMD_NAMES[4:]),
+        cmd_names=list(CMD_NAMES[N_CMD_RIG:]),
         state_names=list(STATE_NAMES),
         diag_names=list(DIAG_NAMES),
         par_names=list(PARAMETER_NAMES),
         storage=controller_storage_function(),
         tune_box=admissible_box(design),  # a forced build: nothing tunable
         runtime=design.runtime,
-        duration=float(scenario_of(design)["duration"]),
+        duration=float(design.scenario["duration"]),
         design_name=str(design_path),
         design_sha256=design_sha256,
         forced=forced,

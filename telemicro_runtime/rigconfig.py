@@ -2,7 +2,7 @@
 
 The C backends take their configuration as ``--rig-opt`` strings (``telemicro_rt --help``);
 this module writes them from the design's ``[runtime]`` section (keys of
-``telemicro_design.design.RUNTIME_DEFAULTS``) so that the channel map and the link settings
+``telemicro_contract.runtime.LINK``) so that the channel map and the link settings
 live in the design file next to the gains they were tuned with::
 
     [runtime]
@@ -20,13 +20,14 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Mapping
 
+from telemicro_contract.errors import InputError
+from telemicro_contract.runtime import COMEDI_KEYS, RUNTIME_DEFAULTS
+
 __all__ = ["RigConfigError", "rig_options", "COMEDI_KEYS", "port_number", "any_port_number"]
 
-#: Keys a ``comedi_channels`` entry may set (tm_rig_comedi.c).
-COMEDI_KEYS = ("ai.theta", "ai.q2", "ai.F1", "ai.F2", "enc.theta", "ao.master", "ao.slave")
 
 
-class RigConfigError(ValueError):
+class RigConfigError(InputError):
     """A ``[runtime]`` rig setting is not usable; the message names the key and the fix."""
 
 
@@ -53,7 +54,13 @@ def port_number(text: str, lo: int = 1) -> int:
 
 
 def any_port_number(text: str) -> int:
-    """:func:`port_number` with 0 allowed (bind any free port)."""
+    """:func:`port_number` with 0 allowed (bind any free port).
+
+    Parameters
+    ----------
+    text : str
+        The command-line value.
+    """
     return port_number(text, lo=0)
 
 
@@ -83,8 +90,6 @@ def rig_options(design, rig: str) -> list[str]:
         For an unknown rig, a value out of range, or a ``comedi_channels`` entry with an unknown
         key or without ``=``.
     """
-    from telemicro_design.design import RUNTIME_DEFAULTS
-
     rt = {**RUNTIME_DEFAULTS, **design.runtime}
     where = str(design.path) if design.path is not None else design.name
     if rig == "sim":

@@ -14,7 +14,6 @@ rigs through ``DIR/runtime/rigs.mk`` (the generated Makefile's plug-in point), a
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shutil
 import subprocess
@@ -23,7 +22,10 @@ import time
 from pathlib import Path
 from typing import Sequence
 
+from telemicro_contract.errors import SolverError
+
 from .build import BuildError, build
+from .codegen import CFLAGS
 from .rigconfig import any_port_number
 
 __all__ = ["RigSimError", "FAULTS", "build_rigs", "loop_binary", "rig_sim_binary", "start_rig_sim",
@@ -33,11 +35,9 @@ __all__ = ["RigSimError", "FAULTS", "build_rigs", "loop_binary", "rig_sim_binary
 FAULTS = ("silence", "lost", "duplicate", "reorder", "late", "checksum", "version", "short", "nan",
           "range", "stuck", "forge", "plain")
 
-#: Flags of the generated Makefile (``telemicro_runtime.codegen``) for our own C.
-CFLAGS = ["-O2", "-std=c11", "-D_GNU_SOURCE", "-Wall", "-Wextra", "-Werror", "-ffp-contract=off", "-fPIC"]
 
 
-class RigSimError(RuntimeError):
+class RigSimError(SolverError):
     """The rig simulator (or the hardware-backend build) could not be built or started."""
 
 
@@ -109,6 +109,11 @@ def _rigs_of(exe: Path) -> list[str]:
 def loop_binary(directory: str | Path) -> Path:
     """``DIR/telemicro_rt``, checked to have the ``udp`` rig compiled in (built if needed).
 
+    Parameters
+    ----------
+    directory : str or Path
+        A generated directory.
+
     Raises
     ------
     RigSimError
@@ -124,7 +129,13 @@ def loop_binary(directory: str | Path) -> Path:
 
 
 def rig_sim_binary(directory: str | Path) -> Path:
-    """``DIR/tm_rig_sim_udp`` (built by :func:`build_rigs` if needed)."""
+    """``DIR/tm_rig_sim_udp`` (built by :func:`build_rigs` if needed).
+
+    Parameters
+    ----------
+    directory : str or Path
+        A generated directory.
+    """
     d = Path(directory)
     exe = d / "tm_rig_sim_udp"
     return exe if exe.is_file() else build_rigs(d)["rig_sim"]
@@ -152,7 +163,7 @@ def start_rig_sim(directory: str | Path, *, port: int = 0, bind: str = "127.0.0.
     key_file : str or Path, optional
         Authenticate the link with this hex key (the loop's ``key_file=``), docs/rig_protocol.md.
     timeout : float
-        Seconds to wait for it to listen.
+        Seconds to wait for it to listen [s].
 
     Returns
     -------
@@ -195,7 +206,16 @@ def start_rig_sim(directory: str | Path, *, port: int = 0, bind: str = "127.0.0.
 
 def stop_rig_sim(proc: subprocess.Popen, timeout: float = 10.0) -> int:
     """Wait for the simulator to exit (it does after the loop's BYE or its watchdog); kill it
-    after ``timeout`` seconds.  Returns its exit status."""
+
+    after ``timeout`` seconds.  Returns its exit status.
+
+    Parameters
+    ----------
+    proc : subprocess.Popen
+        From :func:`start_rig_sim`.
+    timeout : float, optional
+        Seconds to wait before killing it [s].
+    """
     try:
         proc.wait(timeout=timeout)
     except subprocess.TimeoutExpired:
@@ -208,7 +228,13 @@ def stop_rig_sim(proc: subprocess.Popen, timeout: float = 10.0) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``telemicro-runtime rig-sim DIR [--port P] [--bind ADDR] [--fault K@T[:A]]... [--summary F]``."""
+    """``telemicro-runtime rig-sim DIR [--port P] [--bind ADDR] [--fault K@T[:A]]... [--summary F]``.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        Command-line arguments.
+    """
     ap = argparse.ArgumentParser(prog="telemicro-runtime rig-sim",
                                  description="Play the rig on the far end of --rig udp (docs/rig_protocol.md).")
     ap.add_argument("dir", help="directory written by `telemicro-runtime generate` and built")

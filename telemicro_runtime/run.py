@@ -16,6 +16,8 @@ import tempfile
 from pathlib import Path
 from typing import Sequence
 
+from telemicro_contract.errors import InputError
+
 from .build import binary
 from .seal import IntegrityError, verify_directory
 
@@ -25,7 +27,7 @@ __all__ = ["RunError", "IntegrityError", "run", "run_command", "parse_settings",
 EXIT_SAFE_STATE = 3
 
 
-class RunError(RuntimeError):
+class RunError(InputError):
     """The runtime could not start or did not write its summary."""
 
 
@@ -37,6 +39,13 @@ def _no_constant(path):
 
 def parse_settings(items, option: str = "--set") -> dict:
     """``["KEY=NUMBER", ...]`` (repeated command-line options) as ``{KEY: float}``.
+
+    Parameters
+    ----------
+    items : sequence of str
+        ``KEY=NUMBER`` items.
+    option : str, optional
+        The option they came from, for the message.
 
     Raises
     ------
@@ -64,7 +73,41 @@ def run_command(directory: str | Path, *, rig: str = "sim", duration: float | No
     """The ``telemicro_rt`` command line for these options (see :func:`run`), after checking the
     directory against its manifest (:func:`telemicro_runtime.seal.verify_directory`): the
     binary is told the manifest's ``tables_sha256`` and this process's id (it stops, outputs at
-    0 V, when this process is gone)."""
+    0 V, when this process is gone).
+
+    Parameters
+    ----------
+    directory : str or Path
+        A built directory.
+    rig : str, optional
+        Rig backend.
+    duration : float, optional
+        Run time [s].
+    log : str or Path, optional
+        Cycle log file.
+    summary : str or Path, optional
+        Summary file.
+    clock : {'realtime', 'free'}, optional
+        Waiting for the deadlines or not.
+    realtime : bool, optional
+        Ask for real-time scheduling.
+    cpu : int, optional
+        Loop CPU.
+    priority : int, optional
+        SCHED_FIFO priority.
+    rig_options : sequence of str, optional
+        ``KEY=VALUE`` backend options.
+    limits : dict, optional
+        Safety limit overrides (units of ``[runtime]``).
+    ring : int, optional
+        Log ring capacity [cycles].
+    log_diag : bool, optional
+        Log the diagnostic signals.
+    overwrite_log : bool, optional
+        Replace an existing log (refused otherwise).
+    extra : sequence of str, optional
+        Further options.
+    """
     man = verify_directory(directory)
     exe = binary(directory)
     if not exe.is_file():
@@ -135,7 +178,7 @@ def run(directory: str | Path, *, rig: str = "sim", duration: float | None = Non
     log_diag : bool
         Log the controller's diagnostic signals too (default).
     timeout : float, optional
-        Kill the program after this many seconds (it is first sent SIGTERM).
+        Kill the program after this many seconds [s] (it is first sent SIGTERM).
     extra : sequence of str
         Further ``telemicro_rt`` options, e.g. ``--telemetry-port 47010`` or
         ``--tune-port 47020 --tune-key-file KEY`` (docs/rig_protocol.md).

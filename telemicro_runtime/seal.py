@@ -30,6 +30,8 @@ import struct
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
+from telemicro_contract.errors import InputError
+
 __all__ = ["IntegrityError", "MANIFEST", "SUMS", "file_sha256", "design_inputs", "design_digest",
            "tables_digest", "write_sums", "verify_directory"]
 
@@ -37,19 +39,31 @@ MANIFEST = "manifest.json"
 SUMS = "SHA256SUMS"
 
 
-class IntegrityError(ValueError):
+class IntegrityError(InputError):
     """A generated directory, its design or its binary is not what the gate sealed; the message
     names the file and the fix (exit 2 from the CLI)."""
 
 
 def file_sha256(path: str | Path) -> str:
-    """SHA-256 of a file's bytes, as 64 hex digits."""
+    """SHA-256 of a file's bytes, as 64 hex digits.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file.
+    """
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def design_inputs(design) -> dict[str, Path]:
     """The files a design is made of: ``{"design": TOML, "master": FILE, "slave": FILE}`` (the
-    parameter entries only when ``[master]`` / ``[slave]`` reference a file)."""
+    parameter entries only when ``[master]`` / ``[slave]`` reference a file).
+
+    Parameters
+    ----------
+    design : telemicro_design.design.Design
+        A design loaded from a file.
+    """
     out = {"design": Path(design.path).resolve()}
     for part in ("master", "slave"):
         src = design.sources.get(part, "inline")
@@ -64,6 +78,13 @@ def design_digest(design, forced: bool) -> tuple[str, dict]:
     The digest is the SHA-256 of the canonical JSON ``{"forced": bool, "inputs": {role: sha256}}``
     (keys sorted, no whitespace), so it changes with any byte of the TOML or of a referenced
     parameter file, and with ``--force``; it does not depend on where the files are.
+
+    Parameters
+    ----------
+    design : telemicro_design.design.Design
+        A design loaded from a file.
+    forced : bool
+        Whether the gate was overridden.
 
     Returns
     -------
@@ -87,6 +108,11 @@ def tables_digest(tables: Iterable[tuple[str, str, Sequence]]) -> str:
     Each table is ``(tag, kind, values)`` with kind ``"f64"`` (doubles, IEEE-754 little-endian),
     ``"i64"`` (integers, little-endian) or ``"str"`` (UTF-8 strings); it contributes its tag,
     the number of values (u64) and the values, strings each as u64 length + bytes.
+
+    Parameters
+    ----------
+    tables : iterable of (str, str, sequence)
+        The tables, in the order ``tm_design_seal`` reads them.
     """
     h = hashlib.sha256()
     for tag, kind, values in tables:
@@ -106,8 +132,16 @@ def tables_digest(tables: Iterable[tuple[str, str, Sequence]]) -> str:
 
 
 def write_sums(directory: str | Path, files: Iterable[str | Path]) -> dict[str, str]:
-    """Write ``SHA256SUMS`` (``sha256sum -c`` format) for ``files`` (paths relative to
-    ``directory``) and return ``{relative path: sha256}``."""
+    """Write ``SHA256SUMS`` (``sha256sum -c`` format) for ``files`` and return
+    ``{relative path: sha256}``.
+
+    Parameters
+    ----------
+    directory : str or Path
+        The generated directory.
+    files : iterable of str or Path
+        Paths relative to ``directory``.
+    """
     d = Path(directory)
     sums = {str(Path(f)): file_sha256(d / f) for f in sorted(str(Path(f)) for f in files)}
     (d / SUMS).write_text("".join(f"{h}  {rel}\n" for rel, h in sums.items()))
@@ -128,6 +162,13 @@ def _differ(d: Path, files: Mapping[str, str]) -> list[str]:
 def verify_directory(directory: str | Path, *, inputs: bool = True) -> dict:
     """Check a generated directory against its ``manifest.json``: every generated file, and
     (``inputs=True``) the design files it was generated from.
+
+    Parameters
+    ----------
+    directory : str or Path
+        A directory written by ``telemicro-runtime generate``.
+    inputs : bool, optional
+        Also check the design TOML and the parameter files it references.
 
     Returns
     -------

@@ -11,12 +11,15 @@ from telemicro_design.cli import main as design_cli
 CASES = [
     ("[runtime]\nq2_max = nan\n", "[runtime] key 'q2_max' must be finite, got nan"),
     ("[runtime]\nq2_min = 1e-3\n", "[runtime] key 'q2_min' = 0.001 must be below q2_max = 0.0002"),
-    ("[runtime]\nstale_cycles = 0\n", "[runtime] key 'stale_cycles' = 0: expected an integer number of cycles in [1, 10000]"),
+    ("[runtime]\nstale_cycles = 0\n", "[runtime] key 'stale_cycles' must be an integer in [1, 2147483647]"),
+    ("[runtime]\nstale_cycles = 20000\n", "[runtime] key 'stale_cycles' = 20000: expected an integer number of "
+                                          "cycles in [1, 10000]"),
     ("[runtime]\nstale_cycles = 1e30\n", "[runtime] key 'stale_cycles' must be an integer, got 1e+30"),
     ("[runtime]\nmissed_periods_max = 100000\n", "[runtime] key 'missed_periods_max' = 100000: expected an integer "
                                                  "number of periods in [1, 10000]"),
     ("[runtime]\nudp_port = 70000\n", "[runtime] key 'udp_port' = 70000: expected a port in [1, 65535]"),
-    ("[runtime]\ntuning_energy_max = -1.0\n", "[runtime] key 'tuning_energy_max' = -1.0: expected joules"),
+    ("[runtime]\ntuning_energy_max = -1.0\n", "[runtime] key 'tuning_energy_max' must be >= 0"),
+    ("[runtime]\ntuning_energy_max = 5.0\n", "[runtime] key 'tuning_energy_max' = 5.0: expected joules in [0.0, 1.0]"),
     ("[options]\nslave_voltage_max = 1000.0\n", "[options] key 'slave_voltage_max': the controller saturates at 1000 V, "
                                                 "outside [runtime] slave_voltage_max = 150 V (the amplifier's range)"),
     ("[runtime]\nmaster_voltage_max = 12.0\n", "[options] key 'master_voltage_max': the controller saturates at 24 V, "

@@ -29,13 +29,9 @@
 #include "tm_run.h"
 #include "tm_seal.h"
 
-const char *const tm_meas_names[TM_N_MEAS] = {"theta", "q2", "F1", "F2"};
-const char *const tm_out_names[TM_N_OUT] = {"master_voltage", "slave_voltage"};
-const char *const tm_fixed_columns[COL_STATE] = {
-    "time", "period", "theta", "position", "F1", "force", "T1", "T2",
-    "cmd_master_voltage", "cmd_slave_voltage", "master_voltage", "voltage", "saturated",
-    "latency_us", "compute_us",
-};
+const char *const tm_meas_names[TM_N_MEAS] = TM_MEAS_NAMES;
+const char *const tm_out_names[TM_N_OUT] = TM_OUT_NAMES;
+const char *const tm_fixed_columns[COL_STATE] = TM_LOG_COLUMNS;
 
 #define NSEC 1000000000LL
 #define EXIT_SAFE_STATE 3

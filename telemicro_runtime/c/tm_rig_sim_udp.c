@@ -75,7 +75,7 @@ typedef struct {
 } fault;
 
 /* The rig-sim does not link tm_main.c: its own copy of the channel names. */
-const char *const tm_meas_names[TM_N_MEAS] = {"theta", "q2", "F1", "F2"};
+const char *const tm_meas_names[TM_N_MEAS] = TM_MEAS_NAMES;
 
 static volatile sig_atomic_t g_stop = 0;
 static void on_signal(int sig)

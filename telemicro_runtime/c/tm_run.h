@@ -18,14 +18,9 @@
 #include "tm_tuning.h"
 #include "tm_watchdog.h"
 
-/* Log record layout: the columns of the CSV, in this order (the design's extra command
- * entries cmd_*, the controller state state_*, with online tuning the tunable parameters
- * par_*, and the diagnostics diag_* follow; the diagnostics come last, --no-log-diag drops them). */
-enum {
-    COL_TIME = 0, COL_PERIOD, COL_THETA, COL_POSITION, COL_F1, COL_FORCE,
-    COL_T1, COL_T2, COL_CMD_VM, COL_CMD_VS, COL_VM, COL_VOLTAGE, COL_SATURATED,
-    COL_LATENCY, COL_COMPUTE, COL_STATE
-};
+/* Log record layout: the fixed columns COL_TIME .. COL_STATE of tm_contract.h, then the design's
+ * extra command entries cmd_*, the controller state state_*, with online tuning the tunable
+ * parameters par_*, and the diagnostics diag_* (last: --no-log-diag drops them). */
 #define N_CMD_EXTRA (TM_N_CMD_OUT - TM_N_CMD)
 #define COL_STATE0 (COL_STATE + N_CMD_EXTRA)
 #define COL_PAR0 (COL_STATE0 + TM_N_STATE)

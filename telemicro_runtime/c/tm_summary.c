@@ -167,14 +167,12 @@ int tm_sidecar_write(const char *csv_path, const tm_run *x, int final)
     FILE *f = fopen(tmp, "w");
     int ok = f != NULL;
     if (ok) {
-        fputs("{\n  \"kind\": \"slave_response\",\n  ", f);
+        fputs("{\n  \"kind\": \"" TM_LOG_KIND "\",\n  ", f);
         key_num(f, "sample_time", tm_sample_time, ",\n");
         fputs("  \"source\": \"telemicro_rt\",\n  \"notes\": \"closed-loop run: voltage and position are the "
               "slave's; theta, F1, master_voltage the master's; T1, T2, state_*, diag_* the controller's\",\n",
               f);
-        fputs("  \"units\": {\"time\": \"s\", \"theta\": \"rad\", \"position\": \"m\", \"F1\": \"N\", \"force\": \"N\", "
-              "\"voltage\": \"V\", \"master_voltage\": \"V\", \"latency_us\": \"us\", \"compute_us\": \"us\"},\n",
-              f);
+        fputs("  \"units\": " TM_LOG_UNITS_JSON ",\n", f);
         fputs("  \"run\": ", f);
         tm_summary_json(f, x, final);
         fputs("}\n", f);

@@ -24,6 +24,9 @@ else:  # pragma: no cover
 import numpy as np
 import tomli_w
 
+from telemicro_contract.errors import SolverError
+from telemicro_contract.formats import LOG_COLUMNS
+
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "data"
 #: The design the demo deploys: Table IV with delta_v corrected (see the file's header).
@@ -32,7 +35,7 @@ DEPLOYED = DATA / "designs" / "corrected_table_iv.toml"
 __all__ = ["run", "main"]
 
 
-class DemoError(RuntimeError):
+class DemoError(SolverError):
     """A stage of the demo failed; the message names the stage and the command."""
 
 
@@ -101,7 +104,7 @@ def _compare(out: Path, sim_dir: Path, log: Path) -> dict:
     q2_rig = rig.measurement[:n]
     q2_sim = sim["meas_q2"][:n]
     cols = rig.columns()
-    theta_key = next(k for k in cols if k.endswith("theta"))
+    theta_key = next(c.name for c in LOG_COLUMNS if c.c_id == "COL_THETA")  # the angle as the loop read it
     th_rig = cols[theta_key][:n]
     th_sim = sim["meas_theta"][:n]
     t = rig.time[:n]
@@ -125,7 +128,15 @@ def _compare(out: Path, sim_dir: Path, log: Path) -> dict:
 
 
 def run(out: Path, duration: float | None = None) -> dict:
-    """Run every stage into ``out`` and return the report."""
+    """Run every stage into ``out`` and return the report.
+
+    Parameters
+    ----------
+    out : Path
+        Output directory (replaced).
+    duration : float, optional
+        Scenario length [s] (default the design's).
+    """
     out = Path(out)
     if out.exists():
         shutil.rmtree(out)
@@ -206,6 +217,17 @@ def run(out: Path, duration: float | None = None) -> dict:
 
 
 def main(argv=None) -> int:
+    """``python -m telemicro_demo [--out DIR] [--duration S]``: exit 0, or 1 when a stage fails.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        Command-line arguments.
+
+    Returns
+    -------
+    int
+    """
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="out/demo", help="output directory (default out/demo; replaced)")
     ap.add_argument("--duration", type=float, help="scenario length [s] (default: the design's, 15 s)")
