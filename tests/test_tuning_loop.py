@@ -188,7 +188,8 @@ def test_tuning_is_bound_to_the_running_design_its_box_and_its_energy(deployed, 
     assert re.search(r"Kp = 1e\+300 is outside its admissible box \[4000000, 25000000\]", out["Kp_huge"]["text"])
     m = re.search(r"it would add ([\d.]+) J to the controller at its current state \(flywheels \+([\d.]+) J",
                   out["flywheel"])
-    assert m and float(m.group(2)) > 30.0, out["flywheel"]  # 0.5 * (2 - 1) * 9^2 = 40.5 J at the initial speed
+    # 0.5 * (2 - 1) * 9^2 = 40.5 J at L1's initial speed (the scenario does not drain L1)
+    assert m and float(m.group(2)) == pytest.approx(40.5, abs=0.5), out["flywheel"]
     c = out["applied"].applied_cycle
     s = json.loads((tmp_path / "s.json").read_text())
     t = s["tuning"]
