@@ -22,25 +22,22 @@ import numpy as np
 import pytest
 
 from telemicro_id.experiments import load_experiment
-from telemicro_runtime.build import build
 from telemicro_runtime.run import EXIT_SAFE_STATE, run, run_command
 
-from test_codegen import TS, generate_standin
+from test_codegen import TS
 
 
 @pytest.fixture(scope="module")
-def built(tmp_path_factory):
-    out = tmp_path_factory.mktemp("crash")
-    generate_standin(out, duration=60.0)
-    build(out)
-    return out
+def built(standin):
+    return standin
 
 
 def test_after_sigkill_the_log_loads_up_to_its_last_row_with_nothing_lost(built, tmp_path):
     """The loop stalls itself at cycle 20000 (free clock: no watchdog) and is killed there:
     every one of the 20000 rows before it is on disk, under the final name, with its sidecar."""
     log = tmp_path / "killed.csv"
-    cmd = run_command(built, clock="free", realtime=False, log=log, extra=["--inject-stall", "20000:5000000"])
+    cmd = run_command(built, clock="free", realtime=False, duration=10.0, log=log,
+                      extra=["--inject-stall", "20000:5000000"])
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 20
     while time.monotonic() < deadline and (not log.is_file() or log.stat().st_size < 20000 * 200):

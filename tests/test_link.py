@@ -17,10 +17,9 @@ import numpy as np
 import pytest
 
 from telemicro_id.experiments import load_experiment
-from telemicro_runtime.build import build
-from telemicro_runtime.rigsim import build_rigs, loop_binary, start_rig_sim, stop_rig_sim
+from telemicro_runtime.rigsim import loop_binary, start_rig_sim, stop_rig_sim
 
-from test_codegen import TS, generate_standin
+from test_codegen import TS
 
 ONSET = 0.02
 S = round(ONSET / TS)
@@ -28,15 +27,8 @@ LOCKSTEP = ["--clock", "free", "--no-rt", "--rig-opt", "wait_us=100000"]
 
 
 @pytest.fixture(scope="module")
-def built(tmp_path_factory):
-    out = tmp_path_factory.mktemp("link")
-    generate_standin(out)
-    build(out)
-    build_rigs(out)
-    key = out / "link.key"
-    key.write_text("5a" * 32 + "\n")
-    key.chmod(0o600)
-    return out
+def built(standin):
+    return standin  # with link.key
 
 
 def udp_run(built, tmp_path, *, faults=(), rig_key=None, loop_opts=(), duration=0.05):

@@ -1,4 +1,7 @@
-"""The passivity gate on the paper's designs: the numbers the issue states, both parameter sets."""
+"""The passivity gate on the paper's designs: the numbers the issue states, both parameter sets.
+
+Only the Table IV report runs the sampled loop's checks too (tests/test_sampled_loop.py tests
+them); the others are about the paper's 22 conditions and their suggestions (``sampled=False``)."""
 import math
 
 import pytest
@@ -57,7 +60,7 @@ def test_believed_parameters_change_the_numbers(report):
 
 
 def test_shape_flywheels_off_fails_e1_e2(root):
-    r = check_design(load_design(root / "data/designs/paper_shape_flywheels_off.toml"))
+    r = check_design(load_design(root / "data/designs/paper_shape_flywheels_off.toml"), sampled=False)
     failed = {c.id for c in r.failed()}
     assert failed == {"delta_v", "flywheel_E1", "flywheel_E2"}
     assert r.get("flywheel_E1").rhs == pytest.approx(0.5 * 30 ** 2)
@@ -66,18 +69,18 @@ def test_shape_flywheels_off_fails_e1_e2(root):
     assert s["flywheels.E1.x0"]["suggested"] == pytest.approx(math.sqrt(FLYWHEEL_SAFETY) * 30, rel=1e-2)
     assert s["flywheels.E1.x0"]["suggested"] >= math.sqrt(FLYWHEEL_SAFETY) * 30
     assert s["flywheels.E2.x0"]["suggested"] >= math.sqrt(FLYWHEEL_SAFETY) * 35
-    assert check_design(r.corrected).passed
+    assert check_design(r.corrected, sampled=False).passed
 
 
 def test_locked_flywheels_off_initial_conditions_still_hold(root):
-    r = check_design(load_design(root / "data/designs/paper_locked_flywheels_off.toml"))
+    r = check_design(load_design(root / "data/designs/paper_locked_flywheels_off.toml"), sampled=False)
     assert {c.id for c in r.failed()} == {"delta_v"}
     assert r.get("flywheel_L1").rhs == pytest.approx(0.5 * 49 + 1.9387, abs=1e-3)
     assert r.get("flywheel_L2").margin == pytest.approx(3.4)
 
 
 def test_corrected_preset_passes_everything(root):
-    r = check_design(load_design(root / "data/designs/corrected_table_iv.toml"))
+    r = check_design(load_design(root / "data/designs/corrected_table_iv.toml"), sampled=False)
     assert r.passed and not r.failed() and r.suggestions == {}
     assert min(c.margin for c in r.checks) > 0
     assert r.get("delta_v", "believed").margin == pytest.approx(0.823422 - 0.82, abs=1e-6)
@@ -87,12 +90,12 @@ def test_suggestion_is_the_largest_admissible_delta_v(paper, report):
     s = report.suggestions["controller.delta_v"]
     assert s["current"] == 5.0 and s["suggested"] == 0.823  # min over both sets, 3 digits down
     assert report.corrected.controller["delta_v"] == 0.823
-    assert check_design(report.corrected).passed
+    assert check_design(report.corrected, sampled=False).passed
 
 
 def test_suggestions_fix_gamma_flywheels_with_v0(paper):
     bad = paper.replace(controller={"gamma": 0.2}, bounds={"V0": 1e-2})
-    r = check_design(bad)
+    r = check_design(bad, sampled=False)
     failed = {c.id for c in r.failed()}
     # E1 holds only thanks to the inadmissible delta_v = 5; it fails once gamma and delta_v
     # are corrected, and the second round of suggestions raises its initial speed
@@ -101,7 +104,7 @@ def test_suggestions_fix_gamma_flywheels_with_v0(paper):
     assert r.suggestions["controller.gamma"]["suggested"] == pytest.approx(0.119)
     fixed = r.corrected
     assert fixed.controller["gamma"] == pytest.approx(0.119)
-    assert check_design(fixed).passed
+    assert check_design(fixed, sampled=False).passed
     # E1 initial energy = 1.2 x its bound (42) with the corrected gamma and delta_v
     e1 = fixed.flywheels["E1"]
     bound = 0.5 * 4 + 2 * 4.0 / (0.119 * 0.823) * math.sqrt(1e-2)
@@ -112,19 +115,19 @@ def test_suggestions_fix_gamma_flywheels_with_v0(paper):
 
 
 def test_lyapunov_failure_suggests_eps_then_the_rest(paper):
-    r = check_design(paper.replace(controller={"epsilon": 2e3}))
+    r = check_design(paper.replace(controller={"epsilon": 2e3}), sampled=False)
     assert not r.get("lyapunov_positive_definite").passed
     assert math.isnan(r.get("delta_v").rhs) and not r.get("delta_v").passed
     eps = r.suggestions["controller.epsilon"]["suggested"]
     assert eps == pytest.approx(0.5 * math.sqrt(5e6 / (14.13 * 2.17 / (14.13 + 2.17))), rel=5e-3) \
         or eps == pytest.approx(0.5 * math.sqrt(5e6 / M_E), rel=5e-3)
-    assert r.corrected is not None and check_design(r.corrected).passed
+    assert r.corrected is not None and check_design(r.corrected, sampled=False).passed
 
 
 def test_lugre_violation_gets_no_automatic_fix(paper):
     # sigma2 = 300 < sigma1 (Fs - Fc)/Fc = 342.9: (10) fails, B2 + sigma2 still passes
     bad = paper.replace(slave={**paper.slave, "sigma2": 300.0}, believed={"sigma2": 300.0})
-    r = check_design(bad)
+    r = check_design(bad, sampled=False)
     lp = r.get("lugre_passivity")
     assert not lp.passed and lp.margin == pytest.approx(300 - 800 * 3 / 7)
     assert r.get("slave_passivity").passed
@@ -171,12 +174,12 @@ def test_fitted_slave_points_to_slave_passivity(tmp_path, paper, root):
         (tmp_path / f"{name}.toml").write_text(text[:start] + f'[slave]\nfile = "{name}.json"\n\n' + text[end:])
     d = load_design(tmp_path / "fit.toml")
     assert d.slave.combinations == ("B2+sigma2",) and d.replace(controller={"Kv": 8.0}).slave.combinations
-    r = check_design(d)
+    r = check_design(d, sampled=False)
     assert ("fit.json, a fit that identifies only B2+sigma2: rely on slave_passivity"
             in r.get("lugre_passivity").message)
     assert "a fit that" not in r.get("lugre_passivity", "believed").message
     assert r.get("lugre_passivity").margin == pytest.approx(19657.142857)
-    plain = check_design(load_design(tmp_path / "plain.toml"))
+    plain = check_design(load_design(tmp_path / "plain.toml"), sampled=False)
     assert "a fit that" not in plain.get("lugre_passivity").message
     assert plain.get("lugre_passivity").margin == r.get("lugre_passivity").margin
 
@@ -188,7 +191,7 @@ def test_report_notes_the_printed_b_e(report):
 
 
 def test_fc_above_fs_fails_lugre_parameters(paper):
-    r = check_design(paper.replace(believed={"Fc": 25.0}), suggest=False)
+    r = check_design(paper.replace(believed={"Fc": 25.0}), suggest=False, sampled=False)
     c = r.get("lugre_parameters", "believed")
     assert not c.passed and (c.lhs, c.rhs, c.margin) == (25.0, 20.0, -5.0)
     assert r.get("lugre_parameters").passed and not r.passed

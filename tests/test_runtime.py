@@ -19,18 +19,15 @@ from telemicro_runtime.build import build
 from telemicro_runtime.codegen import generate_sources
 from telemicro_runtime.run import EXIT_SAFE_STATE, IntegrityError, RunError, run, run_command
 
-from test_codegen import (STANDIN_PAR, STANDIN_STATE0, TS, generate_standin, python_closed_loop,
+from test_codegen import (STANDIN_PAR, STANDIN_STATE0, TS, python_closed_loop,
                           standin_controller, standin_plant)
 
 pytestmark = pytest.mark.usefixtures("built")
 
 
 @pytest.fixture(scope="module")
-def built(tmp_path_factory):
-    out = tmp_path_factory.mktemp("rt")
-    generate_standin(out)
-    build(out)
-    return out
+def built(standin):
+    return standin
 
 
 def free_run(built, tmp_path, **kw):

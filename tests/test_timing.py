@@ -20,23 +20,18 @@ import time
 import pytest
 
 from telemicro_id.experiments import load_experiment
-from telemicro_runtime.build import build
-from telemicro_runtime.rigsim import build_rigs, loop_binary, start_rig_sim, stop_rig_sim
+from telemicro_runtime.rigsim import loop_binary, start_rig_sim, stop_rig_sim
 from telemicro_runtime.run import EXIT_SAFE_STATE, run, run_command
 
-from test_codegen import TS, generate_standin
+from test_codegen import TS
 
 WATCHDOG = (r"timing: no cycle completed for (\d+) periods \([\d.]+ ms\) after the deadline of cycle (\d+) "
             r"\(limit missed_periods_max = \1\); the watchdog zeroed the outputs ([\d.]+) ms after that deadline")
 
 
 @pytest.fixture(scope="module")
-def built(tmp_path_factory):
-    out = tmp_path_factory.mktemp("timing")
-    generate_standin(out)
-    build(out)
-    build_rigs(out)
-    return out
+def built(standin):
+    return standin
 
 
 def test_a_half_second_rig_stall_latches_the_safe_state_during_the_stall(built, tmp_path):

@@ -22,16 +22,14 @@ from telemicro_runtime.run import run, run_command
 from telemicro_runtime.telemetry import TelemetryReceiver
 from telemicro_runtime.tuning import TuningClient
 
-from test_codegen import STANDIN_PAR, generate_standin
+from test_codegen import STANDIN_PAR
 
 KEY_HEX = "a5" * 32
 
 
 @pytest.fixture(scope="module")
-def wired(tmp_path_factory):
-    out = tmp_path_factory.mktemp("wired")
-    generate_standin(out)
-    build(out)
+def wired(standin):
+    out = standin
     helptext = subprocess.run([str(out / "telemicro_rt"), "--help"], capture_output=True, text=True).stdout
     assert "--tune-port" in helptext and "--telemetry-port" in helptext, "the loop lost its tuning/telemetry hooks"
     (out / "tuning.key").write_text(KEY_HEX + "\n")

@@ -20,12 +20,10 @@ import numpy as np
 import pytest
 
 from telemicro_id.experiments import load_experiment
-from telemicro_runtime.build import build
-from telemicro_runtime.rigsim import (RigSimError, build_rigs, loop_binary, start_rig_sim,
-                                      stop_rig_sim)
+from telemicro_runtime.rigsim import RigSimError, loop_binary, start_rig_sim, stop_rig_sim
 from telemicro_runtime.run import run
 
-from test_codegen import TS, generate_standin
+from test_codegen import TS
 
 ONSET = 0.05                    # fault time [s] in the plant's clock
 S = round(ONSET / TS)           # the cycle that reads the first faulty sample
@@ -33,12 +31,8 @@ LOCKSTEP = ["wait_us=100000"]   # a 100 ms answer budget: lock-step, also on a l
 
 
 @pytest.fixture(scope="module")
-def built(tmp_path_factory):
-    out = tmp_path_factory.mktemp("udp")
-    generate_standin(out)
-    build(out)
-    build_rigs(out)
-    return out
+def built(standin):
+    return standin
 
 
 def udp_run(built, tmp_path, faults=(), rig_opts=(), duration=0.1, clock="free", loop_args=()):
