@@ -141,7 +141,7 @@ def test_tuning_is_bound_to_the_running_design_its_box_and_its_energy(deployed, 
                                              design_sha256=sha), None)
 
     def tuner():
-        time.sleep(0.5)
+        time.sleep(0.3)
         try:
             with pytest.raises(tn.TuningError, match=r"runs design [0-9a-f]{16}\.\.\., not .*other\.toml"):
                 tn.tune(deployed["other"], {"Kp": 5e6}, port=port)
@@ -167,6 +167,7 @@ def test_tuning_is_bound_to_the_running_design_its_box_and_its_energy(deployed, 
             out["error"] = e
 
     cmd = run_command(deployed["dir"], duration=60.0, log=tmp_path / "tuned.csv", summary=tmp_path / "s.json",
+                      log_diag=False,  # a lighter log: its writer shares the machine with the tuner's gate
                       limits={"missed_periods_max": 10000})  # not a real-time machine: see test_timing.py
     cmd += ["--tune-port", str(port), "--tune-key-file", str(deployed["key"])]
     loop = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -200,4 +201,4 @@ def test_tuning_is_bound_to_the_running_design_its_box_and_its_energy(deployed, 
     kp = log.extra["par_Kp"]
     assert np.all(kp[:c] == 5e6) and np.all(kp[c:] == 4.5e6) and log.extra["par_M_f_L1"].max() == 1.0
     assert "par_Ts" not in log.extra and "par_v_slave_max" not in log.extra  # not tunable: no column
-    assert load_experiment(tmp_path / "tuned.csv").metadata["run"]["tuning"]["changes"] == t["changes"]
+    assert log.metadata["run"]["tuning"]["changes"] == t["changes"]  # the sidecar has them too
