@@ -8,7 +8,9 @@
  *   read  - one batch of all sensors for this cycle (non-blocking).  Returns 0, or -1 with
  *           a message in err (a read failure latches the safe state).
  *   write - apply the (already saturated) output voltages.  Returns 0 or -1 as read.
- *   safe  - drive every output to 0 V.  Must be callable in any state, more than once.
+ *   safe  - drive every output to 0 V.  Must be callable in any state, more than once, and from
+ *           the timing watchdog's thread while the loop's thread is inside read (never
+ *           concurrently with write: the loop holds a lock around write that the watchdog takes).
  *   close - release everything; called once, after safe.
  */
 #ifndef TM_RIG_H
