@@ -4,13 +4,19 @@
    SHA-256 of the tables + the comparison, tm_seal.c) against the whole start-up of a one-cycle
    run (process start to exit), and the launcher's check of the generated directory and the
    design files against the manifest (``seal.verify_directory``, SHA-256 of every file).
-2. Link authentication per cycle: lock-step ``--rig udp`` runs against ``tm_rig_sim_udp``
+2. Crash-safe log: during a real-time run, how often the log file grows (the drain thread hands
+   whole rows to the kernel every 2 ms; the issue asks for at least every 10 ms), polled from
+   this process every 0.5 ms (the poller's own delays count against it).
+3. Link authentication per cycle: lock-step ``--rig udp`` runs against ``tm_rig_sim_udp``
    (``--clock free``: one round trip per cycle, nothing waits for a clock), plain (version 1,
    crc32) and authenticated (version 2, HMAC-SHA256 with a session key on both sides),
    interleaved in the same run; the difference of the time per cycle is what the two HMACs of
    the loop and the two of the rig cost per cycle.
 
-    .venv/bin/python benchmarks/bench_integrity.py [--design DESIGN.toml] [--cycles 20000] [--repeat 5]
+    .venv/bin/python benchmarks/bench_integrity.py [--design DESIGN.toml] [--cycles 20000] [--repeat 7]
+
+On a shared machine a single lock-step run can be several times slower than the others (another
+job took the CPU); the median and the best run are both printed.
 """
 from __future__ import annotations
 
@@ -50,6 +56,25 @@ def startup(out: Path, repeat: int) -> dict:
             "verify_us": statistics.median(verify)}
 
 
+def log_growth(out: Path, tmp: Path, seconds: float) -> dict:
+    """Intervals [ms] between two growths of the log file of a real-time run."""
+    log = tmp / "growth.csv"
+    cmd = [str(out / "telemicro_rt"), "--duration", repr(seconds), "--log", str(log), "--overwrite-log",
+           "--set", "missed_periods_max=10000", "--summary", str(tmp / "growth_summary.json")]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    times, last = [], -1
+    while proc.poll() is None:
+        size = log.stat().st_size if log.exists() else -1
+        if size != last:
+            times.append(time.perf_counter())
+            last = size
+        time.sleep(0.0005)
+    gaps = sorted(1e3 * (b - a) for a, b in zip(times[1:], times[2:]))  # from the first row on
+    q = lambda p: gaps[min(len(gaps) - 1, int(p * len(gaps)))]
+    return {"n": len(gaps), "p50": q(0.5), "p99": q(0.99), "max": gaps[-1],
+            "over_10ms": sum(g > 10.0 for g in gaps)}
+
+
 def lockstep(out: Path, tmp: Path, cycles: int, key: Path | None) -> float:
     """Seconds per cycle of one lock-step udp run (plain when key is None)."""
     proc, port = start_rig_sim(out, summary=tmp / "rs.json", watchdog_ms=5000, key_file=key)
@@ -71,7 +96,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--design", default=str(ROOT / "data" / "designs" / "corrected_table_iv.toml"))
     ap.add_argument("--cycles", type=int, default=20000, help="cycles per lock-step run")
-    ap.add_argument("--repeat", type=int, default=5, help="runs of each kind (interleaved)")
+    ap.add_argument("--repeat", type=int, default=7, help="runs of each kind (interleaved)")
     ns = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmpd:
         tmp = Path(tmpd)
@@ -90,16 +115,21 @@ def main() -> int:
               f"(check = {100 * st['seal_us'] / st['startup_us']:.2f} %)")
         print(f"  launcher's manifest check          {st['verify_us']:9.1f} us   (verify_directory, every file)")
 
+        g = log_growth(out, tmp, 3.0)
+        print(f"log file growth during a 3 s real-time run ({g['n']} intervals): p50 {g['p50']:.2f} ms, "
+              f"p99 {g['p99']:.2f} ms, max {g['max']:.2f} ms, {g['over_10ms']} over 10 ms")
+
         plain, auth = [], []
         for _ in range(ns.repeat):
             plain.append(lockstep(out, tmp, ns.cycles, None))
             auth.append(lockstep(out, tmp, ns.cycles, key))
         p, a = statistics.median(plain), statistics.median(auth)
-        print(f"udp lock-step, {ns.cycles} cycles x {ns.repeat} runs each, interleaved (median):")
-        print(f"  plain (crc32)                      {p * 1e6:9.2f} us/cycle  ({1 / p:9.0f} cycles/s)")
-        print(f"  authenticated (HMAC-SHA256)        {a * 1e6:9.2f} us/cycle  ({1 / a:9.0f} cycles/s)")
-        print(f"  authentication per cycle           {(a - p) * 1e6:9.2f} us  (ratio {a / p:.3f}; "
-              f"{100 * (a - p) / 1e-4:.2f} % of the 100 us period; 2 HMACs in the loop + 2 in the rig)")
+        pm, am = min(plain), min(auth)
+        print(f"udp lock-step, {ns.cycles} cycles x {ns.repeat} runs each, interleaved (median | best):")
+        print(f"  plain (crc32)                      {p * 1e6:9.2f} | {pm * 1e6:.2f} us/cycle  ({1 / p:9.0f} cycles/s)")
+        print(f"  authenticated (HMAC-SHA256)        {a * 1e6:9.2f} | {am * 1e6:.2f} us/cycle  ({1 / a:9.0f} cycles/s)")
+        print(f"  authentication per cycle           {(a - p) * 1e6:9.2f} | {(am - pm) * 1e6:.2f} us  (median ratio "
+              f"{a / p:.3f}; {100 * (a - p) / 1e-4:.2f} % of the 100 us period; 2 HMACs in the loop + 2 in the rig)")
         print(f"  all runs plain [us]: {', '.join(f'{x * 1e6:.2f}' for x in plain)}")
         print(f"  all runs auth  [us]: {', '.join(f'{x * 1e6:.2f}' for x in auth)}")
     return 0
