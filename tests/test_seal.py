@@ -30,11 +30,20 @@ pytestmark = pytest.mark.skipif(shutil.which("make") is None or shutil.which("sh
                                 reason="needs make and sha256sum")
 
 
-@pytest.fixture()
-def built(tmp_path):
-    out = tmp_path / "gen"
+@pytest.fixture(scope="module")
+def pristine(tmp_path_factory):
+    out = tmp_path_factory.mktemp("seal") / "gen"
     generate_standin(out)
     build(out)
+    return out
+
+
+@pytest.fixture()
+def built(pristine, tmp_path):
+    """A fresh copy of a generated and built directory (times kept, so make rebuilds only what a
+    test edits); each test may change it."""
+    out = tmp_path / "gen"
+    shutil.copytree(pristine, out, copy_function=shutil.copy2)
     return out
 
 
