@@ -54,7 +54,7 @@ def _check(cid, equation, lhs, relation, rhs, message):
     """A gate ``Check`` (identified parameters) of ``lhs relation rhs``."""
     from telemicro_contract.conditions import compare
 
-    from .passivity import Check
+    from .passivity.checks import Check
 
     return Check.of(compare(cid, equation, lhs, relation, rhs, message), "identified")
 
