@@ -11,7 +11,8 @@ parameters (the plant as fitted):
 =======================  ==========  ====================================================
 id                       equation    inequality (lhs ? rhs)
 =======================  ==========  ====================================================
-``sampled_stability``    Ts          rho(dX_next/dX) <= 1 at the scenario's initial state
+``sampled_stability``    Ts          every eigenvalue of dX_next/dX off the unit circle inside it,
+                                     at the scenario's initial state
 ``actuator_saturation``  scenario    fraction of samples at a voltage limit
                                      <= [options] saturation_duty_max (default 0.05)
 =======================  ==========  ====================================================
@@ -20,8 +21,9 @@ id                       equation    inequality (lhs ? rhs)
 state and held measurement) at the scenario's initial state, the controller primed (after its
 first sample, so that the velocity estimates are in the loop).  The four flywheel speeds are
 neutral there (eigenvalue exactly 1: energy tanks with no power flowing), and so is the LuGre
-observer at zero velocity, so the loop is accepted with rho <= 1 + 1e-9 and the message names the
-largest eigenvalue off the unit circle.
+observer at zero velocity: eigenvalues within 1e-9 of the unit circle count as on it, and the check
+is the largest modulus off it (lhs) < 1, its margin how far the slowest mode is inside; the message
+gives the spectral radius rho too.
 A Jacobian that is not finite (gains that overflow) fails.
 
 ``actuator_saturation``: :func:`telemicro_design.closed_loop.simulate` of the nominal scenario
@@ -139,7 +141,7 @@ def check_sampled_stability(design, par=None):
                f"the LuGre observer; largest off it "
                f"{off:.9g}); rho > 1 means the loop the rig runs diverges from rest whatever the paper's "
                "conditions say -- lower the gains or the sample time")
-    return _check("sampled_stability", "Ts", rho, "<=", 1.0 + UNIT_CIRCLE_TOL, msg)
+    return _check("sampled_stability", "Ts", off, "<", 1.0, msg)
 
 
 def check_actuator_saturation(design):

@@ -21,6 +21,18 @@ def data_dir() -> Path:
 
 
 @pytest.fixture(scope="session")
+def dask_client():
+    """A ``dask.distributed.LocalCluster`` of 2 single-threaded worker processes on this machine."""
+    from distributed import Client, LocalCluster
+
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None)
+    client = Client(cluster)
+    yield client
+    client.close()
+    cluster.close()
+
+
+@pytest.fixture(scope="session")
 def standin(tmp_path_factory) -> Path:
     """The stand-in controller and plant (test doubles, tests/test_codegen.py) generated, built
     with the udp and comedi rigs and the rig simulator, and a link key (chmod 600): one build

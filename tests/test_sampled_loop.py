@@ -23,8 +23,9 @@ def corrected(root):
 
 def test_the_deployed_design_is_stable_and_off_its_limits_at_ts(corrected):
     st = check_sampled_stability(corrected)
-    assert st.passed and st.lhs == pytest.approx(1.0, abs=1e-12) and st.relation == "<="
-    assert "largest off it 0.99999" in st.message  # the slowest decaying mode, just inside
+    # the slowest mode off the unit circle, just inside it; the neutral ones (flywheels) at 1
+    assert st.passed and st.lhs == pytest.approx(0.9999983, abs=1e-7) and st.relation == "<" and st.rhs == 1.0
+    assert "rho = 1 (5 eigenvalue(s) on the unit circle" in st.message
     sat = check_actuator_saturation(corrected)
     assert sat.passed and 0 < sat.lhs < 1e-3 and sat.rhs == 0.05  # 55 of 150 000 samples, at the start
 
