@@ -88,4 +88,6 @@ TUNE_STATUS = (
     ("NONFINITE", "not finite"),
     ("BOX", "outside box"),
     ("BUSY", "loop busy"),
+    ("DESIGN", "other design"),   # computed from another design than the running one (design_sha256)
+    ("ENERGY", "adds energy"),    # would add energy to the controller at the loop's current state
 )

@@ -36,6 +36,9 @@ LIMITS: Mapping[str, Setting] = section(
     *(Setting(f"{n}_{end}", _RANGES[n][i], _UNITS[n], "finite", f"{_RANGES[n][2]}, {end}imum")
       for n in (*MEAS_NAMES, *OUT_NAMES) for i, end in ((0, "min"), (1, "max"))),
     Setting("stale_cycles", 3, "", "count", "cycles without a fresh sensor batch before the safe state"),
+    Setting("missed_periods_max", 10, "", "count", "periods in a row without a completed cycle before the safe state"),
+    Setting("tuning_energy_max", 1e-6, "J", "nonnegative",
+            "largest energy an online update may add to the controller's stored energy"),
 )
 LIMIT_KEYS = tuple(LIMITS)
 
@@ -49,6 +52,8 @@ LINK: Mapping[str, Setting] = section(
             meaning="a sample answering a command older than this many commands is late"),
     Setting("udp_stuck", 2000, bound="nonnegative", meaning="packets with bit-identical values before 'stuck' (0: off)"),
     Setting("udp_wait_us", 50, "us", "nonnegative", "answer budget per read"),
+    Setting("udp_auth", "auto", meaning="per-packet HMAC: auto (on for a udp_host outside 127.0.0.0/8), on, off"),
+    Setting("udp_key_file", "", meaning="hex key shared with the rig (chmod 600); relative to the design file"),
     Setting("comedi_device", "/dev/comedi0", meaning="the DAQ board"),
     Setting("comedi_channels", (), meaning="channel map, e.g. 'ai.q2=SUBDEV/CHAN/RANGE/AREF[/GAIN[/OFFSET]]'"),
     Setting("telemetry_host", "127.0.0.1", meaning="where live telemetry goes (`telemicro-runtime watch`)"),
@@ -58,6 +63,7 @@ LINK: Mapping[str, Setting] = section(
     Setting("tuning_bind", "127.0.0.1", meaning="address of the tuning port"),
     Setting("tuning_port", 0, bound="nonnegative", meaning="online tuning port (0: off)"),
     Setting("tuning_key_file", "", meaning="hex key shared by the loop and the tuner; relative to the design file"),
+    Setting("tuning_allow_remote", False, meaning="accept a non-loopback tuning_bind"),
 )
 
 #: Everything ``[runtime]`` may hold.

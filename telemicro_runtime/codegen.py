@@ -31,7 +31,6 @@ work vectors once at start-up from the generated ``*_work`` functions.
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import os
@@ -47,8 +46,11 @@ import numpy as np
 from telemicro_contract.errors import InputError, SolverError
 from telemicro_contract.runtime import LIMIT_KEYS, RUNTIME_DEFAULTS as _RUNTIME_DEFAULTS
 from telemicro_contract.signals import CMD_NAMES, MEAS_NAMES, N_CMD_RIG, OUT_NAMES
+from telemicro_design.design import RUNTIME_COUNT_MAX as COUNT_MAX
 
 from .contract_c import write_contract_header
+
+from . import seal
 
 __all__ = [
     "CodegenError",
@@ -64,6 +66,8 @@ __all__ = [
 
 #: Hand-written runtime sources shipped with the package (copied into DIR/runtime).
 C_SOURCES = Path(__file__).resolve().parent / "c"
+
+_COUNT_KEYS = ("stale_cycles", "missed_periods_max")
 
 #: Safety limits of the loop, from ``telemicro_contract.runtime.LIMITS`` (the design's
 #: ``[runtime]`` section overrides them).  Ranges are generous physical bounds: a sensor outside
@@ -116,7 +120,7 @@ def runtime_limits(runtime: Mapping | None = None) -> dict:
     ------
     CodegenError
         If a limit is not a finite number, a minimum is not below its maximum, or
-        ``stale_cycles`` is not a positive integer.
+        ``stale_cycles`` / ``missed_periods_max`` is not an integer in [1, :data:`COUNT_MAX`].
     """
     lim = dict(RUNTIME_LIMIT_DEFAULTS)
     for key, val in (runtime or {}).items():
@@ -129,9 +133,12 @@ def runtime_limits(runtime: Mapping | None = None) -> dict:
         lo, hi = lim[f"{name}_min"], lim[f"{name}_max"]
         if not lo < hi:
             raise CodegenError(f"[runtime] {name}_min = {lo} must be below {name}_max = {hi}")
-    if int(lim["stale_cycles"]) != lim["stale_cycles"] or lim["stale_cycles"] < 1:
-        raise CodegenError(f"[runtime] stale_cycles = {lim['stale_cycles']!r}: expected an integer >= 1")
-    lim["stale_cycles"] = int(lim["stale_cycles"])
+    if not lim["tuning_energy_max"] >= 0:
+        raise CodegenError(f"[runtime] tuning_energy_max = {lim['tuning_energy_max']!r}: expected joules >= 0")
+    for key in _COUNT_KEYS:
+        if int(lim[key]) != lim[key] or not 1 <= lim[key] <= COUNT_MAX:
+            raise CodegenError(f"[runtime] {key} = {lim[key]!r}: expected an integer in [1, {COUNT_MAX}] (cycles)")
+        lim[key] = int(lim[key])
     return lim
 
 
@@ -166,10 +173,19 @@ def _vector(values, n: int, what: str) -> np.ndarray:
     return v
 
 
+def _c_value(v: float) -> str:
+    v = float(v)
+    if np.isfinite(v):
+        return repr(v)
+    if np.isinf(v):
+        return "INFINITY" if v > 0 else "-INFINITY"
+    raise CodegenError(f"a table value is {v}: not a number")
+
+
 def _c_array(values: Sequence[float]) -> str:
     if len(values) == 0:
         return "{0.0}"
-    return "{" + ", ".join(repr(float(v)) if np.isfinite(v) else "0.0" for v in values) + "}"
+    return "{" + ", ".join(_c_value(v) for v in values) + "}"
 
 
 def _c_str(s: str) -> str:
@@ -209,25 +225,113 @@ def _names(names, n: int, prefix: str, what: str) -> list[str]:
     return names
 
 
+@dataclass(frozen=True)
+class _Table:
+    """One constant table of tm_design.c: its seal tag and kind, its values, and the C
+    expression ``tm_design_seal`` feeds to the seal (``ref`` with ``n`` values)."""
+
+    tag: str
+    kind: str
+    values: tuple
+    ref: str
+    n: str
+
+
+def _design_tables(*, sample_time, duration, par, s0, x0, xnames, snames, dnames, pnames, design_name,
+                   design_sha256, forced, gate_failed, lim, box_lo, box_hi) -> list[_Table]:
+    """Every constant table of tm_design.c, in the order both seals (seal.py, tm_seal.c) read them."""
+    T = _Table
+    return [
+        T("sample_time", "f64", (sample_time,), "&tm_sample_time", "1"),
+        T("duration_default", "f64", (duration,), "&tm_duration_default", "1"),
+        T("controller_par", "f64", tuple(par), "tm_controller_par", "TM_N_PAR"),
+        T("controller_state0", "f64", tuple(s0), "tm_controller_state0", "TM_N_STATE"),
+        T("plant_x0", "f64", tuple(x0), "tm_plant_x0", "TM_N_PLANT_X"),
+        T("cmd_extra_names", "str", tuple(xnames), "tm_cmd_extra_names", "TM_N_CMD_OUT - 4"),
+        T("state_names", "str", tuple(snames), "tm_state_names", "TM_N_STATE"),
+        T("diag_names", "str", tuple(dnames), "tm_diag_names", "TM_N_DIAG"),
+        T("par_names", "str", tuple(pnames), "tm_par_names", "TM_N_PAR"),
+        T("design_name", "str", (design_name,), "(const char *const[]){tm_design_name}", "1"),
+        T("design_sha256", "str", (design_sha256,), "(const char *const[]){tm_design_sha256}", "1"),
+        T("forced", "i64", (int(forced),), "(const long long[]){tm_forced}", "1"),
+        T("gate_failed", "str", (gate_failed,), "(const char *const[]){tm_gate_failed}", "1"),
+        T("limits.meas_min", "f64", tuple(lim[f"{n}_min"] for n in MEAS_NAMES), "tm_limits_default.meas_min", "TM_N_MEAS"),
+        T("limits.meas_max", "f64", tuple(lim[f"{n}_max"] for n in MEAS_NAMES), "tm_limits_default.meas_max", "TM_N_MEAS"),
+        T("limits.volt_min", "f64", tuple(lim[f"{n}_min"] for n in OUT_NAMES), "tm_limits_default.volt_min", "TM_N_OUT"),
+        T("limits.volt_max", "f64", tuple(lim[f"{n}_max"] for n in OUT_NAMES), "tm_limits_default.volt_max", "TM_N_OUT"),
+        T("limits.counts", "i64", (lim["stale_cycles"], lim["missed_periods_max"]),
+          "(const long long[]){tm_limits_default.stale_cycles, tm_limits_default.missed_periods_max}", "2"),
+        T("limits.tune_energy_max", "f64", (lim["tuning_energy_max"],), "&tm_limits_default.tune_energy_max", "1"),
+        T("tune_box_min", "f64", tuple(box_lo), "tm_tune_box_min", "TM_N_PAR"),
+        T("tune_box_max", "f64", tuple(box_hi), "tm_tune_box_max", "TM_N_PAR"),
+    ]
+
+
+def _design_c(tables: Sequence[_Table], design_name: str, tables_sha256: str) -> str:
+    v = {t.tag: t.values for t in tables}
+    lim = [_c_array(v[f"limits.{k}"]) for k in ("meas_min", "meas_max", "volt_min", "volt_max")]
+    counts = v["limits.counts"]
+    seal_calls = "\n".join(f"    tm_seal_{t.kind}(s, {_c_str(t.tag)}, {t.ref}, {t.n});" for t in tables)
+    return f"""/* Generated by telemicro-runtime generate: the numbers of the design {design_name}.
+ * Do not edit: the loop recomputes the sha256 of these tables at start-up and refuses to run
+ * when it differs from tm_tables_sha256 (sealed by the gate); change the design and regenerate. */
+#include <math.h>
+
+#include "tm_runtime.h"
+#include "tm_seal.h"
+
+const double tm_sample_time = {v["sample_time"][0]!r};
+const double tm_duration_default = {v["duration_default"][0]!r};
+const double tm_controller_par[TM_ALLOC(TM_N_PAR)] = {_c_array(v["controller_par"])};
+const double tm_controller_state0[TM_ALLOC(TM_N_STATE)] = {_c_array(v["controller_state0"])};
+const double tm_plant_x0[TM_ALLOC(TM_N_PLANT_X)] = {_c_array(v["plant_x0"])};
+const char *const tm_cmd_extra_names[TM_ALLOC(TM_N_CMD_OUT - 4)] = {_c_names(v["cmd_extra_names"])};
+const char *const tm_state_names[TM_ALLOC(TM_N_STATE)] = {_c_names(v["state_names"])};
+const char *const tm_diag_names[TM_ALLOC(TM_N_DIAG)] = {_c_names(v["diag_names"])};
+const char *const tm_par_names[TM_ALLOC(TM_N_PAR)] = {_c_names(v["par_names"])};
+const char tm_design_name[] = {_c_str(v["design_name"][0])};
+const char tm_design_sha256[] = {_c_str(v["design_sha256"][0])};
+const int tm_forced = {v["forced"][0]};
+const char tm_gate_failed[] = {_c_str(v["gate_failed"][0])};
+const tm_limits tm_limits_default = {{
+    {lim[0]}, {lim[1]}, {lim[2]}, {lim[3]}, {counts[0]}, {counts[1]}, {_c_value(v["limits.tune_energy_max"][0])}
+}};
+/* The admissible box of each parameter for online tuning (equal bounds: not tunable). */
+const double tm_tune_box_min[TM_ALLOC(TM_N_PAR)] = {_c_array(v["tune_box_min"])};
+const double tm_tune_box_max[TM_ALLOC(TM_N_PAR)] = {_c_array(v["tune_box_max"])};
+
+const char tm_tables_sha256[] = {_c_str(tables_sha256)};
+
+void tm_design_seal(tm_seal *s)
+{{
+{seal_calls}
+}}
+"""
+
+
 def _makefile(have_plant: bool) -> str:
     gen = "controller_step.c" + (" plant_step.c" if have_plant else "")
-    return f"""# Generated by telemicro-runtime generate.  Build with `make` (gcc and make are all it needs).
+    return f"""# Generated by telemicro-runtime generate.  Build with `make` (gcc, make and sha256sum).
 #   telemicro_rt          the real-time loop (run ./telemicro_rt --help)
 #   tm_bench              the controller step alone, for benchmarks
 #   libtelemicro_gen.so   the generated functions, for tests (ctypes)
 # Our own C is built with -Wall -Wextra -Werror; CasADi's generated files get
 # -Wno-unused-parameter on top (the generated signatures carry iw, w, mem it may not use).
+# build/tm_sources.c holds the names of the generated files whose sha256 differs from
+# SHA256SUMS: telemicro_rt refuses to start when it is not empty (seal.py, tm_seal.h).
 CC       = gcc
 OPT      = {CFLAGS[0]}
 CFLAGS   = $(OPT) {" ".join(CFLAGS[1:])} -I. -Iruntime
 GENFLAGS = $(CFLAGS) -Wno-unused-parameter
-LDLIBS   = -lpthread -lm
+LDLIBS   = -lpthread -lm -lcrypto
 
 GEN_SRC  = {gen}
-OWN_SRC  = tm_design.c runtime/tm_controller.c
-RT_SRC   = runtime/tm_main.c runtime/tm_log.c runtime/tm_safety.c runtime/tm_hist.c runtime/tm_rt.c \\
-           runtime/tm_json.c runtime/tm_rig_registry.c runtime/tm_rig_sim.c
+OWN_SRC  = tm_design.c runtime/tm_controller.c runtime/tm_seal.c
+RT_SRC   = runtime/tm_main.c runtime/tm_options.c runtime/tm_summary.c runtime/tm_log.c runtime/tm_safety.c \\
+           runtime/tm_hist.c runtime/tm_rt.c runtime/tm_json.c runtime/tm_rig_registry.c runtime/tm_rig_sim.c \\
+           runtime/tm_watchdog.c
 HDRS     = $(wildcard *.h runtime/*.h runtime/*.mk)
+SUMMED   = $(shell sed 's/^[0-9a-f]*  //' SHA256SUMS 2>/dev/null)
 
 # A rig backend plugs in here: runtime/rigs.mk (copied from telemicro_runtime/c/rigs.mk when it
 # exists) may add to RT_SRC, CFLAGS and LDLIBS; tm_rig_registry.c lists the backends.
@@ -244,14 +348,24 @@ build/%.o: %.c $(HDRS)
 \t@mkdir -p $(dir $@)
 \t$(CC) $(if $(filter $<,$(GEN_SRC)),$(GENFLAGS),$(CFLAGS)) -c $< -o $@
 
-telemicro_rt: $(GEN_OBJ) $(OWN_OBJ) $(RT_OBJ)
+build/tm_sources.c: SHA256SUMS $(filter-out SHA256SUMS,$(SUMMED))
+\t@mkdir -p build
+\t@command -v sha256sum >/dev/null || {{ echo "make: sha256sum (coreutils) is needed to check the generated files" >&2; exit 1; }}
+\t@bad=$$(sha256sum -c SHA256SUMS 2>/dev/null | sed -n 's/: FAILED.*$$//p' | tr '\\n' ' '); \\
+\t printf '/* Written by make: generated files whose sha256 differs from SHA256SUMS. */\\nconst char tm_sources_modified[] = "%s";\\n' "$$bad" > $@; \\
+\t test -z "$$bad" || echo "make: WARNING: generated file(s) changed since generate: $$bad- telemicro_rt will refuse to run" >&2
+
+build/tm_sources.o: build/tm_sources.c
+\t$(CC) $(CFLAGS) -c $< -o $@
+
+telemicro_rt: $(GEN_OBJ) $(OWN_OBJ) $(RT_OBJ) build/tm_sources.o
 \t$(CC) $(OPT) -o $@ $^ $(LDLIBS)
 
 tm_bench: $(GEN_OBJ) $(OWN_OBJ) build/runtime/tm_bench.o
 \t$(CC) $(OPT) -o $@ $^ $(LDLIBS)
 
 libtelemicro_gen.so: $(GEN_OBJ) $(OWN_OBJ)
-\t$(CC) -shared -o $@ $^ -lm
+\t$(CC) -shared -o $@ $^ -lm -lcrypto
 
 clean:
 \trm -rf build telemicro_rt tm_bench libtelemicro_gen.so
@@ -271,12 +385,16 @@ def generate_sources(
     cmd_names: Sequence[str] | None = None,
     state_names: Sequence[str] | None = None,
     diag_names: Sequence[str] | None = None,
+    par_names: Sequence[str] | None = None,
+    storage: ca.Function | None = None,
+    tune_box: tuple[Sequence[float], Sequence[float]] | None = None,
     runtime: Mapping | None = None,
     duration: float = 15.0,
     design_name: str = "",
     design_sha256: str = "",
     forced: bool = False,
     gate: Mapping | None = None,
+    inputs: Mapping | None = None,
 ) -> GeneratedSources:
     """Write the C sources, the design's numbers and the Makefile into ``out``.
 
@@ -303,16 +421,29 @@ def generate_sources(
         Names of the controller's ``cmd`` entries beyond the first four (log ``cmd_<name>``).
     state_names, diag_names : sequence of str, optional
         Log column names (``state_<name>``, ``diag_<name>``).
+    par_names : sequence of str, optional
+        Names of the ``par`` entries (``tm_par_names``: tuning records and the loop's check that
+        its voltage limits contain the controller's ``v_master_max``, ``v_slave_min/max``).
+    storage : casadi.Function, optional
+        ``(state, par) -> storage`` [J], the controller's stored energy
+        (:func:`telemicro_design.controller.controller_storage_function`): online tuning refuses
+        a change that would raise its sum at the loop's current state.
+    tune_box : (sequence of float, sequence of float), optional
+        The admissible box of every ``par`` entry for online tuning (lo, hi; equal = not tunable),
+        compiled in and enforced by the loop.  Default: unbounded (a test double).
     runtime : mapping, optional
         Safety limits overriding :data:`RUNTIME_LIMIT_DEFAULTS`.
     duration : float
         Default run length [s] (the scenario's).
     design_name, design_sha256 : str
-        Recorded in the binary and in every run summary.
+        Recorded in the binary and in every run summary (``design_sha256``: the resolved design
+        of :func:`telemicro_runtime.seal.design_digest`; a tuning update must carry it).
     forced : bool
-        Whether the gate was overridden (recorded in every run summary).
+        Whether the gate was overridden (sealed into the binary; every run says so).
     gate : mapping, optional
-        The gate's verdict, copied into ``manifest.json``.
+        The gate's verdict, copied into ``manifest.json``; its ``failed`` checks are compiled in.
+    inputs : mapping, optional
+        The design files (``{role: {"path", "sha256"}}``) that ``run`` checks again.
 
     Returns
     -------
@@ -343,12 +474,28 @@ def generate_sources(
     xnames = _names(cmd_names, n_cmd - 4, "c", "cmd_names")
     snames = _names(state_names, n_state, "s", "state_names")
     dnames = _names(diag_names, n_diag, "d", "diag_names")
+    pnames = _names(par_names, n_par, "p", "par_names")
     lim = runtime_limits(runtime)
+    gate_failed = ", ".join((gate or {}).get("failed") or [])
 
     ctl = _as_sx(controller)
     m, s, p = (ca.SX.sym(n, ctl.size1_in(i)) for i, n in enumerate(["meas", "state", "par"]))
     ctl = ca.Function("controller_step", [m, s, p], ctl(m, s, p), ["meas", "state", "par"],
                       ["cmd", "state_next", "diag"])
+    funcs_ctl = [ctl]
+    n_storage = 0
+    if storage is not None:
+        _check_io(storage, "storage", ["state", "par"], ["storage"], {"state": n_state, "par": n_par})
+        st = _as_sx(storage)
+        n_storage = st.size1_out(0)
+        funcs_ctl.append(ca.Function("controller_storage", [s, p], [st(s, p)], ["state", "par"], ["storage"]))
+    if tune_box is None:
+        box_lo, box_hi = np.full(n_par, -np.inf), np.full(n_par, np.inf)
+    else:
+        box_lo, box_hi = (np.asarray(b, float).ravel() for b in tune_box)
+        if box_lo.shape != (n_par,) or box_hi.shape != (n_par,) or np.isnan(box_lo).any() or np.isnan(box_hi).any() \
+                or not (np.all(box_lo <= par) and np.all(par <= box_hi)):
+            raise CodegenError(f"tune_box: expected {n_par} bounds each, lo <= parameters <= hi")
     funcs_plant = None
     nx = 0
     x0 = np.zeros(0)
@@ -380,7 +527,7 @@ def generate_sources(
     out.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=".generate-", dir=out))
     try:
-        _codegen([ctl], "controller_step", tmp)
+        _codegen(funcs_ctl, "controller_step", tmp)
         if funcs_plant:
             _codegen(funcs_plant, "plant_step", tmp)
         have_plant = int(funcs_plant is not None)
@@ -394,6 +541,8 @@ def generate_sources(
 #define TM_N_PAR {n_par}
 #define TM_HAVE_PLANT {have_plant}
 #define TM_N_PLANT_X {nx}
+#define TM_HAVE_STORAGE {int(n_storage > 0)}
+#define TM_N_STORAGE {n_storage}
 
 extern const double tm_sample_time;
 extern const double tm_duration_default;
@@ -403,34 +552,22 @@ extern const double tm_plant_x0[];
 extern const char *const tm_cmd_extra_names[];
 extern const char *const tm_state_names[];
 extern const char *const tm_diag_names[];
+extern const char *const tm_par_names[];
 extern const char tm_design_name[];
 extern const char tm_design_sha256[];
 extern const int tm_forced;
+extern const char tm_gate_failed[];
+extern const double tm_tune_box_min[];
+extern const double tm_tune_box_max[];
 
 #endif
 """)
-        mins = [lim[f"{n}_min"] for n in MEAS_NAMES]
-        maxs = [lim[f"{n}_max"] for n in MEAS_NAMES]
-        vmin = [lim[f"{n}_min"] for n in OUT_NAMES]
-        vmax = [lim[f"{n}_max"] for n in OUT_NAMES]
-        (tmp / "tm_design.c").write_text(f"""/* Generated by telemicro-runtime generate: the numbers of the design {design_name}. */
-#include "tm_runtime.h"
-
-const double tm_sample_time = {float(sample_time)!r};
-const double tm_duration_default = {float(duration)!r};
-const double tm_controller_par[TM_ALLOC(TM_N_PAR)] = {_c_array(par)};
-const double tm_controller_state0[TM_ALLOC(TM_N_STATE)] = {_c_array(s0)};
-const double tm_plant_x0[TM_ALLOC(TM_N_PLANT_X)] = {_c_array(x0)};
-const char *const tm_cmd_extra_names[TM_ALLOC(TM_N_CMD_OUT - 4)] = {_c_names(xnames)};
-const char *const tm_state_names[TM_ALLOC(TM_N_STATE)] = {_c_names(snames)};
-const char *const tm_diag_names[TM_ALLOC(TM_N_DIAG)] = {_c_names(dnames)};
-const char tm_design_name[] = {_c_str(design_name)};
-const char tm_design_sha256[] = {_c_str(design_sha256)};
-const int tm_forced = {int(bool(forced))};
-const tm_limits tm_limits_default = {{
-    {_c_array(mins)}, {_c_array(maxs)}, {_c_array(vmin)}, {_c_array(vmax)}, {lim['stale_cycles']}
-}};
-""")
+        tables = _design_tables(sample_time=float(sample_time), duration=float(duration), par=par, s0=s0, x0=x0,
+                                xnames=xnames, snames=snames, dnames=dnames, pnames=pnames, design_name=design_name,
+                                design_sha256=design_sha256, forced=bool(forced), gate_failed=gate_failed, lim=lim,
+                                box_lo=box_lo, box_hi=box_hi)
+        tables_sha256 = seal.tables_digest((t.tag, t.kind, t.values) for t in tables)
+        (tmp / "tm_design.c").write_text(_design_c(tables, design_name, tables_sha256))
         write_contract_header(tmp)
         (tmp / "Makefile").write_text(_makefile(bool(have_plant)))
         rt = tmp / "runtime"
@@ -440,8 +577,10 @@ const tm_limits tm_limits_default = {{
         manifest = {
             "design": design_name,
             "design_sha256": design_sha256,
+            "inputs": dict(inputs or {}),
             "forced": bool(forced),
             "gate": dict(gate) if gate is not None else None,
+            "tables_sha256": tables_sha256,
             "casadi": ca.__version__,
             "sample_time": float(sample_time),
             "duration": float(duration),
@@ -449,11 +588,17 @@ const tm_limits tm_limits_default = {{
             "cmd_names": ["T1", "T2", *OUT_NAMES] + xnames,
             "state_names": snames,
             "diag_names": dnames,
+            "par_names": pnames,
+            "tune_box": {n: [float(lo) if np.isfinite(lo) else None, float(hi) if np.isfinite(hi) else None]
+                         for n, lo, hi in zip(pnames, box_lo, box_hi) if lo < hi},
+            "storage": n_storage > 0,
             "limits": lim,
             "controller_instructions": int(ctl.n_instructions()),
             "plant": bool(have_plant),
         }
-        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
+        generated = sorted(str(p.relative_to(tmp)) for p in tmp.rglob("*") if p.is_file())
+        manifest["files"] = seal.write_sums(tmp, generated)
+        (tmp / seal.MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
         files = []
         for src in sorted(tmp.rglob("*")):
             if src.is_dir():
@@ -469,10 +614,6 @@ const tm_limits tm_limits_default = {{
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return GeneratedSources(out, files, manifest)
-
-
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def run_gate(design) -> dict:
@@ -518,9 +659,13 @@ def generate(design_path: str | Path, out: str | Path, *, force: bool = False, p
         When the design fails a check and ``force`` is false; names the failing checks.
     """
     from telemicro_design.closed_loop import plant_function, plant_initial_state, plant_measure
-    from telemicro_design.controller import (DIAG_NAMES, STATE_NAMES, controller_function,
-                                             controller_initial_state, controller_parameters)
+    from telemicro_design.controller import (DIAG_NAMES, PARAMETER_NAMES, STATE_NAMES, controller_function,
+                                             controller_initial_state, controller_parameters,
+                                             controller_storage_function)
+
     from telemicro_design.design import load_design
+
+    from .tuning import admissible_box
 
     design_path = Path(design_path)
     design = load_design(design_path)
@@ -530,6 +675,8 @@ def generate(design_path: str | Path, out: str | Path, *, force: bool = False, p
             f"{design_path}: the design fails the deployment gate (checks {', '.join(gate['failed'])}); "
             f"run `telemicro-design check {design_path}` for the margins and --suggest for a fix, "
             "or pass --force to generate anyway (the run will record forced = true)")
+    forced = bool(force and not gate["passed"])
+    design_sha256, inputs = seal.design_digest(design, forced)
     x0 = np.asarray(plant_initial_state(design), float).ravel()
     return generate_sources(
         out,
@@ -544,10 +691,14 @@ def generate(design_path: str | Path, out: str | Path, *, force: bool = False, p
         cmd_names=list(CMD_NAMES[N_CMD_RIG:]),
         state_names=list(STATE_NAMES),
         diag_names=list(DIAG_NAMES),
+        par_names=list(PARAMETER_NAMES),
+        storage=controller_storage_function(),
+        tune_box=admissible_box(design),  # a forced build: nothing tunable
         runtime=design.runtime,
         duration=float(design.scenario["duration"]),
         design_name=str(design_path),
-        design_sha256=_sha256(design_path),
-        forced=bool(force and not gate["passed"]),
+        design_sha256=design_sha256,
+        forced=forced,
         gate=gate,
+        inputs=inputs,
     )

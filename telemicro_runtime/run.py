@@ -9,6 +9,7 @@ its outputs at 0 V and its log flushed.
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import tempfile
@@ -18,8 +19,9 @@ from typing import Sequence
 from telemicro_contract.errors import InputError
 
 from .build import binary
+from .seal import IntegrityError, verify_directory
 
-__all__ = ["RunError", "run", "run_command", "parse_settings", "EXIT_SAFE_STATE"]
+__all__ = ["RunError", "IntegrityError", "run", "run_command", "parse_settings", "EXIT_SAFE_STATE"]
 
 #: Exit status of telemicro_rt when a fault latched the safe state.
 EXIT_SAFE_STATE = 3
@@ -27,6 +29,12 @@ EXIT_SAFE_STATE = 3
 
 class RunError(InputError):
     """The runtime could not start or did not write its summary."""
+
+
+def _no_constant(path):
+    def refuse(name):
+        raise RunError(f"{path}: the summary holds {name}, which is not JSON (a bug of telemicro_rt)")
+    return refuse
 
 
 def parse_settings(items, option: str = "--set") -> dict:
@@ -60,8 +68,12 @@ def run_command(directory: str | Path, *, rig: str = "sim", duration: float | No
                 log: str | Path | None = None, summary: str | Path | None = None, clock: str = "realtime",
                 realtime: bool = True, cpu: int | None = None, priority: int | None = None,
                 rig_options: Sequence[str] = (), limits: dict | None = None,
-                ring: int | None = None, log_diag: bool = True, extra: Sequence[str] = ()) -> list[str]:
-    """The ``telemicro_rt`` command line for these options (see :func:`run`).
+                ring: int | None = None, log_diag: bool = True, overwrite_log: bool = False,
+                extra: Sequence[str] = ()) -> list[str]:
+    """The ``telemicro_rt`` command line for these options (see :func:`run`), after checking the
+    directory against its manifest (:func:`telemicro_runtime.seal.verify_directory`): the
+    binary is told the manifest's ``tables_sha256`` and this process's id (it stops, outputs at
+    0 V, when this process is gone).
 
     Parameters
     ----------
@@ -91,19 +103,23 @@ def run_command(directory: str | Path, *, rig: str = "sim", duration: float | No
         Log ring capacity [cycles].
     log_diag : bool, optional
         Log the diagnostic signals.
+    overwrite_log : bool, optional
+        Replace an existing log (refused otherwise).
     extra : sequence of str, optional
         Further options.
     """
+    man = verify_directory(directory)
     exe = binary(directory)
     if not exe.is_file():
         raise RunError(f"{exe}: not built; run `telemicro-runtime build {directory}` first")
-    cmd = [str(exe), "--rig", rig, "--clock", clock]
+    cmd = [str(exe), "--rig", rig, "--clock", clock, "--expect-tables", man["tables_sha256"],
+           "--parent-pid", str(os.getpid())]
     if duration is not None:
         if not duration > 0:
             raise RunError(f"--duration {duration}: expected a positive number of seconds")
         cmd += ["--duration", repr(float(duration))]
     if log is not None:
-        cmd += ["--log", str(log)]
+        cmd += ["--log", str(log)] + (["--overwrite-log"] if overwrite_log else [])
     if summary is not None:
         cmd += ["--summary", str(summary)]
     if not realtime:
@@ -119,7 +135,8 @@ def run_command(directory: str | Path, *, rig: str = "sim", duration: float | No
     for opt in rig_options:
         cmd += ["--rig-opt", opt]
     for key, val in (limits or {}).items():
-        cmd += ["--set", f"{key}={val!r}"]
+        val = float(val)
+        cmd += ["--set", f"{key}={int(val) if val.is_integer() and abs(val) < 2 ** 53 else repr(val)}"]
     return cmd + [str(a) for a in extra]
 
 
@@ -127,7 +144,8 @@ def run(directory: str | Path, *, rig: str = "sim", duration: float | None = Non
         log: str | Path | None = None, summary: str | Path | None = None, clock: str = "realtime",
         realtime: bool = True, cpu: int | None = None, priority: int | None = None,
         rig_options: Sequence[str] = (), limits: dict | None = None, ring: int | None = None,
-        log_diag: bool = True, timeout: float | None = None, extra: Sequence[str] = ()) -> dict:
+        log_diag: bool = True, overwrite_log: bool = False, timeout: float | None = None,
+        extra: Sequence[str] = ()) -> dict:
     """Run ``DIR/telemicro_rt`` and return its summary.
 
     Parameters
@@ -139,7 +157,10 @@ def run(directory: str | Path, *, rig: str = "sim", duration: float | None = Non
     duration : float, optional
         Run time [s]; default the design's scenario duration.
     log : str or Path, optional
-        Cycle log ``FILE.csv`` (+ ``FILE.json``), an experiment ``telemicro-id`` reads.
+        Cycle log ``FILE.csv`` (+ ``FILE.json``, written at start and at the end), an experiment
+        ``telemicro-id`` reads, also after a crash (complete rows reach the file every 2 ms).
+    overwrite_log : bool
+        Replace an existing log (refused otherwise).
     summary : str or Path, optional
         Where the JSON summary goes (default: a temporary file, returned only).
     clock : {"realtime", "free"}
@@ -171,12 +192,14 @@ def run(directory: str | Path, *, rig: str = "sim", duration: float | None = Non
     ------
     RunError
         If the program rejects its options or exits without a summary.
+    IntegrityError
+        If the directory, its design files or its binary are not what ``generate`` sealed.
     """
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(summary) if summary is not None else Path(tmp) / "summary.json"
         cmd = run_command(directory, rig=rig, duration=duration, log=log, summary=path, clock=clock,
                           realtime=realtime, cpu=cpu, priority=priority, rig_options=rig_options,
-                          limits=limits, ring=ring, log_diag=log_diag, extra=extra)
+                          limits=limits, ring=ring, log_diag=log_diag, overwrite_log=overwrite_log, extra=extra)
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
@@ -193,9 +216,11 @@ def run(directory: str | Path, *, rig: str = "sim", duration: float | None = Non
         finally:
             for s, h in old.items():
                 signal.signal(s, h)
+        if proc.returncode == 2 and "telemicro_rt: integrity: " in err:
+            raise IntegrityError(f"{cmd[0]}: {err.strip().removeprefix('telemicro_rt: integrity: ')}")
         if proc.returncode == 2 or not path.is_file():
             raise RunError(f"{cmd[0]} exited with {proc.returncode} without a summary: {err.strip() or out.strip()}")
-        result = json.loads(path.read_text())
+        result = json.loads(path.read_text(), parse_constant=_no_constant(path))
     result["exit_code"] = proc.returncode
     result["stderr"] = err
     return result

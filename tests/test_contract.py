@@ -77,7 +77,8 @@ def test_defaults_agree_across_sections():
     assert (sections.OPTIONS["slave_voltage_min"].default, sections.OPTIONS["slave_voltage_max"].default) == (lo, hi)
     assert (runtime.LIMITS["slave_voltage_min"].default, runtime.LIMITS["slave_voltage_max"].default) == (lo, hi)
     assert sections.OPTIONS["master_voltage_max"].default == runtime.LIMITS["master_voltage_max"].default == 24.0
-    assert runtime.LIMIT_KEYS[0] == f"{signals.MEAS_NAMES[0]}_min" and runtime.LIMIT_KEYS[-1] == "stale_cycles"
+    assert runtime.LIMIT_KEYS[0] == f"{signals.MEAS_NAMES[0]}_min" and runtime.LIMIT_KEYS[-3:] == (
+        "stale_cycles", "missed_periods_max", "tuning_energy_max")
     assert sections.BELIEVED_BOUNDS["K2"] == "nonnegative" and sections.BELIEVED_BOUNDS["M1"] == "positive"
 
 
@@ -95,6 +96,6 @@ def test_generated_header_holds_the_contract():
     h = contract_header()
     assert '#define TM_MEAS_NAMES {"theta", "q2", "F1", "F2"}' in h
     assert "COL_COMPUTE = 14, COL_STATE = 15" in h and '#define TM_LOG_KIND "slave_response"' in h
-    assert f"#define TM_TUNE_SIZE {PACKET_SIZE}" in h and "TM_TUNE_BUSY, TM_TUNE_N_REASONS" in h
-    assert h.count('"') >= 2 * (len(STATUS) + len(formats.LOG_COLUMNS)) and STATUS[-1] == "loop busy"
+    assert f"#define TM_TUNE_SIZE {PACKET_SIZE}" in h and "TM_TUNE_BUSY, TM_TUNE_DESIGN, TM_TUNE_ENERGY, TM_TUNE_N_REASONS" in h
+    assert h.count('"') >= 2 * (len(STATUS) + len(formats.LOG_COLUMNS)) and STATUS[-1] == "adds energy"
     assert math.isclose(sections.DEFAULT_SAMPLE_TIME, 1e-4)

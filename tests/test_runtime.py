@@ -17,20 +17,17 @@ import pytest
 from telemicro_id.experiments import load_experiment
 from telemicro_runtime.build import build
 from telemicro_runtime.codegen import generate_sources
-from telemicro_runtime.run import EXIT_SAFE_STATE, RunError, run, run_command
+from telemicro_runtime.run import EXIT_SAFE_STATE, IntegrityError, RunError, run, run_command
 
-from test_codegen import (STANDIN_PAR, STANDIN_STATE0, TS, generate_standin, python_closed_loop,
+from test_codegen import (STANDIN_PAR, STANDIN_STATE0, TS, python_closed_loop,
                           standin_controller, standin_plant)
 
 pytestmark = pytest.mark.usefixtures("built")
 
 
 @pytest.fixture(scope="module")
-def built(tmp_path_factory):
-    out = tmp_path_factory.mktemp("rt")
-    generate_standin(out)
-    build(out)
-    return out
+def built(standin):
+    return standin
 
 
 def free_run(built, tmp_path, **kw):
@@ -41,7 +38,9 @@ def free_run(built, tmp_path, **kw):
 def test_realtime_run_summary_and_lossless_log(built, tmp_path):
     """A 1.5 s run at 10 kHz: every executed cycle is in the log, none dropped, and the log is
     an experiment telemicro-id loads."""
-    s = run(built, duration=1.5, log=tmp_path / "rt.csv")
+    # this machine is not real-time (millisecond stalls happen): the timing bound is raised to
+    # 100 ms here, the 10-period default is tested in test_timing.py
+    s = run(built, duration=1.5, log=tmp_path / "rt.csv", limits={"missed_periods_max": 1000})
     assert s["exit_code"] == 0 and s["stop_reason"] == "duration" and s["safe_state"] is None
     assert s["periods"] == 15000
     assert s["cycles"] + s["missed_deadlines"] == 15000
@@ -120,11 +119,10 @@ def test_saturation_clamps_and_counts(built, tmp_path):
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_signal_stops_at_a_cycle_boundary_with_zero_outputs_and_a_flushed_log(built, tmp_path, sig):
     log, summ = tmp_path / "sig.csv", tmp_path / "summary.json"
-    cmd = run_command(built, duration=60.0, log=log, summary=summ, realtime=False)
+    cmd = run_command(built, duration=60.0, log=log, summary=summ, realtime=False, limits={"missed_periods_max": 1000})
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    tmp = log.with_name(log.name + ".tmp")
     for _ in range(200):  # wait until the loop logs (the drain thread writes every 2 ms)
-        if tmp.is_file() and tmp.stat().st_size > 200_000:
+        if log.is_file() and log.stat().st_size > 200_000:
             break
         time.sleep(0.02)
     proc.send_signal(sig)
@@ -134,7 +132,7 @@ def test_signal_stops_at_a_cycle_boundary_with_zero_outputs_and_a_flushed_log(bu
     assert s["stop_reason"] == sig.name and s["safe_state"] is None
     assert s["outputs_at_exit"] == [0, 0]
     assert 0 < s["cycles"] < 600000 and s["log_rows"] == s["cycles"] and s["log_dropped"] == 0
-    assert not tmp.exists()
+    assert not list(tmp_path.glob("*.tmp"))
     exp = load_experiment(log)
     assert len(exp) == s["cycles"]
 
@@ -144,7 +142,7 @@ def test_bad_command_lines_are_refused(built, tmp_path):
     for args, msg in [
         (["--rig", "nosuchrig"], "unknown rig 'nosuchrig'; compiled-in rigs: sim"),
         (["--set", "q3_max=1"], "--set q3_max=1: expected KEY=NUMBER"),
-        (["--duration", "-1"], "--duration -1: expected a positive number of seconds"),
+        (["--duration", "-1"], "--duration -1: expected a finite number of seconds in [0.0001, 1e+06]"),
         (["--rig-opt", "inject=boom@3"], "sim rig: unknown fault 'boom' in inject=boom@3"),
         (["--log", str(tmp_path / "no" / "dir" / "x.csv")], "log: cannot write"),
         (["--log", str(tmp_path / "a.csv"), "--summary", str(tmp_path / "a.json")], "is the log's sidecar"),
@@ -154,8 +152,57 @@ def test_bad_command_lines_are_refused(built, tmp_path):
         assert p.returncode in (1, 2) and msg in p.stderr, (args, p.stderr)
     with pytest.raises(RunError, match="unknown rig 'nosuchrig'"):
         run(built, rig="nosuchrig", duration=0.01, realtime=False)
-    with pytest.raises(RunError, match=r"not built; run `telemicro-runtime build"):
+    with pytest.raises(IntegrityError, match=r"manifest.json: missing; run `telemicro-runtime generate"):
         run(tmp_path, duration=0.01)
+    (built / "telemicro_rt").rename(tmp_path / "moved_rt")
+    try:
+        with pytest.raises(RunError, match=r"not built; run `telemicro-runtime build"):
+            run(built, duration=0.01)
+    finally:
+        (tmp_path / "moved_rt").rename(built / "telemicro_rt")
+
+
+@pytest.mark.parametrize("args, msg", [
+    # issue 12: each of these used to run (a check turned off, INT_MIN, 0 cycles, port 4464)
+    (["--set", "q2_max=nan"], "--set q2_max=nan: q2_max must be a finite number"),
+    (["--set", "q2_min=-inf"], "--set q2_min=-inf: q2_min must be a finite number"),
+    (["--set", "stale_cycles=1e30"], "--set stale_cycles=1e30: stale_cycles must be an integer in [1, 10000]"),
+    (["--set", "stale_cycles=2.5"], "--set stale_cycles=2.5: stale_cycles must be an integer in [1, 10000]"),
+    (["--set", "missed_periods_max=0"], "missed_periods_max must be an integer in [1, 10000]"),
+    (["--duration", "inf"], "--duration inf: expected a finite number of seconds"),
+    (["--duration", "nan"], "--duration nan: expected a finite number of seconds"),
+    (["--duration", "1e-5"], "--duration 1e-5: expected a finite number of seconds in [0.0001, 1e+06] (at least one"),
+    (["--duration", "2e6"], "--duration 2e6: expected a finite number of seconds in [0.0001, 1e+06]"),
+    (["--tune-port", "70000"], "--tune-port 70000: expected a port number in 1..65535"),
+    (["--telemetry-port", "0"], "--telemetry-port 0: expected a port number in 1..65535"),
+    (["--telemetry-decimation", "10x"], "--telemetry-decimation 10x: expected an integer in 1..1000000"),
+    (["--priority", "100"], "--priority 100: expected 1..99"),
+    (["--ring", "1e9"], "--ring 1e9: expected 16..16777216 records"),
+    (["--set", "q2_max=1"], "limit q2 range [-0.0002, 1] m is wider than the design's [-0.0002, 0.0002]: --set may "
+                            "only narrow it"),
+    (["--set", "q2_min=1e-4", "--set", "q2_max=-1e-4"], "limit q2_min = 0.0001 m must be below q2_max = -0.0001 m"),
+    (["--duration"], "--duration needs a value"),
+    (["--bogus"], "unknown option '--bogus'"),
+    (["extra"], "unexpected argument 'extra'"),
+])
+def test_bad_numbers_are_refused_before_anything_starts(built, tmp_path, args, msg):
+    """Every number of the command line is validated where it is read: exit 2, the option, the
+    value and what is expected; no log is started."""
+    log = tmp_path / "never.csv"
+    p = subprocess.run([str(built / "telemicro_rt"), "--clock", "free", "--no-rt", "--log", str(log), *args],
+                       capture_output=True, text=True)
+    assert p.returncode == 2 and msg in p.stderr, (args, p.stderr)
+    assert p.stderr.count("\n") == 1 and not log.exists() and not log.with_suffix(".json").exists()
+
+
+def test_overrides_and_limits_are_in_the_summary_as_valid_json(built, tmp_path):
+    s = free_run(built, tmp_path, limits={"q2_max": 1e-4, "stale_cycles": 7})
+    assert s["limits"]["q2_max"] == 1e-4 and s["limits"]["stale_cycles"] == 7
+    assert s["limits"]["missed_periods_max"] == 10
+    assert {"key": "q2_max", "design": 2e-4, "value": 1e-4} in s["limits_set"]
+    assert {"key": "stale_cycles", "design": 3, "value": 7} in s["limits_set"]
+    # the launcher parses strictly: NaN/Infinity would not be JSON (run() refuses them)
+    assert s["duration"] == 0.05 and s["latency_us"] is None
 
 
 def test_non_finite_controller_output_latches_the_safe_state(tmp_path):
@@ -200,7 +247,8 @@ def test_cli_run_json_and_exit_status(built, tmp_path, capsys):
 def test_a_late_cycle_skips_the_missed_periods_instead_of_bursting(built, tmp_path):
     """The rig stalls 2 ms (20 periods) in cycle 200: those deadlines are skipped and counted,
     the loop does not run 20 cycles back to back to catch up."""
-    s = run(built, duration=0.1, log=tmp_path / "stall.csv", realtime=False, rig_options=["inject=stall@200:2000"])
+    s = run(built, duration=0.1, log=tmp_path / "stall.csv", realtime=False, rig_options=["inject=stall@200:2000"],
+            limits={"missed_periods_max": 1000})  # above the stall: this test is about skipping (test_timing.py)
     assert s["exit_code"] == 0 and s["cycles"] + s["missed_deadlines"] == 1000
     assert s["missed_deadlines"] >= 19
     period = load_experiment(tmp_path / "stall.csv").extra["period"]

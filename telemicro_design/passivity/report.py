@@ -122,20 +122,27 @@ def _derived(design: Design) -> dict:
     return out
 
 
-def check_design(design: Design, suggest: bool = True) -> Report:
-    """Run every check with the identified and the believed parameters.
+def check_design(design: Design, suggest: bool = True, sampled: bool = True) -> Report:
+    """Run every check with the identified and the believed parameters, then the sampled loop's.
 
     Parameters
     ----------
     design : Design
     suggest : bool
         Also compute the nearest passing design for failing checks (:func:`suggest_design`).
+    sampled : bool
+        Also check the loop the rig runs at Ts (:mod:`telemicro_design.sampled_loop`: spectral
+        radius of the linearised sampled loop, actuator saturation in the simulated nominal
+        scenario, ~1 s); the deployment gate always does.  False: the paper's conditions only
+        (the 22 entries of :data:`CHECKS`), e.g. for sweeps.
 
     Returns
     -------
     Report
     """
-    checks = all_checks(design)
+    from ..sampled_loop import sampled_checks
+
+    checks = all_checks(design) + (sampled_checks(design) if sampled else [])
     suggestions, corrected = {}, None
     if suggest and not all(c.passed for c in checks):
         corrected, suggestions, ok = suggest_design(design)
