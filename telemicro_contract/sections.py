@@ -125,6 +125,8 @@ OPTIONS = section(
     Setting("master_voltage_max", MASTER_VOLTAGE_RANGE[1], "V", "positive", "|v1| limit of the saturation"),
     Setting("slave_voltage_min", SLAVE_VOLTAGE_RANGE[0], "V", "finite", "piezo amplifier range of the saturation"),
     Setting("slave_voltage_max", SLAVE_VOLTAGE_RANGE[1], "V", "finite", "piezo amplifier range of the saturation"),
+    Setting("saturation_duty_max", 0.05, "", "nonnegative",
+            "deployment gate: largest fraction of the nominal scenario's samples with a voltage at its limit"),
 )
 
 TOP_KEYS = ("sample_time", "master", "slave", "scaling", "controller", "flywheels", "bounds",

@@ -24,6 +24,7 @@ from telemicro_contract.logs import cli_logging
 
 from .build import BuildError, build
 from .codegen import DesignRejected, generate
+from .rigconfig import port_number
 from .run import RunError, parse_settings, run
 
 __all__ = ["main", "build_parser"]
@@ -54,7 +55,7 @@ def _cmd_generate(ns) -> int:
 
 def _cmd_build(ns) -> int:
     try:
-        exe = build(ns.dir)
+        exe = build(ns.dir)  # an IntegrityError (a changed generated file) is bad input: exit 2
     except BuildError as exc:
         print(f"telemicro-runtime build: {exc}", file=sys.stderr)
         return 1
@@ -80,18 +81,22 @@ def _cmd_run(ns) -> int:
             print("telemicro-runtime run: --tune-port needs --tune-key-file (the design's shared key)", file=sys.stderr)
             return 2
         extra += ["--tune-port", str(ns.tune_port), "--tune-key-file", ns.tune_key_file]
+        extra += ["--tune-bind", ns.tune_bind] if ns.tune_bind else []
+        extra += ["--tune-allow-remote"] if ns.tune_allow_remote else []
     try:
         if ns.rig in ("udp", "comedi"):
             # the backend's settings come from the design's [runtime]; --rig-opt values given later win
             from telemicro_design.design import load_design
 
             from .rigconfig import rig_options
-            manifest = json.loads((Path(ns.dir) / "manifest.json").read_text())
-            opts = rig_options(load_design(manifest["design"]), ns.rig) + opts
+            from .seal import verify_directory
+            design_file = (verify_directory(ns.dir).get("inputs") or {}).get("design")
+            if design_file is not None:  # a directory generated without a design file takes --rig-opt only
+                opts = rig_options(load_design(design_file["path"]), ns.rig) + opts
         s = run(ns.dir, rig=ns.rig, duration=ns.duration, log=ns.log, summary=ns.summary, clock=ns.clock,
                 realtime=not ns.no_rt, cpu=ns.cpu, priority=ns.priority, rig_options=opts, limits=limits,
-                ring=ns.ring, log_diag=not ns.no_log_diag, extra=extra)
-    except (RunError, ValueError, OSError) as exc:
+                ring=ns.ring, log_diag=not ns.no_log_diag, overwrite_log=ns.overwrite_log, extra=extra)
+    except (RunError, ValueError, OSError) as exc:  # IntegrityError is a ValueError
         print(f"telemicro-runtime run: {exc}", file=sys.stderr)
         return 2
     code = s.pop("exit_code")
@@ -112,7 +117,7 @@ def _cmd_run(ns) -> int:
             st = s["safe_state"]
             print(f"[run] SAFE STATE at cycle {st['cycle']} (t = {st['time']:.4f} s): {st['reason']}")
         if s["forced"]:
-            print("[run] this build was FORCED past a failing design check")
+            print(f"[run] this build was FORCED past a failing design check ({s.get('gate_failed')})")
         if s.get("log"):
             print(f"[run] log: {s['log']} ({s['log_rows']} rows)")
         if err.strip() and not s["safe_state"]:
@@ -168,6 +173,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--rig", default="sim", help="rig backend: sim, udp (telemicro-runtime rig-sim or a remote I/O unit), comedi")
     r.add_argument("--duration", type=float, default=None, help="seconds (default: the design's scenario)")
     r.add_argument("--log", default=None, help="cycle log FILE.csv (+ FILE.json), readable by telemicro-id")
+    r.add_argument("--overwrite-log", action="store_true", help="replace an existing log (refused otherwise)")
     r.add_argument("--summary", default=None, help="also write the JSON summary here")
     r.add_argument("--clock", choices=["realtime", "free"], default="realtime",
                    help="free: no waiting (offline simulation in C)")
@@ -180,12 +186,14 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--inject", action="append", metavar="KIND@CYCLE[:CHANNEL]",
                    help="sim rig fault injection: nan, range or stale (e.g. nan@1000:F1)")
     r.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a safety limit")
-    r.add_argument("--telemetry-port", type=int, default=0,
+    r.add_argument("--telemetry-port", type=port_number, default=0,
                    help="stream telemetry to this loopback UDP port (telemicro-runtime watch)")
     r.add_argument("--telemetry-decimation", type=int, default=100, help="send every N-th cycle (default 100)")
-    r.add_argument("--tune-port", type=int, default=0,
+    r.add_argument("--tune-port", type=port_number, default=0,
                    help="accept signed gain updates on this loopback port (telemicro-runtime tune)")
-    r.add_argument("--tune-key-file", default=None, help="shared HMAC key file for --tune-port")
+    r.add_argument("--tune-key-file", default=None, help="shared HMAC key file for --tune-port (chmod 600)")
+    r.add_argument("--tune-bind", default=None, help="address of the tuning port (default 127.0.0.1)")
+    r.add_argument("--tune-allow-remote", action="store_true", help="accept a non-loopback --tune-bind")
     r.add_argument("--json", action="store_true", help="print the summary as JSON")
     r.set_defaults(func=_cmd_run)
 

@@ -20,12 +20,10 @@ import numpy as np
 import pytest
 
 from telemicro_id.experiments import load_experiment
-from telemicro_runtime.build import build
-from telemicro_runtime.rigsim import (RigSimError, build_rigs, loop_binary, start_rig_sim,
-                                      stop_rig_sim)
+from telemicro_runtime.rigsim import RigSimError, loop_binary, start_rig_sim, stop_rig_sim
 from telemicro_runtime.run import run
 
-from test_codegen import TS, generate_standin
+from test_codegen import TS
 
 ONSET = 0.05                    # fault time [s] in the plant's clock
 S = round(ONSET / TS)           # the cycle that reads the first faulty sample
@@ -33,12 +31,8 @@ LOCKSTEP = ["wait_us=100000"]   # a 100 ms answer budget: lock-step, also on a l
 
 
 @pytest.fixture(scope="module")
-def built(tmp_path_factory):
-    out = tmp_path_factory.mktemp("udp")
-    generate_standin(out)
-    build(out)
-    build_rigs(out)
-    return out
+def built(standin):
+    return standin
 
 
 def udp_run(built, tmp_path, faults=(), rig_opts=(), duration=0.1, clock="free", loop_args=()):
@@ -188,6 +182,7 @@ def test_rig_sim_applies_only_fresh_well_formed_commands_from_its_peer(built, tm
     rs = json.loads(rs_path.read_text())
     assert rs["steps"] == 1 and rs["replayed"] == 1 and rs["foreign"] == 1
     assert rs["rejected"] == {"short": 1, "oversized": 1, "bad magic": 0, "wrong version": 1, "bad checksum": 1,
+                              "unauthenticated": 0, "bad signature": 0,
                               "wrong type": 0, "undefined flags": 0, "reserved not zero": 0}
     assert rs["last_volts"] == [0, 0] and rs["exit_reason"] == "bye"
 
@@ -235,6 +230,7 @@ def test_rig_process_killed_mid_run_latches_the_safe_state(built, tmp_path):
     try:
         loop = subprocess.Popen([str(loop_binary(built)), "--rig", "udp", "--duration", "30", "--no-rt",
                                  "--rig-opt", f"port={port}", "--rig-opt", "wait_us=2000",
+                                 "--set", "missed_periods_max=1000",  # about the rig, not timing (test_timing.py)
                                  "--summary", str(tmp_path / "loop.json")],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         time.sleep(0.3)
