@@ -58,6 +58,8 @@ TEST_MAX_ITER = 40
 FLAT_RATIO = 1.0
 #: Data-based starts tried in turn by a decimated fit until one ends near the noise.
 START_TRIES = 3
+#: The label of a start at a fit of another structure (see _decide_structure).
+WARM_LABEL = "a fit of another structure"
 
 
 def default_layout(model: str, init: ParameterSet, experiments: Sequence[Experiment],
@@ -315,7 +317,7 @@ def _fit_from(starts: Sequence[_Start], layout_of, coarse, common, hessian, max_
             _TRIED.append(r)  # an unconverged but sane point: the fallback start (see _decide_structure)
         if _usable(r) and (best is None or r.extra["data_cost"] < best.extra["data_cost"]):
             best = r
-        if (enough or _near_noise)(r):
+        if _near_noise(r) or (enough is not None and enough(r, st)):
             break
     return best
 
@@ -333,7 +335,29 @@ def _test(name: str, null: FitResult | None, alt: FitResult | None, k: int, extr
     F, thr, sig = f_test(c0, c1, k, n_eff)
     detail = (f"F = {F:.3g} against {thr:.3g} at level {F_TEST_LEVEL:g} (misfit {c0:.4g} held, {c1:.4g} free; "
               f"{n_eff:.0f} effective samples){extra}")
+    edge = _at_bound(alt, GROUP_COLUMNS.get(name, ()))
+    if sig and edge:
+        # an estimate on a bound is no interior optimum: the test's distribution does not apply, and a
+        # model that needs it there is misspecified, not identified (measured on a measured loop:
+        # Fc/Fs ran to 1e-3 and M2 to 583 kg for a 13 % lower misfit, and broke eq. (10) by 9e6 N s/m)
+        return False, Decision(name, False, detail + f"; but {', '.join(edge)} ended on its bound: not kept")
     return sig, Decision(name, sig, detail)
+
+
+#: The columns of each tested group (their estimates must be interior for the group to be kept).
+GROUP_COLUMNS = {"Stribeck curve (Fc/Fs, v_st)": ("Fc/Fs", "v_st"), "M2": ("M2",)}
+
+
+def _at_bound(res: FitResult, columns: Sequence[str]) -> list[str]:
+    """The ``columns`` of a fit whose answer lies on a bound of its layout (within 1 % in log: the
+    statistical stop ends near an active bound, not on it)."""
+    lay = res.layout
+    out = []
+    for j, c in enumerate(lay.columns):
+        if c.name in columns and (res.s[j] <= lay.lower[j] + 1e-2 or res.s[j] >= lay.upper[j] - 1e-2):
+            v = c.value(res.params)
+            out.append(f"{c.name} = {v:.3g}")
+    return out
 
 
 def fit(experiments: Sequence[Experiment], model: str | None = None, init: ParameterSet | None = None,
@@ -630,7 +654,7 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
             ch["Fc"] = r.params["Fs"]
         elif S in groups and r.params["Fc"] >= r.params["Fs"]:
             ch.update(Fc=0.9 * r.params["Fs"], v_st=next((st.params["v_st"] for st in starts if not st.flat), vmax))
-        return _warm(r, "a fit of another structure", **ch)
+        return _warm(r, WARM_LABEL, **ch)
 
     def given(on: frozenset):
         """The given start adapted to ``on`` (M2 at its start value when held, the curve flat when held)."""
@@ -652,16 +676,26 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
     for on in subsets:
         warmed = [warm(r, on) for r in sorted((r for r in fits.values() if r is not None),
                                               key=lambda r: r.extra["data_cost"])][:1]
-        cands = (given(on) if given_first else []) + data_starts(on)[:2] + warmed
+        # a nested model starts first from the best fit so far (adapted: a feasible point near its answer)
+        cands = warmed + (given(on) if given_first else []) + data_starts(on)[:2]
         if not on or len(subsets) == 1:  # the smallest model: also on the simulation (a misspecified record)
             cands += [replace(st, states=None) for st in data_starts(on)][:1]
         label = "fit" if len(subsets) == 1 else ("base" if not on else " and ".join(g.split(" (")[0] for g in sorted(on))
                                                  + " fitted")
-        # the largest model is tried until one start ends near the noise; a smaller (nested) one is only
-        # needed for its misfit, so its first converged start is enough (its misfit cannot beat the
-        # largest model's, and a misspecified subset never ends near the noise)
-        enough = None if on == subsets[0] else (lambda r: r.success)
+        # a start is tried after another until one ends near the noise; a nested model is only needed
+        # for its misfit, so converging from a fit of another structure (next to its answer) is enough
+        # -- a misspecified subset never ends near the noise
+        enough = None if on == subsets[0] else (lambda r, st: r.success and st.label == WARM_LABEL)
         fits[on] = _fit_from(cands, layout(on), coarse, common, hessian, it, label, stages, enough=enough)
+    # a larger model none of whose starts converged gets one more, from the best smaller fit (feasible;
+    # freeing a group can only lower its misfit) -- so that its F-test has two converged fits to compare
+    done = [r for r in fits.values() if r is not None]
+    for on in subsets:
+        if fits[on] is None and done:
+            base = min(done, key=lambda r: r.extra["data_cost"])
+            fits[on] = _fit_from([warm(base, on)], layout(on), coarse, common, hessian, it,
+                                 ("fit" if len(subsets) == 1 else " and ".join(g.split(" (")[0] for g in sorted(on))
+                                  + " fitted") if on else "base", stages)
     if not any(fits.values()):
         if not _TRIED:
             notes.append("no decimated fit converged from the data-based starts; the full-rate fit starts from "

@@ -93,7 +93,7 @@ def held_by_structure(model: str, init: ParameterSet, fix: Mapping[str, float], 
         return fix, tie
     scale_known = any(fix.get(n, 0.0) > 0 for n in SLAVE_FORCE_SCALE) or any(n in priors for n in SLAVE_FORCE_SCALE)
     if not scale_known and (free is None or "K2" in free):
-        if init["K2"] <= 0:
+        if fix.get("K2", init["K2"]) <= 0:
             raise ParameterError("no force scale: K2 = 0 (a stage without a spring) fixes none; "
                                  "give one force-scale parameter, e.g. --fix M2=VALUE or --prior M2=MEAN:STD")
         fix["K2"] = init["K2"]
