@@ -140,6 +140,29 @@ def _compare(out: Path, sim_dir: Path, log: Path) -> dict:
     }
 
 
+def _measured(out: Path, master_fit: Path) -> dict:
+    """Identify -> check -> generate on a measured record (piezo-dbo, data/README.md).
+
+    One fit command with only the datasheet stiffness given: the records decide Fc/Fs, v_st and
+    M2 (docs/real_data.md).  The fit is reported poor -- the measured loop's even harmonics are
+    beyond eqs. (5)-(6) -- and kept with --accept-poor; its parameters then go through the gate in
+    place of Tables II-III and into generated C."""
+    dbo = DATA / "piezo-dbo" / "piezo_dbo_model.csv"
+    fit = out / "measured" / "piezo_dbo.json"
+    fit.parent.mkdir(parents=True, exist_ok=True)
+    _stage("identify (measured)", [_bin("telemicro-id"), "fit", dbo, "--segment", "1:20", "--fix", "K2=3e5",
+                                   "--accept-poor", "--quiet", "--out", fit])
+    val = _stage("validate (measured)", [_bin("telemicro-id"), "validate", fit, dbo, "--score", "20:", "--json"])
+    design = _deployed_design(fit.parent, master_fit, fit)
+    gate = _gate(design)
+    rt = fit.parent / "rt"
+    _stage("generate (measured)", [_bin("telemicro-runtime"), "generate", design, "--out", rt])
+    doc = json.loads(fit.read_text())
+    return {"parameters": {n: v["value"] for n, v in doc["parameters"].items()},
+            "unseen_nrmse": json.loads(val.stdout)[0]["nrmse"], "check": gate,
+            "generated": sorted(p.name for p in rt.iterdir())}
+
+
 def run(out: Path, duration: float | None = None) -> dict:
     """Run every stage into ``out`` and return the report.
 
@@ -206,6 +229,8 @@ def run(out: Path, duration: float | None = None) -> dict:
                    "--log", log, "--summary", summary, "--set", "missed_periods_max=10000"])
     report["run"] = json.loads(summary.read_text())
 
+    report["measured"] = _measured(out, master_fit)
+
     print("\n[report]")
     report["c_vs_python"] = _compare(out, sim_dir, log)
     report["wall_seconds"] = time.perf_counter() - t_start
@@ -214,6 +239,10 @@ def run(out: Path, duration: float | None = None) -> dict:
     lat = r.get("latency_us", {})
     for v in report["identify"]["validation"]:
         print(f"    identified slave on {Path(v['file']).name}: validation NRMSE {100 * v['nrmse']:.3f} %")
+    m = report["measured"]
+    print(f"    measured piezo-dbo loop (only K2 given): NRMSE {100 * m['unseen_nrmse']:.3f} % on the unseen 20-40 s; "
+          f"its parameters in the deployed design: gate {'PASSES' if m['check']['passed'] else 'FAILS'} "
+          f"{m['check']['checks']} checks; C generated")
     print(f"    passivity gate: Table IV as printed refused; deployed design "
           f"{'PASSES' if report['check']['passed'] else 'FAILS'} all {report['check']['checks']} checks")
     print(f"    simulation: position error rms {s.get('position_error_rms', float('nan')):.3e} m, "

@@ -37,3 +37,14 @@ def test_identification_stage_recovers_the_shipped_truth(report):
     assert s["sigma1"]["value"] == pytest.approx(800.0, rel=0.05)
     for v in report["identify"]["validation"]:
         assert v["nrmse"] < 0.005  # other frequencies than the fit's 1 Hz
+
+
+def test_measured_record_goes_identify_check_generate(report):
+    """Issue 16 item 8: one fit command on the measured piezo loop (only K2), its parameters pass the
+    gate in the deployed design and C is generated from it."""
+    m = report["measured"]
+    assert m["unseen_nrmse"] <= 0.0204                 # docs/real_data.md: 2.017 %
+    p = m["parameters"]
+    assert p["K2"] == 3e5 and p["Fc"] <= p["Fs"]
+    assert m["check"]["passed"] and m["check"]["checks"] == 24
+    assert "tm_design.c" in m["generated"] and "manifest.json" in m["generated"]

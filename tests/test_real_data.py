@@ -49,8 +49,8 @@ def test_harmonic_floors_put_the_target_out_of_reach(rec):
 
 
 def test_shipped_fits_measured_margin(data_dir, rec, test_rec):
-    """The shipped fits (1-20 s, 16 / 4 starts, M2/K2 free, docs/real_data.md): 2.044 % / 2.871 %
-    on 20-40 s, 7.17 % / 8.72 % on the test record."""
+    """The shipped fits: LuGre by the one command of docs/real_data.md (1-20 s, only K2 given), linear by
+    the earlier 4-start fit: 2.017 % / 2.871 % on 20-40 s, 9.57 % / 8.72 % on the authors' test record."""
     pl = load_parameters(data_dir / "parameters" / "piezo_dbo_lugre.json", "slave")
     pn = load_parameters(data_dir / "parameters" / "piezo_dbo_linear.json", "slave")
     e_l, e_n = unseen(pl, rec), unseen(pn, rec)
@@ -60,9 +60,21 @@ def test_shipped_fits_measured_margin(data_dir, rec, test_rec):
     assert lin_floor <= e_n < 1.01 * lin_floor
     # LuGre: better than linear by the measured margin, and (as it must) not below its floor
     assert odd_floor <= e_l < 0.75 * e_n
-    assert e_l / e_n == pytest.approx(0.712, abs=0.01)
+    assert e_l <= 0.0204                                   # issue 16 item 8: at least as good as 2.04 %
+    assert e_l / e_n == pytest.approx(0.703, abs=0.01)
     t_l, t_n = validate(pl, [test_rec])[0]["nrmse"], validate(pn, [test_rec])[0]["nrmse"]
-    assert t_l == pytest.approx(0.0717, abs=0.002) and t_n == pytest.approx(0.0872, abs=0.002)
+    assert t_l == pytest.approx(0.0957, abs=0.002) and t_n == pytest.approx(0.0872, abs=0.002)
+
+
+def test_shipped_measured_fit_passes_the_gates_parameter_checks(data_dir):
+    """Issue 16 item 8: the fit of measured data passes the conditions the gate checks, eqs. (6), (10), (14)."""
+    from telemicro_contract.conditions import slave_conditions
+
+    p = load_parameters(data_dir / "parameters" / "piezo_dbo_lugre.json", "slave")
+    conds = {c.id: c for c in slave_conditions(p)}
+    assert set(conds) == {"lugre_parameters", "lugre_passivity", "slave_passivity"}
+    assert all(c.passed for c in conds.values()), [c.message for c in conds.values() if not c.passed]
+    assert p["Fc"] <= p["Fs"] and p["M2"] == pytest.approx(2.17)  # M2 held: freeing it found no lower misfit
 
 
 def test_fitted_lugre_response_has_only_odd_harmonics(data_dir, rec):
