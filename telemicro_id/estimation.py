@@ -255,7 +255,9 @@ def _starts(layout: ParameterLayout, coarse, offs, start: str) -> list[_Start]:
         return [given]
     if start == "auto" and _sim_cost(ref, coarse, offs) <= min(_sim_cost(c.params, coarse, offs) for c in ee):
         return [given] + ee  # a given start that simulates best (a previous fit, a datasheet) goes first;
-    return ee                # a far one is not tried: from the paper's values a light stage's fit stalled MUMPS
+    # a far one comes last, with the Gauss-Newton Hessian: from the paper's values with the exact one a
+    # light stage's fit stalled MUMPS for minutes inside one iteration
+    return ee + [replace(given, hessian="gauss-newton")]
 
 
 def _stribeck_flat(layout: ParameterLayout, params: ParameterSet) -> ParameterLayout:
@@ -484,7 +486,10 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         # (their log-scale sensitivity scales with their value)
         protect = ("sigma1", "B2+sigma2", "B2", "sigma2") + (
             ("Fc/Fs", "v_st") if (structure == "auto" and stribeck == "auto") else ())
+        seen_at_given = _excited_at(current, starts, coarse, offs, abs_eps, protect)
         for name, sd in unexcited(current, recs, offs, protect):
+            if name in seen_at_given:  # a bad data-based start can hide what the records do show
+                continue
             val = current.column(name).value(current.reference)
             current = current.restrict(current.column(name).moves)
             decisions.append(Decision(name, False, f"not excited by these records: at the start its 95 % "
@@ -514,6 +519,25 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         stages += res.stages
     return _finish(res, current, stages, notes, decisions, offs, hessian, passive, t_all, experiments, max_iter,
                    common, stream)
+
+
+def _excited_at(current: ParameterLayout, starts, coarse, offs, abs_eps, protect) -> set:
+    """The columns the records would excite at the given start (on its simulation), if any."""
+    from .records import make_record
+    from .structure import UNSEEN_STD
+
+    given = next((st for st in starts if st.states is None), None)
+    if given is None:
+        return set()
+    lay = current.rebase(given.params.replace(**{n: current.reference[n] for n in current.fixed}))
+    try:
+        recs = [make_record("slave", e, lay.reference, o, abs_eps) for e, o in zip(coarse, offs)]
+        from .identifiability import predicted_std
+
+        std = predicted_std(lay, recs, offs)
+    except (RuntimeError, ValueError, FloatingPointError):
+        return set()
+    return {c.name for c, sd in zip(lay.columns, std) if sd <= UNSEEN_STD and c.name not in protect}
 
 
 def _factor(std: float) -> str:
@@ -678,15 +702,20 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
                                               key=lambda r: r.extra["data_cost"])][:1]
         # a nested model starts first from the best fit so far (adapted: a feasible point near its answer)
         cands = warmed + (given(on) if given_first else []) + data_starts(on)[:2]
+        tries = START_TRIES
         if not on or len(subsets) == 1:  # the smallest model: also on the simulation (a misspecified record)
             cands += [replace(st, states=None) for st in data_starts(on)][:1]
+            if not given_first:  # and, last, the given start
+                cands += given(on)
+                tries += 1
         label = "fit" if len(subsets) == 1 else ("base" if not on else " and ".join(g.split(" (")[0] for g in sorted(on))
                                                  + " fitted")
         # a start is tried after another until one ends near the noise; a nested model is only needed
         # for its misfit, so converging from a fit of another structure (next to its answer) is enough
         # -- a misspecified subset never ends near the noise
         enough = None if on == subsets[0] else (lambda r, st: r.success and st.label == WARM_LABEL)
-        fits[on] = _fit_from(cands, layout(on), coarse, common, hessian, it, label, stages, enough=enough)
+        fits[on] = _fit_from(cands, layout(on), coarse, common, hessian, it, label, stages, tries=tries,
+                             enough=enough)
     # a larger model none of whose starts converged gets one more, from the best smaller fit (feasible;
     # freeing a group can only lower its misfit) -- so that its F-test has two converged fits to compare
     done = [r for r in fits.values() if r is not None]

@@ -101,7 +101,10 @@ def test_udp_rig_latches_a_loop_stall_and_the_rig_sees_only_zero_volts_after_it(
         p = subprocess.run([str(loop_binary(built)), "--rig", "udp", "--duration", "1.0", "--summary",
                             str(tmp_path / "loop.json"), "--rig-opt", f"port={port}", "--rig-opt", "silence=10000",
                             "--rig-opt", "late=10000", "--rig-opt", "wait_us=200", "--set", "stale_cycles=10000",
-                            "--inject-stall", "300:5000"], capture_output=True, text=True, timeout=60)
+                            # 5 ms of slack before the stall: a loaded 2-core machine delays a lock-step
+                            # udp cycle by more than the default 1 ms now and then (seen at cycle 1)
+                            "--set", "missed_periods_max=50", "--inject-stall", "300:50000"],
+                           capture_output=True, text=True, timeout=60)
     finally:
         assert stop_rig_sim(proc) == 0
     s, rs = json.loads((tmp_path / "loop.json").read_text()), json.loads(rs_path.read_text())
