@@ -177,6 +177,21 @@ def _bounds(items) -> dict:
     return out
 
 
+def _priors(items) -> dict:
+    """``--prior NAME=MEAN:STD`` (repeatable): a datasheet value with its uncertainty."""
+    out = {}
+    for it in items or []:
+        name, sep, rng = it.partition("=")
+        mean, sep2, std = rng.partition(":")
+        if not sep or not sep2:
+            raise ParameterError(f"--prior {it!r}: expected NAME=MEAN:STD, e.g. --prior M2=2.17:0.4")
+        try:
+            out[name.strip()] = (float(mean), float(std))
+        except ValueError:
+            raise ParameterError(f"--prior {it!r}: MEAN and STD must be numbers") from None
+    return out
+
+
 def _window(arg, flag):
     if not arg:
         return None
@@ -239,7 +254,10 @@ def _cmd_fit(ns) -> int:
     offset = {"auto": "auto", "yes": True, "no": False}[ns.offset]
     stream = LogStream(logging.getLogger("telemicro_id.estimation"))  # progress: stderr unless --quiet
     kw = dict(fix=_fixes(ns.fix), bounds=_bounds(ns.bound), offset=offset, passive=ns.passive,
-              stribeck=ns.stribeck, hessian=ns.hessian, max_iter=ns.max_iter, start=ns.start)
+              stribeck=ns.stribeck, hessian=ns.hessian, max_iter=ns.max_iter, start=ns.start,
+              priors=_priors(ns.prior), structure=ns.structure)
+    if model == "master":
+        kw.pop("structure")
     rescale_to = _rescale_arg(ns.rescale, model) if ns.rescale else None
     if ns.starts < 1:
         raise ParameterError(f"--starts {ns.starts}: need at least 1 start")
@@ -268,6 +286,16 @@ def _cmd_fit(ns) -> int:
             print(f"best point written to {failed} ({out} left unchanged)", file=sys.stderr)
         return 1
     rep = analyse(res)
+    quality = res.extra.get("quality", {})
+    if quality.get("poor") and not ns.accept_poor:
+        poor = out.with_name(out.stem + ".poor.json")
+        write_report(fit_report(res, rep, [f"{f}[{ns.segment}]" if win else f for f in ns.files]), poor)
+        for n in res.notes:
+            print(f"note: {n}", file=sys.stderr)
+        print(f"telemicro-id: poor fit: {quality['reason']}.\nnext: {quality['next']}.\n"
+              f"the fit is written to {poor} ({out} left unchanged); --accept-poor writes it to {out}",
+              file=sys.stderr)
+        return 1
     if ns.rescale:
         from .multistart import rescale
 
@@ -293,6 +321,8 @@ def _cmd_fit(ns) -> int:
               f"{e['residual_autocorrelation_max']:.3f}, max input correlation {e['residual_input_correlation_max']:.3f})")
     for s in rep["statement"]:
         print(f"identifiability: {s}")
+    if quality.get("poor"):
+        print(f"poor fit accepted (--accept-poor): {quality['reason']}; next: {quality['next']}")
     if "passive" in report:
         ps = report["passive"]
         print(f"passive (eq. (10)): margin rho = {ps['margin_rho']:.6g}; cost {ps['cost_passive']:.6g} vs "
@@ -450,8 +480,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="constrain to passive LuGre parameters, sigma2 >= sigma1*(Fs-Fc)/Fc (eq. (10))")
     f.add_argument("--offset", choices=["auto", "yes", "no"], default="auto",
                    help="estimate an output offset per file (auto: when a record does not start near zero)")
-    f.add_argument("--stribeck", choices=["auto", "free"], default="auto",
-                   help="auto: hold Fc, v_st when the Stribeck curve is flat over the record")
+    f.add_argument("--prior", action="append", metavar="NAME=MEAN:STD",
+                   help="a datasheet value with its uncertainty, e.g. --prior M2=2.17:0.4 (repeatable); "
+                        "reflected in the reported intervals")
+    f.add_argument("--stribeck", choices=["auto", "free", "flat"], default="auto",
+                   help="slave: the records decide whether Fc/Fs and v_st are fitted (auto: an F-test against "
+                        "a flat curve Fc = Fs); free: always fitted; flat: held at Fc = Fs")
+    f.add_argument("--structure", choices=["auto", "full"], default="auto",
+                   help="slave: auto: the records decide (F-tests) whether the Stribeck curve and M2 are "
+                        "fitted; full: every parameter the records excite is fitted")
+    f.add_argument("--accept-poor", action="store_true",
+                   help="write a fit whose residual is far above the noise (it is reported with the next "
+                        "thing to try; without this option it goes to OUT.poor.json and the exit is 1)")
     f.add_argument("--hessian", choices=["auto", "gauss-newton", "exact"], default="auto",
                    help="Lagrangian Hessian given to IPOPT (auto: exact on the decimated stages, "
                         "Gauss-Newton at full rate)")
