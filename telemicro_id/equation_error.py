@@ -163,6 +163,9 @@ def _nnls_gram(G: np.ndarray, c: np.ndarray, bb: float) -> tuple[float, np.ndarr
     except np.linalg.LinAlgError:
         return math.inf, np.zeros(len(d))
     qb = np.linalg.solve(R.T, cs)
+    x = np.linalg.solve(R, qb)  # interior (all >= 0): the NNLS answer is the least-squares one
+    if np.all(x >= 0.0):
+        return math.sqrt(max(bb - float(qb @ qb), 0.0)), x / d
     x, rnorm = nnls(R, qb)
     return math.sqrt(max(bb - float(qb @ qb), 0.0) + rnorm ** 2), x / d
 
@@ -197,30 +200,38 @@ def _scan(sig, grid, unknown, free, ref, weights):
             wwd[sl] += np.einsum("ij,ij->j", W, Wd)
             wdwd[sl] += np.einsum("ij,ij->j", Wd, Wd)
     k = G0.shape[0] - 1  # columns of F (the last row/column of G0 is b0)
+    # every grid point's full Gram of [F, w, wd, b0] at once: M[j] is (k+3) x (k+3)
+    M = np.zeros((nG, k + 3, k + 3))
+    M[:, :k, :k] = G0[:k, :k]
+    M[:, :k, k], M[:, :k, k + 1], M[:, :k, k + 2] = GW[:k].T, GWd[:k].T, G0[:k, k]
+    M[:, k, k], M[:, k, k + 1], M[:, k + 1, k + 1] = ww, wwd, wdwd
+    M[:, k, k + 2], M[:, k + 1, k + 2], M[:, k + 2, k + 2] = GW[k], GWd[k], G0[k, k]
+    iu = np.triu_indices(k + 3, 1)
+    M[:, iu[1], iu[0]] = M[:, iu[0], iu[1]]
+    # A = [F, -w (Fs), -wd/a (sigma1)] restricted to the unknowns, b = b0 + Fs_ref w + s1_ref/a wd
+    na = k + ("Fs" in free) + ("sigma1" in free)
+    TA = np.zeros((nG, k + 3, na))
+    TA[:, np.arange(k), np.arange(k)] = 1.0
+    col = k
+    if "Fs" in free:
+        TA[:, k, col] = -1.0
+        col += 1
+    if "sigma1" in free:
+        TA[:, k + 1, col] = -1.0 / alphas
+    tb = np.zeros((nG, k + 3))
+    tb[:, k + 2] = 1.0
+    if "Fs" not in free:
+        tb[:, k] += ref["Fs"]
+    if "sigma1" not in free:
+        tb[:, k + 1] += ref["sigma1"] / alphas
+    G = np.einsum("gia,gij,gjb->gab", TA, M, TA)
+    c = np.einsum("gia,gij,gj->ga", TA, M, tb)
+    bb = np.einsum("gi,gij,gj->g", tb, M, tb)
+    lin = [n for n in unknown if n not in ("Fs", "sigma1")]
     out = []
     for j, (a, rho, vst) in enumerate(grid):
-        # full Gram of [F, w, wd, b0]; then the unknowns' columns and the right-hand side
-        M = np.zeros((k + 3, k + 3))
-        M[:k, :k] = G0[:k, :k]
-        M[:k, k], M[:k, k + 1], M[:k, k + 2] = GW[:k, j], GWd[:k, j], G0[:k, k]
-        M[k, k], M[k, k + 1], M[k + 1, k + 1] = ww[j], wwd[j], wdwd[j]
-        M[k, k + 2], M[k + 1, k + 2], M[k + 2, k + 2] = GW[k, j], GWd[k, j], G0[k, k]
-        M = np.triu(M) + np.triu(M, 1).T
-        # A = [F, -w (Fs), -wd/a (sigma1)] restricted to the unknowns, b = b0 + Fs_ref w + s1_ref/a wd
-        Tcol = [np.eye(k + 3)[:, i] for i in range(k)]
-        if "Fs" in free:
-            Tcol.append(-np.eye(k + 3)[:, k])
-        if "sigma1" in free:
-            Tcol.append(-np.eye(k + 3)[:, k + 1] / a)
-        tb = np.eye(k + 3)[:, k + 2].copy()
-        if "Fs" not in free:
-            tb[k] += ref["Fs"]
-        if "sigma1" not in free:
-            tb[k + 1] += ref["sigma1"] / a
-        TA = np.column_stack(Tcol)
-        r, x = _nnls_gram(TA.T @ M @ TA, TA.T @ M @ tb, float(tb @ M @ tb))
+        r, x = _nnls_gram(G[j], c[j], float(bb[j]))
         # x in the order [F's unknowns, offset columns, Fs, sigma1]; back to the order of ``unknown``
-        lin = [n for n in unknown if n not in ("Fs", "sigma1")]
         coef = dict(zip(lin, x[:len(lin)]))
         i = k
         for n in ("Fs", "sigma1"):

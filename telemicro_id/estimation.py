@@ -229,6 +229,7 @@ class _Start:
     states: list | None
     flat: bool
     hessian: str | None = None
+    residual: float = math.nan   # the equation error of a data-based candidate [N, weighted rms]
 
 
 def _warm(res: FitResult, label: str, **changes) -> _Start:
@@ -250,7 +251,8 @@ def _starts(layout: ParameterLayout, coarse, offs, start: str) -> list[_Start]:
     for c in equation_error_candidates(layout, coarse, offs):
         states = c.path_states(coarse)
         ee.append(_Start(f"the equation-error estimate Fc/Fs = {c.rho:.2g}, v_st = {c.v_st:.3g} m/s, "
-                         f"sigma0/Fs = {c.alpha:.3g} 1/m", c.params, states or None, c.rho >= 1.0))
+                         f"sigma0/Fs = {c.alpha:.3g} 1/m", c.params, states or None, c.rho >= 1.0,
+                         residual=c.residual))
     if not ee:
         return [given]
     if start == "auto" and _sim_cost(ref, coarse, offs) <= min(_sim_cost(c.params, coarse, offs) for c in ee):
@@ -288,9 +290,11 @@ USABLE_DEFECT = 1e-6
 
 
 def _usable(res: FitResult) -> bool:
-    """Converged, or out of iterations on a feasible trajectory (defects closed): the misfit of a
-    misspecified record can keep creeping down for many iterations after the answer is settled."""
-    return bool(res.success or (res.status == "Maximum_Iterations_Exceeded" and math.isfinite(res.extra["data_cost"])
+    """Converged, or out of iterations or stopped on a watched bound on a feasible trajectory (defects
+    closed): the misfit of a misspecified record can keep creeping down for many iterations after the
+    answer is settled."""
+    return bool(res.success or (res.status in ("Maximum_Iterations_Exceeded", "Stopped_At_Bound", "Stopped_Stalled")
+                                and math.isfinite(res.extra["data_cost"])
                                 and res.extra.get("max_defect", math.inf) <= USABLE_DEFECT))
 
 
@@ -310,8 +314,14 @@ def _fit_from(starts: Sequence[_Start], layout_of, coarse, common, hessian, max_
     best = None
     for st in list(starts)[:tries]:
         h = st.hessian or ("gauss-newton" if st.states is not None else hessian)
-        r = output_error_fit(coarse, layout_of(st.params), states=st.states, max_iter=max_iter,
-                             label=f"{label} (from {st.label.split(' Fc/Fs')[0]})", hessian=h, **common)
+        lay = layout_of(st.params)
+        # a Stribeck curve that stays flat (Fc/Fs on 1, or v_st on a bound: the drop beyond or below the
+        # records' velocities) is the smaller model: stop there (the flat valley, where the rest of the
+        # curve has no effect, took 80 iterations per start, measured on a flat-curve loop)
+        r = output_error_fit(coarse, lay, states=st.states, max_iter=max_iter,
+                             label=f"{label} (from {st.label.split(' Fc/Fs')[0]})", hessian=h,
+                             watch=("Fc/Fs", "v_st") if lay.column("Fc/Fs") is not None else (), stall=True,
+                             **common)
         r.extra["start"] = st.label
         r.extra["layout_of"] = layout_of
         stages += r.stages
@@ -577,8 +587,13 @@ def _stribeck_excited(current: ParameterLayout, starts, coarse, offs, abs_eps, s
                               f"m/s) the 95 % interval of Fc/Fs would span a factor {_factor(std['Fc/Fs'])} "
                               f"and of v_st {_factor(std['v_st'])} either way; held flat at Fc = Fs "
                               f"(|q2dot| <= {vmax:.3g} m/s; faster motion would show a drop)"))
-    # the data-based candidates of a flat curve stay, the given start is made flat; the candidates with
-    # a drop go (their measured-path states carry that drop)
+    return _flat_starts(current, starts)
+
+
+def _flat_starts(current: ParameterLayout, starts) -> tuple:
+    """The layout and starts with the Stribeck curve held flat: the data-based candidates of a flat
+    curve stay, the given start is made flat; the candidates with a drop go (their measured-path
+    states carry that drop)."""
     flat = [replace(st, params=st.params.replace(Fc=st.params["Fs"]), flat=True) for st in starts
             if st.flat or st.states is None] or [replace(starts[0], flat=True)]
     return _stribeck_flat(current, current.reference), flat

@@ -41,6 +41,14 @@ DIVERGED_DEFECT = 1e6
 #: A start whose cost (mean squared residual in noise units / 2; 0.5 at the noise floor) is
 #: below this is "near the noise": its first stage uses the Gauss-Newton Hessian.
 NEAR_NOISE_COST = 2.0
+#: A solve with ``stall=True`` stops when its last STALL_ITERATIONS iterations lowered the misfit by
+#: less than the noise can tell and did not close the defects (3x, or below STALL_DEFECT).
+STALL_ITERATIONS = 10
+STALL_DEFECT = 1e-6
+#: A watched column (``output_error_fit(watch=...)``) within this of a bound (log scale) for
+#: BOUND_WATCH_ITERATIONS iterations in a row stops the solve: its answer is on the bound.
+BOUND_WATCH_TOL = 1e-2
+BOUND_WATCH_ITERATIONS = 4
 #: Converged when the last step moved the parameters by less than sqrt(STAT_TOL) standard
 #: deviations (Mahalanobis): 2 N |delta cost| < STAT_TOL, see ``_OutputErrorNLP.solve``.
 STAT_TOL = 1e-2
@@ -96,10 +104,12 @@ class _Iterations(ca.Callback):
     and MUMPS then spent minutes reallocating for the fill-in of the next factorization --
     a single iteration that ``max_iter`` cannot bound."""
 
-    def __init__(self, nx, ng, stream, label):
+    def __init__(self, nx, ng, stream, label, watch=None, stall_samples: int = 0):
         ca.Callback.__init__(self)
         self.nx, self.ng, self.stream, self.label = nx, ng, stream, label
         self.it, self.t0, self.diverged, self.last_defect = 0, time.perf_counter(), False, math.inf
+        self.watch, self.near, self.at_bound = watch, 0, False
+        self.stall_samples, self.costs, self.defects, self.stalled = stall_samples, [], [], False
         self.construct("progress", {})
 
     def get_n_in(self):
@@ -136,6 +146,25 @@ class _Iterations(ca.Callback):
         if not (math.isfinite(f) and inf <= DIVERGED_DEFECT):
             self.diverged = True
             return [1]
+        self.costs.append(f)
+        self.defects.append(inf)
+        k = STALL_ITERATIONS
+        if self.stall_samples and len(self.costs) > 2 * k:
+            # the last k iterations lowered neither the misfit by what the noise can tell (2 N dcost < 1)
+            # nor the defects by 3x: a flat valley (a parameter the records cannot see); stop -- on a
+            # feasible trajectory the point is the answer, otherwise the start failed
+            no_fit = 2.0 * self.stall_samples * (min(self.costs[:-k]) - min(self.costs[-k:])) < 1.0
+            no_close = min(self.defects[-k:]) > min(self.defects[:-k]) / 3.0 or inf <= STALL_DEFECT
+            if no_fit and no_close:
+                self.stalled = True
+                return [1]
+        if self.watch:  # a watched column that stays on a bound: the answer is there
+            x = np.asarray(arg[ca.nlpsol_out().index("x")]).ravel()
+            on = any(x[j] >= hi - BOUND_WATCH_TOL or x[j] <= lo + BOUND_WATCH_TOL for j, lo, hi in self.watch)
+            self.near = self.near + 1 if on else 0
+            if self.near >= BOUND_WATCH_ITERATIONS:
+                self.at_bound = True
+                return [1]
         return [0]
 
 
@@ -334,7 +363,7 @@ class _OutputErrorNLP:
 
     def solve(self, s0, *, x0_rest: bool = False, max_iter: int = 300, tol: float = 1e-9,
               stat_tol: float | None = STAT_TOL, stream=None, label: str = "fit",
-              extra_bounds=None) -> _Solution:
+              extra_bounds=None, watch: Sequence[str] = (), stall: bool = False) -> _Solution:
         """Solve with IPOPT.  Converged: IPOPT's ``tol``, or (``stat_tol``) its acceptable level
         tied to the statistics -- the last step changed the cost by less than
         ``stat_tol / (2 N)`` (N samples), i.e. its length in parameter standard deviations
@@ -351,7 +380,10 @@ class _OutputErrorNLP:
         ubg = np.zeros(self.ng)
         if self.ng > self.n_dyn:
             lbg[self.n_dyn:], ubg[self.n_dyn:] = extra_bounds
-        cb = _Iterations(self.nw, self.ng, stream, label)
+        watched = [(j, lay.lower[j], lay.upper[j] if c.name != "Fc/Fs" else lay.upper[j])
+                   for j, c in enumerate(lay.columns) if c.name in (watch or ())]
+        watched = [(j, lo if lay.columns[j].name != "Fc/Fs" else -np.inf, hi) for j, lo, hi in watched]
+        cb = _Iterations(self.nw, self.ng, stream, label, watched, self.n_samples if stall else 0)
         opts = {
             "grad_f": self.grad_f, "jac_g": self.jac_g, "hess_lag": self.hess_l,
             "print_time": False, "calc_lam_p": False, "calc_lam_x": False, "no_nlp_grad": True,
@@ -389,7 +421,8 @@ class _OutputErrorNLP:
         st = solver.stats()
         wv = np.asarray(sol["x"]).ravel()
         s, states, offs = self.unpack(wv)
-        raw = "Diverging_Iterates_Stopped" if cb.diverged else st["return_status"]
+        raw = ("Diverging_Iterates_Stopped" if cb.diverged else "Stopped_At_Bound" if cb.at_bound
+               else "Stopped_Stalled" if cb.stalled else st["return_status"])
         # IPOPT's acceptable level here is the statistical criterion: that is our convergence
         # (IPOPT's own string is kept in ``ipopt_status``)
         status = "Solve_Succeeded" if raw == "Solved_To_Acceptable_Level" and stat_tol is not None else raw
@@ -519,7 +552,8 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
                      x0s: list | None = None,
                      max_iter: int = 300, tol: float = 1e-9, stat_tol: float | None = STAT_TOL, stream=None,
                      label: str = "fit", hessian: str = "exact",
-                     priors: Mapping[str, tuple[float, float]] | None = None) -> FitResult:
+                     priors: Mapping[str, tuple[float, float]] | None = None,
+                     watch: Sequence[str] = (), stall: bool = False) -> FitResult:
     """One IPOPT solve of the multiple-shooting output-error NLP.
 
     Parameters
@@ -553,6 +587,12 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
     priors : mapping, optional
         ``name -> (mean, std)`` [unit of the parameter]: a Gaussian prior (a datasheet value with
         its uncertainty) added to the cost as ``((p - mean)/std)^2 / (2 N)``.
+    watch : sequence of str, optional
+        Columns whose staying on a bound stops the solve (status ``Stopped_At_Bound``; for
+        ``"Fc/Fs"`` its upper bound 1 only): a structure test whose answer is the smaller model.
+    stall : bool
+        Stop (status ``Stopped_Stalled``) when ten iterations lowered the misfit by less than the
+        noise can tell and did not close the defects: a structure test in a flat valley.
     """
     model_name = layout.model
     offs = [offset] * len(experiments) if isinstance(offset, bool) else list(offset)
@@ -570,7 +610,7 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
     priors = {n: v for n, v in (priors or {}).items() if n in layout.free}
     nlp = _OutputErrorNLP(records, layout, extra, hessian, priors)
     sol = nlp.solve(np.zeros(layout.nf), x0_rest=x0_rest, max_iter=max_iter, tol=tol, stat_tol=stat_tol,
-                    stream=stream, label=label, extra_bounds=extra_bounds)
+                    stream=stream, label=label, extra_bounds=extra_bounds, watch=watch, stall=stall)
     params = layout.values(sol.s)
     res = FitResult(params, layout, sol.s, list(experiments), sol.states, sol.offsets, sol.cost,
                     sol.status, sol.success, sol.iterations, sol.seconds, abs_eps,
