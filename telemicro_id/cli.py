@@ -255,7 +255,7 @@ def _cmd_fit(ns) -> int:
     stream = LogStream(logging.getLogger("telemicro_id.estimation"))  # progress: stderr unless --quiet
     kw = dict(fix=_fixes(ns.fix), bounds=_bounds(ns.bound), offset=offset, passive=ns.passive,
               stribeck=ns.stribeck, hessian=ns.hessian, max_iter=ns.max_iter, start=ns.start,
-              priors=_priors(ns.prior), structure=ns.structure)
+              priors=_priors(ns.prior), structure=ns.structure, bias=ns.bias)
     if model == "master":
         kw.pop("structure")
     rescale_to = _rescale_arg(ns.rescale, model) if ns.rescale else None
@@ -480,6 +480,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="constrain to passive LuGre parameters, sigma2 >= sigma1*(Fs-Fc)/Fc (eq. (10))")
     f.add_argument("--offset", choices=["auto", "yes", "no"], default="auto",
                    help="estimate an output offset per file (auto: when a record does not start near zero)")
+    f.add_argument("--bias", action="store_true",
+                   help="estimate a constant actuator bias [V] per file (an amplifier or DAQ offset; on the slave "
+                        "also a constant force K'*bias), like the output offset: what drives a friction-driven "
+                        "stage (K2 = 0) or the master's motor to drift")
     f.add_argument("--prior", action="append", metavar="NAME=MEAN:STD",
                    help="a datasheet value with its uncertainty, e.g. --prior M2=2.17:0.4 (repeatable); "
                         "reflected in the reported intervals")

@@ -230,13 +230,15 @@ class _Start:
     flat: bool
     hessian: str | None = None
     residual: float = math.nan   # the equation error of a data-based candidate [N, weighted rms]
+    biases: list | None = None   # actuator bias guesses [V] (a start at a fit that estimated them)
 
 
 def _warm(res: FitResult, label: str, **changes) -> _Start:
     """A start at a converged fit's answer (some values changed) on its state trajectories."""
     p = res.params.replace(**changes) if changes else res.params
     return _Start(label, p, [np.asarray(X) for X in res.states], p["Fc"] >= p["Fs"],
-                  "exact" if res.extra["data_cost"] > NEAR_NOISE_COST * len(res.experiments) else "gauss-newton")
+                  "exact" if res.extra["data_cost"] > NEAR_NOISE_COST * len(res.experiments) else "gauss-newton",
+                  biases=list(res.biases) or None)
 
 
 def _starts(layout: ParameterLayout, coarse, offs, start: str) -> list[_Start]:
@@ -321,7 +323,7 @@ def _fit_from(starts: Sequence[_Start], layout_of, coarse, common, hessian, max_
         r = output_error_fit(coarse, lay, states=st.states, max_iter=max_iter,
                              label=f"{label} (from {st.label.split(' Fc/Fs')[0]})", hessian=h,
                              watch=("Fc/Fs", "v_st") if lay.column("Fc/Fs") is not None else (), stall=True,
-                             **common)
+                             biases=st.biases, **common)
         r.extra["start"] = st.label
         r.extra["layout_of"] = layout_of
         stages += r.stages
@@ -377,7 +379,7 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         free: Sequence[str] | None = None, offset: bool | str = "auto", passive: bool = False,
         stribeck: str = "auto", hessian: str = "auto", stage_Ts: float | None = 1e-3,
         x0_rest: bool = False, max_iter: int = 300, stream=None, start: str = "auto",
-        priors: Mapping[str, tuple] | None = None, structure: str = "auto") -> FitResult:
+        priors: Mapping[str, tuple] | None = None, structure: str = "auto", bias: bool = False) -> FitResult:
     """Fit ``model`` to ``experiments`` (one command; the records decide the structure).
 
     Slave: (1) what no record can see is held (:func:`telemicro_id.structure.held_by_structure`);
@@ -424,6 +426,10 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     structure : {"auto", "full"}
         "auto": the F-tests decide what is fitted; "full": every parameter not held by
         structure or excitation is fitted.
+    bias : bool
+        Estimate a constant actuator bias [V] per record (the actuator saw the logged voltage plus
+        it: an amplifier or DAQ offset, or a constant force K'*b on the slave), like the output
+        offset (:func:`telemicro_id.models.biased_model`).  Free also with ``x0_rest``.
 
     Raises
     ------
@@ -469,7 +475,8 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     if model == "slave":
         notes.append(f"|q2dot| smoothed as sqrt(q2dot^2 + eps^2), eps = {abs_eps:.1e} m/s")
         init = _physical_start(init, fix, coarse, bounds, notes)
-    common = dict(offset=offs, abs_eps=abs_eps, passive=passive, x0_rest=x0_rest, stream=stream, priors=priors)
+    common = dict(offset=offs, abs_eps=abs_eps, passive=passive, x0_rest=x0_rest, stream=stream, priors=priors,
+                  bias=bool(bias))
     layout = default_layout(model, init, experiments, fix, bounds, free, stribeck, notes, priors)
     stages: list = []
     starts = _starts(layout, coarse, offs, start)
@@ -525,7 +532,7 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         h = h_final if res is None or res.success or decimated else hessian_of(res)
         res = output_error_fit(experiments, current, x0s=x0s, states=states, max_iter=max_iter,
                                label="full rate" if decimated else ("fit" if not stages else "final"),
-                               hessian=h, **common)
+                               hessian=h, biases=(res.biases or None) if res is not None else None, **common)
         stages += res.stages
     return _finish(res, current, stages, notes, decisions, offs, hessian, passive, t_all, experiments, max_iter,
                    common, stream)
@@ -866,13 +873,17 @@ def _finish(res, current, stages, notes, decisions, offs, hessian, passive, t_al
     res.seconds = time.perf_counter() - t_all
     res.extra["offset"] = offs
     res.extra["hessian"] = hessian
+    if common.get("bias"):
+        for e, b in zip(experiments, res.biases):
+            res.notes.append(f"{e.name}: actuator bias estimated: {b:+.5g} V (the actuator saw the logged voltage "
+                             f"plus it)")
     if res.success and res.model == "slave":
         res = _split_passive(res, announce=passive)
     if passive and res.success:
         kw = {k: v for k, v in common.items() if k != "passive"}
         free_fit = output_error_fit(experiments, current.rebase(res.params), x0s=_x0s(res), max_iter=max_iter,
                                     label="unconstrained, for comparison", hessian=hessian if hessian != "auto"
-                                    else "gauss-newton", **kw)
+                                    else "gauss-newton", biases=res.biases or None, **kw)
         p = res.params
         res.extra["passive"] = {
             "constraint": "sigma2 >= sigma1*(Fs - Fc)/Fc (eq. (10))",

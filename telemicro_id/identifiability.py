@@ -80,7 +80,9 @@ def sensitivities(result):
     out = []
     for e, exp in enumerate(result.experiments):
         offset = bool(result.extra.get("offset", [False] * len(result.experiments))[e])
-        r = make_record(result.model, exp, result.params, offset, result.abs_eps, states=result.states[e])
+        bias = bool(any(result.extra.get("bias", [])))
+        r = make_record(result.model, exp, result.params, offset, result.abs_eps, states=result.states[e],
+                        bias=bias, bias0=result.biases[e] if bias else 0.0)
         out.append(record_sensitivities(r, theta, offset))
     return out
 

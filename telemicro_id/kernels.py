@@ -28,7 +28,7 @@ from pathlib import Path
 
 import casadi as ca
 
-from .models import Model, master_model, slave_model
+from .models import Model, biased_model, master_model, slave_model
 
 __all__ = ["StepKernels", "step_kernels", "cache_dir"]
 
@@ -122,7 +122,7 @@ def _compile(functions, key: str) -> Path | None:
 
 @lru_cache(maxsize=32)
 def step_kernels(model_name: str, Ts: float, abs_eps: float = 0.0, n_sub: int = 1,
-                 compile: bool = True) -> StepKernels:
+                 compile: bool = True, bias: bool = False) -> StepKernels:
     """Kernels of ``model_name``'s step over ``Ts`` (slave: with smooth |q2dot| of ``abs_eps``).
 
     Parameters
@@ -136,10 +136,16 @@ def step_kernels(model_name: str, Ts: float, abs_eps: float = 0.0, n_sub: int = 
         RODAS3 sub-steps per sample.
     compile : bool
         Compile to C (cached); ``False`` evaluates in CasADi's virtual machine.
+    bias : bool
+        The model with a constant actuator bias as its last state
+        (:func:`telemicro_id.models.biased_model`).
     """
-    model = master_model() if model_name == "master" else slave_model(float(abs_eps))
+    if bias:
+        model = biased_model(model_name, float(abs_eps) if model_name == "slave" else 0.0)
+    else:
+        model = master_model() if model_name == "master" else slave_model(float(abs_eps))
     fG, fJ, fH = _symbolic(model, float(Ts), int(n_sub))
-    lib = _compile((fG, fJ, fH), f"{model_name}|{Ts!r}|{abs_eps!r}|{n_sub}") if compile else None
+    lib = _compile((fG, fJ, fH), f"{model.name}|{Ts!r}|{abs_eps!r}|{n_sub}") if compile else None
     if lib is not None:
         fG, fJ, fH = (ca.external(f.name(), str(lib)) for f in (fG, fJ, fH))
     return StepKernels(model, float(Ts), float(abs_eps), fG, fJ, fH, lib is not None)

@@ -40,6 +40,7 @@ __all__ = [
     "Model",
     "master_model",
     "slave_model",
+    "biased_model",
     "master_rhs",
     "slave_rhs",
     "lugre_g",
@@ -392,3 +393,33 @@ def slave_model(abs_eps: float = 0.0) -> Model:
     out = ca.Function("slave_output", [x, p], [x[0]], ["x", "p"], ["position"])
     return Model("slave", ("q2", "q2dot", "z"), ("voltage", "F2"), ("position",),
                  tuple(SLAVE_SPEC), rhs, out, abs_eps)
+
+
+@lru_cache(maxsize=None)
+def biased_model(name: str, abs_eps: float = 0.0) -> Model:
+    """The master or slave with a constant actuator bias b [V] as one more state (b' = 0).
+
+    The actuator sees ``v + b``: the amplifier's or DAQ's voltage offset, or a constant force
+    offset ``K'*b`` (slave) -- the two are the same thing in eqs. (3) and (5).  On a stage with a
+    spring (K2 > 0) a bias only shifts the rest position by ``K'*b/K2`` (the LuGre force does not
+    depend on the position), so beside an output offset it is seen only in the first transient; on
+    a friction-driven stage (K2 = 0) or the master's free motor it drives a drift, and the
+    identification estimates it per record as one more initial state.
+
+    Parameters
+    ----------
+    name : {"master", "slave"}
+    abs_eps : float
+        Smoothing of |q2dot| (slave), as in :func:`slave_model`.
+    """
+    base = master_model() if name == "master" else slave_model(abs_eps)
+    nx = base.nx
+    x = ca.SX.sym("x", nx + 1)
+    u = ca.SX.sym("u", base.nu)
+    p = ca.SX.sym("p", len(base.parameters))
+    ub = ca.vertcat(u[0] + x[nx], u[1:])
+    xdot = ca.vertcat(base.rhs(x[:nx], ub, p), 0)
+    rhs = ca.Function(f"{name}_bias_rhs", [x, u, p], [xdot], ["x", "u", "p"], ["xdot"])
+    out = ca.Function(f"{name}_bias_output", [x, p], [base.output(x[:nx], p)], ["x", "p"], list(base.outputs))
+    return Model(f"{name}_bias", base.states + ("bias",), base.inputs, base.outputs, base.parameters,
+                 rhs, out, base.abs_eps)

@@ -206,6 +206,9 @@ class Record:
         Initial guess of the states, nx x N [physical units].
     off0 : float
         Initial guess of the offset [unit of y].
+    bias : bool
+        Whether a constant actuator bias [V] is estimated: the kernels' model is
+        :func:`telemicro_id.models.biased_model` and the bias is the last state.
     """
 
     exp: Experiment
@@ -218,6 +221,7 @@ class Record:
     offset: bool
     X0: np.ndarray      # initial guess of the states (physical), nx x N
     off0: float
+    bias: bool = False
 
     @property
     def N(self) -> int:
@@ -229,7 +233,8 @@ class Record:
 
 
 def state_guess(model_name: str, exp: Experiment, params: ParameterSet, offset: bool,
-                 x0: Sequence[float] | None = None, states: np.ndarray | None = None):
+                 x0: Sequence[float] | None = None, states: np.ndarray | None = None,
+                 bias0: float | None = None):
     """Initial state trajectory: a given one, or the simulation at the start parameters.
 
     A simulated start is feasible (every defect zero), so IPOPT begins on the model's own
@@ -252,6 +257,9 @@ def state_guess(model_name: str, exp: Experiment, params: ParameterSet, offset: 
         Initial state of the simulation [physical units] (default at rest).
     states : numpy.ndarray, optional
         A given trajectory, nx x N [physical units].
+    bias0 : float, optional
+        With an actuator bias estimated: its guess [V], simulated and appended as the last state
+        (to a given trajectory of the physical states as well).
 
     Returns
     -------
@@ -259,15 +267,22 @@ def state_guess(model_name: str, exp: Experiment, params: ParameterSet, offset: 
         The trajectory and the offset guess.
     """
     y = exp.measurement
+    model = master_model() if model_name == "master" else slave_model()
     if states is None:
-        model = master_model() if model_name == "master" else slave_model()
-        states = model.simulate(params, inputs(exp, model.nu).T, x0=x0, Ts=exp.sample_time).T
+        U = inputs(exp, model.nu)
+        if bias0:
+            U = U + np.eye(model.nu, 1) * bias0
+        states = model.simulate(params, U.T, x0=None if x0 is None else list(x0)[:model.nx],
+                                Ts=exp.sample_time).T
+    states = np.asarray(states, float)
+    if bias0 is not None and states.shape[0] == model.nx:
+        states = np.vstack([states, np.full(states.shape[1], float(bias0))])
     off0 = float(np.mean(y - states[0])) if offset else 0.0
-    return np.asarray(states, float), off0
+    return states, off0
 
 
 def make_record(model_name: str, exp: Experiment, params: ParameterSet, offset: bool,
-                abs_eps: float, states=None, x0=None) -> Record:
+                abs_eps: float, states=None, x0=None, bias: bool = False, bias0: float = 0.0) -> Record:
     """A :class:`Record` of ``exp`` for the NLP at ``params``.
 
     Parameters
@@ -285,19 +300,26 @@ def make_record(model_name: str, exp: Experiment, params: ParameterSet, offset: 
         The state guess, nx x N (default: the simulation at ``params``).
     x0 : sequence of float, optional
         Initial state of that simulation.
+    bias : bool
+        Estimate a constant actuator bias [V] (one more state, :func:`telemicro_id.models.biased_model`).
+    bias0 : float
+        Its guess [V].
     """
     if exp.model != model_name:
         raise ParameterError(f"{exp.path}: a {exp.kind} experiment belongs to the {exp.model} model, "
                              f"not to --model {model_name}")
-    k = step_kernels(model_name, exp.sample_time, abs_eps if model_name == "slave" else 0.0)
-    X0, off0 = state_guess(model_name, exp, params, offset, x0=x0, states=states)
+    k = step_kernels(model_name, exp.sample_time, abs_eps if model_name == "slave" else 0.0, bias=bias)
+    X0, off0 = state_guess(model_name, exp, params, offset, x0=x0, states=states,
+                           bias0=float(bias0) if bias else None)
     D = np.maximum(np.max(np.abs(X0), axis=1), 1e-300)
     D[0] = max(D[0], float(np.ptp(exp.measurement)))
     if model_name == "slave":
         D[2] = max(D[2], 1e-3 * D[0])
+    if bias:  # the bias in units of the voltage's range
+        D[-1] = max(float(np.max(np.abs(exp.voltage))), abs(float(bias0)), 1e-3)
     O = max(float(np.max(np.abs(exp.measurement))), D[0])
     return Record(exp, k, exp.measurement.astype(float), inputs(exp, k.model.nu),
-                   noise_level(exp.measurement), D, O, offset, X0, off0)
+                   noise_level(exp.measurement), D, O, offset, X0, off0, bias)
 
 
 

@@ -180,6 +180,7 @@ class _Solution:
     seconds: float
     ipopt_status: str = ""
     max_defect: float = math.inf
+    biases: list = field(default_factory=list)   # actuator bias per record [V] (0 when not estimated)
 
 
 class _OutputErrorNLP:
@@ -192,6 +193,8 @@ class _OutputErrorNLP:
         ntheta = T.shape[0]
         nx = records[0].kernels.nx
         self.nx = nx
+        # the physical states (an estimated actuator bias is one more, constant state)
+        self.nphys = nx - (1 if records[0].bias else 0)
         Ntot = float(sum(r.N for r in records))
         # variable layout
         self.base, self.offidx = [], []
@@ -353,13 +356,16 @@ class _OutputErrorNLP:
         return w0
 
     def unpack(self, wv: np.ndarray):
+        """Free columns, physical state trajectories, output offsets and actuator biases [V]."""
         s = wv[:self.layout.nf].copy()
-        states, offs = [], []
+        states, offs, biases = [], [], []
         for e, r in enumerate(self.records):
             Xs = wv[self.base[e]:self.base[e] + self.nx * r.N].reshape(self.nx, r.N, order="F")
-            states.append(Xs * r.D[:, None])
+            X = Xs * r.D[:, None]
+            states.append(X[:self.nphys])
+            biases.append(float(X[-1, 0]) if r.bias else 0.0)
             offs.append(float(wv[self.offidx[e]] * r.O) if r.offset else 0.0)
-        return s, states, offs
+        return s, states, offs, biases
 
     def solve(self, s0, *, x0_rest: bool = False, max_iter: int = 300, tol: float = 1e-9,
               stat_tol: float | None = STAT_TOL, stream=None, label: str = "fit",
@@ -373,9 +379,9 @@ class _OutputErrorNLP:
         lbx = np.full(self.nw, -np.inf)
         ubx = np.full(self.nw, np.inf)
         lbx[:lay.nf], ubx[:lay.nf] = lay.lower, lay.upper
-        if x0_rest:
+        if x0_rest:  # the physical states; a bias stays free
             for b in self.base:
-                lbx[b:b + self.nx] = ubx[b:b + self.nx] = 0.0
+                lbx[b:b + self.nphys] = ubx[b:b + self.nphys] = 0.0
         lbg = np.zeros(self.ng)
         ubg = np.zeros(self.ng)
         if self.ng > self.n_dyn:
@@ -414,13 +420,13 @@ class _OutputErrorNLP:
         w0 = self.initial(np.clip(s0, lay.lower, lay.upper))
         if x0_rest:
             for b in self.base:
-                w0[b:b + self.nx] = 0.0
+                w0[b:b + self.nphys] = 0.0
         t0 = time.perf_counter()
         sol = solver(x0=w0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         dt = time.perf_counter() - t0
         st = solver.stats()
         wv = np.asarray(sol["x"]).ravel()
-        s, states, offs = self.unpack(wv)
+        s, states, offs, biases = self.unpack(wv)
         raw = ("Diverging_Iterates_Stopped" if cb.diverged else "Stopped_At_Bound" if cb.at_bound
                else "Stopped_Stalled" if cb.stalled else st["return_status"])
         # IPOPT's acceptable level here is the statistical criterion: that is our convergence
@@ -428,7 +434,7 @@ class _OutputErrorNLP:
         status = "Solve_Succeeded" if raw == "Solved_To_Acceptable_Level" and stat_tol is not None else raw
         ok = status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
         return _Solution(s, states, offs, float(sol["f"]), status, ok, int(st["iter_count"]), dt, raw,
-                         cb.last_defect)
+                         cb.last_defect, biases)
 
 
 # ----------------------------------------------------------------------------------------
@@ -450,6 +456,9 @@ class FitResult:
         As fitted (possibly decimated).
     states, offsets : list
         Estimated state trajectories (physical units, nx x N) and output offsets per experiment.
+    biases : list of float
+        Estimated constant actuator bias per experiment [V] (0 where not estimated; see
+        ``extra["bias"]``): the actuator saw the logged voltage plus it.
     cost : float
         Final objective (mean squared noise-normalised residual / 2).
     status, success, iterations, seconds
@@ -486,6 +495,7 @@ class FitResult:
     stages: list = field(default_factory=list)
     notes: list = field(default_factory=list)
     extra: dict = field(default_factory=dict)
+    biases: list = field(default_factory=list)
 
     @property
     def model(self) -> str:
@@ -553,7 +563,8 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
                      max_iter: int = 300, tol: float = 1e-9, stat_tol: float | None = STAT_TOL, stream=None,
                      label: str = "fit", hessian: str = "exact",
                      priors: Mapping[str, tuple[float, float]] | None = None,
-                     watch: Sequence[str] = (), stall: bool = False) -> FitResult:
+                     watch: Sequence[str] = (), stall: bool = False, bias: bool = False,
+                     biases: Sequence[float] | None = None) -> FitResult:
     """One IPOPT solve of the multiple-shooting output-error NLP.
 
     Parameters
@@ -593,6 +604,11 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
     stall : bool
         Stop (status ``Stopped_Stalled``) when ten iterations lowered the misfit by less than the
         noise can tell and did not close the defects: a structure test in a flat valley.
+    bias : bool
+        Estimate a constant actuator bias [V] per experiment (one more, constant state of every
+        record; free also with ``x0_rest``).
+    biases : sequence of float, optional
+        Its guesses (default 0).
     """
     model_name = layout.model
     offs = [offset] * len(experiments) if isinstance(offset, bool) else list(offset)
@@ -601,7 +617,8 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
     abs_eps = float(abs_eps or 0.0)
     records = [make_record(model_name, e, layout.reference, o, abs_eps,
                        states=None if states is None else states[i],
-                       x0=None if x0s is None else x0s[i])
+                       x0=None if x0s is None else x0s[i],
+                       bias=bias, bias0=0.0 if biases is None else biases[i])
                for i, (e, o) in enumerate(zip(experiments, offs))]
     extra, extra_bounds, tag = None, None, ""
     if passive:
@@ -616,11 +633,13 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
                     sol.status, sol.success, sol.iterations, sol.seconds, abs_eps,
                     stages=[{"label": label, "status": sol.status, "iterations": sol.iterations,
                              "seconds": sol.seconds, "samples": int(sum(r.N for r in records)),
-                             "cost": sol.cost, "ipopt_status": sol.ipopt_status, "hessian": hessian}])
+                             "cost": sol.cost, "ipopt_status": sol.ipopt_status, "hessian": hessian}],
+                    biases=list(sol.biases))
     res.extra["noise"] = [r.sigma for r in records]
     res.extra["priors"] = dict(priors)
     res.extra["data_cost"] = data_cost(records, sol.states, sol.offsets)
     res.extra["max_defect"] = sol.max_defect
+    res.extra["bias"] = [bool(bias)] * len(records)
     if passive:
         res.extra["passive_quantity"] = tag
     return res

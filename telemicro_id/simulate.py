@@ -43,7 +43,7 @@ def model_for(exp: Experiment) -> Model:
 
 
 def simulate_experiment(params: ParameterSet, exp: Experiment, x0=None, offset: float = 0.0,
-                        n_sub: int = 1) -> np.ndarray:
+                        n_sub: int = 1, bias: float = 0.0) -> np.ndarray:
     """Simulated output on the experiment's logged voltage (and force, if logged).
 
     Parameters
@@ -58,10 +58,13 @@ def simulate_experiment(params: ParameterSet, exp: Experiment, x0=None, offset: 
         The record whose logged voltage (and force) drive the model.
     n_sub : int, optional
         Integrator sub-steps per sample.
+    bias : float, optional
+        Constant actuator bias [V] added to the logged voltage (an estimated one,
+        ``FitResult.biases``).
     """
     if params.model != exp.model:
         raise ValueError(f"{exp.path}: a {exp.kind} experiment needs {exp.model} parameters, got {params.model}")
     model = model_for(exp)
     force = np.zeros(len(exp)) if exp.force is None else exp.force
-    X = model.simulate(params, np.column_stack([exp.voltage, force]), x0=x0, Ts=exp.sample_time, n_sub=n_sub)
+    X = model.simulate(params, np.column_stack([exp.voltage + bias, force]), x0=x0, Ts=exp.sample_time, n_sub=n_sub)
     return model.outputs_of(X, params)[:, 0] + offset
