@@ -291,6 +291,18 @@ def _record_velocities(coarse) -> tuple[float, float]:
 USABLE_DEFECT = 1e-6
 
 
+#: A fallback start is "nearly feasible" below this max|defect| (scaled states): among such points the
+#: lowest misfit wins, otherwise the most feasible one.  An infeasible point's misfit is not comparable:
+#: measured on the piezo-dbo test record, the lowest-misfit point (7.048, max|defect| 3.5e-3) sent the
+#: final stage cycling for 300 iterations, the nearly feasible one (7.1505, 1.3e-6) is the optimum.
+FALLBACK_DEFECT = 1e-4
+
+
+def _fallback_key(res: FitResult) -> tuple:
+    d = res.extra.get("max_defect", math.inf)
+    return (0, res.extra["data_cost"]) if d <= FALLBACK_DEFECT else (1, d)
+
+
 def _usable(res: FitResult) -> bool:
     """Converged, or out of iterations or stopped on a watched bound on a feasible trajectory (defects
     closed): the misfit of a misspecified record can keep creeping down for many iterations after the
@@ -752,9 +764,10 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
             notes.append("no decimated fit converged from the data-based starts; the full-rate fit starts from "
                          "the best of them")
             return None, current
-        r = min(_TRIED, key=lambda r: r.extra["data_cost"])
-        notes.append(f"no decimated fit converged within {it} iterations; the final stage goes on from the best "
-                     f"point reached ({r.stages[0]['label']}, misfit {r.extra['data_cost']:.4g})")
+        r = min(_TRIED, key=_fallback_key)
+        notes.append(f"no structure fit converged within {it} iterations; the final stage goes on from the best "
+                     f"point reached ({r.stages[0]['label']}, misfit {r.extra['data_cost']:.4g}, max|defect| "
+                     f"{r.extra['max_defect']:.2g})")
         return r, r.extra["layout_of"](r.params)
     # backward elimination from the best-fitting largest model
     on = max((o for o in subsets if fits[o] is not None), key=lambda o: (len(o), -fits[o].extra["data_cost"]))

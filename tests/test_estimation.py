@@ -285,3 +285,17 @@ def test_a_prior_enters_the_fit_and_its_interval(rig):
     assert res.params["M2"] == pytest.approx(0.6, abs=0.1)
     assert rep["parameters"]["M2"]["std"] <= 0.05 * 1.01
     assert "with the prior 0.6" in rep["parameters"]["M2"]["status"]
+
+
+def test_fallback_start_prefers_a_nearly_feasible_point_to_a_lower_infeasible_misfit():
+    """Measured on the piezo-dbo test record: the lowest misfit (7.048) sat at max|defect| 3.5e-3 and the
+    final stage cycled from it for 300 iterations; the nearly feasible point (7.1505, 1.3e-6) is the optimum."""
+    from types import SimpleNamespace
+
+    pts = [SimpleNamespace(extra={"data_cost": 7.048, "max_defect": 3.5e-3}),
+           SimpleNamespace(extra={"data_cost": 7.1505, "max_defect": 1.3e-6}),
+           SimpleNamespace(extra={"data_cost": 30.4, "max_defect": 1e-9})]
+    assert min(pts, key=est._fallback_key) is pts[1]
+    far = [SimpleNamespace(extra={"data_cost": 5.0, "max_defect": 1e-1}),
+           SimpleNamespace(extra={"data_cost": 9.0, "max_defect": 1e-3})]
+    assert min(far, key=est._fallback_key) is far[1]  # none nearly feasible: the most feasible
