@@ -212,6 +212,26 @@ def _structural(result, S: np.ndarray, names: list[str]) -> list[dict]:
     return out
 
 
+def held_by_decision(result) -> list[str]:
+    """Parameters the fit held by its own decisions (``result.extra["decisions"]``: a structure test
+    or the excitation screen), not by the user or the model's structure: single parameters only
+    (the Stribeck curve held flat has no sensitivity to v_st at Fc = Fs).
+
+    Parameters
+    ----------
+    result : FitResult
+        A fit of :func:`telemicro_id.estimation.fit`.
+    """
+    names = result.params.names
+    fixed = set(result.layout.fixed)
+    out = []
+    for d in result.extra.get("decisions", []):
+        n = d["what"]
+        if not d["fitted"] and n in names and n in fixed and n not in out:
+            out.append(n)
+    return out
+
+
 def ci95_log(value: float, rel_std: float) -> list | None:
     """95 % interval of a log-scale parameter: ``value * exp(+-1.96 * rel_std)``.
 
@@ -245,7 +265,9 @@ def analyse(result) -> dict:
     Tm = lay.T
     nf = lay.nf
     rows_full, resid_tests, noise = [], [], []
-    blocks = []
+    blocks, blocks_h = [], []
+    held = held_by_decision(result)
+    hidx = [names.index(n) for n in held]
     for e, (exp, (St, Sn)) in enumerate(zip(result.experiments, sens)):
         y_hat = result.states[e][0] + result.offsets[e]
         r = exp.measurement - y_hat
@@ -256,12 +278,23 @@ def analyse(result) -> dict:
                             "noise_rms": s_e, **residual_tests(r, exp.voltage)})
         rows_full.append(_project_out(St / s_e, Sn / s_e))
         blocks.append((St @ Tm / s_e, Sn / s_e))
+        blocks_h.append((np.column_stack([St @ Tm, St[:, hidx]]) / s_e, Sn / s_e))
     # datasheet priors: one pseudo-observation each, d p / d s = p T_n, with the prior's std
     priors = {n: v for n, v in result.extra.get("priors", {}).items() if n in lay.free}
     prior_rows = np.array([result.params[n] * Tm[names.index(n)] / std for n, (_, std) in priors.items()]) \
         if priors else None
-    # covariance of the free columns with the nuisance of every record (block structure)
-    Cs = _free_covariance(blocks, nf, prior_rows)
+    # covariance of the free columns with the nuisance of every record (block structure); a parameter the
+    # fit held by its own decision (a structure test, the excitation screen) is not known: its uncertainty
+    # enters the others' intervals (estimated along, marginalised out), so that they are not conditional
+    # on a choice the records could not make (measured on a 1 Hz loop whose truth has M2 = 0.10 kg, held
+    # at 2.17 kg at the same misfit: B2+sigma2 8.4 sigma from the truth with the conditional interval,
+    # 1.1 sigma with this one)
+    prior_rows_h = prior_rows if prior_rows is None or not hidx else \
+        np.column_stack([prior_rows, np.zeros((prior_rows.shape[0], len(hidx)))])
+    Ch = _free_covariance(blocks_h, nf + len(hidx), prior_rows_h)
+    Cs = Ch[:nf, :nf]
+    held_std = {n: float(np.sqrt(Ch[nf + i, nf + i])) if np.isfinite(Ch[nf + i, nf + i]) else math.inf
+                for i, n in enumerate(held)}
     std_s = np.sqrt(np.maximum(np.where(np.isfinite(np.diag(Cs)), np.diag(Cs), np.inf), 0.0))
     # directions of the free set that the data do not determine
     Jp = np.vstack([_project_out(A, B) for A, B in blocks] + ([prior_rows] if prior_rows is not None else []))
@@ -316,6 +349,12 @@ def analyse(result) -> dict:
                           else "not determined by these data")}
             if n in priors:
                 params[n]["status"] += f" (with the prior {priors[n][0]:.6g} ± {priors[n][1]:.2g})"
+        elif n in held_std:
+            rs = held_std[n]
+            params[n] = {"std": None, "ci95": None, "fixed": True, "identifiable": False,
+                         "status": "held by the fit's structure test (" + (
+                             f"these records alone give ±{100 * Z95 * rs:.3g} %" if math.isfinite(rs) and Z95 * rs < 50
+                             else "these records do not determine it") + "; its uncertainty is in the other intervals)"}
         else:
             params[n] = {"std": None, "ci95": None, "fixed": True, "identifiable": False,
                          "status": "fixed" + (" (no effect on this output)" if n in insensitive else "")}
