@@ -1,38 +1,61 @@
-"""Convergence from the paper's start on far truths (issue 3, item 1).
+"""Convergence from the paper's values on rigs with the Stribeck effect active (issue 16, item 6).
 
-Random truths (seeded): every slave parameter a factor 2-30 from Tables II-III, up or down
-(log-uniform factor, random direction), redrawn until the 10 V, 1 Hz loop is a hysteresis loop
-on a positioner (:func:`meaningful`): the drive slides the stage (K'*10 V >= 2*Fs), the stroke
-K'*10 V/K2 is 5-200 um (the stage's 100 um), the pre-sliding displacement Fs/sigma0 is 1-50 %
-of it, and the resonance sqrt(K2/M2) is above 20 Hz.  Most unrestricted draws fail the first
-rule: with Fs above the drive force the stage never slides, the loop is a line and Fs, sigma1
-are not in the data at all.  For each: a synthetic 10 kHz, 10 V, 1 Hz loop
-(``telemicro_id.synth``, 2 nm sensor noise), fitted by ``telemicro_id.estimation.fit`` from the
-paper's values with K2 and M2 fixed at the truth (a 1 Hz loop does not show M2; K2 is the
-datasheet value), no other tuning.  Printed per truth: IPOPT's status, iterations, seconds, the
-largest relative error of the parameters the report calls identifiable, and the validation
-NRMSE on a 3 Hz record (open loop from rest) against its noise floor (the NRMSE of the truth
-itself on that record).  "converged" = IPOPT succeeded and the validation NRMSE is within 1.5x
-the noise floor.
+Random truths (seeded, deterministic; :func:`stribeck_truth`): M2 log-uniform in 0.1-10 kg;
+K2, B2, K', sigma0, sigma1, sigma2 and Fs each a factor 2-30 from Tables II-III, up or down
+(log-uniform factor, random direction); Fc/Fs uniform in 0.3-0.95; v_st a log-uniform factor
+0.1-10 of the 1 Hz loop's own peak |q2dot| (of the truth's noiseless simulation, so that the
+Stribeck drop lies inside or near the recorded velocities).  A draw is kept when the 10 V,
+1 Hz loop is a hysteresis loop on a positioner (:func:`meaningful`): the drive slides the
+stage (K'*10 V >= 2*Fs), the stroke K'*10 V/K2 is 5-200 um, the pre-sliding displacement
+Fs/sigma0 is 1-50 % of it and the resonance sqrt(K2/M2) is above 20 Hz.
 
-    .venv/bin/python benchmarks/bench_convergence.py [--truths 8] [--duration 2] [--seed 0] [--start init]
+Three cases per truth, each synthesised at 10 kHz with 2 nm sensor noise
+(``telemicro_id.synth``) and fitted by ``telemicro_id.estimation.fit`` from the paper's values
+with no option but the datasheet stiffness (``fix={"K2": truth K2}``):
+
+* ``loop``: the 1 Hz, 10 V open-loop sine (``--duration`` s);
+* ``step``: the paper's 52 V step inside its P loop (``synth_slave_step``, ``--step`` s);
+* ``loop+step``: both, fitted jointly.
+
+Printed per case: IPOPT's status, wall seconds, the validation NRMSE on a 3 Hz, 10 V record
+(1 s, open loop from rest, a noise seed of its own) against the truth's own NRMSE there (the
+noise floor) and their ratio (target <= 1.2), the structure decisions (Stribeck curve and M2:
+fitted or held; columns held as not excited), and every column / parameter the fit's report
+calls identifiable (``res.identifiability()``) with its error in its own standard deviations,
+|ln(estimate/truth)| / relative std (target <= 3, the log scale the fit and its intervals use).
+A case meets both targets when the ratio is <= 1.2 and no identifiable estimate is more than 3
+sigma off.  A step alone cannot excite the whole loop: what the fit holds there is printed, and
+a parameter honestly reported as not identifiable is fine; a wrong "identifiable" is not.
+
+    .venv/bin/python benchmarks/bench_convergence.py [--truths 6] [--seed 0] [--duration 2]
+        [--step 0.2] [--cases loop,step,loop+step] [--only I] [--verbose] [--json OUT.json]
+
+Exit 0 when every case meets both targets, 1 otherwise.
 """
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import sys
 import time
 
 import numpy as np
 
 from telemicro_id.estimation import FitError, fit
-from telemicro_id.identifiability import analyse
+from telemicro_id.models import slave_model
 from telemicro_id.parameters import ParameterSet, paper_parameters
 from telemicro_id.recipes import validate
-from telemicro_id.synth import synth_slave_sine
+from telemicro_id.synth import synth_slave_sine, synth_slave_step
 
-#: The parameters moved away from the paper (all of the slave's).
-MOVED = ("M2", "B2", "K2", "K_prime", "sigma0", "sigma1", "sigma2", "Fc", "Fs", "v_st")
+#: Parameters drawn a factor 2-30 from the paper (M2, Fc and v_st are drawn on their own scales).
+MOVED = ("K2", "B2", "K_prime", "sigma0", "sigma1", "sigma2", "Fs")
+#: The fitted/held decisions printed per case (the names `fit` gives them).
+STRIBECK, INERTIA = "Stribeck curve (Fc/Fs, v_st)", "M2"
+CASES = ("loop", "step", "loop+step")
+#: Targets of issue 16, item 6.
+NRMSE_RATIO_TARGET = 1.2
+SIGMA_TARGET = 3.0
 
 
 def meaningful(p: ParameterSet, amplitude: float = 10.0) -> bool:
@@ -43,69 +66,182 @@ def meaningful(p: ParameterSet, amplitude: float = 10.0) -> bool:
             and 0.01 <= p["Fs"] / p["sigma0"] / stroke <= 0.5 and np.sqrt(p["K2"] / p["M2"]) >= 2 * np.pi * 20)
 
 
-def far_truth(rng: np.random.Generator, lo: float = 2.0, hi: float = 30.0) -> ParameterSet:
-    """Each parameter of :data:`MOVED` multiplied or divided by a log-uniform factor in [lo, hi],
-    redrawn until :func:`meaningful`."""
+def peak_velocity(p: ParameterSet, amplitude: float = 10.0, frequency: float = 1.0, Ts: float = 1e-4) -> float:
+    """Peak |q2dot| [m/s] of the noiseless open-loop sine response over one period."""
+    t = np.arange(int(round(1.0 / frequency / Ts))) * Ts
+    x = slave_model().simulate(p, amplitude * np.sin(2 * np.pi * frequency * t), Ts=Ts)
+    return float(np.max(np.abs(x[:, 1])))
+
+
+def stribeck_truth(rng: np.random.Generator, lo: float = 2.0, hi: float = 30.0) -> tuple[ParameterSet, float]:
+    """One truth of the module doc, redrawn until :func:`meaningful`; ``(truth, v_st / peak |q2dot|)``."""
     paper = paper_parameters("slave")
     while True:
         f = np.exp(rng.uniform(np.log(lo), np.log(hi), len(MOVED))) ** rng.choice([-1.0, 1.0], len(MOVED))
         p = paper.replace(**{n: paper[n] * float(k) for n, k in zip(MOVED, f)})
-        if meaningful(p):
-            return p
+        ratio = float(rng.uniform(0.3, 0.95))
+        v_factor = float(np.exp(rng.uniform(np.log(0.1), np.log(10.0))))
+        p = p.replace(M2=float(np.exp(rng.uniform(np.log(0.1), np.log(10.0)))), Fc=ratio * p["Fs"])
+        if not meaningful(p):
+            continue
+        v = peak_velocity(p.replace(v_st=1e3))  # the flat curve's peak, then once more with the drop
+        p = p.replace(v_st=v_factor * v)
+        p = p.replace(v_st=v_factor * peak_velocity(p))
+        actual = p["v_st"] / peak_velocity(p)
+        if 0.1 <= actual <= 10.0:
+            return p, actual
 
 
-def study_one(truth: ParameterSet, duration: float, seed: int, start: str = "auto") -> dict:
-    """Fit one truth from the paper's values; the numbers of one table row."""
-    exp = synth_slave_sine(truth, frequency=1.0, duration=duration, seed=seed)
-    val = synth_slave_sine(truth, frequency=3.0, duration=1.0, seed=seed + 1)
+def records(truth: ParameterSet, case: str, duration: float, step: float, seed: int) -> list:
+    """The records of one case (seeds fixed per truth, so the cases share their records)."""
+    out = []
+    if "loop" in case:
+        out.append(synth_slave_sine(truth, frequency=1.0, duration=duration, seed=seed))
+    if "step" in case:
+        out.append(synth_slave_step(truth, duration=step, seed=seed + 1))
+    return out
+
+
+def validation_record(truth: ParameterSet, seed: int, duration: float = 1.0):
+    """The 3 Hz, 10 V open-loop record from rest on which every case is scored."""
+    return synth_slave_sine(truth, frequency=3.0, duration=duration, seed=seed + 2)
+
+
+def identifiable_errors(res, truth: ParameterSet) -> list[dict]:
+    """Every column and parameter the report calls identifiable: its estimate, the truth, the
+    relative std and the error in std, |ln(estimate / truth)| / relative std."""
+    rep = res.identifiability()
+    out = []
+    for c in rep["columns"]:
+        if c["identifiable"]:
+            true = res.layout.column(c["name"]).value(truth)
+            out.append({"name": c["name"], "estimate": c["value"], "truth": true, "rel_std": c["relative_std"],
+                        "sigmas": abs(math.log(c["value"] / true)) / max(c["relative_std"], 1e-300)})
+    cols = {c["name"] for c in out}
+    for n, a in rep["parameters"].items():
+        if a["identifiable"] and n not in cols and a["std"]:
+            est = res.params[n]
+            rs = a["std"] / est
+            out.append({"name": n, "estimate": est, "truth": truth[n], "rel_std": rs,
+                        "sigmas": abs(math.log(est / truth[n])) / max(rs, 1e-300)})
+    return out
+
+
+def held_columns(res) -> list[str]:
+    """What the fit held besides K2 (the datasheet value given): parameters and the Fc/Fs ratio."""
+    lay = res.layout
+    held = [n for n in lay.fixed if n != "K2"]
+    if "Fc" not in held and lay.column("Fc/Fs") is None:
+        held.append(f"Fc/Fs={res.params['Fc'] / res.params['Fs']:.3g}")
+    return held
+
+
+def decision(res, what: str) -> str:
+    """'fitted' / 'held' for a tested group, 'held*' when it was held as not excited, '-' when not decided."""
+    for d in res.extra.get("decisions", []):
+        if d["what"] == what:
+            return ("fitted" if d["fitted"] else ("held*" if "not excited" in d["detail"] else "held"))
+    return "-"
+
+
+def study_case(truth: ParameterSet, case: str, duration: float, step: float, seed: int) -> dict:
+    """Fit one case from the paper's values with only K2 given; the numbers of one table row."""
+    recs = records(truth, case, duration, step, seed)
+    val = validation_record(truth, seed)
     floor = validate(truth, [val])[0]["nrmse"]
     t0 = time.perf_counter()
+    crashed = None
     try:
-        res = fit([exp], "slave", paper_parameters("slave"), fix={"K2": truth["K2"], "M2": truth["M2"]},
-                  start=start)
+        res = fit(recs, "slave", paper_parameters("slave"), fix={"K2": truth["K2"]})
     except FitError as err:
         res = err.result
+    except Exception as err:  # noqa: BLE001 -- a crash is a result of the study, reported with its case
+        res, crashed = None, f"{type(err).__name__}: {err}"
     seconds = time.perf_counter() - t0
+    if res is None:
+        return {"case": case, "status": crashed, "success": False, "seconds": seconds, "nrmse": math.nan,
+                "floor": floor, "ratio": math.nan, "stribeck": "-", "m2": "-", "held": [], "identifiable": [],
+                "worst_sigma": math.nan, "meets": False, "notes": [], "params": {}}
     nrmse = validate(res.params, [val])[0]["nrmse"]
-    rep = analyse(res)
-    errs = {c["name"]: abs(c["value"] / sum(truth[n] for n in c["name"].split("+")) - 1.0)
-            for c in rep["columns"] if c["identifiable"]}
-    return {"success": res.success, "status": res.status, "iterations": res.iterations, "seconds": seconds,
-            "max_rel_error": max(errs.values()) if errs else float("nan"),
-            "worst": max(errs, key=errs.get) if errs else "-", "identifiable": sorted(errs),
-            "nrmse": nrmse, "floor": floor, "converged": res.success and nrmse <= 1.5 * floor,
-            "stages": [(s["label"], s["iterations"]) for s in res.stages], "notes": res.notes}
+    report_error = None
+    try:
+        errs = identifiable_errors(res, truth)
+    except Exception as err:  # noqa: BLE001 -- the report itself failing is a finding of the study
+        errs, report_error = [], f"identifiability report raised {type(err).__name__}: {err}"
+    worst = max((e["sigmas"] for e in errs), default=0.0) if report_error is None else math.nan
+    ratio = nrmse / floor
+    return {"case": case, "status": res.status, "success": bool(res.success), "seconds": seconds,
+            "iterations": res.iterations, "nrmse": nrmse, "floor": floor, "ratio": ratio,
+            "stribeck": decision(res, STRIBECK), "m2": decision(res, INERTIA), "held": held_columns(res),
+            "identifiable": errs, "worst_sigma": worst,
+            "meets": bool(res.success and ratio <= NRMSE_RATIO_TARGET and worst <= SIGMA_TARGET),
+            "notes": list(res.notes) + ([report_error] if report_error else []), "report_error": report_error, "params": {n: res.params[n] for n in res.params},
+            "poor": bool(res.extra.get("quality", {}).get("poor", False))}
+
+
+def describe(truth: ParameterSet, v_factor: float) -> str:
+    return (f"M2={truth['M2']:.3g} K2={truth['K2']:.3g} B2={truth['B2']:.3g} K'={truth['K_prime']:.3g} "
+            f"s0={truth['sigma0']:.3g} s1={truth['sigma1']:.3g} s2={truth['sigma2']:.3g} Fc={truth['Fc']:.3g} "
+            f"Fs={truth['Fs']:.3g} v_st={truth['v_st']:.3g} (Fc/Fs={truth['Fc'] / truth['Fs']:.2f}, "
+            f"v_st={v_factor:.2g}x peak |q2dot|)")
+
+
+def print_row(i: int, r: dict) -> None:
+    ident = " ".join(f"{e['name']}:{e['sigmas']:.1f}" for e in r["identifiable"]) or "(none)"
+    if r.get("report_error"):
+        ident = r["report_error"][:60]
+    print(f"{i:>2} {r['case']:>9} {('yes' if r['meets'] else 'NO'):>5} {str(r['status'])[:26]:>26} "
+          f"{r['seconds']:7.1f} {100 * r['nrmse']:9.4f}% {100 * r['floor']:8.4f}% {r['ratio']:7.2f} "
+          f"{r['stribeck']:>8} {r['m2']:>7}  {ident}", flush=True)
+    if r["held"]:
+        print(f"{'':>13}held: {', '.join(r['held'])}", flush=True)
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--truths", type=int, default=8)
-    ap.add_argument("--duration", type=float, default=2.0, help="length of the 1 Hz record [s]")
+    ap.add_argument("--truths", type=int, default=6)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--start", default="auto", choices=["auto", "init"],
-                    help="fit(start=...): 'init' skips the equation-error start (the paper's values only)")
-    ap.add_argument("--verbose", action="store_true", help="print the truths and the fits' notes")
+    ap.add_argument("--duration", type=float, default=2.0, help="length of the 1 Hz loop [s]")
+    ap.add_argument("--step", type=float, default=0.2, help="length of the step record [s]")
+    ap.add_argument("--cases", default=",".join(CASES), help="comma-separated subset of " + ", ".join(CASES))
+    ap.add_argument("--only", type=int, action="append", help="run only truth I (repeatable)")
+    ap.add_argument("--verbose", action="store_true", help="print the fits' notes")
+    ap.add_argument("--json", help="write every row (and the truths) to this file")
     ns = ap.parse_args(argv)
+    cases = [c.strip() for c in ns.cases.split(",") if c.strip()]
+    bad = [c for c in cases if c not in CASES]
+    if bad:
+        print(f"bench_convergence: --cases {','.join(bad)}: expected some of {','.join(CASES)}", file=sys.stderr)
+        return 2
     rng = np.random.default_rng(ns.seed)
-    truths = [far_truth(rng) for _ in range(ns.truths)]
-    paper = paper_parameters("slave")
-    print(f"{'#':>2} {'converged':>9} {'iter':>5} {'time [s]':>8} {'max rel err':>11} {'(worst)':>10} "
-          f"{'NRMSE 3 Hz':>10} {'floor':>8}  factors vs paper")
+    truths = [stribeck_truth(rng) for _ in range(ns.truths)]
+    print(f"{'#':>2} {'case':>9} {'meets':>5} {'status':>26} {'time[s]':>7} {'NRMSE 3Hz':>10} {'floor':>9} "
+          f"{'ratio':>7} {'Stribeck':>8} {'M2':>7}  identifiable: error in sigma")
     rows = []
-    for i, truth in enumerate(truths):
-        r = study_one(truth, ns.duration, seed=100 + 2 * i, start=ns.start)
-        rows.append(r)
-        fac = " ".join(f"{n}{truth[n] / paper[n]:.2g}" for n in MOVED)
-        print(f"{i:>2} {('yes' if r['converged'] else 'NO'):>9} {r['iterations']:>5} {r['seconds']:8.2f} "
-              f"{100 * r['max_rel_error']:10.3f}% {r['worst']:>10} {100 * r['nrmse']:9.4f}% "
-              f"{100 * r['floor']:7.4f}%  {fac}", flush=True)
-        if ns.verbose:
-            print("    identifiable:", ", ".join(r["identifiable"]), "| stages:", r["stages"], "|", r["status"])
-            for n in r["notes"]:
-                print("    note:", n)
-    ok = sum(r["converged"] for r in rows)
-    print(f"\n{ok} of {len(rows)} converged; median {np.median([r['seconds'] for r in rows]):.2f} s, "
-          f"{np.median([r['iterations'] for r in rows]):.0f} iterations")
+    for i, (truth, vf) in enumerate(truths):
+        if ns.only and i not in ns.only:
+            continue
+        print(f"truth {i}: {describe(truth, vf)}", flush=True)
+        for case in cases:
+            r = study_case(truth, case, ns.duration, ns.step, seed=100 + 10 * i)
+            r.update(truth_index=i, truth={n: truth[n] for n in truth}, v_factor=vf)
+            rows.append(r)
+            print_row(i, r)
+            if ns.verbose:
+                for n in r["notes"]:
+                    print(f"{'':>13}note: {n}")
+    ok = sum(r["meets"] for r in rows)
+    print(f"\n{ok} of {len(rows)} cases meet both targets (validation NRMSE <= {NRMSE_RATIO_TARGET}x the floor, "
+          f"every identifiable estimate within {SIGMA_TARGET:g} sigma)")
+    for case in cases:
+        sub = [r for r in rows if r["case"] == case]
+        if sub:
+            print(f"  {case:>9}: {sum(r['meets'] for r in sub)} of {len(sub)}; NRMSE ratio <= 1.2: "
+                  f"{sum(r['ratio'] <= NRMSE_RATIO_TARGET for r in sub)}; no wrong identifiable: "
+                  f"{sum(r['worst_sigma'] <= SIGMA_TARGET for r in sub)}; median {np.median([r['seconds'] for r in sub]):.1f} s")
+    if ns.json:
+        with open(ns.json, "w") as fh:
+            json.dump(rows, fh, indent=1, default=float)
     return 0 if ok == len(rows) else 1
 
 
