@@ -1,116 +1,329 @@
-"""Speed and accuracy of the slave fit against the SciPy baseline (issue 3, item 9).
+"""Speed of the slave fit, side by side with a SciPy baseline in one run (issue 16, item 7).
 
-Baseline (the best options we know for it): ``scipy.optimize.least_squares`` method 'trf',
-finite differences with ``diff_step=1e-3``, ``x_scale=1``, on log-parameters, each residual a
-``solve_ivp`` LSODA simulation of the same CasADi right-hand side (voltage interpolated
-linearly between samples; rtol 1e-6, atol 1e-12 m -- the defaults' atol 1e-6 m is larger than
-the whole stroke, and rtol 1e-8 made one simulation take 22 s).  Ours: ``telemicro_id.estimation.fit`` (IPOPT, multiple shooting).
-Same data (a 1 Hz, 10 V loop of 2 s at 10 kHz, 2 nm noise, truth far from Tables II-III),
-same start (the paper's values), K2 fixed, Fc and v_st held (invisible at v_st = 45 m/s),
-B2 + sigma2 as one parameter, M2 held at the truth (a 1 Hz loop does not show it).  Validation:
-open-loop NRMSE on a 3 Hz record.  Printed: wall times, their ratio, both NRMSEs, at 10 kHz
-and decimated to 1 kHz; the baseline once more at 10 kHz from our fit's own start (its
-equation-error estimate), to show both reach the same optimum; then our fit time for 2, 10
-and 30 s records.
+Rigs (synthetic, 10 kHz, 2 nm noise, ``telemicro_id.synth``), the Stribeck effect active:
 
-    .venv/bin/python benchmarks/bench_fit.py [--quick]
+* ``light``: the hardest known case, a light soft stage (M2 0.3 kg, K2 5e4 N/m, Fc/Fs 0.49,
+  v_st 1e-4 m/s inside the 1 Hz loop's velocities, peak |q2dot| ~ 2.6e-4 m/s);
+* ``0``, ``1``, ...: truths of ``benchmarks/bench_convergence.py`` (its seed 0 draws).
 
-``--quick`` skips the baseline at 10 kHz (minutes) and the 30 s record.
+Per rig and case (``--case loop``: the 1 Hz, 10 V loop of ``--duration`` s; ``loop+step``: and
+the 52 V P-loop step), both fitted from the paper's values with only K2 given (the truth's):
+
+* **ours**: ``telemicro_id.estimation.fit(records, "slave", paper, fix={"K2": ...})`` -- run once
+  untimed first (kernels compiled or loaded from the cache, as on a user's second run), then
+  timed;
+* **baseline**: ``scipy.optimize.least_squares`` ('trf', bounds, 2-point finite differences,
+  ``diff_step`` 1e-3, ``x_scale`` 1) on the log of the same free columns as ours may move (M2,
+  B2+sigma2, K', sigma0, sigma1, Fs, Fc/Fs <= 1, v_st; K2 held), each residual a ``solve_ivp``
+  simulation of the same CasADi right-hand side per record, divided by the record's noise
+  level.  Tuned: LSODA with the CasADi Jacobian of the rhs, rtol 1e-6, atol 1e-12 m (the
+  default atol 1e-6 m is the whole stroke; rtol 1e-8 made one simulation 17x slower); the
+  logged voltage interpolated linearly half a sample late (the records hold each sample's
+  voltage over the sample: without the shift the truth itself misfits by 4x the noise, with it
+  at the noise); v_st started inside the same bounds as ours (1e-3 ... 1e3 x the records' peak
+  |q2dot|).  It stops at scipy's own tests or after ``--budget`` seconds (its best point kept).
+
+Printed: both wall times, the speed-up (baseline / ours), both validation NRMSEs on a 3 Hz
+record (open loop from rest) and the noise floor (the truth's own NRMSE there).  Then: the warm
+fit of 2 s of 10 kHz data (light rig, target <= 2 s); fit time against record length 2, 10,
+30 s (light rig loop, target 30 s <= 15x the 2 s time); the measured 8 k-sample piezo-dbo fit
+by its documented CLI command (target <= 30 s, unseen 20-40 s NRMSE <= 2.04 %).  Every time is
+printed with the load average, and as a ratio against a machine reference measured in this
+run (one baseline simulation of the light rig's 2 s loop), so that runs on a busy machine can be
+compared.
+
+    .venv/bin/python benchmarks/bench_fit.py [--rigs light,0,3] [--case loop] [--budget 600]
+        [--skip-baseline] [--skip-lengths] [--skip-piezo] [--json OUT.json]
 """
 from __future__ import annotations
 
 import argparse
+import json
+import math
+import os
+import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
+import casadi as ca
 import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import least_squares
 
-from telemicro_id.estimation import decimate, default_layout, equation_error_start, fit
-from telemicro_id.models import slave_model
-from telemicro_id.parameters import paper_parameters
-from telemicro_id.recipes import validate
-from telemicro_id.synth import synth_slave_sine
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_convergence import records, stribeck_truth, validation_record  # noqa: E402
 
-TRUTH = paper_parameters("slave").replace(M2=0.6, B2=400.0, K_prime=0.75, sigma0=1.5e5, sigma1=3e3,
-                                          sigma2=5e3, Fc=2.0, Fs=3.5, v_st=2.0)
-FREE = ["B2+sigma2", "K_prime", "sigma0", "sigma1", "Fs"]
+from telemicro_id.equation_error import equation_error_start  # noqa: E402
+from telemicro_id.estimation import FitError, default_layout, fit  # noqa: E402
+from telemicro_id.models import slave_model  # noqa: E402
+from telemicro_id.parameters import ParameterSet, paper_parameters  # noqa: E402
+from telemicro_id.records import noise_level, velocity  # noqa: E402
+from telemicro_id.recipes import validate  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+#: The light soft stage of tests/test_estimation.py (issue 16's second rig).
+LIGHT = ParameterSet("slave", {"M2": 0.3, "B2": 150.0, "K2": 5e4, "K_prime": 0.2194, "sigma0": 2e5,
+                               "sigma1": 300.0, "sigma2": 2000.0, "Fc": 0.22, "Fs": 0.45, "v_st": 1e-4})
+#: The columns the baseline moves (log scale), as ours may.
+BASE_COLUMNS = ("M2", "B2+sigma2", "K_prime", "sigma0", "sigma1", "Fs", "Fc/Fs", "v_st")
+#: Forward-difference step of the baseline's Jacobian, in log-factor (0.1 % of a parameter).
+FD_STEP = 1e-3
+PIEZO = ["data/piezo-dbo/piezo_dbo_model.csv", "--segment", "1:20", "--fix", "K2=3e5", "--accept-poor"]
 
 
-def start():
-    return paper_parameters("slave").replace(M2=TRUTH["M2"])
+def load() -> str:
+    return "load average " + " ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
-def ours(exp):
-    t0 = time.perf_counter()
-    res = fit([exp], "slave", start(), fix={"K2": 3e5, "M2": TRUTH["M2"]})
-    return res.params, time.perf_counter() - t0, res.iterations
+def rig(name: str, truths: dict) -> ParameterSet:
+    return LIGHT if name == "light" else truths[int(name)]
 
 
-def baseline(exp, p0=None):
-    """least_squares (trf, FD diff_step 1e-3, x_scale 1, log-parameters) over solve_ivp LSODA."""
-    p0 = p0 or start()
-    rhs = slave_model().rhs
-    t, v, y = exp.time, exp.voltage, exp.measurement
+class _Budget(Exception):
+    pass
 
-    def params_of(s):
-        d = dict(p0)
-        total = (p0["B2"] + p0["sigma2"]) * np.exp(s[0])
+
+class Baseline:
+    """least_squares over solve_ivp on the CasADi rhs (see the module doc)."""
+
+    def __init__(self, recs, start: ParameterSet, budget: float):
+        self.recs, self.start, self.budget = recs, start, budget
+        m = slave_model()
+        x, u, p = ca.SX.sym("x", 3), ca.SX.sym("u", 2), ca.SX.sym("p", len(start.names))
+        self.rhs = m.rhs
+        self.jac = ca.Function("slave_rhs_jac", [x, u, p], [ca.jacobian(m.rhs(x, u, p), x)])
+        self.scale = [noise_level(e.measurement) for e in recs]
+        vmax = max(float(np.max(np.abs(velocity(e.measurement, e.sample_time)))) for e in recs)
+        # ours bounds v_st to 1e-3 ... 1e3 x the records' peak |q2dot| and starts it there; the baseline's
+        # upper bound is 10x higher so that this start is interior (trf's first trust region is scaled by
+        # the distance to the bounds: from a start on one, its steps were 1e-10 and it stopped on `xtol`)
+        self.v_bounds = (1e-3 * vmax, 1e4 * vmax)
+        self.sims = 0
+        self.best = (math.inf, None)
+        self.ratio0 = min(start["Fc"] / start["Fs"], 1.0)
+        self.t0, self.hi, self._last = time.perf_counter(), None, None
+
+    def params(self, s) -> ParameterSet:
+        """The parameters at log-factors ``s`` from the start (Fc/Fs relative to the start's ratio)."""
+        p0 = self.start
+        tot = (p0["B2"] + p0["sigma2"]) * math.exp(s[1])
         frac = p0["sigma2"] / (p0["B2"] + p0["sigma2"])
-        d.update(B2=total * (1 - frac), sigma2=total * frac, K_prime=p0["K_prime"] * np.exp(s[1]),
-                 sigma0=p0["sigma0"] * np.exp(s[2]), sigma1=p0["sigma1"] * np.exp(s[3]),
-                 Fs=p0["Fs"] * np.exp(s[4]))
-        return [d[n] for n in p0.names]
+        Fs = p0["Fs"] * math.exp(s[5])
+        return p0.replace(M2=p0["M2"] * math.exp(s[0]), B2=tot * (1 - frac), sigma2=tot * frac,
+                          K_prime=p0["K_prime"] * math.exp(s[2]), sigma0=p0["sigma0"] * math.exp(s[3]),
+                          sigma1=p0["sigma1"] * math.exp(s[4]), Fs=Fs, Fc=Fs * self.ratio0 * math.exp(s[6]),
+                          v_st=p0["v_st"] * math.exp(s[7]))
 
-    def residual(s):
-        p = params_of(s)
-        f = lambda tt, x: np.asarray(rhs(x, [np.interp(tt, t, v), 0.0], p)).ravel()  # noqa: E731
-        sol = solve_ivp(f, (t[0], t[-1]), [0.0, 0.0, 0.0], method="LSODA", t_eval=t, rtol=1e-6, atol=1e-12)
-        if not sol.success or sol.y.shape[1] != len(t):
-            return np.full(len(t), 1e3)
-        return (sol.y[0] - y) / np.std(y)
+    def simulate(self, p: ParameterSet, e) -> np.ndarray | None:
+        """Position of record ``e`` at ``p``: LSODA, the voltage linear between samples, half a sample late."""
+        t, v, h, pv = e.time, e.voltage, e.sample_time / 2, p.vector()
+        f = lambda tt, x: np.asarray(self.rhs(x, [np.interp(tt - h, t, v), 0.0], pv)).ravel()  # noqa: E731
+        jac = lambda tt, x: np.asarray(self.jac(x, [np.interp(tt - h, t, v), 0.0], pv))  # noqa: E731
+        self.sims += 1
+        sol = solve_ivp(f, (t[0], t[-1]), [0.0, 0.0, 0.0], method="LSODA", t_eval=t, jac=jac, rtol=1e-6,
+                        atol=1e-12)
+        return sol.y[0] if sol.success and sol.y.shape[1] == len(t) else None
 
+    def residual(self, s) -> np.ndarray:
+        if time.perf_counter() - self.t0 > self.budget:
+            raise _Budget
+        p = self.params(s)
+        out = []
+        for e, sc in zip(self.recs, self.scale):
+            q = self.simulate(p, e)
+            # a failed simulation must cost more than any real misfit: the no-motion residual, 10x
+            out.append(10.0 * np.abs(e.measurement) / sc + 1e3 if q is None else (e.measurement - q) / sc)
+        r = np.concatenate(out)
+        c = float(r @ r)
+        if c < self.best[0]:
+            self.best = (c, np.array(s, float))
+        self._last = (np.array(s, float), r)
+        return r
+
+    def jacobian(self, s) -> np.ndarray:
+        """Forward differences with a fixed log step FD_STEP (inward at an upper bound).  scipy's own
+        2-point rule steps diff_step * |x|, and at x = 0 (the start, in these coordinates) it falls
+        back to 1.5e-8: differences of LSODA's error, not of the model (measured: the first trust
+        region step went uphill, 15 rejections, `xtol` at the start)."""
+        x0, r0 = self._last if self._last is not None and np.array_equal(self._last[0], s) else (s, self.residual(s))
+        J = np.empty((len(r0), len(s)))
+        for j in range(len(s)):
+            h = FD_STEP if s[j] + FD_STEP <= self.hi[j] else -FD_STEP
+            x = np.array(s, float)
+            x[j] += h
+            J[:, j] = (self.residual(x) - r0) / h
+        self._last = (np.array(x0, float), r0)
+        return J
+
+    def run(self) -> dict:
+        p0 = self.start
+        s0 = np.zeros(len(BASE_COLUMNS))
+        lo, hi = np.full(len(s0), -math.log(1e4)), np.full(len(s0), math.log(1e4))
+        lo[6], hi[6] = math.log(1e-3 / self.ratio0), -math.log(self.ratio0)  # 1e-3 <= Fc/Fs <= 1, eq. (6)
+        lo[7], hi[7] = (math.log(b / p0["v_st"]) for b in self.v_bounds)
+        hi[6] = max(hi[6], 1e-12)
+        self.hi = hi
+        self._last = None
+        self.t0 = time.perf_counter()
+        try:
+            r = least_squares(self.residual, s0, jac=self.jacobian, bounds=(lo, hi), method="trf", x_scale=1.0)
+            s, status = r.x, f"scipy: {r.message}"
+        except _Budget:
+            s, status = self.best[1], f"budget of {self.budget:g} s reached (best point kept)"
+        return {"params": self.params(s), "seconds": time.perf_counter() - self.t0, "simulations": self.sims,
+                "status": status}
+
+
+def baseline_start(truth: ParameterSet, recs, which: str = "paper") -> ParameterSet:
+    """The baseline's start: ``"paper"``, the paper's values with the truth's K2 and v_st brought
+    inside the bounds ours uses (1e-3 ... 1e3 x the records' peak |q2dot|); ``"ee"``, the
+    equation-error estimate ours starts from (``telemicro_id.equation_error``, best candidate):
+    the local solvers compared from the same data-based point."""
+    p = paper_parameters("slave").replace(K2=truth["K2"])
+    vmax = max(float(np.max(np.abs(velocity(e.measurement, e.sample_time)))) for e in recs)
+    p = p.replace(v_st=float(np.clip(p["v_st"], 1e-3 * vmax, 1e3 * vmax)))
+    if which == "ee":
+        lay = default_layout("slave", p, recs, fix={"K2": truth["K2"]})
+        q = equation_error_start(lay, recs, [False] * len(recs))
+        if q is None:
+            raise RuntimeError("no equation-error start for the baseline")
+        # inside the baseline's bounds: Fc/Fs below 1 (its column's upper bound), v_st within the bounds
+        p = q.replace(Fc=min(q["Fc"], 0.999 * q["Fs"]), v_st=float(np.clip(q["v_st"], 1.01e-3 * vmax, 1e3 * vmax)))
+    return p
+
+
+def ours(recs, truth) -> tuple:
     t0 = time.perf_counter()
-    r = least_squares(residual, np.zeros(len(FREE)), method="trf", diff_step=1e-3, x_scale=1.0)
-    p = paper_parameters("slave").replace(**dict(zip(p0.names, params_of(r.x))))
-    return p, time.perf_counter() - t0, r.nfev
+    try:
+        res = fit(recs, "slave", paper_parameters("slave"), fix={"K2": truth["K2"]})
+    except FitError as err:
+        res = err.result
+    return res, time.perf_counter() - t0
+
+
+def compare(name: str, truth: ParameterSet, case: str, duration: float, budget: float, starts: list,
+            ref: float) -> dict:
+    """Ours (warm) and the baseline from each of ``starts`` on one rig; the numbers of one row."""
+    recs = records(truth, case, duration, 0.2, seed=700)
+    val = validation_record(truth, seed=700)
+    floor = validate(truth, [val])[0]["nrmse"]
+    ours(recs, truth)  # warm: kernels compiled / loaded from the cache
+    res, t1 = ours(recs, truth)
+    n1 = validate(res.params, [val])[0]["nrmse"]
+    row = {"rig": name, "case": case, "ours_s": t1, "ours_status": res.status, "ours_nrmse": n1, "floor": floor,
+           "ours_iterations": res.iterations, "load": os.getloadavg(), "ours_in_ref": t1 / ref, "baselines": {}}
+    for which in starts:
+        b = Baseline(recs, baseline_start(truth, recs, which), budget).run()
+        n2 = validate(b["params"], [val])[0]["nrmse"]
+        row["baselines"][which] = {"seconds": b["seconds"], "nrmse": n2, "status": b["status"],
+                                   "simulations": b["simulations"], "speedup": b["seconds"] / t1,
+                                   "params": {n: b["params"][n] for n in b["params"]}, "load": os.getloadavg()}
+    return row
+
+
+def piezo() -> dict:
+    """The documented piezo-dbo command, timed as a user runs it; then its unseen 20-40 s NRMSE."""
+    exe = Path(sys.executable).with_name("telemicro-id")
+    cmd = [str(exe), "fit"] if exe.exists() else [sys.executable, "-m", "telemicro_id.cli", "fit"]
+    with tempfile.TemporaryDirectory() as d:
+        out = Path(d) / "piezo.json"
+        t0 = time.perf_counter()
+        p = subprocess.run(cmd + PIEZO + ["--out", str(out), "--quiet"], cwd=ROOT, capture_output=True, text=True)
+        secs = time.perf_counter() - t0
+        row = {"exit": p.returncode, "seconds": secs, "stderr_tail": p.stderr.strip().splitlines()[-3:]}
+        if out.exists():
+            v = subprocess.run(cmd[:-1] + ["validate", str(out), PIEZO[0], "--score", "20:40", "--json"], cwd=ROOT,
+                               capture_output=True, text=True)
+            try:
+                row["unseen_nrmse"] = json.loads(v.stdout)[0]["nrmse"]
+            except (ValueError, KeyError, IndexError, TypeError):
+                row["validate_output"] = (v.stdout + v.stderr)[-400:]
+            rep = json.loads(out.read_text())
+            row["solver"] = {k: rep.get("solver", {}).get(k) for k in ("status", "iterations", "seconds")}
+    return row
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--rigs", default="light,0,3", help="comma-separated: light and/or bench_convergence truth indices")
+    ap.add_argument("--case", default="loop", choices=["loop", "loop+step"])
+    ap.add_argument("--duration", type=float, default=2.0, help="length of the 1 Hz loop of the comparison [s]")
+    ap.add_argument("--budget", type=float, default=600.0, help="wall-time budget of one baseline fit [s]")
+    ap.add_argument("--baseline-starts", default="paper,ee",
+                    help="comma-separated starts of the baseline: paper (the paper's values), ee (our equation-error "
+                         "start); empty: no baseline")
+    ap.add_argument("--skip-lengths", action="store_true")
+    ap.add_argument("--skip-piezo", action="store_true")
+    ap.add_argument("--json", help="write the numbers to this file")
     ns = ap.parse_args(argv)
-    fit_exp = synth_slave_sine(TRUTH, frequency=1.0, duration=2.0, seed=11)
-    val = synth_slave_sine(TRUTH, frequency=3.0, duration=1.0, seed=12)
-    ours(decimate(fit_exp, 10))  # compile (or load from the cache) the kernels once, as a user's second run
-    print(f"{'rate':>7} {'ours [s]':>9} {'baseline [s]':>13} {'speed-up':>9} {'NRMSE ours':>11} {'NRMSE baseline':>15}")
-    for label, factor in (("10 kHz", 1), ("1 kHz", 10)):
-        e = decimate(fit_exp, factor)
-        p1, t1, it = ours(e)
-        n1 = validate(p1, [val])[0]["nrmse"]
-        if ns.quick and factor == 1:
-            print(f"{label:>7} {t1:9.2f} {'(skipped)':>13} {'':>9} {100 * n1:10.3f}%")
-            continue
-        p2, t2, nfev = baseline(e)
-        n2 = validate(p2, [val])[0]["nrmse"]
-        print(f"{label:>7} {t1:9.2f} {t2:13.2f} {t2 / t1:8.1f}x {100 * n1:10.3f}% {100 * n2:14.3f}%", flush=True)
-    if not ns.quick:
-        # the same optimum: the baseline started where our fit starts (its equation-error estimate)
-        lay = default_layout("slave", start(), [fit_exp], fix={"K2": 3e5, "M2": TRUTH["M2"]})
-        p0 = equation_error_start(lay, [decimate(fit_exp, 10)], [False])
-        p2, t2, nfev = baseline(fit_exp, p0)
-        n2 = validate(p2, [val])[0]["nrmse"]
-        print(f"baseline at 10 kHz started from our equation-error estimate: {t2:.2f} s ({nfev} simulations), "
-              f"NRMSE {100 * n2:.3f}%")
-    print("\nour fit time vs record length (10 kHz, 1 Hz loop):")
-    base = None
-    for dur in (2.0, 10.0) if ns.quick else (2.0, 10.0, 30.0):
-        e = synth_slave_sine(TRUTH, frequency=1.0, duration=dur, seed=13)
-        _, t1, it = ours(e)
-        base = base or t1 / dur
-        print(f"  {dur:5.0f} s: {t1:6.2f} s ({it} iterations), {t1 / dur / base:.2f}x the 2 s time per second of data",
-              flush=True)
+    names = [r.strip() for r in ns.rigs.split(",") if r.strip()]
+    starts = [s.strip() for s in ns.baseline_starts.split(",") if s.strip()]
+    idx = [int(n) for n in names if n != "light"]
+    rng = np.random.default_rng(0)
+    truths = {i: stribeck_truth(rng)[0] for i in range(max(idx, default=-1) + 1)}
+    out: dict = {"load_start": os.getloadavg()}
+    print(f"start: {load()}")
+    # machine reference: one baseline simulation of the light rig's 2 s loop
+    e = records(LIGHT, "loop", 2.0, 0.2, seed=700)
+    b = Baseline(e, LIGHT, 1e9)
+    t0 = time.perf_counter()
+    b.simulate(LIGHT, e[0])
+    ref = time.perf_counter() - t0
+    out["reference_s"] = ref
+    print(f"machine reference (one LSODA simulation of the light rig's 2 s, 10 kHz loop): {ref:.2f} s\n")
+
+    print(f"{'rig':>5} {'case':>9} {'start':>6} {'ours [s]':>9} {'baseline [s]':>13} {'speed-up':>9} "
+          f"{'NRMSE ours':>11} {'baseline':>9} {'floor':>8}  statuses")
+    rows = []
+    for n in names:
+        r = compare(n, rig(n, truths), ns.case, ns.duration, ns.budget, starts, ref)
+        rows.append(r)
+        if not r["baselines"]:
+            print(f"{n:>5} {ns.case:>9} {'-':>6} {r['ours_s']:9.2f} {'(skipped)':>13} {'':>9} "
+                  f"{100 * r['ours_nrmse']:10.4f}% {'':>9} {100 * r['floor']:7.4f}%  ours {r['ours_status']}; {load()}")
+        for which, bl in r["baselines"].items():
+            print(f"{n:>5} {ns.case:>9} {which:>6} {r['ours_s']:9.2f} {bl['seconds']:13.1f} {bl['speedup']:8.1f}x "
+                  f"{100 * r['ours_nrmse']:10.4f}% {100 * bl['nrmse']:8.4f}% {100 * r['floor']:7.4f}%  "
+                  f"ours {r['ours_status']} ({r['ours_iterations']} it.); baseline {bl['status']} "
+                  f"({bl['simulations']} simulations); {load()}", flush=True)
+    out["comparison"] = rows
+    light = next((r for r in rows if r["rig"] == "light"), None)
+    if light is None:
+        light = compare("light", LIGHT, "loop", 2.0, ns.budget, [], ref)
+    warm = light["ours_s"] if ns.duration == 2.0 and ns.case == "loop" else compare(
+        "light", LIGHT, "loop", 2.0, ns.budget, [], ref)["ours_s"]
+    out["warm_2s"] = warm
+    print(f"\nwarm fit of 2 s of 10 kHz data (light rig loop): {warm:.2f} s (target <= 2 s; "
+          f"{warm / ref:.2f}x the machine reference); {load()}")
+
+    if not ns.skip_lengths:
+        print("\nfit time vs record length (light rig, 1 Hz loop, 10 kHz, warm):")
+        lens = []
+        for dur in (2.0, 10.0, 30.0):
+            recs = records(LIGHT, "loop", dur, 0.2, seed=800)
+            if dur == 2.0:
+                ours(recs, LIGHT)
+            res, t = ours(recs, LIGHT)
+            lens.append({"duration": dur, "seconds": t, "iterations": res.iterations, "status": res.status})
+            print(f"  {dur:4.0f} s: {t:7.2f} s, {res.iterations} iterations, {res.status}, "
+                  f"{t / lens[0]['seconds']:.2f}x the 2 s time (target at 30 s <= 15x); {load()}", flush=True)
+        out["lengths"] = lens
+
+    if not ns.skip_piezo:
+        print("\nmeasured piezo-dbo: telemicro-id fit " + " ".join(PIEZO))
+        pz = piezo()
+        out["piezo"] = pz
+        print(f"  exit {pz['exit']}, {pz['seconds']:.1f} s wall (target <= 30 s; {pz['seconds'] / ref:.1f}x the "
+              f"machine reference), solver {pz.get('solver')}, unseen 20-40 s NRMSE "
+              f"{100 * pz['unseen_nrmse']:.3f} % (target <= 2.04 %)" if "unseen_nrmse" in pz else
+              f"  exit {pz['exit']}, {pz['seconds']:.1f} s: {pz}")
+    out["load_end"] = os.getloadavg()
+    print(f"\nend: {load()}")
+    if ns.json:
+        with open(ns.json, "w") as fh:
+            json.dump(out, fh, indent=1, default=str)
     return 0
 
 
