@@ -144,10 +144,12 @@ def decision(res, what: str) -> str:
     return "-"
 
 
-def study_case(truth: ParameterSet, case: str, duration: float, step: float, seed: int) -> dict:
-    """Fit one case from the paper's values with only K2 given; the numbers of one table row."""
+def study_case(truth: ParameterSet, case: str, duration: float, step: float, seed: int,
+               validation: float = 1.0) -> dict:
+    """Fit one case from the paper's values with only K2 given; the numbers of one table row
+    (``validation``: length of the 3 Hz record [s])."""
     recs = records(truth, case, duration, step, seed)
-    val = validation_record(truth, seed)
+    val = validation_record(truth, seed, validation)
     floor = validate(truth, [val])[0]["nrmse"]
     t0 = time.perf_counter()
     crashed = None
@@ -190,7 +192,8 @@ def print_row(i: int, r: dict) -> None:
     ident = " ".join(f"{e['name']}:{e['sigmas']:.1f}" for e in r["identifiable"]) or "(none)"
     if r.get("report_error"):
         ident = r["report_error"][:60]
-    print(f"{i:>2} {r['case']:>9} {('yes' if r['meets'] else 'NO'):>5} {str(r['status'])[:26]:>26} "
+    status = str(r["status"])[:26] + (" (poor)" if r.get("poor") else "")
+    print(f"{i:>2} {r['case']:>9} {('yes' if r['meets'] else 'NO'):>5} {status:>33} "
           f"{r['seconds']:7.1f} {100 * r['nrmse']:9.4f}% {100 * r['floor']:8.4f}% {r['ratio']:7.2f} "
           f"{r['stribeck']:>8} {r['m2']:>7}  {ident}", flush=True)
     if r["held"]:
@@ -215,7 +218,7 @@ def main(argv=None) -> int:
         return 2
     rng = np.random.default_rng(ns.seed)
     truths = [stribeck_truth(rng) for _ in range(ns.truths)]
-    print(f"{'#':>2} {'case':>9} {'meets':>5} {'status':>26} {'time[s]':>7} {'NRMSE 3Hz':>10} {'floor':>9} "
+    print(f"{'#':>2} {'case':>9} {'meets':>5} {'status (poor: the fit says so)':>33} {'time[s]':>7} {'NRMSE 3Hz':>10} {'floor':>9} "
           f"{'ratio':>7} {'Stribeck':>8} {'M2':>7}  identifiable: error in sigma")
     rows = []
     for i, (truth, vf) in enumerate(truths):
@@ -239,6 +242,11 @@ def main(argv=None) -> int:
             print(f"  {case:>9}: {sum(r['meets'] for r in sub)} of {len(sub)}; NRMSE ratio <= 1.2: "
                   f"{sum(r['ratio'] <= NRMSE_RATIO_TARGET for r in sub)}; no wrong identifiable: "
                   f"{sum(r['worst_sigma'] <= SIGMA_TARGET for r in sub)}; median {np.median([r['seconds'] for r in sub]):.1f} s")
+    silent = [r for r in rows if not r["meets"] and r["success"] and not r.get("poor")]
+    print(f"  failing silently (converged, not called poor by the fit): {len(silent)} of "
+          f"{sum(not r['meets'] for r in rows)} failing"
+          + "".join(f"\n    truth {r['truth_index']} {r['case']}: ratio {r['ratio']:.2f}, worst identifiable "
+                    f"{r['worst_sigma']:.1f} sigma" for r in silent))
     if ns.json:
         with open(ns.json, "w") as fh:
             json.dump(rows, fh, indent=1, default=float)

@@ -12,28 +12,35 @@ the 52 V P-loop step), both fitted from the paper's values with only K2 given (t
 * **ours**: ``telemicro_id.estimation.fit(records, "slave", paper, fix={"K2": ...})`` -- run once
   untimed first (kernels compiled or loaded from the cache, as on a user's second run), then
   timed;
-* **baseline**: ``scipy.optimize.least_squares`` ('trf', bounds, 2-point finite differences,
-  ``diff_step`` 1e-3, ``x_scale`` 1) on the log of the same free columns as ours may move (M2,
-  B2+sigma2, K', sigma0, sigma1, Fs, Fc/Fs <= 1, v_st; K2 held), each residual a ``solve_ivp``
-  simulation of the same CasADi right-hand side per record, divided by the record's noise
-  level.  Tuned: LSODA with the CasADi Jacobian of the rhs, rtol 1e-6, atol 1e-12 m (the
-  default atol 1e-6 m is the whole stroke; rtol 1e-8 made one simulation 17x slower); the
-  logged voltage interpolated linearly half a sample late (the records hold each sample's
-  voltage over the sample: without the shift the truth itself misfits by 4x the noise, with it
-  at the noise); v_st started inside the same bounds as ours (1e-3 ... 1e3 x the records' peak
-  |q2dot|).  It stops at scipy's own tests or after ``--budget`` seconds (its best point kept).
+* **baseline**: ``scipy.optimize.least_squares`` ('trf', bounds, ``x_scale`` 1) on the log of the
+  same free columns as ours may move (M2, B2+sigma2, K', sigma0, sigma1, Fs, Fc/Fs <= 1, v_st;
+  K2 held), each residual a ``solve_ivp`` simulation of the same CasADi right-hand side per
+  record, divided by the record's noise level.  Tuned: LSODA with the CasADi Jacobian of the
+  rhs, rtol 1e-6, atol 1e-12 m (the default atol 1e-6 m is the whole stroke; rtol 1e-8 made one
+  simulation 17x slower); the logged voltage interpolated linearly half a sample late (the
+  records hold each sample's voltage over the sample: without the shift the truth itself
+  misfits by 4x the noise, with it at the noise); its Jacobian by forward differences with a
+  fixed log step of 1e-3 (scipy's 2-point rule steps ``diff_step * |x|`` and falls back to
+  1.5e-8 at x = 0, the start in these coordinates: there it differenced LSODA's error, went
+  uphill and stopped on `xtol` at the start); v_st inside 1e-3 ... 1e4 x the records' peak
+  |q2dot| (ours: 1e3; from a start on a bound trf's steps were 1e-10); a failed simulation
+  costs more than any real misfit.  Two starts (``--baseline-starts``): ``paper``, the paper's
+  values as ours gets them (Fc/Fs 0.7, v_st brought to 1e3 x the peak |q2dot| as ours does),
+  and ``ee``, the equation-error estimate ours computes from the data before solving (the
+  local solvers compared from one point).  It stops at scipy's own tests or after
+  ``--budget`` seconds (its best point kept).
 
 Printed: both wall times, the speed-up (baseline / ours), both validation NRMSEs on a 3 Hz
 record (open loop from rest) and the noise floor (the truth's own NRMSE there).  Then: the warm
 fit of 2 s of 10 kHz data (light rig, target <= 2 s); fit time against record length 2, 10,
 30 s (light rig loop, target 30 s <= 15x the 2 s time); the measured 8 k-sample piezo-dbo fit
-by its documented CLI command (target <= 30 s, unseen 20-40 s NRMSE <= 2.04 %).  Every time is
-printed with the load average, and as a ratio against a machine reference measured in this
-run (one baseline simulation of the light rig's 2 s loop), so that runs on a busy machine can be
-compared.
+by its documented CLI command (target <= 30 s, unseen 20-40 s NRMSE <= 2.04 %); a summary of the
+targets.  Every time is printed with the load average, and as a ratio against a machine
+reference measured in this run (one baseline simulation of the light rig's 2 s loop), so that
+runs on a busy machine can be compared.
 
     .venv/bin/python benchmarks/bench_fit.py [--rigs light,0,3] [--case loop] [--budget 600]
-        [--skip-baseline] [--skip-lengths] [--skip-piezo] [--json OUT.json]
+        [--baseline-starts paper,ee] [--skip-lengths] [--skip-piezo] [--json OUT.json]
 """
 from __future__ import annotations
 
@@ -319,6 +326,24 @@ def main(argv=None) -> int:
               f"machine reference), solver {pz.get('solver')}, unseen 20-40 s NRMSE "
               f"{100 * pz['unseen_nrmse']:.3f} % (target <= 2.04 %)" if "unseen_nrmse" in pz else
               f"  exit {pz['exit']}, {pz['seconds']:.1f} s: {pz}")
+    print("\ntargets (issue 16, item 7):")
+    for r in rows:
+        for which, bl in r["baselines"].items():
+            better = r["ours_nrmse"] <= bl["nrmse"]
+            print(f"  {r['rig']:>5} vs baseline from {which:>5}: {bl['speedup']:.1f}x faster, NRMSE "
+                  f"{'equal or better' if better else 'WORSE'} ({100 * r['ours_nrmse']:.4f} % vs "
+                  f"{100 * bl['nrmse']:.4f} %){'' if bl['speedup'] >= 10 and better else '  -- target >= 10x NOT met'}"
+                  + ("" if bl["status"].startswith("scipy") else " (baseline stopped by the budget: the speed-up is a "
+                     "lower bound)"))
+    print(f"  warm 2 s fit: {warm:.2f} s ({'met' if warm <= 2.0 else 'NOT met'}, target <= 2 s)")
+    if "lengths" in out:
+        k = out["lengths"][-1]["seconds"] / out["lengths"][0]["seconds"]
+        print(f"  30 s / 2 s fit time: {k:.2f}x ({'met' if k <= 15 else 'NOT met'}, target <= 15x)")
+    if "piezo" in out and "unseen_nrmse" in out["piezo"]:
+        pz = out["piezo"]
+        print(f"  piezo-dbo: {pz['seconds']:.1f} s ({'met' if pz['seconds'] <= 30 else 'NOT met'}, target <= 30 s), "
+              f"unseen {100 * pz['unseen_nrmse']:.3f} % ({'met' if pz['unseen_nrmse'] <= 0.0204 else 'NOT met'}, "
+              "target <= 2.04 %)")
     out["load_end"] = os.getloadavg()
     print(f"\nend: {load()}")
     if ns.json:

@@ -1,0 +1,54 @@
+"""Issue 16, item 6, short version of ``benchmarks/bench_convergence.py``: rigs with the Stribeck
+effect active, fitted from the paper's values with only the datasheet K2, reach their noise floor
+(validation NRMSE <= 1.2x the truth's own) and no parameter the report calls identifiable is more
+than 3 sigma from the truth.
+
+The truths are draws of the benchmark (seed 0); the records are shorter (1 s loop, 0.1 s step,
+0.5 s validation).  The cases the full study shows failing are listed in docs/identification.md,
+"Convergence study", each with the command that reproduces it; one of them (a step alone) is kept
+here as a strict xfail, so that a fix shows.
+"""
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from bench_convergence import NRMSE_RATIO_TARGET, SIGMA_TARGET, stribeck_truth, study_case  # noqa: E402
+
+#: (truth index among the seed-0 draws, case).  Measured (load ~4, 2 cores): val/floor 1.00-1.03,
+#: worst identifiable 0.8-1.9 sigma, 2-7 s each.
+CASES = [(0, "loop"), (4, "loop"), (1, "loop+step"), (3, "loop+step")]
+
+
+@pytest.fixture(scope="module")
+def truths():
+    rng = np.random.default_rng(0)
+    return [stribeck_truth(rng)[0] for _ in range(5)]
+
+
+def _case(truths, i, case):
+    return study_case(truths[i], case, duration=1.0, step=0.1, seed=100 + 10 * i, validation=0.5)
+
+
+@pytest.mark.parametrize("i, case", CASES)
+def test_stribeck_rig_reaches_its_noise_floor_from_the_paper(truths, i, case):
+    r = _case(truths, i, case)
+    assert r["success"], r["status"]
+    assert r["report_error"] is None, r["report_error"]
+    assert r["ratio"] <= NRMSE_RATIO_TARGET, (r["nrmse"], r["floor"])
+    wrong = [(e["name"], round(e["sigmas"], 1)) for e in r["identifiable"] if e["sigmas"] > SIGMA_TARGET]
+    assert not wrong, wrong
+    # the records carry the Stribeck drop: the fit finds it, and the sigma check is not vacuous
+    assert r["stribeck"] == "fitted"
+    assert {"K_prime", "sigma0", "v_st"} <= {e["name"] for e in r["identifiable"]}
+
+
+@pytest.mark.xfail(strict=True, reason="issue 16 item 6, open: the paper's step alone (truth 3) diverges "
+                   "(Diverging_Iterates_Stopped; val/floor 8631 on 0.1 s, 3.1 on the benchmark's 0.2 s)")
+def test_step_alone_meets_the_targets(truths):
+    r = _case(truths, 3, "step")
+    assert r["success"], r["status"]
+    assert r["ratio"] <= NRMSE_RATIO_TARGET
+    assert all(e["sigmas"] <= SIGMA_TARGET for e in r["identifiable"])
