@@ -28,7 +28,9 @@ sigma off.  A step alone cannot excite the whole loop: what the fit holds there 
 a parameter honestly reported as not identifiable is fine; a wrong "identifiable" is not.
 
     .venv/bin/python benchmarks/bench_convergence.py [--truths 6] [--seed 0] [--duration 2]
-        [--step 0.2] [--cases loop,step,loop+step] [--only I] [--verbose] [--json OUT.json]
+        [--step 0.2] [--cases loop,step,loop+step] [--only I]... [--verbose] [--json OUT.json]
+
+One case, with the fit's notes: ``--only 9 --cases loop --verbose``.
 
 Exit 0 when every case meets both targets, 1 otherwise.
 """
@@ -217,7 +219,8 @@ def main(argv=None) -> int:
         print(f"bench_convergence: --cases {','.join(bad)}: expected some of {','.join(CASES)}", file=sys.stderr)
         return 2
     rng = np.random.default_rng(ns.seed)
-    truths = [stribeck_truth(rng) for _ in range(ns.truths)]
+    n = max([ns.truths] + [i + 1 for i in ns.only or []])  # draws are sequential: --only 9 draws 0 ... 9
+    truths = [stribeck_truth(rng) for _ in range(n)]
     print(f"{'#':>2} {'case':>9} {'meets':>5} {'status (poor: the fit says so)':>33} {'time[s]':>7} {'NRMSE 3Hz':>10} {'floor':>9} "
           f"{'ratio':>7} {'Stribeck':>8} {'M2':>7}  identifiable: error in sigma")
     rows = []

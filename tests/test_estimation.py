@@ -167,7 +167,8 @@ def test_passive_option_enforces_eq10_and_reports_the_cost(rig):
     assert ps["unconstrained_status"] == "Solve_Succeeded"
 
 
-# Two far truths of `benchmarks/bench_convergence.py` (seed 0, draws 3 and 5): every parameter a
+# Two far truths of the earlier `benchmarks/bench_convergence.py` (flat curves, K2 and M2 given;
+# `git show 1921d0d:benchmarks/bench_convergence.py`, seed 0, draws 3 and 5): every parameter a
 # factor 2-30 from Tables II-III (K2 x4.2 and x2.6, sigma1 /11 and x18, Fs /3 and /28, ...).
 FAR_TRUTHS = [
     {"M2": 8.89, "B2": 52.2, "K2": 1.25e6, "K_prime": 2.72, "sigma0": 4.66e5, "sigma1": 72.9,
