@@ -291,16 +291,18 @@ def _record_velocities(coarse) -> tuple[float, float]:
 USABLE_DEFECT = 1e-6
 
 
-#: A fallback start is "nearly feasible" below this max|defect| (scaled states): among such points the
-#: lowest misfit wins, otherwise the most feasible one.  An infeasible point's misfit is not comparable:
-#: measured on the piezo-dbo test record, the lowest-misfit point (7.048, max|defect| 3.5e-3) sent the
-#: final stage cycling for 300 iterations, the nearly feasible one (7.1505, 1.3e-6) is the optimum.
+#: A fallback start is "nearly feasible" below this max|defect| (scaled states): such points come first,
+#: by misfit, then the others by misfit.  An infeasible point's misfit is not comparable with a feasible
+#: one's: measured on the piezo-dbo test record, the lowest-misfit point (7.048, max|defect| 3.5e-3) sent
+#: the final stage cycling for 300 iterations, the nearly feasible one (7.1505, 1.3e-6) is the optimum.
+#: Among infeasible points only, the misfit still decides (measured on convergence-study truth 10, loop +
+#: step: the most feasible point, 2.5e-3, diverged; the lowest misfit converged).
 FALLBACK_DEFECT = 1e-4
 
 
 def _fallback_key(res: FitResult) -> tuple:
     d = res.extra.get("max_defect", math.inf)
-    return (0, res.extra["data_cost"]) if d <= FALLBACK_DEFECT else (1, d)
+    return (0 if d <= FALLBACK_DEFECT else 1, res.extra["data_cost"])
 
 
 def _usable(res: FitResult) -> bool:

@@ -299,4 +299,4 @@ def test_fallback_start_prefers_a_nearly_feasible_point_to_a_lower_infeasible_mi
     assert min(pts, key=est._fallback_key) is pts[1]
     far = [SimpleNamespace(extra={"data_cost": 5.0, "max_defect": 1e-1}),
            SimpleNamespace(extra={"data_cost": 9.0, "max_defect": 1e-3})]
-    assert min(far, key=est._fallback_key) is far[1]  # none nearly feasible: the most feasible
+    assert min(far, key=est._fallback_key) is far[0]  # none nearly feasible: the misfit decides
