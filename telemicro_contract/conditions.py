@@ -22,7 +22,8 @@ import math
 from dataclasses import dataclass
 from typing import Mapping
 
-__all__ = ["Condition", "compare", "lugre_rho", "slave_conditions", "SLAVE_CONDITION_IDS"]
+__all__ = ["Condition", "compare", "lugre_rho", "element_need", "slave_conditions", "actuator_force",
+           "actuator_invertible", "SLAVE_CONDITION_IDS"]
 
 SLAVE_CONDITION_IDS = ("lugre_parameters", "lugre_passivity", "slave_passivity")
 
@@ -111,44 +112,146 @@ def lugre_rho(sigma1: float, sigma2: float, Fc: float, Fs: float) -> float:
     return sigma2 - sigma1 * (Fs - Fc) / Fc
 
 
-def slave_conditions(p: Mapping[str, float]) -> tuple:
-    """The conditions (6), (10) and (10)-(14) of a slave parameter set.
+def _elements(p: Mapping[str, float]) -> list:
+    """Per bristle element, ``(sigma0, sigma1, Fc, Fs)`` as floats (element 1 the paper's names)."""
+    from .parameters import structure_of
+    return [tuple(float(p[n]) for n in names) for names in structure_of(p).element_names]
+
+
+def element_need(sigma1: float, Fc: float, Fs: float) -> float:
+    """sigma1 (Fs - Fc)/Fc: the viscous damping one bristle element needs for (10).
+
+    Parameters
+    ----------
+    sigma1 : float
+        The element's bristle damping [N*s/m].
+    Fc, Fs : float
+        Its Coulomb and static levels [N].
+    """
+    return sigma1 * (Fs - Fc) / Fc
+
+
+def slave_conditions(p: Mapping[str, float], voltage_range: tuple | None = None) -> tuple:
+    """The conditions (6), (10) and (10)-(14) of a slave parameter set, for any family member.
+
+    With N bristle elements (generalized Maxwell-slip, docs/model_family.md) each element i is a
+    LuGre model (6) without viscous term: (6) must hold per element (Fc_i <= Fs_i ...), and its map
+    q' -> F_i is input-strictly passive with index -sigma1_i (Fs_i - Fc_i)/Fc_i (Barabanov-Ortega).
+    The elements share q', so F_H = sum F_i + sigma2 q' has index sigma2 - sum_i sigma1_i (Fs_i -
+    Fc_i)/Fc_i: (10) is that sum (it holds iff sigma2 can be split over the elements so that (10)
+    holds for each), and slave_passivity adds B2.  N = 1 is the paper's (10) exactly.  Creep
+    (Maxwell) elements are passive springs and dampers and enter no condition; the asymmetric
+    actuator term acts on the input side and enters :data:`actuator_invertible` instead.
 
     Parameters
     ----------
     p : mapping
-        At least ``B2, sigma0, sigma1, sigma2, Fc, Fs, v_st`` in SI units (a fit's output, a
-        ``ParameterSet``, a design's identified or believed values).
+        At least ``B2, sigma0, sigma1, sigma2, Fc, Fs, v_st`` (and every element's) in SI units (a
+        fit's output, a ``ParameterSet``, a design's identified or believed values).
+    voltage_range : (float, float), optional
+        The slave's voltage range [V]: with it, a fourth condition ``actuator_invertible``.
 
     Returns
     -------
     tuple of Condition
         ``lugre_parameters`` (6), ``lugre_passivity`` (10) and ``slave_passivity`` (10), (14), in
-        this order (:data:`SLAVE_CONDITION_IDS`).
+        this order (:data:`SLAVE_CONDITION_IDS`), then ``actuator_invertible`` when asked for.
     """
-    s0, s1, s2, Fc, Fs, vst = (float(p[k]) for k in ("sigma0", "sigma1", "sigma2", "Fc", "Fs", "v_st"))
-    bad = [f"{n} = {v:g} must be {r}" for n, v, r, ok in (
-        ("sigma0", s0, "> 0", s0 > 0), ("sigma1", s1, ">= 0", s1 >= 0), ("sigma2", s2, ">= 0", s2 >= 0),
-        ("Fc", Fc, "> 0", Fc > 0), ("v_st", vst, "> 0", vst > 0))
-        if not (ok and math.isfinite(v))]
-    msg = (f"LuGre parameters of (6): Fc = {Fc:g} N <= Fs = {Fs:g} N"
-           + ("; " + "; ".join(bad) if bad else "; sigma0 > 0, sigma1, sigma2 >= 0, v_st > 0 hold"))
+    els = _elements(p)
+    s2, vst = float(p["sigma2"]), float(p["v_st"])
+    one = len(els) == 1
+    bad = []
+    for i, (s0, s1, Fc, _Fs) in enumerate(els, start=1):
+        tag = "" if i == 1 else f"_{i}"
+        bad += [f"{n}{tag} = {v:g} must be {r}" for n, v, r, ok in (
+            ("sigma0", s0, "> 0", s0 > 0), ("sigma1", s1, ">= 0", s1 >= 0)) if not (ok and math.isfinite(v))]
+        if i == 1:
+            bad += [f"sigma2 = {s2:g} must be >= 0"] if not (s2 >= 0 and math.isfinite(s2)) else []
+        bad += [f"Fc{tag} = {Fc:g} must be > 0"] if not (Fc > 0 and math.isfinite(Fc)) else []
+        if i == 1:
+            bad += [f"v_st = {vst:g} must be > 0"] if not (vst > 0 and math.isfinite(vst)) else []
+    worst = min(range(len(els)), key=lambda i: els[i][3] - els[i][2] if math.isfinite(els[i][3] - els[i][2])
+                else -math.inf)
+    Fc, Fs = els[worst][2], els[worst][3]
+    tail = ("; " + "; ".join(bad) if bad else "; sigma0 > 0, sigma1, sigma2 >= 0, v_st > 0 hold")
+    if one:
+        msg = f"LuGre parameters of (6): Fc = {Fc:g} N <= Fs = {Fs:g} N" + tail
+    else:
+        levels = ", ".join(f"Fc_{i} = {e[2]:g} <= Fs_{i} = {e[3]:g}" for i, e in enumerate(els, start=1))
+        msg = (f"LuGre parameters of (6) for each of the {len(els)} elements ({levels} N; element 1 is "
+               f"sigma0, sigma1, Fc, Fs); the tightest is element {worst + 1}" + tail.replace("sigma0 > 0, sigma1",
+                                                                                         "every sigma0 > 0, sigma1"))
     params = compare("lugre_parameters", "(6)", Fc, "<=", Fs, msg, extra_ok=not bad)
 
-    need = s1 * (Fs - Fc) / Fc
-    rho = lugre_rho(s1, s2, Fc, Fs)
-    side = (1.0 / Fs) * (1.0 + s2 / s1) if s1 > 0 else float("inf")
+    needs = [element_need(s1, Fc_i, Fs_i) for (_s0, s1, Fc_i, Fs_i) in els]
+    need = sum(needs)
+    if one:
+        s1, Fc, Fs = els[0][1], els[0][2], els[0][3]
+        rho = lugre_rho(s1, s2, Fc, Fs)
+        side = (1.0 / Fs) * (1.0 + s2 / s1) if s1 > 0 else float("inf")
+        head = (f"(10) 1/Fc = {1 / Fc:.4g} <= (1/Fs)(1 + sigma2/sigma1) = {side:.4g}, i.e. sigma2 = {s2:g} >= "
+                f"sigma1 (Fs - Fc)/Fc = {need:.6g} N s/m; ")
+        what = "sigma1 (Fs - Fc)/Fc"
+    else:
+        rho = s2 - need
+        head = (f"(10) over {len(els)} elements: sigma2 = {s2:g} >= sum_i sigma1_i (Fs_i - Fc_i)/Fc_i = "
+                f"{need:.6g} N s/m (per element " + ", ".join(f"{n:.4g}" for n in needs) + "); ")
+        what = "sum_i sigma1_i (Fs_i - Fc_i)/Fc_i"
     lugre = compare(
         "lugre_passivity", "(10)", s2, ">=", need,
-        f"(10) 1/Fc = {1 / Fc:.4g} <= (1/Fs)(1 + sigma2/sigma1) = {side:.4g}, i.e. sigma2 = {s2:g} >= "
-        f"sigma1 (Fs - Fc)/Fc = {need:.6g} N s/m; rho = {rho:.6g} N s/m is the input-strict passivity "
+        head + f"rho = {rho:.6g} N s/m is the input-strict passivity "
         "index of q' -> F_H (needs also |sigma0 z(0)| <= Fs, true for z(0) = 0). It depends on the "
         "split of B2 + sigma2, which no fit can identify: with fitted parameters rely on "
         "slave_passivity.")
     bsum = float(p["B2"]) + s2
     slave = compare(
         "slave_passivity", "(10), (14)", bsum, ">=", need,
-        f"B2 + sigma2 = {bsum:.6g} >= sigma1 (Fs - Fc)/Fc = {need:.6g} N s/m: B2 q'^2 + F_H q' of the "
+        f"B2 + sigma2 = {bsum:.6g} >= {what} = {need:.6g} N s/m: B2 q'^2 + F_H q' of the "
         "proof of Theorem 2 is passive; B2 + sigma2 is identifiable, so this is the condition to rely "
         "on when the slave parameters come from a fit")
-    return params, lugre, slave
+    if voltage_range is None:
+        return params, lugre, slave
+    return params, lugre, slave, actuator_invertible(p, voltage_range)
+
+
+def actuator_force(p: Mapping[str, float], v):
+    """The actuator force K' v (+ K_quad v^2 with the asymmetric term) [N] of eq. (5).
+
+    Parameters
+    ----------
+    p : mapping
+        ``K_prime`` [N/V] (and ``K_quad`` [N/V^2] when present).
+    v : float or array
+        Voltage [V].
+    """
+    return float(p["K_prime"]) * v + float(p.get("K_quad", 0.0)) * v * v
+
+
+def actuator_invertible(p: Mapping[str, float], voltage_range: tuple) -> Condition:
+    """The actuator force is strictly increasing on the voltage range, so the controller inverts it.
+
+    d(K' v + K_quad v^2)/dv = K' + 2 K_quad v > 0 at both ends of [v_min, v_max] (it is affine in
+    v).  Then the controller's voltage v = phi^-1(u) gives the plant exactly the force u it asked
+    for, and the passivity argument of Theorem 2 (which is about the force-velocity port) is that
+    of the paper.  Without the term it is K' > 0.
+
+    Parameters
+    ----------
+    p : mapping
+        ``K_prime`` (and ``K_quad``).
+    voltage_range : (float, float)
+        [V].
+    """
+    v_lo, v_hi = (float(v) for v in voltage_range)
+    Kp, Kq = float(p["K_prime"]), float(p.get("K_quad", 0.0))
+    slopes = (Kp + 2.0 * Kq * v_lo, Kp + 2.0 * Kq * v_hi)
+    low = min(slopes)
+    if "K_quad" not in p:
+        msg = f"actuator force K' v with K' = {Kp:g} N/V > 0: invertible on any voltage range"
+    else:
+        bad = v_lo if slopes[0] <= slopes[1] else v_hi
+        msg = (f"actuator force K' v + K_quad v^2 (K' = {Kp:g} N/V, K_quad = {Kq:g} N/V^2) is strictly "
+               f"increasing on [{v_lo:g}, {v_hi:g}] V: smallest slope K' + 2 K_quad v = {low:.6g} N/V at "
+               f"v = {bad:g} V must be > 0, or the controller cannot invert it (it turns over at "
+               + (f"v = {-Kp / (2 * Kq):.6g} V)" if Kq else "no voltage)"))
+    return compare("actuator_invertible", "(5)", low, ">", 0.0, msg)

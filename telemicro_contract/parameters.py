@@ -12,10 +12,19 @@ Identifiable combinations of the slave (docs/model_notes.md, "What a fit can ide
 * the common force scale (:data:`SLAVE_FORCE_SCALE`) -- (5)-(6) give the same v -> q2 for p and c*p
   (c > 0) over M2, B2, K2, K_prime, sigma0, sigma1, sigma2, Fc, Fs: only ratios are identifiable
   unless one of them is held (e.g. the datasheet K2).
+
+The model family (docs/model_family.md): :class:`SlaveStructure` names a slave with N parallel
+bristle elements (the generalized Maxwell-slip form of LuGre; element 1 is the paper's, element
+i >= 2 adds ``sigma0_i, sigma1_i, Fc_i, Fs_i``, one Stribeck velocity ``v_st`` for all), an
+optional quadratic actuator term ``K_quad`` (force K' v + K_quad v^2) and m creep (Maxwell)
+elements ``k_cr_j, tau_cr_j``.  :func:`slave_spec` is its parameter specification and
+:func:`structure_of` reads the structure back from the names of a parameter file, so N = 1 with
+no extra term is exactly :data:`SLAVE_SPEC` and every existing file keeps its meaning.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from types import MappingProxyType
 from typing import Mapping
 
@@ -32,6 +41,13 @@ __all__ = [
     "SLAVE_SUM",
     "SLAVE_FORCE_SCALE",
     "SLAVE_COMBINATIONS",
+    "ASYMMETRIES",
+    "MAX_ELEMENTS",
+    "MAX_CREEP",
+    "SlaveStructure",
+    "slave_spec",
+    "structure_of",
+    "slave_combinations",
 ]
 
 
@@ -50,7 +66,7 @@ class ParameterSpec:
     unit : str
         SI unit.
     bound : str
-        ``"positive"`` (> 0) or ``"nonnegative"`` (>= 0).
+        ``"positive"`` (> 0), ``"nonnegative"`` (>= 0) or ``"finite"`` (a signed coefficient).
     description : str
         What it is, with the paper's equation.
     """
@@ -61,7 +77,7 @@ class ParameterSpec:
     description: str
 
     def __post_init__(self) -> None:
-        if not self.name.isidentifier() or self.bound not in BOUNDS[:2] or not self.unit:
+        if not self.name.isidentifier() or self.bound not in BOUNDS[:3] or not self.unit:
             raise ValueError(f"bad parameter specification {self!r}")
 
     def check(self, value, where: str = "") -> float:
@@ -93,8 +109,11 @@ class Combination:
         How fits and reports name it, e.g. ``"B2+sigma2"``.
     parameters : tuple of str
         Its parts.
-    kind : {"sum", "scale"}
-        ``"sum"``: only the sum acts; ``"scale"``: only ratios act (a common factor is free).
+    kind : {"sum", "scale", "total"}
+        ``"sum"``: only the sum acts; ``"scale"``: only ratios act (a common factor is free);
+        ``"total"``: the parts act separately, but the data determine their total far better than
+        the split (the bristle elements of a multi-element slave: the total stiffness and
+        break-away force are what a loop shows first).
     description : str
         Why, with the paper's equations.
     """
@@ -149,12 +168,188 @@ SLAVE_COMBINATIONS: tuple = (
 )
 
 
+#: Forms of the asymmetric (even) actuator term: none, or force K' v + K_quad v^2 (a voltage-
+#: dependent piezo gain; K_quad signed, the controller inverts it on the voltage range).
+ASYMMETRIES = ("none", "quadratic")
+#: Largest number of bristle elements and of creep elements a structure may name.
+MAX_ELEMENTS = 8
+MAX_CREEP = 4
+
+#: Parameters of bristle element i >= 2 (element 1 is the paper's sigma0, sigma1, Fc, Fs).
+ELEMENT_PARAMETERS = ("sigma0", "sigma1", "Fc", "Fs")
+
+
+def _element_rows(i: int) -> tuple:
+    return (
+        (f"sigma0_{i}", "N/m", "positive", f"bristle stiffness of LuGre element {i}, eq. (6) per element"),
+        (f"sigma1_{i}", "N*s/m", "nonnegative", f"bristle damping of LuGre element {i}, eq. (6) per element"),
+        (f"Fc_{i}", "N", "positive", f"Coulomb level of LuGre element {i}, eq. (6) per element"),
+        (f"Fs_{i}", "N", "positive", f"static level of LuGre element {i}, eq. (6) per element"),
+    )
+
+
+@dataclass(frozen=True)
+class SlaveStructure:
+    """Which member of the slave model family: bristle elements, asymmetric term, creep elements.
+
+    Parameters
+    ----------
+    elements : int
+        N parallel LuGre bristle elements (generalized Maxwell-slip); 1 is eqs. (5)-(6).
+    asymmetry : {"none", "quadratic"}
+        The actuator force: K' v, or K' v + K_quad v^2.
+    creep : int
+        m Maxwell creep elements (spring k_cr_j in series with a damper of time constant
+        tau_cr_j) between the stage and the frame.
+    """
+
+    elements: int = 1
+    asymmetry: str = "none"
+    creep: int = 0
+
+    def __post_init__(self) -> None:
+        if isinstance(self.elements, bool) or not isinstance(self.elements, int) \
+                or not 1 <= self.elements <= MAX_ELEMENTS:
+            raise ParameterError(f"number of bristle elements {self.elements!r} must be an integer "
+                                 f"1 ... {MAX_ELEMENTS} (1 is the paper's LuGre slave)")
+        if self.asymmetry not in ASYMMETRIES:
+            raise ParameterError(f"asymmetry {self.asymmetry!r}: expected one of {list(ASYMMETRIES)}")
+        if isinstance(self.creep, bool) or not isinstance(self.creep, int) or not 0 <= self.creep <= MAX_CREEP:
+            raise ParameterError(f"number of creep elements {self.creep!r} must be an integer 0 ... {MAX_CREEP}")
+
+    @property
+    def is_paper(self) -> bool:
+        """Whether this is the paper's slave (5)-(6): one element, no extra term."""
+        return self == SlaveStructure()
+
+    @property
+    def label(self) -> str:
+        """Short name for tables, e.g. ``"N=3 quadratic creep=2"``."""
+        return (f"N={self.elements}" + (f" {self.asymmetry}" if self.asymmetry != "none" else "")
+                + (f" creep={self.creep}" if self.creep else ""))
+
+    @property
+    def element_names(self) -> tuple:
+        """Per element, its ``(sigma0, sigma1, Fc, Fs)`` names (element 1 the paper's)."""
+        return tuple(tuple(n if i == 1 else f"{n}_{i}" for n in ELEMENT_PARAMETERS)
+                     for i in range(1, self.elements + 1))
+
+    @property
+    def creep_names(self) -> tuple:
+        """Per creep element, its ``(k_cr_j, tau_cr_j)`` names."""
+        return tuple((f"k_cr_{j}", f"tau_cr_{j}") for j in range(1, self.creep + 1))
+
+    @property
+    def states(self) -> tuple:
+        """State names: q2, q2dot, one bristle state per element, one creep state per element."""
+        return (("q2", "q2dot", "z") + tuple(f"z_{i}" for i in range(2, self.elements + 1))
+                + tuple(f"w_cr_{j}" for j in range(1, self.creep + 1)))
+
+    @property
+    def spec(self) -> Mapping[str, "ParameterSpec"]:
+        """The parameter specification (:func:`slave_spec`)."""
+        return slave_spec(self)
+
+
+def slave_spec(structure: SlaveStructure = SlaveStructure()) -> Mapping[str, ParameterSpec]:
+    """The slave's parameter specification for a family member; N = 1, no term: :data:`SLAVE_SPEC`.
+
+    Order: the paper's ten, then element 2 ... N, then ``K_quad``, then the creep elements.
+
+    Parameters
+    ----------
+    structure : SlaveStructure
+        The family member.
+    """
+    return _slave_spec(structure.elements, structure.asymmetry, structure.creep)
+
+
+@lru_cache(maxsize=None)
+def _slave_spec(elements: int, asymmetry: str, creep: int) -> Mapping[str, ParameterSpec]:
+    if (elements, asymmetry, creep) == (1, "none", 0):
+        return SLAVE_SPEC
+    rows = [tuple(getattr(s, f) for f in ("name", "unit", "bound", "description")) for s in SLAVE_SPEC.values()]
+    for i in range(2, elements + 1):
+        rows += _element_rows(i)
+    if asymmetry == "quadratic":
+        rows.append(("K_quad", "N/V^2", "finite",
+                     "quadratic actuator coefficient: force K' v + K_quad v^2 (the even part of a piezo loop)"))
+    for j in range(1, creep + 1):
+        rows += [(f"k_cr_{j}", "N/m", "nonnegative", f"stiffness of creep (Maxwell) element {j}"),
+                 (f"tau_cr_{j}", "s", "positive", f"time constant of creep (Maxwell) element {j}")]
+    return _spec(*rows)
+
+
+def structure_of(names, where: str = "") -> SlaveStructure:
+    """The family member whose parameters are ``names`` (a slave parameter file's names).
+
+    Parameters
+    ----------
+    names : iterable of str
+        Parameter names as read.
+    where : str, optional
+        The file they came from, for the message.
+
+    Raises
+    ------
+    ParameterError
+        When an element or creep element is incomplete, or elements are not numbered 2, 3, ...
+    """
+    names = set(names)
+    place = f" in {where}" if where else ""
+    n = 1
+    while any(f"{p}_{n + 1}" in names for p in ELEMENT_PARAMETERS):
+        n += 1
+    m = 0
+    while f"k_cr_{m + 1}" in names or f"tau_cr_{m + 1}" in names:
+        m += 1
+    if n > MAX_ELEMENTS or m > MAX_CREEP:
+        raise ParameterError(f"slave parameters{place} name {n} bristle elements and {m} creep elements: "
+                             f"at most {MAX_ELEMENTS} and {MAX_CREEP}")
+    s = SlaveStructure(n, "quadratic" if "K_quad" in names else "none", m)
+    missing = [k for k in s.spec if k not in names]
+    if missing:
+        raise ParameterError(f"missing slave parameter(s) {missing}{place}: a structure with {s.label} needs "
+                             f"every one of {list(s.spec)} (elements numbered 2, 3, ... without gaps)")
+    return s
+
+
+def slave_combinations(structure: SlaveStructure = SlaveStructure()) -> tuple:
+    """The identifiable combinations of a family member (the paper's two for N = 1).
+
+    ``B2+sigma2`` stays the one sum of which only the total acts; the force scale extends to every
+    force coefficient; with N >= 2 the totals of sigma0, sigma1, Fc and Fs over the elements are
+    declared (``kind = "total"``): the loop shows the total presliding stiffness and break-away
+    force first, the split only through the shape of the branches.
+
+    Parameters
+    ----------
+    structure : SlaveStructure
+        The family member.
+    """
+    if structure.is_paper:
+        return SLAVE_COMBINATIONS
+    spec = structure.spec
+    scale = tuple(n for n in spec if spec[n].unit in ("kg", "N*s/m", "N/m", "N/V", "N", "N/V^2"))
+    out = [SLAVE_COMBINATIONS[0],
+           Combination("force scale", scale, "scale", SLAVE_COMBINATIONS[1].description
+                       + "; every element's and creep element's force coefficient scales along")]
+    if structure.elements > 1:
+        for k, what in enumerate(("bristle stiffness", "bristle damping", "Coulomb level", "static level")):
+            parts = tuple(e[k] for e in structure.element_names)
+            out.append(Combination("+".join(parts), parts, "total",
+                                   f"total {what} over the {structure.elements} elements: what the loop "
+                                   "determines first; the split follows the elements' presliding lengths"))
+    return tuple(out)
+
+
 def _validate() -> None:
     for model, spec in SPECS.items():
         for name, s in spec.items():
             assert s.name == name, (model, name)
     for c in SLAVE_COMBINATIONS:
         assert set(c.parameters) <= set(SLAVE_SPEC) and c.kind in ("sum", "scale"), c
+    assert slave_spec(SlaveStructure()) is SLAVE_SPEC
 
 
 _validate()

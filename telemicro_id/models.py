@@ -1,5 +1,10 @@
 """Symbolic CasADi models of the master (eqs. (2)-(4)) and of the LuGre slave (eqs. (5)-(6)).
 
+The slave is a family (docs/model_family.md, :class:`SlaveStructure` of the contract): N parallel
+bristle elements (generalized Maxwell-slip, element i a LuGre (6) with its own sigma0_i, sigma1_i,
+Fc_i, Fs_i and the common v_st), an optional quadratic actuator term and m creep (Maxwell)
+elements; :func:`slave_model` without a structure is the paper's (5)-(6), the very same expression.
+
 These expressions are the single source of truth for the dynamics: the identification fits
 them, the controller and the closed-loop simulator of ``telemicro_design`` reuse them, and
 ``telemicro_runtime`` exports them to C.  Nothing else in the project writes the dynamics
@@ -34,17 +39,24 @@ from typing import Mapping, Sequence
 import casadi as ca
 import numpy as np
 
+from telemicro_contract.parameters import SlaveStructure
+
 from .parameters import MASTER_SPEC, SLAVE_SPEC, ParameterSet
 
 __all__ = [
     "Model",
     "master_model",
     "slave_model",
+    "model_of",
     "master_rhs",
     "slave_rhs",
     "lugre_g",
     "lugre_z_dot",
     "lugre_force",
+    "element_parameters",
+    "actuator_force",
+    "hysteresis_force",
+    "creep_force",
     "smooth_abs",
     "rosenbrock_step",
 ]
@@ -134,22 +146,117 @@ def master_rhs(x, u, p: Mapping):
     return ca.vertcat(omega, -p["a"] * omega + p["k"] * v + F1 * p["L_eff"] / p["J"])
 
 
-def slave_rhs(x, u, p: Mapping, abs_eps: float = 0.0):
-    """Slave piezo stage, eqs. (5)-(6): M2*q'' + B2*q' + K2*q + F_H = K'*v + F2.
+def element_parameters(p: Mapping, structure: SlaveStructure) -> list:
+    """Per bristle element, its mapping ``sigma0, sigma1, sigma2, Fc, Fs, v_st`` for eq. (6).
+
+    Element 1 carries the viscous term sigma2, the others have none (one sigma2 q2' for the stage).
 
     Parameters
     ----------
-    x : [q2 (m), q2dot (m/s), z (m)]
+    p : mapping
+        The slave's named parameters (symbols or floats).
+    structure : SlaveStructure
+        The family member.
+    """
+    out = []
+    for i, (s0, s1, fc, fs) in enumerate(structure.element_names):
+        out.append({"sigma0": p[s0], "sigma1": p[s1], "sigma2": p["sigma2"] if i == 0 else 0.0,
+                    "Fc": p[fc], "Fs": p[fs], "v_st": p["v_st"]})
+    return out
+
+
+def hysteresis_force(qd, zs, p: Mapping, structure: SlaveStructure, abs_eps: float = 0.0):
+    """F_H = sum_i (sigma0_i z_i + sigma1_i z_i') + sigma2 q2': eq. (6) summed over the elements.
+
+    Parameters
+    ----------
+    qd : casadi.SX or float
+        Velocity q2' [m/s].
+    zs : sequence
+        The bristle states z_1 ... z_N [m].
+    p : mapping
+        The slave's named parameters.
+    structure : SlaveStructure
+        The family member.
+    abs_eps : float, optional
+        Smoothing of |q2'| [m/s] (0: exact).
+    """
+    els = element_parameters(p, structure)
+    F = lugre_force(qd, zs[0], els[0], abs_eps)
+    for z, e in zip(zs[1:], els[1:]):
+        F = F + lugre_force(qd, z, e, abs_eps)
+    return F
+
+
+def actuator_force(v, p: Mapping, structure: SlaveStructure):
+    """K' v, or K' v + K_quad v^2 with the asymmetric term, eq. (5).
+
+    Parameters
+    ----------
+    v : casadi.SX or float
+        Voltage [V].
+    p : mapping
+        ``K_prime`` (and ``K_quad``).
+    structure : SlaveStructure
+        The family member.
+    """
+    if structure.asymmetry == "quadratic":
+        return p["K_prime"] * v + p["K_quad"] * v * v
+    return p["K_prime"] * v
+
+
+def creep_force(q, ws, p: Mapping, structure: SlaveStructure):
+    """Force of the creep (Maxwell) elements on the stage, sum_j k_cr_j (q2 - w_j), and their w_j'.
+
+    Element j is a spring k_cr_j in series with a damper k_cr_j tau_cr_j: w_j' = (q2 - w_j)/tau_cr_j.
+    Under a constant force the stage first moves as against K2 + sum k_cr_j, then creeps towards the
+    static K2 with the time constants tau_cr_j; the elements store k (q2 - w)^2/2 and dissipate, so
+    they are passive (docs/model_family.md).
+
+    Returns
+    -------
+    (force, list of w_j')
+    """
+    F, wd = 0.0, []
+    for w, (k, tau) in zip(ws, structure.creep_names):
+        F = F + p[k] * (q - w)
+        wd.append((q - w) / p[tau])
+    return F, wd
+
+
+def slave_rhs(x, u, p: Mapping, abs_eps: float = 0.0, structure: SlaveStructure | None = None):
+    """Slave piezo stage, eqs. (5)-(6): M2*q'' + B2*q' + K2*q + F_H = K'*v + F2.
+
+    With a family member (docs/model_family.md): F_H summed over the N bristle elements, K' v with
+    the asymmetric term, and the creep elements' force on the left-hand side.
+
+    Parameters
+    ----------
+    x : [q2 (m), q2dot (m/s), z (m)] (then z_2 ... z_N, w_cr_1 ... w_cr_m)
     u : [v (V), F2 (N), environment force]
-    p : mapping with ``M2, B2, K2, K_prime, sigma0, sigma1, sigma2, Fc, Fs, v_st``
+    p : mapping with ``M2, B2, K2, K_prime, sigma0, sigma1, sigma2, Fc, Fs, v_st`` (and the
+        structure's further names)
     abs_eps : float
         0 for the exact |q2dot|; > 0 for the smooth form used by gradient-based fits.
+    structure : SlaveStructure, optional
+        The family member (default the paper's).
     """
-    q, qd, z = x[0], x[1], x[2]
+    if structure is None or structure.is_paper:
+        q, qd, z = x[0], x[1], x[2]
+        v, F2 = u[0], u[1]
+        FH = lugre_force(qd, z, p, abs_eps)
+        qdd = (p["K_prime"] * v + F2 - p["B2"] * qd - p["K2"] * q - FH) / p["M2"]
+        return ca.vertcat(qd, qdd, lugre_z_dot(qd, z, p, abs_eps))
+    n = structure.elements
+    q, qd = x[0], x[1]
+    zs = [x[2 + i] for i in range(n)]
+    ws = [x[2 + n + j] for j in range(structure.creep)]
     v, F2 = u[0], u[1]
-    FH = lugre_force(qd, z, p, abs_eps)
-    qdd = (p["K_prime"] * v + F2 - p["B2"] * qd - p["K2"] * q - FH) / p["M2"]
-    return ca.vertcat(qd, qdd, lugre_z_dot(qd, z, p, abs_eps))
+    FH = hysteresis_force(qd, zs, p, structure, abs_eps)
+    Fcr, wd = creep_force(q, ws, p, structure)
+    qdd = (actuator_force(v, p, structure) + F2 - p["B2"] * qd - p["K2"] * q - FH - Fcr) / p["M2"]
+    zd = [lugre_z_dot(qd, z, e, abs_eps) for z, e in zip(zs, element_parameters(p, structure))]
+    return ca.vertcat(qd, qdd, *zd, *wd)
 
 
 @dataclass(frozen=True)
@@ -374,21 +481,45 @@ def master_model() -> Model:
                  tuple(MASTER_SPEC), rhs, out)
 
 
-@lru_cache(maxsize=None)
-def slave_model(abs_eps: float = 0.0) -> Model:
-    """The LuGre slave model, eqs. (5)-(6); output: the position q2 [m].
+def slave_model(abs_eps: float = 0.0, structure: SlaveStructure | None = None) -> Model:
+    """The slave model, eqs. (5)-(6) (or a family member); output: the position q2 [m].
 
     Parameters
     ----------
     abs_eps : float
         0 (default) evaluates |q2dot| exactly; a positive value [m/s] uses the smooth
         sqrt(q2dot^2 + abs_eps^2), for gradient-based estimation.
+    structure : SlaveStructure, optional
+        The family member (default: the paper's single LuGre element, no extra term); a
+        ``ParameterSet``'s is ``params.structure``.
     """
-    x = ca.SX.sym("x", 3)
+    return _slave_model(float(abs_eps), structure or SlaveStructure())
+
+
+@lru_cache(maxsize=None)
+def _slave_model(abs_eps: float, structure: SlaveStructure) -> Model:
+    spec = structure.spec
+    states = structure.states
+    x = ca.SX.sym("x", len(states))
     u = ca.SX.sym("u", 2)
-    p = ca.SX.sym("p", len(SLAVE_SPEC))
-    P = _named(SLAVE_SPEC, p)
-    rhs = ca.Function("slave_rhs", [x, u, p], [slave_rhs(x, u, P, abs_eps)], ["x", "u", "p"], ["xdot"])
+    p = ca.SX.sym("p", len(spec))
+    P = _named(spec, p)
+    rhs = ca.Function("slave_rhs", [x, u, p], [slave_rhs(x, u, P, abs_eps, structure)], ["x", "u", "p"],
+                      ["xdot"])
     out = ca.Function("slave_output", [x, p], [x[0]], ["x", "p"], ["position"])
-    return Model("slave", ("q2", "q2dot", "z"), ("voltage", "F2"), ("position",),
-                 tuple(SLAVE_SPEC), rhs, out, abs_eps)
+    return Model("slave", states, ("voltage", "F2"), ("position",), tuple(spec), rhs, out, abs_eps)
+
+
+def model_of(params: ParameterSet, abs_eps: float = 0.0) -> Model:
+    """The model a parameter set belongs to: the master, or the slave's family member.
+
+    Parameters
+    ----------
+    params : ParameterSet
+        Its ``model`` and (slave) ``structure`` decide.
+    abs_eps : float, optional
+        Smoothing of |q2'| for the slave.
+    """
+    if params.model == "master":
+        return master_model()
+    return slave_model(abs_eps, params.structure)

@@ -29,7 +29,7 @@ import tomli_w
 
 from telemicro_contract.io import atomic_write, read_text
 from telemicro_contract.parameters import (MASTER_SPEC, SLAVE_COMBINATIONS, SLAVE_SPEC, SPECS, ParameterError,
-                                           ParameterSpec)
+                                           MAX_CREEP, MAX_ELEMENTS, ParameterSpec, SlaveStructure, structure_of)
 
 __all__ = [
     "ParameterSpec",
@@ -38,6 +38,8 @@ __all__ = [
     "MASTER_SPEC",
     "SLAVE_SPEC",
     "SPECS",
+    "SlaveStructure",
+    "spec_of",
     "paper_parameters",
     "position_scale",
     "master_physical",
@@ -72,7 +74,7 @@ class ParameterSet(Mapping[str, float]):
             raise ParameterError(
                 f"unknown model {model!r}{_in(source)}: expected one of {sorted(SPECS)}"
             )
-        spec = SPECS[model]
+        spec = spec_of(model, values, source)
         unknown = [n for n in values if n not in spec]
         if unknown:
             raise ParameterError(
@@ -84,6 +86,9 @@ class ParameterSet(Mapping[str, float]):
                 f"missing {model} parameter(s) {missing}{_in(source)}: every one of {list(spec)} is needed"
             )
         self.model = model
+        self.spec = spec
+        #: The slave family member these values describe (None for the master).
+        self.structure = structure_of(spec) if model == "slave" else None
         self.source = source
         self._values = {n: spec[n].check(values[n], source) for n in spec}
         self.status = {n: str(v) for n, v in (status or {}).items() if n in spec}
@@ -136,6 +141,30 @@ class ParameterSet(Mapping[str, float]):
         status = {n: v for n, v in self.status.items() if n not in changes}
         return ParameterSet(self.model, new, status=status, combinations=self.combinations)
 
+    def extended(self, structure: SlaveStructure, values: Mapping[str, float],
+                 source: str = "") -> "ParameterSet":
+        """These slave values as another family member: the names of ``structure`` that are not here
+        taken from ``values``, names it does not have dropped.
+
+        Parameters
+        ----------
+        structure : SlaveStructure
+            The family member wanted.
+        values : mapping
+            Values of its names that this set lacks (extra names are ignored).
+        source : str, optional
+            For messages.
+
+        Returns
+        -------
+        ParameterSet
+        """
+        spec = structure.spec
+        new = {n: (self._values[n] if n in self._values else values[n]) for n in spec}
+        return ParameterSet(self.model, new, source or self.source,
+                            {n: v for n, v in self.status.items() if n in spec},
+                            [c for c in self.combinations if set(c.split("+")) <= set(spec)])
+
     def scaled(self, factor: float, names: list[str] | None = None) -> "ParameterSet":
         """A copy with the given (default: all) values multiplied by ``factor``.
 
@@ -155,7 +184,7 @@ class ParameterSet(Mapping[str, float]):
 
     def units(self) -> dict[str, str]:
         """Unit of each parameter."""
-        return {n: SPECS[self.model][n].unit for n in self._values}
+        return {n: self.spec[n].unit for n in self._values}
 
     def only_combined(self, name: str) -> bool:
         """Whether the data determined ``name`` only within a combination (e.g. B2 in B2+sigma2).
@@ -174,7 +203,7 @@ class ParameterSet(Mapping[str, float]):
     def to_dict(self) -> dict:
         """The JSON/TOML shape: ``{"model", "parameters": {NAME: {"value", "unit"[, "status"]}}}``
         plus ``"identifiability": {"combinations": [{"name"}]}`` when combinations are known."""
-        spec = SPECS[self.model]
+        spec = self.spec
         out = {
             "model": self.model,
             "parameters": {
@@ -189,6 +218,33 @@ class ParameterSet(Mapping[str, float]):
 
 def _in(source: str) -> str:
     return f" in {source}" if source else ""
+
+
+def spec_of(model: str, names, source: str = "") -> Mapping[str, ParameterSpec]:
+    """The specification that parameter ``names`` of ``model`` are checked against.
+
+    The master has one; the slave's depends on the family member its names describe
+    (:func:`telemicro_contract.parameters.structure_of`: the paper's ten names are the paper's
+    slave, ``sigma0_2 ...`` add bristle elements, ``K_quad`` the asymmetric term, ``k_cr_1 ...``
+    creep elements).
+
+    Parameters
+    ----------
+    model : {"master", "slave"}
+    names : iterable of str
+        The names as read.
+    source : str, optional
+        For messages.
+    """
+    if model != "slave":
+        return SPECS[model]
+    names = list(names)
+    unknown = [n for n in names if n not in SlaveStructure(MAX_ELEMENTS, "quadratic", MAX_CREEP).spec]
+    if unknown:
+        raise ParameterError(f"unknown slave parameter(s) {unknown}{_in(source)}: expected names "
+                             f"{list(SLAVE_SPEC)} (plus sigma0_i, sigma1_i, Fc_i, Fs_i for element i >= 2, "
+                             "K_quad, k_cr_j and tau_cr_j: docs/model_family.md)")
+    return structure_of(names, source).spec
 
 
 def position_scale(L_eff: float, stroke: float = 100e-6, master_range: float = math.pi) -> float:
@@ -259,6 +315,11 @@ def _parse(data: Mapping, source: str, model: str | None) -> ParameterSet:
     if not isinstance(table, Mapping):
         raise ParameterError(f"{source}: missing table 'parameters' with NAME = value entries")
     spec = SPECS.get(file_model, {})
+    if file_model == "slave" and isinstance(table, Mapping):
+        try:
+            spec = spec_of("slave", table, source)
+        except ParameterError:
+            pass  # ParameterSet names what is wrong
     values, status = {}, {}
     for name, entry in table.items():
         if isinstance(entry, Mapping):

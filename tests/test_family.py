@@ -1,0 +1,101 @@
+"""The slave model family (issue 15): names in the contract, the N-element / asymmetric / creep model,
+its conditions, and the family fit."""
+import numpy as np
+import pytest
+
+from telemicro_contract.conditions import slave_conditions
+from telemicro_contract.parameters import (SLAVE_SPEC, ParameterError, SlaveStructure, slave_combinations,
+                                           slave_spec, structure_of)
+from telemicro_id.models import model_of, slave_model
+from telemicro_id.parameters import ParameterSet, paper_parameters
+
+
+def _split(p, a=0.5, structure=SlaveStructure(2)):
+    """N = 2 whose element 2 is element 1 scaled by a, element 1 by (1 - a): the same slave as p."""
+    extra = {"sigma0_2": a * p["sigma0"], "sigma1_2": a * p["sigma1"], "Fc_2": a * p["Fc"], "Fs_2": a * p["Fs"],
+             "K_quad": 0.0, "k_cr_1": 0.0, "tau_cr_1": 1.0}
+    q = p.replace(**{n: (1 - a) * p[n] for n in ("sigma0", "sigma1", "Fc", "Fs")})
+    return q.extended(structure, extra)
+
+
+def test_paper_structure_is_the_paper_spec_and_states():
+    s = SlaveStructure()
+    assert slave_spec(s) is SLAVE_SPEC and s.is_paper
+    assert slave_model().states == ("q2", "q2dot", "z") == s.states
+    assert paper_parameters("slave").structure == s
+    assert slave_model(0.0, s) is slave_model()
+
+
+def test_family_names_and_structure_from_names():
+    s = SlaveStructure(3, "quadratic", 2)
+    names = list(s.spec)
+    assert names[:10] == list(SLAVE_SPEC)
+    assert names[10:] == ["sigma0_2", "sigma1_2", "Fc_2", "Fs_2", "sigma0_3", "sigma1_3", "Fc_3", "Fs_3",
+                          "K_quad", "k_cr_1", "tau_cr_1", "k_cr_2", "tau_cr_2"]
+    assert structure_of(names) == s
+    assert s.states == ("q2", "q2dot", "z", "z_2", "z_3", "w_cr_1", "w_cr_2")
+    combos = {c.name: c.kind for c in slave_combinations(s)}
+    assert combos["B2+sigma2"] == "sum" and combos["sigma0+sigma0_2+sigma0_3"] == "total"
+    assert "K_quad" in next(c for c in slave_combinations(s) if c.kind == "scale").parameters
+
+
+@pytest.mark.parametrize("kw, needle", [
+    (dict(elements=0), "1 ... 8"), (dict(elements=9), "1 ... 8"), (dict(asymmetry="cubic"), "asymmetry"),
+    (dict(creep=-1), "creep"), (dict(elements=2.5), "integer")])
+def test_bad_structures_are_refused_with_the_reason(kw, needle):
+    with pytest.raises(ParameterError, match=needle):
+        SlaveStructure(**kw)
+
+
+def test_incomplete_element_in_a_file_is_named(tmp_path):
+    p = dict(paper_parameters("slave"))
+    with pytest.raises(ParameterError, match=r"missing slave parameter\(s\) \['Fc_2', 'Fs_2'\].*f.json"):
+        ParameterSet("slave", {**p, "sigma0_2": 1e4, "sigma1_2": 1.0}, "f.json")
+    with pytest.raises(ParameterError, match="unknown slave parameter.*sigma7"):
+        ParameterSet("slave", {**p, "sigma7": 1.0})
+
+
+def test_split_element_simulates_as_the_single_one():
+    """Two elements of one presliding length are one element of the summed levels (eq. (6) is
+    homogeneous in sigma0, sigma1, Fc, Fs at fixed Fs/sigma0): the family reduces to the paper."""
+    p = paper_parameters("slave")
+    q = _split(p, 0.3, SlaveStructure(2, "quadratic", 1))
+    t = np.arange(0, 0.3, 1e-4)
+    u = 5 * np.sin(2 * np.pi * 5 * t) + 2.0
+    y1 = slave_model().simulate(p, u)[:, 0]
+    X = model_of(q).simulate(q, u)
+    assert X.shape[1] == 5
+    assert np.max(np.abs(X[:, 0] - y1)) <= 1e-9 * np.max(np.abs(y1))
+    assert np.allclose(X[:, 2], X[:, 3], rtol=1e-9, atol=1e-18)   # z_2 = z
+
+
+def test_quadratic_term_and_creep_act():
+    p = paper_parameters("slave")
+    s = SlaveStructure(1, "quadratic", 1)
+    t = np.arange(0, 2.0, 1e-3)
+    u = np.full_like(t, 10.0)
+    base = slave_model().simulate(p, u, Ts=1e-3)[:, 0]
+    q = p.extended(s, {"K_quad": 0.1 * p["K_prime"], "k_cr_1": 0.0, "tau_cr_1": 0.5})
+    X = model_of(q).simulate(q, u, Ts=1e-3)
+    # at a constant 10 V the force K' v + K_quad v^2 is that of K' twice as large
+    twice = slave_model().simulate(p.replace(K_prime=2 * p["K_prime"]), u, Ts=1e-3)[:, 0]
+    assert np.max(np.abs(X[:, 0] - twice)) <= 1e-9 * np.max(np.abs(twice))
+    c = p.extended(s, {"K_quad": 0.0, "k_cr_1": p["K2"], "tau_cr_1": 0.5})
+    Y = model_of(c).simulate(c, u, Ts=1e-3)[:, 0]
+    # creep: the stage settles (0.06 s) against K2 + k_cr first, then creeps towards K' v/K2 as the
+    # Maxwell element relaxes (tau 0.5 s): measured 0.71 of the static stroke at 0.5 s, 0.94 at 2 s
+    r = Y / base
+    k = np.searchsorted(t, [0.3, 0.5, 1.0, 1.999])
+    assert r[k[1]] < 0.75 and r[k[-1]] > 0.9 and np.all(np.diff(r[k[0]:]) > 0)
+
+
+def test_conditions_per_element_sum_of_needs():
+    p = paper_parameters("slave")
+    q = _split(p, 0.5)
+    c6, c10, c14 = slave_conditions(q)
+    one = slave_conditions(p)
+    # same needs in total: element needs are sigma1_i (Fs_i - Fc_i)/Fc_i, homogeneous of degree 1
+    assert c10.rhs == pytest.approx(one[1].rhs / 1.0 * 1.0, rel=1e-12)
+    assert c14.margin == pytest.approx(one[2].margin, rel=1e-12)
+    bad = slave_conditions({**q, "Fc_2": 2 * q["Fs_2"]})[0]
+    assert not bad.passed and "tightest is element 2" in bad.message
