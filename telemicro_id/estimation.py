@@ -106,7 +106,7 @@ def default_layout(model: str, init: ParameterSet, experiments: Sequence[Experim
 def _sim_cost(params: ParameterSet, experiments: Sequence[Experiment], offsets) -> float:
     """Cost of the NLP on the simulation from rest (single shooting): sum of the records' mean
     squared noise-normalised residuals / 2, the offset (if any) at its least-squares value."""
-    model = slave_model() if params.model == "slave" else master_model()
+    model = slave_model(0.0, params.structure) if params.model == "slave" else master_model()
     total = 0.0
     for e, o in zip(experiments, offsets):
         q = model.simulate(params, inputs(e, model.nu).T, Ts=e.sample_time)[:, 0]
@@ -142,10 +142,8 @@ def check_priors(priors: Mapping[str, tuple] | None, init: ParameterSet, fix: Ma
     dict
         The validated priors.
     """
-    from .parameters import SPECS
-
     out = {}
-    spec = SPECS[init.model]
+    spec = init.spec
     for n, v in (priors or {}).items():
         if n not in spec:
             raise ParameterError(f"--prior {n}: unknown {init.model} parameter, expected one of {list(spec)}")

@@ -28,6 +28,8 @@ from pathlib import Path
 
 import casadi as ca
 
+from telemicro_contract.parameters import SlaveStructure
+
 from .models import Model, master_model, slave_model
 
 __all__ = ["StepKernels", "step_kernels", "cache_dir"]
@@ -77,7 +79,7 @@ class StepKernels:
         return len(self.model.parameters)
 
 
-def _symbolic(model: Model, Ts: float, n_sub: int):
+def _symbolic(model: Model, Ts: float, n_sub: int, signs: tuple = ()):
     F = model.step(Ts, n_sub)
     nx, nth = model.nx, len(model.parameters)
     xs = ca.SX.sym("xs", nx)
@@ -85,7 +87,10 @@ def _symbolic(model: Model, Ts: float, n_sub: int):
     th = ca.SX.sym("theta", nth)
     d = ca.SX.sym("d", nx)
     lam = ca.SX.sym("lam", nx)
-    G = F(d * xs, u, ca.exp(th)) / d
+    p = ca.exp(th)
+    if any(sg < 0 for sg in signs):  # a signed coefficient (K_quad) below zero: p = -exp(theta)
+        p = ca.DM(list(signs)) * p
+    G = F(d * xs, u, p) / d
     Jx, Jt = ca.jacobian(G, xs), ca.jacobian(G, th)
     H = ca.hessian(ca.dot(lam, G), ca.vertcat(xs, th))[0]
     tag = f"{model.name}"
@@ -122,7 +127,7 @@ def _compile(functions, key: str) -> Path | None:
 
 @lru_cache(maxsize=32)
 def step_kernels(model_name: str, Ts: float, abs_eps: float = 0.0, n_sub: int = 1,
-                 compile: bool = True) -> StepKernels:
+                 compile: bool = True, structure: SlaveStructure | None = None, signs: tuple = ()) -> StepKernels:
     """Kernels of ``model_name``'s step over ``Ts`` (slave: with smooth |q2dot| of ``abs_eps``).
 
     Parameters
@@ -136,10 +141,17 @@ def step_kernels(model_name: str, Ts: float, abs_eps: float = 0.0, n_sub: int = 
         RODAS3 sub-steps per sample.
     compile : bool
         Compile to C (cached); ``False`` evaluates in CasADi's virtual machine.
+    structure : SlaveStructure, optional
+        The slave's family member (default the paper's).
+    signs : tuple of float, optional
+        Per parameter +1 or -1: the kernels take ``theta = log|p|`` and a signed coefficient
+        (``K_quad``) below zero is ``-exp(theta)`` (:func:`telemicro_id.layout.parameter_signs`).
     """
-    model = master_model() if model_name == "master" else slave_model(float(abs_eps))
-    fG, fJ, fH = _symbolic(model, float(Ts), int(n_sub))
-    lib = _compile((fG, fJ, fH), f"{model_name}|{Ts!r}|{abs_eps!r}|{n_sub}") if compile else None
+    model = master_model() if model_name == "master" else slave_model(float(abs_eps), structure)
+    fG, fJ, fH = _symbolic(model, float(Ts), int(n_sub), tuple(signs))
+    key = f"{model_name}|{Ts!r}|{abs_eps!r}|{n_sub}" + ("" if structure is None or structure.is_paper else
+                                                         f"|{structure}|{tuple(signs)}")
+    lib = _compile((fG, fJ, fH), key) if compile else None
     if lib is not None:
         fG, fJ, fH = (ca.external(f.name(), str(lib)) for f in (fG, fJ, fH))
     return StepKernels(model, float(Ts), float(abs_eps), fG, fJ, fH, lib is not None)

@@ -142,8 +142,9 @@ class ParameterLayout:
 
     @property
     def theta_ref(self) -> np.ndarray:
-        # a parameter may be 0 (B2, sigma1, sigma2 >= 0): keep the log finite
-        return np.log(np.maximum(np.asarray(self.reference.vector()), 1e-300))
+        # a parameter may be 0 (B2, sigma1, sigma2 >= 0): keep the log finite; a signed coefficient
+        # (K_quad) moves in log |p| with its sign kept (ParameterSet.signs)
+        return np.log(np.maximum(np.abs(np.asarray(self.reference.vector())), 1e-300))
 
     def theta(self, s) -> np.ndarray:
         """Log-parameters at the log-factors ``s``.
@@ -163,7 +164,7 @@ class ParameterLayout:
         s : array_like
             One log-factor per column.
         """
-        v = np.exp(self.theta(s))
+        v = np.asarray(self.reference.signs()) * np.exp(self.theta(s))
         ref = self.reference
         fixed = set(self.fixed)
         # fixed parameters keep their exact value (0 stays 0)
@@ -264,7 +265,7 @@ def make_layout(init: ParameterSet, fix: Mapping[str, float] | None = None,
     bounded so that ``Fc <= Fs`` still holds.
     """
     fix = dict(fix or {})
-    spec = SPECS[init.model]
+    spec = init.spec
     for n in list(fix) + [m for g in tie for m in g] + list(bounds or {}) + list(free or []):
         if n not in spec:
             raise ParameterError(f"unknown {init.model} parameter {n!r}: expected one of {list(spec)}")
@@ -276,21 +277,24 @@ def make_layout(init: ParameterSet, fix: Mapping[str, float] | None = None,
         if len(g) == len(group) and not (set(g) & used):
             columns.append(Column("+".join(g), g))
             used |= set(g)
-    stribeck = init.model == "slave" and "Fc" in free and "Fs" in free
+    # eq. (6) per bristle element: with Fc_i and Fs_i free, Fs_i moves both and Fc_i/Fs_i <= 1 alone
+    fc_of = {e[3]: e[2] for e in init.structure.element_names} if init.model == "slave" else {}
+    fs_of = {fc: fs for fs, fc in fc_of.items()}
     for n in ref.names:
         if n not in free or n in used:
             continue
-        if stribeck and n == "Fs":
-            columns.append(Column("Fs", ("Fs", "Fc")))
-        elif stribeck and n == "Fc":
+        if n in fc_of and fc_of[n] in free:
+            columns.append(Column(n, (n, fc_of[n])))
+        elif n in fs_of and fs_of[n] in free:
             if not hold_ratio:
-                columns.append(Column("Fc/Fs", ("Fc",)))
+                columns.append(Column(f"{n}/{fs_of[n]}", (n,)))
         else:
             columns.append(Column(n, (n,)))
     order = {n: i for i, n in enumerate(ref.names)}
     columns.sort(key=lambda c: order[c.parameters[0]])
     for c in columns:
-        if c.value(ref) <= 0.0:
+        signed = len(c.moves) == 1 and ref.spec[c.moves[0]].bound == "finite"
+        if c.value(ref) == 0.0 or (c.value(ref) < 0.0 and not signed):
             raise ParameterError(
                 f"parameter {c.name} starts at 0: a log-scale fit cannot move it; "
                 f"give a positive starting value (--init) or fix it (--fix {c.parameters[0]}=0)")
@@ -301,18 +305,20 @@ def make_layout(init: ParameterSet, fix: Mapping[str, float] | None = None,
         for n in c.parameters if not c.is_ratio else ():
             if bounds and n in bounds:
                 b_lo, b_hi = bounds[n]
+                if ref[n] < 0:  # a signed coefficient: its bounds are not log-scale
+                    continue
                 if b_lo is not None:
                     lo[j] = max(lo[j], math.log(max(b_lo, 1e-300) / ref[n]))
                 if b_hi is not None:
                     hi[j] = min(hi[j], math.log(b_hi / ref[n]))
         if c.is_ratio:  # RATIO_MIN <= Fc/Fs <= 1, eq. (6)
             lo[j], hi[j] = math.log(RATIO_MIN / v), min(math.log(1.0 / v), hi[j])
-        elif init.model == "slave" and c.name == "Fs" and "Fc" not in c.moves:  # Fc held: Fs >= Fc
-            lo[j] = max(lo[j], math.log(ref["Fc"] / v))
-        elif init.model == "slave" and c.name == "Fc":  # Fs held: Fc <= Fs
-            hi[j] = min(hi[j], math.log(ref["Fs"] / v))
+        elif c.name in fc_of and fc_of[c.name] not in c.moves:  # Fc held: Fs >= Fc
+            lo[j] = max(lo[j], math.log(ref[fc_of[c.name]] / v))
+        elif c.name in fs_of:  # Fs held: Fc <= Fs
+            hi[j] = min(hi[j], math.log(ref[fs_of[c.name]] / v))
         if lo[j] > 1e-12 or hi[j] < -1e-12:
-            what = ("Fc > Fs breaks eq. (6): start with Fc <= Fs" if c.is_ratio or c.name in ("Fc", "Fs")
+            what = ("Fc > Fs breaks eq. (6): start with Fc <= Fs" if c.is_ratio or c.name in fc_of or c.name in fs_of
                     else "move the start (--init) or widen the bounds")
             raise ParameterError(f"starting value of {c.name} = {v:.6g} lies outside its bounds: {what}")
     return ParameterLayout(init.model, ref, tuple(columns), lo, hi)

@@ -123,6 +123,11 @@ class ParameterSet(Mapping[str, float]):
         """Values in canonical order (the order of the CasADi parameter vector)."""
         return list(self._values.values())
 
+    def signs(self) -> tuple:
+        """Per parameter +1.0, or -1.0 for a signed coefficient (bound ``"finite"``, e.g. K_quad)
+        below zero: a log-scale fit moves |p| and keeps this sign."""
+        return tuple(-1.0 if (self.spec[n].bound == "finite" and v < 0) else 1.0 for n, v in self._values.items())
+
     def replace(self, **changes: float) -> "ParameterSet":
         """A copy with some values changed (validated again).
 

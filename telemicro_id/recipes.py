@@ -131,7 +131,7 @@ def fit_report(res: FitResult, rep: Mapping, files: Sequence[str] | None = None)
     -------
     dict
     """
-    spec = SPECS[res.model]
+    spec = res.params.spec
     params = {}
     for n in res.params.names:
         a = rep["parameters"][n]
@@ -206,7 +206,7 @@ def format_table(res: FitResult, rep: Mapping) -> str:
     rep : mapping
         Its identifiability report.
     """
-    spec = SPECS[res.model]
+    spec = res.params.spec
     lines = [f"{'parameter':<10} {'value':>13} {'std':>11} {'unit':<12} status"]
     for n in res.params.names:
         a = rep["parameters"][n]

@@ -260,7 +260,7 @@ def state_guess(model_name: str, exp: Experiment, params: ParameterSet, offset: 
     """
     y = exp.measurement
     if states is None:
-        model = master_model() if model_name == "master" else slave_model()
+        model = master_model() if model_name == "master" else slave_model(0.0, params.structure)
         states = model.simulate(params, inputs(exp, model.nu).T, x0=x0, Ts=exp.sample_time).T
     off0 = float(np.mean(y - states[0])) if offset else 0.0
     return np.asarray(states, float), off0
@@ -289,12 +289,18 @@ def make_record(model_name: str, exp: Experiment, params: ParameterSet, offset: 
     if exp.model != model_name:
         raise ParameterError(f"{exp.path}: a {exp.kind} experiment belongs to the {exp.model} model, "
                              f"not to --model {model_name}")
-    k = step_kernels(model_name, exp.sample_time, abs_eps if model_name == "slave" else 0.0)
+    if model_name == "slave":
+        k = step_kernels(model_name, exp.sample_time, abs_eps, structure=params.structure,
+                         signs=params.signs())
+    else:
+        k = step_kernels(model_name, exp.sample_time, 0.0)
     X0, off0 = state_guess(model_name, exp, params, offset, x0=x0, states=states)
     D = np.maximum(np.max(np.abs(X0), axis=1), 1e-300)
     D[0] = max(D[0], float(np.ptp(exp.measurement)))
     if model_name == "slave":
-        D[2] = max(D[2], 1e-3 * D[0])
+        n_el = params.structure.elements
+        D[2:2 + n_el] = np.maximum(D[2:2 + n_el], 1e-3 * D[0])   # bristle states
+        D[2 + n_el:] = np.maximum(D[2 + n_el:], 1e-3 * D[0])     # creep states (positions)
     O = max(float(np.max(np.abs(exp.measurement))), D[0])
     return Record(exp, k, exp.measurement.astype(float), inputs(exp, k.model.nu),
                    noise_level(exp.measurement), D, O, offset, X0, off0)

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from .experiments import Experiment
-from .models import Model, master_model, slave_model
+from .models import Model, master_model, model_of, slave_model
 from .parameters import ParameterSet
 
 __all__ = ["nrmse", "model_for", "simulate_experiment"]
@@ -61,7 +61,7 @@ def simulate_experiment(params: ParameterSet, exp: Experiment, x0=None, offset: 
     """
     if params.model != exp.model:
         raise ValueError(f"{exp.path}: a {exp.kind} experiment needs {exp.model} parameters, got {params.model}")
-    model = model_for(exp)
+    model = model_of(params)
     force = np.zeros(len(exp)) if exp.force is None else exp.force
     X = model.simulate(params, np.column_stack([exp.voltage, force]), x0=x0, Ts=exp.sample_time, n_sub=n_sub)
     return model.outputs_of(X, params)[:, 0] + offset
