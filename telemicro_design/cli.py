@@ -92,7 +92,9 @@ def _cmd_check(ns) -> int:
         for label, c in (cross or {}).items():
             print(f"LuGre cross-check ({label}): rho = {c['rho']:.6g} N s/m, largest extraction found "
                   f"{c['energy']:.4g} J over |q'| <= {c['v_max']:.4g} m/s, T = {c['horizon']:.4g} s"
-                  f" -> {'EXTRACTS' if c['extracts'] else 'none'}"
+                  f" -> {c['verdict'].upper() if c['extracts'] else c['verdict']}"
+                  + (f" (some state dissipates less than nothing from |q'| = {c['v_negative']:.4g} m/s; searched "
+                     + ", ".join(f"{v:.4g}" for v, _ in c["tried"]) + " m/s)" if c["verdict"] == "inconclusive" else "")
                   + ("  CONTRADICTS (10)" if c["extracts"] and c["lugre_passivity_holds"] else ""))
         if written:
             print(f"wrote {written}")

@@ -41,9 +41,10 @@ from typing import Mapping
 import casadi as ca
 import numpy as np
 
+from telemicro_contract.parameters import SlaveStructure
 from telemicro_id.models import lugre_force, lugre_g, lugre_z_dot
 
-__all__ = ["Extraction", "max_energy_extraction", "cross_check", "lugre_values",
+__all__ = ["Extraction", "max_energy_extraction", "cross_check", "lugre_values", "lugre_elements", "least_dissipation",
            "dissipation_rate"]
 
 _LUGRE_KEYS = ("sigma0", "sigma1", "sigma2", "Fc", "Fs", "v_st")
@@ -105,24 +106,55 @@ def lugre_values(p: Mapping[str, float]) -> dict:
     return {k: float(p[k]) for k in _LUGRE_KEYS}
 
 
-def _functions(q: dict):
-    v, z, dq = ca.SX.sym("v"), ca.SX.sym("z"), ca.SX.sym("dq")
-    zdot = lugre_z_dot(v, z, q)
-    zn = ca.SX.sym("zn")
-    # implicit Euler in position: the residual is linear in z_{k+1}, one Newton step is exact
+def lugre_elements(p: Mapping[str, float]) -> list:
+    """Per bristle element, its LuGre entries ``sigma0 sigma1 sigma2 Fc Fs v_st`` as floats.
+
+    Element 1 is the paper's names (with sigma2), element i >= 2 ``sigma0_i, sigma1_i, Fc_i, Fs_i``
+    (the contract's :class:`~telemicro_contract.parameters.SlaveStructure` names) with no viscous
+    term of its own: the generalized Maxwell-slip slave of docs/model_family.md.
+
+    Parameters
+    ----------
+    p : mapping
+        At least the LuGre parameters (SI units), and every further element's.
+    """
+    first = lugre_values(p)
+    n = 1
+    while f"sigma0_{n + 1}" in p:
+        n += 1
+    out = [first]
+    for names in SlaveStructure(n).element_names[1:]:
+        missing = [k for k in names if k not in p]
+        if missing:
+            raise ValueError(f"LuGre element parameters {missing} missing: give {list(names)}")
+        out.append({"sigma0": float(p[names[0]]), "sigma1": float(p[names[1]]), "sigma2": 0.0,
+                    "Fc": float(p[names[2]]), "Fs": float(p[names[3]]), "v_st": first["v_st"]})
+    return out
+
+
+def _functions(els: list):
+    """zdot (vector), F_H (sum over the elements), the implicit-Euler step (vector) and the total level g."""
+    n = len(els)
+    v, dq = ca.SX.sym("v"), ca.SX.sym("dq")
+    z, zn = ca.SX.sym("z", n), ca.SX.sym("zn", n)
+    zdot = ca.vertcat(*[lugre_z_dot(v, z[i], e) for i, e in enumerate(els)])
+    force = sum(lugre_force(v, z[i], e) for i, e in enumerate(els))
+    # implicit Euler in position: each element's residual is linear in its z_{k+1}, one Newton step is exact
     res = zn - z - dq * ca.substitute(zdot, z, zn) / v
-    z_next = z - ca.substitute(res, zn, z) / ca.substitute(ca.jacobian(res, zn), zn, z)
+    jac = ca.diag(ca.jacobian(res, zn))
+    z_next = z - ca.substitute(res, zn, z) / ca.substitute(jac, zn, z)
     return (ca.Function("zdot", [v, z], [zdot]),
-            ca.Function("force", [v, z], [lugre_force(v, z, q)]),
+            ca.Function("force", [v, z], [force]),
             ca.Function("z_next", [z, v, dq], [z_next]),
-            ca.Function("g", [v], [lugre_g(v, q)]))
+            ca.Function("g", [v], [sum(lugre_g(v, e) for e in els)]))
 
 
 def dissipation_rate(p: Mapping[str, float], v, z):
     """F_H q' - d/dt(sigma0 z^2/2) at velocity ``v`` and bristle state ``z`` (arrays broadcast).
 
     Non-negative for every state with |sigma0 z| <= Fs when rho >= 0 (the storage argument of
-    the module docstring); it takes negative values at high speed when rho < 0.
+    the module docstring); it takes negative values at high speed when rho < 0.  One element
+    (element 1 of ``p``); :func:`least_dissipation` covers N.
 
     Parameters
     ----------
@@ -133,8 +165,11 @@ def dissipation_rate(p: Mapping[str, float], v, z):
     z : array_like
         Bristle state [m].
     """
-    q = lugre_values(p)
-    zdot, force, _, _ = _functions(q)
+    return _element_rate(lugre_values(p), v, z)
+
+
+def _element_rate(q: dict, v, z):
+    zdot, force, _, _ = _functions([q])
     v, z = np.broadcast_arrays(np.asarray(v, float), np.asarray(z, float))
     vf, zf = v.ravel(), z.ravel()
     Fv = np.asarray(force.map(vf.size)(vf, zf)).ravel() * vf
@@ -142,51 +177,120 @@ def dissipation_rate(p: Mapping[str, float], v, z):
     return (Fv - Sd).reshape(v.shape)
 
 
-def _pump_start(q, fns, v_max, horizon, dq, n_max):
-    """The pumping cycle of the module docstring, simulated on the position grid."""
+def least_dissipation(p: Mapping[str, float], v, n_z: int = 401) -> np.ndarray:
+    """min over the bristle states of F_H q' - d/dt(sum_i sigma0_i z_i^2/2), per velocity in ``v``.
+
+    The rate is a sum over the elements, each depending on its own z_i only, so the minimum over
+    |sigma0_i z_i| <= Fs_i (the invariant set) is the sum of the elements' minima, sampled on
+    ``n_z`` states each.  Negative at some velocity: some state there releases stored energy
+    faster than it dissipates (extraction may be possible); >= 0 at every velocity: the storage
+    sum_i sigma0_i z_i^2/2 proves int F_H q' dt >= 0 for every input that stays in the sampled range.
+
+    Parameters
+    ----------
+    p : mapping
+        LuGre parameters of every element (SI units).
+    v : array_like
+        Velocities [m/s].
+    n_z : int, optional
+        States sampled per element.
+    """
+    v = np.asarray(v, float).ravel()
+    total = np.zeros_like(v)
+    for q in lugre_elements(p):
+        z = np.linspace(-1.0, 1.0, n_z) * q["Fs"] / q["sigma0"]
+        V, Z = np.meshgrid(v, z, indexing="ij")
+        total += _element_rate(q, V, Z).min(axis=1)
+    return total
+
+
+#: Position steps of one release at least (r_hi to r_lo; the loading steps are the grid's).
+RELEASE_STEPS = 5
+
+
+def _release_level(els) -> float:
+    """r_b = Fc (1 + sigma2/sigma1) of the elements' totals: above it a fast release extracts."""
+    s1 = sum(e["sigma1"] for e in els)
+    return sum(e["Fc"] for e in els) * (1.0 + els[0]["sigma2"] / s1) if s1 > 0 else np.inf
+
+
+def _load_speed(els) -> float:
+    """Loading velocity of the pump: v_st/3, or slower so that the level g reaches r_b + 3/4 (Fs - r_b).
+
+    Near the boundary (r_b just below Fs) only a slow loading (g close to Fs) lifts the bristles above
+    r_b; g - Fc = (Fs - Fc) exp(-(v/v_st)^2) of the totals gives the speed."""
+    Fc, Fs, v_st = sum(e["Fc"] for e in els), sum(e["Fs"] for e in els), els[0]["v_st"]
+    r_b = _release_level(els)
+    if not (Fc < r_b < Fs):
+        return v_st / 3.0
+    frac = (r_b + 0.75 * (Fs - r_b) - Fc) / (Fs - Fc)
+    return min(v_st / 3.0, v_st * float(np.sqrt(-np.log(frac))))
+
+
+def _pump_start(els, fns, v_max, horizon, dq, n_max):
+    """The pumping cycle of the module docstring, simulated on the position grid.
+
+    Loading steps are ``dq``, release steps resolve the release from r_hi to r_lo in >= 5 steps
+    (near the boundary that is a small fraction of a bristle length).  With N elements the
+    thresholds are those of the elements' totals (r = sum sigma0_i z_i against sum Fc_i, sum Fs_i,
+    sum sigma1_i): N elements of one presliding length are one element.
+
+    Returns
+    -------
+    (v, z, h)
+        Velocity per interval, states (elements x points), position step per interval.
+    """
     _, _, z_next, g = fns
-    v_load = min(q["v_st"] / 3.0, 0.1 * v_max)
-    r_b = q["Fc"] * (1.0 + q["sigma2"] / q["sigma1"]) if q["sigma1"] > 0 else np.inf
+    s0 = np.array([e["sigma0"] for e in els])
+    Fc, Fs = sum(e["Fc"] for e in els), sum(e["Fs"] for e in els)
+    v_load = min(_load_speed(els), 0.1 * v_max)
+    r_b = _release_level(els)
     g_load = float(g(v_load))
-    r_hi = min(0.5 * (r_b + q["Fs"]), 0.98 * g_load)
+    r_hi = min(0.5 * (r_b + Fs), r_b + 0.9 * (g_load - r_b)) if g_load > r_b else 0.98 * g_load
     # release down to r_b, but stop short of Fc, which the release only approaches asymptotically
-    r_lo = min(max(r_b, q["Fc"] + 0.2 * (r_hi - q["Fc"])), 0.95 * r_hi)
-    v, z, t = [], [0.0], 0.0
+    r_lo = max(r_b, Fc + 0.2 * (r_hi - Fc)) if r_b < r_hi else 0.95 * r_hi
+    dq_rel = min(dq, (r_hi - r_lo) / (RELEASE_STEPS * float(s0.sum())))
+    v, z, h, t = [], [np.zeros(len(els))], [], 0.0
     load = True
     while len(v) < n_max:
-        vk = v_load if load else v_max
-        if t + dq / vk > horizon:
+        vk, hk = (v_load, dq) if load else (v_max, dq_rel)
+        if t + hk / vk > horizon:
             break
-        zk = float(z_next(z[-1], vk, dq))
+        zk = np.asarray(z_next(z[-1], vk, hk)).ravel()
         v.append(vk)
         z.append(zk)
-        t += dq / vk
-        r = q["sigma0"] * zk
+        h.append(hk)
+        t += hk / vk
+        r = float(s0 @ zk)
         if load and r >= r_hi:
             load = False
         elif not load and r <= r_lo:
             load = True
-    return np.asarray(v), np.asarray(z)
+    return np.asarray(v), np.asarray(z).T, np.asarray(h)
 
 
-def _evaluate(fns, v, dq, z0=0.0):
+def _evaluate(fns, v, h):
+    """Energy extracted by velocities ``v`` over position steps ``h`` from z = 0, states, forces."""
     _, force, z_next, _ = fns
-    z = [z0]
-    for vk in v:
-        z.append(float(z_next(z[-1], vk, dq)))
-    z = np.asarray(z)
-    F = np.asarray(force.map(len(v))(v, z[1:])).ravel()
-    return -float(np.sum(F) * dq), z, F
+    z = [np.zeros(int(z_next.size1_in(0)))]
+    for vk, hk in zip(v, h):
+        z.append(np.asarray(z_next(z[-1], vk, hk)).ravel())
+    z = np.asarray(z).T
+    F = np.asarray(force.map(len(v))(v, z[:, 1:])).ravel()
+    return -float(np.sum(F * h)), z, F
 
 
 def max_energy_extraction(p: Mapping[str, float], v_max: float, horizon: float,
                           n_max: int = 400, resolution: int = 40, max_iter: int = 200) -> Extraction:
     """Maximise the energy extracted from the LuGre model (6) with 0 < q' <= v_max on [0, T].
 
+    With N bristle elements (``sigma0_2 ...`` in ``p``) F_H is their sum and every element's
+    state follows the same velocity input.
+
     Parameters
     ----------
     p : mapping
-        ``sigma0 sigma1 sigma2 Fc Fs v_st`` (e.g. a slave ParameterSet).
+        ``sigma0 sigma1 sigma2 Fc Fs v_st`` (and every further element's; e.g. a slave ParameterSet).
     v_max : float
         Velocity bound [m/s].
     horizon : float
@@ -194,94 +298,138 @@ def max_energy_extraction(p: Mapping[str, float], v_max: float, horizon: float,
     n_max : int
         Largest number of grid intervals.
     resolution : int
-        Points per bristle length [-]: initial position step dq = (Fs/sigma0)/resolution.
+        Points per bristle length [-]: initial position step dq = (Fs/sigma0)/resolution (the
+        shortest element's).
     max_iter : int
         IPOPT iteration limit.
 
     Returns
     -------
     Extraction
+        ``z`` has one row per element for N > 1 (a vector for N = 1).
     """
     if not (v_max > 0 and horizon > 0):
         raise ValueError(f"need v_max > 0 and horizon > 0, got v_max={v_max}, horizon={horizon}")
-    q = lugre_values(p)
-    fns = _functions(q)
+    els = lugre_elements(p)
+    ne = len(els)
+    fns = _functions(els)
     zdot, force, _, _ = fns
-    z_s = q["Fs"] / q["sigma0"]
-    E_s = q["Fs"] * z_s
-    dq0 = z_s / resolution
-    v0, zst = _pump_start(q, fns, v_max, horizon, dq0, n_max)
-    while len(v0) >= n_max and dq0 < z_s / 5:  # the horizon needs more steps: coarser grid
+    z_s = np.array([e["Fs"] / e["sigma0"] for e in els])
+    E_s = float(sum(e["Fs"] * zs for e, zs in zip(els, z_s)))
+    dq0 = float(z_s.min()) / resolution
+    v0, zst, h0 = _pump_start(els, fns, v_max, horizon, dq0, n_max)
+    while len(v0) >= n_max and dq0 < z_s.min() / 5:  # the horizon needs more steps: coarser grid
         dq0 *= 2.0
-        v0, zst = _pump_start(q, fns, v_max, horizon, dq0, n_max)
+        v0, zst, h0 = _pump_start(els, fns, v_max, horizon, dq0, n_max)
     N = len(v0)
-    rho = q["sigma2"] - q["sigma1"] * (q["Fs"] - q["Fc"]) / q["Fc"]
+    rho = els[0]["sigma2"] - sum(e["sigma1"] * (e["Fs"] - e["Fc"]) / e["Fc"] for e in els)
     if N < 2:
         raise ValueError(f"horizon {horizon} s is too short for two steps of {dq0:g} m at "
                          f"v_max = {v_max} m/s: increase horizon or v_max")
-    e_start = -float(np.sum(np.asarray(force.map(N)(v0, zst[1:])).ravel()) * dq0)
+    e_start = -float(np.sum(np.asarray(force.map(N)(v0, zst[:, 1:])).ravel() * h0))
 
-    u = ca.SX.sym("u", N)     # v / v_max
-    w = ca.SX.sym("w", N)     # z_{k+1} / z_s
-    d = ca.SX.sym("d")        # dq / dq0
+    u = ca.SX.sym("u", N)         # v / v_max
+    w = ca.SX.sym("w", ne, N)     # z_{k+1} / z_s per element
+    d = ca.SX.sym("d")            # common factor of the start's position steps h0
     v = u * v_max
-    zn = w * z_s
-    zp = ca.vertcat(0.0, zn[:-1])
-    dq = d * dq0
-    zd = zdot.map(N)(v.T, zn.T).T
-    F = force.map(N)(v.T, zn.T).T
-    g = ca.vertcat((zn - zp - dq * zd / v) / z_s, ca.sum1(dq / v) / horizon)
-    energy = -ca.sum1(F) * dq / E_s
-    solver = ca.nlpsol("lugre_extraction", "ipopt", {"x": ca.vertcat(u, w, d), "f": -energy, "g": g},
+    zn = w * ca.repmat(ca.DM(z_s), 1, N)
+    zp = ca.horzcat(ca.DM.zeros(ne, 1), zn[:, :-1])
+    dq = d * ca.DM(h0)
+    zd = zdot.map(N)(v.T, zn)
+    F = force.map(N)(v.T, zn).T
+    defect = (zn - zp - ca.repmat((dq / v).T, ne, 1) * zd) / ca.repmat(ca.DM(z_s), 1, N)
+    g = ca.vertcat(ca.vec(defect), ca.sum1(dq / v) / horizon)
+    energy = -ca.sum1(F * dq) / E_s
+    solver = ca.nlpsol("lugre_extraction", "ipopt", {"x": ca.vertcat(u, ca.vec(w), d), "f": -energy, "g": g},
                        {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                         "ipopt.max_iter": max_iter, "ipopt.tol": 1e-9})
     u_min = min(1e-3, 0.1 * float(v0.min()) / v_max)
-    lbx = np.r_[np.full(N, u_min), np.full(N, -np.inf), 0.05]
-    ubx = np.r_[np.ones(N), np.full(N, np.inf), 20.0]
-    lbg = np.r_[np.zeros(N), 0.0]
-    ubg = np.r_[np.zeros(N), 1.0]
-    sol = solver(x0=np.r_[v0 / v_max, zst[1:] / z_s, 1.0], lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+    lbx = np.r_[np.full(N, u_min), np.full(ne * N, -np.inf), 0.05]
+    ubx = np.r_[np.ones(N), np.full(ne * N, np.inf), 20.0]
+    lbg = np.r_[np.zeros(ne * N), 0.0]
+    ubg = np.r_[np.zeros(ne * N), 1.0]
+    w0 = (zst[:, 1:] / z_s[:, None]).ravel(order="F")
+    sol = solver(x0=np.r_[v0 / v_max, w0, 1.0], lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
     status = solver.stats()["return_status"]
     x = np.asarray(sol["x"]).ravel()
-    v_opt, dq_opt = np.clip(x[:N], u_min, 1.0) * v_max, float(x[-1]) * dq0
+    v_opt, dq_opt = np.clip(x[:N], u_min, 1.0) * v_max, float(x[-1]) * h0
     # enforce the time budget exactly (IPOPT meets it to its tolerance), re-simulate the input and
     # keep the better of it and the start: any input is a valid certificate once re-simulated
     dq_opt *= min(1.0, horizon / float(np.sum(dq_opt / v_opt)))
     e_opt, z_opt, F_opt = _evaluate(fns, v_opt, dq_opt)
     if not e_opt >= e_start:
-        v_opt, dq_opt = v0, dq0
+        v_opt, dq_opt = v0, h0
         e_opt, z_opt, F_opt = _evaluate(fns, v_opt, dq_opt)
         status = f"{status} (start kept)"
-    e_fine, _, _ = _evaluate(fns, np.repeat(v_opt, 10), dq_opt / 10)
+    e_fine, _, _ = _evaluate(fns, np.repeat(v_opt, 10), np.repeat(dq_opt / 10, 10))
     t = np.r_[0.0, np.cumsum(dq_opt / v_opt)]
-    return Extraction(e_opt, e_start, e_fine, t, dq_opt * np.arange(N + 1), v_opt, z_opt, F_opt,
-                      rho, float(horizon), float(v_max), status)
+    return Extraction(e_opt, e_start, e_fine, t, np.r_[0.0, np.cumsum(dq_opt)], v_opt, z_opt[0] if ne == 1 else z_opt,
+                      F_opt, rho, float(horizon), float(v_max), status)
+
+
+#: Velocities at which :func:`cross_check` looks for negative dissipation, as multiples of v_st.
+RATE_GRID = np.logspace(-2.0, 12.0, 113)
+#: Amplitudes of the search, as multiples of the smallest velocity with negative dissipation.
+AMPLITUDES = tuple(4.0 ** k for k in range(1, 9))
 
 
 def cross_check(p: Mapping[str, float], v_max: float | None = None,
-                horizon: float | None = None) -> dict:
-    """Item 6 for one parameter set, with natural defaults; the JSON entry of the report.
+                horizon: float | None = None, amplitudes: tuple = AMPLITUDES) -> dict:
+    """Item 6 for one parameter set: search for extraction, with a verdict that is never a false "none".
+
+    1. The least dissipation rate (:func:`least_dissipation`) on :data:`RATE_GRID` x v_st: the
+       smallest velocity v_neg at which some state dissipates less than nothing.
+    2. None such velocity: the storage argument holds on every sampled state up to 1e12 v_st; one
+       search at ``v_max`` (default 20 v_st) reports the best energy found; verdict ``"none"``.
+    3. Otherwise the search (:func:`max_energy_extraction`) at amplitudes ``amplitudes`` x v_neg
+       (or only ``v_max`` when given), in this order, until one extracts (verdict ``"extracts"``);
+       when none does within this budget the verdict is ``"inconclusive"`` (extraction is not
+       excluded: some state loses energy at v_neg), never ``"none"``.
 
     Parameters
     ----------
     p : mapping
-        LuGre parameters.
+        LuGre parameters (every element's).
     v_max : float, optional
-        Velocity bound [m/s]; default 20 v_st (well into the Coulomb regime g -> Fc).
+        Velocity bound [m/s]: search only there.  Default: the ladder of step 3.
     horizon : float, optional
-        Time bound [s]; default 20 Fs/(sigma0 v_st) (twenty bristle-loading times at v_st).
+        Time bound [s]; default 20 max_i(Fs_i/sigma0_i)/v_st (twenty bristle-loading times at v_st),
+        longer by v_st/(3 v_load) when the pump must load slower than v_st/3 (:func:`_load_speed`).
+    amplitudes : tuple of float, optional
+        The ladder of step 3, multiples of v_neg.
 
     Returns
     -------
     dict
-        ``{"rho", "v_max", "horizon", "energy", "energy_fine", "extracts", "status"}``;
-        ``extracts`` is True when the search found net extraction (> 1e-9 Fs^2/sigma0).
+        ``{"rho", "v_max", "horizon", "energy", "energy_fine", "extracts", "verdict", "v_negative",
+        "tried", "status"}``; ``extracts`` is True when the search found net extraction
+        (> 1e-9 sum Fs_i^2/sigma0_i); ``tried`` lists ``[v_max, energy]`` per search.
     """
-    q = lugre_values(p)
-    v_max = 20.0 * q["v_st"] if v_max is None else float(v_max)
-    horizon = 20.0 * q["Fs"] / (q["sigma0"] * q["v_st"]) if horizon is None else float(horizon)
-    r = max_energy_extraction(q, v_max, horizon)
-    tol = 1e-9 * q["Fs"] ** 2 / q["sigma0"]
-    return {"rho": r.rho, "v_max": v_max, "horizon": horizon, "energy": r.energy,
-            "energy_fine": r.energy_fine, "extracts": bool(r.energy > tol and r.energy_fine > tol),
-            "status": r.status}
+    els = lugre_elements(p)
+    v_st = els[0]["v_st"]
+    length = max(e["Fs"] / e["sigma0"] for e in els)
+    horizon = 20.0 * length / (3.0 * _load_speed(els)) if horizon is None else float(horizon)
+    rates = least_dissipation(p, RATE_GRID * v_st)
+    neg = np.flatnonzero(rates < 0)
+    v_neg = float(RATE_GRID[neg[0]] * v_st) if neg.size else None
+    if v_max is not None:
+        ladder = [float(v_max)]
+    elif v_neg is None:
+        ladder = [20.0 * v_st]
+    else:
+        ladder = [a * v_neg for a in amplitudes]
+    tol = 1e-9 * sum(e["Fs"] ** 2 / e["sigma0"] for e in els)
+    tried, best = [], None
+    for vm in ladder:
+        r = max_energy_extraction(p, vm, horizon)
+        tried.append([vm, r.energy])
+        if best is None or r.energy > best.energy:
+            best = r
+        if r.energy > tol and r.energy_fine > tol:
+            best = r
+            break
+    extracts = bool(best.energy > tol and best.energy_fine > tol)
+    verdict = "extracts" if extracts else ("none" if v_neg is None else "inconclusive")
+    return {"rho": best.rho, "v_max": best.v_max, "horizon": horizon, "energy": best.energy,
+            "energy_fine": best.energy_fine, "extracts": extracts, "verdict": verdict,
+            "v_negative": v_neg, "tried": tried, "status": best.status}

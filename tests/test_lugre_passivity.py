@@ -68,3 +68,48 @@ def test_bad_arguments():
         max_energy_extraction(_fam(0.0), v_max=0.0, horizon=1.0)
     with pytest.raises(ValueError, match=r"LuGre parameters \['sigma2'\] missing"):
         max_energy_extraction(BASE, v_max=1.0, horizon=1.0)
+
+
+@pytest.mark.parametrize("sigma2", [757.0, 400.0, 0.0])   # rho = -43, -400, -800
+def test_cross_check_finds_every_negative_rho_at_its_defaults(sigma2):
+    """Issue 15: at the defaults it reported "none" for rho = -43, -100, -400 (one v_max = 20 v_st);
+    the ladder of amplitudes from the least dissipation finds a certified extraction."""
+    from telemicro_design.lugre_passivity import cross_check
+
+    c = cross_check(_fam(sigma2))
+    assert c["rho"] == pytest.approx(sigma2 - 800.0)
+    assert c["verdict"] == "extracts" and c["extracts"]
+    assert c["energy"] > 1e-3 * UNIT and c["energy_fine"] > 0
+    assert c["v_negative"] is not None and c["v_max"] >= c["v_negative"]
+
+
+def test_cross_check_says_inconclusive_not_none_when_its_budget_is_short():
+    from telemicro_design.lugre_passivity import cross_check
+
+    c = cross_check(_fam(757.0), amplitudes=(4.0,))   # rho = -43: needs ~1000x v_negative
+    assert c["verdict"] == "inconclusive" and not c["extracts"] and len(c["tried"]) == 1
+    ok = cross_check(_fam(808.0))                      # rho = +8: no state ever dissipates < 0
+    assert ok["verdict"] == "none" and ok["v_negative"] is None
+
+
+def _two(sigma2, a=0.4):
+    """Two elements of one presliding length: the family's N = 2 that is the single element."""
+    p = _fam(sigma2)
+    q = {**p, **{k: (1 - a) * p[k] for k in ("sigma0", "sigma1", "Fc", "Fs")}}
+    return {**q, "sigma0_2": a * p["sigma0"], "sigma1_2": a * p["sigma1"], "Fc_2": a * p["Fc"], "Fs_2": a * p["Fs"]}
+
+
+def test_n_elements_extraction_and_dissipation():
+    from telemicro_design.lugre_passivity import least_dissipation
+
+    v = np.logspace(-3, 3, 25)
+    # the rate is separable over the elements; split elements of one length sum to the single one
+    assert least_dissipation(_two(400.0), v) == pytest.approx(least_dissipation(_fam(400.0), v), rel=1e-9, abs=1e-9)
+    one, two = max_energy_extraction(_fam(0.0), 0.5, 0.25), max_energy_extraction(_two(0.0), 0.5, 0.25)
+    assert two.z.shape == (2, len(two.v) + 1)
+    assert two.energy == pytest.approx(one.energy, rel=0.05) and two.energy > 5 * UNIT
+    # element 2 alone is a LuGre element without viscous term: with a second, short element the
+    # shared sigma2 must cover both needs; 2e4 does, nothing is extracted
+    p = {**_fam(2e4), "sigma0_2": 5e5, "sigma1_2": 100.0, "Fc_2": 1.0, "Fs_2": 2.0}
+    assert max_energy_extraction(p, 2.0, 0.25).energy <= 0.0
+    assert least_dissipation(p, v).min() >= -1e-9
