@@ -30,7 +30,7 @@ import casadi as ca
 
 from telemicro_contract.parameters import SlaveStructure
 
-from .models import Model, master_model, slave_model
+from .models import Model, biased_model, master_model, slave_model
 
 __all__ = ["StepKernels", "step_kernels", "cache_dir"]
 
@@ -127,7 +127,8 @@ def _compile(functions, key: str) -> Path | None:
 
 @lru_cache(maxsize=32)
 def step_kernels(model_name: str, Ts: float, abs_eps: float = 0.0, n_sub: int = 1,
-                 compile: bool = True, structure: SlaveStructure | None = None, signs: tuple = ()) -> StepKernels:
+                 compile: bool = True, bias: bool = False, structure: SlaveStructure | None = None,
+                 signs: tuple = ()) -> StepKernels:
     """Kernels of ``model_name``'s step over ``Ts`` (slave: with smooth |q2dot| of ``abs_eps``).
 
     Parameters
@@ -141,16 +142,23 @@ def step_kernels(model_name: str, Ts: float, abs_eps: float = 0.0, n_sub: int = 
         RODAS3 sub-steps per sample.
     compile : bool
         Compile to C (cached); ``False`` evaluates in CasADi's virtual machine.
+    bias : bool
+        The model with a constant actuator bias as its last state
+        (:func:`telemicro_id.models.biased_model`).
     structure : SlaveStructure, optional
         The slave's family member (default the paper's).
     signs : tuple of float, optional
         Per parameter +1 or -1: the kernels take ``theta = log|p|`` and a signed coefficient
-        (``K_quad``) below zero is ``-exp(theta)`` (:func:`telemicro_id.layout.parameter_signs`).
+        (``K_quad``) below zero is ``-exp(theta)`` (:meth:`telemicro_id.parameters.ParameterSet.signs`).
     """
-    model = master_model() if model_name == "master" else slave_model(float(abs_eps), structure)
+    eps = float(abs_eps) if model_name == "slave" else 0.0
+    if bias:
+        model = biased_model(model_name, eps, structure if model_name == "slave" else None)
+    else:
+        model = master_model() if model_name == "master" else slave_model(eps, structure)
     fG, fJ, fH = _symbolic(model, float(Ts), int(n_sub), tuple(signs))
-    key = f"{model_name}|{Ts!r}|{abs_eps!r}|{n_sub}" + ("" if structure is None or structure.is_paper else
-                                                         f"|{structure}|{tuple(signs)}")
+    key = f"{model.name}|{Ts!r}|{abs_eps!r}|{n_sub}" + ("" if structure is None or structure.is_paper else
+                                                        f"|{structure}|{tuple(signs)}")
     lib = _compile((fG, fJ, fH), key) if compile else None
     if lib is not None:
         fG, fJ, fH = (ca.external(f.name(), str(lib)) for f in (fG, fJ, fH))

@@ -41,6 +41,14 @@ DIVERGED_DEFECT = 1e6
 #: A start whose cost (mean squared residual in noise units / 2; 0.5 at the noise floor) is
 #: below this is "near the noise": its first stage uses the Gauss-Newton Hessian.
 NEAR_NOISE_COST = 2.0
+#: A solve with ``stall=True`` stops when its last STALL_ITERATIONS iterations lowered the misfit by
+#: less than the noise can tell and did not close the defects (3x, or below STALL_DEFECT).
+STALL_ITERATIONS = 10
+STALL_DEFECT = 1e-6
+#: A watched column (``output_error_fit(watch=...)``) within this of a bound (log scale) for
+#: BOUND_WATCH_ITERATIONS iterations in a row stops the solve: its answer is on the bound.
+BOUND_WATCH_TOL = 1e-2
+BOUND_WATCH_ITERATIONS = 4
 #: Converged when the last step moved the parameters by less than sqrt(STAT_TOL) standard
 #: deviations (Mahalanobis): 2 N |delta cost| < STAT_TOL, see ``_OutputErrorNLP.solve``.
 STAT_TOL = 1e-2
@@ -96,10 +104,12 @@ class _Iterations(ca.Callback):
     and MUMPS then spent minutes reallocating for the fill-in of the next factorization --
     a single iteration that ``max_iter`` cannot bound."""
 
-    def __init__(self, nx, ng, stream, label):
+    def __init__(self, nx, ng, stream, label, watch=None, stall_samples: int = 0):
         ca.Callback.__init__(self)
         self.nx, self.ng, self.stream, self.label = nx, ng, stream, label
         self.it, self.t0, self.diverged, self.last_defect = 0, time.perf_counter(), False, math.inf
+        self.watch, self.near, self.at_bound = watch, 0, False
+        self.stall_samples, self.costs, self.defects, self.stalled = stall_samples, [], [], False
         self.construct("progress", {})
 
     def get_n_in(self):
@@ -136,6 +146,25 @@ class _Iterations(ca.Callback):
         if not (math.isfinite(f) and inf <= DIVERGED_DEFECT):
             self.diverged = True
             return [1]
+        self.costs.append(f)
+        self.defects.append(inf)
+        k = STALL_ITERATIONS
+        if self.stall_samples and len(self.costs) > 2 * k:
+            # the last k iterations lowered neither the misfit by what the noise can tell (2 N dcost < 1)
+            # nor the defects by 3x: a flat valley (a parameter the records cannot see); stop -- on a
+            # feasible trajectory the point is the answer, otherwise the start failed
+            no_fit = 2.0 * self.stall_samples * (min(self.costs[:-k]) - min(self.costs[-k:])) < 1.0
+            no_close = min(self.defects[-k:]) > min(self.defects[:-k]) / 3.0 or inf <= STALL_DEFECT
+            if no_fit and no_close:
+                self.stalled = True
+                return [1]
+        if self.watch:  # a watched column that stays on a bound: the answer is there
+            x = np.asarray(arg[ca.nlpsol_out().index("x")]).ravel()
+            on = any(x[j] >= hi - BOUND_WATCH_TOL or x[j] <= lo + BOUND_WATCH_TOL for j, lo, hi in self.watch)
+            self.near = self.near + 1 if on else 0
+            if self.near >= BOUND_WATCH_ITERATIONS:
+                self.at_bound = True
+                return [1]
         return [0]
 
 
@@ -151,6 +180,7 @@ class _Solution:
     seconds: float
     ipopt_status: str = ""
     max_defect: float = math.inf
+    biases: list = field(default_factory=list)   # actuator bias per record [V] (0 when not estimated)
 
 
 class _OutputErrorNLP:
@@ -163,6 +193,8 @@ class _OutputErrorNLP:
         ntheta = T.shape[0]
         nx = records[0].kernels.nx
         self.nx = nx
+        # the physical states (an estimated actuator bias is one more, constant state)
+        self.nphys = nx - (1 if records[0].bias else 0)
         Ntot = float(sum(r.N for r in records))
         # variable layout
         self.base, self.offidx = [], []
@@ -324,17 +356,20 @@ class _OutputErrorNLP:
         return w0
 
     def unpack(self, wv: np.ndarray):
+        """Free columns, physical state trajectories, output offsets and actuator biases [V]."""
         s = wv[:self.layout.nf].copy()
-        states, offs = [], []
+        states, offs, biases = [], [], []
         for e, r in enumerate(self.records):
             Xs = wv[self.base[e]:self.base[e] + self.nx * r.N].reshape(self.nx, r.N, order="F")
-            states.append(Xs * r.D[:, None])
+            X = Xs * r.D[:, None]
+            states.append(X[:self.nphys])
+            biases.append(float(X[-1, 0]) if r.bias else 0.0)
             offs.append(float(wv[self.offidx[e]] * r.O) if r.offset else 0.0)
-        return s, states, offs
+        return s, states, offs, biases
 
     def solve(self, s0, *, x0_rest: bool = False, max_iter: int = 300, tol: float = 1e-9,
               stat_tol: float | None = STAT_TOL, stream=None, label: str = "fit",
-              extra_bounds=None) -> _Solution:
+              extra_bounds=None, watch: Sequence[str] = (), stall: bool = False) -> _Solution:
         """Solve with IPOPT.  Converged: IPOPT's ``tol``, or (``stat_tol``) its acceptable level
         tied to the statistics -- the last step changed the cost by less than
         ``stat_tol / (2 N)`` (N samples), i.e. its length in parameter standard deviations
@@ -344,14 +379,17 @@ class _OutputErrorNLP:
         lbx = np.full(self.nw, -np.inf)
         ubx = np.full(self.nw, np.inf)
         lbx[:lay.nf], ubx[:lay.nf] = lay.lower, lay.upper
-        if x0_rest:
+        if x0_rest:  # the physical states; a bias stays free
             for b in self.base:
-                lbx[b:b + self.nx] = ubx[b:b + self.nx] = 0.0
+                lbx[b:b + self.nphys] = ubx[b:b + self.nphys] = 0.0
         lbg = np.zeros(self.ng)
         ubg = np.zeros(self.ng)
         if self.ng > self.n_dyn:
             lbg[self.n_dyn:], ubg[self.n_dyn:] = extra_bounds
-        cb = _Iterations(self.nw, self.ng, stream, label)
+        watched = [(j, lay.lower[j], lay.upper[j] if c.name != "Fc/Fs" else lay.upper[j])
+                   for j, c in enumerate(lay.columns) if c.name in (watch or ())]
+        watched = [(j, lo if lay.columns[j].name != "Fc/Fs" else -np.inf, hi) for j, lo, hi in watched]
+        cb = _Iterations(self.nw, self.ng, stream, label, watched, self.n_samples if stall else 0)
         opts = {
             "grad_f": self.grad_f, "jac_g": self.jac_g, "hess_lag": self.hess_l,
             "print_time": False, "calc_lam_p": False, "calc_lam_x": False, "no_nlp_grad": True,
@@ -382,20 +420,21 @@ class _OutputErrorNLP:
         w0 = self.initial(np.clip(s0, lay.lower, lay.upper))
         if x0_rest:
             for b in self.base:
-                w0[b:b + self.nx] = 0.0
+                w0[b:b + self.nphys] = 0.0
         t0 = time.perf_counter()
         sol = solver(x0=w0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         dt = time.perf_counter() - t0
         st = solver.stats()
         wv = np.asarray(sol["x"]).ravel()
-        s, states, offs = self.unpack(wv)
-        raw = "Diverging_Iterates_Stopped" if cb.diverged else st["return_status"]
+        s, states, offs, biases = self.unpack(wv)
+        raw = ("Diverging_Iterates_Stopped" if cb.diverged else "Stopped_At_Bound" if cb.at_bound
+               else "Stopped_Stalled" if cb.stalled else st["return_status"])
         # IPOPT's acceptable level here is the statistical criterion: that is our convergence
         # (IPOPT's own string is kept in ``ipopt_status``)
         status = "Solve_Succeeded" if raw == "Solved_To_Acceptable_Level" and stat_tol is not None else raw
         ok = status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
         return _Solution(s, states, offs, float(sol["f"]), status, ok, int(st["iter_count"]), dt, raw,
-                         cb.last_defect)
+                         cb.last_defect, biases)
 
 
 # ----------------------------------------------------------------------------------------
@@ -417,6 +456,9 @@ class FitResult:
         As fitted (possibly decimated).
     states, offsets : list
         Estimated state trajectories (physical units, nx x N) and output offsets per experiment.
+    biases : list of float
+        Estimated constant actuator bias per experiment [V] (0 where not estimated; see
+        ``extra["bias"]``): the actuator saw the logged voltage plus it.
     cost : float
         Final objective (mean squared noise-normalised residual / 2).
     status, success, iterations, seconds
@@ -453,6 +495,7 @@ class FitResult:
     stages: list = field(default_factory=list)
     notes: list = field(default_factory=list)
     extra: dict = field(default_factory=dict)
+    biases: list = field(default_factory=list)
 
     @property
     def model(self) -> str:
@@ -519,7 +562,9 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
                      x0s: list | None = None,
                      max_iter: int = 300, tol: float = 1e-9, stat_tol: float | None = STAT_TOL, stream=None,
                      label: str = "fit", hessian: str = "exact",
-                     priors: Mapping[str, tuple[float, float]] | None = None) -> FitResult:
+                     priors: Mapping[str, tuple[float, float]] | None = None,
+                     watch: Sequence[str] = (), stall: bool = False, bias: bool = False,
+                     biases: Sequence[float] | None = None) -> FitResult:
     """One IPOPT solve of the multiple-shooting output-error NLP.
 
     Parameters
@@ -553,6 +598,17 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
     priors : mapping, optional
         ``name -> (mean, std)`` [unit of the parameter]: a Gaussian prior (a datasheet value with
         its uncertainty) added to the cost as ``((p - mean)/std)^2 / (2 N)``.
+    watch : sequence of str, optional
+        Columns whose staying on a bound stops the solve (status ``Stopped_At_Bound``; for
+        ``"Fc/Fs"`` its upper bound 1 only): a structure test whose answer is the smaller model.
+    stall : bool
+        Stop (status ``Stopped_Stalled``) when ten iterations lowered the misfit by less than the
+        noise can tell and did not close the defects: a structure test in a flat valley.
+    bias : bool
+        Estimate a constant actuator bias [V] per experiment (one more, constant state of every
+        record; free also with ``x0_rest``).
+    biases : sequence of float, optional
+        Its guesses (default 0).
     """
     model_name = layout.model
     offs = [offset] * len(experiments) if isinstance(offset, bool) else list(offset)
@@ -561,7 +617,8 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
     abs_eps = float(abs_eps or 0.0)
     records = [make_record(model_name, e, layout.reference, o, abs_eps,
                        states=None if states is None else states[i],
-                       x0=None if x0s is None else x0s[i])
+                       x0=None if x0s is None else x0s[i],
+                       bias=bias, bias0=0.0 if biases is None else biases[i])
                for i, (e, o) in enumerate(zip(experiments, offs))]
     extra, extra_bounds, tag = None, None, ""
     if passive:
@@ -570,17 +627,19 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
     priors = {n: v for n, v in (priors or {}).items() if n in layout.free}
     nlp = _OutputErrorNLP(records, layout, extra, hessian, priors)
     sol = nlp.solve(np.zeros(layout.nf), x0_rest=x0_rest, max_iter=max_iter, tol=tol, stat_tol=stat_tol,
-                    stream=stream, label=label, extra_bounds=extra_bounds)
+                    stream=stream, label=label, extra_bounds=extra_bounds, watch=watch, stall=stall)
     params = layout.values(sol.s)
     res = FitResult(params, layout, sol.s, list(experiments), sol.states, sol.offsets, sol.cost,
                     sol.status, sol.success, sol.iterations, sol.seconds, abs_eps,
                     stages=[{"label": label, "status": sol.status, "iterations": sol.iterations,
                              "seconds": sol.seconds, "samples": int(sum(r.N for r in records)),
-                             "cost": sol.cost, "ipopt_status": sol.ipopt_status, "hessian": hessian}])
+                             "cost": sol.cost, "ipopt_status": sol.ipopt_status, "hessian": hessian}],
+                    biases=list(sol.biases))
     res.extra["noise"] = [r.sigma for r in records]
     res.extra["priors"] = dict(priors)
     res.extra["data_cost"] = data_cost(records, sol.states, sol.offsets)
     res.extra["max_defect"] = sol.max_defect
+    res.extra["bias"] = [bool(bias)] * len(records)
     if passive:
         res.extra["passive_quantity"] = tag
     return res
