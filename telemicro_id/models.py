@@ -214,6 +214,17 @@ def creep_force(q, ws, p: Mapping, structure: SlaveStructure):
     static K2 with the time constants tau_cr_j; the elements store k (q2 - w)^2/2 and dissipate, so
     they are passive (docs/model_family.md).
 
+    Parameters
+    ----------
+    q : casadi.SX or float
+        Stage position q2 [m].
+    ws : sequence
+        The creep elements' states w_j [m].
+    p : mapping
+        The slave's named parameters (``k_cr_j``, ``tau_cr_j``).
+    structure : SlaveStructure
+        The family member.
+
     Returns
     -------
     (force, list of w_j')

@@ -84,7 +84,7 @@ def test_quadratic_term_and_creep_act():
     Y = model_of(c).simulate(c, u, Ts=1e-3)[:, 0]
     # creep: the stage settles (0.06 s) against K2 + k_cr first, then creeps towards K' v/K2 as the
     # Maxwell element relaxes (tau 0.5 s): measured 0.71 of the static stroke at 0.5 s, 0.94 at 2 s
-    r = Y / base
+    r = Y / np.where(base == 0, np.nan, base)
     k = np.searchsorted(t, [0.3, 0.5, 1.0, 1.999])
     assert r[k[1]] < 0.75 and r[k[-1]] > 0.9 and np.all(np.diff(r[k[0]:]) > 0)
 
@@ -99,3 +99,50 @@ def test_conditions_per_element_sum_of_needs():
     assert c14.margin == pytest.approx(one[2].margin, rel=1e-12)
     bad = slave_conditions({**q, "Fc_2": 2 * q["Fs_2"]})[0]
     assert not bad.passed and "tightest is element 2" in bad.message
+
+
+def test_choice_values_are_checked_with_the_reason():
+    from telemicro_id.family import parse_choice
+
+    assert parse_choice("elements", "auto", 8) == "auto" and parse_choice("elements", "4", 8) == 4
+    assert parse_choice("creep", "none", 4) == 0
+    assert parse_choice("asymmetry", "quadratic", 0, ("none", "quadratic")) == "quadratic"
+    for what, val, needle in (("elements", "0", r"--elements 0: must be 1 \.\.\. 8"),
+                              ("elements", "two", "expected auto or an integer"),
+                              ("creep", "5", r"--creep 5: must be 0 \.\.\. 4")):
+        with pytest.raises(ParameterError, match=needle):
+            parse_choice(what, val, 8 if what == "elements" else 4)
+    with pytest.raises(ParameterError, match=r"--asymmetry 'cubic'.*\['none', 'quadratic'\]"):
+        parse_choice("asymmetry", "cubic", 0, ("none", "quadratic"))
+
+
+def test_a_member_too_large_for_the_records_is_refused():
+    from telemicro_id.experiments import Experiment
+    from telemicro_id.family import check_size
+
+    t = np.arange(200) * 1e-3
+    e = Experiment("short", "slave_loop", t, np.sin(t), 1e-6 * np.sin(t), 1e-3)
+    check_size(SlaveStructure(2), [e], 7)                        # 10 parameters for 200 samples
+    with pytest.raises(ParameterError, match=r"N=8 quadratic creep=4: 37 free parameters for 200 samples"):
+        check_size(SlaveStructure(8, "quadratic", 4), [e], 7)
+
+
+def test_nested_start_keeps_the_smaller_fit_and_adds_small_undamped_elements():
+    """From the paper's slave: element 1 and every other value kept, new elements at 1 % of
+    element 1's levels, lengths 1/4 and 4 x element 1's, sigma1_i = 0 (so (10) needs nothing more);
+    it simulates within 2 % of the smaller model's stroke."""
+    from telemicro_id.family import nested_start
+
+    p = paper_parameters("slave")
+    s = SlaveStructure(3, "quadratic", 1)
+    q = nested_start(p, s)
+    assert q.structure == s and all(q[n] == p[n] for n in p)
+    L1 = p["Fs"] / p["sigma0"]
+    assert q["Fs_2"] == pytest.approx(0.01 * p["Fs"]) and q["Fs_2"] / q["sigma0_2"] == pytest.approx(L1 / 4)
+    assert q["Fs_3"] / q["sigma0_3"] == pytest.approx(4 * L1) and q["sigma1_2"] == q["sigma1_3"] == 0.0
+    assert slave_conditions(q)[1].rhs == pytest.approx(slave_conditions(p)[1].rhs)
+    t = np.arange(0, 0.2, 1e-4)
+    u = 20 * np.sin(2 * np.pi * 10 * t)
+    y1 = slave_model().simulate(p, u)[:, 0]
+    y3 = model_of(q).simulate(q, u)[:, 0]
+    assert 0 < np.max(np.abs(y3 - y1)) <= 0.02 * np.ptp(y1)
