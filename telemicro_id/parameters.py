@@ -86,7 +86,6 @@ class ParameterSet(Mapping[str, float]):
                 f"missing {model} parameter(s) {missing}{_in(source)}: every one of {list(spec)} is needed"
             )
         self.model = model
-        self.spec = spec
         #: The slave family member these values describe (None for the master).
         self.structure = structure_of(spec) if model == "slave" else None
         self.source = source
@@ -122,6 +121,14 @@ class ParameterSet(Mapping[str, float]):
     def vector(self) -> list[float]:
         """Values in canonical order (the order of the CasADi parameter vector)."""
         return list(self._values.values())
+
+    @property
+    def spec(self) -> Mapping[str, ParameterSpec]:
+        """The specification these values are checked against (the slave's: its family member's).
+
+        Computed, not stored: a ParameterSet crosses process boundaries (multi-start, sweeps) by
+        pickle, and the contract's specifications are read-only mapping proxies."""
+        return SPECS[self.model] if self.structure is None else self.structure.spec
 
     def signs(self) -> tuple:
         """Per parameter +1.0, or -1.0 for a signed coefficient (bound ``"finite"``, e.g. K_quad)

@@ -146,3 +146,16 @@ def test_nested_start_keeps_the_smaller_fit_and_adds_small_undamped_elements():
     y1 = slave_model().simulate(p, u)[:, 0]
     y3 = model_of(q).simulate(q, u)[:, 0]
     assert 0 < np.max(np.abs(y3 - y1)) <= 0.02 * np.ptp(y1)
+
+
+def test_parameter_sets_cross_process_boundaries():
+    """Multi-start and sweeps send parameter sets to worker processes by pickle: the paper's and a
+    family member's come back equal, with their specification (a stored mapping proxy broke them)."""
+    import pickle
+
+    from telemicro_id.family import nested_start
+
+    p = paper_parameters("slave")
+    for x in (p, nested_start(p, SlaveStructure(2, "quadratic", 1)), paper_parameters("master")):
+        y = pickle.loads(pickle.dumps(x))
+        assert dict(y) == dict(x) and y.structure == x.structure and list(y.spec) == list(x.spec)
