@@ -267,7 +267,7 @@ def state_guess(model_name: str, exp: Experiment, params: ParameterSet, offset: 
         The trajectory and the offset guess.
     """
     y = exp.measurement
-    model = master_model() if model_name == "master" else slave_model()
+    model = master_model() if model_name == "master" else slave_model(0.0, params.structure)
     if states is None:
         U = inputs(exp, model.nu)
         if bias0:
@@ -308,13 +308,19 @@ def make_record(model_name: str, exp: Experiment, params: ParameterSet, offset: 
     if exp.model != model_name:
         raise ParameterError(f"{exp.path}: a {exp.kind} experiment belongs to the {exp.model} model, "
                              f"not to --model {model_name}")
-    k = step_kernels(model_name, exp.sample_time, abs_eps if model_name == "slave" else 0.0, bias=bias)
+    if model_name == "slave":
+        k = step_kernels(model_name, exp.sample_time, abs_eps, bias=bias, structure=params.structure,
+                         signs=params.signs())
+    else:
+        k = step_kernels(model_name, exp.sample_time, 0.0, bias=bias)
     X0, off0 = state_guess(model_name, exp, params, offset, x0=x0, states=states,
                            bias0=float(bias0) if bias else None)
     D = np.maximum(np.max(np.abs(X0), axis=1), 1e-300)
     D[0] = max(D[0], float(np.ptp(exp.measurement)))
     if model_name == "slave":
-        D[2] = max(D[2], 1e-3 * D[0])
+        n_in = params.structure.elements + params.structure.creep
+        # bristle and creep states (positions)
+        D[2:2 + n_in] = np.maximum(D[2:2 + n_in], 1e-3 * D[0])
     if bias:  # the bias in units of the voltage's range
         D[-1] = max(float(np.max(np.abs(exp.voltage))), abs(float(bias0)), 1e-3)
     O = max(float(np.max(np.abs(exp.measurement))), D[0])
