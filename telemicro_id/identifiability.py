@@ -229,6 +229,8 @@ def held_by_decision(result) -> list[str]:
         n = d["what"]
         if not d["fitted"] and n in names and n in fixed and n not in out:
             out.append(n)
+        if not d["fitted"] and n.startswith("Stribeck") and "Fc" in names and "Fc" not in out:
+            out.append("Fc")  # the curve held flat: a drop (Fc below Fs) at the held v_st
     return out
 
 
