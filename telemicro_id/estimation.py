@@ -24,7 +24,7 @@ import numpy as np
 
 from .equation_error import equation_error_start
 from .experiments import Experiment
-from .structure import held_by_structure
+from .structure import STRIBECK_GROUP, held_by_structure
 from .layout import DEFAULT_SPAN, SLAVE_FORCE_SCALE, ParameterLayout, make_layout
 from .models import master_model, slave_model
 from .parameters import ParameterError, ParameterSet
@@ -371,7 +371,7 @@ def _test(name: str, null: FitResult | None, alt: FitResult | None, k: int, extr
 
 
 #: The columns of each tested group (their estimates must be interior for the group to be kept).
-GROUP_COLUMNS = {"Stribeck curve (Fc/Fs, v_st)": ("Fc/Fs", "v_st"), "M2": ("M2",)}
+GROUP_COLUMNS = {STRIBECK_GROUP: ("Fc/Fs", "v_st"), "M2": ("M2",)}
 
 
 def _at_bound(res: FitResult, columns: Sequence[str]) -> list[str]:
@@ -600,7 +600,7 @@ def _stribeck_excited(current: ParameterLayout, starts, coarse, offs, abs_eps, s
     if not sd > UNSEEN_STD:
         return current, starts
     vmax = _record_velocities(coarse)[1]
-    decisions.append(Decision("Stribeck curve (Fc/Fs, v_st)", False,
+    decisions.append(Decision(STRIBECK_GROUP, False,
                               f"not excited by these records: at the data-based candidate with a drop the records see best "
                               f"(Fc/Fs = {drop.params['Fc'] / drop.params['Fs']:.2g}, v_st = {drop.params['v_st']:.3g} "
                               f"m/s) the 95 % interval of Fc/Fs would span a factor {_factor(std['Fc/Fs'])} "
@@ -678,7 +678,7 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
     # records not decimated (slow sampling, short records) are cheap per iteration: more of them
     it = min(max_iter, TEST_MAX_ITER if any(c.sample_time < 0.5e-3 for c in coarse) else 2 * TEST_MAX_ITER)
     vmax = _record_velocities(coarse)[1]
-    S, M = "Stribeck curve (Fc/Fs, v_st)", "M2"
+    S, M = STRIBECK_GROUP, "M2"
     _TRIED.clear()
     K = {S: 2, M: 1}
     groups = []

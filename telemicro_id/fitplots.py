@@ -32,7 +32,7 @@ def plot_fit(result):
     fig, axes = new_figure(n, 3, figsize=(14, 2.9 * n), squeeze=False)
     for i, exp in enumerate(result.experiments):
         y_hat = simulate_experiment(result.params, exp, x0=result.x0(i), offset=result.offsets[i],
-                                    bias=result.biases[i] if result.biases else 0.0)
+                                    bias=result.bias(i))
         si = "m" if exp.model == "slave" else "rad"
         scale, unit = si_scale(exp.measurement, si) if si == "m" else (1.0, "rad")
         ax = axes[i, 0]

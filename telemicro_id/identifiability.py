@@ -80,9 +80,8 @@ def sensitivities(result):
     out = []
     for e, exp in enumerate(result.experiments):
         offset = bool(result.extra.get("offset", [False] * len(result.experiments))[e])
-        bias = bool(any(result.extra.get("bias", [])))
         r = make_record(result.model, exp, result.params, offset, result.abs_eps, states=result.states[e],
-                        bias=bias, bias0=result.biases[e] if bias else 0.0)
+                        bias=result.estimates_bias, bias0=result.bias(e))
         out.append(record_sensitivities(r, theta, offset))
     return out
 
@@ -222,6 +221,8 @@ def held_by_decision(result) -> list[str]:
     result : FitResult
         A fit of :func:`telemicro_id.estimation.fit`.
     """
+    from .structure import STRIBECK_GROUP
+
     names = result.params.names
     fixed = set(result.layout.fixed)
     out = []
@@ -229,7 +230,7 @@ def held_by_decision(result) -> list[str]:
         n = d["what"]
         if not d["fitted"] and n in names and n in fixed and n not in out:
             out.append(n)
-        if not d["fitted"] and n.startswith("Stribeck") and "Fc" in names and "Fc" not in out:
+        if not d["fitted"] and n == STRIBECK_GROUP and "Fc" in names and "Fc" not in out:
             out.append("Fc")  # the curve held flat: a drop (Fc below Fs) at the held v_st
     return out
 

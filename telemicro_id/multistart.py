@@ -149,15 +149,11 @@ class StartRow:
     params: dict = field(default_factory=dict)
 
 
-def _bias(res: FitResult, i: int) -> float:
-    return res.biases[i] if res.biases else 0.0
-
-
 def _fitted_nrmse(res: FitResult) -> list[float]:
     """NRMSE of the fitted records (simulated from the estimated initial states, offsets)."""
     out = []
     for i, e in enumerate(res.experiments):
-        y_hat = simulate_experiment(res.params, e, x0=res.x0(i), offset=res.offsets[i], bias=_bias(res, i))
+        y_hat = simulate_experiment(res.params, e, x0=res.x0(i), offset=res.offsets[i], bias=res.bias(i))
         out.append(nrmse(e.measurement, y_hat))
     return out
 

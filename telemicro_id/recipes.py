@@ -143,7 +143,7 @@ def fit_report(res: FitResult, rep: Mapping, files: Sequence[str] | None = None)
                      "samples": len(e), "nrmse": r["nrmse"], "noise_rms": r["noise_rms"],
                      "offset": res.offsets[i] if res.extra.get("offset", [False] * len(res.experiments))[i] else None,
                      "initial_state": [float(v) for v in res.x0(i)],
-                     "bias": res.biases[i] if any(res.extra.get("bias", [])) else None,
+                     "bias": res.bias(i) if res.estimates_bias else None,
                      "residual_white": r["white"], "residual_autocorrelation_max": r["autocorrelation_max"],
                      "residual_input_correlation_max": r["cross_correlation_max"]})
     out = {

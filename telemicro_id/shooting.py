@@ -511,6 +511,21 @@ class FitResult:
         """
         return self.states[e][:, 0]
 
+    @property
+    def estimates_bias(self) -> bool:
+        """Whether the fit estimated an actuator bias per record (``fit(..., bias=True)``)."""
+        return bool(any(self.extra.get("bias", [])))
+
+    def bias(self, e: int) -> float:
+        """The estimated actuator bias of record ``e`` [V] (0 when none was estimated).
+
+        Parameters
+        ----------
+        e : int
+            Record index.
+        """
+        return self.biases[e] if self.biases else 0.0
+
     def identifiability(self) -> dict:
         """The identifiability report of :func:`telemicro_id.identifiability.analyse` (computed once)."""
         if "identifiability" not in self.extra:

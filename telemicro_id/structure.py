@@ -27,7 +27,8 @@ from scipy.stats import f as f_dist
 from .layout import SLAVE_FORCE_SCALE
 from .parameters import ParameterError, ParameterSet
 
-__all__ = ["UNSEEN_STD", "F_TEST_LEVEL", "Decision", "held_by_structure", "unexcited", "effective_samples",
+__all__ = ["UNSEEN_STD", "F_TEST_LEVEL", "STRIBECK_GROUP", "Decision",
+           "held_by_structure", "unexcited", "effective_samples",
            "f_test"]
 
 #: A free column whose predicted standard deviation (log scale) exceeds this is not excited by
@@ -35,6 +36,8 @@ __all__ = ["UNSEEN_STD", "F_TEST_LEVEL", "Decision", "held_by_structure", "unexc
 UNSEEN_STD = 3.0
 #: Level of the F-test that decides whether a group of parameters is fitted.
 F_TEST_LEVEL = 1e-3
+#: The name of the Stribeck group (Fc/Fs, v_st) in the structure decisions.
+STRIBECK_GROUP = "Stribeck curve (Fc/Fs, v_st)"
 
 
 @dataclass(frozen=True)
