@@ -35,8 +35,16 @@ def built(standin):
 
 
 def test_a_half_second_rig_stall_latches_the_safe_state_during_the_stall(built, tmp_path):
-    """The issue's command: the sim rig's read of cycle 100 takes 0.5 s."""
-    s = run(built, duration=1.0, log=tmp_path / "stall.csv", rig_options=["inject=stall@100:500000"])
+    """The issue's command: the sim rig's read of cycle 100 takes 0.5 s.
+
+    A run the machine itself stalled before cycle 100 (a 1 ms hiccup of this shared, non-real-time
+    machine latches the same safe state earlier: seen once at cycle 36 in a fresh-clone run) says
+    nothing about the injected stall: it is run again, at most three times in all."""
+    for _ in range(3):
+        s = run(built, duration=1.0, log=tmp_path / "stall.csv", rig_options=["inject=stall@100:500000"],
+                overwrite_log=True)
+        if not (s["safe_state"] and s["safe_state"]["cycle"] < 100):
+            break
     assert s["exit_code"] == EXIT_SAFE_STATE and s["stop_reason"] == "safe_state"
     st = s["safe_state"]
     m = re.fullmatch(WATCHDOG, st["reason"])
