@@ -62,9 +62,12 @@ int main(int argc, char **argv)
         fprintf(stderr, "%s\n", err);
         return 1;
     }
-    f = fopen(argv[4], "w");
+    char tmp[600];
+    snprintf(tmp, sizeof tmp, "%s.tmp", argv[4]);  /* whole file or none: the test polls for it */
+    f = fopen(tmp, "w");
     fprintf(f, "%d\n", tm_tuning_port(t));
     fclose(f);
+    rename(tmp, argv[4]);
     long long cycles = (long long)(atof(argv[3]) / 1e-4), events[16];
     int n_ev = 0;
     struct timespec next;
