@@ -263,8 +263,11 @@ def _cmd_fit(ns) -> int:
         raise ParameterError(f"--starts {ns.starts}: need at least 1 start")
     if ns.starts > 1 and model != "slave":
         raise ParameterError("--starts spreads LuGre start values: it needs --model slave")
+    member = _member_options(ns, model)
     try:
-        if ns.starts > 1:
+        if member is not None:
+            res = _fit_member(exps, init, member, stream, kw, ns.max_iter)
+        elif ns.starts > 1:
             from .multistart import multistart_fit
 
             res, _ = multistart_fit(exps, init, ns.starts, stream=stream, timeout=ns.start_timeout, **kw)
@@ -329,6 +332,58 @@ def _cmd_fit(ns) -> int:
               f"{ps['cost_unconstrained']:.6g} unconstrained ({100 * ps['cost_increase_relative']:+.3g} %)")
     print(f"solver: {res.status}, {res.iterations} iterations, {res.seconds:.2f} s; wrote {out}")
     return 0
+
+
+def _member_options(ns, model: str):
+    """``--elements / --asymmetry / --creep`` checked (exit 2 on a bad value); None for the paper's
+    slave (today's fit, unchanged)."""
+    from telemicro_contract.parameters import MAX_CREEP, MAX_ELEMENTS
+
+    from .family import parse_choice
+
+    elements = parse_choice("elements", ns.elements, MAX_ELEMENTS)
+    asymmetry = parse_choice("asymmetry", ns.asymmetry, 0, ("none", "quadratic"))
+    creep = parse_choice("creep", ns.creep, MAX_CREEP)
+    if (elements, asymmetry, creep) == (1, "none", 0):
+        return None
+    if model != "slave":
+        raise ParameterError("--elements / --asymmetry / --creep choose a slave model family member: they need "
+                             "slave records (--model slave)")
+    for flag, bad in (("--starts", ns.starts > 1), ("--rescale", bool(ns.rescale)), ("--passive", ns.passive)):
+        if bad:
+            raise ParameterError(f"{flag} applies to the paper's slave fit only: leave it out with "
+                                 "--elements / --asymmetry / --creep")
+    return elements, asymmetry, creep
+
+
+def _fit_member(exps, init, member, stream, kw, max_iter):
+    """The family fit (telemicro_id.family): the paper's slave, then the member (or ``auto``)."""
+    from telemicro_contract.parameters import SlaveStructure
+
+    from .estimation import fit
+    from .family import ELEMENTS_REFUSED, check_size, fit_member, format_selection, select
+    from .shooting import FitError
+
+    elements, asymmetry, creep = member
+    if elements not in (1, "auto"):
+        raise FitError(f"--elements {elements}: {ELEMENTS_REFUSED}")
+    if elements == "auto":
+        print("note: --elements auto: only N = 1 is a candidate (" + ELEMENTS_REFUSED.split(";")[0] + ")")
+
+    def base_fit(records):
+        return fit(records, "slave", init, stream=stream, **kw)
+
+    largest = SlaveStructure(1, "quadratic" if asymmetry == "auto" else asymmetry,
+                             2 if creep == "auto" else creep)
+    check_size(largest, exps, 8)
+    if "auto" in (asymmetry, creep):
+        st, res, rows = select(exps, base_fit, asymmetry, creep, max_iter=max_iter, stream=stream)
+        print(f"member chosen ({len(rows)} candidates fitted on the first 80 % of each record, scored on the "
+              "last 20 %; the lowest BIC within 1 % of the best held-back NRMSE, then refitted on the whole "
+              "records):")
+        print(format_selection(rows))
+        return res
+    return fit_member(base_fit(exps), SlaveStructure(1, asymmetry, creep), max_iter=max_iter, stream=stream)
 
 
 def _model_of(exps) -> str:
@@ -515,6 +570,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="slave: after the fit, scale every force-scale parameter (M2, B2, K2, K_prime, "
                         "sigma0, sigma1, sigma2, Fc, Fs) by one factor so that NAME = VALUE; the output is "
                         "unchanged (e.g. --rescale K2=3e5 after a fit that held M2 and let K2 float)")
+    f.add_argument("--elements", default="1", metavar="N|auto",
+                   help="slave: bristle elements (docs/model_family.md); 1 (default) is the paper's LuGre; "
+                        "N >= 2 is refused (exit 1: its fit does not converge, measured); auto: 1")
+    f.add_argument("--asymmetry", default="none", metavar="none|quadratic|auto",
+                   help="slave: the actuator force K'v (none, default) or K'v + K_quad v^2 (quadratic); auto: "
+                        "chosen by a held-back window and BIC (the table is printed)")
+    f.add_argument("--creep", default="none", metavar="none|M|auto",
+                   help="slave: M creep (Maxwell) elements k_cr_j, tau_cr_j (tau from a 0.3 ... 10 s grid); "
+                        "auto: 0 ... 2 chosen by a held-back window and BIC")
     f.add_argument("--out", required=True, help="parameter file to write (NAME.json)")
     f.add_argument("--plot", help="figure of measured vs fitted output, loop and residuals (PNG)")
     f.add_argument("--force", action="store_true", help="replace an existing --out / --plot")

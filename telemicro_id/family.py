@@ -17,12 +17,16 @@ history, commit "WIP family fit") gave starts that simulate at 100 % NRMSE.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Sequence
+
+import numpy as np
 
 from telemicro_contract.parameters import ParameterError, SlaveStructure
 
 from .experiments import Experiment
 from .parameters import ParameterSet
+from .simulate import nrmse
 
 __all__ = ["CREEP_TAUS", "LENGTH_STEPS", "NEW_SHARE", "parse_choice", "check_size", "nested_start"]
 
@@ -127,3 +131,452 @@ def nested_start(p: ParameterSet, structure: SlaveStructure, share: float = NEW_
         if k not in vals:
             vals[k], vals[t] = share * p["K2"], CREEP_TAUS[j % len(CREEP_TAUS)]
     return ParameterSet("slave", {n: vals[n] for n in structure.spec}, "family start")
+
+
+# ---------------------------------------------------------------------------------------------
+# The fit of a member: the paper's slave first, then the terms that enter the force balance
+# linearly (K_quad v^2, k_cr_j (q - w_j) at a chosen tau_cr_j) by linear least squares on the
+# output's sensitivities, then the output-error NLP from there (docs/model_family.md, "Fit").
+
+#: Log grid of creep time constants [s] the linear start chooses from (issue 15: 0.1 ... 10 s).
+TAU_GRID = (0.3, 1.0, 3.0, 10.0)
+#: Relative step of the finite-difference sensitivities of the linear start.
+SENS_STEP = 1e-3
+#: A base column whose output sensitivity is below this fraction of the largest one is not moved.
+WEAK = 1e-3
+#: Trust region of the refinement: every free column within this factor of the linear start.
+BOX = 10.0
+
+
+def member_set(base: ParameterSet, structure: SlaveStructure, values: dict | None = None) -> ParameterSet:
+    """``base`` (the paper's slave) as the member ``structure`` with the new terms at ``values``
+    (K_quad, k_cr_j default 0, tau_cr_j default :data:`TAU_GRID` in turn).
+
+    Parameters
+    ----------
+    base : ParameterSet
+        The paper's ten parameters (a member's further names are ignored).
+    structure : SlaveStructure
+        N = 1 with its asymmetric term and creep elements.
+    values : dict, optional
+        Values of the new names.
+    """
+    vals = {n: base[n] for n in SlaveStructure().spec}
+    vals.update({"K_quad": 0.0})
+    for j, (k, t) in enumerate(structure.creep_names):
+        vals[k], vals[t] = 0.0, TAU_GRID[j % len(TAU_GRID)]
+    vals.update(values or {})
+    return ParameterSet("slave", {n: vals[n] for n in structure.spec}, "family start")
+
+
+def _x0_member(x0: np.ndarray, structure: SlaveStructure) -> np.ndarray:
+    """The paper's state (q2, q2dot, z) extended to the member: new bristle states 0, creep
+    elements relaxed (w_j = q2)."""
+    x = np.zeros(len(structure.states))
+    x[:3] = x0[:3]
+    x[2 + structure.elements:] = x0[0]
+    return x
+
+
+def _outputs(p: ParameterSet, base, structure: SlaveStructure) -> list:
+    """The member's simulated outputs on the base fit's records, from its estimated initial
+    states, with its offsets."""
+    out = []
+    for e, exp in enumerate(base.experiments):
+        y = simulate_experiment_from(p, exp, _x0_member(base.x0(e), structure))
+        out.append(y + base.offsets[e])
+    return out
+
+
+def simulate_experiment_from(p: ParameterSet, exp: Experiment, x0) -> np.ndarray:
+    """:func:`telemicro_id.simulate.simulate_experiment` from the state ``x0`` (with its bias 0).
+
+    Parameters
+    ----------
+    p : ParameterSet
+        The member's parameters.
+    exp : Experiment
+        The record.
+    x0 : array_like
+        Initial state of the member.
+    """
+    from .simulate import simulate_experiment
+
+    return simulate_experiment(p, exp, x0=x0)
+
+
+@dataclass
+class LinearStart:
+    """The linear least-squares start of a member (:func:`linear_start`).
+
+    Attributes
+    ----------
+    params : ParameterSet
+        The member's start.
+    taus : tuple of float
+        The creep time constants chosen [s].
+    nrmse : list of float
+        Per record, the NRMSE of the linearised least-squares prediction (fraction).
+    rejected : list of tuple
+        Time-constant sets left out because a k_cr_j came out negative.
+    """
+
+    params: ParameterSet
+    taus: tuple
+    nrmse: list
+    rejected: list
+
+
+def linear_start(base, structure: SlaveStructure, taus: Sequence[float] | None = None) -> LinearStart:
+    """Start of a member with K_quad and creep from the paper's slave fit ``base``.
+
+    K_quad v^2 and, at a chosen tau_cr_j, k_cr_j (q2 - w_j) enter the force balance (5')
+    linearly; the fit's free columns move the output smoothly.  The output's sensitivities to
+    all of them (finite differences of the one model's simulation from the fit's initial states)
+    give one linear least-squares problem on the fit's residual, noise-normalised per record: its
+    solution is the start (a Gauss-Newton step from the paper's fit, K_quad and k_cr_j from 0).
+    Without ``taus`` the creep time constants are the best set of ``structure.creep`` values of
+    :data:`TAU_GRID` (up to the records' length) with every k_cr_j >= 0.
+
+    Parameters
+    ----------
+    base : FitResult
+        Fit of the paper's slave (:func:`telemicro_id.estimation.fit`).
+    structure : SlaveStructure
+        The member (N = 1).
+    taus : sequence of float, optional
+        Creep time constants [s] to hold.
+
+    Raises
+    ------
+    FitError
+        When no set of time constants gives every k_cr_j >= 0.
+    """
+    from itertools import combinations
+
+    from .shooting import FitError
+
+    if structure.elements != 1:
+        raise ParameterError(f"{structure.label}: the linear start adds K_quad and creep to one element only")
+    lay = base.layout
+    p0 = lay.values(base.s)
+    s0 = np.asarray(base.s, float)
+    plain = SlaveStructure(1, structure.asymmetry, 0)
+    y0 = _outputs(member_set(p0, plain), base, plain)
+    noise = base.extra.get("noise") or [1.0] * len(y0)
+    ymeas = np.concatenate([e.measurement / s for e, s in zip(base.experiments, noise)])
+    stack = lambda ys: np.concatenate([y / s for y, s in zip(ys, noise)])  # noqa: E731
+    r = ymeas - stack(y0)
+    cols, names = [], []
+    for j, c in enumerate(lay.columns):
+        d = np.zeros(lay.nf)
+        d[j] = SENS_STEP
+        up = _outputs(member_set(lay.values(s0 + d), plain), base, plain)
+        dn = _outputs(member_set(lay.values(s0 - d), plain), base, plain)
+        cols.append((stack(up) - stack(dn)) / (2 * SENS_STEP))
+        names.append(c.name)
+    # a column the output hardly sees (e.g. B2+sigma2 near 0) stays where the base fit left it
+    sizes = [float(np.linalg.norm(c)) for c in cols]
+    weak = [j for j, n in enumerate(sizes) if n < WEAK * max(sizes)]
+    for j in weak:
+        cols[j] = np.zeros_like(cols[j])
+    if structure.asymmetry == "quadratic":
+        vmax = max(float(np.max(np.abs(e.voltage))) for e in base.experiments)
+        dq = SENS_STEP * p0["K_prime"] / max(vmax, 1e-300)
+        up = _outputs(member_set(p0, plain, {"K_quad": dq}), base, plain)
+        dn = _outputs(member_set(p0, plain, {"K_quad": -dq}), base, plain)
+        cols.append((stack(up) - stack(dn)) / (2 * dq))
+        names.append("K_quad")
+    for e, exp in enumerate(base.experiments):
+        if base.extra.get("offset", [True] * len(y0))[e] or base.offsets[e] != 0.0:
+            cols.append(np.concatenate([np.full(len(x.measurement), 1.0 / s if i == e else 0.0)
+                                        for i, (x, s) in enumerate(zip(base.experiments, noise))]))
+            names.append(f"offset {exp.name}")
+    m = structure.creep
+    one = SlaveStructure(1, structure.asymmetry, 1)
+    longest = max(float(e.time[-1] - e.time[0]) for e in base.experiments)
+    grid = tuple(taus) if taus is not None else tuple(t for t in TAU_GRID if t <= longest / 2)
+    creep_cols = {}
+    for t in grid:
+        dk = SENS_STEP * p0["K2"]
+        yk = _outputs(member_set(p0, one, {"k_cr_1": dk, "tau_cr_1": t}), base, one)
+        creep_cols[t] = (stack(yk) - stack(_outputs(member_set(p0, one, {"tau_cr_1": t}), base, one))) / dk
+    best, rejected = None, []
+    sets = [tuple(taus)] if taus is not None else list(combinations(grid, m))
+    if m and not sets:
+        raise ParameterError(f"{structure.label}: {m} creep time constants from {list(TAU_GRID)} s do not fit in "
+                             f"records of {longest:g} s: give fewer creep elements or longer records")
+    for ts in sets:
+        A = np.column_stack(cols + [creep_cols[t] for t in ts])
+        scale = np.maximum(np.linalg.norm(A, axis=0), 1e-300)
+        th = np.linalg.lstsq(A / scale, r, rcond=None)[0] / scale
+        ks = th[len(cols):]
+        if np.any(ks < 0):
+            rejected.append(ts)
+            continue
+        res = float(np.linalg.norm(r - A @ th))
+        if best is None or res < best[0]:
+            best = (res, ts, th)
+    if best is None:
+        raise FitError(f"{structure.label}: no set of {m} creep time constants from {list(grid)} s gives every "
+                       "k_cr_j >= 0 on these records (the slow part of the residual is not creep towards the "
+                       "static stiffness): fit without creep (--creep none)")
+    _, ts, th = best
+    vals = {}
+    pb = lay.values(s0 + np.clip(th[:lay.nf], -np.log(BOX), np.log(BOX)))
+    if structure.asymmetry == "quadratic":
+        vals["K_quad"] = float(th[lay.nf])
+    for j, (k, t) in enumerate(structure.creep_names):
+        vals[k], vals[t] = float(th[len(cols) + j]), float(ts[j])
+    start = member_set(pb, structure, vals)
+    fitted = []
+    A = np.column_stack(cols + [creep_cols[t] for t in ts]) if ts else np.column_stack(cols)
+    lin = stack(y0) + A @ th
+    i = 0
+    for exp, s in zip(base.experiments, noise):
+        n = len(exp.measurement)
+        fitted.append(nrmse(exp.measurement, lin[i:i + n] * s))
+        i += n
+    return LinearStart(start, tuple(ts), fitted, rejected)
+
+
+def refine(base, start: ParameterSet, structure: SlaveStructure, *, max_iter: int = 300,
+           hessian: str = "gauss-newton", stream=None):
+    """The output-error NLP (:func:`telemicro_id.shooting.output_error_fit`) of the member from
+    its linear start: the base fit's columns plus K_quad and k_cr_j (tau_cr_j held), every
+    column within a factor :data:`BOX` of the start (a trust region by bounds: the lesson of
+    docs/model_family.md) and within the base fit's own bounds; k_cr_j > 0 (log scale), K_quad
+    keeps the sign the linear start gave it.
+
+    Parameters
+    ----------
+    base : FitResult
+        The paper's slave fit the start was made from.
+    start : ParameterSet
+        The member's start (:func:`linear_start`).
+    structure : SlaveStructure
+        The member.
+    max_iter : int, optional
+        IPOPT iterations.
+    hessian : {"gauss-newton", "exact"}, optional
+        Lagrangian Hessian.
+    stream : file, optional
+        Progress lines.
+
+    Returns
+    -------
+    FitResult
+    """
+    from dataclasses import replace
+
+    from .layout import Column, ParameterLayout
+    from .shooting import output_error_fit
+
+    lay = base.layout
+    cols = list(lay.columns)
+    new = ([("K_quad",)] if structure.asymmetry == "quadratic" else []) + [(k,) for k, _ in structure.creep_names]
+    cols += [Column(n[0], n) for n in new if start[n[0]] != 0.0]
+    box = np.log(BOX)
+    lo, hi = np.full(len(cols), -box), np.full(len(cols), box)
+    for j, c in enumerate(lay.columns):  # the base fit's own bounds, relative to the new reference
+        shift = np.log(c.value(start) / c.value(lay.reference))
+        lo[j], hi[j] = max(lo[j], lay.lower[j] - shift), min(hi[j], lay.upper[j] - shift)
+    layout = ParameterLayout("slave", start, tuple(cols), lo, hi)
+    offs = [bool(o) or b != 0.0 for o, b in zip(base.extra.get("offset", [False] * len(base.offsets)),
+                                               base.offsets)]
+    res = output_error_fit(base.experiments, layout, offset=offs, abs_eps=base.abs_eps,
+                           x0s=[_x0_member(base.x0(e), structure) for e in range(len(base.experiments))],
+                           max_iter=max_iter, hessian=hessian, stream=stream, label=structure.label)
+    res.extra["offset"] = offs
+    return replace(res, layout=layout)
+
+
+#: Share of each record held back by ``auto`` (its last part, never fitted by the candidates).
+HOLD_BACK = 0.2
+#: ``auto`` takes a member whose held-back NRMSE is within this factor of the best one's, with the
+#: lowest BIC among those.
+HELD_SLACK = 1.01
+#: Why ``--elements N >= 2`` is refused (measured, docs/model_family.md).
+ELEMENTS_REFUSED = ("the output-error NLP of N >= 2 bristle elements diverged or left the second element as a "
+                    "spring in every variant measured on piezo-dbo (docs/model_family.md, 'What was measured "
+                    "on the fit'); telemicro does not return such a fit: use --elements 1 (with --asymmetry "
+                    "and --creep)")
+
+
+def fit_member(base, structure: SlaveStructure, *, taus: Sequence[float] | None = None, max_iter: int = 300,
+               stream=None):
+    """Fit the member ``structure`` (N = 1) from the paper's slave fit ``base``: the linear start
+    (:func:`linear_start`), then :func:`refine`; the paper's member returns ``base``.
+
+    Parameters
+    ----------
+    base : FitResult
+        Fit of the paper's slave (:func:`telemicro_id.estimation.fit`) on the records.
+    structure : SlaveStructure
+        The member.
+    taus : sequence of float, optional
+        Creep time constants to hold (default: chosen from :data:`TAU_GRID`).
+    max_iter : int, optional
+        IPOPT iterations of the refinement.
+    stream : file, optional
+        Progress lines.
+
+    Raises
+    ------
+    FitError
+        When the refinement does not converge (``err.result`` holds its best point), or no creep
+        time constants give k_cr_j >= 0.
+    """
+    from telemicro_contract.conditions import slave_conditions
+
+    from .estimation import fit_quality
+    from .shooting import FitError
+
+    if structure.elements != 1:
+        raise FitError(f"--elements {structure.elements}: {ELEMENTS_REFUSED}")
+    if structure.is_paper:
+        return base
+    ls = linear_start(base, structure, taus)
+    res = refine(base, ls.params, structure, max_iter=max_iter, stream=stream)
+    res.notes = list(base.notes) + [
+        f"{structure.label}: linear start from the paper's slave fit (K_quad, k_cr_j by least squares on the "
+        f"output sensitivities, tau_cr = {list(ls.taus)} s; linearised NRMSE "
+        + ", ".join(f"{100 * v:.3f} %" for v in ls.nrmse) + "), refined within x" + f"{BOX:g} of it"]
+    res.stages = list(base.stages) + res.stages
+    res.extra["linear_start"] = {"taus": list(ls.taus), "nrmse": ls.nrmse, "rejected": [list(t) for t in ls.rejected]}
+    res.extra["hessian"] = "gauss-newton"
+    if res.success:
+        res.extra["conditions"] = [{"id": c.id, "passed": c.passed, "message": c.message}
+                                   for c in slave_conditions(res.params)]
+    res.extra["quality"] = fit_quality(res)
+    if not res.success:
+        raise FitError(f"{structure.label}: IPOPT did not converge from the linear start: {res.status} after "
+                       f"{res.iterations} iterations (best point kept in the error's result)", res)
+    return res
+
+
+def information(res) -> dict:
+    """Columns, misfit and information criteria of a fit: ``k`` free columns (with one offset and
+    one initial state set per record counted once each as in the NLP), ``n`` samples,
+    AIC = n ln(RSS/n) + 2k, BIC = n ln(RSS/n) + k ln n, RSS of the noise-normalised residual.
+
+    Parameters
+    ----------
+    res : FitResult
+        A fit.
+    """
+    n = int(sum(len(e) for e in res.experiments))
+    k = int(res.layout.nf) + int(sum(bool(o) for o in res.extra.get("offset", [])))
+    rss = 2.0 * n * float(res.extra.get("data_cost", res.cost))
+    ll = n * np.log(max(rss, 1e-300) / n)
+    return {"columns": k, "samples": n, "cost": float(res.cost), "aic": float(ll + 2 * k),
+            "bic": float(ll + k * np.log(n))}
+
+
+def held_back_nrmse(res, records: Sequence[Experiment], structure: SlaveStructure) -> list:
+    """Per record, the NRMSE of ``res`` on the part of the whole record after its fit window
+    (simulated from the fit's initial state through the fit window, with its offset).
+
+    Parameters
+    ----------
+    res : FitResult
+        A fit on the first parts of ``records``.
+    records : sequence of Experiment
+        The whole records, in the order of the fit's.
+    structure : SlaveStructure
+        The fit's member.
+    """
+    out = []
+    for e, (whole, part) in enumerate(zip(records, res.experiments)):
+        seg = whole.segment(part.time[0], float("inf"))
+        x0 = res.x0(e)
+        y = simulate_experiment_from(res.params, seg, x0) + res.offsets[e]
+        m = seg.time > part.time[-1]
+        out.append(nrmse(seg.measurement[m], y[m]))
+    return out
+
+
+def candidates(asymmetry, creep) -> list:
+    """The members ``auto`` chooses from: every asymmetry of ``asymmetry`` ("auto": none and
+    quadratic) with 0 ... ``creep`` creep elements ("auto": 0 ... 2), one element.
+
+    Parameters
+    ----------
+    asymmetry : str
+        "none", "quadratic" or "auto".
+    creep : int or str
+        A count or "auto".
+    """
+    asyms = ["none", "quadratic"] if asymmetry == "auto" else [asymmetry]
+    creeps = range(0, 3) if creep == "auto" else [creep]
+    return [SlaveStructure(1, a, c) for a in asyms for c in creeps]
+
+
+def select(experiments: Sequence[Experiment], base_fit, asymmetry, creep, *, max_iter: int = 300,
+           stream=None) -> tuple:
+    """``auto``: fit every candidate on the first (1 - :data:`HOLD_BACK`) of each record, score it
+    on the rest (held-back NRMSE) and by BIC; the chosen member is the one with the lowest BIC
+    among those within :data:`HELD_SLACK` of the best held-back NRMSE, then refitted on the whole
+    records.
+
+    Parameters
+    ----------
+    experiments : sequence of Experiment
+        The records.
+    base_fit : callable
+        ``base_fit(experiments) -> FitResult`` of the paper's slave (the fit's options applied).
+    asymmetry, creep
+        As given (see :func:`candidates`).
+    max_iter : int, optional
+        IPOPT iterations per refinement.
+    stream : file, optional
+        Progress lines.
+
+    Returns
+    -------
+    (SlaveStructure, FitResult on the whole records, table as a list of dict)
+    """
+    from .shooting import FitError
+
+    parts = [e.segment(e.time[0], e.time[0] + (1 - HOLD_BACK) * (e.time[-1] - e.time[0])) for e in experiments]
+    base = base_fit(parts)
+    rows = []
+    for st in candidates(asymmetry, creep):
+        row = {"member": st.label, "structure": st}
+        try:
+            r = fit_member(base, st, max_iter=max_iter, stream=stream)
+        except FitError as exc:
+            row.update(status=str(exc).split(":")[1].strip() if ":" in str(exc) else str(exc))
+            rows.append(row)
+            continue
+        held = held_back_nrmse(r, experiments, st)
+        row.update(information(r), held_back=float(np.sqrt(np.mean(np.square(held)))), status="converged")
+        rows.append(row)
+    ok = [r for r in rows if r["status"] == "converged"]
+    if not ok:
+        raise FitError("no candidate member converged:\n" + format_selection(rows))
+    best = min(r["held_back"] for r in ok)
+    chosen = min((r for r in ok if r["held_back"] <= HELD_SLACK * best), key=lambda r: r["bic"])
+    for r in rows:
+        r["chosen"] = r is chosen
+    st = chosen["structure"]
+    whole = base_fit(list(experiments))
+    return st, fit_member(whole, st, max_iter=max_iter, stream=stream), rows
+
+
+def format_selection(rows: list) -> str:
+    """The table ``auto`` chose from: member, columns, cost, held-back NRMSE, AIC, BIC.
+
+    Parameters
+    ----------
+    rows : list of dict
+        From :func:`select`.
+    """
+    lines = [f"{'member':<24} {'columns':>7} {'cost':>10} {'held-back NRMSE':>16} {'AIC':>11} {'BIC':>11}  status"]
+    for r in rows:
+        if r["status"] != "converged":
+            lines.append(f"{r['member']:<24} {'':>7} {'':>10} {'':>16} {'':>11} {'':>11}  {r['status']}")
+            continue
+        lines.append(f"{r['member']:<24} {r['columns']:>7d} {r['cost']:>10.4g} {100 * r['held_back']:>14.3f} % "
+                     f"{r['aic']:>11.1f} {r['bic']:>11.1f}  {'chosen' if r['chosen'] else ''}")
+    return "\n".join(lines)

@@ -76,7 +76,7 @@ def sensitivities(result):
     """
     from .records import make_record  # the same scaling as the fit
 
-    theta = np.log(np.maximum(np.asarray(result.params.vector()), 1e-300))
+    theta = np.log(np.maximum(np.abs(np.asarray(result.params.vector())), 1e-300))  # K_quad: log |p|, sign in the kernel
     out = []
     for e, exp in enumerate(result.experiments):
         offset = bool(result.extra.get("offset", [False] * len(result.experiments))[e])
