@@ -7,6 +7,7 @@ Sub-commands
 ``show``        validate experiment files and print what they hold (``--json`` for JSON)
 ``fit``         identify master or slave parameters from experiment files (IPOPT output-error fit)
 ``validate``    simulate a parameter file open loop on experiment files and print the NRMSE
+``compare``     several parameter files side by side on experiment files (NRMSE, fit %, AIC/BIC, floors)
 ``export``      the linearised model and the parameters of a parameter file as MATLAB data
 
 Exit status: 0 on success, 2 on bad input (one line naming the file or field and the fix, the
@@ -412,6 +413,33 @@ def _cmd_validate(ns) -> int:
     return 0
 
 
+def _cmd_compare(ns) -> int:
+    from .compare import compare, format_compare, plot_compare
+    from .figures import save_figure
+
+    models = [f for f in ns.files if Path(f).suffix in (".json", ".toml")]
+    ns.files = [f for f in ns.files if Path(f).suffix not in (".json", ".toml")]
+    if not models or not ns.files:
+        raise ParameterError("compare needs parameter files (.json/.toml) and experiment files (.csv/.mat), e.g. "
+                             "telemicro-id compare P1.json P2.json data/piezo-dbo/piezo_dbo_model.csv --score 20:40")
+    if ns.plot:
+        _figure_format(ns.plot)
+    outputs = Outputs([ns.plot], force=ns.force) if ns.plot else None
+    params = [load_parameters(f) for f in models]
+    exps = _load(ns)
+    score = _window(ns.score, "--score")
+    rows = compare(models, exps, score)
+    if ns.json:
+        print(json.dumps(rows, indent=2))
+    else:
+        print(format_compare(rows, exps, score))
+    if ns.plot:
+        with outputs:
+            save_figure(plot_compare(params, [Path(f).stem for f in models], exps[0], score), outputs.path(ns.plot))
+        print(f"wrote {ns.plot}")
+    return 0
+
+
 DESCRIPTION = """\
 Logged experiments and the models behind them: read a logger's or MATLAB's files, fit the master
 (eqs. (2)-(4)) or the LuGre slave (eqs. (5)-(6)) with IPOPT, validate a fit on other records,
@@ -421,6 +449,7 @@ commands:
   show FILE...               what each file holds, as understood in SI (columns, units, ranges)
   fit FILE... --out P.json   identify the parameters (the model from the files' kind)
   validate P.json FILE...    open-loop NRMSE of a parameter file on other records
+  compare P1.json P2.json... FILE...   models side by side: NRMSE, fit %, AIC/BIC, harmonic floors
   export P.json --out M.mat  the linearised model (A, B, C, D) and the parameters for MATLAB
   synth KIND --out DIR       synthetic experiments from a parameter set (the rig simulator)
   import-dbo SRC --out DIR   convert the measured piezo-dbo data set
@@ -602,6 +631,23 @@ def build_parser() -> argparse.ArgumentParser:
                    help="validate on a record even though it looks like a unit mistake")
     v.add_argument("--json", action="store_true", help="print JSON")
     v.set_defaults(func=_cmd_validate)
+
+    c = sub.add_parser("compare", parents=[common, loader],
+                       help="models side by side on records: NRMSE, fit %%, AIC/BIC, harmonic floors",
+                       description="Simulate each parameter file open loop on each record (as validate) and print "
+                                   "NRMSE, fit %% = 100 (1 - NRMSE), the parameters a fit estimated (k), AIC and BIC "
+                                   "on the scored window, and each sine record's harmonic floors (any linear model, "
+                                   "any paper slave, any periodic model), as MATLAB's compare.")
+    c.add_argument("files", nargs="+", metavar="FILE",
+                   help="parameter files (.json/.toml), then experiment files (.csv with .json, or .mat)")
+    c.add_argument("--score", metavar="START:STOP",
+                   help="simulate the whole file, score only this time window [s]")
+    c.add_argument("--plot", help="figure: measured vs each model over the scored window, and the residuals (PNG)")
+    c.add_argument("--force", action="store_true", help="replace an existing --plot")
+    c.add_argument("--accept-implausible", action="store_true",
+                   help="compare on a record even though it looks like a unit mistake")
+    c.add_argument("--json", action="store_true", help="print JSON")
+    c.set_defaults(func=_cmd_compare)
 
     x = sub.add_parser("export", parents=[common], help="the identified model for MATLAB (.mat)",
                        description="Write a parameter file's model as MATLAB data: the linearised state space "

@@ -496,6 +496,24 @@ def held_back_nrmse(res, records: Sequence[Experiment], structure: SlaveStructur
     return out
 
 
+def _refit_on(whole, parts: Sequence[Experiment]):
+    """The paper's slave fit ``whole`` refitted on the first parts of its records: one output-error
+    NLP with its columns, from its values and initial states."""
+    from .shooting import output_error_fit
+
+    offs = [bool(o) for o in whole.extra.get("offset", [False] * len(parts))]
+    res = output_error_fit(parts, whole.layout.rebase(whole.params), offset=offs, abs_eps=whole.abs_eps,
+                           x0s=[whole.x0(e) for e in range(len(parts))], hessian="gauss-newton",
+                           label="paper's slave on the first parts")
+    res.extra["offset"] = offs
+    if not res.success:
+        from .shooting import FitError
+
+        raise FitError(f"the paper's slave refitted on the first {100 * (1 - HOLD_BACK):g} % of the records did "
+                       f"not converge: {res.status}", res)
+    return res
+
+
 def candidates(asymmetry, creep) -> list:
     """The members ``auto`` chooses from: every asymmetry of ``asymmetry`` ("auto": none and
     quadratic) with 0 ... ``creep`` creep elements ("auto": 0 ... 2), one element.
@@ -515,7 +533,9 @@ def candidates(asymmetry, creep) -> list:
 def select(experiments: Sequence[Experiment], base_fit, asymmetry, creep, *, max_iter: int = 300,
            stream=None) -> tuple:
     """``auto``: fit every candidate on the first (1 - :data:`HOLD_BACK`) of each record, score it
-    on the rest (held-back NRMSE) and by BIC; the chosen member is the one with the lowest BIC
+    on the rest (held-back NRMSE) and by BIC (the paper's slave of the first parts is one NLP
+    from its fit on the whole records, with the same columns: its own staged fit diverged on
+    piezo-dbo 1-16.2 s); the chosen member is the one with the lowest BIC
     among those within :data:`HELD_SLACK` of the best held-back NRMSE, then refitted on the whole
     records.
 
@@ -538,8 +558,9 @@ def select(experiments: Sequence[Experiment], base_fit, asymmetry, creep, *, max
     """
     from .shooting import FitError
 
+    whole = base_fit(list(experiments))
     parts = [e.segment(e.time[0], e.time[0] + (1 - HOLD_BACK) * (e.time[-1] - e.time[0])) for e in experiments]
-    base = base_fit(parts)
+    base = _refit_on(whole, parts)
     rows = []
     for st in candidates(asymmetry, creep):
         row = {"member": st.label, "structure": st}
@@ -560,7 +581,6 @@ def select(experiments: Sequence[Experiment], base_fit, asymmetry, creep, *, max
     for r in rows:
         r["chosen"] = r is chosen
     st = chosen["structure"]
-    whole = base_fit(list(experiments))
     return st, fit_member(whole, st, max_iter=max_iter, stream=stream), rows
 
 

@@ -345,7 +345,8 @@ def analyse(result) -> dict:
             weak = any(abs(float(v @ t)) > 0.3 for v in weak_free)
             ident = bool(Z95 * rs <= REL_HALF_WIDTH and not weak)
             p = result.params[n]
-            params[n] = {"std": p * rs if math.isfinite(rs) else None, "ci95": ci95_log(p, rs), "fixed": False,
+            ci = ci95_log(p, rs)  # a signed K_quad < 0: |p| on log scale, the interval in increasing order
+            params[n] = {"std": abs(p) * rs if math.isfinite(rs) else None, "ci95": ci and sorted(ci), "fixed": False,
                          "identifiable": ident,
                          "status": "identifiable" if ident else
                          (f"poorly determined (95 % interval ±{100 * Z95 * rs:.3g} %)" if math.isfinite(rs)

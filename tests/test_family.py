@@ -159,3 +159,101 @@ def test_parameter_sets_cross_process_boundaries():
     for x in (p, nested_start(p, SlaveStructure(2, "quadratic", 1)), paper_parameters("master")):
         y = pickle.loads(pickle.dumps(x))
         assert dict(y) == dict(x) and y.structure == x.structure and list(y.spec) == list(x.spec)
+
+
+# --- the family fit (telemicro_id.family: linear start, refinement, auto, CLI) -------------------
+
+def _member_record(p, T=8.0, Ts=5e-3, noise=2e-8, seed=1):
+    """A biased 1 Hz sine 0 ... 3.6 V (as piezo-dbo) through the member p, with white sensor noise."""
+    from telemicro_id.experiments import Experiment
+
+    t = np.arange(int(round(T / Ts))) * Ts
+    v = 1.8 - 1.8 * np.cos(2 * np.pi * t)
+    y = model_of(p).simulate(p, v, Ts=Ts)[:, 0] + noise * np.random.default_rng(seed).standard_normal(len(t))
+    return Experiment("member", "slave_sine", t, v, y, Ts)
+
+
+@pytest.fixture(scope="module")
+def member_fit():
+    """Truth: the shipped piezo-dbo LuGre fit plus K_quad = -2 % K' /V and a creep element of 0.1 K2 at 1 s;
+    the paper's slave fitted to it (K2 held)."""
+    from telemicro_id.estimation import fit
+    from telemicro_id.family import member_set
+    from telemicro_id.parameters import load_parameters
+
+    p1 = load_parameters("data/parameters/piezo_dbo_lugre.json")
+    st = SlaveStructure(1, "quadratic", 1)
+    true = member_set(p1, st, {"K_quad": -0.02 * p1["K_prime"], "k_cr_1": 0.1 * p1["K2"], "tau_cr_1": 1.0})
+    e = _member_record(true)
+    return true, st, e, fit([e], "slave", init=p1, fix={"K2": p1["K2"]})
+
+
+def test_linear_start_and_refinement_recover_k_quad_and_creep(member_fit):
+    from telemicro_id.family import fit_member, linear_start
+
+    true, st, e, base = member_fit
+    assert base.cost > 50  # the paper's slave cannot explain it (noise floor 0.5)
+    ls = linear_start(base, st, taus=[1.0])
+    err = {k: ls.params[k] / true[k] - 1 for k in ("K_quad", "k_cr_1")}
+    assert abs(err["K_quad"]) < 0.10 and abs(err["k_cr_1"]) < 0.3, err  # measured -6.9 %, +21 %
+    r = fit_member(base, st, taus=[1.0])
+    err = {k: r.params[k] / true[k] - 1 for k in ("K_quad", "k_cr_1", "K_prime", "sigma0")}
+    assert abs(err["K_quad"]) < 0.02 and abs(err["k_cr_1"]) < 0.10, err  # measured +0.3 %, -6.0 %
+    assert abs(err["K_prime"]) < 0.01 and abs(err["sigma0"]) < 0.03, err
+    assert r.cost < 0.6  # the noise floor (0.5 for white noise of the record's level): measured 0.458
+    assert r.params["tau_cr_1"] == 1.0 and r.params.structure == st
+
+
+def test_linear_start_chooses_creep_time_constants_with_positive_stiffness(member_fit):
+    from telemicro_id.family import linear_start
+
+    true, st, e, base = member_fit
+    ls = linear_start(base, st)
+    assert ls.taus == (1.0,) and ls.params["k_cr_1"] > 0  # the truth's, from the grid 0.3, 1, 3 s
+    from telemicro_id.family import simulate_experiment_from
+    from telemicro_id.simulate import nrmse
+    y0 = simulate_experiment_from(base.params, e, base.x0(0)) + base.offsets[0]
+    assert ls.nrmse[0] < 0.35 * nrmse(e.measurement, y0)  # measured 0.53 % against 1.92 %
+
+
+def test_element_count_two_or_more_is_refused_with_the_reason(member_fit):
+    from telemicro_id.family import fit_member
+    from telemicro_id.shooting import FitError
+
+    with pytest.raises(FitError, match="N >= 2 .* diverged"):
+        fit_member(member_fit[3], SlaveStructure(2))
+
+
+def _cli(args, capsys):
+    from telemicro_id.cli import main
+
+    rc = main(args)
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--elements", "0"], "--elements 0: must be 1 ... 8"),
+    (["--elements", "x"], "expected auto or an integer"),
+    (["--creep", "9"], "--creep 9: must be 0 ... 4"),
+    (["--asymmetry", "cubic"], "--asymmetry 'cubic': expected auto or one of"),
+    (["--asymmetry", "quadratic", "--starts", "2"], "--starts applies to the paper's slave fit only"),
+])
+def test_fit_family_options_bad_input_exits_2(args, needle, tmp_path, capsys):
+    rc, out, err = _cli(["fit", "data/piezo-dbo/piezo_dbo_model.csv", "--out", str(tmp_path / "P.json"), *args],
+                        capsys)
+    assert rc == 2 and needle in err, err
+    assert not (tmp_path / "P.json").exists()
+
+
+def test_fit_elements_two_exits_1_with_the_reason(tmp_path, capsys):
+    rc, out, err = _cli(["fit", "data/piezo-dbo/piezo_dbo_model.csv", "--elements", "2",
+                         "--out", str(tmp_path / "P.json")], capsys)
+    assert rc == 1 and "N >= 2 bristle elements diverged" in err, err
+    assert not (tmp_path / "P.json").exists()
+
+
+def test_fit_member_too_large_for_the_record_exits_2(tmp_path, capsys):
+    rc, out, err = _cli(["fit", "data/piezo-dbo/piezo_dbo_model.csv", "--segment", "1:1.5", "--creep", "4",
+                         "--out", str(tmp_path / "P.json")], capsys)
+    assert rc == 2 and "too many for these records" in err, err
