@@ -257,3 +257,25 @@ def test_fit_member_too_large_for_the_record_exits_2(tmp_path, capsys):
     rc, out, err = _cli(["fit", "data/piezo-dbo/piezo_dbo_model.csv", "--segment", "1:1.5", "--creep", "4",
                          "--out", str(tmp_path / "P.json")], capsys)
     assert rc == 2 and "too many for these records" in err, err
+
+
+@pytest.mark.parametrize("k_quad, chosen", [(-0.02, "N=1 quadratic"), (0.0, "N=1")])
+def test_auto_picks_the_true_member(k_quad, chosen):
+    """A record of N = 1 + K_quad picks the quadratic member; a record of the paper's slave picks it."""
+    from telemicro_id.estimation import fit
+    from telemicro_id.family import member_set, select
+    from telemicro_id.parameters import load_parameters
+
+    p1 = load_parameters("data/parameters/piezo_dbo_lugre.json")
+    st = SlaveStructure(1, "quadratic" if k_quad else "none", 0)
+    true = member_set(p1, st, {"K_quad": k_quad * p1["K_prime"]})
+    e = _member_record(true, T=6.0, seed=2)
+    got, res, rows = select([e], lambda recs: fit(recs, "slave", init=p1, fix={"K2": p1["K2"]}), "auto", 0)
+    assert got.label == chosen, rows
+    assert [r["member"] for r in rows] == ["N=1", "N=1 quadratic"] and all(r["status"] == "converged" for r in rows)
+    held = {r["member"]: r["held_back"] for r in rows}
+    if k_quad:
+        assert held["N=1 quadratic"] < 0.3 * held["N=1"], held
+        assert res.params["K_quad"] == pytest.approx(true["K_quad"], rel=0.02)
+    else:
+        assert res.params.structure.is_paper
