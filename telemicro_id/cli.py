@@ -362,29 +362,24 @@ def _fit_member(exps, init, member, stream, kw, max_iter):
     from telemicro_contract.parameters import SlaveStructure
 
     from .estimation import fit
-    from .family import ELEMENTS_REFUSED, check_size, fit_member, format_selection, select
-    from .shooting import FitError
+    from .family import check_size, fit_member, format_selection, select
 
     elements, asymmetry, creep = member
-    if elements not in (1, "auto"):
-        raise FitError(f"--elements {elements}: {ELEMENTS_REFUSED}")
-    if elements == "auto":
-        print("note: --elements auto: only N = 1 is a candidate (" + ELEMENTS_REFUSED.split(";")[0] + ")")
 
     def base_fit(records):
         return fit(records, "slave", init, stream=stream, **kw)
 
-    largest = SlaveStructure(1, "quadratic" if asymmetry == "auto" else asymmetry,
+    largest = SlaveStructure(2 if elements == "auto" else elements, "quadratic" if asymmetry == "auto" else asymmetry,
                              2 if creep == "auto" else creep)
     check_size(largest, exps, 8)
-    if "auto" in (asymmetry, creep):
-        st, res, rows = select(exps, base_fit, asymmetry, creep, max_iter=max_iter, stream=stream)
+    if "auto" in (asymmetry, creep, elements):
+        st, res, rows = select(exps, base_fit, asymmetry, creep, elements, max_iter=max_iter, stream=stream)
         print(f"member chosen ({len(rows)} candidates fitted on the first 80 % of each record, scored on the "
               "last 20 %; the lowest BIC within 1 % of the best held-back NRMSE, then refitted on the whole "
               "records):")
         print(format_selection(rows))
         return res
-    return fit_member(base_fit(exps), SlaveStructure(1, asymmetry, creep), max_iter=max_iter, stream=stream)
+    return fit_member(base_fit(exps), SlaveStructure(elements, asymmetry, creep), max_iter=max_iter, stream=stream)
 
 
 def _model_of(exps) -> str:
@@ -601,7 +596,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "unchanged (e.g. --rescale K2=3e5 after a fit that held M2 and let K2 float)")
     f.add_argument("--elements", default="1", metavar="N|auto",
                    help="slave: bristle elements (docs/model_family.md); 1 (default) is the paper's LuGre; "
-                        "N >= 2 is refused (exit 1: its fit does not converge, measured); auto: 1")
+                        "N >= 2 from a nested start next to the one-element fit (exit 1 when it does not converge: "
+                        "measured on piezo-dbo, N = 2 converges, N = 4 does not); auto: 1 or 2")
     f.add_argument("--asymmetry", default="none", metavar="none|quadratic|auto",
                    help="slave: the actuator force K'v (none, default) or K'v + K_quad v^2 (quadratic); auto: "
                         "chosen by a held-back window and BIC (the table is printed)")

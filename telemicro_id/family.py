@@ -6,14 +6,14 @@ elements (generalized Maxwell-slip), an optional quadratic actuator term K_quad 
 
 What is here (tested): the parsing of ``--elements`` / ``--asymmetry`` / ``--creep`` values
 (:func:`parse_choice`), the refusal of a member too large for the records (:func:`check_size`),
-and the nested start of a larger member from a smaller member's fit (:func:`nested_start`).
+the fit of a member from the paper's slave fit -- K_quad and creep by linear least squares on the
+output sensitivities (:func:`linear_start`), the boxed output-error NLP from there
+(:func:`refine`, :func:`fit_member`), N >= 2 elements from the nested start
+(:func:`nested_start`, :func:`fit_elements`) -- and ``auto`` (:func:`select`: a held-back window
+and BIC).
 
-Not here yet (issue 15 item 2, measured in docs/model_family.md): a fit of N >= 2 on the measured
-piezo-dbo record.  The output-error NLP of :mod:`telemicro_id.shooting` from the nested start,
-with the smaller fit's columns plus the new ones, diverged (IPOPT Diverging_Iterates_Stopped) for
-N = 2, 3, 4 with the exact and the Gauss-Newton Hessian, from the simulated and from the
-measured-path state guess; an equation-error start over a dictionary of presliding lengths (git
-history, commit "WIP family fit") gave starts that simulate at 100 % NRMSE.
+Measured (docs/model_family.md): on piezo-dbo the quadratic term takes the unseen 20-40 s from
+2.00 % to 0.84 %; N = 2 converges there but gains nothing, N = 4 diverges (exit 1).
 """
 from __future__ import annotations
 
@@ -28,7 +28,9 @@ from .experiments import Experiment
 from .parameters import ParameterSet
 from .simulate import nrmse
 
-__all__ = ["CREEP_TAUS", "LENGTH_STEPS", "NEW_SHARE", "parse_choice", "check_size", "nested_start"]
+__all__ = ["CREEP_TAUS", "LENGTH_STEPS", "NEW_SHARE", "TAU_GRID", "BOX", "HOLD_BACK", "parse_choice", "check_size",
+           "nested_start", "member_set", "LinearStart", "linear_start", "refine", "fit_member", "fit_elements",
+           "information", "held_back_nrmse", "candidates", "select", "format_selection"]
 
 #: Start time constants of creep elements 1, 2, 3 ... [s] (the issue's 0.1 ... 10 s range).
 CREEP_TAUS = (2.0, 0.5, 10.0, 0.2)
@@ -169,13 +171,11 @@ def member_set(base: ParameterSet, structure: SlaveStructure, values: dict | Non
     return ParameterSet("slave", {n: vals[n] for n in structure.spec}, "family start")
 
 
-def _x0_member(x0: np.ndarray, structure: SlaveStructure) -> np.ndarray:
-    """The paper's state (q2, q2dot, z) extended to the member: new bristle states 0, creep
-    elements relaxed (w_j = q2)."""
-    x = np.zeros(len(structure.states))
-    x[:3] = x0[:3]
-    x[2 + structure.elements:] = x0[0]
-    return x
+def _x0_member(x0: np.ndarray, structure: SlaveStructure, of: SlaveStructure = SlaveStructure()) -> np.ndarray:
+    """The initial state ``x0`` of the member ``of`` extended to ``structure`` (by state name): new
+    bristle states 0, new creep elements relaxed (w_j = q2)."""
+    have = dict(zip(of.states, x0))
+    return np.array([have.get(n, x0[0] if n.startswith("w_cr") else 0.0) for n in structure.states])
 
 
 def _outputs(p: ParameterSet, base, structure: SlaveStructure) -> list:
@@ -343,7 +343,8 @@ def linear_start(base, structure: SlaveStructure, taus: Sequence[float] | None =
 def refine(base, start: ParameterSet, structure: SlaveStructure, *, max_iter: int = 300,
            hessian: str = "gauss-newton", stream=None):
     """The output-error NLP (:func:`telemicro_id.shooting.output_error_fit`) of the member from
-    its linear start: the base fit's columns plus K_quad and k_cr_j (tau_cr_j held), every
+    its start: the smaller fit's columns plus the member's new ones -- K_quad and k_cr_j (tau_cr_j
+    held), sigma0_i and Fs_i (moving Fc_i; sigma1_i held at 0) of new elements --, every
     column within a factor :data:`BOX` of the start (a trust region by bounds: the lesson of
     docs/model_family.md) and within the base fit's own bounds; k_cr_j > 0 (log scale), K_quad
     keeps the sign the linear start gave it.
@@ -351,9 +352,9 @@ def refine(base, start: ParameterSet, structure: SlaveStructure, *, max_iter: in
     Parameters
     ----------
     base : FitResult
-        The paper's slave fit the start was made from.
+        The smaller member's fit the start was made from.
     start : ParameterSet
-        The member's start (:func:`linear_start`).
+        The member's start (:func:`linear_start`, :func:`nested_start`).
     structure : SlaveStructure
         The member.
     max_iter : int, optional
@@ -374,8 +375,11 @@ def refine(base, start: ParameterSet, structure: SlaveStructure, *, max_iter: in
 
     lay = base.layout
     cols = list(lay.columns)
+    have = set(lay.free)
     new = ([("K_quad",)] if structure.asymmetry == "quadratic" else []) + [(k,) for k, _ in structure.creep_names]
-    cols += [Column(n[0], n) for n in new if start[n[0]] != 0.0]
+    for s0, s1, fc, fs in structure.element_names[1:]:  # sigma1_i held at 0: no damping need in (10)
+        new += [(s0,), (fs, fc)]
+    cols += [Column(n[0], n) for n in new if n[0] not in have and start[n[0]] != 0.0]
     box = np.log(BOX)
     lo, hi = np.full(len(cols), -box), np.full(len(cols), box)
     for j, c in enumerate(lay.columns):  # the base fit's own bounds, relative to the new reference
@@ -385,7 +389,8 @@ def refine(base, start: ParameterSet, structure: SlaveStructure, *, max_iter: in
     offs = [bool(o) or b != 0.0 for o, b in zip(base.extra.get("offset", [False] * len(base.offsets)),
                                                base.offsets)]
     res = output_error_fit(base.experiments, layout, offset=offs, abs_eps=base.abs_eps,
-                           x0s=[_x0_member(base.x0(e), structure) for e in range(len(base.experiments))],
+                           x0s=[_x0_member(base.x0(e), structure, base.params.structure)
+                                for e in range(len(base.experiments))],
                            max_iter=max_iter, hessian=hessian, stream=stream, label=structure.label)
     res.extra["offset"] = offs
     return replace(res, layout=layout)
@@ -396,17 +401,11 @@ HOLD_BACK = 0.2
 #: ``auto`` takes a member whose held-back NRMSE is within this factor of the best one's, with the
 #: lowest BIC among those.
 HELD_SLACK = 1.01
-#: Why ``--elements N >= 2`` is refused (measured, docs/model_family.md).
-ELEMENTS_REFUSED = ("the output-error NLP of N >= 2 bristle elements diverged or left the second element as a "
-                    "spring in every variant measured on piezo-dbo (docs/model_family.md, 'What was measured "
-                    "on the fit'); telemicro does not return such a fit: use --elements 1 (with --asymmetry "
-                    "and --creep)")
-
-
 def fit_member(base, structure: SlaveStructure, *, taus: Sequence[float] | None = None, max_iter: int = 300,
                stream=None):
-    """Fit the member ``structure`` (N = 1) from the paper's slave fit ``base``: the linear start
-    (:func:`linear_start`), then :func:`refine`; the paper's member returns ``base``.
+    """Fit the member ``structure`` from the paper's slave fit ``base``: the linear start
+    (:func:`linear_start`), then :func:`refine`; with N >= 2 elements then :func:`fit_elements`;
+    the paper's member returns ``base``.
 
     Parameters
     ----------
@@ -433,7 +432,9 @@ def fit_member(base, structure: SlaveStructure, *, taus: Sequence[float] | None 
     from .shooting import FitError
 
     if structure.elements != 1:
-        raise FitError(f"--elements {structure.elements}: {ELEMENTS_REFUSED}")
+        one = fit_member(base, SlaveStructure(1, structure.asymmetry, structure.creep), taus=taus,
+                         max_iter=max_iter, stream=stream)
+        return fit_elements(one, structure, max_iter=max_iter, stream=stream)
     if structure.is_paper:
         return base
     ls = linear_start(base, structure, taus)
@@ -452,6 +453,53 @@ def fit_member(base, structure: SlaveStructure, *, taus: Sequence[float] | None 
     if not res.success:
         raise FitError(f"{structure.label}: IPOPT did not converge from the linear start: {res.status} after "
                        f"{res.iterations} iterations (best point kept in the error's result)", res)
+    return res
+
+
+def fit_elements(one, structure: SlaveStructure, *, max_iter: int = 300, stream=None):
+    """N >= 2 bristle elements from the one-element member's fit ``one``: the nested start
+    (:func:`nested_start`, new elements of 1 % of element 1's levels, undamped, presliding
+    lengths :data:`LENGTH_STEPS` times element 1's), then one :func:`refine` (every column within
+    x :data:`BOX`).  Measured on piezo-dbo (docs/model_family.md): N = 2 converges, N = 4 diverges.
+
+    Parameters
+    ----------
+    one : FitResult
+        Fit of the member with one element (same asymmetry and creep).
+    structure : SlaveStructure
+        The member with N >= 2.
+    max_iter : int, optional
+        IPOPT iterations.
+    stream : file, optional
+        Progress lines.
+
+    Raises
+    ------
+    FitError
+        When the NLP does not converge (``err.result`` holds its best point).
+    """
+    from telemicro_contract.conditions import slave_conditions
+
+    from .estimation import fit_quality
+    from .shooting import FitError
+
+    start = nested_start(one.params, structure)
+    res = refine(one, start, structure, max_iter=max_iter, stream=stream)
+    lengths = [res.params[fs] / res.params[s0] for s0, _, _, fs in structure.element_names]
+    res.notes = list(one.notes) + [
+        f"{structure.label}: nested start from the one-element fit (new elements {100 * NEW_SHARE:g} % of element "
+        f"1, undamped), refined within x{BOX:g} of it; presliding lengths Fs_i/sigma0_i = "
+        + ", ".join(f"{v:.3g}" for v in lengths) + " m"]
+    res.stages = list(one.stages) + res.stages
+    res.extra["hessian"] = "gauss-newton"
+    if res.success:
+        res.extra["conditions"] = [{"id": c.id, "passed": c.passed, "message": c.message}
+                                   for c in slave_conditions(res.params)]
+    res.extra["quality"] = fit_quality(res)
+    if not res.success:
+        raise FitError(f"{structure.label}: IPOPT did not converge from the nested start: {res.status} after "
+                       f"{res.iterations} iterations (measured on piezo-dbo: N = 2 converges, N = 4 diverges; "
+                       "docs/model_family.md)", res)
     return res
 
 
@@ -514,9 +562,10 @@ def _refit_on(whole, parts: Sequence[Experiment]):
     return res
 
 
-def candidates(asymmetry, creep) -> list:
+def candidates(asymmetry, creep, elements=1) -> list:
     """The members ``auto`` chooses from: every asymmetry of ``asymmetry`` ("auto": none and
-    quadratic) with 0 ... ``creep`` creep elements ("auto": 0 ... 2), one element.
+    quadratic) with 0 ... ``creep`` creep elements ("auto": 0 ... 2) and 1 ... ``elements``
+    bristle elements ("auto": 1 and 2).
 
     Parameters
     ----------
@@ -524,13 +573,16 @@ def candidates(asymmetry, creep) -> list:
         "none", "quadratic" or "auto".
     creep : int or str
         A count or "auto".
+    elements : int or str, optional
+        A count or "auto".
     """
     asyms = ["none", "quadratic"] if asymmetry == "auto" else [asymmetry]
     creeps = range(0, 3) if creep == "auto" else [creep]
-    return [SlaveStructure(1, a, c) for a in asyms for c in creeps]
+    ns = (1, 2) if elements == "auto" else (elements,)
+    return [SlaveStructure(n, a, c) for n in ns for a in asyms for c in creeps]
 
 
-def select(experiments: Sequence[Experiment], base_fit, asymmetry, creep, *, max_iter: int = 300,
+def select(experiments: Sequence[Experiment], base_fit, asymmetry, creep, elements=1, *, max_iter: int = 300,
            stream=None) -> tuple:
     """``auto``: fit every candidate on the first (1 - :data:`HOLD_BACK`) of each record, score it
     on the rest (held-back NRMSE) and by BIC (the paper's slave of the first parts is one NLP
@@ -545,7 +597,7 @@ def select(experiments: Sequence[Experiment], base_fit, asymmetry, creep, *, max
         The records.
     base_fit : callable
         ``base_fit(experiments) -> FitResult`` of the paper's slave (the fit's options applied).
-    asymmetry, creep
+    asymmetry, creep, elements
         As given (see :func:`candidates`).
     max_iter : int, optional
         IPOPT iterations per refinement.
@@ -561,11 +613,14 @@ def select(experiments: Sequence[Experiment], base_fit, asymmetry, creep, *, max
     whole = base_fit(list(experiments))
     parts = [e.segment(e.time[0], e.time[0] + (1 - HOLD_BACK) * (e.time[-1] - e.time[0])) for e in experiments]
     base = _refit_on(whole, parts)
-    rows = []
-    for st in candidates(asymmetry, creep):
+    rows, ones = [], {}
+    for st in candidates(asymmetry, creep, elements):
         row = {"member": st.label, "structure": st}
+        key = (st.asymmetry, st.creep)
         try:
-            r = fit_member(base, st, max_iter=max_iter, stream=stream)
+            if st.elements == 1 or key not in ones:
+                ones[key] = fit_member(base, SlaveStructure(1, *key), max_iter=max_iter, stream=stream)
+            r = ones[key] if st.elements == 1 else fit_elements(ones[key], st, max_iter=max_iter, stream=stream)
         except FitError as exc:
             row.update(status=str(exc).split(":")[1].strip() if ":" in str(exc) else str(exc))
             rows.append(row)

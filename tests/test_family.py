@@ -216,12 +216,19 @@ def test_linear_start_chooses_creep_time_constants_with_positive_stiffness(membe
     assert ls.nrmse[0] < 0.35 * nrmse(e.measurement, y0)  # measured 0.53 % against 1.92 %
 
 
-def test_element_count_two_or_more_is_refused_with_the_reason(member_fit):
-    from telemicro_id.family import fit_member
+def test_two_elements_that_do_not_converge_say_so(member_fit):
+    """N >= 2 from the nested start next to the one-element member: an NLP that stops short raises
+    FitError with the reason (never a result).  (Whether it converges is measured in
+    docs/model_family.md: on piezo-dbo N = 2 does, N = 4 does not; on this record N = 2 runs into
+    the iteration limit -- 90 s, too long for the suite.)"""
+    from telemicro_id.family import fit_elements, fit_member
     from telemicro_id.shooting import FitError
 
-    with pytest.raises(FitError, match="N >= 2 .* diverged"):
-        fit_member(member_fit[3], SlaveStructure(2))
+    true, st, e, base = member_fit
+    one = fit_member(base, st, taus=[1.0])
+    with pytest.raises(FitError, match="N=2 quadratic creep=1: IPOPT did not converge from the nested start") as ei:
+        fit_elements(one, SlaveStructure(2, "quadratic", 1), max_iter=2)
+    assert ei.value.result.params.structure == SlaveStructure(2, "quadratic", 1)
 
 
 def _cli(args, capsys):
@@ -243,13 +250,6 @@ def test_fit_family_options_bad_input_exits_2(args, needle, tmp_path, capsys):
     rc, out, err = _cli(["fit", "data/piezo-dbo/piezo_dbo_model.csv", "--out", str(tmp_path / "P.json"), *args],
                         capsys)
     assert rc == 2 and needle in err, err
-    assert not (tmp_path / "P.json").exists()
-
-
-def test_fit_elements_two_exits_1_with_the_reason(tmp_path, capsys):
-    rc, out, err = _cli(["fit", "data/piezo-dbo/piezo_dbo_model.csv", "--elements", "2",
-                         "--out", str(tmp_path / "P.json")], capsys)
-    assert rc == 1 and "N >= 2 bristle elements diverged" in err, err
     assert not (tmp_path / "P.json").exists()
 
 
