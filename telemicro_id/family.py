@@ -426,11 +426,6 @@ def fit_member(base, structure: SlaveStructure, *, taus: Sequence[float] | None 
         When the refinement does not converge (``err.result`` holds its best point), or no creep
         time constants give k_cr_j >= 0.
     """
-    from telemicro_contract.conditions import slave_conditions
-
-    from .estimation import fit_quality
-    from .shooting import FitError
-
     if structure.elements != 1:
         one = fit_member(base, SlaveStructure(1, structure.asymmetry, structure.creep), taus=taus,
                          max_iter=max_iter, stream=stream)
@@ -443,16 +438,27 @@ def fit_member(base, structure: SlaveStructure, *, taus: Sequence[float] | None 
         f"{structure.label}: linear start from the paper's slave fit (K_quad, k_cr_j by least squares on the "
         f"output sensitivities, tau_cr = {list(ls.taus)} s; linearised NRMSE "
         + ", ".join(f"{100 * v:.3f} %" for v in ls.nrmse) + "), refined within x" + f"{BOX:g} of it"]
-    res.stages = list(base.stages) + res.stages
     res.extra["linear_start"] = {"taus": list(ls.taus), "nrmse": ls.nrmse, "rejected": [list(t) for t in ls.rejected]}
+    return _finish(res, base, structure, "the linear start", "best point kept in the error's result")
+
+
+def _finish(res, smaller, structure: SlaveStructure, start: str, hint: str):
+    """Bookkeeping of a member's fit: the smaller fit's stages first, the gate's conditions, the
+    residual's quality; FitError naming ``start`` and ``hint`` when the NLP did not converge."""
+    from telemicro_contract.conditions import slave_conditions
+
+    from .estimation import fit_quality
+    from .shooting import FitError
+
+    res.stages = list(smaller.stages) + res.stages
     res.extra["hessian"] = "gauss-newton"
     if res.success:
         res.extra["conditions"] = [{"id": c.id, "passed": c.passed, "message": c.message}
                                    for c in slave_conditions(res.params)]
     res.extra["quality"] = fit_quality(res)
     if not res.success:
-        raise FitError(f"{structure.label}: IPOPT did not converge from the linear start: {res.status} after "
-                       f"{res.iterations} iterations (best point kept in the error's result)", res)
+        raise FitError(f"{structure.label}: IPOPT did not converge from {start}: {res.status} after "
+                       f"{res.iterations} iterations ({hint})", res)
     return res
 
 
@@ -478,11 +484,6 @@ def fit_elements(one, structure: SlaveStructure, *, max_iter: int = 300, stream=
     FitError
         When the NLP does not converge (``err.result`` holds its best point).
     """
-    from telemicro_contract.conditions import slave_conditions
-
-    from .estimation import fit_quality
-    from .shooting import FitError
-
     start = nested_start(one.params, structure)
     res = refine(one, start, structure, max_iter=max_iter, stream=stream)
     lengths = [res.params[fs] / res.params[s0] for s0, _, _, fs in structure.element_names]
@@ -490,17 +491,8 @@ def fit_elements(one, structure: SlaveStructure, *, max_iter: int = 300, stream=
         f"{structure.label}: nested start from the one-element fit (new elements {100 * NEW_SHARE:g} % of element "
         f"1, undamped), refined within x{BOX:g} of it; presliding lengths Fs_i/sigma0_i = "
         + ", ".join(f"{v:.3g}" for v in lengths) + " m"]
-    res.stages = list(one.stages) + res.stages
-    res.extra["hessian"] = "gauss-newton"
-    if res.success:
-        res.extra["conditions"] = [{"id": c.id, "passed": c.passed, "message": c.message}
-                                   for c in slave_conditions(res.params)]
-    res.extra["quality"] = fit_quality(res)
-    if not res.success:
-        raise FitError(f"{structure.label}: IPOPT did not converge from the nested start: {res.status} after "
-                       f"{res.iterations} iterations (measured on piezo-dbo: N = 2 converges, N = 4 diverges; "
-                       "docs/model_family.md)", res)
-    return res
+    return _finish(res, one, structure, "the nested start",
+                   "measured on piezo-dbo: N = 2 converges, N = 4 diverges; docs/model_family.md")
 
 
 def information(res) -> dict:
