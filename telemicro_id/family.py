@@ -26,7 +26,7 @@ from telemicro_contract.parameters import ParameterError, SlaveStructure
 
 from .experiments import Experiment
 from .parameters import ParameterSet
-from .simulate import nrmse
+from .simulate import nrmse, simulate_experiment
 
 __all__ = ["CREEP_TAUS", "LENGTH_STEPS", "NEW_SHARE", "TAU_GRID", "BOX", "HOLD_BACK", "parse_choice", "check_size",
            "nested_start", "member_set", "LinearStart", "linear_start", "refine", "fit_member", "fit_elements",
@@ -183,26 +183,9 @@ def _outputs(p: ParameterSet, base, structure: SlaveStructure) -> list:
     states, with its offsets."""
     out = []
     for e, exp in enumerate(base.experiments):
-        y = simulate_experiment_from(p, exp, _x0_member(base.x0(e), structure))
+        y = simulate_experiment(p, exp, x0=_x0_member(base.x0(e), structure))
         out.append(y + base.offsets[e])
     return out
-
-
-def simulate_experiment_from(p: ParameterSet, exp: Experiment, x0) -> np.ndarray:
-    """:func:`telemicro_id.simulate.simulate_experiment` from the state ``x0`` (with its bias 0).
-
-    Parameters
-    ----------
-    p : ParameterSet
-        The member's parameters.
-    exp : Experiment
-        The record.
-    x0 : array_like
-        Initial state of the member.
-    """
-    from .simulate import simulate_experiment
-
-    return simulate_experiment(p, exp, x0=x0)
 
 
 @dataclass
@@ -451,6 +434,8 @@ def _finish(res, smaller, structure: SlaveStructure, start: str, hint: str):
     from .shooting import FitError
 
     res.stages = list(smaller.stages) + res.stages
+    res.iterations = sum(st["iterations"] for st in res.stages)
+    res.seconds = sum(st["seconds"] for st in res.stages)
     res.extra["hessian"] = "gauss-newton"
     if res.success:
         res.extra["conditions"] = [{"id": c.id, "passed": c.passed, "message": c.message}
@@ -530,7 +515,7 @@ def held_back_nrmse(res, records: Sequence[Experiment], structure: SlaveStructur
     for e, (whole, part) in enumerate(zip(records, res.experiments)):
         seg = whole.segment(part.time[0], float("inf"))
         x0 = res.x0(e)
-        y = simulate_experiment_from(res.params, seg, x0) + res.offsets[e]
+        y = simulate_experiment(res.params, seg, x0=x0) + res.offsets[e]
         m = seg.time > part.time[-1]
         out.append(nrmse(seg.measurement[m], y[m]))
     return out

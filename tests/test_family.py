@@ -210,9 +210,8 @@ def test_linear_start_chooses_creep_time_constants_with_positive_stiffness(membe
     true, st, e, base = member_fit
     ls = linear_start(base, st)
     assert ls.taus == (1.0,) and ls.params["k_cr_1"] > 0  # the truth's, from the grid 0.3, 1, 3 s
-    from telemicro_id.family import simulate_experiment_from
-    from telemicro_id.simulate import nrmse
-    y0 = simulate_experiment_from(base.params, e, base.x0(0)) + base.offsets[0]
+    from telemicro_id.simulate import nrmse, simulate_experiment
+    y0 = simulate_experiment(base.params, e, x0=base.x0(0)) + base.offsets[0]
     assert ls.nrmse[0] < 0.35 * nrmse(e.measurement, y0)  # measured 0.53 % against 1.92 %
 
 
