@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from types import MappingProxyType
 
+from .parameters import SLAVE_SPEC, SlaveStructure
+
 __all__ = [
     "MEAS_NAMES",
     "MEAS_UNITS",
@@ -26,6 +28,10 @@ __all__ = [
     "DIAG_NAMES",
     "MASTER_VOLTAGE_RANGE",
     "SLAVE_VOLTAGE_RANGE",
+    "family_believed_names",
+    "plant_state_names",
+    "state_names",
+    "parameter_names",
 ]
 
 #: The controller's measurement input, in order: master angle, slave position, operator and
@@ -109,6 +115,62 @@ DIAG_NAMES = (
 )
 
 
+def family_believed_names(structure: SlaveStructure | None = None) -> tuple:
+    """The slave names a family member adds to :data:`BELIEVED_NAMES` (docs/model_family.md).
+
+    Elements 2 ... N, ``K_quad``, the creep elements, in the order of the member's
+    specification; none for the paper's slave.  The controller believes their identified values
+    (``[uncertainty]`` takes only :data:`BELIEVED_NAMES`).
+
+    Parameters
+    ----------
+    structure : SlaveStructure, optional
+        The family member (default the paper's).
+    """
+    s = structure or SlaveStructure()
+    return tuple(n for n in s.spec if n not in SLAVE_SPEC)
+
+
+def plant_state_names(structure: SlaveStructure | None = None) -> tuple:
+    """The closed-loop plant's state for a family member: theta, omega, then the slave's states.
+
+    :data:`PLANT_STATE_NAMES` for the paper's slave; z_2 ... z_N, w_cr_1 ... w_cr_m follow
+    (``SlaveStructure.states``).
+
+    Parameters
+    ----------
+    structure : SlaveStructure, optional
+        The family member (default the paper's).
+    """
+    return ("theta", "omega") + (structure or SlaveStructure()).states
+
+
+def state_names(structure: SlaveStructure | None = None) -> tuple:
+    """The controller's state for a family member: :data:`STATE_NAMES`, then one observer state per
+    further slave state (``z_2_hat`` ... ``z_N_hat``, ``w_cr_1_hat`` ...), appended so that every
+    entry of the paper's layout keeps its index.
+
+    Parameters
+    ----------
+    structure : SlaveStructure, optional
+        The family member (default the paper's).
+    """
+    s = structure or SlaveStructure()
+    return STATE_NAMES + tuple(f"{n}_hat" for n in s.states[3:])
+
+
+def parameter_names(structure: SlaveStructure | None = None) -> tuple:
+    """The controller's ``par`` for a family member: :data:`PARAMETER_NAMES`, then the believed values
+    of :func:`family_believed_names` (``sigma0_2_hat`` ..., ``K_quad_hat``, ``k_cr_1_hat``, ...).
+
+    Parameters
+    ----------
+    structure : SlaveStructure, optional
+        The family member (default the paper's).
+    """
+    return PARAMETER_NAMES + tuple(f"{n}_hat" for n in family_believed_names(structure))
+
+
 def _validate() -> None:
     for names in (MEAS_NAMES, CMD_NAMES, OUT_NAMES, PLANT_STATE_NAMES, STATE_NAMES, PARAMETER_NAMES,
                   DIAG_NAMES, BELIEVED_NAMES):
@@ -117,6 +179,8 @@ def _validate() -> None:
     assert set(MEAS_UNITS) == set(MEAS_NAMES)
     for lo, hi in (MASTER_VOLTAGE_RANGE, SLAVE_VOLTAGE_RANGE):
         assert lo < 0 < hi
+    assert (state_names(), parameter_names(), plant_state_names()) == (STATE_NAMES, PARAMETER_NAMES,
+                                                                      PLANT_STATE_NAMES)
 
 
 _validate()

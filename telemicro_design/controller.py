@@ -38,9 +38,11 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from telemicro_contract.parameters import SlaveStructure
 from telemicro_contract.signals import (CMD_NAMES, DIAG_NAMES, FLYWHEEL_NAMES, MEAS_NAMES, PARAMETER_NAMES,
-                                        STATE_NAMES, believed_parameter)
-from telemicro_id.models import lugre_force, lugre_z_dot
+                                        STATE_NAMES, believed_parameter, family_believed_names, parameter_names,
+                                        state_names)
+from telemicro_id.models import creep_force, element_parameters, hysteresis_force, lugre_force, lugre_z_dot
 
 from .decomposition import decompose, to_locked_shape, to_master_slave
 from .filters import lowpass_coefficient, lowpass_update
@@ -60,6 +62,9 @@ __all__ = [
     "controller_initial_state",
     "flywheel_energy_bound",
     "named",
+    "state_names",
+    "parameter_names",
+    "actuator_inverse",
 ]
 
 
@@ -76,7 +81,8 @@ def controller_parameters(design) -> np.ndarray:
     Returns
     -------
     numpy.ndarray
-        len(PARAMETER_NAMES) values.
+        len(PARAMETER_NAMES) values; for a family member (docs/model_family.md)
+        len(parameter_names(design.structure)), the member's believed values appended.
     """
     b = design.believed
     c = design.controller
@@ -85,12 +91,14 @@ def controller_parameters(design) -> np.ndarray:
     opts = design.options
     Ts = float(design.sample_time)
     m = design.master
+    family = family_believed_names(design.structure)
     values = {
         "Ts": Ts,
         "k_f": design.k_f,
         "position_scale": design.k_p * m["L_eff"],
         "K_torque": m["k"] * m["J"],
-        **{believed_parameter(k): b[k] for k in b},
+        **{believed_parameter(k): b[k] for k in b if k not in family},
+        **{f"{k}_hat": b[k] for k in family},
         **{k: c[k] for k in ("Kp", "Kv", "M_L_des", "B_L_des", "K_L_des", "epsilon", "gamma",
                              "delta_v")},
         "F_E_hat_max": bo["F_E_hat_max"],
@@ -105,7 +113,7 @@ def controller_parameters(design) -> np.ndarray:
         "v_slave_min": opts["slave_voltage_min"],
         "v_slave_max": opts["slave_voltage_max"],
     }
-    return np.array([float(values[n]) for n in PARAMETER_NAMES])
+    return np.array([float(values[n]) for n in parameter_names(design.structure)])
 
 
 def controller_initial_state(design, theta0: float = 0.0, q20: float = 0.0) -> np.ndarray:
@@ -123,12 +131,12 @@ def controller_initial_state(design, theta0: float = 0.0, q20: float = 0.0) -> n
     q20 : float, optional
         Slave position at t = 0 [m].
     """
-    x = dict.fromkeys(STATE_NAMES, 0.0)
+    x = dict.fromkeys(state_names(design.structure), 0.0)
     x["Q1_prev"] = design.k_p * design.master["L_eff"] * theta0
     x["q2_prev"] = q20
     for n in FLYWHEEL_NAMES:
         x[f"xf_{n}"] = design.flywheels[n]["x0"]
-    return np.array([x[n] for n in STATE_NAMES])
+    return np.array([x[n] for n in state_names(design.structure)])
 
 
 def flywheel_energy_bound(design) -> float:
@@ -142,10 +150,66 @@ def flywheel_energy_bound(design) -> float:
     return float(sum(0.5 * f["M_f"] * f["x0"] ** 2 for f in design.flywheels.values()))
 
 
-def _controller_expressions(meas, state, par):
+def actuator_inverse(u, K_prime, K_quad):
+    """v = phi^-1(u) of phi(v) = K' v + K_quad v^2 on its increasing branch, and whether u is out of reach.
+
+    The root of K_quad v^2 + K' v - u = 0 with phi'(v) = K' + 2 K_quad v > 0, written
+    v = 2 u/(K' + sqrt(K'^2 + 4 K_quad u)) (no cancellation, K_quad = 0 gives u/K').  A force beyond
+    the extremum of phi (K'^2 + 4 K_quad u < 0) has no root: the turning voltage -K'/(2 K_quad) is
+    applied and flagged (docs/model_family.md; ``actuator_invertible`` of the gate keeps the turning
+    voltage outside the design's voltage range).
+
+    Parameters
+    ----------
+    u : casadi.SX or float
+        The force the controller commands [N].
+    K_prime : casadi.SX or float
+        K' > 0 [N/V].
+    K_quad : casadi.SX or float
+        [N/V^2], signed.
+
+    Returns
+    -------
+    (v, out_of_reach)
+    """
+    disc = K_prime * K_prime + 4.0 * K_quad * u
+    out = disc < 0.0
+    turning = -K_prime / (2.0 * K_quad + (K_quad == 0))  # used only when disc < 0, i.e. K_quad != 0
+    v = ca.if_else(out, turning, 2.0 * u / (K_prime + ca.sqrt(ca.fmax(disc, 0.0))))
+    return v, out
+
+
+def _observer(q2, q2dot, S, P, Ts, structure):
+    """The slave observer (6) per element and the creep states: (compensated force, next states).
+
+    Element i: z_i+ by the linearly implicit Euler rule (exact for (6), linear in z_i), F_H summed
+    over the elements (eq. (6') of docs/model_family.md).  Creep element j: w_j' = (q2 - w_j)/tau_j
+    driven by the measured q2, implicit Euler; its force k_cr_j (q2 - w_j+) is compensated with F_H.
+    The paper's slave is the single-element expression of before, unchanged.
+    """
+    if structure.is_paper:
+        lugre = {k: P[believed_parameter(k)] for k in ("sigma0", "sigma1", "sigma2", "Fc", "Fs", "v_st")}
+        z = S["z_hat"]
+        zdot = lugre_z_dot(q2dot, z, lugre)
+        a_z = -ca.jacobian(zdot, z)  # sigma0*|q2dot|/g(q2dot) >= 0
+        z_next = z + Ts * zdot / (1.0 + Ts * a_z)
+        return lugre_force(q2dot, z_next, lugre), [z_next], []
+    B = {n: P[f"{n}_hat"] for n in structure.spec}
+    zs = [S["z_hat"]] + [S[f"{n}_hat"] for n in structure.states[3:3 + structure.elements - 1]]
+    z_next = []
+    for z, e in zip(zs, element_parameters(B, structure)):
+        zdot = lugre_z_dot(q2dot, z, e)
+        z_next.append(z + Ts * zdot / (1.0 + Ts * -ca.jacobian(zdot, z)))
+    ws = [S[f"{n}_hat"] for n in structure.states[2 + structure.elements:]]
+    w_next = [(w + Ts / B[tau] * q2) / (1.0 + Ts / B[tau]) for w, (_k, tau) in zip(ws, structure.creep_names)]
+    F_cr, _ = creep_force(q2, w_next, B, structure)
+    return hysteresis_force(q2dot, z_next, B, structure) + F_cr, z_next, w_next
+
+
+def _controller_expressions(meas, state, par, structure: SlaveStructure = SlaveStructure()):
     """The controller's SX expressions (cmd, state_next, diag) for one sample."""
-    P = {n: par[i] for i, n in enumerate(PARAMETER_NAMES)}
-    S = {n: state[i] for i, n in enumerate(STATE_NAMES)}
+    P = {n: par[i] for i, n in enumerate(parameter_names(structure))}
+    S = {n: state[i] for i, n in enumerate(state_names(structure))}
     Ts, k_f = P["Ts"], P["k_f"]
     theta, q2, F1, F2 = meas[0], meas[1], meas[2], meas[3]
     primed = S["primed"]
@@ -161,13 +225,9 @@ def _controller_expressions(meas, state, par):
     F1f = lowpass_update(F1_prev, F1, P["force_alpha"])
     F2f = lowpass_update(F2_prev, F2, P["force_alpha"])
 
-    # 3. LuGre observer (6) on the believed parameters; implicit Euler in z (linear in z)
-    lugre = {k: P[believed_parameter(k)] for k in ("sigma0", "sigma1", "sigma2", "Fc", "Fs", "v_st")}
-    z = S["z_hat"]
-    zdot = lugre_z_dot(q2dot, z, lugre)
-    a_z = -ca.jacobian(zdot, z)  # sigma0*|q2dot|/g(q2dot) >= 0
-    z_next = z + Ts * zdot / (1.0 + Ts * a_z)
-    F_H = P["use_lugre_compensation"] * lugre_force(q2dot, z_next, lugre)
+    # 3. LuGre observer (6) on the believed parameters, per element; creep states (family member)
+    F_obs, z_next, w_next = _observer(q2, q2dot, S, P, Ts, structure)
+    F_H = P["use_lugre_compensation"] * F_obs
 
     # 4. decomposition (15)-(19) with the believed M1, B1, M2, B2
     d = decompose(P["M1_hat"], P["B1_hat"], P["M2_hat"], P["B2_hat"], k_f)
@@ -220,20 +280,29 @@ def _controller_expressions(meas, state, par):
     T1_unsat = T1_nsd - P["use_modification_49"] * k_f * T_E_q
     T2_unsat = T2_nsd
     v1 = T1_unsat * P["L_eff_hat"] / P["K_torque"]
-    v2 = T2_unsat / P["K_prime_hat"]
+    quadratic = structure.asymmetry == "quadratic"
+    if quadratic:  # v2 = phi^-1(T2) on the increasing branch of K' v + K_quad v^2
+        v2, out_of_reach = actuator_inverse(T2_unsat, P["K_prime_hat"], P["K_quad_hat"])
+    else:
+        v2 = T2_unsat / P["K_prime_hat"]
     v1_sat = ca.fmin(ca.fmax(v1, -P["v_master_max"]), P["v_master_max"])
     v2_sat = ca.fmin(ca.fmax(v2, P["v_slave_min"]), P["v_slave_max"])
     sat_on = P["use_saturation"] > 0.5
     v1_out = ca.if_else(sat_on, v1_sat, v1)
     v2_out = ca.if_else(sat_on, v2_sat, v2)
-    saturated = ca.if_else(ca.logic_or(v1_out != v1, v2_out != v2), 1.0, 0.0)
+    limited = ca.logic_or(v1_out != v1, v2_out != v2)
+    saturated = ca.if_else(ca.logic_or(limited, out_of_reach) if quadratic else limited, 1.0, 0.0)
     T1_out = v1_out * P["K_torque"] / P["L_eff_hat"]
-    T2_out = v2_out * P["K_prime_hat"]
+    if quadratic:
+        T2_out = P["K_prime_hat"] * v2_out + P["K_quad_hat"] * v2_out * v2_out
+    else:
+        T2_out = v2_out * P["K_prime_hat"]
 
     E_fly = sum(flywheel_energy(xf_next[n], Mf[n]) for n in FLYWHEEL_NAMES)
     cmd = ca.vertcat(T1_out, T2_out, v1_out, v2_out, saturated)
-    state_next = ca.vertcat(Q1, q2, Q1dot, q2dot, F1f, F2f, z_next,
-                            xf_next["L1"], xf_next["L2"], xf_next["E1"], xf_next["E2"], 1.0)
+    state_next = ca.vertcat(Q1, q2, Q1dot, q2dot, F1f, F2f, z_next[0],
+                            xf_next["L1"], xf_next["L2"], xf_next["E1"], xf_next["E2"], 1.0,
+                            *z_next[1:], *w_next)
     diag_values = {
         "Q1": Q1, "Q1dot": Q1dot, "q2dot": q2dot, "F1_f": F1f, "F2_f": F2f, "q_E": q_E,
         "qdot_E": qdot_E, "q_L": q_L, "V_L": V_L, "V": V, "G_L": G_L, "F_L": F_L,
@@ -252,35 +321,44 @@ def _controller_expressions(meas, state, par):
 _FUNCTION_CACHE: dict = {}
 
 
-def controller_function() -> ca.Function:
+def controller_function(structure: SlaveStructure | None = None) -> ca.Function:
     """The controller for one sample, ``controller_step(meas, state, par) -> (cmd, state_next, diag)``.
 
     Built on SX, so :meth:`casadi.Function.generate` writes plain C with no allocation.  The
     design's numbers enter only through ``par`` (:func:`controller_parameters`), so one function
-    (and one generated C file) serves every design.
+    (and one generated C file) serves every design of one slave family member.
+
+    Parameters
+    ----------
+    structure : SlaveStructure, optional
+        The slave's family member (``design.structure``; default the paper's): N observer
+        elements, phi^-1 of the asymmetric term, the creep states (docs/model_family.md).
 
     Returns
     -------
     casadi.Function
-        Inputs ``meas`` (4), ``state`` (len(STATE_NAMES)), ``par`` (len(PARAMETER_NAMES));
-        outputs ``cmd`` (5), ``state_next``, ``diag`` (len(DIAG_NAMES)).
+        Inputs ``meas`` (4), ``state`` (len(state_names(structure))), ``par``
+        (len(parameter_names(structure))); outputs ``cmd`` (5), ``state_next``, ``diag``
+        (len(DIAG_NAMES)).  The paper's member: :data:`STATE_NAMES`, :data:`PARAMETER_NAMES`.
     """
-    if "f" not in _FUNCTION_CACHE:
+    structure = structure or SlaveStructure()
+    key = ("f", structure)
+    if key not in _FUNCTION_CACHE:
         meas = ca.SX.sym("meas", len(MEAS_NAMES))
-        state = ca.SX.sym("state", len(STATE_NAMES))
-        par = ca.SX.sym("par", len(PARAMETER_NAMES))
-        cmd, state_next, diag = _controller_expressions(meas, state, par)
-        _FUNCTION_CACHE["f"] = ca.Function(
+        state = ca.SX.sym("state", len(state_names(structure)))
+        par = ca.SX.sym("par", len(parameter_names(structure)))
+        cmd, state_next, diag = _controller_expressions(meas, state, par, structure)
+        _FUNCTION_CACHE[key] = ca.Function(
             "controller_step", [meas, state, par], [cmd, state_next, diag],
             ["meas", "state", "par"], ["cmd", "state_next", "diag"])
-    return _FUNCTION_CACHE["f"]
+    return _FUNCTION_CACHE[key]
 
 
 #: The controller's stored energy an online change of ``par`` acts on (:func:`controller_storage_function`).
 STORAGE_NAMES = ("E_flywheels", "E_shape_spring", "E_locked_spring")
 
 
-def controller_storage_function() -> ca.Function:
+def controller_storage_function(structure: SlaveStructure | None = None) -> ca.Function:
     """``controller_storage(state, par) -> storage[3]`` [J], the energy the controller holds at a state.
 
     The flywheels' kinetic energy sum(M_f x_f^2/2) (eq. (33)), the shape spring Kp q_E^2/2 of V
@@ -290,27 +368,34 @@ def controller_storage_function() -> ca.Function:
     one that would add energy (``telemicro_runtime`` online tuning: a flywheel mass 1 -> 2 kg at
     9 rad/s adds 40.5 J).  Same expressions as :func:`controller_function`.
 
+    Parameters
+    ----------
+    structure : SlaveStructure, optional
+        The slave's family member (the layout of ``state`` and ``par``; default the paper's).
+
     Returns
     -------
     casadi.Function
-        Inputs ``state`` (len(STATE_NAMES)), ``par`` (len(PARAMETER_NAMES)); output ``storage``
-        (len(STORAGE_NAMES)) [J].
+        Inputs ``state`` (len(state_names(structure))), ``par`` (len(parameter_names(structure)));
+        output ``storage`` (len(STORAGE_NAMES)) [J].
     """
-    if "storage" not in _FUNCTION_CACHE:
-        state = ca.SX.sym("state", len(STATE_NAMES))
-        par = ca.SX.sym("par", len(PARAMETER_NAMES))
-        P = {n: par[i] for i, n in enumerate(PARAMETER_NAMES)}
-        S = {n: state[i] for i, n in enumerate(STATE_NAMES)}
+    structure = structure or SlaveStructure()
+    key = ("storage", structure)
+    if key not in _FUNCTION_CACHE:
+        state = ca.SX.sym("state", len(state_names(structure)))
+        par = ca.SX.sym("par", len(parameter_names(structure)))
+        P = {n: par[i] for i, n in enumerate(parameter_names(structure))}
+        S = {n: state[i] for i, n in enumerate(state_names(structure))}
         d = decompose(P["M1_hat"], P["B1_hat"], P["M2_hat"], P["B2_hat"], P["k_f"])
         Q1, q2 = S["Q1_prev"], S["q2_prev"]
         q_E, q_L = Q1 - q2, d.x * Q1 + d.y * q2
         flywheels = sum(flywheel_energy(S[f"xf_{n}"], P[f"M_f_{n}"]) for n in FLYWHEEL_NAMES)
         shape = 0.5 * P["Kp"] * q_E ** 2
         locked = 0.5 * P["K_L_des"] * (d.M_L / P["M_L_des"]) * q_L ** 2
-        _FUNCTION_CACHE["storage"] = ca.Function("controller_storage", [state, par],
+        _FUNCTION_CACHE[key] = ca.Function("controller_storage", [state, par],
                                                  [ca.vertcat(flywheels, shape, locked)],
                                                  ["state", "par"], ["storage"])
-    return _FUNCTION_CACHE["storage"]
+    return _FUNCTION_CACHE[key]
 
 
 def named(values, names) -> dict:

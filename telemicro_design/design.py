@@ -56,8 +56,10 @@ from telemicro_contract.sections import (BELIEVED_BOUNDS, BELIEVED_KEYS, BOUND_K
                                          UNEXPLAINED_KEYS)
 from telemicro_contract.settings import defaults
 from telemicro_contract.values import check_number
+from telemicro_contract.parameters import SlaveStructure
+from telemicro_contract.signals import family_believed_names
 from telemicro_id.parameters import (MASTER_SPEC, SLAVE_SPEC, ParameterError, ParameterSet,
-                                     load_parameters, master_physical, position_scale)
+                                     load_parameters, master_physical, position_scale, spec_of)
 
 from .decomposition import Decomposition, decompose
 
@@ -165,7 +167,14 @@ class Design:
         out = {"M1": s["M1"], "B1": s["B1"]}
         out.update({k: self.slave[k] for k in BELIEVED_KEYS if k in self.slave})
         out["L_eff"] = self.master["L_eff"]
+        # a family member's further slave values (docs/model_family.md), believed as identified
+        out.update({k: self.slave[k] for k in family_believed_names(self.slave.structure)})
         return out
+
+    @property
+    def structure(self) -> SlaveStructure:
+        """The slave's family member (docs/model_family.md; the paper's for a paper-layout file)."""
+        return self.slave.structure
 
     def parameters(self, believed: bool = False) -> dict:
         """The identified (default) or believed values of :data:`BELIEVED_KEYS`.
@@ -350,7 +359,13 @@ def _check_limits(options: Mapping, runtime: Mapping, source: str) -> None:
 
 
 def _parameter_section(table: dict, model: str, source: str, base: Path | None) -> ParameterSet:
-    spec = MASTER_SPEC if model == "master" else SLAVE_SPEC
+    if model == "master":
+        spec = MASTER_SPEC
+    else:
+        try:  # a family member's names (elements 2 ... N, K_quad, creep) are the slave's too
+            spec = spec_of("slave", [k for k in table if k != "file"], source)
+        except ParameterError:
+            spec = SLAVE_SPEC  # incomplete: the missing-key message below names the paper's
     if "file" in table:
         extra = [k for k in table if k != "file"]
         if extra:

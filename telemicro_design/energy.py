@@ -4,7 +4,8 @@ Three ledgers, from the most physical to the most internal:
 
 ``controller_energy`` -- the energy the actuators actually put into the plant, in the scaled
     coordinates of (12)/(33): the forces are the ones the *true* actuators produce from the
-    commanded voltages (T1 = K*v1/L_eff, T2 = K'*v2 with the identified K, L_eff, K'), held over
+    commanded voltages (T1 = K*v1/L_eff, T2 = K'*v2 with the identified K, L_eff, K'; for a slave
+    with the asymmetric term T2 = K'*v2 + K_quad*v2^2, docs/model_family.md), held over
     each sample, so the work of sample k is exactly T1_k*(Q1_{k+1} - Q1_k)/k_f + T2_k*(q2_{k+1} - q2_k).
     Definition 3 asks for its running integral to stay <= c^2 at every sample.
 ``controller_energy_internal`` -- sum Ts*(T_L*V_L + T_E*qE') with the controller's own velocity
@@ -19,6 +20,8 @@ a run that breaks one says so in ``assumption_violations``.
 from __future__ import annotations
 
 import numpy as np
+
+from telemicro_contract.conditions import actuator_force
 
 from .controller import flywheel_energy_bound, FLYWHEEL_NAMES
 
@@ -53,7 +56,8 @@ def energy_audit(result) -> dict:
     m = d.master
     K = m["k"] * m["J"]
     T1 = K * result.cmd["v_master"] / m["L_eff"]
-    T2 = d.slave["K_prime"] * result.cmd["v_slave"]
+    v2 = result.cmd["v_slave"]
+    T2 = actuator_force(d.slave, v2) if "K_quad" in d.slave else d.slave["K_prime"] * v2
     Q1, q2, Q1n, q2n = _scaled_positions(result)
     work = T1 * (Q1n - Q1) / d.k_f + T2 * (q2n - q2)
     W = np.cumsum(work)

@@ -39,10 +39,10 @@ import math
 import casadi as ca
 import numpy as np
 
-from telemicro_contract.signals import PLANT_STATE_NAMES
+from telemicro_contract.signals import PLANT_STATE_NAMES, plant_state_names
 from telemicro_id.models import master_model, rosenbrock_step, slave_model
 
-__all__ = ["PLANT_STATE_NAMES", "plant_function", "plant_measure", "plant_initial_state"]
+__all__ = ["PLANT_STATE_NAMES", "plant_state_names", "plant_function", "plant_measure", "plant_initial_state"]
 
 
 def _target(t, rows):
@@ -59,7 +59,9 @@ def _plant_parts(design):
     L = m["L_eff"]
     pm = ca.DM(m.vector())
     ps = ca.DM(s.vector())
-    fm, fs = master_model().rhs, slave_model().rhs
+    structure = design.structure  # the slave's family member: N elements, K_quad, creep
+    fm, fs = master_model().rhs, slave_model(structure=structure).rhs
+    ns = len(structure.states)
 
     def forces(x, theta_star):
         F1 = sc["human_K"] * L * (theta_star - x[0]) - sc["human_B"] * L * x[1]
@@ -70,10 +72,10 @@ def _plant_parts(design):
     # gets its own composite right-hand side and RODAS3 step (2x2 and 3x3 linear systems)
     Ts, n_sub = float(design.sample_time), int(sc["plant_substeps"])
     xm, um = ca.SX.sym("x", 2), ca.SX.sym("u", 2)   # u = [master voltage, theta*]
-    xs, us = ca.SX.sym("x", 3), ca.SX.sym("u", 1)   # u = [slave voltage]
+    xs, us = ca.SX.sym("x", ns), ca.SX.sym("u", 1)  # u = [slave voltage]
     p0 = ca.SX.sym("p", 0)
     F1, _ = forces(ca.vertcat(xm, 0.0, 0.0, 0.0), um[1])
-    _, F2 = forces(ca.vertcat(0.0, 0.0, xs), 0.0)
+    _, F2 = forces(ca.vertcat(0.0, 0.0, xs[0]), 0.0)
     rhs_m = ca.Function("master_operator_rhs", [xm, um, p0], [fm(xm, ca.vertcat(um[0], F1), pm)])
     rhs_s = ca.Function("slave_wall_rhs", [xs, us, p0], [fs(xs, ca.vertcat(us[0], F2), ps)])
     step_m = rosenbrock_step(rhs_m, Ts, n_sub)
@@ -81,7 +83,7 @@ def _plant_parts(design):
 
     def step(x, u, _p):
         none = ca.DM.zeros(0, 1)
-        return ca.vertcat(step_m(x[0:2], ca.vertcat(u[0], u[2]), none), step_s(x[2:5], u[1], none))
+        return ca.vertcat(step_m(x[0:2], ca.vertcat(u[0], u[2]), none), step_s(x[2:2 + ns], u[1], none))
 
     return sc, forces, step
 
@@ -95,7 +97,7 @@ def plant_measure(design) -> ca.Function:
         The design.
     """
     sc, forces, _ = _plant_parts(design)
-    x = ca.SX.sym("x", 5)
+    x = ca.SX.sym("x", len(plant_state_names(design.structure)))
     t = ca.SX.sym("t")
     F1, F2 = forces(x, _target(t, sc["targets"]))
     return ca.Function("plant_measure", [x, t], [ca.vertcat(x[0], x[2], F1, F2)], ["x", "t"], ["meas"])
@@ -112,12 +114,13 @@ def plant_function(design) -> ca.Function:
     Returns
     -------
     casadi.Function
-        ``x`` = [theta, omega, q2, q2dot, z], ``volt`` = [master V, slave V] held over the sample,
+        ``x`` = [theta, omega, q2, q2dot, z] (then z_2 ... z_N, w_cr_1 ... for a family member,
+        :func:`plant_state_names`), ``volt`` = [master V, slave V] held over the sample,
         ``t`` = time at the start of the sample; ``meas`` is [theta, q2, F1, F2] at t + Ts.
     """
     sc, forces, step = _plant_parts(design)
     Ts = float(design.sample_time)
-    x = ca.SX.sym("x", 5)
+    x = ca.SX.sym("x", len(plant_state_names(design.structure)))
     volt = ca.SX.sym("volt", 2)
     t = ca.SX.sym("t")
     x_next = step(x, ca.vertcat(volt, _target(t, sc["targets"])), ca.DM.zeros(0, 1))
@@ -136,8 +139,11 @@ def plant_initial_state(design) -> np.ndarray:
     Returns
     -------
     numpy.ndarray
-        x at t = 0, :data:`PLANT_STATE_NAMES`.
+        x at t = 0, :func:`plant_state_names` of the design's slave (bristles and creep elements
+        at rest: z_i = 0, w_j = q2).
     """
     sc = design.scenario
     th = math.radians(float(sc["initial_angle_deg"]))
-    return np.array([th, 0.0, design.k_p * design.master["L_eff"] * th, 0.0, 0.0])
+    q2 = design.k_p * design.master["L_eff"] * th
+    s = design.structure
+    return np.array([th, 0.0, q2, 0.0, 0.0] + [0.0] * (s.elements - 1) + [q2] * s.creep)

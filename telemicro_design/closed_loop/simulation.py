@@ -16,9 +16,9 @@ import numpy as np
 
 from telemicro_contract.errors import InputError
 
-from ..controller import (CMD_NAMES, DIAG_NAMES, MEAS_NAMES, PARAMETER_NAMES, STATE_NAMES,
-                          controller_function, controller_initial_state, controller_parameters)
-from .plant import PLANT_STATE_NAMES, plant_function, plant_initial_state, plant_measure
+from ..controller import (CMD_NAMES, DIAG_NAMES, MEAS_NAMES, controller_function, controller_initial_state,
+                          controller_parameters, parameter_names, state_names)
+from .plant import plant_function, plant_initial_state, plant_measure, plant_state_names
 
 __all__ = ["ScenarioError", "closed_loop_step", "SimulationResult", "simulate", "CHUNK"]
 
@@ -31,7 +31,8 @@ class ScenarioError(InputError):
 def closed_loop_step(design, parameter_input: bool = False) -> ca.Function:
     """``loop_step(X, t) -> (X_next, Y)``: controller then plant for one sample.
 
-    X = [plant x (5); controller state; meas (4)], Y = [plant x; meas; cmd; diag] at time t.
+    X = [plant x (5, or :func:`plant_state_names` of the design's slave); controller state; meas (4)],
+    Y = [plant x; meas; cmd; diag] at time t.
     The controller's believed parameters are constants of the returned function, or, with
     ``parameter_input=True``, a third input ``par`` (:func:`controller_parameters`), so that one
     compiled loop serves every controller design on the same plant and scenario.
@@ -43,13 +44,14 @@ def closed_loop_step(design, parameter_input: bool = False) -> ca.Function:
     parameter_input : bool, optional
         Take the controller parameters as a third input ``par`` instead of constants.
     """
-    ctrl = controller_function()
+    ctrl = controller_function(design.structure)
     plant = plant_function(design)
-    nc = len(STATE_NAMES)
-    X = ca.SX.sym("X", 5 + nc + 4)
+    nc, nx = len(state_names(design.structure)), len(plant_state_names(design.structure))
+    X = ca.SX.sym("X", nx + nc + 4)
     t = ca.SX.sym("t")
-    par = ca.SX.sym("par", len(PARAMETER_NAMES)) if parameter_input else ca.DM(controller_parameters(design))
-    x, cs, meas = X[:5], X[5:5 + nc], X[5 + nc:]
+    par = (ca.SX.sym("par", len(parameter_names(design.structure))) if parameter_input
+           else ca.DM(controller_parameters(design)))
+    x, cs, meas = X[:nx], X[nx:nx + nc], X[nx + nc:]
     cmd, cs_next, diag = ctrl(meas, cs, par)
     x_next, meas_next = plant(x, cmd[2:4], t)
     ins, names = ([X, t, par], ["X", "t", "par"]) if parameter_input else ([X, t], ["X", "t"])
@@ -64,9 +66,9 @@ class SimulationResult:
     Attributes
     ----------
     time : (N,) s
-    plant : dict of (N,) arrays, :data:`PLANT_STATE_NAMES` (state at the sample, before the step)
-    plant_next : (N, 5) plant state after the step (for exact work of the held forces)
-    controller_state : dict of (N,) arrays, STATE_NAMES, the controller state after the sample
+    plant : dict of (N,) arrays, :func:`plant_state_names` (state at the sample, before the step)
+    plant_next : (N, nx) plant state after the step (for exact work of the held forces)
+    controller_state : dict of (N,) arrays, :func:`state_names`, the controller state after the sample
     meas, cmd, diag : dict of (N,) arrays, named by MEAS_NAMES, CMD_NAMES, DIAG_NAMES
     design : the design simulated
     wall_seconds : wall-clock time of the run, compilation included
@@ -184,8 +186,10 @@ def simulate(design, duration: float | None = None, jit: bool = False) -> Simula
     n = min(N, done)
     Xs, Ys, tk = Xs[:n].T, Ys[:n].T, tk[:n]
     nm, nc = len(MEAS_NAMES), len(CMD_NAMES)
+    plant_names = plant_state_names(design.structure)
+    nx = len(plant_names)
     i = 0
-    plant = {n: Ys[i + j] for j, n in enumerate(PLANT_STATE_NAMES)}; i += 5
+    plant = {n: Ys[i + j] for j, n in enumerate(plant_names)}; i += nx
     meas = {n: Ys[i + j] for j, n in enumerate(MEAS_NAMES)}; i += nm
     cmd = {n: Ys[i + j] for j, n in enumerate(CMD_NAMES)}; i += nc
     diag = {n: Ys[i + j] for j, n in enumerate(DIAG_NAMES)}
@@ -194,7 +198,8 @@ def simulate(design, duration: float | None = None, jit: bool = False) -> Simula
         raise RuntimeError(f"closed-loop simulation of {getattr(design, 'name', '<design>')} "
                            f"produced non-finite values at t = {tk[bad]:.4f} s: the loop is unstable "
                            "for this design (check the gains, the filters and the sample time)")
-    return SimulationResult(time=tk, plant=plant, plant_next=Xs[:5].T,
-                            controller_state={n: Xs[5 + j] for j, n in enumerate(STATE_NAMES)}, meas=meas, cmd=cmd,
+    return SimulationResult(time=tk, plant=plant, plant_next=Xs[:nx].T,
+                            controller_state={n: Xs[nx + j] for j, n in enumerate(state_names(design.structure))},
+                            meas=meas, cmd=cmd,
                             diag=diag, design=design, wall_seconds=time.perf_counter() - t0,
                             scenario=sc)
