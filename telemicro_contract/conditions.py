@@ -250,8 +250,11 @@ def actuator_invertible(p: Mapping[str, float], voltage_range: tuple) -> Conditi
         msg = f"actuator force K' v with K' = {Kp:g} N/V > 0: invertible on any voltage range"
     else:
         bad = v_lo if slopes[0] <= slopes[1] else v_hi
-        msg = (f"actuator force K' v + K_quad v^2 (K' = {Kp:g} N/V, K_quad = {Kq:g} N/V^2) is strictly "
-               f"increasing on [{v_lo:g}, {v_hi:g}] V: smallest slope K' + 2 K_quad v = {low:.6g} N/V at "
-               f"v = {bad:g} V must be > 0, or the controller cannot invert it (it turns over at "
-               + (f"v = {-Kp / (2 * Kq):.6g} V)" if Kq else "no voltage)"))
+        ok = low > 0
+        msg = (f"actuator force K' v + K_quad v^2 (K' = {Kp:g} N/V, K_quad = {Kq:g} N/V^2) "
+               + ("is" if ok else "is NOT") + f" strictly increasing on [{v_lo:g}, {v_hi:g}] V: smallest slope "
+               f"K' + 2 K_quad v = {low:.6g} N/V at v = {bad:g} V must be > 0, or the controller cannot "
+               "invert it (it turns over at " + (f"v = {-Kp / (2 * Kq):.6g} V" if Kq else "no voltage")
+               + ("" if ok else ", inside the range: narrow [options] slave_voltage_min/max to the increasing "
+                  "branch or refit K_quad") + ")")
     return compare("actuator_invertible", "(5)", low, ">", 0.0, msg)

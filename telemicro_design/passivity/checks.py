@@ -12,6 +12,10 @@ id                             equation   inequality (lhs ? rhs)
                                           Fc > 0, v_st > 0, all finite
 ``lugre_passivity``            (10)       sigma2 >= sigma1 (Fs - Fc)/Fc; margin rho
 ``slave_passivity``            (10),(14)  B2 + sigma2 >= sigma1 (Fs - Fc)/Fc
+``actuator_invertible``        (5)        K' + 2 K_quad v > 0 at both ends of the slave's voltage
+                                          range ([options] slave_voltage_min/max), so the
+                                          controller's v = phi^-1(u) exists (only for a slave
+                                          with the asymmetric term K_quad)
 ``proposition_1``              Prop. 1    gamma < min(2 eps, 2 (Kv/M_E - eps)), i.e.
                                           Kv > (eps + gamma/2) M_E and eps > gamma/2
 ``lyapunov_positive_definite`` (23)       eps^2 M_E < Kp
@@ -23,14 +27,17 @@ id                             equation   inequality (lhs ? rhs)
 ``flywheel_E2``                (48)       M_f x0^2/2 > M_f f_o^2/2 + 2 A_max/(gamma delta_v) V0^(1/2)
 =============================  =========  ==============================================
 
-The first three are the slave's own conditions, evaluated by
+The first four are the slave's own conditions, evaluated by
 :func:`telemicro_contract.conditions.slave_conditions` (the same function a fit can call on its
-estimate).  gamma_max of (25) is the largest gamma with -dV/dt >= gamma V along (24) with
+estimate); for a slave with N bristle elements (docs/model_family.md) (6) names the tightest
+element and (10) is the sum over the elements, with each element's need in the message.  gamma_max of (25) is the largest gamma with -dV/dt >= gamma V along (24) with
 F~ = 0: the smallest generalised eigenvalue of the pencil (W, P), V = x' P x, -dV/dt = x' W x,
 x = (q_E, q_E'), solved with :func:`scipy.linalg.eigh` (and cross-checked against the SDP
 "maximise gamma s.t. W - gamma P >= 0" in cvxpy by :func:`decay_rate_max_sdp`).
 
-A new check is one function ``(GateInputs) -> Condition`` and one row of :data:`CHECKS`.
+A new check is one function ``(GateInputs) -> Condition`` and one row of :data:`CHECKS`; a function
+that answers None does not apply to the design (``actuator_invertible`` for a slave without the
+asymmetric term).
 """
 from __future__ import annotations
 
@@ -283,8 +290,9 @@ class GateInputs:
 
     @cached_property
     def slave(self) -> dict:
-        """The slave's conditions (6), (10), (14) by id."""
-        return {c.id: c for c in slave_conditions(self.p)}
+        """The slave's conditions (6), (10), (14) and ``actuator_invertible`` (5) by id."""
+        o = self.design.options
+        return {c.id: c for c in slave_conditions(self.p, (o["slave_voltage_min"], o["slave_voltage_max"]))}
 
     @property
     def c(self) -> dict:
@@ -310,6 +318,16 @@ def check_lugre_passivity(x: GateInputs) -> Condition:
     origin = (f" The slave parameters come from {x.design.sources.get('slave', 'a fit')}, a fit that "
               f"identifies only {combo}: rely on slave_passivity.")
     return Condition(c.id, c.equation, c.lhs, c.relation, c.rhs, c.margin, c.passed, c.message + origin)
+
+
+def check_actuator_invertible(x: GateInputs):
+    """(5) with the asymmetric term: phi(v) = K' v + K_quad v^2 strictly increasing on the voltage range.
+
+    Only for a slave with ``K_quad`` (docs/model_family.md); without it the force K' v is
+    invertible by K' > 0, which the parameter file already guarantees, so the row does not apply
+    (None).
+    """
+    return x.slave["actuator_invertible"] if "K_quad" in x.p else None
 
 
 def check_proposition_1(x: GateInputs) -> Condition:
@@ -392,6 +410,7 @@ CHECKS = (
     ("lugre_parameters", "(6)", _slave_condition("lugre_parameters")),
     ("lugre_passivity", "(10)", check_lugre_passivity),
     ("slave_passivity", "(10), (14)", _slave_condition("slave_passivity")),
+    ("actuator_invertible", "(5)", check_actuator_invertible),
     ("proposition_1", "Prop. 1", check_proposition_1),
     ("lyapunov_positive_definite", "(23)", check_lyapunov_positive_definite),
     ("delta_v", "(43)", check_delta_v),
@@ -423,6 +442,8 @@ def run_checks(design, believed: bool = False) -> list:
     out = []
     for cid, equation, fn in CHECKS:
         c = fn(x)
+        if c is None:  # the row does not apply to this design (actuator_invertible without K_quad)
+            continue
         if (c.id, c.equation) != (cid, equation):  # pragma: no cover - a wrong table row
             raise AssertionError(f"check function {fn.__name__} answered {c.id} {c.equation} for {cid}")
         out.append(Check.of(c, label))
