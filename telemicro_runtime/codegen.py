@@ -616,6 +616,23 @@ extern const double tm_tune_box_max[];
     return GeneratedSources(out, files, manifest)
 
 
+def _refuse_uninvertible(design, design_path) -> None:
+    """A slave whose actuator force K' v + K_quad v^2 turns over inside the voltage range: no
+    controller can apply the forces it computes there (v = phi^-1(u) does not exist), so not even
+    ``--force`` generates one (docs/model_family.md); :class:`DesignRejected`'s sibling, bad input."""
+    from telemicro_contract.conditions import actuator_invertible
+
+    o = design.options
+    for label, bel in (("identified", False), ("believed", True)):
+        p = design.parameters(bel)
+        if "K_quad" not in p:
+            return
+        c = actuator_invertible(p, (o["slave_voltage_min"], o["slave_voltage_max"]))
+        if not c.passed:
+            raise CodegenError(f"{design_path}: the slave's asymmetric actuator term cannot be inverted by the "
+                               f"controller ({label} parameters), not even --force generates it: {c.message}")
+
+
 def run_gate(design) -> dict:
     """The deployment gate: every check of :func:`telemicro_design.passivity.check_design`
 
@@ -659,9 +676,9 @@ def generate(design_path: str | Path, out: str | Path, *, force: bool = False, p
         When the design fails a check and ``force`` is false; names the failing checks.
     """
     from telemicro_design.closed_loop import plant_function, plant_initial_state, plant_measure
-    from telemicro_design.controller import (DIAG_NAMES, PARAMETER_NAMES, STATE_NAMES, controller_function,
-                                             controller_initial_state, controller_parameters,
-                                             controller_storage_function)
+    from telemicro_design.controller import (DIAG_NAMES, controller_function, controller_initial_state,
+                                             controller_parameters, controller_storage_function, parameter_names,
+                                             state_names)
 
     from telemicro_design.design import load_design
 
@@ -669,6 +686,7 @@ def generate(design_path: str | Path, out: str | Path, *, force: bool = False, p
 
     design_path = Path(design_path)
     design = load_design(design_path)
+    _refuse_uninvertible(design, design_path)
     gate = run_gate(design)
     if not gate["passed"] and not force:
         raise DesignRejected(
@@ -680,7 +698,7 @@ def generate(design_path: str | Path, out: str | Path, *, force: bool = False, p
     x0 = np.asarray(plant_initial_state(design), float).ravel()
     return generate_sources(
         out,
-        controller_function(),
+        controller_function(design.structure),
         parameters=np.asarray(controller_parameters(design), float).ravel(),
         # the controller starts where the plant is, as in closed_loop.simulate
         initial_state=np.asarray(controller_initial_state(design, x0[0], x0[2]), float).ravel(),
@@ -689,10 +707,10 @@ def generate(design_path: str | Path, out: str | Path, *, force: bool = False, p
         plant_output=plant_measure(design) if plant else None,
         plant_initial_state=x0 if plant else None,
         cmd_names=list(CMD_NAMES[N_CMD_RIG:]),
-        state_names=list(STATE_NAMES),
+        state_names=list(state_names(design.structure)),
         diag_names=list(DIAG_NAMES),
-        par_names=list(PARAMETER_NAMES),
-        storage=controller_storage_function(),
+        par_names=list(parameter_names(design.structure)),
+        storage=controller_storage_function(design.structure),
         tune_box=admissible_box(design),  # a forced build: nothing tunable
         runtime=design.runtime,
         duration=float(design.scenario["duration"]),

@@ -138,12 +138,12 @@ def tunable_parameters(design) -> dict[str, tuple[str, str]]:
     design : telemicro_design.design.Design
         The design.
     """
-    from telemicro_design.controller import PARAMETER_NAMES
+    from telemicro_design.controller import parameter_names
     from telemicro_design.design import CONTROLLER_KEYS, FLYWHEELS
 
     out = {k: ("controller", k) for k in CONTROLLER_KEYS}
     out.update({f"{k}_{n}": (n, k) for n in FLYWHEELS for k in FLYWHEEL_TUNABLE})
-    assert set(out) <= set(PARAMETER_NAMES)
+    assert set(out) <= set(parameter_names(design.structure))
     return out
 
 
@@ -233,11 +233,9 @@ def admissible_box(design) -> tuple[np.ndarray, np.ndarray]:
     Returns
     -------
     (numpy.ndarray, numpy.ndarray)
-        Lower and upper bounds over ``PARAMETER_NAMES``.
+        Lower and upper bounds over ``parameter_names(design.structure)`` (``PARAMETER_NAMES`` for
+        the paper's slave).
     """
-    import itertools
-
-    from telemicro_design.controller import PARAMETER_NAMES, controller_parameters
     from telemicro_design.design import design_to_dict
 
     fingerprint = json.dumps(design_to_dict(design), sort_keys=True, default=str)
@@ -250,14 +248,14 @@ def admissible_box(design) -> tuple[np.ndarray, np.ndarray]:
 def _admissible_box(design) -> tuple[np.ndarray, np.ndarray]:
     import itertools
 
-    from telemicro_design.controller import PARAMETER_NAMES, controller_parameters
+    from telemicro_design.controller import controller_parameters, parameter_names
 
     par = np.asarray(controller_parameters(design), float)
     lo, hi = par.copy(), par.copy()
     names = [n for n in tunable_parameters(design) if _value(design, n) != 0]
     if not _passes(design):
         return lo, hi  # a forced build: nothing is tunable
-    index = {n: i for i, n in enumerate(PARAMETER_NAMES)}
+    index = {n: i for i, n in enumerate(parameter_names(design.structure))}
 
     def alone(n, value):
         p = par.copy()
@@ -536,7 +534,7 @@ def tune(design_path: str | Path, changes: Mapping[str, float], *, port: int | N
     TuningError
         Bad key/port/changes, no reply, or the loop refused the update (reason in the message).
     """
-    from telemicro_design.controller import PARAMETER_NAMES, controller_parameters
+    from telemicro_design.controller import controller_parameters, parameter_names
     from telemicro_design.design import load_design
     from telemicro_design.passivity import check_design
 
@@ -565,7 +563,7 @@ def tune(design_path: str | Path, changes: Mapping[str, float], *, port: int | N
         par = [float(v) for v in controller_parameters(cand)]
         for i, (v, a, b) in enumerate(zip(par, lo, hi)):
             if not a <= v <= b:
-                name = PARAMETER_NAMES[i]
+                name = parameter_names(design.structure)[i]
                 raise TuningRejected(f"{name} = {v:.9g} is outside its admissible box [{a:.9g}, {b:.9g}] (every vertex "
                                      "of it passes the gate; the loop enforces it): nothing was sent", [f"box ({name})"])
         rep = client.send(par, bytes.fromhex(client.loop_design))
