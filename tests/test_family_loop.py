@@ -1,0 +1,177 @@
+"""The slave family (issue 15, docs/model_family.md) through the gate, the controller, the §9 loop and C.
+
+The fixture is a physically sensible member written from the contract's names: the paper's slave
+element (sigma0 = 5e4 N/m, Fs = 10 N, 200 um presliding) split in three elements of 120, 267 and
+300 um with the same totals, a small quadratic actuator term (K_quad = 1e-4 N/V^2, 7 % of K' v at
+150 V, phi' > 0 on +-150 V) and two creep elements (tau = 1 s and 0.1 s), in the corrected
+Table IV design.
+"""
+from __future__ import annotations
+
+import json
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from telemicro_contract.parameters import SlaveStructure
+from telemicro_id.parameters import ParameterSet, paper_parameters, save_parameters
+
+ROOT = Path(__file__).resolve().parents[1]
+MEMBER = SlaveStructure(3, "quadratic", 2)
+
+
+def family_values(K_quad: float = 1e-4) -> dict:
+    """The fixture's slave values (names of telemicro_contract.parameters.slave_spec)."""
+    p = dict(paper_parameters("slave"))
+    p.update(sigma0=2.5e4, sigma1=400.0, Fc=2.1, Fs=3.0)          # 120 um
+    p.update(sigma0_2=1.5e4, sigma1_2=240.0, Fc_2=2.8, Fs_2=4.0)  # 267 um
+    p.update(sigma0_3=1.0e4, sigma1_3=160.0, Fc_3=2.1, Fs_3=3.0)  # 300 um
+    p.update(K_quad=K_quad, k_cr_1=6e4, tau_cr_1=1.0, k_cr_2=3e4, tau_cr_2=0.1)
+    return p
+
+
+def write_family_design(directory: Path, K_quad: float = 1e-4) -> Path:
+    """corrected_table_iv.toml with ``[slave] file = "family.json"`` (the fixture's values)."""
+    directory.mkdir(parents=True, exist_ok=True)
+    save_parameters(ParameterSet("slave", family_values(K_quad)), directory / "family.json")
+    text = (ROOT / "data" / "designs" / "corrected_table_iv.toml").read_text()
+    text = re.sub(r"\[slave\].*?\n\n", '[slave]\nfile = "family.json"\n\n', text, flags=re.S)
+    # Table IV's believed sigma0, sigma1, Fc, Fs are the single element's: the split believes its own
+    text = re.sub(r"\n(sigma0|sigma1|Fc|Fs) = [^\n]*", "", text)
+    path = directory / "family.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.fixture(scope="module")
+def family_path(tmp_path_factory) -> Path:
+    return write_family_design(tmp_path_factory.mktemp("family"))
+
+
+@pytest.fixture(scope="module")
+def family(family_path):
+    from telemicro_design.design import load_design
+
+    return load_design(family_path)
+
+
+@pytest.fixture(scope="module")
+def family_run(family):
+    from telemicro_design.closed_loop import simulate
+
+    return simulate(family)
+
+
+# ---------------------------------------------------------------------------------------------
+# (a) the gate
+
+def test_the_gate_passes_a_sensible_member_with_the_family_rows(family):
+    from telemicro_design.passivity import check_design
+
+    assert family.structure == MEMBER
+    report = check_design(family, suggest=False)
+    assert report.passed, report.format_table()
+    for label in ("identified", "believed"):
+        inv = report.get("actuator_invertible", label)
+        # smallest slope K' + 2 K_quad v on [-150, 150] V: 0.2194 - 2e-4*150
+        assert inv.passed and inv.margin == pytest.approx(0.2194 - 2 * 1e-4 * 150, rel=1e-12)
+        assert "turns over at v = -1097 V" in inv.message
+        rho = report.get("lugre_passivity", label)
+        assert "over 3 elements" in rho.message and rho.rhs == pytest.approx(800 * 0.9 / 2.1, rel=1e-12)
+        assert "tightest is element 1" in report.get("lugre_parameters", label).message
+
+
+def test_paper_designs_have_no_actuator_row(root):
+    from telemicro_design.design import load_design
+    from telemicro_design.passivity import run_checks
+
+    ids = [c.id for c in run_checks(load_design(root / "data" / "designs" / "corrected_table_iv.toml"))]
+    assert "actuator_invertible" not in ids and len(ids) == 11
+
+
+def test_an_asymmetry_the_controller_cannot_invert(tmp_path, capsys):
+    """check fails naming the turning voltage (exit 1); generate refuses it, even forced (exit 2)."""
+    from telemicro_design.cli import main as design_main
+    from telemicro_runtime.cli import main as runtime_main
+
+    bad = write_family_design(tmp_path / "bad", K_quad=1e-3)  # phi' = 0.2194 - 2e-3*150 < 0 at -150 V
+    assert design_main(["check", str(bad), "--json"]) == 1
+    rows = [c for c in json.loads(capsys.readouterr().out)["checks"] if c["id"] == "actuator_invertible"]
+    assert [r["passed"] for r in rows] == [False, False]
+    assert rows[0]["margin"] == pytest.approx(0.2194 - 0.3, rel=1e-12)
+    assert "is NOT strictly increasing on [-150, 150] V" in rows[0]["message"]
+    assert "turns over at v = -109.7 V, inside the range" in rows[0]["message"]
+    out = tmp_path / "gen"
+    assert runtime_main(["generate", str(bad), "--out", str(out), "--force"]) == 2
+    err = capsys.readouterr().err
+    assert "cannot be inverted by the controller" in err and "turns over at v = -109.7 V" in err
+    assert "Traceback" not in err and not out.exists()
+
+
+# ---------------------------------------------------------------------------------------------
+# (b) the controller for a family member
+
+def test_actuator_inverse_is_the_increasing_root():
+    from telemicro_design.controller import actuator_inverse
+
+    Kp = 0.2194
+    for Kq in (1e-4, -1e-4, 0.0):
+        v = np.linspace(-150, 150, 301)
+        u = Kp * v + Kq * v * v
+        back = np.array([float(actuator_inverse(ui, Kp, Kq)[0]) for ui in u])
+        assert np.max(np.abs(back - v)) < 1e-9
+    # beyond the extremum of phi (K_quad < 0: u_max = K'^2/(4 |K_quad|) = 120.3 N): the turning voltage
+    v, out = actuator_inverse(130.0, Kp, -1e-4)
+    assert bool(out) and float(v) == pytest.approx(Kp / 2e-4, rel=1e-15)
+    assert not bool(actuator_inverse(120.0, Kp, -1e-4)[1])
+
+
+def test_controller_layout_grows_through_the_contract(family):
+    from telemicro_contract.signals import PARAMETER_NAMES, STATE_NAMES
+    from telemicro_design.controller import (controller_function, controller_initial_state, controller_parameters,
+                                             parameter_names, state_names)
+
+    names = parameter_names(MEMBER)
+    assert names[:len(PARAMETER_NAMES)] == PARAMETER_NAMES
+    assert names[len(PARAMETER_NAMES):] == tuple(f"{n}_hat" for n in (
+        "sigma0_2", "sigma1_2", "Fc_2", "Fs_2", "sigma0_3", "sigma1_3", "Fc_3", "Fs_3", "K_quad",
+        "k_cr_1", "tau_cr_1", "k_cr_2", "tau_cr_2"))
+    assert state_names(MEMBER) == STATE_NAMES + ("z_2_hat", "z_3_hat", "w_cr_1_hat", "w_cr_2_hat")
+    par = dict(zip(names, controller_parameters(family)))
+    assert par["K_quad_hat"] == 1e-4 and par["tau_cr_1_hat"] == 1.0 and par["sigma0_3_hat"] == 1e4
+    x0 = dict(zip(state_names(MEMBER), controller_initial_state(family)))
+    assert x0["w_cr_1_hat"] == 0.0 and x0["primed"] == 0.0
+    f = controller_function(MEMBER)
+    assert (f.size1_in(1), f.size1_in(2)) == (len(state_names(MEMBER)), len(names))
+
+
+def test_observer_tracks_every_element_and_creep_state_and_the_force_is_inverted(family, family_run):
+    """§9 scenario, N = 3 + quadratic + 2 creep plant, the controller believes the same member."""
+    r = family_run
+    rms = lambda x: float(np.sqrt(np.mean(x ** 2)))  # noqa: E731
+    # measured: bristles 0.35-0.39 % rms (max 4.6-5.0 %: the 20 Hz velocity filter's lag on the
+    # transients), creep states 4e-6 - 6e-6 rms; the observer's state after sample k against the plant's at k
+    for obs, true, tol in (("z_hat", "z", 0.01), ("z_2_hat", "z_2", 0.01), ("z_3_hat", "z_3", 0.01),
+                           ("w_cr_1_hat", "w_cr_1", 1e-4), ("w_cr_2_hat", "w_cr_2", 1e-4)):
+        est, ref = r.controller_state[obs], r.plant[true]
+        assert rms(est - ref) <= tol * rms(ref), obs
+        assert np.max(np.abs(est - ref)) <= 0.06 * np.max(np.abs(ref)), obs
+    assert np.max(np.abs(r.plant["w_cr_1"])) > 1e-6  # the creep element did move (q2 up to 33 um)
+    # the slave voltage applies exactly the commanded force through phi = K' v + K_quad v^2
+    v, T2 = r.cmd["v_slave"], r.cmd["T2"]
+    np.testing.assert_allclose(0.2194 * v + 1e-4 * v * v, T2, rtol=1e-12, atol=1e-12)
+    assert np.max(np.abs(1e-4 * v * v)) > 1e-3  # and the quadratic part is not negligible
+
+
+def test_section_9_energy_audit_holds_for_the_member(family_run):
+    from telemicro_design.energy import energy_audit
+
+    a = energy_audit(family_run)
+    assert a["assumption_violations"] == []
+    assert 0 < a["controller_energy_max"] <= a["energy_bound"]
+    assert a["controller_energy_internal_max"] <= a["energy_bound"]
+    assert a["flywheel_ledger_max_abs"] < 1e-9
+    assert family_run.meas["F2"].min() < -0.4  # the slave pushed into the wall (contact ~0.48 N)
