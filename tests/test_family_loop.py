@@ -175,3 +175,71 @@ def test_section_9_energy_audit_holds_for_the_member(family_run):
     assert a["controller_energy_internal_max"] <= a["energy_bound"]
     assert a["flywheel_ledger_max_abs"] < 1e-9
     assert family_run.meas["F2"].min() < -0.4  # the slave pushed into the wall (contact ~0.48 N)
+
+
+# ---------------------------------------------------------------------------------------------
+# (c), (d) the generated C and the chain check -> generate -> build -> run on the simulated rig
+
+needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None or shutil.which("make") is None,
+                               reason="needs gcc and make")
+
+
+@pytest.fixture(scope="module")
+def family_deployed(family_path, tmp_path_factory) -> Path:
+    from telemicro_design.cli import main as design_main
+    from telemicro_runtime.cli import main as runtime_main
+
+    out = tmp_path_factory.mktemp("family_deploy")
+    assert design_main(["check", str(family_path)]) == 0
+    assert runtime_main(["generate", str(family_path), "--out", str(out)]) == 0
+    assert runtime_main(["build", str(out)]) == 0
+    return out
+
+
+@needs_gcc
+def test_generated_c_controller_equals_casadi_for_the_member(family, family_deployed):
+    from telemicro_design.controller import (DIAG_NAMES, controller_function, controller_initial_state,
+                                             controller_parameters, state_names)
+
+    from test_codegen import GeneratedLib, rel_err
+
+    man = json.loads((family_deployed / "manifest.json").read_text())
+    assert man["gate"] == {"passed": True, "failed": []} and man["state_names"] == list(state_names(MEMBER))
+    assert man["diag_names"] == list(DIAG_NAMES) and man["sizes"]["par"] == 56
+    f = controller_function(MEMBER)
+    par0 = np.asarray(controller_parameters(family), float)
+    s0 = np.asarray(controller_initial_state(family), float)
+    lib = GeneratedLib(family_deployed / "libtelemicro_gen.so")
+    sizes = [f.size1_out(i) for i in range(3)]
+    rng = np.random.default_rng(15)
+    worst = 0.0
+    for _ in range(300):
+        meas = rng.normal(size=4) * [0.5, 2e-5, 3.0, 0.5]
+        state = s0 + rng.normal(size=s0.size) * np.maximum(np.abs(s0), 1e-5)
+        c_out = lib.call("controller_step", [meas, state, par0], sizes)
+        py_out = [np.asarray(o).ravel() for o in f(meas, state, par0)]
+        for c, p in zip(c_out, py_out):
+            assert np.all(np.isfinite(c) == np.isfinite(p))
+            ok = np.isfinite(p)
+            worst = max(worst, rel_err(c[ok], p[ok]) if ok.any() else 0.0)
+    assert worst <= 1e-12
+
+
+@needs_gcc
+def test_c_loop_on_the_sim_rig_reproduces_the_python_loop_for_the_member(family_deployed, family_run, tmp_path):
+    """The sim rig's plant is plant_function of the design: the N = 3 + quadratic + creep slave."""
+    from telemicro_id.experiments import load_experiment
+    from telemicro_runtime.run import run
+
+    log = tmp_path / "family.csv"
+    s = run(family_deployed, clock="free", realtime=False, log=log, log_diag=False)
+    assert s["exit_code"] == 0 and s["cycles"] == 150000 and s["log_dropped"] == 0 and s["safe_state"] is None
+    exp, ref = load_experiment(log), family_run
+    np.testing.assert_array_equal(exp.time, ref.time)
+    pairs = {"theta": (exp.extra["theta"], ref.meas["theta"]), "q2": (exp.measurement, ref.meas["q2"]),
+             "F2": (exp.force, ref.meas["F2"]), "T2": (exp.extra["T2"], ref.cmd["T2"]),
+             "v_slave": (exp.extra["cmd_slave_voltage"], ref.cmd["v_slave"])}
+    pairs.update({n: (exp.extra[f"state_{n}"], v) for n, v in ref.controller_state.items()})
+    assert {"state_z_3_hat", "state_w_cr_2_hat"} <= set(exp.extra)
+    worst = {n: float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-300)) for n, (a, b) in pairs.items()}
+    assert max(worst.values()) <= 1e-9, worst
