@@ -243,3 +243,15 @@ def test_c_loop_on_the_sim_rig_reproduces_the_python_loop_for_the_member(family_
     assert {"state_z_3_hat", "state_w_cr_2_hat"} <= set(exp.extra)
     worst = {n: float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-300)) for n, (a, b) in pairs.items()}
     assert max(worst.values()) <= 1e-9, worst
+
+
+def test_robustness_metrics_and_linearization_take_the_member(family, family_run):
+    """The in-loop metrics (optimize --robust, studies) use the true K' v + K_quad v^2 as the audit does."""
+    from telemicro_design.closed_loop import batch_metrics, loop_margins
+    from telemicro_design.energy import energy_audit
+
+    m = batch_metrics([family], jit=False)[0]
+    a = energy_audit(family_run)
+    assert m["controller_energy_max"] == pytest.approx(a["controller_energy_max"], rel=1e-9)
+    margins = loop_margins(family)  # measured: gain margin 8.26, phase margin 42.8 deg
+    assert margins["gain_margin"] > 2.0 and margins["phase_margin_deg"] > 30.0

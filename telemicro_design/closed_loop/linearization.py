@@ -27,7 +27,7 @@ import casadi as ca
 import numpy as np
 
 from telemicro_contract.errors import InputError
-from telemicro_contract.signals import STATE_NAMES
+from telemicro_contract.signals import STATE_NAMES, plant_state_names, state_names
 from telemicro_id.models import master_model, slave_model
 
 from ..controller import controller_function, controller_initial_state, controller_parameters
@@ -36,19 +36,18 @@ __all__ = ["CUTS", "linearize_loop", "loop_gain", "loop_margins"]
 
 #: Where the loop may be broken.
 CUTS = (None, "slave_voltage")
-_PLANT = ("theta", "omega", "q2", "q2dot", "z")
 
 
 def _loop_sample(design, cut):
     """``(X, F, u) -> (X_next, y)`` of one sample of the loop (``u``: the cut's input)."""
     Ts = float(design.sample_time)
-    step_m, step_s = master_model().step(Ts), slave_model().step(Ts)
+    step_m, step_s = master_model().step(Ts), slave_model(structure=design.structure).step(Ts)
     pm, ps = ca.DM(design.master.vector()), ca.DM(design.slave.vector())
-    ctrl = controller_function()
+    ctrl = controller_function(design.structure)
     par = ca.DM(controller_parameters(design))
-    nc = len(STATE_NAMES)
-    X, F, u = ca.SX.sym("X", 5 + nc), ca.SX.sym("F", 2), ca.SX.sym("u", 1 if cut else 0)
-    xm, xs, c = X[0:2], X[2:5], X[5:]
+    nc, nx = len(state_names(design.structure)), len(plant_state_names(design.structure))
+    X, F, u = ca.SX.sym("X", nx + nc), ca.SX.sym("F", 2), ca.SX.sym("u", 1 if cut else 0)
+    xm, xs, c = X[0:2], X[2:nx], X[nx:]
     meas = ca.vertcat(xm[0], xs[0], F[0], F[1])
     cmd, c_next, _ = ctrl(meas, c, par)
     v_slave = u[0] if cut else cmd[3]
@@ -82,10 +81,11 @@ def linearize_loop(design, cut: str | None = None):
     X, U, X_next, y = _loop_sample(design, cut)
     jac = ca.Function("loop_linearization", [X, U],
                       [ca.jacobian(X_next, X), ca.jacobian(X_next, U), ca.jacobian(y, X), ca.jacobian(y, U)])
-    x0 = np.concatenate([np.zeros(5), controller_initial_state(design)])
-    x0[5 + STATE_NAMES.index("primed")] = 1.0  # past the first sample
+    nx = len(plant_state_names(design.structure))
+    x0 = np.concatenate([np.zeros(nx), controller_initial_state(design)])
+    x0[nx + STATE_NAMES.index("primed")] = 1.0  # past the first sample
     A, B, C, D = (np.array(m, float) for m in jac(x0, np.zeros(U.shape[0])))
-    names = [*_PLANT, *STATE_NAMES]
+    names = [*plant_state_names(design.structure), *state_names(design.structure)]
     keep = [i for i, n in enumerate(names) if not (n.startswith("xf_") or n == "primed")]
     drop = [i for i in range(len(names)) if i not in keep]
     # at rest the flywheel speeds and the 'primed' flag do not act on the rest (checked): drop them

@@ -6,9 +6,9 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from ..controller import (MEAS_NAMES, PARAMETER_NAMES, STATE_NAMES, controller_initial_state,
+from ..controller import (MEAS_NAMES, STATE_NAMES, controller_initial_state, state_names,
                           controller_parameters, flywheel_energy_bound)
-from .plant import plant_initial_state, plant_measure
+from .plant import plant_initial_state, plant_measure, plant_state_names
 from .simulation import _JIT_OPTIONS, _SIM_CACHE, CHUNK, ScenarioError, _plant_key, closed_loop_step
 
 __all__ = ["METRIC_NAMES", "metrics_step", "believed_samples", "batch_metrics", "robustness_study"]
@@ -35,20 +35,21 @@ def metrics_step(design) -> ca.Function:
     nX = step.size1_in(0)
     Xm = ca.SX.sym("Xm", nX + len(METRIC_NAMES))
     t = ca.SX.sym("t")
-    par = ca.SX.sym("par", len(PARAMETER_NAMES))
+    par = ca.SX.sym("par", step.size1_in(2))
     X, M = Xm[:nX], {n: Xm[nX + i] for i, n in enumerate(METRIC_NAMES)}
+    nx = len(plant_state_names(design.structure))
     X_next, Y = step(X, t, par)
     m, sl = design.master, design.slave
     scale = design.k_p * m["L_eff"]
-    i_cmd = 5 + len(MEAS_NAMES)
+    i_cmd = nx + len(MEAS_NAMES)
     v1, v2, sat = Y[i_cmd + 2], Y[i_cmd + 3], Y[i_cmd + 4]
     qE = scale * X[0] - X[2]
     F1, F2 = X[nX - 2], X[nX - 1]
     contact = ca.if_else(F2 < 0, 1.0, 0.0)
     T1 = m["k"] * m["J"] * v1 / m["L_eff"]
-    T2 = sl["K_prime"] * v2
+    T2 = sl["K_prime"] * v2 + (sl["K_quad"] * v2 * v2 if "K_quad" in sl else 0.0)  # the true actuator
     work = M["work"] + T1 * scale * (X_next[0] - X[0]) / design.k_f + T2 * (X_next[2] - X[2])
-    nc0 = 5 + STATE_NAMES.index("xf_L1")
+    nc0 = nx + STATE_NAMES.index("xf_L1")
     new = {
         "sum_qE2": M["sum_qE2"] + qE ** 2,
         "max_abs_qE": ca.fmax(M["max_abs_qE"], ca.fabs(qE)),
@@ -142,7 +143,7 @@ def batch_metrics(designs: list, duration: float | None = None, jit: bool = True
         acc = ms.mapaccum("metrics", CHUNK)
         Xm0 = ca.MX.sym("Xm0", ms.size1_in(0))
         t = ca.MX.sym("t", 1, CHUNK)
-        par = ca.MX.sym("par", len(PARAMETER_NAMES))
+        par = ca.MX.sym("par", ms.size1_in(2))
         Xall = acc(Xm0, t, ca.repmat(par, 1, CHUNK))
         _SIM_CACHE[key1] = ca.Function("metrics_chunk", [Xm0, t, par], [Xall[:, CHUNK - 1]],
                                        _JIT_OPTIONS if jit else {})
@@ -152,7 +153,7 @@ def batch_metrics(designs: list, duration: float | None = None, jit: bool = True
     pars = np.column_stack([controller_parameters(d) for d in designs])
     x0 = plant_initial_state(design)
     meas0 = np.asarray(plant_measure(design)(x0, 0.0)).ravel()
-    nX = 5 + len(STATE_NAMES) + 4
+    nX = len(plant_state_names(design.structure)) + len(state_names(design.structure)) + 4
     Xm = np.zeros((nX + len(METRIC_NAMES), runs))
     for j, d in enumerate(designs):
         M0 = {n: 0.0 for n in METRIC_NAMES}
