@@ -56,7 +56,7 @@ from telemicro_contract.sections import (BELIEVED_BOUNDS, BELIEVED_KEYS, BOUND_K
                                          UNEXPLAINED_KEYS)
 from telemicro_contract.settings import defaults
 from telemicro_contract.values import check_number
-from telemicro_contract.parameters import SlaveStructure
+from telemicro_contract.parameters import MAX_CREEP, MAX_ELEMENTS, SlaveStructure
 from telemicro_contract.signals import family_believed_names
 from telemicro_id.parameters import (MASTER_SPEC, SLAVE_SPEC, ParameterError, ParameterSet,
                                      load_parameters, master_physical, position_scale, spec_of)
@@ -358,14 +358,22 @@ def _check_limits(options: Mapping, runtime: Mapping, source: str) -> None:
                               "it, widen the runtime limit")
 
 
+#: Every slave name a family member may add to the paper's (docs/model_family.md).
+_FAMILY_NAMES = family_believed_names(SlaveStructure(MAX_ELEMENTS, "quadratic", MAX_CREEP))
+
+
 def _parameter_section(table: dict, model: str, source: str, base: Path | None) -> ParameterSet:
     if model == "master":
         spec = MASTER_SPEC
     else:
-        try:  # a family member's names (elements 2 ... N, K_quad, creep) are the slave's too
-            spec = spec_of("slave", [k for k in table if k != "file"], source)
-        except ParameterError:
-            spec = SLAVE_SPEC  # incomplete: the missing-key message below names the paper's
+        names = [k for k in table if k != "file"]
+        if set(names) & set(_FAMILY_NAMES):  # a family member's names (elements 2 ... N, K_quad, creep)
+            try:
+                spec = spec_of("slave", names)
+            except ParameterError as exc:
+                raise DesignError(f"{_where(source, model)}: {exc}") from None
+        else:
+            spec = SLAVE_SPEC
     if "file" in table:
         extra = [k for k in table if k != "file"]
         if extra:

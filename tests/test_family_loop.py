@@ -255,3 +255,19 @@ def test_robustness_metrics_and_linearization_take_the_member(family, family_run
     assert m["controller_energy_max"] == pytest.approx(a["controller_energy_max"], rel=1e-9)
     margins = loop_margins(family)  # measured: gain margin 8.26, phase margin 42.8 deg
     assert margins["gain_margin"] > 2.0 and margins["phase_margin_deg"] > 30.0
+
+
+def test_a_member_inline_in_the_design_and_saved_back(family, tmp_path):
+    """[slave] may hold the member's names itself (as --suggest writes it); a gap is refused by name."""
+    from telemicro_design.controller import controller_parameters
+    from telemicro_design.design import DesignError, load_design, save_design
+
+    saved = save_design(family, tmp_path / "inline.toml")
+    again = load_design(saved)
+    assert again.structure == MEMBER and again.sources["slave"] == "inline"
+    np.testing.assert_array_equal(controller_parameters(again), controller_parameters(family))
+    text = saved.read_text()
+    broken = tmp_path / "gap.toml"
+    broken.write_text(re.sub(r"\nFs_2 = [^\n]*", "", text))
+    with pytest.raises(DesignError, match=r"gap.toml: \[slave\].*missing slave parameter\(s\) \['Fs_2'\]"):
+        load_design(broken)
