@@ -271,3 +271,59 @@ def test_a_member_inline_in_the_design_and_saved_back(family, tmp_path):
     broken.write_text(re.sub(r"\nFs_2 = [^\n]*", "", text))
     with pytest.raises(DesignError, match=r"gap.toml: \[slave\].*missing slave parameter\(s\) \['Fs_2'\]"):
         load_design(broken)
+
+
+def _member_design(tmp_path: Path, values: dict, name: str) -> Path:
+    """corrected_table_iv.toml on ``values`` with believed = identified slave hysteresis values."""
+    directory = tmp_path / name
+    directory.mkdir()
+    save_parameters(ParameterSet("slave", values), directory / "slave.json")
+    text = (ROOT / "data" / "designs" / "corrected_table_iv.toml").read_text()
+    text = re.sub(r"\[slave\].*?\n\n", '[slave]\nfile = "slave.json"\n\n', text, flags=re.S)
+    text = re.sub(r"\n(sigma0|sigma1|Fc|Fs) = [^\n]*", "", text)
+    (directory / "design.toml").write_text(text)
+    return directory / "design.toml"
+
+
+def test_an_element_split_in_two_of_one_length_closes_the_loop_as_the_paper(tmp_path):
+    """Eq. (6) is homogeneous at fixed Fs/sigma0: plant and observer of the split are the paper's."""
+    from telemicro_design.closed_loop import simulate
+    from telemicro_design.design import load_design
+
+    p = dict(paper_parameters("slave"))
+    split = dict(p, sigma0=0.3 * p["sigma0"], sigma1=0.3 * p["sigma1"], Fc=0.3 * p["Fc"], Fs=0.3 * p["Fs"],
+                 sigma0_2=0.7 * p["sigma0"], sigma1_2=0.7 * p["sigma1"], Fc_2=0.7 * p["Fc"], Fs_2=0.7 * p["Fs"])
+    one = simulate(load_design(_member_design(tmp_path, p, "one")), duration=1.0)
+    two = simulate(load_design(_member_design(tmp_path, split, "two")), duration=1.0)
+    assert two.design.structure == SlaveStructure(2)
+    for sig in ("q2", "F2"):
+        scale = np.max(np.abs(one.meas[sig])) or 1.0
+        assert np.max(np.abs(two.meas[sig] - one.meas[sig])) <= 1e-8 * scale, sig
+    np.testing.assert_allclose(two.cmd["v_slave"], one.cmd["v_slave"], rtol=0, atol=1e-8 * np.max(np.abs(one.cmd["v_slave"])))
+    np.testing.assert_allclose(two.controller_state["z_hat"], two.controller_state["z_2_hat"], rtol=1e-9, atol=1e-15)
+
+
+@pytest.mark.parametrize("structure", [SlaveStructure(1, "quadratic", 0), SlaveStructure(1, "none", 1),
+                                       SlaveStructure(8, "quadratic", 4)], ids=lambda s: s.label)
+def test_any_member_the_contract_allows_runs_the_loop(tmp_path, structure):
+    from telemicro_design.closed_loop import simulate
+    from telemicro_design.design import load_design
+    from telemicro_design.energy import energy_audit
+    from telemicro_design.passivity import run_checks
+
+    base = dict(paper_parameters("slave"))
+    p, n = dict(base), structure.elements
+    for i, names in enumerate(structure.element_names, start=1):  # presliding lengths 1 ... 2x the paper's
+        share, length = 1.0 / n, 1.0 + (i - 1) / max(n - 1, 1)
+        p.update(zip(names, (share * base["sigma0"] / length, share * base["sigma1"], share * base["Fc"],
+                             share * base["Fs"])))
+    if structure.asymmetry == "quadratic":
+        p["K_quad"] = -2e-4  # the even part of the other sign
+    for j, (k, tau) in enumerate(structure.creep_names):
+        p[k], p[tau] = 2e4, 10.0 ** (j - 1)  # 0.1 ... 100 s
+    design = load_design(_member_design(tmp_path, p, "member"))
+    assert design.structure == structure
+    assert all(c.passed for b in (False, True) for c in run_checks(design, b))
+    a = energy_audit(simulate(design, duration=1.0))
+    assert a["assumption_violations"] == [] and a["controller_energy_max"] <= a["energy_bound"]
+    assert a["flywheel_ledger_max_abs"] < 1e-9
