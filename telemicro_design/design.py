@@ -16,7 +16,8 @@ key)::
     [flywheels.L1] ... [flywheels.E2]   # M_f x0 f_o each (eqs. (32)-(48))
     [bounds]                    # G_L_bar F_E_hat_max A_max V0 (eqs. (35), (42), (48)), optional F_tilde_max (26)
     [uncertainty]               # the values the controller believes (Table IV's hatted values):
-                                #   any of M1 B1 M2 B2 K2 K_prime sigma0 sigma1 sigma2 Fc Fs v_st L_eff;
+                                #   any of M1 B1 M2 B2 K2 K_prime sigma0 sigma1 sigma2 Fc Fs v_st L_eff
+                                #   (and the family member's further slave names, docs/model_family.md);
                                 #   omitted keys default to the identified values
     [scenario]                  # simulation scenario (telemicro_contract.sections.SCENARIO)
     [options]                   # controller options (telemicro_contract.sections.OPTIONS)
@@ -465,12 +466,13 @@ def design_from_dict(data: Mapping, source: str = "<design>", path: Path | None 
     bounds = _keyed(_table(data, "bounds", source), BOUND_KEYS, source, "bounds", OPTIONAL_BOUND_KEYS)
 
     unc = _table(data, "uncertainty", source, required=False)
-    _unknown(unc, BELIEVED_KEYS, source, "uncertainty")
+    family = family_believed_names(slave.structure)  # a member's further slave values may be believed too
+    _unknown(unc, BELIEVED_KEYS + family, source, "uncertainty")
     identified = Design(None, master, slave, k_p, k_f, controller, flywheels, bounds, {}).identified()
     believed = dict(identified)
     for k, v in unc.items():
-        believed[k] = _number(v, BELIEVED_BOUNDS[k], source, "uncertainty", k,
-                              f"believed value of {k}")
+        bound = BELIEVED_BOUNDS[k] if k in BELIEVED_BOUNDS else slave.spec[k].bound
+        believed[k] = _number(v, bound, source, "uncertainty", k, f"believed value of {k}")
 
     options = _settings(_table(data, "options", source, False), OPTIONS, source, "options")
     _check_options(options, sample_time, source)
@@ -496,7 +498,7 @@ def design_from_dict(data: Mapping, source: str = "<design>", path: Path | None 
         options=options,
         runtime=runtime,
         unexplained=unexplained,
-        believed_given=tuple(k for k in BELIEVED_KEYS if k in unc),
+        believed_given=tuple(k for k in BELIEVED_KEYS + family if k in unc),
         sources={m: _source(_table(data, m, source), base) for m in ("master", "slave")},
     )
 

@@ -327,3 +327,34 @@ def test_any_member_the_contract_allows_runs_the_loop(tmp_path, structure):
     a = energy_audit(simulate(design, duration=1.0))
     assert a["assumption_violations"] == [] and a["controller_energy_max"] <= a["energy_bound"]
     assert a["flywheel_ledger_max_abs"] < 1e-9
+
+
+def test_believed_member_values_in_uncertainty_and_the_audit_under_mismatch(family_path, tmp_path):
+    """[uncertainty] takes the member's names (checked by their bounds); a controller that believes 3x
+    the quadratic term and no first creep element still keeps the energy audit (measured: generated
+    energy 2.27e-4 J against c^2 = 135 J, flywheel ledger 8e-11 J)."""
+    from telemicro_design.closed_loop import simulate
+    from telemicro_design.design import DesignError, load_design
+    from telemicro_design.energy import energy_audit
+
+    base = family_path.read_text()
+
+    def with_uncertainty(name, lines):
+        p = tmp_path / f"{name}.toml"
+        p.write_text(re.sub(r"(?m)^\[uncertainty\][^\n]*", "[uncertainty]\n" + lines, base))
+        shutil.copy(family_path.parent / "family.json", tmp_path / "family.json")
+        return p
+
+    d = load_design(with_uncertainty("mismatch", "K_quad = 3e-4\nk_cr_1 = 0.0"))
+    assert (d.believed["K_quad"], d.believed["k_cr_1"], d.identified()["K_quad"]) == (3e-4, 0.0, 1e-4)
+    assert "K_quad" in d.believed_given
+    a = energy_audit(simulate(d))
+    assert a["assumption_violations"] == [] and a["controller_energy_max"] <= a["energy_bound"]
+    assert a["flywheel_ledger_max_abs"] < 1e-9
+    with pytest.raises(DesignError, match=r"bad.toml: \[uncertainty\] key 'tau_cr_1'.*-1"):
+        load_design(with_uncertainty("bad", "tau_cr_1 = -1.0"))
+    paper = tmp_path / "paper.toml"
+    paper.write_text(re.sub(r"(?m)^\[uncertainty\][^\n]*", "[uncertainty]\nK_quad = 1e-4",
+                            (ROOT / "data" / "designs" / "corrected_table_iv.toml").read_text()))
+    with pytest.raises(DesignError, match=r"paper.toml: \[uncertainty\] key 'K_quad' is unknown"):
+        load_design(paper)
