@@ -358,3 +358,13 @@ def test_believed_member_values_in_uncertainty_and_the_audit_under_mismatch(fami
                             (ROOT / "data" / "designs" / "corrected_table_iv.toml").read_text()))
     with pytest.raises(DesignError, match=r"paper.toml: \[uncertainty\] key 'K_quad' is unknown"):
         load_design(paper)
+
+
+def test_the_shipped_example_is_the_fixture(family):
+    """data/designs/family_example.toml (the docs' commands) is this member, inline."""
+    from telemicro_design.controller import controller_parameters
+    from telemicro_design.design import load_design
+
+    shipped = load_design(ROOT / "data" / "designs" / "family_example.toml")
+    assert dict(shipped.slave) == family_values() and shipped.structure == MEMBER
+    np.testing.assert_array_equal(controller_parameters(shipped), controller_parameters(family))
