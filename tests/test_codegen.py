@@ -139,6 +139,24 @@ def rel_err(a, b) -> float:
     return float(np.max(np.abs(a - b) / np.maximum(np.abs(b), 1e-300 + np.abs(b).max() * 1e-12 + 1e-300)))
 
 
+def controller_c_error(lib: "GeneratedLib", f, par, state0, seed: int, n: int = 300) -> float:
+    """Largest relative difference between the compiled ``controller_step`` and the CasADi ``f`` on
+    ``n`` random measurements and states around ``state0`` (non-finite entries must agree)."""
+    sizes = [f.size1_out(i) for i in range(3)]
+    rng = np.random.default_rng(seed)
+    worst = 0.0
+    for _ in range(n):
+        meas = rng.normal(size=4) * [0.5, 2e-5, 3.0, 0.5]
+        state = state0 + rng.normal(size=state0.size) * np.maximum(np.abs(state0), 1e-5)
+        c_out = lib.call("controller_step", [meas, state, par], sizes)
+        py_out = [np.asarray(o).ravel() for o in f(meas, state, par)]
+        for c, p in zip(c_out, py_out):
+            assert np.all(np.isfinite(c) == np.isfinite(p))
+            ok = np.isfinite(p)
+            worst = max(worst, rel_err(c[ok], p[ok]) if ok.any() else 0.0)
+    return worst
+
+
 # ---------------------------------------------------------------------------------------------
 def test_generated_files_and_manifest(built):
     for name in ["controller_step.c", "controller_step.h", "plant_step.c", "plant_step.h", "tm_design.c",

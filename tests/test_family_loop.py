@@ -201,7 +201,7 @@ def test_generated_c_controller_equals_casadi_for_the_member(family, family_depl
     from telemicro_design.controller import (DIAG_NAMES, controller_function, controller_initial_state,
                                              controller_parameters, state_names)
 
-    from test_codegen import GeneratedLib, rel_err
+    from test_codegen import GeneratedLib, controller_c_error
 
     man = json.loads((family_deployed / "manifest.json").read_text())
     assert man["gate"] == {"passed": True, "failed": []} and man["state_names"] == list(state_names(MEMBER))
@@ -210,19 +210,7 @@ def test_generated_c_controller_equals_casadi_for_the_member(family, family_depl
     par0 = np.asarray(controller_parameters(family), float)
     s0 = np.asarray(controller_initial_state(family), float)
     lib = GeneratedLib(family_deployed / "libtelemicro_gen.so")
-    sizes = [f.size1_out(i) for i in range(3)]
-    rng = np.random.default_rng(15)
-    worst = 0.0
-    for _ in range(300):
-        meas = rng.normal(size=4) * [0.5, 2e-5, 3.0, 0.5]
-        state = s0 + rng.normal(size=s0.size) * np.maximum(np.abs(s0), 1e-5)
-        c_out = lib.call("controller_step", [meas, state, par0], sizes)
-        py_out = [np.asarray(o).ravel() for o in f(meas, state, par0)]
-        for c, p in zip(c_out, py_out):
-            assert np.all(np.isfinite(c) == np.isfinite(p))
-            ok = np.isfinite(p)
-            worst = max(worst, rel_err(c[ok], p[ok]) if ok.any() else 0.0)
-    assert worst <= 1e-12
+    assert controller_c_error(lib, f, par0, s0, seed=15) <= 1e-12
 
 
 @needs_gcc

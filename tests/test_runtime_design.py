@@ -23,7 +23,7 @@ from telemicro_runtime.cli import main as cli_main
 from telemicro_runtime.codegen import DesignRejected, generate
 from telemicro_runtime.run import run
 
-from test_codegen import GeneratedLib, rel_err
+from test_codegen import GeneratedLib, controller_c_error
 
 ROOT = Path(__file__).resolve().parents[1]
 DESIGNS = ROOT / "data" / "designs"
@@ -108,19 +108,7 @@ def test_compiled_controller_equals_casadi_on_random_inputs(deployed):
     par0 = np.asarray(controller_parameters(design), float)
     s0 = np.asarray(controller_initial_state(design), float)
     lib = GeneratedLib(deployed / "libtelemicro_gen.so")
-    sizes = [f.size1_out(i) for i in range(3)]
-    rng = np.random.default_rng(2010)
-    worst = 0.0
-    for _ in range(300):
-        meas = rng.normal(size=4) * [0.5, 2e-5, 3.0, 0.5]
-        state = s0 + rng.normal(size=s0.size) * np.maximum(np.abs(s0), 1e-5)
-        c_out = lib.call("controller_step", [meas, state, par0], sizes)
-        py_out = [np.asarray(o).ravel() for o in f(meas, state, par0)]
-        for c, p in zip(c_out, py_out):
-            assert np.all(np.isfinite(c) == np.isfinite(p))
-            ok = np.isfinite(p)
-            worst = max(worst, rel_err(c[ok], p[ok]) if ok.any() else 0.0)
-    assert worst <= 1e-12
+    assert controller_c_error(lib, f, par0, s0, seed=2010) <= 1e-12
 
 
 def test_c_loop_reproduces_the_python_closed_loop_over_15_s(deployed, tmp_path):
