@@ -7,7 +7,9 @@
     telemicro-runtime run DIR --rig sim --duration S --log FILE.csv [--summary FILE.json] [--json]
 
 ``generate`` refuses a design that fails ``telemicro-design check`` (exit 1) unless ``--force``
-is given, which every later run records (``"forced": true``).  ``run`` exits with the C
+is given, which every later run records (``"forced": true``); a slave whose asymmetric actuator
+term K' v + K_quad v^2 turns over inside the voltage range is bad input even with ``--force``
+(docs/model_family.md).  ``run`` exits with the C
 program's status: 0 completed or stopped by a signal, 3 safe state latched by a fault.
 Bad input exits 2.
 """
@@ -131,7 +133,8 @@ Generate, build and run the controller's C code (10 kHz loop against a simulated
 commands:
   generate DESIGN.toml --out DIR   C code of the controller, the design's numbers and a Makefile;
                                    refuses a design that fails telemicro-design check (exit 1)
-                                   unless --force, which every later run records
+                                   unless --force, which every later run records; a slave
+                                   actuator term the controller cannot invert exits 2
   build DIR                        compile it (make)
   run DIR --rig sim|udp|comedi     run the real-time loop; the log is a telemicro-id experiment
   rig-sim, watch, tune             the UDP rig simulator, live telemetry, signed online tuning
