@@ -472,7 +472,8 @@ class TuningClient:
             self._session, self.loop_design = rep["session"], rep["design_sha256"]
         return self._session
 
-    def send(self, par: Sequence[float], design_sha256: bytes = b"", seq: int | None = None) -> dict:
+    def send(self, par: Sequence[float], design_sha256: bytes = b"", seq: int | None = None,
+             indices: Sequence[int] | None = None) -> dict:
         """Sign and send a full parameter vector; returns the loop's reply (see :func:`decode_reply`).
 
         ``seq`` defaults to the wall clock in ns, which increases across tuner restarts.
@@ -485,9 +486,15 @@ class TuningClient:
             sha256 of the candidate design file.
         seq : int, optional
             Sequence number (default the wall clock in ns).
+        indices : sequence of int, optional
+            Send only these entries of ``par`` (the loop keeps the others).
         """
         seq = time.time_ns() if seq is None else int(seq)
-        pkt = encode_update(par, session=self.session(), seq=seq, key=self.key, design_sha256=design_sha256)
+        if indices is not None:
+            indices = list(indices)
+            par = [par[i] for i in indices]
+        pkt = encode_update(par, session=self.session(), seq=seq, key=self.key, design_sha256=design_sha256,
+                            indices=indices)
         return self._exchange(pkt, seq)
 
 
@@ -566,7 +573,12 @@ def tune(design_path: str | Path, changes: Mapping[str, float], *, port: int | N
                 name = parameter_names(design.structure)[i]
                 raise TuningRejected(f"{name} = {v:.9g} is outside its admissible box [{a:.9g}, {b:.9g}] (every vertex "
                                      "of it passes the gate; the loop enforces it): nothing was sent", [f"box ({name})"])
-        rep = client.send(par, bytes.fromhex(client.loop_design))
+        # every other entry is fixed at its design value (its box is a point): the tunables suffice, and
+        # a family member's longer vector (56 for N = 3 + quadratic + 2 creep) exceeds one packet
+        names = parameter_names(design.structure)
+        tunable = sorted(names.index(n) for n in tunable_parameters(design))
+        rep = client.send(par, bytes.fromhex(client.loop_design),
+                          indices=None if len(par) <= MAX_ENTRIES else tunable)
     if rep["status"] != 0:
         raise TuningError(f"the loop refused the update: {rep['text']}")
     return TuneResult(dict(changes), len(report.checks), int(rep["cycle"]), rep)

@@ -126,10 +126,14 @@ def driver(tmp_path_factory, request):
 @pytest.fixture()
 def rig(driver, tmp_path):
     """A design with a key file, and the loop driver running its parameters (until finish())."""
+    yield from _rig(driver, tmp_path, ROOT / "data" / "designs" / "corrected_table_iv.toml")
+
+
+def _rig(driver, tmp_path, design_file):
     key = tmp_path / "tuning.key"
     key.write_text("00112233445566778899aabbccddeeff" * 2 + "\n")
     key.chmod(0o600)  # a key readable by others is refused
-    base = load_design(ROOT / "data" / "designs" / "corrected_table_iv.toml")
+    base = load_design(design_file)
     path = save_design(base.replace(runtime={"tuning_key_file": "tuning.key"}), tmp_path / "design.toml")
     design = load_design(path)
     par0 = controller_parameters(design)
@@ -154,6 +158,24 @@ def rig(driver, tmp_path):
     if proc.poll() is None:
         proc.kill()
         proc.wait()
+
+
+@pytest.fixture()
+def family_rig(driver, tmp_path):
+    """The same for a slave family member (docs/model_family.md): 56 parameters, more than one packet holds."""
+    yield from _rig(driver, tmp_path, ROOT / "data" / "designs" / "family_example.toml")
+
+
+def test_a_family_member_is_tuned_by_its_tunable_entries(family_rig):
+    design = family_rig["design"]
+    assert len(family_rig["par0"]) == 56 > tn.MAX_ENTRIES
+    new_kv = design.controller["Kv"] * 1.05
+    res = tn.tune(family_rig["path"], {"Kv": new_kv}, port=family_rig["port"])
+    n = len(tn.tunable_parameters(design))
+    assert res.reply["reason"] == "accepted" and res.reply["text"] == f"applied {n} entries (1 changed) at cycle {res.applied_cycle}"
+    final = np.array(family_rig["finish"]()["par"])
+    expected = np.array(controller_parameters(tn.candidate_design(design, {"Kv": new_kv})))
+    np.testing.assert_array_equal(final, expected)  # every entry, the member's believed values included
 
 
 def test_gated_update_is_applied_at_a_cycle_boundary_and_the_rest_is_refused(rig):
