@@ -9,7 +9,9 @@ simulation (:mod:`telemicro_design.closed_loop`).  Per sample it
    signals (first-order, 20 Hz by default, section 10; :mod:`telemicro_design.filters`);
 3. runs a LuGre observer (6) on the *believed* parameters, z+ from the linearly implicit Euler rule
    (exact for (6), which is linear in z; keeps |sigma0*z| <= g), giving F_H^ and
-   K_L^ = F_H^ + K2^*q_L (16) and K_E^ = -M1/(M1 + k_f*M2)*K_L^ (19);
+   K_L^ = F_H^ + K2^*q_L (16) and K_E^ = -M1/(M1 + k_f*M2)*K_L^ (19); for a slave of the model
+   family (docs/model_family.md) one z_i per bristle element (F_H^ summed) and one creep state w_j
+   per creep element, driven by the measured q2, whose force joins F_H^;
 4. decomposes velocities and forces with the believed S of (17)-(18)
    (:mod:`telemicro_design.decomposition`);
 5. forms the locked controller (29) and the shape controller (21) in the NSD arrangement (32) with
@@ -18,7 +20,8 @@ simulation (:mod:`telemicro_design.closed_loop`).  Per sample it
    (:mod:`telemicro_design.flywheels`);
 7. maps (T_L, T_E) back to (T1, T2) through S^T (the inverse of S^-T), applies the experiment's
    modification (49) and the voltage saturation when the design switches them on, and converts to
-   voltages: v1 = T1*L_eff^/K (eq. (4), K = k*J), v2 = T2/K'^ (eq. (5)).
+   voltages: v1 = T1*L_eff^/K (eq. (4), K = k*J), v2 = T2/K'^ (eq. (5)), or v2 = phi^-1(T2) of
+   phi(v) = K' v + K_quad v^2 for a slave with the asymmetric term (:func:`actuator_inverse`).
 
 Sign of Gamma_d.  (34)(i) prints Gamma_d = -[1 - g(x)x]*B'_L*M_L/M'_L, which makes the (1,1)
 entry -Gamma_d of Omega in (32) non-negative, i.e. Omega not negative semi-definite, and makes the
@@ -31,7 +34,9 @@ Interface (kept stable for the C runtime):
 ``meas = [theta (rad), q2 (m), F1 (N), F2 (N)]`` and
 ``cmd = [T1 (N), T2 (N), master voltage (V), slave voltage (V), saturated (0/1)]`` (T1, T2 after
 (49) and saturation, i.e. consistent with the voltages).  Names of the state, parameter and
-diagnostic entries: :data:`STATE_NAMES`, :data:`PARAMETER_NAMES`, :data:`DIAG_NAMES`.
+diagnostic entries: :data:`STATE_NAMES`, :data:`PARAMETER_NAMES`, :data:`DIAG_NAMES` (for a family
+member :func:`state_names` and :func:`parameter_names` of its structure, the paper's with the
+member's entries appended).
 """
 from __future__ import annotations
 

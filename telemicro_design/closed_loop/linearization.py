@@ -4,7 +4,8 @@ frequency-domain study (Bode, Nyquist, margins) of a design.
 One sample is the controller step of :mod:`telemicro_design.controller` (the very function the
 runtime compiles) followed by the master (2)-(4) and the LuGre slave (5)-(6) stepped over Ts with
 the voltages and the external forces held (:meth:`telemicro_id.models.Model.step`).  The state is
-the plant's [theta, omega, q2, q2dot, z] and the controller's (:data:`STATE_NAMES`); the inputs
+the plant's [theta, omega, q2, q2dot, z] and the controller's (:data:`STATE_NAMES`), each followed
+by a family member's further states (docs/model_family.md); the inputs
 are the operator's force F1 [N] at the handle and the environment's force F2 [N] on the slave
 (the operator and the wall of the simulation are left out: they are the ports the loop is
 studied from); the outputs are the master position in the slave's space Q1 = k_p*L_eff*theta [m]

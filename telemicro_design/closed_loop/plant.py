@@ -26,7 +26,9 @@ through k_p (human_K/k_p = 3.3e5 N/m in the slave's space), is 11 times stiffer 
 slave ends ~16 um into the wall, a contact force ~0.45 N, close to section 8's "20 um, 0.6 N".
 
 Interface (kept stable for the C runtime):
-``plant_step(x[5], volt[2], t) -> (x_next[5], meas[4])``, x = :data:`PLANT_STATE_NAMES`,
+``plant_step(x[5], volt[2], t) -> (x_next[5], meas[4])``, x = :data:`PLANT_STATE_NAMES` (for a slave
+of the model family, docs/model_family.md, x = :func:`plant_state_names` of ``design.structure``:
+the member's bristle and creep states follow, and the slave is that member's ``slave_model``),
 ``meas`` = :data:`~telemicro_contract.signals.MEAS_NAMES` *at the end of the step* (time t + Ts,
 the controller's next input); ``plant_measure(x, t) -> meas`` gives the first measurement.
 The scenario's values come from ``design.scenario``, validated when the design was loaded
