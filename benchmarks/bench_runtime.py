@@ -10,7 +10,10 @@
    at the same interval, priority and CPU, measured in the same run, one after the other.
    Also the log drops (target 0).
 
-    .venv/bin/python benchmarks/bench_runtime.py [--duration 60] [--design DESIGN.toml]
+    .venv/bin/python benchmarks/bench_runtime.py [--duration 60] [--design DESIGN.toml] [--step-only]
+
+A design whose slave is a member of the model family (e.g. data/designs/family_example.toml)
+benchmarks that member's controller.
 """
 from __future__ import annotations
 
@@ -41,7 +44,7 @@ def bench_step(out: Path, calls: int) -> dict:
 def bench_casadi_python(design, n: int = 20000) -> float:
     from telemicro_design.controller import controller_function, controller_initial_state, controller_parameters
 
-    f = controller_function()
+    f = controller_function(design.structure)  # the slave's family member (docs/model_family.md)
     par = np.asarray(controller_parameters(design), float)
     s = np.asarray(controller_initial_state(design), float)
     meas = np.array([0.35, 2e-6, 0.5, -0.05])
@@ -107,6 +110,7 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=60.0, help="loop and cyclictest run time [s]")
     ap.add_argument("--calls", type=int, default=1_000_000)
     ap.add_argument("--out", default=str(ROOT / "out/bench_runtime"))
+    ap.add_argument("--step-only", action="store_true", help="only the controller step (1, 2), not the loop")
     ns = ap.parse_args()
     from telemicro_design.design import load_design
 
@@ -126,6 +130,8 @@ def main() -> int:
     ir = callgrind_per_call(out)
     print(f"[step] callgrind: {ir:.0f} instructions per call" if ir is not None
           else "[step] callgrind: valgrind is not installed, skipped")
+    if ns.step_only:
+        return 0
 
     cpu = 1 if (Path("/sys/devices/system/cpu/cpu1").exists()) else 0
     with tempfile.TemporaryDirectory() as tmp:
