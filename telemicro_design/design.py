@@ -172,6 +172,13 @@ class Design:
         out.update({k: self.slave[k] for k in family_believed_names(self.slave.structure)})
         return out
 
+    def slave_voltage_range(self) -> tuple:
+        """The slave voltages the controller can apply [V]: ``[options] slave_voltage_min/max`` when
+        its saturation is on, else the amplifier's ``[runtime]`` limits (the range
+        ``actuator_invertible`` of the gate is checked on, docs/model_family.md)."""
+        src, key = (self.options, "slave_voltage") if self.options["saturation"] else (self.runtime, "slave_voltage")
+        return float(src[f"{key}_min"]), float(src[f"{key}_max"])
+
     @property
     def structure(self) -> SlaveStructure:
         """The slave's family member (docs/model_family.md; the paper's for a paper-layout file)."""

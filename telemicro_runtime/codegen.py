@@ -622,12 +622,11 @@ def _refuse_uninvertible(design, design_path) -> None:
     ``--force`` generates one (docs/model_family.md); :class:`DesignRejected`'s sibling, bad input."""
     from telemicro_contract.conditions import actuator_invertible
 
-    o = design.options
     for label, bel in (("identified", False), ("believed", True)):
         p = design.parameters(bel)
         if "K_quad" not in p:
             return
-        c = actuator_invertible(p, (o["slave_voltage_min"], o["slave_voltage_max"]))
+        c = actuator_invertible(p, design.slave_voltage_range())
         if not c.passed:
             raise CodegenError(f"{design_path}: the slave's asymmetric actuator term cannot be inverted by the "
                                f"controller ({label} parameters), not even --force generates it: {c.message}")

@@ -109,6 +109,11 @@ def test_an_asymmetry_the_controller_cannot_invert(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "cannot be inverted by the controller" in err and "turns over at v = -109.7 V" in err
     assert "Traceback" not in err and not out.exists()
+    # --suggest narrows the voltage range to 0.9 x the turning voltage, and that design passes
+    fixed = tmp_path / "fixed.toml"
+    assert design_main(["check", str(bad), "--suggest", str(fixed)]) == 1
+    assert "options.slave_voltage_min: -150 -> -98.7  [actuator_invertible]" in capsys.readouterr().out
+    assert design_main(["check", str(fixed)]) == 0
 
 
 # ---------------------------------------------------------------------------------------------
@@ -356,3 +361,16 @@ def test_the_shipped_example_is_the_fixture(family):
     shipped = load_design(ROOT / "data" / "designs" / "family_example.toml")
     assert dict(shipped.slave) == family_values() and shipped.structure == MEMBER
     np.testing.assert_array_equal(controller_parameters(shipped), controller_parameters(family))
+
+
+def test_actuator_row_uses_the_range_the_controller_can_apply(family):
+    """The options' saturation range, or the amplifier's [runtime] limits with saturation off."""
+    from telemicro_design.passivity import run_checks
+
+    def margin(d):
+        return next(c.margin for c in run_checks(d) if c.id == "actuator_invertible")
+
+    wide = family.replace(runtime={"slave_voltage_min": -200.0})
+    assert wide.slave_voltage_range() == (-150.0, 150.0) and margin(wide) == pytest.approx(0.2194 - 0.03)
+    off = wide.replace(options={"saturation": False})
+    assert off.slave_voltage_range() == (-200.0, 150.0) and margin(off) == pytest.approx(0.2194 - 0.04)

@@ -13,7 +13,7 @@ id                             equation   inequality (lhs ? rhs)
 ``lugre_passivity``            (10)       sigma2 >= sigma1 (Fs - Fc)/Fc; margin rho
 ``slave_passivity``            (10),(14)  B2 + sigma2 >= sigma1 (Fs - Fc)/Fc
 ``actuator_invertible``        (5)        K' + 2 K_quad v > 0 at both ends of the slave's voltage
-                                          range ([options] slave_voltage_min/max), so the
+                                          range (Design.slave_voltage_range), so the
                                           controller's v = phi^-1(u) exists (only for a slave
                                           with the asymmetric term K_quad)
 ``proposition_1``              Prop. 1    gamma < min(2 eps, 2 (Kv/M_E - eps)), i.e.
@@ -291,8 +291,7 @@ class GateInputs:
     @cached_property
     def slave(self) -> dict:
         """The slave's conditions (6), (10), (14) and ``actuator_invertible`` (5) by id."""
-        o = self.design.options
-        return {c.id: c for c in slave_conditions(self.p, (o["slave_voltage_min"], o["slave_voltage_max"]))}
+        return {c.id: c for c in slave_conditions(self.p, self.design.slave_voltage_range())}
 
     @property
     def c(self) -> dict:

@@ -3,7 +3,8 @@
 Changes, in order (later ones depend on earlier ones): eps (23) -> gamma (largest allowed by
 Proposition 1 and (25)) or Kv -> delta_v (largest admissible in (43)) -> flywheel initial speeds
 x0 (smallest with :data:`FLYWHEEL_SAFETY` on the energy bound).  The LuGre conditions concern the
-plant and get no automatic change.
+plant and get no automatic change; a failing ``actuator_invertible`` (5) narrows the slave voltage
+range to 0.9 x the voltage where K' v + K_quad v^2 turns over (saturation on).
 """
 from __future__ import annotations
 
@@ -63,6 +64,8 @@ def _proposals(design: Design, checks: list) -> dict:
                 "reason": "the plant's (or believed) LuGre parameters violate this; it cannot be fixed "
                           "by the controller: re-identify the slave or use another actuator "
                           "(see the message for the required values)"}
+    if "actuator_invertible" in failing:
+        _narrow_voltage_range(design, put)
     if "lyapunov_positive_definite" in failing:
         M_E = max(ch.lhs / c["epsilon"] ** 2 for ch in by["lyapunov_positive_definite"])
         put("controller.epsilon", _round(0.5 * math.sqrt(c["Kp"] / M_E), up=False),
@@ -101,6 +104,28 @@ def _proposals(design: Design, checks: list) -> dict:
     return prop
 
 
+def _narrow_voltage_range(design: Design, put) -> None:
+    """(5): the slave voltage range cut at 0.9 x the nearest voltage where K' v + K_quad v^2 turns over."""
+    turning = [-p["K_prime"] / (2.0 * p["K_quad"]) for p in (design.parameters(b) for b in (False, True))
+               if p.get("K_quad")]
+    lo, hi = design.slave_voltage_range()
+    inside = [v for v in turning if lo <= v <= hi]
+    if not inside:
+        return
+    if not design.options["saturation"]:
+        put("options.saturation", True, "actuator_invertible",
+            "the controller keeps its voltage inside [options] slave_voltage_min/max only with saturation on")
+        return
+    below = [v for v in inside if v < 0]
+    above = [v for v in inside if v >= 0]
+    if below:
+        put("options.slave_voltage_min", _round(0.9 * max(below), up=True), "actuator_invertible",
+            "0.9 x the voltage where K' v + K_quad v^2 turns over (3 significant digits, towards 0)")
+    if above:
+        put("options.slave_voltage_max", _round(0.9 * min(above), up=False), "actuator_invertible",
+            "0.9 x the voltage where K' v + K_quad v^2 turns over (3 significant digits, towards 0)")
+
+
 def _M_E(design, believed):
     return float(design.decomposition(believed).M_E)
 
@@ -111,11 +136,13 @@ def _lookup(design: Design, key: str):
         return design.controller[parts[1]]
     if parts[0] == "flywheels":
         return design.flywheels[parts[1]][parts[2]]
+    if parts[0] == "options":
+        return design.options[parts[1]]
     return None
 
 
 def _apply(design: Design, prop: dict) -> Design:
-    ctrl, fws = {}, {}
+    ctrl, fws, opts = {}, {}, {}
     for key, s in prop.items():
         if s["suggested"] is None:
             continue
@@ -124,11 +151,15 @@ def _apply(design: Design, prop: dict) -> Design:
             ctrl[parts[1]] = s["suggested"]
         elif parts[0] == "flywheels":
             fws.setdefault(parts[1], {})[parts[2]] = s["suggested"]
+        elif parts[0] == "options":
+            opts[parts[1]] = s["suggested"]
     changes = {}
     if ctrl:
         changes["controller"] = ctrl
     if fws:
         changes["flywheels"] = fws
+    if opts:
+        changes["options"] = opts
     return design.replace(**changes) if changes else design
 
 
