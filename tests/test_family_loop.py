@@ -374,3 +374,33 @@ def test_actuator_row_uses_the_range_the_controller_can_apply(family):
     assert wide.slave_voltage_range() == (-150.0, 150.0) and margin(wide) == pytest.approx(0.2194 - 0.03)
     off = wide.replace(options={"saturation": False})
     assert off.slave_voltage_range() == (-200.0, 150.0) and margin(off) == pytest.approx(0.2194 - 0.04)
+
+
+def test_the_measured_family_file_goes_through_the_gate(tmp_path):
+    """data/parameters/piezo_dbo_family.json (the fit side's piezo-dbo member, issue 15 item 5) in the
+    corrected Table IV design, believed as fitted: its quadratic term may turn over inside +-150 V
+    (the record spans 0-3.6 V; measured on the fit side's file of 4970482: K_quad = -0.123 N/V^2 turns
+    at 27.2 V); then the gate names it and --suggest's narrower range passes the paper's checks and
+    keeps the §9 energy audit."""
+    from telemicro_design.closed_loop import simulate
+    from telemicro_design.design import load_design
+    from telemicro_design.energy import energy_audit
+    from telemicro_design.passivity import all_checks, suggest_design
+
+    fit = ROOT / "data" / "parameters" / "piezo_dbo_family.json"
+    if not fit.is_file():
+        pytest.skip("data/parameters/piezo_dbo_family.json ships with the fit side of issue 15")
+    shutil.copy(fit, tmp_path / fit.name)
+    text = (ROOT / "data" / "designs" / "corrected_table_iv.toml").read_text()
+    text = re.sub(r"\[slave\].*?\n\n", f'[slave]\nfile = "{fit.name}"\n\n', text, flags=re.S)
+    text = re.sub(r"(?ms)^\[uncertainty\].*?\n\n", "", text)
+    (tmp_path / "dbo.toml").write_text(text)
+    design = load_design(tmp_path / "dbo.toml")
+    assert not design.structure.is_paper
+    failed = {c.id for c in all_checks(design) if not c.passed}
+    assert failed <= {"actuator_invertible"}, failed
+    if failed:
+        design, suggestions, ok = suggest_design(design)
+        assert ok and set(suggestions) <= {"options.slave_voltage_min", "options.slave_voltage_max"}
+    a = energy_audit(simulate(design))
+    assert a["assumption_violations"] == [] and a["controller_energy_max"] <= a["energy_bound"]
