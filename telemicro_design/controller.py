@@ -124,8 +124,9 @@ def controller_parameters(design) -> np.ndarray:
 def controller_initial_state(design, theta0: float = 0.0, q20: float = 0.0) -> np.ndarray:
     """Initial controller state: flywheels at their ``x0``, filters and observer at rest.
 
-    ``theta0``, ``q20`` seed the position memory; the first sample (``primed`` = 0) uses zero
-    velocity and the raw forces whatever they are.
+    ``theta0``, ``q20`` seed the position memory (and a family member's creep observer states,
+    at rest there); the first sample (``primed`` = 0) uses zero velocity and the raw forces
+    whatever they are.
 
     Parameters
     ----------
@@ -139,6 +140,9 @@ def controller_initial_state(design, theta0: float = 0.0, q20: float = 0.0) -> n
     x = dict.fromkeys(state_names(design.structure), 0.0)
     x["Q1_prev"] = design.k_p * design.master["L_eff"] * theta0
     x["q2_prev"] = q20
+    for n in x:  # creep elements at rest at the start position (as the plant's, plant_initial_state)
+        if n.startswith("w_cr_"):
+            x[n] = q20
     for n in FLYWHEEL_NAMES:
         x[f"xf_{n}"] = design.flywheels[n]["x0"]
     return np.array([x[n] for n in state_names(design.structure)])

@@ -147,8 +147,8 @@ def test_controller_layout_grows_through_the_contract(family):
     assert state_names(MEMBER) == STATE_NAMES + ("z_2_hat", "z_3_hat", "w_cr_1_hat", "w_cr_2_hat")
     par = dict(zip(names, controller_parameters(family)))
     assert par["K_quad_hat"] == 1e-4 and par["tau_cr_1_hat"] == 1.0 and par["sigma0_3_hat"] == 1e4
-    x0 = dict(zip(state_names(MEMBER), controller_initial_state(family)))
-    assert x0["w_cr_1_hat"] == 0.0 and x0["primed"] == 0.0
+    x0 = dict(zip(state_names(MEMBER), controller_initial_state(family, 0.2, 1.5e-5)))
+    assert (x0["w_cr_1_hat"], x0["w_cr_2_hat"], x0["z_2_hat"], x0["primed"]) == (1.5e-5, 1.5e-5, 0.0, 0.0)
     f = controller_function(MEMBER)
     assert (f.size1_in(1), f.size1_in(2)) == (len(state_names(MEMBER)), len(names))
 
