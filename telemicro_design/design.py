@@ -16,7 +16,8 @@ key)::
     [flywheels.L1] ... [flywheels.E2]   # M_f x0 f_o each (eqs. (32)-(48))
     [bounds]                    # G_L_bar F_E_hat_max A_max V0 (eqs. (35), (42), (48)), optional F_tilde_max (26)
     [uncertainty]               # the values the controller believes (Table IV's hatted values):
-                                #   any of M1 B1 M2 B2 K2 K_prime sigma0 sigma1 sigma2 Fc Fs v_st L_eff;
+                                #   any of M1 B1 M2 B2 K2 K_prime sigma0 sigma1 sigma2 Fc Fs v_st L_eff
+                                #   (and the family member's further slave names, docs/model_family.md);
                                 #   omitted keys default to the identified values
     [scenario]                  # simulation scenario (telemicro_contract.sections.SCENARIO)
     [options]                   # controller options (telemicro_contract.sections.OPTIONS)
@@ -56,8 +57,10 @@ from telemicro_contract.sections import (BELIEVED_BOUNDS, BELIEVED_KEYS, BOUND_K
                                          UNEXPLAINED_KEYS)
 from telemicro_contract.settings import defaults
 from telemicro_contract.values import check_number
+from telemicro_contract.parameters import MAX_CREEP, MAX_ELEMENTS, SlaveStructure
+from telemicro_contract.signals import family_believed_names
 from telemicro_id.parameters import (MASTER_SPEC, SLAVE_SPEC, ParameterError, ParameterSet,
-                                     load_parameters, master_physical, position_scale)
+                                     load_parameters, master_physical, position_scale, spec_of)
 
 from .decomposition import Decomposition, decompose
 
@@ -165,7 +168,21 @@ class Design:
         out = {"M1": s["M1"], "B1": s["B1"]}
         out.update({k: self.slave[k] for k in BELIEVED_KEYS if k in self.slave})
         out["L_eff"] = self.master["L_eff"]
+        # a family member's further slave values (docs/model_family.md), believed as identified
+        out.update({k: self.slave[k] for k in family_believed_names(self.slave.structure)})
         return out
+
+    def slave_voltage_range(self) -> tuple:
+        """The slave voltages the controller can apply [V]: ``[options] slave_voltage_min/max`` when
+        its saturation is on, else the amplifier's ``[runtime]`` limits (the range
+        ``actuator_invertible`` of the gate is checked on, docs/model_family.md)."""
+        src, key = (self.options, "slave_voltage") if self.options["saturation"] else (self.runtime, "slave_voltage")
+        return float(src[f"{key}_min"]), float(src[f"{key}_max"])
+
+    @property
+    def structure(self) -> SlaveStructure:
+        """The slave's family member (docs/model_family.md; the paper's for a paper-layout file)."""
+        return self.slave.structure
 
     def parameters(self, believed: bool = False) -> dict:
         """The identified (default) or believed values of :data:`BELIEVED_KEYS`.
@@ -349,8 +366,22 @@ def _check_limits(options: Mapping, runtime: Mapping, source: str) -> None:
                               "it, widen the runtime limit")
 
 
+#: Every slave name a family member may add to the paper's (docs/model_family.md).
+_FAMILY_NAMES = family_believed_names(SlaveStructure(MAX_ELEMENTS, "quadratic", MAX_CREEP))
+
+
 def _parameter_section(table: dict, model: str, source: str, base: Path | None) -> ParameterSet:
-    spec = MASTER_SPEC if model == "master" else SLAVE_SPEC
+    if model == "master":
+        spec = MASTER_SPEC
+    else:
+        names = [k for k in table if k != "file"]
+        if set(names) & set(_FAMILY_NAMES):  # a family member's names (elements 2 ... N, K_quad, creep)
+            try:
+                spec = spec_of("slave", names)
+            except ParameterError as exc:
+                raise DesignError(f"{_where(source, model)}: {exc}") from None
+        else:
+            spec = SLAVE_SPEC
     if "file" in table:
         extra = [k for k in table if k != "file"]
         if extra:
@@ -442,12 +473,13 @@ def design_from_dict(data: Mapping, source: str = "<design>", path: Path | None 
     bounds = _keyed(_table(data, "bounds", source), BOUND_KEYS, source, "bounds", OPTIONAL_BOUND_KEYS)
 
     unc = _table(data, "uncertainty", source, required=False)
-    _unknown(unc, BELIEVED_KEYS, source, "uncertainty")
+    family = family_believed_names(slave.structure)  # a member's further slave values may be believed too
+    _unknown(unc, BELIEVED_KEYS + family, source, "uncertainty")
     identified = Design(None, master, slave, k_p, k_f, controller, flywheels, bounds, {}).identified()
     believed = dict(identified)
     for k, v in unc.items():
-        believed[k] = _number(v, BELIEVED_BOUNDS[k], source, "uncertainty", k,
-                              f"believed value of {k}")
+        bound = BELIEVED_BOUNDS[k] if k in BELIEVED_BOUNDS else slave.spec[k].bound
+        believed[k] = _number(v, bound, source, "uncertainty", k, f"believed value of {k}")
 
     options = _settings(_table(data, "options", source, False), OPTIONS, source, "options")
     _check_options(options, sample_time, source)
@@ -473,7 +505,7 @@ def design_from_dict(data: Mapping, source: str = "<design>", path: Path | None 
         options=options,
         runtime=runtime,
         unexplained=unexplained,
-        believed_given=tuple(k for k in BELIEVED_KEYS if k in unc),
+        believed_given=tuple(k for k in BELIEVED_KEYS + family if k in unc),
         sources={m: _source(_table(data, m, source), base) for m in ("master", "slave")},
     )
 
