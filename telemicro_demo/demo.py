@@ -160,6 +160,41 @@ def _measured(out: Path, master_fit: Path) -> dict:
     doc = json.loads(fit.read_text())
     return {"parameters": {n: v["value"] for n, v in doc["parameters"].items()},
             "unseen_nrmse": json.loads(val.stdout)[0]["nrmse"], "check": gate,
+            "generated": sorted(p.name for p in rt.iterdir()),
+            "family": _measured_family(out / "measured" / "family", master_fit, dbo)}
+
+
+def _measured_family(out: Path, master_fit: Path, dbo: Path) -> dict:
+    """The same record with the slave family's quadratic actuator term (docs/model_family.md):
+    identify -> check -> generate.  phi(v) = K' v + K_quad v^2 must be invertible on the voltages
+    the controller applies (eq. (5'), `actuator_invertible`); when the fitted K_quad turns over
+    inside the deployed design's range, the gate's own --suggest narrows the voltage range
+    and the narrowed design is what goes through the gate and into C."""
+    out.mkdir(parents=True, exist_ok=True)
+    fit = out / "piezo_dbo_family.json"
+    _stage("identify (measured, family)", [_bin("telemicro-id"), "fit", dbo, "--segment", "1:20", "--fix", "K2=3e5",
+                                           "--asymmetry", "quadratic", "--accept-poor", "--quiet", "--out", fit])
+    val = _stage("validate (measured, family)", [_bin("telemicro-id"), "validate", fit, dbo, "--score", "20:", "--json"])
+    design = _deployed_design(out, master_fit, fit)
+    first = _stage("check", [_bin("telemicro-design"), "check", design, "--json"], ok=(0, 1), show=False)
+    failed = sorted({c["id"] for c in json.loads(first.stdout)["checks"] if not c["passed"]})
+    narrowed = None
+    if failed:
+        if failed != ["actuator_invertible"]:
+            raise DemoError(f"the passivity gate refused {design}: {', '.join(failed)}")
+        narrowed = out / "design_narrowed.toml"
+        _stage("check --suggest", [_bin("telemicro-design"), "check", design, "--suggest", narrowed, "--quiet"],
+               ok=(1,), show=False)
+        print(f"    (the fitted K_quad turns phi over inside the design's voltage range: --suggest narrowed it, "
+              f"{narrowed.name})")
+        design = narrowed
+    gate = _gate(design)
+    rt = out / "rt"
+    _stage("generate (measured, family)", [_bin("telemicro-runtime"), "generate", design, "--out", rt])
+    doc = json.loads(fit.read_text())
+    return {"parameters": {n: v["value"] for n, v in doc["parameters"].items()},
+            "unseen_nrmse": json.loads(val.stdout)[0]["nrmse"], "check": gate,
+            "voltage_range_narrowed": narrowed is not None,
             "generated": sorted(p.name for p in rt.iterdir())}
 
 
@@ -243,6 +278,10 @@ def run(out: Path, duration: float | None = None) -> dict:
     print(f"    measured piezo-dbo loop (only K2 given): NRMSE {100 * m['unseen_nrmse']:.3f} % on the unseen 20-40 s; "
           f"its parameters in the deployed design: gate {'PASSES' if m['check']['passed'] else 'FAILS'} "
           f"{m['check']['checks']} checks; C generated")
+    f = m["family"]
+    print(f"    measured piezo-dbo, family member (+ quadratic actuator term): NRMSE {100 * f['unseen_nrmse']:.3f} % "
+          f"on the unseen 20-40 s; gate {'PASSES' if f['check']['passed'] else 'FAILS'} {f['check']['checks']} checks"
+          f"{' (voltage range narrowed by --suggest)' if f['voltage_range_narrowed'] else ''}; C generated")
     print(f"    passivity gate: Table IV as printed refused; deployed design "
           f"{'PASSES' if report['check']['passed'] else 'FAILS'} all {report['check']['checks']} checks")
     print(f"    simulation: position error rms {s.get('position_error_rms', float('nan')):.3e} m, "

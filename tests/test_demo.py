@@ -48,3 +48,14 @@ def test_measured_record_goes_identify_check_generate(report):
     assert p["K2"] == 3e5 and p["Fc"] <= p["Fs"]
     assert m["check"]["passed"] and m["check"]["checks"] == 24
     assert "tm_design.c" in m["generated"] and "manifest.json" in m["generated"]
+
+
+def test_measured_family_member_goes_identify_check_generate(report):
+    """Issue 15 item 5: the same record with the quadratic actuator term reaches at most half the
+    best linear model's unseen NRMSE (docs/real_data.md: linear 2.871 %; measured 0.844 %), and its
+    parameters pass the gate (the voltage range narrowed by --suggest where phi turns over) into C."""
+    f = report["measured"]["family"]
+    assert f["unseen_nrmse"] <= 0.5 * 0.02871
+    assert f["parameters"]["K_quad"] != 0.0
+    assert f["check"]["passed"] and f["check"]["failed"] == []
+    assert "tm_design.c" in f["generated"] and "manifest.json" in f["generated"]
