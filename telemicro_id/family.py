@@ -8,12 +8,14 @@ What is here (tested): the parsing of ``--elements`` / ``--asymmetry`` / ``--cre
 (:func:`parse_choice`), the refusal of a member too large for the records (:func:`check_size`),
 the fit of a member from the paper's slave fit -- K_quad and creep by linear least squares on the
 output sensitivities (:func:`linear_start`), the boxed output-error NLP from there
-(:func:`refine`, :func:`fit_member`), N >= 2 elements from the nested start
-(:func:`nested_start`, :func:`fit_elements`) -- and ``auto`` (:func:`select`: a held-back window
-and BIC).
+(:func:`refine`, :func:`fit_member`), N >= 2 elements on a ladder of presliding lengths
+(:func:`ladder_lengths`, :func:`ladder_start`, :func:`fit_elements`) -- and ``auto``
+(:func:`select`: a held-back window and BIC).
 
 Measured (docs/model_family.md): on piezo-dbo the quadratic term takes the unseen 20-40 s from
-2.00 % to 0.84 %; N = 2 converges there but gains nothing, N = 4 diverges (exit 1).
+2.00 % to 0.84 %; N = 2 and N = 4 on the ladder converge there (N = 4 in 42 s) but do not
+improve the unseen window (0.86 %, 0.85 %); on synthetic 2- and 3-element records the ladder
+fit recovers the totals within 1 %.
 """
 from __future__ import annotations
 
@@ -29,7 +31,8 @@ from .parameters import ParameterSet
 from .simulate import nrmse, simulate_experiment
 
 __all__ = ["CREEP_TAUS", "LENGTH_STEPS", "NEW_SHARE", "TAU_GRID", "BOX", "HOLD_BACK", "parse_choice", "check_size",
-           "nested_start", "member_set", "LinearStart", "linear_start", "refine", "fit_member", "fit_elements",
+           "nested_start", "member_set", "LADDER_TOP", "LADDER_SPAN", "ladder_lengths", "ladder_set",
+           "ladder_start", "LinearStart", "linear_start", "refine", "fit_member", "fit_elements",
            "information", "held_back_nrmse", "candidates", "select", "format_selection"]
 
 #: Start time constants of creep elements 1, 2, 3 ... [s] (the issue's 0.1 ... 10 s range).
@@ -183,7 +186,7 @@ def _outputs(p: ParameterSet, base, structure: SlaveStructure) -> list:
     states, with its offsets."""
     out = []
     for e, exp in enumerate(base.experiments):
-        y = simulate_experiment(p, exp, x0=_x0_member(base.x0(e), structure))
+        y = simulate_experiment(p, exp, x0=_x0_member(base.x0(e), structure, base.params.structure))
         out.append(y + base.offsets[e])
     return out
 
@@ -351,10 +354,7 @@ def refine(base, start: ParameterSet, structure: SlaveStructure, *, max_iter: in
     -------
     FitResult
     """
-    from dataclasses import replace
-
     from .layout import Column, ParameterLayout
-    from .shooting import output_error_fit
 
     lay = base.layout
     cols = list(lay.columns)
@@ -369,6 +369,16 @@ def refine(base, start: ParameterSet, structure: SlaveStructure, *, max_iter: in
         shift = np.log(c.value(start) / c.value(lay.reference))
         lo[j], hi[j] = max(lo[j], lay.lower[j] - shift), min(hi[j], lay.upper[j] - shift)
     layout = ParameterLayout("slave", start, tuple(cols), lo, hi)
+    return _solve(base, layout, structure, max_iter=max_iter, hessian=hessian, stream=stream)
+
+
+def _solve(base, layout, structure: SlaveStructure, *, max_iter: int, hessian: str, stream):
+    """The output-error NLP of ``structure`` with ``layout`` on the records of the smaller fit
+    ``base``, from its initial states and with its offsets."""
+    from dataclasses import replace
+
+    from .shooting import output_error_fit
+
     offs = [bool(o) or b != 0.0 for o, b in zip(base.extra.get("offset", [False] * len(base.offsets)),
                                                base.offsets)]
     res = output_error_fit(base.experiments, layout, offset=offs, abs_eps=base.abs_eps,
@@ -447,11 +457,157 @@ def _finish(res, smaller, structure: SlaveStructure, start: str, hint: str):
     return res
 
 
-def fit_elements(one, structure: SlaveStructure, *, max_iter: int = 300, stream=None):
-    """N >= 2 bristle elements from the one-element member's fit ``one``: the nested start
-    (:func:`nested_start`, new elements of 1 % of element 1's levels, undamped, presliding
-    lengths :data:`LENGTH_STEPS` times element 1's), then one :func:`refine` (every column within
-    x :data:`BOX`).  Measured on piezo-dbo (docs/model_family.md): N = 2 converges, N = 4 diverges.
+#: The longest presliding length of the ladder of N >= 2 elements, relative to the records' stroke.
+LADDER_TOP = 2.0
+#: The ladder spans this factor below its longest length.
+LADDER_SPAN = 10.0
+#: Smallest stiffness a ladder element may take, relative to the one-element fit's sigma0.
+LADDER_FLOOR = 1e-3
+#: Largest stiffness a ladder element may take, relative to the one-element fit's sigma0.
+LADDER_CEIL = 10.0
+#: The output-error NLP after the ladder start keeps every column within this factor of it
+#: (measured on piezo-dbo, N = 4: within x10 the multiple-shooting states diverge, within x1.5 it
+#: converges in 17 iterations).
+POLISH_BOX = 1.5
+
+
+def ladder_lengths(experiments: Sequence[Experiment], n: int) -> np.ndarray:
+    """Presliding lengths Fs_i/sigma0_i of N elements, log-spaced from :data:`LADDER_TOP` x the
+    records' stroke (the largest peak-to-peak of the measured position) down by a factor
+    :data:`LADDER_SPAN`, longest first -- the fixed ladder of Maxwell-slip / Prandtl-Ishlinskii
+    identification: an element much longer than the stroke never slips (a spring), one much
+    shorter is a Coulomb level.  Element 1 (the paper's, with the bristle damping sigma1) is the
+    longest: damping on a short element makes the ODE stiff (measured: a 1.5 um element with
+    piezo-dbo's sigma1 = 1e4 N s/m simulates to NaN at 5 ms).
+
+    Parameters
+    ----------
+    experiments : sequence of Experiment
+        The records.
+    n : int
+        Elements (>= 2).
+    """
+    stroke = max(float(np.ptp(e.measurement)) for e in experiments)
+    return LADDER_TOP * stroke * LADDER_SPAN ** (-np.arange(n) / (n - 1))
+
+
+def ladder_set(p: ParameterSet, structure: SlaveStructure, lengths, stiffness) -> ParameterSet:
+    """``p`` (the one-element member's fit) with its element replaced by N elements of presliding
+    lengths ``lengths`` and stiffnesses ``stiffness``: Fs_i = length_i sigma0_i, Fc_i/Fs_i as
+    element 1's (so g_i / sigma0_i, and z_i along a given path, do not depend on sigma0_i: eq.
+    (6') makes F_H linear in the sigma0_i), bristle damping on element 1 only (sigma1_i = 0, no
+    need in (10)).
+
+    Parameters
+    ----------
+    p : ParameterSet
+        The one-element member's fit.
+    structure : SlaveStructure
+        The member with N elements (same asymmetry and creep as ``p``).
+    lengths, stiffness : sequence of float
+        Per element [m], [N/m].
+    """
+    vals = dict(p)
+    ratio = p["Fc"] / p["Fs"]
+    for i, ((s0, s1, fc, fs), L, k) in enumerate(zip(structure.element_names, lengths, stiffness)):
+        vals[s0], vals[fs], vals[fc] = float(k), float(L * k), float(ratio * L * k)
+        vals[s1] = p["sigma1"] if i == 0 else 0.0
+    return ParameterSet("slave", {n: vals[n] for n in structure.spec}, "ladder start")
+
+
+def _ladder_layout(one, start: ParameterSet, structure: SlaveStructure, lengths, lengths_free: bool,
+                   polish: float | None = None):
+    """Columns of the ladder fit: the one-element fit's columns except element 1's levels (within
+    x ``box`` of ``start`` and the fit's own bounds), each element's stiffness (moving sigma0_i,
+    Fs_i, Fc_i: its length kept) within [:data:`LADDER_FLOOR`, :data:`LADDER_CEIL`] x the
+    one-element sigma0, and with ``lengths_free`` each length (moving Fs_i, Fc_i) within half a
+    ladder step of its rung of ``lengths`` -- the boxes do not overlap, so the elements stay
+    ordered and cannot swap roles; with ``polish`` every column also within that factor of
+    ``start``."""
+    from .layout import Column, ParameterLayout
+
+    lay = one.layout
+    levels = {"sigma0", "Fs", "Fc"}
+    keep = [j for j, c in enumerate(lay.columns) if not levels & set(c.moves)]
+    cols = [lay.columns[j] for j in keep]
+    lo, hi = [], []
+    for j in keep:  # the one-element fit's own bounds, relative to the new reference, within x BOX
+        c = lay.columns[j]
+        shift = np.log(c.value(start) / c.value(lay.reference))
+        lo.append(max(-np.log(BOX), lay.lower[j] - shift))
+        hi.append(min(np.log(BOX), lay.upper[j] - shift))
+    k1 = one.params["sigma0"]
+    for s0, _, fc, fs in structure.element_names:
+        cols.append(Column(s0, (s0, fs, fc)))
+        lo.append(np.log(LADDER_FLOOR * k1 / start[s0]))
+        hi.append(np.log(LADDER_CEIL * k1 / start[s0]))
+    if lengths_free:
+        half = 0.5 * np.log(LADDER_SPAN) / (structure.elements - 1)
+        for (s0, _, fc, fs), L in zip(structure.element_names, lengths):
+            cols.append(Column(fs, (fs, fc)))
+            at = np.log(L * start[s0] / start[fs])
+            lo.append(at - half)
+            hi.append(at + half)
+    b = np.log(polish) if polish else np.inf
+    lo, hi = np.maximum(np.array(lo), -b), np.minimum(np.array(hi), b)
+    return ParameterLayout("slave", start, tuple(cols), np.minimum(lo, 0.0), np.maximum(hi, 0.0))
+
+
+def ladder_start(one, structure: SlaveStructure, lengths=None, *, lengths_free: bool = True,
+                 max_nfev: int | None = None):
+    """Start of N elements on the ladder of presliding lengths (:func:`ladder_lengths`) from the
+    one-element member's fit ``one``: the stiffnesses (from an equal split of element 1's
+    sigma0) and the fit's other columns by bounded nonlinear least squares on the simulated
+    output from the fit's initial states (:func:`scipy.optimize.least_squares`, trust-region
+    reflective, finite-difference Jacobian) -- single shooting, so no state can run away; F_H is
+    linear in the sigma0_i along a path (:func:`ladder_set`), so few iterations are needed.
+
+    Parameters
+    ----------
+    one : FitResult
+        Fit of the member with one element.
+    structure : SlaveStructure
+        The member with N >= 2 elements.
+    lengths : sequence of float, optional
+        Presliding lengths [m] (default :func:`ladder_lengths` of the fit's records).
+    lengths_free : bool, optional
+        Fit each length within half a ladder step too (False: the fixed ladder).
+    max_nfev : int, optional
+        Simulations allowed (default: scipy's).
+
+    Returns
+    -------
+    (ParameterSet, scipy.optimize.OptimizeResult)
+    """
+    from scipy.optimize import least_squares
+
+    n = structure.elements
+    if lengths is None:
+        lengths = ladder_lengths(one.experiments, n)
+    p = ladder_set(one.params, structure, lengths, np.full(n, one.params["sigma0"] / n))
+    lay = _ladder_layout(one, p, structure, lengths, lengths_free)
+    noise = one.extra.get("noise") or [1.0] * len(one.experiments)
+    ymeas = np.concatenate([e.measurement / s for e, s in zip(one.experiments, noise)])
+
+    def residual(s):
+        ys = _outputs(lay.values(s), one, structure)
+        r = np.concatenate([y / sd for y, sd in zip(ys, noise)]) - ymeas
+        return np.where(np.isfinite(r), r, 1e6)
+
+    sol = least_squares(residual, np.zeros(lay.nf), bounds=(lay.lower, lay.upper), method="trf",
+                        diff_step=SENS_STEP, x_scale="jac", max_nfev=max_nfev)
+    return lay.values(sol.x), sol
+
+
+def fit_elements(one, structure: SlaveStructure, *, lengths_free: bool = False, hessian: str = "gauss-newton",
+                 max_iter: int = 300, stream=None):
+    """N >= 2 bristle elements from the one-element member's fit ``one`` (eq. (6')): the ladder
+    start (:func:`ladder_start`: presliding lengths on the ladder :func:`ladder_lengths`,
+    stiffnesses and the other columns by bounded least squares on the simulated output), then
+    the output-error NLP with every column within x :data:`POLISH_BOX` of that start
+    (:func:`_ladder_layout`).  Measured (docs/model_family.md): on piezo-dbo N = 2 and N = 4
+    converge with the lengths held (N = 4 with them free reaches IPOPT's iteration limit); on
+    synthetic 2- and 3-element records the totals come back within 1 %.
 
     Parameters
     ----------
@@ -459,6 +615,10 @@ def fit_elements(one, structure: SlaveStructure, *, max_iter: int = 300, stream=
         Fit of the member with one element (same asymmetry and creep).
     structure : SlaveStructure
         The member with N >= 2.
+    lengths_free : bool, optional
+        Fit each length within half a ladder step of its rung too (False: the fixed ladder).
+    hessian : {"gauss-newton", "exact"}, optional
+        Lagrangian Hessian of the NLP.
     max_iter : int, optional
         IPOPT iterations.
     stream : file, optional
@@ -469,15 +629,20 @@ def fit_elements(one, structure: SlaveStructure, *, max_iter: int = 300, stream=
     FitError
         When the NLP does not converge (``err.result`` holds its best point).
     """
-    start = nested_start(one.params, structure)
-    res = refine(one, start, structure, max_iter=max_iter, stream=stream)
-    lengths = [res.params[fs] / res.params[s0] for s0, _, _, fs in structure.element_names]
+    lengths = ladder_lengths(one.experiments, structure.elements)
+    start, _ = ladder_start(one, structure, lengths, lengths_free=lengths_free)
+    layout = _ladder_layout(one, start, structure, lengths, lengths_free, polish=POLISH_BOX)
+    res = _solve(one, layout, structure, max_iter=max_iter, hessian=hessian, stream=stream)
+    fitted = [res.params[fs] / res.params[s0] for s0, _, _, fs in structure.element_names]
     res.notes = list(one.notes) + [
-        f"{structure.label}: nested start from the one-element fit (new elements {100 * NEW_SHARE:g} % of element "
-        f"1, undamped), refined within x{BOX:g} of it; presliding lengths Fs_i/sigma0_i = "
-        + ", ".join(f"{v:.3g}" for v in lengths) + " m"]
-    return _finish(res, one, structure, "the nested start",
-                   "measured on piezo-dbo: N = 2 converges, N = 4 diverges; docs/model_family.md")
+        f"{structure.label}: ladder start from the one-element fit (presliding lengths "
+        + ", ".join(f"{v:.3g}" for v in lengths) + " m, stiffnesses by bounded least squares on the simulated output), refined within x"
+        + f"{POLISH_BOX:g} of it with "
+        + ("each length within half a ladder step" if lengths_free else "the lengths held")
+        + "; presliding lengths Fs_i/sigma0_i = " + ", ".join(f"{v:.3g}" for v in fitted) + " m, sigma0_i = "
+        + ", ".join(f"{res.params[s0]:.3g}" for s0, _, _, _ in structure.element_names) + " N/m"]
+    return _finish(res, one, structure, "the ladder start", "best point kept in the error's result; "
+                   "docs/model_family.md, N >= 2")
 
 
 def information(res) -> dict:

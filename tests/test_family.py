@@ -216,18 +216,57 @@ def test_linear_start_chooses_creep_time_constants_with_positive_stiffness(membe
 
 
 def test_two_elements_that_do_not_converge_say_so(member_fit):
-    """N >= 2 from the nested start next to the one-element member: an NLP that stops short raises
-    FitError with the reason (never a result).  (Whether it converges is measured in
-    docs/model_family.md: on piezo-dbo N = 2 does, N = 4 does not; on this record N = 2 runs into
-    the iteration limit -- 90 s, too long for the suite.)"""
+    """N >= 2 from the ladder start next to the one-element member: an NLP that stops short raises
+    FitError with the reason (never a result)."""
     from telemicro_id.family import fit_elements, fit_member
     from telemicro_id.shooting import FitError
 
     true, st, e, base = member_fit
     one = fit_member(base, st, taus=[1.0])
-    with pytest.raises(FitError, match="N=2 quadratic creep=1: IPOPT did not converge from the nested start") as ei:
+    with pytest.raises(FitError, match="N=2 quadratic creep=1: IPOPT did not converge from the ladder start") as ei:
         fit_elements(one, SlaveStructure(2, "quadratic", 1), max_iter=2)
     assert ei.value.result.params.structure == SlaveStructure(2, "quadratic", 1)
+
+
+@pytest.fixture(scope="module")
+def two_element_fit():
+    """Truth: the shipped piezo-dbo LuGre fit split 60/40 into two elements on the rungs of the
+    2-element ladder (122 and 12.2 um presliding lengths); the paper's slave fitted to it (K2 held)."""
+    from telemicro_id.estimation import fit
+    from telemicro_id.family import ladder_lengths, ladder_set
+    from telemicro_id.parameters import load_parameters
+
+    p1 = load_parameters("data/parameters/piezo_dbo_lugre.json")
+    st = SlaveStructure(2)
+    L = ladder_lengths([_member_record(p1)], 2)
+    true = ladder_set(p1, st, L, [0.6 * p1["sigma0"], 0.4 * p1["sigma0"]])
+    e = _member_record(true)
+    return true, st, L, fit([e], "slave", init=p1, fix={"K2": p1["K2"]})
+
+
+@pytest.mark.parametrize("free", [False, True])
+def test_two_elements_on_the_ladder_are_recovered(two_element_fit, free):
+    """The ladder fit (fixed rungs, or each length within half a step of its rung) recovers the
+    totals sum sigma0_i, sum Fs_i and the lengths of a two-element record; the one-element fit
+    cannot explain it (measured: cost 50 -> 0.67 fixed, 0.44 free; totals +0.8 / +0.5 % fixed,
+    < 0.05 % free; lengths: the rungs 2 % off the truth (the record's stroke moved them), 0.15 %
+    free)."""
+    from telemicro_id.family import fit_elements
+
+    true, st, L, base = two_element_fit
+    assert base.cost > 20
+    r = fit_elements(base, st, lengths_free=free)
+    names = st.element_names
+    for k, tol in ((0, 0.002 if free else 0.02), (3, 0.002 if free else 0.02)):  # sigma0, Fs
+        total = sum(r.params[n[k]] for n in names) / sum(true[n[k]] for n in names) - 1
+        assert abs(total) < tol, (names[0][k], total)
+    lengths = [r.params[fs] / r.params[s0] for s0, _, _, fs in names]
+    for got, want in zip(lengths, L):
+        assert abs(got / want - 1) < (0.005 if free else 0.04)
+    shares = [r.params[s0] / true[s0] - 1 for s0, _, _, _ in names]
+    assert max(map(abs, shares)) < (0.01 if free else 0.1), shares
+    assert r.cost < (0.5 if free else 0.8)  # noise floor 0.5
+    assert "ladder start" in r.notes[-1]
 
 
 def _cli(args, capsys):
