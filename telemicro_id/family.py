@@ -465,10 +465,13 @@ LADDER_SPAN = 10.0
 LADDER_FLOOR = 1e-3
 #: Largest stiffness a ladder element may take, relative to the one-element fit's sigma0.
 LADDER_CEIL = 10.0
+#: Relative cost change at which the ladder start stops (the NLP after it does the rest).
+LADDER_FTOL = 1e-4
 #: The output-error NLP after the ladder start keeps every column within this factor of it
-#: (measured on piezo-dbo, N = 4: within x10 the multiple-shooting states diverge, within x1.5 it
-#: converges in 17 iterations).
-POLISH_BOX = 1.5
+#: (measured on piezo-dbo 1-20 s: within x10 the multiple-shooting states diverge for N = 4,
+#: within x1.5 N = 4 converges and N = 3 reaches the iteration limit, within x1.2 N = 2, 3, 4
+#: converge in 10-14 iterations).
+POLISH_BOX = 1.2
 
 
 def ladder_lengths(experiments: Sequence[Experiment], n: int) -> np.ndarray:
@@ -557,8 +560,8 @@ def ladder_start(one, structure: SlaveStructure, lengths=None, *, lengths_free: 
                  max_nfev: int | None = None):
     """Start of N elements on the ladder of presliding lengths (:func:`ladder_lengths`) from the
     one-element member's fit ``one``: the stiffnesses (from an equal split of element 1's
-    sigma0) and the fit's other columns by bounded nonlinear least squares on the simulated
-    output from the fit's initial states (:func:`scipy.optimize.least_squares`, trust-region
+    sigma0), the fit's other columns and the output offsets by bounded nonlinear least squares on
+    the simulated output from the fit's initial states (:func:`scipy.optimize.least_squares`, trust-region
     reflective, finite-difference Jacobian) -- single shooting, so no state can run away; F_H is
     linear in the sigma0_i along a path (:func:`ladder_set`), so few iterations are needed.
 
@@ -589,14 +592,17 @@ def ladder_start(one, structure: SlaveStructure, lengths=None, *, lengths_free: 
     noise = one.extra.get("noise") or [1.0] * len(one.experiments)
     ymeas = np.concatenate([e.measurement / s for e, s in zip(one.experiments, noise)])
 
-    def residual(s):
-        ys = _outputs(lay.values(s), one, structure)
-        r = np.concatenate([y / sd for y, sd in zip(ys, noise)]) - ymeas
+    m = len(one.experiments)
+
+    def residual(x):  # x: the layout's log-factors, then each record's offset change / its noise level
+        ys = _outputs(lay.values(x[:lay.nf]), one, structure)
+        r = np.concatenate([y / sd + d for y, sd, d in zip(ys, noise, x[lay.nf:])]) - ymeas
         return np.where(np.isfinite(r), r, 1e6)
 
-    sol = least_squares(residual, np.zeros(lay.nf), bounds=(lay.lower, lay.upper), method="trf",
-                        diff_step=SENS_STEP, x_scale="jac", max_nfev=max_nfev)
-    return lay.values(sol.x), sol
+    sol = least_squares(residual, np.zeros(lay.nf + m),
+                        bounds=(np.r_[lay.lower, np.full(m, -np.inf)], np.r_[lay.upper, np.full(m, np.inf)]),
+                        method="trf", diff_step=SENS_STEP, x_scale="jac", ftol=LADDER_FTOL, max_nfev=max_nfev)
+    return lay.values(sol.x[:lay.nf]), sol
 
 
 def fit_elements(one, structure: SlaveStructure, *, lengths_free: bool = False, hessian: str = "gauss-newton",
@@ -634,13 +640,18 @@ def fit_elements(one, structure: SlaveStructure, *, lengths_free: bool = False, 
     layout = _ladder_layout(one, start, structure, lengths, lengths_free, polish=POLISH_BOX)
     res = _solve(one, layout, structure, max_iter=max_iter, hessian=hessian, stream=stream)
     fitted = [res.params[fs] / res.params[s0] for s0, _, _, fs in structure.element_names]
+    at = res.layout.s_of(res.params)
+    pinned = [c.name for c, v, lo, hi in zip(layout.columns, at, layout.lower, layout.upper)
+              if min(v - lo, hi - v) < 1e-3]
+    res.extra["on_bounds"] = pinned
     res.notes = list(one.notes) + [
         f"{structure.label}: ladder start from the one-element fit (presliding lengths "
         + ", ".join(f"{v:.3g}" for v in lengths) + " m, stiffnesses by bounded least squares on the simulated output), refined within x"
         + f"{POLISH_BOX:g} of it with "
         + ("each length within half a ladder step" if lengths_free else "the lengths held")
         + "; presliding lengths Fs_i/sigma0_i = " + ", ".join(f"{v:.3g}" for v in fitted) + " m, sigma0_i = "
-        + ", ".join(f"{res.params[s0]:.3g}" for s0, _, _, _ in structure.element_names) + " N/m"]
+        + ", ".join(f"{res.params[s0]:.3g}" for s0, _, _, _ in structure.element_names) + " N/m; on a bound: "
+        + (", ".join(pinned) if pinned else "none")]
     return _finish(res, one, structure, "the ladder start", "best point kept in the error's result; "
                    "docs/model_family.md, N >= 2")
 
