@@ -596,8 +596,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "unchanged (e.g. --rescale K2=3e5 after a fit that held M2 and let K2 float)")
     f.add_argument("--elements", default="1", metavar="N|auto",
                    help="slave: bristle elements (docs/model_family.md); 1 (default) is the paper's LuGre; "
-                        "N >= 2 from a nested start next to the one-element fit (exit 1 when it does not converge: "
-                        "measured on piezo-dbo, N = 2 converges, N = 4 does not); auto: 1 or 2")
+                        "N >= 2 on a fixed ladder of presliding lengths (2x the stroke down by 10), stiffnesses "
+                        "fitted (exit 1 when it does not converge; measured on piezo-dbo: N = 2 ... 4 converge, "
+                        "no better on unseen data); auto: 1 or 2")
     f.add_argument("--asymmetry", default="none", metavar="none|quadratic|auto",
                    help="slave: the actuator force K'v (none, default) or K'v + K_quad v^2 (quadratic); auto: "
                         "chosen by a held-back window and BIC (the table is printed)")

@@ -104,7 +104,10 @@ def check_size(structure: SlaveStructure, experiments: Sequence[Experiment], n_b
 
 
 def nested_start(p: ParameterSet, structure: SlaveStructure, share: float = NEW_SHARE) -> ParameterSet:
-    """A start for ``structure`` next to the fit ``p`` of a smaller member: ``p`` kept, each new
+    """(Not used by the fit since the ladder, :func:`fit_elements`: from it N = 2 converged to a
+    spring-like element on piezo-dbo and N = 4 diverged; docs/model_family.md.)
+
+    A start for ``structure`` next to the fit ``p`` of a smaller member: ``p`` kept, each new
     bristle element with ``share`` of element 1's levels and damping at a presliding length
     :data:`LENGTH_STEPS` times element 1's (shorter and longer in turn), K_quad = 0+ and creep
     elements of ``share`` K2 at :data:`CREEP_TAUS`.
