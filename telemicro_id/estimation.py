@@ -391,7 +391,8 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         free: Sequence[str] | None = None, offset: bool | str = "auto", passive: bool = False,
         stribeck: str = "auto", hessian: str = "auto", stage_Ts: float | None = 1e-3,
         x0_rest: bool = False, max_iter: int = 300, stream=None, start: str = "auto",
-        priors: Mapping[str, tuple] | None = None, structure: str = "auto", bias: bool = False) -> FitResult:
+        priors: Mapping[str, tuple] | None = None, structure: str = "auto", bias: bool = False,
+        single_first: bool = True) -> FitResult:
     """Fit ``model`` to ``experiments`` (one command; the records decide the structure).
 
     Slave: (1) what no record can see is held (:func:`telemicro_id.structure.held_by_structure`);
@@ -402,7 +403,9 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     ``stage_Ts``, the Stribeck curve (Fc/Fs, v_st) and the inertia M2 are fitted only when an
     F-test says the records need them; (5) the chosen structure is refined at full rate.
     Every decision is a note with its numbers.  Fc <= Fs (eq. (6)) is a bound of the NLP,
-    v_st is bounded to 1e-3 ... 1e3 x the records' largest velocity.
+    v_st is bounded to 1e-3 ... 1e3 x the records' largest velocity.  Several slave records
+    (``single_first``): the record that slides the stage farthest is fitted alone first and the
+    joint fit starts from its answer as well as from the data (:func:`_joint_from_single`).
 
     Parameters
     ----------
@@ -438,6 +441,10 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     structure : {"auto", "full"}
         "auto": the F-tests decide what is fitted; "full": every parameter not held by
         structure or excitation is fitted.
+    single_first : bool
+        Several slave records with ``start="auto"``: fit the most exciting one alone first
+        (:func:`most_exciting`) and start the joint fit from it too; the joint answer is kept only
+        when it fits all records at least as well as that single-record answer does.
     bias : bool
         Estimate a constant actuator bias [V] per record (the actuator saw the logged voltage plus
         it: an amplifier or DAQ offset, or a constant force K'*b on the slave), like the output
@@ -476,6 +483,11 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         raise ParameterError(f"--fix Fc={fix['Fc']:g} > --fix Fs={fix['Fs']:g} breaks eq. (6) (Fc <= Fs)")
     priors = check_priors(priors, init, fix, bounds)
     init = init.replace(**{n: m for n, (m, _) in priors.items()}) if priors else init
+    if model == "slave" and single_first and len(experiments) > 1 and start == "auto":
+        kw = dict(model=model, fix=fix, bounds=bounds, free=free, offset=offset, passive=passive, stribeck=stribeck,
+                  hessian=hessian, stage_Ts=stage_Ts, x0_rest=x0_rest, max_iter=max_iter, stream=stream,
+                  priors=priors, structure=structure, bias=bias, single_first=False)
+        return _joint_from_single(experiments, init, kw)
     notes: list[str] = []
     decisions: list = []
     t_all = time.perf_counter()
@@ -548,6 +560,81 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         stages += res.stages
     return _finish(res, current, stages, notes, decisions, offs, hessian, passive, t_all, experiments, max_iter,
                    common, stream)
+
+
+def most_exciting(experiments: Sequence[Experiment]) -> int:
+    """Index of the record that slides the stage farthest: the largest path length
+    integral |q2dot| dt of its smoothed measured velocity (a loop traverses the hysteresis loop
+    back and forth, a step record moves once)."""
+    from .records import velocity
+
+    path = [float(np.sum(np.abs(velocity(e.measurement, e.sample_time))) * e.sample_time) for e in experiments]
+    return int(np.argmax(path))
+
+
+def _joint_from_single(experiments: Sequence[Experiment], init: ParameterSet, kw: dict) -> FitResult:
+    """Several slave records: the most exciting record alone first, then the joint fit with that
+    answer as its given start (next to the data-based candidates; the start that fits best wins,
+    :func:`_starts`).  The joint fit must not end worse than the single-record answer on all the
+    records (both simulated from rest, :func:`_sim_cost`): then the single-record answer is
+    refined on all records instead.  Measured on the convergence study (truths 4, 5, 7, 8): the
+    loop alone meets its targets where the joint fit from the data alone did not."""
+    k = most_exciting(experiments)
+    t0 = time.perf_counter()
+    try:
+        single = fit([experiments[k]], init=init, **kw)
+    except FitError as err:
+        single = err.result
+    single_ok = single is not None and single.success
+    start = init
+    if single_ok:
+        start = single.params.replace(**{n: v for n, v in (kw.get("fix") or {}).items()})
+    try:
+        joint = fit(experiments, init=start, **kw)
+        failed = None
+    except FitError as err:
+        joint, failed = err.result, err
+    head = (f"{experiments[k].name} (the record that slides the stage farthest) fitted alone first "
+            f"({single.status if single is not None else 'no result'}, {time.perf_counter() - t0:.1f} s in all)")
+    if not single_ok:
+        joint.notes.insert(0, head + "; it did not converge: the joint fit starts from the data and the given values")
+    else:
+        offs = joint.extra["offset"]
+        c_single, c_joint = _sim_cost(single.params, experiments, offs), _sim_cost(joint.params, experiments, offs)
+        if failed is None and c_joint <= c_single:
+            joint.notes.insert(0, head + f"; the joint fit started from its answer too and ends better on all "
+                               f"records (simulated from rest: misfit {c_joint:.4g} against {c_single:.4g})")
+        else:
+            refined = _refine_single(experiments, single, kw)
+            c_ref = _sim_cost(refined.params, experiments, offs) if refined.success else math.inf
+            if refined.success and (failed is not None or c_ref < c_joint):
+                refined.notes.insert(0, head + f"; the joint fit ended worse ({joint.status}, misfit "
+                                     f"{c_joint:.4g} against {c_single:.4g} simulated from rest on all records): "
+                                     f"its structure refined on all records instead (misfit {c_ref:.4g})")
+                return refined
+            joint.notes.insert(0, head + f"; the joint fit kept (misfit {c_joint:.4g}; the single-record answer "
+                               f"{c_single:.4g}, refined on all records {c_ref:.4g})")
+    if failed is not None:
+        raise failed
+    return joint
+
+
+def _refine_single(experiments, single: FitResult, kw: dict) -> FitResult:
+    """The single-record fit's structure and answer, solved on all records at full rate."""
+    offs = _offsets(experiments, kw["offset"], [])
+    common = dict(offset=offs, abs_eps=min(default_abs_eps(e) for e in experiments), passive=kw["passive"],
+                  x0_rest=kw["x0_rest"], stream=kw["stream"], priors=single.extra.get("priors"),
+                  bias=bool(kw["bias"]))
+    lay = single.layout.rebase(single.params)
+    res = output_error_fit(experiments, lay, max_iter=kw["max_iter"], label="single-record structure, all records",
+                           hessian="gauss-newton", **common)
+    from .structure import Decision
+
+    decisions = [Decision(**d) for d in single.extra.get("decisions", [])]
+    said = {d.note() for d in decisions}
+    notes = [n for n in single.notes if n not in said]
+    return _finish(res, lay, single.stages + res.stages, notes, decisions, offs, kw["hessian"], kw["passive"], time.perf_counter(),
+                   experiments, kw["max_iter"], common, kw["stream"]) if res.success else res
 
 
 def _excited_at(current: ParameterLayout, starts, coarse, offs, abs_eps, protect) -> set:
