@@ -574,53 +574,72 @@ def most_exciting(experiments: Sequence[Experiment]) -> int:
 
 def _joint_from_single(experiments: Sequence[Experiment], init: ParameterSet, kw: dict) -> FitResult:
     """Several slave records: the most exciting record alone first, then the joint fit with that
-    answer as its given start (next to the data-based candidates; the start that fits best wins,
-    :func:`_starts`).  The joint fit must not end worse than the single-record answer on all the
-    records (both simulated from rest, :func:`_sim_cost`): then the single-record answer is
-    refined on all records instead.  Measured on the convergence study (truths 4, 5, 7, 8): the
-    loop alone meets its targets where the joint fit from the data alone did not."""
+    answer as its given start (next to the data-based candidates, :func:`_starts`).  When that
+    joint fit fails or ends worse on all the records than the single-record answer (both
+    simulated from rest, :func:`_sim_cost`), the joint fit from the data and ``init`` alone runs
+    too, and the better converged one is kept; when neither converges to a better answer, the
+    single-record structure is refined on all records.  Measured on the convergence study: the
+    loop + step cases of truths 4, 5, 7, 8, 9 meet from the loop's answer (the data-based joint
+    fit did not); truth 10's joint fit from the loop's answer ran out of iterations, the
+    data-based one converges."""
     k = most_exciting(experiments)
     t0 = time.perf_counter()
     try:
         single = fit([experiments[k]], init=init, **kw)
     except FitError as err:
         single = err.result
-    single_ok = single is not None and single.success
-    start = init
-    if single_ok:
-        start = single.params.replace(**{n: v for n, v in (kw.get("fix") or {}).items()})
-    try:
-        joint = fit(experiments, init=start, **kw)
-        failed = None
-    except FitError as err:
-        joint, failed = err.result, err
+    t_single = time.perf_counter() - t0
     head = (f"{experiments[k].name} (the record that slides the stage farthest) fitted alone first "
-            f"({single.status if single is not None else 'no result'}, {time.perf_counter() - t0:.1f} s in all)")
-    if not single_ok:
-        joint.notes.insert(0, head + "; it did not converge: the joint fit starts from the data and the given values")
-    else:
-        offs = joint.extra["offset"]
-        c_single, c_joint = _sim_cost(single.params, experiments, offs), _sim_cost(joint.params, experiments, offs)
-        if failed is None and c_joint <= c_single:
-            joint.notes.insert(0, head + f"; the joint fit started from its answer too and ends better on all "
-                               f"records (simulated from rest: misfit {c_joint:.4g} against {c_single:.4g})")
-        else:
-            refined = _refine_single(experiments, single, kw)
-            c_ref = _sim_cost(refined.params, experiments, offs) if refined.success else math.inf
-            if refined.success and (failed is not None or c_ref < c_joint):
-                refined.notes.insert(0, head + f"; the joint fit ended worse ({joint.status}, misfit "
-                                     f"{c_joint:.4g} against {c_single:.4g} simulated from rest on all records): "
-                                     f"its structure refined on all records instead (misfit {c_ref:.4g})")
-                return refined
-            joint.notes.insert(0, head + f"; the joint fit kept (misfit {c_joint:.4g}; the single-record answer "
-                               f"{c_single:.4g}, refined on all records {c_ref:.4g})")
-    if failed is not None:
-        raise failed
-    return joint
+            f"({single.status if single is not None else 'no result'}, {t_single:.1f} s)")
+    if single is None or not single.success:
+        res = _try_fit(experiments, init, kw)
+        res.notes.insert(0, head + "; it did not converge: the joint fit starts from the data and the given values")
+        return _raise_unless_success(res)
+    warm = _try_fit(experiments, single.params.replace(**dict(kw.get("fix") or {})), kw)
+    offs = warm.extra["offset"]
+    cost = lambda r: _sim_cost(r.params, experiments, offs) if r.success else math.inf  # noqa: E731
+    c_single, c_warm = _sim_cost(single.params, experiments, offs), cost(warm)
+    if c_warm <= c_single:
+        warm.notes.insert(0, head + f"; the joint fit started from its answer too and ends better on all records "
+                          f"(simulated from rest: misfit {c_warm:.4g} against {c_single:.4g})")
+        return warm
+    cold = _try_fit(experiments, init, kw)
+    c_cold = cost(cold)
+    why = (f"the joint fit from its answer {'ended worse' if warm.success else 'did not converge'} ({warm.status}, "
+           f"misfit {c_warm:.4g} against {c_single:.4g} simulated from rest on all records)")
+    if min(c_cold, c_warm) <= c_single:
+        best = warm if c_warm <= c_cold else cold
+        best.notes.insert(0, head + f"; {why}; the joint fit from the data alone: {cold.status}, misfit "
+                          f"{c_cold:.4g}; the {'first' if best is warm else 'second'} is kept")
+        return best
+    refined = _refine_single(experiments, single, kw)
+    c_ref = cost(refined)
+    best = min((warm, cold, refined), key=lambda r: (cost(r), r is refined))
+    best.notes.insert(0, head + f"; {why}; the joint fit from the data alone: {cold.status}, misfit {c_cold:.4g}; "
+                      f"the single-record structure refined on all records: {refined.status}, misfit {c_ref:.4g}; "
+                      "the best of them is kept")
+    return _raise_unless_success(best)
+
+
+def _try_fit(experiments, init: ParameterSet, kw: dict) -> FitResult:
+    """:func:`fit` that returns an unconverged result instead of raising (``err.result``)."""
+    try:
+        return fit(experiments, init=init, **kw)
+    except FitError as err:
+        return err.result
+
+
+def _raise_unless_success(res: FitResult) -> FitResult:
+    if not res.success:
+        raise FitError(f"IPOPT did not converge: {res.status} after {res.iterations} iterations "
+                       "(best point kept in the error's result)", res)
+    return res
 
 
 def _refine_single(experiments, single: FitResult, kw: dict) -> FitResult:
     """The single-record fit's structure and answer, solved on all records at full rate."""
+    from .structure import Decision
+
     offs = _offsets(experiments, kw["offset"], [])
     common = dict(offset=offs, abs_eps=min(default_abs_eps(e) for e in experiments), passive=kw["passive"],
                   x0_rest=kw["x0_rest"], stream=kw["stream"], priors=single.extra.get("priors"),
@@ -628,13 +647,13 @@ def _refine_single(experiments, single: FitResult, kw: dict) -> FitResult:
     lay = single.layout.rebase(single.params)
     res = output_error_fit(experiments, lay, max_iter=kw["max_iter"], label="single-record structure, all records",
                            hessian="gauss-newton", **common)
-    from .structure import Decision
-
+    if not res.success:
+        return res
     decisions = [Decision(**d) for d in single.extra.get("decisions", [])]
     said = {d.note() for d in decisions}
     notes = [n for n in single.notes if n not in said]
-    return _finish(res, lay, single.stages + res.stages, notes, decisions, offs, kw["hessian"], kw["passive"], time.perf_counter(),
-                   experiments, kw["max_iter"], common, kw["stream"]) if res.success else res
+    return _finish(res, lay, single.stages + res.stages, notes, decisions, offs, kw["hessian"], kw["passive"],
+                   time.perf_counter(), experiments, kw["max_iter"], common, kw["stream"])
 
 
 def _excited_at(current: ParameterLayout, starts, coarse, offs, abs_eps, protect) -> set:
@@ -811,7 +830,12 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
                     p = p.replace(M2=init["M2"])
                 if (S in groups and S not in on) or flat_always:
                     p = p.replace(Fc=p["Fs"])
-                out.append(replace(st, params=p))
+                elif S in groups and p["Fc"] >= p["Fs"]:
+                    # a flat start (a fit that held the curve) given a drop where the data-based candidates
+                    # see one: from the flat valley the curve-free fit stays there (measured on convergence-
+                    # study truth 11, loop + step from the loop's flat answer: Fc/Fs 0.997, v_st 4e-7 m/s)
+                    p = p.replace(Fc=0.9 * p["Fs"], v_st=next((c.params["v_st"] for c in starts if not c.flat), vmax))
+                out.append(replace(st, params=p, flat=p["Fc"] >= p["Fs"]))
         return out
 
     given_first = starts[0].states is None  # it simulates better than the data-based candidates
