@@ -264,7 +264,42 @@ def analyse(result) -> dict:
     """
     lay = result.layout
     names = result.params.names
-    sens = sensitivities(result)
+    with np.errstate(all="ignore"):
+        sens = sensitivities(result)
+    bad = [exp.name for exp, (St, Sn), X in zip(result.experiments, sens, result.states)
+           if not (np.all(np.isfinite(St)) and np.all(np.isfinite(Sn)) and np.all(np.isfinite(X[0])))]
+    if bad:
+        return _undetermined(result, f"the output or its sensitivities are not finite at this point on "
+                                     f"{', '.join(bad)} ({result.status}): no interval can be computed there")
+    try:
+        return _analyse(result, lay, names, sens)
+    except np.linalg.LinAlgError as exc:
+        return _undetermined(result, f"the sensitivities at this point cannot be decomposed ({exc}; "
+                                     f"{result.status}): no interval can be computed there")
+
+
+def _undetermined(result, reason: str) -> dict:
+    """The report of a point where no sensitivity analysis is possible (a diverged fit): nothing is
+    called identifiable, every free column "not determined", and the reason in the statement."""
+    lay = result.layout
+    free = set(lay.free)
+    columns = [{"name": c.name, "value": lay.column_value(result.params, j), "std": None, "ci95": None,
+                "relative_std": math.inf, "identifiable": False} for j, c in enumerate(lay.columns)]
+    params = {n: {"std": None, "ci95": None, "fixed": n not in free, "identifiable": False,
+                  "status": "not determined (no report at this point)" if n in free else "fixed"}
+              for n in result.params.names}
+    nc = len(columns)
+    return {
+        "singular_values": [], "parameter_order": result.params.names, "unidentifiable_directions": [],
+        "insensitive": [], "columns": columns, "parameters": params,
+        "correlation": {"names": [c["name"] for c in columns], "matrix": np.eye(nc).tolist()},
+        "covariance_log": {"names": [c["name"] for c in columns], "matrix": [[None] * nc for _ in range(nc)]},
+        "noise_rms": [], "residuals": [], "statement": [f"no identifiability report: {reason}"],
+    }
+
+
+def _analyse(result, lay, names, sens) -> dict:
+    """:func:`analyse` on finite sensitivities."""
     Tm = lay.T
     nf = lay.nf
     rows_full, resid_tests, noise = [], [], []

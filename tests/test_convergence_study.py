@@ -15,7 +15,10 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-from bench_convergence import NRMSE_RATIO_TARGET, SIGMA_TARGET, stribeck_truth, study_case  # noqa: E402
+from bench_convergence import NRMSE_RATIO_TARGET, SIGMA_TARGET, records, stribeck_truth, study_case  # noqa: E402
+
+from telemicro_id.estimation import FitError, fit  # noqa: E402
+from telemicro_id.parameters import paper_parameters  # noqa: E402
 
 #: (truth index among the seed-0 draws, case).  Measured (load ~4, 2 cores): val/floor 1.00-1.03,
 #: worst identifiable 0.8-1.9 sigma, 2-7 s each.
@@ -52,3 +55,18 @@ def test_step_alone_meets_the_targets(truths):
     assert r["success"], r["status"]
     assert r["ratio"] <= NRMSE_RATIO_TARGET
     assert all(e["sigmas"] <= SIGMA_TARGET for e in r["identifiable"])
+
+
+def test_a_diverged_fit_has_a_report_that_calls_nothing_identifiable(truths):
+    """Truth 0's 0.2 s step alone diverges; its report through the API (``res.identifiability()``)
+    raised ``LinAlgError: SVD did not converge`` on the diverged point.  Measured: 5 s."""
+    t = truths[0]
+    with pytest.raises(FitError) as err:
+        fit(records(t, "step", 1.0, 0.2, 100), "slave", paper_parameters("slave"), fix={"K2": t["K2"]})
+    res = err.value.result
+    assert not res.success
+    rep = res.identifiability()
+    assert not any(c["identifiable"] for c in rep["columns"])
+    assert not any(a["identifiable"] for a in rep["parameters"].values())
+    assert rep["statement"][0].startswith("no identifiability report: the ")
+    assert res.status in rep["statement"][0]
