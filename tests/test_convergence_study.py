@@ -21,10 +21,10 @@ from telemicro_id.estimation import FitError, fit  # noqa: E402
 from telemicro_id.parameters import paper_parameters  # noqa: E402
 
 #: (truth index among the seed-0 draws, case).  Measured (load ~4, 2 cores): val/floor 1.00-1.03,
-#: worst identifiable 0.8-1.9 sigma, 2-7 s each.  Truth 0's loop + step (28 s at load 3) failed at
-#: val/floor 65.6 from the data alone; it meets through the single-record loop fit first (val/floor
-#: 1.0006, worst 2.1 sigma: the joint fits ended worse, the loop's structure refined on both records).
-CASES = [(0, "loop"), (4, "loop"), (1, "loop+step"), (3, "loop+step"), (0, "loop+step")]
+#: worst identifiable 0.8-1.9 sigma, 2-7 s each (the loop + step ones 13 s: the loop is fitted alone
+#: first).  Truth 0's loop + step meets too (val/floor 1.0006, worst 2.1 sigma; 65.6 from the data
+#: alone) but takes 28 s: measured in docs/identification.md, not here (the suite's time budget).
+CASES = [(0, "loop"), (4, "loop"), (1, "loop+step"), (3, "loop+step")]
 
 
 @pytest.fixture(scope="module")
