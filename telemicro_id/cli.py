@@ -7,6 +7,7 @@ Sub-commands
 ``show``        validate experiment files and print what they hold (``--json`` for JSON)
 ``fit``         identify master or slave parameters from experiment files (IPOPT output-error fit)
 ``validate``    simulate a parameter file open loop on experiment files and print the NRMSE
+``compare``     several parameter files side by side on experiment files (NRMSE, fit %, AIC/BIC, floors)
 ``export``      the linearised model and the parameters of a parameter file as MATLAB data
 
 Exit status: 0 on success, 2 on bad input (one line naming the file or field and the fix, the
@@ -263,8 +264,11 @@ def _cmd_fit(ns) -> int:
         raise ParameterError(f"--starts {ns.starts}: need at least 1 start")
     if ns.starts > 1 and model != "slave":
         raise ParameterError("--starts spreads LuGre start values: it needs --model slave")
+    member = _member_options(ns, model)
     try:
-        if ns.starts > 1:
+        if member is not None:
+            res = _fit_member(exps, init, member, stream, kw, ns.max_iter)
+        elif ns.starts > 1:
             from .multistart import multistart_fit
 
             res, _ = multistart_fit(exps, init, ns.starts, stream=stream, timeout=ns.start_timeout, **kw)
@@ -331,6 +335,53 @@ def _cmd_fit(ns) -> int:
     return 0
 
 
+def _member_options(ns, model: str):
+    """``--elements / --asymmetry / --creep`` checked (exit 2 on a bad value); None for the paper's
+    slave (today's fit, unchanged)."""
+    from telemicro_contract.parameters import MAX_CREEP, MAX_ELEMENTS
+
+    from .family import parse_choice
+
+    elements = parse_choice("elements", ns.elements, MAX_ELEMENTS)
+    asymmetry = parse_choice("asymmetry", ns.asymmetry, 0, ("none", "quadratic"))
+    creep = parse_choice("creep", ns.creep, MAX_CREEP)
+    if (elements, asymmetry, creep) == (1, "none", 0):
+        return None
+    if model != "slave":
+        raise ParameterError("--elements / --asymmetry / --creep choose a slave model family member: they need "
+                             "slave records (--model slave)")
+    for flag, bad in (("--starts", ns.starts > 1), ("--rescale", bool(ns.rescale)), ("--passive", ns.passive)):
+        if bad:
+            raise ParameterError(f"{flag} applies to the paper's slave fit only: leave it out with "
+                                 "--elements / --asymmetry / --creep")
+    return elements, asymmetry, creep
+
+
+def _fit_member(exps, init, member, stream, kw, max_iter):
+    """The family fit (telemicro_id.family): the paper's slave, then the member (or ``auto``)."""
+    from telemicro_contract.parameters import SlaveStructure
+
+    from .estimation import fit
+    from .family import check_size, fit_member, format_selection, select
+
+    elements, asymmetry, creep = member
+
+    def base_fit(records):
+        return fit(records, "slave", init, stream=stream, **kw)
+
+    largest = SlaveStructure(2 if elements == "auto" else elements, "quadratic" if asymmetry == "auto" else asymmetry,
+                             2 if creep == "auto" else creep)
+    check_size(largest, exps, 8)
+    if "auto" in (asymmetry, creep, elements):
+        st, res, rows = select(exps, base_fit, asymmetry, creep, elements, max_iter=max_iter, stream=stream)
+        print(f"member chosen ({len(rows)} candidates fitted on the first 80 % of each record, scored on the "
+              "last 20 %; the lowest BIC within 1 % of the best held-back NRMSE, then refitted on the whole "
+              "records):")
+        print(format_selection(rows))
+        return res
+    return fit_member(base_fit(exps), SlaveStructure(elements, asymmetry, creep), max_iter=max_iter, stream=stream)
+
+
 def _model_of(exps) -> str:
     """The model the experiment files belong to (their sidecars' kinds), for ``fit`` without --model."""
     models = sorted({e.model for e in exps})
@@ -357,6 +408,33 @@ def _cmd_validate(ns) -> int:
     return 0
 
 
+def _cmd_compare(ns) -> int:
+    from .compare import compare, format_compare, plot_compare
+    from .figures import save_figure
+
+    models = [f for f in ns.files if Path(f).suffix in (".json", ".toml")]
+    ns.files = [f for f in ns.files if Path(f).suffix not in (".json", ".toml")]
+    if not models or not ns.files:
+        raise ParameterError("compare needs parameter files (.json/.toml) and experiment files (.csv/.mat), e.g. "
+                             "telemicro-id compare P1.json P2.json data/piezo-dbo/piezo_dbo_model.csv --score 20:40")
+    if ns.plot:
+        _figure_format(ns.plot)
+    outputs = Outputs([ns.plot], force=ns.force) if ns.plot else None
+    params = [load_parameters(f) for f in models]
+    exps = _load(ns)
+    score = _window(ns.score, "--score")
+    rows = compare(models, exps, score)
+    if ns.json:
+        print(json.dumps(rows, indent=2))
+    else:
+        print(format_compare(rows, exps, score))
+    if ns.plot:
+        with outputs:
+            save_figure(plot_compare(params, [Path(f).stem for f in models], exps[0], score), outputs.path(ns.plot))
+        print(f"wrote {ns.plot}")
+    return 0
+
+
 DESCRIPTION = """\
 Logged experiments and the models behind them: read a logger's or MATLAB's files, fit the master
 (eqs. (2)-(4)) or the LuGre slave (eqs. (5)-(6)) with IPOPT, validate a fit on other records,
@@ -366,6 +444,7 @@ commands:
   show FILE...               what each file holds, as understood in SI (columns, units, ranges)
   fit FILE... --out P.json   identify the parameters (the model from the files' kind)
   validate P.json FILE...    open-loop NRMSE of a parameter file on other records
+  compare P1.json P2.json... FILE...   models side by side: NRMSE, fit %, AIC/BIC, harmonic floors
   export P.json --out M.mat  the linearised model (A, B, C, D) and the parameters for MATLAB
   synth KIND --out DIR       synthetic experiments from a parameter set (the rig simulator)
   import-dbo SRC --out DIR   convert the measured piezo-dbo data set
@@ -515,6 +594,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="slave: after the fit, scale every force-scale parameter (M2, B2, K2, K_prime, "
                         "sigma0, sigma1, sigma2, Fc, Fs) by one factor so that NAME = VALUE; the output is "
                         "unchanged (e.g. --rescale K2=3e5 after a fit that held M2 and let K2 float)")
+    f.add_argument("--elements", default="1", metavar="N|auto",
+                   help="slave: bristle elements (docs/model_family.md); 1 (default) is the paper's LuGre; "
+                        "N >= 2 from a nested start next to the one-element fit (exit 1 when it does not converge: "
+                        "measured on piezo-dbo, N = 2 converges, N = 4 does not); auto: 1 or 2")
+    f.add_argument("--asymmetry", default="none", metavar="none|quadratic|auto",
+                   help="slave: the actuator force K'v (none, default) or K'v + K_quad v^2 (quadratic); auto: "
+                        "chosen by a held-back window and BIC (the table is printed)")
+    f.add_argument("--creep", default="none", metavar="none|M|auto",
+                   help="slave: M creep (Maxwell) elements k_cr_j, tau_cr_j (tau from a 0.3 ... 10 s grid); "
+                        "auto: 0 ... 2 chosen by a held-back window and BIC")
     f.add_argument("--out", required=True, help="parameter file to write (NAME.json)")
     f.add_argument("--plot", help="figure of measured vs fitted output, loop and residuals (PNG)")
     f.add_argument("--force", action="store_true", help="replace an existing --out / --plot")
@@ -538,6 +627,23 @@ def build_parser() -> argparse.ArgumentParser:
                    help="validate on a record even though it looks like a unit mistake")
     v.add_argument("--json", action="store_true", help="print JSON")
     v.set_defaults(func=_cmd_validate)
+
+    c = sub.add_parser("compare", parents=[common, loader],
+                       help="models side by side on records: NRMSE, fit %%, AIC/BIC, harmonic floors",
+                       description="Simulate each parameter file open loop on each record (as validate) and print "
+                                   "NRMSE, fit %% = 100 (1 - NRMSE), the parameters a fit estimated (k), AIC and BIC "
+                                   "on the scored window, and each sine record's harmonic floors (any linear model, "
+                                   "any paper slave, any periodic model), as MATLAB's compare.")
+    c.add_argument("files", nargs="+", metavar="FILE",
+                   help="parameter files (.json/.toml), then experiment files (.csv with .json, or .mat)")
+    c.add_argument("--score", metavar="START:STOP",
+                   help="simulate the whole file, score only this time window [s]")
+    c.add_argument("--plot", help="figure: measured vs each model over the scored window, and the residuals (PNG)")
+    c.add_argument("--force", action="store_true", help="replace an existing --plot")
+    c.add_argument("--accept-implausible", action="store_true",
+                   help="compare on a record even though it looks like a unit mistake")
+    c.add_argument("--json", action="store_true", help="print JSON")
+    c.set_defaults(func=_cmd_compare)
 
     x = sub.add_parser("export", parents=[common], help="the identified model for MATLAB (.mat)",
                        description="Write a parameter file's model as MATLAB data: the linearised state space "

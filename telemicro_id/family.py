@@ -6,25 +6,31 @@ elements (generalized Maxwell-slip), an optional quadratic actuator term K_quad 
 
 What is here (tested): the parsing of ``--elements`` / ``--asymmetry`` / ``--creep`` values
 (:func:`parse_choice`), the refusal of a member too large for the records (:func:`check_size`),
-and the nested start of a larger member from a smaller member's fit (:func:`nested_start`).
+the fit of a member from the paper's slave fit -- K_quad and creep by linear least squares on the
+output sensitivities (:func:`linear_start`), the boxed output-error NLP from there
+(:func:`refine`, :func:`fit_member`), N >= 2 elements from the nested start
+(:func:`nested_start`, :func:`fit_elements`) -- and ``auto`` (:func:`select`: a held-back window
+and BIC).
 
-Not here yet (issue 15 item 2, measured in docs/model_family.md): a fit of N >= 2 on the measured
-piezo-dbo record.  The output-error NLP of :mod:`telemicro_id.shooting` from the nested start,
-with the smaller fit's columns plus the new ones, diverged (IPOPT Diverging_Iterates_Stopped) for
-N = 2, 3, 4 with the exact and the Gauss-Newton Hessian, from the simulated and from the
-measured-path state guess; an equation-error start over a dictionary of presliding lengths (git
-history, commit "WIP family fit") gave starts that simulate at 100 % NRMSE.
+Measured (docs/model_family.md): on piezo-dbo the quadratic term takes the unseen 20-40 s from
+2.00 % to 0.84 %; N = 2 converges there but gains nothing, N = 4 diverges (exit 1).
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Sequence
+
+import numpy as np
 
 from telemicro_contract.parameters import ParameterError, SlaveStructure
 
 from .experiments import Experiment
 from .parameters import ParameterSet
+from .simulate import nrmse, simulate_experiment
 
-__all__ = ["CREEP_TAUS", "LENGTH_STEPS", "NEW_SHARE", "parse_choice", "check_size", "nested_start"]
+__all__ = ["CREEP_TAUS", "LENGTH_STEPS", "NEW_SHARE", "TAU_GRID", "BOX", "HOLD_BACK", "parse_choice", "check_size",
+           "nested_start", "member_set", "LinearStart", "linear_start", "refine", "fit_member", "fit_elements",
+           "information", "held_back_nrmse", "candidates", "select", "format_selection"]
 
 #: Start time constants of creep elements 1, 2, 3 ... [s] (the issue's 0.1 ... 10 s range).
 CREEP_TAUS = (2.0, 0.5, 10.0, 0.2)
@@ -127,3 +133,502 @@ def nested_start(p: ParameterSet, structure: SlaveStructure, share: float = NEW_
         if k not in vals:
             vals[k], vals[t] = share * p["K2"], CREEP_TAUS[j % len(CREEP_TAUS)]
     return ParameterSet("slave", {n: vals[n] for n in structure.spec}, "family start")
+
+
+# ---------------------------------------------------------------------------------------------
+# The fit of a member: the paper's slave first, then the terms that enter the force balance
+# linearly (K_quad v^2, k_cr_j (q - w_j) at a chosen tau_cr_j) by linear least squares on the
+# output's sensitivities, then the output-error NLP from there (docs/model_family.md, "Fit").
+
+#: Log grid of creep time constants [s] the linear start chooses from (issue 15: 0.1 ... 10 s).
+TAU_GRID = (0.3, 1.0, 3.0, 10.0)
+#: Relative step of the finite-difference sensitivities of the linear start.
+SENS_STEP = 1e-3
+#: A base column whose output sensitivity is below this fraction of the largest one is not moved.
+WEAK = 1e-3
+#: Trust region of the refinement: every free column within this factor of the linear start.
+BOX = 10.0
+
+
+def member_set(base: ParameterSet, structure: SlaveStructure, values: dict | None = None) -> ParameterSet:
+    """``base`` (the paper's slave) as the member ``structure`` with the new terms at ``values``
+    (K_quad, k_cr_j default 0, tau_cr_j default :data:`TAU_GRID` in turn).
+
+    Parameters
+    ----------
+    base : ParameterSet
+        The paper's ten parameters (a member's further names are ignored).
+    structure : SlaveStructure
+        N = 1 with its asymmetric term and creep elements.
+    values : dict, optional
+        Values of the new names.
+    """
+    vals = {n: base[n] for n in SlaveStructure().spec}
+    vals.update({"K_quad": 0.0})
+    for j, (k, t) in enumerate(structure.creep_names):
+        vals[k], vals[t] = 0.0, TAU_GRID[j % len(TAU_GRID)]
+    vals.update(values or {})
+    return ParameterSet("slave", {n: vals[n] for n in structure.spec}, "family start")
+
+
+def _x0_member(x0: np.ndarray, structure: SlaveStructure, of: SlaveStructure = SlaveStructure()) -> np.ndarray:
+    """The initial state ``x0`` of the member ``of`` extended to ``structure`` (by state name): new
+    bristle states 0, new creep elements relaxed (w_j = q2)."""
+    have = dict(zip(of.states, x0))
+    return np.array([have.get(n, x0[0] if n.startswith("w_cr") else 0.0) for n in structure.states])
+
+
+def _outputs(p: ParameterSet, base, structure: SlaveStructure) -> list:
+    """The member's simulated outputs on the base fit's records, from its estimated initial
+    states, with its offsets."""
+    out = []
+    for e, exp in enumerate(base.experiments):
+        y = simulate_experiment(p, exp, x0=_x0_member(base.x0(e), structure))
+        out.append(y + base.offsets[e])
+    return out
+
+
+@dataclass
+class LinearStart:
+    """The linear least-squares start of a member (:func:`linear_start`).
+
+    Attributes
+    ----------
+    params : ParameterSet
+        The member's start.
+    taus : tuple of float
+        The creep time constants chosen [s].
+    nrmse : list of float
+        Per record, the NRMSE of the linearised least-squares prediction (fraction).
+    rejected : list of tuple
+        Time-constant sets left out because a k_cr_j came out negative.
+    """
+
+    params: ParameterSet
+    taus: tuple
+    nrmse: list
+    rejected: list
+
+
+def linear_start(base, structure: SlaveStructure, taus: Sequence[float] | None = None) -> LinearStart:
+    """Start of a member with K_quad and creep from the paper's slave fit ``base``.
+
+    K_quad v^2 and, at a chosen tau_cr_j, k_cr_j (q2 - w_j) enter the force balance (5')
+    linearly; the fit's free columns move the output smoothly.  The output's sensitivities to
+    all of them (finite differences of the one model's simulation from the fit's initial states)
+    give one linear least-squares problem on the fit's residual, noise-normalised per record: its
+    solution is the start (a Gauss-Newton step from the paper's fit, K_quad and k_cr_j from 0).
+    Without ``taus`` the creep time constants are the best set of ``structure.creep`` values of
+    :data:`TAU_GRID` (up to the records' length) with every k_cr_j >= 0.
+
+    Parameters
+    ----------
+    base : FitResult
+        Fit of the paper's slave (:func:`telemicro_id.estimation.fit`).
+    structure : SlaveStructure
+        The member (N = 1).
+    taus : sequence of float, optional
+        Creep time constants [s] to hold.
+
+    Raises
+    ------
+    FitError
+        When no set of time constants gives every k_cr_j >= 0.
+    """
+    from itertools import combinations
+
+    from .shooting import FitError
+
+    if structure.elements != 1:
+        raise ParameterError(f"{structure.label}: the linear start adds K_quad and creep to one element only")
+    lay = base.layout
+    p0 = lay.values(base.s)
+    s0 = np.asarray(base.s, float)
+    plain = SlaveStructure(1, structure.asymmetry, 0)
+    y0 = _outputs(member_set(p0, plain), base, plain)
+    noise = base.extra.get("noise") or [1.0] * len(y0)
+    ymeas = np.concatenate([e.measurement / s for e, s in zip(base.experiments, noise)])
+    stack = lambda ys: np.concatenate([y / s for y, s in zip(ys, noise)])  # noqa: E731
+    r = ymeas - stack(y0)
+    cols, names = [], []
+    for j, c in enumerate(lay.columns):
+        d = np.zeros(lay.nf)
+        d[j] = SENS_STEP
+        up = _outputs(member_set(lay.values(s0 + d), plain), base, plain)
+        dn = _outputs(member_set(lay.values(s0 - d), plain), base, plain)
+        cols.append((stack(up) - stack(dn)) / (2 * SENS_STEP))
+        names.append(c.name)
+    # a column the output hardly sees (e.g. B2+sigma2 near 0) stays where the base fit left it
+    sizes = [float(np.linalg.norm(c)) for c in cols]
+    weak = [j for j, n in enumerate(sizes) if n < WEAK * max(sizes)]
+    for j in weak:
+        cols[j] = np.zeros_like(cols[j])
+    if structure.asymmetry == "quadratic":
+        vmax = max(float(np.max(np.abs(e.voltage))) for e in base.experiments)
+        dq = SENS_STEP * p0["K_prime"] / max(vmax, 1e-300)
+        up = _outputs(member_set(p0, plain, {"K_quad": dq}), base, plain)
+        dn = _outputs(member_set(p0, plain, {"K_quad": -dq}), base, plain)
+        cols.append((stack(up) - stack(dn)) / (2 * dq))
+        names.append("K_quad")
+    for e, exp in enumerate(base.experiments):
+        if base.extra.get("offset", [True] * len(y0))[e] or base.offsets[e] != 0.0:
+            cols.append(np.concatenate([np.full(len(x.measurement), 1.0 / s if i == e else 0.0)
+                                        for i, (x, s) in enumerate(zip(base.experiments, noise))]))
+            names.append(f"offset {exp.name}")
+    m = structure.creep
+    one = SlaveStructure(1, structure.asymmetry, 1)
+    longest = max(float(e.time[-1] - e.time[0]) for e in base.experiments)
+    grid = tuple(taus) if taus is not None else tuple(t for t in TAU_GRID if t <= longest / 2)
+    creep_cols = {}
+    for t in grid:
+        dk = SENS_STEP * p0["K2"]
+        yk = _outputs(member_set(p0, one, {"k_cr_1": dk, "tau_cr_1": t}), base, one)
+        creep_cols[t] = (stack(yk) - stack(_outputs(member_set(p0, one, {"tau_cr_1": t}), base, one))) / dk
+    best, rejected = None, []
+    sets = [tuple(taus)] if taus is not None else list(combinations(grid, m))
+    if m and not sets:
+        raise ParameterError(f"{structure.label}: {m} creep time constants from {list(TAU_GRID)} s do not fit in "
+                             f"records of {longest:g} s: give fewer creep elements or longer records")
+    for ts in sets:
+        A = np.column_stack(cols + [creep_cols[t] for t in ts])
+        scale = np.maximum(np.linalg.norm(A, axis=0), 1e-300)
+        th = np.linalg.lstsq(A / scale, r, rcond=None)[0] / scale
+        ks = th[len(cols):]
+        if np.any(ks < 0):
+            rejected.append(ts)
+            continue
+        res = float(np.linalg.norm(r - A @ th))
+        if best is None or res < best[0]:
+            best = (res, ts, th)
+    if best is None:
+        raise FitError(f"{structure.label}: no set of {m} creep time constants from {list(grid)} s gives every "
+                       "k_cr_j >= 0 on these records (the slow part of the residual is not creep towards the "
+                       "static stiffness): fit without creep (--creep none)")
+    _, ts, th = best
+    vals = {}
+    pb = lay.values(s0 + np.clip(th[:lay.nf], -np.log(BOX), np.log(BOX)))
+    if structure.asymmetry == "quadratic":
+        vals["K_quad"] = float(th[lay.nf])
+    for j, (k, t) in enumerate(structure.creep_names):
+        vals[k], vals[t] = float(th[len(cols) + j]), float(ts[j])
+    start = member_set(pb, structure, vals)
+    fitted = []
+    A = np.column_stack(cols + [creep_cols[t] for t in ts]) if ts else np.column_stack(cols)
+    lin = stack(y0) + A @ th
+    i = 0
+    for exp, s in zip(base.experiments, noise):
+        n = len(exp.measurement)
+        fitted.append(nrmse(exp.measurement, lin[i:i + n] * s))
+        i += n
+    return LinearStart(start, tuple(ts), fitted, rejected)
+
+
+def refine(base, start: ParameterSet, structure: SlaveStructure, *, max_iter: int = 300,
+           hessian: str = "gauss-newton", stream=None):
+    """The output-error NLP (:func:`telemicro_id.shooting.output_error_fit`) of the member from
+    its start: the smaller fit's columns plus the member's new ones -- K_quad and k_cr_j (tau_cr_j
+    held), sigma0_i and Fs_i (moving Fc_i; sigma1_i held at 0) of new elements --, every
+    column within a factor :data:`BOX` of the start (a trust region by bounds: the lesson of
+    docs/model_family.md) and within the base fit's own bounds; k_cr_j > 0 (log scale), K_quad
+    keeps the sign the linear start gave it.
+
+    Parameters
+    ----------
+    base : FitResult
+        The smaller member's fit the start was made from.
+    start : ParameterSet
+        The member's start (:func:`linear_start`, :func:`nested_start`).
+    structure : SlaveStructure
+        The member.
+    max_iter : int, optional
+        IPOPT iterations.
+    hessian : {"gauss-newton", "exact"}, optional
+        Lagrangian Hessian.
+    stream : file, optional
+        Progress lines.
+
+    Returns
+    -------
+    FitResult
+    """
+    from dataclasses import replace
+
+    from .layout import Column, ParameterLayout
+    from .shooting import output_error_fit
+
+    lay = base.layout
+    cols = list(lay.columns)
+    have = set(lay.free)
+    new = ([("K_quad",)] if structure.asymmetry == "quadratic" else []) + [(k,) for k, _ in structure.creep_names]
+    for s0, s1, fc, fs in structure.element_names[1:]:  # sigma1_i held at 0: no damping need in (10)
+        new += [(s0,), (fs, fc)]
+    cols += [Column(n[0], n) for n in new if n[0] not in have and start[n[0]] != 0.0]
+    box = np.log(BOX)
+    lo, hi = np.full(len(cols), -box), np.full(len(cols), box)
+    for j, c in enumerate(lay.columns):  # the base fit's own bounds, relative to the new reference
+        shift = np.log(c.value(start) / c.value(lay.reference))
+        lo[j], hi[j] = max(lo[j], lay.lower[j] - shift), min(hi[j], lay.upper[j] - shift)
+    layout = ParameterLayout("slave", start, tuple(cols), lo, hi)
+    offs = [bool(o) or b != 0.0 for o, b in zip(base.extra.get("offset", [False] * len(base.offsets)),
+                                               base.offsets)]
+    res = output_error_fit(base.experiments, layout, offset=offs, abs_eps=base.abs_eps,
+                           x0s=[_x0_member(base.x0(e), structure, base.params.structure)
+                                for e in range(len(base.experiments))],
+                           max_iter=max_iter, hessian=hessian, stream=stream, label=structure.label)
+    res.extra["offset"] = offs
+    return replace(res, layout=layout)
+
+
+#: Share of each record held back by ``auto`` (its last part, never fitted by the candidates).
+HOLD_BACK = 0.2
+#: ``auto`` takes a member whose held-back NRMSE is within this factor of the best one's, with the
+#: lowest BIC among those.
+HELD_SLACK = 1.01
+def fit_member(base, structure: SlaveStructure, *, taus: Sequence[float] | None = None, max_iter: int = 300,
+               stream=None):
+    """Fit the member ``structure`` from the paper's slave fit ``base``: the linear start
+    (:func:`linear_start`), then :func:`refine`; with N >= 2 elements then :func:`fit_elements`;
+    the paper's member returns ``base``.
+
+    Parameters
+    ----------
+    base : FitResult
+        Fit of the paper's slave (:func:`telemicro_id.estimation.fit`) on the records.
+    structure : SlaveStructure
+        The member.
+    taus : sequence of float, optional
+        Creep time constants to hold (default: chosen from :data:`TAU_GRID`).
+    max_iter : int, optional
+        IPOPT iterations of the refinement.
+    stream : file, optional
+        Progress lines.
+
+    Raises
+    ------
+    FitError
+        When the refinement does not converge (``err.result`` holds its best point), or no creep
+        time constants give k_cr_j >= 0.
+    """
+    if structure.elements != 1:
+        one = fit_member(base, SlaveStructure(1, structure.asymmetry, structure.creep), taus=taus,
+                         max_iter=max_iter, stream=stream)
+        return fit_elements(one, structure, max_iter=max_iter, stream=stream)
+    if structure.is_paper:
+        return base
+    ls = linear_start(base, structure, taus)
+    res = refine(base, ls.params, structure, max_iter=max_iter, stream=stream)
+    res.notes = list(base.notes) + [
+        f"{structure.label}: linear start from the paper's slave fit (K_quad, k_cr_j by least squares on the "
+        f"output sensitivities, tau_cr = {list(ls.taus)} s; linearised NRMSE "
+        + ", ".join(f"{100 * v:.3f} %" for v in ls.nrmse) + "), refined within x" + f"{BOX:g} of it"]
+    res.extra["linear_start"] = {"taus": list(ls.taus), "nrmse": ls.nrmse, "rejected": [list(t) for t in ls.rejected]}
+    return _finish(res, base, structure, "the linear start", "best point kept in the error's result")
+
+
+def _finish(res, smaller, structure: SlaveStructure, start: str, hint: str):
+    """Bookkeeping of a member's fit: the smaller fit's stages first, the gate's conditions, the
+    residual's quality; FitError naming ``start`` and ``hint`` when the NLP did not converge."""
+    from telemicro_contract.conditions import slave_conditions
+
+    from .estimation import fit_quality
+    from .shooting import FitError
+
+    res.stages = list(smaller.stages) + res.stages
+    res.iterations = sum(st["iterations"] for st in res.stages)
+    res.seconds = sum(st["seconds"] for st in res.stages)
+    res.extra["hessian"] = "gauss-newton"
+    if res.success:
+        res.extra["conditions"] = [{"id": c.id, "passed": c.passed, "message": c.message}
+                                   for c in slave_conditions(res.params)]
+    res.extra["quality"] = fit_quality(res)
+    if not res.success:
+        raise FitError(f"{structure.label}: IPOPT did not converge from {start}: {res.status} after "
+                       f"{res.iterations} iterations ({hint})", res)
+    return res
+
+
+def fit_elements(one, structure: SlaveStructure, *, max_iter: int = 300, stream=None):
+    """N >= 2 bristle elements from the one-element member's fit ``one``: the nested start
+    (:func:`nested_start`, new elements of 1 % of element 1's levels, undamped, presliding
+    lengths :data:`LENGTH_STEPS` times element 1's), then one :func:`refine` (every column within
+    x :data:`BOX`).  Measured on piezo-dbo (docs/model_family.md): N = 2 converges, N = 4 diverges.
+
+    Parameters
+    ----------
+    one : FitResult
+        Fit of the member with one element (same asymmetry and creep).
+    structure : SlaveStructure
+        The member with N >= 2.
+    max_iter : int, optional
+        IPOPT iterations.
+    stream : file, optional
+        Progress lines.
+
+    Raises
+    ------
+    FitError
+        When the NLP does not converge (``err.result`` holds its best point).
+    """
+    start = nested_start(one.params, structure)
+    res = refine(one, start, structure, max_iter=max_iter, stream=stream)
+    lengths = [res.params[fs] / res.params[s0] for s0, _, _, fs in structure.element_names]
+    res.notes = list(one.notes) + [
+        f"{structure.label}: nested start from the one-element fit (new elements {100 * NEW_SHARE:g} % of element "
+        f"1, undamped), refined within x{BOX:g} of it; presliding lengths Fs_i/sigma0_i = "
+        + ", ".join(f"{v:.3g}" for v in lengths) + " m"]
+    return _finish(res, one, structure, "the nested start",
+                   "measured on piezo-dbo: N = 2 converges, N = 4 diverges; docs/model_family.md")
+
+
+def information(res) -> dict:
+    """Columns, misfit and information criteria of a fit: ``k`` free columns (with one offset and
+    one initial state set per record counted once each as in the NLP), ``n`` samples,
+    AIC = n ln(RSS/n) + 2k, BIC = n ln(RSS/n) + k ln n, RSS of the noise-normalised residual.
+
+    Parameters
+    ----------
+    res : FitResult
+        A fit.
+    """
+    n = int(sum(len(e) for e in res.experiments))
+    k = int(res.layout.nf) + int(sum(bool(o) for o in res.extra.get("offset", [])))
+    rss = 2.0 * n * float(res.extra.get("data_cost", res.cost))
+    ll = n * np.log(max(rss, 1e-300) / n)
+    return {"columns": k, "samples": n, "cost": float(res.cost), "aic": float(ll + 2 * k),
+            "bic": float(ll + k * np.log(n))}
+
+
+def held_back_nrmse(res, records: Sequence[Experiment], structure: SlaveStructure) -> list:
+    """Per record, the NRMSE of ``res`` on the part of the whole record after its fit window
+    (simulated from the fit's initial state through the fit window, with its offset).
+
+    Parameters
+    ----------
+    res : FitResult
+        A fit on the first parts of ``records``.
+    records : sequence of Experiment
+        The whole records, in the order of the fit's.
+    structure : SlaveStructure
+        The fit's member.
+    """
+    out = []
+    for e, (whole, part) in enumerate(zip(records, res.experiments)):
+        seg = whole.segment(part.time[0], float("inf"))
+        x0 = res.x0(e)
+        y = simulate_experiment(res.params, seg, x0=x0) + res.offsets[e]
+        m = seg.time > part.time[-1]
+        out.append(nrmse(seg.measurement[m], y[m]))
+    return out
+
+
+def _refit_on(whole, parts: Sequence[Experiment]):
+    """The paper's slave fit ``whole`` refitted on the first parts of its records: one output-error
+    NLP with its columns, from its values and initial states."""
+    from .shooting import output_error_fit
+
+    offs = [bool(o) for o in whole.extra.get("offset", [False] * len(parts))]
+    res = output_error_fit(parts, whole.layout.rebase(whole.params), offset=offs, abs_eps=whole.abs_eps,
+                           x0s=[whole.x0(e) for e in range(len(parts))], hessian="gauss-newton",
+                           label="paper's slave on the first parts")
+    res.extra["offset"] = offs
+    if not res.success:
+        from .shooting import FitError
+
+        raise FitError(f"the paper's slave refitted on the first {100 * (1 - HOLD_BACK):g} % of the records did "
+                       f"not converge: {res.status}", res)
+    return res
+
+
+def candidates(asymmetry, creep, elements=1) -> list:
+    """The members ``auto`` chooses from: every asymmetry of ``asymmetry`` ("auto": none and
+    quadratic) with 0 ... ``creep`` creep elements ("auto": 0 ... 2) and 1 ... ``elements``
+    bristle elements ("auto": 1 and 2).
+
+    Parameters
+    ----------
+    asymmetry : str
+        "none", "quadratic" or "auto".
+    creep : int or str
+        A count or "auto".
+    elements : int or str, optional
+        A count or "auto".
+    """
+    asyms = ["none", "quadratic"] if asymmetry == "auto" else [asymmetry]
+    creeps = range(0, 3) if creep == "auto" else [creep]
+    ns = (1, 2) if elements == "auto" else (elements,)
+    return [SlaveStructure(n, a, c) for n in ns for a in asyms for c in creeps]
+
+
+def select(experiments: Sequence[Experiment], base_fit, asymmetry, creep, elements=1, *, max_iter: int = 300,
+           stream=None) -> tuple:
+    """``auto``: fit every candidate on the first (1 - :data:`HOLD_BACK`) of each record, score it
+    on the rest (held-back NRMSE) and by BIC (the paper's slave of the first parts is one NLP
+    from its fit on the whole records, with the same columns: its own staged fit diverged on
+    piezo-dbo 1-16.2 s); the chosen member is the one with the lowest BIC
+    among those within :data:`HELD_SLACK` of the best held-back NRMSE, then refitted on the whole
+    records.
+
+    Parameters
+    ----------
+    experiments : sequence of Experiment
+        The records.
+    base_fit : callable
+        ``base_fit(experiments) -> FitResult`` of the paper's slave (the fit's options applied).
+    asymmetry, creep, elements
+        As given (see :func:`candidates`).
+    max_iter : int, optional
+        IPOPT iterations per refinement.
+    stream : file, optional
+        Progress lines.
+
+    Returns
+    -------
+    (SlaveStructure, FitResult on the whole records, table as a list of dict)
+    """
+    from .shooting import FitError
+
+    whole = base_fit(list(experiments))
+    parts = [e.segment(e.time[0], e.time[0] + (1 - HOLD_BACK) * (e.time[-1] - e.time[0])) for e in experiments]
+    base = _refit_on(whole, parts)
+    rows, ones = [], {}
+    for st in candidates(asymmetry, creep, elements):
+        row = {"member": st.label, "structure": st}
+        key = (st.asymmetry, st.creep)
+        try:
+            if st.elements == 1 or key not in ones:
+                ones[key] = fit_member(base, SlaveStructure(1, *key), max_iter=max_iter, stream=stream)
+            r = ones[key] if st.elements == 1 else fit_elements(ones[key], st, max_iter=max_iter, stream=stream)
+        except FitError as exc:
+            row.update(status=str(exc).split(":")[1].strip() if ":" in str(exc) else str(exc))
+            rows.append(row)
+            continue
+        held = held_back_nrmse(r, experiments, st)
+        row.update(information(r), held_back=float(np.sqrt(np.mean(np.square(held)))), status="converged")
+        rows.append(row)
+    ok = [r for r in rows if r["status"] == "converged"]
+    if not ok:
+        raise FitError("no candidate member converged:\n" + format_selection(rows))
+    best = min(r["held_back"] for r in ok)
+    chosen = min((r for r in ok if r["held_back"] <= HELD_SLACK * best), key=lambda r: r["bic"])
+    for r in rows:
+        r["chosen"] = r is chosen
+    st = chosen["structure"]
+    return st, fit_member(whole, st, max_iter=max_iter, stream=stream), rows
+
+
+def format_selection(rows: list) -> str:
+    """The table ``auto`` chose from: member, columns, cost, held-back NRMSE, AIC, BIC.
+
+    Parameters
+    ----------
+    rows : list of dict
+        From :func:`select`.
+    """
+    lines = [f"{'member':<24} {'columns':>7} {'cost':>10} {'held-back NRMSE':>16} {'AIC':>11} {'BIC':>11}  status"]
+    for r in rows:
+        if r["status"] != "converged":
+            lines.append(f"{r['member']:<24} {'':>7} {'':>10} {'':>16} {'':>11} {'':>11}  {r['status']}")
+            continue
+        lines.append(f"{r['member']:<24} {r['columns']:>7d} {r['cost']:>10.4g} {100 * r['held_back']:>14.3f} % "
+                     f"{r['aic']:>11.1f} {r['bic']:>11.1f}  {'chosen' if r['chosen'] else ''}")
+    return "\n".join(lines)

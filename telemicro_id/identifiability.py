@@ -76,7 +76,7 @@ def sensitivities(result):
     """
     from .records import make_record  # the same scaling as the fit
 
-    theta = np.log(np.maximum(np.asarray(result.params.vector()), 1e-300))
+    theta = np.log(np.maximum(np.abs(np.asarray(result.params.vector())), 1e-300))  # K_quad: log |p|, sign in the kernel
     out = []
     for e, exp in enumerate(result.experiments):
         offset = bool(result.extra.get("offset", [False] * len(result.experiments))[e])
@@ -380,7 +380,8 @@ def _analyse(result, lay, names, sens) -> dict:
             weak = any(abs(float(v @ t)) > 0.3 for v in weak_free)
             ident = bool(Z95 * rs <= REL_HALF_WIDTH and not weak)
             p = result.params[n]
-            params[n] = {"std": p * rs if math.isfinite(rs) else None, "ci95": ci95_log(p, rs), "fixed": False,
+            ci = ci95_log(p, rs)  # a signed K_quad < 0: |p| on log scale, the interval in increasing order
+            params[n] = {"std": abs(p) * rs if math.isfinite(rs) else None, "ci95": ci and sorted(ci), "fixed": False,
                          "identifiable": ident,
                          "status": "identifiable" if ident else
                          (f"poorly determined (95 % interval ±{100 * Z95 * rs:.3g} %)" if math.isfinite(rs)
