@@ -391,7 +391,8 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         free: Sequence[str] | None = None, offset: bool | str = "auto", passive: bool = False,
         stribeck: str = "auto", hessian: str = "auto", stage_Ts: float | None = 1e-3,
         x0_rest: bool = False, max_iter: int = 300, stream=None, start: str = "auto",
-        priors: Mapping[str, tuple] | None = None, structure: str = "auto", bias: bool = False) -> FitResult:
+        priors: Mapping[str, tuple] | None = None, structure: str = "auto", bias: bool = False,
+        single_first: bool = True) -> FitResult:
     """Fit ``model`` to ``experiments`` (one command; the records decide the structure).
 
     Slave: (1) what no record can see is held (:func:`telemicro_id.structure.held_by_structure`);
@@ -402,7 +403,9 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     ``stage_Ts``, the Stribeck curve (Fc/Fs, v_st) and the inertia M2 are fitted only when an
     F-test says the records need them; (5) the chosen structure is refined at full rate.
     Every decision is a note with its numbers.  Fc <= Fs (eq. (6)) is a bound of the NLP,
-    v_st is bounded to 1e-3 ... 1e3 x the records' largest velocity.
+    v_st is bounded to 1e-3 ... 1e3 x the records' largest velocity.  Several slave records
+    (``single_first``): the record that slides the stage farthest is fitted alone first and the
+    joint fit starts from its answer as well as from the data (:func:`_joint_from_single`).
 
     Parameters
     ----------
@@ -438,6 +441,10 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     structure : {"auto", "full"}
         "auto": the F-tests decide what is fitted; "full": every parameter not held by
         structure or excitation is fitted.
+    single_first : bool
+        Several slave records with ``start="auto"``: fit the most exciting one alone first
+        (:func:`most_exciting`) and start the joint fit from it too; the joint answer is kept only
+        when it fits all records at least as well as that single-record answer does.
     bias : bool
         Estimate a constant actuator bias [V] per record (the actuator saw the logged voltage plus
         it: an amplifier or DAQ offset, or a constant force K'*b on the slave), like the output
@@ -476,6 +483,11 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         raise ParameterError(f"--fix Fc={fix['Fc']:g} > --fix Fs={fix['Fs']:g} breaks eq. (6) (Fc <= Fs)")
     priors = check_priors(priors, init, fix, bounds)
     init = init.replace(**{n: m for n, (m, _) in priors.items()}) if priors else init
+    if model == "slave" and single_first and len(experiments) > 1 and start == "auto":
+        kw = dict(model=model, fix=fix, bounds=bounds, free=free, offset=offset, passive=passive, stribeck=stribeck,
+                  hessian=hessian, stage_Ts=stage_Ts, x0_rest=x0_rest, max_iter=max_iter, stream=stream,
+                  priors=priors, structure=structure, bias=bias, single_first=False)
+        return _joint_from_single(experiments, init, kw)
     notes: list[str] = []
     decisions: list = []
     t_all = time.perf_counter()
@@ -548,6 +560,100 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         stages += res.stages
     return _finish(res, current, stages, notes, decisions, offs, hessian, passive, t_all, experiments, max_iter,
                    common, stream)
+
+
+def most_exciting(experiments: Sequence[Experiment]) -> int:
+    """Index of the record that slides the stage farthest: the largest path length
+    integral |q2dot| dt of its smoothed measured velocity (a loop traverses the hysteresis loop
+    back and forth, a step record moves once)."""
+    from .records import velocity
+
+    path = [float(np.sum(np.abs(velocity(e.measurement, e.sample_time))) * e.sample_time) for e in experiments]
+    return int(np.argmax(path))
+
+
+def _joint_from_single(experiments: Sequence[Experiment], init: ParameterSet, kw: dict) -> FitResult:
+    """Several slave records: the most exciting record alone first, then the joint fit with that
+    answer as its given start (next to the data-based candidates, :func:`_starts`).  When that
+    joint fit fails or ends worse on all the records than the single-record answer (both
+    simulated from rest, :func:`_sim_cost`), the joint fit from the data and ``init`` alone runs
+    too, and the better converged one is kept; when neither converges to a better answer, the
+    single-record structure is refined on all records.  Measured on the convergence study: the
+    loop + step cases of truths 4, 5, 7, 8, 9 meet from the loop's answer (the data-based joint
+    fit did not); truth 10's joint fit from the loop's answer ran out of iterations, the
+    data-based one converges."""
+    k = most_exciting(experiments)
+    t0 = time.perf_counter()
+    try:
+        single = fit([experiments[k]], init=init, **kw)
+    except FitError as err:
+        single = err.result
+    t_single = time.perf_counter() - t0
+    head = (f"{experiments[k].name} (the record that slides the stage farthest) fitted alone first "
+            f"({single.status if single is not None else 'no result'}, {t_single:.1f} s)")
+    if single is None or not single.success:
+        res = _try_fit(experiments, init, kw)
+        res.notes.insert(0, head + "; it did not converge: the joint fit starts from the data and the given values")
+        return _raise_unless_success(res)
+    warm = _try_fit(experiments, single.params.replace(**dict(kw.get("fix") or {})), kw)
+    offs = warm.extra["offset"]
+    cost = lambda r: _sim_cost(r.params, experiments, offs) if r.success else math.inf  # noqa: E731
+    c_single, c_warm = _sim_cost(single.params, experiments, offs), cost(warm)
+    if c_warm <= c_single:
+        warm.notes.insert(0, head + f"; the joint fit started from its answer too and ends better on all records "
+                          f"(simulated from rest: misfit {c_warm:.4g} against {c_single:.4g})")
+        return warm
+    cold = _try_fit(experiments, init, kw)
+    c_cold = cost(cold)
+    why = (f"the joint fit from its answer {'ended worse' if warm.success else 'did not converge'} ({warm.status}, "
+           f"misfit {c_warm:.4g} against {c_single:.4g} simulated from rest on all records)")
+    if min(c_cold, c_warm) <= c_single:
+        best = warm if c_warm <= c_cold else cold
+        best.notes.insert(0, head + f"; {why}; the joint fit from the data alone: {cold.status}, misfit "
+                          f"{c_cold:.4g}; the {'first' if best is warm else 'second'} is kept")
+        return best
+    refined = _refine_single(experiments, single, kw)
+    c_ref = cost(refined)
+    best = min((warm, cold, refined), key=lambda r: (cost(r), r is refined))
+    best.notes.insert(0, head + f"; {why}; the joint fit from the data alone: {cold.status}, misfit {c_cold:.4g}; "
+                      f"the single-record structure refined on all records: {refined.status}, misfit {c_ref:.4g}; "
+                      "the best of them is kept")
+    return _raise_unless_success(best)
+
+
+def _try_fit(experiments, init: ParameterSet, kw: dict) -> FitResult:
+    """:func:`fit` that returns an unconverged result instead of raising (``err.result``)."""
+    try:
+        return fit(experiments, init=init, **kw)
+    except FitError as err:
+        return err.result
+
+
+def _raise_unless_success(res: FitResult) -> FitResult:
+    if not res.success:
+        raise FitError(f"IPOPT did not converge: {res.status} after {res.iterations} iterations "
+                       "(best point kept in the error's result)", res)
+    return res
+
+
+def _refine_single(experiments, single: FitResult, kw: dict) -> FitResult:
+    """The single-record fit's structure and answer, solved on all records at full rate."""
+    from .structure import Decision
+
+    offs = _offsets(experiments, kw["offset"], [])
+    common = dict(offset=offs, abs_eps=min(default_abs_eps(e) for e in experiments), passive=kw["passive"],
+                  x0_rest=kw["x0_rest"], stream=kw["stream"], priors=single.extra.get("priors"),
+                  bias=bool(kw["bias"]))
+    lay = single.layout.rebase(single.params)
+    res = output_error_fit(experiments, lay, max_iter=kw["max_iter"], label="single-record structure, all records",
+                           hessian="gauss-newton", **common)
+    if not res.success:
+        return res
+    decisions = [Decision(**d) for d in single.extra.get("decisions", [])]
+    said = {d.note() for d in decisions}
+    notes = [n for n in single.notes if n not in said]
+    return _finish(res, lay, single.stages + res.stages, notes, decisions, offs, kw["hessian"], kw["passive"],
+                   time.perf_counter(), experiments, kw["max_iter"], common, kw["stream"])
 
 
 def _excited_at(current: ParameterLayout, starts, coarse, offs, abs_eps, protect) -> set:
@@ -724,7 +830,12 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
                     p = p.replace(M2=init["M2"])
                 if (S in groups and S not in on) or flat_always:
                     p = p.replace(Fc=p["Fs"])
-                out.append(replace(st, params=p))
+                elif S in groups and p["Fc"] >= p["Fs"]:
+                    # a flat start (a fit that held the curve) given a drop where the data-based candidates
+                    # see one: from the flat valley the curve-free fit stays there (measured on convergence-
+                    # study truth 11, loop + step from the loop's flat answer: Fc/Fs 0.997, v_st 4e-7 m/s)
+                    p = p.replace(Fc=0.9 * p["Fs"], v_st=next((c.params["v_st"] for c in starts if not c.flat), vmax))
+                out.append(replace(st, params=p, flat=p["Fc"] >= p["Fs"]))
         return out
 
     given_first = starts[0].states is None  # it simulates better than the data-based candidates
