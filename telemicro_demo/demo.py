@@ -289,7 +289,7 @@ def run(out: Path, duration: float | None = None) -> dict:
           f"controller energy max {s.get('controller_energy_max', float('nan')):.3g} J "
           f"<= bound {s.get('energy_bound', float('nan')):.3g} J")
     print(f"    C loop: {r.get('cycles')} cycles, {r.get('missed_deadlines')} missed, latency p99 "
-          f"{lat.get('p99', float('nan')):.1f} us, max {lat.get('max', float('nan')):.1f} us, "
+          f"{lat.get('p99') or float('nan'):.1f} us, max {lat.get('max') or float('nan'):.1f} us, "
           f"log dropped {r.get('log_dropped')}, "
           f"safe state {r.get('safe_state')}")
     print(f"    C loop vs Python simulation: max |dq2| = {c['q2_max_abs_difference_m']:.3e} m, "
