@@ -272,3 +272,42 @@ def test_cli_sweep_on_a_dask_scheduler(tmp_path, data_dir, dask_client, capsys, 
     assert main(["sweep", str(study), "--out", str(tmp_path / "x"), "--scheduler", "tcp://127.0.0.1:1",
                  "--workers", "2"]) == 2
     assert "with --scheduler the Dask workers decide" in capsys.readouterr().err
+
+
+FAMILY_GRID = """
+[study]
+design = "{design}"
+method = "grid"
+
+[set]
+"scenario.duration" = 0.2
+
+[[axis]]
+key = "uncertainty.K_quad"
+values = [1e-4, 1e-3]
+"""
+
+
+def test_a_family_members_extra_believed_values_are_study_keys(tmp_path, data_dir):
+    """Issue 15: a member's own names (here the believed K_quad of data/designs/family_example.toml)
+    are axes like the paper's; K_quad = 1e-3 N/V^2 turns phi over at -109.7 V inside +-150 V, so the
+    believed actuator_invertible row fails there with the gate's own margin."""
+    p = tmp_path / "family.toml"
+    p.write_text(FAMILY_GRID.format(design=data_dir / "designs" / "family_example.toml"))
+    study = load_study(p)
+    assert study.keys == ["uncertainty.K_quad"] and [d.believed["K_quad"] for d in study.designs] == [1e-4, 1e-3]
+    res = run_sweep(study, tmp_path / "out", SerialExecutor(), figures=False)
+    assert [r["gate_passed"] for r in res.rows] == [True, False]
+    assert res.rows[1]["gate_failed"] == "actuator_invertible/believed"
+    for row, design in zip(res.rows, study.designs):
+        for c in all_checks(design):
+            assert row[f"margin.{c.parameters}.{c.id}"] == c.margin
+    assert res.rows[1]["margin.believed.actuator_invertible"] < 0 < res.rows[0]["margin.believed.actuator_invertible"]
+
+
+def test_a_family_key_on_the_papers_slave_is_refused_naming_it(tmp_path, data_dir):
+    p = tmp_path / "paper.toml"
+    p.write_text(FAMILY_GRID.format(design=data_dir / "designs" / DESIGN))
+    with pytest.raises(StudyError, match=r"axis 'uncertainty.K_quad': .*\[uncertainty\] has no 'K_quad': the design's "
+                                         r"slave \(.*\) is not a family member with it"):
+        load_study(p)

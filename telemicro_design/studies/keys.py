@@ -9,11 +9,17 @@ from __future__ import annotations
 
 from typing import Mapping
 
-from telemicro_contract.parameters import MASTER_SPEC, SLAVE_SPEC
+from telemicro_contract.parameters import MASTER_SPEC, MAX_CREEP, MAX_ELEMENTS, SLAVE_SPEC, SlaveStructure
 from telemicro_contract.sections import (BELIEVED_KEYS, BOUND_KEYS, CONTROLLER_KEYS, FLYWHEEL_KEYS, FLYWHEELS,
                                          OPTIONAL_BOUND_KEYS, OPTIONS, SCENARIO)
 
+from telemicro_contract.signals import family_believed_names
+
 from ..design import Design, DesignError
+
+#: The names a slave family member adds (docs/model_family.md), for the largest member: a key
+#: names one when the study's design holds that member (else key_value names what is missing).
+_FAMILY_NAMES = family_believed_names(SlaveStructure(MAX_ELEMENTS, "quadratic", MAX_CREEP))
 
 __all__ = ["DESIGN_KEYS", "resolve_key", "key_value", "with_values"]
 
@@ -24,7 +30,8 @@ def _all_keys() -> tuple:
     keys += [f"flywheels.{n}.{k}" for n in FLYWHEELS for k in FLYWHEEL_KEYS]
     keys += [f"bounds.{k}" for k in (*BOUND_KEYS, *OPTIONAL_BOUND_KEYS)]
     keys += [f"uncertainty.{k}" for k in BELIEVED_KEYS]
-    keys += [f"master.{k}" for k in MASTER_SPEC] + [f"slave.{k}" for k in SLAVE_SPEC]
+    keys += [f"uncertainty.{k}" for k in _FAMILY_NAMES]
+    keys += [f"master.{k}" for k in MASTER_SPEC] + [f"slave.{k}" for k in (*SLAVE_SPEC, *_FAMILY_NAMES)]
     keys += [f"scenario.{k}" for k, s in SCENARIO.items() if not isinstance(s.default, tuple)]
     keys += [f"options.{k}" for k in OPTIONS]
     return tuple(keys)
@@ -85,6 +92,10 @@ def key_value(design: Design, key: str):
               "master": design.master, "slave": design.slave, "scenario": design.scenario,
               "options": design.options}[sec]
     if parts[1] not in holder:
+        if parts[1] in _FAMILY_NAMES:
+            raise DesignError(f"{design.name}: [{sec}] has no {parts[1]!r}: the design's slave "
+                              f"({design.structure.label}) is not a family member with it; give the "
+                              "base design a slave parameter file of that member (docs/model_family.md)")
         raise DesignError(f"{design.name}: [{sec}] has no {parts[1]!r} (optional key not given)")
     return holder[parts[1]]
 
