@@ -73,11 +73,13 @@ def test_starts_flag_is_checked(step, tmp_path, capsys):
 
 
 def test_starts_runs_a_global_phase_around_the_data_based_fit(data_dir, tmp_path, capsys):
-    """--starts 3: the data-based fit, then 2 starts spread around its answer (factor 3), each bounded
-    in iterations and time on a process pool; one line per start, how many converged, deterministic."""
+    """--starts 3 on 2 s of the loop: the data-based fit, then 2 starts spread around its answer
+    (factor 3), each bounded in iterations and time on a process pool; one line per start, how many
+    converged, deterministic."""
     out = tmp_path / "ms.json"
     f = str(data_dir / "experiments" / "slave_sine_1Hz.csv")
-    rc = main(["fit", f, "--starts", "3", "--start-timeout", "60", "--fix", "K2=3e5", "--out", str(out)])
+    rc = main(["fit", f, "--segment", "0:2", "--starts", "3", "--start-timeout", "60", "--fix", "K2=3e5",
+               "--out", str(out)])
     cap = capsys.readouterr()
     assert rc == 0, cap.err
     assert "start 1/3: the data-based fit" in cap.err and "start 2/3:" in cap.err and "start 3/3:" in cap.err
@@ -87,7 +89,7 @@ def test_starts_runs_a_global_phase_around_the_data_based_fit(data_dir, tmp_path
     doc = json.loads(out.read_text())
     assert doc["experiments"][0]["nrmse"] < 1e-3      # the record's noise floor: 0.05 %
     lines = [ln for ln in cap.err.splitlines() if ln.startswith("start 2/3:")]
-    rc = main(["fit", f, "--starts", "3", "--fix", "K2=3e5", "--out", str(out), "--force"])
+    rc = main(["fit", f, "--segment", "0:2", "--starts", "3", "--fix", "K2=3e5", "--out", str(out), "--force"])
     again = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("start 2/3:")]
     strip = lambda ln: ln.rsplit(",", 1)[0]  # noqa: E731 - the seconds differ
     assert rc == 0 and [strip(x) for x in again] == [strip(x) for x in lines]

@@ -88,10 +88,10 @@ def test_fitted_lugre_response_has_only_odd_harmonics(data_dir, rec):
 
 
 def test_multistart_from_the_paper_values_beats_linear_on_unseen_data(rec):
-    """One start each, M2 and K2 held (shorter than the shipped 16-start fit: ~20 s): LuGre
-    fitted on 0-20 s from Tables II-III, linear from the same start; ratio on 20-40 s measured
-    0.715 (2.049 % / 2.865 %)."""
-    part = rec.segment(0, 20)
+    """One start each, M2 and K2 held (shorter than the shipped 16-start fit: ~11 s): LuGre
+    fitted on 0-10 s from Tables II-III, linear from the same start; ratio on 20-40 s measured
+    0.722 (2.074 %; 0.718 when fitted on 0-20 s, twice the time)."""
+    part = rec.segment(0, 10)
     lug, rows = multistart_fit([part], paper_parameters("slave"), starts=1, timeout=None)
     lin, _ = linear_fit([part], paper_parameters("slave"), starts=1, fix={"K2": 3e5}, timeout=None)
     assert rows[0].status == "Solve_Succeeded"
