@@ -60,19 +60,28 @@ def _stage(name: str, args: list, ok=(0,), show: bool = True) -> subprocess.Comp
     return proc
 
 
-def _gate(design: Path) -> dict:
+def _gate(design: Path, narrowable: bool = False) -> dict:
     """Run the passivity gate on ``design`` (its JSON report, so the count does not depend on
-    the table's layout) and print one line per check."""
+    the table's layout) and print one line per check.  With ``narrowable``, a design that fails
+    only `actuator_invertible` is not refused: the gate's --suggest writes the narrower voltage
+    range beside it, returned as ``"narrowed"``."""
     chk = _stage("check", [_bin("telemicro-design"), "check", design, "--json"], ok=(0, 1), show=False)
     rep = json.loads(chk.stdout)
+    failed = [c["id"] for c in rep["checks"] if not c["passed"]]
+    if narrowable and failed and set(failed) == {"actuator_invertible"}:
+        narrowed = design.with_name(design.stem + "_narrowed.toml")
+        _stage("check --suggest", [_bin("telemicro-design"), "check", design, "--suggest", narrowed, "--quiet"],
+               ok=(1,), show=False)
+        print(f"    (the fitted K_quad turns phi over inside the design's voltage range: --suggest narrowed it, "
+              f"{narrowed.name})")
+        return {"narrowed": narrowed}
     for c in rep["checks"]:
         print(f"    {c['id']:<28} {c['equation']:<11} {c['parameters']:<11} margin {c['margin']:<12.5g} "
               f"{'yes' if c['passed'] else 'NO'}")
     if chk.returncode != 0:
         raise DemoError(f"the passivity gate refused the deployed design {design}: "
                         + "; ".join(c["message"] for c in rep["checks"] if not c["passed"]))
-    return {"passed": bool(rep["passed"]), "checks": len(rep["checks"]),
-            "failed": [c["id"] for c in rep["checks"] if not c["passed"]]}
+    return {"passed": bool(rep["passed"]), "checks": len(rep["checks"]), "failed": failed}
 
 
 def _deployed_design(out: Path, master_fit: Path | None, slave_fit: Path | None) -> Path:
@@ -141,56 +150,40 @@ def _compare(out: Path, sim_dir: Path, log: Path) -> dict:
 
 
 def _measured(out: Path, master_fit: Path) -> dict:
-    """Identify -> check -> generate on a measured record (piezo-dbo, data/README.md).
+    """Identify -> check -> generate on a measured record (piezo-dbo, data/README.md), with the
+    paper's slave and as a family member.
 
     One fit command with only the datasheet stiffness given: the records decide Fc/Fs, v_st and
-    M2 (docs/real_data.md).  The fit is reported poor -- the measured loop's even harmonics are
-    beyond eqs. (5)-(6) -- and kept with --accept-poor; its parameters then go through the gate in
+    M2 (docs/real_data.md).  The paper's slave fit is reported poor -- the measured loop's even
+    harmonics are beyond eqs. (5)-(6) -- and kept with --accept-poor; the family member adds the
+    quadratic actuator term (docs/model_family.md).  Their parameters then go through the gate in
     place of Tables II-III and into generated C."""
     dbo = DATA / "piezo-dbo" / "piezo_dbo_model.csv"
-    fit = out / "measured" / "piezo_dbo.json"
-    fit.parent.mkdir(parents=True, exist_ok=True)
-    _stage("identify (measured)", [_bin("telemicro-id"), "fit", dbo, "--segment", "1:20", "--fix", "K2=3e5",
-                                   "--accept-poor", "--quiet", "--out", fit])
-    val = _stage("validate (measured)", [_bin("telemicro-id"), "validate", fit, dbo, "--score", "20:", "--json"])
-    design = _deployed_design(fit.parent, master_fit, fit)
-    gate = _gate(design)
-    rt = fit.parent / "rt"
-    _stage("generate (measured)", [_bin("telemicro-runtime"), "generate", design, "--out", rt])
-    doc = json.loads(fit.read_text())
-    return {"parameters": {n: v["value"] for n, v in doc["parameters"].items()},
-            "unseen_nrmse": json.loads(val.stdout)[0]["nrmse"], "check": gate,
-            "generated": sorted(p.name for p in rt.iterdir()),
-            "family": _measured_family(out / "measured" / "family", master_fit, dbo)}
+    report = _identify_check_generate(out / "measured", "piezo_dbo.json", "measured", master_fit, dbo, [])
+    report["family"] = _identify_check_generate(out / "measured" / "family", "piezo_dbo_family.json",
+                                                "measured, family", master_fit, dbo, ["--asymmetry", "quadratic"])
+    return report
 
 
-def _measured_family(out: Path, master_fit: Path, dbo: Path) -> dict:
-    """The same record with the slave family's quadratic actuator term (docs/model_family.md):
-    identify -> check -> generate.  phi(v) = K' v + K_quad v^2 must be invertible on the voltages
-    the controller applies (eq. (5'), `actuator_invertible`); when the fitted K_quad turns over
-    inside the deployed design's range, the gate's own --suggest narrows the voltage range
-    and the narrowed design is what goes through the gate and into C."""
+def _identify_check_generate(out: Path, name: str, label: str, master_fit: Path, dbo: Path, extra: list) -> dict:
+    """Fit ``dbo`` (1-20 s, K2 from the datasheet, ``extra`` fit options), validate on the unseen
+    20-40 s, gate the deployed design with it and generate C.  phi(v) = K' v + K_quad v^2 must be
+    invertible on the voltages the controller applies (eq. (5'), `actuator_invertible`): when a
+    fitted K_quad turns it over inside the deployed design's range (and nothing else fails), the
+    gate's own --suggest narrows the voltage range and the narrowed design is what goes on."""
     out.mkdir(parents=True, exist_ok=True)
-    fit = out / "piezo_dbo_family.json"
-    _stage("identify (measured, family)", [_bin("telemicro-id"), "fit", dbo, "--segment", "1:20", "--fix", "K2=3e5",
-                                           "--asymmetry", "quadratic", "--accept-poor", "--quiet", "--out", fit])
-    val = _stage("validate (measured, family)", [_bin("telemicro-id"), "validate", fit, dbo, "--score", "20:", "--json"])
+    fit = out / name
+    _stage(f"identify ({label})", [_bin("telemicro-id"), "fit", dbo, "--segment", "1:20", "--fix", "K2=3e5", *extra,
+                                   "--accept-poor", "--quiet", "--out", fit])
+    val = _stage(f"validate ({label})", [_bin("telemicro-id"), "validate", fit, dbo, "--score", "20:", "--json"])
     design = _deployed_design(out, master_fit, fit)
-    first = _stage("check", [_bin("telemicro-design"), "check", design, "--json"], ok=(0, 1), show=False)
-    failed = sorted({c["id"] for c in json.loads(first.stdout)["checks"] if not c["passed"]})
-    narrowed = None
-    if failed:
-        if failed != ["actuator_invertible"]:
-            raise DemoError(f"the passivity gate refused {design}: {', '.join(failed)}")
-        narrowed = out / "design_narrowed.toml"
-        _stage("check --suggest", [_bin("telemicro-design"), "check", design, "--suggest", narrowed, "--quiet"],
-               ok=(1,), show=False)
-        print(f"    (the fitted K_quad turns phi over inside the design's voltage range: --suggest narrowed it, "
-              f"{narrowed.name})")
+    gate = _gate(design, narrowable=True)
+    narrowed = gate.pop("narrowed", None)
+    if narrowed is not None:
         design = narrowed
-    gate = _gate(design)
+        gate = _gate(design)
     rt = out / "rt"
-    _stage("generate (measured, family)", [_bin("telemicro-runtime"), "generate", design, "--out", rt])
+    _stage(f"generate ({label})", [_bin("telemicro-runtime"), "generate", design, "--out", rt])
     doc = json.loads(fit.read_text())
     return {"parameters": {n: v["value"] for n, v in doc["parameters"].items()},
             "unseen_nrmse": json.loads(val.stdout)[0]["nrmse"], "check": gate,
