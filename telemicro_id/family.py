@@ -186,10 +186,11 @@ def _x0_member(x0: np.ndarray, structure: SlaveStructure, of: SlaveStructure = S
 
 def _outputs(p: ParameterSet, base, structure: SlaveStructure) -> list:
     """The member's simulated outputs on the base fit's records, from its estimated initial
-    states, with its offsets."""
+    states, with its offsets (compiled integrator: the starts simulate hundreds of times)."""
     out = []
     for e, exp in enumerate(base.experiments):
-        y = simulate_experiment(p, exp, x0=_x0_member(base.x0(e), structure, base.params.structure))
+        y = simulate_experiment(p, exp, x0=_x0_member(base.x0(e), structure, base.params.structure),
+                                compiled=True)
         out.append(y + base.offsets[e])
     return out
 
@@ -286,7 +287,7 @@ def linear_start(base, structure: SlaveStructure, taus: Sequence[float] | None =
     longest = max(float(e.time[-1] - e.time[0]) for e in base.experiments)
     grid = tuple(taus) if taus is not None else tuple(t for t in TAU_GRID if t <= longest / 2)
     creep_cols = {}
-    for t in grid:
+    for t in grid if m else ():  # no creep element asked: no creep sensitivities to simulate
         dk = SENS_STEP * p0["K2"]
         yk = _outputs(member_set(p0, one, {"k_cr_1": dk, "tau_cr_1": t}), base, one)
         creep_cols[t] = (stack(yk) - stack(_outputs(member_set(p0, one, {"tau_cr_1": t}), base, one))) / dk

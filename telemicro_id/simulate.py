@@ -43,7 +43,7 @@ def model_for(exp: Experiment) -> Model:
 
 
 def simulate_experiment(params: ParameterSet, exp: Experiment, x0=None, offset: float = 0.0,
-                        n_sub: int = 1, bias: float = 0.0) -> np.ndarray:
+                        n_sub: int = 1, bias: float = 0.0, compiled: bool = False) -> np.ndarray:
     """Simulated output on the experiment's logged voltage (and force, if logged).
 
     Parameters
@@ -61,10 +61,13 @@ def simulate_experiment(params: ParameterSet, exp: Experiment, x0=None, offset: 
     bias : float, optional
         Constant actuator bias [V] added to the logged voltage (an estimated one,
         ``FitResult.biases``).
+    compiled : bool, optional
+        Run the integrator as compiled C (:meth:`telemicro_id.models.Model.simulate`).
     """
     if params.model != exp.model:
         raise ValueError(f"{exp.path}: a {exp.kind} experiment needs {exp.model} parameters, got {params.model}")
     model = model_of(params)
     force = np.zeros(len(exp)) if exp.force is None else exp.force
-    X = model.simulate(params, np.column_stack([exp.voltage + bias, force]), x0=x0, Ts=exp.sample_time, n_sub=n_sub)
+    X = model.simulate(params, np.column_stack([exp.voltage + bias, force]), x0=x0, Ts=exp.sample_time, n_sub=n_sub,
+                       compiled=compiled)
     return model.outputs_of(X, params)[:, 0] + offset

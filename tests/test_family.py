@@ -69,6 +69,24 @@ def test_split_element_simulates_as_the_single_one():
     assert np.allclose(X[:, 2], X[:, 3], rtol=1e-9, atol=1e-18)   # z_2 = z
 
 
+def test_compiled_simulation_gives_the_virtual_machines_states():
+    """The family fit's starts simulate as compiled C (kernels.compiled_chunk): the same states to
+    the last bit, also in the last, padded piece (3 000 samples = 2 048 + 952)."""
+    import shutil
+
+    from telemicro_id.kernels import compiled_chunk
+
+    q = _split(paper_parameters("slave"), 0.3, SlaveStructure(2, "quadratic", 1))
+    t = np.arange(0, 0.3, 1e-4)
+    u = np.column_stack([5 * np.sin(2 * np.pi * 5 * t) + 2.0, 0.1 * np.cos(2 * np.pi * 3 * t)])
+    m = model_of(q)
+    x0 = [1e-7, 0.0, 1e-8, -1e-8, 0.0]
+    vm, cc = m.simulate(q, u, x0=x0), m.simulate(q, u, x0=x0, compiled=True)
+    assert len(t) == 3000 and np.array_equal(vm, cc)
+    assert compiled_chunk(m, 1e-4).class_name() == ("External" if shutil.which("gcc") else "MXFunction")
+    assert np.abs(vm[-1, 0]) > 1e-6   # a real trajectory
+
+
 def test_quadratic_term_and_creep_act():
     p = paper_parameters("slave")
     s = SlaveStructure(1, "quadratic", 1)
