@@ -12,7 +12,9 @@ fresh process with the kernel cache warm (``~/.cache/telemicro``, as on a user's
 
 The base revision is ``git archive``-d into a temporary directory (nothing in this checkout is
 changed).  Printed per run: wall time, the load average, the fit's cost and its unseen 20-40 s
-NRMSE (``telemicro-id validate ... --score 20:40``); then the median ratio this / base.  The
+NRMSE (``telemicro-id validate ... --score 20:40``); then the median ratio this / base of the
+CPU time (user + system of the fit's process: on this shared 2-core machine the wall time follows
+the other jobs' load, the CPU time hardly).  The
 two revisions must give the same fit (a speed-up that changes the answer is not one): the
 costs are compared.
 """
@@ -21,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -46,16 +49,19 @@ def run_fit(tree: Path, elements: int, out: Path) -> dict:
     cmd = [sys.executable, "-m", "telemicro_id.cli", "fit", str(ROOT / RECORD), "--fix", "K2=3e5",
            "--accept-poor", "--asymmetry", "quadratic", "--elements", str(elements), "--out", str(out)]
     load = os.getloadavg()[0]
+    c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     p = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - t0
+    c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (c1.ru_utime - c0.ru_utime) + (c1.ru_stime - c0.ru_stime)
     if p.returncode != 0:
         raise SystemExit(f"{tree}: fit exited {p.returncode}:\n{p.stderr[-2000:]}")
     v = subprocess.run([sys.executable, "-m", "telemicro_id.cli", "validate", str(out), str(ROOT / RECORD),
                         "--score", "20:40", "--json"], cwd=tree, env=env, capture_output=True, text=True)
     unseen = json.loads(v.stdout)[0]["nrmse"] if v.returncode == 0 else float("nan")
     cost = json.loads(out.read_text())["solver"]["stages"][-1]["cost"]
-    return {"wall": wall, "load": load, "cost": cost, "unseen": unseen}
+    return {"wall": wall, "cpu": cpu, "load": load, "cost": cost, "unseen": unseen}
 
 
 def main(argv=None) -> int:
@@ -72,12 +78,13 @@ def main(argv=None) -> int:
             for name, tree in (("base", base), ("this", ROOT)):
                 res = run_fit(tree, a.elements, Path(tmp, f"{name}{r}.json"))
                 rows[name].append(res)
-                print(f"{name:<5} round {r}: {res['wall']:7.1f} s wall (load {res['load']:.2f}), cost {res['cost']}, "
+                print(f"{name:<5} round {r}: {res['cpu']:7.1f} s CPU, {res['wall']:7.1f} s wall (load "
+                      f"{res['load']:.2f}), cost {res['cost']}, "
                       f"unseen 20-40 s {100 * res['unseen']:.3f} %", flush=True)
-    b = statistics.median(x["wall"] for x in rows["base"])
-    t = statistics.median(x["wall"] for x in rows["this"])
+    b = statistics.median(x["cpu"] for x in rows["base"])
+    t = statistics.median(x["cpu"] for x in rows["this"])
     same = all(x["cost"] == y["cost"] for x, y in zip(rows["base"], rows["this"]))
-    print(f"N = {a.elements} on the whole record: this {t:.1f} s, {a.base} {b:.1f} s, ratio this/{a.base} "
+    print(f"N = {a.elements} on the whole record, CPU time: this {t:.1f} s, {a.base} {b:.1f} s, ratio this/{a.base} "
           f"{t / b:.3f}; same fit (cost): {same}")
     if a.json:
         Path(a.json).write_text(json.dumps({"base": a.base, "runs": rows, "ratio": t / b, "same": same}, indent=1))
