@@ -115,6 +115,7 @@ C = {
  "q_kpos": (SlaveStructure(1, "quadratic", 0), True),
  "q_kpos_c1": (SlaveStructure(1, "quadratic", 1), True),
  "q_kpos_c2": (SlaveStructure(1, "quadratic", 2), True),
+ "n2_q": (SlaveStructure(2, "quadratic", 0), False),
  "n2_q_c1": (SlaveStructure(2, "quadratic", 1), False),
  "n2_q_kpos_c1": (SlaveStructure(2, "quadratic", 1), True),
 }
