@@ -20,7 +20,7 @@ from typing import Sequence
 
 import numpy as np
 from scipy.optimize import nnls
-from scipy.signal import savgol_filter
+from scipy.signal import butter, filtfilt, savgol_filter
 
 from .experiments import Experiment
 from .layout import SLAVE_FORCE_SCALE, ParameterLayout
@@ -88,8 +88,10 @@ class EECandidate:
         return out
 
 
-def _signals(exp: Experiment, offset: bool) -> dict | None:
-    """Smoothed q, q', q'' (window of :func:`telemicro_id.records.smoothing_window`) and the inputs."""
+def _signals(exp: Experiment, offset: bool, fast: bool = False) -> dict | None:
+    """Smoothed q, q', q'' (window of :func:`telemicro_id.records.smoothing_window`) and the inputs;
+    ``eq``: the regressors of eq. (5) as the scan uses them, ``pre``: the filter applied to them
+    (``fast``: :func:`_prefilter`, else none)."""
     Ts = exp.sample_time
     y = exp.measurement.astype(float)
     win = smoothing_window(y, Ts)
@@ -99,7 +101,60 @@ def _signals(exp: Experiment, offset: bool) -> dict | None:
     qd = savgol_filter(y, win, 2, deriv=1, delta=Ts)
     qdd = savgol_filter(y, win, 2, deriv=2, delta=Ts)
     U = inputs(exp, 2)
-    return dict(q=q, qd=qd, qdd=qdd, v=U[0], F2=U[1], dq=np.diff(q, prepend=q[0]), Ts=Ts, offset=offset)
+    pre, v = (_prefilter(win) if fast else _IDENTITY), U[0]
+    if fast:  # the ZOH input held over [t_k, t_k+1): at the smoothed t_k, its mean
+        v = 0.5 * (v + np.concatenate([v[:1], v[:-1]]))
+    eq = {n: pre(x) for n, x in (("v", v), ("F2", U[1]), ("q", q), ("qd", qd), ("qdd", qdd))}
+    return dict(q=q, qd=qd, qdd=qdd, v=U[0], F2=U[1], dq=np.diff(q, prepend=q[0]), Ts=Ts, offset=offset,
+                eq=eq, pre=pre)
+
+
+#: A smoothing window shorter than this [s] marks a fast record (a step's millisecond transient).
+#: When every record of the scan is fast (a step alone), the regressors are low-pass filtered, the
+#: input taken at mid-sample (:func:`_prefilter`) and the stage made to slide
+#: (:func:`_sliding_alphas`); a scan with a slow record (a loop, with or without a step) is as
+#: before (measured: the filtered step in a loop + step scan moved study truth 1's joint fit from
+#: its noise floor to 4.2x it on the short test records).
+FAST_WINDOW = 2e-3
+
+
+def _fast(experiments: Sequence[Experiment]) -> bool:
+    """Every record is fast (:data:`FAST_WINDOW`)."""
+    return all(smoothing_window(e.measurement.astype(float), e.sample_time) * e.sample_time < FAST_WINDOW
+               for e in experiments)
+
+
+def _IDENTITY(x):
+    return x
+
+
+def _sliding_alphas(alphas: np.ndarray, sig) -> np.ndarray:
+    """The grid of alpha = sigma0/Fs on fast records: a pre-sliding displacement 1/alpha of at most
+    half the records' travel (the stage slides, eq. (6)).
+
+    On a step, a grid point with 1/alpha beyond the travel never leaves pre-sliding: its bristles
+    are a linear spring-damper (Fs*w ~ sigma0*q, sigma1/alpha*w' ~ sigma1*q'), Fs and sigma0 apart
+    have no effect, and its equation error is as low as a sliding one's.  Measured on the study's
+    0.2 s steps (truths 0, 4): the scan chose sigma0/Fs at 1e-3 of the truth there, and the
+    excitation screen then held sigma0 and Fs at that point as "not excited"."""
+    travel = max(float(np.ptp(s["q"])) for s in sig)
+    keep = alphas[alphas >= 2.0 / travel] if travel > 0 else alphas
+    return keep if keep.size else alphas[-1:]
+
+
+def _prefilter(win: int):
+    """The filter applied to every term of eq. (5) in the scan of fast records (:data:`FAST_WINDOW`):
+    a zero-phase 2nd-order Butterworth low-pass at 1/(2 pi window) [Hz, window in seconds].
+
+    Eq. (5) is linear in its coefficients, so the same linear filter on every term keeps it exact
+    while it removes the noise that the short window's q'' and q' carry (the state-variable-filter
+    form of the equation error).  Measured on the convergence study's 0.2 s P-loop steps (truths 0,
+    3, 4, 2 nm noise), least squares at the true (sigma0/Fs, Fc/Fs, v_st) with K2 given: unfiltered
+    K' and B2+sigma2 came out at 0.23-0.76x the truth and Fs negative; filtered (and the input at
+    mid-sample), K' 0.89-1.01x, B2+sigma2 0.89-1.01x, Fs 1.0-1.1x on truths 0 and 3 (M2 stays poor:
+    0.3-2.6x)."""
+    b, a = butter(2, min(0.9, 1.0 / (math.pi * win)))  # cut-off 1/(2 pi win Ts) over the Nyquist 1/(2 Ts)
+    return lambda x: filtfilt(b, a, x, axis=0)
 
 
 def _bristle_memory(dq: np.ndarray, alphas: np.ndarray, ratio: np.ndarray) -> np.ndarray:
@@ -133,14 +188,15 @@ def _fixed_columns(s: dict, unknown, free, ref, e: int, n_rec: int, offsets: boo
 
     Returns ``(F, b0)``: F holds the unknown coefficients' columns other than Fs and sigma1 (and
     the output-offset columns), b0 the input side minus the held coefficients' terms."""
-    col = {"K_prime": s["v"], "M2": -s["qdd"], "B2+sigma2": -s["qd"], "K2": -s["q"]}
+    eq = s["eq"]
+    col = {"K_prime": eq["v"], "M2": -eq["qdd"], "B2+sigma2": -eq["qd"], "K2": -eq["q"]}
     cols = [col[n] for n in unknown if n in col]
     if offsets:  # the output offset o enters as K2*(q - o): a free constant of either sign
         one = np.zeros((len(s["q"]), 2 * n_rec))
         if s["offset"]:
             one[:, 2 * e], one[:, 2 * e + 1] = 1.0, -1.0
         cols += list(one.T)
-    b = -s["F2"].copy()
+    b = -eq["F2"].copy()
     for n in ("K_prime", "M2", "K2"):
         if n not in free:
             b -= ref[n] * col[n]
@@ -193,7 +249,7 @@ def _scan(sig, grid, unknown, free, ref, weights):
             sl = slice(j0, min(nG, j0 + step))
             ratio = np.column_stack([_stribeck_ratio(s["qd"], rho, vst) for _, rho, vst in grid[sl]])
             W = _bristle_memory(s["dq"], alphas[sl], ratio) * weights[e]
-            Wd = np.gradient(W, s["Ts"], axis=0)
+            W, Wd = s["pre"](W), s["pre"](np.gradient(W, s["Ts"], axis=0))
             GW[:, sl] += FB[e].T @ W
             GWd[:, sl] += FB[e].T @ Wd
             ww[sl] += np.einsum("ij,ij->j", W, W)
@@ -252,10 +308,11 @@ def _record_residuals(sig, point, unknown, free, ref) -> np.ndarray:
     out = []
     for s in sig:
         W = _bristle_memory(s["dq"], np.array([a]), _stribeck_ratio(s["qd"], rho, vst)[:, None])[:, 0]
-        Wd = np.gradient(W, s["Ts"])
+        W, Wd = s["pre"](W), s["pre"](np.gradient(W, s["Ts"]))
+        eq = s["eq"]
         val = {n: coef.get(n, ref[n]) for n in ("K_prime", "M2", "K2", "Fs", "sigma1")}
         damp = coef.get("B2+sigma2", ref["B2"] + ref["sigma2"])
-        res = (val["K_prime"] * s["v"] + s["F2"] - val["M2"] * s["qdd"] - damp * s["qd"] - val["K2"] * s["q"]
+        res = (val["K_prime"] * eq["v"] + eq["F2"] - val["M2"] * eq["qdd"] - damp * eq["qd"] - val["K2"] * eq["q"]
                - val["Fs"] * W - val["sigma1"] / a * Wd)
         if s["offset"]:
             res = res - np.mean(res)
@@ -324,7 +381,8 @@ def equation_error_candidates(layout: ParameterLayout, experiments: Sequence[Exp
         return []
     if not any(ref[n] > 0 for n in set(SLAVE_FORCE_SCALE) - free):  # only zeros held (K2 = 0)
         return []
-    sig = [_signals(e, o) for e, o in zip(experiments, offsets)]
+    fast = _fast(experiments)
+    sig = [_signals(e, o, fast) for e, o in zip(experiments, offsets)]
     if any(s is None for s in sig):
         return []
     unknown = [n for n in ("K_prime", "M2", "K2", "Fs", "sigma1") if n in free]
@@ -336,6 +394,8 @@ def equation_error_candidates(layout: ParameterLayout, experiments: Sequence[Exp
     else:
         shapes = [(ref["Fc"] / ref["Fs"], ref["v_st"])]
     alphas = EE_ALPHAS if "sigma0" in free else np.array([ref["sigma0"] / ref["Fs"]])
+    if "sigma0" in free and fast:
+        alphas = _sliding_alphas(alphas, sig)
     weights = np.ones(len(sig))
     for _ in range(2):  # second pass with the record weights of the first pass's best point
         pts = _scan(sig, [(a, rho, v) for rho, v in shapes for a in alphas], unknown, free, ref, weights)

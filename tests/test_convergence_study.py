@@ -60,11 +60,15 @@ def test_step_alone_meets_the_targets(truths):
 
 
 def test_a_diverged_fit_has_a_report_that_calls_nothing_identifiable(truths):
-    """Truth 0's 0.2 s step alone diverges; its report through the API (``res.identifiability()``)
-    raised ``LinAlgError: SVD did not converge`` on the diverged point.  Measured: 5 s."""
+    """Truth 0's 0.2 s step alone from the paper's values on their simulation (``start="init"``, no
+    data-based start) diverges; its report through the API (``res.identifiability()``) raised
+    ``LinAlgError: SVD did not converge`` on the diverged point.  (With the data-based start this
+    step now converges: the start of a fast record, :mod:`telemicro_id.equation_error`.)
+    Measured: 7.7 s at load 4."""
     t = truths[0]
     with pytest.raises(FitError) as err:
-        fit(records(t, "step", 1.0, 0.2, 100), "slave", paper_parameters("slave"), fix={"K2": t["K2"]})
+        fit(records(t, "step", 1.0, 0.2, 100), "slave", paper_parameters("slave"), fix={"K2": t["K2"]},
+            start="init")
     res = err.value.result
     assert not res.success
     rep = res.identifiability()
