@@ -528,7 +528,12 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         protect = ("sigma1", "B2+sigma2", "B2", "sigma2") + (
             ("Fc/Fs", "v_st") if (structure == "auto" and stribeck == "auto") else ())
         seen_at_given = _excited_at(current, starts, coarse, offs, abs_eps, protect)
-        for name, sd in unexcited(current, recs, offs, protect):
+        try:
+            dull = unexcited(current, recs, offs, protect)
+        except FloatingPointError as err:  # measured: study truth 9's step alone raised LinAlgError here
+            dull = []
+            notes.append(f"no column held as not excited: {err} (the best data-based start)")
+        for name, sd in dull:
             if name in seen_at_given:  # a bad data-based start can hide what the records do show
                 continue
             val = current.column(name).value(current.reference)
@@ -536,8 +541,11 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
             decisions.append(Decision(name, False, f"not excited by these records: at the start its 95 % "
                                       f"interval would span a factor {_factor(sd)} either way; "
                                       f"held at {val:.6g}"))
-        current, starts = _stribeck_excited(current, starts, coarse, offs, abs_eps, stribeck, structure,
-                                            decisions)
+        try:
+            current, starts = _stribeck_excited(current, starts, coarse, offs, abs_eps, stribeck, structure,
+                                                decisions)
+        except FloatingPointError as err:
+            notes.append(f"the Stribeck curve not screened before solving: {err} (a data-based candidate)")
         held = {n: current.reference[n] for n in current.fixed}
         starts = [replace(s, params=s.params.replace(**held)) for s in starts]
         # (4) structure, on the decimated records

@@ -90,12 +90,17 @@ def predicted_std(layout, records, offsets) -> np.ndarray:
     """Standard deviation of each free column's log-factor that the records *would* give at
     ``layout.reference``: the Gauss-Newton covariance of the output-error fit with the noise of
     each record (initial states and offsets estimated along).  A value above 1 means the data
-    do not pin the column down to within a factor e: the records do not excite it."""
+    do not pin the column down to within a factor e: the records do not excite it.
+
+    Raises ``FloatingPointError`` when the sensitivities are not finite at that point (a start whose
+    trajectory leaves the model's range: it tells nothing about what the records excite)."""
     theta = layout.theta_ref
     Tm = layout.T
     blocks = []
     for r, o in zip(records, offsets):
         St, Sn = record_sensitivities(r, theta, bool(o))
+        if not (np.all(np.isfinite(St)) and np.all(np.isfinite(Sn))):
+            raise FloatingPointError(f"the sensitivities are not finite at this point on {r.exp.name}")
         blocks.append((St @ Tm / r.sigma, Sn / r.sigma))
     return np.sqrt(np.maximum(np.diag(_free_covariance(blocks, layout.nf)), 0.0))
 
