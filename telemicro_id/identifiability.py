@@ -283,6 +283,21 @@ def analyse(result) -> dict:
                                      f"{result.status}): no interval can be computed there")
 
 
+def _not_at_optimum(result, columns: list, params: dict, statement: list) -> None:
+    """An unconverged fit: its intervals are kept (they describe that point), but nothing is called
+    identifiable -- the point is no optimum, and an interval around it says nothing about where the
+    data's optimum is (measured on the convergence study's step alone: truths 1 and 4 ended out of
+    iterations with M2 5.4 sigma and v_st 247 sigma from the truth inside "identifiable" intervals)."""
+    why = f"the fit did not converge ({result.status}): nothing is called identifiable at a point that is no optimum"
+    for c in columns:
+        c["identifiable"] = False
+    for a in params.values():
+        if a["identifiable"]:
+            a["identifiable"] = False
+            a["status"] = "not at an optimum (the fit did not converge)"
+    statement.insert(0, why)
+
+
 def _undetermined(result, reason: str) -> dict:
     """The report of a point where no sensitivity analysis is possible (a diverged fit): nothing is
     called identifiable, every free column "not determined", and the reason in the statement."""
@@ -403,6 +418,8 @@ def _analyse(result, lay, names, sens) -> dict:
             params[n] = {"std": None, "ci95": None, "fixed": True, "identifiable": False,
                          "status": "fixed" + (" (no effect on this output)" if n in insensitive else "")}
     statement = _statement(result, columns, directions, insensitive)
+    if not result.success:
+        _not_at_optimum(result, columns, params, statement)
     return {
         "singular_values": [float(x) for x in rel],
         "parameter_order": names,
