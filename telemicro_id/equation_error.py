@@ -10,7 +10,9 @@ known once ``(alpha, rho, v_st)`` are.  Eq. (5) is then linear in the rest,
 so a grid over ``(alpha, rho, v_st)`` -- v_st over the records' own velocities -- and a
 non-negative least-squares fit of the linear coefficients at each grid point give a start for
 the output-error fit in a fraction of a second, with the Stribeck curve found from the data
-instead of carried over from the start values.
+instead of carried over from the start values.  A step alone (records whose transient is a few
+samples, :data:`FAST_WINDOW`) is scanned on the filtered equation (:func:`_prefilter`) with the
+stage made to slide (:func:`_sliding_alphas`).
 """
 from __future__ import annotations
 
