@@ -60,6 +60,13 @@ FLAT_RATIO = 1.0
 START_TRIES = 3
 #: The label of a start at a fit of another structure (see _decide_structure).
 WARM_LABEL = "a fit of another structure"
+#: The v_st profile of the curve-free fit's start (:func:`_vst_profile`): v_st held at these factors of
+#: the records' peak |q2dot| in turn (the Stribeck drop inside, at and beyond the recorded velocities).
+VST_PROFILE = tuple(float(f) for f in np.logspace(-1.0, 1.0, 5))
+#: Iterations of one point of the v_st profile (a start is searched, the free fit refines it).
+VST_PROFILE_ITER = 30
+#: The label of the v_st profile's start.
+PROFILE_LABEL = "the v_st profile's best point"
 
 
 def default_layout(model: str, init: ParameterSet, experiments: Sequence[Experiment],
@@ -260,6 +267,68 @@ def _starts(layout: ParameterLayout, coarse, offs, start: str) -> list[_Start]:
     # a far one comes last, with the Gauss-Newton Hessian: from the paper's values with the exact one a
     # light stage's fit stalled MUMPS for minutes inside one iteration
     return ee + [replace(given, hessian="gauss-newton")]
+
+
+def _vst_profile(start: _Start, layout_of, coarse, common, vmax: float, stages: list):
+    """The start of the curve-free fit: a profile of the misfit over v_st (eq. (6)).
+
+    The decimated fit with v_st HELD at each of :data:`VST_PROFILE` x ``vmax`` (the records' peak
+    |q2dot|) in turn, Fc/Fs and the rest free, each warm from the one before (from ``start``, the
+    data-based candidate with a drop, when the one before went flat: Fc/Fs on 1, where v_st has
+    no effect); ``(the best point as a start, (lo, hi) the v_st bracket of its grid neighbours
+    [m/s], its note)``, or None when no point reached a feasible answer.  Without it the
+    curve-free fit of a loop whose drop lies near its peak velocity slid into the flat valley (v_st
+    far above or below the recorded velocities, F = 0 against the held curve) or stalled there,
+    measured on convergence-study truths 1, 2, 9; the bracket keeps the free fit out of it."""
+    grid = [f * vmax for f in VST_PROFILE]
+    prev, pts = None, []
+    for v in grid:
+        src = prev if prev is not None and prev.params["Fc"] < 0.99 * prev.params["Fs"] else None
+        p = (src.params if src is not None else start.params).replace(v_st=v)
+        states = [np.asarray(X) for X in src.states] if src is not None else (
+            [np.asarray(X) for X in prev.states] if prev is not None else start.states)
+        lay = layout_of(p).restrict(["v_st"])
+        r = output_error_fit(coarse, lay, states=states, max_iter=VST_PROFILE_ITER, label=f"v_st profile, "
+                             f"v_st = {v:.3g} m/s held", hessian="gauss-newton", watch=("Fc/Fs",), stall=True,
+                             biases=(src or start).biases, **common)
+        stages += r.stages
+        ok = math.isfinite(r.extra["data_cost"]) and r.extra.get("max_defect", math.inf) <= FALLBACK_DEFECT
+        pts.append((r.extra["data_cost"] if ok else math.inf, v, r))
+        if ok:
+            prev = r
+    k = int(np.argmin([c for c, _, _ in pts]))
+    if not math.isfinite(pts[k][0]):
+        return None
+    step = grid[1] / grid[0]
+    lo = grid[k - 1] if k > 0 else grid[0] / step
+    hi = grid[k + 1] if k + 1 < len(grid) else grid[-1] * step
+    best = pts[k][2]
+    p = best.params
+    note = (f"v_st profile of the curve-free fit's start (v_st held at {', '.join(f'{v:.3g}' for v in grid)} m/s, "
+            f"{VST_PROFILE[0]:g}-{VST_PROFILE[-1]:g}x the peak |q2dot|; misfit "
+            f"{', '.join(f'{c:.5g}' for c, _, _ in pts)}): best v_st = {pts[k][1]:.3g} m/s, Fc/Fs = "
+            f"{p['Fc'] / p['Fs']:.3g}; the curve-free fits keep v_st in {lo:.3g} ... {hi:.3g} m/s (its grid "
+            "neighbours: beyond them the curve is flat over the records, a valley the F-test cannot see past)")
+    st = _Start(PROFILE_LABEL, p, [np.asarray(X) for X in best.states], False, "gauss-newton",
+                biases=list(best.biases) or None)
+    return st, (lo, hi), note
+
+
+def _bounded(lay: ParameterLayout, name: str, box: tuple | None) -> ParameterLayout:
+    """``lay`` with column ``name`` kept inside ``box`` = (lo, hi) [its unit] as well (its reference
+    moved inside first); unchanged when ``box`` is None or the column is not free."""
+    c = lay.column(name)
+    if box is None or c is None:
+        return lay
+    v = c.value(lay.reference)
+    if not box[0] <= v <= box[1]:
+        lay = lay.rebase(lay.reference.replace(**{name: float(np.clip(v, *box))}))
+        v = c.value(lay.reference)
+    j = lay.column_names.index(name)
+    lower, upper = lay.lower.copy(), lay.upper.copy()
+    lower[j] = max(lower[j], math.log(box[0] / v))
+    upper[j] = min(upper[j], math.log(box[1] / v))
+    return ParameterLayout(lay.model, lay.reference, lay.columns, lower, upper)
 
 
 def _stribeck_flat(layout: ParameterLayout, params: ParameterSet) -> ParameterLayout:
@@ -794,9 +863,12 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
         groups.append(M)
     flat_always = stribeck == "flat" and current.column("Fc/Fs") is not None
 
+    box: dict = {}  # the v_st bracket of the curve-free fits, from the v_st profile
+
     def layout(on: frozenset):
         def of(p):
-            lay = _stribeck_flat(current, p) if (S in groups and S not in on) or flat_always else current.rebase(p)
+            flat = (S in groups and S not in on) or flat_always
+            lay = _stribeck_flat(current, p) if flat else _bounded(current.rebase(p), "v_st", box.get("v_st"))
             return lay.restrict(["M2"]) if M in groups and M not in on else lay
         return of
 
@@ -850,6 +922,12 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
             warmed_from[on] = best_so_far[0]
         # a nested model starts first from the best fit so far (adapted: a feasible point near its answer)
         cands = warmed + (given(on) if given_first else []) + data_starts(on)[:2]
+        if S in on and "v_st" not in box and data_starts(on):
+            prof = _vst_profile(data_starts(on)[0], layout(on), coarse, common, vmax, stages)
+            if prof is not None:
+                cands = [prof[0]] + cands
+                box["v_st"] = prof[1]
+                notes.append(prof[2])
         tries = START_TRIES
         if not on or len(subsets) == 1:  # the smallest model: also on the simulation (a misspecified record)
             cands += [replace(st, states=None) for st in data_starts(on)][:1]
