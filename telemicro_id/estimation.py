@@ -276,7 +276,7 @@ def _vst_profile(start: _Start, layout_of, coarse, common, vmax: float, stages: 
     |q2dot|) in turn, Fc/Fs and the rest free, each warm from the one before (from ``start``, the
     data-based candidate with a drop, when the one before went flat: Fc/Fs on 1, where v_st has
     no effect); ``(the best point as a start, (lo, hi) the v_st bracket of its grid neighbours
-    [m/s], its note)``, or None when no point reached a feasible answer.  Without it the
+    [m/s], its note, its fit when usable else None)``, or None when no point reached a feasible answer.  Without it the
     curve-free fit of a loop whose drop lies near its peak velocity slid into the flat valley (v_st
     far above or below the recorded velocities, F = 0 against the held curve) or stalled there,
     measured on convergence-study truths 1, 2, 9; the bracket keeps the free fit out of it."""
@@ -287,7 +287,7 @@ def _vst_profile(start: _Start, layout_of, coarse, common, vmax: float, stages: 
         p = (src.params if src is not None else start.params).replace(v_st=v)
         states = [np.asarray(X) for X in src.states] if src is not None else (
             [np.asarray(X) for X in prev.states] if prev is not None else start.states)
-        lay = layout_of(p).restrict(["v_st"])
+        lay = _held(layout_of(p), "v_st")
         r = output_error_fit(coarse, lay, states=states, max_iter=VST_PROFILE_ITER, label=f"v_st profile, "
                              f"v_st = {v:.3g} m/s held", hessian="gauss-newton", watch=("Fc/Fs",), stall=True,
                              biases=(src or start).biases, **common)
@@ -311,7 +311,55 @@ def _vst_profile(start: _Start, layout_of, coarse, common, vmax: float, stages: 
             "neighbours: beyond them the curve is flat over the records, a valley the F-test cannot see past)")
     st = _Start(PROFILE_LABEL, p, [np.asarray(X) for X in best.states], False, "gauss-newton",
                 biases=list(best.biases) or None)
-    return st, (lo, hi), note
+    return st, (lo, hi), note, (best if _usable(best) else None)
+
+
+def _flat_over(res: FitResult | None, vmax: float) -> bool:
+    """No usable curve-free fit, or one whose Stribeck curve is flat over the records (Fc/Fs on 1,
+    or v_st outside the :data:`VST_PROFILE` range of the peak |q2dot| ``vmax``): the flat valley,
+    where the F-test against the held curve sees F = 0 whatever the records show."""
+    if res is None:
+        return True
+    p = res.params
+    return bool(p["Fc"] >= 0.99 * p["Fs"] or not VST_PROFILE[0] * vmax <= p["v_st"] <= VST_PROFILE[-1] * vmax)
+
+
+def _profiled(res, start: _Start, layout_of, coarse, common, hessian, max_iter, label, stages, vmax, box, notes):
+    """The curve-free fit ``res`` that ended flat (:func:`_flat_over`) redone from the v_st profile's
+    best point (:func:`_vst_profile`), v_st kept in its bracket (set in ``box`` for the other
+    curve-free fits; the profile runs once per fit).  When that free fit does not converge, the
+    profile's best point stands for it (a converged fit with v_st held at a grid point: its misfit
+    is an upper bound of the curve-free one's, so its F-test against the held curve is
+    conservative).  The better of that and ``res`` is kept (``box`` cleared when it is ``res``)."""
+    box["profiled"] = True
+    prof = _vst_profile(start, layout_of, coarse, common, vmax, stages)
+    if prof is None:
+        notes.append("the curve-free fit ended flat over the records; a v_st profile found no feasible point")
+        return res
+    box["v_st"] = prof[1]
+    r = _fit_from([prof[0]], layout_of, coarse, common, hessian, max_iter, label, stages, tries=1)
+    got = "did not converge" if r is None else f"misfit {r.extra['data_cost']:.5g}"
+    if r is None and prof[3] is not None:
+        r = prof[3]
+        r.extra["layout_of"] = layout_of
+        got += "; the profile's best point (converged, v_st held) stands for it"
+    keep = r is not None and (res is None or r.extra["data_cost"] <= res.extra["data_cost"])
+    why = ("the curve-free fit " + ("did not converge" if res is None else
+           f"ended flat (Fc/Fs = {res.params['Fc'] / res.params['Fs']:.3g}, v_st = {res.params['v_st']:.3g} m/s, "
+           f"misfit {res.extra['data_cost']:.5g})"))
+    notes.append(f"{why}; {prof[2]}; the curve-free fit from there: {got}; "
+                 + ("kept" if keep else "the first one kept, v_st unbounded"))
+    if not keep:
+        del box["v_st"]
+    return r if keep else res
+
+
+def _held(lay: ParameterLayout, name: str) -> ParameterLayout:
+    """``lay`` with the single-parameter column ``name`` held at its reference value (the other
+    columns and their bounds as they are: a start on a bound stays a valid start)."""
+    keep = [j for j, c in enumerate(lay.columns) if c.name != name]
+    return ParameterLayout(lay.model, lay.reference, tuple(lay.columns[j] for j in keep), lay.lower[keep],
+                           lay.upper[keep])
 
 
 def _bounded(lay: ParameterLayout, name: str, box: tuple | None) -> ParameterLayout:
@@ -922,12 +970,6 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
             warmed_from[on] = best_so_far[0]
         # a nested model starts first from the best fit so far (adapted: a feasible point near its answer)
         cands = warmed + (given(on) if given_first else []) + data_starts(on)[:2]
-        if S in on and "v_st" not in box and data_starts(on):
-            prof = _vst_profile(data_starts(on)[0], layout(on), coarse, common, vmax, stages)
-            if prof is not None:
-                cands = [prof[0]] + cands
-                box["v_st"] = prof[1]
-                notes.append(prof[2])
         tries = START_TRIES
         if not on or len(subsets) == 1:  # the smallest model: also on the simulation (a misspecified record)
             cands += [replace(st, states=None) for st in data_starts(on)][:1]
@@ -942,6 +984,9 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
         enough = None if on == subsets[0] else (lambda r, st: r.success and st.label == WARM_LABEL)
         fits[on] = _fit_from(cands, layout(on), coarse, common, hessian, it, label, stages, tries=tries,
                              enough=enough)
+        if S in on and "profiled" not in box and _flat_over(fits[on], vmax) and data_starts(on):
+            fits[on] = _profiled(fits[on], data_starts(on)[0], layout(on), coarse, common, hessian, it, label,
+                                 stages, vmax, box, notes)
     # a larger model none of whose starts converged gets one more, from the best smaller fit (feasible;
     # freeing a group can only lower its misfit) -- so that its F-test has two converged fits to compare
     done = [r for r in fits.values() if r is not None]
