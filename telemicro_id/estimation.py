@@ -984,7 +984,11 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
         enough = None if on == subsets[0] else (lambda r, st: r.success and st.label == WARM_LABEL)
         fits[on] = _fit_from(cands, layout(on), coarse, common, hessian, it, label, stages, tries=tries,
                              enough=enough)
-        if S in on and "profiled" not in box and _flat_over(fits[on], vmax) and data_starts(on):
+        # one record only: a joint fit starts from the most exciting record's answer, whose own fit ran the
+        # profile (measured on convergence-study truths 0 and 2, loop + step: the joint profile found no
+        # feasible point and cost 5 solves on the longer records, 102 s against 32 s for truth 0)
+        if (S in on and "profiled" not in box and len(coarse) == 1 and _flat_over(fits[on], vmax)
+                and data_starts(on)):
             fits[on] = _profiled(fits[on], data_starts(on)[0], layout(on), coarse, common, hessian, it, label,
                                  stages, vmax, box, notes)
     # a larger model none of whose starts converged gets one more, from the best smaller fit (feasible;

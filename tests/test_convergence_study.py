@@ -20,25 +20,30 @@ from bench_convergence import NRMSE_RATIO_TARGET, SIGMA_TARGET, records, stribec
 from telemicro_id.estimation import FitError, fit  # noqa: E402
 from telemicro_id.parameters import paper_parameters  # noqa: E402
 
-#: (truth index among the seed-0 draws, case).  Measured (load ~4, 2 cores): val/floor 1.00-1.03,
-#: worst identifiable 0.8-1.9 sigma, 2-7 s each (the loop + step ones 13 s: the loop is fitted alone
-#: first).  Truth 0's loop + step meets too (val/floor 1.0006, worst 2.1 sigma; 65.6 from the data
-#: alone) but takes 28 s: measured in docs/identification.md, not here (the suite's time budget).
-CASES = [(0, "loop"), (4, "loop"), (1, "loop+step"), (3, "loop+step")]
+#: (truth index among the seed-0 draws, case, the columns that must be among the identifiable).
+#: Measured (load ~4, 2 cores): val/floor 1.00-1.03, worst identifiable 0.8-1.9 sigma, 2-7 s each (the
+#: loop + step ones 13 s: the loop is fitted alone first).  Truth 0's loop + step meets too (val/floor
+#: 1.0006, worst 2.1 sigma; 65.6 from the data alone) but takes 28 s: measured in
+#: docs/identification.md, not here (the suite's time budget).  Truth 9's loop (v_st 2.7x the peak
+#: |q2dot|) is the v_st profile's case: on main 90de550 its curve was held (F = 5.23 against 6.96,
+#: val/floor 1.16, K_prime 6.1 sigma off); with the profile, fitted (F = 8.81), val/floor 1.01, worst
+#: 0.2 sigma (17 s at load 8, in place of truth 0's loop, 22 s at that load).
+CASES = [(9, "loop", {"K_prime", "sigma0"}), (4, "loop", {"K_prime", "sigma0", "v_st"}),
+         (1, "loop+step", {"K_prime", "sigma0", "v_st"}), (3, "loop+step", {"K_prime", "sigma0", "v_st"})]
 
 
 @pytest.fixture(scope="module")
 def truths():
     rng = np.random.default_rng(0)
-    return [stribeck_truth(rng)[0] for _ in range(5)]
+    return [stribeck_truth(rng)[0] for _ in range(10)]
 
 
 def _case(truths, i, case):
     return study_case(truths[i], case, duration=1.0, step=0.1, seed=100 + 10 * i, validation=0.5)
 
 
-@pytest.mark.parametrize("i, case", CASES)
-def test_stribeck_rig_reaches_its_noise_floor_from_the_paper(truths, i, case):
+@pytest.mark.parametrize("i, case, seen", CASES)
+def test_stribeck_rig_reaches_its_noise_floor_from_the_paper(truths, i, case, seen):
     r = _case(truths, i, case)
     assert r["success"], r["status"]
     assert r["report_error"] is None, r["report_error"]
@@ -47,7 +52,9 @@ def test_stribeck_rig_reaches_its_noise_floor_from_the_paper(truths, i, case):
     assert not wrong, wrong
     # the records carry the Stribeck drop: the fit finds it, and the sigma check is not vacuous
     assert r["stribeck"] == "fitted"
-    assert {"K_prime", "sigma0", "v_st"} <= {e["name"] for e in r["identifiable"]}
+    assert seen <= {e["name"] for e in r["identifiable"]}
+    if i == 9:  # found by the v_st profile: its curve-free fit did not converge from the data-based starts
+        assert any("v_st profile" in n and n.endswith("kept") for n in r["notes"]), r["notes"]
 
 
 @pytest.mark.xfail(strict=True, reason="issue 16 item 6, open: the paper's step alone (truth 3) diverges "
