@@ -518,7 +518,9 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     along the measured path, then ``init``; (3) columns the records do not excite at the best
     start are held (:func:`telemicro_id.structure.unexcited`); (4) on the records decimated to
     ``stage_Ts``, the Stribeck curve (Fc/Fs, v_st) and the inertia M2 are fitted only when an
-    F-test says the records need them; (5) the chosen structure is refined at full rate.
+    F-test says the records need them (a curve-free fit that ends flat over the records starts
+    again from a profile over v_st, :func:`_vst_profile`); (5) the chosen structure is refined at
+    full rate.
     Every decision is a note with its numbers.  Fc <= Fs (eq. (6)) is a bound of the NLP,
     v_st is bounded to 1e-3 ... 1e3 x the records' largest velocity.  Several slave records
     (``single_first``): the record that slides the stage farthest is fitted alone first and the
