@@ -988,8 +988,12 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
                              enough=enough)
         # one record only: a joint fit starts from the most exciting record's answer, whose own fit ran the
         # profile (measured on convergence-study truths 0 and 2, loop + step: the joint profile found no
-        # feasible point and cost 5 solves on the longer records, 102 s against 32 s for truth 0)
-        if (S in on and "profiled" not in box and len(coarse) == 1 and _flat_over(fits[on], vmax)
+        # feasible point and cost 5 solves on the longer records, 102 s against 32 s for truth 0); and a
+        # record the model fits near its noise (some sane point within NEAR_NOISE_COST): on a misspecified
+        # one the misfit the model cannot remove decides, not the drop (measured on the demo's piezo-dbo
+        # records: the profile found no feasible point, 20-31 s each at load 8)
+        near = min((r.extra["data_cost"] for r in _TRIED), default=math.inf) <= NEAR_NOISE_COST * len(coarse)
+        if (S in on and "profiled" not in box and len(coarse) == 1 and near and _flat_over(fits[on], vmax)
                 and data_starts(on)):
             fits[on] = _profiled(fits[on], data_starts(on)[0], layout(on), coarse, common, hessian, it, label,
                                  stages, vmax, box, notes)
