@@ -302,3 +302,29 @@ def test_fallback_start_prefers_a_nearly_feasible_point_to_a_lower_infeasible_mi
     far = [SimpleNamespace(extra={"data_cost": 5.0, "max_defect": 1e-1}),
            SimpleNamespace(extra={"data_cost": 9.0, "max_defect": 1e-3})]
     assert min(far, key=est._fallback_key) is far[0]  # none nearly feasible: the misfit decides
+
+
+def test_v_st_bracket_keeps_the_curve_free_fit_out_of_the_flat_valley():
+    """The v_st profile's bracket (``_bounded``) bounds the v_st column to it, moving a start outside
+    inside first; ``_held`` drops the column and keeps the other bounds; ``_flat_over`` calls a fit
+    flat when Fc/Fs is on 1 or v_st lies outside 0.1-10x the records' peak |q2dot| (the flat valley of
+    convergence-study truth 2's loop: Fc/Fs 0.05 at v_st = 0.031 m/s, peak 4e-5 m/s)."""
+    from types import SimpleNamespace
+
+    p = paper_parameters("slave").replace(Fc=0.5, Fs=1.0, v_st=0.031)
+    lay = est.make_layout(p, fix={"K2": p["K2"]}, bounds={"v_st": (1e-8, 1e-1)})
+    b = est._bounded(lay, "v_st", (1e-5, 1e-4))
+    j = b.column_names.index("v_st")
+    assert b.reference["v_st"] == pytest.approx(1e-4)  # clipped into the bracket
+    assert b.reference["v_st"] * math.exp(b.lower[j]) == pytest.approx(1e-5)
+    assert b.reference["v_st"] * math.exp(b.upper[j]) == pytest.approx(1e-4)
+    assert est._bounded(lay, "v_st", None) is lay
+    h = est._held(b, "v_st")
+    assert "v_st" not in h.column_names and h.nf == b.nf - 1
+    assert np.array_equal(h.lower, np.delete(b.lower, j)) and np.array_equal(h.upper, np.delete(b.upper, j))
+    fit_at = lambda **kw: SimpleNamespace(params=p.replace(**kw))  # noqa: E731
+    vmax = 4e-5
+    assert est._flat_over(fit_at(Fc=0.05, v_st=0.031), vmax)          # v_st 775x the peak: flat
+    assert est._flat_over(fit_at(Fc=1.0, v_st=4e-5), vmax)            # Fc/Fs on 1: flat
+    assert est._flat_over(None, vmax)                                 # no curve-free fit converged
+    assert not est._flat_over(fit_at(Fc=0.8, v_st=1.3e-5), vmax)      # a drop inside the velocities
