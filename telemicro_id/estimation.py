@@ -60,6 +60,13 @@ FLAT_RATIO = 1.0
 START_TRIES = 3
 #: The label of a start at a fit of another structure (see _decide_structure).
 WARM_LABEL = "a fit of another structure"
+#: The v_st profile of the curve-free fit's start (:func:`_vst_profile`): v_st held at these factors of
+#: the records' peak |q2dot| in turn (the Stribeck drop inside, at and beyond the recorded velocities).
+VST_PROFILE = tuple(float(f) for f in np.logspace(-1.0, 1.0, 5))
+#: Iterations of one point of the v_st profile (a start is searched, the free fit refines it).
+VST_PROFILE_ITER = 30
+#: The label of the v_st profile's start.
+PROFILE_LABEL = "the v_st profile's best point"
 
 
 def default_layout(model: str, init: ParameterSet, experiments: Sequence[Experiment],
@@ -262,6 +269,116 @@ def _starts(layout: ParameterLayout, coarse, offs, start: str) -> list[_Start]:
     return ee + [replace(given, hessian="gauss-newton")]
 
 
+def _vst_profile(start: _Start, layout_of, coarse, common, vmax: float, stages: list):
+    """The start of the curve-free fit: a profile of the misfit over v_st (eq. (6)).
+
+    The decimated fit with v_st HELD at each of :data:`VST_PROFILE` x ``vmax`` (the records' peak
+    |q2dot|) in turn, Fc/Fs and the rest free, each warm from the one before (from ``start``, the
+    data-based candidate with a drop, when the one before went flat: Fc/Fs on 1, where v_st has
+    no effect); ``(the best point as a start, (lo, hi) the v_st bracket of its grid neighbours
+    [m/s], its note, its fit when usable else None)``, or None when no point reached a feasible answer.  Without it the
+    curve-free fit of a loop whose drop lies near its peak velocity slid into the flat valley (v_st
+    far above or below the recorded velocities, F = 0 against the held curve) or stalled there,
+    measured on convergence-study truths 1, 2, 9; the bracket keeps the free fit out of it."""
+    grid = [f * vmax for f in VST_PROFILE]
+    prev, pts = None, []
+    for v in grid:
+        src = prev if prev is not None and prev.params["Fc"] < 0.99 * prev.params["Fs"] else None
+        p = (src.params if src is not None else start.params).replace(v_st=v)
+        states = [np.asarray(X) for X in src.states] if src is not None else (
+            [np.asarray(X) for X in prev.states] if prev is not None else start.states)
+        lay = _held(layout_of(p), "v_st")
+        r = output_error_fit(coarse, lay, states=states, max_iter=VST_PROFILE_ITER, label=f"v_st profile, "
+                             f"v_st = {v:.3g} m/s held", hessian="gauss-newton", watch=("Fc/Fs",), stall=True,
+                             biases=(src or start).biases, **common)
+        stages += r.stages
+        ok = math.isfinite(r.extra["data_cost"]) and r.extra.get("max_defect", math.inf) <= FALLBACK_DEFECT
+        pts.append((r.extra["data_cost"] if ok else math.inf, v, r))
+        if ok:
+            prev = r
+    k = int(np.argmin([c for c, _, _ in pts]))
+    if not math.isfinite(pts[k][0]):
+        return None
+    step = grid[1] / grid[0]
+    lo = grid[k - 1] if k > 0 else grid[0] / step
+    hi = grid[k + 1] if k + 1 < len(grid) else grid[-1] * step
+    best = pts[k][2]
+    p = best.params
+    note = (f"v_st profile of the curve-free fit's start (v_st held at {', '.join(f'{v:.3g}' for v in grid)} m/s, "
+            f"{VST_PROFILE[0]:g}-{VST_PROFILE[-1]:g}x the peak |q2dot|; misfit "
+            f"{', '.join(f'{c:.5g}' for c, _, _ in pts)}): best v_st = {pts[k][1]:.3g} m/s, Fc/Fs = "
+            f"{p['Fc'] / p['Fs']:.3g}; the curve-free fits keep v_st in {lo:.3g} ... {hi:.3g} m/s (its grid "
+            "neighbours: beyond them the curve is flat over the records, a valley the F-test cannot see past)")
+    st = _Start(PROFILE_LABEL, p, [np.asarray(X) for X in best.states], False, "gauss-newton",
+                biases=list(best.biases) or None)
+    return st, (lo, hi), note, (best if _usable(best) else None)
+
+
+def _flat_over(res: FitResult | None, vmax: float) -> bool:
+    """No usable curve-free fit, or one whose Stribeck curve is flat over the records (Fc/Fs on 1,
+    or v_st outside the :data:`VST_PROFILE` range of the peak |q2dot| ``vmax``): the flat valley,
+    where the F-test against the held curve sees F = 0 whatever the records show."""
+    if res is None:
+        return True
+    p = res.params
+    return bool(p["Fc"] >= 0.99 * p["Fs"] or not VST_PROFILE[0] * vmax <= p["v_st"] <= VST_PROFILE[-1] * vmax)
+
+
+def _profiled(res, start: _Start, layout_of, coarse, common, hessian, max_iter, label, stages, vmax, box, notes):
+    """The curve-free fit ``res`` that ended flat (:func:`_flat_over`) redone from the v_st profile's
+    best point (:func:`_vst_profile`), v_st kept in its bracket (set in ``box`` for the other
+    curve-free fits; the profile runs once per fit).  When that free fit does not converge, the
+    profile's best point stands for it (a converged fit with v_st held at a grid point: its misfit
+    is an upper bound of the curve-free one's, so its F-test against the held curve is
+    conservative).  The better of that and ``res`` is kept (``box`` cleared when it is ``res``)."""
+    box["profiled"] = True
+    prof = _vst_profile(start, layout_of, coarse, common, vmax, stages)
+    if prof is None:
+        notes.append("the curve-free fit ended flat over the records; a v_st profile found no feasible point")
+        return res
+    box["v_st"] = prof[1]
+    r = _fit_from([prof[0]], layout_of, coarse, common, hessian, max_iter, label, stages, tries=1)
+    got = "did not converge" if r is None else f"misfit {r.extra['data_cost']:.5g}"
+    if r is None and prof[3] is not None:
+        r = prof[3]
+        r.extra["layout_of"] = layout_of
+        got += "; the profile's best point (converged, v_st held) stands for it"
+    keep = r is not None and (res is None or r.extra["data_cost"] <= res.extra["data_cost"])
+    why = ("the curve-free fit " + ("did not converge" if res is None else
+           f"ended flat (Fc/Fs = {res.params['Fc'] / res.params['Fs']:.3g}, v_st = {res.params['v_st']:.3g} m/s, "
+           f"misfit {res.extra['data_cost']:.5g})"))
+    notes.append(f"{why}; {prof[2]}; the curve-free fit from there: {got}; "
+                 + ("kept" if keep else "the first one kept, v_st unbounded"))
+    if not keep:
+        del box["v_st"]
+    return r if keep else res
+
+
+def _held(lay: ParameterLayout, name: str) -> ParameterLayout:
+    """``lay`` with the single-parameter column ``name`` held at its reference value (the other
+    columns and their bounds as they are: a start on a bound stays a valid start)."""
+    keep = [j for j, c in enumerate(lay.columns) if c.name != name]
+    return ParameterLayout(lay.model, lay.reference, tuple(lay.columns[j] for j in keep), lay.lower[keep],
+                           lay.upper[keep])
+
+
+def _bounded(lay: ParameterLayout, name: str, box: tuple | None) -> ParameterLayout:
+    """``lay`` with column ``name`` kept inside ``box`` = (lo, hi) [its unit] as well (its reference
+    moved inside first); unchanged when ``box`` is None or the column is not free."""
+    c = lay.column(name)
+    if box is None or c is None:
+        return lay
+    v = c.value(lay.reference)
+    if not box[0] <= v <= box[1]:
+        lay = lay.rebase(lay.reference.replace(**{name: float(np.clip(v, *box))}))
+        v = c.value(lay.reference)
+    j = lay.column_names.index(name)
+    lower, upper = lay.lower.copy(), lay.upper.copy()
+    lower[j] = max(lower[j], math.log(box[0] / v))
+    upper[j] = min(upper[j], math.log(box[1] / v))
+    return ParameterLayout(lay.model, lay.reference, lay.columns, lower, upper)
+
+
 def _stribeck_flat(layout: ParameterLayout, params: ParameterSet) -> ParameterLayout:
     """The layout with the Stribeck curve flat: Fc = Fs (the ratio held at 1), v_st held, eq. (6)."""
     p = params.replace(Fc=FLAT_RATIO * params["Fs"])
@@ -401,7 +518,9 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     along the measured path, then ``init``; (3) columns the records do not excite at the best
     start are held (:func:`telemicro_id.structure.unexcited`); (4) on the records decimated to
     ``stage_Ts``, the Stribeck curve (Fc/Fs, v_st) and the inertia M2 are fitted only when an
-    F-test says the records need them; (5) the chosen structure is refined at full rate.
+    F-test says the records need them (a curve-free fit that ends flat over the records starts
+    again from a profile over v_st, :func:`_vst_profile`); (5) the chosen structure is refined at
+    full rate.
     Every decision is a note with its numbers.  Fc <= Fs (eq. (6)) is a bound of the NLP,
     v_st is bounded to 1e-3 ... 1e3 x the records' largest velocity.  Several slave records
     (``single_first``): the record that slides the stage farthest is fitted alone first and the
@@ -802,9 +921,12 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
         groups.append(M)
     flat_always = stribeck == "flat" and current.column("Fc/Fs") is not None
 
+    box: dict = {}  # the v_st bracket of the curve-free fits, from the v_st profile
+
     def layout(on: frozenset):
         def of(p):
-            lay = _stribeck_flat(current, p) if (S in groups and S not in on) or flat_always else current.rebase(p)
+            flat = (S in groups and S not in on) or flat_always
+            lay = _stribeck_flat(current, p) if flat else _bounded(current.rebase(p), "v_st", box.get("v_st"))
             return lay.restrict(["M2"]) if M in groups and M not in on else lay
         return of
 
@@ -872,6 +994,17 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
         enough = None if on == subsets[0] else (lambda r, st: r.success and st.label == WARM_LABEL)
         fits[on] = _fit_from(cands, layout(on), coarse, common, hessian, it, label, stages, tries=tries,
                              enough=enough)
+        # one record only: a joint fit starts from the most exciting record's answer, whose own fit ran the
+        # profile (measured on convergence-study truths 0 and 2, loop + step: the joint profile found no
+        # feasible point and cost 5 solves on the longer records, 102 s against 32 s for truth 0); and a
+        # record the model fits near its noise (some sane point within NEAR_NOISE_COST): on a misspecified
+        # one the misfit the model cannot remove decides, not the drop (measured on the demo's piezo-dbo
+        # records: the profile found no feasible point, 20-31 s each at load 8)
+        near = min((r.extra["data_cost"] for r in _TRIED), default=math.inf) <= NEAR_NOISE_COST * len(coarse)
+        if (S in on and "profiled" not in box and len(coarse) == 1 and near and _flat_over(fits[on], vmax)
+                and data_starts(on)):
+            fits[on] = _profiled(fits[on], data_starts(on)[0], layout(on), coarse, common, hessian, it, label,
+                                 stages, vmax, box, notes)
     # a larger model none of whose starts converged gets one more, from the best smaller fit (feasible;
     # freeing a group can only lower its misfit) -- so that its F-test has two converged fits to compare
     done = [r for r in fits.values() if r is not None]
