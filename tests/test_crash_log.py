@@ -26,6 +26,9 @@ from telemicro_runtime.run import EXIT_SAFE_STATE, run, run_command
 
 from test_codegen import TS
 
+# wall-clock sensitive (real-time loop, deadlines, timeouts): `make test` runs it alone after the parallel phase
+pytestmark = pytest.mark.timing
+
 
 @pytest.fixture(scope="module")
 def built(standin):

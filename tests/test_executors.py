@@ -9,6 +9,9 @@ from telemicro_contract.errors import InputError
 from telemicro_contract.executors import (SCHEDULER_ENV, DaskExecutor, LocalPool, SerialExecutor,
                                           get_executor)
 
+# wall-clock sensitive (real-time loop, deadlines, timeouts): `make test` runs it alone after the parallel phase
+pytestmark = pytest.mark.timing
+
 ARGS = [0.5, 2.0, 3.0, 7.25, 11.0, 13.5, 0.125]
 
 

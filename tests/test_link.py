@@ -21,6 +21,9 @@ from telemicro_runtime.rigsim import loop_binary, start_rig_sim, stop_rig_sim
 
 from test_codegen import TS
 
+# wall-clock sensitive (real-time loop, deadlines, timeouts): `make test` runs it alone after the parallel phase
+pytestmark = pytest.mark.timing
+
 ONSET = 0.02
 S = round(ONSET / TS)
 LOCKSTEP = ["--clock", "free", "--no-rt", "--rig-opt", "wait_us=100000"]

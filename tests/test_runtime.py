@@ -22,7 +22,8 @@ from telemicro_runtime.run import EXIT_SAFE_STATE, IntegrityError, RunError, run
 from test_codegen import (STANDIN_PAR, STANDIN_STATE0, TS, python_closed_loop,
                           standin_controller, standin_plant)
 
-pytestmark = pytest.mark.usefixtures("built")
+# wall-clock sensitive (real-time loop, deadlines, timeouts): `make test` runs it alone after the parallel phase
+pytestmark = [pytest.mark.timing, pytest.mark.usefixtures("built")]
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,8 @@ from telemicro_runtime import watch
 from telemicro_runtime.telemetry import TelemetryError, TelemetryReceiver, decode, encode_data
 
 C = Path(__file__).resolve().parents[1] / "telemicro_runtime" / "c"
-pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+# wall-clock sensitive (real-time loop, deadlines, timeouts): `make test` runs it alone after the parallel phase
+pytestmark = [pytest.mark.timing, pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")]
 
 DRIVER = r"""
 #include <stdio.h>

@@ -25,6 +25,9 @@ from telemicro_runtime.run import EXIT_SAFE_STATE, run, run_command
 
 from test_codegen import TS
 
+# wall-clock sensitive (real-time loop, deadlines, timeouts): `make test` runs it alone after the parallel phase
+pytestmark = pytest.mark.timing
+
 WATCHDOG = (r"timing: no cycle completed for (\d+) periods \([\d.]+ ms\) after the deadline of cycle (\d+) "
             r"\(limit missed_periods_max = \1\); the watchdog zeroed the outputs ([\d.]+) ms after that deadline")
 

@@ -26,7 +26,8 @@ from telemicro_runtime.seal import design_digest
 
 ROOT = Path(__file__).resolve().parents[1]
 C = ROOT / "telemicro_runtime" / "c"
-pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+# wall-clock sensitive (real-time loop, deadlines, timeouts): `make test` runs it alone after the parallel phase
+pytestmark = [pytest.mark.timing, pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")]
 
 DRIVER = r"""
 #include <stdio.h>

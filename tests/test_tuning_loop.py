@@ -24,6 +24,9 @@ from telemicro_runtime.tuning import TuningClient
 
 from test_codegen import STANDIN_PAR
 
+# wall-clock sensitive (real-time loop, deadlines, timeouts): `make test` runs it alone after the parallel phase
+pytestmark = pytest.mark.timing
+
 KEY_HEX = "a5" * 32
 
 

@@ -25,6 +25,9 @@ from telemicro_runtime.run import run
 
 from test_codegen import TS
 
+# wall-clock sensitive (real-time loop, deadlines, timeouts): `make test` runs it alone after the parallel phase
+pytestmark = pytest.mark.timing
+
 ONSET = 0.05                    # fault time [s] in the plant's clock
 S = round(ONSET / TS)           # the cycle that reads the first faulty sample
 LOCKSTEP = ["wait_us=100000"]   # a 100 ms answer budget: lock-step, also on a loaded machine
