@@ -36,11 +36,11 @@ demo: $(DEPS_STAMP)
 	MPLBACKEND=Agg $(PY) -m telemicro_demo --out $(OUT)
 
 # Two phases: everything else on both cores (pytest-xdist, one worker per core, each test file on
-# one worker so its module fixtures run once), then the wall-clock sensitive tests (marker
+# one worker so its module fixtures run once; the longest files first, tests/conftest.py), then the wall-clock sensitive tests (marker
 # `timing`: real-time loop, deadlines, watchdogs, TSan, timeouts) alone, so no other worker shares
 # the CPU with them.  `pytest` without options still runs everything serially.
 test: $(DEPS_STAMP)
-	MPLBACKEND=Agg $(PY) -m pytest -q -n 2 --dist loadfile -m "not timing"
+	MPLBACKEND=Agg $(PY) -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder -m "not timing"
 	MPLBACKEND=Agg $(PY) -m pytest -q -m timing
 
 # Re-execute the notebooks and keep their outputs and figures (commit the .ipynb files).

@@ -9,6 +9,20 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 ROOT = Path(__file__).resolve().parents[1]
 
+#: The test files that take longest, longest first (`pytest --durations=60` of a fresh-clone
+#: `make test`, 2026-12-16).  `make test` hands whole files to its two workers in collection order
+#: (--dist loadfile --no-loadscope-reorder): a long file started last would leave one core idle
+#: while the other finishes it.  Only the order changes; every file not listed keeps its place after.
+LONGEST_FIRST = ("test_demo.py", "test_notebooks.py", "test_estimation.py", "test_cli_fit.py",
+                 "test_lugre_passivity.py", "test_family_loop.py", "test_own_data.py", "test_family.py",
+                 "test_convergence_study.py", "test_runtime_design.py", "test_studies.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    """The files of LONGEST_FIRST first (a stable sort: each file's tests stay together, in order)."""
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
+
 
 @pytest.fixture(scope="session")
 def root() -> Path:
