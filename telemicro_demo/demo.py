@@ -63,18 +63,19 @@ def _stage(name: str, args: list, ok=(0,), show: bool = True) -> subprocess.Comp
 def _gate(design: Path, narrowable: bool = False) -> dict:
     """Run the passivity gate on ``design`` (its JSON report, so the count does not depend on
     the table's layout) and print one line per check.  With ``narrowable``, a design that fails
-    only `actuator_invertible` is not refused: the gate's --suggest writes the narrower voltage
-    range beside it, returned as ``"narrowed"``."""
-    chk = _stage("check", [_bin("telemicro-design"), "check", design, "--json"], ok=(0, 1), show=False)
+    only `actuator_invertible` is not refused: the same gate run's --suggest wrote the narrower
+    voltage range beside it, returned as ``"narrowed"`` (the gate runs once, not again for it)."""
+    narrowed = design.with_name(design.stem + "_narrowed.toml")
+    suggest = ["--suggest", narrowed] if narrowable else []
+    chk = _stage("check", [_bin("telemicro-design"), "check", design, "--json", *suggest], ok=(0, 1), show=False)
     rep = json.loads(chk.stdout)
     failed = [c["id"] for c in rep["checks"] if not c["passed"]]
     if narrowable and failed and set(failed) == {"actuator_invertible"}:
-        narrowed = design.with_name(design.stem + "_narrowed.toml")
-        _stage("check --suggest", [_bin("telemicro-design"), "check", design, "--suggest", narrowed, "--quiet"],
-               ok=(1,), show=False)
         print(f"    (the fitted K_quad turns phi over inside the design's voltage range: --suggest narrowed it, "
               f"{narrowed.name})")
         return {"narrowed": narrowed}
+    if narrowable:
+        narrowed.unlink(missing_ok=True)  # not needed: the design passes as is, or fails for another reason
     for c in rep["checks"]:
         print(f"    {c['id']:<28} {c['equation']:<11} {c['parameters']:<11} margin {c['margin']:<12.5g} "
               f"{'yes' if c['passed'] else 'NO'}")
