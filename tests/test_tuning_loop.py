@@ -171,6 +171,9 @@ def test_tuning_is_bound_to_the_running_design_its_box_and_its_energy(deployed, 
 
     cmd = run_command(deployed["dir"], duration=60.0, log=tmp_path / "tuned.csv", summary=tmp_path / "s.json",
                       log_diag=False,  # a lighter log: its writer shares the machine with the tuner's gate
+                      # 52 s of log ring (default 6.5 s): on a loaded machine the writer fell 6.5 s
+                      # behind in 19 s and dropped rows (the log then had irregular time)
+                      ring=2 ** 19,
                       limits={"missed_periods_max": 10000})  # not a real-time machine: see test_timing.py
     cmd += ["--tune-port", str(port), "--tune-key-file", str(deployed["key"])]
     loop = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
