@@ -30,18 +30,10 @@ from .experiments import Experiment
 from .parameters import ParameterSet
 from .simulate import nrmse, simulate_experiment
 
-__all__ = ["CREEP_TAUS", "LENGTH_STEPS", "NEW_SHARE", "TAU_GRID", "BOX", "HOLD_BACK", "parse_choice", "check_size",
-           "nested_start", "member_set", "LADDER_TOP", "LADDER_SPAN", "ladder_lengths", "ladder_set",
+__all__ = ["TAU_GRID", "BOX", "HOLD_BACK", "parse_choice", "check_size",
+           "member_set", "LADDER_TOP", "LADDER_SPAN", "ladder_lengths", "ladder_set",
            "ladder_start", "LinearStart", "linear_start", "refine", "fit_member", "fit_elements",
            "information", "held_back_nrmse", "candidates", "select", "format_selection"]
-
-#: Start time constants of creep elements 1, 2, 3 ... [s] (the issue's 0.1 ... 10 s range).
-CREEP_TAUS = (2.0, 0.5, 10.0, 0.2)
-#: Presliding length of new bristle elements 2, 3, 4 ... relative to element 1's.
-LENGTH_STEPS = (0.25, 4.0, 1.0 / 16.0, 16.0)
-#: Size of a new element (levels, creep stiffness) relative to element 1 / K2.
-NEW_SHARE = 0.01
-
 
 def parse_choice(what: str, value, limit: int, allowed=()) -> object:
     """``--elements`` / ``--creep`` / ``--asymmetry`` as given: "auto", or its value, checked.
@@ -101,44 +93,6 @@ def check_size(structure: SlaveStructure, experiments: Sequence[Experiment], n_b
         raise ParameterError(f"{structure.label}: {k} free parameters for {n} samples -- too many for these "
                              f"records (at most one per 10 samples): give fewer --elements / --creep or "
                              "longer records")
-
-
-def nested_start(p: ParameterSet, structure: SlaveStructure, share: float = NEW_SHARE) -> ParameterSet:
-    """(Not used by the fit since the ladder, :func:`fit_elements`: from it N = 2 converged to a
-    spring-like element on piezo-dbo and N = 4 diverged; docs/model_family.md.)
-
-    A start for ``structure`` next to the fit ``p`` of a smaller member: ``p`` kept, each new
-    bristle element with ``share`` of element 1's levels and damping at a presliding length
-    :data:`LENGTH_STEPS` times element 1's (shorter and longer in turn), K_quad = 0+ and creep
-    elements of ``share`` K2 at :data:`CREEP_TAUS`.
-
-    New elements carry no bristle damping (sigma1_i = 0: their need in (10) is 0).  The start
-    simulates close to ``p`` (measured on piezo-dbo from the N = 1 fit: unseen 20-40 s NRMSE 2.21 %
-    for N = 2, 2.24 % for N = 3, 2.97 % for N = 4 against 2.02 %; with 10 % shares 10.2 % for N = 2).
-
-    Parameters
-    ----------
-    p : ParameterSet
-        The smaller member's fit (its names are kept).
-    structure : SlaveStructure
-        The member wanted (a superset of ``p``'s structure).
-    share : float, optional
-        Size of a new element relative to element 1.
-    """
-    vals = dict(p)
-    L1 = p["Fs"] / p["sigma0"]
-    for i, (s0, s1, fc, fs) in enumerate(structure.element_names):
-        if s0 in vals:
-            continue
-        f = LENGTH_STEPS[(i - 1) % len(LENGTH_STEPS)]
-        vals[fs], vals[fc], vals[s1] = share * p["Fs"], share * p["Fc"], 0.0
-        vals[s0] = vals[fs] / (f * L1)
-    if structure.asymmetry == "quadratic" and "K_quad" not in vals:
-        vals["K_quad"] = 1e-4 * p["K_prime"]
-    for j, (k, t) in enumerate(structure.creep_names):
-        if k not in vals:
-            vals[k], vals[t] = share * p["K2"], CREEP_TAUS[j % len(CREEP_TAUS)]
-    return ParameterSet("slave", {n: vals[n] for n in structure.spec}, "family start")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -344,7 +298,7 @@ def refine(base, start: ParameterSet, structure: SlaveStructure, *, max_iter: in
     base : FitResult
         The smaller member's fit the start was made from.
     start : ParameterSet
-        The member's start (:func:`linear_start`, :func:`nested_start`).
+        The member's start (:func:`linear_start`).
     structure : SlaveStructure
         The member.
     max_iter : int, optional

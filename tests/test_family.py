@@ -145,36 +145,17 @@ def test_a_member_too_large_for_the_records_is_refused():
         check_size(SlaveStructure(8, "quadratic", 4), [e], 7)
 
 
-def test_nested_start_keeps_the_smaller_fit_and_adds_small_undamped_elements():
-    """From the paper's slave: element 1 and every other value kept, new elements at 1 % of
-    element 1's levels, lengths 1/4 and 4 x element 1's, sigma1_i = 0 (so (10) needs nothing more);
-    it simulates within 2 % of the smaller model's stroke."""
-    from telemicro_id.family import nested_start
-
-    p = paper_parameters("slave")
-    s = SlaveStructure(3, "quadratic", 1)
-    q = nested_start(p, s)
-    assert q.structure == s and all(q[n] == p[n] for n in p)
-    L1 = p["Fs"] / p["sigma0"]
-    assert q["Fs_2"] == pytest.approx(0.01 * p["Fs"]) and q["Fs_2"] / q["sigma0_2"] == pytest.approx(L1 / 4)
-    assert q["Fs_3"] / q["sigma0_3"] == pytest.approx(4 * L1) and q["sigma1_2"] == q["sigma1_3"] == 0.0
-    assert slave_conditions(q)[1].rhs == pytest.approx(slave_conditions(p)[1].rhs)
-    t = np.arange(0, 0.2, 1e-4)
-    u = 20 * np.sin(2 * np.pi * 10 * t)
-    y1 = slave_model().simulate(p, u)[:, 0]
-    y3 = model_of(q).simulate(q, u)[:, 0]
-    assert 0 < np.max(np.abs(y3 - y1)) <= 0.02 * np.ptp(y1)
-
-
 def test_parameter_sets_cross_process_boundaries():
     """Multi-start and sweeps send parameter sets to worker processes by pickle: the paper's and a
     family member's come back equal, with their specification (a stored mapping proxy broke them)."""
     import pickle
 
-    from telemicro_id.family import nested_start
+    from telemicro_id.family import ladder_set, member_set
 
     p = paper_parameters("slave")
-    for x in (p, nested_start(p, SlaveStructure(2, "quadratic", 1)), paper_parameters("master")):
+    member = ladder_set(member_set(p, SlaveStructure(1, "quadratic", 1), {"K_quad": 0.01, "k_cr_1": 1e3}),
+                        SlaveStructure(2, "quadratic", 1), [2e-5, 2e-6], [p["sigma0"] / 2] * 2)
+    for x in (p, member, paper_parameters("master")):
         y = pickle.loads(pickle.dumps(x))
         assert dict(y) == dict(x) and y.structure == x.structure and list(y.spec) == list(x.spec)
 
