@@ -283,7 +283,7 @@ def _vst_profile(start: _Start, layout_of, coarse, common, vmax: float, stages: 
     grid = [f * vmax for f in VST_PROFILE]
     prev, pts = None, []
     for v in grid:
-        src = prev if prev is not None and prev.params["Fc"] < 0.99 * prev.params["Fs"] else None
+        src = prev if prev is not None and not _curve_flat(prev.params) else None
         p = (src.params if src is not None else start.params).replace(v_st=v)
         states = [np.asarray(X) for X in src.states] if src is not None else (
             [np.asarray(X) for X in prev.states] if prev is not None else start.states)
@@ -321,7 +321,12 @@ def _flat_over(res: FitResult | None, vmax: float) -> bool:
     if res is None:
         return True
     p = res.params
-    return bool(p["Fc"] >= 0.99 * p["Fs"] or not VST_PROFILE[0] * vmax <= p["v_st"] <= VST_PROFILE[-1] * vmax)
+    return bool(_curve_flat(p) or not VST_PROFILE[0] * vmax <= p["v_st"] <= VST_PROFILE[-1] * vmax)
+
+
+def _curve_flat(p: ParameterSet) -> bool:
+    """Fc/Fs on 1 (within 1 %): v_st has no effect, eq. (6)."""
+    return bool(p["Fc"] >= 0.99 * p["Fs"])
 
 
 def _profiled(res, start: _Start, layout_of, coarse, common, hessian, max_iter, label, stages, vmax, box, notes):
@@ -940,6 +945,12 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
             out.append(replace(st, params=st.params.replace(M2=init["M2"])) if (M in groups and M not in on) else st)
         return out
 
+    def drop(p: ParameterSet) -> dict:
+        """A flat start's Stribeck curve given a drop where the data-based candidates see one: from the
+        flat valley the curve-free fit stays there (measured on convergence-study truth 11, loop + step
+        from the loop's flat answer: Fc/Fs 0.997, v_st 4e-7 m/s)."""
+        return dict(Fc=0.9 * p["Fs"], v_st=next((c.params["v_st"] for c in starts if not c.flat), vmax))
+
     def warm(r: FitResult, on: frozenset) -> _Start:
         ch = {}
         if M in groups and M not in on:
@@ -947,7 +958,7 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
         if S in groups and S not in on:
             ch["Fc"] = r.params["Fs"]
         elif S in groups and r.params["Fc"] >= r.params["Fs"]:
-            ch.update(Fc=0.9 * r.params["Fs"], v_st=next((st.params["v_st"] for st in starts if not st.flat), vmax))
+            ch.update(drop(r.params))
         return _warm(r, WARM_LABEL, **ch)
 
     def given(on: frozenset):
@@ -960,11 +971,8 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
                     p = p.replace(M2=init["M2"])
                 if (S in groups and S not in on) or flat_always:
                     p = p.replace(Fc=p["Fs"])
-                elif S in groups and p["Fc"] >= p["Fs"]:
-                    # a flat start (a fit that held the curve) given a drop where the data-based candidates
-                    # see one: from the flat valley the curve-free fit stays there (measured on convergence-
-                    # study truth 11, loop + step from the loop's flat answer: Fc/Fs 0.997, v_st 4e-7 m/s)
-                    p = p.replace(Fc=0.9 * p["Fs"], v_st=next((c.params["v_st"] for c in starts if not c.flat), vmax))
+                elif S in groups and p["Fc"] >= p["Fs"]:  # a fit that held the curve
+                    p = p.replace(**drop(p))
                 out.append(replace(st, params=p, flat=p["Fc"] >= p["Fs"]))
         return out
 
@@ -979,10 +987,11 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
         if best_so_far:
             warmed_from[on] = best_so_far[0]
         # a nested model starts first from the best fit so far (adapted: a feasible point near its answer)
-        cands = warmed + (given(on) if given_first else []) + data_starts(on)[:2]
+        ds = data_starts(on)
+        cands = warmed + (given(on) if given_first else []) + ds[:2]
         tries = START_TRIES
         if not on or len(subsets) == 1:  # the smallest model: also on the simulation (a misspecified record)
-            cands += [replace(st, states=None) for st in data_starts(on)][:1]
+            cands += [replace(st, states=None) for st in ds][:1]
             if not given_first:  # and, last, the given start
                 cands += given(on)
                 tries += 1
@@ -1001,9 +1010,8 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
         # one the misfit the model cannot remove decides, not the drop (measured on the demo's piezo-dbo
         # records: the profile found no feasible point, 20-31 s each at load 8)
         near = min((r.extra["data_cost"] for r in _TRIED), default=math.inf) <= NEAR_NOISE_COST * len(coarse)
-        if (S in on and "profiled" not in box and len(coarse) == 1 and near and _flat_over(fits[on], vmax)
-                and data_starts(on)):
-            fits[on] = _profiled(fits[on], data_starts(on)[0], layout(on), coarse, common, hessian, it, label,
+        if S in on and "profiled" not in box and len(coarse) == 1 and near and _flat_over(fits[on], vmax) and ds:
+            fits[on] = _profiled(fits[on], ds[0], layout(on), coarse, common, hessian, it, label,
                                  stages, vmax, box, notes)
     # a larger model none of whose starts converged gets one more, from the best smaller fit (feasible;
     # freeing a group can only lower its misfit) -- so that its F-test has two converged fits to compare
