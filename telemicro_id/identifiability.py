@@ -86,6 +86,11 @@ def sensitivities(result):
     return out
 
 
+def _finite(*arrays) -> bool:
+    """Every entry of every array finite (sensitivities of a diverged point are not)."""
+    return all(bool(np.all(np.isfinite(a))) for a in arrays)
+
+
 def predicted_std(layout, records, offsets) -> np.ndarray:
     """Standard deviation of each free column's log-factor that the records *would* give at
     ``layout.reference``: the Gauss-Newton covariance of the output-error fit with the noise of
@@ -99,7 +104,7 @@ def predicted_std(layout, records, offsets) -> np.ndarray:
     blocks = []
     for r, o in zip(records, offsets):
         St, Sn = record_sensitivities(r, theta, bool(o))
-        if not (np.all(np.isfinite(St)) and np.all(np.isfinite(Sn))):
+        if not _finite(St, Sn):
             raise FloatingPointError(f"the sensitivities are not finite at this point on {r.exp.name}")
         blocks.append((St @ Tm / r.sigma, Sn / r.sigma))
     return np.sqrt(np.maximum(np.diag(_free_covariance(blocks, layout.nf)), 0.0))
@@ -271,8 +276,7 @@ def analyse(result) -> dict:
     names = result.params.names
     with np.errstate(all="ignore"):
         sens = sensitivities(result)
-    bad = [exp.name for exp, (St, Sn), X in zip(result.experiments, sens, result.states)
-           if not (np.all(np.isfinite(St)) and np.all(np.isfinite(Sn)) and np.all(np.isfinite(X[0])))]
+    bad = [exp.name for exp, (St, Sn), X in zip(result.experiments, sens, result.states) if not _finite(St, Sn, X[0])]
     if bad:
         return _undetermined(result, f"the output or its sensitivities are not finite at this point on "
                                      f"{', '.join(bad)} ({result.status}): no interval can be computed there")
