@@ -26,6 +26,10 @@ calls identifiable (``res.identifiability()``) with its error in its own standar
 A case meets both targets when the ratio is <= 1.2 and no identifiable estimate is more than 3
 sigma off.  A step alone cannot excite the whole loop: what the fit holds there is printed, and
 a parameter honestly reported as not identifiable is fine; a wrong "identifiable" is not.
+Also printed: the fit report's own check of the response at other inputs
+(``identifiability.response_uncertainty``: the predicted output std on its standard validation
+input over the noise; "(undet.)" when the report says the records do not determine it), and the
+failing cases that converge and are called neither poor nor undetermined (silent wrong answers).
 
     .venv/bin/python benchmarks/bench_convergence.py [--truths 6] [--seed 0] [--duration 2]
         [--step 0.2] [--cases loop,step,loop+step] [--only I]... [--verbose] [--json OUT.json]
@@ -129,6 +133,16 @@ def identifiable_errors(res, truth: ParameterSet) -> list[dict]:
     return out
 
 
+def response_check(res) -> tuple[bool, float]:
+    """``(undetermined, ratio)``: whether the fit's report says the records do not determine the
+    response at other inputs (``identifiability.response_uncertainty``), and its predicted std rms
+    over the noise rms on the report's standard validation input."""
+    resp = res.identifiability().get("response")
+    if resp is None:
+        return False, math.nan
+    return (not resp["determined"]), float(resp["ratio"])
+
+
 def held_columns(res) -> list[str]:
     """What the fit held besides K2 (the datasheet value given): parameters and the Fc/Fs ratio."""
     lay = res.layout
@@ -173,6 +187,7 @@ def study_case(truth: ParameterSet, case: str, duration: float, step: float, see
     except Exception as err:  # noqa: BLE001 -- the report itself failing is a finding of the study
         errs, report_error = [], f"identifiability report raised {type(err).__name__}: {err}"
     worst = max((e["sigmas"] for e in errs), default=0.0) if report_error is None else math.nan
+    undetermined, response_ratio = response_check(res) if report_error is None else (False, math.nan)
     ratio = nrmse / floor
     return {"case": case, "status": res.status, "success": bool(res.success), "seconds": seconds,
             "iterations": res.iterations, "nrmse": nrmse, "floor": floor, "ratio": ratio,
@@ -180,7 +195,8 @@ def study_case(truth: ParameterSet, case: str, duration: float, step: float, see
             "identifiable": errs, "worst_sigma": worst,
             "meets": bool(res.success and ratio <= NRMSE_RATIO_TARGET and worst <= SIGMA_TARGET),
             "notes": list(res.notes) + ([report_error] if report_error else []), "report_error": report_error, "params": {n: res.params[n] for n in res.params},
-            "poor": bool(res.extra.get("quality", {}).get("poor", False))}
+            "poor": bool(res.extra.get("quality", {}).get("poor", False)),
+            "undetermined": undetermined, "response_ratio": response_ratio}
 
 
 def describe(truth: ParameterSet, v_factor: float) -> str:
@@ -194,12 +210,15 @@ def print_row(i: int, r: dict) -> None:
     ident = " ".join(f"{e['name']}:{e['sigmas']:.1f}" for e in r["identifiable"]) or "(none)"
     if r.get("report_error"):
         ident = r["report_error"][:60]
-    status = str(r["status"])[:26] + (" (poor)" if r.get("poor") else "")
+    status = str(r["status"])[:26] + (" (poor)" if r.get("poor") else "") + (" (undet.)" if r.get("undetermined") else "")
     print(f"{i:>2} {r['case']:>9} {('yes' if r['meets'] else 'NO'):>5} {status:>33} "
           f"{r['seconds']:7.1f} {100 * r['nrmse']:9.4f}% {100 * r['floor']:8.4f}% {r['ratio']:7.2f} "
           f"{r['stribeck']:>8} {r['m2']:>7}  {ident}", flush=True)
     if r["held"]:
         print(f"{'':>13}held: {', '.join(r['held'])}", flush=True)
+    if "response_ratio" in r:
+        print(f"{'':>13}response at the report's validation input: predicted std {r['response_ratio']:.3g}x the noise"
+              + (" -- undetermined" if r["undetermined"] else ""), flush=True)
 
 
 def main(argv=None) -> int:
@@ -245,8 +264,16 @@ def main(argv=None) -> int:
             print(f"  {case:>9}: {sum(r['meets'] for r in sub)} of {len(sub)}; NRMSE ratio <= 1.2: "
                   f"{sum(r['ratio'] <= NRMSE_RATIO_TARGET for r in sub)}; no wrong identifiable: "
                   f"{sum(r['worst_sigma'] <= SIGMA_TARGET for r in sub)}; median {np.median([r['seconds'] for r in sub]):.1f} s")
-    silent = [r for r in rows if not r["meets"] and r["success"] and not r.get("poor")]
-    print(f"  failing silently (converged, not called poor by the fit): {len(silent)} of "
+    for case in cases:
+        sub = [r for r in rows if r["case"] == case]
+        if sub:
+            print(f"  {case:>9}: response called undetermined: {sum(r.get('undetermined', False) for r in sub)} of "
+                  f"{len(sub)}; of the cases that meet: {sum(r.get('undetermined', False) for r in sub if r['meets'])} "
+                  f"of {sum(r['meets'] for r in sub)}; of the converged that fail: "
+                  f"{sum(r.get('undetermined', False) for r in sub if r['success'] and not r['meets'])} of "
+                  f"{sum(r['success'] and not r['meets'] for r in sub)}")
+    silent = [r for r in rows if not r["meets"] and r["success"] and not r.get("poor") and not r.get("undetermined")]
+    print(f"  failing silently (converged, not called poor nor undetermined by the fit): {len(silent)} of "
           f"{sum(not r['meets'] for r in rows)} failing"
           + "".join(f"\n    truth {r['truth_index']} {r['case']}: ratio {r['ratio']:.2f}, worst identifiable "
                     f"{r['worst_sigma']:.1f} sigma" for r in silent))

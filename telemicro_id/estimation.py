@@ -690,6 +690,7 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
                                label="full rate" if decimated else ("fit" if not stages else "final"),
                                hessian=h, biases=(res.biases or None) if res is not None else None, **common)
         stages += res.stages
+    res.extra["held_given"] = list(layout.fixed)  # before the records decided (identifiability.held_by_decision)
     return _finish(res, current, stages, notes, decisions, offs, hessian, passive, t_all, experiments, max_iter,
                    common, stream)
 
@@ -784,6 +785,7 @@ def _refine_single(experiments, single: FitResult, kw: dict) -> FitResult:
     decisions = [Decision(**d) for d in single.extra.get("decisions", [])]
     said = {d.note() for d in decisions}
     notes = [n for n in single.notes if n not in said]
+    res.extra["held_given"] = single.extra.get("held_given")
     return _finish(res, lay, single.stages + res.stages, notes, decisions, offs, kw["hessian"], kw["passive"],
                    time.perf_counter(), experiments, kw["max_iter"], common, kw["stream"])
 

@@ -23,6 +23,7 @@ import math
 
 import numpy as np
 
+from .layout import RATIO_MIN
 from .simulate import nrmse
 
 __all__ = ["REL_HALF_WIDTH", "sensitivities", "analyse", "residual_tests"]
@@ -222,9 +223,15 @@ def _structural(result, S: np.ndarray, names: list[str]) -> list[dict]:
 
 
 def held_by_decision(result) -> list[str]:
-    """Parameters the fit held by its own decisions (``result.extra["decisions"]``: a structure test
-    or the excitation screen), not by the user or the model's structure: single parameters only
-    (the Stribeck curve held flat has no sensitivity to v_st at Fc = Fs).
+    """Parameters the fit held by its own decisions -- a structure test, the excitation screen --
+    not given by the user (``--fix``, a ``free`` list) nor held by the model's
+    structure: every parameter held now that was free before the records decided
+    (``result.extra["held_given"]``, the parameters held before any data-based decision, set by
+    :func:`telemicro_id.estimation.fit`), so that a column held together with another one counts
+    too (Fs held as not excited holds Fc with it, the Stribeck shape kept: measured on the convergence
+    study's truth 11 step, where K' was called identifiable 23 sigma off with Fc left out).  A result
+    without that list (a fit of another kind): the single parameters its decisions name.  The Stribeck
+    curve held flat adds Fc (a drop below Fs at the held v_st; v_st itself has no sensitivity at Fc = Fs).
 
     Parameters
     ----------
@@ -234,15 +241,141 @@ def held_by_decision(result) -> list[str]:
     from .structure import STRIBECK_GROUP
 
     names = result.params.names
-    fixed = set(result.layout.fixed)
-    out = []
-    for d in result.extra.get("decisions", []):
-        n = d["what"]
-        if not d["fitted"] and n in names and n in fixed and n not in out:
-            out.append(n)
-        if not d["fitted"] and n == STRIBECK_GROUP and "Fc" in names and "Fc" not in out:
-            out.append("Fc")  # the curve held flat: a drop (Fc below Fs) at the held v_st
+    fixed = list(result.layout.fixed)
+    given = result.extra.get("held_given")
+    decisions = result.extra.get("decisions", [])
+    if given is not None:
+        out = [n for n in fixed if n not in set(given)]
+    else:
+        out = []
+        for d in decisions:
+            if not d["fitted"] and d["what"] in names and d["what"] in fixed and d["what"] not in out:
+                out.append(d["what"])
+    user = set(given or ())
+    flat = any(not d["fitted"] and d["what"] == STRIBECK_GROUP for d in decisions)
+    if flat and "Fc" in names and "Fc" not in out and "Fc" not in user:
+        out.append("Fc")  # the curve held flat: a drop (Fc below Fs) at the held v_st
     return out
+
+
+#: The standard validation input of :func:`response_uncertainty`: an open-loop sine from rest at the
+#: records' largest |voltage|, ``VALIDATION_DURATION`` s at ``VALIDATION_FREQUENCY`` Hz (the convergence
+#: study's validation record; 3x the paper's 1 Hz loop).
+VALIDATION_FREQUENCY = 3.0
+VALIDATION_DURATION = 1.0
+#: The records determine the response at that input when the rms of its predicted standard deviation
+#: is at most this multiple of the sensor noise rms (docs/identification.md, "Held parameters and the
+#: response at other inputs").
+RESPONSE_STD_LIMIT = 1.0
+#: The std of log(Fc/Fs) uniform over eq. (6)'s range RATIO_MIN <= Fc/Fs <= 1 (:func:`_physical_covariance`).
+RATIO_PRIOR_STD = math.log(1.0 / RATIO_MIN) / math.sqrt(12.0)
+#: What records show which columns best (the advice of an undetermined response).
+_FRICTION = ("Fs", "Fc", "Fc/Fs", "v_st", "sigma0", "sigma1")
+_RATE = ("M2", "B2", "sigma2", "B2+sigma2")
+
+
+def _physical_covariance(blocks_h, lay, held: list, prior_rows_h, Ch: np.ndarray) -> np.ndarray:
+    """``Ch`` (free columns, then the held parameters) with eq. (6)'s range of the Stribeck ratio as a
+    prior: RATIO_MIN <= Fc/Fs <= 1, log-uniform, std ln(1/RATIO_MIN)/sqrt(12) on the column Fc/Fs (or
+    on a held Fc, which moves the ratio alone).  For the response at another input only: the local
+    Gauss-Newton covariance of a barely determined Stribeck curve spans the ratio far beyond eq. (6)
+    (measured: a 1 s loop, log-std 513 of Fc/Fs against 7.1 of v_st, the direction of the two that the
+    record does not tell apart), and its straight-line extrapolation to another input is then not an
+    uncertainty the model can have.  ``Ch`` itself when there is no such column."""
+    names = list(lay.column_names) + list(held)
+    cols = [j for j, n in enumerate(names) if n == "Fc/Fs" or (n == "Fc" and j >= lay.nf)]
+    if not cols:
+        return Ch
+    rows = np.zeros((len(cols), len(names)))
+    for i, j in enumerate(cols):
+        rows[i, j] = 1.0 / RATIO_PRIOR_STD
+    rows = rows if prior_rows_h is None else np.vstack([prior_rows_h, rows])
+    return _free_covariance(blocks_h, len(names), rows)
+
+
+def validation_experiment(result):
+    """The standard validation input of :func:`response_uncertainty` as an experiment, its output the
+    fit's simulation from rest; None when the model has no open-loop sine kind."""
+    from telemicro_contract.formats import KINDS
+
+    from .experiments import Experiment
+
+    kind = f"{result.model}_sine"
+    if kind not in KINDS:
+        return None
+    Ts = result.experiments[0].sample_time
+    amp = max(float(np.max(np.abs(e.voltage))) for e in result.experiments)
+    t = np.arange(int(round(VALIDATION_DURATION / Ts))) * Ts
+    v = amp * np.sin(2 * np.pi * VALIDATION_FREQUENCY * t)
+    return Experiment(f"validation_{VALIDATION_FREQUENCY:g}Hz_{amp:.3g}V", kind, t, v, np.zeros_like(t), Ts)
+
+
+def response_uncertainty(result, Tm: np.ndarray, Ch: np.ndarray, hidx: list, noise_rms: float) -> dict | None:
+    """Whether the records determine the output at another input: the standard deviation of the fit's
+    output on :func:`validation_experiment` that the covariance ``Ch`` of the free columns *and* the
+    parameters held by the fit's decisions (``hidx``; their uncertainty from the records alone)
+    predicts, sigma_k^2 = a_k' Ch a_k with a_k the sensitivity of sample k to those columns (from rest,
+    no nuisance).  ``determined`` when its rms is at most :data:`RESPONSE_STD_LIMIT` x ``noise_rms``.
+
+    Returns None when there is no validation input for the model."""
+    from .records import make_record
+
+    exp = validation_experiment(result)
+    if exp is None:
+        return None
+    names = result.params.names
+    cols = list(result.layout.column_names) + [names[i] for i in hidx]
+    theta = np.log(np.maximum(np.abs(np.asarray(result.params.vector())), 1e-300))
+    out = {"input": f"{VALIDATION_FREQUENCY:g} Hz, {exp.voltage.max():.4g} V open-loop sine, "
+                    f"{VALIDATION_DURATION:g} s from rest", "noise_rms": noise_rms, "std_rms": math.inf,
+           "ratio": math.inf, "limit": RESPONSE_STD_LIMIT, "contributions": {}, "determined": False}
+    with np.errstate(all="ignore"):
+        try:
+            r = make_record(result.model, exp, result.params, False, result.abs_eps)
+            St, _ = record_sensitivities(r, theta, False)
+        except (RuntimeError, ValueError) as exc:
+            St = None
+            why = f"the fit cannot be simulated on it ({exc})"
+    if St is not None and not _finite(St, r.X0[0]):
+        St, why = None, "the fit's output or its sensitivities there are not finite"
+    if St is None:
+        out["statement"] = f"the response at other inputs is not determined: on a {out['input']} {why}"
+        return out
+    A = np.column_stack([St @ Tm, St[:, hidx]])
+    d = np.diag(Ch)
+    seen = np.linalg.norm(A, axis=0) > 1e-9 * max(float(np.linalg.norm(A)), 1e-300)
+    unknown = seen & ~np.isfinite(d)
+    ok = np.isfinite(d)
+    Cf = np.where(np.isfinite(Ch), Ch, 0.0)[np.ix_(ok, ok)]
+    var = np.einsum("ki,ij,kj->k", A[:, ok], Cf, A[:, ok])
+    std_rms = math.inf if unknown.any() else math.sqrt(max(float(np.mean(var)), 0.0))
+    contrib = {c: (math.inf if unknown[j] else math.sqrt(float(np.mean(A[:, j] ** 2)) * d[j]))
+               for j, c in enumerate(cols) if seen[j]}
+    out.update(std_rms=std_rms, ratio=std_rms / max(noise_rms, 1e-300),
+               contributions=dict(sorted(contrib.items(), key=lambda kv: -kv[1])))
+    out["determined"] = bool(out["ratio"] <= RESPONSE_STD_LIMIT)
+    if not out["determined"]:
+        out["statement"] = _undetermined_response(out, [names[i] for i in hidx])
+    return out
+
+
+def _undetermined_response(resp: dict, held: list) -> str:
+    """The sentence of an undetermined response: how far, from what, and what to record next."""
+    top = [c for c, v in resp["contributions"].items() if v > 0.3 * RESPONSE_STD_LIMIT * resp["noise_rms"]][:4]
+    who = ", ".join(c + (" (held)" if c in held else "") for c in top)
+    size = ("is not bounded" if not math.isfinite(resp["ratio"]) else
+            f"has a predicted std of {resp['std_rms']:.3g} rms, {resp['ratio']:.3g}x the noise rms")
+    nxt = []
+    if any(c in _FRICTION for c in top):
+        nxt.append("an open-loop sine that slides the stage back and forth (a hysteresis loop, e.g. 1 Hz) "
+                   "for the friction")
+    if any(c in _RATE for c in top):
+        nxt.append("a step (or a faster sine) for the inertia and damping")
+    if not nxt:
+        nxt.append(f"the {resp['input']} itself")
+    return (f"these records do not determine the response at other inputs: on a {resp['input']} the fit's output "
+            f"{size}" + (f", mostly from {who}" if who else "") + "; record next: " + "; ".join(nxt) +
+            ", and fit it together with these")
 
 
 def ci95_log(value: float, rel_std: float) -> list | None:
@@ -318,7 +451,7 @@ def _undetermined(result, reason: str) -> dict:
         "insensitive": [], "columns": columns, "parameters": params,
         "correlation": {"names": [c["name"] for c in columns], "matrix": np.eye(nc).tolist()},
         "covariance_log": {"names": [c["name"] for c in columns], "matrix": [[None] * nc for _ in range(nc)]},
-        "noise_rms": [], "residuals": [], "statement": [f"no identifiability report: {reason}"],
+        "noise_rms": [], "residuals": [], "response": None, "statement": [f"no identifiability report: {reason}"],
     }
 
 
@@ -355,6 +488,8 @@ def _analyse(result, lay, names, sens) -> dict:
         np.column_stack([prior_rows, np.zeros((prior_rows.shape[0], len(hidx)))])
     Ch = _free_covariance(blocks_h, nf + len(hidx), prior_rows_h)
     Cs = Ch[:nf, :nf]
+    # the intervals as they would be if the held values were known: "identifiable only given" them
+    Cc = _free_covariance(blocks, nf, prior_rows) if hidx else Cs
     held_std = {n: float(np.sqrt(Ch[nf + i, nf + i])) if np.isfinite(Ch[nf + i, nf + i]) else math.inf
                 for i, n in enumerate(held)}
     std_s = np.sqrt(np.maximum(np.where(np.isfinite(np.diag(Cs)), np.diag(Cs), np.inf), 0.0))
@@ -410,6 +545,10 @@ def _analyse(result, lay, names, sens) -> dict:
                          "status": "identifiable" if ident else
                          (f"poorly determined (95 % interval ±{100 * Z95 * rs:.3g} %)" if math.isfinite(rs)
                           else "not determined by these data")}
+            given = _given_only(t, Cc, weak) if hidx and not ident else None
+            if given is not None:
+                params[n]["status"] += (f"; identifiable only given {', '.join(f'{h} = {result.params[h]:.4g}' for h in held)}"
+                                        f" (then ±{100 * Z95 * given:.3g} %), which these records do not determine")
             if n in priors:
                 params[n]["status"] += f" (with the prior {priors[n][0]:.6g} ± {priors[n][1]:.2g})"
         elif n in held_std:
@@ -422,6 +561,13 @@ def _analyse(result, lay, names, sens) -> dict:
             params[n] = {"std": None, "ci95": None, "fixed": True, "identifiable": False,
                          "status": "fixed" + (" (no effect on this output)" if n in insensitive else "")}
     statement = _statement(result, columns, directions, insensitive)
+    from .records import noise_level
+
+    sensor = min(noise_level(e.measurement) for e in result.experiments)
+    response = response_uncertainty(result, Tm, _physical_covariance(blocks_h, lay, held, prior_rows_h, Ch),
+                                    hidx, sensor)
+    if response is not None and not response["determined"]:
+        statement.append(response["statement"])
     if not result.success:
         _not_at_optimum(result, columns, params, statement)
     return {
@@ -436,8 +582,18 @@ def _analyse(result, lay, names, sens) -> dict:
                            "matrix": [[float(x) if math.isfinite(x) else None for x in row] for row in Cs]},
         "noise_rms": noise,
         "residuals": resid_tests,
+        "response": response,
         "statement": statement,
     }
+
+
+def _given_only(t: np.ndarray, Cc: np.ndarray, weak: bool) -> float | None:
+    """The relative std of the parameter ``t`` picks out when the held parameters are taken as known
+    (covariance ``Cc``), when that would call it identifiable; else None."""
+    if weak or not np.all(np.isfinite(Cc[np.ix_(t > 0, t > 0)])):
+        return None
+    rs = math.sqrt(max(float(t @ Cc @ t), 0.0))
+    return rs if Z95 * rs <= REL_HALF_WIDTH else None
 
 
 def _statement(result, columns, directions, insensitive) -> list[str]:

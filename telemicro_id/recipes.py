@@ -15,6 +15,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -162,6 +163,7 @@ def fit_report(res: FitResult, rep: Mapping, files: Sequence[str] | None = None)
             "insensitive": rep["insensitive"],
             "correlation": rep["correlation"],
             "statement": rep["statement"],
+            "response": _finite_or_none(rep.get("response")),
         },
         "notes": res.notes,
     }
@@ -187,6 +189,15 @@ def write_report(report: Mapping, path: str | Path) -> Path:
         raise ParameterError(f"{path}: a fit writes JSON, name the file NAME.json")
     path.parent.mkdir(parents=True, exist_ok=True)
     return atomic_write(path, json.dumps(report, indent=2, default=_plain) + "\n")
+
+
+def _finite_or_none(o):
+    """``o`` with every non-finite float replaced by None (strict JSON: an unbounded std is null)."""
+    if isinstance(o, dict):
+        return {k: _finite_or_none(v) for k, v in o.items()}
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return o
 
 
 def _plain(o):

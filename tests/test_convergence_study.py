@@ -15,10 +15,11 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-from bench_convergence import (NRMSE_RATIO_TARGET, SIGMA_TARGET, records, stribeck_truth, study_case,  # noqa: E402
-                               validation_record)
+from bench_convergence import (NRMSE_RATIO_TARGET, SIGMA_TARGET, identifiable_errors, records,  # noqa: E402
+                               response_check, stribeck_truth, study_case, validation_record)
 
 from telemicro_id.estimation import FitError, fit  # noqa: E402
+from telemicro_id.identifiability import RESPONSE_STD_LIMIT, held_by_decision  # noqa: E402
 from telemicro_id.parameters import paper_parameters  # noqa: E402
 from telemicro_id.recipes import validate  # noqa: E402
 
@@ -37,7 +38,7 @@ CASES = [(9, "loop", {"K_prime", "sigma0"}), (4, "loop", {"K_prime", "sigma0", "
 @pytest.fixture(scope="module")
 def truths():
     rng = np.random.default_rng(0)
-    return [stribeck_truth(rng)[0] for _ in range(10)]
+    return [stribeck_truth(rng)[0] for _ in range(12)]
 
 
 def _case(truths, i, case):
@@ -55,6 +56,11 @@ def test_stribeck_rig_reaches_its_noise_floor_from_the_paper(truths, i, case, se
     # the records carry the Stribeck drop: the fit finds it, and the sigma check is not vacuous
     assert r["stribeck"] == "fitted"
     assert seen <= {e["name"] for e in r["identifiable"]}
+    # and the report says these records determine the response at another input (its 3 Hz check)
+    # (measured 0.27, 0.28, 0.73 on the others).  Truth 9's 1 s loop is flagged, honestly: M2 is held by
+    # the F-test at the paper's 2.17 kg (truth 2.44 kg, close by chance) and one period does not tell it:
+    # 1.58x the noise at 3 Hz, M2 the largest share; the study's 2 s loop: 0.61, not flagged
+    assert r["undetermined"] == (i == 9), r["response_ratio"]
     if i == 9:  # found by the v_st profile: its curve-free fit did not converge from the data-based starts
         assert any("v_st profile" in n and n.endswith("kept") for n in r["notes"]), r["notes"]
 
@@ -80,22 +86,31 @@ def test_step_alone_reaches_what_the_step_carries(truths):
     wrong = [(e["name"], round(e["sigmas"], 1)) for e in r["identifiable"] if e["sigmas"] > SIGMA_TARGET]
     assert not wrong, wrong
     assert {"sigma0", "Fs"} <= {e["name"] for e in r["identifiable"]}
+    # 3.07x the floor at 3 Hz: the report says the step does not determine that response
+    assert r["undetermined"] and r["response_ratio"] > 10 * RESPONSE_STD_LIMIT, r["response_ratio"]
 
 
-def test_a_diverged_fit_has_a_report_that_calls_nothing_identifiable(truths):
-    """Truth 0's 0.2 s step alone from the paper's values on their simulation (``start="init"``, no
-    data-based start) diverges; its report through the API (``res.identifiability()``) raised
-    ``LinAlgError: SVD did not converge`` on the diverged point.  (With the data-based start this
-    step now converges: the start of a fast record, :mod:`telemicro_id.equation_error`.)
-    Measured: 7.7 s at load 4."""
-    t = truths[0]
-    with pytest.raises(FitError) as err:
-        fit(records(t, "step", 1.0, 0.2, 100), "slave", paper_parameters("slave"), fix={"K2": t["K2"]},
-            start="init")
-    res = err.value.result
-    assert not res.success
+def test_a_parameter_held_by_the_data_is_not_taken_as_known(truths):
+    """Truth 11's 0.2 s step alone (the study's record): the excitation screen holds Fs -- and with it
+    Fc, the Stribeck shape kept -- at a bad start's 0.1 N (truth 0.45 N).  The report called K' and
+    B2+sigma2 identifiable 23 and 12 sigma off: their intervals were conditional on Fc, which the
+    report left out of the held parameters.  Now the held columns' uncertainty (from the records alone)
+    is in every interval: nothing wrong is called identifiable, K' says it is identifiable only given
+    the held values, and the response at 3 Hz (24.8x the floor) is called undetermined.
+    Measured: 4.7 s; predicted std 138x the noise there."""
+    t = truths[11]
+    res = fit(records(t, "step", 1.0, 0.2, 210), "slave", paper_parameters("slave"), fix={"K2": t["K2"]})
+    assert res.success, res.status
+    ratio = validate(res.params, [validation_record(t, 210, 0.5)])[0]["nrmse"] / \
+        validate(t, [validation_record(t, 210, 0.5)])[0]["nrmse"]
+    assert ratio > 10  # the silent wrong answer of the study: converged, far from the floor
+    assert held_by_decision(res) == ["Fc", "Fs"]
+    wrong = [(e["name"], round(e["sigmas"], 1)) for e in identifiable_errors(res, t) if e["sigmas"] > SIGMA_TARGET]
+    assert not wrong, wrong
     rep = res.identifiability()
-    assert not any(c["identifiable"] for c in rep["columns"])
-    assert not any(a["identifiable"] for a in rep["parameters"].values())
-    assert rep["statement"][0].startswith("no identifiability report: the ")
-    assert res.status in rep["statement"][0]
+    k = rep["parameters"]["K_prime"]
+    assert not k["identifiable"] and "identifiable only given Fc = 0.08, Fs = 0.1" in k["status"], k["status"]
+    undetermined, response_ratio = response_check(res)
+    assert undetermined and response_ratio > 10 * RESPONSE_STD_LIMIT, response_ratio
+    said = [s for s in rep["statement"] if s.startswith("these records do not determine the response")]
+    assert said and "record next: an open-loop sine that slides the stage" in said[0], rep["statement"]

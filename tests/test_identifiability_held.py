@@ -1,0 +1,76 @@
+"""Parameters held by the fit's own decisions are not known (issue 16, items 3 and 5): which ones count
+(:func:`held_by_decision`), and the check of the response at another input
+(:func:`response_uncertainty`) on its edges, without a fit."""
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from telemicro_id.estimation import make_layout
+from telemicro_id.identifiability import (RESPONSE_STD_LIMIT, VALIDATION_FREQUENCY, held_by_decision,
+                                          response_uncertainty, validation_experiment)
+from telemicro_id.parameters import paper_parameters
+from telemicro_id.structure import STRIBECK_GROUP
+from telemicro_id.synth import synth_slave_sine
+
+
+def _result(fix, decisions, given, held_after=(), p=None, experiments=()):
+    p = p or paper_parameters("slave")
+    lay = make_layout(p, fix=fix, tie=[("B2", "sigma2")])
+    if held_after:
+        lay = lay.restrict(held_after)
+    extra = {"decisions": [{"what": w, "fitted": f, "detail": ""} for w, f in decisions]}
+    if given is not None:
+        extra["held_given"] = list(given)
+    return SimpleNamespace(params=p, layout=lay, extra=extra, model="slave", experiments=list(experiments),
+                           abs_eps=1e-10)
+
+
+def test_a_column_held_as_not_excited_holds_every_parameter_it_moved():
+    """Fs held by the excitation screen moves Fc with it (the column Fs keeps Fc/Fs): both are unknown
+    (the study's truth 11 step left Fc out and called K' identifiable 23 sigma off)."""
+    res = _result({"K2": 3e5}, [("Fs", False)], given=["K2"], held_after=("Fs", "Fc"))
+    assert sorted(held_by_decision(res)) == ["Fc", "Fs"]
+    # what the user gave (--fix) is known, whatever the decisions say
+    res = _result({"K2": 3e5, "M2": 2.0}, [("M2", False), ("Fs", False)], given=["K2", "M2"],
+                  held_after=("Fs", "Fc"))
+    assert sorted(held_by_decision(res)) == ["Fc", "Fs"]
+    # the curve held flat: Fc (a drop below Fs); a user-fixed Fc is not added
+    res = _result({"K2": 3e5}, [(STRIBECK_GROUP, False)], given=["K2"], held_after=("v_st",))
+    assert sorted(held_by_decision(res)) == ["Fc", "v_st"]
+    res = _result({"K2": 3e5, "Fc": 7.0}, [(STRIBECK_GROUP, False)], given=["K2", "Fc"], held_after=("v_st",))
+    assert held_by_decision(res) == ["v_st"]
+    # a result without the list (another kind of fit): the single parameters its decisions name
+    res = _result({"K2": 3e5}, [("M2", False), ("sigma1", True)], given=None, held_after=("M2",))
+    assert held_by_decision(res) == ["M2"]
+
+
+def test_the_response_check_at_the_standard_input():
+    p = paper_parameters("slave")
+    rec = synth_slave_sine(p, amplitude=7.0, frequency=5.0, duration=0.06, seed=1)  # its peak at 0.05 s
+    res = _result({"K2": p["K2"]}, [], given=["K2"], experiments=[rec])
+    exp = validation_experiment(res)
+    assert exp.kind == "slave_sine" and np.max(np.abs(exp.voltage)) == pytest.approx(7.0, rel=1e-3)
+    assert exp.name == f"validation_{VALIDATION_FREQUENCY:g}Hz_7V"
+    lay, nf = res.layout, res.layout.nf
+    names = p.names
+    # every column known exactly: the response is determined (std 0)
+    ok = response_uncertainty(res, lay.T, np.zeros((nf, nf)), [], 2e-9)
+    assert ok["determined"] and ok["std_rms"] == 0.0 and ok["limit"] == RESPONSE_STD_LIMIT
+    # K_prime known to 10 % (log std 0.1): the output's std is 10 % of the output where K' acts
+    Ch = np.zeros((nf, nf))
+    j = lay.column_names.index("K_prime")
+    Ch[j, j] = 0.1 ** 2
+    r = response_uncertainty(res, lay.T, Ch, [], 2e-9)
+    assert not r["determined"] and r["ratio"] > 100 and next(iter(r["contributions"])) == "K_prime"
+    assert r["std_rms"] == pytest.approx(r["contributions"]["K_prime"], rel=1e-9)
+    assert "record next:" in r["statement"]
+    # a held parameter whose records say nothing (infinite variance) and which moves this output: unbounded
+    h = names.index("M2")
+    Ch = np.zeros((nf + 1, nf + 1))
+    Ch[nf, nf] = math.inf
+    r = response_uncertainty(res, lay.T, Ch, [h], 2e-9)
+    assert not r["determined"] and r["std_rms"] == math.inf
+    assert "is not bounded, mostly from M2 (held)" in r["statement"]
+    assert "a step (or a faster sine) for the inertia" in r["statement"]
