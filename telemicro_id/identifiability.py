@@ -294,13 +294,13 @@ def _physical_covariance(blocks_h, lay, held: list, prior_rows_h, Ch: np.ndarray
 
 
 def validation_experiment(result):
-    """The standard validation input of :func:`response_uncertainty` as an experiment, its output the
-    fit's simulation from rest; None when the model has no open-loop sine kind."""
+    """The standard validation input of :func:`response_uncertainty` as an experiment (a slave sine, a
+    master response to any voltage); None for a model without such a kind."""
     from telemicro_contract.formats import KINDS
 
     from .experiments import Experiment
 
-    kind = f"{result.model}_sine"
+    kind = {"slave": "slave_sine", "master": "master_response"}.get(result.model)
     if kind not in KINDS:
         return None
     Ts = result.experiments[0].sample_time

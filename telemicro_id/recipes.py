@@ -226,7 +226,8 @@ def format_table(res: FitResult, rep: Mapping) -> str:
         lines.append(f"{n:<10} {res.params[n]:>13.6g} {std:>11} {spec[n].unit:<12} {a['status']}")
     for c in rep["columns"]:
         if "+" in c["name"]:
-            lines.append(f"{c['name']:<10} {c['value']:>13.6g} {c['std']:>11.3g} {spec[c['name'].split('+')[0]].unit:<12} "
+            std = "" if c["std"] is None else f"{c['std']:.3g}"  # None: not determined by these records
+            lines.append(f"{c['name']:<10} {c['value']:>13.6g} {std:>11} {spec[c['name'].split('+')[0]].unit:<12} "
                          f"{'identifiable' if c['identifiable'] else 'poorly determined'} (combination)")
     if "derived" in rep:
         d = rep["derived"]

@@ -74,3 +74,16 @@ def test_the_response_check_at_the_standard_input():
     assert not r["determined"] and r["std_rms"] == math.inf
     assert "is not bounded, mostly from M2 (held)" in r["statement"]
     assert "a step (or a faster sine) for the inertia" in r["statement"]
+
+
+def test_the_table_of_a_combination_the_records_do_not_determine():
+    """`telemicro-id fit slave_step_52V.csv --model slave --fix K2=300000` (the paper's step alone, made by
+    `telemicro-id synth slave_step`) ended in a TypeError traceback after writing its file: B2+sigma2 had
+    no std (not determined), and the table formatted None."""
+    from telemicro_id.recipes import format_table
+
+    p = paper_parameters("slave")
+    rep = {"parameters": {n: {"std": None, "status": "fixed"} for n in p.names},
+           "columns": [{"name": "B2+sigma2", "value": p["B2"] + p["sigma2"], "std": None, "identifiable": False}]}
+    row = format_table(SimpleNamespace(params=p), rep).splitlines()[-1]
+    assert row.split()[:2] == ["B2+sigma2", f"{p['B2'] + p['sigma2']:.6g}"] and "poorly determined (combination)" in row
