@@ -216,7 +216,7 @@ def print_row(i: int, r: dict) -> None:
           f"{r['stribeck']:>8} {r['m2']:>7}  {ident}", flush=True)
     if r["held"]:
         print(f"{'':>13}held: {', '.join(r['held'])}", flush=True)
-    if "response_ratio" in r:
+    if "response_ratio" in r and not math.isnan(r["response_ratio"]):
         print(f"{'':>13}response at the report's validation input: predicted std {r['response_ratio']:.3g}x the noise"
               + (" -- undetermined" if r["undetermined"] else ""), flush=True)
 

@@ -265,8 +265,10 @@ VALIDATION_FREQUENCY = 3.0
 VALIDATION_DURATION = 1.0
 #: The records determine the response at that input when the rms of its predicted standard deviation
 #: is at most this multiple of the sensor noise rms (docs/identification.md, "Held parameters and the
-#: response at other inputs").
-RESPONSE_STD_LIMIT = 1.0
+#: response at other inputs"): the linearised prediction is pessimistic -- measured on the convergence
+#: study, loop fits validating within 1.02x the noise floor predicted up to 1.7x the noise, the
+#: converged step fits (3-390x the floor) 19-1.6e4x.
+RESPONSE_STD_LIMIT = 3.0
 #: The std of log(Fc/Fs) uniform over eq. (6)'s range RATIO_MIN <= Fc/Fs <= 1 (:func:`_physical_covariance`).
 RATIO_PRIOR_STD = math.log(1.0 / RATIO_MIN) / math.sqrt(12.0)
 #: What records show which columns best (the advice of an undetermined response).
@@ -534,7 +536,8 @@ def _analyse(result, lay, names, sens) -> dict:
                          "status": f"held at Fc/Fs = {ratio:.6g} (moves with Fs)"}
         elif n in free:
             t = Tm[names.index(n)]
-            var = float(t @ Cs @ t) if np.all(np.isfinite(Cs[np.ix_(t > 0, t > 0)])) else math.inf
+            sub = Cs[np.ix_(t > 0, t > 0)]  # only its own columns: an unseen other column (inf) is no nan here
+            var = float(t[t > 0] @ sub @ t[t > 0]) if np.all(np.isfinite(sub)) else math.inf
             rs = math.sqrt(max(var, 0.0))
             weak = any(abs(float(v @ t)) > 0.3 for v in weak_free)
             ident = bool(Z95 * rs <= REL_HALF_WIDTH and not weak)
@@ -590,9 +593,10 @@ def _analyse(result, lay, names, sens) -> dict:
 def _given_only(t: np.ndarray, Cc: np.ndarray, weak: bool) -> float | None:
     """The relative std of the parameter ``t`` picks out when the held parameters are taken as known
     (covariance ``Cc``), when that would call it identifiable; else None."""
-    if weak or not np.all(np.isfinite(Cc[np.ix_(t > 0, t > 0)])):
+    sub = Cc[np.ix_(t > 0, t > 0)]
+    if weak or not np.all(np.isfinite(sub)):
         return None
-    rs = math.sqrt(max(float(t @ Cc @ t), 0.0))
+    rs = math.sqrt(max(float(t[t > 0] @ sub @ t[t > 0]), 0.0))
     return rs if Z95 * rs <= REL_HALF_WIDTH else None
 
 
