@@ -231,7 +231,7 @@ def held_by_decision(result) -> list[str]:
     result : FitResult
         A fit of :func:`telemicro_id.estimation.fit`.
     """
-    from .structure import STRIBECK_GROUP
+    from .layout import STRIBECK_GROUP
 
     names = result.params.names
     fixed = set(result.layout.fixed)

@@ -26,13 +26,15 @@ from telemicro_contract.parameters import SLAVE_FORCE_SCALE  # only ratios ident
 
 from .parameters import SPECS, ParameterError, ParameterSet
 
-__all__ = ["SLAVE_FORCE_SCALE", "DEFAULT_SPAN", "RATIO_MIN", "Column", "ParameterLayout", "make_layout"]
+__all__ = ["SLAVE_FORCE_SCALE", "DEFAULT_SPAN", "RATIO_MIN", "STRIBECK_GROUP", "Column", "ParameterLayout", "make_layout"]
 
 #: Default log-bounds of a free parameter around its starting value: a factor of 1e6 either way.
 DEFAULT_SPAN = 1e6
 
 #: Smallest Stribeck ratio Fc/Fs a fit may reach (eq. (6) needs Fc > 0).
 RATIO_MIN = 1e-3
+#: The name of the Stribeck curve's columns (Fc/Fs, v_st) as one group in the structure decisions.
+STRIBECK_GROUP = "Stribeck curve (Fc/Fs, v_st)"
 
 
 @dataclass(frozen=True)

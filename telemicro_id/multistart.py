@@ -1,5 +1,4 @@
-"""Multi-start output-error fits, the best linear comparison model, and the harmonic floors
-that bound what the slave model (5)-(6) can reach on a sine record.
+"""Multi-start output-error fits and the best linear comparison model.
 
 * :func:`multistart_fit` -- :func:`telemicro_id.estimation.fit` (which decides the structure
   and starts from the data), then a global phase: starts spread around its answer
@@ -8,10 +7,9 @@ that bound what the slave model (5)-(6) can reach on a sine record.
 * :func:`lugre_starts` -- start values spread log-uniformly over a given box (blind starts);
 * :func:`linear_fit` -- the slave without hysteresis (sigma0 -> 0, sigma1 = sigma2 = 0:
   M2 q'' + B2 q' + K2 q = K' v), fitted the same way (same records, offset, K2);
-* :func:`harmonic_floor` -- the least-squares NRMSE of the best periodic output made of chosen
-  harmonics of the input's frequency.  On a pure sine input (offset + sine) any linear model
-  reaches at best the floor of harmonic 1, and the LuGre slave (5)-(6) at best that of the odd
-  harmonics (the symmetry argument is in its docstring).
+* :func:`harmonic_floor`, :func:`input_frequency`, :func:`periodic_share` -- the harmonic floors
+  that bound what the slave model (5)-(6) can reach on a sine record, from
+  :mod:`telemicro_id.quality` (importable from here as before).
 """
 from __future__ import annotations
 
@@ -25,6 +23,7 @@ import numpy as np
 from .estimation import SLAVE_FORCE_SCALE, FitResult, fit
 from .experiments import Experiment
 from .parameters import ParameterError, ParameterSet
+from .quality import harmonic_floor, input_frequency, periodic_share  # noqa: F401 (re-exported)
 from .simulate import nrmse, simulate_experiment
 
 __all__ = ["SPREAD", "START_MAX_ITER", "spread_starts", "lugre_starts", "multistart_fit", "linear_fit",
@@ -265,7 +264,7 @@ def multistart_fit(experiments: Sequence[Experiment], init: ParameterSet, starts
                                     max_iter=fit_kw.get("max_iter", 300), label="global phase, full rate",
                                     hessian="gauss-newton")
             if cand.success and cand.extra["data_cost"] < first.extra["data_cost"]:
-                from .estimation import fit_quality
+                from .quality import fit_quality
 
                 cand.notes = list(first.notes)
                 cand.extra.update({k: v for k, v in first.extra.items() if k not in cand.extra})
@@ -308,104 +307,6 @@ def linear_fit(experiments: Sequence[Experiment], init: ParameterSet, starts: in
     if base["B2"] <= 0:
         base = base.replace(B2=1e3)
     return multistart_fit(experiments, base, starts, fix=fx, stream=stream, **fit_kw)
-
-
-def input_frequency(exp: Experiment) -> float:
-    """Frequency [Hz] of a sine input: the peak of the voltage's spectrum, refined by a
-    bounded scalar least-squares sine fit around it (to 1e-9 Hz).
-
-    Parameters
-    ----------
-    exp : Experiment
-        A record with a sine voltage.
-    """
-    from scipy.optimize import minimize_scalar
-
-    v = exp.voltage - exp.voltage.mean()
-    if np.ptp(v) == 0:
-        raise ParameterError(f"{exp.path or exp.name}: constant voltage, no input frequency")
-    f = np.fft.rfftfreq(len(v), exp.sample_time)
-    k = int(np.argmax(np.abs(np.fft.rfft(v))[1:])) + 1
-    t = exp.time
-
-    def misfit(fr):
-        A = np.column_stack([np.ones_like(t), np.sin(2 * np.pi * fr * t), np.cos(2 * np.pi * fr * t)])
-        c, *_ = np.linalg.lstsq(A, exp.voltage, rcond=None)
-        return float(np.sum((A @ c - exp.voltage) ** 2))
-    lo, hi = f[max(k - 1, 1)], f[min(k + 1, len(f) - 1)]
-    return float(minimize_scalar(misfit, bounds=(lo, hi), method="bounded",
-                                 options={"xatol": 1e-9}).x)
-
-
-def harmonic_floor(exp: Experiment, harmonics: Sequence[int], window: tuple[float, float] | None = None,
-                   frequency: float | None = None) -> float:
-    """Smallest NRMSE of ``offset + sum_h (a_h sin + b_h cos)(2 pi h f t)`` on ``window``.
-
-    A lower bound for every model whose periodic response to the record's sine contains only
-    ``harmonics``: with ``[1]`` every linear time-invariant model (of any order); with the
-    odd harmonics the LuGre slave (5)-(6): (5)-(6) are odd in (q, z, v) and F depends on q
-    only through q2dot, so the response to ``v0 + a sin(wt)`` is a constant plus a
-    half-wave-antisymmetric part, q~(t + T/2) = -q~(t), which has odd harmonics only.
-
-    Parameters
-    ----------
-    exp : Experiment
-        A sine record.
-    harmonics : sequence of int
-        Harmonics of the input frequency allowed.
-    window : (float, float), optional
-        Time window scored [s].
-    frequency : float, optional
-        Input frequency [Hz] (default :func:`input_frequency`).
-    """
-    f = frequency if frequency is not None else input_frequency(exp)
-    m = np.ones(len(exp), bool) if window is None else (exp.time >= window[0]) & (exp.time < window[1])
-    if m.sum() < 2 * len(harmonics) + 2:
-        raise ParameterError(f"{exp.path or exp.name}: window {window} holds too few samples")
-    t, y = exp.time[m], exp.measurement[m]
-    cols = [np.ones_like(t)]
-    for h in harmonics:
-        cols += [np.sin(2 * np.pi * h * f * t), np.cos(2 * np.pi * h * f * t)]
-    A = np.column_stack(cols)
-    c, *_ = np.linalg.lstsq(A, y, rcond=None)
-    return nrmse(y, A @ c)
-
-
-def periodic_share(exp: Experiment, residual: np.ndarray, harmonics: int = 20) -> tuple[float, float] | None:
-    """Share of a residual's power at harmonics of a sine input: ``(all harmonics, even ones)``.
-
-    None when the input is not a sine (its voltage is not within 10 % rms of one sinusoid):
-    a residual that repeats with the input is a model error the structure cannot remove,
-    and its even part is what the odd model (5)-(6) cannot produce (see :func:`harmonic_floor`).
-
-    Parameters
-    ----------
-    exp : Experiment
-        The record.
-    residual : numpy.ndarray
-        Its residual [unit of the output].
-    harmonics : int, optional
-        Harmonics considered.
-    """
-    v = exp.voltage - exp.voltage.mean()
-    if len(v) < 8 or np.ptp(v) == 0:
-        return None
-    f = input_frequency(exp)
-    t = exp.time
-    A1 = np.column_stack([np.sin(2 * np.pi * f * t), np.cos(2 * np.pi * f * t)])
-    c, *_ = np.linalg.lstsq(A1, v, rcond=None)
-    if np.linalg.norm(v - A1 @ c) > 0.1 * np.linalg.norm(v) or f * exp.duration < 2:
-        return None
-    r = np.asarray(residual, float) - np.mean(residual)
-    den = float(r @ r)
-    if den == 0:
-        return None
-
-    def share(hs):
-        A = np.column_stack([g(2 * np.pi * h * f * t) for h in hs for g in (np.sin, np.cos)])
-        c, *_ = np.linalg.lstsq(A, r, rcond=None)
-        return float(np.sum((A @ c) ** 2)) / den
-    return share(range(1, harmonics + 1)), share(range(2, harmonics + 1, 2))
 
 
 def rescale(res: FitResult, rep: dict, name: str, value: float) -> float:

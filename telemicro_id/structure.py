@@ -14,18 +14,28 @@ Three kinds of decision, each printed by ``telemicro-id fit`` as a note:
   an F-test of the two fits' costs at level ``F_TEST_LEVEL``, with the effective number of
   samples of coloured residuals (lag-1 autocorrelation rho: N (1 - rho)/(1 + rho)), so that
   a misfit the model structure cannot remove does not pass for information.
+
+The decision procedure of :func:`telemicro_id.estimation.fit`, before any full-rate solve:
+:func:`_excited_at` and :func:`_stribeck_excited` (what the records excite, at the starts),
+and :func:`_decide_structure` -- every subset of the tested groups fitted on the decimated
+records (:func:`telemicro_id.starts._fit_from`), a curve-free fit that ends flat over the
+records started again from a profile over v_st (:func:`_vst_profile`), then backward
+elimination by :func:`_test`.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Mapping, Sequence
 
 import numpy as np
 from scipy.stats import f as f_dist
 
-from .layout import SLAVE_FORCE_SCALE
+from .layout import SLAVE_FORCE_SCALE, STRIBECK_GROUP, ParameterLayout, make_layout
 from .parameters import ParameterError, ParameterSet
+from .quality import _residuals
+from .shooting import NEAR_NOISE_COST, FitResult, output_error_fit
+from .starts import _TRIED, FALLBACK_DEFECT, START_TRIES, _fallback_key, _fit_from, _Start, _usable, _warm
 
 __all__ = ["UNSEEN_STD", "F_TEST_LEVEL", "STRIBECK_GROUP", "Decision",
            "held_by_structure", "unexcited", "effective_samples",
@@ -36,8 +46,6 @@ __all__ = ["UNSEEN_STD", "F_TEST_LEVEL", "STRIBECK_GROUP", "Decision",
 UNSEEN_STD = 3.0
 #: Level of the F-test that decides whether a group of parameters is fitted.
 F_TEST_LEVEL = 1e-3
-#: The name of the Stribeck group (Fc/Fs, v_st) in the structure decisions.
-STRIBECK_GROUP = "Stribeck curve (Fc/Fs, v_st)"
 
 
 @dataclass(frozen=True)
@@ -187,3 +195,441 @@ def f_test(cost_null: float, cost_alt: float, k: int, n_eff: float) -> tuple[flo
     F = n_eff * (cost_null - cost_alt) / (k * cost_alt)
     thr = float(f_dist.ppf(1.0 - F_TEST_LEVEL, k, max(n_eff - k, 1.0)))
     return float(F), thr, bool(F > thr)
+
+
+#: Stages of a structure test stop after this many iterations (a test compares costs; the
+#: chosen structure is refined at full rate afterwards).
+TEST_MAX_ITER = 40
+#: Ratio Fc/Fs held when the records show no Stribeck effect: the curve flat at Fs, eq. (6).
+FLAT_RATIO = 1.0
+#: The label of a start at a fit of another structure (see _decide_structure).
+WARM_LABEL = "a fit of another structure"
+#: The v_st profile of the curve-free fit's start (:func:`_vst_profile`): v_st held at these factors of
+#: the records' peak |q2dot| in turn (the Stribeck drop inside, at and beyond the recorded velocities).
+VST_PROFILE = tuple(float(f) for f in np.logspace(-1.0, 1.0, 5))
+#: Iterations of one point of the v_st profile (a start is searched, the free fit refines it).
+VST_PROFILE_ITER = 30
+#: The label of the v_st profile's start.
+PROFILE_LABEL = "the v_st profile's best point"
+
+
+def _record_velocities(coarse) -> tuple[float, float]:
+    """Smallest and largest of the records' peak smoothed |q2dot| [m/s]."""
+    from .records import velocity
+
+    v = [float(np.max(np.abs(velocity(e.measurement, e.sample_time)))) for e in coarse]
+    return min(v), max(v)
+
+
+def _factor(std: float) -> str:
+    """The factor exp(1.96 std) of a log-scale 95 % interval, as text ("> 1e300" when it overflows)."""
+    return f"{math.exp(1.96 * std):.3g}" if 1.96 * std < 690 else "> 1e300"
+
+
+def _excited_at(current: ParameterLayout, starts, coarse, offs, abs_eps, protect) -> set:
+    """The columns the records would excite at the given start (on its simulation), if any."""
+    from .records import make_record
+
+    given = next((st for st in starts if st.states is None), None)
+    if given is None:
+        return set()
+    lay = current.rebase(given.params.replace(**{n: current.reference[n] for n in current.fixed}))
+    try:
+        recs = [make_record("slave", e, lay.reference, o, abs_eps) for e, o in zip(coarse, offs)]
+        from .identifiability import predicted_std
+
+        std = predicted_std(lay, recs, offs)
+    except (RuntimeError, ValueError, FloatingPointError):
+        return set()
+    return {c.name for c, sd in zip(lay.columns, std) if sd <= UNSEEN_STD and c.name not in protect}
+
+
+def _stribeck_excited(current: ParameterLayout, starts, coarse, offs, abs_eps, stribeck, structure, decisions):
+    """Whether the records can see a Stribeck drop at all: the predicted intervals of Fc/Fs and v_st
+    at the best data-based candidate with a drop, along its measured path.  When either would span
+    more than a factor exp(1.96 UNSEEN_STD) the curve is held flat (Fc = Fs) before any solve --
+    measured on the paper's 1 Hz loop (v_st = 45 m/s, the curve flat over |q2dot| < 4e-5 m/s): the
+    fits with the curve free ended out of iterations or diverging, 6 s of a 14 s fit."""
+    from .identifiability import predicted_std
+    from .records import make_record
+
+    if not (stribeck == "auto" and structure == "auto" and current.column("Fc/Fs") is not None
+            and "v_st" in current.free):
+        return current, starts
+    drops = [st for st in starts if st.states is not None and not st.flat][:3]
+    if not drops:
+        return current, starts
+    seen = []
+    for st in drops:  # the candidate whose drop the records would see best
+        lay = current.rebase(st.params)
+        recs = [make_record("slave", e, st.params, o, abs_eps, states=X) for e, o, X in zip(coarse, offs, st.states)]
+        std = dict(zip(lay.column_names, predicted_std(lay, recs, offs)))
+        seen.append((max(std["Fc/Fs"], std["v_st"]), st, std))
+    sd, drop, std = min(seen, key=lambda t: t[0])
+    if not sd > UNSEEN_STD:
+        return current, starts
+    vmax = _record_velocities(coarse)[1]
+    decisions.append(Decision(STRIBECK_GROUP, False,
+                              f"not excited by these records: at the data-based candidate with a drop the records see best "
+                              f"(Fc/Fs = {drop.params['Fc'] / drop.params['Fs']:.2g}, v_st = {drop.params['v_st']:.3g} "
+                              f"m/s) the 95 % interval of Fc/Fs would span a factor {_factor(std['Fc/Fs'])} "
+                              f"and of v_st {_factor(std['v_st'])} either way; held flat at Fc = Fs "
+                              f"(|q2dot| <= {vmax:.3g} m/s; faster motion would show a drop)"))
+    return _flat_starts(current, starts)
+
+
+def _flat_starts(current: ParameterLayout, starts) -> tuple:
+    """The layout and starts with the Stribeck curve held flat: the data-based candidates of a flat
+    curve stay, the given start is made flat; the candidates with a drop go (their measured-path
+    states carry that drop)."""
+    flat = [replace(st, params=st.params.replace(Fc=st.params["Fs"]), flat=True) for st in starts
+            if st.flat or st.states is None] or [replace(starts[0], flat=True)]
+    return _stribeck_flat(current, current.reference), flat
+
+
+def _stribeck_flat(layout: ParameterLayout, params: ParameterSet) -> ParameterLayout:
+    """The layout with the Stribeck curve flat: Fc = Fs (the ratio held at 1), v_st held, eq. (6)."""
+    p = params.replace(Fc=FLAT_RATIO * params["Fs"])
+    fix = {n: p[n] for n in layout.fixed}
+    fix["v_st"] = p["v_st"]
+    free = [n for n in layout.free if n != "v_st"]
+    tie = [c.parameters for c in layout.columns if c.is_sum]
+    s = layout.s_of(p)
+    bounds = {c.name: (p[c.name] * math.exp(lo), p[c.name] * math.exp(hi))
+              for c, lo, hi in zip(layout.columns, layout.lower - s, layout.upper - s)
+              if not c.is_sum and not c.is_ratio and c.name != "Fs"}
+    return make_layout(p, fix, tie, bounds, free, hold_ratio="Fc" in free)
+
+
+def _held(lay: ParameterLayout, name: str) -> ParameterLayout:
+    """``lay`` with the single-parameter column ``name`` held at its reference value (the other
+    columns and their bounds as they are: a start on a bound stays a valid start)."""
+    keep = [j for j, c in enumerate(lay.columns) if c.name != name]
+    return ParameterLayout(lay.model, lay.reference, tuple(lay.columns[j] for j in keep), lay.lower[keep],
+                           lay.upper[keep])
+
+
+def _bounded(lay: ParameterLayout, name: str, box: tuple | None) -> ParameterLayout:
+    """``lay`` with column ``name`` kept inside ``box`` = (lo, hi) [its unit] as well (its reference
+    moved inside first); unchanged when ``box`` is None or the column is not free."""
+    c = lay.column(name)
+    if box is None or c is None:
+        return lay
+    v = c.value(lay.reference)
+    if not box[0] <= v <= box[1]:
+        lay = lay.rebase(lay.reference.replace(**{name: float(np.clip(v, *box))}))
+        v = c.value(lay.reference)
+    j = lay.column_names.index(name)
+    lower, upper = lay.lower.copy(), lay.upper.copy()
+    lower[j] = max(lower[j], math.log(box[0] / v))
+    upper[j] = min(upper[j], math.log(box[1] / v))
+    return ParameterLayout(lay.model, lay.reference, lay.columns, lower, upper)
+
+
+def _curve_flat(p: ParameterSet) -> bool:
+    """Fc/Fs on 1 (within 1 %): v_st has no effect, eq. (6)."""
+    return bool(p["Fc"] >= 0.99 * p["Fs"])
+
+
+def _flat_over(res: FitResult | None, vmax: float) -> bool:
+    """No usable curve-free fit, or one whose Stribeck curve is flat over the records (Fc/Fs on 1,
+    or v_st outside the :data:`VST_PROFILE` range of the peak |q2dot| ``vmax``): the flat valley,
+    where the F-test against the held curve sees F = 0 whatever the records show."""
+    if res is None:
+        return True
+    p = res.params
+    return bool(_curve_flat(p) or not VST_PROFILE[0] * vmax <= p["v_st"] <= VST_PROFILE[-1] * vmax)
+
+
+def _vst_profile(start: _Start, layout_of, coarse, common, vmax: float, stages: list):
+    """The start of the curve-free fit: a profile of the misfit over v_st (eq. (6)).
+
+    The decimated fit with v_st HELD at each of :data:`VST_PROFILE` x ``vmax`` (the records' peak
+    |q2dot|) in turn, Fc/Fs and the rest free, each warm from the one before (from ``start``, the
+    data-based candidate with a drop, when the one before went flat: Fc/Fs on 1, where v_st has
+    no effect); ``(the best point as a start, (lo, hi) the v_st bracket of its grid neighbours
+    [m/s], its note, its fit when usable else None)``, or None when no point reached a feasible answer.  Without it the
+    curve-free fit of a loop whose drop lies near its peak velocity slid into the flat valley (v_st
+    far above or below the recorded velocities, F = 0 against the held curve) or stalled there,
+    measured on convergence-study truths 1, 2, 9; the bracket keeps the free fit out of it."""
+    grid = [f * vmax for f in VST_PROFILE]
+    prev, pts = None, []
+    for v in grid:
+        src = prev if prev is not None and not _curve_flat(prev.params) else None
+        p = (src.params if src is not None else start.params).replace(v_st=v)
+        states = [np.asarray(X) for X in src.states] if src is not None else (
+            [np.asarray(X) for X in prev.states] if prev is not None else start.states)
+        lay = _held(layout_of(p), "v_st")
+        r = output_error_fit(coarse, lay, states=states, max_iter=VST_PROFILE_ITER, label=f"v_st profile, "
+                             f"v_st = {v:.3g} m/s held", hessian="gauss-newton", watch=("Fc/Fs",), stall=True,
+                             biases=(src or start).biases, **common)
+        stages += r.stages
+        ok = math.isfinite(r.extra["data_cost"]) and r.extra.get("max_defect", math.inf) <= FALLBACK_DEFECT
+        pts.append((r.extra["data_cost"] if ok else math.inf, v, r))
+        if ok:
+            prev = r
+    k = int(np.argmin([c for c, _, _ in pts]))
+    if not math.isfinite(pts[k][0]):
+        return None
+    step = grid[1] / grid[0]
+    lo = grid[k - 1] if k > 0 else grid[0] / step
+    hi = grid[k + 1] if k + 1 < len(grid) else grid[-1] * step
+    best = pts[k][2]
+    p = best.params
+    note = (f"v_st profile of the curve-free fit's start (v_st held at {', '.join(f'{v:.3g}' for v in grid)} m/s, "
+            f"{VST_PROFILE[0]:g}-{VST_PROFILE[-1]:g}x the peak |q2dot|; misfit "
+            f"{', '.join(f'{c:.5g}' for c, _, _ in pts)}): best v_st = {pts[k][1]:.3g} m/s, Fc/Fs = "
+            f"{p['Fc'] / p['Fs']:.3g}; the curve-free fits keep v_st in {lo:.3g} ... {hi:.3g} m/s (its grid "
+            "neighbours: beyond them the curve is flat over the records, a valley the F-test cannot see past)")
+    st = _Start(PROFILE_LABEL, p, [np.asarray(X) for X in best.states], False, "gauss-newton",
+                biases=list(best.biases) or None)
+    return st, (lo, hi), note, (best if _usable(best) else None)
+
+
+def _profiled(res, start: _Start, layout_of, coarse, common, hessian, max_iter, label, stages, vmax, box, notes):
+    """The curve-free fit ``res`` that ended flat (:func:`_flat_over`) redone from the v_st profile's
+    best point (:func:`_vst_profile`), v_st kept in its bracket (set in ``box`` for the other
+    curve-free fits; the profile runs once per fit).  When that free fit does not converge, the
+    profile's best point stands for it (a converged fit with v_st held at a grid point: its misfit
+    is an upper bound of the curve-free one's, so its F-test against the held curve is
+    conservative).  The better of that and ``res`` is kept (``box`` cleared when it is ``res``)."""
+    box["profiled"] = True
+    prof = _vst_profile(start, layout_of, coarse, common, vmax, stages)
+    if prof is None:
+        notes.append("the curve-free fit ended flat over the records; a v_st profile found no feasible point")
+        return res
+    box["v_st"] = prof[1]
+    r = _fit_from([prof[0]], layout_of, coarse, common, hessian, max_iter, label, stages, tries=1)
+    got = "did not converge" if r is None else f"misfit {r.extra['data_cost']:.5g}"
+    if r is None and prof[3] is not None:
+        r = prof[3]
+        r.extra["layout_of"] = layout_of
+        got += "; the profile's best point (converged, v_st held) stands for it"
+    keep = r is not None and (res is None or r.extra["data_cost"] <= res.extra["data_cost"])
+    why = ("the curve-free fit " + ("did not converge" if res is None else
+           f"ended flat (Fc/Fs = {res.params['Fc'] / res.params['Fs']:.3g}, v_st = {res.params['v_st']:.3g} m/s, "
+           f"misfit {res.extra['data_cost']:.5g})"))
+    notes.append(f"{why}; {prof[2]}; the curve-free fit from there: {got}; "
+                 + ("kept" if keep else "the first one kept, v_st unbounded"))
+    if not keep:
+        del box["v_st"]
+    return r if keep else res
+
+
+def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian, max_iter, stribeck,
+                      structure, priors, init, decisions, stages, notes):
+    """Step (4) of :func:`fit`: the decimated fit, its structure chosen among every subset of the
+    tested groups (the Stribeck curve Fc/Fs, v_st; the inertia M2) by backward elimination.
+
+    Every subset is fitted -- the full one first, from the data-based candidates on the measured
+    path; each smaller one from its own candidates and warm from the fits before it (a feasible,
+    converged start) -- and then, from the full model, the group whose F-test against the model
+    without it is least significant is dropped while it is not significant.  Measured: a light
+    stage needs both groups and neither alone fits (a flat curve or the wrong M2 leaves 1e4 x
+    the noise, and extending such a fit one group at a time failed); a misspecified measured
+    record fitted in full slid into wrong basins (M2 in tonnes, v_st -> 1e-7 m/s) where its
+    smaller models converged.  Returns ``(result, layout)`` (result None when nothing converged)."""
+    from itertools import combinations
+
+    # records not decimated (slow sampling, short records) are cheap per iteration: more of them
+    it = min(max_iter, TEST_MAX_ITER if any(c.sample_time < 0.5e-3 for c in coarse) else 2 * TEST_MAX_ITER)
+    vmax = _record_velocities(coarse)[1]
+    S, M = STRIBECK_GROUP, "M2"
+    _TRIED.clear()
+    K = {S: 2, M: 1}
+    groups = []
+    if structure == "auto" and stribeck == "auto" and current.column("Fc/Fs") is not None and "v_st" in current.free:
+        groups.append(S)
+    if structure == "auto" and "M2" in current.free and "M2" not in priors:
+        groups.append(M)
+    flat_always = stribeck == "flat" and current.column("Fc/Fs") is not None
+
+    box: dict = {}  # the v_st bracket of the curve-free fits, from the v_st profile
+
+    def layout(on: frozenset):
+        def of(p):
+            flat = (S in groups and S not in on) or flat_always
+            lay = _stribeck_flat(current, p) if flat else _bounded(current.rebase(p), "v_st", box.get("v_st"))
+            return lay.restrict(["M2"]) if M in groups and M not in on else lay
+        return of
+
+    def data_starts(on: frozenset):
+        """The data-based candidates that suit the structure ``on`` (M2 at its start value when held)."""
+        out = []
+        flat = (S in groups and S not in on) or flat_always
+        for st in starts:
+            if st.states is None or (flat and not st.flat) or (not flat and S in groups and st.flat):
+                continue
+            out.append(replace(st, params=st.params.replace(M2=init["M2"])) if (M in groups and M not in on) else st)
+        return out
+
+    def drop(p: ParameterSet) -> dict:
+        """A flat start's Stribeck curve given a drop where the data-based candidates see one: from the
+        flat valley the curve-free fit stays there (measured on convergence-study truth 11, loop + step
+        from the loop's flat answer: Fc/Fs 0.997, v_st 4e-7 m/s)."""
+        return dict(Fc=0.9 * p["Fs"], v_st=next((c.params["v_st"] for c in starts if not c.flat), vmax))
+
+    def warm(r: FitResult, on: frozenset) -> _Start:
+        ch = {}
+        if M in groups and M not in on:
+            ch["M2"] = init["M2"]
+        if S in groups and S not in on:
+            ch["Fc"] = r.params["Fs"]
+        elif S in groups and r.params["Fc"] >= r.params["Fs"]:
+            ch.update(drop(r.params))
+        return _warm(r, WARM_LABEL, **ch)
+
+    def given(on: frozenset):
+        """The given start adapted to ``on`` (M2 at its start value when held, the curve flat when held)."""
+        out = []
+        for st in starts:
+            if st.states is None:
+                p = st.params
+                if M in groups and M not in on:
+                    p = p.replace(M2=init["M2"])
+                if (S in groups and S not in on) or flat_always:
+                    p = p.replace(Fc=p["Fs"])
+                elif S in groups and p["Fc"] >= p["Fs"]:  # a fit that held the curve
+                    p = p.replace(**drop(p))
+                out.append(replace(st, params=p, flat=p["Fc"] >= p["Fs"]))
+        return out
+
+    given_first = starts[0].states is None  # it simulates better than the data-based candidates
+    subsets = sorted((frozenset(c) for n in range(len(groups), -1, -1) for c in combinations(groups, n)),
+                     key=lambda c: -len(c))
+    fits: dict = {}
+    warmed_from: dict = {}  # the fit each structure was first warm-started from
+    for on in subsets:
+        best_so_far = sorted((r for r in fits.values() if r is not None), key=lambda r: r.extra["data_cost"])[:1]
+        warmed = [warm(r, on) for r in best_so_far]
+        if best_so_far:
+            warmed_from[on] = best_so_far[0]
+        # a nested model starts first from the best fit so far (adapted: a feasible point near its answer)
+        ds = data_starts(on)
+        cands = warmed + (given(on) if given_first else []) + ds[:2]
+        tries = START_TRIES
+        if not on or len(subsets) == 1:  # the smallest model: also on the simulation (a misspecified record)
+            cands += [replace(st, states=None) for st in ds][:1]
+            if not given_first:  # and, last, the given start
+                cands += given(on)
+                tries += 1
+        label = "fit" if len(subsets) == 1 else ("base" if not on else " and ".join(g.split(" (")[0] for g in sorted(on))
+                                                 + " fitted")
+        # a start is tried after another until one ends near the noise; a nested model is only needed
+        # for its misfit, so converging from a fit of another structure (next to its answer) is enough
+        # -- a misspecified subset never ends near the noise
+        enough = None if on == subsets[0] else (lambda r, st: r.success and st.label == WARM_LABEL)
+        fits[on] = _fit_from(cands, layout(on), coarse, common, hessian, it, label, stages, tries=tries,
+                             enough=enough)
+        # one record only: a joint fit starts from the most exciting record's answer, whose own fit ran the
+        # profile (measured on convergence-study truths 0 and 2, loop + step: the joint profile found no
+        # feasible point and cost 5 solves on the longer records, 102 s against 32 s for truth 0); and a
+        # record the model fits near its noise (some sane point within NEAR_NOISE_COST): on a misspecified
+        # one the misfit the model cannot remove decides, not the drop (measured on the demo's piezo-dbo
+        # records: the profile found no feasible point, 20-31 s each at load 8)
+        near = min((r.extra["data_cost"] for r in _TRIED), default=math.inf) <= NEAR_NOISE_COST * len(coarse)
+        if S in on and "profiled" not in box and len(coarse) == 1 and near and _flat_over(fits[on], vmax) and ds:
+            fits[on] = _profiled(fits[on], ds[0], layout(on), coarse, common, hessian, it, label,
+                                 stages, vmax, box, notes)
+    # a larger model none of whose starts converged gets one more, from the best smaller fit (feasible;
+    # freeing a group can only lower its misfit) -- so that its F-test has two converged fits to compare
+    done = [r for r in fits.values() if r is not None]
+    for on in subsets:
+        if fits[on] is None and done:
+            base = min(done, key=lambda r: r.extra["data_cost"])
+            if warmed_from.get(on) is base:  # tried from it already (measured: 47 of 190 iterations repeated)
+                continue
+            fits[on] = _fit_from([warm(base, on)], layout(on), coarse, common, hessian, it,
+                                 ("fit" if len(subsets) == 1 else " and ".join(g.split(" (")[0] for g in sorted(on))
+                                  + " fitted") if on else "base", stages)
+    if not any(fits.values()):
+        if not _TRIED:
+            notes.append("no decimated fit converged from the data-based starts; the full-rate fit starts from "
+                         "the best of them")
+            return None, current
+        r = min(_TRIED, key=_fallback_key)
+        notes.append(f"no structure fit converged within {it} iterations; the final stage goes on from the best "
+                     f"point reached ({r.stages[0]['label']}, misfit {r.extra['data_cost']:.4g}, max|defect| "
+                     f"{r.extra['max_defect']:.2g})")
+        return r, r.extra["layout_of"](r.params)
+    # backward elimination from the best-fitting largest model
+    on = max((o for o in subsets if fits[o] is not None), key=lambda o: (len(o), -fits[o].extra["data_cost"]))
+    last: dict = {}
+    while on:
+        tests = {}
+        for g in on:
+            smaller = on - {g}
+            win, dec = _test(g, fits.get(smaller), fits[on], K[g], _extra(g, fits[on]))
+            F = _f_of(dec)
+            tests[g] = (win, dec, F)
+            last[g] = dec
+        weakest = min(on, key=lambda g: tests[g][2])
+        if tests[weakest][0] or fits.get(on - {weakest}) is None:
+            break
+        on = on - {weakest}
+    for g in groups:
+        dec = last.get(g) or _test(g, fits.get(on), fits.get(on | {g}), K[g],
+                                   _extra(g, fits.get(on | {g})))[1]
+        if g not in on:
+            tail = (f"; held flat at Fc = Fs (no Stribeck drop seen at |q2dot| <= {vmax:.3g} m/s, where eq. (10) "
+                    "then holds for any sigma1; faster motion would show one)" if g == S else
+                    f"; held at {init['M2']:.6g} kg (the start value: freeing it does not lower the misfit beyond "
+                    "noise -- the records show no other inertia; a step shows it best, or give --prior M2=MEAN:STD)")
+            dec = Decision(dec.what, False, dec.detail + tail)
+        else:
+            dec = Decision(dec.what, True, dec.detail)
+        decisions.append(dec)
+    res = fits[on]
+    return res, layout(on)(res.params)
+
+
+def _test(name: str, null: FitResult | None, alt: FitResult | None, k: int, extra: str = ""):
+    """F-test of two decimated fits: (the alternative wins, Decision)."""
+    if alt is None:
+        return False, Decision(name, False, "no fit with it free converged")
+    if null is None:
+        return True, Decision(name, True, "no fit with it held converged")
+    c0, c1 = null.extra["data_cost"], alt.extra["data_cost"]
+    n_eff = effective_samples(_residuals(alt))
+    F, thr, sig = f_test(c0, c1, k, n_eff)
+    detail = (f"F = {F:.3g} against {thr:.3g} at level {F_TEST_LEVEL:g} (misfit {c0:.4g} held, {c1:.4g} free; "
+              f"{n_eff:.0f} effective samples){extra}")
+    edge = _at_bound(alt, GROUP_COLUMNS.get(name, ()))
+    if sig and edge:
+        # an estimate on a bound is no interior optimum: the test's distribution does not apply, and a
+        # model that needs it there is misspecified, not identified (measured on a measured loop:
+        # Fc/Fs ran to 1e-3 and M2 to 583 kg for a 13 % lower misfit, and broke eq. (10) by 9e6 N s/m)
+        return False, Decision(name, False, detail + f"; but {', '.join(edge)} ended on its bound: not kept")
+    return sig, Decision(name, sig, detail)
+
+
+#: The columns of each tested group (their estimates must be interior for the group to be kept).
+GROUP_COLUMNS = {STRIBECK_GROUP: ("Fc/Fs", "v_st"), "M2": ("M2",)}
+
+
+def _at_bound(res: FitResult, columns: Sequence[str]) -> list[str]:
+    """The ``columns`` of a fit whose answer lies on a bound of its layout (within 1 % in log: the
+    statistical stop ends near an active bound, not on it)."""
+    lay = res.layout
+    out = []
+    for j, c in enumerate(lay.columns):
+        if c.name in columns and (res.s[j] <= lay.lower[j] + 1e-2 or res.s[j] >= lay.upper[j] - 1e-2):
+            v = c.value(res.params)
+            out.append(f"{c.name} = {v:.3g}")
+    return out
+
+
+def _extra(group: str, r: FitResult | None) -> str:
+    """The fitted values of a tested group, for its decision's note."""
+    if r is None:
+        return ""
+    if group == "M2":
+        return f"; fitted M2 = {r.params['M2']:.4g} kg"
+    return f"; fitted Fc/Fs = {r.params['Fc'] / r.params['Fs']:.3g}, v_st = {r.params['v_st']:.3g} m/s"
+
+
+def _f_of(dec) -> float:
+    """The F statistic of a decision (inf when the smaller model did not converge, 0 when the larger did not)."""
+    if "F = " in dec.detail:
+        return float(dec.detail.split("F = ")[1].split()[0])
+    return math.inf if dec.fitted else 0.0

@@ -9,6 +9,8 @@ import pytest
 
 import telemicro_id.estimation as est
 import telemicro_id.shooting as shooting
+import telemicro_id.starts as starts
+import telemicro_id.structure as structure
 from telemicro_id.records import make_record
 from telemicro_id.cli import main
 from telemicro_id.experiments import load_experiment
@@ -298,10 +300,10 @@ def test_fallback_start_prefers_a_nearly_feasible_point_to_a_lower_infeasible_mi
     pts = [SimpleNamespace(extra={"data_cost": 7.048, "max_defect": 3.5e-3}),
            SimpleNamespace(extra={"data_cost": 7.1505, "max_defect": 1.3e-6}),
            SimpleNamespace(extra={"data_cost": 30.4, "max_defect": 1e-9})]
-    assert min(pts, key=est._fallback_key) is pts[1]
+    assert min(pts, key=starts._fallback_key) is pts[1]
     far = [SimpleNamespace(extra={"data_cost": 5.0, "max_defect": 1e-1}),
            SimpleNamespace(extra={"data_cost": 9.0, "max_defect": 1e-3})]
-    assert min(far, key=est._fallback_key) is far[0]  # none nearly feasible: the misfit decides
+    assert min(far, key=starts._fallback_key) is far[0]  # none nearly feasible: the misfit decides
 
 
 def test_v_st_bracket_keeps_the_curve_free_fit_out_of_the_flat_valley():
@@ -313,18 +315,18 @@ def test_v_st_bracket_keeps_the_curve_free_fit_out_of_the_flat_valley():
 
     p = paper_parameters("slave").replace(Fc=0.5, Fs=1.0, v_st=0.031)
     lay = est.make_layout(p, fix={"K2": p["K2"]}, bounds={"v_st": (1e-8, 1e-1)})
-    b = est._bounded(lay, "v_st", (1e-5, 1e-4))
+    b = structure._bounded(lay, "v_st", (1e-5, 1e-4))
     j = b.column_names.index("v_st")
     assert b.reference["v_st"] == pytest.approx(1e-4)  # clipped into the bracket
     assert b.reference["v_st"] * math.exp(b.lower[j]) == pytest.approx(1e-5)
     assert b.reference["v_st"] * math.exp(b.upper[j]) == pytest.approx(1e-4)
-    assert est._bounded(lay, "v_st", None) is lay
-    h = est._held(b, "v_st")
+    assert structure._bounded(lay, "v_st", None) is lay
+    h = structure._held(b, "v_st")
     assert "v_st" not in h.column_names and h.nf == b.nf - 1
     assert np.array_equal(h.lower, np.delete(b.lower, j)) and np.array_equal(h.upper, np.delete(b.upper, j))
     fit_at = lambda **kw: SimpleNamespace(params=p.replace(**kw))  # noqa: E731
     vmax = 4e-5
-    assert est._flat_over(fit_at(Fc=0.05, v_st=0.031), vmax)          # v_st 775x the peak: flat
-    assert est._flat_over(fit_at(Fc=1.0, v_st=4e-5), vmax)            # Fc/Fs on 1: flat
-    assert est._flat_over(None, vmax)                                 # no curve-free fit converged
-    assert not est._flat_over(fit_at(Fc=0.8, v_st=1.3e-5), vmax)      # a drop inside the velocities
+    assert structure._flat_over(fit_at(Fc=0.05, v_st=0.031), vmax)          # v_st 775x the peak: flat
+    assert structure._flat_over(fit_at(Fc=1.0, v_st=4e-5), vmax)            # Fc/Fs on 1: flat
+    assert structure._flat_over(None, vmax)                                 # no curve-free fit converged
+    assert not structure._flat_over(fit_at(Fc=0.8, v_st=1.3e-5), vmax)      # a drop inside the velocities
