@@ -11,7 +11,12 @@ For a fitted model (:class:`telemicro_id.estimation.FitResult`) this module comp
 * the Gauss-Newton covariance of the free parameters, ``(J' J)^-1`` with ``J`` the scaled
   sensitivity of the free columns (and the nuisance), from which standard deviations,
   95 % intervals (in log scale, so they stay positive) and correlations follow;
-* residual whiteness (autocorrelation) and cross-correlation with the input.
+* residual whiteness (autocorrelation) and cross-correlation with the input;
+* the parameters the fit held by its own decisions (:func:`held_by_decision`) are not known: their
+  columns are in ``J`` and marginalised out, so no interval is conditional on a value the records
+  could not determine ("identifiable only given X = value" says when it would be);
+* whether the records determine the response at another input (:func:`response_uncertainty`): the
+  predicted output std on a standard validation input against the noise.
 
 A free parameter is called identifiable when its 95 % interval is narrower than
 ``REL_HALF_WIDTH`` (±5 %) of its value; a structurally unidentifiable combination
@@ -26,7 +31,8 @@ import numpy as np
 from .layout import RATIO_MIN
 from .simulate import nrmse
 
-__all__ = ["REL_HALF_WIDTH", "sensitivities", "analyse", "residual_tests"]
+__all__ = ["REL_HALF_WIDTH", "RESPONSE_STD_LIMIT", "sensitivities", "analyse", "residual_tests", "held_by_decision",
+           "response_uncertainty", "validation_experiment"]
 
 #: A free parameter is "identifiable" when its 95 % interval lies within ±5 % of the value.
 REL_HALF_WIDTH = 0.05
@@ -557,7 +563,7 @@ def _analyse(result, lay, names, sens) -> dict:
         elif n in held_std:
             rs = held_std[n]
             params[n] = {"std": None, "ci95": None, "fixed": True, "identifiable": False,
-                         "status": "held by the fit's structure test (" + (
+                         "status": "held by the fit's own decision (its note says why; " + (
                              f"these records alone give ±{100 * Z95 * rs:.3g} %" if math.isfinite(rs) and Z95 * rs < 50
                              else "these records do not determine it") + "; its uncertainty is in the other intervals)"}
         else:

@@ -96,7 +96,7 @@ def test_a_parameter_held_by_the_data_is_not_taken_as_known(truths):
     report left out of the held parameters.  Now the held columns' uncertainty (from the records alone)
     is in every interval: nothing wrong is called identifiable, K' says it is identifiable only given
     the held values, and the response at 3 Hz (24.8x the floor) is called undetermined.
-    Measured: 4.7 s; predicted std 138x the noise there."""
+    Measured: 4.7 s; at the report's 3 Hz input a predicted std 19.4x the noise (limit 3)."""
     t = truths[11]
     res = fit(records(t, "step", 1.0, 0.2, 210), "slave", paper_parameters("slave"), fix={"K2": t["K2"]})
     assert res.success, res.status
