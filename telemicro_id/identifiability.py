@@ -303,7 +303,13 @@ def _physical_covariance(blocks_h, lay, held: list, prior_rows_h, Ch: np.ndarray
 
 def validation_experiment(result):
     """The standard validation input of :func:`response_uncertainty` as an experiment (a slave sine, a
-    master response to any voltage); None for a model without such a kind."""
+    master response to any voltage); None for a model without such a kind.
+
+    Parameters
+    ----------
+    result : FitResult
+        The fit (its model, and its records' sample time and largest |voltage|).
+    """
     from telemicro_contract.formats import KINDS
 
     from .experiments import Experiment
@@ -325,7 +331,27 @@ def response_uncertainty(result, Tm: np.ndarray, Ch: np.ndarray, hidx: list, noi
     predicts, sigma_k^2 = a_k' Ch a_k with a_k the sensitivity of sample k to those columns (from rest,
     no nuisance).  ``determined`` when its rms is at most :data:`RESPONSE_STD_LIMIT` x ``noise_rms``.
 
-    Returns None when there is no validation input for the model."""
+    Parameters
+    ----------
+    result : FitResult
+        The fit.
+    Tm : numpy.ndarray
+        Its layout's map of the free columns to the log-parameters (``layout.T``).
+    Ch : numpy.ndarray
+        Covariance (log scale) of the free columns, then of the held parameters; inf where the
+        records do not determine a direction.
+    hidx : list of int
+        Indices (in the parameter order) of the parameters held by the fit's decisions.
+    noise_rms : float
+        The sensor noise [unit of the output].
+
+    Returns
+    -------
+    dict or None
+        ``input``, ``std_rms``, ``ratio`` (to ``noise_rms``), ``limit``, ``contributions`` (per column:
+        its own share, largest first), ``determined`` and, when not, a ``statement``; None when there is
+        no validation input for the model.
+    """
     from .records import make_record
 
     exp = validation_experiment(result)
