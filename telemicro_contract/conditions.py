@@ -12,6 +12,9 @@ id                    equation     inequality (lhs relation rhs)
 ``slave_passivity``   (10), (14)   B2 + sigma2 >= sigma1 (Fs - Fc)/Fc
 ====================  ===========  ================================================================
 
+and, for a family member, ``actuator_invertible`` (K' + 2 K_quad v > 0 on the voltage range) and
+``spring_monotone`` (K2 + 2 K_pos q > 0 on the stroke).
+
 ``telemicro_design``'s deployment gate shows these very results (checks of the same ids), and a
 fit can call the same function on its estimate.  :func:`compare` is the comparison behind every
 check of the gate: both sides, the relation and a signed margin (positive = holds).
@@ -23,7 +26,7 @@ from dataclasses import dataclass
 from typing import Mapping
 
 __all__ = ["Condition", "compare", "lugre_rho", "element_need", "slave_conditions", "actuator_force",
-           "actuator_invertible", "SLAVE_CONDITION_IDS"]
+           "actuator_invertible", "spring_force", "spring_monotone", "SLAVE_CONDITION_IDS"]
 
 SLAVE_CONDITION_IDS = ("lugre_parameters", "lugre_passivity", "slave_passivity")
 
@@ -258,3 +261,53 @@ def actuator_invertible(p: Mapping[str, float], voltage_range: tuple) -> Conditi
                + ("" if ok else ", inside the range: narrow [options] slave_voltage_min/max to the increasing "
                   "branch or refit K_quad") + ")")
     return compare("actuator_invertible", "(5)", low, ">", 0.0, msg)
+
+
+def spring_force(p: Mapping[str, float], q):
+    """The spring force K2 q (+ K_pos q^2 with the position-quadratic spring) [N] of eq. (5).
+
+    Parameters
+    ----------
+    p : mapping
+        ``K2`` [N/m] (and ``K_pos`` [N/m^2] when present).
+    q : float or array
+        Stage position [m].
+    """
+    return float(p["K2"]) * q + float(p.get("K_pos", 0.0)) * q * q
+
+
+def spring_monotone(p: Mapping[str, float], stroke: tuple) -> Condition:
+    """The spring force is strictly increasing on the stroke, so its storage is convex there.
+
+    s(q) = K2 q + K_pos q^2 has the stiffness s'(q) = K2 + 2 K_pos q, affine in q: it is > 0 on
+    [q_min, q_max] iff it is > 0 at both ends.  Then U(q) = K2 q^2/2 + K_pos q^3/3 (U' = s) is
+    strictly convex on the stroke, and U(q) = q^2 (K2 + 2 K_pos q/3)/2 >= 0 there (K2 + 2 K_pos q/3
+    lies between K2 and K2 + 2 K_pos q, both > 0 when 0 is in the stroke): U is the spring's storage
+    in Theorem 2's argument, which holds as the paper's on the stroke (docs/passivity.md, "The
+    position-quadratic spring").  Without the term
+    it is K2 >= 0 (the paper's spring: any stroke).
+
+    Parameters
+    ----------
+    p : mapping
+        ``K2`` (and ``K_pos``).
+    stroke : (float, float)
+        The positions the stage may take [m], q_min < q_max.
+    """
+    q_lo, q_hi = (float(q) for q in stroke)
+    K2, Kp = float(p["K2"]), float(p.get("K_pos", 0.0))
+    slopes = (K2 + 2.0 * Kp * q_lo, K2 + 2.0 * Kp * q_hi)
+    low = min(slopes)
+    if "K_pos" not in p:
+        return compare("spring_monotone", "(5)", K2, ">=", 0.0,
+                       f"spring force K2 q with K2 = {K2:g} N/m >= 0: monotone on any stroke")
+    bad = q_lo if slopes[0] <= slopes[1] else q_hi
+    ok = low > 0
+    soft = -K2 / (2.0 * Kp) if Kp else None
+    msg = (f"spring force K2 q + K_pos q^2 (K2 = {K2:g} N/m, K_pos = {Kp:g} N/m^2) "
+           + ("is" if ok else "is NOT") + f" strictly increasing on the stroke [{q_lo:g}, {q_hi:g}] m: smallest "
+           f"stiffness K2 + 2 K_pos q = {low:.6g} N/m at q = {bad:g} m must be > 0, or the storage "
+           "U = K2 q^2/2 + K_pos q^3/3 is not convex there and Theorem 2's argument fails (the stiffness "
+           "reaches 0 at " + (f"q = {soft:.6g} m" if soft is not None else "no position")
+           + ("" if ok else ", inside the stroke: narrow [runtime] q2_min/q2_max to where the stiffness is positive or refit K_pos") + ")")
+    return compare("spring_monotone", "(5)", low, ">", 0.0, msg)

@@ -16,7 +16,8 @@ Identifiable combinations of the slave (docs/model_notes.md, "What a fit can ide
 The model family (docs/model_family.md): :class:`SlaveStructure` names a slave with N parallel
 bristle elements (the generalized Maxwell-slip form of LuGre; element 1 is the paper's, element
 i >= 2 adds ``sigma0_i, sigma1_i, Fc_i, Fs_i``, one Stribeck velocity ``v_st`` for all), an
-optional quadratic actuator term ``K_quad`` (force K' v + K_quad v^2) and m creep (Maxwell)
+optional quadratic actuator term ``K_quad`` (force K' v + K_quad v^2), an optional
+position-quadratic spring ``K_pos`` (spring force K2 q + K_pos q^2) and m creep (Maxwell)
 elements ``k_cr_j, tau_cr_j``.  :func:`slave_spec` is its parameter specification and
 :func:`structure_of` reads the structure back from the names of a parameter file, so N = 1 with
 no extra term is exactly :data:`SLAVE_SPEC` and every existing file keeps its meaning.
@@ -42,6 +43,7 @@ __all__ = [
     "SLAVE_FORCE_SCALE",
     "SLAVE_COMBINATIONS",
     "ASYMMETRIES",
+    "SPRINGS",
     "MAX_ELEMENTS",
     "MAX_CREEP",
     "SlaveStructure",
@@ -171,6 +173,10 @@ SLAVE_COMBINATIONS: tuple = (
 #: Forms of the asymmetric (even) actuator term: none, or force K' v + K_quad v^2 (a voltage-
 #: dependent piezo gain; K_quad signed, the controller inverts it on the voltage range).
 ASYMMETRIES = ("none", "quadratic")
+#: Forms of the slave's spring: linear K2 q (the paper's (5)), or K2 q + K_pos q^2 (a stage whose
+#: stiffness K2 + 2 K_pos q changes over the stroke; K_pos signed, the gate checks the stiffness
+#: stays positive on the stroke, docs/model_family.md).
+SPRINGS = ("linear", "quadratic")
 #: Largest number of bristle elements and of creep elements a structure may name.
 MAX_ELEMENTS = 8
 MAX_CREEP = 4
@@ -201,11 +207,14 @@ class SlaveStructure:
     creep : int
         m Maxwell creep elements (spring k_cr_j in series with a damper of time constant
         tau_cr_j) between the stage and the frame.
+    spring : {"linear", "quadratic"}
+        The spring force: K2 q (the paper's), or K2 q + K_pos q^2.
     """
 
     elements: int = 1
     asymmetry: str = "none"
     creep: int = 0
+    spring: str = "linear"
 
     def __post_init__(self) -> None:
         if isinstance(self.elements, bool) or not isinstance(self.elements, int) \
@@ -216,6 +225,8 @@ class SlaveStructure:
             raise ParameterError(f"asymmetry {self.asymmetry!r}: expected one of {list(ASYMMETRIES)}")
         if isinstance(self.creep, bool) or not isinstance(self.creep, int) or not 0 <= self.creep <= MAX_CREEP:
             raise ParameterError(f"number of creep elements {self.creep!r} must be an integer 0 ... {MAX_CREEP}")
+        if self.spring not in SPRINGS:
+            raise ParameterError(f"spring {self.spring!r}: expected one of {list(SPRINGS)}")
 
     @property
     def is_paper(self) -> bool:
@@ -224,8 +235,9 @@ class SlaveStructure:
 
     @property
     def label(self) -> str:
-        """Short name for tables, e.g. ``"N=3 quadratic creep=2"``."""
+        """Short name for tables, e.g. ``"N=3 quadratic spring=quadratic creep=2"``."""
         return (f"N={self.elements}" + (f" {self.asymmetry}" if self.asymmetry != "none" else "")
+                + (f" spring={self.spring}" if self.spring != "linear" else "")
                 + (f" creep={self.creep}" if self.creep else ""))
 
     @property
@@ -254,19 +266,20 @@ class SlaveStructure:
 def slave_spec(structure: SlaveStructure = SlaveStructure()) -> Mapping[str, ParameterSpec]:
     """The slave's parameter specification for a family member; N = 1, no term: :data:`SLAVE_SPEC`.
 
-    Order: the paper's ten, then element 2 ... N, then ``K_quad``, then the creep elements.
+    Order: the paper's ten, then element 2 ... N, then ``K_quad``, then ``K_pos``, then the creep
+    elements (a member without ``K_pos`` keeps the order it always had).
 
     Parameters
     ----------
     structure : SlaveStructure
         The family member.
     """
-    return _slave_spec(structure.elements, structure.asymmetry, structure.creep)
+    return _slave_spec(structure.elements, structure.asymmetry, structure.creep, structure.spring)
 
 
 @lru_cache(maxsize=None)
-def _slave_spec(elements: int, asymmetry: str, creep: int) -> Mapping[str, ParameterSpec]:
-    if (elements, asymmetry, creep) == (1, "none", 0):
+def _slave_spec(elements: int, asymmetry: str, creep: int, spring: str = "linear") -> Mapping[str, ParameterSpec]:
+    if (elements, asymmetry, creep, spring) == (1, "none", 0, "linear"):
         return SLAVE_SPEC
     rows = [tuple(getattr(s, f) for f in ("name", "unit", "bound", "description")) for s in SLAVE_SPEC.values()]
     for i in range(2, elements + 1):
@@ -274,6 +287,9 @@ def _slave_spec(elements: int, asymmetry: str, creep: int) -> Mapping[str, Param
     if asymmetry == "quadratic":
         rows.append(("K_quad", "N/V^2", "finite",
                      "quadratic actuator coefficient: force K' v + K_quad v^2 (the even part of a piezo loop)"))
+    if spring == "quadratic":
+        rows.append(("K_pos", "N/m^2", "finite",
+                     "position-quadratic spring coefficient: spring force K2 q + K_pos q^2 (stiffness K2 + 2 K_pos q)"))
     for j in range(1, creep + 1):
         rows += [(f"k_cr_{j}", "N/m", "nonnegative", f"stiffness of creep (Maxwell) element {j}"),
                  (f"tau_cr_{j}", "s", "positive", f"time constant of creep (Maxwell) element {j}")]
@@ -306,7 +322,8 @@ def structure_of(names, where: str = "") -> SlaveStructure:
     if n > MAX_ELEMENTS or m > MAX_CREEP:
         raise ParameterError(f"slave parameters{place} name {n} bristle elements and {m} creep elements: "
                              f"at most {MAX_ELEMENTS} and {MAX_CREEP}")
-    s = SlaveStructure(n, "quadratic" if "K_quad" in names else "none", m)
+    s = SlaveStructure(n, "quadratic" if "K_quad" in names else "none", m,
+                       "quadratic" if "K_pos" in names else "linear")
     missing = [k for k in s.spec if k not in names]
     if missing:
         raise ParameterError(f"missing slave parameter(s) {missing}{place}: a structure with {s.label} needs "
@@ -330,7 +347,7 @@ def slave_combinations(structure: SlaveStructure = SlaveStructure()) -> tuple:
     if structure.is_paper:
         return SLAVE_COMBINATIONS
     spec = structure.spec
-    scale = tuple(n for n in spec if spec[n].unit in ("kg", "N*s/m", "N/m", "N/V", "N", "N/V^2"))
+    scale = tuple(n for n in spec if spec[n].unit in ("kg", "N*s/m", "N/m", "N/V", "N", "N/V^2", "N/m^2"))
     out = [SLAVE_COMBINATIONS[0],
            Combination("force scale", scale, "scale", SLAVE_COMBINATIONS[1].description
                        + "; every element's and creep element's force coefficient scales along")]

@@ -9,7 +9,8 @@ simulation (:mod:`telemicro_design.closed_loop`).  Per sample it
    signals (first-order, 20 Hz by default, section 10; :mod:`telemicro_design.filters`);
 3. runs a LuGre observer (6) on the *believed* parameters, z+ from the linearly implicit Euler rule
    (exact for (6), which is linear in z; keeps |sigma0*z| <= g), giving F_H^ and
-   K_L^ = F_H^ + K2^*q_L (16) and K_E^ = -M1/(M1 + k_f*M2)*K_L^ (19); for a slave of the model
+   K_L^ = F_H^ + K2^*q_L (16) (+ K_pos^*q_L^2 for a slave with the position-quadratic spring) and
+   K_E^ = -M1/(M1 + k_f*M2)*K_L^ (19); for a slave of the model
    family (docs/model_family.md) one z_i per bristle element (F_H^ summed) and one creep state w_j
    per creep element, driven by the measured q2, whose force joins F_H^;
 4. decomposes velocities and forces with the believed S of (17)-(18)
@@ -246,6 +247,8 @@ def _controller_expressions(meas, state, par, structure: SlaveStructure = SlaveS
     F_L = F1f / k_f + F2f                                          # (16)
     F_E = (F1f * P["M2_hat"] - P["M1_hat"] * F2f) / (P["M1_hat"] + k_f * P["M2_hat"])  # (19)
     K_L = F_H + P["K2_hat"] * q_L                                  # (16)
+    if structure.spring == "quadratic":  # the spring K2 q + K_pos q^2 of a family member, in (16)
+        K_L = K_L + P["K_pos_hat"] * q_L * q_L
     K_E = -d.K_E_factor * K_L                                      # (19)
     ratio = d.M_L / P["M_L_des"]
     mu = ratio - 1.0

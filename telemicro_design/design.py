@@ -179,6 +179,11 @@ class Design:
         src, key = (self.options, "slave_voltage") if self.options["saturation"] else (self.runtime, "slave_voltage")
         return float(src[f"{key}_min"]), float(src[f"{key}_max"])
 
+    def slave_stroke(self) -> tuple:
+        """The slave positions the loop runs on [m]: ``[runtime] q2_min/max``, outside which it latches
+        its safe state (the stroke ``spring_monotone`` of the gate is checked on, docs/passivity.md)."""
+        return float(self.runtime["q2_min"]), float(self.runtime["q2_max"])
+
     @property
     def structure(self) -> SlaveStructure:
         """The slave's family member (docs/model_family.md; the paper's for a paper-layout file)."""
@@ -367,7 +372,7 @@ def _check_limits(options: Mapping, runtime: Mapping, source: str) -> None:
 
 
 #: Every slave name a family member may add to the paper's (docs/model_family.md).
-_FAMILY_NAMES = family_believed_names(SlaveStructure(MAX_ELEMENTS, "quadratic", MAX_CREEP))
+_FAMILY_NAMES = family_believed_names(SlaveStructure(MAX_ELEMENTS, "quadratic", MAX_CREEP, "quadratic"))
 
 
 def _parameter_section(table: dict, model: str, source: str, base: Path | None) -> ParameterSet:

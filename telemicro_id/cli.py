@@ -336,7 +336,7 @@ def _cmd_fit(ns) -> int:
 
 
 def _member_options(ns, model: str):
-    """``--elements / --asymmetry / --creep`` checked (exit 2 on a bad value); None for the paper's
+    """``--elements / --asymmetry / --spring / --creep`` checked (exit 2 on a bad value); None for the paper's
     slave (today's fit, unchanged)."""
     from telemicro_contract.parameters import MAX_CREEP, MAX_ELEMENTS
 
@@ -345,16 +345,17 @@ def _member_options(ns, model: str):
     elements = parse_choice("elements", ns.elements, MAX_ELEMENTS)
     asymmetry = parse_choice("asymmetry", ns.asymmetry, 0, ("none", "quadratic"))
     creep = parse_choice("creep", ns.creep, MAX_CREEP)
-    if (elements, asymmetry, creep) == (1, "none", 0):
+    spring = parse_choice("spring", ns.spring, 0, ("linear", "quadratic"))
+    if (elements, asymmetry, creep, spring) == (1, "none", 0, "linear"):
         return None
     if model != "slave":
-        raise ParameterError("--elements / --asymmetry / --creep choose a slave model family member: they need "
+        raise ParameterError("--elements / --asymmetry / --spring / --creep choose a slave model family member: they need "
                              "slave records (--model slave)")
     for flag, bad in (("--starts", ns.starts > 1), ("--rescale", bool(ns.rescale)), ("--passive", ns.passive)):
         if bad:
             raise ParameterError(f"{flag} applies to the paper's slave fit only: leave it out with "
-                                 "--elements / --asymmetry / --creep")
-    return elements, asymmetry, creep
+                                 "--elements / --asymmetry / --spring / --creep")
+    return elements, asymmetry, creep, spring
 
 
 def _fit_member(exps, init, member, stream, kw, max_iter):
@@ -364,22 +365,24 @@ def _fit_member(exps, init, member, stream, kw, max_iter):
     from .estimation import fit
     from .family import check_size, fit_member, format_selection, select
 
-    elements, asymmetry, creep = member
+    elements, asymmetry, creep, spring = member
 
     def base_fit(records):
         return fit(records, "slave", init, stream=stream, **kw)
 
     largest = SlaveStructure(2 if elements == "auto" else elements, "quadratic" if asymmetry == "auto" else asymmetry,
-                             2 if creep == "auto" else creep)
+                             2 if creep == "auto" else creep, "quadratic" if spring == "auto" else spring)
     check_size(largest, exps, 8)
-    if "auto" in (asymmetry, creep, elements):
-        st, res, rows = select(exps, base_fit, asymmetry, creep, elements, max_iter=max_iter, stream=stream)
+    if "auto" in (asymmetry, creep, elements, spring):
+        st, res, rows = select(exps, base_fit, asymmetry, creep, elements, spring, max_iter=max_iter,
+                               stream=stream)
         print(f"member chosen ({len(rows)} candidates fitted on the first 80 % of each record, scored on the "
               "last 20 %; the lowest BIC within 1 % of the best held-back NRMSE, then refitted on the whole "
               "records):")
         print(format_selection(rows))
         return res
-    return fit_member(base_fit(exps), SlaveStructure(elements, asymmetry, creep), max_iter=max_iter, stream=stream)
+    return fit_member(base_fit(exps), SlaveStructure(elements, asymmetry, creep, spring), max_iter=max_iter,
+                      stream=stream)
 
 
 def _model_of(exps) -> str:
@@ -602,6 +605,10 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--asymmetry", default="none", metavar="none|quadratic|auto",
                    help="slave: the actuator force K'v (none, default) or K'v + K_quad v^2 (quadratic); auto: "
                         "chosen by a held-back window and BIC (the table is printed)")
+    f.add_argument("--spring", default="linear", metavar="linear|quadratic|auto",
+                   help="slave: the spring force K2 q (linear, default: the paper's) or K2 q + K_pos q^2 "
+                        "(quadratic: a stiffness K2 + 2 K_pos q changing over the stroke); auto: chosen by a "
+                        "held-back window and BIC (the table is printed)")
     f.add_argument("--creep", default="none", metavar="none|M|auto",
                    help="slave: M creep (Maxwell) elements k_cr_j, tau_cr_j (tau from a 0.3 ... 10 s grid); "
                         "auto: 0 ... 2 chosen by a held-back window and BIC")

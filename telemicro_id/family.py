@@ -1,12 +1,12 @@
 """Members of the slave model family next to a fitted one (docs/model_family.md).
 
 The family (:class:`telemicro_contract.parameters.SlaveStructure`): N parallel LuGre bristle
-elements (generalized Maxwell-slip), an optional quadratic actuator term K_quad v^2 and m creep
-(Maxwell) elements, all in the one symbolic source :func:`telemicro_id.models.slave_model`.
+elements (generalized Maxwell-slip), an optional quadratic actuator term K_quad v^2, an optional
+position-quadratic spring K_pos q^2 and m creep (Maxwell) elements, all in the one symbolic source :func:`telemicro_id.models.slave_model`.
 
-What is here (tested): the parsing of ``--elements`` / ``--asymmetry`` / ``--creep`` values
+What is here (tested): the parsing of ``--elements`` / ``--asymmetry`` / ``--spring`` / ``--creep`` values
 (:func:`parse_choice`), the refusal of a member too large for the records (:func:`check_size`),
-the fit of a member from the paper's slave fit -- K_quad and creep by linear least squares on the
+the fit of a member from the paper's slave fit -- K_quad, K_pos and creep by linear least squares on the
 output sensitivities (:func:`linear_start`), the boxed output-error NLP from there
 (:func:`refine`, :func:`fit_member`), N >= 2 elements on a ladder of presliding lengths
 (:func:`ladder_lengths`, :func:`ladder_start`, :func:`fit_elements`) -- and ``auto``
@@ -80,7 +80,7 @@ def check_size(structure: SlaveStructure, experiments: Sequence[Experiment], n_b
         The records it would be fitted to.
     n_base : int
         Free columns of the paper's slave on these records; each further element adds 3
-        (sigma0_i, Fc_i, Fs_i), the asymmetric term 1, each creep element 2.
+        (sigma0_i, Fc_i, Fs_i), the asymmetric term 1, the quadratic spring 1, each creep element 2.
 
     Raises
     ------
@@ -88,7 +88,8 @@ def check_size(structure: SlaveStructure, experiments: Sequence[Experiment], n_b
         With the count and what to do.
     """
     n = sum(len(e) for e in experiments)
-    k = n_base + 3 * (structure.elements - 1) + (structure.asymmetry != "none") + 2 * structure.creep
+    k = (n_base + 3 * (structure.elements - 1) + (structure.asymmetry != "none") + (structure.spring != "linear")
+         + 2 * structure.creep)
     if k > n / 10:
         raise ParameterError(f"{structure.label}: {k} free parameters for {n} samples -- too many for these "
                              f"records (at most one per 10 samples): give fewer --elements / --creep or "
@@ -97,7 +98,7 @@ def check_size(structure: SlaveStructure, experiments: Sequence[Experiment], n_b
 
 # ---------------------------------------------------------------------------------------------
 # The fit of a member: the paper's slave first, then the terms that enter the force balance
-# linearly (K_quad v^2, k_cr_j (q - w_j) at a chosen tau_cr_j) by linear least squares on the
+# linearly (K_quad v^2, K_pos q^2, k_cr_j (q - w_j) at a chosen tau_cr_j) by linear least squares on the
 # output's sensitivities, then the output-error NLP from there (docs/model_family.md, "Fit").
 
 #: Log grid of creep time constants [s] the linear start chooses from (issue 15: 0.1 ... 10 s).
@@ -112,19 +113,19 @@ BOX = 10.0
 
 def member_set(base: ParameterSet, structure: SlaveStructure, values: dict | None = None) -> ParameterSet:
     """``base`` (the paper's slave) as the member ``structure`` with the new terms at ``values``
-    (K_quad, k_cr_j default 0, tau_cr_j default :data:`TAU_GRID` in turn).
+    (K_quad, K_pos, k_cr_j default 0, tau_cr_j default :data:`TAU_GRID` in turn).
 
     Parameters
     ----------
     base : ParameterSet
         The paper's ten parameters (a member's further names are ignored).
     structure : SlaveStructure
-        N = 1 with its asymmetric term and creep elements.
+        N = 1 with its asymmetric term, spring and creep elements.
     values : dict, optional
         Values of the new names.
     """
     vals = {n: base[n] for n in SlaveStructure().spec}
-    vals.update({"K_quad": 0.0})
+    vals.update({"K_quad": 0.0, "K_pos": 0.0})
     for j, (k, t) in enumerate(structure.creep_names):
         vals[k], vals[t] = 0.0, TAU_GRID[j % len(TAU_GRID)]
     vals.update(values or {})
@@ -172,13 +173,15 @@ class LinearStart:
 
 
 def linear_start(base, structure: SlaveStructure, taus: Sequence[float] | None = None) -> LinearStart:
-    """Start of a member with K_quad and creep from the paper's slave fit ``base``.
+    """Start of a member with K_quad, K_pos and creep from the paper's slave fit ``base``.
 
-    K_quad v^2 and, at a chosen tau_cr_j, k_cr_j (q2 - w_j) enter the force balance (5')
-    linearly; the fit's free columns move the output smoothly.  The output's sensitivities to
+    K_quad v^2, K_pos q2^2 and, at a chosen tau_cr_j, k_cr_j (q2 - w_j) enter the force balance
+    (5') linearly; the fit's free columns move the output smoothly.  The output's sensitivities to
     all of them (finite differences of the one model's simulation from the fit's initial states)
     give one linear least-squares problem on the fit's residual, noise-normalised per record: its
-    solution is the start (a Gauss-Newton step from the paper's fit, K_quad and k_cr_j from 0).
+    solution is the start (a Gauss-Newton step from the paper's fit, K_quad, K_pos and k_cr_j from
+    0; K_pos's step is 1e-3 K2 over the records' largest |q2|, so the force K_pos q2^2 it adds is
+    1e-3 of the spring's at the end of the stroke).
     Without ``taus`` the creep time constants are the best set of ``structure.creep`` values of
     :data:`TAU_GRID` (up to the records' length) with every k_cr_j >= 0.
 
@@ -201,16 +204,21 @@ def linear_start(base, structure: SlaveStructure, taus: Sequence[float] | None =
     from .shooting import FitError
 
     if structure.elements != 1:
-        raise ParameterError(f"{structure.label}: the linear start adds K_quad and creep to one element only")
+        raise ParameterError(f"{structure.label}: the linear start adds K_quad, K_pos and creep to one element only")
     lay = base.layout
     p0 = lay.values(base.s)
     s0 = np.asarray(base.s, float)
-    plain = SlaveStructure(1, structure.asymmetry, 0)
+    plain = SlaveStructure(1, structure.asymmetry, 0, structure.spring)
     y0 = _outputs(member_set(p0, plain), base, plain)
     noise = base.extra.get("noise") or [1.0] * len(y0)
     ymeas = np.concatenate([e.measurement / s for e, s in zip(base.experiments, noise)])
     stack = lambda ys: np.concatenate([y / s for y, s in zip(ys, noise)])  # noqa: E731
     r = ymeas - stack(y0)
+    if not np.all(np.isfinite(r)):
+        raise FitError(f"{structure.label}: the paper's slave fit simulated from its estimated initial states is not "
+                       f"finite after sample {int(np.argmin(np.isfinite(r)))} (its fit left a state that runs away): "
+                       "no linear start from it; fit the paper's slave alone first (telemicro-id fit without the "
+                       "family options) and check its report")
     cols, names = [], []
     for j, c in enumerate(lay.columns):
         d = np.zeros(lay.nf)
@@ -231,13 +239,20 @@ def linear_start(base, structure: SlaveStructure, taus: Sequence[float] | None =
         dn = _outputs(member_set(p0, plain, {"K_quad": -dq}), base, plain)
         cols.append((stack(up) - stack(dn)) / (2 * dq))
         names.append("K_quad")
+    if structure.spring == "quadratic":
+        qmax = max(float(np.max(np.abs(e.measurement - o))) for e, o in zip(base.experiments, base.offsets))
+        dq = SENS_STEP * p0["K2"] / max(qmax, 1e-300)
+        up = _outputs(member_set(p0, plain, {"K_pos": dq}), base, plain)
+        dn = _outputs(member_set(p0, plain, {"K_pos": -dq}), base, plain)
+        cols.append((stack(up) - stack(dn)) / (2 * dq))
+        names.append("K_pos")
     for e, exp in enumerate(base.experiments):
         if base.extra.get("offset", [True] * len(y0))[e] or base.offsets[e] != 0.0:
             cols.append(np.concatenate([np.full(len(x.measurement), 1.0 / s if i == e else 0.0)
                                         for i, (x, s) in enumerate(zip(base.experiments, noise))]))
             names.append(f"offset {exp.name}")
     m = structure.creep
-    one = SlaveStructure(1, structure.asymmetry, 1)
+    one = SlaveStructure(1, structure.asymmetry, 1, structure.spring)
     longest = max(float(e.time[-1] - e.time[0]) for e in base.experiments)
     grid = tuple(taus) if taus is not None else tuple(t for t in TAU_GRID if t <= longest / 2)
     creep_cols = {}
@@ -268,8 +283,9 @@ def linear_start(base, structure: SlaveStructure, taus: Sequence[float] | None =
     _, ts, th = best
     vals = {}
     pb = lay.values(s0 + np.clip(th[:lay.nf], -np.log(BOX), np.log(BOX)))
-    if structure.asymmetry == "quadratic":
-        vals["K_quad"] = float(th[lay.nf])
+    extra = [n for n in ("K_quad", "K_pos") if n in names]
+    for n in extra:
+        vals[n] = float(th[names.index(n)])
     for j, (k, t) in enumerate(structure.creep_names):
         vals[k], vals[t] = float(th[len(cols) + j]), float(ts[j])
     start = member_set(pb, structure, vals)
@@ -287,11 +303,11 @@ def linear_start(base, structure: SlaveStructure, taus: Sequence[float] | None =
 def refine(base, start: ParameterSet, structure: SlaveStructure, *, max_iter: int = 300,
            hessian: str = "gauss-newton", stream=None):
     """The output-error NLP (:func:`telemicro_id.shooting.output_error_fit`) of the member from
-    its start: the smaller fit's columns plus the member's new ones -- K_quad and k_cr_j (tau_cr_j
+    its start: the smaller fit's columns plus the member's new ones -- K_quad, K_pos and k_cr_j (tau_cr_j
     held), sigma0_i and Fs_i (moving Fc_i; sigma1_i held at 0) of new elements --, every
     column within a factor :data:`BOX` of the start (a trust region by bounds: the lesson of
     docs/model_family.md) and within the base fit's own bounds; k_cr_j > 0 (log scale), K_quad
-    keeps the sign the linear start gave it.
+    and K_pos keep the sign the linear start gave them.
 
     Parameters
     ----------
@@ -317,7 +333,8 @@ def refine(base, start: ParameterSet, structure: SlaveStructure, *, max_iter: in
     lay = base.layout
     cols = list(lay.columns)
     have = set(lay.free)
-    new = ([("K_quad",)] if structure.asymmetry == "quadratic" else []) + [(k,) for k, _ in structure.creep_names]
+    new = (([("K_quad",)] if structure.asymmetry == "quadratic" else [])
+           + ([("K_pos",)] if structure.spring == "quadratic" else []) + [(k,) for k, _ in structure.creep_names])
     for s0, s1, fc, fs in structure.element_names[1:]:  # sigma1_i held at 0: no damping need in (10)
         new += [(s0,), (fs, fc)]
     cols += [Column(n[0], n) for n in new if n[0] not in have and start[n[0]] != 0.0]
@@ -378,7 +395,7 @@ def fit_member(base, structure: SlaveStructure, *, taus: Sequence[float] | None 
         time constants give k_cr_j >= 0.
     """
     if structure.elements != 1:
-        one = fit_member(base, SlaveStructure(1, structure.asymmetry, structure.creep), taus=taus,
+        one = fit_member(base, SlaveStructure(1, structure.asymmetry, structure.creep, structure.spring), taus=taus,
                          max_iter=max_iter, stream=stream)
         return fit_elements(one, structure, max_iter=max_iter, stream=stream)
     if structure.is_paper:
@@ -386,7 +403,7 @@ def fit_member(base, structure: SlaveStructure, *, taus: Sequence[float] | None 
     ls = linear_start(base, structure, taus)
     res = refine(base, ls.params, structure, max_iter=max_iter, stream=stream)
     res.notes = list(base.notes) + [
-        f"{structure.label}: linear start from the paper's slave fit (K_quad, k_cr_j by least squares on the "
+        f"{structure.label}: linear start from the paper's slave fit (K_quad, K_pos, k_cr_j by least squares on the "
         f"output sensitivities, tau_cr = {list(ls.taus)} s; linearised NRMSE "
         + ", ".join(f"{100 * v:.3f} %" for v in ls.nrmse) + "), refined within x" + f"{BOX:g} of it"]
     res.extra["linear_start"] = {"taus": list(ls.taus), "nrmse": ls.nrmse, "rejected": [list(t) for t in ls.rejected]}
@@ -673,10 +690,10 @@ def _refit_on(whole, parts: Sequence[Experiment]):
     return res
 
 
-def candidates(asymmetry, creep, elements=1) -> list:
+def candidates(asymmetry, creep, elements=1, spring="linear") -> list:
     """The members ``auto`` chooses from: every asymmetry of ``asymmetry`` ("auto": none and
-    quadratic) with 0 ... ``creep`` creep elements ("auto": 0 ... 2) and 1 ... ``elements``
-    bristle elements ("auto": 1 and 2).
+    quadratic) and spring of ``spring`` ("auto": linear and quadratic) with 0 ... ``creep`` creep
+    elements ("auto": 0 ... 2) and 1 ... ``elements`` bristle elements ("auto": 1 and 2).
 
     Parameters
     ----------
@@ -686,15 +703,18 @@ def candidates(asymmetry, creep, elements=1) -> list:
         A count or "auto".
     elements : int or str, optional
         A count or "auto".
+    spring : str, optional
+        "linear", "quadratic" or "auto".
     """
     asyms = ["none", "quadratic"] if asymmetry == "auto" else [asymmetry]
+    springs = ["linear", "quadratic"] if spring == "auto" else [spring]
     creeps = range(0, 3) if creep == "auto" else [creep]
     ns = (1, 2) if elements == "auto" else (elements,)
-    return [SlaveStructure(n, a, c) for n in ns for a in asyms for c in creeps]
+    return [SlaveStructure(n, a, c, k) for n in ns for a in asyms for k in springs for c in creeps]
 
 
-def select(experiments: Sequence[Experiment], base_fit, asymmetry, creep, elements=1, *, max_iter: int = 300,
-           stream=None) -> tuple:
+def select(experiments: Sequence[Experiment], base_fit, asymmetry, creep, elements=1, spring="linear", *,
+           max_iter: int = 300, stream=None) -> tuple:
     """``auto``: fit every candidate on the first (1 - :data:`HOLD_BACK`) of each record, score it
     on the rest (held-back NRMSE) and by BIC (the paper's slave of the first parts is one NLP
     from its fit on the whole records, with the same columns: its own staged fit diverged on
@@ -708,7 +728,7 @@ def select(experiments: Sequence[Experiment], base_fit, asymmetry, creep, elemen
         The records.
     base_fit : callable
         ``base_fit(experiments) -> FitResult`` of the paper's slave (the fit's options applied).
-    asymmetry, creep, elements
+    asymmetry, creep, elements, spring
         As given (see :func:`candidates`).
     max_iter : int, optional
         IPOPT iterations per refinement.
@@ -725,9 +745,9 @@ def select(experiments: Sequence[Experiment], base_fit, asymmetry, creep, elemen
     parts = [e.segment(e.time[0], e.time[0] + (1 - HOLD_BACK) * (e.time[-1] - e.time[0])) for e in experiments]
     base = _refit_on(whole, parts)
     rows, ones = [], {}
-    for st in candidates(asymmetry, creep, elements):
+    for st in candidates(asymmetry, creep, elements, spring):
         row = {"member": st.label, "structure": st}
-        key = (st.asymmetry, st.creep)
+        key = (st.asymmetry, st.creep, st.spring)
         try:
             if st.elements == 1 or key not in ones:
                 ones[key] = fit_member(base, SlaveStructure(1, *key), max_iter=max_iter, stream=stream)
@@ -758,11 +778,12 @@ def format_selection(rows: list) -> str:
     rows : list of dict
         From :func:`select`.
     """
-    lines = [f"{'member':<24} {'columns':>7} {'cost':>10} {'held-back NRMSE':>16} {'AIC':>11} {'BIC':>11}  status"]
+    w = max([24] + [len(r["member"]) for r in rows])
+    lines = [f"{'member':<{w}} {'columns':>7} {'cost':>10} {'held-back NRMSE':>16} {'AIC':>11} {'BIC':>11}  status"]
     for r in rows:
         if r["status"] != "converged":
-            lines.append(f"{r['member']:<24} {'':>7} {'':>10} {'':>16} {'':>11} {'':>11}  {r['status']}")
+            lines.append(f"{r['member']:<{w}} {'':>7} {'':>10} {'':>16} {'':>11} {'':>11}  {r['status']}")
             continue
-        lines.append(f"{r['member']:<24} {r['columns']:>7d} {r['cost']:>10.4g} {100 * r['held_back']:>14.3f} % "
+        lines.append(f"{r['member']:<{w}} {r['columns']:>7d} {r['cost']:>10.4g} {100 * r['held_back']:>14.3f} % "
                      f"{r['aic']:>11.1f} {r['bic']:>11.1f}  {'chosen' if r['chosen'] else ''}")
     return "\n".join(lines)

@@ -2,8 +2,8 @@
 
 The slave is a family (docs/model_family.md, :class:`SlaveStructure` of the contract): N parallel
 bristle elements (generalized Maxwell-slip, element i a LuGre (6) with its own sigma0_i, sigma1_i,
-Fc_i, Fs_i and the common v_st), an optional quadratic actuator term and m creep (Maxwell)
-elements; :func:`slave_model` without a structure is the paper's (5)-(6), the very same expression.
+Fc_i, Fs_i and the common v_st), an optional quadratic actuator term, an optional
+position-quadratic spring and m creep (Maxwell) elements; :func:`slave_model` without a structure is the paper's (5)-(6), the very same expression.
 
 These expressions are the single source of truth for the dynamics: the identification fits
 them, the controller and the closed-loop simulator of ``telemicro_design`` reuse them, and
@@ -56,6 +56,7 @@ __all__ = [
     "lugre_force",
     "element_parameters",
     "actuator_force",
+    "spring_force",
     "hysteresis_force",
     "creep_force",
     "smooth_abs",
@@ -206,6 +207,27 @@ def actuator_force(v, p: Mapping, structure: SlaveStructure):
     return p["K_prime"] * v
 
 
+def spring_force(q, p: Mapping, structure: SlaveStructure):
+    """K2 q, or K2 q + K_pos q^2 with the position-quadratic spring, eq. (5).
+
+    The stiffness is K2 + 2 K_pos q (a stiffening stage for K_pos q > 0), the spring's storage
+    U(q) = K2 q^2/2 + K_pos q^3/3; the gate's ``spring_monotone`` checks the stiffness stays
+    positive on the design's stroke (docs/passivity.md).
+
+    Parameters
+    ----------
+    q : casadi.SX or float
+        Stage position q2 [m].
+    p : mapping
+        ``K2`` (and ``K_pos``).
+    structure : SlaveStructure
+        The family member.
+    """
+    if structure.spring == "quadratic":
+        return p["K2"] * q + p["K_pos"] * q * q
+    return p["K2"] * q
+
+
 def creep_force(q, ws, p: Mapping, structure: SlaveStructure):
     """Force of the creep (Maxwell) elements on the stage, sum_j k_cr_j (q2 - w_j), and their w_j'.
 
@@ -240,7 +262,8 @@ def slave_rhs(x, u, p: Mapping, abs_eps: float = 0.0, structure: SlaveStructure 
     """Slave piezo stage, eqs. (5)-(6): M2*q'' + B2*q' + K2*q + F_H = K'*v + F2.
 
     With a family member (docs/model_family.md): F_H summed over the N bristle elements, K' v with
-    the asymmetric term, and the creep elements' force on the left-hand side.
+    the asymmetric term, K2 q with the position-quadratic spring, and the creep elements' force on
+    the left-hand side.
 
     Parameters
     ----------
@@ -266,7 +289,7 @@ def slave_rhs(x, u, p: Mapping, abs_eps: float = 0.0, structure: SlaveStructure 
     v, F2 = u[0], u[1]
     FH = hysteresis_force(qd, zs, p, structure, abs_eps)
     Fcr, wd = creep_force(q, ws, p, structure)
-    qdd = (actuator_force(v, p, structure) + F2 - p["B2"] * qd - p["K2"] * q - FH - Fcr) / p["M2"]
+    qdd = (actuator_force(v, p, structure) + F2 - p["B2"] * qd - spring_force(q, p, structure) - FH - Fcr) / p["M2"]
     zd = [lugre_z_dot(qd, z, e, abs_eps) for z, e in zip(zs, element_parameters(p, structure))]
     return ca.vertcat(qd, qdd, *zd, *wd)
 

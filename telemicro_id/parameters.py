@@ -251,11 +251,11 @@ def spec_of(model: str, names, source: str = "") -> Mapping[str, ParameterSpec]:
     if model != "slave":
         return SPECS[model]
     names = list(names)
-    unknown = [n for n in names if n not in SlaveStructure(MAX_ELEMENTS, "quadratic", MAX_CREEP).spec]
+    unknown = [n for n in names if n not in SlaveStructure(MAX_ELEMENTS, "quadratic", MAX_CREEP, "quadratic").spec]
     if unknown:
         raise ParameterError(f"unknown slave parameter(s) {unknown}{_in(source)}: expected names "
                              f"{list(SLAVE_SPEC)} (plus sigma0_i, sigma1_i, Fc_i, Fs_i for element i >= 2, "
-                             "K_quad, k_cr_j and tau_cr_j: docs/model_family.md)")
+                             "K_quad, K_pos, k_cr_j and tau_cr_j: docs/model_family.md)")
     return structure_of(names, source).spec
 
 

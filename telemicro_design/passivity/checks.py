@@ -16,6 +16,11 @@ id                             equation   inequality (lhs ? rhs)
                                           range (Design.slave_voltage_range), so the
                                           controller's v = phi^-1(u) exists (only for a slave
                                           with the asymmetric term K_quad)
+``spring_monotone``            (5)        K2 + 2 K_pos q > 0 at both ends of the slave's stroke
+                                          (Design.slave_stroke: [runtime] q2_min/max, where
+                                          the loop latches its safe state), so the spring's
+                                          storage K2 q^2/2 + K_pos q^3/3 is convex there (only
+                                          for a slave with the quadratic spring K_pos)
 ``proposition_1``              Prop. 1    gamma < min(2 eps, 2 (Kv/M_E - eps)), i.e.
                                           Kv > (eps + gamma/2) M_E and eps > gamma/2
 ``lyapunov_positive_definite`` (23)       eps^2 M_E < Kp
@@ -27,7 +32,7 @@ id                             equation   inequality (lhs ? rhs)
 ``flywheel_E2``                (48)       M_f x0^2/2 > M_f f_o^2/2 + 2 A_max/(gamma delta_v) V0^(1/2)
 =============================  =========  ==============================================
 
-The first four are the slave's own conditions, evaluated by
+The first five are the slave's own conditions, evaluated by
 :func:`telemicro_contract.conditions.slave_conditions` (the same function a fit can call on its
 estimate); for a slave with N bristle elements (docs/model_family.md) (6) names the tightest
 element and (10) is the sum over the elements, with each element's need in the message.  gamma_max of (25) is the largest gamma with -dV/dt >= gamma V along (24) with
@@ -37,7 +42,7 @@ x = (q_E, q_E'), solved with :func:`scipy.linalg.eigh` (and cross-checked agains
 
 A new check is one function ``(GateInputs) -> Condition`` and one row of :data:`CHECKS`; a function
 that answers None does not apply to the design (``actuator_invertible`` for a slave without the
-asymmetric term).
+asymmetric term, ``spring_monotone`` for one without the quadratic spring).
 """
 from __future__ import annotations
 
@@ -48,7 +53,7 @@ from functools import cached_property
 import numpy as np
 import scipy.linalg
 
-from telemicro_contract.conditions import Condition, compare, lugre_rho, slave_conditions
+from telemicro_contract.conditions import Condition, compare, lugre_rho, slave_conditions, spring_monotone
 from telemicro_contract.errors import SolverError
 
 __all__ = [
@@ -290,8 +295,10 @@ class GateInputs:
 
     @cached_property
     def slave(self) -> dict:
-        """The slave's conditions (6), (10), (14) and ``actuator_invertible`` (5) by id."""
-        return {c.id: c for c in slave_conditions(self.p, self.design.slave_voltage_range())}
+        """The slave's conditions (6), (10), (14), ``actuator_invertible`` and ``spring_monotone`` (5) by id."""
+        out = {c.id: c for c in slave_conditions(self.p, self.design.slave_voltage_range())}
+        out["spring_monotone"] = spring_monotone(self.p, self.design.slave_stroke())
+        return out
 
     @property
     def c(self) -> dict:
@@ -327,6 +334,16 @@ def check_actuator_invertible(x: GateInputs):
     (None).
     """
     return x.slave["actuator_invertible"] if "K_quad" in x.p else None
+
+
+def check_spring_monotone(x: GateInputs):
+    """(5) with the quadratic spring: s(q) = K2 q + K_pos q^2 strictly increasing on the stroke.
+
+    Only for a slave with ``K_pos`` (docs/passivity.md, "The position-quadratic spring"); the
+    paper's spring K2 q is monotone by K2 >= 0, which the parameter file already guarantees, so
+    the row does not apply (None).
+    """
+    return x.slave["spring_monotone"] if "K_pos" in x.p else None
 
 
 def check_proposition_1(x: GateInputs) -> Condition:
@@ -410,6 +427,7 @@ CHECKS = (
     ("lugre_passivity", "(10)", check_lugre_passivity),
     ("slave_passivity", "(10), (14)", _slave_condition("slave_passivity")),
     ("actuator_invertible", "(5)", check_actuator_invertible),
+    ("spring_monotone", "(5)", check_spring_monotone),
     ("proposition_1", "Prop. 1", check_proposition_1),
     ("lyapunov_positive_definite", "(23)", check_lyapunov_positive_definite),
     ("delta_v", "(43)", check_delta_v),
@@ -441,7 +459,7 @@ def run_checks(design, believed: bool = False) -> list:
     out = []
     for cid, equation, fn in CHECKS:
         c = fn(x)
-        if c is None:  # the row does not apply to this design (actuator_invertible without K_quad)
+        if c is None:  # the row does not apply (actuator_invertible without K_quad, spring_monotone without K_pos)
             continue
         if (c.id, c.equation) != (cid, equation):  # pragma: no cover - a wrong table row
             raise AssertionError(f"check function {fn.__name__} answered {c.id} {c.equation} for {cid}")

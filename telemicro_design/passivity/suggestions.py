@@ -4,7 +4,9 @@ Changes, in order (later ones depend on earlier ones): eps (23) -> gamma (larges
 Proposition 1 and (25)) or Kv -> delta_v (largest admissible in (43)) -> flywheel initial speeds
 x0 (smallest with :data:`FLYWHEEL_SAFETY` on the energy bound).  The LuGre conditions concern the
 plant and get no automatic change; a failing ``actuator_invertible`` (5) narrows the slave voltage
-range to 0.9 x the voltage where K' v + K_quad v^2 turns over (saturation on).
+range to 0.9 x the voltage where K' v + K_quad v^2 turns over (saturation on); a failing
+``spring_monotone`` (5) narrows the stroke [runtime] q2_min/max to 0.9 x the position where the
+stiffness K2 + 2 K_pos q reaches zero (the loop latches its safe state outside it).
 """
 from __future__ import annotations
 
@@ -66,6 +68,8 @@ def _proposals(design: Design, checks: list) -> dict:
                           "(see the message for the required values)"}
     if "actuator_invertible" in failing:
         _narrow_voltage_range(design, put)
+    if "spring_monotone" in failing:
+        _narrow_stroke(design, put)
     if "lyapunov_positive_definite" in failing:
         M_E = max(ch.lhs / c["epsilon"] ** 2 for ch in by["lyapunov_positive_definite"])
         put("controller.epsilon", _round(0.5 * math.sqrt(c["Kp"] / M_E), up=False),
@@ -126,6 +130,19 @@ def _narrow_voltage_range(design: Design, put) -> None:
             "0.9 x the voltage where K' v + K_quad v^2 turns over (3 significant digits, towards 0)")
 
 
+def _narrow_stroke(design: Design, put) -> None:
+    """(5): the stroke [runtime] q2_min/max cut at 0.9 x the nearest position where K2 + 2 K_pos q = 0."""
+    soft = [-p["K2"] / (2.0 * p["K_pos"]) for p in (design.parameters(b) for b in (False, True)) if p.get("K_pos")]
+    lo, hi = design.slave_stroke()
+    below = [q for q in soft if lo <= q < 0]
+    above = [q for q in soft if 0 <= q <= hi]
+    why = "0.9 x the position where the stiffness K2 + 2 K_pos q reaches 0 (3 significant digits, towards 0)"
+    if below:
+        put("runtime.q2_min", _round(0.9 * max(below), up=True), "spring_monotone", why)
+    if above:
+        put("runtime.q2_max", _round(0.9 * min(above), up=False), "spring_monotone", why)
+
+
 def _M_E(design, believed):
     return float(design.decomposition(believed).M_E)
 
@@ -138,11 +155,13 @@ def _lookup(design: Design, key: str):
         return design.flywheels[parts[1]][parts[2]]
     if parts[0] == "options":
         return design.options[parts[1]]
+    if parts[0] == "runtime":
+        return design.runtime[parts[1]]
     return None
 
 
 def _apply(design: Design, prop: dict) -> Design:
-    ctrl, fws, opts = {}, {}, {}
+    ctrl, fws, opts, rt = {}, {}, {}, {}
     for key, s in prop.items():
         if s["suggested"] is None:
             continue
@@ -153,6 +172,8 @@ def _apply(design: Design, prop: dict) -> Design:
             fws.setdefault(parts[1], {})[parts[2]] = s["suggested"]
         elif parts[0] == "options":
             opts[parts[1]] = s["suggested"]
+        elif parts[0] == "runtime":
+            rt[parts[1]] = s["suggested"]
     changes = {}
     if ctrl:
         changes["controller"] = ctrl
@@ -160,6 +181,8 @@ def _apply(design: Design, prop: dict) -> Design:
         changes["flywheels"] = fws
     if opts:
         changes["options"] = opts
+    if rt:
+        changes["runtime"] = rt
     return design.replace(**changes) if changes else design
 
 

@@ -19,7 +19,7 @@ from ..design import Design, DesignError
 
 #: The names a slave family member adds (docs/model_family.md), for the largest member: a key
 #: names one when the study's design holds that member (else key_value names what is missing).
-_FAMILY_NAMES = family_believed_names(SlaveStructure(MAX_ELEMENTS, "quadratic", MAX_CREEP))
+_FAMILY_NAMES = family_believed_names(SlaveStructure(MAX_ELEMENTS, "quadratic", MAX_CREEP, "quadratic"))
 
 __all__ = ["DESIGN_KEYS", "resolve_key", "key_value", "with_values"]
 
