@@ -720,7 +720,9 @@ def select(experiments: Sequence[Experiment], base_fit, asymmetry, creep, elemen
     from its fit on the whole records, with the same columns: its own staged fit diverged on
     piezo-dbo 1-16.2 s); the chosen member is the one with the lowest BIC
     among those within :data:`HELD_SLACK` of the best held-back NRMSE, then refitted on the whole
-    records.
+    records; when that refit does not converge, its row says so and the rule chooses among the
+    others (measured on piezo-dbo: N = 1 + quadratic spring + 1 creep element won the held-back
+    window, and its refit on 1-20 s reached IPOPT's iteration limit).
 
     Parameters
     ----------
@@ -762,12 +764,21 @@ def select(experiments: Sequence[Experiment], base_fit, asymmetry, creep, elemen
     ok = [r for r in rows if r["status"] == "converged"]
     if not ok:
         raise FitError("no candidate member converged:\n" + format_selection(rows))
-    best = min(r["held_back"] for r in ok)
-    chosen = min((r for r in ok if r["held_back"] <= HELD_SLACK * best), key=lambda r: r["bic"])
     for r in rows:
-        r["chosen"] = r is chosen
-    st = chosen["structure"]
-    return st, fit_member(whole, st, max_iter=max_iter, stream=stream), rows
+        r["chosen"] = False
+    while ok:
+        best = min(r["held_back"] for r in ok)
+        chosen = min((r for r in ok if r["held_back"] <= HELD_SLACK * best), key=lambda r: r["bic"])
+        try:
+            res = fit_member(whole, chosen["structure"], max_iter=max_iter, stream=stream)
+        except FitError as exc:  # its refit on the whole records failed: say so, choose among the others
+            chosen["status"] = "chosen, but its refit on the whole records did not converge (" + (
+                str(exc).split(":")[2].strip() if str(exc).count(":") >= 2 else str(exc)) + ")"
+            ok.remove(chosen)
+            continue
+        chosen["chosen"] = True
+        return chosen["structure"], res, rows
+    raise FitError("no chosen member could be refitted on the whole records:\n" + format_selection(rows))
 
 
 def format_selection(rows: list) -> str:
@@ -781,9 +792,10 @@ def format_selection(rows: list) -> str:
     w = max([24] + [len(r["member"]) for r in rows])
     lines = [f"{'member':<{w}} {'columns':>7} {'cost':>10} {'held-back NRMSE':>16} {'AIC':>11} {'BIC':>11}  status"]
     for r in rows:
-        if r["status"] != "converged":
+        if "cost" not in r:
             lines.append(f"{r['member']:<{w}} {'':>7} {'':>10} {'':>16} {'':>11} {'':>11}  {r['status']}")
             continue
         lines.append(f"{r['member']:<{w}} {r['columns']:>7d} {r['cost']:>10.4g} {100 * r['held_back']:>14.3f} % "
-                     f"{r['aic']:>11.1f} {r['bic']:>11.1f}  {'chosen' if r['chosen'] else ''}")
+                     f"{r['aic']:>11.1f} {r['bic']:>11.1f}  "
+                     + ("chosen" if r.get("chosen") else "" if r["status"] == "converged" else r["status"]))
     return "\n".join(lines)

@@ -28,7 +28,7 @@ def test_table_iv_outcome(report):
     from telemicro_design.sampled_loop import CHECK_IDS as SAMPLED_IDS
 
     ids = [c.id for c in report.checks]
-    paper_ids = [i for i in CHECK_IDS if i != "actuator_invertible"]  # that row only with K_quad
+    paper_ids = [i for i in CHECK_IDS if i not in ("actuator_invertible", "spring_monotone")]  # only with K_quad, K_pos
     assert ids == paper_ids * 2 + list(SAMPLED_IDS)  # the paper's 22, then the sampled loop's 2
     assert [c.parameters for c in report.checks] == ["identified"] * 11 + ["believed"] * 11 + ["identified"] * 2
     assert {(c.id, c.parameters) for c in report.failed()} == {("delta_v", "identified"),

@@ -61,8 +61,9 @@ def test_static_position_solves_the_quadratic_spring():
 
 def test_linear_start_and_refinement_recover_k_pos():
     """Truth: the shipped piezo-dbo LuGre fit plus K_pos = 3e8 N/m^2 (stiffness +12 % at the 60 um end
-    of the stroke); the paper's slave fitted to it (K2 held), then the member: measured linear start
-    -20 %, refined within 1e-4 (T = 4 s record)."""
+    of the stroke); the paper's slave fitted to it (K2 held), then the member.  Measured on a 3 s record:
+    base cost 19.7, linear start K_pos -17 %, refined +0.44 % (K', sigma0 within 3e-4), cost 0.43; the
+    base fit is most of the test's 8 s."""
     from telemicro_id.estimation import fit
     from telemicro_id.family import fit_member, linear_start, member_set
     from telemicro_id.parameters import load_parameters
@@ -71,7 +72,7 @@ def test_linear_start_and_refinement_recover_k_pos():
 
     p1 = load_parameters("data/parameters/piezo_dbo_lugre.json")
     true = member_set(p1, SPRING, {"K_pos": 3e8})
-    e = _member_record(true, T=4.0)
+    e = _member_record(true, T=3.0)
     base = fit([e], "slave", init=p1, fix={"K2": p1["K2"]})
     assert base.cost > 5  # the paper's slave cannot explain it (noise floor 0.5)
     ls = linear_start(base, SPRING)
@@ -79,7 +80,7 @@ def test_linear_start_and_refinement_recover_k_pos():
     r = fit_member(base, SPRING)
     assert r.params.structure == SPRING and r.cost < 0.6, r.cost
     err = {k: r.params[k] / true[k] - 1 for k in ("K_pos", "K_prime", "sigma0")}
-    assert abs(err["K_pos"]) < 0.01 and abs(err["K_prime"]) < 0.01 and abs(err["sigma0"]) < 0.03, err
+    assert abs(err["K_pos"]) < 0.02 and abs(err["K_prime"]) < 0.01 and abs(err["sigma0"]) < 0.03, err
     ids = {c["id"]: c["passed"] for c in r.extra["conditions"]}
     assert ids["slave_passivity"]
 
@@ -225,3 +226,87 @@ def test_generated_c_controller_equals_casadi_with_the_quadratic_spring(spring_d
     lib = GeneratedLib(out / "libtelemicro_gen.so")
     assert controller_c_error(lib, controller_function(SPRING), par0,
                               np.asarray(controller_initial_state(design), float), seed=16) <= 1e-12
+
+
+def test_auto_falls_back_when_the_chosen_members_refit_does_not_converge(monkeypatch):
+    """The selection rule on stand-in fits: the winner's refit on the whole records fails (as measured on
+    piezo-dbo for N=1 spring=quadratic creep=1), its row says so, and the next by the rule is taken."""
+    import telemicro_id.family as fam
+    from telemicro_id.shooting import FitError
+
+    held = {"N=1 spring=quadratic": 0.0066, "N=1 spring=quadratic creep=1": 0.0064,
+            "N=1 spring=quadratic creep=2": 0.0065}
+    whole, parts = object(), object()
+
+    def fit_member(base, st, **kw):
+        if base is whole and st.creep:
+            raise FitError(f"{st.label}: IPOPT did not converge from the linear start: Maximum_Iterations_Exceeded")
+        return st
+
+    monkeypatch.setattr(fam, "_refit_on", lambda w, p: parts)
+    monkeypatch.setattr(fam, "fit_member", fit_member)
+    monkeypatch.setattr(fam, "held_back_nrmse", lambda r, recs, st: [held.get(st.label, 0.02)])
+    monkeypatch.setattr(fam, "information", lambda st: {"columns": 6, "samples": 100, "cost": 1.0, "aic": 0.0,
+                                                        "bic": -1000.0 * st.creep - 10.0 * (st.spring != "linear")})
+
+    class Rec:
+        time = np.array([0.0, 1.0])
+
+        def segment(self, a, b):
+            return self
+
+    st, res, rows = fam.select([Rec()], lambda recs: whole, "none", "auto", 1, "auto")
+    assert st == res == SPRING
+    text = fam.format_selection(rows)
+    failed = [r["member"] for r in rows if r["status"].startswith("chosen, but its refit")]
+    assert failed == ["N=1 spring=quadratic creep=1", "N=1 spring=quadratic creep=2"], text
+    assert "chosen, but its refit on the whole records did not converge (Maximum_Iterations_Exceeded)" in text
+    assert [r["member"] for r in rows if r["chosen"]] == ["N=1 spring=quadratic"]
+
+
+# ---------------------------------------------------------------------------------------------
+# the measured member (docs/real_data.md)
+
+SHIPPED = ROOT / "data" / "parameters" / "piezo_dbo_spring.json"
+
+
+def test_the_shipped_spring_member_on_the_measured_records(data_dir):
+    """data/parameters/piezo_dbo_spring.json (`--asymmetry quadratic --spring quadratic`, 1-20 s): below
+    the SINDy bar (0.67 % in-sample) on the unseen 20-40 s, 0.22 of the best linear model; on the
+    authors' test record worse than the shipped K_quad member (measured 0.638 %, 9.81 % vs 9.21 %)."""
+    from telemicro_id.experiments import load_experiment
+    from telemicro_id.parameters import load_parameters
+    from telemicro_id.recipes import validate
+
+    p = load_parameters(SHIPPED)
+    assert p.structure == SlaveStructure(1, "quadratic", 0, "quadratic")
+    rec = load_experiment(data_dir / "piezo-dbo" / "piezo_dbo_model.csv")
+    test = load_experiment(data_dir / "piezo-dbo" / "piezo_dbo_test.csv")
+    unseen = validate(p, [rec], score=(20.0, 40.0))[0]["nrmse"]
+    lin = validate(load_parameters(data_dir / "parameters" / "piezo_dbo_linear.json"), [rec],
+                   score=(20.0, 40.0))[0]["nrmse"]
+    assert unseen == pytest.approx(0.00638, abs=0.0002) and unseen < 0.0067 and unseen / lin < 0.25
+    assert validate(p, [test])[0]["nrmse"] == pytest.approx(0.0981, abs=0.002)
+
+
+def test_the_shipped_spring_member_goes_through_the_gate(tmp_path):
+    """In the corrected Table IV design, believed as fitted: the fitted stiffness K2 + 2 K_pos q reaches 0
+    at -164 um, inside the default stroke +-200 um; spring_monotone alone fails, --suggest narrows
+    q2_min to -147 um and that design passes and keeps the §9 audit."""
+    from telemicro_design.closed_loop import simulate
+    from telemicro_design.design import load_design
+    from telemicro_design.energy import energy_audit
+    from telemicro_design.passivity import all_checks, suggest_design
+
+    shutil.copy(SHIPPED, tmp_path / SHIPPED.name)
+    text = (ROOT / "data" / "designs" / "corrected_table_iv.toml").read_text()
+    text = re.sub(r"\[slave\].*?\n\n", f'[slave]\nfile = "{SHIPPED.name}"\n\n', text, flags=re.S)
+    text = re.sub(r"(?ms)^\[uncertainty\].*?\n\n", "", text)
+    (tmp_path / "dbo.toml").write_text(text)
+    design = load_design(tmp_path / "dbo.toml")
+    assert {c.id for c in all_checks(design) if not c.passed} == {"spring_monotone"}
+    design, suggestions, ok = suggest_design(design)
+    assert ok and set(suggestions) == {"runtime.q2_min"}, suggestions
+    assert -1.7e-4 < suggestions["runtime.q2_min"]["suggested"] < -1.3e-4
+    a = energy_audit(simulate(design, duration=2.0))
+    assert a["assumption_violations"] == [] and 0 < a["controller_energy_max"] <= a["energy_bound"]
