@@ -145,7 +145,6 @@ def model_mat(params: ParameterSet, regime: str = "presliding", report: dict | N
         Ready for :func:`scipy.io.savemat`.
     """
     from telemicro_contract import __version__
-    from telemicro_contract.parameters import SPECS
 
     m = state_space_matrices(params, regime)
     fitted = (report or {}).get("parameters", {})
@@ -154,7 +153,7 @@ def model_mat(params: ParameterSet, regime: str = "presliding", report: dict | N
     for n in params.names:
         entry = fitted.get(n, {}) if isinstance(fitted.get(n), dict) else {}
         ci = entry.get("ci95") or [nan, nan]
-        pars[n] = {"value": float(params[n]), "unit": SPECS[params.model][n].unit,
+        pars[n] = {"value": float(params[n]), "unit": params.spec[n].unit,
                    "std": nan if entry.get("std") is None else float(entry["std"]),
                    "ci95": np.array(ci, float), "status": str(entry.get("status", "given"))}
     cell = lambda xs: np.array(list(xs), dtype=object)  # noqa: E731 - a MATLAB cell array of strings

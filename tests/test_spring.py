@@ -310,3 +310,16 @@ def test_the_shipped_spring_member_goes_through_the_gate(tmp_path):
     assert -1.7e-4 < suggestions["runtime.q2_min"]["suggested"] < -1.3e-4
     a = energy_audit(simulate(design, duration=2.0))
     assert a["assumption_violations"] == [] and 0 < a["controller_energy_max"] <= a["energy_bound"]
+
+
+def test_export_of_a_member_names_its_units(tmp_path, capsys):
+    """`telemicro-id export` of a family file (it raised KeyError 'K_quad' before): the member's
+    parameters with their units; the linearisation at rest is exact for the spring (2 K_pos q = 0)."""
+    import scipy.io
+
+    from telemicro_id.cli import main
+
+    assert main(["export", str(SHIPPED), "--out", str(tmp_path / "m.mat")]) == 0
+    m = scipy.io.loadmat(tmp_path / "m.mat", simplify_cells=True)
+    assert m["parameters"]["K_pos"]["unit"] == "N/m^2" and m["parameters"]["K_quad"]["unit"] == "N/V^2"
+    assert m["parameters"]["K_pos"]["value"] == pytest.approx(9.16e8, rel=0.01)
