@@ -309,5 +309,6 @@ def spring_monotone(p: Mapping[str, float], stroke: tuple) -> Condition:
            f"stiffness K2 + 2 K_pos q = {low:.6g} N/m at q = {bad:g} m must be > 0, or the storage "
            "U = K2 q^2/2 + K_pos q^3/3 is not convex there and Theorem 2's argument fails (the stiffness "
            "reaches 0 at " + (f"q = {soft:.6g} m" if soft is not None else "no position")
-           + ("" if ok else ", inside the stroke: narrow [runtime] q2_min/q2_max to where the stiffness is positive or refit K_pos") + ")")
+           + ("" if ok else ", inside the stroke: narrow [runtime] q2_min/q2_max to where the stiffness is positive "
+              "or refit K_pos") + ")")
     return compare("spring_monotone", "(5)", low, ">", 0.0, msg)

@@ -349,8 +349,8 @@ def _member_options(ns, model: str):
     if (elements, asymmetry, creep, spring) == (1, "none", 0, "linear"):
         return None
     if model != "slave":
-        raise ParameterError("--elements / --asymmetry / --spring / --creep choose a slave model family member: they need "
-                             "slave records (--model slave)")
+        raise ParameterError("--elements / --asymmetry / --spring / --creep choose a slave model family member: they "
+                             "need slave records (--model slave)")
     for flag, bad in (("--starts", ns.starts > 1), ("--rescale", bool(ns.rescale)), ("--passive", ns.passive)):
         if bad:
             raise ParameterError(f"{flag} applies to the paper's slave fit only: leave it out with "

@@ -2,12 +2,13 @@
 
 The family (:class:`telemicro_contract.parameters.SlaveStructure`): N parallel LuGre bristle
 elements (generalized Maxwell-slip), an optional quadratic actuator term K_quad v^2, an optional
-position-quadratic spring K_pos q^2 and m creep (Maxwell) elements, all in the one symbolic source :func:`telemicro_id.models.slave_model`.
+position-quadratic spring K_pos q^2 and m creep (Maxwell) elements, all in the one symbolic
+source :func:`telemicro_id.models.slave_model`.
 
-What is here (tested): the parsing of ``--elements`` / ``--asymmetry`` / ``--spring`` / ``--creep`` values
-(:func:`parse_choice`), the refusal of a member too large for the records (:func:`check_size`),
-the fit of a member from the paper's slave fit -- K_quad, K_pos and creep by linear least squares on the
-output sensitivities (:func:`linear_start`), the boxed output-error NLP from there
+What is here (tested): the parsing of ``--elements`` / ``--asymmetry`` / ``--spring`` /
+``--creep`` values (:func:`parse_choice`), the refusal of a member too large for the records
+(:func:`check_size`), the fit of a member from the paper's slave fit -- K_quad, K_pos and creep by
+linear least squares on the output sensitivities (:func:`linear_start`), the boxed output-error NLP from there
 (:func:`refine`, :func:`fit_member`), N >= 2 elements on a ladder of presliding lengths
 (:func:`ladder_lengths`, :func:`ladder_start`, :func:`fit_elements`) -- and ``auto``
 (:func:`select`: a held-back window and BIC).
@@ -232,20 +233,19 @@ def linear_start(base, structure: SlaveStructure, taus: Sequence[float] | None =
     weak = [j for j, n in enumerate(sizes) if n < WEAK * max(sizes)]
     for j in weak:
         cols[j] = np.zeros_like(cols[j])
-    if structure.asymmetry == "quadratic":
+
+    def term(name: str, step: float) -> None:  # sensitivity to a term of (5') linear in its coefficient, from 0
+        up = _outputs(member_set(p0, plain, {name: step}), base, plain)
+        dn = _outputs(member_set(p0, plain, {name: -step}), base, plain)
+        cols.append((stack(up) - stack(dn)) / (2 * step))
+        names.append(name)
+
+    if structure.asymmetry == "quadratic":  # K_quad v^2: a force 1e-3 K' v at the largest |v|
         vmax = max(float(np.max(np.abs(e.voltage))) for e in base.experiments)
-        dq = SENS_STEP * p0["K_prime"] / max(vmax, 1e-300)
-        up = _outputs(member_set(p0, plain, {"K_quad": dq}), base, plain)
-        dn = _outputs(member_set(p0, plain, {"K_quad": -dq}), base, plain)
-        cols.append((stack(up) - stack(dn)) / (2 * dq))
-        names.append("K_quad")
-    if structure.spring == "quadratic":
+        term("K_quad", SENS_STEP * p0["K_prime"] / max(vmax, 1e-300))
+    if structure.spring == "quadratic":  # K_pos q2^2: a force 1e-3 K2 q2 at the largest |q2|
         qmax = max(float(np.max(np.abs(e.measurement - o))) for e, o in zip(base.experiments, base.offsets))
-        dq = SENS_STEP * p0["K2"] / max(qmax, 1e-300)
-        up = _outputs(member_set(p0, plain, {"K_pos": dq}), base, plain)
-        dn = _outputs(member_set(p0, plain, {"K_pos": -dq}), base, plain)
-        cols.append((stack(up) - stack(dn)) / (2 * dq))
-        names.append("K_pos")
+        term("K_pos", SENS_STEP * p0["K2"] / max(qmax, 1e-300))
     for e, exp in enumerate(base.experiments):
         if base.extra.get("offset", [True] * len(y0))[e] or base.offsets[e] != 0.0:
             cols.append(np.concatenate([np.full(len(x.measurement), 1.0 / s if i == e else 0.0)
@@ -283,9 +283,9 @@ def linear_start(base, structure: SlaveStructure, taus: Sequence[float] | None =
     _, ts, th = best
     vals = {}
     pb = lay.values(s0 + np.clip(th[:lay.nf], -np.log(BOX), np.log(BOX)))
-    extra = [n for n in ("K_quad", "K_pos") if n in names]
-    for n in extra:
-        vals[n] = float(th[names.index(n)])
+    for n in ("K_quad", "K_pos"):
+        if n in names:
+            vals[n] = float(th[names.index(n)])
     for j, (k, t) in enumerate(structure.creep_names):
         vals[k], vals[t] = float(th[len(cols) + j]), float(ts[j])
     start = member_set(pb, structure, vals)

@@ -3,7 +3,8 @@
 The slave is a family (docs/model_family.md, :class:`SlaveStructure` of the contract): N parallel
 bristle elements (generalized Maxwell-slip, element i a LuGre (6) with its own sigma0_i, sigma1_i,
 Fc_i, Fs_i and the common v_st), an optional quadratic actuator term, an optional
-position-quadratic spring and m creep (Maxwell) elements; :func:`slave_model` without a structure is the paper's (5)-(6), the very same expression.
+position-quadratic spring and m creep (Maxwell) elements; :func:`slave_model` without a
+structure is the paper's (5)-(6), the very same expression.
 
 These expressions are the single source of truth for the dynamics: the identification fits
 them, the controller and the closed-loop simulator of ``telemicro_design`` reuse them, and
