@@ -323,3 +323,25 @@ def test_export_of_a_member_names_its_units(tmp_path, capsys):
     m = scipy.io.loadmat(tmp_path / "m.mat", simplify_cells=True)
     assert m["parameters"]["K_pos"]["unit"] == "N/m^2" and m["parameters"]["K_quad"]["unit"] == "N/V^2"
     assert m["parameters"]["K_pos"]["value"] == pytest.approx(9.16e8, rel=0.01)
+
+
+@pytest.mark.parametrize("believed", [0.0, 1e9])
+def test_believed_k_pos_other_than_the_plants_keeps_the_audit(spring_design, tmp_path, believed):
+    """[uncertainty] K_pos (the controller's K_pos_hat) off or twice the plant's 5e8: the compensation in
+    (16) is wrong, the locked flywheel L2 still pays it energy-exactly, the §9 audit holds."""
+    from telemicro_design.closed_loop import simulate
+    from telemicro_design.design import load_design
+    from telemicro_design.energy import energy_audit
+
+    text = re.sub(r"(?m)^\[uncertainty\][^\n]*", f"[uncertainty]\nK_pos = {believed!r}", spring_design.read_text())
+    path = spring_design.parent / f"believed_{believed:g}.toml"
+    path.write_text(text)
+    d = load_design(path)
+    assert (d.parameters(True)["K_pos"], d.parameters(False)["K_pos"]) == (believed, 5e8)
+    run = simulate(d, duration=1.5)
+    q_L = run.diag["q_L"]
+    np.testing.assert_allclose(run.diag["K_L_hat"], run.diag["F_H_hat"] + 3.2e5 * q_L + believed * q_L * q_L,
+                               rtol=1e-12, atol=1e-12)
+    a = energy_audit(run)
+    assert a["assumption_violations"] == [] and 0 < a["controller_energy_max"] <= a["energy_bound"]
+    assert a["flywheel_ledger_max_abs"] < 1e-9
