@@ -209,6 +209,9 @@ WARM_LABEL = "a fit of another structure"
 VST_PROFILE = tuple(float(f) for f in np.logspace(-1.0, 1.0, 5))
 #: Iterations of one point of the v_st profile (a start is searched, the free fit refines it).
 VST_PROFILE_ITER = 30
+#: A misfit within this factor of the noise's own (0.5 per record) is "at the noise" (:func:`_base_unneeded`):
+#: 10 %, where a 1 kHz record of 2000 samples at the truth scatters by sqrt(2/N) = 3 %.
+AT_NOISE = 1.1
 #: The label of the v_st profile's start.
 PROFILE_LABEL = "the v_st profile's best point"
 
@@ -500,6 +503,10 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
     fits: dict = {}
     warmed_from: dict = {}  # the fit each structure was first warm-started from
     for on in subsets:
+        if not on and _base_unneeded(fits, subsets, K, len(coarse)):
+            notes.append("the base model (every tested group held) not fitted: the F-tests from the full model "
+                         "keep a structure without it")
+            break
         best_so_far = sorted((r for r in fits.values() if r is not None), key=lambda r: r.extra["data_cost"])[:1]
         warmed = [warm(r, on) for r in best_so_far]
         if best_so_far:
@@ -535,7 +542,7 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
     # freeing a group can only lower its misfit) -- so that its F-test has two converged fits to compare
     done = [r for r in fits.values() if r is not None]
     for on in subsets:
-        if fits[on] is None and done:
+        if on in fits and fits[on] is None and done:
             base = min(done, key=lambda r: r.extra["data_cost"])
             if warmed_from.get(on) is base:  # tried from it already (measured: 47 of 190 iterations repeated)
                 continue
@@ -552,21 +559,7 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
                      f"point reached ({r.stages[0]['label']}, misfit {r.extra['data_cost']:.4g}, max|defect| "
                      f"{r.extra['max_defect']:.2g})")
         return r, r.extra["layout_of"](r.params)
-    # backward elimination from the best-fitting largest model
-    on = max((o for o in subsets if fits[o] is not None), key=lambda o: (len(o), -fits[o].extra["data_cost"]))
-    last: dict = {}
-    while on:
-        tests = {}
-        for g in on:
-            smaller = on - {g}
-            win, dec = _test(g, fits.get(smaller), fits[on], K[g], _extra(g, fits[on]))
-            F = _f_of(dec)
-            tests[g] = (win, dec, F)
-            last[g] = dec
-        weakest = min(on, key=lambda g: tests[g][2])
-        if tests[weakest][0] or fits.get(on - {weakest}) is None:
-            break
-        on = on - {weakest}
+    on, last, _ = _eliminate(fits, subsets, K)
     for g in groups:
         dec = last.get(g) or _test(g, fits.get(on), fits.get(on | {g}), K[g],
                                    _extra(g, fits.get(on | {g})))[1]
@@ -581,6 +574,49 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
         decisions.append(dec)
     res = fits[on]
     return res, layout(on)(res.params)
+
+
+def _eliminate(fits: dict, subsets, K: dict) -> tuple:
+    """Backward elimination from the best-fitting largest model that converged: the group whose F-test
+    against the model without it is least significant is dropped while it is not significant.
+    ``(the structure kept, the last decision of each group tested, the subsets whose fits were consulted)``."""
+    on = max((o for o in subsets if fits.get(o) is not None), key=lambda o: (len(o), -fits[o].extra["data_cost"]))
+    last: dict = {}
+    seen = {on}
+    while on:
+        tests = {}
+        for g in on:
+            smaller = on - {g}
+            seen.add(smaller)
+            win, dec = _test(g, fits.get(smaller), fits[on], K[g], _extra(g, fits[on]))
+            F = _f_of(dec)
+            tests[g] = (win, dec, F)
+            last[g] = dec
+        weakest = min(on, key=lambda g: tests[g][2])
+        if tests[weakest][0] or fits.get(on - {weakest}) is None:
+            break
+        on = on - {weakest}
+    return on, last, seen
+
+
+def _base_unneeded(fits: dict, subsets, K: dict, n_records: int) -> bool:
+    """The fit of the smallest structure (``subsets[-1]``, every tested group held) cannot change the
+    answer: the elimination from the full model keeps a structure without consulting it, and the
+    retry of a larger structure that did not converge (from the best fit so far) cannot start from it
+    -- every larger one converged, or the best fit so far is at the noise (misfit within
+    :data:`AT_NOISE` of what white noise alone leaves, 0.5 per record), below which a nested model's
+    fit does not go.  Measured on the light rig's 2 s loop (benchmarks/bench_fit.py): its 4 starts
+    took 97 of the 149 decimated iterations and ended 7500x above the full model's misfit."""
+    if len(subsets) < 3:
+        return False
+    done = [fits[o] for o in subsets[:-1] if fits.get(o) is not None]
+    if not done:
+        return False
+    at_noise = min(r.extra["data_cost"] for r in done) <= AT_NOISE * 0.5 * n_records
+    if not (at_noise or len(done) == len(subsets) - 1):
+        return False
+    on, _, seen = _eliminate(fits, subsets[:-1], K)
+    return bool(on) and subsets[-1] not in seen
 
 
 def _test(name: str, null: FitResult | None, alt: FitResult | None, k: int, extra: str = ""):

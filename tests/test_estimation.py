@@ -330,3 +330,31 @@ def test_v_st_bracket_keeps_the_curve_free_fit_out_of_the_flat_valley():
     assert structure._flat_over(fit_at(Fc=1.0, v_st=4e-5), vmax)            # Fc/Fs on 1: flat
     assert structure._flat_over(None, vmax)                                 # no curve-free fit converged
     assert not structure._flat_over(fit_at(Fc=0.8, v_st=1.3e-5), vmax)      # a drop inside the velocities
+
+
+def test_base_model_is_fitted_only_when_it_can_change_the_answer():
+    """``structure._base_unneeded``: the smallest structure (both groups held) is skipped when the
+    elimination from the full model keeps a structure without consulting it and no retry can start
+    from it (every larger fit converged, or the best one is at the noise); it is fitted otherwise."""
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(0)
+    noise = rng.standard_normal(2000)
+    S, M = structure.STRIBECK_GROUP, "M2"
+    full, s_only, m_only, base = frozenset({S, M}), frozenset({S}), frozenset({M}), frozenset()
+    subsets, K = [full, s_only, m_only, base], {S: 2, M: 1}
+    lay = SimpleNamespace(columns=(), lower=np.zeros(0), upper=np.zeros(0))
+
+    def fake(cost):  # a fit with white residuals and the given misfit (0.5 at the noise)
+        return SimpleNamespace(extra={"data_cost": cost}, experiments=[SimpleNamespace(measurement=noise)],
+                               states=[np.zeros((3, 2000))], offsets=[0.0], layout=lay, s=np.zeros(0),
+                               params={"M2": 0.3, "Fc": 0.2, "Fs": 0.4, "v_st": 1e-4})
+
+    both = {full: fake(0.49), s_only: fake(5.2), m_only: fake(1590.0)}
+    assert structure._base_unneeded(both, subsets, K, 1)                 # both groups significant
+    assert structure._base_unneeded({**both, m_only: None}, subsets, K, 1)  # the light rig: M2-only failed
+    far = {full: fake(3.0), s_only: fake(30.0), m_only: None}             # best fit 6x the noise:
+    assert not structure._base_unneeded(far, subsets, K, 1)              # a retry could start from the base
+    weak = {full: fake(0.49), s_only: fake(0.4901), m_only: fake(1590.0)}  # M2 not significant: dropped,
+    assert not structure._base_unneeded(weak, subsets, K, 1)             # then S is tested against the base
+    assert not structure._base_unneeded({full: None, s_only: fake(0.49), m_only: fake(0.5)}, subsets, K, 1)
