@@ -30,14 +30,18 @@ the 52 V P-loop step), both fitted from the paper's values with only K2 given (t
   local solvers compared from one point).  It stops at scipy's own tests or after
   ``--budget`` seconds (its best point kept).
 
-Printed: both wall times, the speed-up (baseline / ours), both validation NRMSEs on a 3 Hz
-record (open loop from rest) and the noise floor (the truth's own NRMSE there).  Then: the warm
+Printed: both wall times and CPU times, the speed-up (baseline / ours), both validation NRMSEs on a 3 Hz
+record (open loop from rest) and the noise floor (the truth's own NRMSE there), and like for
+like: the baseline's own misfit at our answer and when (wall and CPU seconds) its best point first
+came within 1 % of it, if it did.  Then: the warm
 fit of 2 s of 10 kHz data (light rig, target <= 2 s); fit time against record length 2, 10,
 30 s (light rig loop, target 30 s <= 15x the 2 s time); the measured 8 k-sample piezo-dbo fit
 by its documented CLI command (target <= 30 s, unseen 20-40 s NRMSE <= 2.04 %); a summary of the
 targets.  Every time is printed with the load average, and as a ratio against a machine
 reference measured in this run (one baseline simulation of the light rig's 2 s loop), so that
-runs on a busy machine can be compared.
+runs on a busy machine can be compared; and the CPU seconds of both (this process's
+``time.process_time``: on the shared 2 cores a loaded machine stretches the wall time 2-4x, the CPU
+time far less).
 
     .venv/bin/python benchmarks/bench_fit.py [--rigs light,0,3] [--case loop] [--budget 600]
         [--baseline-starts paper,ee] [--skip-lengths] [--skip-piezo] [--json OUT.json]
@@ -111,6 +115,7 @@ class Baseline:
         self.best = (math.inf, None)
         self.ratio0 = min(start["Fc"] / start["Fs"], 1.0)
         self.t0, self.hi, self._last = time.perf_counter(), None, None
+        self.c0, self.trace = time.process_time(), []   # (wall s, CPU s, misfit) at each new best point
 
     def params(self, s) -> ParameterSet:
         """The parameters at log-factors ``s`` from the start (Fc/Fs relative to the start's ratio)."""
@@ -146,6 +151,7 @@ class Baseline:
         c = float(r @ r)
         if c < self.best[0]:
             self.best = (c, np.array(s, float))
+            self.trace.append((time.perf_counter() - self.t0, time.process_time() - self.c0, c))
         self._last = (np.array(s, float), r)
         return r
 
@@ -173,14 +179,29 @@ class Baseline:
         hi[6] = max(hi[6], 1e-12)
         self.hi = hi
         self._last = None
-        self.t0 = time.perf_counter()
+        self.t0, c0 = time.perf_counter(), time.process_time()
+        self.c0, self.trace, self.best = c0, [], (math.inf, None)
         try:
             r = least_squares(self.residual, s0, jac=self.jacobian, bounds=(lo, hi), method="trf", x_scale=1.0)
             s, status = r.x, f"scipy: {r.message}"
         except _Budget:
             s, status = self.best[1], f"budget of {self.budget:g} s reached (best point kept)"
-        return {"params": self.params(s), "seconds": time.perf_counter() - self.t0, "simulations": self.sims,
-                "status": status}
+        return {"params": self.params(s), "seconds": time.perf_counter() - self.t0,
+                "cpu_s": time.process_time() - c0, "simulations": self.sims, "status": status, "trace": self.trace}
+
+    def misfit(self, p: ParameterSet) -> float:
+        """The baseline's own misfit (sum of squared noise-normalised residuals, simulated from rest) at ``p``."""
+        out = []
+        for e, sc in zip(self.recs, self.scale):
+            q = self.simulate(p, e)
+            out.append(np.full(len(e.measurement), np.inf) if q is None else (e.measurement - q) / sc)
+        r = np.concatenate(out)
+        return float(r @ r)
+
+
+def reached(trace: list, target: float) -> tuple | None:
+    """The first (wall s, CPU s) of a baseline trace at a misfit <= ``target`` (None: never)."""
+    return next(((w, c) for w, c, m in trace if m <= target), None)
 
 
 def baseline_start(truth: ParameterSet, recs, which: str = "paper") -> ParameterSet:
@@ -202,11 +223,14 @@ def baseline_start(truth: ParameterSet, recs, which: str = "paper") -> Parameter
 
 
 def ours(recs, truth) -> tuple:
-    t0 = time.perf_counter()
+    """``(result, wall seconds)``; the CPU seconds of this process in ``result.extra["cpu_s"]`` (on a
+    shared machine the wall time depends on the others' load, the CPU time much less)."""
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         res = fit(recs, "slave", paper_parameters("slave"), fix={"K2": truth["K2"]})
     except FitError as err:
         res = err.result
+    res.extra["cpu_s"] = time.process_time() - c0
     return res, time.perf_counter() - t0
 
 
@@ -219,14 +243,22 @@ def compare(name: str, truth: ParameterSet, case: str, duration: float, budget: 
     ours(recs, truth)  # warm: kernels compiled / loaded from the cache
     res, t1 = ours(recs, truth)
     n1 = validate(res.params, [val])[0]["nrmse"]
-    row = {"rig": name, "case": case, "ours_s": t1, "ours_status": res.status, "ours_nrmse": n1, "floor": floor,
+    row = {"rig": name, "case": case, "ours_s": t1, "ours_cpu_s": res.extra["cpu_s"], "ours_status": res.status,
+           "ours_nrmse": n1, "floor": floor,
            "ours_iterations": res.iterations, "load": os.getloadavg(), "ours_in_ref": t1 / ref, "baselines": {}}
     for which in starts:
-        b = Baseline(recs, baseline_start(truth, recs, which), budget).run()
+        bl = Baseline(recs, baseline_start(truth, recs, which), budget)
+        b = bl.run()
         n2 = validate(b["params"], [val])[0]["nrmse"]
-        row["baselines"][which] = {"seconds": b["seconds"], "nrmse": n2, "status": b["status"],
+        # like for like: when (if ever) the baseline's own misfit came within 1 % of its misfit at our answer
+        mine = bl.misfit(res.params)
+        at = reached(b["trace"], 1.01 * mine)
+        row["baselines"][which] = {"seconds": b["seconds"], "cpu_s": b["cpu_s"], "nrmse": n2, "status": b["status"],
                                    "simulations": b["simulations"], "speedup": b["seconds"] / t1,
-                                   "params": {n: b["params"][n] for n in b["params"]}, "load": os.getloadavg()}
+                                   "params": {n: b["params"][n] for n in b["params"]}, "load": os.getloadavg(),
+                                   "misfit": b["trace"][-1][2] if b["trace"] else math.inf, "misfit_at_ours": mine,
+                                   "reached_ours_s": None if at is None else at[0],
+                                   "reached_ours_cpu_s": None if at is None else at[1]}
     return row
 
 
@@ -294,16 +326,22 @@ def main(argv=None) -> int:
             print(f"{n:>5} {ns.case:>9} {which:>6} {r['ours_s']:9.2f} {bl['seconds']:13.1f} {bl['speedup']:8.1f}x "
                   f"{100 * r['ours_nrmse']:10.4f}% {100 * bl['nrmse']:8.4f}% {100 * r['floor']:7.4f}%  "
                   f"ours {r['ours_status']} ({r['ours_iterations']} it.); baseline {bl['status']} "
-                  f"({bl['simulations']} simulations); {load()}", flush=True)
+                  f"({bl['simulations']} simulations); CPU ours {r['ours_cpu_s']:.2f} s, baseline {bl['cpu_s']:.1f} s "
+                  f"({bl['cpu_s'] / r['ours_cpu_s']:.1f}x); its misfit {bl['misfit']:.6g} against {bl['misfit_at_ours']:.6g} "
+                  f"at our answer, " + ("never within 1 % of it" if bl["reached_ours_s"] is None else
+                  f"within 1 % of it after {bl['reached_ours_s']:.1f} s ({bl['reached_ours_cpu_s']:.1f} s CPU, "
+                  f"{bl['reached_ours_cpu_s'] / r['ours_cpu_s']:.1f}x ours)") + f"; {load()}", flush=True)
     out["comparison"] = rows
     light = next((r for r in rows if r["rig"] == "light"), None)
     if light is None:
         light = compare("light", LIGHT, "loop", 2.0, ns.budget, [], ref)
-    warm = light["ours_s"] if ns.duration == 2.0 and ns.case == "loop" else compare(
-        "light", LIGHT, "loop", 2.0, ns.budget, [], ref)["ours_s"]
-    out["warm_2s"] = warm
+    if not (ns.duration == 2.0 and ns.case == "loop"):
+        light = compare("light", LIGHT, "loop", 2.0, ns.budget, [], ref)
+    warm = light["ours_s"]
+    out["warm_2s"], out["warm_2s_cpu"] = warm, light["ours_cpu_s"]
     print(f"\nwarm fit of 2 s of 10 kHz data (light rig loop): {warm:.2f} s (target <= 2 s; "
-          f"{warm / ref:.2f}x the machine reference); {load()}")
+          f"{warm / ref:.2f}x the machine reference; CPU {light['ours_cpu_s']:.2f} s, "
+          f"{light['ours_iterations']} IPOPT iterations); {load()}")
 
     if not ns.skip_lengths:
         print("\nfit time vs record length (light rig, 1 Hz loop, 10 kHz, warm):")
@@ -313,7 +351,8 @@ def main(argv=None) -> int:
             if dur == 2.0:
                 ours(recs, LIGHT)
             res, t = ours(recs, LIGHT)
-            lens.append({"duration": dur, "seconds": t, "iterations": res.iterations, "status": res.status})
+            lens.append({"duration": dur, "seconds": t, "cpu_s": res.extra["cpu_s"], "iterations": res.iterations,
+                         "status": res.status})
             print(f"  {dur:4.0f} s: {t:7.2f} s, {res.iterations} iterations, {res.status}, "
                   f"{t / lens[0]['seconds']:.2f}x the 2 s time (target at 30 s <= 15x); {load()}", flush=True)
         out["lengths"] = lens
@@ -332,7 +371,8 @@ def main(argv=None) -> int:
             better = r["ours_nrmse"] <= bl["nrmse"]
             print(f"  {r['rig']:>5} vs baseline from {which:>5}: {bl['speedup']:.1f}x faster, NRMSE "
                   f"{'equal or better' if better else 'WORSE'} ({100 * r['ours_nrmse']:.4f} % vs "
-                  f"{100 * bl['nrmse']:.4f} %){'' if bl['speedup'] >= 10 and better else '  -- target >= 10x NOT met'}"
+                  f"{100 * bl['nrmse']:.4f} %; CPU {bl['cpu_s'] / r['ours_cpu_s']:.1f}x)"
+                  f"{'' if bl['speedup'] >= 10 and better else '  -- target >= 10x NOT met'}"
                   + ("" if bl["status"].startswith("scipy") else " (baseline stopped by the budget: the speed-up is a "
                      "lower bound)"))
     print(f"  warm 2 s fit: {warm:.2f} s ({'met' if warm <= 2.0 else 'NOT met'}, target <= 2 s)")
