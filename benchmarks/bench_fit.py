@@ -327,8 +327,8 @@ def main(argv=None) -> int:
                   f"{100 * r['ours_nrmse']:10.4f}% {100 * bl['nrmse']:8.4f}% {100 * r['floor']:7.4f}%  "
                   f"ours {r['ours_status']} ({r['ours_iterations']} it.); baseline {bl['status']} "
                   f"({bl['simulations']} simulations); CPU ours {r['ours_cpu_s']:.2f} s, baseline {bl['cpu_s']:.1f} s "
-                  f"({bl['cpu_s'] / r['ours_cpu_s']:.1f}x); its misfit {bl['misfit']:.6g} against {bl['misfit_at_ours']:.6g} "
-                  f"at our answer, " + ("never within 1 % of it" if bl["reached_ours_s"] is None else
+                  f"({bl['cpu_s'] / r['ours_cpu_s']:.1f}x); its misfit {bl['misfit']:.6g} against "
+                  f"{bl['misfit_at_ours']:.6g} at our answer, " + ("never within 1 % of it" if bl["reached_ours_s"] is None else
                   f"within 1 % of it after {bl['reached_ours_s']:.1f} s ({bl['reached_ours_cpu_s']:.1f} s CPU, "
                   f"{bl['reached_ours_cpu_s'] / r['ours_cpu_s']:.1f}x ours)") + f"; {load()}", flush=True)
     out["comparison"] = rows

@@ -203,8 +203,8 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     start are held (:func:`telemicro_id.structure.unexcited`); (4) on the records decimated to
     ``stage_Ts``, the Stribeck curve (Fc/Fs, v_st) and the inertia M2 are fitted only when an
     F-test says the records need them (a curve-free fit that ends flat over the records starts
-    again from a profile over v_st, :func:`_vst_profile`); (5) the chosen structure is refined at
-    full rate.
+    again from a profile over v_st, :func:`telemicro_id.structure._vst_profile`); (5) the chosen
+    structure is refined at full rate.
     Every decision is a note with its numbers.  Fc <= Fs (eq. (6)) is a bound of the NLP,
     v_st is bounded to 1e-3 ... 1e3 x the records' largest velocity.  Several slave records
     (``single_first``): the record that slides the stage farthest is fitted alone first and the
@@ -385,10 +385,10 @@ def most_exciting(experiments: Sequence[Experiment]) -> int:
 
 def _joint_from_single(experiments: Sequence[Experiment], init: ParameterSet, kw: dict) -> FitResult:
     """Several slave records: the most exciting record alone first, then the joint fit with that
-    answer as its given start (next to the data-based candidates, :func:`_starts`).  When that
-    joint fit fails or ends worse on all the records than the single-record answer (both
-    simulated from rest, :func:`_sim_cost`), the joint fit from the data and ``init`` alone runs
-    too, and the better converged one is kept; when neither converges to a better answer, the
+    answer as its given start (next to the data-based candidates, :func:`telemicro_id.starts._starts`).
+    When that joint fit fails or ends worse on all the records than the single-record answer (both
+    simulated from rest, :func:`telemicro_id.starts._sim_cost`), the joint fit from the data and
+    ``init`` alone runs too, and the better converged one is kept; when neither converges to a better answer, the
     single-record structure is refined on all records.  Measured on the convergence study: the
     loop + step cases of truths 4, 5, 7, 8, 9 meet from the loop's answer (the data-based joint
     fit did not); truth 10's joint fit from the loop's answer ran out of iterations, the
