@@ -264,9 +264,10 @@ def held_by_decision(result) -> list[str]:
     return out
 
 
-#: The standard validation input of :func:`response_uncertainty`: an open-loop sine from rest at the
-#: records' largest |voltage|, ``VALIDATION_DURATION`` s at ``VALIDATION_FREQUENCY`` Hz (the convergence
-#: study's validation record; 3x the paper's 1 Hz loop).
+#: The standard validation input of :func:`response_uncertainty`, ``VALIDATION_DURATION`` s at
+#: ``VALIDATION_FREQUENCY`` Hz (3x the paper's 1 Hz loop) from rest: for records that drive both ways the
+#: sine of their largest |voltage| (the convergence study's validation record), for records that never
+#: go below 0 V (a unipolar piezo) the raised cosine 0 ... their largest voltage.
 VALIDATION_FREQUENCY = 3.0
 VALIDATION_DURATION = 1.0
 #: The records determine the response at that input when the rms of its predicted standard deviation
@@ -308,7 +309,7 @@ def validation_experiment(result):
     Parameters
     ----------
     result : FitResult
-        The fit (its model, and its records' sample time and largest |voltage|).
+        The fit (its model, and its records' sample time and voltage range).
     """
     from telemicro_contract.formats import KINDS
 
@@ -318,10 +319,16 @@ def validation_experiment(result):
     if kind not in KINDS:
         return None
     Ts = result.experiments[0].sample_time
-    amp = max(float(np.max(np.abs(e.voltage))) for e in result.experiments)
+    lo = min(float(np.min(e.voltage)) for e in result.experiments)
+    hi = max(float(np.max(e.voltage)) for e in result.experiments)
     t = np.arange(int(round(VALIDATION_DURATION / Ts))) * Ts
-    v = amp * np.sin(2 * np.pi * VALIDATION_FREQUENCY * t)
-    return Experiment(f"validation_{VALIDATION_FREQUENCY:g}Hz_{amp:.3g}V", kind, t, v, np.zeros_like(t), Ts)
+    w = 2 * np.pi * VALIDATION_FREQUENCY * t
+    if lo >= 0.0:  # records driven one way only (a unipolar piezo): 0 ... hi from rest, never below 0 V
+        v, lo = 0.5 * hi * (1.0 - np.cos(w)), 0.0
+    else:  # records that drive both ways: the sine of their largest |voltage|
+        hi = max(hi, -lo)
+        v, lo = hi * np.sin(w), -hi
+    return Experiment(f"validation_{VALIDATION_FREQUENCY:g}Hz_{lo:.3g}_{hi:.3g}V", kind, t, v, np.zeros_like(t), Ts)
 
 
 def response_uncertainty(result, Tm: np.ndarray, Ch: np.ndarray, hidx: list, noise_rms: float) -> dict | None:
@@ -360,7 +367,7 @@ def response_uncertainty(result, Tm: np.ndarray, Ch: np.ndarray, hidx: list, noi
     names = result.params.names
     cols = list(result.layout.column_names) + [names[i] for i in hidx]
     theta = np.log(np.maximum(np.abs(np.asarray(result.params.vector())), 1e-300))
-    out = {"input": f"{VALIDATION_FREQUENCY:g} Hz, {exp.voltage.max():.4g} V open-loop sine, "
+    out = {"input": f"{VALIDATION_FREQUENCY:g} Hz open-loop sine over {exp.voltage.min():.4g} ... {exp.voltage.max():.4g} V, "
                     f"{VALIDATION_DURATION:g} s from rest", "noise_rms": noise_rms, "std_rms": math.inf,
            "ratio": math.inf, "limit": RESPONSE_STD_LIMIT, "contributions": {}, "determined": False}
     with np.errstate(all="ignore"):

@@ -51,8 +51,16 @@ def test_the_response_check_at_the_standard_input():
     rec = synth_slave_sine(p, amplitude=7.0, frequency=5.0, duration=0.06, seed=1)  # its peak at 0.05 s
     res = _result({"K2": p["K2"]}, [], given=["K2"], experiments=[rec])
     exp = validation_experiment(res)
-    assert exp.kind == "slave_sine" and np.max(np.abs(exp.voltage)) == pytest.approx(7.0, rel=1e-3)
-    assert exp.name == f"validation_{VALIDATION_FREQUENCY:g}Hz_7V"
+    # the record never goes below 0 V (a third of a 5 Hz cycle, 0 ... 7 V): nor does the input, from rest
+    assert float(np.min(rec.voltage)) == pytest.approx(0.0, abs=1e-12)
+    assert exp.kind == "slave_sine" and exp.voltage[0] == 0.0 and np.min(exp.voltage) >= 0.0
+    assert np.max(exp.voltage) == pytest.approx(7.0, rel=1e-3)
+    assert exp.name == f"validation_{VALIDATION_FREQUENCY:g}Hz_0_7V"
+    # a record that drives both ways: the sine of its largest |voltage|
+    both = _result({"K2": p["K2"]}, [], given=["K2"], experiments=[synth_slave_sine(p, amplitude=7.0, frequency=5.0,
+                                                                                    duration=0.2, seed=1)])
+    v2 = validation_experiment(both).voltage
+    assert np.min(v2) == pytest.approx(-7.0, rel=1e-3) and np.max(v2) == pytest.approx(7.0, rel=1e-3) and v2[0] == 0.0
     lay, nf = res.layout, res.layout.nf
     names = p.names
     # every column known exactly: the response is determined (std 0)
