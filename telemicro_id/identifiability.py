@@ -396,22 +396,27 @@ def response_uncertainty(result, Tm: np.ndarray, Ch: np.ndarray, hidx: list, noi
                contributions=dict(sorted(contrib.items(), key=lambda kv: -kv[1])))
     out["determined"] = bool(out["ratio"] <= RESPONSE_STD_LIMIT)
     if not out["determined"]:
-        out["statement"] = _undetermined_response(out, [names[i] for i in hidx])
+        out["statement"] = _undetermined_response(out, [names[i] for i in hidx],
+                                                  tuple(e.kind for e in result.experiments))
     return out
 
 
-def _undetermined_response(resp: dict, held: list) -> str:
-    """The sentence of an undetermined response: how far, from what, and what to record next."""
+def _undetermined_response(resp: dict, held: list, kinds: tuple = ()) -> str:
+    """The sentence of an undetermined response: how far, from what, and what to record next (``kinds``:
+    the records' kinds -- a loop already recorded asks for one at another frequency or amplitude)."""
     top = [c for c, v in resp["contributions"].items() if v > 0.3 * RESPONSE_STD_LIMIT * resp["noise_rms"]][:4]
     who = ", ".join(c + (" (held)" if c in held else "") for c in top)
     size = ("is not bounded" if not math.isfinite(resp["ratio"]) else
             f"has a predicted std of {resp['std_rms']:.3g} rms, {resp['ratio']:.3g}x the noise rms")
     nxt = []
     if any(c in _FRICTION for c in top):
-        nxt.append("an open-loop sine that slides the stage back and forth (a hysteresis loop, e.g. 1 Hz) "
+        nxt.append("an open-loop sine at another frequency or amplitude than the loop(s) recorded, for the friction"
+                   if "slave_sine" in kinds else
+                   "an open-loop sine that slides the stage back and forth (a hysteresis loop, e.g. 1 Hz) "
                    "for the friction")
     if any(c in _RATE for c in top):
-        nxt.append("a step (or a faster sine) for the inertia and damping")
+        nxt.append("a faster sine for the inertia and damping" if any(k.endswith("_step") for k in kinds) else
+                   "a step (or a faster sine) for the inertia and damping")
     if not nxt:
         nxt.append(f"the {resp['input']} itself")
     return (f"these records do not determine the response at other inputs: on a {resp['input']} the fit's output "

@@ -74,6 +74,15 @@ def test_the_response_check_at_the_standard_input():
     assert not r["determined"] and r["ratio"] > 100 and next(iter(r["contributions"])) == "K_prime"
     assert r["std_rms"] == pytest.approx(r["contributions"]["K_prime"], rel=1e-9)
     assert "record next:" in r["statement"]
+    # what to record next depends on what is recorded: a loop already there asks for another loop, a step
+    # already there for a faster sine (friction Fs and damping B2+sigma2 undetermined)
+    from telemicro_id.identifiability import _undetermined_response
+
+    resp = {**r, "contributions": {"Fs": 1e-6, "B2+sigma2": 1e-6}}
+    loop = _undetermined_response(resp, [], ("slave_sine",))
+    step = _undetermined_response(resp, [], ("slave_step",))
+    assert "another frequency or amplitude than the loop(s) recorded" in loop and "a step (or a faster" in loop
+    assert "slides the stage back and forth" in step and "a faster sine for the inertia" in step
     # a held parameter whose records say nothing (infinite variance) and which moves this output: unbounded
     h = names.index("M2")
     Ch = np.zeros((nf + 1, nf + 1))
