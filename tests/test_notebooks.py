@@ -50,19 +50,23 @@ EXPECTED = {
 
 
 def key_numbers(nb) -> dict:
-    """The notebook's ``key numbers:`` line, flattened (``a.b`` for nested keys)."""
+    """The notebook's ``key numbers:`` line, flattened (``a.b`` for nested keys).
+
+    A cell's stdout outputs are joined first: the kernel may send one print in several chunks (seen
+    once: "key numbers:" in one output, its JSON in the next)."""
     for cell in reversed(nb.cells):
-        for out in cell.get("outputs", []):
-            text = out.get("text", "")
-            if "key numbers:" in text:
-                raw = json.loads(text.split("key numbers:", 1)[1].strip().splitlines()[0])
-                flat = {}
-                for k, v in raw.items():
-                    if isinstance(v, dict):
-                        flat.update({f"{k}.{kk}": vv for kk, vv in v.items()})
-                    else:
-                        flat[k] = v
-                return flat
+        text = "".join(o.get("text", "") for o in cell.get("outputs", [])
+                       if o.get("output_type") == "stream" and o.get("name") == "stdout")
+        if "key numbers:" not in text:
+            continue
+        raw = json.loads(text.split("key numbers:", 1)[1].strip().splitlines()[0])
+        flat = {}
+        for k, v in raw.items():
+            if isinstance(v, dict):
+                flat.update({f"{k}.{kk}": vv for kk, vv in v.items()})
+            else:
+                flat[k] = v
+        return flat
     return {}
 
 
