@@ -32,7 +32,7 @@ from .layout import RATIO_MIN
 from .simulate import nrmse
 
 __all__ = ["REL_HALF_WIDTH", "RESPONSE_STD_LIMIT", "sensitivities", "analyse", "residual_tests", "held_by_decision",
-           "response_uncertainty", "validation_experiment"]
+           "response_uncertainty", "validation_experiment", "score_decrease"]
 
 #: A free parameter is "identifiable" when its 95 % interval lies within ±5 % of the value.
 REL_HALF_WIDTH = 0.05
@@ -91,6 +91,55 @@ def sensitivities(result):
                         bias=result.estimates_bias, bias0=result.bias(e))
         out.append(record_sensitivities(r, theta, offset))
     return out
+
+
+def score_decrease(result, name: str, offsets) -> float:
+    """The misfit decrease that freeing the held parameter ``name`` would bring at ``result``: the
+    Gauss-Newton step of the score (Lagrange-multiplier) test, (r' s_perp)^2 / (s_perp' s_perp), with
+    ``r`` the weighted residual and ``s_perp`` the sensitivity of the output to log(``name``) with its
+    projection on the free columns and each record's initial states and offset removed (the free
+    columns re-adjust along), in the units of the NLP's misfit (``extra["data_cost"]``,
+    :func:`telemicro_id.shooting.data_cost`).  Nearly free at a converged fit: one sensitivity
+    propagation along its trajectories.  Nan when the sensitivities are not finite there.
+
+    Parameters
+    ----------
+    result : FitResult
+        A converged fit with ``name`` held.
+    name : str
+        A held parameter, e.g. ``"M2"``.
+    offsets : sequence of bool
+        Whether each record's output offset was estimated.
+    """
+    from .records import make_record
+
+    lay = result.layout
+    theta = np.log(np.maximum(np.abs(np.asarray(result.params.vector())), 1e-300))
+    i = result.params.names.index(name)
+    recs = [make_record(result.model, exp, result.params, bool(o), result.abs_eps, states=X,
+                        bias=result.estimates_bias, bias0=result.bias(e))
+            for e, (exp, X, o) in enumerate(zip(result.experiments, result.states, offsets))]
+    n_all = float(sum(r.N for r in recs))
+    rows, b, res, nuis = [], [], [], []
+    for r, X, off in zip(recs, result.states, result.offsets):
+        with np.errstate(all="ignore"):
+            St, Sn = record_sensitivities(r, theta, r.offset)
+        if not _finite(St, Sn):
+            return math.nan
+        w = 1.0 / (r.sigma * math.sqrt(2.0 * n_all))
+        rows.append(St @ lay.T * w)
+        nuis.append(Sn * w)
+        b.append(St[:, i] * w)
+        res.append((r.y - np.asarray(X)[0] - off) * w)
+    A = np.vstack(rows)
+    N = np.zeros((A.shape[0], sum(n.shape[1] for n in nuis)))
+    row = col = 0
+    for n in nuis:
+        N[row:row + n.shape[0], col:col + n.shape[1]] = n
+        row, col = row + n.shape[0], col + n.shape[1]
+    s_perp = _project_out(np.concatenate(b)[:, None], np.hstack([A, N]))[:, 0]
+    den = float(s_perp @ s_perp)
+    return float(np.concatenate(res) @ s_perp) ** 2 / den if den > 0 else 0.0
 
 
 def _finite(*arrays) -> bool:

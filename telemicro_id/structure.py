@@ -576,6 +576,78 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
     return res, layout(on)(res.params)
 
 
+#: The label of the full-rate refit with a held M2 freed (:func:`retest_held_inertia`).
+FREED_LABEL = "full rate, M2 freed"
+
+
+def _freed(lay: ParameterLayout, name: str, bounds: Mapping[str, tuple] | None) -> ParameterLayout:
+    """``lay`` with the held parameter ``name`` free again (from its current value; the user's bound on
+    it, if any, else the layout's default span), the other columns and their bounds as they are."""
+    fs = lay.column("Fs")
+    held_ratio = fs is not None and "Fc" in fs.moves and lay.column("Fc/Fs") is None
+    box = lay._bounds_in_units()
+    if bounds and name in bounds:
+        box[name] = bounds[name]
+    free = [n for n in lay.names if n in set(lay.free) | {name}]
+    return make_layout(lay.reference, {n: lay.reference[n] for n in lay.fixed if n != name},
+                       tie=[c.parameters for c in lay.columns if c.is_sum], bounds=box, free=free,
+                       hold_ratio=held_ratio)
+
+
+def retest_held_inertia(res: FitResult, experiments, current: ParameterLayout, common: dict, hessian: str,
+                        max_iter: int, decisions: list, stages: list, bounds=None):
+    """M2 held by the decimated F-test (or because no fit with it free converged), tested again on the
+    full-rate records at the full-rate answer: the score (Lagrange-multiplier) test of the held column,
+    F = n_eff dc / (c0 - dc) with dc = :func:`telemicro_id.identifiability.score_decrease`, against the
+    F-test's threshold; when it passes, M2 is freed and the fit refined at full rate from there, and M2
+    is kept free when that refit's F-test (its misfit against the held one) passes too and M2 does not
+    end on its bound.  The decimated records hold a tenth of the samples: measured on the convergence
+    study's truth 1 loop (M2 4.85 kg), F = 7.46 there against 10.9 -- M2 held at the start value, the
+    paper's 2.17 kg, and K', sigma0 4.6 sigma off.  Returns ``(result, layout)``; the M2 decision's
+    detail gets the full-rate numbers."""
+    from .identifiability import score_decrease
+
+    k = next((j for j, d in enumerate(decisions) if d.what == "M2" and not d.fitted), None)
+    if k is None or not res.success or "M2" not in res.layout.fixed:
+        return res, current
+    dec = decisions[k]
+    if not ("F = " in dec.detail or "no fit with it free converged" in dec.detail):
+        return res, current  # held as not excited, or on its bound: not the F-test's call
+    c0 = res.extra["data_cost"]
+    n_eff = effective_samples(_residuals(res))
+    dc = score_decrease(res, "M2", common["offset"])
+    if not math.isfinite(dc):
+        return res, current
+    F = n_eff * dc / max(c0 - dc, 1e-300)
+    thr = float(f_dist.ppf(1.0 - F_TEST_LEVEL, 1, max(n_eff - 1.0, 1.0)))
+    head = dec.detail.split("; held at ")[0]
+    score = (f"on the full-rate records at M2 = {res.params['M2']:.4g} kg: score test F = {F:.3g} against "
+             f"{thr:.3g} ({n_eff:.0f} effective samples)")
+    if F <= thr:
+        tail = dec.detail[len(head):]
+        decisions[k] = Decision("M2", False, f"{head}; {score}; held at {res.params['M2']:.6g} kg"
+                                + (tail.split(" kg", 1)[1] if " kg" in tail else ""))
+        return res, current
+    lay = _freed(current.rebase(res.params), "M2", bounds)
+    alt = output_error_fit(experiments, lay, states=[np.asarray(X) for X in res.states], max_iter=max_iter,
+                           label=FREED_LABEL, hessian=hessian, biases=res.biases or None, **common)
+    stages += alt.stages
+    if not alt.success:
+        decisions[k] = Decision("M2", False, f"{head}; {score}, but the refit with it free ended {alt.status}: "
+                                f"held at {res.params['M2']:.6g} kg, the records contradict that value -- "
+                                "M2 is not determined (give --prior M2=MEAN:STD or record a step)")
+        res.extra["held_contradicted"] = ["M2"]
+        return res, current
+    won, test = _test("M2", res, alt, 1, _extra("M2", alt))
+    if won:
+        decisions[k] = Decision("M2", True, f"{head} on the decimated records; {score}; freed and refitted at "
+                                f"full rate: {test.detail}")
+        return alt, lay
+    decisions[k] = Decision("M2", False, f"{head}; {score}, but the refit with it free: {test.detail}; held at "
+                            f"{res.params['M2']:.6g} kg")
+    return res, current
+
+
 def _eliminate(fits: dict, subsets, K: dict) -> tuple:
     """Backward elimination from the best-fitting largest model that converged: the group whose F-test
     against the model without it is least significant is dropped while it is not significant.
