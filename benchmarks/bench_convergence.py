@@ -136,11 +136,12 @@ def identifiable_errors(res, truth: ParameterSet) -> list[dict]:
 def response_check(res) -> tuple[bool, float]:
     """``(undetermined, ratio)``: whether the fit's report says the records do not determine the
     response at other inputs (``identifiability.response_uncertainty``), and its predicted std rms
-    over the noise rms on the report's standard validation input."""
+    over the noise rms on the report's standard validation input; undetermined too when the fit held a
+    parameter at a value its records contradict (``extra["held_contradicted"]``: it says so)."""
     resp = res.identifiability().get("response")
     if resp is None:
         return False, math.nan
-    return (not resp["determined"]), float(resp["ratio"])
+    return (not resp["determined"] or bool(res.extra.get("held_contradicted"))), float(resp["ratio"])
 
 
 def held_columns(res) -> list[str]:

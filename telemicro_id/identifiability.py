@@ -93,14 +93,15 @@ def sensitivities(result):
     return out
 
 
-def score_decrease(result, name: str, offsets) -> float:
-    """The misfit decrease that freeing the held parameter ``name`` would bring at ``result``: the
+def score_decrease(result, name: str, offsets) -> tuple[float, float]:
+    """``(decrease, step)``: the misfit decrease that freeing the held parameter ``name`` would bring at ``result``: the
     Gauss-Newton step of the score (Lagrange-multiplier) test, (r' s_perp)^2 / (s_perp' s_perp), with
     ``r`` the weighted residual and ``s_perp`` the sensitivity of the output to log(``name``) with its
     projection on the free columns and each record's initial states and offset removed (the free
     columns re-adjust along), in the units of the NLP's misfit (``extra["data_cost"]``,
-    :func:`telemicro_id.shooting.data_cost`).  Nearly free at a converged fit: one sensitivity
-    propagation along its trajectories.  Nan when the sensitivities are not finite there.
+    :func:`telemicro_id.shooting.data_cost`), and that Gauss-Newton step in log(``name``).  Nearly free
+    at a converged fit: one sensitivity propagation along its trajectories.  Nan when the sensitivities
+    are not finite there.
 
     Parameters
     ----------
@@ -125,7 +126,7 @@ def score_decrease(result, name: str, offsets) -> float:
         with np.errstate(all="ignore"):
             St, Sn = record_sensitivities(r, theta, r.offset)
         if not _finite(St, Sn):
-            return math.nan
+            return math.nan, math.nan
         w = 1.0 / (r.sigma * math.sqrt(2.0 * n_all))
         rows.append(St @ lay.T * w)
         nuis.append(Sn * w)
@@ -139,7 +140,10 @@ def score_decrease(result, name: str, offsets) -> float:
         row, col = row + n.shape[0], col + n.shape[1]
     s_perp = _project_out(np.concatenate(b)[:, None], np.hstack([A, N]))[:, 0]
     den = float(s_perp @ s_perp)
-    return float(np.concatenate(res) @ s_perp) ** 2 / den if den > 0 else 0.0
+    if den <= 0:
+        return 0.0, 0.0
+    g = float(np.concatenate(res) @ s_perp)
+    return g * g / den, g / den
 
 
 def _finite(*arrays) -> bool:
@@ -530,6 +534,22 @@ def _not_at_optimum(result, columns: list, params: dict, statement: list) -> Non
     statement.insert(0, why)
 
 
+def _contradicted(result, columns: list, params: dict, statement: list) -> None:
+    """A parameter held at a value the full-rate records reject (its score test,
+    :func:`telemicro_id.structure.retest_held_inertia`, when no held value tried was accepted and no
+    fit with it free converged): the answer is conditional on a wrong value, so nothing is called
+    identifiable and the statement says which value the records contradict."""
+    held = ", ".join(f"{n} = {result.params[n]:.4g}" for n in result.extra["held_contradicted"])
+    for c in columns:
+        c["identifiable"] = False
+    for a in params.values():
+        if a["identifiable"]:
+            a["identifiable"] = False
+            a["status"] = f"conditional on {held}, which these records contradict"
+    statement.insert(0, f"these records do not determine {held.split(' =')[0]}: held at {held}, which they "
+                        "contradict (score test), so nothing is called identifiable; give a --prior or record a step")
+
+
 def _undetermined(result, reason: str) -> dict:
     """The report of a point where no sensitivity analysis is possible (a diverged fit): nothing is
     called identifiable, every free column "not determined", and the reason in the statement."""
@@ -666,6 +686,8 @@ def _analyse(result, lay, names, sens) -> dict:
         statement.append(response["statement"])
     if not result.success:
         _not_at_optimum(result, columns, params, statement)
+    elif result.extra.get("held_contradicted"):
+        _contradicted(result, columns, params, statement)
     return {
         "singular_values": [float(x) for x in rel],
         "parameter_order": names,

@@ -594,58 +594,114 @@ def _freed(lay: ParameterLayout, name: str, bounds: Mapping[str, tuple] | None) 
                        hold_ratio=held_ratio)
 
 
+def _score_f(res: FitResult, offsets) -> tuple[float, float, float, float]:
+    """``(F, threshold, n_eff, direction)`` of the score test of the held M2 at ``res``:
+    F = n_eff dc / (c0 - dc), dc = :func:`telemicro_id.identifiability.score_decrease`, against the
+    F-test's threshold; ``direction`` the sign of the Gauss-Newton step in log M2 (nan: not finite)."""
+    from .identifiability import score_decrease
+
+    c0 = res.extra["data_cost"]
+    n_eff = effective_samples(_residuals(res))
+    dc, step = score_decrease(res, "M2", offsets)
+    if not math.isfinite(dc):
+        return math.nan, math.nan, n_eff, math.nan
+    thr = float(f_dist.ppf(1.0 - F_TEST_LEVEL, 1, max(n_eff - 1.0, 1.0)))
+    return n_eff * dc / max(c0 - dc, 1e-300), thr, n_eff, math.copysign(1.0, step)
+
+
+#: The walk of a held M2 the full-rate records reject (:func:`retest_held_inertia`): M2 held at the
+#: previous value times this factor, in the score's direction, at most M2_WALK_STEPS times (a factor
+#: 100), each solve warm from the one before and at most VST_PROFILE_ITER iterations.
+M2_WALK_FACTOR = math.sqrt(10.0)
+M2_WALK_STEPS = 4
+
+
 def retest_held_inertia(res: FitResult, experiments, current: ParameterLayout, common: dict, hessian: str,
                         max_iter: int, decisions: list, stages: list, bounds=None):
     """M2 held by the decimated F-test (or because no fit with it free converged), tested again on the
-    full-rate records at the full-rate answer: the score (Lagrange-multiplier) test of the held column,
-    F = n_eff dc / (c0 - dc) with dc = :func:`telemicro_id.identifiability.score_decrease`, against the
-    F-test's threshold; when it passes, M2 is freed and the fit refined at full rate from there, and M2
-    is kept free when that refit's F-test (its misfit against the held one) passes too and M2 does not
-    end on its bound.  The decimated records hold a tenth of the samples: measured on the convergence
-    study's truth 1 loop (M2 4.85 kg), F = 7.46 there against 10.9 -- M2 held at the start value, the
-    paper's 2.17 kg, and K', sigma0 4.6 sigma off.  Returns ``(result, layout)``; the M2 decision's
-    detail gets the full-rate numbers."""
-    from .identifiability import score_decrease
+    full-rate records at the full-rate answer by the score (Lagrange-multiplier) test of the held column
+    (:func:`_score_f`).  When the records reject the held value (the start value: the paper's 2.17 kg),
+    M2 is walked, held, by factors of :data:`M2_WALK_FACTOR` in the score's direction, each full-rate fit
+    warm from the one before, until the score test stops rejecting it:
 
+    * the score's direction turned (the misfit's minimum over M2 is bracketed): M2 is freed, bounded
+      between the last two values, and refitted from the better one; it is kept free when that fit's
+      F-test against the best held one passes (:func:`_test`);
+    * it did not turn: the records accept that value and do not determine M2 beyond it (measured on the
+      convergence study's truth 2, loop + step, M2 0.133 kg: below ~0.2 kg the output does not depend on
+      it; freed, M2 slid to 2.6e-6 kg in 285 iterations, 121 s, at the same misfit): held there, said so;
+    * the walk ends without a value the records accept: held at the best one, marked as contradicted by
+      the records (``extra["held_contradicted"]``).
+
+    The decimated records hold a tenth of the samples: measured on truth 1's loop (M2 4.85 kg),
+    F = 7.46 there against 10.9, M2 held at 2.17 kg and K', sigma0 4.6 sigma off.  Returns
+    ``(result, layout)``; the M2 decision's detail gets the full-rate numbers."""
     k = next((j for j, d in enumerate(decisions) if d.what == "M2" and not d.fitted), None)
     if k is None or not res.success or "M2" not in res.layout.fixed:
         return res, current
     dec = decisions[k]
     if not ("F = " in dec.detail or "no fit with it free converged" in dec.detail):
         return res, current  # held as not excited, or on its bound: not the F-test's call
-    c0 = res.extra["data_cost"]
-    n_eff = effective_samples(_residuals(res))
-    dc = score_decrease(res, "M2", common["offset"])
-    if not math.isfinite(dc):
-        return res, current
-    F = n_eff * dc / max(c0 - dc, 1e-300)
-    thr = float(f_dist.ppf(1.0 - F_TEST_LEVEL, 1, max(n_eff - 1.0, 1.0)))
+    offs = common["offset"]
     head = dec.detail.split("; held at ")[0]
-    score = (f"on the full-rate records at M2 = {res.params['M2']:.4g} kg: score test F = {F:.3g} against "
-             f"{thr:.3g} ({n_eff:.0f} effective samples)")
+    F, thr, n_eff, way = _score_f(res, offs)
+    if not math.isfinite(F):
+        return res, current
+    score = (f"on the full-rate records ({n_eff:.0f} effective samples) at M2 = {res.params['M2']:.4g} kg: score "
+             f"test F = {F:.3g} against {thr:.3g}")
     if F <= thr:
         tail = dec.detail[len(head):]
         decisions[k] = Decision("M2", False, f"{head}; {score}; held at {res.params['M2']:.6g} kg"
                                 + (tail.split(" kg", 1)[1] if " kg" in tail else ""))
         return res, current
-    lay = _freed(current.rebase(res.params), "M2", bounds)
-    alt = output_error_fit(experiments, lay, states=[np.asarray(X) for X in res.states], max_iter=max_iter,
-                           label=FREED_LABEL, hessian=hessian, biases=res.biases or None, **common)
-    stages += alt.stages
-    if not alt.success:
-        decisions[k] = Decision("M2", False, f"{head}; {score}, but the refit with it free ended {alt.status}: "
-                                f"held at {res.params['M2']:.6g} kg, the records contradict that value -- "
-                                "M2 is not determined (give --prior M2=MEAN:STD or record a step)")
-        res.extra["held_contradicted"] = ["M2"]
-        return res, current
-    won, test = _test("M2", res, alt, 1, _extra("M2", alt))
-    if won:
-        decisions[k] = Decision("M2", True, f"{head} on the decimated records; {score}; freed and refitted at "
-                                f"full rate: {test.detail}")
-        return alt, lay
-    decisions[k] = Decision("M2", False, f"{head}; {score}, but the refit with it free: {test.detail}; held at "
-                            f"{res.params['M2']:.6g} kg")
-    return res, current
+    walk = [(res, F, way)]
+    for _ in range(M2_WALK_STEPS):
+        prev = walk[-1][0]
+        m = prev.params["M2"] * M2_WALK_FACTOR ** way
+        lay = current.rebase(prev.params.replace(M2=m))
+        r = output_error_fit(experiments, lay, states=[np.asarray(X) for X in prev.states],
+                             max_iter=min(max_iter, VST_PROFILE_ITER), label=f"full rate, M2 held at {m:.3g} kg",
+                             hessian=hessian, biases=prev.biases or None, **common)
+        stages += r.stages
+        if not r.success:
+            break
+        Fk, _, _, wk = _score_f(r, offs)
+        walk.append((r, Fk, wk))
+        if not (math.isfinite(Fk) and Fk > thr and wk == way):
+            break
+    path = ", ".join(f"{r.params['M2']:.3g} kg: F = {f:.3g}" for r, f, _ in walk[1:])
+    last, F_last, w_last = walk[-1]
+    said = f"{head} on the decimated records; {score}; walked by factors of {M2_WALK_FACTOR:.3g} ({path})"
+    if len(walk) > 1 and w_last == -way and math.isfinite(F_last):
+        a, b = walk[-2][0], last
+        best = min((a, b), key=lambda r: r.extra["data_cost"])
+        lo, hi = sorted((a.params["M2"], b.params["M2"]))
+        lay = _freed(current.rebase(best.params), "M2", {**dict(bounds or {}), "M2": (lo, hi)})
+        alt = output_error_fit(experiments, lay, states=[np.asarray(X) for X in best.states], max_iter=max_iter,
+                               label=FREED_LABEL, hessian=hessian, biases=best.biases or None, **common)
+        stages += alt.stages
+        if alt.success:
+            won, test = _test("M2", best, alt, 1, _extra("M2", alt))
+            if won:
+                decisions[k] = Decision("M2", True, f"{said}; the score turned: freed within {lo:.3g} ... "
+                                        f"{hi:.3g} kg and refitted: {test.detail}")
+                return alt, lay
+        decisions[k] = Decision("M2", False, f"{said}; the score turned, but the refit with it free within "
+                                f"{lo:.3g} ... {hi:.3g} kg {'did not pass: ' + test.detail if alt.success else 'ended ' + alt.status}; "
+                                f"held at {best.params['M2']:.6g} kg")
+        return best, current.rebase(best.params)
+    if len(walk) > 1 and math.isfinite(F_last) and F_last <= thr:
+        more = "smaller" if way < 0 else "larger"
+        decisions[k] = Decision("M2", False, f"{said}; held at {last.params['M2']:.6g} kg, the first value these records "
+                                f"do not reject: they do not determine M2 beyond it (a {more} M2 fits as well; "
+                                "a step or a faster input shows the inertia, or give --prior M2=MEAN:STD)")
+        return last, current.rebase(last.params)
+    best = min((r for r, _, _ in walk), key=lambda r: r.extra["data_cost"])
+    decisions[k] = Decision("M2", False, f"{said}; no held value tried is accepted by these records: held at "
+                            f"{best.params['M2']:.6g} kg, which they contradict -- M2 is not determined and the "
+                            "parameters correlated with it are biased (give --prior M2=MEAN:STD or record a step)")
+    best.extra["held_contradicted"] = ["M2"]
+    return best, current.rebase(best.params)
 
 
 def _eliminate(fits: dict, subsets, K: dict) -> tuple:

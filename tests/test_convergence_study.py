@@ -64,6 +64,24 @@ def test_stribeck_rig_reaches_its_noise_floor_from_the_paper(truths, i, case, se
         assert any("v_st profile" in n and n.endswith("kept") for n in r["notes"]), r["notes"]
 
 
+def test_a_held_inertia_is_tested_again_at_full_rate(truths):
+    """Truth 1's loop (M2 4.85 kg, the paper's start 2.17 kg): on the decimated records the F-test
+    holds M2 (F = 10.1 against 10.9 on this 1 s loop, 7.46 on the study's 2 s one) at the start value,
+    and on main b4a832d the fit converged, silent, at val/floor 2.78 with K' 4.4 sigma off.  On the
+    full-rate records the score test rejects 2.17 kg, the walk brackets the minimum and M2 is freed.
+    Measured: score F = 41 against 10.8, bracket 2.17 ... 6.86 kg, M2 = 4.74 kg, val/floor 1.02,
+    worst identifiable 1.1 sigma; 5.9 s."""
+    r = _case(truths, 1, "loop")
+    assert r["success"], r["status"]
+    note = next(n for n in r["notes"] if n.startswith("M2: "))
+    assert "score test F = " in note and "the score turned: freed within 2.17 ... 6.86 kg" in note, note
+    assert r["m2"] == "fitted" and abs(np.log(r["params"]["M2"] / truths[1]["M2"])) < 0.1, r["params"]["M2"]
+    assert r["ratio"] <= NRMSE_RATIO_TARGET, (r["nrmse"], r["floor"])
+    wrong = [(e["name"], round(e["sigmas"], 1)) for e in r["identifiable"] if e["sigmas"] > SIGMA_TARGET]
+    assert not wrong, wrong
+    assert {"K_prime", "sigma0"} <= {e["name"] for e in r["identifiable"]}
+
+
 def test_step_alone_reaches_what_the_step_carries(truths):
     """Truth 3's 0.1 s step alone, from the paper's values with only K2 given (it diverged before the
     step's own data-based start, :mod:`telemicro_id.equation_error`: val/floor 8631).  A step does not
