@@ -406,9 +406,14 @@ def _cmd_validate(ns) -> int:
         print(json.dumps(rows, indent=2))
     else:
         for r in rows:
+            if "diverged" in r:
+                fine = r["diverged"].get("nrmse_substeps")
+                print(f"{r['file']}: no NRMSE: {r['diverged']['text']}"
+                      + ("" if fine is None else f" (NRMSE {100 * fine:.4f} % with the sub-steps)"), file=sys.stderr)
+                continue
             off = "" if r["offset"] is None else f", offset {r['offset']:.4g}"
             print(f"{r['file']}: NRMSE {100 * r['nrmse']:.4f} % (fit {r['fit_percent']:.2f} %{off})")
-    return 0
+    return 1 if any("diverged" in r for r in rows) else 0
 
 
 def _cmd_compare(ns) -> int:
@@ -623,7 +628,9 @@ def build_parser() -> argparse.ArgumentParser:
     v = sub.add_parser("validate", parents=[common, loader],
                        help="open-loop simulation NRMSE of a parameter file on experiments",
                        description="Simulate a parameter file open loop on each record's logged voltage and "
-                                   "print the NRMSE. Exit 2 when a record looks like a unit mistake unless "
+                                   "print the NRMSE. Exit 1 when the simulation of a record diverges (it says "
+                                   "where, and whether the model or its one-step-per-sample discretisation "
+                                   "diverged); exit 2 when a record looks like a unit mistake unless "
                                    "--accept-implausible.")
     v.add_argument("params", help="parameter file (.json from fit, or .toml); only 'value' is needed")
     v.add_argument("files", nargs="+", metavar="FILE", help="experiment files (.csv with .json, or .mat)")

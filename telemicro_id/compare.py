@@ -22,7 +22,7 @@ from .experiments import Experiment
 from .parameters import ParameterSet, load_parameters
 from .recipes import validate
 from .records import auto_offset
-from .simulate import simulate_experiment
+from .simulate import divergence, simulate_experiment
 
 __all__ = ["FLOOR_HARMONICS", "free_count", "compare", "floors", "format_compare", "plot_compare"]
 
@@ -53,7 +53,8 @@ def free_count(path: str | Path) -> int | None:
 def compare(files: Sequence[str | Path], experiments: Sequence[Experiment],
             score: tuple[float, float] | None = None) -> list[dict]:
     """One row per model and record: ``model`` (file), ``file`` (record), ``nrmse``, ``fit_percent``,
-    ``offset``, ``k``, ``aic``, ``bic``, ``samples``.
+    ``offset``, ``k``, ``aic``, ``bic``, ``samples`` (a run that diverged: ``nrmse`` None and
+    ``diverged`` as in :func:`telemicro_id.recipes.validate`).
 
     Parameters
     ----------
@@ -70,6 +71,10 @@ def compare(files: Sequence[str | Path], experiments: Sequence[Experiment],
         k = free_count(f)
         for e, v in zip(experiments, validate(p, experiments, "auto", score=score)):
             n = _scored(e, score)
+            if v["nrmse"] is None:  # the simulation diverged: no fit measure, the reason instead
+                rows.append({"model": str(f), "file": v["file"], "nrmse": None, "fit_percent": None, "offset": None,
+                             "k": k, "samples": n, "aic": None, "bic": None, "diverged": v["diverged"]})
+                continue
             rss = (v["nrmse"] ** 2) * _ss(e, score)
             ll = n * math.log(max(rss, 1e-300) / n)
             rows.append({"model": str(f), "file": v["file"], "nrmse": v["nrmse"], "fit_percent": v["fit_percent"],
@@ -128,6 +133,10 @@ def format_compare(rows: list[dict], experiments: Sequence[Experiment], score=No
     lines = [f"{'model':<{w}}  {'record':<24} {'NRMSE':>9} {'fit':>8} {'k':>3} {'AIC':>10} {'BIC':>10}"]
     for r in rows:
         ic = lambda v: f"{v:>10.1f}" if v is not None else f"{'n/a':>10}"  # noqa: E731
+        if r["nrmse"] is None:
+            lines.append(f"{Path(r['model']).name:<{w}}  {Path(r['file']).name:<24} {'diverged':>9}   "
+                         f"{r['diverged']['text']}")
+            continue
         lines.append(f"{Path(r['model']).name:<{w}}  {Path(r['file']).name:<24} {100 * r['nrmse']:>7.3f} % "
                      f"{r['fit_percent']:>6.2f} % {('-' if r['k'] is None else r['k']):>3} {ic(r['aic'])} {ic(r['bic'])}")
     for e in experiments:
@@ -164,6 +173,9 @@ def plot_compare(params: Sequence[ParameterSet], labels: Sequence[str], e: Exper
     a.plot(e.time[m], e.measurement[m] * scale, "k", lw=1.0, label="measured")
     for p, lab in zip(params, labels):
         y = simulate_experiment(p, e)
+        if divergence(p, e, y) is not None:  # a diverged run would set the axes to 1e100 m
+            a.plot([], [], "--", lw=0.8, label=f"{lab}: diverged (see the table)")
+            continue
         y = y + (float(np.mean(e.measurement[m] - y[m])) if auto_offset(e) else 0.0)  # as validate
         a.plot(e.time[m], y[m] * scale, "--", lw=0.8, label=lab)
         r = (e.measurement - y)[m]

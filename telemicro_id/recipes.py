@@ -28,7 +28,7 @@ from .experiments import Experiment
 from .records import auto_offset
 from .identifiability import analyse
 from .parameters import SPECS, ParameterError, ParameterSet, master_physical, paper_parameters
-from .simulate import nrmse, simulate_experiment
+from .simulate import divergence, divergence_text, nrmse, simulate_experiment
 
 __all__ = ["identify_master", "identify_slave", "fit_report", "write_report", "validate",
            "format_table", "SLAVE_LINEAR_PARTS", "SLAVE_LUGRE_PARTS"]
@@ -266,10 +266,19 @@ def validate(params: ParameterSet, experiments: Sequence[Experiment], offset: st
             raise ParameterError(f"{e.path}: --score window {score} holds no sample "
                                  f"(the record spans {e.time[0]:g} ... {e.time[-1]:g} s)")
         off = auto_offset(e) if offset == "auto" else bool(offset)
+        row = {"file": str(e.path or e.name), "kind": e.kind, "samples": len(e)}
+        d = divergence(params, e, y_hat)
+        if d is not None:  # no NRMSE of a diverged run: say where and why instead
+            y_fine = d.pop("fine_output")
+            row["diverged"] = dict(d, text=divergence_text(params, d))
+            if y_fine is not None:
+                c = float(np.mean(e.measurement[m] - y_fine[m])) if off else 0.0
+                row["diverged"]["nrmse_substeps"] = nrmse(e.measurement[m], y_fine[m] + c)
+            rows.append(dict(row, nrmse=None, fit_percent=None, offset=None))
+            continue
         c = float(np.mean(e.measurement[m] - y_hat[m])) if off else 0.0
         err = nrmse(e.measurement[m], y_hat[m] + c)
-        rows.append({"file": str(e.path or e.name), "kind": e.kind, "samples": len(e), "nrmse": err,
-                     "fit_percent": 100.0 * (1.0 - err), "offset": c if off else None})
+        rows.append(dict(row, nrmse=err, fit_percent=100.0 * (1.0 - err), offset=c if off else None))
     return rows
 
 
