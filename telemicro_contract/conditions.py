@@ -224,10 +224,15 @@ def actuator_force(p: Mapping[str, float], v):
     ----------
     p : mapping
         ``K_prime`` [N/V] (and ``K_quad`` [N/V^2] when present).
-    v : float or array
+    v : float, array or casadi.SX
         Voltage [V].
+
+    The one expression of the actuator force: ``telemicro_id.models`` builds the symbolic model from
+    it (with ``p`` a mapping of CasADi symbols), the design's energy audit evaluates it on numbers.
     """
-    return float(p["K_prime"]) * v + float(p.get("K_quad", 0.0)) * v * v
+    if "K_quad" in p:
+        return p["K_prime"] * v + p["K_quad"] * v * v
+    return p["K_prime"] * v
 
 
 def actuator_invertible(p: Mapping[str, float], voltage_range: tuple) -> Condition:
@@ -270,10 +275,14 @@ def spring_force(p: Mapping[str, float], q):
     ----------
     p : mapping
         ``K2`` [N/m] (and ``K_pos`` [N/m^2] when present).
-    q : float or array
+    q : float, array or casadi.SX
         Stage position [m].
+
+    The one expression of the spring force: ``telemicro_id.models`` builds the symbolic model from it.
     """
-    return float(p["K2"]) * q + float(p.get("K_pos", 0.0)) * q * q
+    if "K_pos" in p:
+        return p["K2"] * q + p["K_pos"] * q * q
+    return p["K2"] * q
 
 
 def spring_monotone(p: Mapping[str, float], stroke: tuple) -> Condition:

@@ -40,6 +40,7 @@ from typing import Mapping, Sequence
 import casadi as ca
 import numpy as np
 
+from telemicro_contract import conditions
 from telemicro_contract.parameters import SlaveStructure
 
 from .parameters import MASTER_SPEC, SLAVE_SPEC, ParameterSet
@@ -203,9 +204,7 @@ def actuator_force(v, p: Mapping, structure: SlaveStructure):
     structure : SlaveStructure
         The family member.
     """
-    if structure.asymmetry == "quadratic":
-        return p["K_prime"] * v + p["K_quad"] * v * v
-    return p["K_prime"] * v
+    return conditions.actuator_force(_members(p, structure), v)
 
 
 def spring_force(q, p: Mapping, structure: SlaveStructure):
@@ -224,9 +223,15 @@ def spring_force(q, p: Mapping, structure: SlaveStructure):
     structure : SlaveStructure
         The family member.
     """
-    if structure.spring == "quadratic":
-        return p["K2"] * q + p["K_pos"] * q * q
-    return p["K2"] * q
+    return conditions.spring_force(_members(p, structure), q)
+
+
+def _members(p: Mapping, structure: SlaveStructure) -> Mapping:
+    """``p`` as the contract's force expressions read it: a member's term (K_quad, K_pos) present
+    exactly when the structure has it (a values mapping may carry a term the member does not use)."""
+    drop = [n for n, on in (("K_quad", structure.asymmetry == "quadratic"), ("K_pos", structure.spring == "quadratic"))
+            if not on and n in p]
+    return {k: v for k, v in p.items() if k not in drop} if drop else p
 
 
 def creep_force(q, ws, p: Mapping, structure: SlaveStructure):
