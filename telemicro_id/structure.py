@@ -628,9 +628,9 @@ def retest_held_inertia(res: FitResult, experiments, current: ParameterLayout, c
     * the score's direction turned (the misfit's minimum over M2 is bracketed): M2 is freed, bounded
       between the last two values, and refitted from the better one; it is kept free when that fit's
       F-test against the best held one passes (:func:`_test`);
-    * it did not turn: the records accept that value and do not determine M2 beyond it (measured on the
-      convergence study's truth 2, loop + step, M2 0.133 kg: below ~0.2 kg the output does not depend on
-      it; freed, M2 slid to 2.6e-6 kg in 285 iterations, 121 s, at the same misfit): held there, said so;
+    * it did not turn: the records accept that value and do not determine M2 more closely (measured on
+      the convergence study's truth 2, loop + step, M2 0.133 kg: below ~0.2 kg the output barely depends
+      on it; freed, M2 slid to 2.6e-6 kg in 285 iterations, 121 s, at the same misfit): held there, said so;
     * the walk ends without a value the records accept: held at the best one, marked as contradicted by
       the records (``extra["held_contradicted"]``).
 
@@ -692,10 +692,9 @@ def retest_held_inertia(res: FitResult, experiments, current: ParameterLayout, c
                                 f"held at {best.params['M2']:.6g} kg")
         return best, current.rebase(best.params)
     if len(walk) > 1 and math.isfinite(F_last) and F_last <= thr:
-        more = "smaller" if way < 0 else "larger"
-        decisions[k] = Decision("M2", False, f"{said}; held at {last.params['M2']:.6g} kg, the first value these records "
-                                f"do not reject: they do not determine M2 beyond it (a {more} M2 fits as well; "
-                                "a step or a faster input shows the inertia, or give --prior M2=MEAN:STD)")
+        decisions[k] = Decision("M2", False, f"{said}; held at {last.params['M2']:.6g} kg, the first value on the walk "
+                                "these records do not reject: they do not determine M2 more closely (a step or a "
+                                "faster input shows the inertia, or give --prior M2=MEAN:STD)")
         return last, current.rebase(last.params)
     best = min((r for r, _, _ in walk), key=lambda r: r.extra["data_cost"])
     decisions[k] = Decision("M2", False, f"{said}; no held value tried is accepted by these records: held at "
