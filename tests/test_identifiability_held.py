@@ -104,3 +104,27 @@ def test_the_table_of_a_combination_the_records_do_not_determine():
            "columns": [{"name": "B2+sigma2", "value": p["B2"] + p["sigma2"], "std": None, "identifiable": False}]}
     row = format_table(SimpleNamespace(params=p), rep).splitlines()[-1]
     assert row.split()[:2] == ["B2+sigma2", f"{p['B2'] + p['sigma2']:.6g}"] and "poorly determined (combination)" in row
+
+
+def test_a_held_value_the_records_contradict_makes_nothing_identifiable():
+    """A fit whose M2 stayed held at a value the full-rate records reject (the walk of
+    :func:`telemicro_id.structure.retest_held_inertia` found no value they accept and no fit with M2
+    free converged: ``extra["held_contradicted"]``): its intervals are conditional on a wrong value, so
+    the report calls nothing identifiable and says which value.  The same fit without the mark calls
+    K', sigma0, sigma1 and Fs identifiable."""
+    from telemicro_id.identifiability import analyse
+    from telemicro_id.shooting import output_error_fit
+
+    p = paper_parameters("slave")
+    rec = synth_slave_sine(p, amplitude=50.0, frequency=5.0, duration=0.4, seed=3)  # slides the stage: 0.2 s
+    lay = make_layout(p, fix={"K2": p["K2"], "M2": p["M2"]}, tie=[("B2", "sigma2")])
+    res = output_error_fit([rec], lay, offset=[False], hessian="gauss-newton", max_iter=60)
+    assert res.success, res.status
+    plain = analyse(res)
+    assert {"K_prime", "sigma0", "sigma1", "Fs"} <= {n for n, a in plain["parameters"].items() if a["identifiable"]}
+    res.extra["held_contradicted"] = ["M2"]
+    rep = analyse(res)
+    assert not any(a["identifiable"] for a in rep["parameters"].values())
+    assert not any(c["identifiable"] for c in rep["columns"])
+    assert rep["statement"][0].startswith("these records do not determine M2: held at M2 = 2.17"), rep["statement"]
+    assert "which these records contradict" in rep["parameters"]["K_prime"]["status"]
