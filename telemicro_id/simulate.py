@@ -131,7 +131,15 @@ def divergence(params: ParameterSet, exp: Experiment, y_hat: np.ndarray, **kw) -
 
 
 def divergence_text(params: ParameterSet, d: dict) -> str:
-    """One sentence on a :func:`divergence`: where, and whether the model or its discretisation diverged."""
+    """One sentence on a :func:`divergence`: where, and whether the model or its discretisation diverged.
+
+    Parameters
+    ----------
+    params : ParameterSet
+        The parameters simulated (a spring's fold is named from K2 and K_pos).
+    d : dict
+        What :func:`divergence` returned (``time``, ``sample_time``, ``fine``, ``substeps``).
+    """
     where = (f"the simulation leaves the record's motion at t = {d['time']:.4g} s (one RODAS3 step per sample of "
              f"{1e3 * d['sample_time']:.3g} ms, as the fit integrates)")
     if d["fine"]:
