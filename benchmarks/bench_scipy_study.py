@@ -1,0 +1,200 @@
+"""Ours against the SciPy baseline on the convergence study's loop cases, side by side (issue 16, item 7).
+
+For each truth of ``benchmarks/bench_convergence.py`` (its seed-0 draws) and its **loop** case
+(2 s of the 1 Hz, 10 V sine at 10 kHz, 2 nm noise, the study's record seeds ``100 + 10*i``):
+
+* **ours**: ``fit(records, "slave", paper, fix={"K2": truth K2})``, exactly as the study calls it
+  (``bench_fit.ours``), run once untimed first (kernels compiled or loaded from the cache), then
+  timed: wall and CPU seconds (``time.process_time``), IPOPT iterations;
+* **the baseline** of ``benchmarks/bench_fit.py`` (``least_squares`` over ``solve_ivp``, its
+  tuning unchanged), from ``ee`` (our equation-error estimate: the local solvers compared from
+  one data-based point) and from ``paper`` (the paper's values, as ours starts);
+  stopped by scipy's own tests or by a **CPU-time budget** (:class:`CpuBudgetBaseline`; the
+  machine is shared, the wall time of a niced run depends on the others' load).
+
+Scored as ``bench_fit`` does: the 3 Hz validation NRMSE of both (the study's record, its own
+noise seed) against the floor (the truth's own NRMSE there), and **like for like**: the
+baseline's own misfit (noise-normalised sum of squares on the fitted record, its LSODA
+simulation) at our answer, and the CPU seconds after which its best point first came within
+1 % of it.  The speed-up at equal misfit is that CPU time over ours; if the baseline never came
+within 1 %, the speed-up at equal NRMSE is at least its total CPU over ours (a LOWER BOUND:
+printed ">= X").
+
+The budget: ``--budget-factor F`` times our CPU of that truth, at most ``--budget`` s.  With F
+>= 10 a baseline stopped by the budget before reaching our misfit has shown ">= 10x" already:
+running it longer costs CPU on the shared machine and cannot change the verdict (a larger
+factor gives a larger lower bound).  A baseline that stops on its own tests before 10x our CPU
+without reaching our misfit is counted apart: ours is strictly better there, and the ratio of
+the times is below 10.
+
+    nice -n 10 .venv/bin/python benchmarks/bench_scipy_study.py [--truths 0-5] [--starts ee,paper]
+        [--budget-factor 12] [--budget 600] [--json OUT.json]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_convergence import records, stribeck_truth, validation_record  # noqa: E402
+from bench_fit import Baseline, _Budget, baseline_start, load, ours, reached  # noqa: E402
+
+from telemicro_id.recipes import validate  # noqa: E402
+
+#: The issue's target: >= 10x faster at equal or better validation NRMSE.
+SPEEDUP_TARGET = 10.0
+#: Within 1 % of the baseline's misfit at our answer counts as equal (bench_fit's rule).
+EQUAL = 1.01
+
+
+class CpuBudgetBaseline(Baseline):
+    """``bench_fit.Baseline`` unchanged, stopped after ``cpu_budget`` CPU seconds of this process
+    (instead of wall seconds; its best point kept)."""
+
+    def __init__(self, recs, start, cpu_budget: float):
+        super().__init__(recs, start, math.inf)
+        self.cpu_budget = cpu_budget
+
+    def residual(self, s) -> np.ndarray:
+        if time.process_time() - self.c0 > self.cpu_budget:
+            raise _Budget
+        return super().residual(s)
+
+    def run(self) -> dict:
+        b = super().run()
+        if b["status"].startswith("budget"):
+            b["status"] = f"CPU budget of {self.cpu_budget:.0f} s reached (best point kept)"
+        return b
+
+
+def parse_truths(text: str) -> list[int]:
+    """``"0-5"`` or ``"0,3,4"`` -> the truth indices."""
+    out = []
+    for part in text.split(","):
+        part = part.strip()
+        if "-" in part:
+            a, b = part.split("-")
+            out.extend(range(int(a), int(b) + 1))
+        elif part:
+            out.append(int(part))
+    return out
+
+
+def verdict(ours_cpu: float, bl: dict) -> tuple[str, float, str]:
+    """``(kind, ratio, text)``: "reached" (the baseline came within 1 % of our misfit: ratio = its
+    CPU then / ours), "budget" (stopped by the budget without: ratio = its total CPU / ours, a lower
+    bound) or "gave up" (stopped by scipy's own tests without: the same lower bound)."""
+    if bl["reached_ours_cpu_s"] is not None:
+        k = bl["reached_ours_cpu_s"] / ours_cpu
+        return "reached", k, f"{k:.1f}x (equal misfit after {bl['reached_ours_cpu_s']:.1f} s CPU)"
+    k = bl["cpu_s"] / ours_cpu
+    kind = "budget" if bl["status"].startswith("CPU budget") else "gave up"
+    return kind, k, f"never, >= {k:.1f}x ({'budget' if kind == 'budget' else 'its own stop'} after {bl['cpu_s']:.1f} s CPU)"
+
+
+def meets(kind: str, ratio: float, ours_nrmse: float, bl_nrmse: float) -> bool:
+    """>= 10x at equal or better NRMSE: the ratio (or its lower bound) >= 10 and our validation NRMSE no
+    worse than the baseline's at its stop (when it reached our misfit, within 1 % of it)."""
+    return ratio >= SPEEDUP_TARGET and (kind == "reached" or ours_nrmse <= bl_nrmse)
+
+
+def one_truth(i: int, truth, starts: list[str], factor: float, cap: float) -> dict:
+    """Ours (warm) and the baseline from each start on truth ``i``'s loop case: the numbers of its rows."""
+    seed = 100 + 10 * i  # the study's seeds (bench_convergence.main)
+    recs = records(truth, "loop", 2.0, 0.2, seed)
+    val = validation_record(truth, seed)
+    floor = validate(truth, [val])[0]["nrmse"]
+    ours(recs, truth)  # warm
+    res, wall = ours(recs, truth)
+    cpu = res.extra["cpu_s"]
+    row = {"truth": i, "ours_s": wall, "ours_cpu_s": cpu, "ours_status": res.status, "ours_iterations": res.iterations,
+           "ours_nrmse": validate(res.params, [val])[0]["nrmse"], "floor": floor, "load": os.getloadavg(),
+           "baselines": {}}
+    for which in starts:
+        bl = CpuBudgetBaseline(recs, baseline_start(truth, recs, which), min(cap, factor * cpu))
+        b = bl.run()
+        mine = bl.misfit(res.params)
+        at = reached(b["trace"], EQUAL * mine)
+        d = {"seconds": b["seconds"], "cpu_s": b["cpu_s"], "status": b["status"], "simulations": b["simulations"],
+             "nrmse": validate(b["params"], [val])[0]["nrmse"], "misfit": b["trace"][-1][2] if b["trace"] else math.inf,
+             "misfit_at_ours": mine, "budget_cpu_s": bl.cpu_budget, "load": os.getloadavg(),
+             "reached_ours_s": None if at is None else at[0], "reached_ours_cpu_s": None if at is None else at[1]}
+        d["kind"], d["ratio"], d["text"] = verdict(cpu, d)
+        d["meets"] = meets(d["kind"], d["ratio"], row["ours_nrmse"], d["nrmse"])
+        row["baselines"][which] = d
+    return row
+
+
+def print_row(r: dict) -> None:
+    print(f"truth {r['truth']}: ours {r['ours_cpu_s']:.2f} s CPU / {r['ours_s']:.2f} s wall, {r['ours_iterations']} it., "
+          f"{r['ours_status']}; val NRMSE {100 * r['ours_nrmse']:.4f} % (floor {100 * r['floor']:.4f} %, "
+          f"{r['ours_nrmse'] / r['floor']:.2f}x)", flush=True)
+    for which, d in r["baselines"].items():
+        print(f"   baseline from {which:>5}: {d['status']}, {d['cpu_s']:.1f} s CPU / {d['seconds']:.1f} s wall "
+              f"({d['simulations']} sims); val NRMSE at its stop {100 * d['nrmse']:.4f} % "
+              f"({d['nrmse'] / r['floor']:.2f}x the floor); its misfit {d['misfit']:.6g} vs {d['misfit_at_ours']:.6g} "
+              f"at ours; CPU to equal misfit: {d['text']}; >= 10x at equal or better NRMSE: "
+              f"{'yes' if d['meets'] else 'NO'}; {load()}", flush=True)
+
+
+def summary(rows: list[dict], starts: list[str]) -> list[str]:
+    out = []
+    for which in starts:
+        ds = [r["baselines"][which] for r in rows if which in r["baselines"]]
+        gave = [r["truth"] for r in rows if not r["baselines"][which]["meets"]
+                and r["baselines"][which]["kind"] == "gave up" and r["ours_nrmse"] <= r["baselines"][which]["nrmse"]]
+        out.append(f"baseline from {which}: {sum(d['meets'] for d in ds)} of {len(ds)} truths meet >= 10x at equal or "
+                   f"better NRMSE (reached our misfit: {sum(d['kind'] == 'reached' for d in ds)}; ratios "
+                   + ", ".join(f"{r['truth']}: {r['baselines'][which]['ratio']:.1f}x"
+                               + ("" if r["baselines"][which]["kind"] == "reached" else " (lower bound)") for r in rows)
+                   + ")" + (f"; gave up below 10x without reaching ours (ours strictly better): truths {gave}"
+                            if gave else ""))
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--truths", default="0-5", help="truth indices of bench_convergence: 0-5 or 0,3,4")
+    ap.add_argument("--starts", default="ee,paper", help="comma-separated baseline starts: ee, paper")
+    ap.add_argument("--budget-factor", type=float, default=12.0,
+                    help="CPU budget of one baseline run in multiples of our CPU on that truth (>= 10 decides the target)")
+    ap.add_argument("--budget", type=float, default=600.0, help="cap of that budget [CPU s]")
+    ap.add_argument("--json", help="write the rows to this file")
+    ns = ap.parse_args(argv)
+    try:
+        idx = parse_truths(ns.truths)
+    except ValueError:
+        print(f"bench_scipy_study: --truths {ns.truths!r}: expected indices like 0-5 or 0,3,4", file=sys.stderr)
+        return 2
+    starts = [s.strip() for s in ns.starts.split(",") if s.strip()]
+    bad = [s for s in starts if s not in ("ee", "paper")]
+    if bad or not idx or min(idx) < 0 or ns.budget_factor <= 0:
+        print(f"bench_scipy_study: expected --starts among ee,paper (got {ns.starts!r}), truth indices >= 0 "
+              f"(got {ns.truths!r}) and --budget-factor > 0", file=sys.stderr)
+        return 2
+    rng = np.random.default_rng(0)
+    truths = [stribeck_truth(rng)[0] for _ in range(max(idx) + 1)]
+    print(f"start {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())}: {load()}", flush=True)
+    rows = []
+    for i in idx:
+        rows.append(one_truth(i, truths[i], starts, ns.budget_factor, ns.budget))
+        print_row(rows[-1])
+    print("\nsummary (issue 16, item 7: >= 10x faster than the SciPy baseline at equal or better validation NRMSE):")
+    for line in summary(rows, starts):
+        print("  " + line)
+    print(f"end {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())}: {load()}")
+    if ns.json:
+        with open(ns.json, "w") as fh:
+            json.dump(rows, fh, indent=1, default=str)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,68 @@
+"""Short versions of two evidence scripts of issue 16 (items 6 and 7).
+
+``benchmarks/step_information.py``: a 0.2 s step alone cannot carry the 3 Hz response -- on a
+convergence-study truth there is a parameter set the step record cannot tell from the truth
+(noise-normalised discrepancy <= 4 and cost increase <= 4) that validates at more than 1.2x the
+3 Hz noise floor, so no estimator can meet the step-alone target there.
+
+``benchmarks/bench_scipy_study.py``: the verdict rules (a lower bound when the baseline never
+reaches our misfit) and its bad input.
+"""
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+import bench_scipy_study  # noqa: E402
+import step_information  # noqa: E402
+from bench_convergence import NRMSE_RATIO_TARGET, stribeck_truth  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def truth3():
+    rng = np.random.default_rng(0)
+    return [stribeck_truth(rng)[0] for _ in range(4)][3]
+
+
+def test_a_step_cannot_tell_a_set_that_misses_the_3hz_target(truth3):
+    """Truth 3 (the one whose step fit from the truth converges, at 3.2x the floor): the line search
+    alone (measured 1.1 s CPU: D 4.00, cost increase -0.77, 3 Hz ratio 3.39, M2 x0.894)."""
+    r = step_information.counterexample(truth3, 3, "step", refine=False)
+    assert r["D"] <= step_information.BOUND and r["cost_increase"] <= step_information.BOUND
+    assert r["ratio"] > 2.0 * NRMSE_RATIO_TARGET  # measured 3.39
+    assert 1900 < r["seen_cost_truth"] < 2100  # the truth's own misfit is the noise's: 2000 samples, chi-square
+    p = r["params"]
+    assert all(v > 0 for v in p.values()) and p["Fc"] <= p["Fs"]  # a physical slave (eq. (6))
+    assert 0.8 < r["moved"]["M2"] < 0.95  # the inertia the step does not see: measured x0.894
+    # the integrator is not what hides it: 4 sub-steps per sample tell the two apart no better
+    assert r["D_fine"] <= step_information.BOUND
+
+
+def test_step_information_bad_input_exits_2(capsys):
+    assert step_information.main(["--truths", "x-1"]) == 2
+    assert "--truths 'x-1'" in capsys.readouterr().err
+    assert step_information.main(["--truths", "3", "--factor", "1"]) == 2
+
+
+def test_scipy_study_verdict_is_a_lower_bound_when_never_reached():
+    never = {"reached_ours_cpu_s": None, "cpu_s": 123.7, "status": "CPU budget of 112 s reached (best point kept)"}
+    kind, k, text = bench_scipy_study.verdict(9.34, never)
+    assert kind == "budget" and math.isclose(k, 123.7 / 9.34) and text.startswith("never, >= 13.2x")
+    assert bench_scipy_study.meets(kind, k, 0.000731, 0.001393)
+    assert not bench_scipy_study.meets(kind, k, 0.002, 0.001393)  # ours worse: not "equal or better"
+    gave = {"reached_ours_cpu_s": None, "cpu_s": 48.6, "status": "scipy: `xtol` termination condition is satisfied."}
+    kind, k, _ = bench_scipy_study.verdict(5.01, gave)
+    assert kind == "gave up" and not bench_scipy_study.meets(kind, k, 0.000058, 0.000111)  # 9.7x < 10x
+    got = {"reached_ours_cpu_s": 142.5, "cpu_s": 264.6, "status": "scipy: `xtol`"}
+    kind, k, _ = bench_scipy_study.verdict(4.16, got)
+    assert kind == "reached" and math.isclose(k, 142.5 / 4.16) and bench_scipy_study.meets(kind, k, 0.000094, 0.000135)
+
+
+def test_scipy_study_bad_input_exits_2(capsys):
+    assert bench_scipy_study.main(["--truths", "a"]) == 2
+    assert "--truths 'a'" in capsys.readouterr().err
+    assert bench_scipy_study.main(["--truths", "0", "--starts", "nowhere"]) == 2
+    assert "nowhere" in capsys.readouterr().err
