@@ -21,7 +21,7 @@ is half the difference of their noise-normalised sums of squares on the replay. 
 fits' scoring use).  The 3 Hz ratio is the study's: ``validate(p, [val]) / validate(truth, [val])``
 on its 3 Hz, 1 s record.
 
-The construction (eq. (10)'s LuGre slave, in the baseline's log-factor columns of
+The construction (the LuGre slave of eqs. (5)-(6), in the baseline's log-factor columns of
 ``bench_fit``: M2, B2+sigma2, K', sigma0, sigma1, Fs, Fc/Fs <= 1, v_st; K2 held as in the study):
 
 1. the Gauss-Newton information of both records at the truth, ``A = Jv'Jv`` (3 Hz) and
@@ -194,11 +194,21 @@ class Search:
         fine = Discrepancy(self.truth, self.seen.exp, n_sub=4)
         Df, dcf = fine.of(p)
         moved = {n: float(p[n] / self.truth[n]) for n in p if not math.isclose(p[n], self.truth[n], rel_tol=1e-3)}
-        return {"seen_cost_truth": self.seen.cost_truth, "seen_cost_truth_fine": fine.cost_truth, "seen_samples": len(self.seen.exp), "D": D, "cost_increase": dc,
-                "D_fine": Df, "cost_increase_fine": dcf, "val_D": self.shown.of(p)[0], "ratio": self.ratio(s),
+        val_D, n_val = self.shown.of(p)[0], len(self.val)
+        return {"seen_cost_truth": self.seen.cost_truth, "seen_cost_truth_fine": fine.cost_truth, "val_samples": n_val,
+                "any_estimator": any_estimator(val_D, n_val), "seen_samples": len(self.seen.exp), "D": D, "cost_increase": dc,
+                "D_fine": Df, "cost_increase_fine": dcf, "val_D": val_D, "ratio": self.ratio(s),
                 "line_ratio": line_ratio, "eigenvalues": [lam for lam, _ in dirs], "moved": moved,
                 "params": {n: p[n] for n in p}, "floor": self.floor, "simulations": self.sims, "seconds": wall,
                 "cpu_s": cpu}
+
+
+def any_estimator(val_D: float, n_val: int) -> float:
+    """The 3 Hz ratio that no estimator can beat in both worlds (the truth's and the alternative's) when the step
+    cannot tell them apart: the answer's 3 Hz output is at least half their distance from one of the two, so
+    one world sees ratio^2 >= 1 + (val_D / 4) / n_val (ratio^2 = |e + d|^2 / |e|^2 ~ 1 + |d|^2 / (n sigma^2), the
+    noise's cross term dropped: its std is 2 |d| / (n sigma), below 1 %)."""
+    return math.sqrt(1.0 + val_D / 4.0 / n_val)
 
 
 def counterexample(truth, i: int, record: str = "step", step: float = 0.2, duration: float = 2.0,
@@ -210,11 +220,16 @@ def counterexample(truth, i: int, record: str = "step", step: float = 0.2, durat
     return Search(truth, seen, val, factor).run(refine=refine)
 
 
+def found(r: dict) -> bool:
+    """A counterexample: both step criteria met and the 3 Hz ratio above the target."""
+    return r["ratio"] > NRMSE_RATIO_TARGET and r["D"] <= BOUND and r["cost_increase"] <= BOUND
+
+
 def print_row(i: int, r: dict) -> None:
     moved = ", ".join(f"{n} x{f:.4g}" for n, f in sorted(r["moved"].items(), key=lambda kv: -abs(math.log(kv[1]))))
     print(f"{i:>2} {r['seen_cost_truth']:10.1f} ({r['seen_samples']}) {r['D']:6.2f} {r['cost_increase']:7.2f} "
           f"{r['seen_cost_truth_fine']:10.1f} {r['D_fine']:6.2f} {r['cost_increase_fine']:7.2f} {r['line_ratio']:9.3g} {r['ratio']:9.3g} "
-          f"{'yes' if r['ratio'] > NRMSE_RATIO_TARGET and r['D'] <= BOUND and r['cost_increase'] <= BOUND else 'no':>5} "
+          f"{'yes' if found(r) else 'no':>5} {r['any_estimator']:8.3g} "
           f"{r['cpu_s']:6.1f}  {moved}", flush=True)
 
 
@@ -240,16 +255,18 @@ def main(argv=None) -> int:
     print(f"start {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())}; record that must not tell: {ns.record}; "
           f"bound {BOUND:g} on D and on the cost increase")
     print(f"{'#':>2} {'cost truth (N)':>17} {'D':>6} {'dcost':>7} {'truth n4':>10} {'D n4':>6} {'dc n4':>7} {'3Hz line':>9} "
-          f"{'3Hz ratio':>9} {'>1.2':>5} {'CPU s':>6}  moved (factor of the truth)")
+          f"{'3Hz ratio':>9} {'>1.2':>5} {'any est.':>8} {'CPU s':>6}  moved (factor of the truth)")
     rows = []
     for i in idx:
         r = counterexample(truths[i], i, ns.record, factor=ns.factor, refine=not ns.no_refine)
         r["truth_index"] = i
         rows.append(r)
         print_row(i, r)
-    n = sum(r["ratio"] > NRMSE_RATIO_TARGET and r["D"] <= BOUND and r["cost_increase"] <= BOUND for r in rows)
+    n = sum(found(r) for r in rows)
+    m = sum(found(r) and r["any_estimator"] > NRMSE_RATIO_TARGET for r in rows)
     print(f"\n{n} of {len(rows)} truths: a set the {ns.record} record cannot tell from the truth (D <= {BOUND:g}, cost "
-          f"increase <= {BOUND:g}) validates at > {NRMSE_RATIO_TARGET}x the 3 Hz floor")
+          f"increase <= {BOUND:g}) validates at > {NRMSE_RATIO_TARGET}x the 3 Hz floor; on {m} of them no estimator "
+          f"can meet {NRMSE_RATIO_TARGET}x in both worlds ('any est.' > {NRMSE_RATIO_TARGET})")
     print(f"end {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())}")
     if ns.json:
         with open(ns.json, "w") as fh:

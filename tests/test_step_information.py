@@ -33,6 +33,8 @@ def test_a_step_cannot_tell_a_set_that_misses_the_3hz_target(truth3):
     r = step_information.counterexample(truth3, 3, "step", refine=False)
     assert r["D"] <= step_information.BOUND and r["cost_increase"] <= step_information.BOUND
     assert r["ratio"] > 2.0 * NRMSE_RATIO_TARGET  # measured 3.39
+    # and no estimator can meet the target in both worlds: its 3 Hz output is half their distance from one
+    assert r["any_estimator"] > 1.5 * NRMSE_RATIO_TARGET  # measured 1.9
     assert 1900 < r["seen_cost_truth"] < 2100  # the truth's own misfit is the noise's: 2000 samples, chi-square
     p = r["params"]
     assert all(v > 0 for v in p.values()) and p["Fc"] <= p["Fs"]  # a physical slave (eq. (6))
