@@ -32,8 +32,12 @@ The construction (the LuGre slave of eqs. (5)-(6), in the baseline's log-factor 
 3. a line search along each of the leading ones (both signs) with the full nonlinear simulation:
    the farthest point with both step criteria met, inside the bounds (each column within a factor
    ``--factor`` of the truth, Fc <= Fs);
-4. from the best of those, SciPy's SLSQP: maximise the 3 Hz discrepancy subject to both step
-   criteria (nonlinear constraints, simulated);
+4. the same line search along ``--random`` seeded random combinations of all the directions (each
+   weighted by the square root of its eigenvalue), the farthest 3 Hz discrepancy kept.  (A local
+   constrained optimiser from the best line point was tried and dropped: SciPy's SLSQP stopped on
+   "Singular matrix E in LSQ subproblem" or left the step bound, COBYLA ended where it started,
+   on truth 5; the step's misfit grows far faster than its Gauss-Newton model off the truth, and
+   the random lines found more: truth 9 2.98x against 1.49x, truth 5 1.62x against 1.43x);
 5. the answer re-simulated: the step criteria again with 4 integrator sub-steps per sample (not an
    artefact of the integrator), and the 3 Hz ratio by ``validate``.
 
@@ -55,7 +59,6 @@ from pathlib import Path
 
 import numpy as np
 from scipy.linalg import eigh
-from scipy.optimize import minimize
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_convergence import NRMSE_RATIO_TARGET, records, stribeck_truth, validation_record  # noqa: E402
@@ -106,7 +109,7 @@ class Search:
         n = len(BASE_COLUMNS)
         self.lo, self.hi = np.full(n, -math.log(factor)), np.full(n, math.log(factor))
         self.hi[6] = -math.log(self.coords.ratio0)  # Fc <= Fs
-        self.sims, self._seen = 0, {}
+        self.sims = 0
 
     def params(self, s):
         return self.coords.params(s)
@@ -131,12 +134,9 @@ class Search:
         return [(float(lam[j]), V[:, j] / math.sqrt(V[:, j] @ B @ V[:, j])) for j in np.argsort(lam)[::-1][:k]]
 
     def feasible(self, s) -> tuple[bool, float, float]:
-        key = np.asarray(s, float).tobytes()  # SLSQP asks both constraints at each point: one simulation
-        if key not in self._seen:
-            self.sims += 1
-            D, dc = self.seen.of(self.params(s))
-            self._seen = {key: (bool(D <= BOUND and dc <= BOUND), D, dc)}
-        return self._seen[key]
+        self.sims += 1
+        D, dc = self.seen.of(self.params(s))
+        return bool(D <= BOUND and dc <= BOUND), D, dc
 
     def shown_D(self, s) -> float:
         self.sims += 1
@@ -163,27 +163,23 @@ class Search:
                 hi = mid
         return t_ok * v
 
-    def refine(self, s0: np.ndarray, iterations: int = 40) -> np.ndarray:
-        """SLSQP: maximise the 3 Hz discrepancy subject to both step criteria, from ``s0``."""
-        obj = lambda s: -math.log1p(max(self.shown_D(s), 0.0))  # noqa: E731 -- log: the discrepancy spans decades
-        cons = [{"type": "ineq", "fun": lambda s, k=k: BOUND - self.feasible(s)[1 + k]} for k in (0, 1)]
-        r = minimize(obj, s0, method="SLSQP", bounds=list(zip(self.lo, self.hi)), constraints=cons,
-                     options={"maxiter": iterations, "eps": 1e-4, "ftol": 1e-6})
-        return r.x if self.feasible(r.x)[0] and -obj(r.x) > -obj(s0) else s0
-
-    def run(self, k: int = 4, refine: bool = True) -> dict:
+    def run(self, k: int = 4, random: int = 64) -> dict:
+        """Steps 1-4 of the module doc: the line search along the ``k`` leading directions (both signs), then
+        along ``random`` seeded combinations of all of them (weighted by the square root of their eigenvalue)."""
         t0, c0 = time.perf_counter(), time.process_time()
-        dirs = self.directions(k)
-        cands = []
-        for lam, v in dirs:
-            for sign in (1.0, -1.0):
-                s = self.line(sign * v)
-                cands.append((self.shown_D(s), s))
-        best = max(cands, key=lambda c: c[0])[1]
-        line_ratio = self.ratio(best)
-        if refine:
-            best = self.refine(best)
-        return self.report(best, dirs, line_ratio, time.perf_counter() - t0, time.process_time() - c0)
+        dirs = self.directions(len(BASE_COLUMNS))
+        best = max(((self.shown_D(s), s) for s in (self.line(sign * v) for _, v in dirs[:k] for sign in (1.0, -1.0))),
+                   key=lambda c: c[0])
+        line_ratio = self.ratio(best[1])
+        V, lam = np.column_stack([v for _, v in dirs]), np.array([max(lam, 0.0) for lam, _ in dirs])
+        rng = np.random.default_rng(0)
+        for _ in range(random):
+            w = rng.standard_normal(len(lam)) * np.sqrt(lam)
+            s = self.line(V @ (w / np.linalg.norm(w)))
+            d = self.shown_D(s)
+            if d > best[0]:
+                best = (d, s)
+        return self.report(best[1], dirs[:k], line_ratio, time.perf_counter() - t0, time.process_time() - c0)
 
     def ratio(self, s) -> float:
         return validate(self.params(s), [self.val])[0]["nrmse"] / self.floor
@@ -212,12 +208,12 @@ def any_estimator(val_D: float, n_val: int) -> float:
 
 
 def counterexample(truth, i: int, record: str = "step", step: float = 0.2, duration: float = 2.0,
-                   validation: float = 1.0, factor: float = 100.0, refine: bool = True) -> dict:
+                   validation: float = 1.0, factor: float = 100.0, random: int = 64) -> dict:
     """The construction on truth ``i`` of the study (its record seeds), ``record`` the one that must not tell."""
     seed = 100 + 10 * i
     seen = records(truth, record, duration, step, seed)[0]
     val = validation_record(truth, seed, validation)
-    return Search(truth, seen, val, factor).run(refine=refine)
+    return Search(truth, seen, val, factor).run(random=random)
 
 
 def found(r: dict) -> bool:
@@ -238,7 +234,7 @@ def main(argv=None) -> int:
     ap.add_argument("--truths", default="0-11", help="truth indices of bench_convergence: 0-11 or 0,3,4")
     ap.add_argument("--record", default="step", choices=["step", "loop"], help="the record that must not tell")
     ap.add_argument("--factor", type=float, default=100.0, help="each column within this factor of the truth")
-    ap.add_argument("--no-refine", action="store_true", help="the line search only (no SLSQP)")
+    ap.add_argument("--random", type=int, default=64, help="line searches along random combinations of the directions")
     ap.add_argument("--json", help="write the rows to this file")
     ns = ap.parse_args(argv)
     try:
@@ -247,8 +243,9 @@ def main(argv=None) -> int:
     except ValueError:
         print(f"step_information: --truths {ns.truths!r}: expected indices like 0-11 or 0,3,4", file=sys.stderr)
         return 2
-    if not idx or min(idx) < 0 or ns.factor <= 1:
-        print(f"step_information: expected truth indices >= 0 (got {ns.truths!r}) and --factor > 1", file=sys.stderr)
+    if not idx or min(idx) < 0 or ns.factor <= 1 or ns.random < 0:
+        print(f"step_information: expected truth indices >= 0 (got {ns.truths!r}), --factor > 1 and --random >= 0",
+              file=sys.stderr)
         return 2
     rng = np.random.default_rng(0)
     truths = [stribeck_truth(rng)[0] for _ in range(max(idx) + 1)]
@@ -258,7 +255,7 @@ def main(argv=None) -> int:
           f"{'3Hz ratio':>9} {'>1.2':>5} {'any est.':>8} {'CPU s':>6}  moved (factor of the truth)")
     rows = []
     for i in idx:
-        r = counterexample(truths[i], i, ns.record, factor=ns.factor, refine=not ns.no_refine)
+        r = counterexample(truths[i], i, ns.record, factor=ns.factor, random=ns.random)
         r["truth_index"] = i
         rows.append(r)
         print_row(i, r)

@@ -30,7 +30,7 @@ def truth3():
 def test_a_step_cannot_tell_a_set_that_misses_the_3hz_target(truth3):
     """Truth 3 (the one whose step fit from the truth converges, at 3.2x the floor): the line search
     alone (measured 1.1 s CPU: D 4.00, cost increase -0.77, 3 Hz ratio 3.39, M2 x0.894)."""
-    r = step_information.counterexample(truth3, 3, "step", refine=False)
+    r = step_information.counterexample(truth3, 3, "step", random=0)
     assert r["D"] <= step_information.BOUND and r["cost_increase"] <= step_information.BOUND
     assert r["ratio"] > 2.0 * NRMSE_RATIO_TARGET  # measured 3.39
     # and no estimator can meet the target in both worlds: its 3 Hz output is half their distance from one
