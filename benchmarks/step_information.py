@@ -63,6 +63,7 @@ from scipy.linalg import eigh
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_convergence import NRMSE_RATIO_TARGET, records, stribeck_truth, validation_record  # noqa: E402
 from bench_fit import BASE_COLUMNS, Baseline  # noqa: E402
+from bench_scipy_study import parse_truths  # noqa: E402
 
 from telemicro_id.recipes import validate  # noqa: E402
 from telemicro_id.simulate import simulate_experiment  # noqa: E402
@@ -238,8 +239,7 @@ def main(argv=None) -> int:
     ap.add_argument("--json", help="write the rows to this file")
     ns = ap.parse_args(argv)
     try:
-        idx = [j for part in ns.truths.split(",") for j in
-               (range(int(part.split("-")[0]), int(part.split("-")[1]) + 1) if "-" in part else [int(part)])]
+        idx = parse_truths(ns.truths)
     except ValueError:
         print(f"step_information: --truths {ns.truths!r}: expected indices like 0-11 or 0,3,4", file=sys.stderr)
         return 2
