@@ -74,6 +74,13 @@ class CpuBudgetBaseline(Baseline):
         return b
 
 
+def val_nrmse(params, val) -> float:
+    """The validation NRMSE of ``params`` on ``val``; infinite when ``validate`` calls the simulation diverged
+    (it then names where, and gives no NRMSE)."""
+    n = validate(params, [val])[0].get("nrmse")
+    return math.inf if n is None else float(n)
+
+
 def parse_truths(text: str) -> list[int]:
     """``"0-5"`` or ``"0,3,4"`` -> the truth indices."""
     out = []
@@ -110,12 +117,12 @@ def one_truth(i: int, truth, starts: list[str], factor: float, cap: float) -> di
     seed = 100 + 10 * i  # the study's seeds (bench_convergence.main)
     recs = records(truth, "loop", 2.0, 0.2, seed)
     val = validation_record(truth, seed)
-    floor = validate(truth, [val])[0]["nrmse"]
+    floor = val_nrmse(truth, val)
     ours(recs, truth)  # warm
     res, wall = ours(recs, truth)
     cpu = res.extra["cpu_s"]
     row = {"truth": i, "ours_s": wall, "ours_cpu_s": cpu, "ours_status": res.status, "ours_iterations": res.iterations,
-           "ours_nrmse": validate(res.params, [val])[0]["nrmse"], "floor": floor, "load": os.getloadavg(),
+           "ours_nrmse": val_nrmse(res.params, val), "floor": floor, "load": os.getloadavg(),
            "baselines": {}}
     for which in starts:
         bl = CpuBudgetBaseline(recs, baseline_start(truth, recs, which), min(cap, factor * cpu))
@@ -123,7 +130,7 @@ def one_truth(i: int, truth, starts: list[str], factor: float, cap: float) -> di
         mine = bl.misfit(res.params)
         at = reached(b["trace"], EQUAL * mine)
         d = {"seconds": b["seconds"], "cpu_s": b["cpu_s"], "status": b["status"], "simulations": b["simulations"],
-             "nrmse": validate(b["params"], [val])[0]["nrmse"], "misfit": b["trace"][-1][2] if b["trace"] else math.inf,
+             "nrmse": val_nrmse(b["params"], val), "misfit": b["trace"][-1][2] if b["trace"] else math.inf,
              "misfit_at_ours": mine, "budget_cpu_s": bl.cpu_budget, "load": os.getloadavg(),
              "reached_ours_s": None if at is None else at[0], "reached_ours_cpu_s": None if at is None else at[1]}
         d["kind"], d["ratio"], d["text"] = verdict(cpu, d)

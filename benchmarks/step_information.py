@@ -63,9 +63,8 @@ from scipy.linalg import eigh
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_convergence import NRMSE_RATIO_TARGET, records, stribeck_truth, validation_record  # noqa: E402
 from bench_fit import BASE_COLUMNS, Baseline  # noqa: E402
-from bench_scipy_study import parse_truths  # noqa: E402
+from bench_scipy_study import parse_truths, val_nrmse  # noqa: E402
 
-from telemicro_id.recipes import validate  # noqa: E402
 from telemicro_id.simulate import simulate_experiment  # noqa: E402
 
 #: Both step criteria: noise-normalised sum of squares (a chi-square increase for a few dof).
@@ -106,7 +105,7 @@ class Search:
         self.truth, self.val = truth, val
         self.coords = Baseline([seen], truth, math.inf)  # the log-factor columns, from the truth
         self.seen, self.shown = Discrepancy(truth, seen), Discrepancy(truth, val)
-        self.floor = validate(truth, [val])[0]["nrmse"]
+        self.floor = val_nrmse(truth, val)
         n = len(BASE_COLUMNS)
         self.lo, self.hi = np.full(n, -math.log(factor)), np.full(n, math.log(factor))
         self.hi[6] = -math.log(self.coords.ratio0)  # Fc <= Fs
@@ -183,7 +182,7 @@ class Search:
         return self.report(best[1], dirs[:k], line_ratio, time.perf_counter() - t0, time.process_time() - c0)
 
     def ratio(self, s) -> float:
-        return validate(self.params(s), [self.val])[0]["nrmse"] / self.floor
+        return val_nrmse(self.params(s), self.val) / self.floor
 
     def report(self, s, dirs, line_ratio: float, wall: float, cpu: float) -> dict:
         p = self.params(s)
