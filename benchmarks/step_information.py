@@ -1,9 +1,11 @@
 """What a 0.2 s step alone can carry: a counterexample per truth (issue 16, item 6; "A step alone").
 
 The convergence study's step-alone target (validation NRMSE on the 3 Hz record <= 1.2x the
-floor) is met by none of its 12 truths.  This script shows, per truth, that **no estimator** can
-meet it from that step: it constructs a second parameter set that the step record cannot tell
-from the truth, yet whose 3 Hz validation NRMSE is more than 1.2x the floor.
+floor) is met by none of its 12 truths.  This script constructs, per truth, a second parameter
+set that the step record cannot tell from the truth, yet whose 3 Hz validation NRMSE is more
+than 1.2x the floor; and the ratio that no estimator can beat in both worlds
+(:func:`any_estimator`: when it is above 1.2 -- the set's own ratio above ~1.66 -- no estimator
+can meet the target from that step).
 
 The record and the criterion.  The study's step (``bench_convergence.records``, 0.2 s of the
 52 V step inside the P loop, 10 kHz, noise sigma = 2 nm, its seed ``100 + 10*i + 1``).  Its
@@ -46,7 +48,8 @@ of the step.  Where it finds no set beyond 1.2x, the loop pins the 3 Hz response
 (within this local search: steps 1-4 explore the neighbourhood the information describes, not
 the whole parameter space).
 
-    .venv/bin/python benchmarks/step_information.py [--truths 0-11] [--record step|loop] [--json OUT.json]
+    .venv/bin/python benchmarks/step_information.py [--truths 0-11] [--record step|loop] [--random 64]
+        [--factor 100] [--json OUT.json]
 """
 from __future__ import annotations
 
