@@ -169,10 +169,11 @@ def _bristle_memory(dq: np.ndarray, alphas: np.ndarray, ratio: np.ndarray) -> np
     W = np.zeros((N, len(alphas)))
     decay = np.exp(-np.abs(dq)[:, None] * ratio * alphas[None, :])
     target = np.sign(dq)[:, None] / ratio
-    w = np.zeros(len(alphas))
-    for k in range(1, N):
-        w = target[k] + (w - target[k]) * decay[k]
-        W[k] = w
+    for k in range(1, N):  # W[k] = target[k] + (W[k-1] - target[k])*decay[k], in place (no temporaries)
+        w = W[k]
+        np.subtract(W[k - 1], target[k], out=w)
+        np.multiply(w, decay[k], out=w)
+        np.add(w, target[k], out=w)
     return W
 
 
@@ -228,6 +229,33 @@ def _nnls_gram(G: np.ndarray, c: np.ndarray, bb: float) -> tuple[float, np.ndarr
     return math.sqrt(max(bb - float(qb @ qb), 0.0) + rnorm ** 2), x / d
 
 
+def _nnls_grams(G: np.ndarray, c: np.ndarray, bb: np.ndarray) -> list[tuple[float, np.ndarray]]:
+    """:func:`_nnls_gram` of every grid point (``G[j], c[j], bb[j]``): the scaling, Cholesky factors
+    and triangular solves of all points in one batched LAPACK call each (the same LAPACK routines per
+    matrix, so the same numbers), NNLS only where the least-squares answer has a negative coefficient.
+    Measured on the light rig's scan (1 702 points): the per-point Python overhead of the loop was
+    most of its 0.33 s (cProfile)."""
+    n = G.shape[-1]
+    d = np.sqrt(np.maximum(np.diagonal(G, axis1=1, axis2=2), 1e-300))
+    Gs = G / (d[:, :, None] * d[:, None, :]) + 1e-12 * np.eye(n)
+    cs = c / d
+    try:
+        R = np.swapaxes(np.linalg.cholesky(Gs), 1, 2)
+    except np.linalg.LinAlgError:  # some point not positive definite: each on its own (inf there)
+        return [_nnls_gram(G[j], c[j], float(bb[j])) for j in range(len(G))]
+    qb = np.linalg.solve(np.swapaxes(R, 1, 2), cs[:, :, None])[:, :, 0]
+    x = np.linalg.solve(R, qb[:, :, None])[:, :, 0]
+    out = []
+    for j in range(len(G)):
+        q = qb[j]
+        if np.all(x[j] >= 0.0):  # interior: the NNLS answer is the least-squares one
+            out.append((math.sqrt(max(float(bb[j]) - float(q @ q), 0.0)), x[j] / d[j]))
+            continue
+        xj, rnorm = nnls(R[j], q)
+        out.append((math.sqrt(max(float(bb[j]) - float(q @ q), 0.0) + rnorm ** 2), xj / d[j]))
+    return out
+
+
 def _scan(sig, grid, unknown, free, ref, weights):
     """Residual and coefficients at every grid point ``(alpha, rho, v_st)``, from Gram matrices.
 
@@ -247,9 +275,13 @@ def _scan(sig, grid, unknown, free, ref, weights):
     for e, s in enumerate(sig):
         N = len(s["dq"])
         step = max(1, _SCAN_BLOCK // max(N, 1))
+        shapes: dict = {}  # the curve's ratio depends on (rho, v_st) only: once per shape, not per alpha
+        for _, rho, vst in grid:
+            if (rho, vst) not in shapes:
+                shapes[rho, vst] = _stribeck_ratio(s["qd"], rho, vst)
         for j0 in range(0, nG, step):
             sl = slice(j0, min(nG, j0 + step))
-            ratio = np.column_stack([_stribeck_ratio(s["qd"], rho, vst) for _, rho, vst in grid[sl]])
+            ratio = np.column_stack([shapes[rho, vst] for _, rho, vst in grid[sl]])
             W = _bristle_memory(s["dq"], alphas[sl], ratio) * weights[e]
             W, Wd = s["pre"](W), s["pre"](np.gradient(W, s["Ts"], axis=0))
             GW[:, sl] += FB[e].T @ W
@@ -287,8 +319,9 @@ def _scan(sig, grid, unknown, free, ref, weights):
     bb = np.einsum("gi,gij,gj->g", tb, M, tb)
     lin = [n for n in unknown if n not in ("Fs", "sigma1")]
     out = []
+    solved = _nnls_grams(G, c, bb)
     for j, (a, rho, vst) in enumerate(grid):
-        r, x = _nnls_gram(G[j], c[j], float(bb[j]))
+        r, x = solved[j]
         # x in the order [F's unknowns, offset columns, Fs, sigma1]; back to the order of ``unknown``
         coef = dict(zip(lin, x[:len(lin)]))
         i = k
