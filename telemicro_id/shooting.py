@@ -14,9 +14,13 @@ and cached; the NLP's sparse Jacobian and Hessian are assembled from their mappe
 """
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import math
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
 from typing import Mapping, Sequence
 
 import casadi as ca
@@ -93,6 +97,41 @@ def _triplet_matrix(nrow, ncol, rows, cols, values: ca.MX) -> ca.MX:
         idx = np.where(count > level, order[np.minimum(start + level, len(order) - 1)], len(order))
         nz = nz + padded[idx.tolist()]
     return ca.MX(sp, nz) if len(count) else ca.MX(int(nrow), int(ncol))
+
+
+@lru_cache(maxsize=1)
+def _solver_blas():
+    """The OpenBLAS that CasADi's MUMPS calls (``libcasadi-tp-openblas`` next to the casadi
+    package), or None when this CasADi build brings none (another BLAS: left as it is)."""
+    for lib in sorted(Path(ca.__file__).parent.glob("libcasadi-tp-openblas.so*")):
+        try:
+            blas = ctypes.CDLL(str(lib))
+            blas.openblas_get_num_threads.restype = ctypes.c_int
+            blas.openblas_set_num_threads.argtypes = [ctypes.c_int]
+            return blas
+        except (OSError, AttributeError):
+            continue
+    return None
+
+
+@contextlib.contextmanager
+def _single_threaded_blas():
+    """MUMPS' BLAS on one thread while IPOPT runs (restored after).
+
+    The dense fronts of this KKT matrix are small (a few parameter rows coupled to every sample):
+    a second BLAS thread only spins.  Measured on the full-rate stage of the light rig's warm 2 s fit
+    (20 000 samples, load 1.8; OPENBLAS_NUM_THREADS=1 against the default 2): 3.17 -> 1.62 s CPU,
+    2.30 -> 1.64 s wall, the same iterates and cost to the last printed digit."""
+    blas = _solver_blas()
+    if blas is None:
+        yield
+        return
+    before = blas.openblas_get_num_threads()
+    blas.openblas_set_num_threads(1)
+    try:
+        yield
+    finally:
+        blas.openblas_set_num_threads(before)
 
 
 class _Iterations(ca.Callback):
@@ -422,7 +461,8 @@ class _OutputErrorNLP:
             for b in self.base:
                 w0[b:b + self.nphys] = 0.0
         t0 = time.perf_counter()
-        sol = solver(x0=w0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        with _single_threaded_blas():
+            sol = solver(x0=w0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         dt = time.perf_counter() - t0
         st = solver.stats()
         wv = np.asarray(sol["x"]).ravel()
