@@ -367,7 +367,8 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         h = h_final if res is None or res.success or decimated else hessian_of(res)
         res = output_error_fit(experiments, current, x0s=x0s, states=states, max_iter=max_iter,
                                label="full rate" if decimated else ("fit" if not stages else "final"),
-                               hessian=h, biases=(res.biases or None) if res is not None else None, **common)
+                               hessian=h, biases=(res.biases or None) if res is not None else None,
+                               warm=res is not None and res.success and decimated, **common)
         stages += res.stages
     res.extra["held_given"] = list(layout.fixed)  # before the records decided (identifiability.held_by_decision)
     return _finish(res, current, stages, notes, decisions, offs, hessian, passive, t_all, experiments, max_iter,

@@ -56,6 +56,13 @@ BOUND_WATCH_ITERATIONS = 4
 #: Converged when the last step moved the parameters by less than sqrt(STAT_TOL) standard
 #: deviations (Mahalanobis): 2 N |delta cost| < STAT_TOL, see ``_OutputErrorNLP.solve``.
 STAT_TOL = 1e-2
+#: IPOPT's initial barrier parameter for a stage that starts at a converged answer of the same
+#: structure (``output_error_fit(warm=True)``: the full-rate stage after the decimated one).  Only the
+#: free columns have bounds, and they start inside them; IPOPT's default 0.1 spends the first
+#: iteration(s) pushing that barrier down.  Measured on the light rig's warm 2 s fit (20 000 samples,
+#: 3 rounds alternating): 4 -> 3 iterations, 1.67 -> 1.47 s CPU for the stage; the answer moved in the
+#: 7th digit (M2 0.30285635 -> 0.30285627), far inside its 1 % interval.
+WARM_MU_INIT = 1e-4
 
 
 class FitError(SolverError):
@@ -408,7 +415,7 @@ class _OutputErrorNLP:
 
     def solve(self, s0, *, x0_rest: bool = False, max_iter: int = 300, tol: float = 1e-9,
               stat_tol: float | None = STAT_TOL, stream=None, label: str = "fit",
-              extra_bounds=None, watch: Sequence[str] = (), stall: bool = False) -> _Solution:
+              extra_bounds=None, watch: Sequence[str] = (), stall: bool = False, warm: bool = False) -> _Solution:
         """Solve with IPOPT.  Converged: IPOPT's ``tol``, or (``stat_tol``) its acceptable level
         tied to the statistics -- the last step changed the cost by less than
         ``stat_tol / (2 N)`` (N samples), i.e. its length in parameter standard deviations
@@ -437,6 +444,7 @@ class _OutputErrorNLP:
                       **({"acceptable_tol": 1e-6, "acceptable_iter": 5} if stat_tol is None else
                          {"acceptable_tol": 1e-3, "acceptable_iter": 1, "acceptable_constr_viol_tol": 1e-8,
                           "acceptable_obj_change_tol": stat_tol / (2.0 * self.n_samples)}),
+                      **({"mu_init": WARM_MU_INIT} if warm else {}),
                       "fixed_variable_treatment": "make_constraint",
                       # no MUMPS scaling (the NLP is scaled already): measured on 20 000 samples,
                       # 3 iterations took 0.8 s instead of 6 s with the defaults
@@ -619,7 +627,7 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
                      label: str = "fit", hessian: str = "exact",
                      priors: Mapping[str, tuple[float, float]] | None = None,
                      watch: Sequence[str] = (), stall: bool = False, bias: bool = False,
-                     biases: Sequence[float] | None = None) -> FitResult:
+                     biases: Sequence[float] | None = None, warm: bool = False) -> FitResult:
     """One IPOPT solve of the multiple-shooting output-error NLP.
 
     Parameters
@@ -664,6 +672,9 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
         record; free also with ``x0_rest``).
     biases : sequence of float, optional
         Its guesses (default 0).
+    warm : bool
+        The start is a converged answer of the same structure (e.g. on the decimated records):
+        IPOPT starts with a small barrier parameter (:data:`WARM_MU_INIT`).
     """
     model_name = layout.model
     offs = [offset] * len(experiments) if isinstance(offset, bool) else list(offset)
@@ -682,7 +693,7 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
     priors = {n: v for n, v in (priors or {}).items() if n in layout.free}
     nlp = _OutputErrorNLP(records, layout, extra, hessian, priors)
     sol = nlp.solve(np.zeros(layout.nf), x0_rest=x0_rest, max_iter=max_iter, tol=tol, stat_tol=stat_tol,
-                    stream=stream, label=label, extra_bounds=extra_bounds, watch=watch, stall=stall)
+                    stream=stream, label=label, extra_bounds=extra_bounds, watch=watch, stall=stall, warm=warm)
     params = layout.values(sol.s)
     res = FitResult(params, layout, sol.s, list(experiments), sol.states, sol.offsets, sol.cost,
                     sol.status, sol.success, sol.iterations, sol.seconds, abs_eps,
