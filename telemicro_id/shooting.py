@@ -141,6 +141,34 @@ def _single_threaded_blas():
         blas.openblas_set_num_threads(before)
 
 
+def _state_jacobian(Jx: ca.MX, nx: int, M: int, offset: bool) -> ca.MX:
+    """d(defects)/d(states) of one record: rows c_k = xs[k+1] - G(xs[k]) (k < M), columns xs[0..M]
+    (and the offset's, empty): the blocks -dG/dxs_k at (k, k) and +I at (k, k+1), assembled in
+    compressed-column order directly -- column (k, j) holds +1 (row k-1, j) then -Jx_k[:, j] -- without
+    the triplet sort and gather of :func:`_triplet_matrix` (measured: most of the NLP build at full
+    rate, 0.25 of 0.41 s on 20 000 samples).  ``Jx`` is the mapped kernel's nx x nx*M output."""
+    negJ = -Jx
+    ones = ca.DM.ones(1, nx * M)
+    nz = ca.vertcat(ca.vec(negJ[:, :nx]), ca.vec(ca.vertcat(ones, negJ)[:, nx:]), ca.DM.ones(nx))
+    k = np.arange(1, M)[:, None, None]
+    j = np.arange(nx)[None, :, None]
+    mid = np.concatenate([np.broadcast_to(nx * (k - 1) + j, (M - 1, nx, 1)),
+                          np.broadcast_to(nx * k + np.arange(nx)[None, None, :], (M - 1, nx, nx))], axis=2)
+    rows = np.concatenate([np.tile(np.arange(nx), nx), mid.ravel(), nx * (M - 1) + np.arange(nx)])
+    counts = np.concatenate([np.full(nx, nx), np.full(nx * (M - 1), nx + 1), np.ones(nx, dtype=int)])
+    colind = np.concatenate([[0], np.cumsum(counts), np.full(int(offset), counts.sum())])
+    sp = ca.Sparsity(nx * M, nx * (M + 1) + int(offset), colind.tolist(), rows.tolist())
+    return ca.MX(sp, nz)
+
+
+def _parameter_jacobian(Jt: ca.MX, T: np.ndarray, nx: int, ntheta: int) -> ca.MX:
+    """d(defects)/d(free columns) of one record, (nx*M) x nf dense, rows c_k[i] at i + nx*k:
+    -dG/dtheta_k T.  ``Jt`` is the mapped kernel's nx x ntheta*M output; its column t of every sample
+    (a strided slice) is column t of the result before T."""
+    Q = ca.horzcat(*[ca.vec(Jt[:, t::ntheta]) for t in range(ntheta)])
+    return -ca.mtimes(Q, ca.DM(T))
+
+
 class _Iterations(ca.Callback):
     """IPOPT iteration callback: one progress line per iteration, and a guard.
 
@@ -256,7 +284,7 @@ class _OutputErrorNLP:
         theta = ca.DM(layout.theta_ref) + ca.mtimes(ca.DM(T), s)
         f = 0
         g_parts = []
-        J_rows, J_cols, J_vals = [], [], []
+        J_par, J_state = [], []   # per record: d/d(free columns), d/d(its states and offset)
         H_rows, H_cols, H_vals = [], [], []
         lam_f = ca.MX.sym("lam_f")
         ng = sum(nx * (r.N - 1) for r in records) + (extra_constraints.size1_out(0) if extra_constraints else 0)
@@ -281,32 +309,15 @@ class _OutputErrorNLP:
             g_parts.append(ca.vec(Xs[:, 1:] - kG(X0, U, theta, D)))
             # constraint Jacobian: c_k = xs[k+1] - G(xs[k]); blocks -Jx, +I, -Jtheta T
             _, Jx, Jt = kJ(X0, U, theta, D)
-            k = np.arange(M)
-            i, j = np.meshgrid(np.arange(nx), np.arange(nx), indexing="ij")
-            # vec(Jx) index: i + nx*(j + nx*k)
-            rr = gbase + nx * k[None, None, :] + i[:, :, None]
-            cc = b + nx * k[None, None, :] + j[:, :, None]
-            J_rows.append(rr.reshape(-1, order="F"))
-            J_cols.append(cc.reshape(-1, order="F"))
-            J_vals.append(-ca.vec(Jx))
-            ii = np.arange(nx)
-            J_rows.append((gbase + nx * k[None, :] + ii[:, None]).reshape(-1, order="F"))
-            J_cols.append((b + nx * (k[None, :] + 1) + ii[:, None]).reshape(-1, order="F"))
-            J_vals.append(ca.DM.ones(nx * M))
+            J_state.append(_state_jacobian(Jx, nx, M, bool(r.offset)))
             if nf:
-                ci = np.arange(nf)
-                # per-sample Jtheta_k T for all k at once: T' reshape(Jt', ntheta, nx*M) is
-                # nf x nx*M with column i*M + k = (Jtheta_k T)[i, :]'
-                JsT = ca.mtimes(ca.DM(T).T, ca.reshape(Jt.T, ntheta, nx * M))
-                rr = gbase + nx * k[None, None, :] + ii[None, :, None] + 0 * ci[:, None, None]
-                cc = ci[:, None, None] + 0 * ii[None, :, None] + 0 * k[None, None, :]
-                # vec(JsT) index: c + nf*(i*M + k): c fastest, then k, then i
-                J_rows.append(rr.transpose(0, 2, 1).reshape(-1, order="F"))
-                J_cols.append(cc.transpose(0, 2, 1).reshape(-1, order="F"))
-                J_vals.append(-ca.vec(JsT))
+                J_par.append(_parameter_jacobian(Jt, T, nx, ntheta))
             # Hessian of the Lagrangian (upper triangle), constraint part: -lam_k' G_k.
             # Gauss-Newton leaves it out: the objective's curvature alone (positive semi-definite).
             if hessian == "exact":
+                k = np.arange(M)
+                i, j = np.meshgrid(np.arange(nx), np.arange(nx), indexing="ij")
+                ii, ci = np.arange(nx), np.arange(nf)
                 Lam = ca.reshape(lam_g[gbase:gbase + nx * M], nx, M)
                 Hxx, Hxt, Htt = r.kernels.H.map(M)(X0, U, theta, D, Lam)
                 up = (i <= j)
@@ -351,10 +362,7 @@ class _OutputErrorNLP:
             g_parts.append(ce)
             ss, ll = ca.MX.sym("s", nf), ca.MX.sym("l", ne)
             Je = ca.Function("je", [ss], [ca.jacobian(extra_constraints(ss), ss)])(s)
-            re, ce_ = np.meshgrid(np.arange(ne), np.arange(nf), indexing="ij")
-            J_rows.append(gbase + re.reshape(-1, order="F"))
-            J_cols.append(ce_.reshape(-1, order="F"))
-            J_vals.append(ca.vec(ca.densify(Je)))
+            J_par.append(ca.densify(Je))
             He = ca.Function("he", [ss, ll], [ca.hessian(ca.dot(ll, extra_constraints(ss)), ss)[0]])(
                 s, lam_g[gbase:gbase + ne])
             c1, c2 = np.meshgrid(np.arange(nf), np.arange(nf), indexing="ij")
@@ -380,7 +388,10 @@ class _OutputErrorNLP:
             H_vals.append(ca.vec(Hp)[np.flatnonzero(m).tolist()])
         g = ca.vertcat(*g_parts)
         p = ca.MX.sym("p", 0)
-        Jmat = _triplet_matrix(ng, nw, np.concatenate(J_rows), np.concatenate(J_cols), ca.vertcat(*J_vals))
+        # [d/d(free columns) | the records' state blocks on the diagonal]; extra constraints: no state column
+        ne = ng - gbase
+        Jmat = ca.horzcat(ca.vertcat(*J_par) if J_par else ca.MX(ng, 0),
+                          ca.vertcat(ca.diagcat(*J_state), ca.MX(ne, nw - nf)))
         Hmat = _triplet_matrix(nw, nw, np.concatenate(H_rows), np.concatenate(H_cols), ca.vertcat(*H_vals))
         self.f_fun = ca.Function("nlp_f", [w], [f])
         self.grad_f = ca.Function("nlp_grad_f", [w, p], [f, ca.gradient(f, w)], ["x", "p"], ["f", "grad"])
