@@ -22,7 +22,7 @@ import os
 import shutil
 import subprocess
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 
@@ -69,6 +69,24 @@ class StepKernels:
     J: ca.Function
     H: ca.Function
     compiled: bool
+    _maps: dict = field(default_factory=dict, compare=False, hash=False, repr=False)
+
+    def mapped(self, which: str, n: int) -> ca.Function:
+        """``which`` ("G", "J" or "H") mapped serially over ``n`` samples, built once per
+        ``(which, n)`` (measured: ~9 ms per map built, and a fit builds the same decimated NLP
+        size up to five times).
+
+        Parameters
+        ----------
+        which : {"G", "J", "H"}
+            The kernel.
+        n : int
+            Number of samples.
+        """
+        key = (which, int(n))
+        if key not in self._maps:
+            self._maps[key] = getattr(self, which).map(int(n))
+        return self._maps[key]
 
     @property
     def nx(self) -> int:

@@ -150,6 +150,12 @@ def _state_jacobian(Jx: ca.MX, nx: int, M: int, offset: bool) -> ca.MX:
     negJ = -Jx
     ones = ca.DM.ones(1, nx * M)
     nz = ca.vertcat(ca.vec(negJ[:, :nx]), ca.vec(ca.vertcat(ones, negJ)[:, nx:]), ca.DM.ones(nx))
+    return ca.MX(_state_jacobian_sparsity(nx, M, offset), nz)
+
+
+@lru_cache(maxsize=16)
+def _state_jacobian_sparsity(nx: int, M: int, offset: bool) -> ca.Sparsity:
+    """The pattern of :func:`_state_jacobian` (the same for every stage of one record length)."""
     k = np.arange(1, M)[:, None, None]
     j = np.arange(nx)[None, :, None]
     mid = np.concatenate([np.broadcast_to(nx * (k - 1) + j, (M - 1, nx, 1)),
@@ -157,8 +163,7 @@ def _state_jacobian(Jx: ca.MX, nx: int, M: int, offset: bool) -> ca.MX:
     rows = np.concatenate([np.tile(np.arange(nx), nx), mid.ravel(), nx * (M - 1) + np.arange(nx)])
     counts = np.concatenate([np.full(nx, nx), np.full(nx * (M - 1), nx + 1), np.ones(nx, dtype=int)])
     colind = np.concatenate([[0], np.cumsum(counts), np.full(int(offset), counts.sum())])
-    sp = ca.Sparsity(nx * M, nx * (M + 1) + int(offset), colind.tolist(), rows.tolist())
-    return ca.MX(sp, nz)
+    return ca.Sparsity(nx * M, nx * (M + 1) + int(offset), colind.tolist(), rows.tolist())
 
 
 def _parameter_jacobian(Jt: ca.MX, T: np.ndarray, nx: int, ntheta: int) -> ca.MX:
@@ -303,7 +308,7 @@ class _OutputErrorNLP:
             M = N - 1
             # plain maps (theta, D broadcast): measured 3-5x cheaper to build than maps with
             # reduced (repeated) arguments; the Hessian kernel only for the exact Hessian
-            kG, kJ = r.kernels.G.map(M), r.kernels.J.map(M)
+            kG, kJ = r.kernels.mapped("G", M), r.kernels.mapped("J", M)
             D = ca.DM(r.D)
             X0 = Xs[:, :-1]
             g_parts.append(ca.vec(Xs[:, 1:] - kG(X0, U, theta, D)))
@@ -319,7 +324,7 @@ class _OutputErrorNLP:
                 i, j = np.meshgrid(np.arange(nx), np.arange(nx), indexing="ij")
                 ii, ci = np.arange(nx), np.arange(nf)
                 Lam = ca.reshape(lam_g[gbase:gbase + nx * M], nx, M)
-                Hxx, Hxt, Htt = r.kernels.H.map(M)(X0, U, theta, D, Lam)
+                Hxx, Hxt, Htt = r.kernels.mapped("H", M)(X0, U, theta, D, Lam)
                 up = (i <= j)
                 rr = b + nx * k[None, None, :] + i[:, :, None]
                 cc = b + nx * k[None, None, :] + j[:, :, None]
