@@ -44,7 +44,7 @@ runs on a busy machine can be compared; and the CPU seconds of both (this proces
 time far less).
 
     .venv/bin/python benchmarks/bench_fit.py [--rigs light,0,3] [--case loop] [--budget 600]
-        [--baseline-starts paper,ee] [--skip-lengths] [--skip-piezo] [--json OUT.json]
+        [--baseline-starts paper,ee] [--warm-repeats 1] [--skip-lengths] [--skip-piezo] [--json OUT.json]
 """
 from __future__ import annotations
 
@@ -293,6 +293,8 @@ def main(argv=None) -> int:
     ap.add_argument("--baseline-starts", default="paper,ee",
                     help="comma-separated starts of the baseline: paper (the paper's values), ee (our equation-error "
                          "start); empty: no baseline")
+    ap.add_argument("--warm-repeats", type=int, default=1,
+                    help="time the warm 2 s fit this many times (median reported: on a shared machine one run is noisy)")
     ap.add_argument("--skip-lengths", action="store_true")
     ap.add_argument("--skip-piezo", action="store_true")
     ap.add_argument("--json", help="write the numbers to this file")
@@ -337,11 +339,20 @@ def main(argv=None) -> int:
         light = compare("light", LIGHT, "loop", 2.0, ns.budget, [], ref)
     if not (ns.duration == 2.0 and ns.case == "loop"):
         light = compare("light", LIGHT, "loop", 2.0, ns.budget, [], ref)
-    warm = light["ours_s"]
-    out["warm_2s"], out["warm_2s_cpu"] = warm, light["ours_cpu_s"]
+    walls, cpus = [light["ours_s"]], [light["ours_cpu_s"]]
+    if ns.warm_repeats > 1:
+        recs = records(LIGHT, "loop", 2.0, 0.2, seed=700)
+        for _ in range(ns.warm_repeats - 1):
+            res, t = ours(recs, LIGHT)
+            walls.append(t)
+            cpus.append(res.extra["cpu_s"])
+        print(f"\nwarm 2 s fit, {len(walls)} runs: wall " + ", ".join(f"{w:.2f}" for w in walls) + " s; CPU "
+              + ", ".join(f"{c:.2f}" for c in cpus) + f" s; {load()}")
+    warm, warm_cpu = float(np.median(walls)), float(np.median(cpus))
+    out["warm_2s"], out["warm_2s_cpu"], out["warm_2s_runs"] = warm, warm_cpu, {"wall": walls, "cpu": cpus}
     print(f"\nwarm fit of 2 s of 10 kHz data (light rig loop): {warm:.2f} s (target <= 2 s; "
-          f"{warm / ref:.2f}x the machine reference; CPU {light['ours_cpu_s']:.2f} s, "
-          f"{light['ours_iterations']} IPOPT iterations); {load()}")
+          f"{warm / ref:.2f}x the machine reference; CPU {warm_cpu:.2f} s, "
+          f"{light['ours_iterations']} IPOPT iterations{'; medians' if len(walls) > 1 else ''}); {load()}")
 
     if not ns.skip_lengths:
         print("\nfit time vs record length (light rig, 1 Hz loop, 10 kHz, warm):")
