@@ -182,8 +182,12 @@ def _stribeck_ratio(qd: np.ndarray, rho: float, v_st: float) -> np.ndarray:
     return 1.0 / (rho + (1.0 - rho) * np.exp(-(qd / v_st) ** 2))
 
 
-#: Largest number of memory samples (rows x grid points) held at once by :func:`_scan`.
-_SCAN_BLOCK = 2_000_000
+#: Largest number of memory samples (rows x grid points) held at once by :func:`_scan` (64 MB per
+#: array).  The memory recursion steps through the rows in Python, a block of grid columns at a time,
+#: so a longer record wants the larger block: measured on the light rig's 30 s loop (30 000 samples at
+#: 1 kHz), 8e6 (266 columns a block) against 2e6 (66): the scan 21.3 -> 13.0 s CPU at load 8, the same
+#: candidates to the last bit (also on the study's 17 records), peak RSS of the process 0.52 GB.
+_SCAN_BLOCK = 8_000_000
 
 
 def _fixed_columns(s: dict, unknown, free, ref, e: int, n_rec: int, offsets: bool):
