@@ -75,6 +75,38 @@ def test_assembled_jacobian_and_hessian_are_exact(monkeypatch):
     assert np.abs(H - H_ref).max() <= 1e-12 * np.abs(H_ref).max()
 
 
+def test_batched_scan_solves_equal_the_per_point_ones():
+    """The equation-error scan's batched NNLS (``_nnls_grams``) gives each grid point's residual and
+    coefficients bit for bit as ``_nnls_gram`` alone does: interior points, points whose least-squares
+    answer has a negative coefficient (NNLS), and a batch with a singular point (each on its own, inf)."""
+    from telemicro_id import equation_error as ee
+
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(40, 50, 4))
+    b = A @ np.array([1.0, 2.0, 0.5, 3.0]) + rng.normal(size=(40, 50)) * 0.1
+    b[::2] = A[::2] @ np.array([1.0, -2.0, 0.5, 3.0])          # half of them want a negative coefficient
+    G, c, bb = np.einsum("gia,gib->gab", A, A), np.einsum("gia,gi->ga", A, b), np.einsum("gi,gi->g", b, b)
+    for Gs in (G, np.concatenate([G, np.zeros((1, 4, 4)) - np.eye(4)])):   # the second: a non-PD point
+        cs, bs = (c, bb) if len(Gs) == len(G) else (np.vstack([c, c[:1]]), np.append(bb, bb[0]))
+        got = ee._nnls_grams(Gs, cs, bs)
+        want = [ee._nnls_gram(Gs[j], cs[j], float(bs[j])) for j in range(len(Gs))]
+        assert [r for r, _ in got] == [r for r, _ in want]
+        assert all(np.array_equal(x, y) for (_, x), (_, y) in zip(got, want))
+    assert sum(np.any(ee._nnls_gram(G[j], c[j], float(bb[j]))[1] == 0.0) for j in range(len(G))) >= 10
+    assert math.isinf(got[-1][0])
+
+
+def test_solver_blas_single_threaded_only_while_solving():
+    """MUMPS' OpenBLAS runs on one thread inside the solve and gets its thread count back after."""
+    blas = shooting._solver_blas()
+    if blas is None:
+        pytest.skip("this CasADi build brings no OpenBLAS of its own")
+    before = blas.openblas_get_num_threads()
+    with shooting._single_threaded_blas():
+        assert blas.openblas_get_num_threads() == 1
+    assert blas.openblas_get_num_threads() == before
+
+
 def test_slave_fit_from_the_paper_recovers_a_far_truth(slave_fit, rig):
     res, rep = slave_fit
     assert res.success
