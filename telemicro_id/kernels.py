@@ -69,7 +69,7 @@ class StepKernels:
     J: ca.Function
     H: ca.Function
     compiled: bool
-    _maps: dict = field(default_factory=dict, compare=False, hash=False, repr=False)
+    _maps: dict = field(default_factory=dict, init=False, compare=False, hash=False, repr=False)
 
     def mapped(self, which: str, n: int) -> ca.Function:
         """``which`` ("G", "J" or "H") mapped serially over ``n`` samples, built once per
