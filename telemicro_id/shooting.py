@@ -14,9 +14,13 @@ and cached; the NLP's sparse Jacobian and Hessian are assembled from their mappe
 """
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import math
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
 from typing import Mapping, Sequence
 
 import casadi as ca
@@ -52,6 +56,13 @@ BOUND_WATCH_ITERATIONS = 4
 #: Converged when the last step moved the parameters by less than sqrt(STAT_TOL) standard
 #: deviations (Mahalanobis): 2 N |delta cost| < STAT_TOL, see ``_OutputErrorNLP.solve``.
 STAT_TOL = 1e-2
+#: IPOPT's initial barrier parameter for a stage that starts at a converged answer of the same
+#: structure (``output_error_fit(warm=True)``: the full-rate stage after the decimated one).  Only the
+#: free columns have bounds, and they start inside them; IPOPT's default 0.1 spends the first
+#: iteration(s) pushing that barrier down.  Measured on the light rig's warm 2 s fit (20 000 samples,
+#: 3 rounds alternating): 4 -> 3 iterations, 1.67 -> 1.47 s CPU for the stage; the answer moved in the
+#: 7th digit (M2 0.30285635 -> 0.30285627), far inside its 1 % interval.
+WARM_MU_INIT = 1e-4
 
 
 class FitError(SolverError):
@@ -93,6 +104,74 @@ def _triplet_matrix(nrow, ncol, rows, cols, values: ca.MX) -> ca.MX:
         idx = np.where(count > level, order[np.minimum(start + level, len(order) - 1)], len(order))
         nz = nz + padded[idx.tolist()]
     return ca.MX(sp, nz) if len(count) else ca.MX(int(nrow), int(ncol))
+
+
+@lru_cache(maxsize=1)
+def _solver_blas():
+    """The OpenBLAS that CasADi's MUMPS calls (``libcasadi-tp-openblas`` next to the casadi
+    package), or None when this CasADi build brings none (another BLAS: left as it is)."""
+    for lib in sorted(Path(ca.__file__).parent.glob("libcasadi-tp-openblas.so*")):
+        try:
+            blas = ctypes.CDLL(str(lib))
+            blas.openblas_get_num_threads.restype = ctypes.c_int
+            blas.openblas_set_num_threads.argtypes = [ctypes.c_int]
+            return blas
+        except (OSError, AttributeError):
+            continue
+    return None
+
+
+@contextlib.contextmanager
+def _single_threaded_blas():
+    """MUMPS' BLAS on one thread while IPOPT runs (restored after).
+
+    The dense fronts of this KKT matrix are small (a few parameter rows coupled to every sample):
+    a second BLAS thread only spins.  Measured on the full-rate stage of the light rig's warm 2 s fit
+    (20 000 samples, load 1.8; OPENBLAS_NUM_THREADS=1 against the default 2): 3.17 -> 1.62 s CPU,
+    2.30 -> 1.64 s wall, the same iterates and cost to the last printed digit."""
+    blas = _solver_blas()
+    if blas is None:
+        yield
+        return
+    before = blas.openblas_get_num_threads()
+    blas.openblas_set_num_threads(1)
+    try:
+        yield
+    finally:
+        blas.openblas_set_num_threads(before)
+
+
+def _state_jacobian(Jx: ca.MX, nx: int, M: int, offset: bool) -> ca.MX:
+    """d(defects)/d(states) of one record: rows c_k = xs[k+1] - G(xs[k]) (k < M), columns xs[0..M]
+    (and the offset's, empty): the blocks -dG/dxs_k at (k, k) and +I at (k, k+1), assembled in
+    compressed-column order directly -- column (k, j) holds +1 (row k-1, j) then -Jx_k[:, j] -- without
+    the triplet sort and gather of :func:`_triplet_matrix` (measured: most of the NLP build at full
+    rate, 0.25 of 0.41 s on 20 000 samples).  ``Jx`` is the mapped kernel's nx x nx*M output."""
+    negJ = -Jx
+    ones = ca.DM.ones(1, nx * M)
+    nz = ca.vertcat(ca.vec(negJ[:, :nx]), ca.vec(ca.vertcat(ones, negJ)[:, nx:]), ca.DM.ones(nx))
+    return ca.MX(_state_jacobian_sparsity(nx, M, offset), nz)
+
+
+@lru_cache(maxsize=16)
+def _state_jacobian_sparsity(nx: int, M: int, offset: bool) -> ca.Sparsity:
+    """The pattern of :func:`_state_jacobian` (the same for every stage of one record length)."""
+    k = np.arange(1, M)[:, None, None]
+    j = np.arange(nx)[None, :, None]
+    mid = np.concatenate([np.broadcast_to(nx * (k - 1) + j, (M - 1, nx, 1)),
+                          np.broadcast_to(nx * k + np.arange(nx)[None, None, :], (M - 1, nx, nx))], axis=2)
+    rows = np.concatenate([np.tile(np.arange(nx), nx), mid.ravel(), nx * (M - 1) + np.arange(nx)])
+    counts = np.concatenate([np.full(nx, nx), np.full(nx * (M - 1), nx + 1), np.ones(nx, dtype=int)])
+    colind = np.concatenate([[0], np.cumsum(counts), np.full(int(offset), counts.sum())])
+    return ca.Sparsity(nx * M, nx * (M + 1) + int(offset), colind.tolist(), rows.tolist())
+
+
+def _parameter_jacobian(Jt: ca.MX, T: np.ndarray, nx: int, ntheta: int) -> ca.MX:
+    """d(defects)/d(free columns) of one record, (nx*M) x nf dense, rows c_k[i] at i + nx*k:
+    -dG/dtheta_k T.  ``Jt`` is the mapped kernel's nx x ntheta*M output; its column t of every sample
+    (a strided slice) is column t of the result before T."""
+    Q = ca.horzcat(*[ca.vec(Jt[:, t::ntheta]) for t in range(ntheta)])
+    return -ca.mtimes(Q, ca.DM(T))
 
 
 class _Iterations(ca.Callback):
@@ -210,7 +289,7 @@ class _OutputErrorNLP:
         theta = ca.DM(layout.theta_ref) + ca.mtimes(ca.DM(T), s)
         f = 0
         g_parts = []
-        J_rows, J_cols, J_vals = [], [], []
+        J_par, J_state = [], []   # per record: d/d(free columns), d/d(its states and offset)
         H_rows, H_cols, H_vals = [], [], []
         lam_f = ca.MX.sym("lam_f")
         ng = sum(nx * (r.N - 1) for r in records) + (extra_constraints.size1_out(0) if extra_constraints else 0)
@@ -229,40 +308,23 @@ class _OutputErrorNLP:
             M = N - 1
             # plain maps (theta, D broadcast): measured 3-5x cheaper to build than maps with
             # reduced (repeated) arguments; the Hessian kernel only for the exact Hessian
-            kG, kJ = r.kernels.G.map(M), r.kernels.J.map(M)
+            kG, kJ = r.kernels.mapped("G", M), r.kernels.mapped("J", M)
             D = ca.DM(r.D)
             X0 = Xs[:, :-1]
             g_parts.append(ca.vec(Xs[:, 1:] - kG(X0, U, theta, D)))
             # constraint Jacobian: c_k = xs[k+1] - G(xs[k]); blocks -Jx, +I, -Jtheta T
             _, Jx, Jt = kJ(X0, U, theta, D)
-            k = np.arange(M)
-            i, j = np.meshgrid(np.arange(nx), np.arange(nx), indexing="ij")
-            # vec(Jx) index: i + nx*(j + nx*k)
-            rr = gbase + nx * k[None, None, :] + i[:, :, None]
-            cc = b + nx * k[None, None, :] + j[:, :, None]
-            J_rows.append(rr.reshape(-1, order="F"))
-            J_cols.append(cc.reshape(-1, order="F"))
-            J_vals.append(-ca.vec(Jx))
-            ii = np.arange(nx)
-            J_rows.append((gbase + nx * k[None, :] + ii[:, None]).reshape(-1, order="F"))
-            J_cols.append((b + nx * (k[None, :] + 1) + ii[:, None]).reshape(-1, order="F"))
-            J_vals.append(ca.DM.ones(nx * M))
+            J_state.append(_state_jacobian(Jx, nx, M, bool(r.offset)))
             if nf:
-                ci = np.arange(nf)
-                # per-sample Jtheta_k T for all k at once: T' reshape(Jt', ntheta, nx*M) is
-                # nf x nx*M with column i*M + k = (Jtheta_k T)[i, :]'
-                JsT = ca.mtimes(ca.DM(T).T, ca.reshape(Jt.T, ntheta, nx * M))
-                rr = gbase + nx * k[None, None, :] + ii[None, :, None] + 0 * ci[:, None, None]
-                cc = ci[:, None, None] + 0 * ii[None, :, None] + 0 * k[None, None, :]
-                # vec(JsT) index: c + nf*(i*M + k): c fastest, then k, then i
-                J_rows.append(rr.transpose(0, 2, 1).reshape(-1, order="F"))
-                J_cols.append(cc.transpose(0, 2, 1).reshape(-1, order="F"))
-                J_vals.append(-ca.vec(JsT))
+                J_par.append(_parameter_jacobian(Jt, T, nx, ntheta))
             # Hessian of the Lagrangian (upper triangle), constraint part: -lam_k' G_k.
             # Gauss-Newton leaves it out: the objective's curvature alone (positive semi-definite).
             if hessian == "exact":
+                k = np.arange(M)
+                i, j = np.meshgrid(np.arange(nx), np.arange(nx), indexing="ij")
+                ii, ci = np.arange(nx), np.arange(nf)
                 Lam = ca.reshape(lam_g[gbase:gbase + nx * M], nx, M)
-                Hxx, Hxt, Htt = r.kernels.H.map(M)(X0, U, theta, D, Lam)
+                Hxx, Hxt, Htt = r.kernels.mapped("H", M)(X0, U, theta, D, Lam)
                 up = (i <= j)
                 rr = b + nx * k[None, None, :] + i[:, :, None]
                 cc = b + nx * k[None, None, :] + j[:, :, None]
@@ -305,10 +367,7 @@ class _OutputErrorNLP:
             g_parts.append(ce)
             ss, ll = ca.MX.sym("s", nf), ca.MX.sym("l", ne)
             Je = ca.Function("je", [ss], [ca.jacobian(extra_constraints(ss), ss)])(s)
-            re, ce_ = np.meshgrid(np.arange(ne), np.arange(nf), indexing="ij")
-            J_rows.append(gbase + re.reshape(-1, order="F"))
-            J_cols.append(ce_.reshape(-1, order="F"))
-            J_vals.append(ca.vec(ca.densify(Je)))
+            J_par.append(ca.densify(Je))
             He = ca.Function("he", [ss, ll], [ca.hessian(ca.dot(ll, extra_constraints(ss)), ss)[0]])(
                 s, lam_g[gbase:gbase + ne])
             c1, c2 = np.meshgrid(np.arange(nf), np.arange(nf), indexing="ij")
@@ -334,7 +393,10 @@ class _OutputErrorNLP:
             H_vals.append(ca.vec(Hp)[np.flatnonzero(m).tolist()])
         g = ca.vertcat(*g_parts)
         p = ca.MX.sym("p", 0)
-        Jmat = _triplet_matrix(ng, nw, np.concatenate(J_rows), np.concatenate(J_cols), ca.vertcat(*J_vals))
+        # [d/d(free columns) | the records' state blocks on the diagonal]; extra constraints: no state column
+        ne = ng - gbase
+        Jmat = ca.horzcat(ca.vertcat(*J_par) if J_par else ca.MX(ng, 0),
+                          ca.vertcat(ca.diagcat(*J_state), ca.MX(ne, nw - nf)))
         Hmat = _triplet_matrix(nw, nw, np.concatenate(H_rows), np.concatenate(H_cols), ca.vertcat(*H_vals))
         self.f_fun = ca.Function("nlp_f", [w], [f])
         self.grad_f = ca.Function("nlp_grad_f", [w, p], [f, ca.gradient(f, w)], ["x", "p"], ["f", "grad"])
@@ -369,7 +431,7 @@ class _OutputErrorNLP:
 
     def solve(self, s0, *, x0_rest: bool = False, max_iter: int = 300, tol: float = 1e-9,
               stat_tol: float | None = STAT_TOL, stream=None, label: str = "fit",
-              extra_bounds=None, watch: Sequence[str] = (), stall: bool = False) -> _Solution:
+              extra_bounds=None, watch: Sequence[str] = (), stall: bool = False, warm: bool = False) -> _Solution:
         """Solve with IPOPT.  Converged: IPOPT's ``tol``, or (``stat_tol``) its acceptable level
         tied to the statistics -- the last step changed the cost by less than
         ``stat_tol / (2 N)`` (N samples), i.e. its length in parameter standard deviations
@@ -398,6 +460,7 @@ class _OutputErrorNLP:
                       **({"acceptable_tol": 1e-6, "acceptable_iter": 5} if stat_tol is None else
                          {"acceptable_tol": 1e-3, "acceptable_iter": 1, "acceptable_constr_viol_tol": 1e-8,
                           "acceptable_obj_change_tol": stat_tol / (2.0 * self.n_samples)}),
+                      **({"mu_init": WARM_MU_INIT} if warm else {}),
                       "fixed_variable_treatment": "make_constraint",
                       # no MUMPS scaling (the NLP is scaled already): measured on 20 000 samples,
                       # 3 iterations took 0.8 s instead of 6 s with the defaults
@@ -422,7 +485,8 @@ class _OutputErrorNLP:
             for b in self.base:
                 w0[b:b + self.nphys] = 0.0
         t0 = time.perf_counter()
-        sol = solver(x0=w0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        with _single_threaded_blas():
+            sol = solver(x0=w0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         dt = time.perf_counter() - t0
         st = solver.stats()
         wv = np.asarray(sol["x"]).ravel()
@@ -579,7 +643,7 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
                      label: str = "fit", hessian: str = "exact",
                      priors: Mapping[str, tuple[float, float]] | None = None,
                      watch: Sequence[str] = (), stall: bool = False, bias: bool = False,
-                     biases: Sequence[float] | None = None) -> FitResult:
+                     biases: Sequence[float] | None = None, warm: bool = False) -> FitResult:
     """One IPOPT solve of the multiple-shooting output-error NLP.
 
     Parameters
@@ -624,6 +688,9 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
         record; free also with ``x0_rest``).
     biases : sequence of float, optional
         Its guesses (default 0).
+    warm : bool
+        The start is a converged answer of the same structure (e.g. on the decimated records):
+        IPOPT starts with a small barrier parameter (:data:`WARM_MU_INIT`).
     """
     model_name = layout.model
     offs = [offset] * len(experiments) if isinstance(offset, bool) else list(offset)
@@ -642,7 +709,7 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
     priors = {n: v for n, v in (priors or {}).items() if n in layout.free}
     nlp = _OutputErrorNLP(records, layout, extra, hessian, priors)
     sol = nlp.solve(np.zeros(layout.nf), x0_rest=x0_rest, max_iter=max_iter, tol=tol, stat_tol=stat_tol,
-                    stream=stream, label=label, extra_bounds=extra_bounds, watch=watch, stall=stall)
+                    stream=stream, label=label, extra_bounds=extra_bounds, watch=watch, stall=stall, warm=warm)
     params = layout.values(sol.s)
     res = FitResult(params, layout, sol.s, list(experiments), sol.states, sol.offsets, sol.cost,
                     sol.status, sol.success, sol.iterations, sol.seconds, abs_eps,
