@@ -182,6 +182,7 @@ def study_case(truth: ParameterSet, case: str, duration: float, step: float, see
                 "floor": floor, "ratio": math.nan, "stribeck": "-", "m2": "-", "held": [], "identifiable": [],
                 "worst_sigma": math.nan, "meets": False, "notes": [], "params": {}}
     nrmse = validate(res.params, [val])[0]["nrmse"]
+    nrmse = math.inf if nrmse is None else nrmse  # validate gives none for a simulation that diverged
     report_error = None
     try:
         errs = identifiable_errors(res, truth)
