@@ -373,7 +373,7 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     if model == "slave" and decimated:  # the decimated F-test's held M2, tested again on the full records
         from .structure import retest_held_inertia
         res, current = retest_held_inertia(res, experiments, current, common, h_final, max_iter, decisions,
-                                           stages, bounds)
+                                           stages)
     res.extra["held_given"] = list(layout.fixed)  # before the records decided (identifiability.held_by_decision)
     return _finish(res, current, stages, notes, decisions, offs, hessian, passive, t_all, experiments, max_iter,
                    common, stream)

@@ -208,9 +208,30 @@ class ParameterLayout:
             Parameter names.
         """
         hold = set(hold)
-        fix = {n: self.reference[n] for n in hold}
-        free = [n for n in self.free if n not in hold]
-        bounds = self._bounds_in_units()
+        return self._remade({n: self.reference[n] for n in hold}, [n for n in self.free if n not in hold],
+                            self._bounds_in_units())
+
+    def release(self, name: str, bound: tuple | None = None) -> "ParameterLayout":
+        """The same start with the held parameter ``name`` free again (from its reference value), the
+        other columns and their bounds as they are: the inverse of :meth:`restrict`.
+
+        Parameters
+        ----------
+        name : str
+            A held parameter.
+        bound : (float, float), optional
+            Its bounds [its unit] (default: the layout's default span around the reference).
+        """
+        box = self._bounds_in_units()
+        if bound is not None:
+            box[name] = bound
+        free = set(self.free) | {name}
+        return self._remade({n: self.reference[n] for n in self.fixed if n != name},
+                            [n for n in self.names if n in free], box)
+
+    def _remade(self, fix: dict, free: list, bounds: dict) -> "ParameterLayout":
+        """A layout on the same reference with the same sums, ``free`` fitted and ``fix`` held; a ratio
+        held before (Fs moving Fc, no Fc/Fs column) stays held."""
         fs = self.column("Fs")
         held_ratio = fs is not None and "Fc" in fs.moves and self.column("Fc/Fs") is None
         return make_layout(self.reference, fix, tie=[c.parameters for c in self.columns if c.is_sum],

@@ -581,20 +581,6 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
 FREED_LABEL = "full rate, M2 freed"
 
 
-def _freed(lay: ParameterLayout, name: str, bounds: Mapping[str, tuple] | None) -> ParameterLayout:
-    """``lay`` with the held parameter ``name`` free again (from its current value; the user's bound on
-    it, if any, else the layout's default span), the other columns and their bounds as they are."""
-    fs = lay.column("Fs")
-    held_ratio = fs is not None and "Fc" in fs.moves and lay.column("Fc/Fs") is None
-    box = lay._bounds_in_units()
-    if bounds and name in bounds:
-        box[name] = bounds[name]
-    free = [n for n in lay.names if n in set(lay.free) | {name}]
-    return make_layout(lay.reference, {n: lay.reference[n] for n in lay.fixed if n != name},
-                       tie=[c.parameters for c in lay.columns if c.is_sum], bounds=box, free=free,
-                       hold_ratio=held_ratio)
-
-
 def _score_f(res: FitResult, offsets) -> tuple[float, float, float, float]:
     """``(F, threshold, n_eff, direction)`` of the score test of the held M2 at ``res``:
     F = n_eff dc / (c0 - dc), dc = :func:`telemicro_id.identifiability.score_decrease`, against the
@@ -618,7 +604,7 @@ M2_WALK_STEPS = 4
 
 
 def retest_held_inertia(res: FitResult, experiments, current: ParameterLayout, common: dict, hessian: str,
-                        max_iter: int, decisions: list, stages: list, bounds=None):
+                        max_iter: int, decisions: list, stages: list):
     """M2 held by the decimated F-test (or because no fit with it free converged), tested again on the
     full-rate records at the full-rate answer by the score (Lagrange-multiplier) test of the held column
     (:func:`_score_f`).  When the records reject the held value (the start value: the paper's 2.17 kg),
@@ -677,7 +663,7 @@ def retest_held_inertia(res: FitResult, experiments, current: ParameterLayout, c
         a, b = walk[-2][0], last
         best = min((a, b), key=lambda r: r.extra["data_cost"])
         lo, hi = sorted((a.params["M2"], b.params["M2"]))
-        lay = _freed(current.rebase(best.params), "M2", {**dict(bounds or {}), "M2": (lo, hi)})
+        lay = current.rebase(best.params).release("M2", (lo, hi))
         alt = output_error_fit(experiments, lay, states=[np.asarray(X) for X in best.states], max_iter=max_iter,
                                label=FREED_LABEL, hessian=hessian, biases=best.biases or None, **common)
         stages += alt.stages
