@@ -81,16 +81,24 @@ def sensitivities(result):
         ``S_theta``: N x n_theta, d y_hat / d log p (physical output units);
         ``S_nuisance``: N x (nx [+1]), d y_hat / d x0 (scaled states) and d y_hat / d offset.
     """
+    theta = _log_theta(result)
+    offsets = result.extra.get("offset", [False] * len(result.experiments))
+    return [record_sensitivities(r, theta, r.offset) for r in _records(result, offsets)]
+
+
+def _log_theta(result) -> np.ndarray:
+    """The fit's log-parameters (K_quad, K_pos: log |p|, the sign in the kernel)."""
+    return np.log(np.maximum(np.abs(np.asarray(result.params.vector())), 1e-300))
+
+
+def _records(result, offsets) -> list:
+    """The fit's records as its NLP scaled them (``offsets``: whether each record's output offset is
+    estimated), on its state trajectories."""
     from .records import make_record  # the same scaling as the fit
 
-    theta = np.log(np.maximum(np.abs(np.asarray(result.params.vector())), 1e-300))  # K_quad: log |p|, sign in the kernel
-    out = []
-    for e, exp in enumerate(result.experiments):
-        offset = bool(result.extra.get("offset", [False] * len(result.experiments))[e])
-        r = make_record(result.model, exp, result.params, offset, result.abs_eps, states=result.states[e],
+    return [make_record(result.model, exp, result.params, bool(o), result.abs_eps, states=X,
                         bias=result.estimates_bias, bias0=result.bias(e))
-        out.append(record_sensitivities(r, theta, offset))
-    return out
+            for e, (exp, X, o) in enumerate(zip(result.experiments, result.states, offsets))]
 
 
 def score_decrease(result, name: str, offsets) -> tuple[float, float]:
@@ -112,33 +120,22 @@ def score_decrease(result, name: str, offsets) -> tuple[float, float]:
     offsets : sequence of bool
         Whether each record's output offset was estimated.
     """
-    from .records import make_record
-
     lay = result.layout
-    theta = np.log(np.maximum(np.abs(np.asarray(result.params.vector())), 1e-300))
+    theta = _log_theta(result)
     i = result.params.names.index(name)
-    recs = [make_record(result.model, exp, result.params, bool(o), result.abs_eps, states=X,
-                        bias=result.estimates_bias, bias0=result.bias(e))
-            for e, (exp, X, o) in enumerate(zip(result.experiments, result.states, offsets))]
+    recs = _records(result, offsets)
     n_all = float(sum(r.N for r in recs))
-    rows, b, res, nuis = [], [], [], []
+    blocks, b, res = [], [], []
     for r, X, off in zip(recs, result.states, result.offsets):
         with np.errstate(all="ignore"):
             St, Sn = record_sensitivities(r, theta, r.offset)
         if not _finite(St, Sn):
             return math.nan, math.nan
         w = 1.0 / (r.sigma * math.sqrt(2.0 * n_all))
-        rows.append(St @ lay.T * w)
-        nuis.append(Sn * w)
+        blocks.append((St @ lay.T * w, Sn * w))
         b.append(St[:, i] * w)
         res.append((r.y - np.asarray(X)[0] - off) * w)
-    A = np.vstack(rows)
-    N = np.zeros((A.shape[0], sum(n.shape[1] for n in nuis)))
-    row = col = 0
-    for n in nuis:
-        N[row:row + n.shape[0], col:col + n.shape[1]] = n
-        row, col = row + n.shape[0], col + n.shape[1]
-    s_perp = _project_out(np.concatenate(b)[:, None], np.hstack([A, N]))[:, 0]
+    s_perp = _project_out(np.concatenate(b)[:, None], _stacked(blocks, lay.nf))[:, 0]
     den = float(s_perp @ s_perp)
     if den <= 0:
         return 0.0, 0.0
@@ -170,9 +167,9 @@ def predicted_std(layout, records, offsets) -> np.ndarray:
     return np.sqrt(np.maximum(np.diag(_free_covariance(blocks, layout.nf)), 0.0))
 
 
-def _free_covariance(blocks, nf: int, prior_rows: np.ndarray | None = None) -> np.ndarray:
-    """Covariance of the free columns from per-record (J_free, J_nuisance) blocks (the nuisance of
-    each record its own columns) and optional prior rows on the free columns."""
+def _stacked(blocks, nf: int, prior_rows: np.ndarray | None = None) -> np.ndarray:
+    """The Jacobian of per-record (J_free, J_nuisance) blocks: the free columns shared, each record's
+    nuisance its own columns (block diagonal), then optional prior rows on the free columns."""
     nn = sum(b[1].shape[1] for b in blocks)
     Ntot = sum(b[0].shape[0] for b in blocks) + (0 if prior_rows is None else prior_rows.shape[0])
     J = np.zeros((Ntot, nf + nn))
@@ -185,6 +182,13 @@ def _free_covariance(blocks, nf: int, prior_rows: np.ndarray | None = None) -> n
         col += B.shape[1]
     if prior_rows is not None:
         J[row:, :nf] = prior_rows
+    return J
+
+
+def _free_covariance(blocks, nf: int, prior_rows: np.ndarray | None = None) -> np.ndarray:
+    """Covariance of the free columns from per-record (J_free, J_nuisance) blocks (the nuisance of
+    each record its own columns) and optional prior rows on the free columns."""
+    J = _stacked(blocks, nf, prior_rows)
     scale = np.maximum(np.linalg.norm(J, axis=0), 1e-300)
     # the eigen-decomposition of the scaled Gram matrix (columns ~ 20, rows up to 1e6: measured 0.14 s
     # for the SVD of a 20 000-row J, the Gram's eigh in milliseconds); its eigenvalues are the squared
@@ -419,7 +423,7 @@ def response_uncertainty(result, Tm: np.ndarray, Ch: np.ndarray, hidx: list, noi
         return None
     names = result.params.names
     cols = list(result.layout.column_names) + [names[i] for i in hidx]
-    theta = np.log(np.maximum(np.abs(np.asarray(result.params.vector())), 1e-300))
+    theta = _log_theta(result)
     out = {"input": f"{VALIDATION_FREQUENCY:g} Hz open-loop sine over {exp.voltage.min():.4g} ... {exp.voltage.max():.4g} V, "
                     f"{VALIDATION_DURATION:g} s from rest", "noise_rms": noise_rms, "std_rms": math.inf,
            "ratio": math.inf, "limit": RESPONSE_STD_LIMIT, "contributions": {}, "determined": False}
