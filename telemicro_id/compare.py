@@ -22,7 +22,7 @@ from .experiments import Experiment
 from .parameters import ParameterSet, load_parameters
 from .recipes import validate
 from .records import auto_offset
-from .simulate import divergence, simulate_experiment
+from .simulate import left_range, simulate_experiment
 
 __all__ = ["FLOOR_HARMONICS", "free_count", "compare", "floors", "format_compare", "plot_compare"]
 
@@ -173,7 +173,7 @@ def plot_compare(params: Sequence[ParameterSet], labels: Sequence[str], e: Exper
     a.plot(e.time[m], e.measurement[m] * scale, "k", lw=1.0, label="measured")
     for p, lab in zip(params, labels):
         y = simulate_experiment(p, e)
-        if divergence(p, e, y) is not None:  # a diverged run would set the axes to 1e100 m
+        if left_range(e, y) is not None:  # a diverged run would set the axes to 1e100 m
             a.plot([], [], "--", lw=0.8, label=f"{lab}: diverged (see the table)")
             continue
         y = y + (float(np.mean(e.measurement[m] - y[m])) if auto_offset(e) else 0.0)  # as validate

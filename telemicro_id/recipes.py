@@ -266,18 +266,22 @@ def validate(params: ParameterSet, experiments: Sequence[Experiment], offset: st
             raise ParameterError(f"{e.path}: --score window {score} holds no sample "
                                  f"(the record spans {e.time[0]:g} ... {e.time[-1]:g} s)")
         off = auto_offset(e) if offset == "auto" else bool(offset)
+
+        def scored(y):
+            """(NRMSE on the window, the offset estimated there or 0)."""
+            c = float(np.mean(e.measurement[m] - y[m])) if off else 0.0
+            return nrmse(e.measurement[m], y[m] + c), c
+
         row = {"file": str(e.path or e.name), "kind": e.kind, "samples": len(e)}
         d = divergence(params, e, y_hat)
         if d is not None:  # no NRMSE of a diverged run: say where and why instead
             y_fine = d.pop("fine_output")
             row["diverged"] = dict(d, text=divergence_text(params, d))
             if y_fine is not None:
-                c = float(np.mean(e.measurement[m] - y_fine[m])) if off else 0.0
-                row["diverged"]["nrmse_substeps"] = nrmse(e.measurement[m], y_fine[m] + c)
+                row["diverged"]["nrmse_substeps"] = scored(y_fine)[0]
             rows.append(dict(row, nrmse=None, fit_percent=None, offset=None))
             continue
-        c = float(np.mean(e.measurement[m] - y_hat[m])) if off else 0.0
-        err = nrmse(e.measurement[m], y_hat[m] + c)
+        err, c = scored(y_hat)
         rows.append(dict(row, nrmse=err, fit_percent=100.0 * (1.0 - err), offset=c if off else None))
     return rows
 

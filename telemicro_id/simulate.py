@@ -10,7 +10,7 @@ from .experiments import Experiment
 from .models import Model, master_model, model_of, slave_model
 from .parameters import ParameterSet
 
-__all__ = ["nrmse", "model_for", "simulate_experiment", "DIVERGED_RANGE", "FINE_STEP", "divergence",
+__all__ = ["nrmse", "model_for", "simulate_experiment", "DIVERGED_RANGE", "FINE_STEP", "left_range", "divergence",
            "divergence_text"]
 
 #: A simulated output further than this many times the record's own peak-to-peak range from its mean
@@ -83,9 +83,18 @@ def simulate_experiment(params: ParameterSet, exp: Experiment, x0=None, offset: 
     return model.outputs_of(X, params)[:, 0] + offset
 
 
-def _left_range(exp: Experiment, y_hat: np.ndarray) -> int | None:
+def left_range(exp: Experiment, y_hat: np.ndarray) -> int | None:
     """The first sample where ``y_hat`` is not finite or lies more than :data:`DIVERGED_RANGE` times the
-    record's peak-to-peak range from its mean (None when it never does)."""
+    record's peak-to-peak range from its mean (None when it never does): whether a simulation diverged,
+    without :func:`divergence`'s sub-stepped second run that says why.
+
+    Parameters
+    ----------
+    exp : Experiment
+        The record.
+    y_hat : numpy.ndarray
+        Its simulated output.
+    """
     y = exp.measurement
     span = float(np.ptp(y)) or float(np.max(np.abs(y))) or 1.0
     out = ~np.isfinite(y_hat) | (np.abs(np.nan_to_num(y_hat, nan=np.inf) - float(np.mean(y))) > DIVERGED_RANGE * span)
@@ -120,12 +129,12 @@ def divergence(params: ParameterSet, exp: Experiment, y_hat: np.ndarray, **kw) -
         check, and ``fine``: True when the sub-stepped simulation stays within the record's motion
         (the discretisation diverged, not the model), with its output as ``fine_output``.
     """
-    k = _left_range(exp, y_hat)
+    k = left_range(exp, y_hat)
     if k is None:
         return None
     n_sub = max(2, int(np.ceil(exp.sample_time / FINE_STEP)))
     y_fine = simulate_experiment(params, exp, n_sub=n_sub, **kw)
-    fine = _left_range(exp, y_fine) is None
+    fine = left_range(exp, y_fine) is None
     return {"time": float(exp.time[k]), "sample_time": float(exp.sample_time), "substeps": n_sub, "fine": fine,
             "fine_output": y_fine if fine else None}
 
