@@ -161,6 +161,13 @@ def decision(res, what: str) -> str:
     return "-"
 
 
+def val_nrmse(params, val) -> float:
+    """The validation NRMSE of ``params`` on ``val``; infinite when ``validate`` calls the simulation diverged
+    (it then names where, and gives no NRMSE)."""
+    n = validate(params, [val])[0]["nrmse"]
+    return math.inf if n is None else float(n)
+
+
 def study_case(truth: ParameterSet, case: str, duration: float, step: float, seed: int,
                validation: float = 1.0) -> dict:
     """Fit one case from the paper's values with only K2 given; the numbers of one table row
@@ -181,8 +188,7 @@ def study_case(truth: ParameterSet, case: str, duration: float, step: float, see
         return {"case": case, "status": crashed, "success": False, "seconds": seconds, "nrmse": math.nan,
                 "floor": floor, "ratio": math.nan, "stribeck": "-", "m2": "-", "held": [], "identifiable": [],
                 "worst_sigma": math.nan, "meets": False, "notes": [], "params": {}}
-    nrmse = validate(res.params, [val])[0]["nrmse"]
-    nrmse = math.inf if nrmse is None else nrmse  # validate gives none for a simulation that diverged
+    nrmse = val_nrmse(res.params, val)
     report_error = None
     try:
         errs = identifiable_errors(res, truth)

@@ -64,7 +64,7 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import least_squares
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_convergence import records, stribeck_truth, validation_record  # noqa: E402
+from bench_convergence import records, stribeck_truth, val_nrmse, validation_record  # noqa: E402
 
 from telemicro_id.equation_error import equation_error_start  # noqa: E402
 from telemicro_id.estimation import FitError, default_layout, fit  # noqa: E402
@@ -234,11 +234,6 @@ def ours(recs, truth) -> tuple:
     return res, time.perf_counter() - t0
 
 
-def _scored(row: dict) -> float:
-    """A validation row's NRMSE; infinite when ``validate`` found the simulation diverged (no NRMSE)."""
-    return math.inf if row["nrmse"] is None else row["nrmse"]
-
-
 def compare(name: str, truth: ParameterSet, case: str, duration: float, budget: float, starts: list,
             ref: float) -> dict:
     """Ours (warm) and the baseline from each of ``starts`` on one rig; the numbers of one row."""
@@ -247,14 +242,14 @@ def compare(name: str, truth: ParameterSet, case: str, duration: float, budget: 
     floor = validate(truth, [val])[0]["nrmse"]
     ours(recs, truth)  # warm: kernels compiled / loaded from the cache
     res, t1 = ours(recs, truth)
-    n1 = _scored(validate(res.params, [val])[0])
+    n1 = val_nrmse(res.params, val)
     row = {"rig": name, "case": case, "ours_s": t1, "ours_cpu_s": res.extra["cpu_s"], "ours_status": res.status,
            "ours_nrmse": n1, "floor": floor,
            "ours_iterations": res.iterations, "load": os.getloadavg(), "ours_in_ref": t1 / ref, "baselines": {}}
     for which in starts:
         bl = Baseline(recs, baseline_start(truth, recs, which), budget)
         b = bl.run()
-        n2 = _scored(validate(b["params"], [val])[0])
+        n2 = val_nrmse(b["params"], val)
         # like for like: when (if ever) the baseline's own misfit came within 1 % of its misfit at our answer
         mine = bl.misfit(res.params)
         at = reached(b["trace"], 1.01 * mine)

@@ -43,10 +43,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_convergence import records, stribeck_truth, validation_record  # noqa: E402
+from bench_convergence import records, stribeck_truth, val_nrmse, validation_record  # noqa: E402
 from bench_fit import Baseline, _Budget, baseline_start, load, ours, reached  # noqa: E402
 
-from telemicro_id.recipes import validate  # noqa: E402
 
 #: The issue's target: >= 10x faster at equal or better validation NRMSE.
 SPEEDUP_TARGET = 10.0
@@ -72,13 +71,6 @@ class CpuBudgetBaseline(Baseline):
         if b["status"].startswith("budget"):
             b["status"] = f"CPU budget of {self.cpu_budget:.0f} s reached (best point kept)"
         return b
-
-
-def val_nrmse(params, val) -> float:
-    """The validation NRMSE of ``params`` on ``val``; infinite when ``validate`` calls the simulation diverged
-    (it then names where, and gives no NRMSE)."""
-    n = validate(params, [val])[0].get("nrmse")
-    return math.inf if n is None else float(n)
 
 
 def parse_truths(text: str) -> list[int]:

@@ -64,9 +64,9 @@ import numpy as np
 from scipy.linalg import eigh
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_convergence import NRMSE_RATIO_TARGET, records, stribeck_truth, validation_record  # noqa: E402
+from bench_convergence import NRMSE_RATIO_TARGET, records, stribeck_truth, val_nrmse, validation_record  # noqa: E402
 from bench_fit import BASE_COLUMNS, Baseline  # noqa: E402
-from bench_scipy_study import parse_truths, val_nrmse  # noqa: E402
+from bench_scipy_study import parse_truths  # noqa: E402
 
 from telemicro_id.simulate import simulate_experiment  # noqa: E402
 
