@@ -99,8 +99,11 @@ class _Budget(Exception):
 class Baseline:
     """least_squares over solve_ivp on the CasADi rhs (see the module doc)."""
 
-    def __init__(self, recs, start: ParameterSet, budget: float):
-        self.recs, self.start, self.budget = recs, start, budget
+    rtol = 1e-6  #: LSODA's relative tolerance
+
+    def __init__(self, recs, start: ParameterSet, budget: float, tol: dict | None = None):
+        """``tol``: least_squares' ``xtol``/``ftol``/``gtol`` (None: scipy's defaults, 1e-8 each)."""
+        self.recs, self.start, self.budget, self.tol = recs, start, budget, dict(tol or {})
         m = slave_model()
         x, u, p = ca.SX.sym("x", 3), ca.SX.sym("u", 2), ca.SX.sym("p", len(start.names))
         self.rhs = m.rhs
@@ -134,7 +137,7 @@ class Baseline:
         f = lambda tt, x: np.asarray(self.rhs(x, [np.interp(tt - h, t, v), 0.0], pv)).ravel()  # noqa: E731
         jac = lambda tt, x: np.asarray(self.jac(x, [np.interp(tt - h, t, v), 0.0], pv))  # noqa: E731
         self.sims += 1
-        sol = solve_ivp(f, (t[0], t[-1]), [0.0, 0.0, 0.0], method="LSODA", t_eval=t, jac=jac, rtol=1e-6,
+        sol = solve_ivp(f, (t[0], t[-1]), [0.0, 0.0, 0.0], method="LSODA", t_eval=t, jac=jac, rtol=self.rtol,
                         atol=1e-12)
         return sol.y[0] if sol.success and sol.y.shape[1] == len(t) else None
 
@@ -182,7 +185,8 @@ class Baseline:
         self.t0, c0 = time.perf_counter(), time.process_time()
         self.c0, self.trace, self.best = c0, [], (math.inf, None)
         try:
-            r = least_squares(self.residual, s0, jac=self.jacobian, bounds=(lo, hi), method="trf", x_scale=1.0)
+            r = least_squares(self.residual, s0, jac=self.jacobian, bounds=(lo, hi), method="trf", x_scale=1.0,
+                              **self.tol)
             s, status = r.x, f"scipy: {r.message}"
         except _Budget:
             s, status = self.best[1], f"budget of {self.budget:g} s reached (best point kept)"

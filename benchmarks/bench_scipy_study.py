@@ -38,6 +38,7 @@ import math
 import os
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -54,23 +55,80 @@ EQUAL = 1.01
 
 
 class CpuBudgetBaseline(Baseline):
-    """``bench_fit.Baseline`` unchanged, stopped after ``cpu_budget`` CPU seconds of this process
-    (instead of wall seconds; its best point kept)."""
+    """``bench_fit.Baseline`` (its tuning unless ``tol`` is given), stopped after ``cpu_budget`` CPU
+    seconds of this process (instead of wall seconds; its best point kept)."""
 
-    def __init__(self, recs, start, cpu_budget: float):
-        super().__init__(recs, start, math.inf)
+    def __init__(self, recs, start, cpu_budget: float, tol: dict | None = None):
+        super().__init__(recs, start, math.inf, tol)
         self.cpu_budget = cpu_budget
+        self.cpu0 = None  # CPU clock at the start of run() (legs of a restart share one budget)
 
     def residual(self, s) -> np.ndarray:
-        if time.process_time() - self.c0 > self.cpu_budget:
+        if time.process_time() - self.cpu0 > self.cpu_budget:
             raise _Budget
         return super().residual(s)
 
-    def run(self) -> dict:
-        b = super().run()
+    def leg(self) -> dict:
+        """One least_squares run from ``self.start`` (bench_fit's ``Baseline.run``)."""
+        b = Baseline.run(self)
         if b["status"].startswith("budget"):
             b["status"] = f"CPU budget of {self.cpu_budget:.0f} s reached (best point kept)"
         return b
+
+    def run(self) -> dict:
+        self.cpu0 = time.process_time()
+        return self.leg()
+
+
+#: The tuned baseline's tolerances: tight enough that least_squares does not stop on a step or a
+#: decrease of 1e-8 (its defaults) while it still descends.
+TIGHT = {"xtol": 1e-12, "ftol": 1e-12, "gtol": 1e-12}
+#: A restart counts as a descent when it lowers the misfit by more than this fraction.
+DESCENT = 1e-9
+
+
+class TunedBaseline(CpuBudgetBaseline):
+    """The baseline as a demanding user would run it: tolerances ``TIGHT`` and, when least_squares
+    stops anyway above ``target`` (the misfit to reach: its own misfit at our answer, within 1 %), a
+    restart from its own answer (a fresh trust region; the log-factor box re-centred there, the
+    physical bounds on Fc/Fs and v_st unchanged), all within one CPU budget.  It stops when it
+    reaches ``target`` (the verdict is decided then), when the budget is spent, or when a restart
+    does not lower the misfit by more than ``DESCENT`` (a stationary point above ours)."""
+
+    def __init__(self, recs, start, cpu_budget: float, target: float, tol: dict | None = None):
+        super().__init__(recs, start, cpu_budget, TIGHT if tol is None else tol)
+        self.target, self.reached_target = target, False
+
+    def residual(self, s) -> np.ndarray:
+        r = super().residual(s)
+        if self.best[0] <= self.target:
+            self.reached_target = True
+            raise _Budget  # stop here: the point that reached the target is the best point kept
+        return r
+
+    def run(self) -> dict:
+        self.cpu0, w0 = time.process_time(), time.perf_counter()
+        trace, legs, best = [], [], math.inf
+        while True:
+            b = self.leg()
+            legs.append(b["status"])
+            dw, dc = self.t0 - w0, self.c0 - self.cpu0  # this leg's clocks started late by these
+            trace += [(w + dw, c + dc, m) for w, c, m in b["trace"] if m < best]
+            last, best = best, min([best] + [m for _, _, m in b["trace"]])
+            if self.reached_target or b["status"].startswith("CPU budget") or not best < last * (1 - DESCENT):
+                break
+            self.start = b["params"]  # restart from its own answer
+            self.ratio0 = min(self.start["Fc"] / self.start["Fs"], 1.0)
+        if self.reached_target:
+            status = "reached our misfit (stopped there)"
+        elif b["status"].startswith("CPU budget"):
+            status = b["status"]
+        else:
+            status = "stationary: a restart from its answer did not lower the misfit"
+        return {"params": b["params"], "seconds": time.perf_counter() - w0, "cpu_s": time.process_time() - self.cpu0,
+                "simulations": self.sims,
+                "status": f"{status}; {len(legs)} leg(s): " + ", ".join(f"{n}x {m}" for m, n in Counter(legs).items()),
+                "legs": len(legs), "trace": trace}
 
 
 def parse_truths(text: str) -> list[int]:
@@ -104,8 +162,10 @@ def meets(kind: str, ratio: float, ours_nrmse: float, bl_nrmse: float) -> bool:
     return ratio >= SPEEDUP_TARGET and (kind == "reached" or ours_nrmse <= bl_nrmse)
 
 
-def one_truth(i: int, truth, starts: list[str], factor: float, cap: float) -> dict:
-    """Ours (warm) and the baseline from each start on truth ``i``'s loop case: the numbers of its rows."""
+def one_truth(i: int, truth, starts: list[str], factor: float, cap: float, tuned: bool = True,
+              rtol: float = Baseline.rtol) -> dict:
+    """Ours (warm) and the baseline from each start on truth ``i``'s loop case: the numbers of its rows
+    (``tuned``: :class:`TunedBaseline`, else bench_fit's tuning unchanged; ``rtol``: LSODA's)."""
     seed = 100 + 10 * i  # the study's seeds (bench_convergence.main)
     recs = records(truth, "loop", 2.0, 0.2, seed)
     val = validation_record(truth, seed)
@@ -117,14 +177,18 @@ def one_truth(i: int, truth, starts: list[str], factor: float, cap: float) -> di
            "ours_nrmse": val_nrmse(res.params, val), "floor": floor, "load": os.getloadavg(),
            "baselines": {}}
     for which in starts:
-        bl = CpuBudgetBaseline(recs, baseline_start(truth, recs, which), min(cap, factor * cpu))
-        b = bl.run()
+        start, budget = baseline_start(truth, recs, which), min(cap, factor * cpu)
+        bl = TunedBaseline(recs, start, budget, math.inf) if tuned else CpuBudgetBaseline(recs, start, budget)
+        bl.rtol = rtol
         mine = bl.misfit(res.params)
+        bl.target, bl.sims = EQUAL * mine, 0
+        b = bl.run()
         at = reached(b["trace"], EQUAL * mine)
         d = {"seconds": b["seconds"], "cpu_s": b["cpu_s"], "status": b["status"], "simulations": b["simulations"],
              "nrmse": val_nrmse(b["params"], val), "misfit": b["trace"][-1][2] if b["trace"] else math.inf,
              "misfit_at_ours": mine, "budget_cpu_s": bl.cpu_budget, "load": os.getloadavg(),
-             "reached_ours_s": None if at is None else at[0], "reached_ours_cpu_s": None if at is None else at[1]}
+             "reached_ours_s": None if at is None else at[0], "reached_ours_cpu_s": None if at is None else at[1],
+             "legs": b.get("legs", 1)}
         d["kind"], d["ratio"], d["text"] = verdict(cpu, d)
         d["meets"] = meets(d["kind"], d["ratio"], row["ours_nrmse"], d["nrmse"])
         row["baselines"][which] = d
@@ -165,6 +229,11 @@ def main(argv=None) -> int:
     ap.add_argument("--budget-factor", type=float, default=12.0,
                     help="CPU budget of one baseline run in multiples of our CPU on that truth (>= 10 decides the target)")
     ap.add_argument("--budget", type=float, default=600.0, help="cap of that budget [CPU s]")
+    ap.add_argument("--baseline", choices=("tuned", "default"), default="tuned",
+                    help="tuned: tolerances 1e-12 and restarts from its own answer (TunedBaseline); "
+                         "default: bench_fit's tuning unchanged (scipy's tolerances, one run)")
+    ap.add_argument("--rtol", type=float, default=Baseline.rtol,
+                    help=f"the baseline's LSODA relative tolerance (bench_fit's: {Baseline.rtol:g})")
     ap.add_argument("--json", help="write the rows to this file")
     ns = ap.parse_args(argv)
     try:
@@ -174,16 +243,16 @@ def main(argv=None) -> int:
         return 2
     starts = [s.strip() for s in ns.starts.split(",") if s.strip()]
     bad = [s for s in starts if s not in ("ee", "paper")]
-    if bad or not idx or min(idx) < 0 or ns.budget_factor <= 0:
+    if bad or not idx or min(idx) < 0 or ns.budget_factor <= 0 or not 0 < ns.rtol < 1:
         print(f"bench_scipy_study: expected --starts among ee,paper (got {ns.starts!r}), truth indices >= 0 "
-              f"(got {ns.truths!r}) and --budget-factor > 0", file=sys.stderr)
+              f"(got {ns.truths!r}), --budget-factor > 0 and 0 < --rtol < 1 (got {ns.rtol:g})", file=sys.stderr)
         return 2
     rng = np.random.default_rng(0)
     truths = [stribeck_truth(rng)[0] for _ in range(max(idx) + 1)]
-    print(f"start {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())}: {load()}", flush=True)
+    print(f"start {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())}: {load()}; baseline {ns.baseline}, LSODA rtol {ns.rtol:g}", flush=True)
     rows = []
     for i in idx:
-        rows.append(one_truth(i, truths[i], starts, ns.budget_factor, ns.budget))
+        rows.append(one_truth(i, truths[i], starts, ns.budget_factor, ns.budget, ns.baseline == "tuned", ns.rtol))
         print_row(rows[-1])
     print("\nsummary (issue 16, item 7: >= 10x faster than the SciPy baseline at equal or better validation NRMSE):")
     for line in summary(rows, starts):
