@@ -6,11 +6,15 @@ For each truth of ``benchmarks/bench_convergence.py`` (its seed-0 draws) and its
 * **ours**: ``fit(records, "slave", paper, fix={"K2": truth K2})``, exactly as the study calls it
   (``bench_fit.ours``), run once untimed first (kernels compiled or loaded from the cache), then
   timed: wall and CPU seconds (``time.process_time``), IPOPT iterations;
-* **the baseline** of ``benchmarks/bench_fit.py`` (``least_squares`` over ``solve_ivp``, its
-  tuning unchanged), from ``ee`` (our equation-error estimate: the local solvers compared from
-  one data-based point) and from ``paper`` (the paper's values, as ours starts);
-  stopped by scipy's own tests or by a **CPU-time budget** (:class:`CpuBudgetBaseline`; the
-  machine is shared, the wall time of a niced run depends on the others' load).
+* **the baseline** of ``benchmarks/bench_fit.py`` (``least_squares`` over ``solve_ivp``), from
+  ``ee`` (our equation-error estimate: the local solvers compared from one data-based point) and
+  from ``paper`` (the paper's values, as ours starts), stopped by a **CPU-time budget** (the
+  machine is shared, the wall time of a niced run depends on the others' load).  By default
+  **tuned** as a demanding user would (:class:`TunedBaseline`): ``xtol = ftol = gtol = 1e-12``
+  (scipy's 1e-8 stopped it on ``xtol`` above our misfit), and when it stops anyway above our
+  misfit, a restart from its own answer, all legs in one budget; it stops once it reaches our
+  misfit, on the budget, or when a restart does not descend.  ``--baseline default`` runs
+  bench_fit's tuning unchanged (:class:`CpuBudgetBaseline`: one run, scipy's tolerances).
 
 Scored as ``bench_fit`` does: the 3 Hz validation NRMSE of both (the study's record, its own
 noise seed) against the floor (the truth's own NRMSE there), and **like for like**: the
@@ -25,10 +29,12 @@ The budget: ``--budget-factor F`` times our CPU of that truth, at most ``--budge
 running it longer costs CPU on the shared machine and cannot change the verdict (a larger
 factor gives a larger lower bound).  A baseline that stops on its own tests before 10x our CPU
 without reaching our misfit is counted apart: ours is strictly better there, and the ratio of
-the times is below 10.
+the times is below 10.  (The tuned baseline's restarts leave it only two such stops: the budget,
+or a restart from its answer that does not lower its misfit -- a stationary point of its own
+objective above ours.)
 
     nice -n 10 .venv/bin/python benchmarks/bench_scipy_study.py [--truths 0-5] [--starts ee,paper]
-        [--budget-factor 12] [--budget 600] [--json OUT.json]
+        [--budget-factor 12] [--budget 600] [--baseline tuned|default] [--rtol 1e-6] [--json OUT.json]
 """
 from __future__ import annotations
 

@@ -6,7 +6,7 @@ convergence-study truth there is a parameter set the step record cannot tell fro
 3 Hz noise floor, so no estimator can meet the step-alone target there.
 
 ``benchmarks/bench_scipy_study.py``: the verdict rules (a lower bound when the baseline never
-reaches our misfit) and its bad input.
+reaches our misfit), the tuned baseline's restarts and stop, and its bad input.
 """
 import math
 import sys
@@ -68,3 +68,39 @@ def test_scipy_study_bad_input_exits_2(capsys):
     assert "--truths 'a'" in capsys.readouterr().err
     assert bench_scipy_study.main(["--truths", "0", "--starts", "nowhere"]) == 2
     assert "nowhere" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def short_loop(truth3):
+    """50 ms of truth 3's 1 Hz loop: cheap simulations for the tuned baseline's bookkeeping."""
+    from telemicro_id.synth import synth_slave_sine
+    return [synth_slave_sine(truth3, frequency=1.0, duration=0.05, seed=130)]
+
+
+def test_tuned_baseline_restarts_from_its_answer_within_one_cpu_budget(truth3, short_loop):
+    """Loose tolerances make each least_squares leg stop early: the tuned baseline restarts from its own
+    answer (a restart that descends is followed by another), one CPU budget over all legs, and a trace
+    of strictly decreasing misfits on one clock."""
+    from bench_fit import baseline_start
+    bl = bench_scipy_study.TunedBaseline(short_loop, baseline_start(truth3, short_loop, "paper"), 1.5, -math.inf,
+                                         tol={"xtol": 1e-2, "ftol": 1e-2, "gtol": 1e-2})
+    b = bl.run()
+    assert b["legs"] >= 2, b["status"]
+    assert b["status"].startswith(("stationary", "CPU budget")), b["status"]
+    assert b["cpu_s"] < 1.5 + 1.0  # one budget for all legs (a residual may finish after it); measured 3 legs
+    cpu, m = [c for _, c, _ in b["trace"]], [x for _, _, x in b["trace"]]
+    assert all(x > y for x, y in zip(m, m[1:])) and all(x <= y for x, y in zip(cpu, cpu[1:]))
+    assert m[-1] < 0.5 * m[0]  # it descended
+    assert math.isclose(bl.misfit(b["params"]), m[-1], rel_tol=1e-6)  # the answer is the trace's last point
+
+
+def test_tuned_baseline_stops_once_it_reaches_the_target(truth3, short_loop):
+    """Reaching the misfit to reach decides the verdict: it stops there (measured 12 simulations, 0.1 s)."""
+    from bench_fit import baseline_start
+    bl = bench_scipy_study.TunedBaseline(short_loop, baseline_start(truth3, short_loop, "paper"), 4.0, math.inf)
+    target = 0.9 * bl.misfit(bl.start)
+    bl.target = target
+    b = bl.run()
+    assert b["status"].startswith("reached our misfit"), b["status"]
+    assert b["trace"][-1][2] <= target < b["trace"][0][2]
+    assert math.isclose(bl.misfit(b["params"]), b["trace"][-1][2], rel_tol=1e-6)
