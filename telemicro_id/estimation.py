@@ -193,7 +193,7 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         stribeck: str = "auto", hessian: str = "auto", stage_Ts: float | None = 1e-3,
         x0_rest: bool = False, max_iter: int = 300, stream=None, start: str = "auto",
         priors: Mapping[str, tuple] | None = None, structure: str = "auto", bias: bool = False,
-        single_first: bool = True) -> FitResult:
+        single_first: bool = True, init_name: str = "the start value") -> FitResult:
     """Fit ``model`` to ``experiments`` (one command; the records decide the structure).
 
     Slave: (1) what no record can see is held (:func:`telemicro_id.structure.held_by_structure`);
@@ -252,6 +252,9 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         Estimate a constant actuator bias [V] per record (the actuator saw the logged voltage plus
         it: an amplifier or DAQ offset, or a constant force K'*b on the slave), like the output
         offset (:func:`telemicro_id.models.biased_model`).  Free also with ``x0_rest``.
+    init_name : str
+        What ``init`` is, for the notes of a parameter held at it (the joint fit started from a
+        single record's answer names that fit).
 
     Raises
     ------
@@ -353,7 +356,7 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         starts = [replace(s, params=s.params.replace(**held)) for s in starts]
         # (4) structure, on the decimated records
         res, current = _decide_structure(current, starts, coarse, common, h_first, max_iter, stribeck,
-                                         structure, priors, init, decisions, stages, notes)
+                                         structure, priors, init, decisions, stages, notes, init_name)
     else:
         res, current = _staged_from_given(current, coarse, common, h_first, max_iter, factors, start,
                                           stages, notes)
@@ -412,7 +415,8 @@ def _joint_from_single(experiments: Sequence[Experiment], init: ParameterSet, kw
         res = _try_fit(experiments, init, kw)
         res.notes.insert(0, head + "; it did not converge: the joint fit starts from the data and the given values")
         return _raise_unless_success(res)
-    warm = _try_fit(experiments, single.params.replace(**dict(kw.get("fix") or {})), kw)
+    warm = _try_fit(experiments, single.params.replace(**dict(kw.get("fix") or {})),
+                    dict(kw, init_name=f"the {experiments[k].name} fit's estimate"))
     offs = warm.extra["offset"]
     cost = lambda r: _sim_cost(r.params, experiments, offs) if r.success else math.inf  # noqa: E731
     c_single, c_warm = _sim_cost(single.params, experiments, offs), cost(warm)

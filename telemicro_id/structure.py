@@ -421,7 +421,7 @@ def _profiled(res, start: _Start, layout_of, coarse, common, hessian, max_iter, 
 
 
 def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian, max_iter, stribeck,
-                      structure, priors, init, decisions, stages, notes):
+                      structure, priors, init, decisions, stages, notes, init_name="the start value"):
     """Step (4) of :func:`fit`: the decimated fit, its structure chosen among every subset of the
     tested groups (the Stribeck curve Fc/Fs, v_st; the inertia M2) by backward elimination.
 
@@ -567,7 +567,7 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
         if g not in on:
             tail = (f"; held flat at Fc = Fs (no Stribeck drop seen at |q2dot| <= {vmax:.3g} m/s, where eq. (10) "
                     "then holds for any sigma1; faster motion would show one)" if g == S else
-                    f"; held at {init['M2']:.6g} kg (the start value: freeing it does not lower the misfit beyond "
+                    f"; held at {init['M2']:.6g} kg ({init_name}: freeing it does not lower the misfit beyond "
                     "noise -- the records show no other inertia; a step shows it best, or give --prior M2=MEAN:STD)")
             dec = Decision(dec.what, False, dec.detail + tail)
         else:
