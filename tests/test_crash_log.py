@@ -104,8 +104,11 @@ def test_a_write_error_mid_run_latches_the_safe_state_and_the_summary_counts_row
     assert p.returncode == EXIT_SAFE_STATE, p.stderr
     assert s["safe_state"]["reason"] == f"log: write failed writing {log} (File too large)"
     assert s["outputs_at_exit"] == [0, 0] and s["log_ok"] is False and s["cycles"] < 600000
+    # the row the failed write cut is taken back: the file ends on a complete row (a row cut inside its
+    # last value read as a whole row with a shorter number: seen once as 918 rows read against 917)
+    assert log.read_bytes().endswith(b"\n")
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the failed write may have left a cut row
+        warnings.simplefilter("error")  # no cut row left to drop
         on_disk = len(load_experiment(log))
     assert s["log_rows"] == on_disk > 0
     assert f"{s['log_rows']} complete rows are on disk" in p.stderr
@@ -138,8 +141,9 @@ def test_a_disk_filling_up_mid_run_latches_the_safe_state(built, tmp_path, small
     s = run(built, clock="free", realtime=False, duration=60.0, log=log, summary=tmp_path / "s.json")
     assert s["exit_code"] == EXIT_SAFE_STATE and s["outputs_at_exit"] == [0, 0]
     assert s["safe_state"]["reason"] == f"log: disk full writing {log} (No space left on device)"
+    assert log.read_bytes().endswith(b"\n")  # the cut row taken back
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+        warnings.simplefilter("error")
         assert s["log_rows"] == len(load_experiment(log)) > 0
 
 

@@ -39,8 +39,25 @@ static size_t count_rows(const char *p, size_t n)
     return rows;
 }
 
+/* Takes back the bytes of the row a failed write cut (those after the last end of line that made
+ * it): the file then ends on its last complete row, the rows counted.  A row cut inside its last
+ * value would otherwise read as a whole row with a shorter, wrong number (%.17g cut is still a
+ * number).  Shrinking a file succeeds on a full disk and past a file size limit; if it does not,
+ * the cut row stays, and readers drop a row short of fields. */
+static void drop_cut_row(tm_log *log, size_t done)
+{
+    size_t keep = done;
+    while (keep > 0 && log->text[keep - 1] != '\n')
+        keep--;
+    off_t end = lseek(log->fd, 0, SEEK_CUR);
+    if (keep == done || end < (off_t)(done - keep))
+        return;
+    if (ftruncate(log->fd, end - (off_t)(done - keep)) != 0)
+        return;
+}
+
 /* Hands the buffered rows to the kernel; a failure is recorded once and the rows that made it
- * are counted (a row cut by the failure is not). */
+ * are counted (a row cut by the failure is not, and is taken back from the file). */
 static void flush_text(tm_log *log)
 {
     if (log->text_len == 0)
@@ -52,6 +69,7 @@ static void flush_text(tm_log *log)
         int none = 0;
         atomic_compare_exchange_strong(&log->io_error, &none, e);
         log->discarded += count_rows(log->text + done, log->text_len - done);
+        drop_cut_row(log, done);
     }
     log->text_len = 0;
 }
