@@ -202,7 +202,7 @@ def study_case(truth: ParameterSet, case: str, duration: float, step: float, see
             "stribeck": decision(res, STRIBECK), "m2": decision(res, INERTIA), "held": held_columns(res),
             "identifiable": errs, "worst_sigma": worst,
             "meets": bool(res.success and ratio <= NRMSE_RATIO_TARGET and worst <= SIGMA_TARGET),
-            "notes": list(res.notes) + ([report_error] if report_error else []), "report_error": report_error, "params": {n: res.params[n] for n in res.params},
+            "notes": list(res.notes) + ([report_error] if report_error else []), "decisions": list(res.extra.get("decisions", [])), "report_error": report_error, "params": {n: res.params[n] for n in res.params},
             "poor": bool(res.extra.get("quality", {}).get("poor", False)),
             "undetermined": undetermined, "response_ratio": response_ratio}
 

@@ -355,6 +355,7 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         held = {n: current.reference[n] for n in current.fixed}
         starts = [replace(s, params=s.params.replace(**held)) for s in starts]
         # (4) structure, on the decimated records
+        curve = current
         res, current = _decide_structure(current, starts, coarse, common, h_first, max_iter, stribeck,
                                          structure, priors, init, decisions, stages, notes, init_name)
     else:
@@ -373,8 +374,11 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
                                hessian=h, biases=(res.biases or None) if res is not None else None,
                                warm=res is not None and res.success and decimated, **common)
         stages += res.stages
-    if model == "slave" and decimated:  # the decimated F-test's held M2, tested again on the full records
-        from .structure import retest_held_inertia
+    if model == "slave" and decimated:  # the decimated F-tests' held groups, tested again on the full records
+        from .structure import retest_flat_curve, retest_held_inertia
+        if data:
+            res, current = retest_flat_curve(res, experiments, current, curve, common, h_final, max_iter,
+                                             decisions, stages)
         res, current = retest_held_inertia(res, experiments, current, common, h_final, max_iter, decisions,
                                            stages)
     res.extra["held_given"] = list(layout.fixed)  # before the records decided (identifiability.held_by_decision)

@@ -644,12 +644,15 @@ def retest_held_inertia(res: FitResult, experiments, current: ParameterLayout, c
     walk = [(res, F, way)]
     for _ in range(M2_WALK_STEPS):
         prev = walk[-1][0]
-        m = prev.params["M2"] * M2_WALK_FACTOR ** way
-        lay = current.rebase(prev.params.replace(M2=m))
-        r = output_error_fit(experiments, lay, states=[np.asarray(X) for X in prev.states],
-                             max_iter=min(max_iter, VST_PROFILE_ITER), label=f"full rate, M2 held at {m:.3g} kg",
-                             hessian=hessian, biases=prev.biases or None, **common)
-        stages += r.stages
+        for half in (1.0, 0.5):  # a step that does not converge is tried once at half its factor
+            m = prev.params["M2"] * M2_WALK_FACTOR ** (way * half)
+            lay = current.rebase(prev.params.replace(M2=m))
+            r = output_error_fit(experiments, lay, states=[np.asarray(X) for X in prev.states],
+                                 max_iter=min(max_iter, VST_PROFILE_ITER), label=f"full rate, M2 held at {m:.3g} kg",
+                                 hessian=hessian, biases=prev.biases or None, **common)
+            stages += r.stages
+            if r.success:
+                break
         if not r.success:
             break
         Fk, _, _, wk = _score_f(r, offs)
@@ -688,6 +691,77 @@ def retest_held_inertia(res: FitResult, experiments, current: ParameterLayout, c
                             "parameters correlated with it are biased (give --prior M2=MEAN:STD or record a step)")
     best.extra["held_contradicted"] = ["M2"]
     return best, current.rebase(best.params)
+
+
+
+#: The Stribeck velocities at which a flat curve is tested again on the full-rate records
+#: (:func:`retest_flat_curve`), as factors of the records' largest |q2dot|: half-decades over the
+#: range where a drop changes the output (far below it the curve is a lower Fs, above it a
+#: v^2 term that 3 x already shows).
+VST_SCORE_FACTORS = (0.03, 0.1, 0.3, 1.0, 3.0)
+#: The label of the full-rate refit with the flat curve freed (:func:`retest_flat_curve`).
+FREED_CURVE_LABEL = "full rate, Stribeck curve freed"
+
+
+def _drop_score(res: FitResult, offsets, v_st: float) -> tuple[float, float]:
+    """``(decrease, step)`` of the score test of a Stribeck drop (Fc below Fs, eq. (6)) with velocity
+    ``v_st`` at the flat answer ``res``: :func:`telemicro_id.identifiability.score_decrease` of log Fc
+    with Fs held, at ``res`` with that v_st (on a flat curve v_st does not act: the same trajectories)."""
+    from .identifiability import score_decrease
+
+    return score_decrease(replace(res, params=res.params.replace(v_st=v_st)), "Fc", offsets)
+
+
+def retest_flat_curve(res: FitResult, experiments, current: ParameterLayout, curve: ParameterLayout,
+                      common: dict, hessian: str, max_iter: int, decisions: list, stages: list):
+    """The Stribeck curve held flat by the decimated F-test, tested again on the full-rate records at
+    the full-rate answer: the score test of a drop, Fc below Fs (only that way: eq. (6)), at each v_st
+    of :data:`VST_SCORE_FACTORS` times the records' largest |q2dot| (v_st acts only once Fc < Fs, so
+    it is scanned, each test at the level divided by the number of velocities).  When a drop is
+    significant, the curve is freed (``curve``: the layout before the structure was decided, M2 held
+    as decided) from the best velocity and the score's step, refitted at full rate, and kept when its
+    F-test against the flat answer passes (:func:`_test`, 2 parameters).  The decimated records hold
+    a tenth of the samples (:func:`retest_held_inertia` for M2).  Returns ``(result, layout)``."""
+    k = next((j for j, d in enumerate(decisions) if d.what == STRIBECK_GROUP and not d.fitted), None)
+    if k is None or not res.success or curve.column("Fc/Fs") is None or "v_st" not in curve.free:
+        return res, current
+    dec = decisions[k]
+    if not ("F = " in dec.detail or "no fit with it free converged" in dec.detail):
+        return res, current  # held as not excited: not the F-test's call
+    offs = common["offset"]
+    c0 = res.extra["data_cost"]
+    n_eff = effective_samples(_residuals(res))
+    vmax = _record_velocities(experiments)[1]
+    thr = float(f_dist.ppf(1.0 - F_TEST_LEVEL / len(VST_SCORE_FACTORS), 1, max(n_eff - 1.0, 1.0)))
+    tests = []
+    for f in VST_SCORE_FACTORS:
+        dc, step = _drop_score(res, offs, f * vmax)
+        F = n_eff * dc / max(c0 - dc, 1e-300) if math.isfinite(dc) and step < 0 else 0.0
+        tests.append((F, f * vmax, step))
+    F, v, step = max(tests)
+    head, _, tail = dec.detail.partition("; held flat")
+    score = (f"on the full-rate records ({n_eff:.0f} effective samples) the score test of a drop below Fs at "
+             f"v_st = {VST_SCORE_FACTORS[0] * vmax:.3g} ... {VST_SCORE_FACTORS[-1] * vmax:.3g} m/s: largest F = "
+             f"{F:.3g} (v_st = {v:.3g} m/s) against {thr:.3g}")
+    if F <= thr:
+        decisions[k] = Decision(STRIBECK_GROUP, False, f"{head}; {score}" + (f"; held flat{tail}" if tail else ""))
+        return res, current
+    p = res.params.replace(v_st=v, Fc=res.params["Fs"] * min(max(math.exp(step), 0.3), 0.95))
+    lay = curve.rebase(p)
+    if "M2" in current.fixed and "M2" not in lay.fixed:
+        lay = lay.restrict(["M2"])
+    alt = output_error_fit(experiments, lay, states=[np.asarray(X) for X in res.states], max_iter=max_iter,
+                           label=FREED_CURVE_LABEL, hessian=hessian, biases=res.biases or None, **common)
+    stages += alt.stages
+    won, test = _test(STRIBECK_GROUP, res, alt, 2, _extra(STRIBECK_GROUP, alt))
+    if alt.success and won:
+        decisions[k] = Decision(STRIBECK_GROUP, True, f"{head} on the decimated records; {score}: freed and "
+                                f"refitted at full rate: {test.detail}")
+        return alt, lay
+    why = test.detail if alt.success else f"ended {alt.status}"
+    decisions[k] = Decision(STRIBECK_GROUP, False, f"{head}; {score}, but the full-rate refit with the curve free "
+                            f"{'did not pass: ' if alt.success else ''}{why}" + (f"; held flat{tail}" if tail else ""))
+    return res, current
 
 
 def _eliminate(fits: dict, subsets, K: dict) -> tuple:

@@ -1,0 +1,31 @@
+"""A Stribeck curve the decimated F-test held flat, tested again on the full-rate records
+(``structure.retest_flat_curve``): the score test of a drop below Fs over the records' velocities,
+then the curve freed and refitted at full rate when the drop is significant.
+
+The case: a draw of the convergence study's truths (seed 7, the 4th) with Fc/Fs = 0.9 and the drop's
+velocity at 0.23x the loop's peak |q2dot|, on a 1 s loop: no curve-free fit converges on the
+decimated records.  Before the re-test (main 05d72da) the flat curve was kept and the fit validated
+at 42x the floor on a 1 s, 3 Hz record; with it, the drop's score test gives F = 3.02e3 against 13.9
+at full rate, the refit F = 1.61e4 against 6.91 (Fc/Fs 0.9, the truth's), and the fit validates at
+1.19x on the 0.5 s one used here (9 s CPU)."""
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from bench_convergence import NRMSE_RATIO_TARGET, SIGMA_TARGET, STRIBECK, stribeck_truth, study_case  # noqa: E402
+
+
+def test_a_flat_curve_the_full_records_reject_is_freed_and_reaches_the_floor():
+    rng = np.random.default_rng(7)
+    truth = [stribeck_truth(rng)[0] for _ in range(4)][3]
+    truth = truth.replace(Fc=0.9 * truth["Fs"])
+    r = study_case(truth, "loop", duration=1.0, step=0.2, seed=103, validation=0.5)
+    assert r["success"], r["status"]
+    detail = next(d for d in r["decisions"] if d["what"] == STRIBECK)
+    assert detail["fitted"] and "freed and refitted at full rate" in detail["detail"], detail
+    assert r["ratio"] <= NRMSE_RATIO_TARGET, (r["nrmse"], r["floor"])
+    wrong = [(e["name"], round(e["sigmas"], 1)) for e in r["identifiable"] if e["sigmas"] > SIGMA_TARGET]
+    assert not wrong, wrong
+    assert {"K_prime", "sigma0"} <= {e["name"] for e in r["identifiable"]}
