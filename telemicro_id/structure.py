@@ -582,9 +582,9 @@ FREED_LABEL = "full rate, M2 freed"
 
 
 def _score_f(res: FitResult, offsets) -> tuple[float, float, float, float]:
-    """``(F, threshold, n_eff, direction)`` of the score test of the held M2 at ``res``:
+    """``(F, threshold, n_eff, step)`` of the score test of the held M2 at ``res``:
     F = n_eff dc / (c0 - dc), dc = :func:`telemicro_id.identifiability.score_decrease`, against the
-    F-test's threshold; ``direction`` the sign of the Gauss-Newton step in log M2 (nan: not finite)."""
+    F-test's threshold; ``step`` the Gauss-Newton step in log M2 (nan: not finite)."""
     from .identifiability import score_decrease
 
     c0 = res.extra["data_cost"]
@@ -593,7 +593,41 @@ def _score_f(res: FitResult, offsets) -> tuple[float, float, float, float]:
     if not math.isfinite(dc):
         return math.nan, math.nan, n_eff, math.nan
     thr = float(f_dist.ppf(1.0 - F_TEST_LEVEL, 1, max(n_eff - 1.0, 1.0)))
-    return n_eff * dc / max(c0 - dc, 1e-300), thr, n_eff, math.copysign(1.0, step)
+    return n_eff * dc / max(c0 - dc, 1e-300), thr, n_eff, step
+
+
+#: A held M2 the full-rate records accept is moved by its score's Gauss-Newton step when that step is
+#: larger than its own standard deviation (F above this) and that deviation, |step| / sqrt(F) in log M2,
+#: is at most M2_STEP_MAX_STD (the records place their best M2 within a factor 1.65 at one sigma:
+#: where they barely see it, the step is long and unreliable -- measured on convergence-study truth 9's
+#: 1 s loop, F = 1.27: a step past x3.16 that raised its 3 Hz validation from 1.01 to 2.85x the floor)
+#: (:func:`_stepped_inertia`).
+M2_STEP_MIN_F = 1.0
+M2_STEP_MAX_STD = 0.5
+
+
+def _stepped_inertia(res: FitResult, experiments, current: ParameterLayout, common: dict, hessian: str,
+                     max_iter: int, F: float, step: float, stages: list):
+    """M2 held where the records accept it, moved to their best value: the one-step estimate
+    M2 exp(step) from the score test's Gauss-Newton step (at most a factor :data:`M2_WALK_FACTOR`),
+    the others refitted warm at full rate with M2 held there.  A value the records do not reject is
+    still one they may not favour: held at the start value (the paper's 2.17 kg) with the score's F =
+    9.4 against 10.8, a 1 s loop of a 1.13 kg stage validated at 1.64x the floor on a 3 Hz record, held
+    at the records' side of it at 1.07x.  ``(result, text)``; the result unchanged when the step is
+    below its standard deviation (F < :data:`M2_STEP_MIN_F`) or that deviation is large
+    (:data:`M2_STEP_MAX_STD`), or when the refit does not lower the misfit."""
+    if not (math.isfinite(step) and F >= M2_STEP_MIN_F and abs(step) / math.sqrt(F) <= M2_STEP_MAX_STD):
+        return res, ""
+    m = res.params["M2"] * math.exp(max(-math.log(M2_WALK_FACTOR), min(step, math.log(M2_WALK_FACTOR))))
+    r = output_error_fit(experiments, current.rebase(res.params.replace(M2=m)),
+                         states=[np.asarray(X) for X in res.states], max_iter=min(max_iter, VST_PROFILE_ITER),
+                         label=f"full rate, M2 held at {m:.3g} kg (the score's step)", hessian=hessian,
+                         biases=res.biases or None, **common)
+    stages += r.stages
+    if not (r.success and r.extra["data_cost"] < res.extra["data_cost"]):
+        return res, (f"; the score's step to M2 = {m:.4g} kg {'ended ' + r.status if not r.success else 'fitted no better'}")
+    return r, (f"; moved by the score's step to M2 = {m:.6g} kg, the records' side of {res.params['M2']:.4g} kg "
+               f"(misfit {res.extra['data_cost']:.4g} -> {r.extra['data_cost']:.4g})")
 
 
 #: The walk of a held M2 the full-rate records reject (:func:`retest_held_inertia`): M2 held at the
@@ -631,16 +665,20 @@ def retest_held_inertia(res: FitResult, experiments, current: ParameterLayout, c
         return res, current  # held as not excited, or on its bound: not the F-test's call
     offs = common["offset"]
     head = dec.detail.split("; held at ")[0]
-    F, thr, n_eff, way = _score_f(res, offs)
+    F, thr, n_eff, step = _score_f(res, offs)
     if not math.isfinite(F):
         return res, current
+    way = math.copysign(1.0, step)
     score = (f"on the full-rate records ({n_eff:.0f} effective samples) at M2 = {res.params['M2']:.4g} kg: score "
              f"test F = {F:.3g} against {thr:.3g}")
     if F <= thr:
         tail = dec.detail[len(head):]
-        decisions[k] = Decision("M2", False, f"{head}; {score}; held at {res.params['M2']:.6g} kg"
+        res, moved = _stepped_inertia(res, experiments, current, common, hessian, max_iter, F, step, stages)
+        if moved.startswith("; moved"):
+            tail = " kg (the records do not determine M2 significantly: a step shows it best, or give --prior M2=MEAN:STD)"
+        decisions[k] = Decision("M2", False, f"{head}; {score}{moved}; held at {res.params['M2']:.6g} kg"
                                 + (tail.split(" kg", 1)[1] if " kg" in tail else ""))
-        return res, current
+        return res, current.rebase(res.params)
     walk = [(res, F, way)]
     for _ in range(M2_WALK_STEPS):
         prev = walk[-1][0]
@@ -655,7 +693,8 @@ def retest_held_inertia(res: FitResult, experiments, current: ParameterLayout, c
                 break
         if not r.success:
             break
-        Fk, _, _, wk = _score_f(r, offs)
+        Fk, _, _, sk = _score_f(r, offs)
+        wk = math.copysign(1.0, sk)
         walk.append((r, Fk, wk))
         if not (math.isfinite(Fk) and Fk > thr and wk == way):
             break
