@@ -33,6 +33,12 @@ failing cases that converge and are called neither poor nor undetermined (silent
 
     .venv/bin/python benchmarks/bench_convergence.py [--truths 6] [--seed 0] [--duration 2]
         [--step 0.2] [--cases loop,step,loop+step] [--only I]... [--verbose] [--json OUT.json]
+        [--ratio R] [--reference]
+
+``--ratio R`` sets every truth's Fc/Fs to R (the same draws, a weaker or stronger drop);
+``--reference`` also fits each case from the truth itself and prints its val/floor: where the
+records do not carry the 1.2x target (a short loop, a step), the fit from the paper's values is
+judged against what they do carry.
 
 One case, with the fit's notes: ``--only 9 --cases loop --verbose``.
 
@@ -169,16 +175,16 @@ def val_nrmse(params, val) -> float:
 
 
 def study_case(truth: ParameterSet, case: str, duration: float, step: float, seed: int,
-               validation: float = 1.0) -> dict:
+               validation: float = 1.0, init: ParameterSet | None = None) -> dict:
     """Fit one case from the paper's values with only K2 given; the numbers of one table row
-    (``validation``: length of the 3 Hz record [s])."""
+    (``validation``: length of the 3 Hz record [s]; ``init``: another start, e.g. the truth)."""
     recs = records(truth, case, duration, step, seed)
     val = validation_record(truth, seed, validation)
     floor = validate(truth, [val])[0]["nrmse"]
     t0 = time.perf_counter()
     crashed = None
     try:
-        res = fit(recs, "slave", paper_parameters("slave"), fix={"K2": truth["K2"]})
+        res = fit(recs, "slave", init or paper_parameters("slave"), fix={"K2": truth["K2"]})
     except FitError as err:
         res = err.result
     except Exception as err:  # noqa: BLE001 -- a crash is a result of the study, reported with its case
@@ -224,6 +230,8 @@ def print_row(i: int, r: dict) -> None:
           f"{r['stribeck']:>8} {r['m2']:>7}  {ident}", flush=True)
     if r["held"]:
         print(f"{'':>13}held: {', '.join(r['held'])}", flush=True)
+    if "reference_ratio" in r:
+        print(f"{'':>13}the fit from the truth: {r['reference_status']}, val/floor {r['reference_ratio']:.3g}", flush=True)
     if "response_ratio" in r and not math.isnan(r["response_ratio"]):
         print(f"{'':>13}response at the report's validation input: predicted std {r['response_ratio']:.3g}x the noise"
               + (" -- undetermined" if r["undetermined"] else ""), flush=True)
@@ -239,6 +247,9 @@ def main(argv=None) -> int:
     ap.add_argument("--only", type=int, action="append", help="run only truth I (repeatable)")
     ap.add_argument("--verbose", action="store_true", help="print the fits' notes")
     ap.add_argument("--json", help="write every row (and the truths) to this file")
+    ap.add_argument("--ratio", type=float, help="set every truth's Fc/Fs to this (a weaker or stronger drop)")
+    ap.add_argument("--reference", action="store_true",
+                    help="also fit each case from the truth: what its records carry, whatever the start")
     ns = ap.parse_args(argv)
     cases = [c.strip() for c in ns.cases.split(",") if c.strip()]
     bad = [c for c in cases if c not in CASES]
@@ -248,6 +259,8 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(ns.seed)
     n = max([ns.truths] + [i + 1 for i in ns.only or []])  # draws are sequential: --only 9 draws 0 ... 9
     truths = [stribeck_truth(rng) for _ in range(n)]
+    if ns.ratio is not None:
+        truths = [(t.replace(Fc=ns.ratio * t["Fs"]), vf) for t, vf in truths]
     print(f"{'#':>2} {'case':>9} {'meets':>5} {'status (poor: the fit says so)':>33} {'time[s]':>7} {'NRMSE 3Hz':>10} {'floor':>9} "
           f"{'ratio':>7} {'Stribeck':>8} {'M2':>7}  identifiable: error in sigma")
     rows = []
@@ -258,6 +271,9 @@ def main(argv=None) -> int:
         for case in cases:
             r = study_case(truth, case, ns.duration, ns.step, seed=100 + 10 * i)
             r.update(truth_index=i, truth={n: truth[n] for n in truth}, v_factor=vf)
+            if ns.reference:
+                ref = study_case(truth, case, ns.duration, ns.step, seed=100 + 10 * i, init=truth)
+                r.update(reference_ratio=ref["ratio"], reference_status=ref["status"])
             rows.append(r)
             print_row(i, r)
             if ns.verbose:
@@ -280,6 +296,10 @@ def main(argv=None) -> int:
                   f"of {sum(r['meets'] for r in sub)}; of the converged that fail: "
                   f"{sum(r.get('undetermined', False) for r in sub if r['success'] and not r['meets'])} of "
                   f"{sum(r['success'] and not r['meets'] for r in sub)}")
+    if ns.reference:
+        near = [r for r in rows if r["meets"] or (r["success"] and r["ratio"] <= NRMSE_RATIO_TARGET * r["reference_ratio"])]
+        print(f"  meet, or validate within {NRMSE_RATIO_TARGET}x of the fit from the truth on the same records "
+              f"(what they carry): {len(near)} of {len(rows)}")
     silent = [r for r in rows if not r["meets"] and r["success"] and not r.get("poor") and not r.get("undetermined")]
     print(f"  failing silently (converged, not called poor nor undetermined by the fit): {len(silent)} of "
           f"{sum(not r['meets'] for r in rows)} failing"
