@@ -297,9 +297,10 @@ def main(argv=None) -> int:
                   f"{sum(r.get('undetermined', False) for r in sub if r['success'] and not r['meets'])} of "
                   f"{sum(r['success'] and not r['meets'] for r in sub)}")
     if ns.reference:
-        near = [r for r in rows if r["meets"] or (r["success"] and r["ratio"] <= NRMSE_RATIO_TARGET * r["reference_ratio"])]
+        near = [r for r in rows if r["meets"] or (r["success"] and r["ratio"] <= NRMSE_RATIO_TARGET * r["reference_ratio"]
+                                                  and r["worst_sigma"] <= SIGMA_TARGET)]
         print(f"  meet, or validate within {NRMSE_RATIO_TARGET}x of the fit from the truth on the same records "
-              f"(what they carry): {len(near)} of {len(rows)}")
+              f"(what they carry) with every identifiable within {SIGMA_TARGET:g} sigma: {len(near)} of {len(rows)}")
     silent = [r for r in rows if not r["meets"] and r["success"] and not r.get("poor") and not r.get("undetermined")]
     print(f"  failing silently (converged, not called poor nor undetermined by the fit): {len(silent)} of "
           f"{sum(not r['meets'] for r in rows)} failing"
