@@ -789,8 +789,11 @@ def retest_flat_curve(res: FitResult, experiments, current: ParameterLayout, cur
     lay = curve.rebase(p)
     if "M2" in current.fixed and "M2" not in lay.fixed:
         lay = lay.restrict(["M2"])
-    alt = output_error_fit(experiments, lay, states=[np.asarray(X) for X in res.states], max_iter=max_iter,
-                           label=FREED_CURVE_LABEL, hessian=hessian, biases=res.biases or None, **common)
+    # warm from a converged answer with two columns more: measured 12-22 iterations where the drop is
+    # real; 300 (82 s at load 13) where the refit slid to a degenerate curve (v_st -> 1e-7 m/s)
+    alt = output_error_fit(experiments, lay, states=[np.asarray(X) for X in res.states],
+                           max_iter=min(max_iter, 2 * VST_PROFILE_ITER), label=FREED_CURVE_LABEL, hessian=hessian,
+                           biases=res.biases or None, **common)
     stages += alt.stages
     won, test = _test(STRIBECK_GROUP, res, alt, 2, _extra(STRIBECK_GROUP, alt))
     if alt.success and won:
