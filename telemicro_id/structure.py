@@ -20,8 +20,10 @@ The decision procedure of :func:`telemicro_id.estimation.fit`, before any full-r
 and :func:`_decide_structure` -- every subset of the tested groups fitted on the decimated
 records (:func:`telemicro_id.starts._fit_from`), a curve-free fit that ends flat over the
 records started again from a profile over v_st (:func:`_vst_profile`), then backward
-elimination by :func:`_test`.  After the full-rate solve, an M2 that test held is tested again on
-the full records (:func:`retest_held_inertia`: a score test, then a walk over the held value).
+elimination by :func:`_test`.  After the full-rate solve, a curve that test held flat and then an M2
+it held are tested again on the full records (:func:`retest_flat_curve`: score tests of a drop over
+the records' velocities, then a refit; :func:`retest_held_inertia`: a score test, then a walk over
+the held value, or its score's step when the records accept it).
 """
 from __future__ import annotations
 
