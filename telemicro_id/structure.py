@@ -20,8 +20,10 @@ The decision procedure of :func:`telemicro_id.estimation.fit`, before any full-r
 and :func:`_decide_structure` -- every subset of the tested groups fitted on the decimated
 records (:func:`telemicro_id.starts._fit_from`), a curve-free fit that ends flat over the
 records started again from a profile over v_st (:func:`_vst_profile`), then backward
-elimination by :func:`_test`.  After the full-rate solve, an M2 that test held is tested again on
-the full records (:func:`retest_held_inertia`: a score test, then a walk over the held value).
+elimination by :func:`_test`.  After the full-rate solve, a curve that test held flat and then an M2
+it held are tested again on the full records (:func:`retest_flat_curve`: score tests of a drop over
+the records' velocities, then a refit; :func:`retest_held_inertia`: a score test, then a walk over
+the held value, or its score's step when the records accept it).
 """
 from __future__ import annotations
 
@@ -421,7 +423,7 @@ def _profiled(res, start: _Start, layout_of, coarse, common, hessian, max_iter, 
 
 
 def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian, max_iter, stribeck,
-                      structure, priors, init, decisions, stages, notes):
+                      structure, priors, init, decisions, stages, notes, init_name="the start value"):
     """Step (4) of :func:`fit`: the decimated fit, its structure chosen among every subset of the
     tested groups (the Stribeck curve Fc/Fs, v_st; the inertia M2) by backward elimination.
 
@@ -567,7 +569,7 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
         if g not in on:
             tail = (f"; held flat at Fc = Fs (no Stribeck drop seen at |q2dot| <= {vmax:.3g} m/s, where eq. (10) "
                     "then holds for any sigma1; faster motion would show one)" if g == S else
-                    f"; held at {init['M2']:.6g} kg (the start value: freeing it does not lower the misfit beyond "
+                    f"; held at {init['M2']:.6g} kg ({init_name}: freeing it does not lower the misfit beyond "
                     "noise -- the records show no other inertia; a step shows it best, or give --prior M2=MEAN:STD)")
             dec = Decision(dec.what, False, dec.detail + tail)
         else:
@@ -582,9 +584,9 @@ FREED_LABEL = "full rate, M2 freed"
 
 
 def _score_f(res: FitResult, offsets) -> tuple[float, float, float, float]:
-    """``(F, threshold, n_eff, direction)`` of the score test of the held M2 at ``res``:
+    """``(F, threshold, n_eff, step)`` of the score test of the held M2 at ``res``:
     F = n_eff dc / (c0 - dc), dc = :func:`telemicro_id.identifiability.score_decrease`, against the
-    F-test's threshold; ``direction`` the sign of the Gauss-Newton step in log M2 (nan: not finite)."""
+    F-test's threshold; ``step`` the Gauss-Newton step in log M2 (nan: not finite)."""
     from .identifiability import score_decrease
 
     c0 = res.extra["data_cost"]
@@ -593,7 +595,41 @@ def _score_f(res: FitResult, offsets) -> tuple[float, float, float, float]:
     if not math.isfinite(dc):
         return math.nan, math.nan, n_eff, math.nan
     thr = float(f_dist.ppf(1.0 - F_TEST_LEVEL, 1, max(n_eff - 1.0, 1.0)))
-    return n_eff * dc / max(c0 - dc, 1e-300), thr, n_eff, math.copysign(1.0, step)
+    return n_eff * dc / max(c0 - dc, 1e-300), thr, n_eff, step
+
+
+#: A held M2 the full-rate records accept is moved by its score's Gauss-Newton step when that step is
+#: larger than its own standard deviation (F above this) and that deviation, |step| / sqrt(F) in log M2,
+#: is at most M2_STEP_MAX_STD (the records place their best M2 within a factor 1.65 at one sigma:
+#: where they barely see it, the step is long and unreliable -- measured on convergence-study truth 9's
+#: 1 s loop, F = 1.27: a step past x3.16 that raised its 3 Hz validation from 1.01 to 2.85x the floor)
+#: (:func:`_stepped_inertia`).
+M2_STEP_MIN_F = 1.0
+M2_STEP_MAX_STD = 0.5
+
+
+def _stepped_inertia(res: FitResult, experiments, current: ParameterLayout, common: dict, hessian: str,
+                     max_iter: int, F: float, step: float, stages: list):
+    """M2 held where the records accept it, moved to their best value: the one-step estimate
+    M2 exp(step) from the score test's Gauss-Newton step (at most a factor :data:`M2_WALK_FACTOR`),
+    the others refitted warm at full rate with M2 held there.  A value the records do not reject is
+    still one they may not favour: held at the start value (the paper's 2.17 kg) with the score's F =
+    9.4 against 10.8, a 1 s loop of a 1.13 kg stage validated at 1.64x the floor on a 3 Hz record, held
+    at the records' side of it at 1.07x.  ``(result, text)``; the result unchanged when the step is
+    below its standard deviation (F < :data:`M2_STEP_MIN_F`) or that deviation is large
+    (:data:`M2_STEP_MAX_STD`), or when the refit does not lower the misfit."""
+    if not (math.isfinite(step) and F >= M2_STEP_MIN_F and abs(step) / math.sqrt(F) <= M2_STEP_MAX_STD):
+        return res, ""
+    m = res.params["M2"] * math.exp(max(-math.log(M2_WALK_FACTOR), min(step, math.log(M2_WALK_FACTOR))))
+    r = output_error_fit(experiments, current.rebase(res.params.replace(M2=m)),
+                         states=[np.asarray(X) for X in res.states], max_iter=min(max_iter, VST_PROFILE_ITER),
+                         label=f"full rate, M2 held at {m:.3g} kg (the score's step)", hessian=hessian,
+                         biases=res.biases or None, **common)
+    stages += r.stages
+    if not (r.success and r.extra["data_cost"] < res.extra["data_cost"]):
+        return res, (f"; the score's step to M2 = {m:.4g} kg {'ended ' + r.status if not r.success else 'fitted no better'}")
+    return r, (f"; moved by the score's step to M2 = {m:.6g} kg, the records' side of {res.params['M2']:.4g} kg "
+               f"(misfit {res.extra['data_cost']:.4g} -> {r.extra['data_cost']:.4g})")
 
 
 #: The walk of a held M2 the full-rate records reject (:func:`retest_held_inertia`): M2 held at the
@@ -631,28 +667,36 @@ def retest_held_inertia(res: FitResult, experiments, current: ParameterLayout, c
         return res, current  # held as not excited, or on its bound: not the F-test's call
     offs = common["offset"]
     head = dec.detail.split("; held at ")[0]
-    F, thr, n_eff, way = _score_f(res, offs)
+    F, thr, n_eff, step = _score_f(res, offs)
     if not math.isfinite(F):
         return res, current
+    way = math.copysign(1.0, step)
     score = (f"on the full-rate records ({n_eff:.0f} effective samples) at M2 = {res.params['M2']:.4g} kg: score "
              f"test F = {F:.3g} against {thr:.3g}")
     if F <= thr:
         tail = dec.detail[len(head):]
-        decisions[k] = Decision("M2", False, f"{head}; {score}; held at {res.params['M2']:.6g} kg"
+        res, moved = _stepped_inertia(res, experiments, current, common, hessian, max_iter, F, step, stages)
+        if moved.startswith("; moved"):
+            tail = " kg (the records do not determine M2 significantly: a step shows it best, or give --prior M2=MEAN:STD)"
+        decisions[k] = Decision("M2", False, f"{head}; {score}{moved}; held at {res.params['M2']:.6g} kg"
                                 + (tail.split(" kg", 1)[1] if " kg" in tail else ""))
-        return res, current
+        return res, current.rebase(res.params)
     walk = [(res, F, way)]
     for _ in range(M2_WALK_STEPS):
         prev = walk[-1][0]
-        m = prev.params["M2"] * M2_WALK_FACTOR ** way
-        lay = current.rebase(prev.params.replace(M2=m))
-        r = output_error_fit(experiments, lay, states=[np.asarray(X) for X in prev.states],
-                             max_iter=min(max_iter, VST_PROFILE_ITER), label=f"full rate, M2 held at {m:.3g} kg",
-                             hessian=hessian, biases=prev.biases or None, **common)
-        stages += r.stages
+        for half in (1.0, 0.5):  # a step that does not converge is tried once at half its factor
+            m = prev.params["M2"] * M2_WALK_FACTOR ** (way * half)
+            lay = current.rebase(prev.params.replace(M2=m))
+            r = output_error_fit(experiments, lay, states=[np.asarray(X) for X in prev.states],
+                                 max_iter=min(max_iter, VST_PROFILE_ITER), label=f"full rate, M2 held at {m:.3g} kg",
+                                 hessian=hessian, biases=prev.biases or None, **common)
+            stages += r.stages
+            if r.success:
+                break
         if not r.success:
             break
-        Fk, _, _, wk = _score_f(r, offs)
+        Fk, _, _, sk = _score_f(r, offs)
+        wk = math.copysign(1.0, sk)
         walk.append((r, Fk, wk))
         if not (math.isfinite(Fk) and Fk > thr and wk == way):
             break
@@ -688,6 +732,80 @@ def retest_held_inertia(res: FitResult, experiments, current: ParameterLayout, c
                             "parameters correlated with it are biased (give --prior M2=MEAN:STD or record a step)")
     best.extra["held_contradicted"] = ["M2"]
     return best, current.rebase(best.params)
+
+
+
+#: The Stribeck velocities at which a flat curve is tested again on the full-rate records
+#: (:func:`retest_flat_curve`), as factors of the records' largest |q2dot|: half-decades over the
+#: range where a drop changes the output (far below it the curve is a lower Fs, above it a
+#: v^2 term that 3 x already shows).
+VST_SCORE_FACTORS = (0.03, 0.1, 0.3, 1.0, 3.0)
+#: The label of the full-rate refit with the flat curve freed (:func:`retest_flat_curve`).
+FREED_CURVE_LABEL = "full rate, Stribeck curve freed"
+
+
+def _drop_score(res: FitResult, offsets, v_st: float) -> tuple[float, float]:
+    """``(decrease, step)`` of the score test of a Stribeck drop (Fc below Fs, eq. (6)) with velocity
+    ``v_st`` at the flat answer ``res``: :func:`telemicro_id.identifiability.score_decrease` of log Fc
+    with Fs held, at ``res`` with that v_st (on a flat curve v_st does not act: the same trajectories)."""
+    from .identifiability import score_decrease
+
+    return score_decrease(replace(res, params=res.params.replace(v_st=v_st)), "Fc", offsets)
+
+
+def retest_flat_curve(res: FitResult, experiments, current: ParameterLayout, curve: ParameterLayout,
+                      common: dict, hessian: str, max_iter: int, decisions: list, stages: list):
+    """The Stribeck curve held flat by the decimated F-test, tested again on the full-rate records at
+    the full-rate answer: the score test of a drop, Fc below Fs (only that way: eq. (6)), at each v_st
+    of :data:`VST_SCORE_FACTORS` times the records' largest |q2dot| (v_st acts only once Fc < Fs, so
+    it is scanned, each test at the level divided by the number of velocities).  When a drop is
+    significant, the curve is freed (``curve``: the layout before the structure was decided, M2 held
+    as decided) from the best velocity and the score's step, refitted at full rate, and kept when its
+    F-test against the flat answer passes (:func:`_test`, 2 parameters).  The decimated records hold
+    a tenth of the samples (:func:`retest_held_inertia` for M2).  Returns ``(result, layout)``."""
+    k = next((j for j, d in enumerate(decisions) if d.what == STRIBECK_GROUP and not d.fitted), None)
+    if k is None or not res.success or curve.column("Fc/Fs") is None or "v_st" not in curve.free:
+        return res, current
+    dec = decisions[k]
+    if not ("F = " in dec.detail or "no fit with it free converged" in dec.detail):
+        return res, current  # held as not excited: not the F-test's call
+    offs = common["offset"]
+    c0 = res.extra["data_cost"]
+    n_eff = effective_samples(_residuals(res))
+    vmax = _record_velocities(experiments)[1]
+    thr = float(f_dist.ppf(1.0 - F_TEST_LEVEL / len(VST_SCORE_FACTORS), 1, max(n_eff - 1.0, 1.0)))
+    tests = []
+    for f in VST_SCORE_FACTORS:
+        dc, step = _drop_score(res, offs, f * vmax)
+        F = n_eff * dc / max(c0 - dc, 1e-300) if math.isfinite(dc) and step < 0 else 0.0
+        tests.append((F, f * vmax, step))
+    F, v, step = max(tests)
+    head, _, tail = dec.detail.partition("; held flat")
+    score = (f"on the full-rate records ({n_eff:.0f} effective samples) the score test of a drop below Fs at "
+             f"v_st = {VST_SCORE_FACTORS[0] * vmax:.3g} ... {VST_SCORE_FACTORS[-1] * vmax:.3g} m/s: largest F = "
+             f"{F:.3g} (v_st = {v:.3g} m/s) against {thr:.3g}")
+    if F <= thr:
+        decisions[k] = Decision(STRIBECK_GROUP, False, f"{head}; {score}" + (f"; held flat{tail}" if tail else ""))
+        return res, current
+    p = res.params.replace(v_st=v, Fc=res.params["Fs"] * min(max(math.exp(step), 0.3), 0.95))
+    lay = curve.rebase(p)
+    if "M2" in current.fixed and "M2" not in lay.fixed:
+        lay = lay.restrict(["M2"])
+    # warm from a converged answer with two columns more: measured 12-22 iterations where the drop is
+    # real; 300 (82 s at load 13) where the refit slid to a degenerate curve (v_st -> 1e-7 m/s)
+    alt = output_error_fit(experiments, lay, states=[np.asarray(X) for X in res.states],
+                           max_iter=min(max_iter, 2 * VST_PROFILE_ITER), label=FREED_CURVE_LABEL, hessian=hessian,
+                           biases=res.biases or None, **common)
+    stages += alt.stages
+    won, test = _test(STRIBECK_GROUP, res, alt, 2, _extra(STRIBECK_GROUP, alt))
+    if alt.success and won:
+        decisions[k] = Decision(STRIBECK_GROUP, True, f"{head} on the decimated records; {score}: freed and "
+                                f"refitted at full rate: {test.detail}")
+        return alt, lay
+    why = test.detail if alt.success else f"ended {alt.status}"
+    decisions[k] = Decision(STRIBECK_GROUP, False, f"{head}; {score}, but the full-rate refit with the curve free "
+                            f"{'did not pass: ' if alt.success else ''}{why}" + (f"; held flat{tail}" if tail else ""))
+    return res, current
 
 
 def _eliminate(fits: dict, subsets, K: dict) -> tuple:
