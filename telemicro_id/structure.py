@@ -502,9 +502,12 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
     subsets = sorted((frozenset(c) for n in range(len(groups), -1, -1) for c in combinations(groups, n)),
                      key=lambda c: -len(c))
     fits: dict = {}
+    decided: dict = {}  # nested structures whose F-test the full model's quadratic model decides (_wald_decided)
     warmed_from: dict = {}  # the fit each structure was first warm-started from
     for on in subsets:
-        if not on and _base_unneeded(fits, subsets, K, len(coarse)):
+        if on in decided:
+            continue
+        if not on and _base_unneeded(fits, subsets, K, len(coarse), decided):
             notes.append("the base model (every tested group held) not fitted: the F-tests from the full model "
                          "keep a structure without it")
             break
@@ -529,6 +532,8 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
         enough = None if on == subsets[0] else (lambda r, st: r.success and st.label == WARM_LABEL)
         fits[on] = _fit_from(cands, layout(on), coarse, common, hessian, it, label, stages, tries=tries,
                              enough=enough)
+        if on == subsets[0] and len(subsets) > 1 and fits[on] is not None:
+            decided = _wald_decided(fits[on], on, K, init, common["offset"])
         # one record only: a joint fit starts from the most exciting record's answer, whose own fit ran the
         # profile (measured on convergence-study truths 0 and 2, loop + step: the joint profile found no
         # feasible point and cost 5 solves on the longer records, 102 s against 32 s for truth 0); and a
@@ -560,7 +565,7 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
                      f"point reached ({r.stages[0]['label']}, misfit {r.extra['data_cost']:.4g}, max|defect| "
                      f"{r.extra['max_defect']:.2g})")
         return r, r.extra["layout_of"](r.params)
-    on, last, _ = _eliminate(fits, subsets, K)
+    on, last, _ = _eliminate(fits, subsets, K, decided)
     for g in groups:
         dec = last.get(g) or _test(g, fits.get(on), fits.get(on | {g}), K[g],
                                    _extra(g, fits.get(on | {g})))[1]
@@ -690,10 +695,57 @@ def retest_held_inertia(res: FitResult, experiments, current: ParameterLayout, c
     return best, current.rebase(best.params)
 
 
-def _eliminate(fits: dict, subsets, K: dict) -> tuple:
+#: A nested structure is not fitted when the quadratic model at the full model's answer predicts its F
+#: statistic above this many times the F-test's threshold (:func:`_wald_decided`).  The prediction is the
+#: Wald counterpart of the likelihood-ratio F-test: the same statistic to second order near the null, and
+#: measured below the likelihood-ratio one far from it (the light rig's 2 s loop, benchmarks/bench_fit.py:
+#: M2 held at 2.17 kg, predicted F = 1.65e3, fitted 1.74e4 against 10.9).
+WALD_MARGIN = 100.0
+
+
+def _wald_decided(full: FitResult, on: frozenset, K: dict, init: ParameterSet, offsets) -> dict:
+    """``{structure without g: Decision(g, fitted)}`` for each group ``g`` of the converged full model
+    whose F-test against the model without it the Gauss-Newton quadratic model at ``full`` predicts
+    above :data:`WALD_MARGIN` x the threshold (:func:`_wald`): that nested fit is not needed -- its only
+    role is the F-test, which keeps ``g`` whenever the nested fit ends above the threshold's misfit or
+    does not converge.  Measured on the light rig's 2 s loop: the two "M2 alone" fits (the curve held
+    flat: diverging and stalled, 36 iterations) and the "Stribeck curve alone" one (5 iterations),
+    1.2 s of a 3.3 s fit.  A group whose estimate ends on its bound is left to the fits (:func:`_test`)."""
+    out = {}
+    if not full.success:
+        return out
+    for g in on:
+        if _at_bound(full, GROUP_COLUMNS.get(g, ())):
+            continue
+        F, thr, n_eff = _wald(g, full, K[g], init, offsets)
+        if math.isfinite(F) and F > WALD_MARGIN * thr:
+            out[on - {g}] = Decision(g, True, f"F = {F:.3g} against {thr:.3g} at level {F_TEST_LEVEL:g} (predicted "
+                                     f"at the fit with it free by the quadratic model, misfit {full.extra['data_cost']:.4g}, "
+                                     f"{n_eff:.0f} effective samples: above {WALD_MARGIN:g}x the threshold, the fit with "
+                                     f"it held not needed){_extra(g, full)}")
+    return out
+
+
+def _wald(group: str, alt: FitResult, k: int, init: ParameterSet, offsets) -> tuple[float, float, float]:
+    """``(F, threshold, n_eff)``: the F statistic of the model without ``group`` against ``alt`` that the
+    Gauss-Newton quadratic model at ``alt`` predicts (:func:`telemicro_id.identifiability.wald_increase`:
+    the curve flat, Fc/Fs = 1; M2 at its start value), in the F-test's form and with its threshold."""
+    from .identifiability import wald_increase
+
+    targets = {"Fc/Fs": FLAT_RATIO} if group == STRIBECK_GROUP else {"M2": init["M2"]}
+    c1 = alt.extra["data_cost"]
+    n_eff = effective_samples(_residuals(alt))
+    dc = wald_increase(alt, targets, offsets)
+    thr = float(f_dist.ppf(1.0 - F_TEST_LEVEL, k, max(n_eff - k, 1.0)))
+    return n_eff * dc / (k * c1), thr, n_eff
+
+
+def _eliminate(fits: dict, subsets, K: dict, decided: Mapping | None = None) -> tuple:
     """Backward elimination from the best-fitting largest model that converged: the group whose F-test
-    against the model without it is least significant is dropped while it is not significant.
+    against the model without it is least significant is dropped while it is not significant (a test
+    in ``decided``, ``{smaller structure: Decision}`` from :func:`_wald_decided`, is taken as it is).
     ``(the structure kept, the last decision of each group tested, the subsets whose fits were consulted)``."""
+    decided = decided or {}
     on = max((o for o in subsets if fits.get(o) is not None), key=lambda o: (len(o), -fits[o].extra["data_cost"]))
     last: dict = {}
     seen = {on}
@@ -702,7 +754,8 @@ def _eliminate(fits: dict, subsets, K: dict) -> tuple:
         for g in on:
             smaller = on - {g}
             seen.add(smaller)
-            win, dec = _test(g, fits.get(smaller), fits[on], K[g], _extra(g, fits[on]))
+            win, dec = ((True, decided[smaller]) if smaller in decided
+                        else _test(g, fits.get(smaller), fits[on], K[g], _extra(g, fits[on])))
             F = _f_of(dec)
             tests[g] = (win, dec, F)
             last[g] = dec
@@ -713,7 +766,7 @@ def _eliminate(fits: dict, subsets, K: dict) -> tuple:
     return on, last, seen
 
 
-def _base_unneeded(fits: dict, subsets, K: dict, n_records: int) -> bool:
+def _base_unneeded(fits: dict, subsets, K: dict, n_records: int, decided: Mapping | None = None) -> bool:
     """The fit of the smallest structure (``subsets[-1]``, every tested group held) cannot change the
     answer: the elimination from the full model keeps a structure without consulting it, and the
     retry of a larger structure that did not converge (from the best fit so far) cannot start from it
@@ -723,13 +776,14 @@ def _base_unneeded(fits: dict, subsets, K: dict, n_records: int) -> bool:
     took 97 of the 149 decimated iterations and ended 7500x above the full model's misfit."""
     if len(subsets) < 3:
         return False
+    decided = decided or {}
     done = [fits[o] for o in subsets[:-1] if fits.get(o) is not None]
     if not done:
         return False
     at_noise = min(r.extra["data_cost"] for r in done) <= AT_NOISE * 0.5 * n_records
-    if not (at_noise or len(done) == len(subsets) - 1):
+    if not (at_noise or len(done) + sum(o in decided for o in subsets[:-1]) == len(subsets) - 1):
         return False
-    on, _, seen = _eliminate(fits, subsets[:-1], K)
+    on, _, seen = _eliminate(fits, subsets[:-1], K, decided)
     return bool(on) and subsets[-1] not in seen
 
 
