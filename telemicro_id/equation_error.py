@@ -159,16 +159,22 @@ def _prefilter(win: int):
     return lambda x: filtfilt(b, a, x, axis=0)
 
 
-def _bristle_memory(dq: np.ndarray, alphas: np.ndarray, ratio: np.ndarray) -> np.ndarray:
+def _bristle_memory(dq: np.ndarray, alphas: np.ndarray, ratio: np.ndarray, w0: np.ndarray | None = None) -> np.ndarray:
     """w = sigma0*z/Fs along a measured path, for every column of ``alphas`` and ``ratio``, eq. (6).
 
     ``alphas``: (n_grid,) values of sigma0/Fs; ``ratio``: (N, n_grid) values of Fs/g(q2dot).
     Over one sample with a monotone displacement dq, dw = alpha*(dq - r*|dq|*w) integrates
-    exactly to w+ = s/r + (w - s/r)*exp(-alpha*r*|dq|), s = sign(dq).  Returns N x n_grid."""
+    exactly to w+ = s/r + (w - s/r)*exp(-alpha*r*|dq|), s = sign(dq).  Returns N x n_grid: from
+    w = 0 at the first sample, or (``w0``, n_grid) the memory at the sample before the first (a later
+    part of a record, the same numbers as along the whole)."""
     N = len(dq)
     W = np.zeros((N, len(alphas)))
     decay = np.exp(-np.abs(dq)[:, None] * ratio * alphas[None, :])
     target = np.sign(dq)[:, None] / ratio
+    if w0 is not None and N:
+        np.subtract(w0, target[0], out=W[0])
+        np.multiply(W[0], decay[0], out=W[0])
+        np.add(W[0], target[0], out=W[0])
     for k in range(1, N):  # W[k] = target[k] + (W[k-1] - target[k])*decay[k], in place (no temporaries)
         w = W[k]
         np.subtract(W[k - 1], target[k], out=w)
@@ -183,10 +189,12 @@ def _stribeck_ratio(qd: np.ndarray, rho: float, v_st: float) -> np.ndarray:
 
 
 #: Largest number of memory samples (rows x grid points) held at once by :func:`_scan` (64 MB per
-#: array).  The memory recursion steps through the rows in Python, a block of grid columns at a time,
-#: so a longer record wants the larger block: measured on the light rig's 30 s loop (30 000 samples at
-#: 1 kHz), 8e6 (266 columns a block) against 2e6 (66): the scan 21.3 -> 13.0 s CPU at load 8, the same
-#: candidates to the last bit (also on the study's 17 records), peak RSS of the process 0.52 GB.
+#: array).  The memory recursion steps through the rows in Python with every grid column at once, a
+#: chunk of rows at a time (the memory carried over): one Python step per sample whatever the record's
+#: length.  Blocks of grid columns over the whole record (as before) took N x ceil(N n_grid / 8e6)
+#: steps, quadratic in N beyond 4 700 samples: measured on the light rig's 30 s loop (30 000 samples at
+#: 1 kHz, 1 702 points, load 6), 12.85 -> 8.58 s CPU, the same candidates to the last bit (and on its
+#: 2 s loop, one chunk: the same computation as before).  A filtered record (a step) is one chunk.
 _SCAN_BLOCK = 8_000_000
 
 
@@ -278,21 +286,36 @@ def _scan(sig, grid, unknown, free, ref, weights):
     alphas = np.array([g[0] for g in grid])
     for e, s in enumerate(sig):
         N = len(s["dq"])
-        step = max(1, _SCAN_BLOCK // max(N, 1))
+        # rows of a chunk (every grid column at once, the memory carried from chunk to chunk), and columns
+        # of a block within it; a filtered record (s["pre"], zero-phase over the whole record) in one chunk
+        rows = N if s["pre"] is not _IDENTITY else min(N, max(2, _SCAN_BLOCK // nG))
+        step = max(1, _SCAN_BLOCK // rows)
         shapes: dict = {}  # the curve's ratio depends on (rho, v_st) only: once per shape, not per alpha
         for _, rho, vst in grid:
             if (rho, vst) not in shapes:
                 shapes[rho, vst] = _stribeck_ratio(s["qd"], rho, vst)
         for j0 in range(0, nG, step):
             sl = slice(j0, min(nG, j0 + step))
-            ratio = np.column_stack([shapes[rho, vst] for _, rho, vst in grid[sl]])
-            W = _bristle_memory(s["dq"], alphas[sl], ratio) * weights[e]
-            W, Wd = s["pre"](W), s["pre"](np.gradient(W, s["Ts"], axis=0))
-            GW[:, sl] += FB[e].T @ W
-            GWd[:, sl] += FB[e].T @ Wd
-            ww[sl] += np.einsum("ij,ij->j", W, W)
-            wwd[sl] += np.einsum("ij,ij->j", W, Wd)
-            wdwd[sl] += np.einsum("ij,ij->j", Wd, Wd)
+            last = None  # the memory at the row before the chunk
+            for k0 in range(0, N, rows):
+                # rows k0 ... k1 of the memory, one more at each inner edge for the central difference of
+                # np.gradient (the same numbers as on the whole record)
+                k1 = min(N, k0 + rows)
+                hi = min(N, k1 + 1)
+                ratio = np.column_stack([shapes[rho, vst][k0:hi] for _, rho, vst in grid[sl]])
+                Wm = _bristle_memory(s["dq"][k0:hi], alphas[sl], ratio, last)
+                W = (Wm if last is None else np.vstack([last, Wm])) * weights[e]
+                Wd = np.gradient(W, s["Ts"], axis=0)
+                if last is not None:
+                    W, Wd = W[1:], Wd[1:]
+                last = Wm[k1 - k0 - 1]
+                W, Wd = s["pre"](W[:k1 - k0]), s["pre"](Wd[:k1 - k0])
+                F = FB[e][k0:k1]
+                GW[:, sl] += F.T @ W
+                GWd[:, sl] += F.T @ Wd
+                ww[sl] += np.einsum("ij,ij->j", W, W)
+                wwd[sl] += np.einsum("ij,ij->j", W, Wd)
+                wdwd[sl] += np.einsum("ij,ij->j", Wd, Wd)
     k = G0.shape[0] - 1  # columns of F (the last row/column of G0 is b0)
     # every grid point's full Gram of [F, w, wd, b0] at once: M[j] is (k+3) x (k+3)
     M = np.zeros((nG, k + 3, k + 3))

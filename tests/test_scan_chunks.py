@@ -1,0 +1,44 @@
+"""The equation-error scan of a long record in chunks of rows (equation_error._scan): the same memory, its
+derivative and Gram sums as on the whole record, so the same candidates."""
+import numpy as np
+
+import telemicro_id.equation_error as ee
+from telemicro_id.estimation import default_layout
+from telemicro_id.parameters import ParameterSet, paper_parameters
+from telemicro_id.records import decimate
+from telemicro_id.synth import synth_slave_sine
+
+LIGHT = {"M2": 0.3, "B2": 150.0, "K2": 5e4, "K_prime": 0.2194, "sigma0": 2e5, "sigma1": 300.0, "sigma2": 2000.0,
+         "Fc": 0.22, "Fs": 0.45, "v_st": 1e-4}
+
+
+def test_bristle_memory_continues_from_the_row_before():
+    rng = np.random.default_rng(5)
+    dq = rng.normal(size=300) * 1e-6
+    alphas = np.array([1e4, 1e5, 1e6])
+    ratio = 1.0 + rng.random((300, 3))
+    whole = ee._bristle_memory(dq, alphas, ratio)
+    part = ee._bristle_memory(dq[120:], alphas, ratio[120:], whole[119])
+    assert np.array_equal(part, whole[120:])
+
+
+def test_chunked_scan_gives_the_candidates_of_the_whole_record(monkeypatch):
+    loop = decimate(synth_slave_sine(ParameterSet("slave", LIGHT), frequency=1.0, duration=1.0, seed=41), 10)
+    layout = default_layout("slave", paper_parameters("slave"), [loop], fix={"K2": LIGHT["K2"]})
+    sig = [ee._signals(loop, False)]
+    ref, free = layout.reference, set(layout.free)
+    unknown = ["K_prime", "M2", "B2+sigma2", "Fs", "sigma1"]
+    vmax = float(np.max(np.abs(sig[0]["qd"])))
+    grid = [(a, rho, f * vmax) for rho in ee.EE_RHOS for f in ee.EE_VST_FACTORS for a in ee.EE_ALPHAS]
+    whole = ee._scan(sig, grid, unknown, free, ref, np.ones(1))
+    cands = ee.equation_error_candidates(layout, [loop], [False])
+    monkeypatch.setattr(ee, "_SCAN_BLOCK", 40_000)    # 20 rows a chunk of the 1 998-point grid: 50 chunks
+    chunked = ee._scan(sig, grid, unknown, free, ref, np.ones(1))
+    # every grid point's equation error and coefficients (the memory's derivative across each chunk's edge)
+    for a, b in zip(whole, chunked):
+        assert abs(a[0] - b[0]) <= 1e-9 * a[0] and np.allclose(a[4], b[4], rtol=1e-8, atol=1e-9 * np.max(np.abs(a[4])))
+    again = ee.equation_error_candidates(layout, [loop], [False])
+    assert len(cands) == len(again) >= 4
+    for a, b in zip(cands, again):
+        assert (a.alpha, a.rho, a.v_st) == (b.alpha, b.rho, b.v_st)
+        assert all(abs(a.params[n] / b.params[n] - 1) < 1e-9 for n in a.params.names if a.params[n])
