@@ -25,7 +25,7 @@ A free parameter is called identifiable when its 95 % interval is narrower than
 from __future__ import annotations
 
 import math
-from typing import Mapping
+from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -144,41 +144,44 @@ def score_decrease(result, name: str, offsets) -> tuple[float, float]:
     return g * g / den, g / den
 
 
-def wald_increase(result, targets: Mapping[str, float], offsets) -> float:
-    """The misfit increase that holding free columns at ``targets`` would bring at ``result``, by the
-    Gauss-Newton quadratic model: ||P_perp J_g d||^2, ``d`` the log-factor from each column's value to its
-    target, ``J_g`` the weighted output sensitivity to those columns, its projection on the other free
-    columns and each record's initial states and offset removed (they re-adjust along) -- the Wald
-    counterpart of :func:`score_decrease`, in the same units (``extra["data_cost"]``).  Nan when the
-    sensitivities are not finite there.
+def wald_increase(result, nulls: Sequence[Mapping[str, float]], offsets) -> list[float]:
+    """The misfit increase that holding free columns at each null's values would bring at ``result``, by
+    the Gauss-Newton quadratic model: ||P_perp J_g d||^2, ``d`` the log-factor from each column's value to
+    its null value, ``J_g`` the weighted output sensitivity to those columns, its projection on the other
+    free columns and each record's initial states and offset removed (they re-adjust along) -- the Wald
+    counterpart of :func:`score_decrease`, in the same units (``extra["data_cost"]``), one sensitivity
+    propagation for all nulls.  Nan when the sensitivities are not finite there.
 
     Parameters
     ----------
     result : FitResult
-        A converged fit with the ``targets`` columns free.
-    targets : mapping
-        ``column name -> value`` under the null, e.g. ``{"Fc/Fs": 1.0}`` or ``{"M2": 2.17}``.
+        A converged fit with the nulls' columns free.
+    nulls : sequence of mappings
+        Each ``column name -> value`` under a null, e.g. ``{"Fc/Fs": 1.0}`` or ``{"M2": 2.17}``.
     offsets : sequence of bool
         Whether each record's output offset was estimated.
     """
     lay = result.layout
     theta = _log_theta(result)
-    idx = [lay.column_names.index(n) for n in targets]
-    d = np.array([math.log(float(v) / lay.columns[j].value(result.params)) for j, v in zip(idx, targets.values())])
-    rest = [j for j in range(lay.nf) if j not in idx]
     recs = _records(result, offsets)
     n_all = float(sum(r.N for r in recs))
-    blocks, b = [], []
+    sens = []
     for r in recs:
         with np.errstate(all="ignore"):
             St, Sn = record_sensitivities(r, theta, r.offset)
         if not _finite(St, Sn):
-            return math.nan
-        Js = St @ lay.T / (r.sigma * math.sqrt(2.0 * n_all))
-        blocks.append((Js[:, rest], Sn / (r.sigma * math.sqrt(2.0 * n_all))))
-        b.append(Js[:, idx] @ d)
-    v = _project_out(np.concatenate(b)[:, None], _stacked(blocks, len(rest)))[:, 0]
-    return float(v @ v)
+            return [math.nan] * len(nulls)
+        w = 1.0 / (r.sigma * math.sqrt(2.0 * n_all))
+        sens.append((St @ lay.T * w, Sn * w))
+    out = []
+    for null in nulls:
+        idx = [lay.column_names.index(n) for n in null]
+        d = np.array([math.log(float(v) / lay.columns[j].value(result.params)) for j, v in zip(idx, null.values())])
+        rest = [j for j in range(lay.nf) if j not in idx]
+        v = _project_out(np.concatenate([Js[:, idx] @ d for Js, _ in sens])[:, None],
+                         _stacked([(Js[:, rest], Sn) for Js, Sn in sens], len(rest)))[:, 0]
+        out.append(float(v @ v))
+    return out
 
 
 def _finite(*arrays) -> bool:

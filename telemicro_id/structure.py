@@ -532,8 +532,6 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
         enough = None if on == subsets[0] else (lambda r, st: r.success and st.label == WARM_LABEL)
         fits[on] = _fit_from(cands, layout(on), coarse, common, hessian, it, label, stages, tries=tries,
                              enough=enough)
-        if on == subsets[0] and len(subsets) > 1 and fits[on] is not None:
-            decided = _wald_decided(fits[on], on, K, init, common["offset"])
         # one record only: a joint fit starts from the most exciting record's answer, whose own fit ran the
         # profile (measured on convergence-study truths 0 and 2, loop + step: the joint profile found no
         # feasible point and cost 5 solves on the longer records, 102 s against 32 s for truth 0); and a
@@ -544,6 +542,12 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
         if S in on and "profiled" not in box and len(coarse) == 1 and near and _flat_over(fits[on], vmax) and ds:
             fits[on] = _profiled(fits[on], ds[0], layout(on), coarse, common, hessian, it, label,
                                  stages, vmax, box, notes)
+        # the full model's answer (after its profile) decides the F-tests that need no nested fit; not one in
+        # the flat valley, where the cost is far from quadratic (measured on convergence-study truth 2's
+        # loop: at the curve-free fit that ended flat, M2 = 303 kg, the prediction was F = 2.66e3; at the
+        # profile's point M2 = 15.7 kg and the fitted F = -2.79)
+        if on == subsets[0] and len(subsets) > 1 and fits[on] is not None and not (S in on and _flat_over(fits[on], vmax)):
+            decided = _wald_decided(fits[on], on, K, init, common["offset"])
     # a larger model none of whose starts converged gets one more, from the best smaller fit (feasible;
     # freeing a group can only lower its misfit) -- so that its F-test has two converged fits to compare
     done = [r for r in fits.values() if r is not None]
@@ -711,13 +715,11 @@ def _wald_decided(full: FitResult, on: frozenset, K: dict, init: ParameterSet, o
     does not converge.  Measured on the light rig's 2 s loop: the two "M2 alone" fits (the curve held
     flat: diverging and stalled, 36 iterations) and the "Stribeck curve alone" one (5 iterations),
     1.2 s of a 3.3 s fit.  A group whose estimate ends on its bound is left to the fits (:func:`_test`)."""
-    out = {}
     if not full.success:
-        return out
-    for g in on:
-        if _at_bound(full, GROUP_COLUMNS.get(g, ())):
-            continue
-        F, thr, n_eff = _wald(g, full, K[g], init, offsets)
+        return {}
+    groups = [g for g in sorted(on) if not _at_bound(full, GROUP_COLUMNS.get(g, ()))]
+    out = {}
+    for g, (F, thr, n_eff) in zip(groups, _wald(groups, full, K, init, offsets)):
         if math.isfinite(F) and F > WALD_MARGIN * thr:
             out[on - {g}] = Decision(g, True, f"F = {F:.3g} against {thr:.3g} at level {F_TEST_LEVEL:g} (predicted "
                                      f"at the fit with it free by the quadratic model, misfit {full.extra['data_cost']:.4g}, "
@@ -726,18 +728,22 @@ def _wald_decided(full: FitResult, on: frozenset, K: dict, init: ParameterSet, o
     return out
 
 
-def _wald(group: str, alt: FitResult, k: int, init: ParameterSet, offsets) -> tuple[float, float, float]:
-    """``(F, threshold, n_eff)``: the F statistic of the model without ``group`` against ``alt`` that the
-    Gauss-Newton quadratic model at ``alt`` predicts (:func:`telemicro_id.identifiability.wald_increase`:
+def _wald(groups: Sequence[str], alt: FitResult, K: dict, init: ParameterSet, offsets) -> list[tuple]:
+    """``[(F, threshold, n_eff)]`` per group: the F statistic of the model without it against ``alt`` that
+    the Gauss-Newton quadratic model at ``alt`` predicts (:func:`telemicro_id.identifiability.wald_increase`:
     the curve flat, Fc/Fs = 1; M2 at its start value), in the F-test's form and with its threshold."""
     from .identifiability import wald_increase
 
-    targets = {"Fc/Fs": FLAT_RATIO} if group == STRIBECK_GROUP else {"M2": init["M2"]}
+    if not groups:
+        return []
+    nulls = [{"Fc/Fs": FLAT_RATIO} if g == STRIBECK_GROUP else {"M2": init["M2"]} for g in groups]
     c1 = alt.extra["data_cost"]
     n_eff = effective_samples(_residuals(alt))
-    dc = wald_increase(alt, targets, offsets)
-    thr = float(f_dist.ppf(1.0 - F_TEST_LEVEL, k, max(n_eff - k, 1.0)))
-    return n_eff * dc / (k * c1), thr, n_eff
+    out = []
+    for g, dc in zip(groups, wald_increase(alt, nulls, offsets)):
+        thr = float(f_dist.ppf(1.0 - F_TEST_LEVEL, K[g], max(n_eff - K[g], 1.0)))
+        out.append((n_eff * dc / (K[g] * c1), thr, n_eff))
+    return out
 
 
 def _eliminate(fits: dict, subsets, K: dict, decided: Mapping | None = None) -> tuple:

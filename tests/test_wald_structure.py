@@ -57,7 +57,7 @@ def test_wald_increase_is_the_held_refit_increase_near_the_answer(fits):
     offs = res.extra.get("offset", [False])
     for f in (1.01, 1.03, 1.5):
         m = res.params["M2"] * f
-        pred = wald_increase(res, {"M2": m}, offs)
+        (pred,) = wald_increase(res, [{"M2": m}], offs)
         lay = res.layout.rebase(res.params.replace(M2=m)).restrict(["M2"])
         held = output_error_fit(res.experiments, lay, states=[np.asarray(X) for X in res.states],
                                 hessian="gauss-newton", offset=offs, abs_eps=res.abs_eps)
@@ -67,4 +67,4 @@ def test_wald_increase_is_the_held_refit_increase_near_the_answer(fits):
             assert 0.9 <= pred / got <= 1.1, (f, pred, got)
         else:
             assert 0.3 * got <= pred <= got, (f, pred, got)
-    assert wald_increase(res, {"M2": res.params["M2"]}, offs) == pytest.approx(0.0, abs=1e-15)
+    assert wald_increase(res, [{"M2": res.params["M2"]}], offs) == [pytest.approx(0.0, abs=1e-15)]
