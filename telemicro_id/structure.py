@@ -19,7 +19,8 @@ The decision procedure of :func:`telemicro_id.estimation.fit`, before any full-r
 :func:`_excited_at` and :func:`_stribeck_excited` (what the records excite, at the starts),
 and :func:`_decide_structure` -- every subset of the tested groups fitted on the decimated
 records (:func:`telemicro_id.starts._fit_from`), a curve-free fit that ends flat over the
-records started again from a profile over v_st (:func:`_vst_profile`), then backward
+records started again from a profile over v_st (:func:`_vst_profile`), except those whose F-test
+the full model's quadratic model decides (:func:`_wald_decided`), then backward
 elimination by :func:`_test`.  After the full-rate solve, an M2 that test held is tested again on
 the full records (:func:`retest_held_inertia`: a score test, then a walk over the held value).
 """
@@ -427,8 +428,10 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
 
     Every subset is fitted -- the full one first, from the data-based candidates on the measured
     path; each smaller one from its own candidates and warm from the fits before it (a feasible,
-    converged start) -- and then, from the full model, the group whose F-test against the model
-    without it is least significant is dropped while it is not significant.  Measured: a light
+    converged start), except a model without one group whose F-test the full model's quadratic
+    model already puts far above the threshold (:func:`_wald_decided`) -- and then, from the full
+    model, the group whose F-test against the model without it is least significant is dropped
+    while it is not significant.  Measured: a light
     stage needs both groups and neither alone fits (a flat curve or the wrong M2 leaves 1e4 x
     the noise, and extending such a fit one group at a time failed); a misspecified measured
     record fitted in full slid into wrong basins (M2 in tonnes, v_st -> 1e-7 m/s) where its
