@@ -775,7 +775,6 @@ def retest_flat_curve(res: FitResult, experiments, current: ParameterLayout, cur
     return res, current
 
 
-
 #: A nested structure is not fitted when the quadratic model at the full model's answer predicts its F
 #: statistic above this many times the F-test's threshold (:func:`_wald_decided`).  The prediction is the
 #: Wald counterpart of the likelihood-ratio F-test: the same statistic to second order near the null, and
