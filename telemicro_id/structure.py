@@ -21,8 +21,10 @@ and :func:`_decide_structure` -- every subset of the tested groups fitted on the
 records (:func:`telemicro_id.starts._fit_from`), a curve-free fit that ends flat over the
 records started again from a profile over v_st (:func:`_vst_profile`), except those whose F-test
 the full model's quadratic model decides (:func:`_wald_decided`), then backward
-elimination by :func:`_test`.  After the full-rate solve, an M2 that test held is tested again on
-the full records (:func:`retest_held_inertia`: a score test, then a walk over the held value).
+elimination by :func:`_test`.  After the full-rate solve, a curve that test held flat and then an M2
+it held are tested again on the full records (:func:`retest_flat_curve`: score tests of a drop over
+the records' velocities, then a refit; :func:`retest_held_inertia`: a score test, then a walk over
+the held value, or its score's step when the records accept it).
 """
 from __future__ import annotations
 
@@ -800,8 +802,11 @@ def retest_flat_curve(res: FitResult, experiments, current: ParameterLayout, cur
     lay = curve.rebase(p)
     if "M2" in current.fixed and "M2" not in lay.fixed:
         lay = lay.restrict(["M2"])
-    alt = output_error_fit(experiments, lay, states=[np.asarray(X) for X in res.states], max_iter=max_iter,
-                           label=FREED_CURVE_LABEL, hessian=hessian, biases=res.biases or None, **common)
+    # warm from a converged answer with two columns more: measured 12-22 iterations where the drop is
+    # real; 300 (82 s at load 13) where the refit slid to a degenerate curve (v_st -> 1e-7 m/s)
+    alt = output_error_fit(experiments, lay, states=[np.asarray(X) for X in res.states],
+                           max_iter=min(max_iter, 2 * VST_PROFILE_ITER), label=FREED_CURVE_LABEL, hessian=hessian,
+                           biases=res.biases or None, **common)
     stages += alt.stages
     won, test = _test(STRIBECK_GROUP, res, alt, 2, _extra(STRIBECK_GROUP, alt))
     if alt.success and won:
