@@ -51,7 +51,9 @@ import numpy as np
 from telemicro_id.estimation import FitError, fit
 from telemicro_id.models import slave_model
 from telemicro_id.parameters import ParameterSet, paper_parameters
+from telemicro_id.records import auto_offset
 from telemicro_id.recipes import validate
+from telemicro_id.starts import _sim_cost
 from telemicro_id.synth import synth_slave_sine, synth_slave_step
 
 #: Parameters drawn a factor 2-30 from the paper (M2, Fc and v_st are drawn on their own scales).
@@ -168,6 +170,14 @@ def val_nrmse(params, val) -> float:
     return math.inf if n is None else float(n)
 
 
+def record_misfit(params, recs) -> float:
+    """The noise-normalised sum of squares of ``params`` simulated from rest on the fitted records (each
+    record's noise level from its second differences, as the fit weighs it; the offset at its least-squares
+    value where the fit estimates one): a fit at the records' noise has about the truth's."""
+    offs = [auto_offset(e) for e in recs]
+    return 2.0 * sum(len(e) for e in recs) * _sim_cost(params, recs, offs) if recs else math.nan
+
+
 def study_case(truth: ParameterSet, case: str, duration: float, step: float, seed: int,
                validation: float = 1.0) -> dict:
     """Fit one case from the paper's values with only K2 given; the numbers of one table row
@@ -189,6 +199,7 @@ def study_case(truth: ParameterSet, case: str, duration: float, step: float, see
                 "floor": floor, "ratio": math.nan, "stribeck": "-", "m2": "-", "held": [], "identifiable": [],
                 "worst_sigma": math.nan, "meets": False, "notes": [], "params": {}}
     nrmse = val_nrmse(res.params, val)
+    misfit, truth_misfit = record_misfit(res.params, recs), record_misfit(truth, recs)
     report_error = None
     try:
         errs = identifiable_errors(res, truth)
@@ -204,7 +215,8 @@ def study_case(truth: ParameterSet, case: str, duration: float, step: float, see
             "meets": bool(res.success and ratio <= NRMSE_RATIO_TARGET and worst <= SIGMA_TARGET),
             "notes": list(res.notes) + ([report_error] if report_error else []), "report_error": report_error, "params": {n: res.params[n] for n in res.params},
             "poor": bool(res.extra.get("quality", {}).get("poor", False)),
-            "undetermined": undetermined, "response_ratio": response_ratio}
+            "undetermined": undetermined, "response_ratio": response_ratio,
+            "misfit": misfit, "truth_misfit": truth_misfit}
 
 
 def describe(truth: ParameterSet, v_factor: float) -> str:
@@ -224,6 +236,9 @@ def print_row(i: int, r: dict) -> None:
           f"{r['stribeck']:>8} {r['m2']:>7}  {ident}", flush=True)
     if r["held"]:
         print(f"{'':>13}held: {', '.join(r['held'])}", flush=True)
+    if "misfit" in r:
+        print(f"{'':>13}misfit on its records (simulated from rest): {r['misfit']:.6g}, the truth's "
+              f"{r['truth_misfit']:.6g}", flush=True)
     if "response_ratio" in r and not math.isnan(r["response_ratio"]):
         print(f"{'':>13}response at the report's validation input: predicted std {r['response_ratio']:.3g}x the noise"
               + (" -- undetermined" if r["undetermined"] else ""), flush=True)

@@ -30,7 +30,7 @@ from .experiments import Experiment
 from .layout import DEFAULT_SPAN, SLAVE_FORCE_SCALE, ParameterLayout, make_layout
 from .parameters import ParameterError, ParameterSet
 from .quality import fit_quality
-from .records import auto_offset, decimate, decimation_factor, default_abs_eps, noise_level
+from .records import auto_offset, decimate, decimation_factor, default_abs_eps, noise_level, starts_at_rest
 from .shooting import NEAR_NOISE_COST, STAGE1_MAX_ITER, STAT_TOL, FitError, FitResult, output_error_fit
 from .starts import _sim_cost, _starts
 from .structure import (_decide_structure, _excited_at, _factor, _record_velocities, _stribeck_excited,
@@ -162,6 +162,20 @@ def _offsets(experiments, offset, notes) -> list[bool]:
                 notes.append(f"{e.name}: output offset estimated (the record does not start near zero)")
         return offs
     return [bool(offset)] * len(experiments)
+
+
+def _at_rest(model: str, experiments, offs, x0_rest: bool, notes) -> list[bool]:
+    """Per record: hold its initial state at rest -- asked (``x0_rest``), or a slave record that starts at
+    rest (``records.starts_at_rest``: its lead-in has zero input and a flat output; the note says so).  The
+    master's records keep their free initial state (not measured with the rule)."""
+    if x0_rest:
+        return [True] * len(experiments)
+    rest = [model == "slave" and starts_at_rest(e, o) for e, o in zip(experiments, offs)]
+    for e, r in zip(experiments, rest):
+        if r:
+            notes.append(f"{e.name}: starts at rest (zero input, flat output over its lead-in): its initial "
+                         "state is held at rest, not estimated")
+    return rest
 
 
 def _hessians(hessian: str, coarse, passive: bool, c_start: float) -> tuple[str, str]:
@@ -302,7 +316,8 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     if model == "slave":
         notes.append(f"|q2dot| smoothed as sqrt(q2dot^2 + eps^2), eps = {abs_eps:.1e} m/s")
         init = _physical_start(init, fix, coarse, bounds, notes)
-    common = dict(offset=offs, abs_eps=abs_eps, passive=passive, x0_rest=x0_rest, stream=stream, priors=priors,
+    rest = _at_rest(model, experiments, offs, x0_rest, notes)
+    common = dict(offset=offs, abs_eps=abs_eps, passive=passive, x0_rest=rest, stream=stream, priors=priors,
                   bias=bool(bias))
     layout = default_layout(model, init, experiments, fix, bounds, free, stribeck, notes, priors)
     stages: list = []
@@ -375,6 +390,7 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         res, current = retest_held_inertia(res, experiments, current, common, h_final, max_iter, decisions,
                                            stages)
     res.extra["held_given"] = list(layout.fixed)  # before the records decided (identifiability.held_by_decision)
+    res.extra["x0_rest"] = rest
     return _finish(res, current, stages, notes, decisions, offs, hessian, passive, t_all, experiments, max_iter,
                    common, stream)
 
@@ -459,7 +475,8 @@ def _refine_single(experiments, single: FitResult, kw: dict) -> FitResult:
 
     offs = _offsets(experiments, kw["offset"], [])
     common = dict(offset=offs, abs_eps=min(default_abs_eps(e) for e in experiments), passive=kw["passive"],
-                  x0_rest=kw["x0_rest"], stream=kw["stream"], priors=single.extra.get("priors"),
+                  x0_rest=_at_rest(single.layout.model, experiments, offs, kw["x0_rest"], []), stream=kw["stream"],
+                  priors=single.extra.get("priors"),
                   bias=bool(kw["bias"]))
     lay = single.layout.rebase(single.params)
     res = output_error_fit(experiments, lay, max_iter=kw["max_iter"], label="single-record structure, all records",
@@ -470,6 +487,7 @@ def _refine_single(experiments, single: FitResult, kw: dict) -> FitResult:
     said = {d.note() for d in decisions}
     notes = [n for n in single.notes if n not in said]
     res.extra["held_given"] = single.extra.get("held_given")
+    res.extra["x0_rest"] = common["x0_rest"]
     return _finish(res, lay, single.stages + res.stages, notes, decisions, offs, kw["hessian"], kw["passive"],
                    time.perf_counter(), experiments, kw["max_iter"], common, kw["stream"])
 

@@ -234,7 +234,7 @@ def multistart_fit(experiments: Sequence[Experiment], init: ParameterSet, starts
     coarse = [decimate(e, decimation_factor(e, stage_Ts) if stage_Ts else 1) for e in experiments]
     lay = first.layout.rebase(first.params)
     kw = dict(offset=first.extra["offset"], abs_eps=first.abs_eps, passive=fit_kw.get("passive", False),
-              x0_rest=fit_kw.get("x0_rest", False), priors=first.extra.get("priors"),
+              x0_rest=first.extra.get("x0_rest", fit_kw.get("x0_rest", False)), priors=first.extra.get("priors"),
               max_iter=START_MAX_ITER, hessian="exact" if all(c.sample_time >= 0.5e-3 for c in coarse)
               else "gauss-newton")
     ref_cost = _start_task((coarse, lay, dict(kw, max_iter=1)))["cost"]  # the first fit's misfit, decimated

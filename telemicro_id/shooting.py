@@ -63,6 +63,16 @@ STAT_TOL = 1e-2
 #: 3 rounds alternating): 4 -> 3 iterations, 1.67 -> 1.47 s CPU for the stage; the answer moved in the
 #: 7th digit (M2 0.30285635 -> 0.30285627), far inside its 1 % interval.
 WARM_MU_INIT = 1e-4
+#: Levenberg-Marquardt damping of the free columns in the Hessian IPOPT steps with: PARAMETER_DAMPING / N
+#: on each column's diagonal (the information of a prior of std 1 on its log scale, about the current
+#: iterate).  The Hessian only shapes the steps: the gradient, hence the answer (a KKT point of the NLP),
+#: is unchanged.  A column the records determine to a relative std s has information 1/s^2 >> 1 (s = 0.1:
+#: its step changes by ~1 %); one they do not see (a step alone: M2 of an overdamped stage, Fs of bristles
+#: that never slide) moved unboundedly along a Gauss-Newton step: measured on the convergence study's
+#: truth 10, the 0.2 s step fitted from the truth itself left the defects at 190 state ranges in its 4th
+#: iteration and diverged (K' x1e6, sigma0 x3e-6); with the damping (and the record held at rest,
+#: ``records.starts_at_rest``) the fit from the paper's values converges.
+PARAMETER_DAMPING = 1.0
 
 
 class FitError(SolverError):
@@ -391,6 +401,11 @@ class _OutputErrorNLP:
             H_rows.append(c1.reshape(-1, order="F")[m])
             H_cols.append(c2.reshape(-1, order="F")[m])
             H_vals.append(ca.vec(Hp)[np.flatnonzero(m).tolist()])
+        if nf and PARAMETER_DAMPING:
+            # Levenberg-Marquardt damping of the free columns (see PARAMETER_DAMPING)
+            H_rows.append(np.arange(nf))
+            H_cols.append(np.arange(nf))
+            H_vals.append(lam_f * ca.DM.ones(nf) * (PARAMETER_DAMPING / Ntot))
         g = ca.vertcat(*g_parts)
         p = ca.MX.sym("p", 0)
         # [d/d(free columns) | the records' state blocks on the diagonal]; extra constraints: no state column
@@ -429,7 +444,13 @@ class _OutputErrorNLP:
             offs.append(float(wv[self.offidx[e]] * r.O) if r.offset else 0.0)
         return s, states, offs, biases
 
-    def solve(self, s0, *, x0_rest: bool = False, max_iter: int = 300, tol: float = 1e-9,
+    def rest_flags(self, x0_rest) -> list[bool]:
+        """``x0_rest`` (one bool, or one per record) as one bool per record."""
+        if isinstance(x0_rest, (bool, np.bool_)):
+            return [bool(x0_rest)] * len(self.records)
+        return [bool(r) for r in x0_rest]
+
+    def solve(self, s0, *, x0_rest: bool | Sequence[bool] = False, max_iter: int = 300, tol: float = 1e-9,
               stat_tol: float | None = STAT_TOL, stream=None, label: str = "fit",
               extra_bounds=None, watch: Sequence[str] = (), stall: bool = False, warm: bool = False) -> _Solution:
         """Solve with IPOPT.  Converged: IPOPT's ``tol``, or (``stat_tol``) its acceptable level
@@ -441,8 +462,9 @@ class _OutputErrorNLP:
         lbx = np.full(self.nw, -np.inf)
         ubx = np.full(self.nw, np.inf)
         lbx[:lay.nf], ubx[:lay.nf] = lay.lower, lay.upper
-        if x0_rest:  # the physical states; a bias stays free
-            for b in self.base:
+        rest = self.rest_flags(x0_rest)
+        for b, r in zip(self.base, rest):  # the physical states; a bias stays free
+            if r:
                 lbx[b:b + self.nphys] = ubx[b:b + self.nphys] = 0.0
         lbg = np.zeros(self.ng)
         ubg = np.zeros(self.ng)
@@ -481,8 +503,8 @@ class _OutputErrorNLP:
         }
         solver = ca.nlpsol("oe", "ipopt", self.nlp, opts)
         w0 = self.initial(np.clip(s0, lay.lower, lay.upper))
-        if x0_rest:
-            for b in self.base:
+        for b, r in zip(self.base, rest):
+            if r:
                 w0[b:b + self.nphys] = 0.0
         t0 = time.perf_counter()
         with _single_threaded_blas():
@@ -637,7 +659,7 @@ def data_cost(records: Sequence[Record], states: Sequence[np.ndarray], offsets: 
 
 def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout, *,
                      offset: Sequence[bool] | bool = False, abs_eps: float | None = None,
-                     passive: bool = False, x0_rest: bool = False, states: list | None = None,
+                     passive: bool = False, x0_rest: bool | Sequence[bool] = False, states: list | None = None,
                      x0s: list | None = None,
                      max_iter: int = 300, tol: float = 1e-9, stat_tol: float | None = STAT_TOL, stream=None,
                      label: str = "fit", hessian: str = "exact",
@@ -658,8 +680,8 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
         Smoothing of |q2dot| (slave); default :func:`default_abs_eps` of the first record.
     passive : bool
         Add the passivity constraint (10).
-    x0_rest : bool
-        Hold the initial state at rest (zero) instead of estimating it.
+    x0_rest : bool or sequence of bool
+        Hold the initial state at rest (zero) instead of estimating it (per experiment).
     states : list of arrays, optional
         Initial guess of the state trajectories (default: simulated at ``layout.reference``).
     x0s : list of arrays, optional
