@@ -165,16 +165,24 @@ def _offsets(experiments, offset, notes) -> list[bool]:
 
 
 def _at_rest(model: str, experiments, offs, x0_rest: bool, notes) -> list[bool]:
-    """Per record: hold its initial state at rest -- asked (``x0_rest``), or a slave record that starts at
-    rest (``records.starts_at_rest``: its lead-in has zero input and a flat output; the note says so).  The
-    master's records keep their free initial state (not measured with the rule)."""
+    """Per record: hold its initial state at rest -- asked (``x0_rest``), or slave records that all start at
+    rest (``records.starts_at_rest``: each lead-in has zero input and a flat output; the note says so).
+
+    Measured on the convergence study: a step alone with its initial state free used it as a nuisance
+    (truth 10: an initial velocity 140x the record's peak, the answer simulated from rest 2.7x the truth's
+    misfit; truth 5: B2+sigma2 called identifiable 7.5 sigma off); held at rest, the step column converges
+    on 11 of 12 truths with no wrong "identifiable".  In a joint fit with a record that does not start at
+    rest (loop + step) the step's initial state stays free: held, truth 2's joint fits from the data ended
+    in a basin at 6.5x the noise's misfit and the answer called Fc/Fs identifiable 6.4 sigma off (free: it
+    meets).  The master's records keep their free initial state (not measured with the rule)."""
     if x0_rest:
         return [True] * len(experiments)
     rest = [model == "slave" and starts_at_rest(e, o) for e, o in zip(experiments, offs)]
-    for e, r in zip(experiments, rest):
-        if r:
-            notes.append(f"{e.name}: starts at rest (zero input, flat output over its lead-in): its initial "
-                         "state is held at rest, not estimated")
+    if not all(rest):
+        return [False] * len(experiments)
+    for e in experiments:
+        notes.append(f"{e.name}: starts at rest (zero input, flat output over its lead-in): its initial "
+                     "state is held at rest, not estimated")
     return rest
 
 

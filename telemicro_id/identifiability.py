@@ -40,11 +40,12 @@ SV_WEAK = 1e-3
 Z95 = 1.959963984540054
 
 
-def record_sensitivities(r, theta: np.ndarray, offset: bool):
+def record_sensitivities(r, theta: np.ndarray, offset: bool, rest: bool = False):
     """Output sensitivities of one :class:`telemicro_id.records.Record` along its state guess.
 
     Returns ``(S_theta, S_nuisance)``: N x n_theta, d y_hat / d log p (physical output units),
-    and N x (nx [+1]), d y_hat / d x0 (scaled states) [and d y_hat / d offset]."""
+    and N x (nx [+1]), d y_hat / d x0 (scaled states) [and d y_hat / d offset]; no d y_hat / d x0
+    columns when the fit held the record's initial state at rest (``rest``)."""
     k = r.kernels
     N, nx = r.N, k.nx
     Xs = r.X0 / r.D[:, None]
@@ -63,8 +64,16 @@ def record_sensitivities(r, theta: np.ndarray, offset: bool):
         St[i + 1], Sx[i + 1] = s_t[0], s_x[0]
     St *= r.D[0]
     Sx *= r.D[0]
+    if rest:
+        Sx = Sx[:, :0]
     nuis = np.column_stack([Sx, np.ones(N)]) if offset else Sx
     return St, nuis
+
+
+def _rest(result) -> list[bool]:
+    """Per record: whether the fit held its initial state at rest (``extra["x0_rest"]``)."""
+    rest = result.extra.get("x0_rest", False)
+    return [bool(rest)] * len(result.experiments) if isinstance(rest, bool) else [bool(r) for r in rest]
 
 
 def sensitivities(result):
@@ -83,7 +92,7 @@ def sensitivities(result):
     """
     theta = _log_theta(result)
     offsets = result.extra.get("offset", [False] * len(result.experiments))
-    return [record_sensitivities(r, theta, r.offset) for r in _records(result, offsets)]
+    return [record_sensitivities(r, theta, r.offset, rest) for r, rest in zip(_records(result, offsets), _rest(result))]
 
 
 def _log_theta(result) -> np.ndarray:
@@ -126,9 +135,9 @@ def score_decrease(result, name: str, offsets) -> tuple[float, float]:
     recs = _records(result, offsets)
     n_all = float(sum(r.N for r in recs))
     blocks, b, res = [], [], []
-    for r, X, off in zip(recs, result.states, result.offsets):
+    for r, X, off, rest in zip(recs, result.states, result.offsets, _rest(result)):
         with np.errstate(all="ignore"):
-            St, Sn = record_sensitivities(r, theta, r.offset)
+            St, Sn = record_sensitivities(r, theta, r.offset, rest)
         if not _finite(St, Sn):
             return math.nan, math.nan
         w = 1.0 / (r.sigma * math.sqrt(2.0 * n_all))

@@ -131,3 +131,52 @@ def test_a_parameter_held_by_the_data_is_not_taken_as_known(truths):
     assert undetermined, response_ratio
     said = [s for s in rep["statement"] if s.startswith("these records do not determine the response")]
     assert said and "record next: an open-loop sine that slides the stage" in said[0], rep["statement"]
+
+
+#: A parameter set of truth 10 (factors of the truth, K2 as given) that the study's 0.2 s step cannot tell
+#: from the truth: found by the step fit started at the truth (``start="init"``, damped steps, the record
+#: held at rest), which walks down a valley towards bristles that never slide (Fs x1121, sigma0 x46) and
+#: stops there after 300 iterations.  The factors are the fit's own: the step's misfit is so sensitive
+#: along the pinned direction that three significant digits put D at 1.4e4.
+TRUTH10_STEP_TWIN = {"M2": 0.019153007518252458, "B2": 2.271672597765855, "K_prime": 2.3391147193578585,
+                     "sigma0": 45.798592114073564, "sigma1": 24.48966836378397, "sigma2": 2.271672597765855,
+                     "Fc": 2.306236057900696, "Fs": 1121.2575935382495, "v_st": 0.7195087709012743}
+
+
+def test_a_step_alone_does_not_pin_truth_10s_response(truths):
+    """study16 found no set on truth 10 that the step cannot tell from the truth (its search stays within
+    x100 of each parameter: best 1.003x) and called the step-alone failure there the estimator's.  This
+    one is x1121 in Fs: on the study's step its noiseless discrepancy D and its misfit increase are within
+    study16's bounds (4 each; measured 3.14 and -3.65), and at 3 Hz it validates at 63x the floor -- no
+    estimator can be below 32x in both worlds.  So on a step alone the 1.2x target is beyond the record
+    on truth 10 as well (docs/identification.md, "A step alone", branch step17)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from step_information import BOUND, Discrepancy, any_estimator
+
+    t = truths[10]
+    twin = t.replace(**{n: t[n] * f for n, f in TRUTH10_STEP_TWIN.items()})
+    step, val = records(t, "step", 2.0, 0.2, 200)[0], validation_record(t, 200)
+    D, increase = Discrepancy(t, step).of(twin)
+    assert D <= BOUND and increase <= BOUND, (D, increase)
+    floor = validate(t, [val])[0]["nrmse"]
+    assert validate(twin, [val])[0]["nrmse"] / floor > 30.0
+    assert any_estimator(Discrepancy(t, val).of(twin)[0], len(val)) > 30.0
+
+
+def test_truth_10s_step_alone_converges_at_its_noise(truths):
+    """The study's 0.2 s step of truth 10 from the paper's values, K2 given: on main 9382755 it diverged
+    (Diverging_Iterates_Stopped, val/floor 278), and so did the fit from the truth itself -- IPOPT's
+    undamped Gauss-Newton steps along columns the step cannot see (M2 of an overdamped stage, Fs of
+    bristles that never slide) left the defects at 190 state ranges by its 4th iteration, and the free
+    initial state was used as a nuisance (an initial velocity 140x the record's peak).  With the record
+    held at rest (it starts at rest) and the steps damped (``shooting.PARAMETER_DAMPING``) it converges
+    with its misfit within the chi-square spread of the truth's (8 free columns: their joint 95 % region
+    is 15.5) and validates at the floor.  Measured: misfit 2035.6 against the truth's 2027.8, val/floor
+    1.044; 3.3 s CPU."""
+    r = study_case(truths[10], "step", 2.0, 0.2, seed=200)
+    assert r["success"], r["status"]
+    assert any("starts at rest" in n for n in r["notes"]), r["notes"]
+    assert abs(r["misfit"] - r["truth_misfit"]) <= 15.5, (r["misfit"], r["truth_misfit"])
+    assert r["ratio"] <= NRMSE_RATIO_TARGET, (r["nrmse"], r["floor"])
+    wrong = [(e["name"], round(e["sigmas"], 1)) for e in r["identifiable"] if e["sigmas"] > SIGMA_TARGET]
+    assert not wrong, wrong
