@@ -215,7 +215,7 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         stribeck: str = "auto", hessian: str = "auto", stage_Ts: float | None = 1e-3,
         x0_rest: bool = False, max_iter: int = 300, stream=None, start: str = "auto",
         priors: Mapping[str, tuple] | None = None, structure: str = "auto", bias: bool = False,
-        single_first: bool = True) -> FitResult:
+        single_first: bool = True, init_name: str = "the start value") -> FitResult:
     """Fit ``model`` to ``experiments`` (one command; the records decide the structure).
 
     Slave: (1) what no record can see is held (:func:`telemicro_id.structure.held_by_structure`);
@@ -274,6 +274,9 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         Estimate a constant actuator bias [V] per record (the actuator saw the logged voltage plus
         it: an amplifier or DAQ offset, or a constant force K'*b on the slave), like the output
         offset (:func:`telemicro_id.models.biased_model`).  Free also with ``x0_rest``.
+    init_name : str
+        What ``init`` is, for the notes of a parameter held at it (the joint fit started from a
+        single record's answer names that fit).
 
     Raises
     ------
@@ -375,8 +378,9 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         held = {n: current.reference[n] for n in current.fixed}
         starts = [replace(s, params=s.params.replace(**held)) for s in starts]
         # (4) structure, on the decimated records
+        curve = current
         res, current = _decide_structure(current, starts, coarse, common, h_first, max_iter, stribeck,
-                                         structure, priors, init, decisions, stages, notes)
+                                         structure, priors, init, decisions, stages, notes, init_name)
     else:
         res, current = _staged_from_given(current, coarse, common, h_first, max_iter, factors, start,
                                           stages, notes)
@@ -393,8 +397,11 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
                                hessian=h, biases=(res.biases or None) if res is not None else None,
                                warm=res is not None and res.success and decimated, **common)
         stages += res.stages
-    if model == "slave" and decimated:  # the decimated F-test's held M2, tested again on the full records
-        from .structure import retest_held_inertia
+    if model == "slave" and decimated:  # the decimated F-tests' held groups, tested again on the full records
+        from .structure import retest_flat_curve, retest_held_inertia
+        if data:
+            res, current = retest_flat_curve(res, experiments, current, curve, common, h_final, max_iter,
+                                             decisions, stages)
         res, current = retest_held_inertia(res, experiments, current, common, h_final, max_iter, decisions,
                                            stages)
     res.extra["held_given"] = list(layout.fixed)  # before the records decided (identifiability.held_by_decision)
@@ -436,7 +443,8 @@ def _joint_from_single(experiments: Sequence[Experiment], init: ParameterSet, kw
         res = _try_fit(experiments, init, kw)
         res.notes.insert(0, head + "; it did not converge: the joint fit starts from the data and the given values")
         return _raise_unless_success(res)
-    warm = _try_fit(experiments, single.params.replace(**dict(kw.get("fix") or {})), kw)
+    warm = _try_fit(experiments, single.params.replace(**dict(kw.get("fix") or {})),
+                    dict(kw, init_name=f"the {experiments[k].name} fit's estimate"))
     offs = warm.extra["offset"]
     cost = lambda r: _sim_cost(r.params, experiments, offs) if r.success else math.inf  # noqa: E731
     c_single, c_warm = _sim_cost(single.params, experiments, offs), cost(warm)
