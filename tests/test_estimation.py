@@ -55,7 +55,9 @@ def slave_fit(rig):
 
 
 def test_assembled_jacobian_and_hessian_are_exact(monkeypatch):
-    """The sparse NLP derivatives built from the per-sample kernels equal CasADi's own AD."""
+    """The sparse NLP derivatives built from the per-sample kernels equal CasADi's own AD; the Hessian
+    plus the Levenberg-Marquardt damping of the free columns (``shooting.PARAMETER_DAMPING / N`` on
+    their diagonal, times the objective's multiplier), which only shapes IPOPT's steps."""
     paper = paper_parameters("slave")
     e = synth_slave_sine(paper, frequency=20.0, duration=0.004, seed=2)
     lay = est.make_layout(paper, fix={"K2": 3e5}, tie=[("B2", "sigma2")])
@@ -72,7 +74,10 @@ def test_assembled_jacobian_and_hessian_are_exact(monkeypatch):
     J = ca.DM(nlp.jac_g(w0, [])[1]).full()
     H = ca.DM(nlp.hess_l(w0, [], 0.7, lg0)).full()
     assert np.abs(J - J_ref).max() <= 1e-12 * np.abs(J_ref).max()
-    assert np.abs(H - H_ref).max() <= 1e-12 * np.abs(H_ref).max()
+    damping = np.zeros_like(H_ref)
+    damping[np.arange(lay.nf), np.arange(lay.nf)] = 0.7 * shooting.PARAMETER_DAMPING / sum(r.N for r in recs)
+    assert shooting.PARAMETER_DAMPING > 0
+    assert np.abs(H - H_ref - damping).max() <= 1e-12 * np.abs(H_ref).max()
 
 
 def test_batched_scan_solves_equal_the_per_point_ones():
