@@ -31,7 +31,8 @@ from .layout import DEFAULT_SPAN, SLAVE_FORCE_SCALE, ParameterLayout, make_layou
 from .parameters import ParameterError, ParameterSet
 from .quality import fit_quality
 from .records import auto_offset, decimate, decimation_factor, default_abs_eps, noise_level, starts_at_rest
-from .shooting import NEAR_NOISE_COST, STAGE1_MAX_ITER, STAT_TOL, FitError, FitResult, output_error_fit
+from .shooting import (NEAR_NOISE_COST, PARAMETER_DAMPING, STAGE1_MAX_ITER, STAT_TOL, FitError, FitResult,
+                       output_error_fit)
 from .starts import _sim_cost, _starts
 from .structure import (_decide_structure, _excited_at, _factor, _record_velocities, _stribeck_excited,
                         held_by_structure)
@@ -329,7 +330,7 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         init = _physical_start(init, fix, coarse, bounds, notes)
     rest = _at_rest(model, experiments, offs, x0_rest, notes)
     common = dict(offset=offs, abs_eps=abs_eps, passive=passive, x0_rest=rest, stream=stream, priors=priors,
-                  bias=bool(bias))
+                  bias=bool(bias), damping=PARAMETER_DAMPING if all(rest) else 0.0)
     layout = default_layout(model, init, experiments, fix, bounds, free, stribeck, notes, priors)
     stages: list = []
     starts = _starts(layout, coarse, offs, start)

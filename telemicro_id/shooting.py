@@ -71,7 +71,9 @@ WARM_MU_INIT = 1e-4
 #: that never slide) moved unboundedly along a Gauss-Newton step: measured on the convergence study's
 #: truth 10, the 0.2 s step fitted from the truth itself left the defects at 190 state ranges in its 4th
 #: iteration and diverged (K' x1e6, sigma0 x3e-6); with the damping (and the record held at rest,
-#: ``records.starts_at_rest``) the fit from the paper's values converges.
+#: ``records.starts_at_rest``) the fit from the paper's values converges.  Used where the records all start
+#: at rest (a step alone, ``estimation._at_rest``): on every fit it broke the measured piezo-dbo 0-10 s fit
+#: from the paper's values (Diverging_Iterates_Stopped after 200 iterations; it converges undamped).
 PARAMETER_DAMPING = 1.0
 
 
@@ -275,7 +277,7 @@ class _Solution:
 class _OutputErrorNLP:
     def __init__(self, records: list[Record], layout: ParameterLayout,
                  extra_constraints: ca.Function | None = None, hessian: str = "exact",
-                 priors: Mapping[str, tuple[float, float]] | None = None):
+                 priors: Mapping[str, tuple[float, float]] | None = None, damping: float = 0.0):
         self.records, self.layout = records, layout
         nf = layout.nf
         T = layout.T
@@ -401,11 +403,11 @@ class _OutputErrorNLP:
             H_rows.append(c1.reshape(-1, order="F")[m])
             H_cols.append(c2.reshape(-1, order="F")[m])
             H_vals.append(ca.vec(Hp)[np.flatnonzero(m).tolist()])
-        if nf and PARAMETER_DAMPING:
+        if nf and damping:
             # Levenberg-Marquardt damping of the free columns (see PARAMETER_DAMPING)
             H_rows.append(np.arange(nf))
             H_cols.append(np.arange(nf))
-            H_vals.append(lam_f * ca.DM.ones(nf) * (PARAMETER_DAMPING / Ntot))
+            H_vals.append(lam_f * ca.DM.ones(nf) * (damping / Ntot))
         g = ca.vertcat(*g_parts)
         p = ca.MX.sym("p", 0)
         # [d/d(free columns) | the records' state blocks on the diagonal]; extra constraints: no state column
@@ -665,7 +667,8 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
                      label: str = "fit", hessian: str = "exact",
                      priors: Mapping[str, tuple[float, float]] | None = None,
                      watch: Sequence[str] = (), stall: bool = False, bias: bool = False,
-                     biases: Sequence[float] | None = None, warm: bool = False) -> FitResult:
+                     biases: Sequence[float] | None = None, warm: bool = False,
+                     damping: float = 0.0) -> FitResult:
     """One IPOPT solve of the multiple-shooting output-error NLP.
 
     Parameters
@@ -713,6 +716,9 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
     warm : bool
         The start is a converged answer of the same structure (e.g. on the decimated records):
         IPOPT starts with a small barrier parameter (:data:`WARM_MU_INIT`).
+    damping : float
+        Levenberg-Marquardt damping of IPOPT's steps on the free columns (:data:`PARAMETER_DAMPING`;
+        0: none).
     """
     model_name = layout.model
     offs = [offset] * len(experiments) if isinstance(offset, bool) else list(offset)
@@ -729,7 +735,7 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
         extra, tag = _passive_constraint(layout)
         extra_bounds = (np.zeros(1), np.full(1, np.inf))
     priors = {n: v for n, v in (priors or {}).items() if n in layout.free}
-    nlp = _OutputErrorNLP(records, layout, extra, hessian, priors)
+    nlp = _OutputErrorNLP(records, layout, extra, hessian, priors, damping)
     sol = nlp.solve(np.zeros(layout.nf), x0_rest=x0_rest, max_iter=max_iter, tol=tol, stat_tol=stat_tol,
                     stream=stream, label=label, extra_bounds=extra_bounds, watch=watch, stall=stall, warm=warm)
     params = layout.values(sol.s)

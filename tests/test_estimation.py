@@ -63,7 +63,8 @@ def test_assembled_jacobian_and_hessian_are_exact(monkeypatch):
     lay = est.make_layout(paper, fix={"K2": 3e5}, tie=[("B2", "sigma2")])
     monkeypatch.setattr("telemicro_id.records.step_kernels", lambda *a, **k: step_kernels(*a, compile=False))
     recs = [make_record("slave", e, paper, True, 1e-7), make_record("slave", e, paper, False, 1e-7)]
-    nlp = shooting._OutputErrorNLP(recs, lay, shooting._passive_constraint(lay)[0])
+    nlp = shooting._OutputErrorNLP(recs, lay, shooting._passive_constraint(lay)[0],
+                                   damping=shooting.PARAMETER_DAMPING)
     w, g, f = nlp.nlp["x"], nlp.nlp["g"], nlp.nlp["f"]
     lf, lg = ca.MX.sym("lf"), ca.MX.sym("lg", nlp.ng)
     rng = np.random.default_rng(0)
