@@ -30,8 +30,9 @@ from .experiments import Experiment
 from .layout import DEFAULT_SPAN, SLAVE_FORCE_SCALE, ParameterLayout, make_layout
 from .parameters import ParameterError, ParameterSet
 from .quality import fit_quality
-from .records import auto_offset, decimate, decimation_factor, default_abs_eps, noise_level
-from .shooting import NEAR_NOISE_COST, STAGE1_MAX_ITER, STAT_TOL, FitError, FitResult, output_error_fit
+from .records import auto_offset, decimate, decimation_factor, default_abs_eps, noise_level, starts_at_rest
+from .shooting import (NEAR_NOISE_COST, PARAMETER_DAMPING, STAGE1_MAX_ITER, STAT_TOL, FitError, FitResult,
+                       output_error_fit)
 from .starts import _sim_cost, _starts
 from .structure import (_decide_structure, _excited_at, _factor, _record_velocities, _stribeck_excited,
                         held_by_structure)
@@ -162,6 +163,28 @@ def _offsets(experiments, offset, notes) -> list[bool]:
                 notes.append(f"{e.name}: output offset estimated (the record does not start near zero)")
         return offs
     return [bool(offset)] * len(experiments)
+
+
+def _at_rest(model: str, experiments, offs, x0_rest: bool, notes) -> list[bool]:
+    """Per record: hold its initial state at rest -- asked (``x0_rest``), or slave records that all start at
+    rest (``records.starts_at_rest``: each lead-in has zero input and a flat output; the note says so).
+
+    Measured on the convergence study: a step alone with its initial state free used it as a nuisance
+    (truth 10: an initial velocity 140x the record's peak, the answer simulated from rest 2.7x the truth's
+    misfit; truth 5: B2+sigma2 called identifiable 7.5 sigma off); held at rest, the step column converges
+    on 11 of 12 truths with no wrong "identifiable".  In a joint fit with a record that does not start at
+    rest (loop + step) the step's initial state stays free: held, truth 2's joint fits from the data ended
+    in a basin at 6.5x the noise's misfit and the answer called Fc/Fs identifiable 6.4 sigma off (free: it
+    meets).  The master's records keep their free initial state (not measured with the rule)."""
+    if x0_rest:
+        return [True] * len(experiments)
+    rest = [model == "slave" and starts_at_rest(e, o) for e, o in zip(experiments, offs)]
+    if not all(rest):
+        return [False] * len(experiments)
+    for e in experiments:
+        notes.append(f"{e.name}: starts at rest (zero input, flat output over its lead-in): its initial "
+                     "state is held at rest, not estimated")
+    return rest
 
 
 def _hessians(hessian: str, coarse, passive: bool, c_start: float) -> tuple[str, str]:
@@ -305,8 +328,9 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     if model == "slave":
         notes.append(f"|q2dot| smoothed as sqrt(q2dot^2 + eps^2), eps = {abs_eps:.1e} m/s")
         init = _physical_start(init, fix, coarse, bounds, notes)
-    common = dict(offset=offs, abs_eps=abs_eps, passive=passive, x0_rest=x0_rest, stream=stream, priors=priors,
-                  bias=bool(bias))
+    rest = _at_rest(model, experiments, offs, x0_rest, notes)
+    common = dict(offset=offs, abs_eps=abs_eps, passive=passive, x0_rest=rest, stream=stream, priors=priors,
+                  bias=bool(bias), damping=PARAMETER_DAMPING if all(rest) else 0.0)
     layout = default_layout(model, init, experiments, fix, bounds, free, stribeck, notes, priors)
     stages: list = []
     starts = _starts(layout, coarse, offs, start)
@@ -382,6 +406,7 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         res, current = retest_held_inertia(res, experiments, current, common, h_final, max_iter, decisions,
                                            stages)
     res.extra["held_given"] = list(layout.fixed)  # before the records decided (identifiability.held_by_decision)
+    res.extra["x0_rest"] = rest
     return _finish(res, current, stages, notes, decisions, offs, hessian, passive, t_all, experiments, max_iter,
                    common, stream)
 
@@ -467,7 +492,8 @@ def _refine_single(experiments, single: FitResult, kw: dict) -> FitResult:
 
     offs = _offsets(experiments, kw["offset"], [])
     common = dict(offset=offs, abs_eps=min(default_abs_eps(e) for e in experiments), passive=kw["passive"],
-                  x0_rest=kw["x0_rest"], stream=kw["stream"], priors=single.extra.get("priors"),
+                  x0_rest=_at_rest(single.layout.model, experiments, offs, kw["x0_rest"], []), stream=kw["stream"],
+                  priors=single.extra.get("priors"),
                   bias=bool(kw["bias"]))
     lay = single.layout.rebase(single.params)
     res = output_error_fit(experiments, lay, max_iter=kw["max_iter"], label="single-record structure, all records",
@@ -478,6 +504,7 @@ def _refine_single(experiments, single: FitResult, kw: dict) -> FitResult:
     said = {d.note() for d in decisions}
     notes = [n for n in single.notes if n not in said]
     res.extra["held_given"] = single.extra.get("held_given")
+    res.extra["x0_rest"] = common["x0_rest"]
     return _finish(res, lay, single.stages + res.stages, notes, decisions, offs, kw["hessian"], kw["passive"],
                    time.perf_counter(), experiments, kw["max_iter"], common, kw["stream"])
 
