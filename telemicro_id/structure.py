@@ -595,19 +595,26 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
 FREED_LABEL = "full rate, M2 freed"
 
 
-def _score_f(res: FitResult, offsets) -> tuple[float, float, float, float]:
-    """``(F, threshold, n_eff, step)`` of the score test of the held M2 at ``res``:
+def _score_f(res: FitResult, offsets, name: str = "M2", level: float = F_TEST_LEVEL) -> tuple[float, float, float, float]:
+    """``(F, threshold, n_eff, step)`` of the score test of the held parameter ``name`` at ``res``:
     F = n_eff dc / (c0 - dc), dc = :func:`telemicro_id.identifiability.score_decrease`, against the
-    F-test's threshold; ``step`` the Gauss-Newton step in log M2 (nan: not finite)."""
+    F-test's threshold at ``level``; ``step`` the Gauss-Newton step in log ``name`` (nan: not finite)."""
     from .identifiability import score_decrease
 
     c0 = res.extra["data_cost"]
     n_eff = effective_samples(_residuals(res))
-    dc, step = score_decrease(res, "M2", offsets)
+    thr = float(f_dist.ppf(1.0 - level, 1, max(n_eff - 1.0, 1.0)))
+    dc, step = score_decrease(res, name, offsets)
     if not math.isfinite(dc):
-        return math.nan, math.nan, n_eff, math.nan
-    thr = float(f_dist.ppf(1.0 - F_TEST_LEVEL, 1, max(n_eff - 1.0, 1.0)))
+        return math.nan, thr, n_eff, math.nan
     return n_eff * dc / max(c0 - dc, 1e-300), thr, n_eff, step
+
+
+def _warm_refit(prev: FitResult, lay: ParameterLayout, experiments, common: dict, hessian: str, max_iter: int,
+                label: str) -> FitResult:
+    """A full-rate fit of ``lay`` warm from ``prev``'s trajectories and biases (the re-tests' refits)."""
+    return output_error_fit(experiments, lay, states=[np.asarray(X) for X in prev.states], max_iter=max_iter,
+                            label=label, hessian=hessian, biases=prev.biases or None, **common)
 
 
 #: A held M2 the full-rate records accept is moved by its score's Gauss-Newton step when that step is
@@ -633,10 +640,8 @@ def _stepped_inertia(res: FitResult, experiments, current: ParameterLayout, comm
     if not (math.isfinite(step) and F >= M2_STEP_MIN_F and abs(step) / math.sqrt(F) <= M2_STEP_MAX_STD):
         return res, ""
     m = res.params["M2"] * math.exp(max(-math.log(M2_WALK_FACTOR), min(step, math.log(M2_WALK_FACTOR))))
-    r = output_error_fit(experiments, current.rebase(res.params.replace(M2=m)),
-                         states=[np.asarray(X) for X in res.states], max_iter=min(max_iter, VST_PROFILE_ITER),
-                         label=f"full rate, M2 held at {m:.3g} kg (the score's step)", hessian=hessian,
-                         biases=res.biases or None, **common)
+    r = _warm_refit(res, current.rebase(res.params.replace(M2=m)), experiments, common, hessian,
+                    min(max_iter, VST_PROFILE_ITER), f"full rate, M2 held at {m:.3g} kg (the score's step)")
     stages += r.stages
     if not (r.success and r.extra["data_cost"] < res.extra["data_cost"]):
         return res, (f"; the score's step to M2 = {m:.4g} kg {'ended ' + r.status if not r.success else 'fitted no better'}")
@@ -687,9 +692,10 @@ def retest_held_inertia(res: FitResult, experiments, current: ParameterLayout, c
              f"test F = {F:.3g} against {thr:.3g}")
     if F <= thr:
         tail = dec.detail[len(head):]
-        res, moved = _stepped_inertia(res, experiments, current, common, hessian, max_iter, F, step, stages)
-        if moved.startswith("; moved"):
-            tail = " kg (the records do not determine M2 significantly: a step shows it best, or give --prior M2=MEAN:STD)"
+        stepped, moved = _stepped_inertia(res, experiments, current, common, hessian, max_iter, F, step, stages)
+        if stepped is not res:
+            res, tail = stepped, (" kg (the records do not determine M2 significantly: a step shows it best, or "
+                                  "give --prior M2=MEAN:STD)")
         decisions[k] = Decision("M2", False, f"{head}; {score}{moved}; held at {res.params['M2']:.6g} kg"
                                 + (tail.split(" kg", 1)[1] if " kg" in tail else ""))
         return res, current.rebase(res.params)
@@ -698,10 +704,8 @@ def retest_held_inertia(res: FitResult, experiments, current: ParameterLayout, c
         prev = walk[-1][0]
         for half in (1.0, 0.5):  # a step that does not converge is tried once at half its factor
             m = prev.params["M2"] * M2_WALK_FACTOR ** (way * half)
-            lay = current.rebase(prev.params.replace(M2=m))
-            r = output_error_fit(experiments, lay, states=[np.asarray(X) for X in prev.states],
-                                 max_iter=min(max_iter, VST_PROFILE_ITER), label=f"full rate, M2 held at {m:.3g} kg",
-                                 hessian=hessian, biases=prev.biases or None, **common)
+            r = _warm_refit(prev, current.rebase(prev.params.replace(M2=m)), experiments, common, hessian,
+                            min(max_iter, VST_PROFILE_ITER), f"full rate, M2 held at {m:.3g} kg")
             stages += r.stages
             if r.success:
                 break
@@ -720,8 +724,7 @@ def retest_held_inertia(res: FitResult, experiments, current: ParameterLayout, c
         best = min((a, b), key=lambda r: r.extra["data_cost"])
         lo, hi = sorted((a.params["M2"], b.params["M2"]))
         lay = current.rebase(best.params).release("M2", (lo, hi))
-        alt = output_error_fit(experiments, lay, states=[np.asarray(X) for X in best.states], max_iter=max_iter,
-                               label=FREED_LABEL, hessian=hessian, biases=best.biases or None, **common)
+        alt = _warm_refit(best, lay, experiments, common, hessian, max_iter, FREED_LABEL)
         stages += alt.stages
         if alt.success:
             won, test = _test("M2", best, alt, 1, _extra("M2", alt))
@@ -755,15 +758,6 @@ VST_SCORE_FACTORS = (0.03, 0.1, 0.3, 1.0, 3.0)
 FREED_CURVE_LABEL = "full rate, Stribeck curve freed"
 
 
-def _drop_score(res: FitResult, offsets, v_st: float) -> tuple[float, float]:
-    """``(decrease, step)`` of the score test of a Stribeck drop (Fc below Fs, eq. (6)) with velocity
-    ``v_st`` at the flat answer ``res``: :func:`telemicro_id.identifiability.score_decrease` of log Fc
-    with Fs held, at ``res`` with that v_st (on a flat curve v_st does not act: the same trajectories)."""
-    from .identifiability import score_decrease
-
-    return score_decrease(replace(res, params=res.params.replace(v_st=v_st)), "Fc", offsets)
-
-
 def retest_flat_curve(res: FitResult, experiments, current: ParameterLayout, curve: ParameterLayout,
                       common: dict, hessian: str, max_iter: int, decisions: list, stages: list):
     """The Stribeck curve held flat by the decimated F-test, tested again on the full-rate records at
@@ -780,16 +774,14 @@ def retest_flat_curve(res: FitResult, experiments, current: ParameterLayout, cur
     dec = decisions[k]
     if not ("F = " in dec.detail or "no fit with it free converged" in dec.detail):
         return res, current  # held as not excited: not the F-test's call
-    offs = common["offset"]
-    c0 = res.extra["data_cost"]
-    n_eff = effective_samples(_residuals(res))
     vmax = _record_velocities(experiments)[1]
-    thr = float(f_dist.ppf(1.0 - F_TEST_LEVEL / len(VST_SCORE_FACTORS), 1, max(n_eff - 1.0, 1.0)))
     tests = []
     for f in VST_SCORE_FACTORS:
-        dc, step = _drop_score(res, offs, f * vmax)
-        F = n_eff * dc / max(c0 - dc, 1e-300) if math.isfinite(dc) and step < 0 else 0.0
-        tests.append((F, f * vmax, step))
+        # the score of log Fc with Fs held, at this v_st (on a flat curve v_st does not act: the same
+        # trajectories); only a drop counts (Fc <= Fs, eq. (6))
+        F, thr, n_eff, step = _score_f(replace(res, params=res.params.replace(v_st=f * vmax)), common["offset"],
+                                       "Fc", F_TEST_LEVEL / len(VST_SCORE_FACTORS))
+        tests.append((F if math.isfinite(F) and step < 0 else 0.0, f * vmax, step))
     F, v, step = max(tests)
     head, _, tail = dec.detail.partition("; held flat")
     score = (f"on the full-rate records ({n_eff:.0f} effective samples) the score test of a drop below Fs at "
@@ -804,9 +796,7 @@ def retest_flat_curve(res: FitResult, experiments, current: ParameterLayout, cur
         lay = lay.restrict(["M2"])
     # warm from a converged answer with two columns more: measured 12-22 iterations where the drop is
     # real; 300 (82 s at load 13) where the refit slid to a degenerate curve (v_st -> 1e-7 m/s)
-    alt = output_error_fit(experiments, lay, states=[np.asarray(X) for X in res.states],
-                           max_iter=min(max_iter, 2 * VST_PROFILE_ITER), label=FREED_CURVE_LABEL, hessian=hessian,
-                           biases=res.biases or None, **common)
+    alt = _warm_refit(res, lay, experiments, common, hessian, min(max_iter, 2 * VST_PROFILE_ITER), FREED_CURVE_LABEL)
     stages += alt.stages
     won, test = _test(STRIBECK_GROUP, res, alt, 2, _extra(STRIBECK_GROUP, alt))
     if alt.success and won:
