@@ -111,6 +111,24 @@ def _records(result, offsets) -> list:
             for e, (exp, X, o) in enumerate(zip(result.experiments, result.states, offsets))]
 
 
+def _record_terms(result, offsets, rests) -> list | None:
+    """Per record ``(record, weight, S_theta, S_nuisance)`` at ``result`` for the score and Wald tests:
+    the sensitivities (:func:`record_sensitivities`, ``rests``: whether each record's initial state is
+    held) and the weight 1 / (sigma sqrt(2 N_all)) that puts them in the NLP's misfit units; None when
+    some sensitivity is not finite there."""
+    theta = _log_theta(result)
+    recs = _records(result, offsets)
+    n_all = float(sum(r.N for r in recs))
+    out = []
+    for r, rest in zip(recs, rests):
+        with np.errstate(all="ignore"):
+            St, Sn = record_sensitivities(r, theta, r.offset, rest)
+        if not _finite(St, Sn):
+            return None
+        out.append((r, 1.0 / (r.sigma * math.sqrt(2.0 * n_all)), St, Sn))
+    return out
+
+
 def score_decrease(result, name: str, offsets) -> tuple[float, float]:
     """``(decrease, step)``: the misfit decrease that freeing the held parameter ``name`` would bring at ``result``: the
     Gauss-Newton step of the score (Lagrange-multiplier) test, (r' s_perp)^2 / (s_perp' s_perp), with
@@ -131,17 +149,12 @@ def score_decrease(result, name: str, offsets) -> tuple[float, float]:
         Whether each record's output offset was estimated.
     """
     lay = result.layout
-    theta = _log_theta(result)
     i = result.params.names.index(name)
-    recs = _records(result, offsets)
-    n_all = float(sum(r.N for r in recs))
+    terms = _record_terms(result, offsets, _rest(result))
+    if terms is None:
+        return math.nan, math.nan
     blocks, b, res = [], [], []
-    for r, X, off, rest in zip(recs, result.states, result.offsets, _rest(result)):
-        with np.errstate(all="ignore"):
-            St, Sn = record_sensitivities(r, theta, r.offset, rest)
-        if not _finite(St, Sn):
-            return math.nan, math.nan
-        w = 1.0 / (r.sigma * math.sqrt(2.0 * n_all))
+    for (r, w, St, Sn), X, off in zip(terms, result.states, result.offsets):
         blocks.append((St @ lay.T * w, Sn * w))
         b.append(St[:, i] * w)
         res.append((r.y - np.asarray(X)[0] - off) * w)
@@ -171,17 +184,12 @@ def wald_increase(result, nulls: Sequence[Mapping[str, float]], offsets) -> list
         Whether each record's output offset was estimated.
     """
     lay = result.layout
-    theta = _log_theta(result)
-    recs = _records(result, offsets)
-    n_all = float(sum(r.N for r in recs))
-    sens = []
-    for r in recs:
-        with np.errstate(all="ignore"):
-            St, Sn = record_sensitivities(r, theta, r.offset)
-        if not _finite(St, Sn):
-            return [math.nan] * len(nulls)
-        w = 1.0 / (r.sigma * math.sqrt(2.0 * n_all))
-        sens.append((St @ lay.T * w, Sn * w))
+    # the initial states counted free, as before: the decimated fits this serves carry no extra["x0_rest"]
+    # (estimation.fit sets it on its final result only), so score_decrease counts them free there too
+    terms = _record_terms(result, offsets, [False] * len(result.experiments))
+    if terms is None:
+        return [math.nan] * len(nulls)
+    sens = [(St @ lay.T * w, Sn * w) for _, w, St, Sn in terms]
     out = []
     for null in nulls:
         idx = [lay.column_names.index(n) for n in null]
