@@ -27,7 +27,7 @@ from scipy.signal import butter, filtfilt, savgol_filter
 from .experiments import Experiment
 from .layout import SLAVE_FORCE_SCALE, ParameterLayout
 from .parameters import ParameterSet
-from .records import inputs, smoothing_window
+from .records import decimate, inputs, smoothing_window
 
 __all__ = ["EE_ALPHAS", "EE_RHOS", "EE_VST_FACTORS", "EECandidate", "equation_error_candidates",
            "equation_error_start"]
@@ -40,6 +40,15 @@ EE_RHOS = (1.0, 0.8, 0.6, 0.4, 0.25, 0.1)
 EE_VST_FACTORS = tuple(np.logspace(-1.5, 0.5, 9))
 #: Candidates handed on (the best grid point of each distinct (rho, v_st) cell first).
 EE_CANDIDATES = 4
+#: Most samples of one record the scan reads: a longer record is decimated for it
+#: (:func:`_scan_records`), so that the scan's cost stops growing with the record.  Above the
+#: convergence study's records (2 000 samples at 1 kHz), the bench's 2 s and 10 s loops (2 000 and
+#: 10 000) and the measured piezo-dbo record (8 000): on those the scan is unchanged.  Measured on the
+#: light rig's 30 s loop (30 000 samples at 1 kHz, halved to 15 000 at 500 Hz): the same five grid
+#: points (alpha, Fc/Fs, v_st), their linear coefficients moved (M2 6.1 -> 7.3 kg, Fs 0.4512 -> 0.4498 N;
+#: the truth's M2 is 0.3 kg, the output-error fit finds it), scan 5.2 -> 2.5 s CPU.  Cut to 10 000
+#: (a third) the flat curve's alpha changed; to 2 000 (1/15) the 2nd to 4th cells.
+SCAN_SAMPLES = 15_000
 
 
 @dataclass(frozen=True)
@@ -412,6 +421,12 @@ def _to_params(point, unknown, free, ref: ParameterSet) -> ParameterSet:
     return ref.replace(**out)
 
 
+def _scan_records(experiments: Sequence[Experiment]) -> list[Experiment]:
+    """The records as the scan reads them: one longer than :data:`SCAN_SAMPLES` decimated
+    (:func:`telemicro_id.records.decimate`) by the smallest factor that brings it within them."""
+    return [decimate(e, -(-len(e) // SCAN_SAMPLES)) for e in experiments]
+
+
 def equation_error_candidates(layout: ParameterLayout, experiments: Sequence[Experiment],
                               offsets: Sequence[bool], n: int = EE_CANDIDATES) -> list[EECandidate]:
     """Starts for the slave's free parameters from the equation error of eqs. (5)-(6), best first.
@@ -424,7 +439,8 @@ def equation_error_candidates(layout: ParameterLayout, experiments: Sequence[Exp
     scanned again and alpha refined around the best.  Returns the best point of each of the
     ``n`` best distinct ``(rho, v_st)`` cells, best first (and the best flat curve, rho = 1,
     when it is not among them); empty when no force-scale parameter is fixed (the equation
-    is then homogeneous) or a record is too short.
+    is then homogeneous) or a record is too short.  A record longer than :data:`SCAN_SAMPLES`
+    is scanned decimated (:func:`_scan_records`).
 
     Parameters
     ----------
@@ -443,6 +459,7 @@ def equation_error_candidates(layout: ParameterLayout, experiments: Sequence[Exp
         return []
     if not any(ref[n] > 0 for n in set(SLAVE_FORCE_SCALE) - free):  # only zeros held (K2 = 0)
         return []
+    experiments = _scan_records(experiments)
     fast = _fast(experiments)
     sig = [_signals(e, o, fast) for e, o in zip(experiments, offsets)]
     if any(s is None for s in sig):
