@@ -42,3 +42,18 @@ def test_chunked_scan_gives_the_candidates_of_the_whole_record(monkeypatch):
     for a, b in zip(cands, again):
         assert (a.alpha, a.rho, a.v_st) == (b.alpha, b.rho, b.v_st)
         assert all(abs(a.params[n] / b.params[n] - 1) < 1e-9 for n in a.params.names if a.params[n])
+
+
+def test_a_record_beyond_scan_samples_is_scanned_decimated_and_one_within_as_it_is(monkeypatch):
+    """equation_error.SCAN_SAMPLES: the scan's cost stops growing with the record (the cap scaled down here to a
+    1 s loop at 1 kHz); a record within it is scanned as before, the same object."""
+    loop = decimate(synth_slave_sine(ParameterSet("slave", LIGHT), frequency=1.0, duration=1.0, seed=41), 10)
+    layout = default_layout("slave", paper_parameters("slave"), [loop], fix={"K2": LIGHT["K2"]})
+    assert len(loop) == 1000 and ee._scan_records([loop])[0] is loop     # within the cap (15 000): untouched
+    monkeypatch.setattr(ee, "SCAN_SAMPLES", 400)                             # 1 000 samples: decimated by 3
+    (scanned,) = ee._scan_records([loop])
+    assert len(scanned) == 333 and scanned.sample_time == 3 * loop.sample_time
+    capped = ee.equation_error_candidates(layout, [loop], [False])
+    monkeypatch.setattr(ee, "SCAN_SAMPLES", 10 ** 9)
+    assert [(c.alpha, c.rho, c.v_st, c.residual) for c in capped] == \
+        [(c.alpha, c.rho, c.v_st, c.residual) for c in ee.equation_error_candidates(layout, [scanned], [False])]
