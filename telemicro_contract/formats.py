@@ -29,7 +29,7 @@ from typing import Mapping
 __all__ = [
     "TIME", "VOLTAGE", "ANGLE", "POSITION", "REFERENCE", "FORCE",
     "KindSpec", "KINDS", "TIME_TOLERANCE",
-    "LogColumn", "LOG_COLUMNS", "LOG_KIND", "LOG_PREFIXES", "log_units",
+    "LogColumn", "LOG_COLUMNS", "LOG_KIND", "LOG_SOURCE", "LOG_PREFIXES", "log_units",
     "UNITS", "SI_UNITS", "COLUMN_QUANTITY", "SIDECAR_COLUMNS", "SIDECAR_UNITS", "ColumnSource",
     "resolve_columns", "unit_factor", "unit_in_name", "PLAUSIBLE",
 ]
@@ -116,6 +116,10 @@ LOG_COLUMNS = (
 )
 #: The experiment kind of a log (a closed-loop slave record).
 LOG_KIND = "slave_response"
+#: The sidecar's ``source`` of a log: its writer ends every row, so a last row without an end of line
+#: was cut by a crash, however many fields it has (a value cut inside its ``%.17g`` digits is still a
+#: number, but a wrong one).
+LOG_SOURCE = "telemicro_rt"
 #: Prefixes of the columns after the fixed ones: extra commands, controller state, diagnostics.
 LOG_PREFIXES = ("cmd_", "state_", "diag_")
 

@@ -33,9 +33,9 @@ from typing import Mapping
 import numpy as np
 
 from telemicro_contract.errors import InputError, TelemicroWarning
-from telemicro_contract.formats import (ANGLE, COLUMN_QUANTITY, FORCE, KINDS, PLAUSIBLE, POSITION, REFERENCE,
-                                        SI_UNITS, SIDECAR_COLUMNS, SIDECAR_UNITS, TIME, TIME_TOLERANCE, UNITS,
-                                        VOLTAGE, ColumnSource, KindSpec, resolve_columns, unit_in_name)
+from telemicro_contract.formats import (ANGLE, COLUMN_QUANTITY, FORCE, KINDS, LOG_SOURCE, PLAUSIBLE, POSITION,
+                                        REFERENCE, SI_UNITS, SIDECAR_COLUMNS, SIDECAR_UNITS, TIME, TIME_TOLERANCE,
+                                        UNITS, VOLTAGE, ColumnSource, KindSpec, resolve_columns, unit_in_name)
 from telemicro_contract.io import Outputs, atomic_write, read_text
 
 from .readers import read_csv, read_mat
@@ -438,9 +438,9 @@ def load_experiment(path: str | Path, *, columns: Mapping[str, str] | None = Non
     if not path.is_file():
         raise ExperimentError(f"{path}: no such experiment file")
     if path.suffix == ".csv":
-        cols = read_csv(path, ExperimentError)
         sidecar = path.with_suffix(".json")
         meta = _read_json(sidecar) if sidecar.is_file() or kind is None else {}
+        cols = read_csv(path, ExperimentError, rows_ended=meta.get("source") == LOG_SOURCE)
     elif path.suffix == ".mat":
         cols, meta = _read_mat(path)
     else:

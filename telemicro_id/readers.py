@@ -8,7 +8,9 @@ to ours and the units to SI (the sidecar's ``"columns"`` / ``"units"``,
 * CSV: a header row and numbers, comma-separated (a UTF-8 byte-order mark is fine).  The body is
   parsed from disk by :func:`numpy.loadtxt` in one call; only when that fails is the file read
   again as text, row by row, to name the row, the column and the cell.  A last row cut by a writer that stopped
-  mid-row (no end of line, fewer fields) is dropped with a warning.
+  mid-row (no end of line, fewer fields) is dropped with a warning; so is any last row without an end
+  of line in a file whose writer ends every row (``rows_ended``: the C loop's log), however many
+  fields it has.
 * MATLAB ``.mat``: variables named like the columns (``time``, ``voltage``, ``position`` ...,
   ``kind``, ``sample_time``), or one struct holding them (``save x.mat exp``), or iddata-style
   ``y``, ``u``, ``Ts`` (also as ``OutputData``, ``InputData``, ``Tstart``, ``TimeUnit``,
@@ -39,7 +41,7 @@ def _err(error: type, path, msg: str):
 
 # ---------------------------------------------------------------------------------------- CSV
 
-def read_csv(path: str | Path, error: type) -> dict[str, np.ndarray]:
+def read_csv(path: str | Path, error: type, *, rows_ended: bool = False) -> dict[str, np.ndarray]:
     """The columns of a CSV file with a header row, by the header's names.
 
     The usual file (UTF-8, every row ended) is parsed straight from disk by one
@@ -52,6 +54,11 @@ def read_csv(path: str | Path, error: type) -> dict[str, np.ndarray]:
         The file.
     error : type
         The :class:`~telemicro_contract.errors.InputError` subclass to raise.
+    rows_ended : bool
+        The file's writer ends every row (the C loop's log, whose sidecar names
+        :data:`~telemicro_contract.formats.LOG_SOURCE`): a last row without an end of line was cut
+        and is dropped even when it has all its fields (a value cut inside its digits is still a
+        number).  Otherwise such a row is kept when it is complete (a hand-written file).
 
     Returns
     -------
@@ -79,7 +86,7 @@ def read_csv(path: str | Path, error: type) -> dict[str, np.ndarray]:
                 return {h: data[:, j] for j, h in enumerate(header)}
         except (ValueError, UserWarning, UnicodeDecodeError):
             pass
-    return _read_csv_text(path, error)
+    return _read_csv_text(path, error, rows_ended)
 
 
 def _header(path: Path, line: str, error: type) -> list[str] | None:
@@ -94,14 +101,14 @@ def _header(path: Path, line: str, error: type) -> list[str] | None:
     return header
 
 
-def _read_csv_text(path: Path, error: type) -> dict[str, np.ndarray]:
+def _read_csv_text(path: Path, error: type, rows_ended: bool) -> dict[str, np.ndarray]:
     """The slow path: the whole text, a cut last row dropped, every bad cell named."""
     text = read_text(path, error, "CSV file")
     if not text.strip():
         raise _err(error, path, "file is empty: expected a header row 'time,voltage,...' and samples")
     first, _, body = text.partition("\n")
     header = _header(path, first, error)
-    body = _drop_cut_row(path, body, len(header))
+    body = _drop_cut_row(path, body, len(header), rows_ended)
     if not body.strip():
         raise _err(error, path, f"no samples after the header row {header}")
     try:
@@ -116,7 +123,7 @@ def _read_csv_text(path: Path, error: type) -> dict[str, np.ndarray]:
     return {h: data[:, j] for j, h in enumerate(header)}
 
 
-def _drop_cut_row(path: Path, body: str, width: int) -> str:
+def _drop_cut_row(path: Path, body: str, width: int, rows_ended: bool) -> str:
     """``body`` without a last row that a writer stopped in the middle of (no end of line)."""
     if not body or body.endswith("\n"):
         return body
@@ -127,11 +134,11 @@ def _drop_cut_row(path: Path, body: str, width: int) -> str:
         complete = len(cells) == width
     except ValueError:
         complete = False
-    if complete or not last.strip():
+    if (complete and not rows_ended) or not last.strip():
         return body
     rows = head.count("\n") + (2 if head else 1) + 1
-    warnings.warn(f"{path}: the last row ({rows}) is cut ({len(cells)} of {width} fields, no end of line): "
-                  "dropped", stacklevel=4)
+    why = "its writer ends every row" if complete else f"{len(cells)} of {width} fields"
+    warnings.warn(f"{path}: the last row ({rows}) is cut ({why}, no end of line): dropped", stacklevel=4)
     return head + "\n" if head else ""
 
 
@@ -167,6 +174,11 @@ def read_mat(path: str | Path, error: type) -> tuple[dict[str, np.ndarray], dict
         The file (v4-v7 or v7.3).
     error : type
         The :class:`~telemicro_contract.errors.InputError` subclass to raise.
+    rows_ended : bool
+        The file's writer ends every row (the C loop's log, whose sidecar names
+        :data:`~telemicro_contract.formats.LOG_SOURCE`): a last row without an end of line was cut
+        and is dropped even when it has all its fields (a value cut inside its digits is still a
+        number).  Otherwise such a row is kept when it is complete (a hand-written file).
 
     Returns
     -------

@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from telemicro_contract.formats import LOG_COLUMNS, LOG_KIND, log_units
+from telemicro_contract.formats import LOG_COLUMNS, LOG_KIND, LOG_SOURCE, log_units
 from telemicro_contract.io import atomic_write
 from telemicro_contract.packets import TUNE_STATUS, TUNE_TYPES, TUNING
 from telemicro_contract.signals import CMD_NAMES, MEAS_NAMES, N_CMD_RIG, OUT_NAMES
@@ -68,6 +68,7 @@ def contract_header() -> str:
         "enum { " + ", ".join(f"{c.c_id} = {k}" for k, c in enumerate(LOG_COLUMNS)) + f", COL_STATE = {len(LOG_COLUMNS)} }};",
         f"#define TM_LOG_COLUMNS {_names(c.name for c in LOG_COLUMNS)}",
         f"#define TM_LOG_KIND {_str(LOG_KIND)}",
+        f"#define TM_LOG_SOURCE {_str(LOG_SOURCE)}",
         f"#define TM_LOG_UNITS_JSON {_str(json.dumps(log_units()))}",
         "",
         "/* The online-tuning packet (packets.TUNING, TUNE_TYPES, TUNE_STATUS). */",

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from telemicro_contract.formats import LOG_SOURCE
 from telemicro_id.experiments import load_experiment
 from telemicro_runtime.run import EXIT_SAFE_STATE, run, run_command
 
@@ -66,7 +67,20 @@ def test_a_row_cut_by_a_crash_is_dropped_with_a_warning(built, tmp_path):
                                          r"dropped"):
         exp = load_experiment(log)
     assert len(exp) == 99
-    log.write_text(text[:-1])  # complete, only the last end of line missing (a hand-written file): kept
+    # cut inside its last value (%.17g digits, here a long one): every field is there and is a
+    # number, a shorter, wrong one
+    head, _, last = text.rstrip("\n").rpartition("\n")
+    cells = last.split(",")
+    log.write_text(head + "\n" + ",".join(cells[:-1] + ["0.12345678901234567"[:6]]))
+    with pytest.warns(UserWarning, match=r"the last row \(101\) is cut \(its writer ends every row, no end of line\)"):
+        exp = load_experiment(log)
+    assert len(exp) == 99
+    # the same file without the log's sidecar (a hand-written file whose last end of line is missing): kept
+    sidecar = json.loads(log.with_suffix(".json").read_text())
+    assert sidecar["source"] == LOG_SOURCE
+    del sidecar["source"]
+    log.with_suffix(".json").write_text(json.dumps(sidecar))
+    log.write_text(text[:-1])
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert len(load_experiment(log)) == 100

@@ -169,7 +169,7 @@ int tm_sidecar_write(const char *csv_path, const tm_run *x, int final)
     if (ok) {
         fputs("{\n  \"kind\": \"" TM_LOG_KIND "\",\n  ", f);
         key_num(f, "sample_time", tm_sample_time, ",\n");
-        fputs("  \"source\": \"telemicro_rt\",\n  \"notes\": \"closed-loop run: voltage and position are the "
+        fputs("  \"source\": \"" TM_LOG_SOURCE "\",\n  \"notes\": \"closed-loop run: voltage and position are the "
               "slave's; theta, F1, master_voltage the master's; T1, T2, state_*, diag_* the controller's\",\n",
               f);
         fputs("  \"units\": " TM_LOG_UNITS_JSON ",\n", f);
