@@ -13,8 +13,11 @@ For each truth of ``benchmarks/bench_convergence.py`` (its seed-0 draws) and its
   **tuned** as a demanding user would (:class:`TunedBaseline`): ``xtol = ftol = gtol = 1e-12``
   (scipy's 1e-8 stopped it on ``xtol`` above our misfit), and when it stops anyway above our
   misfit, a restart from its own answer, all legs in one budget; it stops once it reaches our
-  misfit, on the budget, or when a restart does not descend.  ``--baseline default`` runs
-  bench_fit's tuning unchanged (:class:`CpuBudgetBaseline`: one run, scipy's tolerances).
+  misfit, on the budget, or when a restart does not descend (``--baseline tuned``); and by default
+  **multi-started** (:class:`MultiStartBaseline`): where the tuned one would stop at a stationary
+  point of its rough LSODA objective, it restarts from points drawn around its best one until it
+  reaches our misfit or spends its budget, so that every run is decided.  ``--baseline default``
+  runs bench_fit's tuning unchanged (:class:`CpuBudgetBaseline`: one run, scipy's tolerances).
 
 Scored as ``bench_fit`` does: the 3 Hz validation NRMSE of both (the study's record, its own
 noise seed) against the floor (the truth's own NRMSE there), and **like for like**: the
@@ -31,10 +34,10 @@ factor gives a larger lower bound).  A baseline that stops on its own tests befo
 without reaching our misfit is counted apart: ours is strictly better there, and the ratio of
 the times is below 10.  (The tuned baseline's restarts leave it only two such stops: the budget,
 or a restart from its answer that does not lower its misfit -- a stationary point of its own
-objective above ours.)
+objective above ours.  The multi-started one has only the budget and our misfit.)
 
     nice -n 10 .venv/bin/python benchmarks/bench_scipy_study.py [--truths 0-5] [--starts ee,paper]
-        [--budget-factor 12] [--budget 600] [--baseline tuned|default] [--rtol 1e-6] [--json OUT.json]
+        [--budget-factor 12] [--budget 600] [--baseline multistart|tuned|default] [--rtol 1e-6] [--json OUT.json]
 """
 from __future__ import annotations
 
@@ -51,7 +54,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_convergence import records, stribeck_truth, val_nrmse, validation_record  # noqa: E402
-from bench_fit import Baseline, _Budget, baseline_start, load, ours, reached  # noqa: E402
+from bench_fit import BASE_COLUMNS, Baseline, _Budget, baseline_start, load, ours, reached  # noqa: E402
+from telemicro_id.parameters import ParameterSet  # noqa: E402
 
 
 #: The issue's target: >= 10x faster at equal or better validation NRMSE.
@@ -137,6 +141,57 @@ class TunedBaseline(CpuBudgetBaseline):
                 "legs": len(legs), "trace": trace}
 
 
+#: The multi-start baseline's spread around its best point: natural-log standard deviation of each
+#: log-factor of a perturbed start (x/÷ 1.65 at 1 sigma).
+SPREAD = 0.5
+
+
+class MultiStartBaseline(TunedBaseline):
+    """:class:`TunedBaseline` that spends its whole budget: where the tuned one ends **stationary** (a
+    restart from its answer does not descend: a point of its own, rough, objective above ours), it
+    restarts from a point drawn around its best one (each log-factor ``N(0, SPREAD)``, from ``rng``:
+    deterministic), as a user would multi-start a local solver.  After a leg that lowers its best
+    misfit it restarts from that leg's answer, after one that does not from a new draw around the
+    best.  It stops only when it reaches ``target`` or when the budget is spent, so every run is
+    decided: a ratio at equal misfit, or a lower bound at the budget."""
+
+    def __init__(self, recs, start, cpu_budget: float, target: float, rng: np.random.Generator,
+                 tol: dict | None = None):
+        super().__init__(recs, start, cpu_budget, target, tol)
+        self.rng, self.draws = rng, 0
+
+    def drawn(self, p: ParameterSet) -> ParameterSet:
+        """A start drawn around ``p``, inside the baseline's physical bounds (Fc <= Fs, v_st's box)."""
+        self.start, self.ratio0 = p, min(p["Fc"] / p["Fs"], 1.0)
+        q = self.params(self.rng.normal(0.0, SPREAD, len(BASE_COLUMNS)))
+        self.draws += 1
+        return q.replace(Fc=min(q["Fc"], q["Fs"]), v_st=float(np.clip(q["v_st"], *self.v_bounds)))
+
+    def run(self) -> dict:
+        self.cpu0, w0 = time.process_time(), time.perf_counter()
+        trace, legs, best, best_p = [], [], math.inf, self.start
+        while True:
+            b = self.leg()
+            legs.append(b["status"])
+            dw, dc = self.t0 - w0, self.c0 - self.cpu0  # this leg's clocks started late by these
+            trace += [(w + dw, c + dc, m) for w, c, m in b["trace"] if m < best]
+            leg_best = min([math.inf] + [m for _, _, m in b["trace"]])
+            improved = leg_best < best * (1 - DESCENT)
+            if leg_best < best:
+                best, best_p = leg_best, b["params"]  # the leg's best point (least_squares' answer or, on a
+                # stop by the budget or at the target, the best point it evaluated)
+            if self.reached_target or b["status"].startswith("CPU budget"):
+                break
+            self.start = b["params"] if improved else self.drawn(best_p)
+            self.ratio0 = min(self.start["Fc"] / self.start["Fs"], 1.0)
+        status = "reached our misfit (stopped there)" if self.reached_target else b["status"]
+        return {"params": best_p, "seconds": time.perf_counter() - w0, "cpu_s": time.process_time() - self.cpu0,
+                "simulations": self.sims,
+                "status": f"{status}; {len(legs)} leg(s), {self.draws} from drawn starts: "
+                          + ", ".join(f"{n}x {m}" for m, n in Counter(legs).items()),
+                "legs": len(legs), "trace": trace}
+
+
 def parse_truths(text: str) -> list[int]:
     """``"0-5"`` or ``"0,3,4"`` -> the truth indices."""
     out = []
@@ -168,10 +223,11 @@ def meets(kind: str, ratio: float, ours_nrmse: float, bl_nrmse: float) -> bool:
     return ratio >= SPEEDUP_TARGET and (kind == "reached" or ours_nrmse <= bl_nrmse)
 
 
-def one_truth(i: int, truth, starts: list[str], factor: float, cap: float, tuned: bool = True,
+def one_truth(i: int, truth, starts: list[str], factor: float, cap: float, kind: str = "multistart",
               rtol: float = Baseline.rtol) -> dict:
     """Ours (warm) and the baseline from each start on truth ``i``'s loop case: the numbers of its rows
-    (``tuned``: :class:`TunedBaseline`, else bench_fit's tuning unchanged; ``rtol``: LSODA's)."""
+    (``kind``: "multistart" :class:`MultiStartBaseline`, "tuned" :class:`TunedBaseline`, "default"
+    bench_fit's tuning unchanged; ``rtol``: LSODA's)."""
     seed = 100 + 10 * i  # the study's seeds (bench_convergence.main)
     recs = records(truth, "loop", 2.0, 0.2, seed)
     val = validation_record(truth, seed)
@@ -182,9 +238,14 @@ def one_truth(i: int, truth, starts: list[str], factor: float, cap: float, tuned
     row = {"truth": i, "ours_s": wall, "ours_cpu_s": cpu, "ours_status": res.status, "ours_iterations": res.iterations,
            "ours_nrmse": val_nrmse(res.params, val), "floor": floor, "load": os.getloadavg(),
            "baselines": {}}
-    for which in starts:
+    for n, which in enumerate(starts):
         start, budget = baseline_start(truth, recs, which), min(cap, factor * cpu)
-        bl = TunedBaseline(recs, start, budget, math.inf) if tuned else CpuBudgetBaseline(recs, start, budget)
+        if kind == "multistart":
+            bl = MultiStartBaseline(recs, start, budget, math.inf, np.random.default_rng(1000 + 10 * i + n))
+        elif kind == "tuned":
+            bl = TunedBaseline(recs, start, budget, math.inf)
+        else:
+            bl = CpuBudgetBaseline(recs, start, budget)
         bl.rtol = rtol
         mine = bl.misfit(res.params)
         bl.target, bl.sims = EQUAL * mine, 0
@@ -235,9 +296,10 @@ def main(argv=None) -> int:
     ap.add_argument("--budget-factor", type=float, default=12.0,
                     help="CPU budget of one baseline run in multiples of our CPU on that truth (>= 10 decides the target)")
     ap.add_argument("--budget", type=float, default=600.0, help="cap of that budget [CPU s]")
-    ap.add_argument("--baseline", choices=("tuned", "default"), default="tuned",
-                    help="tuned: tolerances 1e-12 and restarts from its own answer (TunedBaseline); "
-                         "default: bench_fit's tuning unchanged (scipy's tolerances, one run)")
+    ap.add_argument("--baseline", choices=("multistart", "tuned", "default"), default="multistart",
+                    help="multistart: tuned, and restarts drawn around its best point until it reaches our misfit "
+                         "or spends its budget (MultiStartBaseline); tuned: tolerances 1e-12 and restarts from its "
+                         "own answer (TunedBaseline); default: bench_fit's tuning unchanged (scipy's tolerances, one run)")
     ap.add_argument("--rtol", type=float, default=Baseline.rtol,
                     help=f"the baseline's LSODA relative tolerance (bench_fit's: {Baseline.rtol:g})")
     ap.add_argument("--json", help="write the rows to this file")
@@ -258,7 +320,7 @@ def main(argv=None) -> int:
     print(f"start {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())}: {load()}; baseline {ns.baseline}, LSODA rtol {ns.rtol:g}", flush=True)
     rows = []
     for i in idx:
-        rows.append(one_truth(i, truths[i], starts, ns.budget_factor, ns.budget, ns.baseline == "tuned", ns.rtol))
+        rows.append(one_truth(i, truths[i], starts, ns.budget_factor, ns.budget, ns.baseline, ns.rtol))
         print_row(rows[-1])
     print("\nsummary (issue 16, item 7: >= 10x faster than the SciPy baseline at equal or better validation NRMSE):")
     for line in summary(rows, starts):

@@ -104,3 +104,25 @@ def test_tuned_baseline_stops_once_it_reaches_the_target(truth3, short_loop):
     assert b["status"].startswith("reached our misfit"), b["status"]
     assert b["trace"][-1][2] <= target < b["trace"][0][2]
     assert math.isclose(bl.misfit(b["params"]), b["trace"][-1][2], rel_tol=1e-6)
+
+
+def test_the_multistart_baselines_drawn_starts_are_deterministic_physical_and_spread(truth3):
+    """Where the tuned baseline ends stationary, the multi-started one draws its next start around its
+    best point: the same draws for the same seed, Fc <= Fs (eq. (6)) and v_st inside its box, each
+    log-factor spread by SPREAD (0.5) -- the Fc/Fs factor one-sided where the best point sits at Fc = Fs."""
+    from bench_convergence import records
+    from bench_fit import baseline_start
+
+    recs = records(truth3, "loop", 0.05, 0.2, 130)
+    start = baseline_start(truth3, recs, "paper")
+    draws = []
+    for seed in (5, 5, 6):
+        bl = bench_scipy_study.MultiStartBaseline(recs, start, 1.0, math.inf, np.random.default_rng(seed))
+        draws.append([bl.drawn(start) for _ in range(200)])
+    assert [list(d.vector()) for d in draws[0]] == [list(d.vector()) for d in draws[1]]
+    assert list(draws[0][0].vector()) != list(draws[2][0].vector())
+    lo, hi = bl.v_bounds
+    for d in draws[0]:
+        assert 0 < d["Fc"] <= d["Fs"] and lo <= d["v_st"] <= hi and all(v > 0 for v in d.values())
+    m2 = np.log([d["M2"] / start["M2"] for d in draws[0]])
+    assert abs(np.mean(m2)) < 0.1 and 0.4 < np.std(m2) < 0.6  # N(0, 0.5) in log M2
