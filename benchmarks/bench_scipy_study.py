@@ -5,7 +5,8 @@ For each truth of ``benchmarks/bench_convergence.py`` (its seed-0 draws) and its
 
 * **ours**: ``fit(records, "slave", paper, fix={"K2": truth K2})``, exactly as the study calls it
   (``bench_fit.ours``), run once untimed first (kernels compiled or loaded from the cache), then
-  timed: wall and CPU seconds (``time.process_time``), IPOPT iterations;
+  timed ``OURS_REPEATS`` times before the baselines and once after each: the median of those CPU
+  seconds (``time.process_time``; one run's varies by +-25 % with the load), wall, IPOPT iterations;
 * **the baseline** of ``benchmarks/bench_fit.py`` (``least_squares`` over ``solve_ivp``), from
   ``ee`` (our equation-error estimate: the local solvers compared from one data-based point) and
   from ``paper`` (the paper's values, as ours starts), stopped by a **CPU-time budget** (the
@@ -107,7 +108,7 @@ class TunedBaseline(CpuBudgetBaseline):
 
     def __init__(self, recs, start, cpu_budget: float, target: float, tol: dict | None = None):
         super().__init__(recs, start, cpu_budget, TIGHT if tol is None else tol)
-        self.target, self.reached_target = target, False
+        self.target, self.reached_target, self.draws = target, False, 0
 
     def residual(self, s) -> np.ndarray:
         r = super().residual(s)
@@ -116,28 +117,36 @@ class TunedBaseline(CpuBudgetBaseline):
             raise _Budget  # stop here: the point that reached the target is the best point kept
         return r
 
+    def drawn_start(self, best: ParameterSet) -> ParameterSet | None:
+        """The start after a leg that did not lower the misfit: none (the tuned baseline stops there,
+        stationary)."""
+        return None
+
     def run(self) -> dict:
         self.cpu0, w0 = time.process_time(), time.perf_counter()
-        trace, legs, best = [], [], math.inf
+        trace, legs, best, best_p = [], [], math.inf, self.start
         while True:
             b = self.leg()
             legs.append(b["status"])
             dw, dc = self.t0 - w0, self.c0 - self.cpu0  # this leg's clocks started late by these
             trace += [(w + dw, c + dc, m) for w, c, m in b["trace"] if m < best]
-            last, best = best, min([best] + [m for _, _, m in b["trace"]])
-            if self.reached_target or b["status"].startswith("CPU budget") or not best < last * (1 - DESCENT):
+            leg_best = min([math.inf] + [m for _, _, m in b["trace"]])
+            improved = leg_best < best * (1 - DESCENT)
+            if leg_best < best:  # the leg's best point: least_squares' answer, or where the budget/target stopped it
+                best, best_p = leg_best, b["params"]
+            if self.reached_target or b["status"].startswith("CPU budget"):
+                status = "reached our misfit (stopped there)" if self.reached_target else b["status"]
                 break
-            self.start = b["params"]  # restart from its own answer
-            self.ratio0 = min(self.start["Fc"] / self.start["Fs"], 1.0)
-        if self.reached_target:
-            status = "reached our misfit (stopped there)"
-        elif b["status"].startswith("CPU budget"):
-            status = b["status"]
-        else:
-            status = "stationary: a restart from its answer did not lower the misfit"
-        return {"params": b["params"], "seconds": time.perf_counter() - w0, "cpu_s": time.process_time() - self.cpu0,
+            start = b["params"] if improved else self.drawn_start(best_p)  # from its own answer, or a draw
+            if start is None:
+                status = "stationary: a restart from its answer did not lower the misfit"
+                break
+            self.start, self.ratio0 = start, min(start["Fc"] / start["Fs"], 1.0)
+        draws = self.draws
+        return {"params": best_p, "seconds": time.perf_counter() - w0, "cpu_s": time.process_time() - self.cpu0,
                 "simulations": self.sims,
-                "status": f"{status}; {len(legs)} leg(s): " + ", ".join(f"{n}x {m}" for m, n in Counter(legs).items()),
+                "status": f"{status}; {len(legs)} leg(s)" + (f", {draws} from drawn starts" if draws else "") + ": "
+                          + ", ".join(f"{n}x {m}" for m, n in Counter(legs).items()),
                 "legs": len(legs), "trace": trace}
 
 
@@ -158,38 +167,20 @@ class MultiStartBaseline(TunedBaseline):
     def __init__(self, recs, start, cpu_budget: float, target: float, rng: np.random.Generator,
                  tol: dict | None = None):
         super().__init__(recs, start, cpu_budget, target, tol)
-        self.rng, self.draws = rng, 0
+        self.rng = rng
 
-    def drawn(self, p: ParameterSet) -> ParameterSet:
-        """A start drawn around ``p``, inside the baseline's physical bounds (Fc <= Fs, v_st's box)."""
-        self.start, self.ratio0 = p, min(p["Fc"] / p["Fs"], 1.0)
+    def drawn_start(self, best: ParameterSet) -> ParameterSet:
+        """A start drawn around ``best``, inside the baseline's physical bounds (Fc <= Fs, v_st's box)."""
+        self.start, self.ratio0 = best, min(best["Fc"] / best["Fs"], 1.0)
         q = self.params(self.rng.normal(0.0, SPREAD, len(BASE_COLUMNS)))
         self.draws += 1
         return q.replace(Fc=min(q["Fc"], q["Fs"]), v_st=float(np.clip(q["v_st"], *self.v_bounds)))
 
-    def run(self) -> dict:
-        self.cpu0, w0 = time.process_time(), time.perf_counter()
-        trace, legs, best, best_p = [], [], math.inf, self.start
-        while True:
-            b = self.leg()
-            legs.append(b["status"])
-            dw, dc = self.t0 - w0, self.c0 - self.cpu0  # this leg's clocks started late by these
-            trace += [(w + dw, c + dc, m) for w, c, m in b["trace"] if m < best]
-            leg_best = min([math.inf] + [m for _, _, m in b["trace"]])
-            improved = leg_best < best * (1 - DESCENT)
-            if leg_best < best:
-                best, best_p = leg_best, b["params"]  # the leg's best point (least_squares' answer or, on a
-                # stop by the budget or at the target, the best point it evaluated)
-            if self.reached_target or b["status"].startswith("CPU budget"):
-                break
-            self.start = b["params"] if improved else self.drawn(best_p)
-            self.ratio0 = min(self.start["Fc"] / self.start["Fs"], 1.0)
-        status = "reached our misfit (stopped there)" if self.reached_target else b["status"]
-        return {"params": best_p, "seconds": time.perf_counter() - w0, "cpu_s": time.process_time() - self.cpu0,
-                "simulations": self.sims,
-                "status": f"{status}; {len(legs)} leg(s), {self.draws} from drawn starts: "
-                          + ", ".join(f"{n}x {m}" for m, n in Counter(legs).items()),
-                "legs": len(legs), "trace": trace}
+
+#: Timed runs of ours before the baselines (after one untimed warm-up); one more runs after each
+#: baseline.  Its CPU seconds at one moment vary by +-25 % with the shared machine's load (truth 11:
+#: 2.49 s and 3.65 s for the same 38 iterations), so the ratios use the median of them all.
+OURS_REPEATS = 3
 
 
 def parse_truths(text: str) -> list[int]:
@@ -233,9 +224,12 @@ def one_truth(i: int, truth, starts: list[str], factor: float, cap: float, kind:
     val = validation_record(truth, seed)
     floor = val_nrmse(truth, val)
     ours(recs, truth)  # warm
-    res, wall = ours(recs, truth)
-    cpu = res.extra["cpu_s"]
-    row = {"truth": i, "ours_s": wall, "ours_cpu_s": cpu, "ours_status": res.status, "ours_iterations": res.iterations,
+    timed = [ours(recs, truth) for _ in range(OURS_REPEATS)]
+    res, wall = timed[0]
+    cpus = [r.extra["cpu_s"] for r, _ in timed]
+    cpu = float(np.median(cpus))  # sets the budget; the verdicts use the median with the runs after
+    row = {"truth": i, "ours_s": float(np.median([w for _, w in timed])), "ours_cpu_runs": cpus,
+           "ours_status": res.status, "ours_iterations": res.iterations,
            "ours_nrmse": val_nrmse(res.params, val), "floor": floor, "load": os.getloadavg(),
            "baselines": {}}
     for n, which in enumerate(starts):
@@ -256,14 +250,19 @@ def one_truth(i: int, truth, starts: list[str], factor: float, cap: float, kind:
              "misfit_at_ours": mine, "budget_cpu_s": bl.cpu_budget, "load": os.getloadavg(),
              "reached_ours_s": None if at is None else at[0], "reached_ours_cpu_s": None if at is None else at[1],
              "legs": b.get("legs", 1)}
-        d["kind"], d["ratio"], d["text"] = verdict(cpu, d)
-        d["meets"] = meets(d["kind"], d["ratio"], row["ours_nrmse"], d["nrmse"])
         row["baselines"][which] = d
+        row["ours_cpu_runs"].append(ours(recs, truth)[0].extra["cpu_s"])  # ours again, at the load of just now
+    row["ours_cpu_s"] = float(np.median(row["ours_cpu_runs"]))
+    for d in row["baselines"].values():
+        d["kind"], d["ratio"], d["text"] = verdict(row["ours_cpu_s"], d)
+        d["meets"] = meets(d["kind"], d["ratio"], row["ours_nrmse"], d["nrmse"])
     return row
 
 
 def print_row(r: dict) -> None:
-    print(f"truth {r['truth']}: ours {r['ours_cpu_s']:.2f} s CPU / {r['ours_s']:.2f} s wall, {r['ours_iterations']} it., "
+    runs = ", ".join(f"{c:.2f}" for c in r["ours_cpu_runs"])
+    print(f"truth {r['truth']}: ours {r['ours_cpu_s']:.2f} s CPU (median of {runs}) / {r['ours_s']:.2f} s wall, "
+          f"{r['ours_iterations']} it., "
           f"{r['ours_status']}; val NRMSE {100 * r['ours_nrmse']:.4f} % (floor {100 * r['floor']:.4f} %, "
           f"{r['ours_nrmse'] / r['floor']:.2f}x)", flush=True)
     for which, d in r["baselines"].items():

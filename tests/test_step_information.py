@@ -118,7 +118,7 @@ def test_the_multistart_baselines_drawn_starts_are_deterministic_physical_and_sp
     draws = []
     for seed in (5, 5, 6):
         bl = bench_scipy_study.MultiStartBaseline(recs, start, 1.0, math.inf, np.random.default_rng(seed))
-        draws.append([bl.drawn(start) for _ in range(200)])
+        draws.append([bl.drawn_start(start) for _ in range(200)])
     assert [list(d.vector()) for d in draws[0]] == [list(d.vector()) for d in draws[1]]
     assert list(draws[0][0].vector()) != list(draws[2][0].vector())
     lo, hi = bl.v_bounds
