@@ -6,7 +6,7 @@ For each truth of ``benchmarks/bench_convergence.py`` (its seed-0 draws) and its
 * **ours**: ``fit(records, "slave", paper, fix={"K2": truth K2})``, exactly as the study calls it
   (``bench_fit.ours``), run once untimed first (kernels compiled or loaded from the cache), then
   timed ``OURS_REPEATS`` times before the baselines and once after each: the median of those CPU
-  seconds (``time.process_time``; one run's varies by +-25 % with the load), wall, IPOPT iterations;
+  seconds (``time.process_time``; one run's varies by +-13 % with the load), wall, IPOPT iterations;
 * **the baseline** of ``benchmarks/bench_fit.py`` (``least_squares`` over ``solve_ivp``), from
   ``ee`` (our equation-error estimate: the local solvers compared from one data-based point) and
   from ``paper`` (the paper's values, as ours starts), stopped by a **CPU-time budget** (the
@@ -178,8 +178,8 @@ class MultiStartBaseline(TunedBaseline):
 
 
 #: Timed runs of ours before the baselines (after one untimed warm-up); one more runs after each
-#: baseline.  Its CPU seconds at one moment vary by +-25 % with the shared machine's load (truth 11:
-#: 2.49 s and 3.65 s for the same 38 iterations), so the ratios use the median of them all.
+#: baseline.  Its CPU seconds vary with the shared machine's load (truth 11 at load 6-9: 3.41 to 4.40 s
+#: for the same 38 iterations within one run), so the ratios use the median of them all.
 OURS_REPEATS = 3
 
 
