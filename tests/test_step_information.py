@@ -82,12 +82,14 @@ def test_tuned_baseline_restarts_from_its_answer_within_one_cpu_budget(truth3, s
     answer (a restart that descends is followed by another), one CPU budget over all legs, and a trace
     of strictly decreasing misfits on one clock."""
     from bench_fit import baseline_start
-    bl = bench_scipy_study.TunedBaseline(short_loop, baseline_start(truth3, short_loop, "paper"), 1.5, -math.inf,
+    # a budget of 3 s CPU: at load 8 a 1.5 s one was once spent inside the first leg (CPU seconds stretch
+    # with the machine's load too); at load 7, 1.5 s gave 3 legs and 3 s gave 7
+    bl = bench_scipy_study.TunedBaseline(short_loop, baseline_start(truth3, short_loop, "paper"), 3.0, -math.inf,
                                          tol={"xtol": 1e-2, "ftol": 1e-2, "gtol": 1e-2})
     b = bl.run()
     assert b["legs"] >= 2, b["status"]
     assert b["status"].startswith(("stationary", "CPU budget")), b["status"]
-    assert b["cpu_s"] < 1.5 + 1.0  # one budget for all legs (a residual may finish after it); measured 3 legs
+    assert b["cpu_s"] < 3.0 + 1.0  # one budget for all legs (a residual may finish after it); measured 3 legs
     cpu, m = [c for _, c, _ in b["trace"]], [x for _, _, x in b["trace"]]
     assert all(x > y for x, y in zip(m, m[1:])) and all(x <= y for x, y in zip(cpu, cpu[1:]))
     assert m[-1] < 0.5 * m[0]  # it descended
