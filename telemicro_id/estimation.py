@@ -406,7 +406,6 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         res, current = retest_held_inertia(res, experiments, current, common, h_final, max_iter, decisions,
                                            stages)
     res.extra["held_given"] = list(layout.fixed)  # before the records decided (identifiability.held_by_decision)
-    res.extra["x0_rest"] = rest
     return _finish(res, current, stages, notes, decisions, offs, hessian, passive, t_all, experiments, max_iter,
                    common, stream)
 
@@ -504,7 +503,6 @@ def _refine_single(experiments, single: FitResult, kw: dict) -> FitResult:
     said = {d.note() for d in decisions}
     notes = [n for n in single.notes if n not in said]
     res.extra["held_given"] = single.extra.get("held_given")
-    res.extra["x0_rest"] = common["x0_rest"]
     return _finish(res, lay, single.stages + res.stages, notes, decisions, offs, kw["hessian"], kw["passive"],
                    time.perf_counter(), experiments, kw["max_iter"], common, kw["stream"])
 

@@ -72,7 +72,8 @@ def record_sensitivities(r, theta: np.ndarray, offset: bool, rest: bool = False)
 
 
 def _rest(result) -> list[bool]:
-    """Per record: whether the fit held its initial state at rest (``extra["x0_rest"]``)."""
+    """Per record: whether the fit held its initial state at rest (``extra["x0_rest"]``, which
+    :func:`telemicro_id.shooting.output_error_fit` records on every result it returns)."""
     rest = result.extra.get("x0_rest", False)
     return [bool(rest)] * len(result.experiments) if isinstance(rest, bool) else [bool(r) for r in rest]
 
@@ -184,9 +185,7 @@ def wald_increase(result, nulls: Sequence[Mapping[str, float]], offsets) -> list
         Whether each record's output offset was estimated.
     """
     lay = result.layout
-    # the initial states counted free, as before: the decimated fits this serves carry no extra["x0_rest"]
-    # (estimation.fit sets it on its final result only), so score_decrease counts them free there too
-    terms = _record_terms(result, offsets, [False] * len(result.experiments))
+    terms = _record_terms(result, offsets, _rest(result))
     if terms is None:
         return [math.nan] * len(nulls)
     sens = [(St @ lay.T * w, Sn * w) for _, w, St, Sn in terms]

@@ -750,6 +750,7 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
     res.extra["data_cost"] = data_cost(records, sol.states, sol.offsets)
     res.extra["max_defect"] = sol.max_defect
     res.extra["bias"] = [bool(bias)] * len(records)
+    res.extra["x0_rest"] = nlp.rest_flags(x0_rest)  # what the score, Wald tests and intervals leave out
     if passive:
         res.extra["passive_quantity"] = tag
     return res
