@@ -40,12 +40,13 @@ __all__ = ["FitError", "FitResult", "STAT_TOL", "output_error_fit"]
 #: fit's path is the same on any machine.
 STAGE1_MAX_ITER = 80
 #: An iterate whose largest defect exceeds this (scaled states: 1 = the state's range) has
-#: blown up; the solve is stopped there (see ``_Iterations``).  Measured on the convergence study
-#: (every stage of the loop, step and loop + step fits of truths 0-11, seed 0): no stage whose defects
-#: came back below one state range had gone above 249 on the way; the step of truth 4 went from 0.034
-#: to 5.3e4 state ranges in one iteration (an accepted watchdog trial step of IPOPT) and the
-#: factorisations at that iterate took 29 s and 11 s (MUMPS reallocating three times for fill-in),
-#: 40 of the fit's 73 s; at 1e6 the guard let those through.
+#: blown up; the solve is stopped there (see ``_Iterations``).  Measured on the convergence study (each
+#: iteration of the loop fits of truths 0-11, the step fits of 0-4, seed 0): the step of truth 4 took
+#: an IPOPT watchdog trial step from 0.034 to 5.3e4 state ranges, and the factorisations there took 29 s
+#: and 11 s (MUMPS reallocating three times for fill-in), 40 of the fit's 73 s -- the former limit 1e6
+#: let it through.  The largest defect an iterate came back from was 5.6e3 (an earlier watchdog trial
+#: of the same solve, reverted by IPOPT in 2 iterations of 0.05 s), the largest in a stage that then
+#: converged or stalled 249: the limit lies between what IPOPT recovers from cheaply and what stalls it.
 DIVERGED_DEFECT = 1e4
 #: A start whose cost (mean squared residual in noise units / 2; 0.5 at the noise floor) is
 #: below this is "near the noise": its first stage uses the Gauss-Newton Hessian.

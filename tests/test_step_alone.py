@@ -8,8 +8,8 @@ an iterate that has blown up stops its solve at once.
   of every stage project out only what that fit estimated.  Before, only ``fit``'s final result carried
   them, and the decimated and re-test fits counted the held initial states as free.
 * :data:`telemicro_id.shooting.DIVERGED_DEFECT`: measured on the convergence study's step of truth 4, an
-  iterate at 5.27e4 state ranges made the next two factorisations take 29 s and 11 s; no stage that came
-  back had gone above 249.
+  iterate at 5.27e4 state ranges made the next two factorisations take 29 s and 11 s; the largest defect
+  an iterate came back from was 5.6e3.
 """
 from dataclasses import replace
 
@@ -81,10 +81,11 @@ def _guard(defect: float):
     return cb, cb.eval([arg.get(n, ca.DM()) for n in ca.nlpsol_out()])
 
 
-@pytest.mark.parametrize("defect, stops", [(249.0, False), (5.27e4, True), (1e7, True)])
+@pytest.mark.parametrize("defect, stops", [(249.0, False), (5.62e3, False), (5.27e4, True), (1e7, True)])
 def test_an_iterate_past_the_guard_stops_its_solve(defect, stops):
-    """249 state ranges: the largest defect a stage of the convergence study came back from (truth 4's step,
-    "base"); 5.27e4: truth 4's final stage, whose next factorisations took 40 s -- the old guard (1e6) let it
-    through."""
+    """Measured on the convergence study's step of truth 4: 249 state ranges, the largest defect of a stage
+    that then converged or stalled ("base"); 5.62e3, an IPOPT watchdog trial of the final stage that IPOPT
+    reverted two iterations later; 5.27e4, the next watchdog trial, whose factorisations took 40 s -- the old
+    guard (1e6) let it through."""
     cb, out = _guard(defect)
     assert out == [int(stops)] and cb.diverged is stops and cb.last_defect == defect
