@@ -403,8 +403,11 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         if data:
             res, current = retest_flat_curve(res, experiments, current, curve, common, h_final, max_iter,
                                              decisions, stages)
+        spread = res.extra.get("curve_spread")
         res, current = retest_held_inertia(res, experiments, current, common, h_final, max_iter, decisions,
                                            stages)
+        if spread:  # as log-distances: they move with a held M2 the re-test moved
+            res.extra["curve_spread"] = spread
     res.extra["held_given"] = list(layout.fixed)  # before the records decided (identifiability.held_by_decision)
     res.extra["x0_rest"] = rest
     return _finish(res, current, stages, notes, decisions, offs, hessian, passive, t_all, experiments, max_iter,

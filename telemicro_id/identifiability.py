@@ -738,6 +738,7 @@ def _analyse(result, lay, names, sens) -> dict:
         else:
             params[n] = {"std": None, "ci95": None, "fixed": True, "identifiable": False,
                          "status": "fixed" + (" (no effect on this output)" if n in insensitive else "")}
+    _cover_spread(result, columns, params)
     statement = _statement(result, columns, directions, insensitive)
     from .records import noise_level
 
@@ -765,6 +766,36 @@ def _analyse(result, lay, names, sens) -> dict:
         "response": response,
         "statement": statement,
     }
+
+
+def _cover_spread(result, columns: list, params: dict) -> None:
+    """The intervals widened to cover the Stribeck curves the full-rate records do not reject
+    (``extra["curve_spread"]``, :func:`telemicro_id.structure.retest_flat_curve`: per column or
+    parameter the log-distances [down, up] to its lowest and highest value over that profile set):
+    the interval becomes [value e^(down - 1.96 std), value e^(up + 1.96 std)] and its std the larger half
+    width / 1.96, so that "identifiable" and the error in std are judged on it.  The Gauss-Newton
+    interval at one curve is local: along the depth - v_st valley of a drop the records see only as
+    curvature it held B2+sigma2 4.0 std from the truth (the wider set's truth 5)."""
+    spread = result.extra.get("curve_spread") or {}
+    if not spread:
+        return
+    for entry, name in [(c, c["name"]) for c in columns] + [(a, n) for n, a in params.items() if not a["fixed"]]:
+        if name not in spread or entry.get("std") is None and "relative_std" not in entry:
+            continue
+        value = entry["value"] if "value" in entry else result.params[name]
+        sd = entry["relative_std"] if "relative_std" in entry else abs(entry["std"] / value)
+        down, up = spread[name]
+        lo, hi = down - Z95 * sd, up + Z95 * sd
+        wide = max(-lo, hi) / Z95
+        ci = None if not (math.isfinite(wide) and Z95 * wide < 50.0) else sorted([value * math.exp(lo), value * math.exp(hi)])
+        was = entry["identifiable"]
+        entry.update(ci95=ci, std=abs(value) * wide if math.isfinite(wide) else None,
+                     identifiable=bool(was and Z95 * wide <= REL_HALF_WIDTH))
+        if "relative_std" in entry:
+            entry["relative_std"] = wide
+        if "status" in entry and not entry["identifiable"]:
+            entry["status"] = (f"poorly determined over the Stribeck curves these records do not reject (95 % "
+                               f"interval {'unbounded' if ci is None else f'{ci[0]:.4g} ... {ci[1]:.4g}'})")
 
 
 def _given_only(t: np.ndarray, Cc: np.ndarray, weak: bool) -> float | None:

@@ -752,10 +752,76 @@ def retest_held_inertia(res: FitResult, experiments, current: ParameterLayout, c
 #: The Stribeck velocities at which a flat curve is tested again on the full-rate records
 #: (:func:`retest_flat_curve`), as factors of the records' largest |q2dot|: half-decades over the
 #: range where a drop changes the output (far below it the curve is a lower Fs, above it a
-#: v^2 term that 3 x already shows).
+#: v^2 term that 3 x already shows); the same velocities are the points of its full-rate v_st profile.
 VST_SCORE_FACTORS = (0.03, 0.1, 0.3, 1.0, 3.0)
 #: The label of the full-rate refit with the flat curve freed (:func:`retest_flat_curve`).
 FREED_CURVE_LABEL = "full rate, Stribeck curve freed"
+#: The level of the set of Stribeck curves the records do not reject (:func:`_curve_profile`): the
+#: profile-likelihood 95 % set over v_st, whose spread widens the reported intervals.
+PROFILE_SET_LEVEL = 0.05
+
+
+def _curve_profile(res: FitResult, lay_of, experiments, common: dict, hessian: str, vmax: float, stages: list):
+    """The full-rate profile of the misfit over v_st (eq. (6)): the fit with v_st HELD at each of
+    :data:`VST_SCORE_FACTORS` x ``vmax`` in turn, Fc/Fs (from the score's step there) and the rest free,
+    each warm from the flat answer ``res`` (at most :data:`VST_PROFILE_ITER` iterations).  A held v_st
+    cannot slide to a degenerate curve, as the one free refit did (measured on the wider set's truth 5:
+    v_st -> 8.8e-8 m/s at the flat curve's misfit).  ``[(v_st, result)]`` of the converged points."""
+    pts = []
+    for f in VST_SCORE_FACTORS:
+        v = f * vmax
+        _, _, _, step = _score_f(replace(res, params=res.params.replace(v_st=v)), common["offset"], "Fc")
+        ratio = min(max(math.exp(step), 0.3), 0.95) if math.isfinite(step) and step < 0 else 0.95
+        lay = _held(lay_of(res.params.replace(v_st=v, Fc=res.params["Fs"] * ratio)), "v_st")
+        r = _warm_refit(res, lay, experiments, common, hessian, VST_PROFILE_ITER,
+                        f"full rate, v_st profile, v_st = {v:.3g} m/s held")
+        stages += r.stages
+        if r.success and math.isfinite(r.extra["data_cost"]):
+            pts.append((v, r))
+    return pts
+
+
+def _accepted(points: Sequence[FitResult]) -> list[FitResult]:
+    """The fits among ``points`` (Stribeck curves of a profile, the flat one) whose misfit the records do
+    not reject against the best of them: F = n_eff (c - c_min) / c_min at most the F(1, n_eff) quantile
+    at 1 - :data:`PROFILE_SET_LEVEL` (the profile-likelihood 95 % set)."""
+    best = min(points, key=lambda r: r.extra["data_cost"])
+    c0 = best.extra["data_cost"]
+    n_eff = effective_samples(_residuals(best))
+    thr = float(f_dist.ppf(1.0 - PROFILE_SET_LEVEL, 1, max(n_eff - 1.0, 1.0)))
+    return [r for r in points if n_eff * (r.extra["data_cost"] - c0) / c0 <= thr]
+
+
+def _spread(res: FitResult, accepted: Sequence[FitResult]) -> dict:
+    """``{column or parameter: [down, up]}``, the log-distances (down <= 0 <= up) from ``res`` to the
+    lowest and highest value over the curves the records accept (:func:`_accepted`), for the report
+    (``extra["curve_spread"]``): an interval is widened to cover them all
+    (:func:`telemicro_id.identifiability.analyse`).  The Gauss-Newton interval at one point of the
+    depth - v_st valley is local; along it the curve's depth and v_st trade, and the parameters
+    correlated with the drop (B2+sigma2 absorbs its curvature) move with them: measured on the wider
+    set's truth 5 (a 10 % drop at 2.1x the loop's peak |q2dot|), B2+sigma2 4.0 sigma off its interval at
+    the flat curve.  A flat curve among them has no v_st: v_st is then not determined (up = inf)."""
+    def values(r):
+        out = {n: r.params[n] for n in r.params.names}
+        out["Fc/Fs"] = r.params["Fc"] / r.params["Fs"]
+        for c in res.layout.columns:
+            out[c.name] = c.value(r.params)
+        if _curve_flat(r.params):
+            out["v_st"] = math.inf
+        return out
+
+    here, out = values(res), {}
+    if _curve_flat(res.params):
+        del here["v_st"]
+    others = [values(r) for r in accepted]
+    for n, v0 in here.items():
+        vals = [o[n] for o in others if n in o]
+        if not vals or not v0 > 0 or not all(v > 0 for v in vals):
+            continue
+        down, up = min(0.0, math.log(min(vals) / v0)), max(0.0, math.log(max(vals) / v0))
+        if down < 0 or up > 0:
+            out[n] = [down, up]
+    return out
 
 
 def retest_flat_curve(res: FitResult, experiments, current: ParameterLayout, curve: ParameterLayout,
@@ -764,10 +830,13 @@ def retest_flat_curve(res: FitResult, experiments, current: ParameterLayout, cur
     the full-rate answer: the score test of a drop, Fc below Fs (only that way: eq. (6)), at each v_st
     of :data:`VST_SCORE_FACTORS` times the records' largest |q2dot| (v_st acts only once Fc < Fs, so
     it is scanned, each test at the level divided by the number of velocities).  When a drop is
-    significant, the curve is freed (``curve``: the layout before the structure was decided, M2 held
-    as decided) from the best velocity and the score's step, refitted at full rate, and kept when its
-    F-test against the flat answer passes (:func:`_test`, 2 parameters).  The decimated records hold
-    a tenth of the samples (:func:`retest_held_inertia` for M2).  Returns ``(result, layout)``."""
+    significant, the curve (``curve``: the layout before the structure was decided, M2 held as
+    decided) is profiled over those velocities (:func:`_curve_profile`), the best point refined with
+    v_st free within its grid neighbours (kept when it converges inside them and fits better), and
+    that is kept when its F-test against the flat answer passes (:func:`_test`, 2 parameters).  The
+    curves the records do not reject (:func:`_accepted`, the flat one among them) go to the report as
+    ``extra["curve_spread"]`` (:func:`_spread`).  The decimated records hold a tenth of the samples
+    (:func:`retest_held_inertia` for M2).  Returns ``(result, layout)``."""
     k = next((j for j, d in enumerate(decisions) if d.what == STRIBECK_GROUP and not d.fitted), None)
     if k is None or not res.success or curve.column("Fc/Fs") is None or "v_st" not in curve.free:
         return res, current
@@ -790,22 +859,53 @@ def retest_flat_curve(res: FitResult, experiments, current: ParameterLayout, cur
     if F <= thr:
         decisions[k] = Decision(STRIBECK_GROUP, False, f"{head}; {score}" + (f"; held flat{tail}" if tail else ""))
         return res, current
-    p = res.params.replace(v_st=v, Fc=res.params["Fs"] * min(max(math.exp(step), 0.3), 0.95))
-    lay = curve.rebase(p)
-    if "M2" in current.fixed and "M2" not in lay.fixed:
-        lay = lay.restrict(["M2"])
-    # warm from a converged answer with two columns more: measured 12-22 iterations where the drop is
-    # real; 300 (82 s at load 13) where the refit slid to a degenerate curve (v_st -> 1e-7 m/s)
-    alt = _warm_refit(res, lay, experiments, common, hessian, min(max_iter, 2 * VST_PROFILE_ITER), FREED_CURVE_LABEL)
-    stages += alt.stages
+
+    def lay_of(p):
+        lay = curve.rebase(p)
+        return lay.restrict(["M2"]) if "M2" in current.fixed and "M2" not in lay.fixed else lay
+
+    pts = _curve_profile(res, lay_of, experiments, common, hessian, vmax, stages)
+    if not pts:
+        decisions[k] = Decision(STRIBECK_GROUP, False, f"{head}; {score}, but no fit of the full-rate v_st profile "
+                                "converged" + (f"; held flat{tail}" if tail else ""))
+        return res, current
+    j = min(range(len(pts)), key=lambda i: pts[i][1].extra["data_cost"])
+    best = pts[j][1]
+    grid = [f * vmax for f in VST_SCORE_FACTORS]
+    g = grid.index(pts[j][0])
+    box = (grid[g - 1] if g > 0 else grid[0] / 3.0, grid[g + 1] if g + 1 < len(grid) else grid[-1] * 3.0)
+    misfits = ", ".join(f"{r.extra['data_cost']:.7g} at {u:.3g}" for u, r in pts)
+    profile = (f"the full-rate v_st profile (v_st held; misfit {misfits} m/s): best v_st = {pts[j][0]:.3g} m/s, Fc/Fs = {best.params['Fc'] / best.params['Fs']:.3g}")
+    # v_st freed within the best point's grid neighbours: a held grid point may leave misfit on the table
+    free = _warm_refit(best, _bounded(lay_of(best.params), "v_st", box), experiments, common, hessian,
+                       min(max_iter, 2 * VST_PROFILE_ITER), FREED_CURVE_LABEL)
+    stages += free.stages
+    inside = free.success and box[0] * 1.001 < free.params["v_st"] < box[1] / 1.001
+    if inside and free.extra["data_cost"] <= best.extra["data_cost"]:
+        alt, alt_lay, how = free, _bounded(lay_of(free.params), "v_st", box), (
+            f"; v_st freed within {box[0]:.3g} ... {box[1]:.3g} m/s: {free.params['v_st']:.3g} m/s")
+    else:
+        alt, alt_lay = best, _held(lay_of(best.params), "v_st")
+        how = (f"; v_st freed within {box[0]:.3g} ... {box[1]:.3g} m/s " + (
+            f"ended {free.status}" if not free.success else f"ended at {free.params['v_st']:.3g} m/s"
+            + ("" if inside else " (its bound)") + f", misfit {free.extra['data_cost']:.7g}")
+            + f": held at the profile's {pts[j][0]:.3g} m/s")
     won, test = _test(STRIBECK_GROUP, res, alt, 2, _extra(STRIBECK_GROUP, alt))
-    if alt.success and won:
-        decisions[k] = Decision(STRIBECK_GROUP, True, f"{head} on the decimated records; {score}: freed and "
-                                f"refitted at full rate: {test.detail}")
-        return alt, lay
-    why = test.detail if alt.success else f"ended {alt.status}"
-    decisions[k] = Decision(STRIBECK_GROUP, False, f"{head}; {score}, but the full-rate refit with the curve free "
-                            f"{'did not pass: ' if alt.success else ''}{why}" + (f"; held flat{tail}" if tail else ""))
+    accepted = _accepted([res, alt] + [r for _, r in pts])
+    chosen = alt if won else res
+    spread = _spread(chosen, [r for r in accepted if r is not chosen])
+    kinds = ", ".join("the flat one" if r is res else f"v_st = {r.params['v_st']:.3g} m/s (Fc/Fs = "
+                      f"{r.params['Fc'] / r.params['Fs']:.3g})" for r in accepted)
+    told = (f"; the curves these records do not reject (misfit within the {100 * (1 - PROFILE_SET_LEVEL):.0f} % "
+            f"profile set): {kinds}" + ("; the intervals cover them all" if spread else ""))
+    if spread:
+        chosen.extra["curve_spread"] = spread
+    if won:
+        decisions[k] = Decision(STRIBECK_GROUP, True, f"{head} on the decimated records; {score}: {profile}{how}; "
+                                f"refitted at full rate: {test.detail}{told}")
+        return alt, alt_lay
+    decisions[k] = Decision(STRIBECK_GROUP, False, f"{head}; {score}; {profile}{how}, but it did not pass: "
+                            f"{test.detail}{told}" + (f"; held flat{tail}" if tail else ""))
     return res, current
 
 
