@@ -880,18 +880,21 @@ def retest_flat_curve(res: FitResult, experiments, current: ParameterLayout, cur
     free = _warm_refit(best, _bounded(lay_of(best.params), "v_st", box), experiments, common, hessian,
                        min(max_iter, 2 * VST_PROFILE_ITER), FREED_CURVE_LABEL)
     stages += free.stages
-    inside = free.success and box[0] * 1.001 < free.params["v_st"] < box[1] / 1.001
+    inside = free.success and not _at_bound(free, GROUP_COLUMNS[STRIBECK_GROUP])
     if inside and free.extra["data_cost"] <= best.extra["data_cost"]:
         alt, alt_lay, how = free, _bounded(lay_of(free.params), "v_st", box), (
             f"; v_st freed within {box[0]:.3g} ... {box[1]:.3g} m/s: {free.params['v_st']:.3g} m/s")
     else:
         alt, alt_lay = best, _held(lay_of(best.params), "v_st")
         how = (f"; v_st freed within {box[0]:.3g} ... {box[1]:.3g} m/s " + (
-            f"ended {free.status}" if not free.success else f"ended at {free.params['v_st']:.3g} m/s"
-            + ("" if inside else " (its bound)") + f", misfit {free.extra['data_cost']:.7g}")
+            f"ended {free.status}" if not free.success else f"ended at {free.params['v_st']:.3g} m/s, Fc/Fs = "
+            f"{free.params['Fc'] / free.params['Fs']:.3g}" + ("" if inside else " (on a bound)")
+            + f", misfit {free.extra['data_cost']:.7g}")
             + f": held at the profile's {pts[j][0]:.3g} m/s")
     won, test = _test(STRIBECK_GROUP, res, alt, 2, _extra(STRIBECK_GROUP, alt))
-    accepted = _accepted([res, alt] + [r for _, r in pts])
+    # the curves the records do not reject, among every converged fit of this re-test (a free fit on
+    # its box's bound too: it is a curve they accept, only not an interior optimum)
+    accepted = _accepted([res] + [r for _, r in pts] + ([free] if free.success else []))
     chosen = alt if won else res
     spread = _spread(chosen, [r for r in accepted if r is not chosen])
     kinds = ", ".join("the flat one" if r is res else f"v_st = {r.params['v_st']:.3g} m/s (Fc/Fs = "
