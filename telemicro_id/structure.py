@@ -23,7 +23,8 @@ records started again from a profile over v_st (:func:`_vst_profile`), except th
 the full model's quadratic model decides (:func:`_wald_decided`), then backward
 elimination by :func:`_test`.  After the full-rate solve, a curve that test held flat and then an M2
 it held are tested again on the full records (:func:`retest_flat_curve`: score tests of a drop over
-the records' velocities, then a refit; :func:`retest_held_inertia`: a score test, then a walk over
+the records' velocities, then a full-rate profile over v_st and a refit, the curves the records do
+not reject handed to the report; :func:`retest_held_inertia`: a score test, then a walk over
 the held value, or its score's step when the records accept it).
 """
 from __future__ import annotations

@@ -18,13 +18,18 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from bench_convergence import NRMSE_RATIO_TARGET, SIGMA_TARGET, STRIBECK, stribeck_truth, study_case  # noqa: E402
 
 
-def test_a_flat_curve_the_full_records_reject_is_freed_and_reaches_the_floor():
+def _wider_set_case(index: int, seed: int):
+    """A 1 s loop of the wider set's truth ``index`` (seed 7, Fc/Fs = 0.9), fitted and scored on a 0.5 s
+    validation record: ``(study row, the Stribeck curve's decision)``."""
     rng = np.random.default_rng(7)
-    truth = [stribeck_truth(rng)[0] for _ in range(4)][3]
-    truth = truth.replace(Fc=0.9 * truth["Fs"])
-    r = study_case(truth, "loop", duration=1.0, step=0.2, seed=103, validation=0.5)
+    truth = [stribeck_truth(rng)[0] for _ in range(index + 1)][index]
+    r = study_case(truth.replace(Fc=0.9 * truth["Fs"]), "loop", duration=1.0, step=0.2, seed=seed, validation=0.5)
     assert r["success"], r["status"]
-    detail = next(d for d in r["decisions"] if d["what"] == STRIBECK)
+    return r, next(d for d in r["decisions"] if d["what"] == STRIBECK)
+
+
+def test_a_flat_curve_the_full_records_reject_is_freed_and_reaches_the_floor():
+    r, detail = _wider_set_case(3, seed=103)
     assert detail["fitted"] and "refitted at full rate" in detail["detail"], detail
     assert r["ratio"] <= NRMSE_RATIO_TARGET, (r["nrmse"], r["floor"])
     wrong = [(e["name"], round(e["sigmas"], 1)) for e in r["identifiable"] if e["sigmas"] > SIGMA_TARGET]
@@ -39,12 +44,7 @@ def test_a_drop_seen_only_as_curvature_gives_intervals_that_cover_the_truth():
     slid to v_st = 8.8e-8 m/s, the curve stayed flat and B2+sigma2 was called identifiable 4.0 sigma
     from the truth.  The full-rate v_st profile fits the drop (F = 7.89 against 6.91), the curves it
     does not reject (Fc/Fs 0.85-0.96) widen the intervals, and B2+sigma2 lands 0.2 sigma off."""
-    rng = np.random.default_rng(7)
-    truth = [stribeck_truth(rng)[0] for _ in range(6)][5]
-    truth = truth.replace(Fc=0.9 * truth["Fs"])
-    r = study_case(truth, "loop", duration=1.0, step=0.2, seed=150, validation=0.5)
-    assert r["success"], r["status"]
-    detail = next(d for d in r["decisions"] if d["what"] == STRIBECK)
+    r, detail = _wider_set_case(5, seed=150)
     assert detail["fitted"] and "the full-rate v_st profile" in detail["detail"], detail
     errs = {e["name"]: e for e in r["identifiable"]}
     assert "B2+sigma2" in errs, sorted(errs)
