@@ -40,8 +40,14 @@ __all__ = ["FitError", "FitResult", "STAT_TOL", "output_error_fit"]
 #: fit's path is the same on any machine.
 STAGE1_MAX_ITER = 80
 #: An iterate whose largest defect exceeds this (scaled states: 1 = the state's range) has
-#: blown up; the solve is stopped there (see ``_Iterations``).
-DIVERGED_DEFECT = 1e6
+#: blown up; the solve is stopped there (see ``_Iterations``).  Measured on the convergence study (each
+#: iteration of the loop fits of truths 0-11, the step fits of 0-4, seed 0): the step of truth 4 took
+#: an IPOPT watchdog trial step from 0.034 to 5.3e4 state ranges, and the factorisations there took 29 s
+#: and 11 s (MUMPS reallocating three times for fill-in), 40 of the fit's 73 s -- the former limit 1e6
+#: let it through.  The largest defect an iterate came back from was 5.6e3 (an earlier watchdog trial
+#: of the same solve, reverted by IPOPT in 2 iterations of 0.05 s), the largest in a stage that then
+#: converged or stalled 249: the limit lies between what IPOPT recovers from cheaply and what stalls it.
+DIVERGED_DEFECT = 1e4
 #: A start whose cost (mean squared residual in noise units / 2; 0.5 at the noise floor) is
 #: below this is "near the noise": its first stage uses the Gauss-Newton Hessian.
 NEAR_NOISE_COST = 2.0
@@ -750,6 +756,7 @@ def output_error_fit(experiments: Sequence[Experiment], layout: ParameterLayout,
     res.extra["data_cost"] = data_cost(records, sol.states, sol.offsets)
     res.extra["max_defect"] = sol.max_defect
     res.extra["bias"] = [bool(bias)] * len(records)
+    res.extra["x0_rest"] = nlp.rest_flags(x0_rest)  # what the score, Wald tests and intervals leave out
     if passive:
         res.extra["passive_quantity"] = tag
     return res
