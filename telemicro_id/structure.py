@@ -762,16 +762,17 @@ FREED_CURVE_LABEL = "full rate, Stribeck curve freed"
 PROFILE_SET_LEVEL = 0.05
 
 
-def _curve_profile(res: FitResult, lay_of, experiments, common: dict, hessian: str, vmax: float, stages: list):
-    """The full-rate profile of the misfit over v_st (eq. (6)): the fit with v_st HELD at each of
-    :data:`VST_SCORE_FACTORS` x ``vmax`` in turn, Fc/Fs (from the score's step there) and the rest free,
-    each warm from the flat answer ``res`` (at most :data:`VST_PROFILE_ITER` iterations).  A held v_st
-    cannot slide to a degenerate curve, as the one free refit did (measured on the wider set's truth 5:
-    v_st -> 8.8e-8 m/s at the flat curve's misfit).  ``[(v_st, result)]`` of the converged points."""
+def _curve_profile(res: FitResult, lay_of, scores: Sequence[tuple[float, float]], experiments, common: dict,
+                   hessian: str, stages: list):
+    """The full-rate profile of the misfit over v_st (eq. (6)): the fit with v_st HELD at each velocity
+    of ``scores`` (``(v_st, step)``: the score tests of :func:`retest_flat_curve` at
+    :data:`VST_SCORE_FACTORS` x the records' peak |q2dot|, their Gauss-Newton steps in log Fc) in turn,
+    Fc/Fs from the score's step there and the rest free, each warm from the flat answer ``res`` (at most
+    :data:`VST_PROFILE_ITER` iterations).  A held v_st cannot slide to a degenerate curve, as the one
+    free refit did (measured on the wider set's truth 5: v_st -> 8.8e-8 m/s at the flat curve's
+    misfit).  ``[(v_st, result)]`` of the converged points."""
     pts = []
-    for f in VST_SCORE_FACTORS:
-        v = f * vmax
-        _, _, _, step = _score_f(replace(res, params=res.params.replace(v_st=v)), common["offset"], "Fc")
+    for v, step in scores:
         ratio = min(max(math.exp(step), 0.3), 0.95) if math.isfinite(step) and step < 0 else 0.95
         lay = _held(lay_of(res.params.replace(v_st=v, Fc=res.params["Fs"] * ratio)), "v_st")
         r = _warm_refit(res, lay, experiments, common, hessian, VST_PROFILE_ITER,
@@ -865,7 +866,7 @@ def retest_flat_curve(res: FitResult, experiments, current: ParameterLayout, cur
         lay = curve.rebase(p)
         return lay.restrict(["M2"]) if "M2" in current.fixed and "M2" not in lay.fixed else lay
 
-    pts = _curve_profile(res, lay_of, experiments, common, hessian, vmax, stages)
+    pts = _curve_profile(res, lay_of, [(u, st) for _, u, st in tests], experiments, common, hessian, stages)
     if not pts:
         decisions[k] = Decision(STRIBECK_GROUP, False, f"{head}; {score}, but no fit of the full-rate v_st profile "
                                 "converged" + (f"; held flat{tail}" if tail else ""))
