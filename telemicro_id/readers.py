@@ -174,11 +174,6 @@ def read_mat(path: str | Path, error: type) -> tuple[dict[str, np.ndarray], dict
         The file (v4-v7 or v7.3).
     error : type
         The :class:`~telemicro_contract.errors.InputError` subclass to raise.
-    rows_ended : bool
-        The file's writer ends every row (the C loop's log, whose sidecar names
-        :data:`~telemicro_contract.formats.LOG_SOURCE`): a last row without an end of line was cut
-        and is dropped even when it has all its fields (a value cut inside its digits is still a
-        number).  Otherwise such a row is kept when it is complete (a hand-written file).
 
     Returns
     -------
