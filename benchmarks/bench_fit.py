@@ -35,7 +35,8 @@ record (open loop from rest) and the noise floor (the truth's own NRMSE there), 
 like: the baseline's own misfit at our answer and when (wall and CPU seconds) its best point first
 came within 1 % of it, if it did.  Then: the warm
 fit of 2 s of 10 kHz data (light rig, target <= 2 s); fit time against record length 2, 10,
-30 s (light rig loop, target 30 s <= 15x the 2 s time); the measured 8 k-sample piezo-dbo fit
+30 s (light rig loop, target 30 s <= 15x the 2 s time; ``--length-rounds`` rounds of the 2 s and 30 s
+fits interleaved, the target decided on the median of the rounds' CPU ratios, their spread printed); the measured 8 k-sample piezo-dbo fit
 by its documented CLI command (target <= 30 s, unseen 20-40 s NRMSE <= 2.04 %); a summary of the
 targets.  Every time is printed with the load average, and as a ratio against a machine
 reference measured in this run (one baseline simulation of the light rig's 2 s loop), so that
@@ -44,7 +45,7 @@ runs on a busy machine can be compared; and the CPU seconds of both (this proces
 time far less).
 
     .venv/bin/python benchmarks/bench_fit.py [--rigs light,0,3] [--case loop] [--budget 600]
-        [--baseline-starts paper,ee] [--warm-repeats 1] [--skip-lengths] [--skip-piezo] [--json OUT.json]
+        [--baseline-starts paper,ee] [--warm-repeats 1] [--length-rounds 3] [--skip-lengths] [--skip-piezo] [--json OUT.json]
 """
 from __future__ import annotations
 
@@ -266,6 +267,57 @@ def compare(name: str, truth: ParameterSet, case: str, duration: float, budget: 
     return row
 
 
+def length_ratio(rounds: list[dict]) -> dict:
+    """The 30 s / 2 s ratio of interleaved rounds (each ``{"2": (wall, cpu), "30": (wall, cpu)}``): per round,
+    its median and spread (min, max), CPU and wall, and the ratio of the medians.  The target (<= 15x) is
+    decided on the median of the rounds' CPU ratios (on the shared machine the wall time follows the
+    others' load); the verdict says whether the rounds agree or lie on both sides of it."""
+    rep = {}
+    for k, i in (("wall", 0), ("cpu", 1)):
+        r = [x["30"][i] / x["2"][i] for x in rounds]
+        rep[k] = {"ratios": r, "median": float(np.median(r)), "min": min(r), "max": max(r),
+                  "median_2s": float(np.median([x["2"][i] for x in rounds])),
+                  "median_30s": float(np.median([x["30"][i] for x in rounds]))}
+        rep[k]["of_medians"] = rep[k]["median_30s"] / rep[k]["median_2s"]
+    c = rep["cpu"]
+    met = c["median"] <= 15.0
+    agree = ("every round met" if c["max"] <= 15.0 else "no round met" if c["min"] > 15.0 else
+             "the rounds lie on both sides of 15x: the median decides, narrowly")
+    rep["met"] = met
+    rep["verdict"] = (f"CPU median {c['median']:.2f}x over {len(rounds)} rounds (spread {c['min']:.2f}-{c['max']:.2f}x; "
+                      f"ratio of the medians {c['of_medians']:.2f}x), wall median {rep['wall']['median']:.2f}x "
+                      f"({rep['wall']['min']:.2f}-{rep['wall']['max']:.2f}x): {'met' if met else 'NOT met'} "
+                      f"(target <= 15x; {agree})")
+    return rep
+
+
+def lengths(n_rounds: int) -> dict:
+    """Fit time against record length (light rig loop, seed 800, warm): one untimed 2 s fit, then
+    ``n_rounds`` rounds of the 2 s and the 30 s fit interleaved (2, 30, 2, 30, ...; the 10 s fit once, after
+    the first round), so that the load's drift hits both lengths alike and one noisy fit cannot decide
+    the target (:func:`length_ratio`)."""
+    print(f"\nfit time vs record length (light rig, 1 Hz loop, 10 kHz, warm; {n_rounds} rounds of 2 s and 30 s "
+          "interleaved, the 10 s once):")
+    recs = {d: records(LIGHT, "loop", d, 0.2, seed=800) for d in (2.0, 10.0, 30.0)}
+    ours(recs[2.0], LIGHT)
+    runs, rounds = [], []
+    for k in range(max(n_rounds, 1)):
+        rnd = {}
+        for dur in (2.0, 30.0) + ((10.0,) if k == 0 else ()):
+            res, t = ours(recs[dur], LIGHT)
+            runs.append({"round": k, "duration": dur, "seconds": t, "cpu_s": res.extra["cpu_s"],
+                         "iterations": res.iterations, "status": res.status})
+            rnd[f"{dur:g}"] = (t, res.extra["cpu_s"])
+            print(f"  round {k + 1}, {dur:4.0f} s: wall {t:7.2f} s, CPU {res.extra['cpu_s']:7.2f} s, "
+                  f"{res.iterations} iterations, {res.status}; {load()}", flush=True)
+        rounds.append(rnd)
+        print(f"  round {k + 1}: 30 s / 2 s = {rnd['30'][1] / rnd['2'][1]:.2f}x CPU, {rnd['30'][0] / rnd['2'][0]:.2f}x wall")
+    rep = length_ratio(rounds)
+    rep["runs"] = runs
+    print("  " + rep["verdict"])
+    return rep
+
+
 def piezo() -> dict:
     """The documented piezo-dbo command, timed as a user runs it; then its unseen 20-40 s NRMSE."""
     exe = Path(sys.executable).with_name("telemicro-id")
@@ -299,6 +351,9 @@ def main(argv=None) -> int:
                          "start); empty: no baseline")
     ap.add_argument("--warm-repeats", type=int, default=1,
                     help="time the warm 2 s fit this many times (median reported: on a shared machine one run is noisy)")
+    ap.add_argument("--length-rounds", type=int, default=3,
+                    help="rounds of the 2 s and 30 s fits, interleaved (2, 30, 2, 30, ...): the target is decided on "
+                         "the median of the rounds' ratios")
     ap.add_argument("--skip-lengths", action="store_true")
     ap.add_argument("--skip-piezo", action="store_true")
     ap.add_argument("--json", help="write the numbers to this file")
@@ -359,18 +414,7 @@ def main(argv=None) -> int:
           f"{light['ours_iterations']} IPOPT iterations{'; medians' if len(walls) > 1 else ''}); {load()}")
 
     if not ns.skip_lengths:
-        print("\nfit time vs record length (light rig, 1 Hz loop, 10 kHz, warm):")
-        lens = []
-        for dur in (2.0, 10.0, 30.0):
-            recs = records(LIGHT, "loop", dur, 0.2, seed=800)
-            if dur == 2.0:
-                ours(recs, LIGHT)
-            res, t = ours(recs, LIGHT)
-            lens.append({"duration": dur, "seconds": t, "cpu_s": res.extra["cpu_s"], "iterations": res.iterations,
-                         "status": res.status})
-            print(f"  {dur:4.0f} s: {t:7.2f} s, {res.iterations} iterations, {res.status}, "
-                  f"{t / lens[0]['seconds']:.2f}x the 2 s time (target at 30 s <= 15x); {load()}", flush=True)
-        out["lengths"] = lens
+        out["lengths"] = lengths(ns.length_rounds)
 
     if not ns.skip_piezo:
         print("\nmeasured piezo-dbo: telemicro-id fit " + " ".join(PIEZO))
@@ -392,8 +436,7 @@ def main(argv=None) -> int:
                      "lower bound)"))
     print(f"  warm 2 s fit: {warm:.2f} s ({'met' if warm <= 2.0 else 'NOT met'}, target <= 2 s)")
     if "lengths" in out:
-        k = out["lengths"][-1]["seconds"] / out["lengths"][0]["seconds"]
-        print(f"  30 s / 2 s fit time: {k:.2f}x ({'met' if k <= 15 else 'NOT met'}, target <= 15x)")
+        print("  30 s / 2 s fit time: " + out["lengths"]["verdict"])
     if "piezo" in out and "unseen_nrmse" in out["piezo"]:
         pz = out["piezo"]
         print(f"  piezo-dbo: {pz['seconds']:.1f} s ({'met' if pz['seconds'] <= 30 else 'NOT met'}, target <= 30 s), "
