@@ -53,6 +53,7 @@ import argparse
 import json
 import math
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -318,16 +319,23 @@ def lengths(n_rounds: int) -> dict:
     return rep
 
 
+def _children_cpu() -> float:
+    """CPU seconds (user + system) of this process's finished child processes."""
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
 def piezo() -> dict:
     """The documented piezo-dbo command, timed as a user runs it; then its unseen 20-40 s NRMSE."""
     exe = Path(sys.executable).with_name("telemicro-id")
     cmd = [str(exe), "fit"] if exe.exists() else [sys.executable, "-m", "telemicro_id.cli", "fit"]
     with tempfile.TemporaryDirectory() as d:
         out = Path(d) / "piezo.json"
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), _children_cpu()
         p = subprocess.run(cmd + PIEZO + ["--out", str(out), "--quiet"], cwd=ROOT, capture_output=True, text=True)
         secs = time.perf_counter() - t0
-        row = {"exit": p.returncode, "seconds": secs, "stderr_tail": p.stderr.strip().splitlines()[-3:]}
+        row = {"exit": p.returncode, "seconds": secs, "cpu_s": _children_cpu() - c0,
+               "stderr_tail": p.stderr.strip().splitlines()[-3:]}
         if out.exists():
             v = subprocess.run(cmd[:-1] + ["validate", str(out), PIEZO[0], "--score", "20:40", "--json"], cwd=ROOT,
                                capture_output=True, text=True)
@@ -420,7 +428,8 @@ def main(argv=None) -> int:
         print("\nmeasured piezo-dbo: telemicro-id fit " + " ".join(PIEZO))
         pz = piezo()
         out["piezo"] = pz
-        print(f"  exit {pz['exit']}, {pz['seconds']:.1f} s wall (target <= 30 s; {pz['seconds'] / ref:.1f}x the "
+        print(f"  exit {pz['exit']}, {pz['seconds']:.1f} s wall, CPU {pz['cpu_s']:.1f} s (target <= 30 s; "
+              f"{pz['seconds'] / ref:.1f}x the "
               f"machine reference), solver {pz.get('solver')}, unseen 20-40 s NRMSE "
               f"{100 * pz['unseen_nrmse']:.3f} % (target <= 2.04 %)" if "unseen_nrmse" in pz else
               f"  exit {pz['exit']}, {pz['seconds']:.1f} s: {pz}")
@@ -434,12 +443,14 @@ def main(argv=None) -> int:
                   f"{'' if bl['speedup'] >= 10 and better else '  -- target >= 10x NOT met'}"
                   + ("" if bl["status"].startswith("scipy") else " (baseline stopped by the budget: the speed-up is a "
                      "lower bound)"))
-    print(f"  warm 2 s fit: {warm:.2f} s ({'met' if warm <= 2.0 else 'NOT met'}, target <= 2 s)")
+    print(f"  warm 2 s fit: {warm:.2f} s ({'met' if warm <= 2.0 else 'NOT met'}, target <= 2 s; CPU {warm_cpu:.2f} s; "
+          f"{load()})")
     if "lengths" in out:
         print("  30 s / 2 s fit time: " + out["lengths"]["verdict"])
     if "piezo" in out and "unseen_nrmse" in out["piezo"]:
         pz = out["piezo"]
-        print(f"  piezo-dbo: {pz['seconds']:.1f} s ({'met' if pz['seconds'] <= 30 else 'NOT met'}, target <= 30 s), "
+        print(f"  piezo-dbo: {pz['seconds']:.1f} s ({'met' if pz['seconds'] <= 30 else 'NOT met'}, target <= 30 s; "
+              f"CPU {pz['cpu_s']:.1f} s), "
               f"unseen {100 * pz['unseen_nrmse']:.3f} % ({'met' if pz['unseen_nrmse'] <= 0.0204 else 'NOT met'}, "
               "target <= 2.04 %)")
     out["load_end"] = os.getloadavg()
