@@ -36,7 +36,8 @@ like: the baseline's own misfit at our answer and when (wall and CPU seconds) it
 came within 1 % of it, if it did.  Then: the warm
 fit of 2 s of 10 kHz data (light rig, target <= 2 s); fit time against record length 2, 10,
 30 s (light rig loop, target 30 s <= 15x the 2 s time; ``--length-rounds`` rounds of the 2 s and 30 s
-fits interleaved, the target decided on the median of the rounds' CPU ratios, their spread printed); the measured 8 k-sample piezo-dbo fit
+fits interleaved (``--short-repeats`` 2 s fits per round, their median), the target decided on the median of
+the rounds' CPU ratios, their spread printed); the measured 8 k-sample piezo-dbo fit
 by its documented CLI command (target <= 30 s, unseen 20-40 s NRMSE <= 2.04 %); a summary of the
 targets.  Every time is printed with the load average, and as a ratio against a machine
 reference measured in this run (one baseline simulation of the light rig's 2 s loop), so that
@@ -45,7 +46,7 @@ runs on a busy machine can be compared; and the CPU seconds of both (this proces
 time far less).
 
     .venv/bin/python benchmarks/bench_fit.py [--rigs light,0,3] [--case loop] [--budget 600]
-        [--baseline-starts paper,ee] [--warm-repeats 1] [--length-rounds 3] [--skip-lengths] [--skip-piezo] [--json OUT.json]
+        [--baseline-starts paper,ee] [--warm-repeats 1] [--length-rounds 3] [--short-repeats 3] [--skip-lengths] [--skip-piezo] [--json OUT.json]
 """
 from __future__ import annotations
 
@@ -292,27 +293,31 @@ def length_ratio(rounds: list[dict]) -> dict:
     return rep
 
 
-def lengths(n_rounds: int) -> dict:
+def lengths(n_rounds: int, short_repeats: int = 3) -> dict:
     """Fit time against record length (light rig loop, seed 800, warm): one untimed 2 s fit, then
-    ``n_rounds`` rounds of the 2 s and the 30 s fit interleaved (2, 30, 2, 30, ...; the 10 s fit once, after
-    the first round), so that the load's drift hits both lengths alike and one noisy fit cannot decide
-    the target (:func:`length_ratio`)."""
-    print(f"\nfit time vs record length (light rig, 1 Hz loop, 10 kHz, warm; {n_rounds} rounds of 2 s and 30 s "
-          "interleaved, the 10 s once):")
+    ``n_rounds`` rounds of ``short_repeats`` 2 s fits and one 30 s fit interleaved (2, 2, 2, 30, 2, 2, 2,
+    30, ...; the 10 s fit once, after the first round), so that the load's drift hits both lengths alike
+    and one noisy fit cannot decide the target (:func:`length_ratio`).  A round's 2 s time is the median
+    of its 2 s fits: at load 6-9 one 2 s fit took 1.6-3.3 s CPU, and that denominator alone moved a
+    round's ratio from 12x to 19x."""
+    print(f"\nfit time vs record length (light rig, 1 Hz loop, 10 kHz, warm; {n_rounds} rounds of {short_repeats} "
+          "2 s fits (median) and one 30 s fit, interleaved; the 10 s once):")
     recs = {d: records(LIGHT, "loop", d, 0.2, seed=800) for d in (2.0, 10.0, 30.0)}
     ours(recs[2.0], LIGHT)
     runs, rounds = [], []
     for k in range(max(n_rounds, 1)):
-        rnd = {}
-        for dur in (2.0, 30.0) + ((10.0,) if k == 0 else ()):
+        rnd = {"2": [], "30": [], "10": []}
+        for dur in (2.0,) * max(short_repeats, 1) + (30.0,) + ((10.0,) if k == 0 else ()):
             res, t = ours(recs[dur], LIGHT)
             runs.append({"round": k, "duration": dur, "seconds": t, "cpu_s": res.extra["cpu_s"],
                          "iterations": res.iterations, "status": res.status})
-            rnd[f"{dur:g}"] = (t, res.extra["cpu_s"])
+            rnd[f"{dur:g}"].append((t, res.extra["cpu_s"]))
             print(f"  round {k + 1}, {dur:4.0f} s: wall {t:7.2f} s, CPU {res.extra['cpu_s']:7.2f} s, "
                   f"{res.iterations} iterations, {res.status}; {load()}", flush=True)
+        rnd = {d: tuple(np.median(np.asarray(v), axis=0)) for d, v in rnd.items() if v}
         rounds.append(rnd)
-        print(f"  round {k + 1}: 30 s / 2 s = {rnd['30'][1] / rnd['2'][1]:.2f}x CPU, {rnd['30'][0] / rnd['2'][0]:.2f}x wall")
+        print(f"  round {k + 1}: 30 s / 2 s (median of its 2 s fits) = {rnd['30'][1] / rnd['2'][1]:.2f}x CPU, "
+              f"{rnd['30'][0] / rnd['2'][0]:.2f}x wall")
     rep = length_ratio(rounds)
     rep["runs"] = runs
     print("  " + rep["verdict"])
@@ -362,6 +367,8 @@ def main(argv=None) -> int:
     ap.add_argument("--length-rounds", type=int, default=3,
                     help="rounds of the 2 s and 30 s fits, interleaved (2, 30, 2, 30, ...): the target is decided on "
                          "the median of the rounds' ratios")
+    ap.add_argument("--short-repeats", type=int, default=3,
+                    help="2 s fits per round of --length-rounds (the round's 2 s time is their median)")
     ap.add_argument("--skip-lengths", action="store_true")
     ap.add_argument("--skip-piezo", action="store_true")
     ap.add_argument("--json", help="write the numbers to this file")
@@ -422,7 +429,7 @@ def main(argv=None) -> int:
           f"{light['ours_iterations']} IPOPT iterations{'; medians' if len(walls) > 1 else ''}); {load()}")
 
     if not ns.skip_lengths:
-        out["lengths"] = lengths(ns.length_rounds)
+        out["lengths"] = lengths(ns.length_rounds, ns.short_repeats)
 
     if not ns.skip_piezo:
         print("\nmeasured piezo-dbo: telemicro-id fit " + " ".join(PIEZO))
