@@ -284,7 +284,7 @@ def length_ratio(rounds: list[dict]) -> dict:
     c = rep["cpu"]
     met = c["median"] <= 15.0
     agree = ("every round met" if c["max"] <= 15.0 else "no round met" if c["min"] > 15.0 else
-             "the rounds lie on both sides of 15x: the median decides, narrowly")
+             "the rounds lie on both sides of 15x: the median decides")
     rep["met"] = met
     rep["verdict"] = (f"CPU median {c['median']:.2f}x over {len(rounds)} rounds (spread {c['min']:.2f}-{c['max']:.2f}x; "
                       f"ratio of the medians {c['of_medians']:.2f}x), wall median {rep['wall']['median']:.2f}x "
