@@ -232,6 +232,22 @@ def describe(truth: ParameterSet, v_factor: float) -> str:
             f"v_st={v_factor:.2g}x peak |q2dot|)")
 
 
+def record_limited(r: dict) -> bool:
+    """Whether a failing case's records do not carry the validation target (``--reference``): the fit
+    from the truth on the same records validates above :data:`NRMSE_RATIO_TARGET` too, the fit from the
+    paper's values within that factor of it, and nothing identifiable is wrong."""
+    ref = r.get("reference_ratio")
+    return (ref is not None and ref > NRMSE_RATIO_TARGET and r["ratio"] <= NRMSE_RATIO_TARGET * ref
+            and r["worst_sigma"] <= SIGMA_TARGET)
+
+
+def _carried(r: dict) -> str:
+    """What a case's records carry, when the fit from the truth was run: its val/floor."""
+    if r.get("reference_ratio") is None:
+        return ""
+    return f"; the fit from the truth {r['reference_ratio']:.2f}" + (" (beyond the records)" if record_limited(r) else "")
+
+
 def print_row(i: int, r: dict) -> None:
     ident = " ".join(f"{e['name']}:{e['sigmas']:.1f}" for e in r["identifiable"]) or "(none)"
     if r.get("report_error"):
@@ -320,7 +336,13 @@ def main(argv=None) -> int:
     print(f"  failing silently (converged, not called poor nor undetermined by the fit): {len(silent)} of "
           f"{sum(not r['meets'] for r in rows)} failing"
           + "".join(f"\n    truth {r['truth_index']} {r['case']}: ratio {r['ratio']:.2f}, worst identifiable "
-                    f"{r['worst_sigma']:.1f} sigma" for r in silent))
+                    f"{r['worst_sigma']:.1f} sigma" + _carried(r) for r in silent))
+    if ns.reference and silent:
+        beyond = [r for r in silent if record_limited(r)]
+        print(f"  of those, beyond their records (every identifiable within {SIGMA_TARGET:g} sigma, and the fit "
+              f"from the truth validates above {NRMSE_RATIO_TARGET}x too, the fit from the paper's values within "
+              f"{NRMSE_RATIO_TARGET}x of it): {len(beyond)}; silent where the records carry the target: "
+              f"{len(silent) - len(beyond)}")
     if ns.json:
         with open(ns.json, "w") as fh:
             json.dump(rows, fh, indent=1, default=float)
