@@ -209,7 +209,8 @@ def predicted_std(layout, records, offsets) -> np.ndarray:
     """Standard deviation of each free column's log-factor that the records *would* give at
     ``layout.reference``: the Gauss-Newton covariance of the output-error fit with the noise of
     each record (initial states and offsets estimated along).  A value above 1 means the data
-    do not pin the column down to within a factor e: the records do not excite it.
+    do not pin the column down to within a factor e: the records do not excite it.  The covariance
+    is the rounding-stable one (``_free_covariance(..., stable=True)``): the screens decide on it.
 
     Raises ``FloatingPointError`` when the sensitivities are not finite at that point (a start whose
     trajectory leaves the model's range: it tells nothing about what the records excite)."""
@@ -221,7 +222,7 @@ def predicted_std(layout, records, offsets) -> np.ndarray:
         if not _finite(St, Sn):
             raise FloatingPointError(f"the sensitivities are not finite at this point on {r.exp.name}")
         blocks.append((St @ Tm / r.sigma, Sn / r.sigma))
-    return np.sqrt(np.maximum(np.diag(_free_covariance(blocks, layout.nf)), 0.0))
+    return np.sqrt(np.maximum(np.diag(_free_covariance(blocks, layout.nf, stable=True)), 0.0))
 
 
 def _stacked(blocks, nf: int, prior_rows: np.ndarray | None = None) -> np.ndarray:
@@ -242,17 +243,30 @@ def _stacked(blocks, nf: int, prior_rows: np.ndarray | None = None) -> np.ndarra
     return J
 
 
-def _free_covariance(blocks, nf: int, prior_rows: np.ndarray | None = None) -> np.ndarray:
+def _free_covariance(blocks, nf: int, prior_rows: np.ndarray | None = None, stable: bool = False) -> np.ndarray:
     """Covariance of the free columns from per-record (J_free, J_nuisance) blocks (the nuisance of
-    each record its own columns) and optional prior rows on the free columns."""
+    each record its own columns) and optional prior rows on the free columns.
+
+    ``stable``: from the SVD of the R factor of a QR of the scaled Jacobian, not from the Gram matrix.
+    The Gram's eigenvalues carry a rounding of ~eps times the largest, so a singular value below ~1e-8
+    of the largest is noise there and its direction mixes into every column: measured at truth 11's
+    step at the paper's values (the convergence study), the smallest singular value 1.06e-9 of the
+    largest came out as 3.0e-9 to 6.4e-9 (or negative, every column unseen) under 1e-14 changes of the
+    sensitivities, and M2's predicted std as 2.17 or inf; the QR's gives 1.059e-9 and 3.122 each time.
+    The QR costs ~30x the Gram (0.7 against 0.03 s CPU at 200 000 x 30): the screens use it (decimated
+    records), the report keeps the Gram."""
     J = _stacked(blocks, nf, prior_rows)
     scale = np.maximum(np.linalg.norm(J, axis=0), 1e-300)
-    # the eigen-decomposition of the scaled Gram matrix (columns ~ 20, rows up to 1e6: measured 0.14 s
-    # for the SVD of a 20 000-row J, the Gram's eigh in milliseconds); its eigenvalues are the squared
-    # singular values, so the same directions are kept (singular values above 1e-12 of the largest)
     Jn = J / scale
-    lam, V = np.linalg.eigh(Jn.T @ Jn)
-    lam, V = lam[::-1], V[:, ::-1]
+    if stable:
+        _, sv, Vt = np.linalg.svd(np.linalg.qr(Jn, mode="r"), full_matrices=True)
+        lam, V = np.concatenate([sv * sv, np.zeros(Jn.shape[1] - len(sv))]), Vt.T
+    else:
+        # the eigen-decomposition of the scaled Gram matrix (columns ~ 20, rows up to 1e6: measured 0.14 s
+        # for the SVD of a 20 000-row J, the Gram's eigh in milliseconds); its eigenvalues are the squared
+        # singular values, so the same directions are kept (singular values above 1e-12 of the largest)
+        lam, V = np.linalg.eigh(Jn.T @ Jn)
+        lam, V = lam[::-1], V[:, ::-1]
     keep = lam > 1e-24 * max(lam[0], 1e-300)
     Cn = (V[:, keep] / lam[keep]) @ V[:, keep].T
     # directions dropped by ``keep`` are unseen: infinite variance there

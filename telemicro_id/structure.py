@@ -42,13 +42,18 @@ from .quality import _residuals
 from .shooting import NEAR_NOISE_COST, FitResult, output_error_fit
 from .starts import _TRIED, FALLBACK_DEFECT, START_TRIES, _fallback_key, _fit_from, _Start, _usable, _warm
 
-__all__ = ["UNSEEN_STD", "F_TEST_LEVEL", "STRIBECK_GROUP", "Decision",
-           "held_by_structure", "unexcited", "effective_samples",
+__all__ = ["UNSEEN_STD", "BEYOND_STD", "F_TEST_LEVEL", "STRIBECK_GROUP", "Decision",
+           "held_by_structure", "screen_std", "unexcited", "effective_samples",
            "f_test"]
 
 #: A free column whose predicted standard deviation (log scale) exceeds this is not excited by
 #: the records: the data could not tell it within a factor e^3 = 20.
 UNSEEN_STD = 3.0
+#: A column whose predicted std (log scale) exceeds this has an interval factor exp(1.96 std) beyond a
+#: double (``_factor`` prints "> 1e300"): the records carry nothing on it at that point, and its output
+#: sensitivity is at the rounding of the others' (truth 11's step at the paper's values: Fc/Fs and v_st
+#: at 2e12).  The screens set such columns aside together before judging the rest (:func:`screen_std`).
+BEYOND_STD = 690.0 / 1.96
 #: Level of the F-test that decides whether a group of parameters is fitted.
 F_TEST_LEVEL = 1e-3
 
@@ -123,11 +128,40 @@ def held_by_structure(model: str, init: ParameterSet, fix: Mapping[str, float], 
     return fix, tie
 
 
+def screen_std(layout, records, offsets) -> dict[str, float]:
+    """Predicted std (log scale) of each free column at ``layout.reference``, as the screens judge it:
+    the columns beyond :data:`BEYOND_STD` are set aside together (held at the reference) and the rest
+    predicted again without them, until none is beyond.
+
+    Marginalising over a column the records do not see at all at that point feeds the rounding of its
+    sensitivity into every other column's interval: on truth 11's step at the paper's values (v_st = 45
+    m/s, the curve flat over the record's velocities) Fc/Fs and v_st are at 2e12, and M2's std with them
+    free is 3.12 (rounding-stable, ``stable=True``; it was 2.17 or inf with the Gram); with them set aside
+    it is 1.33.  No order among the set-aside columns: they go together, so no near-tie decides.
+
+    Raises ``FloatingPointError`` as :func:`telemicro_id.identifiability.predicted_std` does."""
+    from .identifiability import predicted_std
+
+    out: dict[str, float] = {}
+    lay = layout
+    while lay.nf:
+        std = {c.name: float(sd) for c, sd in zip(lay.columns, predicted_std(lay, records, offsets))}
+        beyond = [n for n, sd in std.items() if not sd <= BEYOND_STD]
+        if not beyond or len(beyond) == lay.nf:
+            out.update(std)
+            break
+        lay = lay.restrict({p for n in beyond for p in lay.column(n).moves})
+        out.update({n: sd for n, sd in std.items() if lay.column(n) is None})  # the set-aside ones and any
+        # column that moves a parameter they hold: judged as they stand
+    return out
+
+
 def unexcited(layout, records, offsets, protect: Sequence[str] = ()) -> list[tuple[str, float]]:
     """Free columns the records do not excite at ``layout.reference``, worst first.
 
-    Repeatedly drops the column of largest predicted standard deviation (log scale) while it is
-    above :data:`UNSEEN_STD`; returns ``[(column name, predicted std), ...]``.
+    The columns beyond :data:`BEYOND_STD` go first, together (:func:`screen_std`); then, repeatedly, the
+    column of largest predicted standard deviation (log scale) while it is above :data:`UNSEEN_STD`
+    (ties by name); returns ``[(column name, predicted std), ...]``.
 
     Parameters
     ----------
@@ -140,20 +174,17 @@ def unexcited(layout, records, offsets, protect: Sequence[str] = ()) -> list[tup
     protect : sequence of str, optional
         Columns decided elsewhere (never dropped here).
     """
-    from .identifiability import predicted_std
-
     out = []
     lay = layout
     while lay.nf:
-        std = predicted_std(lay, records, offsets)
-        cand = [(float(sd), c.name) for sd, c in zip(std, lay.columns) if c.name not in protect]
-        if not cand:
+        std = screen_std(lay, records, offsets)
+        cand = sorted(((sd, name) for name, sd in std.items() if name not in protect and lay.column(name) is not None),
+                      key=lambda t: (-t[0], t[1]))
+        if not cand or not cand[0][0] > UNSEEN_STD:
             break
-        sd, name = max(cand)
-        if not sd > UNSEEN_STD:
-            break
-        out.append((name, sd))
-        lay = lay.restrict(lay.column(name).moves)
+        drop = [t for t in cand if not t[0] <= BEYOND_STD] or cand[:1]
+        out += [(name, sd) for sd, name in drop]
+        lay = lay.restrict({p for _, name in drop for p in lay.column(name).moves})
     return out
 
 
@@ -244,12 +275,10 @@ def _excited_at(current: ParameterLayout, starts, coarse, offs, abs_eps, protect
     lay = current.rebase(given.params.replace(**{n: current.reference[n] for n in current.fixed}))
     try:
         recs = [make_record("slave", e, lay.reference, o, abs_eps) for e, o in zip(coarse, offs)]
-        from .identifiability import predicted_std
-
-        std = predicted_std(lay, recs, offs)
+        std = screen_std(lay, recs, offs)
     except (RuntimeError, ValueError, FloatingPointError):
         return set()
-    return {c.name for c, sd in zip(lay.columns, std) if sd <= UNSEEN_STD and c.name not in protect}
+    return {name for name, sd in std.items() if sd <= UNSEEN_STD and name not in protect}
 
 
 def _stribeck_excited(current: ParameterLayout, starts, coarse, offs, abs_eps, stribeck, structure, decisions):
@@ -258,7 +287,6 @@ def _stribeck_excited(current: ParameterLayout, starts, coarse, offs, abs_eps, s
     more than a factor exp(1.96 UNSEEN_STD) the curve is held flat (Fc = Fs) before any solve --
     measured on the paper's 1 Hz loop (v_st = 45 m/s, the curve flat over |q2dot| < 4e-5 m/s): the
     fits with the curve free ended out of iterations or diverging, 6 s of a 14 s fit."""
-    from .identifiability import predicted_std
     from .records import make_record
 
     if not (stribeck == "auto" and structure == "auto" and current.column("Fc/Fs") is not None
@@ -271,7 +299,7 @@ def _stribeck_excited(current: ParameterLayout, starts, coarse, offs, abs_eps, s
     for st in drops:  # the candidate whose drop the records would see best
         lay = current.rebase(st.params)
         recs = [make_record("slave", e, st.params, o, abs_eps, states=X) for e, o, X in zip(coarse, offs, st.states)]
-        std = dict(zip(lay.column_names, predicted_std(lay, recs, offs)))
+        std = screen_std(lay, recs, offs)
         seen.append((max(std["Fc/Fs"], std["v_st"]), st, std))
     sd, drop, std = min(seen, key=lambda t: t[0])
     if not sd > UNSEEN_STD:
