@@ -133,6 +133,48 @@ def test_a_parameter_held_by_the_data_is_not_taken_as_known(truths):
     assert said and "record next: an open-loop sine that slides the stage" in said[0], rep["statement"]
 
 
+class _Screened(Exception):
+    """Raised at the hand-over from the excitation screens to the structure test (what they held)."""
+
+
+def _screened(t, monkeypatch, rel=0.0, seed=0):
+    """Truth ``t``'s 0.2 s step from the paper's values (K2 given) up to the end of the excitation screens:
+    ``(held parameters, [(decision, fitted), ...])``; the output sensitivities scaled entrywise by
+    ``1 + rel N(0, 1)`` (seeded)."""
+    import telemicro_id.estimation as est
+    import telemicro_id.identifiability as idf
+
+    exact, rng = idf.record_sensitivities, np.random.default_rng(seed)
+
+    def rounded(*args, **kw):
+        St, Sn = exact(*args, **kw)
+        return St * (1.0 + rel * rng.standard_normal(St.shape)), Sn * (1.0 + rel * rng.standard_normal(Sn.shape))
+
+    def stop(current, starts, coarse, common, h_first, max_iter, stribeck, structure, priors, init, decisions, *a):
+        raise _Screened(sorted(current.fixed), [(d.what, d.fitted) for d in decisions])
+
+    with monkeypatch.context() as m:
+        m.setattr(idf, "record_sensitivities", rounded)
+        m.setattr(est, "_decide_structure", stop)
+        with pytest.raises(_Screened) as got:
+            fit(records(t, "step", 1.0, 0.2, 210), "slave", paper_parameters("slave"), fix={"K2": t["K2"]})
+    return got.value.args
+
+
+def test_the_excitation_screens_do_not_flip_under_rounding(truths, monkeypatch):
+    """Truth 11's step (the case above): a prefix scan of the sensitivities (c6269969, 1e-14 from the loop)
+    flipped the screen at the paper's values -- M2 then held "not excited" (factor 8.8e11), the fit worse.
+    The Gram's smallest eigenvalue there was rounding (singular value 1.06e-9 of the largest came out
+    3e-9 to 6e-9 or negative, M2's std 2.17 or inf).  Now the intervals come from a QR (1.059e-9, M2 3.122)
+    and Fc/Fs, v_st (2e12, beyond any meaning) are set aside first (M2 1.33): the same decisions with the
+    sensitivities changed by 1e-12 relative, two draws.  Measured: ~1 s per screen."""
+    t = truths[11]
+    want = _screened(t, monkeypatch)
+    assert want == (["Fc", "Fs", "K2"], [("Fs", False)]), want
+    for seed in (1, 2):
+        assert _screened(t, monkeypatch, 1e-12, seed) == want
+
+
 #: A parameter set of truth 10 (factors of the truth, K2 as given) that the study's 0.2 s step cannot tell
 #: from the truth: found by the step fit started at the truth (``start="init"``, damped steps, the record
 #: held at rest), which walks down a valley towards bristles that never slide (Fs x1121, sigma0 x46) and

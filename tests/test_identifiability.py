@@ -70,3 +70,23 @@ def test_ci95_of_an_unseen_direction_is_none_not_an_overflow():
     assert lo == pytest.approx(2.0 * np.exp(-0.0196)) and hi == pytest.approx(2.0 * np.exp(0.0196))
     assert ci95_log(2.0, 1e3) is None and ci95_log(2.0, float("inf")) is None
     assert ci95_log(2.0, float("nan")) is None
+
+
+def test_the_screens_covariance_is_stable_where_the_gram_is_rounding():
+    """identifiability._free_covariance(stable=True), the screens' covariance, on a Jacobian with singular
+    values down to 1e-10 of the largest (a Gram eigenvalue of 1e-20, below its rounding of ~1e-16): the
+    predicted stds match the exact ones within 1e-4 relative, with the Jacobian changed by 1e-14 relative
+    too (the Gram's: inf for every column, measured; truth 11's step in tests/test_convergence_study.py)."""
+    from telemicro_id.identifiability import _free_covariance
+
+    rng = np.random.default_rng(4)
+    N, n = 3000, 6
+    U = np.linalg.qr(rng.standard_normal((N, n)))[0]
+    V = np.linalg.qr(rng.standard_normal((n, n)))[0]
+    s = np.logspace(0, -10, n)
+    J = (U * s) @ V.T
+    exact = np.sqrt(np.diag((V / s**2) @ V.T))
+    for rel in (0.0, 1e-14):
+        Jp = J * (1.0 + rel * rng.standard_normal(J.shape))
+        got = np.sqrt(np.diag(_free_covariance([(Jp, np.zeros((N, 0)))], n, stable=True)))
+        np.testing.assert_allclose(got, exact, rtol=1e-4)
