@@ -52,8 +52,11 @@ UNSEEN_STD = 3.0
 #: A column whose predicted std (log scale) exceeds this has an interval factor exp(1.96 std) beyond a
 #: double (``_factor`` prints "> 1e300"): the records carry nothing on it at that point, and its output
 #: sensitivity is at the rounding of the others' (truth 11's step at the paper's values: Fc/Fs and v_st
-#: at 2e12).  The screens set such columns aside together before judging the rest (:func:`screen_std`).
+#: at 1e12-1e13).  The screens set such columns aside, in the layout's order, before judging the rest
+#: (:func:`screen_std`).
 BEYOND_STD = 690.0 / 1.96
+#: Predicted stds within this relative distance of the largest are a tie for the screens (:func:`_worst`).
+TIE = 1e-6
 #: Level of the F-test that decides whether a group of parameters is fitted.
 F_TEST_LEVEL = 1e-3
 
@@ -130,14 +133,16 @@ def held_by_structure(model: str, init: ParameterSet, fix: Mapping[str, float], 
 
 def screen_std(layout, records, offsets) -> dict[str, float]:
     """Predicted std (log scale) of each free column at ``layout.reference``, as the screens judge it:
-    the columns beyond :data:`BEYOND_STD` are set aside together (held at the reference) and the rest
-    predicted again without them, until none is beyond.
+    a column beyond :data:`BEYOND_STD` is set aside (held at the reference) and the rest predicted again
+    without it, one at a time in the layout's column order, until none is beyond; a set-aside column
+    keeps the std it had when set aside.
 
     Marginalising over a column the records do not see at all at that point feeds the rounding of its
     sensitivity into every other column's interval: on truth 11's step at the paper's values (v_st = 45
-    m/s, the curve flat over the record's velocities) Fc/Fs and v_st are at 2e12, and M2's std with them
-    free is 3.12 (rounding-stable, ``stable=True``; it was 2.17 or inf with the Gram); with them set aside
-    it is 1.33.  No order among the set-aside columns: they go together, so no near-tie decides.
+    m/s, the curve flat over the record's velocities) Fc/Fs and v_st are at 1e12-1e13, and M2's std with
+    them free is 3.12 (rounding-stable; with the Gram it was 2.17 or inf under 1e-14 changes); with them
+    set aside it is 1.33.  The order among columns beyond meaning is the layout's, not their stds' (whose
+    digits are the rounding's there).
 
     Raises ``FloatingPointError`` as :func:`telemicro_id.identifiability.predicted_std` does."""
     from .identifiability import predicted_std
@@ -150,18 +155,29 @@ def screen_std(layout, records, offsets) -> dict[str, float]:
         if not beyond or len(beyond) == lay.nf:
             out.update(std)
             break
-        lay = lay.restrict({p for n in beyond for p in lay.column(n).moves})
-        out.update({n: sd for n, sd in std.items() if lay.column(n) is None})  # the set-aside ones and any
-        # column that moves a parameter they hold: judged as they stand
+        lay = lay.restrict(lay.column(beyond[0]).moves)
+        # the set-aside column, and any that moves a parameter it holds, judged as they stand
+        out.update({n: sd for n, sd in std.items() if lay.column(n) is None})
     return out
 
 
-def unexcited(layout, records, offsets, protect: Sequence[str] = ()) -> list[tuple[str, float]]:
-    """Free columns the records do not excite at ``layout.reference``, worst first.
+def _worst(std: Mapping[str, float], names: Sequence[str]) -> str:
+    """The column a screen takes first among ``names`` (in the layout's order): the first beyond
+    :data:`BEYOND_STD`, else the largest std, stds within a factor 1 + :data:`TIE` of it a tie that
+    goes to the first in the layout's order (so rounding does not pick)."""
+    beyond = [n for n in names if not std[n] <= BEYOND_STD]
+    if beyond:
+        return beyond[0]
+    top = max(std[n] for n in names)
+    return next(n for n in names if std[n] * (1.0 + TIE) >= top)
 
-    The columns beyond :data:`BEYOND_STD` go first, together (:func:`screen_std`); then, repeatedly, the
-    column of largest predicted standard deviation (log scale) while it is above :data:`UNSEEN_STD`
-    (ties by name); returns ``[(column name, predicted std), ...]``.
+
+def unexcited(layout, records, offsets, protect: Sequence[str] = ()) -> list[tuple[str, float]]:
+    """Free columns the records do not excite at ``layout.reference``, in the order they were taken.
+
+    Repeatedly takes the worst column (:func:`_worst`: beyond any meaning first, in the layout's order;
+    then the largest predicted std, log scale, of :func:`screen_std`) while it is above
+    :data:`UNSEEN_STD`; returns ``[(column name, predicted std), ...]``.
 
     Parameters
     ----------
@@ -178,13 +194,14 @@ def unexcited(layout, records, offsets, protect: Sequence[str] = ()) -> list[tup
     lay = layout
     while lay.nf:
         std = screen_std(lay, records, offsets)
-        cand = sorted(((sd, name) for name, sd in std.items() if name not in protect and lay.column(name) is not None),
-                      key=lambda t: (-t[0], t[1]))
-        if not cand or not cand[0][0] > UNSEEN_STD:
+        cand = [n for n in lay.column_names if n not in protect]
+        if not cand:
             break
-        drop = [t for t in cand if not t[0] <= BEYOND_STD] or cand[:1]
-        out += [(name, sd) for sd, name in drop]
-        lay = lay.restrict({p for _, name in drop for p in lay.column(name).moves})
+        name = _worst(std, cand)
+        if not std[name] > UNSEEN_STD:
+            break
+        out.append((name, std[name]))
+        lay = lay.restrict(lay.column(name).moves)
     return out
 
 

@@ -90,3 +90,17 @@ def test_the_screens_covariance_is_stable_where_the_gram_is_rounding():
         Jp = J * (1.0 + rel * rng.standard_normal(J.shape))
         got = np.sqrt(np.diag(_free_covariance([(Jp, np.zeros((N, 0)))], n, stable=True)))
         np.testing.assert_allclose(got, exact, rtol=1e-4)
+
+
+def test_the_screens_take_columns_beyond_meaning_in_the_layouts_order():
+    """structure._worst: stds beyond BEYOND_STD (interval > 1e300: their digits are rounding) go in the
+    layout's order, not by size; near-ties (within TIE) go to the first in the layout's order; else the
+    largest goes first."""
+    from telemicro_id.structure import BEYOND_STD, TIE, _worst
+
+    names = ["M2", "sigma0", "Fs"]
+    assert _worst({"M2": 14.0, "sigma0": 1.0e13, "Fs": 1.2e13}, names) == "sigma0"
+    assert _worst({"M2": 14.0, "sigma0": 2.0, "Fs": 2.0 * BEYOND_STD}, names) == "Fs"
+    assert _worst({"M2": 4.0, "sigma0": 4.0 * (1.0 + 0.1 * TIE), "Fs": 1.0}, names) == "M2"
+    assert _worst({"M2": 4.0, "sigma0": 4.1, "Fs": 1.0}, names) == "sigma0"
+    assert _worst({"M2": 4.0, "sigma0": float("nan"), "Fs": 1.0}, names) == "sigma0"  # nan: not judged, beyond
