@@ -104,3 +104,27 @@ def test_the_screens_take_columns_beyond_meaning_in_the_layouts_order():
     assert _worst({"M2": 4.0, "sigma0": 4.0 * (1.0 + 0.1 * TIE), "Fs": 1.0}, names) == "M2"
     assert _worst({"M2": 4.0, "sigma0": 4.1, "Fs": 1.0}, names) == "sigma0"
     assert _worst({"M2": 4.0, "sigma0": float("nan"), "Fs": 1.0}, names) == "sigma0"  # nan: not judged, beyond
+
+
+def test_the_sensitivity_scan_is_the_sequential_recursion():
+    """identifiability._affine_scan (the output sensitivities' propagation, every sample at once) equals
+    the loop s_{n+1} = A_n s_n + B_n it replaced, on a 5 000-step record of contracting and expanding
+    steps; and a single step, and none."""
+    from telemicro_id.identifiability import _affine_scan
+
+    rng = np.random.default_rng(3)
+    n, nx, m = 5000, 3, 4
+    A = np.eye(nx) + 1e-3 * rng.standard_normal((n, nx, nx))
+    B = rng.standard_normal((n, nx, m))
+    P, C = _affine_scan(A, B)
+    p, c = np.eye(nx), np.zeros((nx, m))
+    worst_p = worst_c = 0.0
+    for k in range(n):
+        p, c = A[k] @ p, A[k] @ c + B[k]
+        worst_p = max(worst_p, float(np.max(np.abs(P[k] - p)) / np.max(np.abs(p))))
+        worst_c = max(worst_c, float(np.max(np.abs(C[k] - c)) / np.max(np.abs(c))))
+    assert worst_p < 1e-12 and worst_c < 1e-12
+    P1, C1 = _affine_scan(A[:1], B[:1])
+    np.testing.assert_array_equal(P1[0], A[0])
+    np.testing.assert_array_equal(C1[0], B[0])
+    assert _affine_scan(A[:0], B[:0])[1].shape == (0, nx, m)
