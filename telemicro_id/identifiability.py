@@ -38,6 +38,10 @@ __all__ = ["REL_HALF_WIDTH", "RESPONSE_STD_LIMIT", "sensitivities", "analyse", "
 #: A free parameter is "identifiable" when its 95 % interval lies within ±5 % of the value.
 REL_HALF_WIDTH = 0.05
 SV_WEAK = 1e-3
+#: ``_free_covariance(..., stable=True)`` takes the QR when the Gram's smallest eigenvalue is below this
+#: fraction of its largest: the Gram's rounding (~eps of the largest) then moves a small eigenvector's
+#: components by ~eps/1e-10 = 2e-6 and a unit column's variance through it by up to (2e-6)^2/1e-10 = 4e-2.
+STABLE_GRAM = 1e-10
 Z95 = 1.959963984540054
 
 
@@ -265,20 +269,20 @@ def _free_covariance(blocks, nf: int, prior_rows: np.ndarray | None = None, stab
     step at the paper's values (the convergence study), the smallest singular value 1.06e-9 of the
     largest came out as 3.0e-9 to 6.4e-9 (or negative, every column unseen) under 1e-14 changes of the
     sensitivities, and M2's predicted std as 2.17 or inf; the QR's gives 1.059e-9 and 3.122 each time.
-    The QR costs ~30x the Gram (0.7 against 0.03 s CPU at 200 000 x 30): the screens use it (decimated
-    records), the report keeps the Gram."""
+    The QR costs ~100x the Gram (0.07 against 0.0006 s CPU at 20 000 x 14), so it is taken only where the
+    Gram's smallest eigenvalue is below :data:`STABLE_GRAM` of its largest; the screens ask for it, the
+    report keeps the Gram."""
     J = _stacked(blocks, nf, prior_rows)
     scale = np.maximum(np.linalg.norm(J, axis=0), 1e-300)
     Jn = J / scale
-    if stable:
+    # the eigen-decomposition of the scaled Gram matrix (columns ~ 20, rows up to 1e6: measured 0.14 s
+    # for the SVD of a 20 000-row J, the Gram's eigh in milliseconds); its eigenvalues are the squared
+    # singular values, so the same directions are kept (singular values above 1e-12 of the largest)
+    lam, V = np.linalg.eigh(Jn.T @ Jn)
+    lam, V = lam[::-1], V[:, ::-1]
+    if stable and not lam[-1] > STABLE_GRAM * lam[0]:
         _, sv, Vt = np.linalg.svd(np.linalg.qr(Jn, mode="r"), full_matrices=True)
         lam, V = np.concatenate([sv * sv, np.zeros(Jn.shape[1] - len(sv))]), Vt.T
-    else:
-        # the eigen-decomposition of the scaled Gram matrix (columns ~ 20, rows up to 1e6: measured 0.14 s
-        # for the SVD of a 20 000-row J, the Gram's eigh in milliseconds); its eigenvalues are the squared
-        # singular values, so the same directions are kept (singular values above 1e-12 of the largest)
-        lam, V = np.linalg.eigh(Jn.T @ Jn)
-        lam, V = lam[::-1], V[:, ::-1]
     keep = lam > 1e-24 * max(lam[0], 1e-300)
     Cn = (V[:, keep] / lam[keep]) @ V[:, keep].T
     # directions dropped by ``keep`` are unseen: infinite variance there
