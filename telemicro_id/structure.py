@@ -43,19 +43,19 @@ from .shooting import NEAR_NOISE_COST, FitResult, output_error_fit
 from .starts import _TRIED, FALLBACK_DEFECT, START_TRIES, _fallback_key, _fit_from, _Start, _usable, _warm
 
 __all__ = ["UNSEEN_STD", "BEYOND_STD", "F_TEST_LEVEL", "STRIBECK_GROUP", "Decision",
-           "held_by_structure", "screen_std", "unexcited", "effective_samples",
+           "held_by_structure", "unexcited", "effective_samples",
            "f_test"]
 
 #: A free column whose predicted standard deviation (log scale) exceeds this is not excited by
 #: the records: the data could not tell it within a factor e^3 = 20.
 UNSEEN_STD = 3.0
-#: A column whose predicted std (log scale) exceeds this has an interval factor exp(1.96 std) beyond a
-#: double (``_factor`` prints "> 1e300"): the records carry nothing on it at that point, and its output
-#: sensitivity is at the rounding of the others' (truth 11's step at the paper's values: Fc/Fs and v_st
-#: at 1e12-1e13).  The screens set such columns aside, in the layout's order, before judging the rest
-#: (:func:`screen_std`).
+#: A predicted std (log scale) beyond this has an interval factor exp(1.96 std) past a double
+#: (``_factor`` prints "> 1e300"): the records carry nothing on the column there, and which of several
+#: such columns is "worst" is the rounding's choice (truth 8's step: sigma0 1681, Fs 1683; main's Gram
+#: gave inf for both and picked by name).  The screen takes such columns in the layout's order
+#: (:func:`_worst`).
 BEYOND_STD = 690.0 / 1.96
-#: Predicted stds within this relative distance of the largest are a tie for the screens (:func:`_worst`).
+#: Predicted stds within this relative distance of the largest are a tie for the screen (:func:`_worst`).
 TIE = 1e-6
 #: Level of the F-test that decides whether a group of parameters is fitted.
 F_TEST_LEVEL = 1e-3
@@ -131,40 +131,10 @@ def held_by_structure(model: str, init: ParameterSet, fix: Mapping[str, float], 
     return fix, tie
 
 
-def screen_std(layout, records, offsets) -> dict[str, float]:
-    """Predicted std (log scale) of each free column at ``layout.reference``, as the screens judge it:
-    a column beyond :data:`BEYOND_STD` is set aside (held at the reference) and the rest predicted again
-    without it, one at a time in the layout's column order, until none is beyond; a set-aside column
-    keeps the std it had when set aside.
-
-    Marginalising over a column the records do not see at all at that point feeds the rounding of its
-    sensitivity into every other column's interval: on truth 11's step at the paper's values (v_st = 45
-    m/s, the curve flat over the record's velocities) Fc/Fs and v_st are at 1e12-1e13, and M2's std with
-    them free is 3.12 (rounding-stable; with the Gram it was 2.17 or inf under 1e-14 changes); with them
-    set aside it is 1.33.  The order among columns beyond meaning is the layout's, not their stds' (whose
-    digits are the rounding's there).
-
-    Raises ``FloatingPointError`` as :func:`telemicro_id.identifiability.predicted_std` does."""
-    from .identifiability import predicted_std
-
-    out: dict[str, float] = {}
-    lay = layout
-    while lay.nf:
-        std = {c.name: float(sd) for c, sd in zip(lay.columns, predicted_std(lay, records, offsets))}
-        beyond = [n for n, sd in std.items() if not sd <= BEYOND_STD]
-        if not beyond or len(beyond) == lay.nf:
-            out.update(std)
-            break
-        lay = lay.restrict(lay.column(beyond[0]).moves)
-        # the set-aside column, and any that moves a parameter it holds, judged as they stand
-        out.update({n: sd for n, sd in std.items() if lay.column(n) is None})
-    return out
-
-
 def _worst(std: Mapping[str, float], names: Sequence[str]) -> str:
-    """The column a screen takes first among ``names`` (in the layout's order): the first beyond
-    :data:`BEYOND_STD`, else the largest std, stds within a factor 1 + :data:`TIE` of it a tie that
-    goes to the first in the layout's order (so rounding does not pick)."""
+    """The column the screen takes first among ``names`` (in the layout's order): the first beyond
+    :data:`BEYOND_STD` (or not a number), else the largest std -- stds within a factor 1 + :data:`TIE`
+    of it a tie that goes to the first in the layout's order, so rounding does not pick."""
     beyond = [n for n in names if not std[n] <= BEYOND_STD]
     if beyond:
         return beyond[0]
@@ -176,8 +146,9 @@ def unexcited(layout, records, offsets, protect: Sequence[str] = ()) -> list[tup
     """Free columns the records do not excite at ``layout.reference``, in the order they were taken.
 
     Repeatedly takes the worst column (:func:`_worst`: beyond any meaning first, in the layout's order;
-    then the largest predicted std, log scale, of :func:`screen_std`) while it is above
-    :data:`UNSEEN_STD`; returns ``[(column name, predicted std), ...]``.
+    else the largest predicted standard deviation, log scale) while it is above :data:`UNSEEN_STD`;
+    returns ``[(column name, predicted std), ...]``.  The stds are the rounding-stable ones
+    (:func:`telemicro_id.identifiability.predicted_std`).
 
     Parameters
     ----------
@@ -190,10 +161,12 @@ def unexcited(layout, records, offsets, protect: Sequence[str] = ()) -> list[tup
     protect : sequence of str, optional
         Columns decided elsewhere (never dropped here).
     """
+    from .identifiability import predicted_std
+
     out = []
     lay = layout
     while lay.nf:
-        std = screen_std(lay, records, offsets)
+        std = {c.name: float(sd) for c, sd in zip(lay.columns, predicted_std(lay, records, offsets))}
         cand = [n for n in lay.column_names if n not in protect]
         if not cand:
             break
@@ -292,10 +265,12 @@ def _excited_at(current: ParameterLayout, starts, coarse, offs, abs_eps, protect
     lay = current.rebase(given.params.replace(**{n: current.reference[n] for n in current.fixed}))
     try:
         recs = [make_record("slave", e, lay.reference, o, abs_eps) for e, o in zip(coarse, offs)]
-        std = screen_std(lay, recs, offs)
+        from .identifiability import predicted_std
+
+        std = predicted_std(lay, recs, offs)
     except (RuntimeError, ValueError, FloatingPointError):
         return set()
-    return {name for name, sd in std.items() if sd <= UNSEEN_STD and name not in protect}
+    return {c.name for c, sd in zip(lay.columns, std) if sd <= UNSEEN_STD and c.name not in protect}
 
 
 def _stribeck_excited(current: ParameterLayout, starts, coarse, offs, abs_eps, stribeck, structure, decisions):
@@ -304,6 +279,7 @@ def _stribeck_excited(current: ParameterLayout, starts, coarse, offs, abs_eps, s
     more than a factor exp(1.96 UNSEEN_STD) the curve is held flat (Fc = Fs) before any solve --
     measured on the paper's 1 Hz loop (v_st = 45 m/s, the curve flat over |q2dot| < 4e-5 m/s): the
     fits with the curve free ended out of iterations or diverging, 6 s of a 14 s fit."""
+    from .identifiability import predicted_std
     from .records import make_record
 
     if not (stribeck == "auto" and structure == "auto" and current.column("Fc/Fs") is not None
@@ -316,7 +292,7 @@ def _stribeck_excited(current: ParameterLayout, starts, coarse, offs, abs_eps, s
     for st in drops:  # the candidate whose drop the records would see best
         lay = current.rebase(st.params)
         recs = [make_record("slave", e, st.params, o, abs_eps, states=X) for e, o, X in zip(coarse, offs, st.states)]
-        std = screen_std(lay, recs, offs)
+        std = dict(zip(lay.column_names, predicted_std(lay, recs, offs)))
         seen.append((max(std["Fc/Fs"], std["v_st"]), st, std))
     sd, drop, std = min(seen, key=lambda t: t[0])
     if not sd > UNSEEN_STD:
