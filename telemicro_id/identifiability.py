@@ -75,9 +75,10 @@ def _affine_scan(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The linear recursion s_{n+1} = A_n s_n + B_n along a record, every n at once: ``(P, C)`` with
     ``P[n] = A_n ... A_0`` (s_{n+1} from s_0 = I, B = 0) and ``C[n]`` = s_{n+1} from s_0 = 0 -- a prefix
     scan of the affine maps s -> A_n s + B_n (Hillis-Steele: log2 N passes of batched products, each
-    composing a map with the one ``d`` samples before).  The loop over the samples in Python cost 0.14
-    s of a 20 000-sample record's 0.24 s, the scan 0.06 s; they agree within 1e-14 relative
-    (convergence-study truth 11's 2 s loop).  ``A``: (n, nx, nx), ``B``: (n, nx, m)."""
+    composing a map with the one ``d`` samples before).  On convergence-study truth 11's 2 s loop
+    (20 000 samples) the loop over the samples in Python costs 0.075-0.093 s CPU, the scan 0.058 s (the
+    CasADi Jacobian around it 0.16-0.19 s); they agree within 1e-14 relative.  ``A``: (n, nx, nx),
+    ``B``: (n, nx, m)."""
     P, C = A.copy(), B.copy()
     d = 1
     while d < len(A):
@@ -267,7 +268,7 @@ def _free_covariance(blocks, nf: int, prior_rows: np.ndarray | None = None, stab
     The Gram's eigenvalues carry a rounding of ~eps times the largest, so a singular value below ~1e-8
     of the largest is noise there and its direction mixes into every column: measured at truth 11's
     step at the paper's values (the convergence study), the smallest singular value 1.06e-9 of the
-    largest came out as 3.0e-9 to 6.4e-9 (or negative, every column unseen) under 1e-14 changes of the
+    largest came out as 4.3e-9 to 6.4e-9 (or negative, every column unseen) under 1e-14 changes of the
     sensitivities, and M2's predicted std as 2.17 or inf; the QR's gives 1.059e-9 and 3.122 each time.
     The QR costs ~100x the Gram (0.07 against 0.0006 s CPU at 20 000 x 14), so it is taken only where the
     Gram's smallest eigenvalue is below :data:`STABLE_GRAM` of its largest; the screens ask for it, the
