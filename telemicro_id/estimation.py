@@ -398,14 +398,18 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
                                hessian=h, biases=(res.biases or None) if res is not None else None,
                                warm=res is not None and res.success and decimated, **common)
         stages += res.stages
-    if model == "slave" and decimated:  # the decimated F-tests' held groups, tested again on the full records
+    # the decimated F-tests' held groups, tested again on the full records; on records not decimated, an
+    # M2 no fit freed (no structure fit converged) is tested at the answer all the same
+    unsolved = any(d.what == "M2" and not d.fitted and d.detail.startswith("no fit with it free converged")
+                   for d in decisions)
+    if model == "slave" and (decimated or unsolved):
         from .structure import retest_flat_curve, retest_held_inertia
-        if data:
+        if data and decimated:
             res, current = retest_flat_curve(res, experiments, current, curve, common, h_final, max_iter,
                                              decisions, stages)
         spread = res.extra.get("curve_spread")
         res, current = retest_held_inertia(res, experiments, current, common, h_final, max_iter, decisions,
-                                           stages)
+                                           stages, decimated)
         if spread:  # as log-distances: they move with a held M2 the re-test moved
             res.extra["curve_spread"] = spread
     res.extra["held_given"] = list(layout.fixed)  # before the records decided (identifiability.held_by_decision)

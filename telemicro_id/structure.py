@@ -574,7 +574,9 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
         notes.append(f"no structure fit converged within {it} iterations; the final stage goes on from the best "
                      f"point reached ({r.stages[0]['label']}, misfit {r.extra['data_cost']:.4g}, max|defect| "
                      f"{r.extra['max_defect']:.2g})")
-        return r, r.extra["layout_of"](r.params)
+        lay = r.extra["layout_of"](r.params)
+        decisions += _unsolved(groups, lay, init, init_name)
+        return r, lay
     on, last, _ = _eliminate(fits, subsets, K, decided)
     for g in groups:
         dec = last.get(g) or _test(g, fits.get(on), fits.get(on | {g}), K[g],
@@ -590,6 +592,26 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
         decisions.append(dec)
     res = fits[on]
     return res, layout(on)(res.params)
+
+
+def _unsolved(groups: Sequence[str], lay: ParameterLayout, init: ParameterSet, init_name: str) -> list:
+    """The decisions of a structure no fit of which converged (the final stage goes on from the best point
+    reached, ``lay``): each tested group as that point has it, held ones marked "no fit with it free
+    converged" so that the re-tests at the answer (:func:`retest_held_inertia`) take them up -- a hold
+    no test made is not the records' call (measured on a 0.2 s step of a 0.25 kg stage: M2 held at the
+    paper's 2.17 kg this way, the score test at the answer F = 206 against 10.9, and K', Fc, Fs 8-100x
+    off to make up for it)."""
+    out = []
+    for g in groups:
+        if g == "M2":
+            held = "M2" in lay.fixed
+            value = f"held at {init['M2']:.6g} kg ({init_name})"
+        else:
+            held = lay.column("Fc/Fs") is None or "v_st" in lay.fixed
+            value = "held flat at Fc = Fs"
+        out.append(Decision(g, not held, ("no fit with it free converged; " + value) if held else
+                            "fitted as the best point reached has it (no structure fit converged)"))
+    return out
 
 
 #: The label of the full-rate refit with a held M2 freed (:func:`retest_held_inertia`).
@@ -658,7 +680,7 @@ M2_WALK_STEPS = 4
 
 
 def retest_held_inertia(res: FitResult, experiments, current: ParameterLayout, common: dict, hessian: str,
-                        max_iter: int, decisions: list, stages: list):
+                        max_iter: int, decisions: list, stages: list, decimated: bool = True):
     """M2 held by the decimated F-test (or because no fit with it free converged), tested again on the
     full-rate records at the full-rate answer by the score (Lagrange-multiplier) test of the held column
     (:func:`_score_f`).  When the records reject the held value (the start value: the paper's 2.17 kg),
@@ -719,7 +741,7 @@ def retest_held_inertia(res: FitResult, experiments, current: ParameterLayout, c
             break
     path = ", ".join(f"{r.params['M2']:.3g} kg: F = {f:.3g}" for r, f, _ in walk[1:])
     last, F_last, w_last = walk[-1]
-    said = f"{head} on the decimated records; {score}; walked by factors of {M2_WALK_FACTOR:.3g} ({path})"
+    said = f"{head}{' on the decimated records' if decimated else ''}; {score}; walked by factors of {M2_WALK_FACTOR:.3g} ({path})"
     if len(walk) > 1 and w_last == -way and math.isfinite(F_last):
         a, b = walk[-2][0], last
         best = min((a, b), key=lambda r: r.extra["data_cost"])
