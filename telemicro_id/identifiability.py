@@ -235,7 +235,8 @@ def predicted_std(layout, records, offsets) -> np.ndarray:
     Tm = layout.T
     blocks = []
     for r, o in zip(records, offsets):
-        St, Sn = record_sensitivities(r, theta, bool(o))
+        with np.errstate(all="ignore"):  # not finite is raised below, with the record named
+            St, Sn = record_sensitivities(r, theta, bool(o))
         if not _finite(St, Sn):
             raise FloatingPointError(f"the sensitivities are not finite at this point on {r.exp.name}")
         blocks.append((St @ Tm / r.sigma, Sn / r.sigma))
@@ -288,7 +289,8 @@ def _free_covariance(blocks, nf: int, prior_rows: np.ndarray | None = None, stab
     Cn = (V[:, keep] / lam[keep]) @ V[:, keep].T
     # directions dropped by ``keep`` are unseen: infinite variance there
     unseen = V[:, ~keep].T
-    C = Cn / np.outer(scale, scale)
+    with np.errstate(over="ignore"):  # a column the output does not depend on (scale 1e-300): inf, as it is
+        C = Cn / np.outer(scale, scale)
     Cs = C[:nf, :nf]
     if unseen.size:
         bad = np.any(np.abs(unseen[:, :nf]) > 1e-6, axis=0)
