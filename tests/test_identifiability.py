@@ -70,3 +70,61 @@ def test_ci95_of_an_unseen_direction_is_none_not_an_overflow():
     assert lo == pytest.approx(2.0 * np.exp(-0.0196)) and hi == pytest.approx(2.0 * np.exp(0.0196))
     assert ci95_log(2.0, 1e3) is None and ci95_log(2.0, float("inf")) is None
     assert ci95_log(2.0, float("nan")) is None
+
+
+def test_the_screens_covariance_is_stable_where_the_gram_is_rounding():
+    """identifiability._free_covariance(stable=True), the screens' covariance, on a Jacobian with singular
+    values down to 1e-10 of the largest (a Gram eigenvalue of 1e-20, below its rounding of ~1e-16): the
+    predicted stds match the exact ones within 1e-4 relative, with the Jacobian changed by 1e-14 relative
+    too (the Gram's: inf for every column, measured; truth 11's step in tests/test_convergence_study.py)."""
+    from telemicro_id.identifiability import _free_covariance
+
+    rng = np.random.default_rng(4)
+    N, n = 3000, 6
+    U = np.linalg.qr(rng.standard_normal((N, n)))[0]
+    V = np.linalg.qr(rng.standard_normal((n, n)))[0]
+    s = np.logspace(0, -10, n)
+    J = (U * s) @ V.T
+    exact = np.sqrt(np.diag((V / s**2) @ V.T))
+    for rel in (0.0, 1e-14):
+        Jp = J * (1.0 + rel * rng.standard_normal(J.shape))
+        got = np.sqrt(np.diag(_free_covariance([(Jp, np.zeros((N, 0)))], n, stable=True)))
+        np.testing.assert_allclose(got, exact, rtol=1e-4)
+
+
+def test_the_screens_take_columns_beyond_meaning_in_the_layouts_order():
+    """structure._worst: stds beyond BEYOND_STD (interval > 1e300: their digits are rounding) go in the
+    layout's order, not by size; near-ties (within TIE) go to the first in the layout's order; else the
+    largest goes first."""
+    from telemicro_id.structure import BEYOND_STD, TIE, _worst
+
+    names = ["M2", "sigma0", "Fs"]
+    assert _worst({"M2": 14.0, "sigma0": 1.0e13, "Fs": 1.2e13}, names) == "sigma0"
+    assert _worst({"M2": 14.0, "sigma0": 2.0, "Fs": 2.0 * BEYOND_STD}, names) == "Fs"
+    assert _worst({"M2": 4.0, "sigma0": 4.0 * (1.0 + 0.1 * TIE), "Fs": 1.0}, names) == "M2"
+    assert _worst({"M2": 4.0, "sigma0": 4.1, "Fs": 1.0}, names) == "sigma0"
+    assert _worst({"M2": 4.0, "sigma0": float("nan"), "Fs": 1.0}, names) == "sigma0"  # nan: not judged, beyond
+
+
+def test_the_sensitivity_scan_is_the_sequential_recursion():
+    """identifiability._affine_scan (the output sensitivities' propagation, every sample at once) equals
+    the loop s_{n+1} = A_n s_n + B_n it replaced, on a 5 000-step record of contracting and expanding
+    steps; and a single step, and none."""
+    from telemicro_id.identifiability import _affine_scan
+
+    rng = np.random.default_rng(3)
+    n, nx, m = 5000, 3, 4
+    A = np.eye(nx) + 1e-3 * rng.standard_normal((n, nx, nx))
+    B = rng.standard_normal((n, nx, m))
+    P, C = _affine_scan(A, B)
+    p, c = np.eye(nx), np.zeros((nx, m))
+    worst_p = worst_c = 0.0
+    for k in range(n):
+        p, c = A[k] @ p, A[k] @ c + B[k]
+        worst_p = max(worst_p, float(np.max(np.abs(P[k] - p)) / np.max(np.abs(p))))
+        worst_c = max(worst_c, float(np.max(np.abs(C[k] - c)) / np.max(np.abs(c))))
+    assert worst_p < 1e-12 and worst_c < 1e-12
+    P1, C1 = _affine_scan(A[:1], B[:1])
+    np.testing.assert_array_equal(P1[0], A[0])
+    np.testing.assert_array_equal(C1[0], B[0])
+    assert _affine_scan(A[:0], B[:0])[1].shape == (0, nx, m)
