@@ -25,6 +25,7 @@ A free parameter is called identifiable when its 95 % interval is narrower than
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -33,7 +34,8 @@ from .layout import RATIO_MIN
 from .simulate import nrmse
 
 __all__ = ["REL_HALF_WIDTH", "RESPONSE_STD_LIMIT", "sensitivities", "analyse", "residual_tests", "held_by_decision",
-           "response_uncertainty", "validation_experiment", "score_decrease"]
+           "response_uncertainty", "validation_experiment", "score_decrease",
+           "score_decreases"]
 
 #: A free parameter is "identifiable" when its 95 % interval lies within ±5 % of the value.
 REL_HALF_WIDTH = 0.05
@@ -167,6 +169,124 @@ def score_decrease(result, name: str, offsets) -> tuple[float, float]:
     return g * g / den, g / den
 
 
+def score_decreases(result, name: str, variants: Sequence[Mapping[str, float]], offsets) -> list[tuple[float, float]]:
+    """:func:`score_decrease` of the held parameter ``name`` at ``result`` with each of ``variants``' values
+    replaced (e.g. ``{"v_st": v}``), in one pass: ``[(decrease, step)]``, equal to the one-by-one
+    ``score_decrease(replace(result, params=result.params.replace(**v)), name, offsets)`` to rounding.
+
+    Shared: the records (their scaling and kernels do not depend on values that keep the structure and
+    signs), the first variant's sensitivities (:func:`record_sensitivities`), the residuals and, where a
+    variant's free-column sensitivities equal the first's, the projection.  Per variant only what
+    differs is computed: its step Jacobians are evaluated (one compiled call, straight into numpy), and
+    where its state Jacobians equal the first's, only the parameter columns that differ are propagated.
+    On a flat Stribeck curve (Fc = Fs, eq. (6)) v_st does not act: the trajectory, the state Jacobians
+    and every column but d/d log Fc and d/d log Fs are the same at every v_st, and the free column that
+    moves Fc and Fs together is too (to rounding).  A variant where that does not hold is computed
+    one by one."""
+    alts = [result.params.replace(**v) for v in variants]
+    one = [replace(result, params=p) for p in alts]
+    if not alts:
+        return []
+    if any(p.structure != alts[0].structure or p.signs() != alts[0].signs() for p in alts):
+        return [score_decrease(r, name, offsets) for r in one]
+    lay = one[0].layout
+    i = alts[0].names.index(name)
+    terms = _record_terms(one[0], offsets, _rest(one[0]))
+    if terms is None:
+        return [score_decrease(r, name, offsets) for r in one]
+    thetas = [_log_theta(r) for r in one]
+    alone = set()                                   # variants computed one by one
+    St = [[] for _ in one]                          # per variant, per record: S_theta
+    for r, _, St0, _ in terms:
+        Jx, Jt = _step_jacobians(r, thetas)
+        cols = []
+        for k in range(1, len(one)):
+            if not np.array_equal(Jx[k], Jx[0]):
+                alone.add(k)
+            cols.append([j for j in range(Jt.shape[-1]) if not np.array_equal(Jt[k][..., j], Jt[0][..., j])])
+        moved = [(k, j) for k, cs in enumerate(cols, 1) if k not in alone for j in cs]
+        S = _propagated(Jx[0], np.stack([Jt[k][..., j] for k, j in moved], axis=-1)) * r.D[0] if moved else None
+        St[0].append(St0)
+        for k in range(1, len(one)):
+            St[k].append(St0.copy())
+        for c, (k, j) in enumerate(moved):
+            St[k][-1][:, j] = S[:, c]
+    res = np.concatenate([(r.y - np.asarray(X)[0] - off) * w
+                          for (r, w, _, _), X, off in zip(terms, result.states, result.offsets)])
+    free = [np.concatenate([S_ @ lay.T * w for S_, (_, w, _, _) in zip(St[k], terms)]) for k in range(len(one))]
+    shared, own = [0], []
+    for k in range(1, len(one)):
+        if k in alone or not _finite(*St[k]):
+            continue
+        scale = np.maximum(np.max(np.abs(free[0]), axis=0), 1e-300)
+        (shared if np.all(np.max(np.abs(free[k] - free[0]), axis=0) <= SHARED_RTOL * scale) else own).append(k)
+    out = {k: score_decrease(one[k], name, offsets) for k in range(len(one)) if k not in shared and k not in own}
+    b = {k: np.concatenate([S_[:, i] * w for S_, (_, w, _, _) in zip(St[k], terms)]) for k in shared + own}
+    nuis = [Sn * w for _, w, _, Sn in terms]
+    # one column at a time, as score_decrease does: the first variant's numbers are its numbers
+    B = _stacked(_split(free[0], nuis), lay.nf)
+    U = _basis(B) if B.shape[1] else None
+    perp = {k: b[k] if U is None else (b[k][:, None] - U @ (U.T @ b[k][:, None]))[:, 0] for k in shared}
+    for k in own:
+        perp[k] = _project_out(b[k][:, None], _stacked(_split(free[k], nuis), lay.nf))[:, 0]
+    for k, s_perp in perp.items():
+        den = float(s_perp @ s_perp)
+        g = float(res @ s_perp)
+        out[k] = (0.0, 0.0) if den <= 0 else (g * g / den, g / den)
+    return [out[k] for k in range(len(one))]
+
+
+#: :func:`score_decreases` shares the first variant's projection with a variant whose free-column
+#: sensitivities differ from the first's by at most this, relative to each column's largest value
+#: (rounding: on a flat curve they are the same sums of other terms).
+SHARED_RTOL = 1e-12
+
+
+def _split(free: np.ndarray, nuis: list) -> list:
+    """The stacked free-column rows ``free`` cut back into per-record ``(J_free, J_nuisance)`` blocks."""
+    cuts = np.cumsum([n.shape[0] for n in nuis])[:-1]
+    return list(zip(np.split(free, cuts), nuis))
+
+
+def _step_jacobians(r, thetas) -> tuple[np.ndarray, np.ndarray]:
+    """``(Jx, Jt)`` of the compiled step along record ``r``'s state guess at each log-parameter vector of
+    ``thetas``: arrays V x (N-1) x nx x nx and V x (N-1) x nx x n_theta, written by CasADi straight into
+    numpy (``Function.buffer``: the DM -> numpy copy costs more than the evaluation on 20 000 samples)."""
+    k = r.kernels
+    n, nx, nth = r.N - 1, k.nx, k.ntheta
+    buf, evaluate = k.J.map("mJ", "serial", n, [2, 3], []).buffer()  # theta and d not mapped
+    # CasADi matrices are column-major: an (rows x cols) one is a C-ordered numpy (cols, rows)
+    xs = np.ascontiguousarray((r.X0 / r.D[:, None])[:, :-1].T)
+    u = np.ascontiguousarray(r.U[:, :-1].T, dtype=float)
+    d = np.ascontiguousarray(r.D, dtype=float)
+    G = np.empty((n, nx))
+    Jx, Jt = np.empty((len(thetas), n, nx, nx)), np.empty((len(thetas), n, nth, nx))
+    ths = [np.ascontiguousarray(th, dtype=float) for th in thetas]
+    for a, arg in enumerate((xs, u, None, d)):
+        if arg is not None:
+            buf.set_arg(a, memoryview(arg))
+    buf.set_res(0, memoryview(G))
+    for v, th in enumerate(ths):
+        buf.set_arg(2, memoryview(th))
+        buf.set_res(1, memoryview(Jx[v]))
+        buf.set_res(2, memoryview(Jt[v]))
+        evaluate()
+    return Jx.transpose(0, 1, 3, 2), Jt.transpose(0, 1, 3, 2)
+
+
+def _propagated(Jx: np.ndarray, Jt: np.ndarray) -> np.ndarray:
+    """N x m: the first state's sensitivity to ``m`` parameter columns, propagated through the step's
+    Jacobians ``Jx`` ((N-1) x nx x nx) and ``Jt`` ((N-1) x nx x m) from zero, in scaled states (the
+    recurrence of :func:`record_sensitivities`, for given columns)."""
+    n, nx, m = Jt.shape
+    S = np.zeros((n + 1, m))
+    s = np.zeros((nx, m))
+    for i in range(n):
+        s = Jx[i] @ s + Jt[i]
+        S[i + 1] = s[0]
+    return S
+
+
 def wald_increase(result, nulls: Sequence[Mapping[str, float]], offsets) -> list[float]:
     """The misfit increase that holding free columns at each null's values would bring at ``result``, by
     the Gauss-Newton quadratic model: ||P_perp J_g d||^2, ``d`` the log-factor from each column's value to
@@ -269,10 +389,16 @@ def _project_out(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     """A minus its least-squares projection on the columns of B."""
     if B.shape[1] == 0:
         return A
+    U = _basis(B)
+    return A - U @ (U.T @ A)
+
+
+def _basis(B: np.ndarray) -> np.ndarray:
+    """An orthonormal basis of the columns of B (those of its column-normalised singular values above
+    1e-10 of the largest), for :func:`_project_out`."""
     Bn = B / np.maximum(np.linalg.norm(B, axis=0), 1e-300)
     U, s, _ = np.linalg.svd(Bn, full_matrices=False)
-    U = U[:, s > 1e-10 * s[0]]
-    return A - U @ (U.T @ A)
+    return U[:, s > 1e-10 * s[0]]
 
 
 def residual_tests(r: np.ndarray, u: np.ndarray, max_lag: int = 20) -> dict:

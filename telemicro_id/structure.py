@@ -602,13 +602,17 @@ def _score_f(res: FitResult, offsets, name: str = "M2", level: float = F_TEST_LE
     F-test's threshold at ``level``; ``step`` the Gauss-Newton step in log ``name`` (nan: not finite)."""
     from .identifiability import score_decrease
 
+    return _score_fs(res, [score_decrease(res, name, offsets)], level)[0]
+
+
+def _score_fs(res: FitResult, decreases, level: float) -> list[tuple[float, float, float, float]]:
+    """:func:`_score_f`'s ``(F, threshold, n_eff, step)`` of each score test ``(dc, step)`` of
+    ``decreases`` at ``res`` (n_eff and the threshold computed once: the residuals are ``res``'s)."""
     c0 = res.extra["data_cost"]
     n_eff = effective_samples(_residuals(res))
     thr = float(f_dist.ppf(1.0 - level, 1, max(n_eff - 1.0, 1.0)))
-    dc, step = score_decrease(res, name, offsets)
-    if not math.isfinite(dc):
-        return math.nan, thr, n_eff, math.nan
-    return n_eff * dc / max(c0 - dc, 1e-300), thr, n_eff, step
+    return [(math.nan, thr, n_eff, math.nan) if not math.isfinite(dc) else
+            (n_eff * dc / max(c0 - dc, 1e-300), thr, n_eff, step) for dc, step in decreases]
 
 
 def _warm_refit(prev: FitResult, lay: ParameterLayout, experiments, common: dict, hessian: str, max_iter: int,
@@ -845,14 +849,17 @@ def retest_flat_curve(res: FitResult, experiments, current: ParameterLayout, cur
     dec = decisions[k]
     if not ("F = " in dec.detail or "no fit with it free converged" in dec.detail):
         return res, current  # held as not excited: not the F-test's call
+    from .identifiability import score_decreases
+
     vmax = _record_velocities(experiments)[1]
-    tests = []
-    for f in VST_SCORE_FACTORS:
-        # the score of log Fc with Fs held, at this v_st (on a flat curve v_st does not act: the same
-        # trajectories); only a drop counts (Fc <= Fs, eq. (6))
-        F, thr, n_eff, step = _score_f(replace(res, params=res.params.replace(v_st=f * vmax)), common["offset"],
-                                       "Fc", F_TEST_LEVEL / len(VST_SCORE_FACTORS))
-        tests.append((F if math.isfinite(F) and step < 0 else 0.0, f * vmax, step))
+    # the score of log Fc with Fs held, at each v_st (on a flat curve v_st does not act: the same
+    # trajectories, so the five tests share all but the Fc and Fs columns); only a drop counts (Fc <= Fs,
+    # eq. (6))
+    vs = [f * vmax for f in VST_SCORE_FACTORS]
+    scored = _score_fs(res, score_decreases(res, "Fc", [{"v_st": v} for v in vs], common["offset"]),
+                       F_TEST_LEVEL / len(VST_SCORE_FACTORS))
+    tests = [(F if math.isfinite(F) and step < 0 else 0.0, v, step) for v, (F, _, _, step) in zip(vs, scored)]
+    thr, n_eff = scored[0][1], scored[0][2]
     F, v, step = max(tests)
     head, _, tail = dec.detail.partition("; held flat")
     score = (f"on the full-rate records ({n_eff:.0f} effective samples) the score test of a drop below Fs at "
