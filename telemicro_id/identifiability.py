@@ -114,12 +114,24 @@ def _records(result, offsets) -> list:
             for e, (exp, X, o) in enumerate(zip(result.experiments, result.states, offsets))]
 
 
+#: The last :func:`_record_terms` computed: ``(result, key, terms)`` (one entry, replaced whole).
+_LAST_TERMS: tuple | None = None
+
+
 def _record_terms(result, offsets, rests) -> list | None:
     """Per record ``(record, weight, S_theta, S_nuisance)`` at ``result`` for the score and Wald tests:
     the sensitivities (:func:`record_sensitivities`, ``rests``: whether each record's initial state is
     held) and the weight 1 / (sigma sqrt(2 N_all)) that puts them in the NLP's misfit units; None when
-    some sensitivity is not finite there."""
+    some sensitivity is not finite there.  Read-only arrays.  The last one is kept for the same result
+    object at the same parameters and flags: the structure's re-tests score the flat curve
+    (:func:`score_decreases`) and then a held M2 (:func:`score_decrease`) at the same answer, one
+    sensitivity propagation for both (measured 0.1-0.2 s on a 2 s, 10 kHz loop)."""
+    global _LAST_TERMS
     theta = _log_theta(result)
+    key = (theta.tobytes(), tuple(bool(o) for o in offsets), tuple(bool(r) for r in rests))
+    last = _LAST_TERMS
+    if last is not None and last[0] is result and last[1] == key:
+        return last[2]
     recs = _records(result, offsets)
     n_all = float(sum(r.N for r in recs))
     out = []
@@ -127,8 +139,11 @@ def _record_terms(result, offsets, rests) -> list | None:
         with np.errstate(all="ignore"):
             St, Sn = record_sensitivities(r, theta, r.offset, rest)
         if not _finite(St, Sn):
-            return None
+            out = None
+            break
+        St.flags.writeable = Sn.flags.writeable = False
         out.append((r, 1.0 / (r.sigma * math.sqrt(2.0 * n_all)), St, Sn))
+    _LAST_TERMS = (result, key, out)
     return out
 
 
@@ -175,10 +190,11 @@ def score_decreases(result, name: str, variants: Sequence[Mapping[str, float]], 
     ``score_decrease(replace(result, params=result.params.replace(**v)), name, offsets)`` to rounding.
 
     Shared: the records (their scaling and kernels do not depend on values that keep the structure and
-    signs), the first variant's sensitivities (:func:`record_sensitivities`), the residuals and, where a
-    variant's free-column sensitivities equal the first's, the projection.  Per variant only what
-    differs is computed: its step Jacobians are evaluated (one compiled call, straight into numpy), and
-    where its state Jacobians equal the first's, only the parameter columns that differ are propagated.
+    signs), the sensitivities at ``result`` (:func:`record_sensitivities`, kept for a later test at
+    ``result``: :func:`_record_terms`), the residuals and, where a variant's free-column sensitivities
+    equal ``result``'s, the projection.  Per variant only what differs is computed: its step Jacobians
+    are evaluated (one compiled call, straight into numpy), and where its state Jacobians equal
+    ``result``'s, only the parameter columns that differ are propagated.
     On a flat Stribeck curve (Fc = Fs, eq. (6)) v_st does not act: the trajectory, the state Jacobians
     and every column but d/d log Fc and d/d log Fs are the same at every v_st, and the free column that
     moves Fc and Fs together is too (to rounding).  A variant where that does not hold is computed
@@ -187,44 +203,44 @@ def score_decreases(result, name: str, variants: Sequence[Mapping[str, float]], 
     one = [replace(result, params=p) for p in alts]
     if not alts:
         return []
-    if any(p.structure != alts[0].structure or p.signs() != alts[0].signs() for p in alts):
+    if any(p.structure != result.params.structure or p.signs() != result.params.signs() for p in alts):
         return [score_decrease(r, name, offsets) for r in one]
-    lay = one[0].layout
-    i = alts[0].names.index(name)
-    terms = _record_terms(one[0], offsets, _rest(one[0]))
+    lay = result.layout
+    i = result.params.names.index(name)
+    terms = _record_terms(result, offsets, _rest(result))
     if terms is None:
         return [score_decrease(r, name, offsets) for r in one]
-    thetas = [_log_theta(r) for r in one]
+    thetas = [_log_theta(result)] + [_log_theta(r) for r in one]
     alone = set()                                   # variants computed one by one
     St = [[] for _ in one]                          # per variant, per record: S_theta
     for r, _, St0, _ in terms:
         Jx, Jt = _step_jacobians(r, thetas)
-        cols = []
-        for k in range(1, len(one)):
-            if not np.array_equal(Jx[k], Jx[0]):
+        moved = []                                  # (variant, column) whose Jt differs from the result's
+        for k in range(len(one)):
+            if not np.array_equal(Jx[k + 1], Jx[0]):
                 alone.add(k)
-            cols.append([j for j in range(Jt.shape[-1]) if not np.array_equal(Jt[k][..., j], Jt[0][..., j])])
-        moved = [(k, j) for k, cs in enumerate(cols, 1) if k not in alone for j in cs]
-        S = _propagated(Jx[0], np.stack([Jt[k][..., j] for k, j in moved], axis=-1)) * r.D[0] if moved else None
-        St[0].append(St0)
-        for k in range(1, len(one)):
+            elif k not in alone:
+                moved += [(k, j) for j in range(Jt.shape[-1]) if not np.array_equal(Jt[k + 1][..., j], Jt[0][..., j])]
+        S = _propagated(Jx[0], np.stack([Jt[k + 1][..., j] for k, j in moved], axis=-1)) * r.D[0] if moved else None
+        for k in range(len(one)):
             St[k].append(St0.copy())
         for c, (k, j) in enumerate(moved):
             St[k][-1][:, j] = S[:, c]
     res = np.concatenate([(r.y - np.asarray(X)[0] - off) * w
                           for (r, w, _, _), X, off in zip(terms, result.states, result.offsets)])
+    base = np.concatenate([S_ @ lay.T * w for _, w, S_, _ in terms])
     free = [np.concatenate([S_ @ lay.T * w for S_, (_, w, _, _) in zip(St[k], terms)]) for k in range(len(one))]
-    shared, own = [0], []
-    for k in range(1, len(one)):
+    shared, own = [], []
+    scale = np.maximum(np.max(np.abs(base), axis=0), 1e-300)
+    for k in range(len(one)):
         if k in alone or not _finite(*St[k]):
             continue
-        scale = np.maximum(np.max(np.abs(free[0]), axis=0), 1e-300)
-        (shared if np.all(np.max(np.abs(free[k] - free[0]), axis=0) <= SHARED_RTOL * scale) else own).append(k)
+        (shared if np.all(np.max(np.abs(free[k] - base), axis=0) <= SHARED_RTOL * scale) else own).append(k)
     out = {k: score_decrease(one[k], name, offsets) for k in range(len(one)) if k not in shared and k not in own}
     b = {k: np.concatenate([S_[:, i] * w for S_, (_, w, _, _) in zip(St[k], terms)]) for k in shared + own}
     nuis = [Sn * w for _, w, _, Sn in terms]
-    # one column at a time, as score_decrease does: the first variant's numbers are its numbers
-    B = _stacked(_split(free[0], nuis), lay.nf)
+    # one column at a time, as score_decrease does
+    B = _stacked(_split(base, nuis), lay.nf)
     U = _basis(B) if B.shape[1] else None
     perp = {k: b[k] if U is None else (b[k][:, None] - U @ (U.T @ b[k][:, None]))[:, 0] for k in shared}
     for k in own:
@@ -236,8 +252,8 @@ def score_decreases(result, name: str, variants: Sequence[Mapping[str, float]], 
     return [out[k] for k in range(len(one))]
 
 
-#: :func:`score_decreases` shares the first variant's projection with a variant whose free-column
-#: sensitivities differ from the first's by at most this, relative to each column's largest value
+#: :func:`score_decreases` shares the result's projection with a variant whose free-column
+#: sensitivities differ from the result's by at most this, relative to each column's largest value
 #: (rounding: on a flat curve they are the same sums of other terms).
 SHARED_RTOL = 1e-12
 

@@ -61,8 +61,8 @@ def _counting(monkeypatch):
 
 def test_the_flat_curves_five_score_tests_share_all_but_the_curves_columns(monkeypatch):
     """The re-test's five v_st (0.03 ... 3x the peak |q2dot|): the decreases and steps equal the one-by-one
-    tests' within 1e-9 relative (measured: the first bit for bit, the others within 3e-11), and none
-    of the five falls back to a one-by-one test."""
+    tests' within 1e-9 relative (measured: within 3e-11), and none of the five falls back to a one-by-one
+    test."""
     res, vmax = _fit(flat=True)
     assert res.params["Fc"] == res.params["Fs"]
     variants = [{"v_st": f * vmax} for f in VST_SCORE_FACTORS]
@@ -70,7 +70,6 @@ def test_the_flat_curves_five_score_tests_share_all_but_the_curves_columns(monke
     calls = _counting(monkeypatch)
     got = score_decreases(res, "Fc", variants, [False])
     assert not calls  # every variant took the shared path
-    assert got[0] == want[0]
     for (dc, step), (dc1, step1) in zip(got, want):
         assert dc > 0 and np.isfinite(step)
         assert dc == pytest.approx(dc1, rel=1e-9, abs=0) and step == pytest.approx(step1, rel=1e-9, abs=0)
@@ -80,16 +79,33 @@ def test_the_flat_curves_five_score_tests_share_all_but_the_curves_columns(monke
 
 def test_where_v_st_acts_each_variant_is_scored_on_its_own(monkeypatch):
     """A curve with its drop (Fc/Fs 0.49 at v_st 1e-4 m/s): v_st changes the state Jacobians, so the
-    variants after the first are scored one by one -- the same numbers as those tests, exactly."""
+    variants are scored one by one -- the same numbers as those tests, exactly."""
     res, vmax = _fit(flat=False)
     assert res.params["Fc"] < 0.9 * res.params["Fs"]
     variants = [{"v_st": f * vmax} for f in (0.3, 1.0, 3.0)]
     want = _one_by_one(res, "M2", variants)
     calls = _counting(monkeypatch)
     got = score_decreases(res, "M2", variants, [False])
-    assert len(calls) == len(variants) - 1
-    assert got[1:] == want[1:]
-    assert got[0] == want[0]
+    assert len(calls) == len(variants)
+    assert got == want
+
+
+def test_a_test_at_the_same_answer_reuses_its_sensitivities_and_gives_the_same_numbers(monkeypatch):
+    """After the flat curve's batch, the score test of the held M2 at the same result takes the kept
+    sensitivities (no second propagation) and gives what it gives on a copy of that result, bit for bit."""
+    res, vmax = _fit(flat=True)
+    score_decreases(res, "Fc", [{"v_st": vmax}], [False])
+    propagations = []
+    real = identifiability.record_sensitivities
+    monkeypatch.setattr(identifiability, "record_sensitivities", lambda *a, **k: propagations.append(1) or real(*a, **k))
+    kept = score_decrease(res, "M2", [False])
+    assert not propagations
+    fresh = score_decrease(replace(res), "M2", [False])
+    assert len(propagations) == 1
+    assert kept == fresh and kept[0] > 0
+    # another answer (the parameters or the at-rest flags differ) is not served the kept ones
+    score_decrease(replace(res, params=res.params.replace(B2=1.01 * res.params["B2"])), "M2", [False])
+    assert len(propagations) == 2
 
 
 def test_no_variants_no_tests():
