@@ -38,7 +38,11 @@ or a restart from its answer that does not lower its misfit -- a stationary poin
 objective above ours.  The multi-started one has only the budget and our misfit.)
 
     nice -n 10 .venv/bin/python benchmarks/bench_scipy_study.py [--truths 0-5] [--starts ee,paper]
-        [--budget-factor 12] [--budget 600] [--baseline multistart|tuned|default] [--rtol 1e-6] [--json OUT.json]
+        [--budget-factor 12] [--budget 600] [--baseline multistart|tuned|default] [--rtol 1e-6]
+        [--seed 0] [--ratio R] [--duration 2] [--json OUT.json]
+
+``--seed 7 --ratio 0.9 --duration 1`` runs the convergence study's wider set (bench_convergence's
+options of those names).
 """
 from __future__ import annotations
 
@@ -215,12 +219,12 @@ def meets(kind: str, ratio: float, ours_nrmse: float, bl_nrmse: float) -> bool:
 
 
 def one_truth(i: int, truth, starts: list[str], factor: float, cap: float, kind: str = "multistart",
-              rtol: float = Baseline.rtol) -> dict:
-    """Ours (warm) and the baseline from each start on truth ``i``'s loop case: the numbers of its rows
-    (``kind``: "multistart" :class:`MultiStartBaseline`, "tuned" :class:`TunedBaseline`, "default"
-    bench_fit's tuning unchanged; ``rtol``: LSODA's)."""
+              rtol: float = Baseline.rtol, duration: float = 2.0) -> dict:
+    """Ours (warm) and the baseline from each start on truth ``i``'s loop case (``duration`` s): the
+    numbers of its rows (``kind``: "multistart" :class:`MultiStartBaseline`, "tuned"
+    :class:`TunedBaseline`, "default" bench_fit's tuning unchanged; ``rtol``: LSODA's)."""
     seed = 100 + 10 * i  # the study's seeds (bench_convergence.main)
-    recs = records(truth, "loop", 2.0, 0.2, seed)
+    recs = records(truth, "loop", duration, 0.2, seed)
     val = validation_record(truth, seed)
     floor = val_nrmse(truth, val)
     ours(recs, truth)  # warm
@@ -301,6 +305,10 @@ def main(argv=None) -> int:
                          "own answer (TunedBaseline); default: bench_fit's tuning unchanged (scipy's tolerances, one run)")
     ap.add_argument("--rtol", type=float, default=Baseline.rtol,
                     help=f"the baseline's LSODA relative tolerance (bench_fit's: {Baseline.rtol:g})")
+    ap.add_argument("--seed", type=int, default=0, help="the truths' draw seed (bench_convergence --seed; the wider set: 7)")
+    ap.add_argument("--ratio", type=float, default=None,
+                    help="set every truth's Fc/Fs to this (bench_convergence --ratio; the wider set: 0.9)")
+    ap.add_argument("--duration", type=float, default=2.0, help="the loop's length [s] (the wider set: 1)")
     ap.add_argument("--json", help="write the rows to this file")
     ns = ap.parse_args(argv)
     try:
@@ -310,16 +318,22 @@ def main(argv=None) -> int:
         return 2
     starts = [s.strip() for s in ns.starts.split(",") if s.strip()]
     bad = [s for s in starts if s not in ("ee", "paper")]
-    if bad or not idx or min(idx) < 0 or ns.budget_factor <= 0 or not 0 < ns.rtol < 1:
+    if (bad or not idx or min(idx) < 0 or ns.budget_factor <= 0 or not 0 < ns.rtol < 1 or not ns.duration > 0
+            or (ns.ratio is not None and not 0 < ns.ratio <= 1)):
         print(f"bench_scipy_study: expected --starts among ee,paper (got {ns.starts!r}), truth indices >= 0 "
-              f"(got {ns.truths!r}), --budget-factor > 0 and 0 < --rtol < 1 (got {ns.rtol:g})", file=sys.stderr)
+              f"(got {ns.truths!r}), --budget-factor > 0, 0 < --rtol < 1 (got {ns.rtol:g}), --duration > 0 "
+              f"(got {ns.duration:g}) and 0 < --ratio <= 1 (got {ns.ratio})", file=sys.stderr)
         return 2
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(ns.seed)
     truths = [stribeck_truth(rng)[0] for _ in range(max(idx) + 1)]
-    print(f"start {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())}: {load()}; baseline {ns.baseline}, LSODA rtol {ns.rtol:g}", flush=True)
+    if ns.ratio is not None:  # as bench_convergence --ratio does
+        truths = [t.replace(Fc=ns.ratio * t["Fs"]) for t in truths]
+    print(f"start {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())}: {load()}; baseline {ns.baseline}, LSODA rtol "
+          f"{ns.rtol:g}; truths of seed {ns.seed}" + ("" if ns.ratio is None else f", Fc/Fs {ns.ratio:g}")
+          + f", {ns.duration:g} s loops", flush=True)
     rows = []
     for i in idx:
-        rows.append(one_truth(i, truths[i], starts, ns.budget_factor, ns.budget, ns.baseline, ns.rtol))
+        rows.append(one_truth(i, truths[i], starts, ns.budget_factor, ns.budget, ns.baseline, ns.rtol, ns.duration))
         print_row(rows[-1])
     print("\nsummary (issue 16, item 7: >= 10x faster than the SciPy baseline at equal or better validation NRMSE):")
     for line in summary(rows, starts):

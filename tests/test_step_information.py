@@ -68,6 +68,10 @@ def test_scipy_study_bad_input_exits_2(capsys):
     assert "--truths 'a'" in capsys.readouterr().err
     assert bench_scipy_study.main(["--truths", "0", "--starts", "nowhere"]) == 2
     assert "nowhere" in capsys.readouterr().err
+    assert bench_scipy_study.main(["--truths", "0", "--ratio", "1.5"]) == 2
+    assert "--ratio <= 1 (got 1.5)" in capsys.readouterr().err
+    assert bench_scipy_study.main(["--truths", "0", "--duration", "0"]) == 2
+    assert "--duration > 0 (got 0)" in capsys.readouterr().err
 
 
 @pytest.fixture(scope="module")
