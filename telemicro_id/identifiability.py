@@ -171,17 +171,39 @@ def score_decrease(result, name: str, offsets) -> tuple[float, float]:
     terms = _record_terms(result, offsets, _rest(result))
     if terms is None:
         return math.nan, math.nan
-    blocks, b, res = [], [], []
-    for (r, w, St, Sn), X, off in zip(terms, result.states, result.offsets):
-        blocks.append((St @ lay.T * w, Sn * w))
-        b.append(St[:, i] * w)
-        res.append((r.y - np.asarray(X)[0] - off) * w)
-    s_perp = _project_out(np.concatenate(b)[:, None], _stacked(blocks, lay.nf))[:, 0]
+    b = np.concatenate([St[:, i] * w for _, w, St, _ in terms])
+    U = _free_basis(terms, lay)
+    s_perp = b if U is None else (b[:, None] - U @ (U.T @ b[:, None]))[:, 0]
     den = float(s_perp @ s_perp)
     if den <= 0:
         return 0.0, 0.0
-    g = float(np.concatenate(res) @ s_perp)
+    g = float(_weighted_residual(result, terms) @ s_perp)
     return g * g / den, g / den
+
+
+def _weighted_residual(result, terms) -> np.ndarray:
+    """The records' output residuals at ``result`` in the NLP's misfit units (``terms``' weights)."""
+    return np.concatenate([(r.y - np.asarray(X)[0] - off) * w
+                           for (r, w, _, _), X, off in zip(terms, result.states, result.offsets)])
+
+
+#: The last :func:`_free_basis` computed: ``(terms, layout, basis)``.
+_LAST_BASIS: tuple | None = None
+
+
+def _free_basis(terms, lay) -> np.ndarray | None:
+    """The orthonormal basis (:func:`_basis`) of the weighted sensitivities of ``lay``'s free columns and
+    each record's nuisance in ``terms`` (:func:`_record_terms`), which a score test projects out; None
+    when there are none.  The last one is kept for the same terms and layout objects (a second score
+    test at the same answer, as :func:`_record_terms` keeps its sensitivities)."""
+    global _LAST_BASIS
+    last = _LAST_BASIS
+    if last is not None and last[0] is terms and last[1] is lay:
+        return last[2]
+    B = _stacked([(St @ lay.T * w, Sn * w) for _, w, St, Sn in terms], lay.nf)
+    U = _basis(B) if B.shape[1] else None
+    _LAST_BASIS = (terms, lay, U)
+    return U
 
 
 def score_decreases(result, name: str, variants: Sequence[Mapping[str, float]], offsets) -> list[tuple[float, float]]:
@@ -190,9 +212,9 @@ def score_decreases(result, name: str, variants: Sequence[Mapping[str, float]], 
     ``score_decrease(replace(result, params=result.params.replace(**v)), name, offsets)`` to rounding.
 
     Shared: the records (their scaling and kernels do not depend on values that keep the structure and
-    signs), the sensitivities at ``result`` (:func:`record_sensitivities`, kept for a later test at
-    ``result``: :func:`_record_terms`), the residuals and, where a variant's free-column sensitivities
-    equal ``result``'s, the projection.  Per variant only what differs is computed: its step Jacobians
+    signs), the sensitivities at ``result`` (:func:`record_sensitivities`) and the projection of its
+    free columns (both kept for a later test at ``result``: :func:`_record_terms`, :func:`_free_basis`),
+    used for a variant whose free-column sensitivities equal ``result``'s to rounding, and the residuals.  Per variant only what differs is computed: its step Jacobians
     are evaluated (one compiled call, straight into numpy), and where its state Jacobians equal
     ``result``'s, only the parameter columns that differ are propagated.
     On a flat Stribeck curve (Fc = Fs, eq. (6)) v_st does not act: the trajectory, the state Jacobians
@@ -212,39 +234,33 @@ def score_decreases(result, name: str, variants: Sequence[Mapping[str, float]], 
         return [score_decrease(r, name, offsets) for r in one]
     thetas = [_log_theta(result)] + [_log_theta(r) for r in one]
     alone = set()                                   # variants computed one by one
-    St = [[] for _ in one]                          # per variant, per record: S_theta
+    moved = [[] for _ in one]                       # per variant, per record: {column: its sensitivity}
     for r, _, St0, _ in terms:
         Jx, Jt = _step_jacobians(r, thetas)
-        moved = []                                  # (variant, column) whose Jt differs from the result's
+        pairs = []                                  # (variant, column) whose Jt differs from the result's
         for k in range(len(one)):
             if not np.array_equal(Jx[k + 1], Jx[0]):
                 alone.add(k)
             elif k not in alone:
-                moved += [(k, j) for j in range(Jt.shape[-1]) if not np.array_equal(Jt[k + 1][..., j], Jt[0][..., j])]
-        S = _propagated(Jx[0], np.stack([Jt[k + 1][..., j] for k, j in moved], axis=-1)) * r.D[0] if moved else None
+                pairs += [(k, j) for j in range(Jt.shape[-1])
+                          if not np.array_equal(Jt[k + 1][..., j], Jt[0][..., j])]
+        S = _propagated(Jx[0], np.stack([Jt[k + 1][..., j] for k, j in pairs], axis=-1)) * r.D[0] if pairs else None
         for k in range(len(one)):
-            St[k].append(St0.copy())
-        for c, (k, j) in enumerate(moved):
-            St[k][-1][:, j] = S[:, c]
-    res = np.concatenate([(r.y - np.asarray(X)[0] - off) * w
-                          for (r, w, _, _), X, off in zip(terms, result.states, result.offsets)])
-    base = np.concatenate([S_ @ lay.T * w for _, w, S_, _ in terms])
-    free = [np.concatenate([S_ @ lay.T * w for S_, (_, w, _, _) in zip(St[k], terms)]) for k in range(len(one))]
-    shared, own = [], []
-    scale = np.maximum(np.max(np.abs(base), axis=0), 1e-300)
+            moved[k].append({j: S[:, c] for c, (kk, j) in enumerate(pairs) if kk == k})
+    # a variant's free-column sensitivities differ from the result's only through its moved columns
+    U = _free_basis(terms, lay)
+    scale = np.maximum(np.max(np.abs(np.concatenate([St @ lay.T * w for _, w, St, _ in terms])), axis=0), 1e-300)
+    perp = {}
     for k in range(len(one)):
-        if k in alone or not _finite(*St[k]):
+        if k in alone or not all(_finite(*m.values()) for m in moved[k]):
             continue
-        (shared if np.all(np.max(np.abs(free[k] - base), axis=0) <= SHARED_RTOL * scale) else own).append(k)
-    out = {k: score_decrease(one[k], name, offsets) for k in range(len(one)) if k not in shared and k not in own}
-    b = {k: np.concatenate([S_[:, i] * w for S_, (_, w, _, _) in zip(St[k], terms)]) for k in shared + own}
-    nuis = [Sn * w for _, w, _, Sn in terms]
-    # one column at a time, as score_decrease does
-    B = _stacked(_split(base, nuis), lay.nf)
-    U = _basis(B) if B.shape[1] else None
-    perp = {k: b[k] if U is None else (b[k][:, None] - U @ (U.T @ b[k][:, None]))[:, 0] for k in shared}
-    for k in own:
-        perp[k] = _project_out(b[k][:, None], _stacked(_split(free[k], nuis), lay.nf))[:, 0]
+        delta = np.concatenate([sum((np.outer(c - St[:, j], lay.T[j]) for j, c in m.items()),
+                                    np.zeros((St.shape[0], lay.nf))) * w for m, (_, w, St, _) in zip(moved[k], terms)])
+        if np.all(np.max(np.abs(delta), axis=0) <= SHARED_RTOL * scale):
+            b = np.concatenate([m.get(i, St[:, i]) * w for m, (_, w, St, _) in zip(moved[k], terms)])
+            perp[k] = b if U is None else (b[:, None] - U @ (U.T @ b[:, None]))[:, 0]
+    res = _weighted_residual(result, terms)
+    out = {k: score_decrease(one[k], name, offsets) for k in range(len(one)) if k not in perp}
     for k, s_perp in perp.items():
         den = float(s_perp @ s_perp)
         g = float(res @ s_perp)
@@ -256,12 +272,6 @@ def score_decreases(result, name: str, variants: Sequence[Mapping[str, float]], 
 #: sensitivities differ from the result's by at most this, relative to each column's largest value
 #: (rounding: on a flat curve they are the same sums of other terms).
 SHARED_RTOL = 1e-12
-
-
-def _split(free: np.ndarray, nuis: list) -> list:
-    """The stacked free-column rows ``free`` cut back into per-record ``(J_free, J_nuisance)`` blocks."""
-    cuts = np.cumsum([n.shape[0] for n in nuis])[:-1]
-    return list(zip(np.split(free, cuts), nuis))
 
 
 def _step_jacobians(r, thetas) -> tuple[np.ndarray, np.ndarray]:

@@ -92,16 +92,18 @@ def test_where_v_st_acts_each_variant_is_scored_on_its_own(monkeypatch):
 
 def test_a_test_at_the_same_answer_reuses_its_sensitivities_and_gives_the_same_numbers(monkeypatch):
     """After the flat curve's batch, the score test of the held M2 at the same result takes the kept
-    sensitivities (no second propagation) and gives what it gives on a copy of that result, bit for bit."""
+    sensitivities and projection (no second propagation, no second SVD) and gives what it gives on a copy
+    of that result, bit for bit."""
     res, vmax = _fit(flat=True)
     score_decreases(res, "Fc", [{"v_st": vmax}], [False])
-    propagations = []
-    real = identifiability.record_sensitivities
+    propagations, projections = [], []
+    real, basis = identifiability.record_sensitivities, identifiability._basis
     monkeypatch.setattr(identifiability, "record_sensitivities", lambda *a, **k: propagations.append(1) or real(*a, **k))
+    monkeypatch.setattr(identifiability, "_basis", lambda *a, **k: projections.append(1) or basis(*a, **k))
     kept = score_decrease(res, "M2", [False])
-    assert not propagations
+    assert not propagations and not projections
     fresh = score_decrease(replace(res), "M2", [False])
-    assert len(propagations) == 1
+    assert len(propagations) == 1 and len(projections) == 1
     assert kept == fresh and kept[0] > 0
     # another answer (the parameters or the at-rest flags differ) is not served the kept ones
     score_decrease(replace(res, params=res.params.replace(B2=1.01 * res.params["B2"])), "M2", [False])
