@@ -242,8 +242,7 @@ def score_decreases(result, name: str, variants: Sequence[Mapping[str, float]], 
             if not np.array_equal(Jx[k + 1], Jx[0]):
                 alone.add(k)
             elif k not in alone:
-                pairs += [(k, j) for j in range(Jt.shape[-1])
-                          if not np.array_equal(Jt[k + 1][..., j], Jt[0][..., j])]
+                pairs += [(k, int(j)) for j in np.flatnonzero(np.any(Jt[k + 1] != Jt[0], axis=(0, 1)))]
         S = _propagated(Jx[0], np.stack([Jt[k + 1][..., j] for k, j in pairs], axis=-1)) * r.D[0] if pairs else None
         for k in range(len(one)):
             moved[k].append({j: S[:, c] for c, (kk, j) in enumerate(pairs) if kk == k})
