@@ -212,15 +212,28 @@ def score_decreases(result, name: str, variants: Sequence[Mapping[str, float]], 
     ``score_decrease(replace(result, params=result.params.replace(**v)), name, offsets)`` to rounding.
 
     Shared: the records (their scaling and kernels do not depend on values that keep the structure and
-    signs), the sensitivities at ``result`` (:func:`record_sensitivities`) and the projection of its
-    free columns (both kept for a later test at ``result``: :func:`_record_terms`, :func:`_free_basis`),
-    used for a variant whose free-column sensitivities equal ``result``'s to rounding, and the residuals.  Per variant only what differs is computed: its step Jacobians
-    are evaluated (one compiled call, straight into numpy), and where its state Jacobians equal
+    signs), the residuals, the sensitivities at ``result`` (:func:`record_sensitivities`) and the
+    projection of its free columns (both kept for a later test at ``result``: :func:`_record_terms`,
+    :func:`_free_basis`), used for a variant whose free-column sensitivities equal ``result``'s to
+    rounding (:data:`SHARED_RTOL`).  Per variant only what differs is computed: its step Jacobians are
+    evaluated (one compiled call, straight into numpy), and where its state Jacobians equal
     ``result``'s, only the parameter columns that differ are propagated.
     On a flat Stribeck curve (Fc = Fs, eq. (6)) v_st does not act: the trajectory, the state Jacobians
     and every column but d/d log Fc and d/d log Fs are the same at every v_st, and the free column that
     moves Fc and Fs together is too (to rounding).  A variant where that does not hold is computed
-    one by one."""
+    one by one.
+
+    Parameters
+    ----------
+    result : FitResult
+        A converged fit with ``name`` held.
+    name : str
+        A held parameter, e.g. ``"Fc"``.
+    variants : sequence of mappings
+        Each ``parameter name -> value`` replaced at ``result``, e.g. ``{"v_st": 1e-4}``.
+    offsets : sequence of bool
+        Whether each record's output offset was estimated.
+    """
     alts = [result.params.replace(**v) for v in variants]
     one = [replace(result, params=p) for p in alts]
     if not alts:

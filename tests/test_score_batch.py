@@ -98,7 +98,8 @@ def test_a_test_at_the_same_answer_reuses_its_sensitivities_and_gives_the_same_n
     score_decreases(res, "Fc", [{"v_st": vmax}], [False])
     propagations, projections = [], []
     real, basis = identifiability.record_sensitivities, identifiability._basis
-    monkeypatch.setattr(identifiability, "record_sensitivities", lambda *a, **k: propagations.append(1) or real(*a, **k))
+    monkeypatch.setattr(identifiability, "record_sensitivities",
+                        lambda *a, **k: propagations.append(1) or real(*a, **k))
     monkeypatch.setattr(identifiability, "_basis", lambda *a, **k: projections.append(1) or basis(*a, **k))
     kept = score_decrease(res, "M2", [False])
     assert not propagations and not projections
