@@ -40,6 +40,10 @@ __all__ = ["REL_HALF_WIDTH", "RESPONSE_STD_LIMIT", "sensitivities", "analyse", "
 #: A free parameter is "identifiable" when its 95 % interval lies within ±5 % of the value.
 REL_HALF_WIDTH = 0.05
 SV_WEAK = 1e-3
+#: ``_free_covariance(..., stable=True)`` takes the QR when the Gram's smallest eigenvalue is below this
+#: fraction of its largest: the Gram's rounding (~eps of the largest) then moves a small eigenvector's
+#: components by ~eps/1e-10 = 2e-6 and a unit column's variance through it by up to (2e-6)^2/1e-10 = 4e-2.
+STABLE_GRAM = 1e-10
 Z95 = 1.959963984540054
 
 
@@ -56,21 +60,34 @@ def record_sensitivities(r, theta: np.ndarray, offset: bool, rest: bool = False)
     Jx = np.asarray(Jx).reshape(nx, N - 1, nx).transpose(1, 0, 2)       # (k, i, j)
     nth = k.ntheta
     Jt = np.asarray(Jt).reshape(nx, N - 1, nth).transpose(1, 0, 2)
+    P, C = _affine_scan(Jx, Jt)  # d x_n / d theta from 0, d x_n / d x_0 from the identity
     St = np.zeros((N, nth))
     Sx = np.zeros((N, nx))
-    s_t = np.zeros((nx, nth))
-    s_x = np.eye(nx)
-    St[0], Sx[0] = s_t[0], s_x[0]
-    for i in range(N - 1):
-        s_t = Jx[i] @ s_t + Jt[i]
-        s_x = Jx[i] @ s_x
-        St[i + 1], Sx[i + 1] = s_t[0], s_x[0]
+    Sx[0, 0] = 1.0
+    St[1:], Sx[1:] = C[:, 0, :], P[:, 0, :]
     St *= r.D[0]
     Sx *= r.D[0]
     if rest:
         Sx = Sx[:, :0]
     nuis = np.column_stack([Sx, np.ones(N)]) if offset else Sx
     return St, nuis
+
+
+def _affine_scan(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The linear recursion s_{n+1} = A_n s_n + B_n along a record, every n at once: ``(P, C)`` with
+    ``P[n] = A_n ... A_0`` (s_{n+1} from s_0 = I, B = 0) and ``C[n]`` = s_{n+1} from s_0 = 0 -- a prefix
+    scan of the affine maps s -> A_n s + B_n (Hillis-Steele: log2 N passes of batched products, each
+    composing a map with the one ``d`` samples before).  On convergence-study truth 11's 2 s loop
+    (20 000 samples) the loop over the samples in Python costs 0.075-0.093 s CPU, the scan 0.058 s (the
+    CasADi Jacobian around it 0.16-0.19 s); they agree within 1e-14 relative.  ``A``: (n, nx, nx),
+    ``B``: (n, nx, m)."""
+    P, C = A.copy(), B.copy()
+    d = 1
+    while d < len(A):
+        C[d:] = P[d:] @ C[:-d] + C[d:]  # the right-hand sides use the previous pass's P and C
+        P[d:] = P[d:] @ P[:-d]
+        d *= 2
+    return P, C
 
 
 def _rest(result) -> list[bool]:
@@ -367,7 +384,8 @@ def predicted_std(layout, records, offsets) -> np.ndarray:
     """Standard deviation of each free column's log-factor that the records *would* give at
     ``layout.reference``: the Gauss-Newton covariance of the output-error fit with the noise of
     each record (initial states and offsets estimated along).  A value above 1 means the data
-    do not pin the column down to within a factor e: the records do not excite it.
+    do not pin the column down to within a factor e: the records do not excite it.  The covariance
+    is the rounding-stable one (``_free_covariance(..., stable=True)``): the screens decide on it.
 
     Raises ``FloatingPointError`` when the sensitivities are not finite at that point (a start whose
     trajectory leaves the model's range: it tells nothing about what the records excite)."""
@@ -375,11 +393,12 @@ def predicted_std(layout, records, offsets) -> np.ndarray:
     Tm = layout.T
     blocks = []
     for r, o in zip(records, offsets):
-        St, Sn = record_sensitivities(r, theta, bool(o))
+        with np.errstate(all="ignore"):  # not finite is raised below, with the record named
+            St, Sn = record_sensitivities(r, theta, bool(o))
         if not _finite(St, Sn):
             raise FloatingPointError(f"the sensitivities are not finite at this point on {r.exp.name}")
         blocks.append((St @ Tm / r.sigma, Sn / r.sigma))
-    return np.sqrt(np.maximum(np.diag(_free_covariance(blocks, layout.nf)), 0.0))
+    return np.sqrt(np.maximum(np.diag(_free_covariance(blocks, layout.nf, stable=True)), 0.0))
 
 
 def _stacked(blocks, nf: int, prior_rows: np.ndarray | None = None) -> np.ndarray:
@@ -400,22 +419,36 @@ def _stacked(blocks, nf: int, prior_rows: np.ndarray | None = None) -> np.ndarra
     return J
 
 
-def _free_covariance(blocks, nf: int, prior_rows: np.ndarray | None = None) -> np.ndarray:
+def _free_covariance(blocks, nf: int, prior_rows: np.ndarray | None = None, stable: bool = False) -> np.ndarray:
     """Covariance of the free columns from per-record (J_free, J_nuisance) blocks (the nuisance of
-    each record its own columns) and optional prior rows on the free columns."""
+    each record its own columns) and optional prior rows on the free columns.
+
+    ``stable``: from the SVD of the R factor of a QR of the scaled Jacobian, not from the Gram matrix.
+    The Gram's eigenvalues carry a rounding of ~eps times the largest, so a singular value below ~1e-8
+    of the largest is noise there and its direction mixes into every column: measured at truth 11's
+    step at the paper's values (the convergence study), the smallest singular value 1.06e-9 of the
+    largest came out as 4.3e-9 to 6.4e-9 (or negative, every column unseen) under 1e-14 changes of the
+    sensitivities, and M2's predicted std as 2.17 or inf; the QR's gives 1.059e-9 and 3.122 each time.
+    The QR costs ~100x the Gram (0.07 against 0.0006 s CPU at 20 000 x 14), so it is taken only where the
+    Gram's smallest eigenvalue is below :data:`STABLE_GRAM` of its largest; the screens ask for it, the
+    report keeps the Gram."""
     J = _stacked(blocks, nf, prior_rows)
     scale = np.maximum(np.linalg.norm(J, axis=0), 1e-300)
+    Jn = J / scale
     # the eigen-decomposition of the scaled Gram matrix (columns ~ 20, rows up to 1e6: measured 0.14 s
     # for the SVD of a 20 000-row J, the Gram's eigh in milliseconds); its eigenvalues are the squared
     # singular values, so the same directions are kept (singular values above 1e-12 of the largest)
-    Jn = J / scale
     lam, V = np.linalg.eigh(Jn.T @ Jn)
     lam, V = lam[::-1], V[:, ::-1]
+    if stable and not lam[-1] > STABLE_GRAM * lam[0]:
+        _, sv, Vt = np.linalg.svd(np.linalg.qr(Jn, mode="r"), full_matrices=True)
+        lam, V = np.concatenate([sv * sv, np.zeros(Jn.shape[1] - len(sv))]), Vt.T
     keep = lam > 1e-24 * max(lam[0], 1e-300)
     Cn = (V[:, keep] / lam[keep]) @ V[:, keep].T
     # directions dropped by ``keep`` are unseen: infinite variance there
     unseen = V[:, ~keep].T
-    C = Cn / np.outer(scale, scale)
+    with np.errstate(over="ignore"):  # a column the output does not depend on (scale 1e-300): inf, as it is
+        C = Cn / np.outer(scale, scale)
     Cs = C[:nf, :nf]
     if unseen.size:
         bad = np.any(np.abs(unseen[:, :nf]) > 1e-6, axis=0)

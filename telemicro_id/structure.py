@@ -42,13 +42,21 @@ from .quality import _residuals
 from .shooting import NEAR_NOISE_COST, FitResult, output_error_fit
 from .starts import _TRIED, FALLBACK_DEFECT, START_TRIES, _fallback_key, _fit_from, _Start, _usable, _warm
 
-__all__ = ["UNSEEN_STD", "F_TEST_LEVEL", "STRIBECK_GROUP", "Decision",
+__all__ = ["UNSEEN_STD", "BEYOND_STD", "F_TEST_LEVEL", "STRIBECK_GROUP", "Decision",
            "held_by_structure", "unexcited", "effective_samples",
            "f_test"]
 
 #: A free column whose predicted standard deviation (log scale) exceeds this is not excited by
 #: the records: the data could not tell it within a factor e^3 = 20.
 UNSEEN_STD = 3.0
+#: A predicted std (log scale) beyond this has an interval factor exp(1.96 std) past a double
+#: (``_factor`` prints "> 1e300"): the records carry nothing on the column there, and which of several
+#: such columns is "worst" is the rounding's choice (truth 8's step: sigma0 1681, Fs 1683; main's Gram
+#: gave inf for both and picked by name).  The screen takes such columns in the layout's order
+#: (:func:`_worst`).
+BEYOND_STD = 690.0 / 1.96
+#: Predicted stds within this relative distance of the largest are a tie for the screen (:func:`_worst`).
+TIE = 1e-6
 #: Level of the F-test that decides whether a group of parameters is fitted.
 F_TEST_LEVEL = 1e-3
 
@@ -123,11 +131,24 @@ def held_by_structure(model: str, init: ParameterSet, fix: Mapping[str, float], 
     return fix, tie
 
 
-def unexcited(layout, records, offsets, protect: Sequence[str] = ()) -> list[tuple[str, float]]:
-    """Free columns the records do not excite at ``layout.reference``, worst first.
+def _worst(std: Mapping[str, float], names: Sequence[str]) -> str:
+    """The column the screen takes first among ``names`` (in the layout's order): the first beyond
+    :data:`BEYOND_STD` (or not a number), else the largest std -- stds within a factor 1 + :data:`TIE`
+    of it a tie that goes to the first in the layout's order, so rounding does not pick."""
+    beyond = [n for n in names if not std[n] <= BEYOND_STD]
+    if beyond:
+        return beyond[0]
+    top = max(std[n] for n in names)
+    return next(n for n in names if std[n] * (1.0 + TIE) >= top)
 
-    Repeatedly drops the column of largest predicted standard deviation (log scale) while it is
-    above :data:`UNSEEN_STD`; returns ``[(column name, predicted std), ...]``.
+
+def unexcited(layout, records, offsets, protect: Sequence[str] = ()) -> list[tuple[str, float]]:
+    """Free columns the records do not excite at ``layout.reference``, in the order they were taken.
+
+    Repeatedly takes the worst column (:func:`_worst`: beyond any meaning first, in the layout's order;
+    else the largest predicted standard deviation, log scale) while it is above :data:`UNSEEN_STD`;
+    returns ``[(column name, predicted std), ...]``.  The stds are the rounding-stable ones
+    (:func:`telemicro_id.identifiability.predicted_std`).
 
     Parameters
     ----------
@@ -145,14 +166,14 @@ def unexcited(layout, records, offsets, protect: Sequence[str] = ()) -> list[tup
     out = []
     lay = layout
     while lay.nf:
-        std = predicted_std(lay, records, offsets)
-        cand = [(float(sd), c.name) for sd, c in zip(std, lay.columns) if c.name not in protect]
+        std = {c.name: float(sd) for c, sd in zip(lay.columns, predicted_std(lay, records, offsets))}
+        cand = [n for n in lay.column_names if n not in protect]
         if not cand:
             break
-        sd, name = max(cand)
-        if not sd > UNSEEN_STD:
+        name = _worst(std, cand)
+        if not std[name] > UNSEEN_STD:
             break
-        out.append((name, sd))
+        out.append((name, std[name]))
         lay = lay.restrict(lay.column(name).moves)
     return out
 
@@ -574,7 +595,9 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
         notes.append(f"no structure fit converged within {it} iterations; the final stage goes on from the best "
                      f"point reached ({r.stages[0]['label']}, misfit {r.extra['data_cost']:.4g}, max|defect| "
                      f"{r.extra['max_defect']:.2g})")
-        return r, r.extra["layout_of"](r.params)
+        lay = r.extra["layout_of"](r.params)
+        decisions += _unsolved(groups, lay, init, init_name)
+        return r, lay
     on, last, _ = _eliminate(fits, subsets, K, decided)
     for g in groups:
         dec = last.get(g) or _test(g, fits.get(on), fits.get(on | {g}), K[g],
@@ -590,6 +613,26 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
         decisions.append(dec)
     res = fits[on]
     return res, layout(on)(res.params)
+
+
+def _unsolved(groups: Sequence[str], lay: ParameterLayout, init: ParameterSet, init_name: str) -> list:
+    """The decisions of a structure no fit of which converged (the final stage goes on from the best point
+    reached, ``lay``): each tested group as that point has it, held ones marked "no fit with it free
+    converged" so that the re-tests at the answer (:func:`retest_held_inertia`) take them up -- a hold
+    no test made is not the records' call (measured on a 0.2 s step of a 0.25 kg stage: M2 held at the
+    paper's 2.17 kg this way, the score test at the answer F = 206 against 10.9, and K', Fc, Fs 8-100x
+    off to make up for it)."""
+    out = []
+    for g in groups:
+        if g == "M2":
+            held = "M2" in lay.fixed
+            value = f"held at {init['M2']:.6g} kg ({init_name})"
+        else:
+            held = lay.column("Fc/Fs") is None or "v_st" in lay.fixed
+            value = "held flat at Fc = Fs"
+        out.append(Decision(g, not held, ("no fit with it free converged; " + value) if held else
+                            "fitted as the best point reached has it (no structure fit converged)"))
+    return out
 
 
 #: The label of the full-rate refit with a held M2 freed (:func:`retest_held_inertia`).
@@ -662,7 +705,7 @@ M2_WALK_STEPS = 4
 
 
 def retest_held_inertia(res: FitResult, experiments, current: ParameterLayout, common: dict, hessian: str,
-                        max_iter: int, decisions: list, stages: list):
+                        max_iter: int, decisions: list, stages: list, decimated: bool = True):
     """M2 held by the decimated F-test (or because no fit with it free converged), tested again on the
     full-rate records at the full-rate answer by the score (Lagrange-multiplier) test of the held column
     (:func:`_score_f`).  When the records reject the held value (the start value: the paper's 2.17 kg),
@@ -723,7 +766,7 @@ def retest_held_inertia(res: FitResult, experiments, current: ParameterLayout, c
             break
     path = ", ".join(f"{r.params['M2']:.3g} kg: F = {f:.3g}" for r, f, _ in walk[1:])
     last, F_last, w_last = walk[-1]
-    said = f"{head} on the decimated records; {score}; walked by factors of {M2_WALK_FACTOR:.3g} ({path})"
+    said = f"{head}{' on the decimated records' if decimated else ''}; {score}; walked by factors of {M2_WALK_FACTOR:.3g} ({path})"
     if len(walk) > 1 and w_last == -way and math.isfinite(F_last):
         a, b = walk[-2][0], last
         best = min((a, b), key=lambda r: r.extra["data_cost"])
