@@ -331,14 +331,10 @@ def _step_jacobians(r, thetas) -> tuple[np.ndarray, np.ndarray]:
 
 def _propagated(Jx: np.ndarray, Jt: np.ndarray) -> np.ndarray:
     """N x m: the first state's sensitivity to ``m`` parameter columns, propagated through the step's
-    Jacobians ``Jx`` ((N-1) x nx x nx) and ``Jt`` ((N-1) x nx x m) from zero, in scaled states (the
-    recurrence of :func:`record_sensitivities`, for given columns)."""
-    n, nx, m = Jt.shape
-    S = np.zeros((n + 1, m))
-    s = np.zeros((nx, m))
-    for i in range(n):
-        s = Jx[i] @ s + Jt[i]
-        S[i + 1] = s[0]
+    Jacobians ``Jx`` ((N-1) x nx x nx) and ``Jt`` ((N-1) x nx x m) from zero, in scaled states (as
+    :func:`record_sensitivities` does, by :func:`_affine_scan`, for given columns)."""
+    S = np.zeros((Jt.shape[0] + 1, Jt.shape[2]))
+    S[1:] = _affine_scan(Jx, Jt)[1][:, 0, :]
     return S
 
 
