@@ -25,6 +25,7 @@ A free parameter is called identifiable when its 95 % interval is narrower than
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -33,7 +34,8 @@ from .layout import RATIO_MIN
 from .simulate import nrmse
 
 __all__ = ["REL_HALF_WIDTH", "RESPONSE_STD_LIMIT", "sensitivities", "analyse", "residual_tests", "held_by_decision",
-           "response_uncertainty", "validation_experiment", "score_decrease"]
+           "response_uncertainty", "validation_experiment", "score_decrease",
+           "score_decreases"]
 
 #: A free parameter is "identifiable" when its 95 % interval lies within ±5 % of the value.
 REL_HALF_WIDTH = 0.05
@@ -129,12 +131,24 @@ def _records(result, offsets) -> list:
             for e, (exp, X, o) in enumerate(zip(result.experiments, result.states, offsets))]
 
 
+#: The last :func:`_record_terms` computed: ``(result, key, terms)`` (one entry, replaced whole).
+_LAST_TERMS: tuple | None = None
+
+
 def _record_terms(result, offsets, rests) -> list | None:
     """Per record ``(record, weight, S_theta, S_nuisance)`` at ``result`` for the score and Wald tests:
     the sensitivities (:func:`record_sensitivities`, ``rests``: whether each record's initial state is
     held) and the weight 1 / (sigma sqrt(2 N_all)) that puts them in the NLP's misfit units; None when
-    some sensitivity is not finite there."""
+    some sensitivity is not finite there.  Read-only arrays.  The last one is kept for the same result
+    object at the same parameters and flags: the structure's re-tests score the flat curve
+    (:func:`score_decreases`) and then a held M2 (:func:`score_decrease`) at the same answer, one
+    sensitivity propagation for both (measured 0.1-0.2 s on a 2 s, 10 kHz loop)."""
+    global _LAST_TERMS
     theta = _log_theta(result)
+    key = (theta.tobytes(), tuple(bool(o) for o in offsets), tuple(bool(r) for r in rests))
+    last = _LAST_TERMS
+    if last is not None and last[0] is result and last[1] == key:
+        return last[2]
     recs = _records(result, offsets)
     n_all = float(sum(r.N for r in recs))
     out = []
@@ -142,8 +156,11 @@ def _record_terms(result, offsets, rests) -> list | None:
         with np.errstate(all="ignore"):
             St, Sn = record_sensitivities(r, theta, r.offset, rest)
         if not _finite(St, Sn):
-            return None
+            out = None
+            break
+        St.flags.writeable = Sn.flags.writeable = False
         out.append((r, 1.0 / (r.sigma * math.sqrt(2.0 * n_all)), St, Sn))
+    _LAST_TERMS = (result, key, out)
     return out
 
 
@@ -171,17 +188,154 @@ def score_decrease(result, name: str, offsets) -> tuple[float, float]:
     terms = _record_terms(result, offsets, _rest(result))
     if terms is None:
         return math.nan, math.nan
-    blocks, b, res = [], [], []
-    for (r, w, St, Sn), X, off in zip(terms, result.states, result.offsets):
-        blocks.append((St @ lay.T * w, Sn * w))
-        b.append(St[:, i] * w)
-        res.append((r.y - np.asarray(X)[0] - off) * w)
-    s_perp = _project_out(np.concatenate(b)[:, None], _stacked(blocks, lay.nf))[:, 0]
+    b = np.concatenate([St[:, i] * w for _, w, St, _ in terms])
+    U = _free_basis(terms, lay)
+    s_perp = b if U is None else (b[:, None] - U @ (U.T @ b[:, None]))[:, 0]
     den = float(s_perp @ s_perp)
     if den <= 0:
         return 0.0, 0.0
-    g = float(np.concatenate(res) @ s_perp)
+    g = float(_weighted_residual(result, terms) @ s_perp)
     return g * g / den, g / den
+
+
+def _weighted_residual(result, terms) -> np.ndarray:
+    """The records' output residuals at ``result`` in the NLP's misfit units (``terms``' weights)."""
+    return np.concatenate([(r.y - np.asarray(X)[0] - off) * w
+                           for (r, w, _, _), X, off in zip(terms, result.states, result.offsets)])
+
+
+#: The last :func:`_free_basis` computed: ``(terms, layout, basis)``.
+_LAST_BASIS: tuple | None = None
+
+
+def _free_basis(terms, lay) -> np.ndarray | None:
+    """The orthonormal basis (:func:`_basis`) of the weighted sensitivities of ``lay``'s free columns and
+    each record's nuisance in ``terms`` (:func:`_record_terms`), which a score test projects out; None
+    when there are none.  The last one is kept for the same terms and layout objects (a second score
+    test at the same answer, as :func:`_record_terms` keeps its sensitivities)."""
+    global _LAST_BASIS
+    last = _LAST_BASIS
+    if last is not None and last[0] is terms and last[1] is lay:
+        return last[2]
+    B = _stacked([(St @ lay.T * w, Sn * w) for _, w, St, Sn in terms], lay.nf)
+    U = _basis(B) if B.shape[1] else None
+    _LAST_BASIS = (terms, lay, U)
+    return U
+
+
+def score_decreases(result, name: str, variants: Sequence[Mapping[str, float]], offsets) -> list[tuple[float, float]]:
+    """:func:`score_decrease` of the held parameter ``name`` at ``result`` with each of ``variants``' values
+    replaced (e.g. ``{"v_st": v}``), in one pass: ``[(decrease, step)]``, equal to the one-by-one
+    ``score_decrease(replace(result, params=result.params.replace(**v)), name, offsets)`` to rounding.
+
+    Shared: the records (their scaling and kernels do not depend on values that keep the structure and
+    signs), the residuals, the sensitivities at ``result`` (:func:`record_sensitivities`) and the
+    projection of its free columns (both kept for a later test at ``result``: :func:`_record_terms`,
+    :func:`_free_basis`), used for a variant whose free-column sensitivities equal ``result``'s to
+    rounding (:data:`SHARED_RTOL`).  Per variant only what differs is computed: its step Jacobians are
+    evaluated (one compiled call, straight into numpy), and where its state Jacobians equal
+    ``result``'s, only the parameter columns that differ are propagated.
+    On a flat Stribeck curve (Fc = Fs, eq. (6)) v_st does not act: the trajectory, the state Jacobians
+    and every column but d/d log Fc and d/d log Fs are the same at every v_st, and the free column that
+    moves Fc and Fs together is too (to rounding).  A variant where that does not hold is computed
+    one by one.
+
+    Parameters
+    ----------
+    result : FitResult
+        A converged fit with ``name`` held.
+    name : str
+        A held parameter, e.g. ``"Fc"``.
+    variants : sequence of mappings
+        Each ``parameter name -> value`` replaced at ``result``, e.g. ``{"v_st": 1e-4}``.
+    offsets : sequence of bool
+        Whether each record's output offset was estimated.
+    """
+    alts = [result.params.replace(**v) for v in variants]
+    one = [replace(result, params=p) for p in alts]
+    if not alts:
+        return []
+    if any(p.structure != result.params.structure or p.signs() != result.params.signs() for p in alts):
+        return [score_decrease(r, name, offsets) for r in one]
+    lay = result.layout
+    i = result.params.names.index(name)
+    terms = _record_terms(result, offsets, _rest(result))
+    if terms is None:
+        return [score_decrease(r, name, offsets) for r in one]
+    thetas = [_log_theta(result)] + [_log_theta(r) for r in one]
+    alone = set()                                   # variants computed one by one
+    moved = [[] for _ in one]                       # per variant, per record: {column: its sensitivity}
+    for r, _, St0, _ in terms:
+        Jx, Jt = _step_jacobians(r, thetas)
+        pairs = []                                  # (variant, column) whose Jt differs from the result's
+        for k in range(len(one)):
+            if not np.array_equal(Jx[k + 1], Jx[0]):
+                alone.add(k)
+            elif k not in alone:
+                pairs += [(k, int(j)) for j in np.flatnonzero(np.any(Jt[k + 1] != Jt[0], axis=(0, 1)))]
+        S = _propagated(Jx[0], np.stack([Jt[k + 1][..., j] for k, j in pairs], axis=-1)) * r.D[0] if pairs else None
+        for k in range(len(one)):
+            moved[k].append({j: S[:, c] for c, (kk, j) in enumerate(pairs) if kk == k})
+    # a variant's free-column sensitivities differ from the result's only through its moved columns
+    U = _free_basis(terms, lay)
+    scale = np.maximum(np.max(np.abs(np.concatenate([St @ lay.T * w for _, w, St, _ in terms])), axis=0), 1e-300)
+    perp = {}
+    for k in range(len(one)):
+        if k in alone or not all(_finite(*m.values()) for m in moved[k]):
+            continue
+        delta = np.concatenate([sum((np.outer(c - St[:, j], lay.T[j]) for j, c in m.items()),
+                                    np.zeros((St.shape[0], lay.nf))) * w for m, (_, w, St, _) in zip(moved[k], terms)])
+        if np.all(np.max(np.abs(delta), axis=0) <= SHARED_RTOL * scale):
+            b = np.concatenate([m.get(i, St[:, i]) * w for m, (_, w, St, _) in zip(moved[k], terms)])
+            perp[k] = b if U is None else (b[:, None] - U @ (U.T @ b[:, None]))[:, 0]
+    res = _weighted_residual(result, terms)
+    out = {k: score_decrease(one[k], name, offsets) for k in range(len(one)) if k not in perp}
+    for k, s_perp in perp.items():
+        den = float(s_perp @ s_perp)
+        g = float(res @ s_perp)
+        out[k] = (0.0, 0.0) if den <= 0 else (g * g / den, g / den)
+    return [out[k] for k in range(len(one))]
+
+
+#: :func:`score_decreases` shares the result's projection with a variant whose free-column
+#: sensitivities differ from the result's by at most this, relative to each column's largest value
+#: (rounding: on a flat curve they are the same sums of other terms).
+SHARED_RTOL = 1e-12
+
+
+def _step_jacobians(r, thetas) -> tuple[np.ndarray, np.ndarray]:
+    """``(Jx, Jt)`` of the compiled step along record ``r``'s state guess at each log-parameter vector of
+    ``thetas``: arrays V x (N-1) x nx x nx and V x (N-1) x nx x n_theta, written by CasADi straight into
+    numpy (``Function.buffer``: the DM -> numpy copy costs more than the evaluation on 20 000 samples)."""
+    k = r.kernels
+    n, nx, nth = r.N - 1, k.nx, k.ntheta
+    buf, evaluate = k.J.map("mJ", "serial", n, [2, 3], []).buffer()  # theta and d not mapped
+    # CasADi matrices are column-major: an (rows x cols) one is a C-ordered numpy (cols, rows)
+    xs = np.ascontiguousarray((r.X0 / r.D[:, None])[:, :-1].T)
+    u = np.ascontiguousarray(r.U[:, :-1].T, dtype=float)
+    d = np.ascontiguousarray(r.D, dtype=float)
+    G = np.empty((n, nx))
+    Jx, Jt = np.empty((len(thetas), n, nx, nx)), np.empty((len(thetas), n, nth, nx))
+    ths = [np.ascontiguousarray(th, dtype=float) for th in thetas]
+    for a, arg in enumerate((xs, u, None, d)):
+        if arg is not None:
+            buf.set_arg(a, memoryview(arg))
+    buf.set_res(0, memoryview(G))
+    for v, th in enumerate(ths):
+        buf.set_arg(2, memoryview(th))
+        buf.set_res(1, memoryview(Jx[v]))
+        buf.set_res(2, memoryview(Jt[v]))
+        evaluate()
+    return Jx.transpose(0, 1, 3, 2), Jt.transpose(0, 1, 3, 2)
+
+
+def _propagated(Jx: np.ndarray, Jt: np.ndarray) -> np.ndarray:
+    """N x m: the first state's sensitivity to ``m`` parameter columns, propagated through the step's
+    Jacobians ``Jx`` ((N-1) x nx x nx) and ``Jt`` ((N-1) x nx x m) from zero, in scaled states (as
+    :func:`record_sensitivities` does, by :func:`_affine_scan`, for given columns)."""
+    S = np.zeros((Jt.shape[0] + 1, Jt.shape[2]))
+    S[1:] = _affine_scan(Jx, Jt)[1][:, 0, :]
+    return S
 
 
 def wald_increase(result, nulls: Sequence[Mapping[str, float]], offsets) -> list[float]:
@@ -302,10 +456,16 @@ def _project_out(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     """A minus its least-squares projection on the columns of B."""
     if B.shape[1] == 0:
         return A
+    U = _basis(B)
+    return A - U @ (U.T @ A)
+
+
+def _basis(B: np.ndarray) -> np.ndarray:
+    """An orthonormal basis of the columns of B (those of its column-normalised singular values above
+    1e-10 of the largest), for :func:`_project_out`."""
     Bn = B / np.maximum(np.linalg.norm(B, axis=0), 1e-300)
     U, s, _ = np.linalg.svd(Bn, full_matrices=False)
-    U = U[:, s > 1e-10 * s[0]]
-    return A - U @ (U.T @ A)
+    return U[:, s > 1e-10 * s[0]]
 
 
 def residual_tests(r: np.ndarray, u: np.ndarray, max_lag: int = 20) -> dict:
