@@ -191,6 +191,8 @@ class Baseline:
             r = least_squares(self.residual, s0, jac=self.jacobian, bounds=(lo, hi), method="trf", x_scale=1.0,
                               **self.tol)
             s, status = r.x, f"scipy: {r.message}"
+            if self.best[1] is not None and self.best[0] < 2.0 * r.cost:
+                s = self.best[1]  # a finite-difference probe fitted better than the last accepted point: kept
         except _Budget:
             s, status = self.best[1], f"budget of {self.budget:g} s reached (best point kept)"
         return {"params": self.params(s), "seconds": time.perf_counter() - self.t0,
