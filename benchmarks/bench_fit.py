@@ -193,8 +193,9 @@ class Baseline:
             s, status = r.x, f"scipy: {r.message}"
             if self.best[1] is not None and self.best[0] < 2.0 * r.cost:
                 s = self.best[1]  # a finite-difference probe fitted better than the last accepted point: kept
-        except _Budget:
-            s, status = self.best[1], f"budget of {self.budget:g} s reached (best point kept)"
+        except _Budget:  # best point kept; none when the budget was spent before this leg evaluated one
+            s = self.best[1] if self.best[1] is not None else s0
+            status = f"budget of {self.budget:g} s reached (best point kept)"
         return {"params": self.params(s), "seconds": time.perf_counter() - self.t0,
                 "cpu_s": time.process_time() - c0, "simulations": self.sims, "status": status, "trace": self.trace}
 

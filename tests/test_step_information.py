@@ -100,6 +100,18 @@ def test_tuned_baseline_restarts_from_its_answer_within_one_cpu_budget(truth3, s
     assert math.isclose(bl.misfit(b["params"]), m[-1], rel_tol=1e-6)  # the answer is the trace's last point
 
 
+def test_a_leg_started_with_its_budget_spent_keeps_the_best_point_so_far(truth3, short_loop):
+    """A leg can start when the CPU budget is already spent (a loaded machine): its first residual stops it
+    before it evaluates a point.  It keeps the start (it crashed on ``params(None)`` in a suite run at load 8)."""
+    from bench_fit import baseline_start
+    start = baseline_start(truth3, short_loop, "paper")
+    bl = bench_scipy_study.TunedBaseline(short_loop, start, -1.0, -math.inf)
+    b = bl.run()
+    assert b["status"].startswith("CPU budget"), b["status"]
+    assert b["legs"] == 1 and b["trace"] == []
+    assert all(math.isclose(b["params"][n], start[n], rel_tol=1e-12) for n in start.names)
+
+
 def test_tuned_baseline_stops_once_it_reaches_the_target(truth3, short_loop):
     """Reaching the misfit to reach decides the verdict: it stops there (measured 12 simulations, 0.1 s)."""
     from bench_fit import baseline_start
