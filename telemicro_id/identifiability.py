@@ -189,12 +189,18 @@ def score_decrease(result, name: str, offsets) -> tuple[float, float]:
     if terms is None:
         return math.nan, math.nan
     b = np.concatenate([St[:, i] * w for _, w, St, _ in terms])
-    U = _free_basis(terms, lay)
+    return _score(b, _free_basis(terms, lay), _weighted_residual(result, terms))
+
+
+def _score(b: np.ndarray, U: np.ndarray | None, resid: np.ndarray) -> tuple[float, float]:
+    """``(decrease, step)`` of :func:`score_decrease` from the held column's weighted sensitivity ``b``,
+    the orthonormal basis ``U`` it is projected off (:func:`_free_basis`; None: nothing to project) and
+    the weighted residual ``resid`` (:func:`_weighted_residual`)."""
     s_perp = b if U is None else (b[:, None] - U @ (U.T @ b[:, None]))[:, 0]
     den = float(s_perp @ s_perp)
     if den <= 0:
         return 0.0, 0.0
-    g = float(_weighted_residual(result, terms) @ s_perp)
+    g = float(resid @ s_perp)
     return g * g / den, g / den
 
 
@@ -265,7 +271,7 @@ def score_decreases(result, name: str, variants: Sequence[Mapping[str, float]], 
     thetas = [_log_theta(result)] + [_log_theta(r) for r in one]
     alone = set()                                   # variants computed one by one
     moved = [[] for _ in one]                       # per variant, per record: {column: its sensitivity}
-    for r, _, St0, _ in terms:
+    for r, _, _, _ in terms:
         Jx, Jt = _step_jacobians(r, thetas)
         pairs = []                                  # (variant, column) whose Jt differs from the result's
         for k in range(len(one)):
@@ -279,21 +285,17 @@ def score_decreases(result, name: str, variants: Sequence[Mapping[str, float]], 
     # a variant's free-column sensitivities differ from the result's only through its moved columns
     U = _free_basis(terms, lay)
     scale = np.maximum(np.max(np.abs(np.concatenate([St @ lay.T * w for _, w, St, _ in terms])), axis=0), 1e-300)
-    perp = {}
+    shared = {}                                     # variant -> its held column's weighted sensitivity
     for k in range(len(one)):
         if k in alone or not all(_finite(*m.values()) for m in moved[k]):
             continue
         delta = np.concatenate([sum((np.outer(c - St[:, j], lay.T[j]) for j, c in m.items()),
                                     np.zeros((St.shape[0], lay.nf))) * w for m, (_, w, St, _) in zip(moved[k], terms)])
         if np.all(np.max(np.abs(delta), axis=0) <= SHARED_RTOL * scale):
-            b = np.concatenate([m.get(i, St[:, i]) * w for m, (_, w, St, _) in zip(moved[k], terms)])
-            perp[k] = b if U is None else (b[:, None] - U @ (U.T @ b[:, None]))[:, 0]
+            shared[k] = np.concatenate([m.get(i, St[:, i]) * w for m, (_, w, St, _) in zip(moved[k], terms)])
     res = _weighted_residual(result, terms)
-    out = {k: score_decrease(one[k], name, offsets) for k in range(len(one)) if k not in perp}
-    for k, s_perp in perp.items():
-        den = float(s_perp @ s_perp)
-        g = float(res @ s_perp)
-        out[k] = (0.0, 0.0) if den <= 0 else (g * g / den, g / den)
+    out = {k: score_decrease(one[k], name, offsets) for k in range(len(one)) if k not in shared}
+    out.update({k: _score(b, U, res) for k, b in shared.items()})
     return [out[k] for k in range(len(one))]
 
 
