@@ -12,6 +12,7 @@ from typing import Sequence
 
 import numpy as np
 from scipy.signal import savgol_filter
+from scipy.stats import sigmaclip
 
 from .experiments import Experiment
 from .kernels import step_kernels
@@ -30,11 +31,24 @@ REST_LEAD_IN = 1e-3
 REST_LEAD_SAMPLES = 10
 
 
-def noise_level(y: np.ndarray) -> float:
-    """Measurement noise [unit of y, rms] from second differences: std(diff2(y))/sqrt(6).
+#: Second differences more than EDGE_SIGMAS of their own clipped std from their mean are edges (a
+#: step's acceleration jump, a saturation, a reset), not noise.  White Gaussian noise puts a fraction
+#: 5.7e-7 of its second differences there, so on pure noise the clipped rms is low by < 1e-5.
+EDGE_SIGMAS = 5.0
 
-    Exact for white noise on a signal that is smooth at the sample rate; an upper bound
-    otherwise (the signal's own curvature adds).
+
+def noise_level(y: np.ndarray) -> float:
+    """Measurement noise [unit of y, rms] from second differences: rms(diff2(y))/sqrt(6).
+
+    For white noise of rms s, ``diff2`` has variance ``(1 + 4 + 1) s^2 = 6 s^2``; this is exact
+    on a signal that is smooth at the sample rate and an upper bound otherwise (the signal's own
+    curvature adds).  A few second differences far above the rest are not noise but edges: a
+    step's acceleration jump (on the study's 0.2 s steps with 2 nm noise, keeping them read
+    1.9-6.6 nm), a saturation, a reset.  Those beyond :data:`EDGE_SIGMAS` standard deviations are
+    left out, the std itself taken without them (``scipy.stats.sigmaclip``, iterated).  A
+    quantised sensor's error (uniform in +-q/2) has second differences anywhere within +-2q, so
+    nothing within 2q is left out, q being the smallest nonzero step between samples: the clip
+    cannot remove a quantised record's only nonzero differences (where a MAD would read 0).
 
     Parameters
     ----------
@@ -47,7 +61,14 @@ def noise_level(y: np.ndarray) -> float:
         The noise's rms [unit of y], at least 1e-9 of its range.
     """
     y = np.asarray(y, float)
-    s = float(np.sqrt(np.mean(np.diff(y, 2) ** 2) / 6.0)) if len(y) > 2 else 0.0
+    s = 0.0
+    if len(y) > 2:
+        d = np.diff(y, 2)
+        steps = np.abs(np.diff(y))
+        q = float(steps[steps > 0].min()) if np.any(steps > 0) else 0.0
+        c = sigmaclip(d, EDGE_SIGMAS, EDGE_SIGMAS)
+        bound = max(c.upper, -c.lower, 2.0 * q)
+        s = float(np.sqrt(np.mean(d[np.abs(d) <= bound] ** 2) / 6.0))
     return max(s, 1e-9 * float(np.ptp(y)), 1e-300)
 
 

@@ -1,0 +1,44 @@
+"""records.noise_level: the sensor's noise, not a step's edge (issue 16, items 3 and 6)."""
+import numpy as np
+import pytest
+from scipy.stats import median_abs_deviation
+
+from telemicro_id.records import noise_level
+
+FS = 10e3
+
+
+def _steps(n: int) -> np.ndarray:
+    """A smooth 50 um, 1 Hz stroke with three 5 um jumps and a reset to 0 (edges: a few second
+    differences, each thousands of noise levels)."""
+    t = np.arange(n) / FS
+    y = 50e-6 * np.sin(2 * np.pi * t)
+    for k in (n // 5, n // 2, 4 * n // 5):
+        y[k:] += 5e-6
+    y[9 * n // 10:] = 0.0
+    return y
+
+
+def test_white_noise_on_steps_reads_the_noise_not_the_edges():
+    rng = np.random.default_rng(4)
+    clean = _steps(4000)
+    e = 2e-9 * rng.standard_normal(clean.size)
+    rms2 = lambda y: float(np.sqrt(np.mean(np.diff(y, 2) ** 2) / 6))  # noqa: E731 -- the old estimate
+    assert rms2(clean + e) > 100 * 2e-9                                 # the edges dominate it
+    assert noise_level(clean + e) == pytest.approx(np.std(e), rel=0.03)
+    assert noise_level(e) == pytest.approx(rms2(e), rel=1e-5)           # pure noise: nothing left out
+
+
+def test_quantised_sensor_with_edges_reads_its_quantisation_error():
+    q = np.radians(0.5)                                                  # the master's encoder
+    rng = np.random.default_rng(5)
+    clean = 400 * q * _steps(4000) / 50e-6                               # ~400 counts: moves fast
+    y = q * np.round((clean + 0.3 * q * rng.standard_normal(clean.size)) / q)  # noise below one count
+    assert noise_level(y) == pytest.approx(np.std(y - clean), rel=0.1)
+    slow = q * np.round(np.linspace(0.0, 20.0, 4000))                    # 0.005 counts a sample
+    slow[2000:] += 50 * q                                                # and one jump
+    assert median_abs_deviation(np.diff(slow, 2)) == 0.0                 # a MAD would read 0
+    # the count changes are the sensor's resolution, kept: the clipped rms without the jump
+    d = np.diff(slow, 2)
+    assert noise_level(slow) == pytest.approx(np.sqrt(np.mean(d[np.abs(d) <= 2 * q] ** 2) / 6), rel=1e-12)
+    assert noise_level(slow) > 0.01 * q
