@@ -42,3 +42,27 @@ def test_quantised_sensor_with_edges_reads_its_quantisation_error():
     d = np.diff(slow, 2)
     assert noise_level(slow) == pytest.approx(np.sqrt(np.mean(d[np.abs(d) <= 2 * q] ** 2) / 6), rel=1e-12)
     assert noise_level(slow) > 0.01 * q
+
+
+def test_poor_fit_test_compares_a_step_with_its_sensor_noise():
+    """A step fit 4x off its 2 nm noise is poor (issue 16, item 3); against the edge-inflated 6.6 nm
+    of the old estimate on study truth 4's 0.2 s step it read 1.5x, "at its noise"."""
+    import sys
+    from pathlib import Path
+    from types import SimpleNamespace
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from bench_convergence import stribeck_truth
+
+    from telemicro_id.quality import fit_quality
+    from telemicro_id.synth import synth_slave_step
+
+    rng = np.random.default_rng(0)
+    truth = [stribeck_truth(rng) for _ in range(5)][4][0]
+    e = synth_slave_step(truth, duration=0.2, seed=141)
+    clean = synth_slave_step(truth, duration=0.2, seed=141, noise=0.0).measurement
+    misfit = 8e-9 * np.sqrt(2) * np.sin(2 * np.pi * 25 * e.time)           # 8 nm rms model error
+    q = fit_quality(SimpleNamespace(experiments=[e], states=[np.vstack([clean + misfit])], offsets=[0.0],
+                                    stages=[]))
+    r, n = e.measurement - clean - misfit, e.measurement - clean
+    assert q["poor"] and q["records"][0]["cost_ratio"] == pytest.approx(np.var(r) / np.var(n), rel=0.15)
