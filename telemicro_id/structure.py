@@ -288,33 +288,23 @@ def _stribeck_excited(current: ParameterLayout, starts, coarse, offs, abs_eps, s
     drops = [st for st in starts if st.states is not None and not st.flat][:3]
     if not drops:
         return current, starts
-    vmax = _record_velocities(coarse)[1]
     seen = []
     for st in drops:  # the candidate whose drop the records would see best
-        for p in _within_speeds(st.params, vmax):
-            lay = current.rebase(p)
-            recs = [make_record("slave", e, p, o, abs_eps, states=X) for e, o, X in zip(coarse, offs, st.states)]
-            std = dict(zip(lay.column_names, predicted_std(lay, recs, offs)))
-            seen.append((max(std["Fc/Fs"], std["v_st"]), p, std))
+        lay = current.rebase(st.params)
+        recs = [make_record("slave", e, st.params, o, abs_eps, states=X) for e, o, X in zip(coarse, offs, st.states)]
+        std = dict(zip(lay.column_names, predicted_std(lay, recs, offs)))
+        seen.append((max(std["Fc/Fs"], std["v_st"]), st, std))
     sd, drop, std = min(seen, key=lambda t: t[0])
     if not sd > UNSEEN_STD:
         return current, starts
+    vmax = _record_velocities(coarse)[1]
     decisions.append(Decision(STRIBECK_GROUP, False,
                               f"not excited by these records: at the data-based candidate with a drop the records see best "
-                              f"(Fc/Fs = {drop['Fc'] / drop['Fs']:.2g}, v_st = {drop['v_st']:.3g} "
+                              f"(Fc/Fs = {drop.params['Fc'] / drop.params['Fs']:.2g}, v_st = {drop.params['v_st']:.3g} "
                               f"m/s) the 95 % interval of Fc/Fs would span a factor {_factor(std['Fc/Fs'])} "
                               f"and of v_st {_factor(std['v_st'])} either way; held flat at Fc = Fs "
                               f"(|q2dot| <= {vmax:.3g} m/s; faster motion would show a drop)"))
     return _flat_starts(current, starts)
-
-
-def _within_speeds(params: ParameterSet, vmax: float) -> list:
-    """A candidate drop, and when its v_st lies beyond the records' peak |q2dot| ``vmax`` the same drop
-    at v_st = vmax.  Beyond the recorded speeds eq. (6)'s curve is Fs - (Fs - Fc)(v/v_st)^2 over them: the
-    records see one combination, so the separate intervals of Fc/Fs and v_st are wide whatever the
-    records show (measured: study truth 9's loop + step, a candidate at v_st = 3.2x the peak |q2dot|:
-    Fc/Fs spanning 6.4e5, the curve held flat for a truth with Fc/Fs = 0.63 and v_st inside)."""
-    return [params] + ([params.replace(v_st=vmax)] if params["v_st"] > vmax else [])
 
 
 def _flat_starts(current: ParameterLayout, starts) -> tuple:
