@@ -18,7 +18,7 @@ import numpy as np
 
 from .experiments import Experiment
 from .parameters import ParameterError
-from .records import noise_level
+from .records import sensor_noise
 from .shooting import FitResult
 from .simulate import nrmse
 
@@ -40,7 +40,9 @@ def fit_quality(res: FitResult) -> dict:
     """Residual against noise, per record: ``{"poor", "records": [...], "reason", "next"}``.
 
     A record is poorly fitted when its residual's mean square is above :data:`POOR_COST_RATIO`
-    times the noise estimate (second differences), or strongly coloured (lag-1 autocorrelation
+    times the sensor's noise (:func:`telemicro_id.records.sensor_noise`: second differences without a
+    step's edges, which :func:`telemicro_id.records.noise_level` counts -- up to 3.3x the noise on a
+    0.2 s step, where a bad fit would read as at its noise), or strongly coloured (lag-1 autocorrelation
     above :data:`POOR_AUTOCORRELATION`) at more than twice the noise.
 
     Parameters
@@ -50,7 +52,7 @@ def fit_quality(res: FitResult) -> dict:
     """
     rows = []
     for e, r in zip(res.experiments, _residuals(res)):
-        s = noise_level(e.measurement)
+        s = sensor_noise(e.measurement)
         ratio = float(np.mean((r - np.mean(r)) ** 2) / s ** 2)
         rc = r - np.mean(r)
         den = float(rc @ rc) or 1.0

@@ -19,8 +19,8 @@ from .kernels import step_kernels
 from .models import master_model, slave_model
 from .parameters import ParameterError, ParameterSet
 
-__all__ = ["noise_level", "decimate", "decimation_factor", "default_abs_eps", "velocity", "smoothing_window",
-           "inputs", "auto_offset", "starts_at_rest", "Record", "state_guess", "make_record"]
+__all__ = ["noise_level", "sensor_noise", "decimate", "decimation_factor", "default_abs_eps", "velocity",
+           "smoothing_window", "inputs", "auto_offset", "starts_at_rest", "Record", "state_guess", "make_record"]
 
 #: A record starts at rest when its input stays within REST_INPUT of its largest |input| and its
 #: output within REST_OUTPUT noise levels of one value over a lead-in of at least REST_LEAD_IN
@@ -31,24 +31,49 @@ REST_LEAD_IN = 1e-3
 REST_LEAD_SAMPLES = 10
 
 
+def noise_level(y: np.ndarray) -> float:
+    """Measurement noise [unit of y, rms] from second differences: rms(diff2(y))/sqrt(6).
+
+    Exact for white noise on a signal that is smooth at the sample rate; an upper bound
+    otherwise (the signal's own curvature adds, and a step's edge: on the convergence study's
+    0.2 s steps with 2 nm noise it reads 1.94-6.64 nm, where :func:`sensor_noise` reads
+    1.92-2.17 nm).  The fit's weights and start decisions keep this estimate: with
+    :func:`sensor_noise` in its place the study's loop + step column fell from 12/12 to 10/12
+    (docs/identification.md, "The noise of a step record: the sensor's, for the poor-fit test").
+
+    Parameters
+    ----------
+    y : numpy.ndarray
+        The measured output [its unit: m or rad].
+
+    Returns
+    -------
+    float
+        The noise's rms [unit of y], at least 1e-9 of its range.
+    """
+    y = np.asarray(y, float)
+    s = float(np.sqrt(np.mean(np.diff(y, 2) ** 2) / 6.0)) if len(y) > 2 else 0.0
+    return max(s, 1e-9 * float(np.ptp(y)), 1e-300)
+
+
 #: Second differences more than EDGE_SIGMAS of their own clipped std from their mean are edges (a
 #: step's acceleration jump, a saturation, a reset), not noise.  White Gaussian noise puts a fraction
 #: 5.7e-7 of its second differences there, so on pure noise the clipped rms is low by < 1e-5.
 EDGE_SIGMAS = 5.0
 
 
-def noise_level(y: np.ndarray) -> float:
-    """Measurement noise [unit of y, rms] from second differences: rms(diff2(y))/sqrt(6).
+def sensor_noise(y: np.ndarray) -> float:
+    """The sensor's noise [unit of y, rms]: :func:`noise_level` without the record's edges.
 
-    For white noise of rms s, ``diff2`` has variance ``(1 + 4 + 1) s^2 = 6 s^2``; this is exact
-    on a signal that is smooth at the sample rate and an upper bound otherwise (the signal's own
-    curvature adds).  A few second differences far above the rest are not noise but edges: a
-    step's acceleration jump (on the study's 0.2 s steps with 2 nm noise, keeping them read
-    1.9-6.6 nm), a saturation, a reset.  Those beyond :data:`EDGE_SIGMAS` standard deviations are
-    left out, the std itself taken without them (``scipy.stats.sigmaclip``, iterated).  A
-    quantised sensor's error (uniform in +-q/2) has second differences anywhere within +-2q, so
-    nothing within 2q is left out, q being the smallest nonzero step between samples: the clip
-    cannot remove a quantised record's only nonzero differences (where a MAD would read 0).
+    For white noise of rms s, ``diff2`` has variance ``(1 + 4 + 1) s^2 = 6 s^2``.  A few second
+    differences far above the rest are not noise but edges: a step's acceleration jump, a
+    saturation, a reset.  Those beyond :data:`EDGE_SIGMAS` standard deviations are left out, the
+    std itself taken without them (``scipy.stats.sigmaclip``, iterated).  A quantised sensor's
+    error (uniform in +-q/2) has second differences anywhere within +-2q, so nothing within 2q is
+    left out, q being the smallest nonzero step between samples: the clip cannot remove a
+    quantised record's only nonzero differences (where a MAD would read 0).  Measured on the
+    convergence study's twelve 0.2 s steps (2 nm noise): within 4 % of each record's own noise;
+    on its 2 s loops the same as :func:`noise_level` to the digits printed.
 
     Parameters
     ----------

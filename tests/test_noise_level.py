@@ -1,9 +1,9 @@
-"""records.noise_level: the sensor's noise, not a step's edge (issue 16, items 3 and 6)."""
+"""records.sensor_noise: the sensor's noise, not a step's edge, in the poor-fit test (issue 16, item 3)."""
 import numpy as np
 import pytest
 from scipy.stats import median_abs_deviation
 
-from telemicro_id.records import noise_level
+from telemicro_id.records import noise_level, sensor_noise
 
 FS = 10e3
 
@@ -23,10 +23,9 @@ def test_white_noise_on_steps_reads_the_noise_not_the_edges():
     rng = np.random.default_rng(4)
     clean = _steps(4000)
     e = 2e-9 * rng.standard_normal(clean.size)
-    rms2 = lambda y: float(np.sqrt(np.mean(np.diff(y, 2) ** 2) / 6))  # noqa: E731 -- the old estimate
-    assert rms2(clean + e) > 100 * 2e-9                                 # the edges dominate it
-    assert noise_level(clean + e) == pytest.approx(np.std(e), rel=0.03)
-    assert noise_level(e) == pytest.approx(rms2(e), rel=1e-5)           # pure noise: nothing left out
+    assert noise_level(clean + e) > 100 * 2e-9                          # the edges dominate it
+    assert sensor_noise(clean + e) == pytest.approx(np.std(e), rel=0.03)
+    assert sensor_noise(e) == pytest.approx(noise_level(e), rel=1e-5)   # pure noise: nothing left out
 
 
 def test_quantised_sensor_with_edges_reads_its_quantisation_error():
@@ -34,14 +33,14 @@ def test_quantised_sensor_with_edges_reads_its_quantisation_error():
     rng = np.random.default_rng(5)
     clean = 400 * q * _steps(4000) / 50e-6                               # ~400 counts: moves fast
     y = q * np.round((clean + 0.3 * q * rng.standard_normal(clean.size)) / q)  # noise below one count
-    assert noise_level(y) == pytest.approx(np.std(y - clean), rel=0.1)
+    assert sensor_noise(y) == pytest.approx(np.std(y - clean), rel=0.1)
     slow = q * np.round(np.linspace(0.0, 20.0, 4000))                    # 0.005 counts a sample
     slow[2000:] += 50 * q                                                # and one jump
     assert median_abs_deviation(np.diff(slow, 2)) == 0.0                 # a MAD would read 0
     # the count changes are the sensor's resolution, kept: the clipped rms without the jump
     d = np.diff(slow, 2)
-    assert noise_level(slow) == pytest.approx(np.sqrt(np.mean(d[np.abs(d) <= 2 * q] ** 2) / 6), rel=1e-12)
-    assert noise_level(slow) > 0.01 * q
+    assert sensor_noise(slow) == pytest.approx(np.sqrt(np.mean(d[np.abs(d) <= 2 * q] ** 2) / 6), rel=1e-12)
+    assert sensor_noise(slow) > 0.01 * q
 
 
 def test_poor_fit_test_compares_a_step_with_its_sensor_noise():
