@@ -704,6 +704,52 @@ M2_WALK_FACTOR = math.sqrt(10.0)
 M2_WALK_STEPS = 4
 
 
+#: The restart of a held M2 whose walk found no value the records accept (:func:`_restarted_inertia`)
+#: from the records' own equation-error estimates, M2 free, is solved with IPOPT's small initial
+#: barrier parameter (``warm``): those starts lie on the measured path, at the data's misfit.  Measured
+#: on a 0.2 s step of a 0.25 kg stage (the case of ``tests/test_unsolved_structure.py``), the same five
+#: starts at full rate: with the default barrier none reached the truth's basin (all diverged or ended
+#: 2-100x the misfit held at the paper's 2.17 kg); with the small one, one did (misfit 0.0907 against the
+#: held 0.146, M2 0.255 kg) in 31 iterations.
+M2_RESTART_WARM = True
+
+
+def _restarted_inertia(held: FitResult, experiments, current: ParameterLayout, common: dict, max_iter: int,
+                       way: float, stages: list):
+    """``(fit, decision)`` of the records' data-based restarts of an M2 the walk could not move to a
+    value they accept: the equation-error candidates of eqs. (5)-(6) with M2 free, on the full-rate
+    records (:func:`telemicro_id.equation_error.equation_error_candidates`; the regression is linear in
+    M2 and the forces, so its estimates do not depend on the held value nor on the basin the held fits
+    sit in), each solved at full rate with M2 free within the score's side of the rejected value (the
+    score test rejected it and points that way; the layout's default span beyond it) from its path
+    states with the Gauss-Newton Hessian (as :func:`telemicro_id.starts._fit_from`).  The first whose
+    F-test (:func:`_test`, one parameter) against the held answer passes is the fit; none: ``(None, best
+    decision)`` -- the held value stays contradicted.  Measured on that step: the walk's held fits stay
+    in a basin where the stage never slides (Fs 7-38 N, truth 0.4 N), following M2 down inside it."""
+    from .equation_error import equation_error_candidates
+
+    m = held.params["M2"]
+    base = current.rebase(held.params).release("M2")
+    j = [c.name for c in base.columns].index("M2")
+    box = (m * math.exp(base.lower[j]), m) if way < 0 else (m, m * math.exp(base.upper[j]))
+    best, dec = None, None
+    for c in equation_error_candidates(base, experiments, common["offset"]):
+        if not box[0] < c.params["M2"] < box[1]:
+            continue  # on the side the score does not point to
+        lay = current.rebase(c.params).release("M2", box)
+        r = output_error_fit(experiments, lay, states=c.path_states(experiments) or None, max_iter=max_iter,
+                             label=f"full rate, M2 free from the equation-error estimate M2 = {c.params['M2']:.3g} kg",
+                             hessian="gauss-newton", warm=M2_RESTART_WARM, **common)
+        stages += r.stages
+        if not _usable(r) or (best is not None and r.extra["data_cost"] >= best.extra["data_cost"]):
+            continue
+        best = r
+        won, dec = _test("M2", held, r, 1, _extra("M2", r))
+        if won:
+            return r, dec
+    return None, dec
+
+
 def retest_held_inertia(res: FitResult, experiments, current: ParameterLayout, common: dict, hessian: str,
                         max_iter: int, decisions: list, stages: list, decimated: bool = True):
     """M2 held by the decimated F-test (or because no fit with it free converged), tested again on the
@@ -790,6 +836,13 @@ def retest_held_inertia(res: FitResult, experiments, current: ParameterLayout, c
                                 "faster input shows the inertia, or give --prior M2=MEAN:STD)")
         return last, current.rebase(last.params)
     best = min((r for r, _, _ in walk), key=lambda r: r.extra["data_cost"])
+    alt, test = _restarted_inertia(best, experiments, current, common, max_iter, way, stages)
+    restart = "from the records' equation-error estimates with M2 free on the score's side"
+    if alt is not None:
+        decisions[k] = Decision("M2", True, f"{said}; no held value tried is accepted: restarted {restart}: "
+                                f"{test.detail}")
+        return alt, alt.layout.rebase(alt.params)
+    said += f"; restarted {restart}: " + (test.detail if test is not None else "no restart converged")
     decisions[k] = Decision("M2", False, f"{said}; no held value tried is accepted by these records: held at "
                             f"{best.params['M2']:.6g} kg, which they contradict -- M2 is not determined and the "
                             "parameters correlated with it are biased (give --prior M2=MEAN:STD or record a step)")
