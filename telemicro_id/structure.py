@@ -707,10 +707,13 @@ M2_WALK_STEPS = 4
 #: The restart of a held M2 whose walk found no value the records accept (:func:`_restarted_inertia`)
 #: from the records' own equation-error estimates, M2 free, is solved with IPOPT's small initial
 #: barrier parameter (``warm``): those starts lie on the measured path, at the data's misfit.  Measured
-#: on a 0.2 s step of a 0.25 kg stage (the case of ``tests/test_unsolved_structure.py``), the same five
-#: starts at full rate: with the default barrier none reached the truth's basin (all diverged or ended
-#: 2-100x the misfit held at the paper's 2.17 kg); with the small one, one did (misfit 0.0907 against the
-#: held 0.146, M2 0.255 kg) in 31 iterations.
+#: on a 0.2 s step of a 0.25 kg stage (the case of ``tests/test_unsolved_structure.py``), its five
+#: starts at full rate, M2 bounded by 1e-6 ... 2.17 kg: with the default barrier none reached the
+#: truth's basin (all diverged or ended 2-100x the misfit held at the paper's 2.17 kg), with the small
+#: one, one did (misfit 0.0907 against the held 0.146, M2 0.255 kg, 31 iterations; M2 unbounded, another
+#: in 53).  Those solves
+#: are chaotic: with the lower bound at 2.2e-6 kg (the layout's default span) none of the five did; over
+#: four lower bounds, 3 of 20.  On the wider study's truth 9 (1 s loop) the first start passes.
 M2_RESTART_WARM = True
 
 
@@ -764,8 +767,12 @@ def retest_held_inertia(res: FitResult, experiments, current: ParameterLayout, c
     * it did not turn: the records accept that value and do not determine M2 more closely (measured on
       the convergence study's truth 2, loop + step, M2 0.133 kg: below ~0.2 kg the output barely depends
       on it; freed, M2 slid to 2.6e-6 kg in 285 iterations, 121 s, at the same misfit): held there, said so;
-    * the walk ends without a value the records accept: held at the best one, marked as contradicted by
-      the records (``extra["held_contradicted"]``).
+    * the walk ends without a value the records accept: the fit is restarted from the records' own
+      equation-error estimates with M2 free on the score's side (:func:`_restarted_inertia`; the walk's
+      held fits can follow M2 inside a wrong basin: measured on a 0.25 kg stage's step, a stage that
+      never slides, Fs 7-38 N for 0.4 N); M2 is freed when a restart's F-test against the best held
+      fit passes, otherwise held at the best one and marked as contradicted by the records
+      (``extra["held_contradicted"]``).
 
     The decimated records hold a tenth of the samples: measured on truth 1's loop (M2 4.85 kg),
     F = 7.46 there against 10.9, M2 held at 2.17 kg and K', sigma0 4.6 sigma off.  Returns
