@@ -710,10 +710,10 @@ M2_WALK_STEPS = 4
 #: on a 0.2 s step of a 0.25 kg stage (the case of ``tests/test_unsolved_structure.py``), its five
 #: starts at full rate, M2 bounded by 1e-6 ... 2.17 kg: with the default barrier none reached the
 #: truth's basin (all diverged or ended 2-100x the misfit held at the paper's 2.17 kg), with the small
-#: one, one did (misfit 0.0907 against the held 0.146, M2 0.255 kg, 31 iterations; M2 unbounded, another
-#: in 53).  Those solves
-#: are chaotic: with the lower bound at 2.2e-6 kg (the layout's default span) none of the five did; over
-#: four lower bounds, 3 of 20.  On the wider study's truth 9 (1 s loop) the first start passes.
+#: one, one did (misfit 0.0907 against the held 0.146, M2 0.255 kg, 31 iterations; M2 unbounded,
+#: another in 53).  Those solves are chaotic: with the lower bound at 2.2e-6 kg (the layout's default
+#: span) none of the five did; over four lower bounds, 3 of 20.  On the wider study's truth 9 (1 s
+#: loop) a restart passes (M2 0.2707 kg, truth 0.272).
 M2_RESTART_WARM = True
 
 
