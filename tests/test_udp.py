@@ -242,6 +242,7 @@ def test_rig_process_killed_mid_run_latches_the_safe_state(built, tmp_path):
     finally:
         stop_rig_sim(proc)
     s = json.loads((tmp_path / "loop.json").read_text())
-    assert loop.returncode == 3 and s["cycles"] > 100 and s["outputs_at_exit"] == [0, 0]
+    # the whole summary and stderr in the message: it failed once in ~130 runs at load 10-15 (session 10)
+    assert loop.returncode == 3 and s["cycles"] > 100 and s["outputs_at_exit"] == [0, 0], (loop.returncode, s, err)
     assert re.match(r"udp: (rig at 127\.0\.0\.1:\d+ unreachable \(connection refused\)|silence: no sensor packet)",
                     s["safe_state"]["reason"]), s["safe_state"]
