@@ -445,7 +445,8 @@ def _free_covariance(blocks, nf: int, prior_rows: np.ndarray | None = None, stab
     Cn = (V[:, keep] / lam[keep]) @ V[:, keep].T
     # directions dropped by ``keep`` are unseen: infinite variance there
     unseen = V[:, ~keep].T
-    with np.errstate(over="ignore"):  # a column the output does not depend on (scale 1e-300): inf, as it is
+    # a column the output does not depend on (scale 1e-300, whose square underflows to 0): inf, as it is;
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):  # 0/0 there: set to inf below
         C = Cn / np.outer(scale, scale)
     Cs = C[:nf, :nf]
     if unseen.size:

@@ -29,3 +29,20 @@ def test_a_screen_point_out_of_range_is_a_note_not_a_warning():
     assert res.success, res.status
     assert res.params["M2"] == pytest.approx(TRUTH["M2"], rel=0.01)
     assert res.params["Fc"] / res.params["Fs"] == pytest.approx(0.3, rel=0.01)
+
+
+def test_a_column_the_output_does_not_see_is_unseen_without_a_warning():
+    """A free column with no sensitivity (scale 1e-300, whose square underflows to 0) has an infinite
+    variance; before, ``_free_covariance`` printed "divide by zero encountered in divide" (seen on the
+    convergence study's truth 10, loop + step, session 10)."""
+    import numpy as np
+
+    from telemicro_id.identifiability import _free_covariance
+
+    rng = np.random.default_rng(0)
+    J = np.column_stack([rng.standard_normal(200), np.zeros(200), rng.standard_normal(200)])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        C = _free_covariance([(J, np.zeros((200, 0)))], 3)
+    assert np.isinf(C[1, 1]) and np.all(np.isfinite(np.diag(C)[[0, 2]]))
+    assert C[0, 0] == pytest.approx(1.0 / (J[:, 0] @ J[:, 0]), rel=0.05)
