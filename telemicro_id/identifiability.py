@@ -55,12 +55,9 @@ def record_sensitivities(r, theta: np.ndarray, offset: bool, rest: bool = False)
     columns when the fit held the record's initial state at rest (``rest``)."""
     k = r.kernels
     N, nx = r.N, k.nx
-    Xs = r.X0 / r.D[:, None]
-    _, Jx, Jt = k.J.map("mJ", "serial", N - 1, [2, 3], [])(Xs[:, :-1], r.U[:, :-1], theta, r.D)
-    Jx = np.asarray(Jx).reshape(nx, N - 1, nx).transpose(1, 0, 2)       # (k, i, j)
+    Jx, Jt = _step_jacobians(r, [theta])
     nth = k.ntheta
-    Jt = np.asarray(Jt).reshape(nx, N - 1, nth).transpose(1, 0, 2)
-    P, C = _affine_scan(Jx, Jt)  # d x_n / d theta from 0, d x_n / d x_0 from the identity
+    P, C = _affine_scan(Jx[0], Jt[0])  # d x_n / d theta from 0, d x_n / d x_0 from the identity
     St = np.zeros((N, nth))
     Sx = np.zeros((N, nx))
     Sx[0, 0] = 1.0
@@ -305,13 +302,24 @@ def score_decreases(result, name: str, variants: Sequence[Mapping[str, float]], 
 SHARED_RTOL = 1e-12
 
 
+def _step_map(k, n: int):
+    """The step's Jacobians ``k.J`` mapped serially over ``n`` samples with theta and d shared (not
+    mapped), built once per kernels and length: ~9 ms per map built, and a fit scores and screens
+    the same records up to a dozen times (the kernels' own cache, :meth:`StepKernels.mapped`, under
+    a key of its own)."""
+    key = ("J", int(n), "theta and d shared")
+    if key not in k._maps:
+        k._maps[key] = k.J.map("mJ", "serial", int(n), [2, 3], [])
+    return k._maps[key]
+
+
 def _step_jacobians(r, thetas) -> tuple[np.ndarray, np.ndarray]:
     """``(Jx, Jt)`` of the compiled step along record ``r``'s state guess at each log-parameter vector of
     ``thetas``: arrays V x (N-1) x nx x nx and V x (N-1) x nx x n_theta, written by CasADi straight into
     numpy (``Function.buffer``: the DM -> numpy copy costs more than the evaluation on 20 000 samples)."""
     k = r.kernels
     n, nx, nth = r.N - 1, k.nx, k.ntheta
-    buf, evaluate = k.J.map("mJ", "serial", n, [2, 3], []).buffer()  # theta and d not mapped
+    buf, evaluate = _step_map(k, n).buffer()
     # CasADi matrices are column-major: an (rows x cols) one is a C-ordered numpy (cols, rows)
     xs = np.ascontiguousarray((r.X0 / r.D[:, None])[:, :-1].T)
     u = np.ascontiguousarray(r.U[:, :-1].T, dtype=float)
