@@ -89,14 +89,30 @@ class EECandidate:
         experiments : sequence of Experiment
             The records of the scan, in its order.
         """
-        out = []
-        for e, o in zip(experiments, self.offsets or [0.0] * len(experiments)):
-            s = _signals(e, False)
-            if s is None:
-                return []
-            W = _bristle_memory(s["dq"], np.array([self.alpha]), _stribeck_ratio(s["qd"], self.rho, self.v_st)[:, None])
-            out.append(np.vstack([s["q"] - o, s["qd"], W[:, 0] * self.params["Fs"] / self.params["sigma0"]]))
+        return path_states(experiments, [self])[0]
+
+
+def path_states(experiments: Sequence[Experiment], candidates: Sequence[EECandidate]) -> list[list[np.ndarray]]:
+    """:meth:`EECandidate.path_states` of every candidate (one list per candidate, empty when a record
+    is too short to smooth): each record smoothed once (:func:`_signals`) and every candidate's
+    bristle memory integrated in one pass (:func:`_bristle_memory`, one column per candidate: the same
+    operations on each column as alone, so the same numbers).  Measured on convergence-study truth
+    11's decimated loop (2 000 samples, 5 candidates): the smoothing repeated per candidate was
+    ~0.06 s CPU of the fit."""
+    out: list[list[np.ndarray]] = [[] for _ in candidates]
+    if not candidates:
         return out
+    for e, exp in enumerate(experiments):
+        s = _signals(exp, False)
+        if s is None:
+            return [[] for _ in candidates]
+        alphas = np.array([c.alpha for c in candidates])
+        ratio = np.column_stack([_stribeck_ratio(s["qd"], c.rho, c.v_st) for c in candidates])
+        W = _bristle_memory(s["dq"], alphas, ratio)
+        for j, c in enumerate(candidates):
+            o = (c.offsets or [0.0] * len(experiments))[e]
+            out[j].append(np.vstack([s["q"] - o, s["qd"], W[:, j] * c.params["Fs"] / c.params["sigma0"]]))
+    return out
 
 
 def _signals(exp: Experiment, offset: bool, fast: bool = False) -> dict | None:

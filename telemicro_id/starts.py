@@ -74,15 +74,15 @@ def _warm(res: FitResult, label: str, **changes) -> _Start:
 
 def _starts(layout: ParameterLayout, coarse, offs, start: str) -> list[_Start]:
     """The data-based candidates (best first), then the given start ("auto"); or one of them."""
-    from .equation_error import equation_error_candidates
+    from .equation_error import equation_error_candidates, path_states
 
     ref = layout.reference
     given = _Start("the given start", ref, None, layout.model != "slave" or ref["Fc"] >= ref["Fs"])
     if layout.model != "slave" or start == "init":
         return [given]
     ee = []
-    for c in equation_error_candidates(layout, coarse, offs):
-        states = c.path_states(coarse)
+    cands = equation_error_candidates(layout, coarse, offs)
+    for c, states in zip(cands, path_states(coarse, cands)):
         ee.append(_Start(f"the equation-error estimate Fc/Fs = {c.rho:.2g}, v_st = {c.v_st:.3g} m/s, "
                          f"sigma0/Fs = {c.alpha:.3g} 1/m", c.params, states or None, c.rho >= 1.0,
                          residual=c.residual))
