@@ -57,3 +57,21 @@ def test_a_record_beyond_scan_samples_is_scanned_decimated_and_one_within_as_it_
     monkeypatch.setattr(ee, "SCAN_SAMPLES", 10 ** 9)
     assert [(c.alpha, c.rho, c.v_st, c.residual) for c in capped] == \
         [(c.alpha, c.rho, c.v_st, c.residual) for c in ee.equation_error_candidates(layout, [scanned], [False])]
+
+
+def test_the_candidates_path_states_at_once_are_each_ones_alone_and_smooth_each_record_once(monkeypatch):
+    """equation_error.path_states: every candidate's states along the measured path from one smoothing of
+    each record and one memory pass, bit for bit as one candidate alone (the starts of the fit)."""
+    loop = decimate(synth_slave_sine(ParameterSet("slave", LIGHT), frequency=1.0, duration=1.0, seed=41), 10)
+    layout = default_layout("slave", paper_parameters("slave"), [loop], fix={"K2": LIGHT["K2"]})
+    cands = ee.equation_error_candidates(layout, [loop], [False])
+    assert len(cands) >= 4
+    calls = []
+    signals = ee._signals
+    monkeypatch.setattr(ee, "_signals", lambda *a, **k: calls.append(a) or signals(*a, **k))
+    together = ee.path_states([loop], cands)
+    assert len(calls) == 1
+    for c, states in zip(cands, together):
+        (alone,) = c.path_states([loop])
+        assert len(states) == 1 and np.array_equal(states[0], alone)
+    assert len(calls) == 1 + len(cands)
