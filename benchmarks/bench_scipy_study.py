@@ -26,7 +26,10 @@ baseline's own misfit (noise-normalised sum of squares on the fitted record, its
 simulation) at our answer, and the CPU seconds after which its best point first came within
 1 % of it.  The speed-up at equal misfit is that CPU time over ours; if the baseline never came
 within 1 %, the speed-up at equal NRMSE is at least its total CPU over ours (a LOWER BOUND:
-printed ">= X").
+printed ">= X").  The same verdict on wall time (``time.perf_counter``: the baseline's wall seconds
+to equal misfit over the median of ours' timed runs): on an idle machine the baseline's trust-region
+linear algebra spreads over both cores (truth 11 from ``paper``: 29.3 s CPU in 17.5 s wall), ours
+runs one BLAS thread, so the two clocks can disagree.
 
 The budget: ``--budget-factor F`` times our CPU of that truth, at most ``--budget`` s.  With F
 >= 10 a baseline stopped by the budget before reaching our misfit has shown ">= 10x" already:
@@ -200,16 +203,22 @@ def parse_truths(text: str) -> list[int]:
     return out
 
 
-def verdict(ours_cpu: float, bl: dict) -> tuple[str, float, str]:
-    """``(kind, ratio, text)``: "reached" (the baseline came within 1 % of our misfit: ratio = its
-    CPU then / ours), "budget" (stopped by the budget without: ratio = its total CPU / ours, a lower
-    bound) or "gave up" (stopped by scipy's own tests without: the same lower bound)."""
-    if bl["reached_ours_cpu_s"] is not None:
-        k = bl["reached_ours_cpu_s"] / ours_cpu
-        return "reached", k, f"{k:.1f}x (equal misfit after {bl['reached_ours_cpu_s']:.1f} s CPU)"
-    k = bl["cpu_s"] / ours_cpu
+#: The clocks a verdict is taken on: (the baseline's seconds to equal misfit, its total seconds, unit).
+CLOCKS = {"cpu": ("reached_ours_cpu_s", "cpu_s", "CPU"), "wall": ("reached_ours_s", "seconds", "wall")}
+
+
+def verdict(ours_s: float, bl: dict, clock: str = "cpu") -> tuple[str, float, str]:
+    """``(kind, ratio, text)`` on ``clock`` ("cpu": ``time.process_time``, "wall": ``time.perf_counter``;
+    ``ours_s`` ours on that clock): "reached" (the baseline came within 1 % of our misfit: ratio = its
+    seconds then / ours), "budget" (stopped by the budget without: ratio = its total seconds / ours, a
+    lower bound) or "gave up" (stopped by scipy's own tests without: the same lower bound)."""
+    at, total, unit = CLOCKS[clock]
+    if bl[at] is not None:
+        k = bl[at] / ours_s
+        return "reached", k, f"{k:.1f}x (equal misfit after {bl[at]:.1f} s {unit})"
+    k = bl[total] / ours_s
     kind = "budget" if bl["status"].startswith("CPU budget") else "gave up"
-    return kind, k, f"never, >= {k:.1f}x ({'budget' if kind == 'budget' else 'its own stop'} after {bl['cpu_s']:.1f} s CPU)"
+    return kind, k, f"never, >= {k:.1f}x ({'budget' if kind == 'budget' else 'its own stop'} after {bl[total]:.1f} s {unit})"
 
 
 def meets(kind: str, ratio: float, ours_nrmse: float, bl_nrmse: float) -> bool:
@@ -232,7 +241,7 @@ def one_truth(i: int, truth, starts: list[str], factor: float, cap: float, kind:
     res, wall = timed[0]
     cpus = [r.extra["cpu_s"] for r, _ in timed]
     cpu = float(np.median(cpus))  # sets the budget; the verdicts use the median with the runs after
-    row = {"truth": i, "ours_s": float(np.median([w for _, w in timed])), "ours_cpu_runs": cpus,
+    row = {"truth": i, "ours_wall_runs": [w for _, w in timed], "ours_cpu_runs": cpus,
            "ours_status": res.status, "ours_iterations": res.iterations,
            "ours_nrmse": val_nrmse(res.params, val), "floor": floor, "load": os.getloadavg(),
            "baselines": {}}
@@ -255,17 +264,24 @@ def one_truth(i: int, truth, starts: list[str], factor: float, cap: float, kind:
              "reached_ours_s": None if at is None else at[0], "reached_ours_cpu_s": None if at is None else at[1],
              "legs": b.get("legs", 1)}
         row["baselines"][which] = d
-        row["ours_cpu_runs"].append(ours(recs, truth)[0].extra["cpu_s"])  # ours again, at the load of just now
+        again, w = ours(recs, truth)  # ours again, at the load of just now
+        row["ours_cpu_runs"].append(again.extra["cpu_s"])
+        row["ours_wall_runs"].append(w)
     row["ours_cpu_s"] = float(np.median(row["ours_cpu_runs"]))
+    row["ours_s"] = float(np.median(row["ours_wall_runs"]))
     for d in row["baselines"].values():
         d["kind"], d["ratio"], d["text"] = verdict(row["ours_cpu_s"], d)
         d["meets"] = meets(d["kind"], d["ratio"], row["ours_nrmse"], d["nrmse"])
+        d["wall_kind"], d["wall_ratio"], d["wall_text"] = verdict(row["ours_s"], d, "wall")
+        d["meets_wall"] = meets(d["wall_kind"], d["wall_ratio"], row["ours_nrmse"], d["nrmse"])
     return row
 
 
 def print_row(r: dict) -> None:
     runs = ", ".join(f"{c:.2f}" for c in r["ours_cpu_runs"])
-    print(f"truth {r['truth']}: ours {r['ours_cpu_s']:.2f} s CPU (median of {runs}) / {r['ours_s']:.2f} s wall, "
+    walls = ", ".join(f"{w:.2f}" for w in r["ours_wall_runs"])
+    print(f"truth {r['truth']}: ours {r['ours_cpu_s']:.2f} s CPU (median of {runs}) / {r['ours_s']:.2f} s wall "
+          f"(median of {walls}), "
           f"{r['ours_iterations']} it., "
           f"{r['ours_status']}; val NRMSE {100 * r['ours_nrmse']:.4f} % (floor {100 * r['floor']:.4f} %, "
           f"{r['ours_nrmse'] / r['floor']:.2f}x)", flush=True)
@@ -273,8 +289,8 @@ def print_row(r: dict) -> None:
         print(f"   baseline from {which:>5}: {d['status']}, {d['cpu_s']:.1f} s CPU / {d['seconds']:.1f} s wall "
               f"({d['simulations']} sims); val NRMSE at its stop {100 * d['nrmse']:.4f} % "
               f"({d['nrmse'] / r['floor']:.2f}x the floor); its misfit {d['misfit']:.6g} vs {d['misfit_at_ours']:.6g} "
-              f"at ours; CPU to equal misfit: {d['text']}; >= 10x at equal or better NRMSE: "
-              f"{'yes' if d['meets'] else 'NO'}; {load()}", flush=True)
+              f"at ours; CPU to equal misfit: {d['text']}; wall: {d['wall_text']}; >= 10x at equal or better NRMSE: "
+              f"{'yes' if d['meets'] else 'NO'} on CPU, {'yes' if d['meets_wall'] else 'NO'} on wall; {load()}", flush=True)
 
 
 def summary(rows: list[dict], starts: list[str]) -> list[str]:
@@ -284,9 +300,11 @@ def summary(rows: list[dict], starts: list[str]) -> list[str]:
         gave = [r["truth"] for r in rows if not r["baselines"][which]["meets"]
                 and r["baselines"][which]["kind"] == "gave up" and r["ours_nrmse"] <= r["baselines"][which]["nrmse"]]
         out.append(f"baseline from {which}: {sum(d['meets'] for d in ds)} of {len(ds)} truths meet >= 10x at equal or "
-                   f"better NRMSE (reached our misfit: {sum(d['kind'] == 'reached' for d in ds)}; ratios "
+                   f"better NRMSE on CPU, {sum(d['meets_wall'] for d in ds)} on wall (reached our misfit: "
+                   f"{sum(d['kind'] == 'reached' for d in ds)}; CPU ratios "
                    + ", ".join(f"{r['truth']}: {r['baselines'][which]['ratio']:.1f}x"
                                + ("" if r["baselines"][which]["kind"] == "reached" else " (lower bound)") for r in rows)
+                   + "; wall ratios " + ", ".join(f"{r['truth']}: {r['baselines'][which]['wall_ratio']:.1f}x" for r in rows)
                    + ")" + (f"; gave up below 10x without reaching ours (ours strictly better): truths {gave}"
                             if gave else ""))
     return out

@@ -63,6 +63,16 @@ def test_scipy_study_verdict_is_a_lower_bound_when_never_reached():
     assert kind == "reached" and math.isclose(k, 142.5 / 4.16) and bench_scipy_study.meets(kind, k, 0.000094, 0.000135)
 
 
+def test_scipy_study_verdict_on_wall_time_reads_the_wall_clock():
+    bl = {"reached_ours_cpu_s": 29.3, "cpu_s": 37.0, "reached_ours_s": 17.5, "seconds": 22.0, "status": "reached"}
+    assert bench_scipy_study.verdict(3.25, bl)[:2] == ("reached", 29.3 / 3.25)
+    kind, k, text = bench_scipy_study.verdict(2.23, bl, "wall")
+    assert kind == "reached" and math.isclose(k, 17.5 / 2.23) and text.endswith("17.5 s wall)")
+    assert not bench_scipy_study.meets(kind, k, 0.000809, 0.000810)  # 7.8x on wall: missed
+    never = dict(bl, reached_ours_cpu_s=None, reached_ours_s=None, status="CPU budget of 28 s reached")
+    assert bench_scipy_study.verdict(2.0, never, "wall")[:2] == ("budget", 11.0)
+
+
 def test_scipy_study_bad_input_exits_2(capsys):
     assert bench_scipy_study.main(["--truths", "a"]) == 2
     assert "--truths 'a'" in capsys.readouterr().err
