@@ -250,9 +250,11 @@ def one_blas_thread():
     (identifiability's screens, score tests and covariance, N = 20 000 on a 2 s loop at 10 kHz), the
     scan's N x k products -- and a second thread only waits on the first.  Measured 2026-12-17 on this
     project's 2-core machine at load 7.7 (20 000 x 8, one SVD and one QR, mean of 20): 32-43 ms CPU,
-    64-87 ms wall with OpenBLAS's default 2 threads; 7-8 ms CPU, 17-19 ms wall with one.  Same LAPACK
-    routines, so the same numbers (convergence-study truth 11's fit: bit-identical parameters and
-    decisions).  MUMPS' OpenBLAS (CasADi's own) is set apart around IPOPT
+    64-87 ms wall with OpenBLAS's default 2 threads; 7-8 ms CPU, 17-19 ms wall with one.  The same
+    routines, but a threaded reduction sums its parts in another order: convergence-study truths 0, 3,
+    6 and 11 (loop) gave bit-identical fits, truth 11's loop + step parameters within 1.9e-11 relative
+    with the same iterations and decisions.  On one thread the answer no longer depends on the
+    machine's core count.  MUMPS' OpenBLAS (CasADi's own) is set apart around IPOPT
     (:func:`telemicro_id.shooting._single_threaded_blas`)."""
     libs = _array_blas()
     before = [g() for g, _ in libs]
