@@ -316,7 +316,10 @@ def _step_map(k, n: int):
 def _step_jacobians(r, thetas) -> tuple[np.ndarray, np.ndarray]:
     """``(Jx, Jt)`` of the compiled step along record ``r``'s state guess at each log-parameter vector of
     ``thetas``: arrays V x (N-1) x nx x nx and V x (N-1) x nx x n_theta, written by CasADi straight into
-    numpy (``Function.buffer``: the DM -> numpy copy costs more than the evaluation on 20 000 samples)."""
+    numpy (``Function.buffer``: the DM -> numpy copy costs more than the evaluation on 20 000 samples).
+    The buffer holds each sample's structural nonzeros (column-major), scattered here into the dense
+    blocks: a Jacobian with structural zeros (the master's, 6 of 9 and 8 of 12) has fewer values than
+    its dense block."""
     k = r.kernels
     n, nx, nth = r.N - 1, k.nx, k.ntheta
     buf, evaluate = _step_map(k, n).buffer()
@@ -324,18 +327,22 @@ def _step_jacobians(r, thetas) -> tuple[np.ndarray, np.ndarray]:
     xs = np.ascontiguousarray((r.X0 / r.D[:, None])[:, :-1].T)
     u = np.ascontiguousarray(r.U[:, :-1].T, dtype=float)
     d = np.ascontiguousarray(r.D, dtype=float)
-    G = np.empty((n, nx))
-    Jx, Jt = np.empty((len(thetas), n, nx, nx)), np.empty((len(thetas), n, nth, nx))
+    G = np.empty((n, k.J.sparsity_out(0).nnz()))
+    pats = [k.J.sparsity_out(o).get_triplet() for o in (1, 2)]  # (rows, cols) of each nonzero, in order
+    nz = [np.empty((n, len(rows))) for rows, _ in pats]
+    Jx, Jt = np.zeros((len(thetas), n, nx, nx)), np.zeros((len(thetas), n, nth, nx))
     ths = [np.ascontiguousarray(th, dtype=float) for th in thetas]
     for a, arg in enumerate((xs, u, None, d)):
         if arg is not None:
             buf.set_arg(a, memoryview(arg))
     buf.set_res(0, memoryview(G))
+    buf.set_res(1, memoryview(nz[0]))
+    buf.set_res(2, memoryview(nz[1]))
     for v, th in enumerate(ths):
         buf.set_arg(2, memoryview(th))
-        buf.set_res(1, memoryview(Jx[v]))
-        buf.set_res(2, memoryview(Jt[v]))
         evaluate()
+        for out, (rows, cols), vals in zip((Jx[v], Jt[v]), pats, nz):
+            out[:, cols, rows] = vals
     return Jx.transpose(0, 1, 3, 2), Jt.transpose(0, 1, 3, 2)
 
 

@@ -128,3 +128,26 @@ def test_the_sensitivity_scan_is_the_sequential_recursion():
     np.testing.assert_array_equal(P1[0], A[0])
     np.testing.assert_array_equal(C1[0], B[0])
     assert _affine_scan(A[:0], B[:0])[1].shape == (0, nx, m)
+
+
+@pytest.mark.parametrize("model", ["master", "slave"])
+def test_step_jacobians_written_into_numpy_equal_the_kernels_own_evaluation(model):
+    """identifiability._step_jacobians (CasADi's buffer straight into numpy) against the kernel evaluated on DM:
+    the same dense blocks, also where the Jacobian has structural zeros (the master's: its buffer holds only
+    the nonzeros)."""
+    from telemicro_id import identifiability as idf
+    from telemicro_id.records import make_record
+    from telemicro_id.synth import synth_master_step, synth_slave_sine
+
+    p = paper_parameters(model)
+    exp = synth_master_step(p, voltage=2.0) if model == "master" else synth_slave_sine(p, duration=0.05, seed=2)
+    r = make_record(model, exp, p, False, 1e-9)
+    theta = np.log(np.abs(np.asarray(p.vector())))
+    k, n = r.kernels, r.N - 1
+    _, Jx, Jt = k.J.map("mJ", "serial", n, [2, 3], [])(r.X0[:, :-1] / r.D[:, None], r.U[:, :-1], theta, r.D)
+    Jx = np.asarray(Jx).reshape(k.nx, n, k.nx).transpose(1, 0, 2)
+    Jt = np.asarray(Jt).reshape(k.nx, n, k.ntheta).transpose(1, 0, 2)
+    got_x, got_t = idf._step_jacobians(r, [theta, theta])
+    assert np.array_equal(got_x[0], Jx) and np.array_equal(got_t[1], Jt)
+    if model == "master":
+        assert k.J.sparsity_out(1).nnz() < k.nx ** 2  # the case the buffer's nonzeros must be scattered
