@@ -55,12 +55,9 @@ def record_sensitivities(r, theta: np.ndarray, offset: bool, rest: bool = False)
     columns when the fit held the record's initial state at rest (``rest``)."""
     k = r.kernels
     N, nx = r.N, k.nx
-    Xs = r.X0 / r.D[:, None]
-    _, Jx, Jt = k.J.map("mJ", "serial", N - 1, [2, 3], [])(Xs[:, :-1], r.U[:, :-1], theta, r.D)
-    Jx = np.asarray(Jx).reshape(nx, N - 1, nx).transpose(1, 0, 2)       # (k, i, j)
+    Jx, Jt = _step_jacobians(r, [theta])
     nth = k.ntheta
-    Jt = np.asarray(Jt).reshape(nx, N - 1, nth).transpose(1, 0, 2)
-    P, C = _affine_scan(Jx, Jt)  # d x_n / d theta from 0, d x_n / d x_0 from the identity
+    P, C = _affine_scan(Jx[0], Jt[0])  # d x_n / d theta from 0, d x_n / d x_0 from the identity
     St = np.zeros((N, nth))
     Sx = np.zeros((N, nx))
     Sx[0, 0] = 1.0
@@ -305,29 +302,47 @@ def score_decreases(result, name: str, variants: Sequence[Mapping[str, float]], 
 SHARED_RTOL = 1e-12
 
 
+def _step_map(k, n: int):
+    """The step's Jacobians ``k.J`` mapped serially over ``n`` samples with theta and d shared (not
+    mapped), built once per kernels and length: ~9 ms per map built, and a fit scores and screens
+    the same records up to a dozen times (the kernels' own cache, :meth:`StepKernels.mapped`, under
+    a key of its own)."""
+    key = ("J", int(n), "theta and d shared")
+    if key not in k._maps:
+        k._maps[key] = k.J.map("mJ", "serial", int(n), [2, 3], [])
+    return k._maps[key]
+
+
 def _step_jacobians(r, thetas) -> tuple[np.ndarray, np.ndarray]:
     """``(Jx, Jt)`` of the compiled step along record ``r``'s state guess at each log-parameter vector of
     ``thetas``: arrays V x (N-1) x nx x nx and V x (N-1) x nx x n_theta, written by CasADi straight into
-    numpy (``Function.buffer``: the DM -> numpy copy costs more than the evaluation on 20 000 samples)."""
+    numpy (``Function.buffer``: the DM -> numpy copy costs more than the evaluation on 20 000 samples).
+    The buffer holds each sample's structural nonzeros (column-major), scattered here into the dense
+    blocks: a Jacobian with structural zeros (the master's, 6 of 9 and 8 of 12) has fewer values than
+    its dense block."""
     k = r.kernels
     n, nx, nth = r.N - 1, k.nx, k.ntheta
-    buf, evaluate = k.J.map("mJ", "serial", n, [2, 3], []).buffer()  # theta and d not mapped
+    buf, evaluate = _step_map(k, n).buffer()
     # CasADi matrices are column-major: an (rows x cols) one is a C-ordered numpy (cols, rows)
     xs = np.ascontiguousarray((r.X0 / r.D[:, None])[:, :-1].T)
     u = np.ascontiguousarray(r.U[:, :-1].T, dtype=float)
     d = np.ascontiguousarray(r.D, dtype=float)
-    G = np.empty((n, nx))
-    Jx, Jt = np.empty((len(thetas), n, nx, nx)), np.empty((len(thetas), n, nth, nx))
+    G = np.empty((n, k.J.sparsity_out(0).nnz()))
+    pats = [k.J.sparsity_out(o).get_triplet() for o in (1, 2)]  # (rows, cols) of each nonzero, in order
+    nz = [np.empty((n, len(rows))) for rows, _ in pats]
+    Jx, Jt = np.zeros((len(thetas), n, nx, nx)), np.zeros((len(thetas), n, nth, nx))
     ths = [np.ascontiguousarray(th, dtype=float) for th in thetas]
     for a, arg in enumerate((xs, u, None, d)):
         if arg is not None:
             buf.set_arg(a, memoryview(arg))
     buf.set_res(0, memoryview(G))
+    buf.set_res(1, memoryview(nz[0]))
+    buf.set_res(2, memoryview(nz[1]))
     for v, th in enumerate(ths):
         buf.set_arg(2, memoryview(th))
-        buf.set_res(1, memoryview(Jx[v]))
-        buf.set_res(2, memoryview(Jt[v]))
         evaluate()
+        for out, (rows, cols), vals in zip((Jx[v], Jt[v]), pats, nz):
+            out[:, cols, rows] = vals
     return Jx.transpose(0, 1, 3, 2), Jt.transpose(0, 1, 3, 2)
 
 
