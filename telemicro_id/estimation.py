@@ -19,15 +19,14 @@ The modules behind it, one concept each:
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import functools
 import math
 import time
 from dataclasses import replace
-from pathlib import Path
 from typing import Mapping, Sequence
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from .equation_error import equation_error_start
 from .experiments import Experiment
@@ -238,37 +237,10 @@ def _x0s(res: FitResult) -> list:
     return [res.x0(i) for i in range(len(res.experiments))]
 
 
-#: The thread-count functions of the OpenBLAS builds that NumPy's and SciPy's wheels bring
-#: (``numpy.libs``, ``scipy.libs``): (library glob, get, set).
-_WHEEL_BLAS = (("numpy.libs", "libscipy_openblas64_*.so*", "scipy_openblas_get_num_threads64_",
-                "scipy_openblas_set_num_threads64_"),
-               ("scipy.libs", "libscipy_openblas*.so*", "scipy_openblas_get_num_threads",
-                "scipy_openblas_set_num_threads"))
-
-
-@functools.lru_cache(maxsize=1)
-def _array_blas() -> tuple:
-    """``(get, set)`` of each OpenBLAS that NumPy and SciPy call, as their wheels install it next to
-    the packages; empty for another BLAS (a distribution's or conda's: left as it is)."""
-    import scipy
-
-    out = []
-    for pkg, (where, pattern, get, put) in zip((np, scipy), _WHEEL_BLAS):
-        for lib in sorted((Path(pkg.__file__).resolve().parent.parent / where).glob(pattern)):
-            try:
-                blas = ctypes.CDLL(str(lib))  # the copy already loaded (dlopen of the same file)
-                g, p = getattr(blas, get), getattr(blas, put)
-            except (OSError, AttributeError):
-                continue
-            g.restype, p.argtypes = ctypes.c_int, [ctypes.c_int]
-            out.append((g, p))
-            break
-    return tuple(out)
-
-
 @contextlib.contextmanager
 def one_blas_thread():
-    """NumPy's and SciPy's OpenBLAS on one thread inside (restored after).
+    """Every BLAS loaded in this process on one thread inside, restored after (``threadpoolctl``: NumPy's
+    and SciPy's OpenBLAS, or a conda MKL; CasADi's too once IPOPT has loaded it).
 
     The fit's dense linear algebra is tall and skinny -- the SVD and QR of N x n_theta sensitivities
     (identifiability's screens, score tests and covariance, N = 20 000 on a 2 s loop at 10 kHz), the
@@ -280,15 +252,8 @@ def one_blas_thread():
     with the same iterations and decisions.  On one thread the answer no longer depends on the
     machine's core count.  MUMPS' OpenBLAS (CasADi's own) is set apart around IPOPT
     (:func:`telemicro_id.shooting._single_threaded_blas`)."""
-    libs = _array_blas()
-    before = [g() for g, _ in libs]
-    for _, p in libs:
-        p(1)
-    try:
+    with threadpool_limits(limits=1, user_api="blas"):
         yield
-    finally:
-        for (_, p), n in zip(libs, before):
-            p(n)
 
 
 def _one_blas_thread(fn):

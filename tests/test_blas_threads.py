@@ -2,33 +2,29 @@
 skinny SVDs, QRs and products gain nothing from a second thread on a 2-core machine but the CPU it
 spins (measured in the context manager's docstring)."""
 import pytest
+from threadpoolctl import threadpool_info, threadpool_limits
 
 from telemicro_id import estimation
 from telemicro_id.parameters import paper_parameters
 from telemicro_id.synth import synth_slave_sine
 
-LIBS = estimation._array_blas()
-pytestmark = pytest.mark.skipif(not LIBS, reason="NumPy/SciPy without their wheels' OpenBLAS")
-
 
 def _threads() -> list[int]:
-    return [get() for get, _ in LIBS]
+    return [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+
+
+pytestmark = pytest.mark.skipif(not _threads(), reason="no BLAS threadpoolctl can see")
 
 
 def test_one_blas_thread_inside_and_the_count_restored_after():
-    for _, put in LIBS:
-        put(2)
-    try:
+    with threadpool_limits(limits=2, user_api="blas"):
         with estimation.one_blas_thread():
-            assert _threads() == [1] * len(LIBS)
-        assert _threads() == [2] * len(LIBS)
+            assert set(_threads()) == {1}
+        assert set(_threads()) == {2}
         with pytest.raises(ZeroDivisionError):  # restored on an error too
             with estimation.one_blas_thread():
                 1 / 0
-        assert _threads() == [2] * len(LIBS)
-    finally:
-        for _, put in LIBS:
-            put(2)
+        assert set(_threads()) == {2}
 
 
 class _Seen(Exception):
@@ -45,10 +41,9 @@ def test_fit_runs_its_linear_algebra_on_one_thread(monkeypatch):
         raise _Seen
 
     monkeypatch.setattr(estimation, "_starts", starts)
-    for _, put in LIBS:
-        put(2)
     exp = synth_slave_sine(paper_parameters("slave"), frequency=1.0, duration=0.2, seed=1)
-    with pytest.raises(_Seen):
-        estimation.fit([exp], "slave", fix={"K2": paper_parameters("slave")["K2"]})
-    assert seen == [[1] * len(LIBS)]
-    assert _threads() == [2] * len(LIBS)
+    with threadpool_limits(limits=2, user_api="blas"):
+        with pytest.raises(_Seen):
+            estimation.fit([exp], "slave", fix={"K2": paper_parameters("slave")["K2"]})
+        assert len(seen) == 1 and set(seen[0]) == {1}
+        assert set(_threads()) == {2}
