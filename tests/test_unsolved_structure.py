@@ -28,10 +28,7 @@ TRUTH = ParameterSet("slave", dict(M2=0.25, B2=120.0, K2=6.0e4, K_prime=0.3, sig
 def test_a_hold_no_fit_decided_is_tested_at_the_answer(tmp_path):
     save_experiment(synth_slave_step(TRUTH, noise=2e-9, seed=2), tmp_path / "step.csv")
     step = load_experiment(tmp_path / "step.csv")  # the record as a lab's file gives it (what was measured)
-    # M2 bounded at the default span's 1e-6 instead of the sampling's floor (estimation.inertia_floor): the
-    # solves of this record are chaotic, and with the floor's bound this one ends Diverging_Iterates_Stopped
-    # after 414 iterations (exit 1, session 10); the case here is the structure no fit converged on
-    res = fit([step], "slave", paper_parameters("slave"), fix={"K2": TRUTH["K2"]}, bounds={"M2": (2.17e-6, None)})
+    res = fit([step], "slave", paper_parameters("slave"), fix={"K2": TRUTH["K2"]})
     assert res.success, res.status
     said = [n for n in res.notes if n.startswith("no structure fit converged")]
     assert said, res.notes  # the case this test is about
