@@ -98,31 +98,7 @@ def default_layout(model: str, init: ParameterSet, experiments: Sequence[Experim
         hold_ratio = "Fc" not in fx
         notes.append("Stribeck curve held flat (--stribeck flat): Fc = Fs, v_st as given")
     ref = init.replace(Fc=init["Fs"]) if hold_ratio else init
-    bounds = dict(bounds or {})
-    if model == "slave" and "M2" not in fx and bounds.get("M2", (None, None))[0] is None:
-        lo = inertia_floor(ref, experiments)
-        if lo < ref["M2"]:
-            bounds["M2"] = (lo, bounds.get("M2", (None, None))[1])
     return make_layout(ref, fx, tie, bounds, free, hold_ratio=hold_ratio)
-
-
-#: Fraction of the stage's impedance below which the inertia is unseen (:func:`inertia_floor`).
-INERTIA_UNSEEN = 1e-3
-
-
-def inertia_floor(p: ParameterSet, experiments) -> float:
-    """Smallest M2 [kg] a record sampled at Ts can tell from a smaller one, eq. (5).
-
-    The inertia term M2 s^2 of eq. (5) against the rest of the stage's impedance K + B s (K = K2 + sigma0,
-    B = B2 + sigma1 + sigma2, the LuGre terms linearised in presliding) at the fastest frequency a record
-    carries, its Nyquist pi/Ts: below ``INERTIA_UNSEEN`` of it at every frequency the records hold, so a
-    smaller M2 fits them as well and a free M2 slides on in log M2 (measured: a 0.25 kg stage with
-    2e4 N s/m of damping, its 1 Hz loop: 498 iterations toward 5e-4 kg at an unchanged misfit)."""
-    Ts = min(e.sample_time for e in experiments)
-    w = math.pi / Ts
-    K = p["K2"] + p["sigma0"]
-    B = p["B2"] + p["sigma1"] + p["sigma2"]
-    return INERTIA_UNSEEN * math.hypot(K, B * w) / w ** 2
 
 
 def check_priors(priors: Mapping[str, tuple] | None, init: ParameterSet, fix: Mapping[str, float],
@@ -469,12 +445,6 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         if spread:  # as log-distances: they move with a held M2 the re-test moved
             res.extra["curve_spread"] = spread
     res.extra["held_given"] = list(layout.fixed)  # before the records decided (identifiability.held_by_decision)
-    if model == "slave" and "M2" not in res.layout.fixed and "M2" not in bounds:
-        floor = inertia_floor(init, experiments)
-        if res.params["M2"] <= 1.01 * floor:
-            notes.append(f"M2 ended at {res.params['M2']:.3g} kg, the floor of what the records' sampling can see "
-                         f"({floor:.3g} kg: there M2 s^2 is {INERTIA_UNSEEN:g} of the stage's impedance at the "
-                         f"Nyquist frequency); the records bound M2 from above only -- a step shows it better")
     return _finish(res, current, stages, notes, decisions, offs, hessian, passive, t_all, experiments, max_iter,
                    common, stream)
 
