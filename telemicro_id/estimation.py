@@ -215,8 +215,8 @@ def _x0s(res: FitResult) -> list:
 
 @contextlib.contextmanager
 def one_blas_thread():
-    """Every BLAS loaded in this process on one thread inside, restored after (``threadpoolctl``: NumPy's
-    and SciPy's OpenBLAS, or a conda MKL; CasADi's too once IPOPT has loaded it).
+    """NumPy's and SciPy's BLAS on one thread inside, restored after (``threadpoolctl``: their wheels'
+    OpenBLAS, or a conda MKL).
 
     The fit's dense linear algebra is tall and skinny -- the SVD and QR of N x n_theta sensitivities
     (identifiability's screens, score tests and covariance, N = 20 000 on a 2 s loop at 10 kHz), the
@@ -226,8 +226,8 @@ def one_blas_thread():
     routines, but a threaded reduction sums its parts in another order: convergence-study truths 0, 3,
     6 and 11 (loop) gave bit-identical fits, truth 11's loop + step parameters within 1.9e-11 relative
     with the same iterations and decisions.  On one thread the answer no longer depends on the
-    machine's core count.  MUMPS' OpenBLAS (CasADi's own) is set apart around IPOPT
-    (:func:`telemicro_id.shooting._single_threaded_blas`)."""
+    machine's core count.  MUMPS' OpenBLAS (CasADi's own ``libcasadi-tp-openblas``, which threadpoolctl
+    does not list) is set to one thread around IPOPT by :func:`telemicro_id.shooting._single_threaded_blas`."""
     with threadpool_limits(limits=1, user_api="blas"):
         yield
 

@@ -302,17 +302,6 @@ def score_decreases(result, name: str, variants: Sequence[Mapping[str, float]], 
 SHARED_RTOL = 1e-12
 
 
-def _step_map(k, n: int):
-    """The step's Jacobians ``k.J`` mapped serially over ``n`` samples with theta and d shared (not
-    mapped), built once per kernels and length: ~9 ms per map built, and a fit scores and screens
-    the same records up to a dozen times (the kernels' own cache, :meth:`StepKernels.mapped`, under
-    a key of its own)."""
-    key = ("J", int(n), "theta and d shared")
-    if key not in k._maps:
-        k._maps[key] = k.J.map("mJ", "serial", int(n), [2, 3], [])
-    return k._maps[key]
-
-
 def _step_jacobians(r, thetas) -> tuple[np.ndarray, np.ndarray]:
     """``(Jx, Jt)`` of the compiled step along record ``r``'s state guess at each log-parameter vector of
     ``thetas``: arrays V x (N-1) x nx x nx and V x (N-1) x nx x n_theta, written by CasADi straight into
@@ -322,7 +311,7 @@ def _step_jacobians(r, thetas) -> tuple[np.ndarray, np.ndarray]:
     its dense block."""
     k = r.kernels
     n, nx, nth = r.N - 1, k.nx, k.ntheta
-    buf, evaluate = _step_map(k, n).buffer()
+    buf, evaluate = k.mapped("J", n, shared=True).buffer()
     # CasADi matrices are column-major: an (rows x cols) one is a C-ordered numpy (cols, rows)
     xs = np.ascontiguousarray((r.X0 / r.D[:, None])[:, :-1].T)
     u = np.ascontiguousarray(r.U[:, :-1].T, dtype=float)

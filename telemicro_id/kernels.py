@@ -71,10 +71,10 @@ class StepKernels:
     compiled: bool
     _maps: dict = field(default_factory=dict, init=False, compare=False, hash=False, repr=False)
 
-    def mapped(self, which: str, n: int) -> ca.Function:
+    def mapped(self, which: str, n: int, shared: bool = False) -> ca.Function:
         """``which`` ("G", "J" or "H") mapped serially over ``n`` samples, built once per
-        ``(which, n)`` (measured: ~9 ms per map built, and a fit builds the same decimated NLP
-        size up to five times).
+        ``(which, n, shared)`` (measured: ~9 ms per map built, and a fit builds the same decimated NLP
+        size up to five times, and scores and screens the same records up to a dozen times).
 
         Parameters
         ----------
@@ -82,10 +82,14 @@ class StepKernels:
             The kernel.
         n : int
             Number of samples.
+        shared : bool, optional
+            Take theta and d (inputs 2 and 3) once for all samples instead of one column per sample
+            (the identifiability's sensitivities, evaluated straight into numpy).
         """
-        key = (which, int(n))
+        key = (which, int(n), bool(shared))
         if key not in self._maps:
-            self._maps[key] = getattr(self, which).map(int(n))
+            f = getattr(self, which)
+            self._maps[key] = f.map(f"m{which}", "serial", int(n), [2, 3], []) if shared else f.map(int(n))
         return self._maps[key]
 
     @property

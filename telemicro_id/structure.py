@@ -729,18 +729,19 @@ def _restarted_inertia(held: FitResult, experiments, current: ParameterLayout, c
     F-test (:func:`_test`, one parameter) against the held answer passes is the fit; none: ``(None, best
     decision)`` -- the held value stays contradicted.  Measured on that step: the walk's held fits stay
     in a basin where the stage never slides (Fs 7-38 N, truth 0.4 N), following M2 down inside it."""
-    from .equation_error import equation_error_candidates
+    from .equation_error import equation_error_candidates, path_states
 
     m = held.params["M2"]
     base = current.rebase(held.params).release("M2")
     j = [c.name for c in base.columns].index("M2")
     box = (m * math.exp(base.lower[j]), m) if way < 0 else (m, m * math.exp(base.upper[j]))
     best, dec = None, None
-    for c in equation_error_candidates(base, experiments, common["offset"]):
-        if not box[0] < c.params["M2"] < box[1]:
-            continue  # on the side the score does not point to
+    # only those on the side the score points to; the records smoothed once for all (path_states)
+    cands = [c for c in equation_error_candidates(base, experiments, common["offset"])
+             if box[0] < c.params["M2"] < box[1]]
+    for c, states in zip(cands, path_states(experiments, cands)):
         lay = current.rebase(c.params).release("M2", box)
-        r = output_error_fit(experiments, lay, states=c.path_states(experiments) or None, max_iter=max_iter,
+        r = output_error_fit(experiments, lay, states=states or None, max_iter=max_iter,
                              label=f"full rate, M2 free from the equation-error estimate M2 = {c.params['M2']:.3g} kg",
                              hessian="gauss-newton", warm=M2_RESTART_WARM, **common)
         stages += r.stages
