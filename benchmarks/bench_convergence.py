@@ -42,6 +42,11 @@ judged against what they do carry.
 
 One case, with the fit's notes: ``--only 9 --cases loop --verbose``.
 
+``--rig FILE`` (repeatable) studies given slaves instead of random draws: a lab's own parameter files
+(``.toml``/``.json`` as ``telemicro-id`` reads them), used as they are, whether or not
+:func:`meaningful` would keep them. ``benchmarks/rigs/`` has six that are not the paper's (a light,
+bristle-damped stage; a heavy one; weak and strong Stribeck drops; v_st beyond the loop's speeds).
+
 Exit 0 when every case meets both targets, 1 otherwise.
 """
 from __future__ import annotations
@@ -56,7 +61,7 @@ import numpy as np
 
 from telemicro_id.estimation import FitError, fit
 from telemicro_id.models import slave_model
-from telemicro_id.parameters import ParameterSet, paper_parameters
+from telemicro_id.parameters import ParameterSet, load_parameters, paper_parameters
 from telemicro_id.records import auto_offset
 from telemicro_id.recipes import validate
 from telemicro_id.starts import _sim_cost
@@ -104,6 +109,12 @@ def stribeck_truth(rng: np.random.Generator, lo: float = 2.0, hi: float = 30.0) 
         actual = p["v_st"] / peak_velocity(p)
         if 0.1 <= actual <= 10.0:
             return p, actual
+
+
+def rig_truth(path: str) -> tuple[ParameterSet, float]:
+    """A given slave (``--rig``): ``(truth, v_st / peak |q2dot|)`` as :func:`stribeck_truth` gives a draw."""
+    p = load_parameters(path, "slave")
+    return p, p["v_st"] / peak_velocity(p)
 
 
 def records(truth: ParameterSet, case: str, duration: float, step: float, seed: int) -> list:
@@ -281,15 +292,24 @@ def main(argv=None) -> int:
     ap.add_argument("--ratio", type=float, help="set every truth's Fc/Fs to this (a weaker or stronger drop)")
     ap.add_argument("--reference", action="store_true",
                     help="also fit each case from the truth: what its records carry, whatever the start")
+    ap.add_argument("--rig", action="append", metavar="FILE",
+                    help="study this slave parameter file instead of random truths (repeatable; e.g. benchmarks/rigs/*.toml)")
     ns = ap.parse_args(argv)
     cases = [c.strip() for c in ns.cases.split(",") if c.strip()]
     bad = [c for c in cases if c not in CASES]
     if bad:
         print(f"bench_convergence: --cases {','.join(bad)}: expected some of {','.join(CASES)}", file=sys.stderr)
         return 2
-    rng = np.random.default_rng(ns.seed)
-    n = max([ns.truths] + [i + 1 for i in ns.only or []])  # draws are sequential: --only 9 draws 0 ... 9
-    truths = [stribeck_truth(rng) for _ in range(n)]
+    if ns.rig:
+        try:
+            truths = [rig_truth(f) for f in ns.rig]
+        except (OSError, ValueError, KeyError) as err:
+            print(f"bench_convergence: --rig: {err}", file=sys.stderr)
+            return 2
+    else:
+        rng = np.random.default_rng(ns.seed)
+        n = max([ns.truths] + [i + 1 for i in ns.only or []])  # draws are sequential: --only 9 draws 0 ... 9
+        truths = [stribeck_truth(rng) for _ in range(n)]
     if ns.ratio is not None:
         truths = [(t.replace(Fc=ns.ratio * t["Fs"]), vf) for t, vf in truths]
     print(f"{'#':>2} {'case':>9} {'meets':>5} {'status (poor: the fit says so)':>33} {'time[s]':>7} {'NRMSE 3Hz':>10} {'floor':>9} "
@@ -298,7 +318,7 @@ def main(argv=None) -> int:
     for i, (truth, vf) in enumerate(truths):
         if ns.only and i not in ns.only:
             continue
-        print(f"truth {i}: {describe(truth, vf)}", flush=True)
+        print(f"truth {i}" + (f" ({ns.rig[i]})" if ns.rig else "") + f": {describe(truth, vf)}", flush=True)
         for case in cases:
             r = study_case(truth, case, ns.duration, ns.step, seed=100 + 10 * i)
             r.update(truth_index=i, truth={n: truth[n] for n in truth}, v_factor=vf)
