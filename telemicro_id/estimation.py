@@ -38,7 +38,7 @@ from .shooting import (NEAR_NOISE_COST, PARAMETER_DAMPING, STAGE1_MAX_ITER, STAT
                        output_error_fit)
 from .starts import _sim_cost, _starts
 from .structure import (_decide_structure, _excited_at, _factor, _record_velocities, _stribeck_excited,
-                        held_by_structure)
+                        bound_slid_inertia, held_by_structure, slide_guarded)
 
 __all__ = [
     "FitError",
@@ -259,7 +259,8 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     ``stage_Ts``, the Stribeck curve (Fc/Fs, v_st) and the inertia M2 are fitted only when an
     F-test says the records need them (a curve-free fit that ends flat over the records starts
     again from a profile over v_st, :func:`telemicro_id.structure._vst_profile`); (5) the chosen
-    structure is refined at full rate.
+    structure is refined at full rate; a free M2 that slides there at an unchanged misfit goes on bounded
+    below at the floor of what the sampling can see (:func:`telemicro_id.structure.bound_slid_inertia`).
     Every decision is a note with its numbers.  Fc <= Fs (eq. (6)) is a bound of the NLP,
     v_st is bounded to 1e-3 ... 1e3 x the records' largest velocity.  Several slave records
     (``single_first``): the record that slides the stage farthest is fitted alone first and the
@@ -425,11 +426,16 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         x0s = _x0s(res) if res is not None and decimated else None
         states = [np.asarray(X) for X in res.states] if res is not None and not decimated else None
         h = h_final if res is None or res.success or decimated else hessian_of(res)
+        guard = slide_guarded(current, bounds)
+        m_start = current.reference["M2"] if model == "slave" else math.nan
         res = output_error_fit(experiments, current, x0s=x0s, states=states, max_iter=max_iter,
                                label="full rate" if decimated else ("fit" if not stages else "final"),
                                hessian=h, biases=(res.biases or None) if res is not None else None,
-                               warm=res is not None and res.success and decimated, **common)
+                               warm=res is not None and res.success and decimated, stall=guard, **common)
         stages += res.stages
+        if guard and res.status == "Stopped_Stalled":
+            res, current = bound_slid_inertia(res, m_start, experiments, current, common, h, max_iter, decisions,
+                                              stages)
     # the decimated F-tests' held groups, tested again on the full records; on records not decimated, an
     # M2 no fit freed (no structure fit converged) is tested at the answer all the same
     unsolved = any(d.what == "M2" and not d.fitted and d.detail.startswith("no fit with it free converged")

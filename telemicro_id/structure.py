@@ -39,7 +39,7 @@ from scipy.stats import f as f_dist
 from .layout import SLAVE_FORCE_SCALE, STRIBECK_GROUP, ParameterLayout, make_layout
 from .parameters import ParameterError, ParameterSet
 from .quality import _residuals
-from .shooting import NEAR_NOISE_COST, FitResult, output_error_fit
+from .shooting import NEAR_NOISE_COST, STALL_ITERATIONS, FitResult, output_error_fit
 from .starts import _TRIED, FALLBACK_DEFECT, START_TRIES, _fallback_key, _fit_from, _Start, _usable, _warm
 
 __all__ = ["UNSEEN_STD", "BEYOND_STD", "F_TEST_LEVEL", "STRIBECK_GROUP", "Decision",
@@ -856,6 +856,88 @@ def retest_held_inertia(res: FitResult, experiments, current: ParameterLayout, c
                             "parameters correlated with it are biased (give --prior M2=MEAN:STD or record a step)")
     best.extra["held_contradicted"] = ["M2"]
     return best, current.rebase(best.params)
+
+
+#: Fraction of the stage's impedance below which its inertia is unseen (:func:`inertia_floor`).
+INERTIA_UNSEEN = 1e-3
+#: A free M2 has slid when a full-rate solve stalled (``output_error_fit(stall=True)``: ten iterations
+#: lowered the misfit by less than the noise can tell) with M2 this factor below the stage's start
+#: (:func:`bound_slid_inertia`): a decade in log M2 at an unchanged misfit is a direction the records
+#: do not see, not an approach to a minimum.
+M2_SLID_FACTOR = 10.0
+
+
+#: A fit bounded at :func:`inertia_floor` that ends within this factor of it ended on the bound: the statistical
+#: stop (``STAT_TOL``) ends near an active bound, not on it (measured on a 0.25 kg stage's 1 Hz loop: 1.018x).
+M2_AT_FLOOR = 1.1
+
+
+def inertia_floor(p: ParameterSet, experiments) -> float:
+    """Smallest M2 [kg] a record sampled at Ts can tell from a smaller one, eq. (5).
+
+    The inertia term M2 s^2 of eq. (5) against the rest of the stage's impedance K + B s (K = K2 +
+    sigma0, B = B2 + sigma1 + sigma2, the LuGre terms of eq. (6) linearised in presliding) at the fastest
+    frequency a record carries, its Nyquist pi/Ts: below ``INERTIA_UNSEEN`` of it at every frequency the
+    records hold, so a smaller M2 fits them as well (measured on a 0.25 kg stage with 2e4 N s/m of
+    bristle damping, its 1 Hz loop, M2 held and the rest fitted: misfit 0.497176 at 0.05 kg, 0.497228
+    at 0.25 kg, 2 N dcost = 2.1, under the noise's 10.8)."""
+    Ts = min(e.sample_time for e in experiments)
+    w = math.pi / Ts
+    K = p["K2"] + p["sigma0"]
+    B = p["B2"] + p["sigma1"] + p["sigma2"]
+    return INERTIA_UNSEEN * math.hypot(K, B * w) / w ** 2
+
+
+def slide_guarded(current: ParameterLayout, bounds: Mapping) -> bool:
+    """Whether the full-rate solve of a slave fit watches a free M2 for a slide (:func:`bound_slid_inertia`):
+    M2 free and no ``--bound M2`` of the user's (which is then the floor)."""
+    return current.model == "slave" and "M2" in current.free and "M2" not in bounds
+
+
+def bound_slid_inertia(res: FitResult, m_start: float, experiments, current: ParameterLayout, common: dict,
+                       hessian: str, max_iter: int, decisions: list, stages: list):
+    """A full-rate solve with M2 free that stalled (``stall=True``), gone on with.
+
+    * M2 slid (at the stall :data:`M2_SLID_FACTOR` below the stage's start ``m_start``): the records do
+      not see M2 below some value -- a light stage damped mostly by its bristles, whose inertial lag M2/B
+      is a fraction of a sample, fits them as well at any smaller M2, and IPOPT slides on in log M2 with
+      no end (measured on a 0.25 kg, 2e4 N s/m stage's 1 Hz loop: 300 iterations, 60 s CPU, M2 5e-4 kg and
+      still falling).  The solve goes on from the stall with M2 bounded below at :func:`inertia_floor`, and
+      the M2 decision says that the records bound M2 from above only;
+    * otherwise the stall was not M2's: the solve goes on from where it stopped, unbounded.
+
+    Only a solve that stalled gets the bound, so fits where M2 does not slide keep their barrier path
+    (measured: a floor in every fit moved the demo's piezo-dbo decimated stage from 2.7 s to 204 s).
+    Returns ``(result, layout)``."""
+    m = res.params["M2"]
+    base = current.rebase(res.params)
+    slid = m < m_start / M2_SLID_FACTOR
+    floor = inertia_floor(res.params, experiments)
+    lay = _bounded(base, "M2", (floor, math.inf)) if slid else base
+    # on from the stall's trajectories with IPOPT's small initial barrier: the point is at the data's misfit
+    r = output_error_fit(experiments, lay, states=[np.asarray(X) for X in res.states], biases=res.biases or None,
+                         max_iter=max_iter if slid else max(max_iter - res.iterations, 1), hessian=hessian,
+                         label=f"full rate, M2 bounded below at {floor:.3g} kg (it slid)" if slid else
+                         "full rate, on from a stall", warm=True, **common)
+    stages += r.stages
+    if not slid:
+        return r, lay
+    said = (f"on the full-rate records M2 slid from {m_start:.4g} to {m:.3g} kg while the misfit fell by less "
+            f"than the noise can tell ({STALL_ITERATIONS} iterations): bounded below at {floor:.3g} kg, the "
+            f"floor of what the records' sampling can see (there M2 s^2 is {INERTIA_UNSEEN:g} of the stage's "
+            f"impedance K2 + sigma0 + (B2 + sigma1 + sigma2) s at the Nyquist frequency, eq. (5))")
+    if r.success and r.params["M2"] <= M2_AT_FLOOR * floor:
+        said += (f"; it ended there ({r.params['M2']:.3g} kg): the records bound M2 from above only, its "
+                 "interval is one-sided (a step shows the inertia)")
+    elif r.success:
+        said += f"; it ended above it, at {r.params['M2']:.4g} kg"
+    k = next((j for j, d in enumerate(decisions) if d.what == "M2"), None)
+    dec = Decision("M2", True, said if k is None else f"{decisions[k].detail.split('; fitted M2 = ')[0]}; {said}")
+    if k is None:
+        decisions.append(dec)
+    else:
+        decisions[k] = dec
+    return r, lay
 
 
 #: The Stribeck velocities at which a flat curve is tested again on the full-rate records
