@@ -38,7 +38,7 @@ from .shooting import (NEAR_NOISE_COST, PARAMETER_DAMPING, STAGE1_MAX_ITER, STAT
                        output_error_fit)
 from .starts import _sim_cost, _starts
 from .structure import (_decide_structure, _excited_at, _factor, _record_velocities, _stribeck_excited,
-                        bound_slid_inertia, held_by_structure, slide_guarded)
+                        bound_slid_inertia, held_by_structure, inertia_slid, slide_guarded)
 
 __all__ = [
     "FitError",
@@ -426,16 +426,23 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         x0s = _x0s(res) if res is not None and decimated else None
         states = [np.asarray(X) for X in res.states] if res is not None and not decimated else None
         h = h_final if res is None or res.success or decimated else hessian_of(res)
+        kw = dict(x0s=x0s, states=states, max_iter=max_iter, hessian=h,
+                  label="full rate" if decimated else ("fit" if not stages else "final"),
+                  biases=(res.biases or None) if res is not None else None,
+                  warm=res is not None and res.success and decimated, **common)
         guard = slide_guarded(current, bounds)
         m_start = current.reference["M2"] if model == "slave" else math.nan
-        res = output_error_fit(experiments, current, x0s=x0s, states=states, max_iter=max_iter,
-                               label="full rate" if decimated else ("fit" if not stages else "final"),
-                               hessian=h, biases=(res.biases or None) if res is not None else None,
-                               warm=res is not None and res.success and decimated, stall=guard, **common)
+        res = output_error_fit(experiments, current, stall=guard, **kw)
         stages += res.stages
-        if guard and res.status == "Stopped_Stalled":
+        if guard and inertia_slid(res, m_start):
             res, current = bound_slid_inertia(res, m_start, experiments, current, common, h, max_iter, decisions,
                                               stages)
+        elif guard and res.status == "Stopped_Stalled":
+            # a stall that is not M2's slide: the same solve again, unwatched -- the path it had without the
+            # guard (measured on the convergence study's truth 10, loop + step: going on from the stall
+            # instead diverged, M2 0.0128 -> 9e4 kg)
+            res = output_error_fit(experiments, current, **kw)
+            stages += res.stages
     # the decimated F-tests' held groups, tested again on the full records; on records not decimated, an
     # M2 no fit freed (no structure fit converged) is tested at the answer all the same
     unsolved = any(d.what == "M2" and not d.fitted and d.detail.startswith("no fit with it free converged")

@@ -894,34 +894,34 @@ def slide_guarded(current: ParameterLayout, bounds: Mapping) -> bool:
     return current.model == "slave" and "M2" in current.free and "M2" not in bounds
 
 
+def inertia_slid(res: FitResult, m_start: float) -> bool:
+    """Whether a full-rate solve watched for a stall (``output_error_fit(stall=True)``) stopped with M2 slid:
+    stalled, M2 :data:`M2_SLID_FACTOR` below the stage's start ``m_start``."""
+    return res.status == "Stopped_Stalled" and res.params["M2"] < m_start / M2_SLID_FACTOR
+
+
 def bound_slid_inertia(res: FitResult, m_start: float, experiments, current: ParameterLayout, common: dict,
                        hessian: str, max_iter: int, decisions: list, stages: list):
-    """A full-rate solve with M2 free that stalled (``stall=True``), gone on with.
+    """A full-rate solve with M2 free that stalled with M2 slid (:func:`inertia_slid`), gone on with M2 bounded.
 
-    * M2 slid (at the stall :data:`M2_SLID_FACTOR` below the stage's start ``m_start``): the records do
-      not see M2 below some value -- a light stage damped mostly by its bristles, whose inertial lag M2/B
-      is a fraction of a sample, fits them as well at any smaller M2, and IPOPT slides on in log M2 with
-      no end (measured on a 0.25 kg, 2e4 N s/m stage's 1 Hz loop: 300 iterations, 60 s CPU, M2 5e-4 kg and
-      still falling).  The solve goes on from the stall with M2 bounded below at :func:`inertia_floor`, and
-      the M2 decision says that the records bound M2 from above only;
-    * otherwise the stall was not M2's: the solve goes on from where it stopped, unbounded.
+    The records do not see M2 below some value: a light stage damped mostly by its bristles, whose inertial
+    lag M2/B is a fraction of a sample, fits them as well at any smaller M2, and IPOPT slides on in log M2
+    with no end (measured on a 0.25 kg, 2e4 N s/m stage's 1 Hz loop: 300 iterations, 60 s CPU, M2 5e-4 kg and
+    still falling).  The solve goes on from the stall's trajectories with M2 bounded below at
+    :func:`inertia_floor`, and the M2 decision says that the records bound M2 from above only.
 
-    Only a solve that stalled gets the bound, so fits where M2 does not slide keep their barrier path
+    Only a solve that slid gets the bound, so fits where M2 does not slide keep their barrier path
     (measured: a floor in every fit moved the demo's piezo-dbo decimated stage from 2.7 s to 204 s).
     Returns ``(result, layout)``."""
     m = res.params["M2"]
     base = current.rebase(res.params)
-    slid = m < m_start / M2_SLID_FACTOR
     floor = inertia_floor(res.params, experiments)
-    lay = _bounded(base, "M2", (floor, math.inf)) if slid else base
+    lay = _bounded(base, "M2", (floor, math.inf))
     # on from the stall's trajectories with IPOPT's small initial barrier: the point is at the data's misfit
     r = output_error_fit(experiments, lay, states=[np.asarray(X) for X in res.states], biases=res.biases or None,
-                         max_iter=max_iter if slid else max(max_iter - res.iterations, 1), hessian=hessian,
-                         label=f"full rate, M2 bounded below at {floor:.3g} kg (it slid)" if slid else
-                         "full rate, on from a stall", warm=True, **common)
+                         max_iter=max_iter, hessian=hessian, label=f"full rate, M2 bounded below at {floor:.3g} kg "
+                         "(it slid)", warm=True, **common)
     stages += r.stages
-    if not slid:
-        return r, lay
     said = (f"on the full-rate records M2 slid from {m_start:.4g} to {m:.3g} kg while the misfit fell by less "
             f"than the noise can tell ({STALL_ITERATIONS} iterations): bounded below at {floor:.3g} kg, the "
             f"floor of what the records' sampling can see (there M2 s^2 is {INERTIA_UNSEEN:g} of the stage's "
