@@ -25,7 +25,9 @@ elimination by :func:`_test`.  After the full-rate solve, a curve that test held
 it held are tested again on the full records (:func:`retest_flat_curve`: score tests of a drop over
 the records' velocities, then a full-rate profile over v_st and a refit, the curves the records do
 not reject handed to the report; :func:`retest_held_inertia`: a score test, then a walk over
-the held value, or its score's step when the records accept it).
+the held value, or its score's step when the records accept it).  During the full-rate solve a free M2 that
+slides at an unchanged misfit (the solve stalls with M2 a decade below its start) goes on bounded below at the
+floor of what the sampling can see (:func:`bound_slid_inertia`, :func:`inertia_floor`).
 """
 from __future__ import annotations
 
