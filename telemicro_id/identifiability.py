@@ -712,6 +712,17 @@ def response_uncertainty(result, Tm: np.ndarray, Ch: np.ndarray, hidx: list, noi
     if not out["determined"]:
         out["statement"] = _undetermined_response(out, [names[i] for i in hidx],
                                                   tuple(e.kind for e in result.experiments))
+    # the Stribeck curves the records do not reject (structure._response_spread): their outputs there, simulated
+    spread = result.extra.get("curve_response_rms")
+    if out["determined"] and spread is not None and not spread <= RESPONSE_STD_LIMIT * noise_rms:
+        out.update(determined=False, curve_spread_rms=spread)
+        out["statement"] = (f"these records do not determine the response at other inputs: on a {out['input']} the "
+                            f"Stribeck curves they do not reject differ in output by up to {spread:.3g} rms, "
+                            f"{spread / max(noise_rms, 1e-300):.3g}x the noise rms (the curve's depth and v_st trade "
+                            "along a valley); record next: " + ("an open-loop sine at another frequency or amplitude "
+                            "than the loop(s) recorded" if any(e.kind == "slave_sine" for e in result.experiments) else
+                            "an open-loop sine that slides the stage back and forth (a hysteresis loop, e.g. 1 Hz)")
+                            + ", and fit it together with these")
     return out
 
 

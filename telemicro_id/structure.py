@@ -902,25 +902,26 @@ def _accepted(points: Sequence[FitResult]) -> list[FitResult]:
     return [r for r in points if n_eff * (r.extra["data_cost"] - c0) / c0 <= thr]
 
 
-def _spread(res: FitResult, accepted: Sequence[FitResult]) -> dict:
+def _spread(res: FitResult, accepted: Sequence[ParameterSet]) -> dict:
     """``{column or parameter: [down, up]}``, the log-distances (down <= 0 <= up) from ``res`` to the
-    lowest and highest value over the curves the records accept (:func:`_accepted`), for the report
+    lowest and highest value over the curves the records accept (``accepted``: the parameters of the fits
+    :func:`_accepted` keeps, or of a profile set's interpolated end, :func:`_crossing`), for the report
     (``extra["curve_spread"]``): an interval is widened to cover them all
     (:func:`telemicro_id.identifiability.analyse`).  The Gauss-Newton interval at one point of the
     depth - v_st valley is local; along it the curve's depth and v_st trade, and the parameters
     correlated with the drop (B2+sigma2 absorbs its curvature) move with them: measured on the wider
     set's truth 5 (a 10 % drop at 2.1x the loop's peak |q2dot|), B2+sigma2 4.0 sigma off its interval at
     the flat curve.  A flat curve among them has no v_st: v_st is then not determined (up = inf)."""
-    def values(r):
-        out = {n: r.params[n] for n in r.params.names}
-        out["Fc/Fs"] = r.params["Fc"] / r.params["Fs"]
+    def values(p):
+        out = {n: p[n] for n in p.names}
+        out["Fc/Fs"] = p["Fc"] / p["Fs"]
         for c in res.layout.columns:
-            out[c.name] = c.value(r.params)
-        if _curve_flat(r.params):
+            out[c.name] = c.value(p)
+        if _curve_flat(p):
             out["v_st"] = math.inf
         return out
 
-    here, out = values(res), {}
+    here, out = values(res.params), {}
     if _curve_flat(res.params):
         del here["v_st"]
     others = [values(r) for r in accepted]
@@ -1009,13 +1010,14 @@ def retest_flat_curve(res: FitResult, experiments, current: ParameterLayout, cur
     # its box's bound too: it is a curve they accept, only not an interior optimum)
     accepted = _accepted([res] + [r for _, r in pts] + ([free] if free.success else []))
     chosen = alt if won else res
-    spread = _spread(chosen, [r for r in accepted if r is not chosen])
+    spread = _spread(chosen, [r.params for r in accepted if r is not chosen])
     kinds = ", ".join("the flat one" if r is res else f"v_st = {r.params['v_st']:.3g} m/s (Fc/Fs = "
                       f"{r.params['Fc'] / r.params['Fs']:.3g})" for r in accepted)
     told = (f"; the curves these records do not reject (misfit within the {100 * (1 - PROFILE_SET_LEVEL):.0f} % "
             f"profile set): {kinds}" + ("; the intervals cover them all" if spread else ""))
     if spread:
         chosen.extra["curve_spread"] = spread
+        told += _response_spread(chosen, [r.params for r in accepted])
     if won:
         decisions[k] = Decision(STRIBECK_GROUP, True, f"{head} on the decimated records; {score}: {profile}{how}; "
                                 f"refitted at full rate: {test.detail}{told}")
@@ -1169,3 +1171,155 @@ def _f_of(dec) -> float:
     if "F = " in dec.detail:
         return float(dec.detail.split("F = ")[1].split()[0])
     return math.inf if dec.fitted else 0.0
+
+
+#: The profile of a fitted Stribeck curve (:func:`profile_fitted_curve`) steps out from the answer, each
+#: way, by the Gauss-Newton 95 % half-width of log v_st at most this many times (a factor e^(3 x 1.96 std)).
+CURVE_PROFILE_STEPS = 3
+
+
+def _log_vst_std(res: FitResult, offsets) -> float:
+    """The Gauss-Newton standard deviation of log v_st at the converged fit ``res`` (the others and each
+    record's initial states and offset estimated along; :func:`telemicro_id.identifiability.predicted_std`
+    on its own trajectories); nan when its sensitivities are not finite."""
+    from .identifiability import _records, predicted_std
+
+    lay = res.layout.rebase(res.params)
+    try:
+        std = predicted_std(lay, _records(res, offsets), offsets)
+    except FloatingPointError:
+        return math.nan
+    return float(std[lay.column_names.index("v_st")])
+
+
+def _crossing(a: FitResult, b: FitResult, Fa: float, Fb: float, thr: float) -> ParameterSet:
+    """The end of the profile set between the fit ``a`` the records accept (F = ``Fa`` <= ``thr``) and the
+    next one out ``b`` they reject (``Fb`` > ``thr``): every positive parameter interpolated in log, at the
+    v_st where sqrt(F), linear in log v_st on a quadratic profile, reaches sqrt(thr).  Without it the
+    profile set's end is the last accepted step, up to one step inside the set (measured on the 2 s loop
+    of :func:`profile_fitted_curve`: F = 2.15 at 8.19e-5 m/s, 4.06 at 9.88e-5 m/s, Fc 1.15 N there
+    against the crossing's 1.03 N)."""
+    ra, rb = math.sqrt(max(Fa, 0.0)), math.sqrt(Fb)
+    t = (math.sqrt(thr) - ra) / (rb - ra)
+    pa, pb = a.params, b.params
+    return pa.replace(**{n: pa[n] * (pb[n] / pa[n]) ** t for n in pa.names if pa[n] > 0 and pb[n] > 0})
+
+
+def _profile_side(res: FitResult, way: float, h: float, experiments, common: dict, hessian: str,
+                  n_eff: float, thr: float, stages: list) -> tuple[list, ParameterSet | None]:
+    """One side (``way`` = +-1) of :func:`profile_fitted_curve`'s profile: v_st held at v exp(way k h),
+    k = 1 ... :data:`CURVE_PROFILE_STEPS` (within the layout's bounds of v_st), the rest free, each fit
+    warm from the one before, until the misfit's F against ``res`` passes ``thr``; when that happens past
+    the first step, once more at the crossing interpolated linearly in sqrt(F) over log v_st (a quadratic
+    profile is linear there), and the set's end interpolated on the last bracket (:func:`_crossing`).
+    ``(the converged fits in order, that end or None)``."""
+    lay0 = res.layout
+    j = lay0.column_names.index("v_st")
+    v0 = res.params["v_st"]
+    lo, hi = v0 * math.exp(lay0.lower[j] - res.s[j]), v0 * math.exp(lay0.upper[j] - res.s[j])
+    c0 = res.extra["data_cost"]
+
+    def held_at(prev: FitResult, v: float) -> FitResult | None:
+        lay = _held(lay0.rebase(prev.params.replace(v_st=v)), "v_st")
+        r = _warm_refit(prev, lay, experiments, common, hessian, VST_PROFILE_ITER,
+                        f"full rate, profile of the fitted curve, v_st = {v:.3g} m/s held")
+        stages.extend(r.stages)
+        # a flat curve has no v_st: the set's end on this side is not found (the spread says so)
+        return r if r.success and math.isfinite(r.extra["data_cost"]) and not _curve_flat(r.params) else None
+
+    def F(r: FitResult) -> float:
+        return n_eff * (r.extra["data_cost"] - c0) / c0
+
+    pts, prev = [], res
+    for k in range(1, CURVE_PROFILE_STEPS + 1):
+        v = v0 * math.exp(way * k * h)
+        r = held_at(prev, v) if lo < v < hi else None
+        if r is None:
+            return pts, None
+        pts.append(r)
+        if F(r) <= thr:
+            prev = r
+            continue
+        if k > 1:
+            u = _crossing(prev, r, F(prev), F(r), thr)["v_st"]
+            m = held_at(prev, u)
+            if m is not None:
+                pts.append(m)
+                prev, r = (m, r) if F(m) <= thr else (prev, m)
+        return pts, _crossing(prev, r, F(prev), F(r), thr)
+    return pts, None
+
+
+def profile_fitted_curve(res: FitResult, experiments, common: dict, hessian: str, decisions: list, stages: list):
+    """The intervals of a Stribeck curve the F-test fitted, checked against the full-rate profile of the
+    misfit over v_st (eq. (6)).  The report's Gauss-Newton interval is the profile's quadratic model:
+    at its 95 % ends, v_st exp(+-1.96 std), the profile (v_st held, the rest refitted) would pass the
+    F(1, n_eff) quantile at 1 - :data:`PROFILE_SET_LEVEL` there if the model held.  Where it does not
+    (the misfit flatter along the depth - v_st valley than the quadratic model predicts), the profile is
+    stepped on by that half-width (:func:`_profile_side`) until it does, and the fits the records do not
+    reject (:func:`_accepted`) go to the report as ``extra["curve_spread"]`` (:func:`_spread`), which
+    widens every interval to cover them.  Measured on a 2 s, 1 Hz loop of a 0.5 kg stage with a drop
+    Fc/Fs = 0.667 at v_st = 2.2x the loop's peak |q2dot| (docs/identification.md, "A fitted curve the
+    loop does not place"): the answer (v_st 6.07e-5 m/s, Fc 1.28 N) had Fc 5 std from the truth's 1.0 N;
+    the profile at v_st 8.7e-5 m/s, 1.26 std out, gave F = 2.8 against 3.84, at 1e-4 m/s F = 4.2 with Fc
+    1.00 N, and its curves validate at 0.05-0.5 % on a 3 Hz record: the loop does not place the curve.
+    Skipped when v_st's local 95 % interval is within +-:data:`~telemicro_id.identifiability.REL_HALF_WIDTH`
+    (a curve the records place: the quadratic model spans little of the valley).  Returns ``res`` (its
+    decision's note gets the profile's numbers)."""
+    from .identifiability import REL_HALF_WIDTH, Z95
+
+    k = next((i for i, d in enumerate(decisions) if d.what == STRIBECK_GROUP and d.fitted), None)
+    lay = res.layout
+    if (k is None or not res.success or res.extra.get("curve_spread") or lay.column("Fc/Fs") is None
+            or "v_st" not in lay.column_names or _curve_flat(res.params)):
+        return res
+    sd = _log_vst_std(res, common["offset"])
+    if not (math.isfinite(sd) and Z95 * sd > REL_HALF_WIDTH):
+        return res
+    n_eff = effective_samples(_residuals(res))
+    thr = float(f_dist.ppf(1.0 - PROFILE_SET_LEVEL, 1, max(n_eff - 1.0, 1.0)))
+    h = math.sqrt(thr) * sd
+    sides = [_profile_side(res, way, h, experiments, common, hessian, n_eff, thr, stages) for way in (-1.0, 1.0)]
+    pts = [r for side, _ in sides for r in side]
+    if not pts:
+        return res
+    accepted = _accepted([res] + pts)
+    ends = [end for _, end in sides if end is not None]
+    spread = _spread(res, [r.params for r in accepted if r is not res] + ends)
+    c0 = res.extra["data_cost"]
+    misfits = ", ".join(f"F = {n_eff * (r.extra['data_cost'] - c0) / c0:.3g} at {r.params['v_st']:.3g} m/s "
+                        f"(Fc/Fs {r.params['Fc'] / r.params['Fs']:.3g})" for r in sorted(pts, key=lambda r: r.params["v_st"]))
+    told = (f"; the full-rate profile over v_st (v_st held, steps of the local 95 % half-width {h:.3g} in log; "
+            f"{n_eff:.0f} effective samples, against {thr:.3g} at level {PROFILE_SET_LEVEL:g}): {misfits}")
+    if spread:
+        ps = [r.params for r in accepted] + ends
+        told += ("; the curves these records do not reject (the profile set's ends interpolated in sqrt(F)) reach v_st = "
+                 f"{min(p['v_st'] for p in ps):.3g} ... {max(p['v_st'] for p in ps):.3g} m/s, Fc/Fs = "
+                 f"{min(p['Fc'] / p['Fs'] for p in ps):.3g} ... {max(p['Fc'] / p['Fs'] for p in ps):.3g}: the intervals "
+                 "cover them all")
+        res.extra["curve_spread"] = spread
+        told += _response_spread(res, ps)
+    d = decisions[k]
+    decisions[k] = Decision(d.what, d.fitted, d.detail + told)
+    return res
+
+
+def _response_spread(res: FitResult, curves: Sequence[ParameterSet]) -> str:
+    """The largest rms difference between ``res``'s output and each of ``curves``' (the Stribeck curves the
+    records do not reject) on the response check's input (:func:`telemicro_id.identifiability.validation_experiment`,
+    simulated from rest), set as ``res.extra["curve_response_rms"]`` for that check: curves the records
+    cannot tell apart may still answer another input differently -- measured on the 2 s loop of
+    :func:`profile_fitted_curve`, whose set's curves validate at 0.05-0.45 % on a 3 Hz record (the truth
+    0.047 %) while the local prediction of the response's std was 2.2x the noise.  Its text for the note."""
+    from .identifiability import validation_experiment
+    from .simulate import simulate_experiment
+
+    exp = validation_experiment(res)
+    if exp is None or not curves:
+        return ""
+    with np.errstate(all="ignore"):
+        y0 = simulate_experiment(res.params, exp)
+        d = [float(np.sqrt(np.mean((simulate_experiment(p, exp) - y0) ** 2))) for p in curves]
+    worst = max(d) if all(math.isfinite(x) for x in d) else math.inf
+    res.extra["curve_response_rms"] = worst
+    return f"; their outputs on a {exp.name} input differ from the answer's by up to {worst:.3g} rms"
