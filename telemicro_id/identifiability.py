@@ -906,6 +906,7 @@ def _analyse(result, lay, names, sens) -> dict:
         directions.append({"direction": _name_direction(v, lay.column_names), "structural": False,
                            "detail": "a direction of the free parameters these data barely determine"})
     insensitive = [n for n, s in zip(names, sc) if s < 1e-9 * sc.max()]
+    _cover_spread(result, columns, {})  # the columns first: a sum's status below quotes its interval
     params = {}
     sums = {n: c for c in lay.columns if c.is_sum for n in c.parameters}
     free = set(lay.free)
@@ -948,7 +949,7 @@ def _analyse(result, lay, names, sens) -> dict:
         else:
             params[n] = {"std": None, "ci95": None, "fixed": True, "identifiable": False,
                          "status": "fixed" + (" (no effect on this output)" if n in insensitive else "")}
-    _cover_spread(result, columns, params)
+    _cover_spread(result, [], params)
     statement = _statement(result, columns, directions, insensitive)
     from .records import noise_level
 
@@ -985,17 +986,25 @@ def _cover_spread(result, columns: list, params: dict) -> None:
     the interval becomes [value e^(down - 1.96 std), value e^(up + 1.96 std)] and its std the larger half
     width / 1.96, so that "identifiable" and the error in std are judged on it.  The Gauss-Newton
     interval at one curve is local: along the depth - v_st valley of a drop the records see only as
-    curvature it held B2+sigma2 4.0 std from the truth (the wider set's truth 5)."""
+    curvature it held B2+sigma2 4.0 std from the truth (the wider set's truth 5).
+
+    With ``extra["curve_spread_union"]`` (:func:`telemicro_id.structure.profile_fitted_curve`: the profile
+    of a curve fitted with v_st free, whose local interval already spans v_st's direction) the interval is
+    the union [value e^min(down, -1.96 std), value e^max(up, 1.96 std)]: for v_st the profile-likelihood
+    interval where it reaches past the local one; adding 1.96 std past the set's ends would count v_st's
+    uncertainty twice (measured on the convergence study's truths 1, 5, 6: profiles within 10 % of
+    quadratic, their intervals doubled that way)."""
     spread = result.extra.get("curve_spread") or {}
     if not spread:
         return
+    union = bool(result.extra.get("curve_spread_union"))
     for entry, name in [(c, c["name"]) for c in columns] + [(a, n) for n, a in params.items() if not a["fixed"]]:
         if name not in spread or entry.get("std") is None and "relative_std" not in entry:
             continue
         value = entry["value"] if "value" in entry else result.params[name]
         sd = entry["relative_std"] if "relative_std" in entry else abs(entry["std"] / value)
         down, up = spread[name]
-        lo, hi = down - Z95 * sd, up + Z95 * sd
+        lo, hi = (min(down, -Z95 * sd), max(up, Z95 * sd)) if union else (down - Z95 * sd, up + Z95 * sd)
         wide = max(-lo, hi) / Z95
         ci = None if not (math.isfinite(wide) and Z95 * wide < 50.0) else sorted([value * math.exp(lo), value * math.exp(hi)])
         was = entry["identifiable"]

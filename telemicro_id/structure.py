@@ -1257,10 +1257,11 @@ def profile_fitted_curve(res: FitResult, experiments, common: dict, hessian: str
     F(1, n_eff) quantile at 1 - :data:`PROFILE_SET_LEVEL` there if the model held.  Where it does not
     (the misfit flatter along the depth - v_st valley than the quadratic model predicts), the profile is
     stepped on by that half-width (:func:`_profile_side`) until it does, and the fits the records do not
-    reject (:func:`_accepted`) go to the report as ``extra["curve_spread"]`` (:func:`_spread`), which
-    widens every interval to cover them.  Measured on a 2 s, 1 Hz loop of a 0.5 kg stage with a drop
+    reject (:func:`_accepted`) and the set's interpolated ends (:func:`_crossing`) go to the report as
+    ``extra["curve_spread"]`` (:func:`_spread`), which widens every interval to their union with it
+    (``extra["curve_spread_union"]``), and their outputs to the response check (:func:`_response_spread`).  Measured on a 2 s, 1 Hz loop of a 0.5 kg stage with a drop
     Fc/Fs = 0.667 at v_st = 2.2x the loop's peak |q2dot| (docs/identification.md, "A fitted curve the
-    loop does not place"): the answer (v_st 6.07e-5 m/s, Fc 1.28 N) had Fc 5 std from the truth's 1.0 N;
+    loop does not place"): the answer (v_st 6.07e-5 m/s, Fc 1.28 N) had Fc 4.9 std from the truth's 1.0 N;
     the profile at v_st 8.7e-5 m/s, 1.26 std out, gave F = 2.8 against 3.84, at 1e-4 m/s F = 4.2 with Fc
     1.00 N, and its curves validate at 0.05-0.5 % on a 3 Hz record: the loop does not place the curve.
     Skipped when v_st's local 95 % interval is within +-:data:`~telemicro_id.identifiability.REL_HALF_WIDTH`
@@ -1297,7 +1298,7 @@ def profile_fitted_curve(res: FitResult, experiments, common: dict, hessian: str
                  f"{min(p['v_st'] for p in ps):.3g} ... {max(p['v_st'] for p in ps):.3g} m/s, Fc/Fs = "
                  f"{min(p['Fc'] / p['Fs'] for p in ps):.3g} ... {max(p['Fc'] / p['Fs'] for p in ps):.3g}: the intervals "
                  "cover them all")
-        res.extra["curve_spread"] = spread
+        res.extra.update(curve_spread=spread, curve_spread_union=True)
         told += _response_spread(res, ps)
     d = decisions[k]
     decisions[k] = Decision(d.what, d.fitted, d.detail + told)
