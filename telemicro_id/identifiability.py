@@ -992,8 +992,8 @@ def _cover_spread(result, columns: list, params: dict) -> None:
     of a curve fitted with v_st free, whose local interval already spans v_st's direction) the interval is
     the union [value e^min(down, -1.96 std), value e^max(up, 1.96 std)]: for v_st the profile-likelihood
     interval where it reaches past the local one; adding 1.96 std past the set's ends would count v_st's
-    uncertainty twice (measured on the convergence study's truths 1, 5, 6: profiles within 10 % of
-    quadratic, their intervals doubled that way)."""
+    uncertainty twice (measured on the convergence study's loops of truths 1, 5, 6: F = 3.3-4.5 at the
+    local interval's ends against 3.84, a profile nearly quadratic, and their intervals doubled that way)."""
     spread = result.extra.get("curve_spread") or {}
     if not spread:
         return
