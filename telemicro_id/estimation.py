@@ -465,14 +465,19 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
                    common, stream)
 
 
-def most_exciting(experiments: Sequence[Experiment]) -> int:
-    """Index of the record that slides the stage farthest: the largest path length
+def exciting_order(experiments: Sequence[Experiment]) -> list[int]:
+    """Indices of the records, the one that slides the stage farthest first: by the path length
     integral |q2dot| dt of its smoothed measured velocity (a loop traverses the hysteresis loop
-    back and forth, a step record moves once)."""
+    back and forth, a step record moves once), longest first."""
     from .records import velocity
 
     path = [float(np.sum(np.abs(velocity(e.measurement, e.sample_time))) * e.sample_time) for e in experiments]
-    return int(np.argmax(path))
+    return sorted(range(len(experiments)), key=lambda i: -path[i])
+
+
+def most_exciting(experiments: Sequence[Experiment]) -> int:
+    """Index of the record that slides the stage farthest (:func:`exciting_order`'s first)."""
+    return exciting_order(experiments)[0]
 
 
 def _joint_from_single(experiments: Sequence[Experiment], init: ParameterSet, kw: dict) -> FitResult:
@@ -484,8 +489,16 @@ def _joint_from_single(experiments: Sequence[Experiment], init: ParameterSet, kw
     single-record structure is refined on all records.  Measured on the convergence study: the
     loop + step cases of truths 4, 5, 7, 8, 9 meet from the loop's answer (the data-based joint
     fit did not); truth 10's joint fit from the loop's answer ran out of iterations, the
-    data-based one converges."""
-    k = most_exciting(experiments)
+    data-based one converges.
+
+    The path length ranks a loop against a step only roughly: when the joint fit from the first record's
+    answer fails or ends worse, the other records are fitted alone in turn and the joint fit started from
+    each answer (:func:`_joint_from_next`) before the data-based one.  Measured on the wider set's truth 1
+    (``bench_convergence.py --truths 10 --seed 7 --ratio 0.9 --duration 1``): its 0.2 s, 52 V step has the
+    longer path than its 1 s loop; the joint fit from the step's answer diverged, the data-based one ended a
+    poor fit (3 Hz 31x the floor, K' 182 sigma off) where the loop alone validates at 1.00x."""
+    order = exciting_order(experiments)
+    k = order[0]
     t0 = time.perf_counter()
     try:
         single = fit([experiments[k]], init=init, **kw)
@@ -501,16 +514,23 @@ def _joint_from_single(experiments: Sequence[Experiment], init: ParameterSet, kw
     warm = _try_fit(experiments, single.params.replace(**dict(kw.get("fix") or {})),
                     dict(kw, init_name=f"the {experiments[k].name} fit's estimate"))
     offs = warm.extra["offset"]
-    cost = lambda r: _sim_cost(r.params, experiments, offs) if r.success else math.inf  # noqa: E731
+    # a poor fit (quality.fit_quality: a residual far above the noise) is no answer, whatever it beats
+    cost = lambda r: (_sim_cost(r.params, experiments, offs) if r.success and not _poor(r)  # noqa: E731
+                      else math.inf)
     c_single, c_warm = _sim_cost(single.params, experiments, offs), cost(warm)
     if c_warm <= c_single:
         warm.notes.insert(0, head + f"; the joint fit started from its answer too and ends better on all records "
                           f"(simulated from rest: misfit {c_warm:.4g} against {c_single:.4g})")
         return warm
+    why = (f"the joint fit from its answer {'did not converge' if not warm.success else 'is a poor fit' if _poor(warm) else 'ended worse'} "
+           f"({warm.status}, misfit {c_warm:.4g} against {c_single:.4g} simulated from rest on all records)")
+    nxt, told = _joint_from_next(experiments, order[1:], init, kw, cost, c_single)
+    if nxt is not None:
+        nxt.notes.insert(0, f"{head}; {why}; {told}; kept")
+        return nxt
+    why += f"; {told}" if told else ""
     cold = _try_fit(experiments, init, kw)
     c_cold = cost(cold)
-    why = (f"the joint fit from its answer {'ended worse' if warm.success else 'did not converge'} ({warm.status}, "
-           f"misfit {c_warm:.4g} against {c_single:.4g} simulated from rest on all records)")
     if min(c_cold, c_warm) <= c_single:
         best = warm if c_warm <= c_cold else cold
         best.notes.insert(0, head + f"; {why}; the joint fit from the data alone: {cold.status}, misfit "
@@ -523,6 +543,35 @@ def _joint_from_single(experiments: Sequence[Experiment], init: ParameterSet, kw
                       f"the single-record structure refined on all records: {refined.status}, misfit {c_ref:.4g}; "
                       "the best of them is kept")
     return _raise_unless_success(best)
+
+
+def _joint_from_next(experiments, others: Sequence[int], init: ParameterSet, kw: dict, cost, bar: float):
+    """:func:`_joint_from_single`'s next records: each of ``others`` fitted alone, then the joint fit from its
+    answer; the first joint fit whose misfit on all records (``cost``, simulated from rest) is at most ``bar``
+    (the first record's answer's) is returned.  ``(fit or None, what was tried, for the note)``."""
+    told = []
+    for j in others:
+        name = experiments[j].name
+        try:
+            single = fit([experiments[j]], init=init, **kw)
+        except FitError as err:
+            single = err.result
+        if single is None or not single.success:
+            told.append(f"{name} fitted alone next: {single.status if single is not None else 'no result'}")
+            continue
+        joint = _try_fit(experiments, single.params.replace(**dict(kw.get("fix") or {})),
+                         dict(kw, init_name=f"the {name} fit's estimate"))
+        c = cost(joint)
+        told.append(f"{name} fitted alone next ({single.status}), the joint fit from its answer: {joint.status}, "
+                    f"misfit {c:.4g}")
+        if c <= bar:
+            return joint, "; ".join(told)
+    return None, "; ".join(told)
+
+
+def _poor(res: FitResult) -> bool:
+    """Whether a fit's residual is far above its noise (:func:`telemicro_id.quality.fit_quality`, item 3)."""
+    return bool(res.extra.get("quality", {}).get("poor", False))
 
 
 def _try_fit(experiments, init: ParameterSet, kw: dict) -> FitResult:
