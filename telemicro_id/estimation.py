@@ -515,16 +515,16 @@ def _joint_from_single(experiments: Sequence[Experiment], init: ParameterSet, kw
                     dict(kw, init_name=f"the {experiments[k].name} fit's estimate"))
     offs = warm.extra["offset"]
     # a poor fit (quality.fit_quality: a residual far above the noise) is no answer, whatever it beats
-    cost = lambda r: (_sim_cost(r.params, experiments, offs) if r.success and not _poor(r)  # noqa: E731
-                      else math.inf)
+    raw = lambda r: _sim_cost(r.params, experiments, offs) if r.success else math.inf  # noqa: E731
+    cost = lambda r: math.inf if _poor(r) else raw(r)  # noqa: E731
     c_single, c_warm = _sim_cost(single.params, experiments, offs), cost(warm)
     if c_warm <= c_single:
         warm.notes.insert(0, head + f"; the joint fit started from its answer too and ends better on all records "
                           f"(simulated from rest: misfit {c_warm:.4g} against {c_single:.4g})")
         return warm
     why = (f"the joint fit from its answer {'did not converge' if not warm.success else 'is a poor fit' if _poor(warm) else 'ended worse'} "
-           f"({warm.status}, misfit {c_warm:.4g} against {c_single:.4g} simulated from rest on all records)")
-    nxt, told = _joint_from_next(experiments, order[1:], init, kw, cost, c_single)
+           f"({warm.status}, misfit {raw(warm):.4g} against {c_single:.4g} simulated from rest on all records)")
+    nxt, told = _joint_from_next(experiments, order[1:], init, kw, raw, c_single)
     if nxt is not None:
         nxt.notes.insert(0, f"{head}; {why}; {told}; kept")
         return nxt
@@ -538,17 +538,19 @@ def _joint_from_single(experiments: Sequence[Experiment], init: ParameterSet, kw
         return best
     refined = _refine_single(experiments, single, kw)
     c_ref = cost(refined)
-    best = min((warm, cold, refined), key=lambda r: (cost(r), r is refined))
+    # none is a good answer: the best converged one, a poor fit after those that are not (its exit says so)
+    best = min((warm, cold, refined), key=lambda r: (cost(r), raw(r), r is refined))
     best.notes.insert(0, head + f"; {why}; the joint fit from the data alone: {cold.status}, misfit {c_cold:.4g}; "
                       f"the single-record structure refined on all records: {refined.status}, misfit {c_ref:.4g}; "
                       "the best of them is kept")
     return _raise_unless_success(best)
 
 
-def _joint_from_next(experiments, others: Sequence[int], init: ParameterSet, kw: dict, cost, bar: float):
+def _joint_from_next(experiments, others: Sequence[int], init: ParameterSet, kw: dict, misfit, bar: float):
     """:func:`_joint_from_single`'s next records: each of ``others`` fitted alone, then the joint fit from its
-    answer; the first joint fit whose misfit on all records (``cost``, simulated from rest) is at most ``bar``
-    (the first record's answer's) is returned.  ``(fit or None, what was tried, for the note)``."""
+    answer; the first joint fit that is not a poor fit (:func:`_poor`) and whose misfit on all records
+    (``misfit``, simulated from rest) is at most ``bar`` (the first record's answer's) is returned.
+    ``(fit or None, what was tried, for the note)``."""
     told = []
     for j in others:
         name = experiments[j].name
@@ -561,10 +563,10 @@ def _joint_from_next(experiments, others: Sequence[int], init: ParameterSet, kw:
             continue
         joint = _try_fit(experiments, single.params.replace(**dict(kw.get("fix") or {})),
                          dict(kw, init_name=f"the {name} fit's estimate"))
-        c = cost(joint)
-        told.append(f"{name} fitted alone next ({single.status}), the joint fit from its answer: {joint.status}, "
-                    f"misfit {c:.4g}")
-        if c <= bar:
+        c = misfit(joint)
+        told.append(f"{name} fitted alone next ({single.status}), the joint fit from its answer: {joint.status}"
+                    f"{', a poor fit' if _poor(joint) else ''}, misfit {c:.4g}")
+        if c <= bar and not _poor(joint):
             return joint, "; ".join(told)
     return None, "; ".join(told)
 
