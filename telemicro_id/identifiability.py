@@ -330,8 +330,8 @@ def _step_jacobians(r, thetas) -> tuple[np.ndarray, np.ndarray]:
     for v, th in enumerate(ths):
         buf.set_arg(2, memoryview(th))
         evaluate()
-        for out, (rows, cols), vals in zip((Jx[v], Jt[v]), pats, nz):
-            out[:, cols, rows] = vals
+        Jx[v][:, pats[0][1], pats[0][0]] = nz[0]
+        Jt[v][:, pats[1][0], pats[1][1]] = nz[1]  # the kernel's (dG/dtheta)': rows theta, columns states
     return Jx.transpose(0, 1, 3, 2), Jt.transpose(0, 1, 3, 2)
 
 

@@ -7,7 +7,7 @@ The output-error NLP of :mod:`telemicro_id.estimation` has one constraint block 
 sample couples only its own states with the parameters.  Rather than let CasADi
 differentiate the whole mapped graph (measured: ~0.5 s per Hessian on 11 000 samples in the
 virtual machine, and ~100 s of gcc to JIT it), we differentiate one step symbolically --
-``G``, ``[dG/dxs, dG/dtheta]`` and the Hessian of ``lam' G`` -- compile these three small
+``G``, ``[dG/dxs, (dG/dtheta)']`` and the Hessian of ``lam' G`` -- compile these three small
 functions to C once per (model, Ts, abs_eps, n_sub), and map them over the samples.  The
 estimation assembles the sparse NLP derivatives from the mapped blocks.
 
@@ -45,7 +45,9 @@ class StepKernels:
     """The per-sample functions of one discrete step (all evaluated on a single sample).
 
     ``G(xs, u, theta, d) -> xs_next``;
-    ``J(xs, u, theta, d) -> (xs_next, dG/dxs, dG/dtheta)``;
+    ``J(xs, u, theta, d) -> (xs_next, dG/dxs, (dG/dtheta)')`` -- the parameter block transposed
+    (n_theta x nx), so that mapped over the samples it is the defects' parameter Jacobian transposed, the
+    column of sample k's state i at ``nx*k + i`` (:func:`telemicro_id.shooting._parameter_jacobian`);
     ``H(xs, u, theta, d, lam) -> (Hxx, Hxtheta, Hthetatheta)`` of ``lam' G``.
 
     Attributes
@@ -117,7 +119,7 @@ def _symbolic(model: Model, Ts: float, n_sub: int, signs: tuple = ()):
     H = ca.hessian(ca.dot(lam, G), ca.vertcat(xs, th))[0]
     tag = f"{model.name}"
     fG = ca.Function(f"{tag}_kG", [xs, u, th, d], [G])
-    fJ = ca.Function(f"{tag}_kJ", [xs, u, th, d], [G, Jx, Jt])
+    fJ = ca.Function(f"{tag}_kJ", [xs, u, th, d], [G, Jx, Jt.T])
     fH = ca.Function(f"{tag}_kH", [xs, u, th, d, lam], [H[:nx, :nx], H[:nx, nx:], H[nx:, nx:]])
     return fG, fJ, fH
 

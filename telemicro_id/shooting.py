@@ -164,10 +164,12 @@ def _state_jacobian(Jx: ca.MX, nx: int, M: int, offset: bool) -> ca.MX:
     (and the offset's, empty): the blocks -dG/dxs_k at (k, k) and +I at (k, k+1), assembled in
     compressed-column order directly -- column (k, j) holds +1 (row k-1, j) then -Jx_k[:, j] -- without
     the triplet sort and gather of :func:`_triplet_matrix` (measured: most of the NLP build at full
-    rate, 0.25 of 0.41 s on 20 000 samples).  ``Jx`` is the mapped kernel's nx x nx*M output."""
+    rate, 0.25 of 0.41 s on 20 000 samples).  ``Jx`` is the mapped kernel's nx x nx*M output.  The
+    columns of xs[1..M-1] are one contiguous run of ``vec([1; -Jx])`` (a nonzero slice, not a column
+    slice of a matrix: measured on 299 999 samples, 1.39 -> 0.63 s CPU to build, the same nonzeros)."""
     negJ = -Jx
     ones = ca.DM.ones(1, nx * M)
-    nz = ca.vertcat(ca.vec(negJ[:, :nx]), ca.vec(ca.vertcat(ones, negJ)[:, nx:]), ca.DM.ones(nx))
+    nz = ca.vertcat(ca.vec(negJ[:, :nx]), ca.vec(ca.vertcat(ones, negJ))[nx * (nx + 1):], ca.DM.ones(nx))
     return ca.MX(_state_jacobian_sparsity(nx, M, offset), nz)
 
 
@@ -184,12 +186,13 @@ def _state_jacobian_sparsity(nx: int, M: int, offset: bool) -> ca.Sparsity:
     return ca.Sparsity(nx * M, nx * (M + 1) + int(offset), colind.tolist(), rows.tolist())
 
 
-def _parameter_jacobian(Jt: ca.MX, T: np.ndarray, nx: int, ntheta: int) -> ca.MX:
+def _parameter_jacobian(JtT: ca.MX, T: np.ndarray) -> ca.MX:
     """d(defects)/d(free columns) of one record, (nx*M) x nf dense, rows c_k[i] at i + nx*k:
-    -dG/dtheta_k T.  ``Jt`` is the mapped kernel's nx x ntheta*M output; its column t of every sample
-    (a strided slice) is column t of the result before T."""
-    Q = ca.horzcat(*[ca.vec(Jt[:, t::ntheta]) for t in range(ntheta)])
-    return -ca.mtimes(Q, ca.DM(T))
+    -dG/dtheta_k T.  ``JtT`` is the mapped kernel's n_theta x nx*M output ((dG/dtheta_k)' of every
+    sample side by side, :class:`telemicro_id.kernels.StepKernels`), so the result is -(T' JtT)': one
+    product and one transpose (measured on 299 999 samples: 1.37 -> 0.44 s CPU to build against the
+    n_theta strided column slices of dG/dtheta it replaces, the same nonzeros)."""
+    return -ca.mtimes(ca.DM(T).T, JtT).T
 
 
 class _Iterations(ca.Callback):
@@ -324,17 +327,18 @@ class _OutputErrorNLP:
             f = f + 0.5 * ca.sumsqr(res) / Ntot
             U = ca.DM(r.U[:, :-1])
             M = N - 1
-            # plain maps (theta, D broadcast): measured 3-5x cheaper to build than maps with
-            # reduced (repeated) arguments; the Hessian kernel only for the exact Hessian
+            # plain maps (theta, D broadcast); maps with reduced (repeated) arguments build no cheaper
+            # (measured on 299 999 samples: J 1.30-1.43 s CPU against 1.08 s and 0.22 s for the plain
+            # map's call); the Hessian kernel only for the exact Hessian
             kG, kJ = r.kernels.mapped("G", M), r.kernels.mapped("J", M)
             D = ca.DM(r.D)
             X0 = Xs[:, :-1]
             g_parts.append(ca.vec(Xs[:, 1:] - kG(X0, U, theta, D)))
             # constraint Jacobian: c_k = xs[k+1] - G(xs[k]); blocks -Jx, +I, -Jtheta T
-            _, Jx, Jt = kJ(X0, U, theta, D)
+            _, Jx, JtT = kJ(X0, U, theta, D)
             J_state.append(_state_jacobian(Jx, nx, M, bool(r.offset)))
             if nf:
-                J_par.append(_parameter_jacobian(Jt, T, nx, ntheta))
+                J_par.append(_parameter_jacobian(JtT, T))
             # Hessian of the Lagrangian (upper triangle), constraint part: -lam_k' G_k.
             # Gauss-Newton leaves it out: the objective's curvature alone (positive semi-definite).
             if hessian == "exact":

@@ -146,7 +146,7 @@ def test_step_jacobians_written_into_numpy_equal_the_kernels_own_evaluation(mode
     k, n = r.kernels, r.N - 1
     _, Jx, Jt = k.J.map("mJ", "serial", n, [2, 3], [])(r.X0[:, :-1] / r.D[:, None], r.U[:, :-1], theta, r.D)
     Jx = np.asarray(Jx).reshape(k.nx, n, k.nx).transpose(1, 0, 2)
-    Jt = np.asarray(Jt).reshape(k.nx, n, k.ntheta).transpose(1, 0, 2)
+    Jt = np.asarray(Jt).reshape(k.ntheta, n, k.nx).transpose(1, 2, 0)  # the kernel's (dG/dtheta)'
     got_x, got_t = idf._step_jacobians(r, [theta, theta])
     assert np.array_equal(got_x[0], Jx) and np.array_equal(got_t[1], Jt)
     if model == "master":
