@@ -45,3 +45,34 @@ def test_biased_master_nlp_jacobian_with_structural_zeros_is_exact(monkeypatch, 
     J_ref = ca.Function("J", [w], [ca.jacobian(g, w)])(w0).full()
     J = ca.DM(nlp.jac_g(w0, [])[1]).full()
     assert np.abs(J - J_ref).max() <= 1e-12 * np.abs(J_ref).max()
+
+
+def test_warm_gauss_newton_stage_skips_the_least_squares_multipliers(monkeypatch):
+    """A warm stage with the Gauss-Newton Hessian starts its multipliers at zero (``constr_mult_init_max`` 0,
+    see ``shooting.WARM_MU_INIT``'s neighbour): its primal steps do not depend on them, so it reaches the
+    answer of the same stage with IPOPT's least-squares estimate, in as many iterations; an exact-Hessian stage
+    keeps the estimate (its Hessian depends on the multipliers)."""
+    from telemicro_id.layout import make_layout
+    from telemicro_id.synth import synth_slave_sine
+
+    truth = paper_parameters("slave")
+    e = synth_slave_sine(truth, frequency=20.0, duration=0.05, seed=3)
+    lay = make_layout(truth.replace(M2=truth["M2"] * 1.05, sigma1=truth["sigma1"] * 0.9), free=["M2", "sigma1", "Fs"])
+    seen, real = [], ca.nlpsol
+
+    def nlpsol(name, plugin, nlp, opts, drop=False):
+        seen.append(dict(opts["ipopt"]))
+        if drop:
+            opts = {**opts, "ipopt": {k: v for k, v in opts["ipopt"].items() if k != "constr_mult_init_max"}}
+        return real(name, plugin, nlp, opts)
+
+    runs = {}
+    for drop in (False, True):
+        monkeypatch.setattr(shooting.ca, "nlpsol", lambda *a, drop=drop: nlpsol(*a, drop=drop))
+        runs[drop] = shooting.output_error_fit([e], lay, abs_eps=1e-7, hessian="gauss-newton", warm=True)
+    assert seen[0]["constr_mult_init_max"] == 0.0
+    assert runs[False].success and runs[True].success
+    assert runs[False].iterations == runs[True].iterations
+    assert np.abs(runs[False].s - runs[True].s).max() < 1e-9
+    shooting.output_error_fit([e], lay, abs_eps=1e-7, hessian="exact", warm=True, max_iter=1)
+    assert "constr_mult_init_max" not in seen[-1]
