@@ -69,14 +69,14 @@ STAT_TOL = 1e-2
 #: 3 rounds alternating): 4 -> 3 iterations, 1.67 -> 1.47 s CPU for the stage; the answer moved in the
 #: 7th digit (M2 0.30285635 -> 0.30285627), far inside its 1 % interval.
 WARM_MU_INIT = 1e-4
-#: Such a warm stage with the Gauss-Newton Hessian also starts its constraint multipliers at zero
-#: (IPOPT's ``constr_mult_init_max`` 0) instead of IPOPT's least-squares estimate: that Hessian does not
-#: depend on the multipliers, so the primal step of the KKT system [W J'; J 0] does not either (its
-#: multiplier part is the new multiplier itself), and the estimate costs one more factorisation of an
-#: augmented system as large as an iteration's.  Measured on the light rig's 30 s loop, its full-rate stage
-#: (300 000 samples, 4 iterations both ways; IPOPT's timing statistics, CPU): initialisation 2.50 -> 0.58 s,
-#: the first iteration's factorisation +0.66 s, so ~0.7 s of a 17-18 s stage; M2 moved in the 12th digit
-#: (0.29897528019312986 -> 0.29897528019223407); on the 2 s loop's stage the answer is the same to 17 digits.
+# Such a warm stage with the Gauss-Newton Hessian also starts its constraint multipliers at zero
+# (IPOPT's ``constr_mult_init_max`` 0) instead of IPOPT's least-squares estimate: that Hessian does not
+# depend on the multipliers, so the primal step of the KKT system [W J'; J 0] does not either (its
+# multiplier part is the new multiplier itself), and the estimate costs one more factorisation of an
+# augmented system as large as an iteration's.  Measured on the light rig's 30 s loop, its full-rate stage
+# (300 000 samples, 4 iterations both ways; IPOPT's timing statistics, CPU): initialisation 2.50 -> 0.58 s,
+# the first iteration's factorisation +0.66 s, so ~0.7 s of a 17-18 s stage; M2 moved in the 12th digit
+# (0.29897528019312986 -> 0.29897528019223407); on the 2 s loop's stage the answer is the same to 17 digits.
 #: Levenberg-Marquardt damping of the free columns in the Hessian IPOPT steps with: PARAMETER_DAMPING / N
 #: on each column's diagonal (the information of a prior of std 1 on its log scale, about the current
 #: iterate).  The Hessian only shapes the steps: the gradient, hence the answer (a KKT point of the NLP),

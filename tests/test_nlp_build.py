@@ -49,7 +49,7 @@ def test_biased_master_nlp_jacobian_with_structural_zeros_is_exact(monkeypatch, 
 
 def test_warm_gauss_newton_stage_skips_the_least_squares_multipliers(monkeypatch):
     """A warm stage with the Gauss-Newton Hessian starts its multipliers at zero (``constr_mult_init_max`` 0,
-    see ``shooting.WARM_MU_INIT``'s neighbour): its primal steps do not depend on them, so it reaches the
+    the comment after ``shooting.WARM_MU_INIT``): its primal steps do not depend on them, so it reaches the
     answer of the same stage with IPOPT's least-squares estimate, in as many iterations; an exact-Hessian stage
     keeps the estimate (its Hessian depends on the multipliers)."""
     from telemicro_id.layout import make_layout
