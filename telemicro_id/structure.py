@@ -704,12 +704,6 @@ def _stepped_inertia(res: FitResult, experiments, current: ParameterLayout, comm
 #: 100), each solve warm from the one before and at most VST_PROFILE_ITER iterations.
 M2_WALK_FACTOR = math.sqrt(10.0)
 M2_WALK_STEPS = 4
-#: The walk goes on past the first value the records accept while their score still points on with a
-#: step longer than its own standard deviation (F above this, as :data:`M2_STEP_MIN_F`): that first
-#: value lies on the edge of the accepted set, not at the records' best.  Measured on
-#: ``benchmarks/rigs/rig1.toml``'s 2 s loop (M2 0.25 kg): held at the first accepted 0.686 kg (F = 4.51,
-#: the step there -1.23 in log M2), 3 Hz validation 1.24x the floor.
-M2_WALK_ON_F = 1.0
 
 
 #: The restart of a held M2 whose walk found no value the records accept (:func:`_restarted_inertia`)
@@ -773,12 +767,9 @@ def retest_held_inertia(res: FitResult, experiments, current: ParameterLayout, c
     * the score's direction turned (the misfit's minimum over M2 is bracketed): M2 is freed, bounded
       between the last two values, and refitted from the better one; it is kept free when that fit's
       F-test against the best held one passes (:func:`_test`);
-    * it did not turn and the records accept that value with a score step no longer than its standard
-      deviation (F <= :data:`M2_WALK_ON_F`; an accepted value with a longer step is walked on: it lies on
-      the edge of the accepted set), or the walk's steps are used up: held there, said so -- the records
-      do not determine M2 more closely (measured on the convergence study's truth 2, loop + step, M2
-      0.133 kg: below ~0.2 kg the output barely depends on it; freed, M2 slid to 2.6e-6 kg in 285
-      iterations, 121 s, at the same misfit);
+    * it did not turn: the records accept that value and do not determine M2 more closely (measured on
+      the convergence study's truth 2, loop + step, M2 0.133 kg: below ~0.2 kg the output barely depends
+      on it; freed, M2 slid to 2.6e-6 kg in 285 iterations, 121 s, at the same misfit): held there, said so;
     * the walk ends without a value the records accept: the fit is restarted from the records' own
       equation-error estimates with M2 free on the score's side (:func:`_restarted_inertia`; the walk's
       held fits can follow M2 inside a wrong basin: measured on a 0.25 kg stage's step, a stage that
@@ -827,7 +818,7 @@ def retest_held_inertia(res: FitResult, experiments, current: ParameterLayout, c
         Fk, _, _, sk = _score_f(r, offs)
         wk = math.copysign(1.0, sk)
         walk.append((r, Fk, wk))
-        if not (math.isfinite(Fk) and Fk > min(thr, M2_WALK_ON_F) and wk == way):
+        if not (math.isfinite(Fk) and Fk > thr and wk == way):
             break
     path = ", ".join(f"{r.params['M2']:.3g} kg: F = {f:.3g}" for r, f, _ in walk[1:])
     last, F_last, w_last = walk[-1]
@@ -850,11 +841,8 @@ def retest_held_inertia(res: FitResult, experiments, current: ParameterLayout, c
                                 f"held at {best.params['M2']:.6g} kg")
         return best, current.rebase(best.params)
     if len(walk) > 1 and math.isfinite(F_last) and F_last <= thr:
-        why = (f"their score's step there within its own standard deviation (F <= {M2_WALK_ON_F:g})"
-               if F_last <= M2_WALK_ON_F else f"the walk's {M2_WALK_STEPS} steps used up"
-               if len(walk) > M2_WALK_STEPS else "the next step's refit did not converge")
-        decisions[k] = Decision("M2", False, f"{said}; held at {last.params['M2']:.6g} kg, a value on the walk these "
-                                f"records do not reject, {why}: they do not determine M2 more closely (a step or a "
+        decisions[k] = Decision("M2", False, f"{said}; held at {last.params['M2']:.6g} kg, the first value on the walk "
+                                "these records do not reject: they do not determine M2 more closely (a step or a "
                                 "faster input shows the inertia, or give --prior M2=MEAN:STD)")
         return last, current.rebase(last.params)
     best = min((r for r, _, _ in walk), key=lambda r: r.extra["data_cost"])
