@@ -302,7 +302,7 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         structure or excitation is fitted.
     single_first : bool
         Several slave records with ``start="auto"``: fit the most exciting one alone first
-        (:func:`most_exciting`) and start the joint fit from it too; the joint answer is kept only
+        (:func:`exciting_order`) and start the joint fit from it too; the joint answer is kept only
         when it fits all records at least as well as that single-record answer does.
     bias : bool
         Estimate a constant actuator bias [V] per record (the actuator saw the logged voltage plus
@@ -475,11 +475,6 @@ def exciting_order(experiments: Sequence[Experiment]) -> list[int]:
     return sorted(range(len(experiments)), key=lambda i: -path[i])
 
 
-def most_exciting(experiments: Sequence[Experiment]) -> int:
-    """Index of the record that slides the stage farthest (:func:`exciting_order`'s first)."""
-    return exciting_order(experiments)[0]
-
-
 def _joint_from_single(experiments: Sequence[Experiment], init: ParameterSet, kw: dict) -> FitResult:
     """Several slave records: the most exciting record alone first, then the joint fit with that
     answer as its given start (next to the data-based candidates, :func:`telemicro_id.starts._starts`).
@@ -500,10 +495,7 @@ def _joint_from_single(experiments: Sequence[Experiment], init: ParameterSet, kw
     order = exciting_order(experiments)
     k = order[0]
     t0 = time.perf_counter()
-    try:
-        single = fit([experiments[k]], init=init, **kw)
-    except FitError as err:
-        single = err.result
+    single = _try_fit([experiments[k]], init, kw)
     t_single = time.perf_counter() - t0
     head = (f"{experiments[k].name} (the record that slides the stage farthest) fitted alone first "
             f"({single.status if single is not None else 'no result'}, {t_single:.1f} s)")
@@ -511,8 +503,7 @@ def _joint_from_single(experiments: Sequence[Experiment], init: ParameterSet, kw
         res = _try_fit(experiments, init, kw)
         res.notes.insert(0, head + "; it did not converge: the joint fit starts from the data and the given values")
         return _raise_unless_success(res)
-    warm = _try_fit(experiments, single.params.replace(**dict(kw.get("fix") or {})),
-                    dict(kw, init_name=f"the {experiments[k].name} fit's estimate"))
+    warm = _joint_from(experiments, single, experiments[k].name, kw)
     offs = warm.extra["offset"]
     # a poor fit (quality.fit_quality: a residual far above the noise) is no answer, whatever it beats
     raw = lambda r: _sim_cost(r.params, experiments, offs) if r.success else math.inf  # noqa: E731
@@ -554,21 +545,24 @@ def _joint_from_next(experiments, others: Sequence[int], init: ParameterSet, kw:
     told = []
     for j in others:
         name = experiments[j].name
-        try:
-            single = fit([experiments[j]], init=init, **kw)
-        except FitError as err:
-            single = err.result
+        single = _try_fit([experiments[j]], init, kw)
         if single is None or not single.success:
             told.append(f"{name} fitted alone next: {single.status if single is not None else 'no result'}")
             continue
-        joint = _try_fit(experiments, single.params.replace(**dict(kw.get("fix") or {})),
-                         dict(kw, init_name=f"the {name} fit's estimate"))
+        joint = _joint_from(experiments, single, name, kw)
         c = misfit(joint)
         told.append(f"{name} fitted alone next ({single.status}), the joint fit from its answer: {joint.status}"
                     f"{', a poor fit' if _poor(joint) else ''}, misfit {c:.4g}")
         if c <= bar and not _poor(joint):
             return joint, "; ".join(told)
     return None, "; ".join(told)
+
+
+def _joint_from(experiments, single: FitResult, name: str, kw: dict) -> FitResult:
+    """The joint fit of all ``experiments`` with the single-record fit ``single`` (of record ``name``) as its
+    given start, the user's fixed values kept (:func:`_try_fit`)."""
+    return _try_fit(experiments, single.params.replace(**dict(kw.get("fix") or {})),
+                    dict(kw, init_name=f"the {name} fit's estimate"))
 
 
 def _poor(res: FitResult) -> bool:

@@ -719,11 +719,16 @@ def response_uncertainty(result, Tm: np.ndarray, Ch: np.ndarray, hidx: list, noi
         out["statement"] = (f"these records do not determine the response at other inputs: on a {out['input']} the "
                             f"Stribeck curves they do not reject differ in output by up to {spread:.3g} rms, "
                             f"{spread / max(noise_rms, 1e-300):.3g}x the noise rms (the curve's depth and v_st trade "
-                            "along a valley); record next: " + ("an open-loop sine at another frequency or amplitude "
-                            "than the loop(s) recorded" if any(e.kind == "slave_sine" for e in result.experiments) else
-                            "an open-loop sine that slides the stage back and forth (a hysteresis loop, e.g. 1 Hz)")
-                            + ", and fit it together with these")
+                            "along a valley); record next: "
+                            + _friction_record(tuple(e.kind for e in result.experiments)) + ", and fit it together with these")
     return out
+
+
+def _friction_record(kinds: tuple) -> str:
+    """The record that shows the friction next, given the records' ``kinds``: a loop already recorded asks
+    for one at another frequency or amplitude, otherwise a hysteresis loop."""
+    return ("an open-loop sine at another frequency or amplitude than the loop(s) recorded" if "slave_sine" in kinds else
+            "an open-loop sine that slides the stage back and forth (a hysteresis loop, e.g. 1 Hz)")
 
 
 def _undetermined_response(resp: dict, held: list, kinds: tuple = ()) -> str:
@@ -735,10 +740,7 @@ def _undetermined_response(resp: dict, held: list, kinds: tuple = ()) -> str:
             f"has a predicted std of {resp['std_rms']:.3g} rms, {resp['ratio']:.3g}x the noise rms")
     nxt = []
     if any(c in _FRICTION for c in top):
-        nxt.append("an open-loop sine at another frequency or amplitude than the loop(s) recorded, for the friction"
-                   if "slave_sine" in kinds else
-                   "an open-loop sine that slides the stage back and forth (a hysteresis loop, e.g. 1 Hz) "
-                   "for the friction")
+        nxt.append(_friction_record(kinds) + ", for the friction")
     if any(c in _RATE for c in top):
         nxt.append("a faster sine for the inertia and damping" if any(k.endswith("_step") for k in kinds) else
                    "a step (or a faster sine) for the inertia and damping")
