@@ -30,6 +30,7 @@ from threadpoolctl import threadpool_limits
 
 from .equation_error import equation_error_start
 from .experiments import Experiment
+from .inertia import bound_slid_inertia, inertia_slid, slide_guarded
 from .layout import DEFAULT_SPAN, SLAVE_FORCE_SCALE, ParameterLayout, make_layout
 from .parameters import ParameterError, ParameterSet
 from .quality import fit_quality
@@ -37,8 +38,7 @@ from .records import auto_offset, decimate, decimation_factor, default_abs_eps, 
 from .shooting import (NEAR_NOISE_COST, PARAMETER_DAMPING, STAGE1_MAX_ITER, STAT_TOL, FitError, FitResult,
                        output_error_fit)
 from .starts import _sim_cost, _starts
-from .structure import (_decide_structure, _excited_at, _factor, _record_velocities, _stribeck_excited,
-                        bound_slid_inertia, held_by_structure, inertia_slid, slide_guarded)
+from .structure import _decide_structure, _excited_at, _factor, _record_velocities, _stribeck_excited, held_by_structure
 
 __all__ = [
     "FitError",
@@ -260,7 +260,7 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     F-test says the records need them (a curve-free fit that ends flat over the records starts
     again from a profile over v_st, :func:`telemicro_id.structure._vst_profile`); (5) the chosen
     structure is refined at full rate; a free M2 that slides there at an unchanged misfit goes on bounded
-    below at the floor of what the sampling can see (:func:`telemicro_id.structure.bound_slid_inertia`).
+    below at the floor of what the sampling can see (:func:`telemicro_id.inertia.bound_slid_inertia`).
     Every decision is a note with its numbers.  Fc <= Fs (eq. (6)) is a bound of the NLP,
     v_st is bounded to 1e-3 ... 1e3 x the records' largest velocity.  Several slave records
     (``single_first``): the record that slides the stage farthest is fitted alone first and the
@@ -448,7 +448,8 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     unsolved = any(d.what == "M2" and not d.fitted and d.detail.startswith("no fit with it free converged")
                    for d in decisions)
     if model == "slave" and (decimated or unsolved):
-        from .structure import retest_flat_curve, retest_held_inertia
+        from .inertia import retest_held_inertia
+        from .stribeck_curve import retest_flat_curve
         if data and decimated:
             res, current = retest_flat_curve(res, experiments, current, curve, common, h_final, max_iter,
                                              decisions, stages)
@@ -458,7 +459,7 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         if spread:  # as log-distances: they move with a held M2 the re-test moved
             res.extra["curve_spread"] = spread
     if model == "slave" and data:  # a fitted curve's intervals against its full-rate profile over v_st
-        from .structure import profile_fitted_curve
+        from .stribeck_curve import profile_fitted_curve
         res = profile_fitted_curve(res, experiments, common, h_final, decisions, stages)
     res.extra["held_given"] = list(layout.fixed)  # before the records decided (identifiability.held_by_decision)
     return _finish(res, current, stages, notes, decisions, offs, hessian, passive, t_all, experiments, max_iter,

@@ -1,4 +1,4 @@
-"""A Stribeck curve the F-test fits but the records do not place (``structure.profile_fitted_curve``):
+"""A Stribeck curve the F-test fits but the records do not place (``stribeck_curve.profile_fitted_curve``):
 its intervals checked against the full-rate profile of the misfit over v_st, and the response at
 another input checked over the curves that profile does not reject.
 

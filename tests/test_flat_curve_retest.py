@@ -1,5 +1,5 @@
 """A Stribeck curve the decimated F-test held flat, tested again on the full-rate records
-(``structure.retest_flat_curve``): the score test of a drop below Fs over the records' velocities,
+(``stribeck_curve.retest_flat_curve``): the score test of a drop below Fs over the records' velocities,
 then a full-rate profile over v_st and the curve refitted at full rate when the drop is significant;
 the reported intervals cover every curve the records do not reject.
 

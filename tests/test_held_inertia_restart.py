@@ -1,5 +1,5 @@
 """A held M2 its records reject, whose walk finds no value they accept: the records' own data-based
-estimates, M2 free on the score's side, restart the fit (structure._restarted_inertia).
+estimates, M2 free on the score's side, restart the fit (inertia._restarted_inertia).
 
 The case: the wider convergence study's truth 9 (``bench_convergence.py --truths 10 --seed 7 --ratio 0.9
 --duration 1 --cases loop``; M2 0.272 kg, Fc/Fs 0.9, v_st 2.5x the loop's peak |q2dot|), its 1 s loop.

@@ -108,7 +108,7 @@ def test_the_table_of_a_combination_the_records_do_not_determine():
 
 def test_a_held_value_the_records_contradict_makes_nothing_identifiable():
     """A fit whose M2 stayed held at a value the full-rate records reject (the walk of
-    :func:`telemicro_id.structure.retest_held_inertia` found no value they accept and no fit with M2
+    :func:`telemicro_id.inertia.retest_held_inertia` found no value they accept and no fit with M2
     free converged: ``extra["held_contradicted"]``): its intervals are conditional on a wrong value, so
     the report calls nothing identifiable and says which value.  The same fit without the mark calls
     K', sigma0, sigma1 and Fs identifiable."""

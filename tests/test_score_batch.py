@@ -2,7 +2,7 @@
 decreases and Gauss-Newton steps as one :func:`~telemicro_id.identifiability.score_decrease` per v_st,
 to rounding, at a fraction of the cost.
 
-``structure.retest_flat_curve`` scores a drop of the held flat curve (Fc = Fs, eq. (6)) at five v_st.
+``stribeck_curve.retest_flat_curve`` scores a drop of the held flat curve (Fc = Fs, eq. (6)) at five v_st.
 On a flat curve v_st does not act: the records, the trajectory, the state Jacobians and every
 sensitivity column but d/d log Fc and d/d log Fs are the same at every v_st, so the batch computes
 those once and only the two columns per v_st.  Where they are not the same (a curve with a drop),
@@ -18,7 +18,8 @@ from telemicro_id.identifiability import score_decrease, score_decreases
 from telemicro_id.layout import make_layout
 from telemicro_id.parameters import ParameterSet
 from telemicro_id.shooting import output_error_fit
-from telemicro_id.structure import VST_SCORE_FACTORS, _record_velocities, _stribeck_flat
+from telemicro_id.stribeck_curve import VST_SCORE_FACTORS
+from telemicro_id.structure import _record_velocities, _stribeck_flat
 from telemicro_id.synth import synth_slave_sine
 
 # the light soft stage of tests/test_estimation.py, its curve dropping 50 % at 1e-4 m/s

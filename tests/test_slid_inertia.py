@@ -1,5 +1,5 @@
 """A free M2 the records do not see below some value: the full-rate solve stalls, and goes on with M2 bounded at
-the floor of what the sampling can see (structure.bound_slid_inertia).
+the floor of what the sampling can see (inertia.bound_slid_inertia).
 
 The case (lead's rig 1, session 10): a light stage damped mostly by its bristles (M2 0.25 kg, B2 + sigma2 2e4 N s/m:
 its inertial lag M2/B is an eighth of a sample), its 2 s, 1 Hz, 10 V loop, fitted from the paper's values with K2
@@ -15,7 +15,7 @@ from telemicro_id.estimation import fit
 from telemicro_id.experiments import load_experiment, save_experiment
 from telemicro_id.parameters import paper_parameters
 from telemicro_id.recipes import validate
-from telemicro_id.structure import INERTIA_UNSEEN, M2_AT_FLOOR, inertia_floor
+from telemicro_id.inertia import INERTIA_UNSEEN, M2_AT_FLOOR, inertia_floor
 from telemicro_id.synth import synth_slave_sine
 
 RIG = dict(M2=0.25, B2=122.0, K2=6e4, K_prime=0.2194, sigma0=5e4, sigma1=800.0, sigma2=2e4, Fc=0.25, Fs=0.5,
