@@ -70,10 +70,23 @@ def _accepted(points: Sequence[FitResult]) -> list[FitResult]:
     not reject against the best of them: F = n_eff (c - c_min) / c_min at most the F(1, n_eff) quantile
     at 1 - :data:`PROFILE_SET_LEVEL` (the profile-likelihood 95 % set)."""
     best = min(points, key=lambda r: r.extra["data_cost"])
+    n_eff, thr = _profile_level(best)
+    return [r for r in points if _profile_f(r, best, n_eff) <= thr]
+
+
+def _profile_level(res: FitResult) -> tuple[float, float]:
+    """``(n_eff, threshold)`` of a profile set around ``res``: the effective samples of its residuals
+    (:func:`~telemicro_id.structure.effective_samples`) and the F(1, n_eff) quantile at
+    1 - :data:`PROFILE_SET_LEVEL`."""
+    n_eff = effective_samples(_residuals(res))
+    return n_eff, float(f_dist.ppf(1.0 - PROFILE_SET_LEVEL, 1, max(n_eff - 1.0, 1.0)))
+
+
+def _profile_f(r: FitResult, best: FitResult, n_eff: float) -> float:
+    """The profile statistic of ``r`` (one parameter held) against ``best``: F = n_eff (c - c_best) / c_best,
+    the data costs' relative increase over the effective samples (F(1, n_eff) if the model holds)."""
     c0 = best.extra["data_cost"]
-    n_eff = effective_samples(_residuals(best))
-    thr = float(f_dist.ppf(1.0 - PROFILE_SET_LEVEL, 1, max(n_eff - 1.0, 1.0)))
-    return [r for r in points if n_eff * (r.extra["data_cost"] - c0) / c0 <= thr]
+    return n_eff * (r.extra["data_cost"] - c0) / c0
 
 
 def _spread(res: FitResult, accepted: Sequence[ParameterSet]) -> dict:
@@ -245,7 +258,6 @@ def _profile_side(res: FitResult, way: float, h: float, experiments, common: dic
     j = lay0.column_names.index("v_st")
     v0 = res.params["v_st"]
     lo, hi = v0 * math.exp(lay0.lower[j] - res.s[j]), v0 * math.exp(lay0.upper[j] - res.s[j])
-    c0 = res.extra["data_cost"]
 
     def held_at(prev: FitResult, v: float) -> FitResult | None:
         lay = _held(lay0.rebase(prev.params.replace(v_st=v)), "v_st")
@@ -256,7 +268,7 @@ def _profile_side(res: FitResult, way: float, h: float, experiments, common: dic
         return r if r.success and math.isfinite(r.extra["data_cost"]) and not _curve_flat(r.params) else None
 
     def F(r: FitResult) -> float:
-        return n_eff * (r.extra["data_cost"] - c0) / c0
+        return _profile_f(r, res, n_eff)
 
     pts, prev = [], res
     for k in range(1, CURVE_PROFILE_STEPS + 1):
@@ -305,8 +317,7 @@ def profile_fitted_curve(res: FitResult, experiments, common: dict, hessian: str
     sd = _log_vst_std(res, common["offset"])
     if not (math.isfinite(sd) and Z95 * sd > REL_HALF_WIDTH):
         return res
-    n_eff = effective_samples(_residuals(res))
-    thr = float(f_dist.ppf(1.0 - PROFILE_SET_LEVEL, 1, max(n_eff - 1.0, 1.0)))
+    n_eff, thr = _profile_level(res)
     h = math.sqrt(thr) * sd
     sides = [_profile_side(res, way, h, experiments, common, hessian, n_eff, thr, stages) for way in (-1.0, 1.0)]
     pts = [r for side, _ in sides for r in side]
@@ -315,8 +326,7 @@ def profile_fitted_curve(res: FitResult, experiments, common: dict, hessian: str
     accepted = _accepted([res] + pts)
     ends = [end for _, end in sides if end is not None]
     spread = _spread(res, [r.params for r in accepted if r is not res] + ends)
-    c0 = res.extra["data_cost"]
-    misfits = ", ".join(f"F = {n_eff * (r.extra['data_cost'] - c0) / c0:.3g} at {r.params['v_st']:.3g} m/s "
+    misfits = ", ".join(f"F = {_profile_f(r, res, n_eff):.3g} at {r.params['v_st']:.3g} m/s "
                         f"(Fc/Fs {r.params['Fc'] / r.params['Fs']:.3g})" for r in sorted(pts, key=lambda r: r.params["v_st"]))
     told = (f"; the full-rate profile over v_st (v_st held, steps of the local 95 % half-width {h:.3g} in log; "
             f"{n_eff:.0f} effective samples, against {thr:.3g} at level {PROFILE_SET_LEVEL:g}): {misfits}")
