@@ -176,7 +176,7 @@ def decision(res, what: str) -> str:
     """'fitted' / 'held' for a tested group, 'held*' when it was held as not excited, '-' when not decided."""
     for d in res.extra.get("decisions", []):
         if d["what"] == what:
-            return ("fitted" if d["fitted"] else ("held*" if "not excited" in d["detail"] else "held"))
+            return ("fitted" if d["fitted"] else ("held*" if d.get("basis") == "unexcited" else "held"))
     return "-"
 
 

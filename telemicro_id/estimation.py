@@ -403,7 +403,7 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
             current = current.restrict(current.column(name).moves)
             decisions.append(Decision(name, False, f"not excited by these records: at the start its 95 % "
                                       f"interval would span a factor {_factor(sd)} either way; "
-                                      f"held at {val:.6g}"))
+                                      f"held at {val:.6g}", basis="unexcited"))
         try:
             current, starts = _stribeck_excited(current, starts, coarse, offs, abs_eps, stribeck, structure,
                                                 decisions)
@@ -445,8 +445,7 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
             stages += res.stages
     # the decimated F-tests' held groups, tested again on the full records; on records not decimated, an
     # M2 no fit freed (no structure fit converged) is tested at the answer all the same
-    unsolved = any(d.what == "M2" and not d.fitted and d.detail.startswith("no fit with it free converged")
-                   for d in decisions)
+    unsolved = any(d.what == "M2" and not d.fitted and d.basis == "unsolved" for d in decisions)
     if model == "slave" and (decimated or unsolved):
         from .inertia import retest_held_inertia
         from .stribeck_curve import retest_flat_curve
@@ -658,7 +657,9 @@ def _finish(res, current, stages, notes, decisions, offs, hessian, passive, t_al
     res.layout = current
     res.stages = stages
     res.notes = notes + [d.note() for d in decisions]
-    res.extra["decisions"] = [{"what": d.what, "fitted": d.fitted, "detail": d.detail} for d in decisions]
+    # F stays out: inf/nan are no JSON, and it served the decimated elimination only
+    res.extra["decisions"] = [{"what": d.what, "fitted": d.fitted, "detail": d.detail, "basis": d.basis}
+                              for d in decisions]
     res.iterations = sum(s["iterations"] for s in stages)
     res.seconds = time.perf_counter() - t_all
     res.extra["offset"] = offs

@@ -158,8 +158,8 @@ def retest_held_inertia(res: FitResult, experiments, current: ParameterLayout, c
     if k is None or not res.success or "M2" not in res.layout.fixed:
         return res, current
     dec = decisions[k]
-    if not ("F = " in dec.detail or "no fit with it free converged" in dec.detail):
-        return res, current  # held as not excited, or on its bound: not the F-test's call
+    if dec.basis == "unexcited":
+        return res, current  # held as not excited: not the F-test's call
     offs = common["offset"]
     head = dec.detail.split("; held at ")[0]
     F, thr, n_eff, step = _score_f(res, offs)

@@ -17,6 +17,7 @@ more than the noise, make the response at other inputs undetermined (:func:`_res
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Sequence
 
 import numpy as np
@@ -139,7 +140,7 @@ def retest_flat_curve(res: FitResult, experiments, current: ParameterLayout, cur
     if k is None or not res.success or curve.column("Fc/Fs") is None or "v_st" not in curve.free:
         return res, current
     dec = decisions[k]
-    if not ("F = " in dec.detail or "no fit with it free converged" in dec.detail):
+    if dec.basis == "unexcited":
         return res, current  # held as not excited: not the F-test's call
     from .identifiability import score_decreases
 
@@ -339,7 +340,7 @@ def profile_fitted_curve(res: FitResult, experiments, common: dict, hessian: str
         res.extra.update(curve_spread=spread, curve_spread_union=True)
         told += _response_spread(res, ps)
     d = decisions[k]
-    decisions[k] = Decision(d.what, d.fitted, d.detail + told)
+    decisions[k] = replace(d, detail=d.detail + told)
     return res
 
 

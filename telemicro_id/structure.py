@@ -75,11 +75,21 @@ class Decision:
         True when the records decided to fit it, False when it is held.
     detail : str
         The numbers behind the decision.
+    basis : str
+        What decided it: ``"test"`` (an F-test or score test of the records, :func:`_test`),
+        ``"unsolved"`` (no fit with it free, or none with it held, converged; :func:`_unsolved`) or
+        ``"unexcited"`` (held before solving: the records cannot see it, :func:`unexcited`).  The
+        re-tests at the answer take up what a test or an unsolved structure held, never an unexcited one.
+    F : float
+        The F statistic of a test (inf when no fit with the group held converged, 0 when none with it
+        free did; :func:`_f_of`), nan when no test was made.
     """
 
     what: str
     fitted: bool
     detail: str
+    basis: str = "test"
+    F: float = math.nan
 
     def note(self) -> str:
         return f"{self.what}: {'fitted' if self.fitted else 'held'} -- {self.detail}"
@@ -300,9 +310,9 @@ def _stribeck_excited(current: ParameterLayout, starts, coarse, offs, abs_eps, s
     if not sd > UNSEEN_STD:
         return current, starts
     vmax = _record_velocities(coarse)[1]
-    decisions.append(Decision(STRIBECK_GROUP, False,
-                              f"not excited by these records: at the data-based candidate with a drop the records see best "
-                              f"(Fc/Fs = {drop.params['Fc'] / drop.params['Fs']:.2g}, v_st = {drop.params['v_st']:.3g} "
+    decisions.append(Decision(STRIBECK_GROUP, False, basis="unexcited",
+                              detail=f"not excited by these records: at the data-based candidate with a drop the "
+                              f"records see best (Fc/Fs = {drop.params['Fc'] / drop.params['Fs']:.2g}, v_st = {drop.params['v_st']:.3g} "
                               f"m/s) the 95 % interval of Fc/Fs would span a factor {_factor(std['Fc/Fs'])} "
                               f"and of v_st {_factor(std['v_st'])} either way; held flat at Fc = Fs "
                               f"(|q2dot| <= {vmax:.3g} m/s; faster motion would show a drop)"))
@@ -609,9 +619,9 @@ def _decide_structure(current: ParameterLayout, starts, coarse, common, hessian,
                     "then holds for any sigma1; faster motion would show one)" if g == S else
                     f"; held at {init['M2']:.6g} kg ({init_name}: freeing it does not lower the misfit beyond "
                     "noise -- the records show no other inertia; a step shows it best, or give --prior M2=MEAN:STD)")
-            dec = Decision(dec.what, False, dec.detail + tail)
+            dec = replace(dec, fitted=False, detail=dec.detail + tail)
         else:
-            dec = Decision(dec.what, True, dec.detail)
+            dec = replace(dec, fitted=True)
         decisions.append(dec)
     res = fits[on]
     return res, layout(on)(res.params)
@@ -633,7 +643,7 @@ def _unsolved(groups: Sequence[str], lay: ParameterLayout, init: ParameterSet, i
             held = lay.column("Fc/Fs") is None or "v_st" in lay.fixed
             value = "held flat at Fc = Fs"
         out.append(Decision(g, not held, ("no fit with it free converged; " + value) if held else
-                            "fitted as the best point reached has it (no structure fit converged)"))
+                            "fitted as the best point reached has it (no structure fit converged)", basis="unsolved"))
     return out
 
 
@@ -679,7 +689,7 @@ def _wald_decided(full: FitResult, on: frozenset, K: dict, init: ParameterSet, o
             out[on - {g}] = Decision(g, True, f"F = {F:.3g} against {thr:.3g} at level {F_TEST_LEVEL:g} (predicted "
                                      f"at the fit with it free by the quadratic model, misfit {full.extra['data_cost']:.4g}, "
                                      f"{n_eff:.0f} effective samples: above {WALD_MARGIN:g}x the threshold, the fit with "
-                                     f"it held not needed){_extra(g, full)}")
+                                     f"it held not needed){_extra(g, full)}", F=F)
     return out
 
 
@@ -751,9 +761,9 @@ def _base_unneeded(fits: dict, subsets, K: dict, n_records: int, decided: Mappin
 def _test(name: str, null: FitResult | None, alt: FitResult | None, k: int, extra: str = ""):
     """F-test of two decimated fits: (the alternative wins, Decision)."""
     if alt is None:
-        return False, Decision(name, False, "no fit with it free converged")
+        return False, Decision(name, False, "no fit with it free converged", basis="unsolved", F=0.0)
     if null is None:
-        return True, Decision(name, True, "no fit with it held converged")
+        return True, Decision(name, True, "no fit with it held converged", basis="unsolved", F=math.inf)
     c0, c1 = null.extra["data_cost"], alt.extra["data_cost"]
     n_eff = effective_samples(_residuals(alt))
     F, thr, sig = f_test(c0, c1, k, n_eff)
@@ -764,8 +774,8 @@ def _test(name: str, null: FitResult | None, alt: FitResult | None, k: int, extr
         # an estimate on a bound is no interior optimum: the test's distribution does not apply, and a
         # model that needs it there is misspecified, not identified (measured on a measured loop:
         # Fc/Fs ran to 1e-3 and M2 to 583 kg for a 13 % lower misfit, and broke eq. (10) by 9e6 N s/m)
-        return False, Decision(name, False, detail + f"; but {', '.join(edge)} ended on its bound: not kept")
-    return sig, Decision(name, sig, detail)
+        return False, Decision(name, False, detail + f"; but {', '.join(edge)} ended on its bound: not kept", F=F)
+    return sig, Decision(name, sig, detail, F=F)
 
 
 #: The columns of each tested group (their estimates must be interior for the group to be kept).
@@ -795,6 +805,6 @@ def _extra(group: str, r: FitResult | None) -> str:
 
 def _f_of(dec) -> float:
     """The F statistic of a decision (inf when the smaller model did not converge, 0 when the larger did not)."""
-    if "F = " in dec.detail:
-        return float(dec.detail.split("F = ")[1].split()[0])
+    if not math.isnan(dec.F):
+        return dec.F
     return math.inf if dec.fitted else 0.0
