@@ -107,7 +107,7 @@ def check_priors(priors: Mapping[str, tuple] | None, init: ParameterSet, fix: Ma
 
     Refused before any solve: an unknown name, a non-finite or non-positive mean or std (every
     model parameter is positive in log scale), a parameter both fixed and given a prior, a
-    mean outside the parameter's ``--bound``, and Fc's mean above Fs's (eq. (6)).
+    mean or a fixed value outside the parameter's ``--bound``, and Fc's mean above Fs's (eq. (6)).
 
     Parameters
     ----------
@@ -155,6 +155,9 @@ def check_priors(priors: Mapping[str, tuple] | None, init: ParameterSet, fix: Ma
         if (lo is not None and not lo > 0 and n in spec and spec[n].bound == "positive") or \
                 (hi is not None and not hi > 0):
             raise ParameterError(f"--bound {n}={lo}:{hi}: {n} must be > 0 (eq. (6) and the log-scale fit)")
+        if n in fix and ((lo is not None and fix[n] < lo) or (hi is not None and fix[n] > hi)):
+            raise ParameterError(f"--fix {n}={fix[n]:g} lies outside --bound {n}={lo}:{hi}: a held parameter is "
+                                 "not moved into a bound; drop one of them or correct the value")
     return out
 
 

@@ -313,7 +313,8 @@ def test_priors_and_bounds_that_contradict_are_refused_before_solving(rig):
              ({"priors": {"M2": (2.17, 0.4)}, "bounds": {"M2": (3.0, 4.0)}}, "outside --bound M2"),
              ({"priors": {"Fc": (2.0, 0.1), "Fs": (1.0, 0.1)}}, r"breaks eq. \(6\)"),
              ({"fix": {"Fc": 2.0, "Fs": 1.0}}, r"breaks eq. \(6\)"),
-             ({"bounds": {"M2": (4.0, 3.0)}}, "lower bound is above the upper one")]
+             ({"bounds": {"M2": (4.0, 3.0)}}, "lower bound is above the upper one"),
+             ({"fix": {"K2": 1e5}, "bounds": {"K2": (1.0, 2.0)}}, "--fix K2=100000 lies outside --bound K2")]
     for kw, msg in cases:
         with pytest.raises(ParameterError, match=msg):
             est.fit(exps, "slave", p, **kw)
