@@ -161,6 +161,20 @@ def check_priors(priors: Mapping[str, tuple] | None, init: ParameterSet, fix: Ma
     return out
 
 
+def _long_enough(experiments, init: ParameterSet) -> None:
+    """Refuse a record with no more samples than a fit of it has unknowns (every parameter of ``init``, the
+    initial state, an output offset): least squares would have no residual left to judge it by (and the
+    smoothing of the data-based start needs more; a 5-sample record crashed it with a traceback)."""
+    from .models import model_of
+
+    unknowns = len(init.names) + model_of(init).nx + 1
+    for e in experiments:
+        if len(e) <= unknowns:
+            raise ParameterError(f"{e.path or e.name}: {len(e)} samples, no more than the {unknowns} unknowns of "
+                                 f"a {init.model} fit ({len(init.names)} parameters, the initial state, an offset): "
+                                 "record a longer experiment")
+
+
 def _offsets(experiments, offset, notes) -> list[bool]:
     if offset == "auto":
         offs = [auto_offset(e) for e in experiments]
@@ -343,6 +357,7 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
     init = init or paper_parameters(model)
     if init.model != model:
         raise ParameterError(f"--init holds {init.model} parameters, the experiments need {model}")
+    _long_enough(experiments, init)
     fix = dict(fix or {})
     if model == "slave" and fix.get("Fc", 0.0) > fix.get("Fs", math.inf):
         raise ParameterError(f"--fix Fc={fix['Fc']:g} > --fix Fs={fix['Fs']:g} breaks eq. (6) (Fc <= Fs)")

@@ -320,6 +320,17 @@ def test_priors_and_bounds_that_contradict_are_refused_before_solving(rig):
             est.fit(exps, "slave", p, **kw)
 
 
+def test_a_record_shorter_than_its_unknowns_is_refused_naming_it():
+    """5 samples of a slave sine for 14 unknowns (10 parameters, 3 states, an offset): refused before any
+    solve, the record named (it crashed in the data-based start's smoothing with a traceback); 15 fit."""
+    p = paper_parameters("slave")
+    short = synth_slave_sine(p, frequency=1.0, duration=5e-4)
+    assert len(short) == 5
+    with pytest.raises(ParameterError, match=r"5 samples, no more than the 14 unknowns of a slave fit"):
+        est.fit([short], "slave", p, fix={"K2": p["K2"]})
+    est._long_enough([synth_slave_sine(p, frequency=1.0, duration=1.5e-3)], p)   # 15 samples: no error
+
+
 def test_a_prior_enters_the_fit_and_its_interval(rig):
     """A loop alone barely sees M2: with a datasheet prior M2 = 0.6 +- 0.05 kg the answer stays near it and
     its reported interval is no wider than the prior's."""
