@@ -183,6 +183,12 @@ class Outputs:
                                   "or choose another name")
             if p.exists() and p.is_dir():
                 raise OutputError(f"{p} is a directory: give a file name")
+        self._check_directories()  # before the work: a fit of minutes is not lost to a mistyped folder
+
+    def _check_directories(self) -> None:
+        for p in self.targets:
+            if not p.parent.is_dir():
+                raise OutputError(f"{p}: its directory {p.parent} does not exist: create it or give another path")
 
     def path(self, target: str | Path) -> Path:
         """The temporary file to write instead of ``target`` (one of the declared paths).
@@ -204,9 +210,7 @@ class Outputs:
         return self._staged[target]
 
     def __enter__(self) -> "Outputs":
-        for p in self.targets:
-            if not p.parent.is_dir():
-                raise OutputError(f"{p}: its directory {p.parent} does not exist: create it or give another path")
+        self._check_directories()  # again: it may have gone during the work
         return self
 
     def __exit__(self, kind, exc, tb) -> bool:

@@ -221,6 +221,17 @@ def test_outputs_commit_together_or_not_at_all(tmp_path):
     assert a.read_text() == "3" and sorted(p.name for p in tmp_path.iterdir()) == ["a.json", "b.png"]
 
 
+def test_an_output_in_a_missing_folder_is_refused_before_the_work(tmp_path):
+    """``Outputs`` checks the folders when it is made, as it checks an earlier result: ``fit --out`` into a
+    mistyped folder failed only after the whole fit (20 s on a 0.2 s step)."""
+    with pytest.raises(OutputError, match=r"its directory .*nowhere does not exist: create it"):
+        Outputs([tmp_path / "nowhere" / "fit.json"])
+    proc = subprocess.run([_tool("telemicro-id"), "fit", str(ROOT / "data" / "experiments" / "slave_sine_1Hz.csv"),
+                           "--out", str(tmp_path / "nowhere" / "fit.json")], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "does not exist: create it or give another path" in proc.stderr
+    assert "solver:" not in proc.stdout + proc.stderr and list(tmp_path.iterdir()) == []
+
+
 def test_run_command_maps_the_error_kinds(capsys):
     def raises(exc):
         raise exc

@@ -142,8 +142,8 @@ def save_run(result, out_dir, figures: bool = True, force: bool = True) -> dict:
 
     out_dir = Path(out_dir)
     names = list(RUN_FILES) + ([f"{n}.png" for n in FIGURES] if figures else [])
-    outs = Outputs([out_dir / n for n in names], force=force)
     out_dir.mkdir(parents=True, exist_ok=True)
+    outs = Outputs([out_dir / n for n in names], force=force)
     audit = energy_audit(result)
     summary = summarize(result, audit)
     series = result.series()
