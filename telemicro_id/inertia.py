@@ -24,8 +24,8 @@ from .shooting import STALL_ITERATIONS, FitResult, output_error_fit
 from .starts import _usable
 from .structure import F_TEST_LEVEL, VST_PROFILE_ITER, Decision, _bounded, _extra, _score_fs, _test, _warm_refit
 
-__all__ = ["retest_held_inertia", "inertia_floor", "slide_guarded", "inertia_slid", "bound_slid_inertia",
-           "INERTIA_UNSEEN", "M2_AT_FLOOR"]
+# the functions are steps of telemicro_id.estimation.fit (its internal state in, a decision out), not an API
+__all__ = ["INERTIA_UNSEEN", "M2_AT_FLOOR"]
 
 
 #: The label of the full-rate refit with a held M2 freed (:func:`retest_held_inertia`).

@@ -30,7 +30,8 @@ from .shooting import FitResult
 from .structure import (F_TEST_LEVEL, GROUP_COLUMNS, VST_PROFILE_ITER, Decision, _at_bound, _bounded, _curve_flat,
                         _extra, _held, _record_velocities, _score_fs, _test, _warm_refit, effective_samples)
 
-__all__ = ["retest_flat_curve", "profile_fitted_curve", "VST_SCORE_FACTORS", "PROFILE_SET_LEVEL"]
+# the functions are steps of telemicro_id.estimation.fit (its internal state in, a decision out), not an API
+__all__ = ["VST_SCORE_FACTORS", "PROFILE_SET_LEVEL"]
 
 
 #: The Stribeck velocities at which a flat curve is tested again on the full-rate records

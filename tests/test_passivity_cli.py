@@ -88,4 +88,4 @@ def test_cross_check_option(capsys, root, tmp_path):
 def test_unwritable_suggest_path_is_bad_input(capsys, root, tmp_path):
     rc, _, err = _run(capsys, "check", str(root / "data/designs/paper_table_iv.toml"),
                       "--suggest", str(tmp_path / "no" / "such" / "dir" / "x.toml"))
-    assert rc == 2 and "No such file or directory" in err
+    assert rc == 2 and "no/such/dir does not exist: create it or give another path" in err
