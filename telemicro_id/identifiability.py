@@ -778,6 +778,7 @@ def analyse(result) -> dict:
         (per parameter: std, ci95, status), ``correlation`` (free columns), ``noise``,
         ``residuals`` (per record), ``statement`` (a few sentences).
     """
+    result = _likeliest_drop(result)
     lay = result.layout
     names = result.params.names
     with np.errstate(all="ignore"):
@@ -791,6 +792,36 @@ def analyse(result) -> dict:
     except np.linalg.LinAlgError as exc:
         return _undetermined(result, f"the sensitivities at this point cannot be decomposed ({exc}; "
                                      f"{result.status}): no interval can be computed there")
+
+
+def _likeliest_drop(result):
+    """``result`` analysed at the v_st where its records point most at a drop, when the fit held the
+    Stribeck curve flat (Fc = Fs) by its own decision and v_st with it: the largest score decrease of a
+    held log Fc below Fs (:func:`score_decreases`) over the velocities the flat-curve re-test scans
+    (:data:`telemicro_id.structure.VST_SCORE_FACTORS` times the records' largest |q2dot|).  Else
+    ``result`` itself.
+
+    Why: at Fc = Fs, v_st has no effect (eq. (6)): the trajectory, and every column but the held Fc's,
+    are the same at any v_st, so the held value (a start, a decimated fit's leftover) only picks the
+    direction in which the held curve's uncertainty and bias (:func:`_held_step`) are linearised.  v_st
+    is a nuisance parameter present only under the alternative (a drop); the records' own choice is the
+    one whose score is largest, the sup-score of Davies' problem.  Measured on the wider set's truth 1
+    (loop + step, truth Fc/Fs 0.9, v_st 1.86e-4 m/s): held at v_st = 1.85e-7 m/s the held Fc column is
+    nearly zero and sigma0, sigma1 were called identifiable 4.3 and 6.3 sigma off; the re-test's largest
+    score is at 1.66e-4 m/s."""
+    from .layout import STRIBECK_GROUP
+    from .structure import VST_SCORE_FACTORS, _record_velocities
+
+    p = result.params
+    held = held_by_decision(result)
+    flat = any(not d["fitted"] and d["what"] == STRIBECK_GROUP for d in result.extra.get("decisions", []))
+    if not (flat and "Fc" in held and "v_st" in held and math.isclose(p["Fc"], p["Fs"], rel_tol=1e-9)):
+        return result
+    vs = [f * _record_velocities(result.experiments)[1] for f in VST_SCORE_FACTORS]
+    offsets = result.extra.get("offset", [False] * len(result.experiments))
+    scored = score_decreases(result, "Fc", [{"v_st": v} for v in vs], offsets)
+    drops = [(dec, v) for v, (dec, step) in zip(vs, scored) if math.isfinite(dec) and step < 0]
+    return replace(result, params=p.replace(v_st=max(drops)[1])) if drops else result
 
 
 def _not_at_optimum(result, columns: list, params: dict, statement: list) -> None:
@@ -849,7 +880,7 @@ def _analyse(result, lay, names, sens) -> dict:
     Tm = lay.T
     nf = lay.nf
     rows_full, resid_tests, noise = [], [], []
-    blocks, blocks_h = [], []
+    blocks, blocks_h, resids = [], [], []
     held = held_by_decision(result)
     hidx = [names.index(n) for n in held]
     for e, (exp, (St, Sn)) in enumerate(zip(result.experiments, sens)):
@@ -863,10 +894,12 @@ def _analyse(result, lay, names, sens) -> dict:
         rows_full.append(_project_out(St / s_e, Sn / s_e))
         blocks.append((St @ Tm / s_e, Sn / s_e))
         blocks_h.append((np.column_stack([St @ Tm, St[:, hidx]]) / s_e, Sn / s_e))
+        resids.append(r / s_e)
     # datasheet priors: one pseudo-observation each, d p / d s = p T_n, with the prior's std
     priors = {n: v for n, v in result.extra.get("priors", {}).items() if n in lay.free}
     prior_rows = np.array([result.params[n] * Tm[names.index(n)] / std for n, (_, std) in priors.items()]) \
         if priors else None
+    prior_resid = np.array([(mean - result.params[n]) / std for n, (mean, std) in priors.items()]) if priors else None
     # covariance of the free columns with the nuisance of every record (block structure); a parameter the
     # fit held by its own decision (a structure test, the excitation screen) is not known: its uncertainty
     # enters the others' intervals (estimated along, marginalised out), so that they are not conditional
@@ -876,11 +909,15 @@ def _analyse(result, lay, names, sens) -> dict:
     prior_rows_h = prior_rows if prior_rows is None or not hidx else \
         np.column_stack([prior_rows, np.zeros((prior_rows.shape[0], len(hidx)))])
     Ch = _free_covariance(blocks_h, nf + len(hidx), prior_rows_h)
+    # the held values are not where the records put them: their Gauss-Newton step's bias enters too
+    step = _held_step(result, blocks_h, resids, nf, held, prior_rows_h, prior_resid) if hidx else None
+    Ch_local, Ch = Ch, _with_bias(Ch, step)
     Cs = Ch[:nf, :nf]
     # the intervals as they would be if the held values were known: "identifiable only given" them
     Cc = _free_covariance(blocks, nf, prior_rows) if hidx else Cs
-    held_std = {n: float(np.sqrt(Ch[nf + i, nf + i])) if np.isfinite(Ch[nf + i, nf + i]) else math.inf
+    held_std = {n: float(np.sqrt(Ch_local[nf + i, nf + i])) if np.isfinite(Ch_local[nf + i, nf + i]) else math.inf
                 for i, n in enumerate(held)}
+    held_step = {n: 0.0 if step is None else float(step[nf + i]) for i, n in enumerate(held)}
     std_s = np.sqrt(np.maximum(np.where(np.isfinite(np.diag(Cs)), np.diag(Cs), np.inf), 0.0))
     # directions of the free set that the data do not determine
     Jp = np.vstack([_project_out(A, B) for A, B in blocks] + ([prior_rows] if prior_rows is not None else []))
@@ -947,7 +984,8 @@ def _analyse(result, lay, names, sens) -> dict:
             params[n] = {"std": None, "ci95": None, "fixed": True, "identifiable": False,
                          "status": "held by the fit's own decision (its note says why; " + (
                              f"these records alone give ±{100 * Z95 * rs:.3g} %" if math.isfinite(rs) and Z95 * rs < 50
-                             else "these records do not determine it") + "; its uncertainty is in the other intervals)"}
+                             else "these records do not determine it") + _held_offset(result.params[n], held_step[n], rs)
+                + "; its uncertainty and offset are in the other intervals)"}
         else:
             params[n] = {"std": None, "ci95": None, "fixed": True, "identifiable": False,
                          "status": "fixed" + (" (no effect on this output)" if n in insensitive else "")}
@@ -956,8 +994,8 @@ def _analyse(result, lay, names, sens) -> dict:
     from .records import noise_level
 
     sensor = min(noise_level(e.measurement) for e in result.experiments)
-    response = response_uncertainty(result, Tm, _physical_covariance(blocks_h, lay, held, prior_rows_h, Ch),
-                                    hidx, sensor)
+    response = response_uncertainty(result, Tm, _with_bias(_physical_covariance(blocks_h, lay, held, prior_rows_h, Ch_local),
+                                                           step), hidx, sensor)
     if response is not None and not response["determined"]:
         statement.append(response["statement"])
     if not result.success:
@@ -1017,6 +1055,67 @@ def _cover_spread(result, columns: list, params: dict) -> None:
         if "status" in entry and not entry["identifiable"]:
             entry["status"] = (f"poorly determined over the Stribeck curves these records do not reject (95 % "
                                f"interval {'unbounded' if ci is None else f'{ci[0]:.4g} ... {ci[1]:.4g}'})")
+
+
+def _held_step(result, blocks_h, resids, nf: int, held: list, prior_rows_h, prior_resid) -> np.ndarray | None:
+    """The Gauss-Newton step ``[d_free, d_held]`` (log scale) from the held values to where the records put
+    them: ``d_held`` = (S_h,perp' S_h,perp)^-1 S_h,perp' r, the held columns' weighted sensitivities with
+    the free columns, each record's initial states and offset (and the priors' rows) projected out -- the
+    joint score step of :func:`score_decrease` -- and ``d_free = -H_ff^-1 H_fh d_held`` the free columns'
+    move along (the implicit-function sensitivity d theta_free / d theta_held of the free optimality
+    condition, with the Gauss-Newton blocks of the same Jacobian).  A held Fc is kept within eq. (6)'s
+    RATIO_MIN <= Fc/Fs <= 1 (a flat curve's score may point above Fs, where no curve is).  A held column
+    the output does not depend on (v_st at Fc = Fs) steps 0.  None when no held column acts."""
+    nh = len(held)
+    J = _stacked(blocks_h, nf + nh, prior_rows_h)
+    R = np.concatenate(list(resids) + ([prior_resid] if prior_resid is not None else []))
+    norm = np.linalg.norm(J, axis=0)
+    hcols = [nf + i for i in range(nh) if norm[nf + i] > 1e-9 * norm.max()]
+    if not hcols:
+        return None
+    others = [j for j in range(J.shape[1]) if j < nf or j >= nf + nh]
+    Jo, Sh = J[:, others], J[:, hcols]
+    U = _basis(Jo)
+    Sp, rp = Sh - U @ (U.T @ Sh), R - U @ (U.T @ R)
+    sc = np.maximum(np.linalg.norm(Sp, axis=0), 1e-300)
+    dh = np.linalg.lstsq(Sp / sc, rp, rcond=1e-12)[0] / sc
+    for k, j in enumerate(hcols):
+        if held[j - nf] == "Fc":  # eq. (6): RATIO_MIN <= Fc/Fs <= 1
+            ratio = result.params["Fc"] / result.params["Fs"]
+            dh[k] = min(max(dh[k], math.log(RATIO_MIN / ratio)), math.log(1.0 / ratio))
+    so = np.maximum(np.linalg.norm(Jo, axis=0), 1e-300)
+    do = -np.linalg.lstsq(Jo / so, Sh @ dh, rcond=1e-12)[0] / so
+    step = np.zeros(nf + nh)
+    step[:nf] = do[:nf]
+    step[hcols] = dh
+    return step
+
+
+def _with_bias(C: np.ndarray, step: np.ndarray | None) -> np.ndarray:
+    """The mean-squared error of the free columns and the held parameters about the records' own estimate:
+    ``C + step step'`` (``step``: :func:`_held_step`), ``C`` itself without a step.
+
+    Why: a held value h is not where the records put it.  In the Gauss-Newton model the records' estimate of
+    the held parameters is h + d_held with covariance C_hh (the held block of the marginal covariance ``C``),
+    so the truth is h + d_held + e, e ~ N(0, C_hh), and the free estimate, the optimum given h, is off by
+    -(d theta_free / d theta_held)(d_held + e).  Its mean-squared error is therefore the marginal covariance
+    (the conditional one plus the held values' own uncertainty propagated) plus the bias d_free d_free' of a
+    held value the records do not put there.  Where the records accept the held value (its score statistic
+    d_held' C_hh^-1 d_held ~ chi2) the bias is about its own std and the intervals widen by up to ~sqrt(2);
+    where the score points away (own rig 1's loop: M2 held at 0.686 kg, step -1.23 in log M2, 2.1 of its std)
+    it dominates.  Inf stays inf."""
+    if step is None:
+        return C
+    with np.errstate(invalid="ignore"):
+        return C + np.outer(step, step)
+
+
+def _held_offset(value: float, step: float, rel_std: float) -> str:
+    """The clause of a held parameter's status that says where its records put it (:func:`_held_step`:
+    ``step`` in log scale, ``rel_std`` its own std there), when that is more than one std away."""
+    if not (step and math.isfinite(rel_std) and abs(step) > rel_std):
+        return ""
+    return f" about their own estimate {value * math.exp(step):.4g}, {abs(step) / rel_std:.2g} std from the held value"
 
 
 def _given_only(t: np.ndarray, Cc: np.ndarray, weak: bool) -> float | None:
