@@ -1092,18 +1092,18 @@ def _held_step(result, blocks_h, resids, nf: int, held: list, prior_rows_h, prio
 
 
 def _with_bias(C: np.ndarray, step: np.ndarray | None) -> np.ndarray:
-    """The mean-squared error of the free columns and the held parameters about the records' own estimate:
+    """The second moment about the reported values of the free columns and the held parameters:
     ``C + step step'`` (``step``: :func:`_held_step`), ``C`` itself without a step.
 
-    Why: a held value h is not where the records put it.  In the Gauss-Newton model the records' estimate of
-    the held parameters is h + d_held with covariance C_hh (the held block of the marginal covariance ``C``),
-    so the truth is h + d_held + e, e ~ N(0, C_hh), and the free estimate, the optimum given h, is off by
-    -(d theta_free / d theta_held)(d_held + e).  Its mean-squared error is therefore the marginal covariance
-    (the conditional one plus the held values' own uncertainty propagated) plus the bias d_free d_free' of a
-    held value the records do not put there.  Where the records accept the held value (its score statistic
-    d_held' C_hh^-1 d_held ~ chi2) the bias is about its own std and the intervals widen by up to ~sqrt(2);
-    where the score points away (own rig 1's loop: M2 held at 0.686 kg, step -1.23 in log M2, 2.1 of its std)
-    it dominates.  Inf stays inf."""
+    Why: the marginal covariance ``C`` (the held parameters estimated along) is the spread of the estimate
+    in the model where they are free, and the Gauss-Newton model centres that estimate at the reported
+    values plus ``step``: the held ones at h + d_held (where the records put them), the free ones moved
+    along by d_free = g d_held, g = d theta_free / d theta_held = -H_ff^-1 H_fh.  The report gives the
+    values at h, so its intervals are that distribution seen from h: spread and offset added in
+    quadrature.  Where the records accept the held value (the score statistic d_held' C_hh^-1 d_held ~ 1)
+    this adds about the held part of ``C`` once more; where the score points away (own rig 1's loop: M2
+    held at 0.686 kg, step -1.23 in log M2, 2.1 of its own std, truth 0.25 kg) the offset dominates.
+    Inf stays inf."""
     if step is None:
         return C
     with np.errstate(invalid="ignore"):
