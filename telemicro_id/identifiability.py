@@ -13,8 +13,9 @@ For a fitted model (:class:`telemicro_id.estimation.FitResult`) this module comp
   95 % intervals (in log scale, so they stay positive) and correlations follow;
 * residual whiteness (autocorrelation) and cross-correlation with the input;
 * the parameters the fit held by its own decisions (:func:`held_by_decision`) are not known: their
-  columns are in ``J`` and marginalised out, so no interval is conditional on a value the records
-  could not determine ("identifiable only given X = value" says when it would be);
+  columns are in ``J`` and marginalised out, and their offset from where the records put them
+  (:func:`_held_step`) is added (:func:`_with_bias`), so no interval is conditional on a value the
+  records could not determine ("identifiable only given X = value" says when it would be);
 * whether the records determine the response at another input (:func:`response_uncertainty`): the
   predicted output std on a standard validation input against the noise.
 
