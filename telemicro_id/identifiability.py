@@ -713,7 +713,7 @@ def response_uncertainty(result, Tm: np.ndarray, Ch: np.ndarray, hidx: list, noi
     if not out["determined"]:
         out["statement"] = _undetermined_response(out, [names[i] for i in hidx],
                                                   tuple(e.kind for e in result.experiments))
-    # the Stribeck curves the records do not reject (structure._response_spread): their outputs there, simulated
+    # the Stribeck curves the records do not reject (stribeck_curve._response_spread): their outputs there, simulated
     spread = result.extra.get("curve_response_rms")
     if out["determined"] and spread is not None and not spread <= RESPONSE_STD_LIMIT * noise_rms:
         out.update(determined=False, curve_spread_rms=spread)
@@ -799,7 +799,7 @@ def _likeliest_drop(result):
     """``result`` analysed at the v_st where its records point most at a drop, when the fit held the
     Stribeck curve flat (Fc = Fs) by its own decision and v_st with it: the largest score decrease of a
     held log Fc below Fs (:func:`score_decreases`) over the velocities the flat-curve re-test scans
-    (:data:`telemicro_id.structure.VST_SCORE_FACTORS` times the records' largest |q2dot|).  Else
+    (:data:`telemicro_id.stribeck_curve.VST_SCORE_FACTORS` times the records' largest |q2dot|).  Else
     ``result`` itself.
 
     Why: at Fc = Fs, v_st has no effect (eq. (6)): the trajectory, and every column but the held Fc's,
@@ -811,7 +811,8 @@ def _likeliest_drop(result):
     nearly zero and sigma0, sigma1 were called identifiable 4.3 and 6.3 sigma off; the re-test's largest
     score is at 1.66e-4 m/s."""
     from .layout import STRIBECK_GROUP
-    from .structure import VST_SCORE_FACTORS, _record_velocities
+    from .stribeck_curve import VST_SCORE_FACTORS
+    from .structure import _record_velocities
 
     p = result.params
     held = held_by_decision(result)
@@ -842,7 +843,7 @@ def _not_at_optimum(result, columns: list, params: dict, statement: list) -> Non
 
 def _contradicted(result, columns: list, params: dict, statement: list) -> None:
     """A parameter held at a value the full-rate records reject (its score test,
-    :func:`telemicro_id.structure.retest_held_inertia`, when no held value tried was accepted and no
+    :func:`telemicro_id.inertia.retest_held_inertia`, when no held value tried was accepted and no
     fit with it free converged): the answer is conditional on a wrong value, so nothing is called
     identifiable and the statement says which value the records contradict."""
     held = ", ".join(f"{n} = {result.params[n]:.4g}" for n in result.extra["held_contradicted"])
@@ -1022,14 +1023,14 @@ def _analyse(result, lay, names, sens) -> dict:
 
 def _cover_spread(result, columns: list, params: dict) -> None:
     """The intervals widened to cover the Stribeck curves the full-rate records do not reject
-    (``extra["curve_spread"]``, :func:`telemicro_id.structure.retest_flat_curve`: per column or
+    (``extra["curve_spread"]``, :func:`telemicro_id.stribeck_curve.retest_flat_curve`: per column or
     parameter the log-distances [down, up] to its lowest and highest value over that profile set):
     the interval becomes [value e^(down - 1.96 std), value e^(up + 1.96 std)] and its std the larger half
     width / 1.96, so that "identifiable" and the error in std are judged on it.  The Gauss-Newton
     interval at one curve is local: along the depth - v_st valley of a drop the records see only as
     curvature it held B2+sigma2 4.0 std from the truth (the wider set's truth 5).
 
-    With ``extra["curve_spread_union"]`` (:func:`telemicro_id.structure.profile_fitted_curve`: the profile
+    With ``extra["curve_spread_union"]`` (:func:`telemicro_id.stribeck_curve.profile_fitted_curve`: the profile
     of a curve fitted with v_st free, whose local interval already spans v_st's direction) the interval is
     the union [value e^min(down, -1.96 std), value e^max(up, 1.96 std)]: for v_st the profile-likelihood
     interval where it reaches past the local one; adding 1.96 std past the set's ends would count v_st's
