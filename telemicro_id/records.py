@@ -20,7 +20,8 @@ from .models import master_model, slave_model
 from .parameters import ParameterError, ParameterSet
 
 __all__ = ["noise_level", "sensor_noise", "decimate", "decimation_factor", "default_abs_eps", "velocity",
-           "smoothing_window", "inputs", "auto_offset", "starts_at_rest", "Record", "state_guess", "make_record"]
+           "smoothing_window", "inputs", "auto_offset", "starts_at_rest", "Record", "state_guess", "make_record",
+           "delayed"]
 
 #: A record starts at rest when its input stays within REST_INPUT of its largest |input| and its
 #: output within REST_OUTPUT noise levels of one value over a lead-in of at least REST_LEAD_IN
@@ -95,6 +96,33 @@ def sensor_noise(y: np.ndarray) -> float:
         bound = max(c.upper, -c.lower, 2.0 * q)
         s = float(np.sqrt(np.mean(d[np.abs(d) <= bound] ** 2) / 6.0))
     return max(s, 1e-9 * float(np.ptp(y)), 1e-300)
+
+
+def delayed(exp: Experiment, d: int) -> Experiment:
+    """The record as a time-invariant model sees it when its output was measured ``d`` samples late.
+
+    A sensor or DAQ delay makes y_meas(t_k) = q(t_k - d Ts) (the ADC at the start of a cycle, the DAC
+    at its end, a sensor's analog low-pass; docs/identification.md, "A sensor/DAQ delay").  The model's
+    equations (2)-(6) do not depend on time, so that is the model driven by the input held d samples
+    longer: the input of sample k is paired with the output of sample k + d, and the first d outputs
+    (before the first logged input reached the sensor) and the last d inputs (not seen yet) are dropped.
+    The time axis is the output's.  ``d = 0``: the record itself.
+
+    Parameters
+    ----------
+    exp : Experiment
+        The record as logged.
+    d : int
+        Delay [samples], 0 <= d < len(exp).
+    """
+    if d <= 0:
+        return exp
+    n = len(exp) - d
+    head = lambda a: None if a is None else a[:n]  # noqa: E731 -- the command side (input, reference, force)
+    meta = dict(exp.metadata, delay_samples=int(d))
+    return Experiment(exp.name, exp.kind, exp.time[d:], exp.voltage[:n], exp.measurement[d:], exp.sample_time,
+                      head(exp.reference), head(exp.force), {k: v[d:] for k, v in exp.extra.items()}, meta,
+                      exp.path, exp.sources, exp.extra_units, exp.implausible)
 
 
 def decimate(exp: Experiment, factor: int) -> Experiment:

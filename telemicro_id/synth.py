@@ -29,6 +29,7 @@ __all__ = [
     "synth_master_step",
     "synth_slave_step",
     "synth_slave_sine",
+    "delay_output",
     "synth_slave_tracking",
     "synth_paper_set",
 ]
@@ -46,6 +47,25 @@ def _lowpass(y: np.ndarray, cutoff: float | None, Ts: float) -> np.ndarray:
         return y
     b, a = butter(2, cutoff, fs=1.0 / Ts)
     return lfilter(b, a, y - y[0]) + y[0]
+
+
+def delay_output(exp: Experiment, d: int) -> Experiment:
+    """The record with its output measured ``d`` samples late: y_meas[k] = y[k - d] (the first d samples
+    hold y[0], the sensor's reading before the record), as a DAQ that reads the sensor ``d`` cycles after
+    it applied the voltage (docs/identification.md, "A sensor/DAQ delay").  The input is as applied.
+
+    Parameters
+    ----------
+    exp : Experiment
+        A synthetic record.
+    d : int
+        Delay [samples], >= 0.
+    """
+    if d <= 0:
+        return exp
+    y = np.concatenate([np.full(d, exp.measurement[0]), exp.measurement[:-d]])
+    return Experiment(exp.name, exp.kind, exp.time, exp.voltage, y, exp.sample_time, exp.reference, exp.force,
+                      dict(exp.extra), dict(exp.metadata, output_delay_samples=int(d)), exp.path)
 
 
 def _run(model, params: ParameterSet, law: Callable[[int, float], float], N: int, Ts: float,
