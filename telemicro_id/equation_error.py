@@ -27,10 +27,10 @@ from scipy.signal import butter, filtfilt, savgol_filter
 from .experiments import Experiment
 from .layout import SLAVE_FORCE_SCALE, ParameterLayout
 from .parameters import ParameterSet
-from .records import decimate, inputs, smoothing_window
+from .records import decimate, delayed, inputs, smoothing_window
 
 __all__ = ["EE_ALPHAS", "EE_RHOS", "EE_VST_FACTORS", "EECandidate", "equation_error_candidates",
-           "equation_error_start"]
+           "equation_error_start", "delay_scan"]
 
 #: Grid of alpha = sigma0/Fs [1/m] (4 per decade; refined to 16 per decade around the best).
 EE_ALPHAS = np.logspace(1.0, 10.0, 37)
@@ -133,7 +133,7 @@ def _signals(exp: Experiment, offset: bool, fast: bool = False) -> dict | None:
         v = 0.5 * (v + np.concatenate([v[:1], v[:-1]]))
     eq = {n: pre(x) for n, x in (("v", v), ("F2", U[1]), ("q", q), ("qd", qd), ("qdd", qdd))}
     return dict(q=q, qd=qd, qdd=qdd, v=U[0], F2=U[1], dq=np.diff(q, prepend=q[0]), Ts=Ts, offset=offset,
-                eq=eq, pre=pre)
+                eq=eq, pre=pre, win=win)
 
 
 #: A smoothing window shorter than this [s] marks a fast record (a step's millisecond transient).
@@ -443,6 +443,14 @@ def _scan_records(experiments: Sequence[Experiment]) -> list[Experiment]:
     return [decimate(e, -(-len(e) // SCAN_SAMPLES)) for e in experiments]
 
 
+def _unknown(free) -> list[str]:
+    """The linear coefficients of eq. (5) a scan solves for, in its order (B2 and sigma2 as their sum)."""
+    unknown = [n for n in ("K_prime", "M2", "K2", "Fs", "sigma1") if n in free]
+    if "B2" in free or "sigma2" in free:
+        unknown.insert(2, "B2+sigma2")
+    return unknown
+
+
 def equation_error_candidates(layout: ParameterLayout, experiments: Sequence[Experiment],
                               offsets: Sequence[bool], n: int = EE_CANDIDATES) -> list[EECandidate]:
     """Starts for the slave's free parameters from the equation error of eqs. (5)-(6), best first.
@@ -480,9 +488,7 @@ def equation_error_candidates(layout: ParameterLayout, experiments: Sequence[Exp
     sig = [_signals(e, o, fast) for e, o in zip(experiments, offsets)]
     if any(s is None for s in sig):
         return []
-    unknown = [n for n in ("K_prime", "M2", "K2", "Fs", "sigma1") if n in free]
-    if "B2" in free or "sigma2" in free:
-        unknown.insert(2, "B2+sigma2")
+    unknown = _unknown(free)
     vmax = max(float(np.max(np.abs(s["qd"]))) for s in sig)
     if "Fc" in free and "v_st" in free and vmax > 0:
         shapes = [(1.0, ref["v_st"])] + [(rho, f * vmax) for rho in EE_RHOS if rho < 1 for f in EE_VST_FACTORS]
@@ -537,3 +543,106 @@ def equation_error_start(layout: ParameterLayout, experiments: Sequence[Experime
     """
     c = equation_error_candidates(layout, experiments, offsets, n=1)
     return c[0].params if c else None
+
+
+def _delayed_system(s: dict, W: np.ndarray, Wd: np.ndarray, alpha: float, d: int, top: int, unknown, free,
+                    ref, e: int, n_rec: int, offsets: bool):
+    """The least-squares system of eq. (5) for one record with its input ``d`` samples earlier than its
+    output (:func:`telemicro_id.records.delayed`): the output side (q, q', q'', the bristle memory) from
+    sample ``top`` (the longest delay tried) on, the input side (v, F2) from top - d, so that every delay
+    is scored on the same outputs; the columns and right-hand side of :func:`_scan`.  Two smoothing
+    windows at either end are left out: there the Savitzky-Golay fit is one-sided (and the filter of a
+    fast record starts), and its derivatives carry most of the error (measured on rig 3's 0.2 s step:
+    59 % of the equation error in its last 50 samples, window 11; on its 1 Hz loop 46 % in its first
+    window of 193), which moves with the record's last samples, not with the delay."""
+    n, m = len(s["q"]), 2 * s["win"]
+    eq = s["eq"]
+    o, i = slice(top + m, n - m), slice(top + m - d, n - m - d)
+    cut = {"v": eq["v"][i], "F2": eq["F2"][i], "q": eq["q"][o], "qd": eq["qd"][o], "qdd": eq["qdd"][o]}
+    F, b = _fixed_columns({"eq": cut, "q": s["q"][o], "offset": s["offset"]}, unknown, free, ref, e, n_rec,
+                          offsets)
+    w, wd = W[o], Wd[o] / alpha
+    cols = [F] + [-c[:, None] for c, name in ((w, "Fs"), (wd, "sigma1")) if name in free]
+    for c, name in ((w, "Fs"), (wd, "sigma1")):
+        if name not in free:
+            b = b + ref[name] * c
+    return np.hstack(cols), b
+
+
+def delay_scan(layout: ParameterLayout, experiments: Sequence[Experiment], offsets: Sequence[bool],
+               delays: Sequence[int], at: int = 0, factors: Sequence[int] | None = None,
+               weights: np.ndarray | None = None) -> tuple[list[tuple], np.ndarray]:
+    """The equation error of eqs. (5)-(6) with the output ``d`` samples later than the input, for each d.
+
+    The best grid point (alpha, Fc/Fs, v_st) of :func:`equation_error_candidates` on the records shifted
+    by ``at`` samples (:func:`telemicro_id.records.delayed`) and decimated by ``factors`` (as the fit's
+    start reads them) is held, and eq. (5), linear in the rest, solved again at the records' own rate
+    for every delay: the bristle memory and the smoothed q, q', q'' are computed once, a delay only
+    pairs the input of sample k with them at k + d.  The grid point is the one of delay ``at``: measured
+    on rig 3's 0.2 s step delayed by 2 samples, the point of d = 0 put the least equation error at
+    d = 1 (a fast record's curve shape absorbs part of the lag), the point of d = 1 at d = 2.  Each
+    record is weighted by the inverse of its rms equation error at d = 0 (as the scan weights its
+    records), or by ``weights``.  The input of a slow record is taken at mid-sample as on a fast one
+    (:func:`_signals`): measured on rig 3's 1 Hz loop at 10 kHz with its true parameters, the equation
+    error with the input as held was least between d = 0 and d = 1, with it at mid-sample at d = 0.
+
+    Parameters
+    ----------
+    layout : ParameterLayout
+        What is free and the start values of the rest.
+    experiments : sequence of Experiment
+        Slave records at their own sample rate.
+    offsets : sequence of bool
+        Whether each record has an output offset.
+    delays : sequence of int
+        The delays tried [samples], each shorter than every record by more than 5 samples.
+    at : int, optional
+        The delay of the grid scan [samples].
+    factors : sequence of int, optional
+        Decimation of each record for the grid scan (default 1).
+    weights : numpy.ndarray, optional
+        The records' weights (default: from d = 0).
+
+    Returns
+    -------
+    (list of (int, float, list of numpy.ndarray), numpy.ndarray)
+        Per delay: d, the weighted sum of squared equation errors [N^2] over the outputs from sample
+        max(delays) on (the same for every d) and each record's weighted residual (empty when the scan
+        has no candidate: no force-scale parameter held, a record too short); and the weights.
+    """
+    factors = factors or [1] * len(experiments)
+    grid = [decimate(delayed(e, at), f) for e, f in zip(experiments, factors)]
+    cands = equation_error_candidates(layout, grid, offsets, n=1)
+    if not cands:
+        return [], np.ones(len(experiments))
+    c, ref, free = cands[0], layout.reference, set(layout.free)
+    unknown = _unknown(free)
+    fast = _fast(experiments)
+    sig = [_signals(e, o, fast) for e, o in zip(experiments, offsets)]
+    if any(s is None for s in sig):
+        return [], np.ones(len(experiments))
+    if not fast:  # the ZOH input at t_k: the mean of the values held before and after it (as on fast records)
+        for s in sig:
+            s["eq"] = dict(s["eq"], v=0.5 * (s["v"] + np.concatenate([s["v"][:1], s["v"][:-1]])))
+    mem = []
+    for s in sig:
+        W = _bristle_memory(s["dq"], np.array([c.alpha]), _stribeck_ratio(s["qd"], c.rho, c.v_st)[:, None])[:, 0]
+        mem.append((s["pre"](W), s["pre"](np.gradient(W, s["Ts"]))))
+    any_off = any(s["offset"] for s in sig)
+    top = max(int(d) for d in delays)
+
+    def solve(d, weights):
+        systems = [_delayed_system(s, W, Wd, c.alpha, d, top, unknown, free, ref, e, len(sig), any_off)
+                   for e, (s, (W, Wd)) in enumerate(zip(sig, mem))]
+        A = np.vstack([a * w for (a, _), w in zip(systems, weights)])
+        b = np.concatenate([bb * w for (_, bb), w in zip(systems, weights)])
+        _, x = _nnls_gram(A.T @ A, A.T @ b, float(b @ b))
+        r = b - A @ x
+        edges = np.cumsum([len(bb) for _, bb in systems])[:-1]
+        return float(r @ r), np.split(r, edges)
+
+    if weights is None:
+        _, res0 = solve(0, np.ones(len(sig)))
+        weights = 1.0 / np.maximum([math.sqrt(float(np.mean(r * r))) for r in res0], 1e-300)
+        weights /= weights.max()
+    return [(int(d), *solve(int(d), weights)) for d in delays], weights
