@@ -60,6 +60,10 @@ def _cmd_synth(ns) -> int:
             exp = _synth.synth_slave_sine(_params(ns.slave, "slave"), amplitude=ns.amplitude or 10.0,
                                           frequency=ns.frequency, duration=ns.duration,
                                           noise=ns.noise, cutoff=ns.lowpass, **common)
+        if ns.delay:
+            if ns.delay < 0:
+                raise ParameterError(f"--delay {ns.delay}: a delay is >= 0 samples; give 0 for none")
+            exp = _synth.delay_output(exp, ns.delay)
         out = Path(ns.out)
         target = out / f"{exp.name}.csv" if out.suffix == "" else out
         files = [save_experiment(exp, target)]
@@ -265,15 +269,19 @@ def _cmd_fit(ns) -> int:
     if ns.starts > 1 and model != "slave":
         raise ParameterError("--starts spreads LuGre start values: it needs --model slave")
     member = _member_options(ns, model)
-    try:
+    d, delay = _delay_choice(ns, exps, model, init, offset)
+
+    def run(records):
         if member is not None:
-            res = _fit_member(exps, init, member, stream, kw, ns.max_iter)
-        elif ns.starts > 1:
+            return _fit_member(records, init, member, stream, kw, ns.max_iter)
+        if ns.starts > 1:
             from .multistart import multistart_fit
 
-            res, _ = multistart_fit(exps, init, ns.starts, stream=stream, timeout=ns.start_timeout, **kw)
-        else:
-            res = fit(exps, model, init, stream=stream, **kw)
+            return multistart_fit(records, init, ns.starts, stream=stream, timeout=ns.start_timeout, **kw)[0]
+        return fit(records, model, init, stream=stream, **kw)
+
+    try:
+        res, delay = _fit_delayed(run, exps, d, delay)
     except FitError as exc:
         best = exc.result
         print(f"telemicro-id: fit did not converge: {exc}", file=sys.stderr)
@@ -286,14 +294,15 @@ def _cmd_fit(ns) -> int:
                           "parameters": {n: {"value": best.params[n]} for n in best.params.names},
                           "solver": {"status": best.status, "success": False, "iterations": best.iterations,
                                      "seconds": best.seconds, "stages": best.stages},
-                          "notes": best.notes}, failed)
+                          "notes": best.notes, "delay": delay}, failed)
             print(f"best point written to {failed} ({out} left unchanged)", file=sys.stderr)
         return 1
     rep = analyse(res)
     quality = res.extra.get("quality", {})
     if quality.get("poor") and not ns.accept_poor:
         poor = out.with_name(out.stem + ".poor.json")
-        write_report(fit_report(res, rep, [f"{f}[{ns.segment}]" if win else f for f in ns.files]), poor)
+        write_report(dict(fit_report(res, rep, [f"{f}[{ns.segment}]" if win else f for f in ns.files]),
+                          delay=delay), poor)
         for n in res.notes:
             print(f"note: {n}", file=sys.stderr)
         print(f"telemicro-id: poor fit: {quality['reason']}.\nnext: {quality['next']}.\n"
@@ -306,7 +315,7 @@ def _cmd_fit(ns) -> int:
         rescale(res, rep, *rescale_to)
     if model == "master":
         rep["derived"] = master_physical(res.params)
-    report = fit_report(res, rep, [f"{f}[{ns.segment}]" if win else f for f in ns.files])
+    report = dict(fit_report(res, rep, [f"{f}[{ns.segment}]" if win else f for f in ns.files]), delay=delay)
     with outputs:  # both files, or (when a step fails) neither
         write_report(report, outputs.path(out))
         if ns.plot:
@@ -333,6 +342,33 @@ def _cmd_fit(ns) -> int:
               f"{ps['cost_unconstrained']:.6g} unconstrained ({100 * ps['cost_increase_relative']:+.3g} %)")
     print(f"solver: {res.status}, {res.iterations} iterations, {res.seconds:.2f} s; wrote {out}")
     return 0
+
+
+def _delay_choice(ns, exps, model, init, offset) -> tuple[int, dict]:
+    """``--delay``: the delay given, or decided from the records (telemicro_id.delay.decide_delay), and
+    the parameter file's ``"delay"`` entry."""
+    from .delay import check_delay, decide_delay, delay_entry, parse_delay
+
+    d = parse_delay(ns.delay)
+    if d == "auto":
+        d, text, info = decide_delay(exps, model, init, _fixes(ns.fix), _bounds(ns.bound), offset, ns.stribeck,
+                                     _priors(ns.prior))
+        return d, delay_entry(d, exps, "auto", text, info)
+    check_delay(d, exps)
+    return d, delay_entry(d, exps, "given", f"delay: {d} samples ({1e3 * d * exps[0].sample_time:.3g} ms): "
+                                            f"given (--delay {d})", {})
+
+
+def _fit_delayed(run, exps, d: int, delay: dict):
+    """The fit (``run``) of the records shifted by ``d`` samples; a delay ``auto`` found (d > 0) is refined
+    by the output-error fit itself (telemicro_id.delay.refine_delay)."""
+    from .delay import apply_delay, refine_delay
+
+    res = run(apply_delay(d, exps, "--delay"))
+    if delay["decided"] == "auto" and d > 0:
+        res, delay = refine_delay(run, exps, d, res, delay)
+    res.notes.insert(0, delay["detail"])
+    return res, delay
 
 
 def _member_options(ns, model: str):
@@ -398,8 +434,11 @@ def _model_of(exps) -> str:
 def _cmd_validate(ns) -> int:
     from .recipes import validate
 
+    from .delay import apply_delay, file_delay
+
     params = load_parameters(ns.params)
-    exps = _load(ns)
+    d = file_delay(ns.params)
+    exps = apply_delay(d, _load(ns), f"{ns.params}: delay")
     offset = {"auto": "auto", "yes": True, "no": False}[ns.offset]
     rows = validate(params, exps, offset, score=_window(ns.score, "--score"))
     if ns.json:
@@ -531,6 +570,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--sample-time", type=float, default=1e-4, help="Ts [s] (default 1e-4)")
     s.add_argument("--noise", type=float, default=_synth.SLAVE_NOISE, help="slave sensor noise [m rms]")
     s.add_argument("--lowpass", type=float, help="slave sensor low-pass cut-off [Hz] (default none)")
+    s.add_argument("--delay", type=int, default=0, metavar="N",
+                   help="the output measured N samples after the input was applied (a DAQ's delay; default 0)")
     s.add_argument("--seed", type=int, default=0, help="random seed of the sensor noise (default 0)")
     s.add_argument("--out", required=True, help="output file NAME.csv or directory")
     s.set_defaults(func=_cmd_synth)
@@ -617,6 +658,10 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--creep", default="none", metavar="none|M|auto",
                    help="slave: M creep (Maxwell) elements k_cr_j, tau_cr_j (tau from a 0.3 ... 10 s grid); "
                         "auto: 0 ... 2 chosen by a held-back window and BIC")
+    f.add_argument("--delay", default="auto", metavar="auto|N",
+                   help="samples between the applied input and the measured output (a sensor/DAQ delay): the "
+                        "records are shifted by it before the fit and the parameter file carries it; auto "
+                        "(default): decided by an F-test of the equation error over 0 ... 1 ms; 0: none")
     f.add_argument("--out", required=True, help="parameter file to write (NAME.json)")
     f.add_argument("--plot", help="figure of measured vs fitted output, loop and residuals (PNG)")
     f.add_argument("--force", action="store_true", help="replace an existing --out / --plot")

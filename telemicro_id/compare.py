@@ -19,6 +19,7 @@ from typing import Sequence
 import numpy as np
 
 from .experiments import Experiment
+from .delay import apply_delay, file_delay
 from .parameters import ParameterSet, load_parameters
 from .recipes import validate
 from .records import auto_offset
@@ -69,7 +70,8 @@ def compare(files: Sequence[str | Path], experiments: Sequence[Experiment],
     for f in files:
         p = load_parameters(f)
         k = free_count(f)
-        for e, v in zip(experiments, validate(p, experiments, "auto", score=score)):
+        shifted = apply_delay(file_delay(f), experiments, f"{f}: delay")  # the file's sensor delay (telemicro_id.delay)
+        for e, v in zip(shifted, validate(p, shifted, "auto", score=score)):
             n = _scored(e, score)
             if v["nrmse"] is None:  # the simulation diverged: no fit measure, the reason instead
                 rows.append({"model": str(f), "file": v["file"], "nrmse": None, "fit_percent": None, "offset": None,
