@@ -59,10 +59,11 @@ import time
 
 import numpy as np
 
+from telemicro_id.delay import fit_with_delay
 from telemicro_id.estimation import FitError, fit
 from telemicro_id.models import slave_model
 from telemicro_id.parameters import ParameterSet, load_parameters, paper_parameters
-from telemicro_id.records import auto_offset
+from telemicro_id.records import auto_offset, delayed
 from telemicro_id.recipes import validate
 from telemicro_id.starts import _sim_cost
 from telemicro_id.synth import synth_slave_sine, synth_slave_step
@@ -204,10 +205,12 @@ def study_case(truth: ParameterSet, case: str, duration: float, step: float, see
     floor = validate(truth, [val])[0]["nrmse"]
     t0 = time.perf_counter()
     crashed = None
-    try:
-        res = fit(recs, "slave", init or paper_parameters("slave"), fix={"K2": truth["K2"]})
+    start, fix = init or paper_parameters("slave"), {"K2": truth["K2"]}
+    delay = None
+    try:  # the sensor delay decided by the records as telemicro-id fit does (--delay auto)
+        res, delay = fit_with_delay(lambda r: fit(r, "slave", start, fix=fix), recs, "auto", "slave", start, fix=fix)
     except FitError as err:
-        res = err.result
+        res, delay = err.result, getattr(err, "delay", None)
     except Exception as err:  # noqa: BLE001 -- a crash is a result of the study, reported with its case
         res, crashed = None, f"{type(err).__name__}: {err}"
     seconds = time.perf_counter() - t0
@@ -215,8 +218,9 @@ def study_case(truth: ParameterSet, case: str, duration: float, step: float, see
         return {"case": case, "status": crashed, "success": False, "seconds": seconds, "nrmse": math.nan,
                 "floor": floor, "ratio": math.nan, "stribeck": "-", "m2": "-", "held": [], "identifiable": [],
                 "worst_sigma": math.nan, "meets": False, "notes": [], "params": {}}
-    nrmse = val_nrmse(res.params, val)
-    misfit, truth_misfit = record_misfit(res.params, recs), record_misfit(truth, recs)
+    d = delay["samples"] if delay else 0
+    nrmse = val_nrmse(res.params, delayed(val, d))
+    misfit, truth_misfit = record_misfit(res.params, [delayed(r, d) for r in recs]), record_misfit(truth, recs)
     report_error = None
     try:
         errs = identifiable_errors(res, truth)
@@ -233,7 +237,7 @@ def study_case(truth: ParameterSet, case: str, duration: float, step: float, see
             "notes": list(res.notes) + ([report_error] if report_error else []), "decisions": list(res.extra.get("decisions", [])), "report_error": report_error, "params": {n: res.params[n] for n in res.params},
             "poor": bool(res.extra.get("quality", {}).get("poor", False)),
             "undetermined": undetermined, "response_ratio": response_ratio,
-            "misfit": misfit, "truth_misfit": truth_misfit}
+            "misfit": misfit, "truth_misfit": truth_misfit, "delay": d}
 
 
 def describe(truth: ParameterSet, v_factor: float) -> str:
@@ -333,6 +337,9 @@ def main(argv=None) -> int:
     ok = sum(r["meets"] for r in rows)
     print(f"\n{ok} of {len(rows)} cases meet both targets (validation NRMSE <= {NRMSE_RATIO_TARGET}x the floor, "
           f"every identifiable estimate within {SIGMA_TARGET:g} sigma)")
+    late = [r for r in rows if r.get("delay")]  # the records have none: --delay auto should find none
+    print(f"  sensor delay decided (--delay auto; these records have none): 0 samples on {len(rows) - len(late)} of "
+          f"{len(rows)}" + "".join(f"; {r['case']} {r['delay']} samples" for r in late))
     for case in cases:
         sub = [r for r in rows if r["case"] == case]
         if sub:
