@@ -29,11 +29,11 @@ from .parameters import ParameterError, ParameterSet
 from .records import auto_offset, decimate, decimation_factor, delayed
 
 __all__ = ["MAX_DELAY", "parse_delay", "check_delay", "longest_delay", "decide_delay", "delay_entry",
-           "file_delay", "apply_delay"]
+           "file_delay", "apply_delay", "refine_delay", "fit_with_delay"]
 
-#: Longest delay ``auto`` tries [s]: 1 ms, five times the 0.22 ms of a 1 kHz 2nd-order sensor filter,
-#: the filter of a 225 Hz sensor, or a few cycles of a 1-10 kHz DAQ.  Longer lags are no DAQ's: a
-#: sensor that slow is a model of its own, not a delay.
+#: Longest delay ``auto`` allows [s] (and at least one sample, :func:`longest_delay`): 1 ms, five times
+#: the 0.22 ms of a 1 kHz 2nd-order sensor filter, the lag of a 225 Hz one, or a few cycles of a
+#: 1-10 kHz DAQ.  A sensor that slow is a model of its own, not a delay.
 MAX_DELAY = 1e-3
 #: ``auto`` tries at most a tenth of the shortest record (the scan compares every delay on the same
 #: outputs, those after the longest one).
@@ -82,8 +82,16 @@ def check_delay(d: int, experiments: Sequence[Experiment], flag: str = "--delay"
 
 
 def longest_delay(experiments: Sequence[Experiment]) -> int:
-    """The longest delay ``auto`` tries [samples]: :data:`MAX_DELAY` at the records' sample time, at
-    most :data:`RECORD_FRACTION` of the shortest record, at least 1."""
+    """The longest delay ``auto`` allows [samples]: :data:`MAX_DELAY` at the records' sample time, at
+    most :data:`RECORD_FRACTION` of the shortest record, and at least 1: a DAQ that applies at the end of
+    a cycle what it read at its start delays by one sample at any rate (the measured piezo-dbo record's
+    200 Hz: 5 ms).
+
+    Parameters
+    ----------
+    experiments : sequence of Experiment
+        The records.
+    """
     Ts = max(e.sample_time for e in experiments)
     n = min(len(e) for e in experiments)
     return max(1, min(int(math.floor(MAX_DELAY / Ts + 1e-9)), int(RECORD_FRACTION * n)))
@@ -141,10 +149,12 @@ def decide_delay(experiments: Sequence[Experiment], model: str, init: ParameterS
     # the next delay scanned is the best one of the last scan's profile, until it was scanned already
     J = {0: rows[0]}
     best = int(np.argmin([c for _, c, _ in rows]))
-    while best not in J:
+    while best not in J and best <= D:  # a profile least beyond the bound is no delay (below): no rescan
         rows, _ = delay_scan(layout, experiments, offs, tried, at=best, factors=factors, weights=weights)
         J[best] = rows[best]
         best = int(np.argmin([c for _, c, _ in rows]))
+    if best > D:
+        J[best] = rows[best]
     best = min(J, key=lambda k: J[k][1])
     c0, cb = J[0][1], J[best][1]
     n_eff = effective_samples(J[best][2])
@@ -270,3 +280,49 @@ def refine_delay(run, experiments: Sequence[Experiment], d: int, res, entry: Map
     out = dict(entry, samples=int(best), seconds=best * Ts, detail=text,
                misfit={str(k): (misfit(k) if math.isfinite(misfit(k)) else None) for k in sorted(fits)})
     return fits[best], out
+
+
+def fit_with_delay(run, experiments: Sequence[Experiment], delay, model: str, init: ParameterSet, **decide):
+    """A fit (``run``: records -> FitResult) of the records shifted by the delay given or decided.
+
+    ``delay``: "auto" (:func:`decide_delay`, then :func:`refine_delay` when it finds one) or a number of
+    samples.  The decision is the fit's first note.  A :class:`~telemicro_id.shooting.FitError` of the
+    fit is raised with the entry as its ``delay`` attribute.
+
+    Parameters
+    ----------
+    run : callable
+        The fit of a list of records.
+    experiments : sequence of Experiment
+        The records as logged.
+    delay : "auto" or int
+    model : {"master", "slave"}
+    init : ParameterSet
+        The fit's start values.
+    **decide
+        ``fix``, ``bounds``, ``offset``, ``stribeck``, ``priors`` as given to the fit.
+
+    Returns
+    -------
+    (FitResult, dict)
+        The fit and its :func:`delay_entry`.
+    """
+    from .shooting import FitError
+
+    delay = parse_delay(delay)
+    if delay == "auto":
+        d, text, info = decide_delay(experiments, model, init, **decide)
+        entry = delay_entry(d, experiments, "auto", text, info)
+    else:
+        d = delay
+        entry = delay_entry(d, experiments, "given", f"delay: {d} samples ({1e3 * d * experiments[0].sample_time:.3g}"
+                            f" ms): given (--delay {d})", {})
+    try:
+        res = run(apply_delay(d, experiments, "--delay"))
+        if entry["decided"] == "auto" and d > 0:
+            res, entry = refine_delay(run, experiments, d, res, entry)
+    except FitError as err:
+        err.delay = entry
+        raise
+    res.notes.insert(0, entry["detail"])
+    return res, entry

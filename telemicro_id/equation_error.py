@@ -641,6 +641,8 @@ def delay_scan(layout: ParameterLayout, experiments: Sequence[Experiment], offse
         edges = np.cumsum([len(bb) for _, bb in systems])[:-1]
         return float(r @ r), np.split(r, edges)
 
+    if weights is None and len(sig) == 1:
+        weights = np.ones(1)
     if weights is None:
         _, res0 = solve(0, np.ones(len(sig)))
         weights = 1.0 / np.maximum([math.sqrt(float(np.mean(r * r))) for r in res0], 1e-300)
