@@ -111,7 +111,7 @@ def test_bad_delay_field_in_a_parameter_file(tmp_path, truth):
         file_delay(f)
 
 
-def test_fit_with_delay_given_is_the_first_note(step):
+def test_fit_with_delay_given_is_a_note(step):
     class Res:
         notes: list = []
 
@@ -119,4 +119,4 @@ def test_fit_with_delay_given_is_the_first_note(step):
     res, entry = fit_with_delay(lambda recs: seen.append(len(recs[0])) or Res(), [step], 2, "slave",
                                 paper_parameters("slave"))
     assert seen == [len(step) - 2] and entry["samples"] == 2 and entry["decided"] == "given"
-    assert res.notes[0].startswith("delay: 2 samples (0.2 ms): given")
+    assert res.notes[-1].startswith("delay: 2 samples (0.2 ms): given")
