@@ -235,6 +235,7 @@ def _figure_format(path: str) -> None:
 
 
 def _cmd_fit(ns) -> int:
+    from .delay import check_delay, fit_with_delay, parse_delay
     from .estimation import FitError, fit
     from .identifiability import analyse
     from .parameters import master_physical
@@ -269,7 +270,9 @@ def _cmd_fit(ns) -> int:
     if ns.starts > 1 and model != "slave":
         raise ParameterError("--starts spreads LuGre start values: it needs --model slave")
     member = _member_options(ns, model)
-    d, delay = _delay_choice(ns, exps, model, init, offset)
+    d = parse_delay(ns.delay)
+    if d != "auto":
+        check_delay(d, exps)  # before any work
 
     def run(records):
         if member is not None:
@@ -281,9 +284,10 @@ def _cmd_fit(ns) -> int:
         return fit(records, model, init, stream=stream, **kw)
 
     try:
-        res, delay = _fit_delayed(run, exps, d, delay)
+        res, delay = fit_with_delay(run, exps, d, model, init, fix=kw["fix"], bounds=kw["bounds"], offset=offset,
+                                    stribeck=ns.stribeck, priors=kw["priors"])
     except FitError as exc:
-        best = exc.result
+        best, delay = exc.result, getattr(exc, "delay", None)
         print(f"telemicro-id: fit did not converge: {exc}", file=sys.stderr)
         if best is not None:
             print("best point found:", file=sys.stderr)
@@ -342,33 +346,6 @@ def _cmd_fit(ns) -> int:
               f"{ps['cost_unconstrained']:.6g} unconstrained ({100 * ps['cost_increase_relative']:+.3g} %)")
     print(f"solver: {res.status}, {res.iterations} iterations, {res.seconds:.2f} s; wrote {out}")
     return 0
-
-
-def _delay_choice(ns, exps, model, init, offset) -> tuple[int, dict]:
-    """``--delay``: the delay given, or decided from the records (telemicro_id.delay.decide_delay), and
-    the parameter file's ``"delay"`` entry."""
-    from .delay import check_delay, decide_delay, delay_entry, parse_delay
-
-    d = parse_delay(ns.delay)
-    if d == "auto":
-        d, text, info = decide_delay(exps, model, init, _fixes(ns.fix), _bounds(ns.bound), offset, ns.stribeck,
-                                     _priors(ns.prior))
-        return d, delay_entry(d, exps, "auto", text, info)
-    check_delay(d, exps)
-    return d, delay_entry(d, exps, "given", f"delay: {d} samples ({1e3 * d * exps[0].sample_time:.3g} ms): "
-                                            f"given (--delay {d})", {})
-
-
-def _fit_delayed(run, exps, d: int, delay: dict):
-    """The fit (``run``) of the records shifted by ``d`` samples; a delay ``auto`` found (d > 0) is refined
-    by the output-error fit itself (telemicro_id.delay.refine_delay)."""
-    from .delay import apply_delay, refine_delay
-
-    res = run(apply_delay(d, exps, "--delay"))
-    if delay["decided"] == "auto" and d > 0:
-        res, delay = refine_delay(run, exps, d, res, delay)
-    res.notes.insert(0, delay["detail"])
-    return res, delay
 
 
 def _member_options(ns, model: str):
