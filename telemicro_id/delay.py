@@ -162,10 +162,12 @@ def decide_delay(experiments: Sequence[Experiment], model: str, init: ParameterS
     d = best if sig and best <= D else 0
     where = (f" = {1e3 * best * Ts:.3g} ms, beyond the bound: the error falls with the lag, as a damping "
              "change does on a slow record (not a delay)") if best > D else ""
-    text = (f"delay: {d} samples ({1e3 * d * Ts:.3g} ms): F = {F:.3g} against "
-            + (f"{thr:.3g}" if best else "-") + f" at level {F_TEST_LEVEL:g} (equation error of eq. (5) "
-            f"{c0:.4g} at 0 samples, {cb:.4g} at {best}{where}; {n_eff:.0f} effective samples; "
-            f"0 ... {D} samples = {1e3 * D * Ts:.3g} ms allowed, {D + 1} tried)")
+    scanned = f"0 ... {D + 1} samples scanned, 0 ... {D} = {1e3 * D * Ts:.3g} ms allowed"
+    text = (f"delay: 0 samples: the equation error of eq. (5) is least without one ({c0:.4g}; {n_eff:.0f} "
+            f"effective samples; {scanned})" if not best else
+            f"delay: {d} samples ({1e3 * d * Ts:.3g} ms): F = {F:.3g} against {thr:.3g} at level {F_TEST_LEVEL:g} "
+            f"(equation error of eq. (5) {c0:.4g} at 0 samples, {cb:.4g} at {best}{where}; {n_eff:.0f} "
+            f"effective samples; {scanned})")
     info = {"F": F, "threshold": thr, "level": F_TEST_LEVEL, "n_eff": n_eff, "tried": D,
             "equation_error": {str(k): float(v[1]) for k, v in sorted(J.items())}}
     return d, text, info
