@@ -69,6 +69,22 @@ STAT_TOL = 1e-2
 #: 3 rounds alternating): 4 -> 3 iterations, 1.67 -> 1.47 s CPU for the stage; the answer moved in the
 #: 7th digit (M2 0.30285635 -> 0.30285627), far inside its 1 % interval.
 WARM_MU_INIT = 1e-4
+#: A converged answer's defects are below this (scaled states: of each state's range).  Not looser: for a
+#: position defect d to move the cost by less than the statistical stop, d <~ 0.1 / (sqrt(N) D0 / sigma), 5e-9
+#: on the light rig's 300 000 samples (D0 / sigma = 36 000; docs/identification.md, speed18).
+DEFECT_TOL = 1e-8
+#: IPOPT's acceptable level (the statistical stop, ``_OutputErrorNLP.solve``) is taken with the defects below
+#: this instead; the answer's trajectory is then closed by simulating each record from its initial state at
+#: the answer's parameters (:meth:`_OutputErrorNLP.closed`), which leaves every defect at rounding level (the
+#: DEFECT_TOL above is checked on it), and kept when that moved the cost by less than the statistical stop
+#: itself, 2 N |delta cost| < STAT_TOL -- the defects matter only through the cost, and this measures their
+#: effect instead of bounding it.  Otherwise IPOPT goes on from the iterate with the defects held to
+#: DEFECT_TOL.  Measured on the light rig's 30 s loop, its full-rate stage (300 000 samples): iteration 3
+#: has the final cost and defects of 1.9e-8, IPOPT's 4th iteration only closed them (a factorisation,
+#: 2.5-5 s CPU of a 14-17 s stage); closed by simulation instead, 2 N delta cost = -2.1e-7, M2 moved by
+#: 7.5e-7 relative (its 95 % interval: ~1 %).  1e-6: the defect level taken as closed elsewhere
+#: (STALL_DEFECT, ``multistart``'s usable answer).
+ACCEPT_DEFECT = 1e-6
 # Such a warm stage with the Gauss-Newton Hessian also starts its constraint multipliers at zero
 # (IPOPT's ``constr_mult_init_max`` 0) instead of IPOPT's least-squares estimate: that Hessian does not
 # depend on the multipliers, so the primal step of the KKT system [W J'; J 0] does not either (its
@@ -439,6 +455,7 @@ class _OutputErrorNLP:
         self.hess_l = ca.Function("nlp_hess_l", [w, p, lam_f, lam_g], [Hmat],
                                   ["x", "p", "lam_f", "lam_g"], ["hess"])
         self.nlp = {"x": w, "f": f, "g": g}
+        self.extra = extra_constraints
         self.n_dyn = gbase
         self.n_samples = int(Ntot)
         self.hessian = hessian
@@ -500,7 +517,7 @@ class _OutputErrorNLP:
             "iteration_callback": cb,
             "ipopt": {"print_level": 0, "sb": "yes", "tol": tol, "max_iter": max_iter,
                       **({"acceptable_tol": 1e-6, "acceptable_iter": 5} if stat_tol is None else
-                         {"acceptable_tol": 1e-3, "acceptable_iter": 1, "acceptable_constr_viol_tol": 1e-8,
+                         {"acceptable_tol": 1e-3, "acceptable_iter": 1, "acceptable_constr_viol_tol": ACCEPT_DEFECT,
                           "acceptable_obj_change_tol": stat_tol / (2.0 * self.n_samples)}),
                       **({"mu_init": WARM_MU_INIT} if warm else {}),
                       **({"constr_mult_init_max": 0.0} if warm and self.hessian != "exact" else {}),
@@ -530,9 +547,25 @@ class _OutputErrorNLP:
         t0 = time.perf_counter()
         with _single_threaded_blas():
             sol = solver(x0=w0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
-        dt = time.perf_counter() - t0
         st = solver.stats()
-        wv = np.asarray(sol["x"]).ravel()
+        wv, fv = np.asarray(sol["x"]).ravel(), float(sol["f"])
+        if (st["return_status"] == "Solved_To_Acceptable_Level" and stat_tol is not None and not cb.diverged
+                and cb.last_defect > DEFECT_TOL):
+            closed = self.closed(wv, fv, stat_tol, lbg[self.n_dyn:], ubg[self.n_dyn:])
+            if closed is not None:
+                wv, cb.last_defect = closed
+                fv = float(self.f_fun(wv))
+            else:  # the defects moved the cost: IPOPT goes on from the iterate, defects held to DEFECT_TOL
+                opts["ipopt"].update(acceptable_constr_viol_tol=DEFECT_TOL, mu_init=WARM_MU_INIT,
+                                     max_iter=max(max_iter - int(st["iter_count"]), 1))
+                iters = int(st["iter_count"])
+                solver = ca.nlpsol("oe", "ipopt", self.nlp, opts)
+                with _single_threaded_blas():
+                    sol = solver(x0=wv, lam_g0=sol["lam_g"], lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+                st = dict(solver.stats())
+                st["iter_count"] = iters + int(st["iter_count"])
+                wv, fv = np.asarray(sol["x"]).ravel(), float(sol["f"])
+        dt = time.perf_counter() - t0
         s, states, offs, biases = self.unpack(wv)
         raw = ("Diverging_Iterates_Stopped" if cb.diverged else "Stopped_At_Bound" if cb.at_bound
                else "Stopped_Stalled" if cb.stalled else st["return_status"])
@@ -540,8 +573,37 @@ class _OutputErrorNLP:
         # (IPOPT's own string is kept in ``ipopt_status``)
         status = "Solve_Succeeded" if raw == "Solved_To_Acceptable_Level" and stat_tol is not None else raw
         ok = status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-        return _Solution(s, states, offs, float(sol["f"]), status, ok, int(st["iter_count"]), dt, raw,
+        return _Solution(s, states, offs, fv, status, ok, int(st["iter_count"]), dt, raw,
                          cb.last_defect, biases)
+
+    def closed(self, wv: np.ndarray, f: float, stat_tol: float, lbe: np.ndarray,
+               ube: np.ndarray) -> tuple[np.ndarray, float] | None:
+        """``(w, max|defect|)``: the iterate ``wv`` (cost ``f``) with every record's states replaced by the
+        simulation from its initial state at the iterate's parameters (the kernels' own step, eqs. (5)-(6)
+        discretised as in the NLP), or None when that moves the cost by the statistical stop or more
+        (2 N |delta cost| >= ``stat_tol``), or leaves a defect or the extra constraints (bounds ``lbe``,
+        ``ube``: the passivity (10)) violated by more than DEFECT_TOL (see ACCEPT_DEFECT)."""
+        lay, nx = self.layout, self.nx
+        s = wv[:lay.nf]
+        params, theta = lay.values(s), ca.DM(lay.theta_ref + lay.T @ s)
+        worst = 0.0
+        if self.extra is not None:
+            ce = np.asarray(self.extra(s)).ravel()
+            worst = float(np.max(np.maximum(lbe - ce, ce - ube), initial=0.0))
+        w = wv.copy()
+        for e, r in enumerate(self.records):
+            b = self.base[e]
+            x0 = wv[b:b + nx] * r.D
+            X = r.kernels.model.simulate(params, r.U.T, x0=x0, Ts=r.Ts).T / r.D[:, None]
+            if not np.all(np.isfinite(X)):
+                return None
+            if r.N > 1:
+                G = np.asarray(r.kernels.mapped("G", r.N - 1)(X[:, :-1], r.U[:, :-1], theta, ca.DM(r.D)))
+                worst = max(worst, float(np.max(np.abs(X[:, 1:] - G))))
+            w[b:b + nx * r.N] = X.ravel(order="F")
+        if worst > DEFECT_TOL or not 2.0 * self.n_samples * abs(float(self.f_fun(w)) - f) < stat_tol:
+            return None
+        return w, worst
 
 
 # ----------------------------------------------------------------------------------------
