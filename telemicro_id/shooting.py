@@ -494,7 +494,9 @@ class _OutputErrorNLP:
         tied to the statistics -- the last step changed the cost by less than
         ``stat_tol / (2 N)`` (N samples), i.e. its length in parameter standard deviations
         (Mahalanobis, Gauss-Newton covariance) is below sqrt(stat_tol), with the defects
-        below 1e-8 of the state ranges and IPOPT's overall error below 1e-3."""
+        below DEFECT_TOL (1e-8 of the state ranges) and IPOPT's overall error below 1e-3.  IPOPT
+        takes that level with the defects below ACCEPT_DEFECT; such an answer's trajectory is then
+        closed by simulation (:meth:`closed`), or IPOPT goes on with the defects held to DEFECT_TOL."""
         lay = self.layout
         lbx = np.full(self.nw, -np.inf)
         ubx = np.full(self.nw, np.inf)
