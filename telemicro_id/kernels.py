@@ -27,6 +27,7 @@ from functools import lru_cache
 from pathlib import Path
 
 import casadi as ca
+import numpy as np
 
 from telemicro_contract.parameters import SlaveStructure
 
@@ -93,6 +94,32 @@ class StepKernels:
             f = getattr(self, which)
             self._maps[key] = f.map(f"m{which}", "serial", int(n), [2, 3], []) if shared else f.map(int(n))
         return self._maps[key]
+
+    def simulate(self, x0, U, theta, d) -> np.ndarray:
+        """Scaled states ``xs_0 .. xs_{N-1}`` (nx x N) stepped by ``G`` itself from ``x0``: ``xs[k+1] =
+        G(xs[k], U[:, k], theta, d)``, the NLP's constraint, so its defects vanish on them (the same compiled
+        step, the same inputs).  ``U`` is nu x N (its last column unused).  In pieces of
+        :data:`telemicro_id.models.SIM_CHUNK` steps, one mapaccum built per kernel (as
+        :meth:`telemicro_id.models.Model.simulate`: building one over a whole record costs ~3.5 us per step).
+        Measured on 300 000 samples of the slave at load 16: 0.43 s CPU, against 0.53 s for the model's
+        simulation and 0.60 s more for the defects' check that simulation needed."""
+        from .models import SIM_CHUNK
+
+        key = ("acc", SIM_CHUNK)
+        if key not in self._maps:
+            self._maps[key] = self.G.mapaccum("acc", SIM_CHUNK, [0], [0])
+        acc = self._maps[key]
+        U = np.asarray(U, float)
+        N = U.shape[1]
+        X = np.empty((self.nx, N))
+        X[:, 0] = np.asarray(x0, float).ravel()
+        TH = np.tile(np.asarray(theta, float).reshape(-1, 1), SIM_CHUNK)
+        D = np.tile(np.asarray(d, float).reshape(-1, 1), SIM_CHUNK)
+        for k0 in range(0, N - 1, SIM_CHUNK):  # the last piece padded with its last input
+            n = min(SIM_CHUNK, N - 1 - k0)
+            Uk = U[:, k0:k0 + n] if n == SIM_CHUNK else np.pad(U[:, k0:k0 + n], ((0, 0), (0, SIM_CHUNK - n)), mode="edge")
+            X[:, k0 + 1:k0 + 1 + n] = np.asarray(acc(X[:, k0], Uk, TH, D))[:, :n]
+        return X
 
     @property
     def nx(self) -> int:

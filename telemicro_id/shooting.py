@@ -75,8 +75,8 @@ WARM_MU_INIT = 1e-4
 DEFECT_TOL = 1e-8
 #: IPOPT's acceptable level (the statistical stop, ``_OutputErrorNLP.solve``) is taken with the defects below
 #: this instead; the answer's trajectory is then closed by simulating each record from its initial state at
-#: the answer's parameters (:meth:`_OutputErrorNLP.closed`), which leaves every defect at rounding level (the
-#: DEFECT_TOL above is checked on it), and kept when that moved the cost by less than the statistical stop
+#: the answer's parameters with the NLP's own step (:meth:`_OutputErrorNLP.closed`), on which every defect
+#: vanishes, and kept when that moved the cost by less than the statistical stop
 #: itself, 2 N |delta cost| < STAT_TOL -- the defects matter only through the cost, and this measures their
 #: effect instead of bounding it.  Otherwise IPOPT goes on from the iterate with the defects held to
 #: DEFECT_TOL.  Measured on the light rig's 30 s loop, its full-rate stage (300 000 samples): iteration 3
@@ -581,13 +581,14 @@ class _OutputErrorNLP:
     def closed(self, wv: np.ndarray, f: float, stat_tol: float, lbe: np.ndarray,
                ube: np.ndarray) -> tuple[np.ndarray, float] | None:
         """``(w, max|defect|)``: the iterate ``wv`` (cost ``f``) with every record's states replaced by the
-        simulation from its initial state at the iterate's parameters (the kernels' own step, eqs. (5)-(6)
-        discretised as in the NLP), or None when that moves the cost by the statistical stop or more
-        (2 N |delta cost| >= ``stat_tol``), or leaves a defect or the extra constraints (bounds ``lbe``,
-        ``ube``: the passivity (10)) violated by more than DEFECT_TOL (see ACCEPT_DEFECT)."""
+        simulation from its initial state at the iterate's parameters by the NLP's own step
+        (:meth:`telemicro_id.kernels.StepKernels.simulate`: every defect vanishes), or None when that moves
+        the cost by the statistical stop or more (2 N |delta cost| >= ``stat_tol``), or leaves the extra
+        constraints (bounds ``lbe``, ``ube``: the passivity (10)) violated by more than DEFECT_TOL (see
+        ACCEPT_DEFECT)."""
         lay, nx = self.layout, self.nx
         s = wv[:lay.nf]
-        params, theta = lay.values(s), ca.DM(lay.theta_ref + lay.T @ s)
+        theta = np.asarray(ca.DM(lay.theta_ref) + ca.mtimes(ca.DM(lay.T), ca.DM(s))).ravel()  # as the NLP's
         worst = 0.0
         if self.extra is not None:
             ce = np.asarray(self.extra(s)).ravel()
@@ -595,13 +596,9 @@ class _OutputErrorNLP:
         w = wv.copy()
         for e, r in enumerate(self.records):
             b = self.base[e]
-            x0 = wv[b:b + nx] * r.D
-            X = r.kernels.model.simulate(params, r.U.T, x0=x0, Ts=r.Ts).T / r.D[:, None]
+            X = r.kernels.simulate(wv[b:b + nx], r.U, theta, r.D)
             if not np.all(np.isfinite(X)):
                 return None
-            if r.N > 1:
-                G = np.asarray(r.kernels.mapped("G", r.N - 1)(X[:, :-1], r.U[:, :-1], theta, ca.DM(r.D)))
-                worst = max(worst, float(np.max(np.abs(X[:, 1:] - G))))
             w[b:b + nx * r.N] = X.ravel(order="F")
         if worst > DEFECT_TOL or not 2.0 * self.n_samples * abs(float(self.f_fun(w)) - f) < stat_tol:
             return None

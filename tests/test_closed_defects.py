@@ -47,11 +47,20 @@ def _same_answer(res, ref, n):
         assert abs(res.layout.column_value(res.params, j) - c["value"]) < np.sqrt(shooting.STAT_TOL) * c["std"], c["name"]
 
 
-def test_closed_by_simulation_saves_the_iteration_that_only_closed_the_defects(loop, strict):
+def test_closed_by_simulation_saves_the_iteration_that_only_closed_the_defects(loop, strict, monkeypatch):
     ref, ref_stage = strict
+    closed, seen = shooting._OutputErrorNLP.closed, []
+
+    def spy(nlp, wv, *a):
+        out = closed(nlp, wv, *a)
+        if out is not None:  # the NLP's own constraints at the closed point: the defects vanish
+            seen.append(float(np.max(np.abs(np.asarray(nlp.jac_g(out[0], [])[0])[:nlp.n_dyn]))))
+        return out
+
+    monkeypatch.setattr(shooting._OutputErrorNLP, "closed", spy)
     res, stage = _fit(loop)
     assert stage["iterations"] < ref_stage["iterations"]
-    assert res.extra["max_defect"] <= 1e-14   # a simulation: every defect at rounding level
+    assert seen and max(seen) <= 1e-14
     _same_answer(res, ref, stage["samples"])
 
 
