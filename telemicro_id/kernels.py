@@ -102,7 +102,19 @@ class StepKernels:
         :data:`telemicro_id.models.SIM_CHUNK` steps, one mapaccum built per kernel (as
         :meth:`telemicro_id.models.Model.simulate`: building one over a whole record costs ~3.5 us per step).
         Measured on 300 000 samples of the slave at load 16: 0.43 s CPU, against 0.53 s for the model's
-        simulation and 0.60 s more for the defects' check that simulation needed."""
+        simulation and 0.60 s more for the defects' check that simulation needed.
+
+        Parameters
+        ----------
+        x0 : array_like
+            Initial scaled state (nx).
+        U : numpy.ndarray
+            Inputs, nu x N.
+        theta : array_like
+            Log-parameters (n_theta), as the NLP's.
+        d : array_like
+            State scales (nx): the physical state is ``d * xs``.
+        """
         from .models import SIM_CHUNK
 
         key = ("acc", SIM_CHUNK)
