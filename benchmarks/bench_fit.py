@@ -69,6 +69,7 @@ from scipy.optimize import least_squares
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_convergence import records, stribeck_truth, val_nrmse, validation_record  # noqa: E402
 
+from telemicro_id.delay import fit_with_delay  # noqa: E402
 from telemicro_id.equation_error import equation_error_start  # noqa: E402
 from telemicro_id.estimation import FitError, default_layout, fit  # noqa: E402
 from telemicro_id.models import slave_model  # noqa: E402
@@ -234,10 +235,12 @@ def baseline_start(truth: ParameterSet, recs, which: str = "paper") -> Parameter
 
 def ours(recs, truth) -> tuple:
     """``(result, wall seconds)``; the CPU seconds of this process in ``result.extra["cpu_s"]`` (on a
-    shared machine the wall time depends on the others' load, the CPU time much less)."""
+    shared machine the wall time depends on the others' load, the CPU time much less).  As ``telemicro-id
+    fit`` runs it: the delay decided first (``--delay auto``, :func:`telemicro_id.delay.fit_with_delay`)."""
     t0, c0 = time.perf_counter(), time.process_time()
+    start, fix = paper_parameters("slave"), {"K2": truth["K2"]}
     try:
-        res = fit(recs, "slave", paper_parameters("slave"), fix={"K2": truth["K2"]})
+        res, _ = fit_with_delay(lambda r: fit(r, "slave", start, fix=fix), recs, "auto", "slave", start, fix=fix)
     except FitError as err:
         res = err.result
     res.extra["cpu_s"] = time.process_time() - c0
