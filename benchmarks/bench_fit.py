@@ -233,14 +233,16 @@ def baseline_start(truth: ParameterSet, recs, which: str = "paper") -> Parameter
     return p
 
 
-def ours(recs, truth) -> tuple:
+def ours(recs, truth, delay: bool = True) -> tuple:
     """``(result, wall seconds)``; the CPU seconds of this process in ``result.extra["cpu_s"]`` (on a
     shared machine the wall time depends on the others' load, the CPU time much less).  As ``telemicro-id
-    fit`` runs it: the delay decided first (``--delay auto``, :func:`telemicro_id.delay.fit_with_delay`)."""
+    fit`` runs it: the delay decided first (``--delay auto``, :func:`telemicro_id.delay.fit_with_delay`), or
+    without ``delay`` the fit alone."""
     t0, c0 = time.perf_counter(), time.process_time()
     start, fix = paper_parameters("slave"), {"K2": truth["K2"]}
     try:
-        res, _ = fit_with_delay(lambda r: fit(r, "slave", start, fix=fix), recs, "auto", "slave", start, fix=fix)
+        res = (fit_with_delay(lambda r: fit(r, "slave", start, fix=fix), recs, "auto", "slave", start, fix=fix)[0]
+               if delay else fit(recs, "slave", start, fix=fix))
     except FitError as err:
         res = err.result
     res.extra["cpu_s"] = time.process_time() - c0
@@ -305,16 +307,18 @@ def lengths(n_rounds: int, short_repeats: int = 3) -> dict:
     30, ...; the 10 s fit once, after the first round), so that the load's drift hits both lengths alike
     and one noisy fit cannot decide the target (:func:`length_ratio`).  A round's 2 s time is the median
     of its 2 s fits: at load 6-9 one 2 s fit took 1.6-3.3 s CPU, and that denominator alone moved a
-    round's ratio from 12x to 19x."""
+    round's ratio from 12x to 19x.  The fit alone, without the delay decision ``telemicro-id fit`` runs first:
+    that decision costs about the same at 2 s and 30 s (its scan is bounded in samples), so it would lower
+    the ratio without the fit getting any more linear (measured: 15.2x CPU alone, 12.7x with it)."""
     print(f"\nfit time vs record length (light rig, 1 Hz loop, 10 kHz, warm; {n_rounds} rounds of {short_repeats} "
-          "2 s fits (median) and one 30 s fit, interleaved; the 10 s once):")
+          "2 s fits (median) and one 30 s fit, interleaved; the 10 s once; the fit alone, no delay decision):")
     recs = {d: records(LIGHT, "loop", d, 0.2, seed=800) for d in (2.0, 10.0, 30.0)}
-    ours(recs[2.0], LIGHT)
+    ours(recs[2.0], LIGHT, delay=False)
     runs, rounds = [], []
     for k in range(max(n_rounds, 1)):
         rnd = {"2": [], "30": [], "10": []}
         for dur in (2.0,) * max(short_repeats, 1) + (30.0,) + ((10.0,) if k == 0 else ()):
-            res, t = ours(recs[dur], LIGHT)
+            res, t = ours(recs[dur], LIGHT, delay=False)
             runs.append({"round": k, "duration": dur, "seconds": t, "cpu_s": res.extra["cpu_s"],
                          "iterations": res.iterations, "status": res.status})
             rnd[f"{dur:g}"].append((t, res.extra["cpu_s"]))
