@@ -115,22 +115,17 @@ class StepKernels:
         d : array_like
             State scales (nx): the physical state is ``d * xs``.
         """
-        from .models import SIM_CHUNK
+        from .models import SIM_CHUNK, accumulate_in_chunks
 
         key = ("acc", SIM_CHUNK)
         if key not in self._maps:
             self._maps[key] = self.G.mapaccum("acc", SIM_CHUNK, [0], [0])
-        acc = self._maps[key]
         U = np.asarray(U, float)
-        N = U.shape[1]
-        X = np.empty((self.nx, N))
+        X = np.empty((self.nx, U.shape[1]))
         X[:, 0] = np.asarray(x0, float).ravel()
-        TH = np.tile(np.asarray(theta, float).reshape(-1, 1), SIM_CHUNK)
+        TH = np.tile(np.asarray(theta, float).reshape(-1, 1), SIM_CHUNK)  # mapped per step: one column each
         D = np.tile(np.asarray(d, float).reshape(-1, 1), SIM_CHUNK)
-        for k0 in range(0, N - 1, SIM_CHUNK):  # the last piece padded with its last input
-            n = min(SIM_CHUNK, N - 1 - k0)
-            Uk = U[:, k0:k0 + n] if n == SIM_CHUNK else np.pad(U[:, k0:k0 + n], ((0, 0), (0, SIM_CHUNK - n)), mode="edge")
-            X[:, k0 + 1:k0 + 1 + n] = np.asarray(acc(X[:, k0], Uk, TH, D))[:, :n]
+        X[:, 1:] = accumulate_in_chunks(self._maps[key], X[:, 0], U[:, :-1], TH, D)
         return X
 
     @property

@@ -328,6 +328,22 @@ METHODS = {m.name: m for m in (RODAS3, ROS2)}
 SIM_CHUNK = 2048
 
 
+def accumulate_in_chunks(acc: ca.Function, x0, U: np.ndarray, *args) -> np.ndarray:
+    """The states after each step of ``U`` (nu x M, one column a step): ``acc``, a mapaccum of
+    :data:`SIM_CHUNK` steps ``(x, U_piece, *args) -> x_1 ... x_SIM_CHUNK``, run from ``x0`` in pieces, the
+    last one padded with its last input (one length built once); nx x M.  ``args`` are passed to every
+    piece as they are (a mapaccum that maps them per step takes them SIM_CHUNK columns wide)."""
+    M = U.shape[1]
+    out = np.empty((np.size(x0), M))
+    x = np.asarray(x0, float).ravel()
+    for k0 in range(0, M, SIM_CHUNK):
+        n = min(SIM_CHUNK, M - k0)
+        Uk = U[:, k0:k0 + n] if n == SIM_CHUNK else np.pad(U[:, k0:k0 + n], ((0, 0), (0, SIM_CHUNK - n)), mode="edge")
+        out[:, k0:k0 + n] = np.asarray(acc(x, Uk, *args))[:, :n]
+        x = out[:, k0 + n - 1]
+    return out
+
+
 def rosenbrock_step(rhs: ca.Function, h: float, n_sub: int = 1,
                     method: RosenbrockMethod = RODAS3) -> ca.Function:
     """``n_sub`` Rosenbrock sub-steps of total length ``h`` for x' = rhs(x, u, p), u held (ZOH).
@@ -485,14 +501,12 @@ class Model:
             from .kernels import compiled_chunk
 
             whole = compiled_chunk(self, Ts, n_sub)
+        if whole is not None:  # one compiled length
+            X[1:] = accumulate_in_chunks(whole, x0, U, p).T
+            return X
         for k0 in range(0, N - 1, SIM_CHUNK):  # fixed-length pieces: one build, reused
             n = min(SIM_CHUNK, N - 1 - k0)
-            if whole is not None:  # one compiled length: the last piece padded with its last input
-                Uk = U[:, k0:k0 + n] if n == SIM_CHUNK else np.pad(U[:, k0:k0 + n], ((0, 0), (0, SIM_CHUNK - n)),
-                                                                   mode="edge")
-                X[k0 + 1:k0 + 1 + n] = np.asarray(whole(X[k0], Uk, p)).T[:n]
-            else:
-                X[k0 + 1:k0 + 1 + n] = np.asarray(self._chunk(n, Ts, n_sub)(X[k0], U[:, k0:k0 + n], p)).T
+            X[k0 + 1:k0 + 1 + n] = np.asarray(self._chunk(n, Ts, n_sub)(X[k0], U[:, k0:k0 + n], p)).T
         return X
 
     def _chunk(self, n: int, Ts: float, n_sub: int) -> ca.Function:
