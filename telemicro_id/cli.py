@@ -409,9 +409,8 @@ def _model_of(exps) -> str:
 
 
 def _cmd_validate(ns) -> int:
-    from .recipes import validate
-
     from .delay import apply_delay, file_delay
+    from .recipes import validate
 
     params = load_parameters(ns.params)
     d = file_delay(ns.params)

@@ -18,8 +18,8 @@ from typing import Sequence
 
 import numpy as np
 
-from .experiments import Experiment
 from .delay import apply_delay, file_delay
+from .experiments import Experiment
 from .parameters import ParameterSet, load_parameters
 from .recipes import validate
 from .records import auto_offset

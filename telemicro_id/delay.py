@@ -288,8 +288,8 @@ def fit_with_delay(run, experiments: Sequence[Experiment], delay, model: str, in
     """A fit (``run``: records -> FitResult) of the records shifted by the delay given or decided.
 
     ``delay``: "auto" (:func:`decide_delay`, then :func:`refine_delay` when it finds one) or a number of
-    samples.  The decision is the fit's last note (the first ones stay the fit's own account of its path).  A :class:`~telemicro_id.shooting.FitError` of the
-    fit is raised with the entry as its ``delay`` attribute.
+    samples.  The decision is the fit's last note (the first ones stay the fit's own account of its path).
+    A :class:`~telemicro_id.shooting.FitError` of the fit is raised with the entry as its ``delay`` attribute.
 
     Parameters
     ----------

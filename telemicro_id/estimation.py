@@ -531,8 +531,9 @@ def _joint_from_single(experiments: Sequence[Experiment], init: ParameterSet, kw
         warm.notes.insert(0, head + f"; the joint fit started from its answer too and ends better on all records "
                           f"(simulated from rest: misfit {c_warm:.4g} against {c_single:.4g})")
         return warm
-    why = (f"the joint fit from its answer {'did not converge' if not warm.success else 'is a poor fit' if _poor(warm) else 'ended worse'} "
-           f"({warm.status}, misfit {raw(warm):.4g} against {c_single:.4g} simulated from rest on all records)")
+    verdict = "did not converge" if not warm.success else "is a poor fit" if _poor(warm) else "ended worse"
+    why = (f"the joint fit from its answer {verdict} ({warm.status}, misfit {raw(warm):.4g} against {c_single:.4g} "
+           "simulated from rest on all records)")
     nxt, told = _joint_from_next(experiments, order[1:], init, kw, raw, c_single)
     if nxt is not None:
         nxt.notes.insert(0, f"{head}; {why}; {told}; kept")
