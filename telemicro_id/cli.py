@@ -44,9 +44,9 @@ def _params(arg: str | None, model: str):
 
 
 def _cmd_synth(ns) -> int:
+    out = Path(ns.out)
     if ns.kind == "paper-set":
-        files = _synth.synth_paper_set(ns.out, _params(ns.master, "master"),
-                                       _params(ns.slave, "slave"), seed=ns.seed)
+        exps = _synth.paper_set(_params(ns.master, "master"), _params(ns.slave, "slave"), seed=ns.seed)
     else:
         common = dict(Ts=ns.sample_time, seed=ns.seed)
         if ns.kind == "master_step":
@@ -60,15 +60,22 @@ def _cmd_synth(ns) -> int:
             exp = _synth.synth_slave_sine(_params(ns.slave, "slave"), amplitude=ns.amplitude or 10.0,
                                           frequency=ns.frequency, duration=ns.duration,
                                           noise=ns.noise, cutoff=ns.lowpass, **common)
-        if ns.delay:
-            if ns.delay < 0:
-                raise ParameterError(f"--delay {ns.delay}: a delay is >= 0 samples; give 0 for none")
-            exp = _synth.delay_output(exp, ns.delay)
-        out = Path(ns.out)
-        target = out / f"{exp.name}.csv" if out.suffix == "" else out
-        files = [save_experiment(exp, target)]
-    for f in files:
-        print(f"wrote {f}")
+        from .delay import check_delay, parse_delay
+
+        d = parse_delay(ns.delay, auto=False)
+        if d:
+            check_delay(d, [exp])  # the fit's own messages: >= 0, shorter than the record
+            exp = _synth.delay_output(exp, d)
+        exps = [exp]
+    if ns.kind == "paper-set" or out.suffix == "":  # a folder: one file per experiment, named after it
+        out.mkdir(parents=True, exist_ok=True)
+        targets = [out / f"{e.name}.csv" for e in exps]
+    else:
+        targets = [out]
+    sidecars = [t.with_suffix(".json") for t in targets if t.suffix == ".csv"]
+    Outputs(targets + sidecars, force=ns.force)  # refuses to overwrite a record (measured, perhaps) or a .json beside it
+    for e, t in zip(exps, targets):
+        print(f"wrote {save_experiment(e, t)}")  # itself atomic: the record and its sidecar, or neither
     return 0
 
 
@@ -546,10 +553,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--sample-time", type=float, default=1e-4, help="Ts [s] (default 1e-4)")
     s.add_argument("--noise", type=float, default=_synth.SLAVE_NOISE, help="slave sensor noise [m rms]")
     s.add_argument("--lowpass", type=float, help="slave sensor low-pass cut-off [Hz] (default none)")
-    s.add_argument("--delay", type=int, default=0, metavar="N",
+    s.add_argument("--delay", default=0, metavar="N",
                    help="the output measured N samples after the input was applied (a DAQ's delay; default 0)")
     s.add_argument("--seed", type=int, default=0, help="random seed of the sensor noise (default 0)")
     s.add_argument("--out", required=True, help="output file NAME.csv or directory")
+    s.add_argument("--force", action="store_true", help="replace existing experiment files")
     s.set_defaults(func=_cmd_synth)
 
     d = sub.add_parser("import-dbo", parents=[common], help="convert the measured piezo-dbo data set",

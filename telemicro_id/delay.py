@@ -40,25 +40,28 @@ MAX_DELAY = 1e-3
 RECORD_FRACTION = 0.1
 
 
-def parse_delay(value) -> str | int:
-    """``--delay`` as given: "auto" or a number of samples >= 0 (exit 2 otherwise).
+def parse_delay(value, auto: bool = True) -> str | int:
+    """``--delay`` as given: "auto" (when ``auto``) or a number of samples >= 0 (exit 2 otherwise).
 
     Parameters
     ----------
     value : str or int
         As given on the command line.
+    auto : bool, optional
+        Whether "auto" is accepted (a fit: yes; ``synth``, which makes the delay: no).
     """
     v = str(value).strip()
-    if v == "auto":
+    either = "auto or " if auto else ""
+    if v == "auto" and auto:
         return "auto"
     try:
         d = int(v)
     except ValueError:
-        raise ParameterError(f"--delay {value!r}: expected auto or a whole number of samples >= 0, "
+        raise ParameterError(f"--delay {value!r}: expected {either}a whole number of samples >= 0, "
                              "e.g. --delay 2 (0: no delay)") from None
     if d < 0:
         raise ParameterError(f"--delay {d}: a delay is >= 0 samples (the output measured after the input); "
-                             "give --delay 0 for none or --delay auto")
+                             "give --delay 0 for none" + (" or --delay auto" if auto else ""))
     return d
 
 

@@ -32,6 +32,7 @@ __all__ = [
     "delay_output",
     "synth_slave_tracking",
     "synth_paper_set",
+    "paper_set",
 ]
 
 #: Master encoder resolution, 0.5 degree (paper §2).
@@ -298,11 +299,26 @@ def synth_paper_set(out_dir: str | Path, master: ParameterSet | None = None,
         Frequencies of the validation sines [Hz].
     """
     out = Path(out_dir)
+    return [save_experiment(e, out / f"{e.name}.csv") for e in paper_set(master, slave, seed, validation_frequencies)]
+
+
+def paper_set(master: ParameterSet | None = None, slave: ParameterSet | None = None, seed: int = 0,
+              validation_frequencies=(0.5, 3.0, 10.0)) -> list[Experiment]:
+    """The experiments :func:`synth_paper_set` writes (the paper's section 3, + slave sines), not written.
+
+    Parameters
+    ----------
+    master, slave : ParameterSet, optional
+        As :func:`synth_paper_set`.
+    seed : int, optional
+        Seed of the noise.
+    validation_frequencies : sequence of float, optional
+        Frequencies of the validation sines [Hz].
+    """
     exps = [
         synth_master_step(master, seed=seed),
         synth_slave_step(slave, seed=seed + 1),
         synth_slave_sine(slave, frequency=1.0, seed=seed + 2),
     ]
-    exps += [synth_slave_sine(slave, frequency=f, seed=seed + 3 + i)
-             for i, f in enumerate(validation_frequencies)]
-    return [save_experiment(e, out / f"{e.name}.csv") for e in exps]
+    return exps + [synth_slave_sine(slave, frequency=f, seed=seed + 3 + i)
+                   for i, f in enumerate(validation_frequencies)]

@@ -43,3 +43,27 @@ def test_bad_parameter_file_exits_2(tmp_path, capsys):
 def test_console_script_help():
     out = subprocess.run([sys.executable, "-m", "telemicro_id.cli", "--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "synth" in out.stdout and "show" in out.stdout
+
+
+def test_synth_does_not_overwrite_a_record_or_its_sidecar(tmp_path, capsys):
+    """A record already there (measured, perhaps) and a .json beside the target are kept unless --force."""
+    rec = tmp_path / "run1.csv"
+    rec.write_text("time,voltage,position\n0,0,0\n")
+    args = ["synth", "slave_sine", "--duration", "0.05", "--out", str(rec)]
+    assert main(args) == 2
+    assert f"{rec} exists" in capsys.readouterr().err and rec.read_text() == "time,voltage,position\n0,0,0\n"
+    assert main(args + ["--force"]) == 0 and rec.stat().st_size > 1000 and (tmp_path / "run1.json").is_file()
+    mine = tmp_path / "fit.json"
+    mine.write_text('{"model": "slave"}')
+    assert main(["synth", "slave_sine", "--duration", "0.05", "--out", str(tmp_path / "fit.csv")]) == 2
+    assert mine.read_text() == '{"model": "slave"}' and not (tmp_path / "fit.csv").exists()
+
+
+def test_synth_delay_refused_with_the_fits_words(tmp_path, capsys):
+    base = ["synth", "slave_step", "--duration", "0.01", "--out", str(tmp_path / "d.csv"), "--delay"]
+    for value, words in (("-1", "a delay is >= 0 samples"), ("auto", "expected a whole number"),
+                         ("1000", "longer than")):
+        assert main(base + [value]) == 2
+        err = capsys.readouterr().err
+        assert words in err and "--delay auto" not in err, err
+    assert not (tmp_path / "d.csv").exists()
