@@ -440,6 +440,7 @@ def _cmd_validate(ns) -> int:
 
 def _cmd_compare(ns) -> int:
     from .compare import compare, format_compare, plot_compare
+    from .delay import file_delay
     from .figures import save_figure
 
     models = [f for f in ns.files if Path(f).suffix in (".json", ".toml")]
@@ -460,7 +461,8 @@ def _cmd_compare(ns) -> int:
         print(format_compare(rows, exps, score))
     if ns.plot:
         with outputs:
-            save_figure(plot_compare(params, [Path(f).stem for f in models], exps[0], score), outputs.path(ns.plot))
+            save_figure(plot_compare(params, [Path(f).stem for f in models], exps[0], score,
+                                     [file_delay(f) for f in models]), outputs.path(ns.plot))
         print(f"wrote {ns.plot}")
     return 0
 

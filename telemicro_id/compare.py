@@ -149,8 +149,10 @@ def format_compare(rows: list[dict], experiments: Sequence[Experiment], score=No
     return "\n".join(lines)
 
 
-def plot_compare(params: Sequence[ParameterSet], labels: Sequence[str], e: Experiment, score=None):
-    """Measured vs each model over the scored window (top) and each model's residual (bottom).
+def plot_compare(params: Sequence[ParameterSet], labels: Sequence[str], e: Experiment, score=None,
+                 delays: Sequence[int] | None = None):
+    """Measured vs each model over the scored window (top) and each model's residual (bottom), each model
+    on the record shifted by its own sensor delay as :func:`compare` scores it.
 
     Parameters
     ----------
@@ -162,6 +164,8 @@ def plot_compare(params: Sequence[ParameterSet], labels: Sequence[str], e: Exper
         The record (the first one given).
     score : (float, float), optional
         Time window [s].
+    delays : sequence of int, optional
+        Each model's delay [samples] (its file's, :func:`telemicro_id.delay.file_delay`); default 0.
 
     Returns
     -------
@@ -173,15 +177,17 @@ def plot_compare(params: Sequence[ParameterSet], labels: Sequence[str], e: Exper
     scale, unit = si_scale(e.measurement[m], "m") if e.model == "slave" else (1.0, "rad")
     fig, (a, b) = new_figure(2, 1, figsize=(11, 6.5), sharex=True)
     a.plot(e.time[m], e.measurement[m] * scale, "k", lw=1.0, label="measured")
-    for p, lab in zip(params, labels):
-        y = simulate_experiment(p, e)
-        if left_range(e, y) is not None:  # a diverged run would set the axes to 1e100 m
+    for p, lab, d in zip(params, labels, delays or [0] * len(params)):
+        ed = apply_delay(d, [e], f"{lab}: delay")[0]  # the time axis is the output's: the measured curve as above
+        md = _mask(ed, score)
+        y = simulate_experiment(p, ed)
+        if left_range(ed, y) is not None:  # a diverged run would set the axes to 1e100 m
             a.plot([], [], "--", lw=0.8, label=f"{lab}: diverged (see the table)")
             continue
-        y = y + (float(np.mean(e.measurement[m] - y[m])) if auto_offset(e) else 0.0)  # as validate
-        a.plot(e.time[m], y[m] * scale, "--", lw=0.8, label=lab)
-        r = (e.measurement - y)[m]
-        b.plot(e.time[m], r * scale, lw=0.6, label=f"{lab}: rms {np.std(r) * scale:.3g} {unit}")
+        y = y + (float(np.mean(ed.measurement[md] - y[md])) if auto_offset(ed) else 0.0)  # as validate
+        a.plot(ed.time[md], y[md] * scale, "--", lw=0.8, label=lab + (f" (delay {d} samples)" if d else ""))
+        r = (ed.measurement - y)[md]
+        b.plot(ed.time[md], r * scale, lw=0.6, label=f"{lab}: rms {np.std(r) * scale:.3g} {unit}")
     a.set_ylabel(f"{e.measurement_name} [{unit}]")
     a.set_title(f"{e.name}: measured and simulated from rest" + ("" if score is None else
                                                                  f", scored {score[0]:g}...{score[1]:g} s"), fontsize=9)

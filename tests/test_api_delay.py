@@ -60,3 +60,24 @@ def test_default_is_auto_as_the_cli(truth):
 def test_bad_delay_is_refused_before_fitting(late, value, words):
     with pytest.raises(ParameterError, match=words):
         api.fit([late], delay=value)
+
+
+def test_compare_figure_draws_each_model_with_its_delay(tmp_path, fitted, late, capsys):
+    import numpy as np
+
+    from telemicro_id.cli import main
+    from telemicro_id.compare import plot_compare
+
+    fig = plot_compare([fitted.params, fitted.params], ["late", "blind"], late, None, [3, 0])
+    scale = fig.axes[0].lines[0].get_ydata()[-1] / late.measurement[-1]  # the axes' SI prefix
+    shifted, blind = (np.std(line.get_ydata()) / scale for line in fig.axes[1].lines)
+    expect = api.validate(fitted, [late])[0]["nrmse"] * np.std(delayed(late, 3).measurement)
+    assert shifted == pytest.approx(expect, rel=0.02) and blind > 1.5 * shifted
+    assert "delay 3 samples" in fig.axes[0].get_legend_handles_labels()[1][1]
+    f = tmp_path / "p.json"
+    f.write_text(json.dumps(dict(fitted.params.to_dict(), delay={"samples": 3})))
+    rec = tmp_path / "late.csv"
+    from telemicro_id.experiments import save_experiment
+    save_experiment(late, rec)
+    assert main(["compare", str(f), str(rec), "--plot", str(tmp_path / "c.png")]) == 0
+    assert (tmp_path / "c.png").stat().st_size > 10_000
