@@ -261,6 +261,10 @@ def _cmd_fit(ns) -> int:
     out = Path(ns.out)
     if out.suffix != ".json":
         raise ParameterError(f"--out {out}: a fit writes JSON, name the file NAME.json")
+    for f in ns.files:  # --force replaces an earlier result, never what describes a record being read
+        if out.resolve() == Path(f).with_suffix(".json").resolve():
+            raise ParameterError(f"--out {out}: that is the sidecar of {f} (its kind, sample time, units), which "
+                                 f"the fit reads; name the fit another file, e.g. --out {out.stem}_fit.json")
     if ns.plot:
         _figure_format(ns.plot)
     outputs = Outputs([out, ns.plot], force=ns.force)  # refuse an earlier result before fitting

@@ -123,3 +123,12 @@ def test_start_flag_chooses_between_the_data_based_and_the_given_start(data_dir,
     with pytest.raises(SystemExit) as exc:
         main(["fit", f, "--model", "slave", "--start", "bogus", "--out", str(tmp_path / "x.json")])
     assert exc.value.code == 2
+
+
+def test_out_onto_a_records_sidecar_is_refused_even_with_force(step, capsys):
+    sidecar = step.with_suffix(".json")
+    before = sidecar.read_text()
+    assert main(["fit", str(step), "--model", "master", "--out", str(sidecar), "--force"]) == 2
+    err = capsys.readouterr().err
+    assert f"--out {sidecar}: that is the sidecar of {step}" in err and "master_step_24V_fit.json" in err
+    assert sidecar.read_text() == before
