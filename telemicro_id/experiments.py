@@ -43,6 +43,8 @@ from .readers import read_csv, read_mat
 __all__ = [
     "ExperimentError",
     "PlausibilityWarning",
+    "JitterWarning",
+    "JITTER_SLOT",
     "Experiment",
     "KINDS",
     "KindSpec",
@@ -60,6 +62,19 @@ class ExperimentError(InputError):
 
 class PlausibilityWarning(TelemicroWarning):
     """A record loads but looks like a unit mistake; the message names the column and the fix."""
+
+
+class JitterWarning(TelemicroWarning):
+    """A time column that jitters around a regular sample clock, read as that clock (:data:`JITTER_SLOT`)."""
+
+
+#: A time column whose steps are off ``sample_time`` (beyond :data:`TIME_TOLERANCE`) but whose every sample
+#: lies within this fraction of a sample time of its slot t0 + k*Ts is a regular clock logged with
+#: jittering timestamps (a PC's clock read beside a hardware-clocked DAQ, timestamps rounded in the log):
+#: each sample belongs to one slot, so the record is read on that clock.  A missed or doubled sample
+#: moves every later slot by a whole sample time, and a wrong ``sample_time`` drifts across the record:
+#: both stay refused.
+JITTER_SLOT = 0.25
 
 
 @dataclass(frozen=True, eq=False)
@@ -292,9 +307,18 @@ def validate_experiment(cols: Mapping[str, np.ndarray], meta: Mapping, path,
     _time_unit_mistake(path, float(np.median(dt)), Ts, how["sources"][TIME])
     off = np.flatnonzero(np.abs(dt - Ts) > TIME_TOLERANCE * Ts)
     if off.size:
+        k = np.arange(n) * Ts
+        clock = float(np.median(t - k)) + k  # the clock's phase from all samples, not from the first alone
+        slip = float(np.max(np.abs(t - clock)))
         i = off[0]
-        raise _err(path, f"irregular time at row {i + 3}: step {dt[i]:.6g} s where sample_time is {Ts:.6g} s "
-                         f"({off.size} irregular step(s)); resample the record or fix 'sample_time'")
+        if slip > JITTER_SLOT * Ts:
+            raise _err(path, f"irregular time at row {i + 3}: step {dt[i]:.6g} s where sample_time is {Ts:.6g} s "
+                             f"({off.size} irregular step(s); a sample {slip / Ts:.3g} sample times from the regular "
+                             f"clock t0 + k*sample_time); resample the record or fix 'sample_time'")
+        warnings.warn(f"{path}: the time column jitters ({off.size} steps off sample_time {Ts:.6g} s, every sample "
+                      f"within {slip / Ts:.3g} sample times of t0 + k*sample_time): read on that regular clock",
+                      JitterWarning, stacklevel=3)
+        t = clock
     v = ours[VOLTAGE]
     if spec.needs_excitation and np.ptp(v) == 0.0:
         raise _err(path, f"voltage is constant ({v[0]:g} V) but kind '{kind}' needs excitation: "

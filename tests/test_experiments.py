@@ -115,6 +115,44 @@ def test_irregular_time(good):
         load_experiment(good)
 
 
+def _jitter(good, amount, every=1):
+    """The time column moved by +-amount [s], alternating, on every ``every``-th row (a clock read late/early)."""
+    def edit(lines):
+        out = lines[:1]
+        for k, line in enumerate(lines[1:]):
+            c = line.split(",")
+            c[0] = repr(float(c[0]) + (amount * (-1) ** k if k % every == 0 else 0.0))
+            out.append(",".join(c))
+        return out
+    _rewrite(good, edit)
+
+
+def test_jittering_timestamps_are_read_on_their_regular_clock(good):
+    """A hardware-clocked DAQ logged with a PC's timestamps: every sample 15 % of Ts from its slot."""
+    from telemicro_id.experiments import JitterWarning
+
+    clean = load_experiment(good)
+    _jitter(good, 0.15e-4)
+    with pytest.warns(JitterWarning, match=r"the time column jitters \(\d+ steps off sample_time 0.0001 s, "
+                                           r"every sample within 0.15 sample times"):
+        exp = load_experiment(good)
+    np.testing.assert_allclose(exp.time, clean.time, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(exp.measurement, clean.measurement)
+
+
+def test_jitter_beyond_a_quarter_sample_or_a_drifting_clock_is_refused(good, tmp_path):
+    _jitter(good, 0.3e-4)
+    with pytest.raises(ExperimentError, match=r"irregular time .* a sample 0.3 sample times from the regular clock"):
+        load_experiment(good)
+    # a sample_time 1 % off the logged clock: each step is off by 1 %, the slots drift a sample in 100
+    exp = synth_slave_sine(frequency=50.0, duration=0.01, name="drift")
+    f = save_experiment(exp, tmp_path / "drift.csv")
+    side = json.loads(f.with_suffix(".json").read_text())
+    f.with_suffix(".json").write_text(json.dumps(dict(side, sample_time=1.01e-4)))
+    with pytest.raises(ExperimentError, match=r"irregular time at row 3: step 0.0001 s where sample_time is 0.000101 s"):
+        load_experiment(f)
+
+
 def test_constant_voltage_where_excitation_is_needed(good):
     def edit(lines):
         out = [lines[0]]
