@@ -407,7 +407,7 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         # the Stribeck group is decided by its test; damping terms may be small without being unseen
         # (their log-scale sensitivity scales with their value)
         protect = ("sigma1", "B2+sigma2", "B2", "sigma2") + (
-            ("Fc/Fs", "v_st") if (structure == "auto" and stribeck == "auto") else ())
+            ("Fc/Fs", "v_st", "Fs") if (structure == "auto" and stribeck == "auto") else ())
         seen_at_given = _excited_at(current, starts, coarse, offs, abs_eps, protect)
         try:
             dull = unexcited(current, recs, offs, protect)
