@@ -476,8 +476,9 @@ def fit(experiments: Sequence[Experiment], model: str | None = None, init: Param
         if spread:  # as log-distances: they move with a held M2 the re-test moved
             res.extra["curve_spread"] = spread
     if model == "slave" and data:  # a fitted curve's intervals against its full-rate profile over v_st
-        from .stribeck_curve import profile_fitted_curve
+        from .stribeck_curve import probe_flat_level, profile_fitted_curve
         res = profile_fitted_curve(res, experiments, common, h_final, decisions, stages)
+        res = probe_flat_level(res, experiments, common, h_final, decisions, stages)  # a flat curve's level
     res.extra["held_given"] = list(layout.fixed)  # before the records decided (identifiability.held_by_decision)
     return _finish(res, current, stages, notes, decisions, offs, hessian, passive, t_all, experiments, max_iter,
                    common, stream)

@@ -31,7 +31,7 @@ from .structure import (F_TEST_LEVEL, GROUP_COLUMNS, VST_PROFILE_ITER, Decision,
                         _extra, _held, _record_velocities, _score_fs, _test, _warm_refit, effective_samples)
 
 # the functions are steps of telemicro_id.estimation.fit (its internal state in, a decision out), not an API
-__all__ = ["VST_SCORE_FACTORS", "PROFILE_SET_LEVEL"]
+__all__ = ["VST_SCORE_FACTORS", "PROFILE_SET_LEVEL", "LEVEL_PROBE_STD", "LEVEL_PROBE_FACTORS", "LEVEL_PROBE_STEPS"]
 
 
 #: The Stribeck velocities at which a flat curve is tested again on the full-rate records
@@ -221,10 +221,11 @@ def retest_flat_curve(res: FitResult, experiments, current: ParameterLayout, cur
 CURVE_PROFILE_STEPS = 3
 
 
-def _log_vst_std(res: FitResult, offsets) -> float:
-    """The Gauss-Newton standard deviation of log v_st at the converged fit ``res`` (the others and each
-    record's initial states and offset estimated along; :func:`telemicro_id.identifiability.predicted_std`
-    on its own trajectories); nan when its sensitivities are not finite."""
+def _log_vst_std(res: FitResult, offsets, name: str = "v_st") -> float:
+    """The Gauss-Newton standard deviation of log ``name`` (v_st; Fs for :func:`probe_flat_level`) at the
+    converged fit ``res`` (the others and each record's initial states and offset estimated along;
+    :func:`telemicro_id.identifiability.predicted_std` on its own trajectories); nan when its
+    sensitivities are not finite."""
     from .identifiability import _records, predicted_std
 
     lay = res.layout.rebase(res.params)
@@ -232,7 +233,88 @@ def _log_vst_std(res: FitResult, offsets) -> float:
         std = predicted_std(lay, _records(res, offsets), offsets)
     except FloatingPointError:
         return math.nan
-    return float(std[lay.column_names.index("v_st")])
+    return float(std[lay.column_names.index(name)])
+
+
+#: A flat curve's level Fs is probed (:func:`probe_flat_level`) when the Gauss-Newton std of log Fs is
+#: above this: its 95 % interval beyond a factor e^(0.98) = 2.7 either way, the range over which the
+#: regime of eq. (6) changes (the bristles' saturation sigma0 |z| / Fs moves by as much).
+LEVEL_PROBE_STD = 0.5
+#: ... at Fs times these factors: a decade below (the stage slides at a lower level) and above (the
+#: bristles of eq. (6) stay within a tenth of their saturation, sigma0 |z| <= Fs, over the records),
+#: each way stepped on by the same factor while the records do not reject the level, at most
+#: :data:`LEVEL_PROBE_STEPS` times (a level 1000x above is the presliding limit, a linear stage).
+LEVEL_PROBE_FACTORS = (0.1, 10.0)
+LEVEL_PROBE_STEPS = 3
+
+
+def probe_flat_level(res: FitResult, experiments, common: dict, hessian: str, decisions: list, stages: list):
+    """A flat Stribeck curve (Fc = Fs) whose level Fs the records do not pin (Gauss-Newton std of log Fs
+    above :data:`LEVEL_PROBE_STD`), refitted with Fs held at :data:`LEVEL_PROBE_FACTORS` x its value
+    (within its bounds; the rest free, warm from ``res``).  The level decides the regime of eq. (6): a
+    lower one makes the stage slide, a higher one keeps the bristles in presliding, where sigma0 acts as
+    a spring beside K2 and the loop's hysteresis is the bristles' alone.  Records that show neither
+    regime clearly are fitted by both, with K' and sigma0 traded along the presliding gain K'/(K2 +
+    sigma0), and the Gauss-Newton interval at one of them is local: measured on the paper's slave
+    (Tables II-III, Fs = 10 N, never sliding), a 1 s loop with 30 nm noise, the answer (Fs 0.25 N,
+    sigma0 9.6e3 N/m) called K' identifiable at 0.194 +- 0.0045 N/V, the truth's 0.2194 5.6 std away.
+    The fits the records do not reject (:func:`_accepted`) widen the intervals (``extra["curve_spread"]``,
+    merged with a spread already there) and go to the response check (:func:`_response_spread`); a probe
+    that fits better than ``res`` is refitted with Fs free from there and kept when it stays better.
+    Returns ``res`` or that refit, its Stribeck decision's note extended with the probe's numbers."""
+    k = next((i for i, d in enumerate(decisions) if d.what == STRIBECK_GROUP and not d.fitted), None)
+    lay = res.layout
+    if k is None or not res.success or not _curve_flat(res.params) or "Fs" not in lay.column_names:
+        return res
+    sd = _log_vst_std(res, common["offset"], "Fs")
+    if not (math.isfinite(sd) and sd > LEVEL_PROBE_STD):
+        return res
+    j = lay.column_names.index("Fs")
+    fs = res.params["Fs"]
+    lo, hi = fs * math.exp(lay.lower[j] - res.s[j]), fs * math.exp(lay.upper[j] - res.s[j])
+    n_eff, thr = _profile_level(res)
+    pts = []
+    for f in LEVEL_PROBE_FACTORS:  # each way, warm from the level before, while the records accept it
+        prev = res
+        for step in range(1, LEVEL_PROBE_STEPS + 1):
+            v = fs * f ** step
+            if not lo < v < hi:
+                break
+            r = _warm_refit(prev, _held(lay.rebase(prev.params.replace(Fs=v, Fc=v * prev.params["Fc"] / prev.params["Fs"])),
+                                        "Fs"), experiments, common, hessian, VST_PROFILE_ITER,
+                            f"full rate, flat curve's level Fs = {v:.3g} N held")
+            stages += r.stages
+            if not (r.success and math.isfinite(r.extra["data_cost"])):
+                break
+            pts.append(r)
+            if _profile_f(r, res, n_eff) > thr:
+                break
+            prev = r
+    if not pts:
+        return res
+    misfits = ", ".join(f"F = {_profile_f(r, res, n_eff):.3g} at Fs = {r.params['Fs']:.3g} N (K' {r.params['K_prime']:.4g}, "
+                        f"sigma0 {r.params['sigma0']:.3g})" for r in pts)
+    told = (f"; the flat level probed (Fs held at decades from {fs:.3g} N while the records accept it, its "
+            f"log-std {sd:.3g}; {n_eff:.0f} effective samples, against {thr:.3g} at level {PROFILE_SET_LEVEL:g}): {misfits}")
+    better = min(pts, key=lambda r: r.extra["data_cost"])
+    if better.extra["data_cost"] < res.extra["data_cost"]:
+        free = _warm_refit(better, lay.rebase(better.params), experiments, common, hessian, VST_PROFILE_ITER,
+                           "full rate, flat curve's level freed")
+        stages += free.stages
+        if free.success and free.extra["data_cost"] < res.extra["data_cost"] and _curve_flat(free.params):
+            told += f"; refitted with Fs free from the better probe: Fs = {free.params['Fs']:.3g} N"
+            pts, res = [res] + [r for r in pts if r is not better], free
+    accepted = [r for r in _accepted([res] + pts) if r is not res]
+    spread = _spread(res, [r.params for r in accepted])
+    if spread:
+        old = res.extra.get("curve_spread") or {}
+        res.extra["curve_spread"] = {n: [min(old.get(n, [0.0, 0.0])[0], d), max(old.get(n, [0.0, 0.0])[1], u)]
+                                     for n, (d, u) in {**old, **spread}.items()}
+        told += ("; the levels these records do not reject: Fs = " + ", ".join(f"{r.params['Fs']:.3g}" for r in accepted)
+                 + " N: the intervals cover them" + _response_spread(res, [r.params for r in accepted]))
+    d = decisions[k]
+    decisions[k] = replace(d, detail=d.detail + told)
+    return res
 
 
 def _crossing(a: FitResult, b: FitResult, Fa: float, Fb: float, thr: float) -> ParameterSet:
