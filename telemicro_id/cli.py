@@ -110,7 +110,7 @@ def _load(ns) -> list:
             if e.implausible:
                 raise ExperimentError(f"{e.path}: {e.implausible[0]}" + (f" (and {len(e.implausible) - 1} more "
                                       "finding(s), see telemicro-id show)" if len(e.implausible) > 1 else "")
-                                      + "; fix the units, or pass --accept-implausible if the record is right")
+                                      + "; fix the record or its units, or pass --accept-implausible if the record is right")
     return exps
 
 

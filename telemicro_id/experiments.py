@@ -345,8 +345,42 @@ def _time_unit_mistake(path: Path, step: float, Ts: float, src: ColumnSource) ->
                              f"sample_time is {Ts:.6g} s, a factor {ratio:.4g}: {hint}")
 
 
+#: A run of at least this many identical samples at the measured output's largest or smallest value, in a
+#: record whose noise exceeds its quantum, is a clipped sensor or ADC (:func:`_clipped`).
+CLIP_RUN = 20
+
+
+def _clipped(y: np.ndarray, name: str) -> list[str]:
+    """The ends of the output where it was clipped: a run of :data:`CLIP_RUN` identical samples at its
+    largest or smallest value (the leading run, a rest before the excitation, left out).  Only in a record
+    whose noise (second differences, rms/sqrt(6)) exceeds its quantum (the smallest nonzero step): white
+    noise of rms s >= q repeats a value 20 times in a row with probability below 0.4^19 ~ 3e-8, a clipped
+    sensor does it at every sample beyond its range.  A quantised record quieter than its quantum (an
+    encoder) repeats values anyway and is not judged."""
+    y = np.asarray(y, float)
+    if len(y) < 3 * CLIP_RUN:
+        return []
+    steps = np.abs(np.diff(y))
+    q = float(np.min(steps[steps > 0])) if np.any(steps > 0) else 0.0
+    if not float(np.sqrt(np.mean(np.diff(y, 2) ** 2) / 6.0)) > q:
+        return []
+    lead = int(np.argmax(y != y[0])) if np.any(y != y[0]) else len(y)
+    body = y[lead:]
+    out = []
+    for end, v in (("largest", float(np.max(body))), ("smallest", float(np.min(body)))):
+        at = np.concatenate([[0], (body == v).astype(np.int8), [0]])
+        edges = np.flatnonzero(np.diff(at))
+        runs = edges[1::2] - edges[::2]
+        if runs.size and runs.max() >= CLIP_RUN:
+            out.append(f"{name} sits at its {end} value {v:.6g} for {int(runs.max())} samples in a row "
+                       f"({int((body == v).sum())} in all) in a record noisier than its quantum: a clipped "
+                       "(saturated) sensor or ADC? fit a --segment without it, or record within the sensor's range")
+    return out
+
+
 def plausibility(exp: Experiment) -> list[str]:
-    """Findings that make a unit mistake more likely than a measurement (:data:`PLAUSIBLE`).
+    """Findings that make a unit mistake more likely than a measurement (:data:`PLAUSIBLE`), or a clipped
+    output (:func:`_clipped`).
 
     Parameters
     ----------
@@ -401,7 +435,7 @@ def plausibility(exp: Experiment) -> list[str]:
     if exp.duration > PLAUSIBLE["duration"]:
         found.append(f"the record lasts {exp.duration:.4g} s ({exp.duration / 3600:.3g} h): column "
                      f"{read_as(TIME)}; milliseconds? give \"units\": {{\"time\": \"ms\"}}")
-    return found
+    return found + _clipped(y, exp.measurement_name)
 
 
 def _factor(unit: str) -> float:

@@ -205,3 +205,18 @@ def test_save_never_leaves_half_written_files(good, tmp_path):
         save_experiment(bad, good)
     assert good.read_text() == before
     assert load_experiment(good).kind == "slave_sine"
+
+
+def test_a_clipped_output_is_named_and_a_rest_or_an_encoder_is_not():
+    from telemicro_id.experiments import Experiment, plausibility
+    from telemicro_id.synth import synth_master_step, synth_slave_step
+
+    loop = synth_slave_sine(frequency=1.0, duration=1.0, seed=3)
+    rail = float(np.percentile(loop.measurement, 90))
+    clipped = Experiment("clipped", loop.kind, loop.time, loop.voltage, np.minimum(loop.measurement, rail),
+                         loop.sample_time)
+    found = [f for f in plausibility(clipped) if "clipped" in f]
+    assert len(found) == 1 and f"largest value {rail:.6g}" in found[0] and "--segment" in found[0], found
+    # the rest before a step (exactly 0 on an encoder, or noiseless) and the quantised master encoder
+    for e in (synth_slave_step(noise=0), synth_slave_step(), synth_master_step(), loop):
+        assert not [f for f in plausibility(e) if "clipped" in f], e.name
