@@ -66,7 +66,7 @@ from telemicro_id.parameters import ParameterSet, load_parameters, paper_paramet
 from telemicro_id.records import auto_offset, delayed
 from telemicro_id.recipes import validate
 from telemicro_id.starts import _sim_cost
-from telemicro_id.synth import synth_slave_sine, synth_slave_step
+from telemicro_id.synth import SLAVE_NOISE, synth_slave_sine, synth_slave_step
 
 #: Parameters drawn a factor 2-30 from the paper (M2, Fc and v_st are drawn on their own scales).
 MOVED = ("K2", "B2", "K_prime", "sigma0", "sigma1", "sigma2", "Fs")
@@ -113,24 +113,27 @@ def stribeck_truth(rng: np.random.Generator, lo: float = 2.0, hi: float = 30.0) 
 
 
 def rig_truth(path: str) -> tuple[ParameterSet, float]:
-    """A given slave (``--rig``): ``(truth, v_st / peak |q2dot|)`` as :func:`stribeck_truth` gives a draw."""
-    p = load_parameters(path, "slave")
+    """A given slave (``--rig``; "paper": Tables II-III): ``(truth, v_st / peak |q2dot|)`` as
+    :func:`stribeck_truth` gives a draw."""
+    p = paper_parameters("slave") if path == "paper" else load_parameters(path, "slave")
     return p, p["v_st"] / peak_velocity(p)
 
 
-def records(truth: ParameterSet, case: str, duration: float, step: float, seed: int) -> list:
-    """The records of one case (seeds fixed per truth, so the cases share their records)."""
+def records(truth: ParameterSet, case: str, duration: float, step: float, seed: int,
+            noise: float = SLAVE_NOISE) -> list:
+    """The records of one case (seeds fixed per truth, so the cases share their records; ``noise``: the
+    sensor's rms [m])."""
     out = []
     if "loop" in case:
-        out.append(synth_slave_sine(truth, frequency=1.0, duration=duration, seed=seed))
+        out.append(synth_slave_sine(truth, frequency=1.0, duration=duration, seed=seed, noise=noise))
     if "step" in case:
-        out.append(synth_slave_step(truth, duration=step, seed=seed + 1))
+        out.append(synth_slave_step(truth, duration=step, seed=seed + 1, noise=noise))
     return out
 
 
-def validation_record(truth: ParameterSet, seed: int, duration: float = 1.0):
-    """The 3 Hz, 10 V open-loop record from rest on which every case is scored."""
-    return synth_slave_sine(truth, frequency=3.0, duration=duration, seed=seed + 2)
+def validation_record(truth: ParameterSet, seed: int, duration: float = 1.0, noise: float = SLAVE_NOISE):
+    """The 3 Hz, 10 V open-loop record from rest on which every case is scored (the same sensor)."""
+    return synth_slave_sine(truth, frequency=3.0, duration=duration, seed=seed + 2, noise=noise)
 
 
 def identifiable_errors(res, truth: ParameterSet) -> list[dict]:
@@ -197,11 +200,11 @@ def record_misfit(params, recs) -> float:
 
 
 def study_case(truth: ParameterSet, case: str, duration: float, step: float, seed: int,
-               validation: float = 1.0, init: ParameterSet | None = None) -> dict:
+               validation: float = 1.0, init: ParameterSet | None = None, noise: float = SLAVE_NOISE) -> dict:
     """Fit one case from the paper's values with only K2 given; the numbers of one table row
     (``validation``: length of the 3 Hz record [s]; ``init``: another start, e.g. the truth)."""
-    recs = records(truth, case, duration, step, seed)
-    val = validation_record(truth, seed, validation)
+    recs = records(truth, case, duration, step, seed, noise)
+    val = validation_record(truth, seed, validation, noise)
     floor = validate(truth, [val])[0]["nrmse"]
     t0 = time.perf_counter()
     crashed = None
@@ -294,10 +297,13 @@ def main(argv=None) -> int:
     ap.add_argument("--verbose", action="store_true", help="print the fits' notes")
     ap.add_argument("--json", help="write every row (and the truths) to this file")
     ap.add_argument("--ratio", type=float, help="set every truth's Fc/Fs to this (a weaker or stronger drop)")
+    ap.add_argument("--noise", type=float, default=SLAVE_NOISE,
+                    help=f"the sensor's noise [m rms] on every record, the validation one too (default {SLAVE_NOISE:g})")
     ap.add_argument("--reference", action="store_true",
                     help="also fit each case from the truth: what its records carry, whatever the start")
     ap.add_argument("--rig", action="append", metavar="FILE",
-                    help="study this slave parameter file instead of random truths (repeatable; e.g. benchmarks/rigs/*.toml)")
+                    help="study this slave parameter file instead of random truths (repeatable; e.g. benchmarks/rigs/*.toml; "
+                         "'paper': Tables II-III)")
     ns = ap.parse_args(argv)
     cases = [c.strip() for c in ns.cases.split(",") if c.strip()]
     bad = [c for c in cases if c not in CASES]
@@ -324,10 +330,10 @@ def main(argv=None) -> int:
             continue
         print(f"truth {i}" + (f" ({ns.rig[i]})" if ns.rig else "") + f": {describe(truth, vf)}", flush=True)
         for case in cases:
-            r = study_case(truth, case, ns.duration, ns.step, seed=100 + 10 * i)
+            r = study_case(truth, case, ns.duration, ns.step, seed=100 + 10 * i, noise=ns.noise)
             r.update(truth_index=i, truth={n: truth[n] for n in truth}, v_factor=vf)
             if ns.reference:
-                ref = study_case(truth, case, ns.duration, ns.step, seed=100 + 10 * i, init=truth)
+                ref = study_case(truth, case, ns.duration, ns.step, seed=100 + 10 * i, init=truth, noise=ns.noise)
                 r.update(reference_ratio=ref["ratio"], reference_status=ref["status"])
             rows.append(r)
             print_row(i, r)
