@@ -108,28 +108,28 @@ def test_step_alone_reaches_what_the_step_carries(truths):
 
 
 def test_a_parameter_held_by_the_data_is_not_taken_as_known(truths):
-    """Truth 11's 0.2 s step alone (the study's record): the excitation screen holds Fs -- and with it
-    Fc, the Stribeck shape kept -- at a bad start's 0.1 N (truth 0.45 N), and M2 at the data-based
+    """Truth 11's 0.2 s step alone (the study's record): the excitation screen holds M2 at the data-based
     start's 0.0217 kg (truth 0.101 kg; its interval spans 8.8e11 there and 3.12 > UNSEEN_STD at the
-    paper's values, rounding-stable: the test below).  The report called K' and B2+sigma2 identifiable
-    23 and 12 sigma off: their intervals were conditional on Fc, which the report left out of the held
-    parameters.  Now the held columns' uncertainty (from the records alone) is in every interval:
-    nothing wrong is called identifiable, K' says it is identifiable only given the held values, and the
-    response at 3 Hz (26x the floor) is called undetermined.  At the answer the score test accepts the
-    held Fs (F = 0.32) and Fc (7.5, against 10.9): the records do not contradict these values.
-    Measured: 4.7 s; at the report's 3 Hz input a predicted std 18.0x the noise (limit 3)."""
+    paper's values, rounding-stable: the test below) and sigma0 at 3.65e4 N/m (truth 1.05e5).  Until
+    session 13 it held Fs -- and with it Fc, the Stribeck shape kept -- at a bad start's 0.1 N (truth
+    0.45 N); the screen now leaves Fs to the Stribeck test, which holds the curve flat (Fc = Fs = 0.097 N).
+    The report once called K' and B2+sigma2 identifiable 23 and 12 sigma off: their intervals were
+    conditional on held values the report left out.  Now the held columns' uncertainty (from the records
+    alone) is in every interval: nothing wrong is called identifiable, K' says it is identifiable only
+    given the held values, and the response at 3 Hz (26x the floor) is called undetermined.
+    Measured (session 13): predicted std 273x the noise at the report's 3 Hz input (limit 3)."""
     t = truths[11]
     res = fit(records(t, "step", 1.0, 0.2, 210), "slave", paper_parameters("slave"), fix={"K2": t["K2"]})
     assert res.success, res.status
     ratio = validate(res.params, [validation_record(t, 210, 0.5)])[0]["nrmse"] / \
         validate(t, [validation_record(t, 210, 0.5)])[0]["nrmse"]
     assert ratio > 10  # the silent wrong answer of the study: converged, far from the floor
-    assert held_by_decision(res) == ["M2", "Fc", "Fs"]
+    assert held_by_decision(res) == ["M2", "sigma0", "v_st", "Fc"]
     wrong = [(e["name"], round(e["sigmas"], 1)) for e in identifiable_errors(res, t) if e["sigmas"] > SIGMA_TARGET]
     assert not wrong, wrong
     rep = res.identifiability()
     k = rep["parameters"]["K_prime"]
-    assert not k["identifiable"] and "identifiable only given M2 = 0.0217, Fc = 0.08, Fs = 0.1" in k["status"], k["status"]
+    assert not k["identifiable"] and "identifiable only given M2 = 0.0217, sigma0 = 3.652e+04" in k["status"], k["status"]
     undetermined, response_ratio = response_check(res)
     assert undetermined, response_ratio
     said = [s for s in rep["statement"] if s.startswith("these records do not determine the response")]
@@ -173,7 +173,8 @@ def test_the_excitation_screens_do_not_flip_under_rounding(truths, monkeypatch):
     (M2 3.123).  Measured: ~1.5 s per screen."""
     t = truths[11]
     want = _screened(t, monkeypatch)
-    assert want == (["Fc", "Fs", "K2", "M2"], [("M2", False), ("Fs", False)]), want
+    # Fs is left to the Stribeck test (session 13): the screen holds M2 and sigma0
+    assert want == (["K2", "M2", "sigma0"], [("M2", False), ("sigma0", False)]), want
     for seed in (1, 2):
         assert _screened(t, monkeypatch, 1e-12, seed) == want
 
