@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import math
+import os
 import time
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -151,15 +152,27 @@ def _triplet_matrix(nrow, ncol, rows, cols, values: ca.MX) -> ca.MX:
 @lru_cache(maxsize=1)
 def _solver_blas():
     """The OpenBLAS that CasADi's MUMPS calls (``libcasadi-tp-openblas`` next to the casadi
-    package), or None when this CasADi build brings none (another BLAS: left as it is)."""
-    for lib in sorted(Path(ca.__file__).parent.glob("libcasadi-tp-openblas.so*")):
-        try:
-            blas = ctypes.CDLL(str(lib))
-            blas.openblas_get_num_threads.restype = ctypes.c_int
-            blas.openblas_set_num_threads.argtypes = [ctypes.c_int]
-            return blas
-        except (OSError, AttributeError):
-            continue
+    package), or None when this CasADi build brings none (another BLAS: left as it is).
+
+    The copy IPOPT's plugin loaded, taken by its name among the loaded libraries (``RTLD_NOLOAD``):
+    the wheel ships the library three times as plain files (``.so``, ``.so.0``, ``.so.0.3``, no
+    symlinks), MUMPS loads ``.so.0`` by its soname, and opening another of the files by its path
+    maps a second, independent OpenBLAS.  Until 2026-12-17 this opened ``.so`` after IPOPT had
+    loaded ``.so.0`` (both in /proc/self/maps): the thread count was set on a library no solver
+    used, and MUMPS kept its second thread (0.41 s of another thread's CPU inside the 2 s fit's
+    full-rate solve, docs/identification.md, "The solver's BLAS on one thread, at last")."""
+    names = [lib.name for lib in sorted(Path(ca.__file__).parent.glob("libcasadi-tp-openblas.so*"))]
+    for attempt in range(2):
+        if attempt:
+            ca.load_nlpsol("ipopt")  # not loaded yet (CasADi warns when it is: so only now)
+        for name in names:
+            try:
+                blas = ctypes.CDLL(name, mode=getattr(os, "RTLD_NOLOAD", 0))
+                blas.openblas_get_num_threads.restype = ctypes.c_int
+                blas.openblas_set_num_threads.argtypes = [ctypes.c_int]
+                return blas
+            except (OSError, AttributeError):
+                continue
     return None
 
 
