@@ -71,14 +71,42 @@ def record_sensitivities(r, theta: np.ndarray, offset: bool, rest: bool = False)
     return St, nuis
 
 
+#: Samples per chunk of :func:`_affine_scan` (measured 2026-12-17 on 20 000 / 300 000 samples, nx 3, 10
+#: columns: 16 -> 0.0096 / 0.34 s, 32 -> 0.0075 / 0.25 s, 64 -> 0.0064 / 0.23 s, 256 -> 0.0075 / 0.23 s CPU).
+SCAN_CHUNK = 64
+
+
 def _affine_scan(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The linear recursion s_{n+1} = A_n s_n + B_n along a record, every n at once: ``(P, C)`` with
-    ``P[n] = A_n ... A_0`` (s_{n+1} from s_0 = I, B = 0) and ``C[n]`` = s_{n+1} from s_0 = 0 -- a prefix
-    scan of the affine maps s -> A_n s + B_n (Hillis-Steele: log2 N passes of batched products, each
-    composing a map with the one ``d`` samples before).  On convergence-study truth 11's 2 s loop
-    (20 000 samples) the loop over the samples in Python costs 0.075-0.093 s CPU, the scan 0.058 s (the
-    CasADi Jacobian around it 0.16-0.19 s); they agree within 1e-14 relative.  ``A``: (n, nx, nx),
-    ``B``: (n, nx, m)."""
+    ``P[n] = A_n ... A_0`` (s_{n+1} from s_0 = I, B = 0) and ``C[n]`` = s_{n+1} from s_0 = 0.  Work linear
+    in the record: the record cut in chunks of :data:`SCAN_CHUNK` samples, each chunk's recursion run
+    from zero for all chunks at once (SCAN_CHUNK batched steps), the chunks' end maps composed by
+    :func:`_doubling_scan` (N / SCAN_CHUNK of them), then every sample's local map applied to the end of
+    the chunk before.  The doubling over all N samples it replaces took log2 N passes: 1.10 s CPU on
+    300 000 samples (nx 3, 10 columns) against 0.033 s on 20 000 (33x for 15x); this takes 0.23 s and
+    0.0064 s, the same values within 7e-14 relative (the products summed in another order).  On
+    convergence-study truth 11's 2 s loop the loop over the samples in Python cost 0.075-0.093 s CPU.
+    ``A``: (n, nx, nx), ``B``: (n, nx, m)."""
+    n, nx = A.shape[0], A.shape[1]
+    L = min(SCAN_CHUNK, max(n, 1))
+    c = -(-n // L)
+    pad = c * L - n  # identity maps after the end change nothing before it
+    Ab = np.concatenate([A, np.broadcast_to(np.eye(nx), (pad, nx, nx))]).reshape(c, L, nx, nx)
+    Bb = np.concatenate([B, np.zeros((pad,) + B.shape[1:])]).reshape(c, L, *B.shape[1:])
+    P, C = np.empty_like(Ab), np.empty_like(Bb)
+    P[:, 0], C[:, 0] = Ab[:, 0], Bb[:, 0]
+    for j in range(1, L):
+        P[:, j] = Ab[:, j] @ P[:, j - 1]
+        C[:, j] = Ab[:, j] @ C[:, j - 1] + Bb[:, j]
+    Pe, Ce = _doubling_scan(P[:, -1].copy(), C[:, -1].copy())  # each chunk's end from s_0
+    C[1:] += P[1:] @ Ce[:-1, None]
+    P[1:] = P[1:] @ Pe[:-1, None]
+    return P.reshape(c * L, nx, nx)[:n], C.reshape(c * L, *B.shape[1:])[:n]
+
+
+def _doubling_scan(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_affine_scan`'s ``(P, C)`` by Hillis-Steele: log2 n passes of batched products, each
+    composing a map with the one ``d`` before (n log n work: for the few chunk ends only)."""
     P, C = A.copy(), B.copy()
     d = 1
     while d < len(A):
