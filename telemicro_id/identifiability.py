@@ -10,7 +10,11 @@ For a fitted model (:class:`telemicro_id.estimation.FitResult`) this module comp
   move (e.g. the common force scale ``M2, B2, K2, K_prime, sigma0, ...`` or ``B2 - sigma2``);
 * the Gauss-Newton covariance of the free parameters, ``(J' J)^-1`` with ``J`` the scaled
   sensitivity of the free columns (and the nuisance), from which standard deviations,
-  95 % intervals (in log scale, so they stay positive) and correlations follow;
+  95 % intervals (in log scale, so they stay positive) and correlations follow; a record whose noise a
+  sensor's low-pass correlated (:func:`telemicro_id.records.noise_colour`) has its rows divided by
+  ``s_e sqrt(tau)`` instead, tau = 1 + 2 sum rho_k of that noise: its N samples carry the information
+  of N/tau independent ones on a parameter whose sensitivity is slow against the noise's correlation
+  time (exact there, conservative for a fast one);
 * residual whiteness (autocorrelation) and cross-correlation with the input;
 * the parameters the fit held by its own decisions (:func:`held_by_decision`) are not known: their
   columns are in ``J`` and marginalised out, and their offset from where the records put them
@@ -32,6 +36,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from .layout import RATIO_MIN
+from .records import noise_colour
 from .simulate import nrmse
 
 __all__ = ["REL_HALF_WIDTH", "RESPONSE_STD_LIMIT", "sensitivities", "analyse", "residual_tests", "held_by_decision",
@@ -893,10 +898,11 @@ def _analyse(result, lay, names, sens) -> dict:
         noise.append(s_e)
         resid_tests.append({"file": str(exp.path or exp.name), "nrmse": nrmse(exp.measurement, y_hat),
                             "noise_rms": s_e, **residual_tests(r, exp.voltage)})
-        rows_full.append(_project_out(St / s_e, Sn / s_e))
-        blocks.append((St @ Tm / s_e, Sn / s_e))
-        blocks_h.append((np.column_stack([St @ Tm, St[:, hidx]]) / s_e, Sn / s_e))
-        resids.append(r / s_e)
+        w_e = s_e * math.sqrt(noise_colour(exp.measurement).tau)  # correlated noise: less information
+        rows_full.append(_project_out(St / w_e, Sn / w_e))
+        blocks.append((St @ Tm / w_e, Sn / w_e))
+        blocks_h.append((np.column_stack([St @ Tm, St[:, hidx]]) / w_e, Sn / w_e))
+        resids.append(r / w_e)
     # datasheet priors: one pseudo-observation each, d p / d s = p T_n, with the prior's std
     priors = {n: v for n, v in result.extra.get("priors", {}).items() if n in lay.free}
     prior_rows = np.array([result.params[n] * Tm[names.index(n)] / std for n, (_, std) in priors.items()]) \

@@ -18,11 +18,11 @@ import numpy as np
 
 from .experiments import Experiment
 from .parameters import ParameterError
-from .records import sensor_noise
+from .records import noise_colour, sensor_noise
 from .shooting import FitResult
 from .simulate import nrmse
 
-__all__ = ["POOR_COST_RATIO", "POOR_AUTOCORRELATION", "fit_quality", "input_frequency", "harmonic_floor",
+__all__ = ["POOR_COST_RATIO", "POOR_AUTOCORRELATION", "excess_correlation", "fit_quality", "input_frequency", "harmonic_floor",
            "periodic_share"]
 
 
@@ -36,14 +36,34 @@ def _residuals(res: FitResult) -> list[np.ndarray]:
     return [e.measurement - X[0] - o for e, X, o in zip(res.experiments, res.states, res.offsets)]
 
 
+def excess_correlation(lag1: float, noise_lag1: float) -> float:
+    """The residual's lag-1 autocorrelation beyond the noise's: ``1 - (1 - lag1)/(1 - noise_lag1)``.
+
+    ``1 - rho_1 = var(diff r) / (2 var r)``.  A residual made of the noise n and a model error m slow at
+    the sample rate has ``var(diff r) = var(diff n) = 2 var(n) (1 - rho_n)``, so ``(1 - rho_r)/(1 - rho_n)
+    = var(n)/var(r)``: the share of the residual that is noise, whatever the noise's colour.  White noise
+    (rho_n = 0): ``lag1`` itself, the test as it was.
+
+    Parameters
+    ----------
+    lag1 : float
+        The residual's lag-1 autocorrelation.
+    noise_lag1 : float
+        The noise's (:attr:`telemicro_id.records.NoiseColour.lag1`).
+    """
+    return 1.0 - (1.0 - lag1) / max(1.0 - noise_lag1, 1e-12)
+
+
 def fit_quality(res: FitResult) -> dict:
     """Residual against noise, per record: ``{"poor", "records": [...], "reason", "next"}``.
 
     A record is poorly fitted when its residual's mean square is above :data:`POOR_COST_RATIO`
     times the sensor's noise (:func:`telemicro_id.records.sensor_noise`: second differences without a
     step's edges, which :func:`telemicro_id.records.noise_level` counts -- up to 3.3x the noise on a
-    0.2 s step, where a bad fit would read as at its noise), or strongly coloured (lag-1 autocorrelation
-    above :data:`POOR_AUTOCORRELATION`) at more than twice the noise.
+    0.2 s step, where a bad fit would read as at its noise; for noise a sensor's low-pass coloured, its
+    spectrum's rms, :func:`telemicro_id.records.noise_colour`), or strongly coloured beyond the noise's
+    own colour (:func:`excess_correlation` above :data:`POOR_AUTOCORRELATION`) at more than twice the
+    noise: a residual as correlated as the sensor's noise is that noise, not a model error.
 
     Parameters
     ----------
@@ -57,13 +77,18 @@ def fit_quality(res: FitResult) -> dict:
         rc = r - np.mean(r)
         den = float(rc @ rc) or 1.0
         lag1 = float(rc[:-1] @ rc[1:]) / den
-        poor = ratio > POOR_COST_RATIO or (lag1 > POOR_AUTOCORRELATION and ratio > 2.0)
-        rows.append({"record": e.name, "cost_ratio": ratio, "autocorrelation_lag1": lag1, "poor": bool(poor)})
+        noise_lag1 = noise_colour(e.measurement).lag1
+        beyond = excess_correlation(lag1, noise_lag1)
+        poor = ratio > POOR_COST_RATIO or (beyond > POOR_AUTOCORRELATION and ratio > 2.0)
+        rows.append({"record": e.name, "cost_ratio": ratio, "autocorrelation_lag1": lag1,
+                     "noise_autocorrelation_lag1": noise_lag1, "poor": bool(poor)})
     bad = [r for r in rows if r["poor"]]
     out = {"poor": bool(bad), "records": rows, "reason": "", "next": ""}
     if bad:
         out["reason"] = "; ".join(f"{r['record']}: residual {math.sqrt(r['cost_ratio']):.3g}x the noise rms "
-                                  f"(lag-1 autocorrelation {r['autocorrelation_lag1']:.3f})" for r in bad)
+                                  f"(lag-1 autocorrelation {r['autocorrelation_lag1']:.3f}"
+                                  + (f", the noise's {r['noise_autocorrelation_lag1']:.3f}" if r["noise_autocorrelation_lag1"] else "")
+                                  + ")" for r in bad)
         out["next"] = _next_step(res, bad)
     return out
 

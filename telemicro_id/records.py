@@ -19,7 +19,7 @@ from .kernels import step_kernels
 from .models import master_model, slave_model
 from .parameters import ParameterError, ParameterSet
 
-__all__ = ["noise_level", "sensor_noise", "decimate", "decimation_factor", "default_abs_eps", "velocity",
+__all__ = ["noise_level", "sensor_noise", "noise_colour", "NoiseColour", "decimate", "decimation_factor", "default_abs_eps", "velocity",
            "smoothing_window", "inputs", "auto_offset", "starts_at_rest", "Record", "state_guess", "make_record",
            "delayed"]
 
@@ -41,6 +41,9 @@ def noise_level(y: np.ndarray) -> float:
     1.92-2.17 nm).  The fit's weights and start decisions keep this estimate: with
     :func:`sensor_noise` in its place the study's loop + step column fell from 12/12 to 10/12
     (docs/identification.md, "The noise of a step record: the sensor's, for the poor-fit test").
+    Noise that a low-pass in the sensor chain coloured (:func:`noise_colour`: second differences see
+    only its high-frequency tail, 1/6.3 of a 1 kHz-filtered noise's rms at 10 kHz) is its spectrum's
+    rms instead.
 
     Parameters
     ----------
@@ -53,7 +56,11 @@ def noise_level(y: np.ndarray) -> float:
         The noise's rms [unit of y], at least 1e-9 of its range.
     """
     y = np.asarray(y, float)
-    s = float(np.sqrt(np.mean(np.diff(y, 2) ** 2) / 6.0)) if len(y) > 2 else 0.0
+    c = noise_colour(y)
+    if c.coloured:
+        s = c.rms
+    else:
+        s = float(np.sqrt(np.mean(np.diff(y, 2) ** 2) / 6.0)) if len(y) > 2 else 0.0
     return max(s, 1e-9 * float(np.ptp(y)), 1e-300)
 
 
@@ -61,6 +68,21 @@ def noise_level(y: np.ndarray) -> float:
 #: step's acceleration jump, a saturation, a reset), not noise.  White Gaussian noise puts a fraction
 #: 5.7e-7 of its second differences there, so on pure noise the clipped rms is low by < 1e-5.
 EDGE_SIGMAS = 5.0
+
+
+def _noise_differences(y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(diff2(y), mask)``: the second differences and those that are noise, not an edge.
+
+    Those beyond :data:`EDGE_SIGMAS` standard deviations (``scipy.stats.sigmaclip``, iterated) are
+    edges, but never one within 2 quanta (a quantised sensor's error, uniform in +-q/2, has second
+    differences anywhere within +-2q; q is the smallest nonzero step between samples).
+    """
+    d = np.diff(y, 2)
+    steps = np.abs(np.diff(y))
+    q = float(steps[steps > 0].min()) if np.any(steps > 0) else 0.0
+    c = sigmaclip(d, EDGE_SIGMAS, EDGE_SIGMAS)
+    bound = max(c.upper, -c.lower, 2.0 * q)
+    return d, np.abs(d) <= bound
 
 
 def sensor_noise(y: np.ndarray) -> float:
@@ -74,7 +96,8 @@ def sensor_noise(y: np.ndarray) -> float:
     left out, q being the smallest nonzero step between samples: the clip cannot remove a
     quantised record's only nonzero differences (where a MAD would read 0).  Measured on the
     convergence study's twelve 0.2 s steps (2 nm noise): within 4 % of each record's own noise;
-    on its 2 s loops the same as :func:`noise_level` to the digits printed.
+    on its 2 s loops the same as :func:`noise_level` to the digits printed.  Coloured noise
+    (:func:`noise_colour`): its spectrum's rms.
 
     Parameters
     ----------
@@ -89,13 +112,119 @@ def sensor_noise(y: np.ndarray) -> float:
     y = np.asarray(y, float)
     s = 0.0
     if len(y) > 2:
-        d = np.diff(y, 2)
-        steps = np.abs(np.diff(y))
-        q = float(steps[steps > 0].min()) if np.any(steps > 0) else 0.0
-        c = sigmaclip(d, EDGE_SIGMAS, EDGE_SIGMAS)
-        bound = max(c.upper, -c.lower, 2.0 * q)
-        s = float(np.sqrt(np.mean(d[np.abs(d) <= bound] ** 2) / 6.0))
+        c = noise_colour(y)
+        if c.coloured:
+            s = c.rms
+        else:
+            d, keep = _noise_differences(y)
+            s = float(np.sqrt(np.mean(d[keep] ** 2) / 6.0))
     return max(s, 1e-9 * float(np.ptp(y)), 1e-300)
+
+
+@dataclass(frozen=True)
+class NoiseColour:
+    """The noise of a record as :func:`noise_colour` estimates it.
+
+    Parameters
+    ----------
+    rms : float
+        The noise's rms [unit of y] (the white estimate when not ``coloured``).
+    coloured : bool
+        Whether its variance is significantly above what second differences assume (white noise).
+    factor : float
+        Its variance over the white estimate's, ``var(n) / (var(diff2 n)/6)`` (1 when white).
+    tau : float
+        Its integrated autocorrelation ``1 + 2 sum_k rho_k = S(0) / (2 var)`` (one-sided density in
+        cycles per sample): the factor by which correlated noise carries less information on a slow
+        parameter than white noise of its variance (1 when white).
+    lag1 : float
+        Its lag-1 autocorrelation (0 when white).
+    freq, psd : numpy.ndarray or None
+        The noise's one-sided spectral density [unit^2 per (cycle/sample)] at frequencies [cycles/sample]
+        (None when white).
+    """
+
+    rms: float
+    coloured: bool = False
+    factor: float = 1.0
+    tau: float = 1.0
+    lag1: float = 0.0
+    freq: np.ndarray | None = None
+    psd: np.ndarray | None = None
+
+
+#: Longest Welch segment of :func:`noise_colour` [samples]: 39 Hz bins at 10 kHz, 0.8 Hz at 200 Hz.
+NOISE_SEGMENT = 256
+#: Relative standard error of one median-averaged Welch bin of K segments (periodogram ordinates of
+#: Gaussian noise are exponential: the sample median's std is 1/sqrt(K) of its mean over ln 2).
+MEDIAN_BIN_STD = 1.0 / math.log(2.0)
+#: The white-noise spread of the variance factor is this multiple of the independent-bin formula
+#: (Hann windows make adjacent bins correlated, equivalent noise bandwidth 1.5 bins: sqrt(1.5) = 1.22;
+#: measured on 200 white records each of 2000 / 5000 / 20000 samples: std 0.044 / 0.028 / 0.013,
+#: 1.32-1.38x the formula).
+BIN_CORRELATION = 1.35
+#: A factor more than this many of its standard errors above 1 is coloured noise (one-sided, a
+#: low-pass reddens noise; white records of 200 seeds reached at most 2.6 standard errors).
+COLOUR_SIGMAS = 4.0
+
+
+def noise_colour(y: np.ndarray) -> NoiseColour:
+    """The noise of ``y`` from its spectrum: the level where the signal is absent.
+
+    Assumptions: the signal's spectrum falls steeply above its band (a mechanical stage's position), the
+    noise's is flat below its own bandwidth (white noise through the sensor's low-pass, an anti-alias
+    filter) and falls or stays flat above it.  The second differences (edges zeroed, as in
+    :func:`sensor_noise`) remove the record's slow part before Welch's estimate, median-averaged over
+    segments (``scipy.signal.welch(average="median")``) so that a step's transient, in a few segments,
+    does not count; divided by the second difference's gain ``16 sin^4(pi f)`` they are the output's
+    spectrum.  Going up from the lowest bin, the first bin within 3 standard errors of the median of the
+    octave above it is where the signal has gone: below it the noise is taken at that octave's median
+    level (the neighbouring band's), and the variance is the integral of that spectrum.  The noise is
+    ``coloured`` when that variance exceeds the white estimate ``var(diff2)/6`` (same spectrum, second
+    differences' weights) by more than :data:`COLOUR_SIGMAS` standard errors (:data:`BIN_CORRELATION`);
+    otherwise nothing changes (white, quantised records: the white estimate).  Measured on the six rigs'
+    and the light rig's 2 s, 1 Hz loops and 0.2 s steps at 10 kHz, 2 nm noise through the synthesiser's
+    2nd-order 1 kHz / 2 kHz low-pass (rms 0.93 / 1.27 nm): 0.93-1.02 / 0.97-1.04 nm (second differences:
+    0.15 / 0.46 nm).  No plateau found (the signal covers the noise's whole band): white.
+
+    Parameters
+    ----------
+    y : numpy.ndarray
+        The measured output [its unit: m or rad].
+    """
+    from scipy.signal import welch
+
+    y = np.asarray(y, float)
+    if len(y) < 66:
+        return NoiseColour(rms=0.0)
+    d, keep = _noise_differences(y)
+    d = np.where(keep, d, 0.0)
+    white = float(np.mean(d ** 2) / 6.0)
+    n = len(d)
+    nper = int(min(NOISE_SEGMENT, 2 ** math.floor(math.log2(n / 4))))
+    f, P = welch(d, 1.0, nperseg=nper, average="median")
+    K = (n - nper) // (nper // 2) + 1
+    gain = 16.0 * np.sin(np.pi * f) ** 4
+    S = np.zeros_like(P)
+    S[1:] = P[1:] / gain[1:]
+    J = len(f) - 1
+    rel = MEDIAN_BIN_STD / math.sqrt(K)
+    start = next((j for j in range(1, J // 2) if S[j] <= (1.0 + 3.0 * rel) * np.median(S[j + 1:2 * j + 2])), None)
+    if start is None:
+        return NoiseColour(rms=math.sqrt(white))
+    S[:start] = float(np.median(S[start + 1:2 * start + 2]))
+    var = float(np.trapezoid(S, f))
+    w = gain / 6.0
+    var_white = float(np.trapezoid(S * w, f))
+    if not (var > 0 and var_white > 0):
+        return NoiseColour(rms=math.sqrt(white))
+    factor = var / var_white
+    wn = w / (2.0 * float(np.trapezoid(w, f)))        # weights of mean 1 over the bins
+    std = BIN_CORRELATION * rel * math.sqrt(float(np.sum((1.0 - wn[1:]) ** 2))) / J
+    if not factor > 1.0 + COLOUR_SIGMAS * std:
+        return NoiseColour(rms=math.sqrt(white))
+    return NoiseColour(rms=math.sqrt(var), coloured=True, factor=factor, tau=float(S[0]) / (2.0 * var),
+                       lag1=float(np.trapezoid(S * np.cos(2 * np.pi * f), f)) / var, freq=f, psd=S)
 
 
 def delayed(exp: Experiment, d: int) -> Experiment:
@@ -163,9 +292,9 @@ def smoothing_window(y: np.ndarray, Ts: float, max_span: float = SMOOTHING_MAX_S
     """The longest quadratic Savitzky-Golay window that removes no more than the noise.
 
     Windows from 5 samples up, each 1.5x the last, to ``max_span``: a window is accepted while
-    the rms of ``y`` minus its smoothed self stays within 10 % of what white noise of
-    :func:`noise_level` alone would leave (a quadratic window of m samples keeps the fraction
-    h0 = 3(3m^2 - 7)/(4m(m^2 - 4)) of it).  A slow record (a 1 Hz loop) gets a long window and
+    the rms of ``y`` minus its smoothed self stays within 10 % of what the noise alone would
+    leave (:func:`_noise_left`: white noise of :func:`noise_level`, or a coloured noise's spectrum,
+    which a window passes more of).  A slow record (a 1 Hz loop) gets a long window and
     clean derivatives; a step with a millisecond transient a short one, which keeps the
     transient (measured: a 4 ms window on a P-loop step doubled the equation error at the truth).
 
@@ -187,18 +316,36 @@ def smoothing_window(y: np.ndarray, Ts: float, max_span: float = SMOOTHING_MAX_S
     if n < 5:
         return n if n % 2 else n - 1
     s = noise_level(y)
+    colour = noise_colour(y)
     best, m = 5, 5.0
     while True:
         win = int(round(m)) | 1
         if win > n or win * Ts > max_span:
             break
-        h0 = 3.0 * (3.0 * win * win - 7.0) / (4.0 * win * (win * win - 4.0))
         r = y - savgol_filter(y, win, 2)
-        if float(np.sqrt(np.mean(r * r))) > 1.1 * s * math.sqrt(max(1.0 - h0, 1e-12)):
+        if float(np.sqrt(np.mean(r * r))) > 1.1 * _noise_left(win, s, colour):
             break
         best = win
         m *= 1.5
     return best
+
+
+def _noise_left(win: int, s: float, colour: NoiseColour) -> float:
+    """The rms that noise leaves in ``y - savgol_filter(y, win, 2)``.
+
+    White noise of rms ``s``: ``s sqrt(1 - h0)``, a quadratic window of m samples keeping the fraction
+    h0 = 3(3m^2 - 7)/(4m(m^2 - 4)) of its variance.  Coloured noise (:func:`noise_colour`): the integral of
+    its spectrum times ``|1 - H(f)|^2``, H the window's (symmetric) frequency response.
+    """
+    if not colour.coloured:
+        h0 = 3.0 * (3.0 * win * win - 7.0) / (4.0 * win * (win * win - 4.0))
+        return s * math.sqrt(max(1.0 - h0, 1e-12))
+    from scipy.signal import savgol_coeffs
+
+    c = savgol_coeffs(win, 2)
+    k = np.arange(win) - win // 2
+    H = np.cos(2.0 * np.pi * np.outer(colour.freq, k)) @ c
+    return math.sqrt(max(float(np.trapezoid(colour.psd * (1.0 - H) ** 2, colour.freq)), 1e-300))
 
 
 def velocity(y: np.ndarray, Ts: float) -> np.ndarray:
