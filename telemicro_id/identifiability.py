@@ -999,9 +999,9 @@ def _analyse(result, lay, names, sens) -> dict:
                          "status": "fixed" + (" (no effect on this output)" if n in insensitive else "")}
     _cover_spread(result, [], params)
     statement = _statement(result, columns, directions, insensitive)
-    from .records import noise_level
+    from .records import noise_rms
 
-    sensor = min(noise_level(e.measurement) for e in result.experiments)
+    sensor = min(noise_rms(e.measurement) for e in result.experiments)
     response = response_uncertainty(result, Tm, _with_bias(_physical_covariance(blocks_h, lay, held, prior_rows_h, Ch_local),
                                                            step), hidx, sensor)
     if response is not None and not response["determined"]:

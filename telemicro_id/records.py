@@ -19,7 +19,7 @@ from .kernels import step_kernels
 from .models import master_model, slave_model
 from .parameters import ParameterError, ParameterSet
 
-__all__ = ["noise_level", "sensor_noise", "noise_colour", "NoiseColour", "decimate", "decimation_factor", "default_abs_eps", "velocity",
+__all__ = ["noise_level", "noise_rms", "sensor_noise", "noise_colour", "NoiseColour", "decimate", "decimation_factor", "default_abs_eps", "velocity",
            "smoothing_window", "inputs", "auto_offset", "starts_at_rest", "Record", "state_guess", "make_record",
            "delayed"]
 
@@ -41,9 +41,11 @@ def noise_level(y: np.ndarray) -> float:
     1.92-2.17 nm).  The fit's weights and start decisions keep this estimate: with
     :func:`sensor_noise` in its place the study's loop + step column fell from 12/12 to 10/12
     (docs/identification.md, "The noise of a step record: the sensor's, for the poor-fit test").
-    Noise that a low-pass in the sensor chain coloured (:func:`noise_colour`: second differences see
-    only its high-frequency tail, 1/6.3 of a 1 kHz-filtered noise's rms at 10 kHz) is its spectrum's
-    rms instead.
+    On noise a low-pass in the sensor chain coloured, second differences see only its high-frequency
+    tail (1/6.3 of a 1 kHz-filtered noise's rms at 10 kHz; :func:`noise_rms` reads it from the
+    spectrum), and the weights keep that too: with the spectrum's rms in them the light rig's 1 Hz loop
+    + 0.2 s step, 1 kHz low-pass, ran over 20 min instead of 132 s, the step 40x heavier against the
+    loop carrying the filter's lag as a model error (docs/identification.md, "A filtered sensor").
 
     Parameters
     ----------
@@ -56,12 +58,21 @@ def noise_level(y: np.ndarray) -> float:
         The noise's rms [unit of y], at least 1e-9 of its range.
     """
     y = np.asarray(y, float)
-    c = noise_colour(y)
-    if c.coloured:
-        s = c.rms
-    else:
-        s = float(np.sqrt(np.mean(np.diff(y, 2) ** 2) / 6.0)) if len(y) > 2 else 0.0
+    s = float(np.sqrt(np.mean(np.diff(y, 2) ** 2) / 6.0)) if len(y) > 2 else 0.0
     return max(s, 1e-9 * float(np.ptp(y)), 1e-300)
+
+
+def noise_rms(y: np.ndarray) -> float:
+    """The noise's rms where its size matters (a tolerance, the response check), not the fit's weights:
+    :func:`noise_level`, or the spectrum's rms (:func:`noise_colour`) when a low-pass coloured the noise.
+
+    Parameters
+    ----------
+    y : numpy.ndarray
+        The measured output [its unit: m or rad].
+    """
+    c = noise_colour(y)
+    return max(c.rms, 1e-9 * float(np.ptp(y)), 1e-300) if c.coloured else noise_level(y)
 
 
 #: Second differences more than EDGE_SIGMAS of their own clipped std from their mean are edges (a
@@ -393,7 +404,7 @@ def starts_at_rest(exp: Experiment, offset: bool) -> bool:
     scale = np.max(np.abs(u), axis=0)
     if not np.all(np.abs(u[:n]) <= REST_INPUT * np.where(scale > 0, scale, 1.0)):
         return False
-    tol = REST_OUTPUT * noise_level(y)
+    tol = REST_OUTPUT * noise_rms(y)
     level = 0.0 if not offset else float(np.mean(y[:n]))
     return bool(np.max(np.abs(y[:n] - level)) <= tol)
 
@@ -596,7 +607,7 @@ def auto_offset(exp: Experiment) -> bool:
         The record.
     """
     y = exp.measurement
-    return bool(abs(y[0]) > 5.0 * noise_level(y) + 1e-2 * float(np.ptp(y)))
+    return bool(abs(y[0]) > 5.0 * noise_rms(y) + 1e-2 * float(np.ptp(y)))
 
 
 

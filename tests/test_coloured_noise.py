@@ -11,7 +11,7 @@ import pytest
 from scipy.signal import butter, lfilter
 
 from telemicro_id.quality import fit_quality
-from telemicro_id.records import noise_colour, noise_level, sensor_noise, smoothing_window
+from telemicro_id.records import noise_colour, noise_level, noise_rms, sensor_noise, smoothing_window
 
 FS = 10e3
 
@@ -35,7 +35,8 @@ def test_filtered_noise_on_a_stroke_reads_its_rms(cutoff):
     assert white < 0.4 * np.std(n)                                      # what second differences read
     c = noise_colour(y)
     assert c.coloured and c.rms == pytest.approx(np.std(n), rel=0.08)
-    assert noise_level(y) == c.rms and sensor_noise(y) == c.rms
+    assert noise_rms(y) == c.rms and sensor_noise(y) == c.rms
+    assert noise_level(y) == np.sqrt(np.mean(np.diff(y, 2) ** 2) / 6)      # the fit's weights: unchanged
     # 1 + 2 sum rho_k of the filter's noise: 1 / sum h_k^2 (its gain at 0 is 1)
     b, a = butter(2, cutoff, fs=FS)
     h = lfilter(b, a, np.eye(1, 4000)[0])
