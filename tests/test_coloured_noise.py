@@ -80,3 +80,30 @@ def test_a_fit_at_its_filtered_noise_floor_is_not_poor_and_one_above_it_is():
     assert at_floor["records"][0]["cost_ratio"] == pytest.approx(1.0, rel=0.15)
     off = fit_quality(res(clean + 5 * np.std(n) * np.sin(2 * np.pi * 7 * t)))   # a model error 3.5x the noise
     assert off["poor"] and off["records"][0]["cost_ratio"] == pytest.approx(13.5, rel=0.15)
+
+
+def test_intervals_count_the_correlated_noise_as_fewer_samples():
+    """Rig 3's noise-free 1 Hz loop with 2 nm through the 1 kHz low-pass added (the signal not lagged):
+    every identifiable estimate within 1.96 of its std of the truth (34 of 35 over 6 seeds, docs); the
+    white intervals, sqrt(tau) = 2.1x narrower, put sigma1 at 2.3 std here."""
+    import math
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from bench_convergence import identifiable_errors
+
+    from telemicro_id.estimation import fit
+    from telemicro_id.parameters import load_parameters, paper_parameters
+    from telemicro_id.synth import synth_slave_sine
+
+    p = load_parameters(Path(__file__).resolve().parents[1] / "benchmarks" / "rigs" / "rig3.toml", "slave")
+    e = synth_slave_sine(p, frequency=1.0, duration=2.0, seed=0, noise=0.0)
+    b, a = butter(2, 1000.0, fs=FS)
+    e.measurement[:] = e.measurement + lfilter(b, a, 2e-9 * np.random.default_rng(1000).standard_normal(len(e)))
+    res = fit([e], "slave", paper_parameters("slave"), fix={"K2": p["K2"]})
+    tau = noise_colour(e.measurement).tau
+    assert 4.0 < tau < 6.0
+    errs = identifiable_errors(res, p)
+    assert len(errs) >= 5 and max(x["sigmas"] for x in errs) <= 1.96
+    assert max(x["sigmas"] for x in errs) * math.sqrt(tau) > 1.96      # what white intervals claim
