@@ -356,8 +356,10 @@ def _profile_side(res: FitResult, way: float, h: float, experiments, common: dic
 
     pts, prev = [], res
     for k in range(1, CURVE_PROFILE_STEPS + 1):
-        v = v0 * math.exp(way * k * h)
-        r = held_at(prev, v) if lo < v < hi else None
+        lv = math.log(v0) + way * k * h  # in log: a step of a huge half-width overflowed exp (rig 5, 1 kHz sensor)
+        inside = (math.log(lo) if lo > 0 else -math.inf) < lv < (math.log(hi) if hi > 0 else -math.inf)
+        v = math.exp(lv) if inside else math.nan
+        r = held_at(prev, v) if inside else None
         if r is None:
             return pts, None
         pts.append(r)

@@ -329,8 +329,15 @@ def _flat_starts(current: ParameterLayout, starts) -> tuple:
 
 
 def _stribeck_flat(layout: ParameterLayout, params: ParameterSet) -> ParameterLayout:
-    """The layout with the Stribeck curve flat: Fc = Fs (the ratio held at 1), v_st held, eq. (6)."""
+    """The layout with the Stribeck curve flat: Fc = Fs (the ratio held at 1), v_st held, eq. (6).  A start
+    beyond the layout's bounds on a single parameter is moved onto them (a start on a bound is a valid
+    start): a candidate with M2 = 2.17e-7 kg, below its bound, raised "lies outside its bounds" from inside
+    the structure decisions (measured: rig 2's loop + step behind a 1 kHz sensor low-pass)."""
     p = params.replace(Fc=FLAT_RATIO * params["Fs"])
+    s = layout.s_of(p)
+    moved = {c.name: p[c.name] * math.exp(b - a) for c, a, b in zip(layout.columns, s, np.clip(s, layout.lower, layout.upper))
+             if a != b and not c.is_sum and not c.is_ratio and c.name != "Fs"}
+    p = p.replace(**moved) if moved else p
     fix = {n: p[n] for n in layout.fixed}
     fix["v_st"] = p["v_st"]
     free = [n for n in layout.free if n != "v_st"]
