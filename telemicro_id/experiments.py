@@ -374,7 +374,7 @@ def _clipped(y: np.ndarray, name: str) -> list[str]:
         if runs.size and runs.max() >= CLIP_RUN:
             out.append(f"{name} sits at its {end} value {v:.6g} for {int(runs.max())} samples in a row "
                        f"({int((body == v).sum())} in all) in a record noisier than its quantum: a clipped "
-                       "(saturated) sensor or ADC? fit a --segment without it, or record within the sensor's range")
+                       "(saturated) or stuck sensor or ADC? fit a --segment without it, or record within the sensor's range")
     return out
 
 
