@@ -106,11 +106,12 @@ def validate(params, experiments, offset: str | bool = "auto", score: tuple[floa
     from .recipes import validate as _validate
     from .shooting import FitResult
 
+    where = "delay"
     if isinstance(params, FitResult):
         d, params = params.extra.get("delay", {}).get("samples", 0), params.params
     elif not isinstance(params, ParameterSet):
-        d, params = file_delay(params), load_parameters(params)
+        d, where, params = file_delay(params), f"{params}: delay", load_parameters(params)
     else:
         d = 0
     d = d if delay is None else delay
-    return _validate(params, apply_delay(d, _experiments(experiments), "delay"), offset, score)
+    return _validate(params, apply_delay(d, _experiments(experiments), where), offset, score)

@@ -420,14 +420,10 @@ def _model_of(exps) -> str:
 
 
 def _cmd_validate(ns) -> int:
-    from .delay import apply_delay, file_delay
-    from .recipes import validate
+    from .api import validate  # the file's parameters and its delay, as from Python
 
-    params = load_parameters(ns.params)
-    d = file_delay(ns.params)
-    exps = apply_delay(d, _load(ns), f"{ns.params}: delay")
     offset = {"auto": "auto", "yes": True, "no": False}[ns.offset]
-    rows = validate(params, exps, offset, score=_window(ns.score, "--score"))
+    rows = validate(ns.params, _load(ns), offset, score=_window(ns.score, "--score"))
     if ns.json:
         print(json.dumps(rows, indent=2))
     else:
