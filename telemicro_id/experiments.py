@@ -45,6 +45,7 @@ __all__ = [
     "PlausibilityWarning",
     "JitterWarning",
     "JITTER_SLOT",
+    "quantum",
     "Experiment",
     "KINDS",
     "KindSpec",
@@ -345,6 +346,19 @@ def _time_unit_mistake(path: Path, step: float, Ts: float, src: ColumnSource) ->
                              f"sample_time is {Ts:.6g} s, a factor {ratio:.4g}: {hint}")
 
 
+def quantum(y: np.ndarray) -> float:
+    """A record's quantum: the smallest nonzero step between its samples (a quantised sensor's resolution;
+    0 for a constant record).
+
+    Parameters
+    ----------
+    y : numpy.ndarray
+        The record's samples.
+    """
+    steps = np.abs(np.diff(np.asarray(y, float)))
+    return float(steps[steps > 0].min()) if np.any(steps > 0) else 0.0
+
+
 #: A run of at least this many identical samples at the measured output's largest or smallest value, in a
 #: record whose noise exceeds its quantum, is a clipped sensor or ADC (:func:`_clipped`).
 CLIP_RUN = 20
@@ -360,9 +374,7 @@ def _clipped(y: np.ndarray, name: str) -> list[str]:
     y = np.asarray(y, float)
     if len(y) < 3 * CLIP_RUN:
         return []
-    steps = np.abs(np.diff(y))
-    q = float(np.min(steps[steps > 0])) if np.any(steps > 0) else 0.0
-    if not float(np.sqrt(np.mean(np.diff(y, 2) ** 2) / 6.0)) > q:
+    if not float(np.sqrt(np.mean(np.diff(y, 2) ** 2) / 6.0)) > quantum(y):
         return []
     lead = int(np.argmax(y != y[0])) if np.any(y != y[0]) else len(y)
     body = y[lead:]

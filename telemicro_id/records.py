@@ -14,7 +14,7 @@ import numpy as np
 from scipy.signal import savgol_filter
 from scipy.stats import sigmaclip
 
-from .experiments import Experiment
+from .experiments import Experiment, quantum
 from .kernels import step_kernels
 from .models import master_model, slave_model
 from .parameters import ParameterError, ParameterSet
@@ -89,8 +89,7 @@ def _noise_differences(y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     differences anywhere within +-2q; q is the smallest nonzero step between samples).
     """
     d = np.diff(y, 2)
-    steps = np.abs(np.diff(y))
-    q = float(steps[steps > 0].min()) if np.any(steps > 0) else 0.0
+    q = quantum(y)
     c = sigmaclip(d, EDGE_SIGMAS, EDGE_SIGMAS)
     bound = max(c.upper, -c.lower, 2.0 * q)
     return d, np.abs(d) <= bound
