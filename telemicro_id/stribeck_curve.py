@@ -221,7 +221,7 @@ def retest_flat_curve(res: FitResult, experiments, current: ParameterLayout, cur
 CURVE_PROFILE_STEPS = 3
 
 
-def _log_vst_std(res: FitResult, offsets, name: str = "v_st") -> float:
+def _log_std(res: FitResult, offsets, name: str) -> float:
     """The Gauss-Newton standard deviation of log ``name`` (v_st; Fs for :func:`probe_flat_level`) at the
     converged fit ``res`` (the others and each record's initial states and offset estimated along;
     :func:`telemicro_id.identifiability.predicted_std` on its own trajectories); nan when its
@@ -266,7 +266,7 @@ def probe_flat_level(res: FitResult, experiments, common: dict, hessian: str, de
     lay = res.layout
     if k is None or not res.success or not _curve_flat(res.params) or "Fs" not in lay.column_names:
         return res
-    sd = _log_vst_std(res, common["offset"], "Fs")
+    sd = _log_std(res, common["offset"], "Fs")
     if not (math.isfinite(sd) and sd > LEVEL_PROBE_STD):
         return res
     j = lay.column_names.index("Fs")
@@ -307,9 +307,11 @@ def probe_flat_level(res: FitResult, experiments, common: dict, hessian: str, de
     accepted = [r for r in _accepted([res] + pts) if r is not res]
     spread = _spread(res, [r.params for r in accepted])
     if spread:
-        old = res.extra.get("curve_spread") or {}
-        res.extra["curve_spread"] = {n: [min(old.get(n, [0.0, 0.0])[0], d), max(old.get(n, [0.0, 0.0])[1], u)]
-                                     for n, (d, u) in {**old, **spread}.items()}
+        merged = dict(res.extra.get("curve_spread") or {})  # with the curves' spread already there
+        for n, (d, u) in spread.items():
+            d0, u0 = merged.get(n, (0.0, 0.0))
+            merged[n] = [min(d0, d), max(u0, u)]
+        res.extra["curve_spread"] = merged
         told += ("; the levels these records do not reject: Fs = " + ", ".join(f"{r.params['Fs']:.3g}" for r in accepted)
                  + " N: the intervals cover them" + _response_spread(res, [r.params for r in accepted]))
     d = decisions[k]
@@ -341,7 +343,8 @@ def _profile_side(res: FitResult, way: float, h: float, experiments, common: dic
     lay0 = res.layout
     j = lay0.column_names.index("v_st")
     v0 = res.params["v_st"]
-    lo, hi = v0 * math.exp(lay0.lower[j] - res.s[j]), v0 * math.exp(lay0.upper[j] - res.s[j])
+    # in log: a step of a huge half-width overflowed math.exp (rig 5 behind a 1 kHz sensor low-pass)
+    log_lo, log_hi = math.log(v0) + lay0.lower[j] - res.s[j], math.log(v0) + lay0.upper[j] - res.s[j]
 
     def held_at(prev: FitResult, v: float) -> FitResult | None:
         lay = _held(lay0.rebase(prev.params.replace(v_st=v)), "v_st")
@@ -356,10 +359,8 @@ def _profile_side(res: FitResult, way: float, h: float, experiments, common: dic
 
     pts, prev = [], res
     for k in range(1, CURVE_PROFILE_STEPS + 1):
-        lv = math.log(v0) + way * k * h  # in log: a step of a huge half-width overflowed exp (rig 5, 1 kHz sensor)
-        inside = (math.log(lo) if lo > 0 else -math.inf) < lv < (math.log(hi) if hi > 0 else -math.inf)
-        v = math.exp(lv) if inside else math.nan
-        r = held_at(prev, v) if inside else None
+        lv = math.log(v0) + way * k * h
+        r = held_at(prev, math.exp(lv)) if log_lo < lv < log_hi else None
         if r is None:
             return pts, None
         pts.append(r)
@@ -400,7 +401,7 @@ def profile_fitted_curve(res: FitResult, experiments, common: dict, hessian: str
     if (k is None or not res.success or res.extra.get("curve_spread") or lay.column("Fc/Fs") is None
             or "v_st" not in lay.column_names or _curve_flat(res.params)):
         return res
-    sd = _log_vst_std(res, common["offset"])
+    sd = _log_std(res, common["offset"], "v_st")
     if not (math.isfinite(sd) and Z95 * sd > REL_HALF_WIDTH):
         return res
     n_eff, thr = _profile_level(res)
